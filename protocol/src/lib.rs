@@ -1,0 +1,42 @@
+//! The tether protocol between the surface station and the in-pipe cleaning robot.
+//!
+//! A frame on the wire is `COBS(postcard(Envelope) ‖ CRC32-LE) ‖ 0x00`; `WIRE.md` beside this
+//! crate specifies it byte by byte. The core (message types, framing, the deframer) is
+//! `no_std` and allocation-free so robot firmware can use the same crate; the `std` feature
+//! adds the tokio codec and the transports (serial, TCP, in-memory).
+//!
+//! Architecture invariant: this crate knows nothing of HTTP, JSON, the control loop or the
+//! robot's physics. It holds wire types and framing only.
+#![cfg_attr(not(feature = "std"), no_std)]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod frame;
+pub mod handshake;
+pub mod msg;
+pub mod params;
+pub mod units;
+pub mod vectors;
+
+#[cfg(feature = "std")]
+pub mod codec;
+#[cfg(feature = "std")]
+pub mod transport;
+
+pub use frame::{Deframer, WireError, decode_frame, encode_frame};
+pub use handshake::{Incompatible, SCHEMA_FINGERPRINT, check_hello, check_hello_ack};
+pub use msg::*;
+pub use units::*;
+
+/// The protocol version carried in the handshake. Bump it for any change that alters the
+/// meaning of existing bytes; the schema fingerprint catches changes a human forgot.
+pub const PROTOCOL_VERSION: u16 = 1;
+
+/// Largest postcard-encoded envelope, in bytes (before CRC and COBS).
+pub const MAX_ENVELOPE_LEN: usize = 500;
+
+/// Largest frame on the wire, in bytes, including the COBS overhead and the 0x00 delimiter.
+/// A receiver drops (and counts) any frame longer than this, and never buffers more.
+pub const MAX_FRAME_LEN: usize = 512;
+
+const _: () = assert!(cobs::max_encoding_length(MAX_ENVELOPE_LEN + 4) + 1 <= MAX_FRAME_LEN);
