@@ -2,10 +2,10 @@
 //! on receipt, and the link counters kept in one place. A corrupt frame is an `Ok(Some(Err))`
 //! item, never a stream error, so one bad frame does not end the link.
 
+use crate::MAX_FRAME_LEN;
 use crate::frame::{Deframed, Deframer, WireError, decode_frame, encode_frame};
 use crate::msg::{Downlink, Envelope, Uplink};
 use crate::units::Seq;
-use crate::MAX_FRAME_LEN;
 use bytes::{Buf, BytesMut};
 use core::marker::PhantomData;
 use serde::{Serialize, de::DeserializeOwned};
@@ -103,7 +103,10 @@ impl<In: DeserializeOwned, Out> Decoder for FrameCodec<In, Out> {
         let (used, found) = self.deframer.feed(src);
         let result = match found {
             Deframed::NeedMore => None,
-            Deframed::Oversize { len } => Some(Err(WireError::Oversize { len, max: MAX_FRAME_LEN })),
+            Deframed::Oversize { len } => Some(Err(WireError::Oversize {
+                len,
+                max: MAX_FRAME_LEN,
+            })),
             Deframed::Frame(frame) => Some(decode_frame::<In>(frame)),
         };
         src.advance(used);
@@ -130,9 +133,13 @@ impl<In, Out: Serialize> Encoder<Out> for FrameCodec<In, Out> {
     type Error = io::Error;
 
     fn encode(&mut self, msg: Out, dst: &mut BytesMut) -> io::Result<()> {
-        let env = Envelope { seq: self.tx_seq, msg };
+        let env = Envelope {
+            seq: self.tx_seq,
+            msg,
+        };
         let mut buf = [0u8; MAX_FRAME_LEN];
-        let n = encode_frame(&env, &mut buf).map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e))?;
+        let n = encode_frame(&env, &mut buf)
+            .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e))?;
         dst.extend_from_slice(&buf[..n]);
         self.tx_seq = self.tx_seq.next();
         self.counters.frames_tx += 1;

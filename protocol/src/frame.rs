@@ -75,13 +75,18 @@ pub enum WireError {
 pub fn encode_frame<M: Serialize>(env: &Envelope<M>, out: &mut [u8]) -> Result<usize, WireError> {
     let mut body = [0u8; MAX_ENVELOPE_LEN + 4];
     let n = postcard::to_slice(env, &mut body[..MAX_ENVELOPE_LEN])
-        .map_err(|_| WireError::EnvelopeTooLong { max: MAX_ENVELOPE_LEN })?
+        .map_err(|_| WireError::EnvelopeTooLong {
+            max: MAX_ENVELOPE_LEN,
+        })?
         .len();
     let crc = CRC32.checksum(&body[..n]);
     body[n..n + 4].copy_from_slice(&crc.to_le_bytes());
     let need = cobs::max_encoding_length(n + 4) + 1;
     if out.len() < need {
-        return Err(WireError::BufferTooSmall { need, have: out.len() });
+        return Err(WireError::BufferTooSmall {
+            need,
+            have: out.len(),
+        });
     }
     let k = cobs::encode(&body[..n + 4], out);
     out[k] = DELIMITER;
@@ -92,7 +97,10 @@ pub fn encode_frame<M: Serialize>(env: &Envelope<M>, out: &mut [u8]) -> Result<u
 /// so `frame` is clobbered.
 pub fn decode_frame<M: DeserializeOwned>(frame: &mut [u8]) -> Result<Envelope<M>, WireError> {
     if frame.len() + 1 > MAX_FRAME_LEN {
-        return Err(WireError::Oversize { len: frame.len() + 1, max: MAX_FRAME_LEN });
+        return Err(WireError::Oversize {
+            len: frame.len() + 1,
+            max: MAX_FRAME_LEN,
+        });
     }
     let n = cobs::decode_in_place(frame).map_err(|_| WireError::Cobs)?;
     if n < 6 {
@@ -148,7 +156,11 @@ impl Default for Deframer {
 impl Deframer {
     /// An empty deframer.
     pub const fn new() -> Self {
-        Deframer { buf: [0; MAX_FRAME_LEN], len: 0, overflow: 0 }
+        Deframer {
+            buf: [0; MAX_FRAME_LEN],
+            len: 0,
+            overflow: 0,
+        }
     }
 
     /// Bytes held for a frame not yet complete.
@@ -175,7 +187,12 @@ impl Deframer {
                     self.len = 0;
                     self.overflow = 0;
                     if overflow > 0 {
-                        return (i, Deframed::Oversize { len: len + overflow + 1 });
+                        return (
+                            i,
+                            Deframed::Oversize {
+                                len: len + overflow + 1,
+                            },
+                        );
                     }
                     if len == 0 {
                         continue; // empty frame: padding

@@ -2,9 +2,9 @@
 //! `HelloAck{version, schema, accepted}`, accepting only an exact match of both. Either side
 //! refuses a mismatch with an error that names both sides' versions and fingerprints.
 
+use crate::PROTOCOL_VERSION;
 use crate::msg::{Downlink, Envelope, Hello, HelloAck, Uplink};
 use crate::units::Fingerprint;
-use crate::PROTOCOL_VERSION;
 use postcard_schema::{Schema, key::hash::fnv1a64::hash_ty_path};
 
 /// Both directions' envelopes; exists only so the fingerprint covers the whole protocol.
@@ -17,8 +17,9 @@ struct WireSchema {
 
 /// FNV-1a 64 over the postcard schema of every message (types, field and variant order),
 /// computed at compile time. Any change to a wire type changes it.
-pub const SCHEMA_FINGERPRINT: Fingerprint =
-    Fingerprint(u64::from_le_bytes(hash_ty_path::<WireSchema>("ipcr-tether")));
+pub const SCHEMA_FINGERPRINT: Fingerprint = Fingerprint(u64::from_le_bytes(hash_ty_path::<
+    WireSchema,
+>("ipcr-tether")));
 
 /// The two sides do not speak the same protocol.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -40,7 +41,10 @@ pub struct Incompatible {
 impl Hello {
     /// This build's hello.
     pub const fn ours() -> Hello {
-        Hello { version: PROTOCOL_VERSION, schema: SCHEMA_FINGERPRINT }
+        Hello {
+            version: PROTOCOL_VERSION,
+            schema: SCHEMA_FINGERPRINT,
+        }
     }
 }
 
@@ -63,7 +67,10 @@ pub fn check_hello(hello: &Hello) -> Result<(), Incompatible> {
 /// Station side: does the robot's answer open the link? A robot that refused, or whose
 /// version or schema differs from ours, is refused.
 pub fn check_hello_ack(ack: &HelloAck) -> Result<(), Incompatible> {
-    let theirs = Hello { version: ack.version, schema: ack.schema };
+    let theirs = Hello {
+        version: ack.version,
+        schema: ack.schema,
+    };
     compare(Hello::ours(), theirs).and_then(|()| {
         if ack.accepted {
             Ok(())

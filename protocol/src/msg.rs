@@ -350,13 +350,20 @@ impl Failsafes {
     pub const fn union(self, other: Failsafes) -> Failsafes {
         Failsafes(self.0 | other.0)
     }
+    /// Bits in both.
+    pub const fn intersection(self, other: Failsafes) -> Failsafes {
+        Failsafes(self.0 & other.0)
+    }
     /// `self` without `other`.
     pub const fn difference(self, other: Failsafes) -> Failsafes {
         Failsafes(self.0 & !other.0)
     }
     /// The names of the set bits.
     pub fn names(self) -> impl Iterator<Item = &'static str> {
-        Self::NAMES.into_iter().filter(move |(f, _)| self.contains(*f)).map(|(_, n)| n)
+        Self::NAMES
+            .into_iter()
+            .filter(move |(f, _)| self.contains(*f))
+            .map(|(_, n)| n)
     }
 }
 
@@ -409,7 +416,9 @@ pub struct Telemetry {
 }
 
 /// Event severity.
-#[derive(Serialize, Deserialize, Schema, Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Serialize, Deserialize, Schema, Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord,
+)]
 pub enum Severity {
     /// For the record.
     Info,

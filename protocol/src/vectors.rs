@@ -7,16 +7,27 @@ use crate::units::*;
 /// `(name, direction, envelope)` for every vector in WIRE.md.
 pub fn all() -> [(&'static str, Vector); 7] {
     [
-        ("hello", Vector::Down(Envelope { seq: Seq(0), msg: Downlink::Hello(Hello::ours()) })),
+        (
+            "hello",
+            Vector::Down(Envelope {
+                seq: Seq(0),
+                msg: Downlink::Hello(Hello::ours()),
+            }),
+        ),
         (
             "hello_ack",
-            Vector::Up(Envelope { seq: Seq(0), msg: Uplink::HelloAck(HelloAck::answer(&Hello::ours())) }),
+            Vector::Up(Envelope {
+                seq: Seq(0),
+                msg: Uplink::HelloAck(HelloAck::answer(&Hello::ours())),
+            }),
         ),
         (
             "station_heartbeat",
             Vector::Down(Envelope {
                 seq: Seq(1),
-                msg: Downlink::Heartbeat(StationHeartbeat { station_time: Micros(1_500_000) }),
+                msg: Downlink::Heartbeat(StationHeartbeat {
+                    station_time: Micros(1_500_000),
+                }),
             }),
         ),
         (
@@ -31,7 +42,13 @@ pub fn all() -> [(&'static str, Vector); 7] {
         ),
         (
             "ack_done",
-            Vector::Up(Envelope { seq: Seq(300), msg: Uplink::Ack(Ack { id: CommandId(7), status: AckStatus::Done }) }),
+            Vector::Up(Envelope {
+                seq: Seq(300),
+                msg: Uplink::Ack(Ack {
+                    id: CommandId(7),
+                    status: AckStatus::Done,
+                }),
+            }),
         ),
         (
             "ack_rejected",
@@ -48,7 +65,13 @@ pub fn all() -> [(&'static str, Vector); 7] {
                 }),
             }),
         ),
-        ("telemetry", Vector::Up(Envelope { seq: Seq(1234), msg: Uplink::Telemetry(telemetry()) })),
+        (
+            "telemetry",
+            Vector::Up(Envelope {
+                seq: Seq(1234),
+                msg: Uplink::Telemetry(telemetry()),
+            }),
+        ),
     ]
 }
 

@@ -12,7 +12,9 @@ fn encode<M: serde::Serialize>(env: &Envelope<M>) -> Vec<u8> {
 }
 
 /// Every frame a byte stream holds, decoded (errors included), in order.
-fn deframe_all<M: serde::de::DeserializeOwned>(stream: &[u8]) -> Vec<Result<Envelope<M>, WireError>> {
+fn deframe_all<M: serde::de::DeserializeOwned>(
+    stream: &[u8],
+) -> Vec<Result<Envelope<M>, WireError>> {
     let mut d = Deframer::new();
     let mut out = Vec::new();
     let mut rest = stream;
@@ -21,9 +23,15 @@ fn deframe_all<M: serde::de::DeserializeOwned>(stream: &[u8]) -> Vec<Result<Enve
         match found {
             Deframed::NeedMore => {}
             Deframed::Frame(f) => out.push(decode_frame(f)),
-            Deframed::Oversize { len } => out.push(Err(WireError::Oversize { len, max: MAX_FRAME_LEN })),
+            Deframed::Oversize { len } => out.push(Err(WireError::Oversize {
+                len,
+                max: MAX_FRAME_LEN,
+            })),
         }
-        assert!(d.pending() < MAX_FRAME_LEN, "deframer buffers at most one frame");
+        assert!(
+            d.pending() < MAX_FRAME_LEN,
+            "deframer buffers at most one frame"
+        );
         rest = &rest[used..];
     }
     out
@@ -42,7 +50,10 @@ fn wire_md_vectors() -> Vec<(String, Vec<u8>)> {
                     break;
                 }
                 for tok in l.split_whitespace() {
-                    bytes.push(u8::from_str_radix(tok, 16).unwrap_or_else(|_| panic!("bad hex {tok:?} in vector {name}")));
+                    bytes.push(
+                        u8::from_str_radix(tok, 16)
+                            .unwrap_or_else(|_| panic!("bad hex {tok:?} in vector {name}")),
+                    );
                 }
             }
             out.push((name.trim().to_owned(), bytes));
@@ -55,20 +66,29 @@ fn wire_md_vectors() -> Vec<(String, Vec<u8>)> {
 fn every_wire_md_vector_decodes_and_reencodes_byte_for_byte() {
     let doc = wire_md_vectors();
     let expected = vectors::all();
-    assert_eq!(doc.len(), expected.len(), "WIRE.md has a vector for every entry of vectors::all()");
+    assert_eq!(
+        doc.len(),
+        expected.len(),
+        "WIRE.md has a vector for every entry of vectors::all()"
+    );
     for (name, v) in expected {
-        let (_, bytes) = doc.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("WIRE.md lacks vector {name}"));
+        let (_, bytes) = doc
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("WIRE.md lacks vector {name}"));
         let (last, body) = bytes.split_last().expect("vector not empty");
         assert_eq!(*last, 0x00, "vector {name} ends with the delimiter");
         let mut body = body.to_vec();
         match &v {
             Vector::Down(e) => {
-                let got: Envelope<Downlink> = decode_frame(&mut body).unwrap_or_else(|err| panic!("{name}: {err}"));
+                let got: Envelope<Downlink> =
+                    decode_frame(&mut body).unwrap_or_else(|err| panic!("{name}: {err}"));
                 assert_eq!(&got, e, "{name} decodes to its message");
                 assert_eq!(&encode(&got), bytes, "{name} re-encodes byte for byte");
             }
             Vector::Up(e) => {
-                let got: Envelope<Uplink> = decode_frame(&mut body).unwrap_or_else(|err| panic!("{name}: {err}"));
+                let got: Envelope<Uplink> =
+                    decode_frame(&mut body).unwrap_or_else(|err| panic!("{name}: {err}"));
                 assert_eq!(&got, e, "{name} decodes to its message");
                 assert_eq!(&encode(&got), bytes, "{name} re-encodes byte for byte");
             }
@@ -79,8 +99,14 @@ fn every_wire_md_vector_decodes_and_reencodes_byte_for_byte() {
 #[test]
 fn wire_md_states_the_current_fingerprint_and_limits() {
     let md = include_str!("../WIRE.md");
-    assert!(md.contains(&format!("{}", SCHEMA_FINGERPRINT)), "WIRE.md names fingerprint {SCHEMA_FINGERPRINT}");
-    assert!(md.contains(&format!("{MAX_FRAME_LEN} bytes")), "WIRE.md states the maximum frame size");
+    assert!(
+        md.contains(&format!("{}", SCHEMA_FINGERPRINT)),
+        "WIRE.md names fingerprint {SCHEMA_FINGERPRINT}"
+    );
+    assert!(
+        md.contains(&format!("{MAX_FRAME_LEN} bytes")),
+        "WIRE.md states the maximum frame size"
+    );
 }
 
 #[test]
@@ -91,16 +117,25 @@ fn crc_is_the_standard_crc32() {
 
 #[test]
 fn telemetry_overhead_is_within_mavlink_v2s_twelve_bytes() {
-    let env = Envelope { seq: Seq(u32::MAX), msg: Uplink::Telemetry(vectors::telemetry()) };
+    let env = Envelope {
+        seq: Seq(u32::MAX),
+        msg: Uplink::Telemetry(vectors::telemetry()),
+    };
     let frame = encode(&env);
     let message = postcard::to_allocvec(&vectors::telemetry()).unwrap();
     let overhead = frame.len() - message.len();
-    assert!(overhead <= 12, "overhead {overhead} bytes with the longest sequence number");
+    assert!(
+        overhead <= 12,
+        "overhead {overhead} bytes with the longest sequence number"
+    );
 }
 
 #[test]
 fn every_single_bit_flip_of_a_telemetry_frame_is_rejected() {
-    let env = Envelope { seq: Seq(77), msg: Uplink::Telemetry(vectors::telemetry()) };
+    let env = Envelope {
+        seq: Seq(77),
+        msg: Uplink::Telemetry(vectors::telemetry()),
+    };
     let frame = encode(&env);
     for bit in 0..frame.len() * 8 {
         let mut bad = frame.clone();
@@ -113,13 +148,26 @@ fn every_single_bit_flip_of_a_telemetry_frame_is_rejected() {
 
 #[test]
 fn oversize_frame_is_dropped_without_unbounded_buffering_and_the_next_frame_survives() {
-    let good = Envelope { seq: Seq(1), msg: Uplink::Telemetry(vectors::telemetry()) };
+    let good = Envelope {
+        seq: Seq(1),
+        msg: Uplink::Telemetry(vectors::telemetry()),
+    };
     let mut stream = vec![0x55u8; 100_000];
     stream.push(0);
     stream.extend(encode(&good));
     let got = deframe_all::<Uplink>(&stream);
     assert_eq!(got.len(), 2);
-    assert!(matches!(got[0], Err(WireError::Oversize { len: 100_001, max: MAX_FRAME_LEN })), "{:?}", got[0]);
+    assert!(
+        matches!(
+            got[0],
+            Err(WireError::Oversize {
+                len: 100_001,
+                max: MAX_FRAME_LEN
+            })
+        ),
+        "{:?}",
+        got[0]
+    );
     assert_eq!(got[1].as_ref().unwrap(), &good);
 }
 
@@ -137,16 +185,32 @@ fn a_frame_of_exactly_the_maximum_is_accepted_and_one_more_byte_is_not() {
 
 #[test]
 fn handshake_mismatch_names_both_sides() {
-    let other = Hello { version: PROTOCOL_VERSION + 1, schema: Fingerprint(0xdead_beef) };
+    let other = Hello {
+        version: PROTOCOL_VERSION + 1,
+        schema: Fingerprint(0xdead_beef),
+    };
     let err = check_hello(&other).unwrap_err();
     let text = err.to_string();
-    assert!(text.contains(&format!("station speaks v{}", PROTOCOL_VERSION + 1)), "{text}");
-    assert!(text.contains(&format!("robot speaks v{PROTOCOL_VERSION}")), "{text}");
-    assert!(text.contains("0x00000000deadbeef") && text.contains(&SCHEMA_FINGERPRINT.to_string()), "{text}");
+    assert!(
+        text.contains(&format!("station speaks v{}", PROTOCOL_VERSION + 1)),
+        "{text}"
+    );
+    assert!(
+        text.contains(&format!("robot speaks v{PROTOCOL_VERSION}")),
+        "{text}"
+    );
+    assert!(
+        text.contains("0x00000000deadbeef") && text.contains(&SCHEMA_FINGERPRINT.to_string()),
+        "{text}"
+    );
     assert!(!HelloAck::answer(&other).accepted);
 
     // Same version, different schema: still refused.
-    let ack = HelloAck { version: PROTOCOL_VERSION, schema: Fingerprint(1), accepted: true };
+    let ack = HelloAck {
+        version: PROTOCOL_VERSION,
+        schema: Fingerprint(1),
+        accepted: true,
+    };
     let err = check_hello_ack(&ack).unwrap_err();
     assert_eq!(err.robot_schema, Fingerprint(1));
     assert_eq!(err.station_schema, SCHEMA_FINGERPRINT);
@@ -156,7 +220,13 @@ fn handshake_mismatch_names_both_sides() {
 #[test]
 fn handshake_of_a_future_version_still_decodes() {
     // A v2 station's Hello is variant 0 with the same frozen layout: we can read it to refuse it.
-    let future = Envelope { seq: Seq(0), msg: Downlink::Hello(Hello { version: 2, schema: Fingerprint(42) }) };
+    let future = Envelope {
+        seq: Seq(0),
+        msg: Downlink::Hello(Hello {
+            version: 2,
+            schema: Fingerprint(42),
+        }),
+    };
     let mut bytes = encode(&future);
     bytes.pop();
     let got: Envelope<Downlink> = decode_frame(&mut bytes).unwrap();
@@ -174,7 +244,12 @@ fn failsafes() -> impl Strategy<Value = Failsafes> {
 }
 
 fn mode() -> impl Strategy<Value = Mode> {
-    prop_oneof![Just(Mode::Idle), Just(Mode::Driving), Just(Mode::Stopping), Just(Mode::Failsafe)]
+    prop_oneof![
+        Just(Mode::Idle),
+        Just(Mode::Driving),
+        Just(Mode::Stopping),
+        Just(Mode::Failsafe)
+    ]
 }
 
 fn field() -> impl Strategy<Value = Field> {
@@ -195,28 +270,55 @@ fn command() -> impl Strategy<Value = Command> {
         Just(Command::EmergencyStop),
         failsafes().prop_map(|f| Command::ClearFailsafe { failsafes: f }),
         (any::<bool>(), any::<bool>(), f32s()).prop_map(|(front, comp, v)| Command::SetPreload {
-            frame: if front { WheelFrame::Front } else { WheelFrame::Rear },
-            target: if comp { PreloadTarget::CompressionM(v) } else { PreloadTarget::NormalForceN(v) },
+            frame: if front {
+                WheelFrame::Front
+            } else {
+                WheelFrame::Rear
+            },
+            target: if comp {
+                PreloadTarget::CompressionM(v)
+            } else {
+                PreloadTarget::NormalForceN(v)
+            },
         }),
         f32s().prop_map(|rpm| Command::SetArm { rpm }),
         (any::<bool>(), f32s()).prop_map(|(on, p)| Command::SetJet { on, pressure_pa: p }),
         any::<u16>().prop_map(|id| Command::GetParam { id: ParamId(id) }),
-        (any::<u16>(), f32s()).prop_map(|(id, value)| Command::SetParam { id: ParamId(id), value }),
+        (any::<u16>(), f32s()).prop_map(|(id, value)| Command::SetParam {
+            id: ParamId(id),
+            value
+        }),
     ]
 }
 
 fn downlink() -> impl Strategy<Value = Downlink> {
     prop_oneof![
-        (any::<u16>(), any::<u64>()).prop_map(|(v, s)| Downlink::Hello(Hello { version: v, schema: Fingerprint(s) })),
-        any::<u64>().prop_map(|t| Downlink::Heartbeat(StationHeartbeat { station_time: Micros(t) })),
-        (any::<u32>(), any::<u64>()).prop_map(|(i, t)| Downlink::Ping(Ping { id: PingId(i), station_time: Micros(t) })),
-        (any::<u32>(), command()).prop_map(|(i, c)| Downlink::Command(CommandFrame { id: CommandId(i), command: c })),
+        (any::<u16>(), any::<u64>()).prop_map(|(v, s)| Downlink::Hello(Hello {
+            version: v,
+            schema: Fingerprint(s)
+        })),
+        any::<u64>().prop_map(|t| Downlink::Heartbeat(StationHeartbeat {
+            station_time: Micros(t)
+        })),
+        (any::<u32>(), any::<u64>()).prop_map(|(i, t)| Downlink::Ping(Ping {
+            id: PingId(i),
+            station_time: Micros(t)
+        })),
+        (any::<u32>(), command()).prop_map(|(i, c)| Downlink::Command(CommandFrame {
+            id: CommandId(i),
+            command: c
+        })),
     ]
 }
 
 fn reject() -> impl Strategy<Value = Reject> {
     prop_oneof![
-        (field(), f32s(), f32s(), f32s()).prop_map(|(field, value, min, max)| Reject::OutOfRange { field, value, min, max }),
+        (field(), f32s(), f32s(), f32s()).prop_map(|(field, value, min, max)| Reject::OutOfRange {
+            field,
+            value,
+            min,
+            max
+        }),
         failsafes().prop_map(|f| Reject::FailsafeActive { failsafes: f }),
         failsafes().prop_map(|f| Reject::CausePersists { failsafes: f }),
         any::<u16>().prop_map(|i| Reject::UnknownParam { id: ParamId(i) }),
@@ -274,18 +376,30 @@ fn event_kind() -> impl Strategy<Value = EventKind> {
 }
 
 fn severity() -> impl Strategy<Value = Severity> {
-    prop_oneof![Just(Severity::Info), Just(Severity::Warning), Just(Severity::Error), Just(Severity::Critical)]
+    prop_oneof![
+        Just(Severity::Info),
+        Just(Severity::Warning),
+        Just(Severity::Error),
+        Just(Severity::Critical)
+    ]
 }
 
 fn uplink() -> impl Strategy<Value = Uplink> {
     prop_oneof![
-        (any::<u16>(), any::<u64>(), any::<bool>())
-            .prop_map(|(v, s, a)| Uplink::HelloAck(HelloAck { version: v, schema: Fingerprint(s), accepted: a })),
-        (any::<u64>(), mode(), failsafes()).prop_map(|(t, mode, failsafes)| Uplink::Heartbeat(RobotHeartbeat {
-            robot_time: Micros(t),
-            mode,
-            failsafes
-        })),
+        (any::<u16>(), any::<u64>(), any::<bool>()).prop_map(|(v, s, a)| Uplink::HelloAck(
+            HelloAck {
+                version: v,
+                schema: Fingerprint(s),
+                accepted: a
+            }
+        )),
+        (any::<u64>(), mode(), failsafes()).prop_map(|(t, mode, failsafes)| Uplink::Heartbeat(
+            RobotHeartbeat {
+                robot_time: Micros(t),
+                mode,
+                failsafes
+            }
+        )),
         (any::<u32>(), any::<u64>(), any::<u64>()).prop_map(|(i, s, r)| Uplink::Pong(Pong {
             id: PingId(i),
             station_time: Micros(s),
@@ -300,13 +414,29 @@ fn uplink() -> impl Strategy<Value = Uplink> {
                 reject().prop_map(AckStatus::Rejected)
             ]
         )
-            .prop_map(|(i, status)| Uplink::Ack(Ack { id: CommandId(i), status })),
+            .prop_map(|(i, status)| Uplink::Ack(Ack {
+                id: CommandId(i),
+                status
+            })),
         telemetry().prop_map(Uplink::Telemetry),
-        (any::<u64>(), severity(), event_kind())
-            .prop_map(|(t, severity, kind)| Uplink::Event(Event { robot_time: Micros(t), severity, kind })),
-        (any::<u16>(), f32s(), f32s(), f32s(), any::<bool>()).prop_map(|(i, value, min, max, writable)| {
-            Uplink::Param(ParamValue { id: ParamId(i), value, min, max, writable })
-        }),
+        (any::<u64>(), severity(), event_kind()).prop_map(|(t, severity, kind)| Uplink::Event(
+            Event {
+                robot_time: Micros(t),
+                severity,
+                kind
+            }
+        )),
+        (any::<u16>(), f32s(), f32s(), f32s(), any::<bool>()).prop_map(
+            |(i, value, min, max, writable)| {
+                Uplink::Param(ParamValue {
+                    id: ParamId(i),
+                    value,
+                    min,
+                    max,
+                    writable,
+                })
+            }
+        ),
     ]
 }
 
@@ -317,7 +447,11 @@ where
 {
     let bytes = encode(&env);
     assert!(bytes.len() <= MAX_FRAME_LEN);
-    assert_eq!(bytes.iter().filter(|&&b| b == 0).count(), 1, "only the delimiter is zero");
+    assert_eq!(
+        bytes.iter().filter(|&&b| b == 0).count(),
+        1,
+        "only the delimiter is zero"
+    );
     let mut body = bytes[..bytes.len() - 1].to_vec();
     let back: Envelope<M> = decode_frame(&mut body).expect("decodes");
     assert_eq!(format!("{back:?}"), format!("{env:?}"));

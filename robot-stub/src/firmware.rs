@@ -1,0 +1,560 @@
+//! The robot's firmware as a sans-IO state machine: frames and ticks in, messages out, time
+//! passed in. It does what a real robot's firmware does: the handshake, command validation
+//! with reasons, acknowledgements, duplicate detection, the link-loss failsafe, heartbeats and
+//! periodic telemetry. The async server in [`crate::server`] only moves bytes.
+
+use crate::plant::Plant;
+use protocol::params::{self, ParamInfo};
+use protocol::*;
+use std::collections::VecDeque;
+
+/// Firmware limits and timings.
+#[derive(Debug, Clone)]
+pub struct FirmwareConfig {
+    /// Station heartbeat silence that latches `LINK_LOSS`, s.
+    pub link_timeout_s: f64,
+    /// Telemetry frames per second.
+    pub telemetry_rate_hz: f64,
+    /// Robot heartbeat period, s.
+    pub heartbeat_period_s: f64,
+    /// Speed limit, m/s (5 m/min).
+    pub max_speed_m_s: f64,
+    /// Drive acceleration limit, m/s².
+    pub max_accel_m_s2: f64,
+    /// Arm speed range when running, rpm.
+    pub arm_rpm_range: (f64, f64),
+    /// Jet pressure limit, Pa.
+    pub max_jet_pressure_pa: f64,
+    /// Usable spring compression, m.
+    pub max_compression_m: f64,
+    /// Highest normal-force target, N.
+    pub max_normal_force_n: f64,
+    /// Wheel–wall adhesion μ.
+    pub wheel_mu: f64,
+}
+
+impl Default for FirmwareConfig {
+    fn default() -> Self {
+        FirmwareConfig {
+            link_timeout_s: 1.5,
+            telemetry_rate_hz: 50.0,
+            heartbeat_period_s: 0.2,
+            max_speed_m_s: 5.0 / 60.0,
+            max_accel_m_s2: 0.05,
+            arm_rpm_range: (10.0, 30.0),
+            max_jet_pressure_pa: 2.0e7,
+            max_compression_m: 0.060,
+            max_normal_force_n: 5000.0,
+            wheel_mu: 0.5,
+        }
+    }
+}
+
+/// How many command ids the firmware remembers for duplicate detection.
+pub const REMEMBERED_COMMANDS: usize = 64;
+
+/// Observable counters, for tests and fault-injection checks.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FirmwareCounters {
+    /// Commands executed (not counting duplicates or rejections).
+    pub executed: u64,
+    /// Commands rejected.
+    pub rejected: u64,
+    /// Resends recognised as duplicates.
+    pub duplicates: u64,
+    /// Frames ignored because no handshake had been accepted.
+    pub before_handshake: u64,
+    /// Handshakes refused.
+    pub refused: u64,
+}
+
+/// The firmware.
+#[derive(Debug)]
+pub struct Firmware {
+    /// Limits and timings.
+    pub cfg: FirmwareConfig,
+    /// The body it drives.
+    pub plant: Plant,
+    /// An accepted handshake on the current link.
+    session: bool,
+    /// Mode, reported in telemetry and heartbeats.
+    mode: Mode,
+    /// Latched failsafes.
+    failsafes: Failsafes,
+    /// Last station heartbeat; `None` until the first one since boot (the watchdog is armed
+    /// by the first heartbeat, so a robot powered up without a station just stands still).
+    last_station_heartbeat: Option<Micros>,
+    /// Last tick time, for integrating the plant.
+    last_tick: Option<Micros>,
+    /// Next telemetry due.
+    next_telemetry: Micros,
+    /// Next heartbeat due.
+    next_heartbeat: Micros,
+    /// Recently seen command ids and their latest status.
+    seen: VecDeque<(CommandId, AckStatus)>,
+    /// A `Stop` waiting for standstill to report `Done`.
+    pending_stop: Option<CommandId>,
+    /// The leak sensor (set by fault injection).
+    pub leak: bool,
+    /// `Boot` has been reported.
+    boot_reported: bool,
+    /// Counters.
+    pub counters: FirmwareCounters,
+}
+
+impl Firmware {
+    /// A freshly booted robot at the entrance.
+    pub fn new(cfg: FirmwareConfig) -> Firmware {
+        Firmware {
+            cfg,
+            plant: Plant::new(),
+            session: false,
+            mode: Mode::Idle,
+            failsafes: Failsafes::NONE,
+            last_station_heartbeat: None,
+            last_tick: None,
+            next_telemetry: Micros(0),
+            next_heartbeat: Micros(0),
+            seen: VecDeque::with_capacity(REMEMBERED_COMMANDS),
+            pending_stop: None,
+            leak: false,
+            boot_reported: false,
+            counters: FirmwareCounters::default(),
+        }
+    }
+
+    /// Current mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Latched failsafes.
+    pub fn failsafes(&self) -> Failsafes {
+        self.failsafes
+    }
+
+    /// An accepted handshake on the current link.
+    pub fn handshaken(&self) -> bool {
+        self.session
+    }
+
+    /// A new byte stream was attached (or the old one lost): a handshake is needed again.
+    pub fn on_link_change(&mut self) {
+        self.session = false;
+    }
+
+    /// Handle one received envelope.
+    pub fn on_frame(&mut self, now: Micros, env: Envelope<Downlink>, out: &mut Vec<Uplink>) {
+        match env.msg {
+            Downlink::Hello(hello) => {
+                let ack = HelloAck::answer(&hello);
+                if ack.accepted {
+                    self.session = true;
+                    self.seen.clear();
+                    self.pending_stop = None;
+                    // A handshake is a sign of life: restart the watchdog from here.
+                    self.last_station_heartbeat = Some(now);
+                    self.next_telemetry = now;
+                    self.next_heartbeat = now;
+                } else {
+                    self.session = false;
+                    self.counters.refused += 1;
+                }
+                out.push(Uplink::HelloAck(ack));
+                if ack.accepted && !self.boot_reported {
+                    self.boot_reported = true;
+                    self.event(now, Severity::Info, EventKind::Boot, out);
+                }
+            }
+            _ if !self.session => {
+                self.counters.before_handshake += 1;
+                // Report once per burst would need state; one event per frame is bounded by
+                // the station's own send rate and tells an integrator exactly what is wrong.
+                if self.counters.before_handshake == 1 {
+                    self.event(now, Severity::Warning, EventKind::NotHandshaken, out);
+                }
+            }
+            Downlink::Heartbeat(_) => self.last_station_heartbeat = Some(now),
+            Downlink::Ping(p) => out.push(Uplink::Pong(Pong {
+                id: p.id,
+                station_time: p.station_time,
+                robot_time: now,
+            })),
+            Downlink::Command(CommandFrame { id, command }) => {
+                self.on_command(now, id, command, out)
+            }
+        }
+    }
+
+    fn on_command(&mut self, now: Micros, id: CommandId, command: Command, out: &mut Vec<Uplink>) {
+        if let Some(&(_, status)) = self.seen.iter().find(|(seen, _)| *seen == id) {
+            self.counters.duplicates += 1;
+            out.push(Uplink::Ack(Ack { id, status }));
+            self.event(now, Severity::Info, EventKind::DuplicateCommand { id }, out);
+            return;
+        }
+        let status = match self.execute(now, id, command, out) {
+            Ok(status) => {
+                self.counters.executed += 1;
+                status
+            }
+            Err(reason) => {
+                self.counters.rejected += 1;
+                AckStatus::Rejected(reason)
+            }
+        };
+        self.remember(id, status);
+        out.push(Uplink::Ack(Ack { id, status }));
+    }
+
+    fn remember(&mut self, id: CommandId, status: AckStatus) {
+        if let Some(entry) = self.seen.iter_mut().find(|(seen, _)| *seen == id) {
+            entry.1 = status;
+            return;
+        }
+        if self.seen.len() == REMEMBERED_COMMANDS {
+            self.seen.pop_front();
+        }
+        self.seen.push_back((id, status));
+    }
+
+    fn motion_allowed(&self) -> Result<(), Reject> {
+        if self.failsafes.is_empty() {
+            Ok(())
+        } else {
+            Err(Reject::FailsafeActive {
+                failsafes: self.failsafes,
+            })
+        }
+    }
+
+    fn execute(
+        &mut self,
+        now: Micros,
+        id: CommandId,
+        command: Command,
+        out: &mut Vec<Uplink>,
+    ) -> Result<AckStatus, Reject> {
+        let cfg = &self.cfg;
+        match command {
+            Command::Drive { velocity_m_s } => {
+                let v = in_range(
+                    Field::VelocityMS,
+                    velocity_m_s,
+                    -cfg.max_speed_m_s,
+                    cfg.max_speed_m_s,
+                )?;
+                self.motion_allowed()?;
+                self.plant.target_velocity_m_s = v;
+                self.pending_stop = None;
+                self.set_mode(
+                    now,
+                    if v == 0.0 {
+                        Mode::Stopping
+                    } else {
+                        Mode::Driving
+                    },
+                    out,
+                );
+                Ok(AckStatus::Done)
+            }
+            Command::Stop => {
+                self.plant.target_velocity_m_s = 0.0;
+                if self.plant.velocity_m_s == 0.0 {
+                    if self.mode != Mode::Failsafe {
+                        self.set_mode(now, Mode::Idle, out);
+                    }
+                    Ok(AckStatus::Done)
+                } else {
+                    self.pending_stop = Some(id);
+                    if self.mode != Mode::Failsafe {
+                        self.set_mode(now, Mode::Stopping, out);
+                    }
+                    Ok(AckStatus::Accepted)
+                }
+            }
+            Command::EmergencyStop => {
+                self.raise(now, Failsafes::EMERGENCY_STOP, out);
+                Ok(AckStatus::Done)
+            }
+            Command::ClearFailsafe { failsafes } => {
+                let asked = failsafes.intersection(self.failsafes);
+                let persisting = if self.leak {
+                    asked.intersection(Failsafes::LEAK)
+                } else {
+                    Failsafes::NONE
+                };
+                if !persisting.is_empty() {
+                    return Err(Reject::CausePersists {
+                        failsafes: persisting,
+                    });
+                }
+                if !asked.is_empty() {
+                    self.failsafes = self.failsafes.difference(asked);
+                    self.event(
+                        now,
+                        Severity::Info,
+                        EventKind::FailsafeCleared { failsafes: asked },
+                        out,
+                    );
+                    if self.failsafes.is_empty() {
+                        self.set_mode(now, Mode::Idle, out);
+                    }
+                }
+                Ok(AckStatus::Done)
+            }
+            Command::SetPreload { frame, target } => {
+                let m = match target {
+                    PreloadTarget::CompressionM(c) => {
+                        in_range(Field::PreloadCompressionM, c, 0.0, cfg.max_compression_m)?
+                    }
+                    PreloadTarget::NormalForceN(f) => {
+                        let f =
+                            in_range(Field::PreloadNormalForceN, f, 0.0, cfg.max_normal_force_n)?;
+                        f / crate::plant::REFERENCE_NORMAL_FORCE_N
+                            * crate::plant::REFERENCE_COMPRESSION_M
+                    }
+                };
+                let i = match frame {
+                    WheelFrame::Front => 0,
+                    WheelFrame::Rear => 1,
+                };
+                self.plant.compression_m[i] = m.min(cfg.max_compression_m);
+                Ok(AckStatus::Done)
+            }
+            Command::SetArm { rpm } => {
+                let (lo, hi) = cfg.arm_rpm_range;
+                let r = if rpm == 0.0 {
+                    0.0
+                } else {
+                    in_range(Field::ArmRpm, rpm, lo, hi)?
+                };
+                if r != 0.0 {
+                    self.motion_allowed()?;
+                }
+                self.plant.arm_rpm = r;
+                Ok(AckStatus::Done)
+            }
+            Command::SetJet { on, pressure_pa } => {
+                let p = in_range(
+                    Field::JetPressurePa,
+                    pressure_pa,
+                    0.0,
+                    cfg.max_jet_pressure_pa,
+                )?;
+                if on {
+                    self.motion_allowed()?;
+                }
+                self.plant.jet_pressure_pa = if on { p } else { 0.0 };
+                Ok(AckStatus::Done)
+            }
+            Command::GetParam { id } => {
+                let value = self.param(id)?;
+                out.push(Uplink::Param(value));
+                Ok(AckStatus::Done)
+            }
+            Command::SetParam { id, value } => {
+                let current = self.param(id)?;
+                if !current.writable {
+                    return Err(Reject::ReadOnlyParam { id });
+                }
+                let v = in_range(
+                    Field::ParamValue,
+                    value,
+                    f64::from(current.min),
+                    f64::from(current.max),
+                )?;
+                match id {
+                    params::LINK_TIMEOUT_S => self.cfg.link_timeout_s = v,
+                    params::TELEMETRY_RATE_HZ => self.cfg.telemetry_rate_hz = v,
+                    params::MAX_ACCEL_M_S2 => self.cfg.max_accel_m_s2 = v,
+                    params::WHEEL_MU => self.cfg.wheel_mu = v,
+                    _ => return Err(Reject::ReadOnlyParam { id }),
+                }
+                out.push(Uplink::Param(self.param(id)?));
+                Ok(AckStatus::Done)
+            }
+        }
+    }
+
+    /// A parameter's value and limits.
+    pub fn param(&self, id: ParamId) -> Result<ParamValue, Reject> {
+        let info: &ParamInfo = params::by_id(id).ok_or(Reject::UnknownParam { id })?;
+        let c = &self.cfg;
+        let (value, min, max, writable) = match info.id {
+            params::LINK_TIMEOUT_S => (c.link_timeout_s, 0.2, 30.0, true),
+            params::TELEMETRY_RATE_HZ => (c.telemetry_rate_hz, 1.0, 100.0, true),
+            params::MAX_SPEED_M_S => (c.max_speed_m_s, c.max_speed_m_s, c.max_speed_m_s, false),
+            params::MAX_ACCEL_M_S2 => (c.max_accel_m_s2, 0.005, 0.2, true),
+            params::MAX_JET_PRESSURE_PA => (
+                c.max_jet_pressure_pa,
+                c.max_jet_pressure_pa,
+                c.max_jet_pressure_pa,
+                false,
+            ),
+            params::WHEEL_MU => (c.wheel_mu, 0.05, 1.0, true),
+            _ => return Err(Reject::UnknownParam { id }),
+        };
+        Ok(ParamValue {
+            id,
+            value: value as f32,
+            min: min as f32,
+            max: max as f32,
+            writable,
+        })
+    }
+
+    /// Advance time: integrate the plant, run the watchdog, emit due telemetry and heartbeats.
+    pub fn on_tick(&mut self, now: Micros, out: &mut Vec<Uplink>) {
+        let dt = self
+            .last_tick
+            .map_or(0.0, |t| now.saturating_sub(t).as_secs_f64());
+        self.last_tick = Some(now);
+        // Integrate in steps of at most 10 ms so a coarse tick (high speedup) stays accurate.
+        let mut left = dt;
+        while left > 0.0 {
+            let h = left.min(0.01);
+            self.plant.step(h, self.cfg.max_accel_m_s2);
+            left -= h;
+        }
+
+        if let Some(last) = self.last_station_heartbeat {
+            let silent = now.saturating_sub(last).as_secs_f64();
+            if silent > self.cfg.link_timeout_s && !self.failsafes.contains(Failsafes::LINK_LOSS) {
+                self.raise(now, Failsafes::LINK_LOSS, out);
+            }
+        }
+        if self.leak && !self.failsafes.contains(Failsafes::LEAK) {
+            self.raise(now, Failsafes::LEAK, out);
+        }
+
+        if self.plant.velocity_m_s == 0.0 && self.plant.target_velocity_m_s == 0.0 {
+            if let Some(id) = self.pending_stop.take() {
+                self.remember(id, AckStatus::Done);
+                if self.session {
+                    out.push(Uplink::Ack(Ack {
+                        id,
+                        status: AckStatus::Done,
+                    }));
+                }
+            }
+            if self.mode == Mode::Stopping {
+                self.set_mode(now, Mode::Idle, out);
+            }
+        }
+
+        if !self.session {
+            return;
+        }
+        if now >= self.next_heartbeat {
+            out.push(Uplink::Heartbeat(RobotHeartbeat {
+                robot_time: now,
+                mode: self.mode,
+                failsafes: self.failsafes,
+            }));
+            self.next_heartbeat = advance(self.next_heartbeat, now, self.cfg.heartbeat_period_s);
+        }
+        if now >= self.next_telemetry {
+            out.push(Uplink::Telemetry(self.telemetry(now)));
+            self.next_telemetry =
+                advance(self.next_telemetry, now, 1.0 / self.cfg.telemetry_rate_hz);
+        }
+    }
+
+    /// Latch failsafes: drive off, brake, jet and arm off.
+    fn raise(&mut self, now: Micros, f: Failsafes, out: &mut Vec<Uplink>) {
+        let new = f.difference(self.failsafes);
+        self.failsafes = self.failsafes.union(f);
+        self.plant.halt();
+        self.pending_stop = None;
+        self.set_mode(now, Mode::Failsafe, out);
+        if !new.is_empty() {
+            self.event(
+                now,
+                Severity::Critical,
+                EventKind::FailsafeRaised { failsafes: new },
+                out,
+            );
+        }
+    }
+
+    fn set_mode(&mut self, now: Micros, to: Mode, out: &mut Vec<Uplink>) {
+        if self.mode != to {
+            let from = self.mode;
+            self.mode = to;
+            self.event(
+                now,
+                Severity::Info,
+                EventKind::ModeChanged { from, to },
+                out,
+            );
+        }
+    }
+
+    fn event(&self, now: Micros, severity: Severity, kind: EventKind, out: &mut Vec<Uplink>) {
+        if self.session {
+            out.push(Uplink::Event(Event {
+                robot_time: now,
+                severity,
+                kind,
+            }));
+        }
+    }
+
+    /// The current telemetry sample.
+    pub fn telemetry(&self, now: Micros) -> Telemetry {
+        let p = &self.plant;
+        let wheel = |i: usize| {
+            let frame = i / 3;
+            WheelTelemetry {
+                speed_m_s: p.velocity_m_s as f32,
+                torque_nm: p.wheel_torque_nm() as f32,
+                compression_m: p.compression_m[frame] as f32,
+                normal_force_n: p.normal_force_n(frame) as f32,
+            }
+        };
+        let moving = p.velocity_m_s.abs() / self.cfg.max_speed_m_s;
+        Telemetry {
+            robot_time: now,
+            odometry_m: p.position_m as f32,
+            speed_m_s: p.velocity_m_s as f32,
+            wheels: core::array::from_fn(wheel),
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            arm_rpm: p.arm_rpm as f32,
+            jet_pressure_pa: p.jet_pressure_pa as f32,
+            supply_voltage_v: 380.0,
+            supply_power_w: (300.0 + 1500.0 * moving + 40.0 * p.arm_rpm + p.jet_pressure_pa * 1e-4)
+                as f32,
+            cabin_temp_c: [30.0, 35.0],
+            leak: self.leak,
+            mode: self.mode,
+            failsafes: self.failsafes,
+            slip: 0.0,
+        }
+    }
+}
+
+/// The next due time after `now` on a grid of `period` seconds from `due`.
+fn advance(due: Micros, now: Micros, period: f64) -> Micros {
+    let p = Micros::from_secs_f64(period).0.max(1);
+    let behind = now.0.saturating_sub(due.0) / p;
+    Micros(due.0 + (behind + 1) * p)
+}
+
+/// `value` as f64 if finite and in `[min, max]`, else the rejection naming the field.
+fn in_range(field: Field, value: f32, min: f64, max: f64) -> Result<f64, Reject> {
+    let v = f64::from(value);
+    // Compare in f32, as the wire carries f32: a limit sent back in a rejection is then exactly
+    // the boundary a client may use.
+    if value.is_finite() && value >= min as f32 && value <= max as f32 {
+        Ok(v)
+    } else {
+        Err(Reject::OutOfRange {
+            field,
+            value,
+            min: min as f32,
+            max: max as f32,
+        })
+    }
+}

@@ -1,0 +1,15 @@
+//! `robot-stub`: the plant simulator that stands in for the robot, its tether and its winch.
+//!
+//! - [`plant`]: the robot's body (pure, stepped with an explicit time step).
+//! - [`firmware`]: the robot's firmware, sans-IO: protocol handling, limits, failsafes.
+//! - [`server`]: the one task that owns the firmware and serves a byte stream.
+//! - [`clock`]: the injected clock, shared with the station in `--sim`.
+//!
+//! Architecture invariant: nothing here knows about the station; the only way in or out is
+//! the tether protocol (and, later, the winch's Modbus registers).
+#![warn(missing_docs)]
+
+pub mod clock;
+pub mod firmware;
+pub mod plant;
+pub mod server;

@@ -1,0 +1,142 @@
+//! `robot-stub`: serve the simulated robot over a pseudo-terminal, a serial port or TCP.
+
+use anyhow::{Context, bail};
+use clap::Parser;
+use protocol::transport::{self, BoxedStream, LinkAddr};
+use robot_stub::{clock::Clock, firmware::FirmwareConfig, server};
+use std::io::Write;
+use std::path::PathBuf;
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+
+/// The simulated in-pipe cleaning robot.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Args {
+    /// Create a pseudo-terminal pair and serve on it; prints `PTY <path>` for the station.
+    #[arg(long, conflicts_with_all = ["serial", "tcp"])]
+    pty: bool,
+    /// With --pty: also create a symlink at this path to the pty (stable across restarts).
+    #[arg(long, requires = "pty")]
+    pty_link: Option<PathBuf>,
+    /// Serve on a serial port: PATH[@BAUD].
+    #[arg(long, conflicts_with = "tcp")]
+    serial: Option<String>,
+    /// Listen on TCP (e.g. 127.0.0.1:7000, port 0 picks one); prints `TCP <addr>`.
+    #[arg(long)]
+    tcp: Option<String>,
+    /// Telemetry rate, Hz.
+    #[arg(long, default_value_t = 50.0)]
+    telemetry_hz: f64,
+    /// Station heartbeat silence that latches the link-loss failsafe, s.
+    #[arg(long, default_value_t = 1.5)]
+    link_timeout_s: f64,
+    /// Simulated time runs this many times faster than wall time.
+    #[arg(long, default_value_t = 1.0)]
+    speedup: f64,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    if !(args.speedup > 0.0 && args.speedup.is_finite()) {
+        bail!("--speedup must be a positive number, got {}", args.speedup);
+    }
+    if !(1.0..=100.0).contains(&args.telemetry_hz) {
+        bail!(
+            "--telemetry-hz must be within 1..=100, got {}",
+            args.telemetry_hz
+        );
+    }
+    if !(0.2..=30.0).contains(&args.link_timeout_s) {
+        bail!(
+            "--link-timeout-s must be within 0.2..=30, got {}",
+            args.link_timeout_s
+        );
+    }
+    let cfg = FirmwareConfig {
+        telemetry_rate_hz: args.telemetry_hz,
+        link_timeout_s: args.link_timeout_s,
+        ..Default::default()
+    };
+    let shutdown = CancellationToken::new();
+    let (links_tx, links_rx) = mpsc::channel::<BoxedStream>(4);
+    let mut stdout = std::io::stdout();
+
+    // Kept alive for the whole run: the pty's slave end (so the master never hangs up).
+    let mut _keep = None;
+    if args.pty {
+        let (master, slave, path) = transport::pty_pair().context("creating a pseudo-terminal")?;
+        if let Some(link) = &args.pty_link {
+            let _ = std::fs::remove_file(link);
+            std::os::unix::fs::symlink(&path, link)
+                .with_context(|| format!("linking {}", link.display()))?;
+        }
+        writeln!(stdout, "PTY {}", path.display())?;
+        links_tx
+            .send(Box::new(master))
+            .await
+            .map_err(|_| anyhow::anyhow!("robot task gone"))?;
+        _keep = Some(slave);
+    } else if let Some(s) = &args.serial {
+        let addr: LinkAddr = format!("serial:{s}").parse()?;
+        let LinkAddr::Serial { path, baud } = addr else {
+            unreachable!("parsed as serial")
+        };
+        let port = transport::open_serial(&path, baud)
+            .with_context(|| format!("opening {}", path.display()))?;
+        writeln!(stdout, "SERIAL {}", path.display())?;
+        links_tx
+            .send(Box::new(port))
+            .await
+            .map_err(|_| anyhow::anyhow!("robot task gone"))?;
+    } else if let Some(a) = &args.tcp {
+        let listener = tokio::net::TcpListener::bind(a)
+            .await
+            .with_context(|| format!("binding {a}"))?;
+        writeln!(stdout, "TCP {}", listener.local_addr()?)?;
+        tokio::spawn(server::accept_tcp(
+            listener,
+            links_tx.clone(),
+            shutdown.clone(),
+        ));
+    } else {
+        bail!("choose a link: --pty, --serial PATH[@BAUD] or --tcp ADDR");
+    }
+    stdout.flush()?;
+
+    let (view, _) = watch::channel(Default::default());
+    let robot = tokio::spawn(server::run(
+        cfg,
+        Clock::new(args.speedup),
+        links_rx,
+        view,
+        shutdown.clone(),
+    ));
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = sigterm() => {}
+    }
+    shutdown.cancel();
+    robot.await?;
+    if let Some(link) = &args.pty_link {
+        let _ = std::fs::remove_file(link);
+    }
+    drop(links_tx);
+    Ok(())
+}
+
+async fn sigterm() {
+    match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+        Ok(mut s) => {
+            s.recv().await;
+        }
+        Err(_) => std::future::pending().await,
+    }
+}

@@ -1,0 +1,148 @@
+//! The firmware's I/O: one task owns the [`Firmware`] and serves whichever byte stream is
+//! attached. New streams arrive on a channel (a TCP accept loop, an opened serial port, the
+//! station's in-memory pipe in `--sim`); the robot's state outlives every link.
+
+use crate::clock::Clock;
+use crate::firmware::{Firmware, FirmwareConfig, FirmwareCounters};
+use futures::{SinkExt, StreamExt};
+use protocol::codec::RobotCodec;
+use protocol::transport::BoxedStream;
+use protocol::{Failsafes, Mode, Uplink};
+use std::time::Duration;
+use tokio::sync::{mpsc, watch};
+use tokio_util::codec::Framed;
+use tokio_util::sync::CancellationToken;
+
+/// Physics and firmware tick, in simulated time.
+pub const TICK: Duration = Duration::from_millis(10);
+
+/// What the outside can see of the running robot (tests, the `--sim` station's logs).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RobotView {
+    /// Ground-truth chainage, m.
+    pub position_m: f64,
+    /// Body speed, m/s.
+    pub velocity_m_s: f64,
+    /// Mode.
+    pub mode: Mode,
+    /// Latched failsafes.
+    pub failsafes: Failsafes,
+    /// Firmware counters.
+    pub counters: FirmwareCounters,
+    /// A link is attached and handshaken.
+    pub handshaken: bool,
+}
+
+/// Run the robot until `shutdown`. `links` delivers byte streams; each new one replaces the
+/// current one. Publishes a [`RobotView`] after every tick.
+pub async fn run(
+    cfg: FirmwareConfig,
+    clock: Clock,
+    mut links: mpsc::Receiver<BoxedStream>,
+    view: watch::Sender<RobotView>,
+    shutdown: CancellationToken,
+) {
+    let mut fw = Firmware::new(cfg);
+    let mut link: Option<Framed<BoxedStream, RobotCodec>> = None;
+    let mut tick = clock.interval(TICK);
+    let mut out: Vec<Uplink> = Vec::with_capacity(16);
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => break,
+            stream = links.recv() => match stream {
+                Some(s) => {
+                    tracing::info!("link attached");
+                    link = Some(Framed::new(s, RobotCodec::new()));
+                    fw.on_link_change();
+                }
+                None if link.is_none() => break,
+                None => {}
+            },
+            _ = tick.tick() => {
+                fw.on_tick(clock.now(), &mut out);
+                let p = &fw.plant;
+                view.send_replace(RobotView {
+                    position_m: p.position_m,
+                    velocity_m_s: p.velocity_m_s,
+                    mode: fw.mode(),
+                    failsafes: fw.failsafes(),
+                    counters: fw.counters,
+                    handshaken: fw.handshaken(),
+                });
+            }
+            frame = next_frame(&mut link) => match frame {
+                Some(Ok(Ok(env))) => fw.on_frame(clock.now(), env, &mut out),
+                Some(Ok(Err(e))) => tracing::debug!("dropped frame: {e}"),
+                Some(Err(e)) => {
+                    tracing::info!("link lost: {e}");
+                    link = None;
+                    fw.on_link_change();
+                }
+                None => {
+                    tracing::info!("link closed by the station");
+                    link = None;
+                    fw.on_link_change();
+                }
+            },
+        }
+        if out.is_empty() {
+            continue;
+        }
+        match link.as_mut() {
+            Some(l) => {
+                let mut failed = None;
+                for m in out.drain(..) {
+                    if let Err(e) = l.feed(m).await {
+                        failed = Some(e);
+                        break;
+                    }
+                }
+                let flushed = match failed {
+                    Some(e) => Err(e),
+                    None => l.flush().await,
+                };
+                if let Err(e) = flushed {
+                    tracing::info!("link write failed: {e}");
+                    link = None;
+                    fw.on_link_change();
+                }
+            }
+            None => out.clear(),
+        }
+    }
+}
+
+async fn next_frame(
+    link: &mut Option<Framed<BoxedStream, RobotCodec>>,
+) -> Option<std::io::Result<Result<protocol::Envelope<protocol::Downlink>, protocol::WireError>>> {
+    match link {
+        Some(l) => l.next().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Accept TCP connections and hand each to the robot (the newest wins).
+pub async fn accept_tcp(
+    listener: tokio::net::TcpListener,
+    links: mpsc::Sender<BoxedStream>,
+    shutdown: CancellationToken,
+) {
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => return,
+            r = listener.accept() => match r {
+                Ok((s, peer)) => {
+                    tracing::info!("station connected from {peer}");
+                    let _ = s.set_nodelay(true);
+                    if links.send(Box::new(s)).await.is_err() {
+                        return;
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!("accept failed: {e}");
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                }
+            },
+        }
+    }
+}
