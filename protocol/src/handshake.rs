@@ -71,19 +71,18 @@ pub fn check_hello_ack(ack: &HelloAck) -> Result<(), Incompatible> {
         version: ack.version,
         schema: ack.schema,
     };
-    compare(Hello::ours(), theirs).and_then(|()| {
-        if ack.accepted {
-            Ok(())
-        } else {
-            // Same version and schema but refused: report it as what it is, both sides named.
-            Err(Incompatible {
-                station_version: PROTOCOL_VERSION,
-                station_schema: SCHEMA_FINGERPRINT,
-                robot_version: ack.version,
-                robot_schema: ack.schema,
-            })
-        }
-    })
+    compare(Hello::ours(), theirs)?;
+    if ack.accepted {
+        Ok(())
+    } else {
+        // Same version and schema but refused: report it as what it is, both sides named.
+        Err(Incompatible {
+            station_version: PROTOCOL_VERSION,
+            station_schema: SCHEMA_FINGERPRINT,
+            robot_version: ack.version,
+            robot_schema: ack.schema,
+        })
+    }
 }
 
 fn compare(station: Hello, robot: Hello) -> Result<(), Incompatible> {

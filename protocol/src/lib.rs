@@ -39,4 +39,4 @@ pub const MAX_ENVELOPE_LEN: usize = 500;
 /// A receiver drops (and counts) any frame longer than this, and never buffers more.
 pub const MAX_FRAME_LEN: usize = 512;
 
-const _: () = assert!(cobs::max_encoding_length(MAX_ENVELOPE_LEN + 4) + 1 <= MAX_FRAME_LEN);
+const _: () = assert!(cobs::max_encoding_length(MAX_ENVELOPE_LEN + 4) < MAX_FRAME_LEN);

@@ -20,32 +20,32 @@ pub struct Envelope<M> {
 /// Station → robot.
 #[derive(Serialize, Deserialize, Schema, Debug, Clone, PartialEq)]
 pub enum Downlink {
-    /// 0. Opens a link; the robot accepts nothing else before it. Frozen.
+    /// [0] Opens a link; the robot accepts nothing else before it. Frozen.
     Hello(Hello),
-    /// 1. The station's control loop is alive; its absence trips the robot's link-loss failsafe.
+    /// [1] The station's control loop is alive; its absence trips the robot's link-loss failsafe.
     Heartbeat(StationHeartbeat),
-    /// 2. Round-trip time and clock offset probe.
+    /// [2] Round-trip time and clock offset probe.
     Ping(Ping),
-    /// 3. A command the robot must acknowledge.
+    /// [3] A command the robot must acknowledge.
     Command(CommandFrame),
 }
 
 /// Robot → station.
 #[derive(Serialize, Deserialize, Schema, Debug, Clone, PartialEq)]
 pub enum Uplink {
-    /// 0. The answer to `Hello`. Frozen.
+    /// [0] The answer to `Hello`. Frozen.
     HelloAck(HelloAck),
-    /// 1. The robot's firmware loop is alive.
+    /// [1] The robot's firmware loop is alive.
     Heartbeat(RobotHeartbeat),
-    /// 2. The answer to `Ping`.
+    /// [2] The answer to `Ping`.
     Pong(Pong),
-    /// 3. The answer to a command (one or more per command id).
+    /// [3] The answer to a command (one or more per command id).
     Ack(Ack),
-    /// 4. Periodic, unacknowledged state.
+    /// [4] Periodic, unacknowledged state.
     Telemetry(Telemetry),
-    /// 5. Something happened on the robot.
+    /// [5] Something happened on the robot.
     Event(Event),
-    /// 6. A parameter's value, the answer to `GetParam` and `SetParam`.
+    /// [6] A parameter's value, the answer to `GetParam` and `SetParam`.
     Param(ParamValue),
 }
 
@@ -139,46 +139,46 @@ pub enum PreloadTarget {
 /// Commands, station → robot. Each is answered by at least one [`Ack`].
 #[derive(Serialize, Deserialize, Schema, Debug, Clone, Copy, PartialEq)]
 pub enum Command {
-    /// 0. Drive along the pipe; positive is forward (into the pipe), negative reverses.
+    /// [0] Drive along the pipe; positive is forward (into the pipe), negative reverses.
     Drive {
         /// Target speed, m/s, |v| ≤ the robot's limit (5 m/min).
         velocity_m_s: f32,
     },
-    /// 1. Controlled stop: decelerate to zero and hold the brake.
+    /// [1] Controlled stop: decelerate to zero and hold the brake.
     Stop,
-    /// 2. Emergency stop: drive off and brake at once, jet and arm off; latches the
-    /// `EMERGENCY_STOP` failsafe.
+    /// [2] Emergency stop: drive off and brake at once, jet and arm off; latches
+    /// the `EMERGENCY_STOP` failsafe.
     EmergencyStop,
-    /// 3. Clear the named failsafes. A failsafe whose cause persists is not cleared.
+    /// [3] Clear the named failsafes. A failsafe whose cause persists is not cleared.
     ClearFailsafe {
         /// The failsafes to clear.
         failsafes: Failsafes,
     },
-    /// 4. Set a frame's preload target.
+    /// [4] Set a frame's preload target.
     SetPreload {
         /// Which frame.
         frame: WheelFrame,
         /// Compression or normal force to hold.
         target: PreloadTarget,
     },
-    /// 5. Cleaning arm speed: 0 (off) or within the robot's range (10–30 rpm).
+    /// [5] Cleaning arm speed: 0 (off) or within the robot's range (10–30 rpm).
     SetArm {
         /// Revolutions per minute.
         rpm: f32,
     },
-    /// 6. Water jet.
+    /// [6] Water jet.
     SetJet {
         /// Valve open.
         on: bool,
         /// Target pressure, pascals.
         pressure_pa: f32,
     },
-    /// 7. Read a parameter; answered with `Param` and `Ack::Done`.
+    /// [7] Read a parameter; answered with `Param` and `Ack::Done`.
     GetParam {
         /// Which parameter.
         id: ParamId,
     },
-    /// 8. Write a parameter; answered with `Param` (the new value) and `Ack::Done`.
+    /// [8] Write a parameter; answered with `Param` (the new value) and `Ack::Done`.
     SetParam {
         /// Which parameter.
         id: ParamId,
@@ -250,7 +250,7 @@ impl Field {
 /// Why a command was refused.
 #[derive(Serialize, Deserialize, Schema, Debug, Clone, Copy, PartialEq)]
 pub enum Reject {
-    /// 0. A value outside its limits (or not finite).
+    /// [0] A value outside its limits (or not finite).
     OutOfRange {
         /// Which field.
         field: Field,
@@ -261,27 +261,27 @@ pub enum Reject {
         /// Highest allowed.
         max: f32,
     },
-    /// 1. Motion is blocked until these failsafes are cleared.
+    /// [1] Motion is blocked until these failsafes are cleared.
     FailsafeActive {
         /// The blocking failsafes.
         failsafes: Failsafes,
     },
-    /// 2. A failsafe could not be cleared because its cause persists.
+    /// [2] A failsafe could not be cleared because its cause persists.
     CausePersists {
         /// The failsafes still active.
         failsafes: Failsafes,
     },
-    /// 3. No such parameter.
+    /// [3] No such parameter.
     UnknownParam {
         /// The id asked for.
         id: ParamId,
     },
-    /// 4. The parameter cannot be written.
+    /// [4] The parameter cannot be written.
     ReadOnlyParam {
         /// The id asked for.
         id: ParamId,
     },
-    /// 5. The hardware cannot do it now (e.g. a failed motor).
+    /// [5] The hardware cannot do it now (e.g. a failed motor).
     Unavailable,
 }
 
@@ -297,6 +297,18 @@ pub enum Mode {
     Stopping,
     /// A failsafe is latched: drive off, brake on, jet off; only explicit commands resume.
     Failsafe,
+}
+
+impl Mode {
+    /// Lower-case name for logs and JSON.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Mode::Idle => "idle",
+            Mode::Driving => "driving",
+            Mode::Stopping => "stopping",
+            Mode::Failsafe => "failsafe",
+        }
+    }
 }
 
 /// A set of failsafes, one bit each (`u16` on the wire).
@@ -433,31 +445,31 @@ pub enum Severity {
 /// What an event reports.
 #[derive(Serialize, Deserialize, Schema, Debug, Clone, Copy, PartialEq)]
 pub enum EventKind {
-    /// 0. The firmware started.
+    /// [0] The firmware started.
     Boot,
-    /// 1. Failsafes latched.
+    /// [1] Failsafes latched.
     FailsafeRaised {
         /// Which.
         failsafes: Failsafes,
     },
-    /// 2. Failsafes cleared by command.
+    /// [2] Failsafes cleared by command.
     FailsafeCleared {
         /// Which.
         failsafes: Failsafes,
     },
-    /// 3. Mode changed.
+    /// [3] Mode changed.
     ModeChanged {
         /// Before.
         from: Mode,
         /// After.
         to: Mode,
     },
-    /// 4. A resent command was recognised and not executed again.
+    /// [4] A resent command was recognised and not executed again.
     DuplicateCommand {
         /// Its id.
         id: CommandId,
     },
-    /// 5. A frame arrived before the handshake and was ignored.
+    /// [5] A frame arrived before the handshake and was ignored.
     NotHandshaken,
 }
 

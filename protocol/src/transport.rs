@@ -110,6 +110,8 @@ pub fn open_serial(path: &std::path::Path, baud: u32) -> io::Result<tokio_serial
         .stop_bits(tokio_serial::StopBits::One)
         .flow_control(tokio_serial::FlowControl::None)
         .open_native_async()?;
+    // Bytes queued before we opened belong to an earlier session: drop them.
+    tokio_serial::SerialPort::clear(&port, tokio_serial::ClearBuffer::Input)?;
     Ok(port)
 }
 
@@ -122,8 +124,8 @@ pub fn pty_pair() -> io::Result<(
     PathBuf,
 )> {
     use tokio_serial::SerialPort;
-    let (master, mut slave) = tokio_serial::SerialStream::pair()?;
-    slave.set_exclusive(false)?;
+    // The slave end from `pair()` holds no lock, so the other side's exclusive open succeeds.
+    let (master, slave) = tokio_serial::SerialStream::pair()?;
     let path = slave
         .name()
         .ok_or_else(|| io::Error::other("pseudo-terminal has no slave name"))?;

@@ -89,27 +89,36 @@ pub async fn run(
             continue;
         }
         match link.as_mut() {
-            Some(l) => {
-                let mut failed = None;
-                for m in out.drain(..) {
-                    if let Err(e) = l.feed(m).await {
-                        failed = Some(e);
-                        break;
-                    }
-                }
-                let flushed = match failed {
-                    Some(e) => Err(e),
-                    None => l.flush().await,
-                };
-                if let Err(e) = flushed {
+            Some(l) => match tokio::time::timeout(WRITE_STALL, write_all(l, &mut out)).await {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => {
                     tracing::info!("link write failed: {e}");
                     link = None;
                     fw.on_link_change();
                 }
-            }
+                Err(_) => {
+                    // Nobody is draining the line (a serial port with no station on it):
+                    // like a UART, drop what does not fit and keep the firmware running.
+                    tracing::debug!("link not draining; dropped {} messages", out.len());
+                    out.clear();
+                }
+            },
             None => out.clear(),
         }
     }
+}
+
+/// How long the firmware loop may wait on a full transmit buffer before dropping output.
+const WRITE_STALL: Duration = Duration::from_millis(20);
+
+async fn write_all(
+    l: &mut Framed<BoxedStream, RobotCodec>,
+    out: &mut Vec<Uplink>,
+) -> std::io::Result<()> {
+    for m in out.drain(..) {
+        l.feed(m).await?;
+    }
+    l.flush().await
 }
 
 async fn next_frame(

@@ -57,7 +57,7 @@ impl Bench {
         let end = self.now.0 + (secs * 1e6).round() as u64;
         while self.now.0 < end {
             self.now = Micros(self.now.0 + 10_000);
-            if alive && self.now.0 % 200_000 == 0 {
+            if alive && self.now.0.is_multiple_of(200_000) {
                 self.send(Downlink::Heartbeat(StationHeartbeat {
                     station_time: self.now,
                 }));

@@ -1,0 +1,60 @@
+//! Configuration: command-line flags, each also settable from the environment.
+
+use clap::Parser;
+use protocol::transport::LinkAddr;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+/// The surface control station of the in-pipe cleaning robot.
+#[derive(Parser, Debug, Clone)]
+#[command(version, about)]
+pub struct Config {
+    /// Run the robot simulator embedded in this process (no hardware needed).
+    #[arg(long, env = "STATION_SIM", conflicts_with = "link")]
+    pub sim: bool,
+    /// The robot's link: serial:PATH[@BAUD] or tcp:HOST:PORT.
+    #[arg(long, env = "STATION_LINK", required_unless_present = "sim")]
+    pub link: Option<LinkAddr>,
+    /// Address of the HTTP API and dashboard (port 0 picks a free port).
+    #[arg(long, env = "STATION_HTTP", default_value = "127.0.0.1:8080")]
+    pub http: SocketAddr,
+    /// Directory for the database and recordings.
+    #[arg(long, env = "STATION_DATA_DIR", default_value = "data")]
+    pub data_dir: PathBuf,
+    /// Run the clock this many times faster than wall time (simulation; a separate robot-stub
+    /// must be given the same --speedup).
+    #[arg(long, env = "STATION_SPEEDUP", default_value_t = 1.0, value_parser = parse_speedup)]
+    pub speedup: f64,
+    /// Station heartbeat period, ms.
+    #[arg(long, env = "STATION_HEARTBEAT_MS", default_value_t = 200, value_parser = clap::value_parser!(u64).range(20..=1000))]
+    pub heartbeat_ms: u64,
+    /// Robot silence after which the link counts as down, ms.
+    #[arg(long, env = "STATION_LINK_TIMEOUT_MS", default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=30000))]
+    pub link_timeout_ms: u64,
+    /// Telemetry rate of the embedded simulator, Hz.
+    #[arg(long, env = "STATION_SIM_TELEMETRY_HZ", default_value_t = 50.0)]
+    pub sim_telemetry_hz: f64,
+}
+
+fn parse_speedup(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("speedup {s:?} is not a number"))?;
+    if (0.01..=10_000.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("speedup must be within 0.01..=10000, got {v}"))
+    }
+}
+
+impl Config {
+    /// A configuration for tests: simulator, ephemeral HTTP port, the given data directory.
+    pub fn sim_for_tests(data_dir: PathBuf) -> Config {
+        Config::parse_from(
+            ["station", "--sim", "--http", "127.0.0.1:0", "--data-dir"]
+                .iter()
+                .copied()
+                .chain([data_dir.to_str().expect("utf-8 path")]),
+        )
+    }
+}

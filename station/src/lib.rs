@@ -1,0 +1,101 @@
+//! The surface control station. `main` parses [`Config`] and calls [`run`]; everything else is
+//! a library so tests run the whole station in-process.
+//!
+//! - [`link`]: the one task that owns the transport to the robot.
+//! - [`sim`]: the embedded simulator for `--sim` (the real codec over an in-memory pipe).
+//! - [`http`]: the REST API and the dashboard.
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod http;
+pub mod link;
+pub mod sim;
+
+pub use config::Config;
+
+use anyhow::Context;
+use robot_stub::clock::Clock;
+use robot_stub::firmware::FirmwareConfig;
+use std::net::SocketAddr;
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// A started station.
+pub struct Station {
+    /// Where the HTTP API listens (the real port when 0 was asked for).
+    pub http_addr: SocketAddr,
+    /// The link's published state.
+    pub link: link::LinkHandle,
+    /// The embedded robot's ground truth, in `--sim`.
+    pub sim: Option<tokio::sync::watch::Receiver<robot_stub::server::RobotView>>,
+    /// Every task of the station.
+    tracker: TaskTracker,
+}
+
+impl Station {
+    /// Bind the HTTP listener and start every task. They stop when `shutdown` is cancelled.
+    pub async fn start(config: Config, shutdown: CancellationToken) -> anyhow::Result<Station> {
+        std::fs::create_dir_all(&config.data_dir)
+            .with_context(|| format!("creating data directory {}", config.data_dir.display()))?;
+        let clock = Clock::new(config.speedup);
+        let tracker = TaskTracker::new();
+
+        let (connector, sim): (Box<dyn link::Connector>, _) = match (&config.link, config.sim) {
+            (Some(addr), false) => (Box::new(addr.clone()), None),
+            (None, true) => {
+                let fw = FirmwareConfig {
+                    telemetry_rate_hz: config.sim_telemetry_hz,
+                    ..Default::default()
+                };
+                let (c, view) = sim::start(fw, clock, &tracker, shutdown.clone());
+                (Box::new(c), Some(view))
+            }
+            _ => anyhow::bail!("give exactly one of --sim or --link"),
+        };
+        let link_cfg = link::LinkConfig {
+            heartbeat: Duration::from_millis(config.heartbeat_ms),
+            timeout: Duration::from_millis(config.link_timeout_ms),
+            ..Default::default()
+        };
+        let (link, link_task) = link::start(connector, link_cfg, clock, shutdown.clone());
+        tracker.spawn(link_task);
+
+        let listener = tokio::net::TcpListener::bind(config.http)
+            .await
+            .with_context(|| format!("binding HTTP on {}", config.http))?;
+        let http_addr = listener.local_addr()?;
+        let app = http::app(http::AppState {
+            link: link.clone(),
+            clock,
+        });
+        let stop = shutdown.clone();
+        tracker.spawn(async move {
+            if let Err(e) = axum::serve(listener, app)
+                .with_graceful_shutdown(stop.cancelled_owned())
+                .await
+            {
+                tracing::error!("HTTP server failed: {e}");
+            }
+        });
+        tracker.close();
+        Ok(Station {
+            http_addr,
+            link,
+            sim,
+            tracker,
+        })
+    }
+
+    /// Wait until every task has stopped (after `shutdown` was cancelled).
+    pub async fn join(self) {
+        self.tracker.wait().await;
+    }
+}
+
+/// Run the station until `shutdown` is cancelled.
+pub async fn run(config: Config, shutdown: CancellationToken) -> anyhow::Result<()> {
+    let station = Station::start(config, shutdown).await?;
+    station.join().await;
+    Ok(())
+}

@@ -1,0 +1,416 @@
+//! The link: owns the transport, connects with backoff, runs the handshake, sends heartbeats
+//! and pings, watches for silence, and publishes the link's state, statistics and the latest
+//! telemetry. One task; the rest of the station reads it through [`LinkHandle`].
+//!
+//! Invariant: nothing from the robot is acted on before an accepted handshake, and a
+//! mismatched robot is refused with both sides' versions named.
+
+use futures::future::BoxFuture;
+use futures::{SinkExt, StreamExt};
+use protocol::codec::{LinkCounters, StationCodec};
+use protocol::transport::{self, BoxedStream, LinkAddr};
+use protocol::*;
+use robot_stub::clock::Clock;
+use serde::Serialize;
+use std::convert::Infallible;
+use std::io;
+use std::time::Duration;
+use tokio::sync::watch;
+use tokio_util::codec::Framed;
+use tokio_util::sync::CancellationToken;
+
+/// Opens a byte stream to the robot; called again on every reconnect.
+pub trait Connector: Send + Sync + 'static {
+    /// Open a fresh stream.
+    fn connect(&self) -> BoxFuture<'_, io::Result<BoxedStream>>;
+    /// What it connects to, for status and logs.
+    fn describe(&self) -> String;
+}
+
+impl Connector for LinkAddr {
+    fn connect(&self) -> BoxFuture<'_, io::Result<BoxedStream>> {
+        Box::pin(transport::connect(self))
+    }
+    fn describe(&self) -> String {
+        self.to_string()
+    }
+}
+
+/// Link timings.
+#[derive(Debug, Clone, Copy)]
+pub struct LinkConfig {
+    /// Station heartbeat period.
+    pub heartbeat: Duration,
+    /// Silence from the robot after which the link counts as down.
+    pub timeout: Duration,
+    /// How long to wait for `HelloAck`.
+    pub handshake_timeout: Duration,
+    /// First reconnect delay; doubles up to `backoff_max`.
+    pub backoff_min: Duration,
+    /// Longest reconnect delay.
+    pub backoff_max: Duration,
+    /// One ping every this many heartbeats.
+    pub ping_every: u32,
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        LinkConfig {
+            heartbeat: Duration::from_millis(200),
+            timeout: Duration::from_millis(1000),
+            handshake_timeout: Duration::from_secs(2),
+            backoff_min: Duration::from_millis(100),
+            backoff_max: Duration::from_secs(2),
+            ping_every: 5,
+        }
+    }
+}
+
+/// Where the link stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkState {
+    /// Opening the transport or waiting for the handshake.
+    #[default]
+    Connecting,
+    /// Handshake accepted, frames flowing.
+    Up,
+    /// Lost or not reachable; reconnecting with backoff.
+    Down,
+    /// The robot speaks another protocol version or schema; retrying slowly.
+    Refused,
+}
+
+/// The robot's protocol identity, from its `HelloAck`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct PeerInfo {
+    /// Its protocol version.
+    pub protocol_version: u16,
+    /// Its schema fingerprint, hex.
+    #[serde(serialize_with = "hex_fingerprint")]
+    pub schema: Fingerprint,
+}
+
+fn mode_name<S: serde::Serializer>(m: &Option<Mode>, s: S) -> Result<S::Ok, S::Error> {
+    m.map(Mode::name).serialize(s)
+}
+
+fn failsafe_names<S: serde::Serializer>(f: &Option<Failsafes>, s: S) -> Result<S::Ok, S::Error> {
+    f.map(|f| f.names().collect::<Vec<_>>()).serialize(s)
+}
+
+fn hex_fingerprint<S: serde::Serializer>(f: &Fingerprint, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(f)
+}
+
+/// Everything the link publishes about itself.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct LinkStatus {
+    /// Current state.
+    pub state: LinkState,
+    /// What the link connects to.
+    pub transport: String,
+    /// Station clock (s) when the state last changed.
+    pub state_since_s: f64,
+    /// The robot's identity, once a `HelloAck` was seen.
+    pub peer: Option<PeerInfo>,
+    /// Why the link last went down or was refused.
+    pub last_error: Option<String>,
+    /// Connection attempts so far.
+    pub attempts: u64,
+    /// Accepted handshakes so far.
+    pub sessions: u64,
+    /// Counters of the current (or last) session.
+    pub session: LinkCounters,
+    /// Counters summed over all sessions, the current one included.
+    pub total: LinkCounters,
+    /// Counters of the sessions that have ended.
+    #[serde(skip)]
+    closed: LinkCounters,
+    /// Latest round-trip time, ms.
+    pub rtt_ms: Option<f64>,
+    /// Robot clock minus station clock, ms, from the latest pong.
+    pub clock_offset_ms: Option<f64>,
+    /// Station clock (s) of the last good frame.
+    pub last_rx_s: Option<f64>,
+    /// Robot mode from its latest heartbeat.
+    #[serde(serialize_with = "mode_name")]
+    pub robot_mode: Option<Mode>,
+    /// Robot failsafes from its latest heartbeat, by name.
+    #[serde(serialize_with = "failsafe_names")]
+    pub robot_failsafes: Option<Failsafes>,
+}
+
+impl LinkStatus {
+    fn publish_session(&mut self, c: LinkCounters) {
+        self.session = c;
+        self.total = self.closed;
+        add(&mut self.total, &c);
+    }
+}
+
+/// The latest telemetry and when it arrived (station clock).
+#[derive(Debug, Clone, Copy)]
+pub struct TelemetrySample {
+    /// The sample.
+    pub telemetry: Telemetry,
+    /// Station clock at receipt.
+    pub received: Micros,
+}
+
+/// Read side of the link.
+#[derive(Clone)]
+pub struct LinkHandle {
+    /// Link state and statistics.
+    pub status: watch::Receiver<LinkStatus>,
+    /// Latest telemetry.
+    pub telemetry: watch::Receiver<Option<TelemetrySample>>,
+}
+
+/// Start the link task; returns its handle and the task's future (spawn it).
+pub fn start(
+    connector: Box<dyn Connector>,
+    cfg: LinkConfig,
+    clock: Clock,
+    shutdown: CancellationToken,
+) -> (LinkHandle, impl std::future::Future<Output = ()> + Send) {
+    let (status_tx, status) = watch::channel(LinkStatus {
+        transport: connector.describe(),
+        ..Default::default()
+    });
+    let (telemetry_tx, telemetry) = watch::channel(None);
+    let task = Link {
+        connector,
+        cfg,
+        clock,
+        status: status_tx,
+        telemetry: telemetry_tx,
+        shutdown,
+    }
+    .run();
+    (LinkHandle { status, telemetry }, task)
+}
+
+struct Link {
+    connector: Box<dyn Connector>,
+    cfg: LinkConfig,
+    clock: Clock,
+    status: watch::Sender<LinkStatus>,
+    telemetry: watch::Sender<Option<TelemetrySample>>,
+    shutdown: CancellationToken,
+}
+
+/// Why a session ended.
+#[derive(Debug, thiserror::Error)]
+enum SessionEnd {
+    #[error("shutting down")]
+    Shutdown,
+    #[error("{0}")]
+    Refused(#[from] Incompatible),
+    #[error("{0}")]
+    Lost(String),
+}
+
+type Stream = Framed<BoxedStream, StationCodec>;
+
+impl Link {
+    async fn run(self) {
+        let mut backoff = self.cfg.backoff_min;
+        loop {
+            self.set_state(LinkState::Connecting, None);
+            self.status.send_modify(|s| s.attempts += 1);
+            let opened = tokio::select! {
+                _ = self.shutdown.cancelled() => return,
+                r = self.connector.connect() => r,
+            };
+            let end = match opened {
+                Err(e) => {
+                    SessionEnd::Lost(format!("cannot open {}: {e}", self.connector.describe()))
+                }
+                Ok(stream) => {
+                    let mut framed = Framed::new(stream, StationCodec::new());
+                    let Err(end) = self.session(&mut framed, &mut backoff).await;
+                    let c = framed.codec().counters();
+                    self.status.send_modify(|s| {
+                        s.publish_session(c);
+                        add(&mut s.closed, &c);
+                    });
+                    end
+                }
+            };
+            let delay = match end {
+                SessionEnd::Shutdown => return,
+                SessionEnd::Refused(e) => {
+                    tracing::error!("link refused: {e}");
+                    self.set_state(LinkState::Refused, Some(e.to_string()));
+                    self.cfg.backoff_max
+                }
+                SessionEnd::Lost(why) => {
+                    tracing::warn!("link down: {why}");
+                    self.set_state(LinkState::Down, Some(why));
+                    let d = backoff;
+                    backoff = (backoff * 2).min(self.cfg.backoff_max);
+                    d
+                }
+            };
+            tokio::select! {
+                _ = self.shutdown.cancelled() => return,
+                _ = self.clock.sleep(delay) => {}
+            }
+        }
+    }
+
+    fn set_state(&self, state: LinkState, error: Option<String>) {
+        let now = self.clock.now().as_secs_f64();
+        self.status.send_modify(|s| {
+            if s.state != state {
+                s.state = state;
+                s.state_since_s = now;
+            }
+            if error.is_some() {
+                s.last_error = error;
+            }
+        });
+    }
+
+    async fn send(&self, framed: &mut Stream, msg: Downlink) -> Result<(), SessionEnd> {
+        // A transport that accepts no bytes for this long is as good as cut.
+        match tokio::time::timeout(self.clock.wall_duration(self.cfg.timeout), framed.send(msg))
+            .await
+        {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(e)) => Err(SessionEnd::Lost(format!("write failed: {e}"))),
+            Err(_) => Err(SessionEnd::Lost("write stalled".into())),
+        }
+    }
+
+    async fn session(
+        &self,
+        framed: &mut Stream,
+        backoff: &mut Duration,
+    ) -> Result<Infallible, SessionEnd> {
+        self.send(framed, Downlink::Hello(Hello::ours())).await?;
+        let deadline = self.clock.sleep(self.cfg.handshake_timeout);
+        tokio::pin!(deadline);
+        let ack = loop {
+            tokio::select! {
+                _ = self.shutdown.cancelled() => return Err(SessionEnd::Shutdown),
+                _ = &mut deadline => return Err(SessionEnd::Lost(format!(
+                    "no handshake reply within {:.1} s", self.cfg.handshake_timeout.as_secs_f64()))),
+                frame = framed.next() => match frame {
+                    None => return Err(SessionEnd::Lost("closed during handshake".into())),
+                    Some(Err(e)) => return Err(SessionEnd::Lost(format!("read failed: {e}"))),
+                    Some(Ok(Ok(Envelope { msg: Uplink::HelloAck(ack), .. }))) => break ack,
+                    // Anything else before the handshake is ignored (counted by the codec).
+                    Some(Ok(_)) => {}
+                },
+            }
+        };
+        self.status.send_modify(|s| {
+            s.peer = Some(PeerInfo {
+                protocol_version: ack.version,
+                schema: ack.schema,
+            })
+        });
+        check_hello_ack(&ack)?;
+
+        *backoff = self.cfg.backoff_min;
+        let mut last_rx = self.clock.now();
+        self.status.send_modify(|s| {
+            s.sessions += 1;
+            s.last_error = None;
+            s.last_rx_s = Some(last_rx.as_secs_f64());
+        });
+        self.set_state(LinkState::Up, None);
+        tracing::info!(
+            "link up: {} (robot v{}, schema {})",
+            self.connector.describe(),
+            ack.version,
+            ack.schema
+        );
+
+        let mut heartbeat = self.clock.interval(self.cfg.heartbeat);
+        let mut watchdog = self.clock.interval(Duration::from_millis(50));
+        let mut beats: u32 = 0;
+        let mut next_ping = PingId(0);
+        loop {
+            tokio::select! {
+                _ = self.shutdown.cancelled() => return Err(SessionEnd::Shutdown),
+                _ = heartbeat.tick() => {
+                    let now = self.clock.now();
+                    self.send(framed, Downlink::Heartbeat(StationHeartbeat { station_time: now })).await?;
+                    beats = beats.wrapping_add(1);
+                    if beats.is_multiple_of(self.cfg.ping_every) {
+                        next_ping = PingId(next_ping.0.wrapping_add(1));
+                        self.send(framed, Downlink::Ping(Ping { id: next_ping, station_time: now })).await?;
+                    }
+                    let c = framed.codec().counters();
+                    self.status.send_modify(|s| s.publish_session(c));
+                }
+                _ = watchdog.tick() => {
+                    let silent = self.clock.now().saturating_sub(last_rx);
+                    if silent.as_secs_f64() > self.cfg.timeout.as_secs_f64() {
+                        return Err(SessionEnd::Lost(format!(
+                            "no frames from the robot for {:.2} s", silent.as_secs_f64())));
+                    }
+                }
+                frame = framed.next() => match frame {
+                    None => return Err(SessionEnd::Lost("closed by the robot".into())),
+                    Some(Err(e)) => return Err(SessionEnd::Lost(format!("read failed: {e}"))),
+                    Some(Ok(Err(e))) => tracing::debug!("dropped frame: {e}"),
+                    Some(Ok(Ok(env))) => {
+                        last_rx = self.clock.now();
+                        self.on_message(last_rx, env.msg);
+                    }
+                },
+            }
+        }
+    }
+
+    fn on_message(&self, now: Micros, msg: Uplink) {
+        match msg {
+            Uplink::Telemetry(t) => {
+                self.telemetry.send_replace(Some(TelemetrySample {
+                    telemetry: t,
+                    received: now,
+                }));
+            }
+            Uplink::Heartbeat(h) => self.status.send_modify(|s| {
+                s.robot_mode = Some(h.mode);
+                s.robot_failsafes = Some(h.failsafes);
+                s.last_rx_s = Some(now.as_secs_f64());
+            }),
+            Uplink::Pong(p) => {
+                let rtt = now.saturating_sub(p.station_time).as_secs_f64();
+                let offset =
+                    p.robot_time.as_secs_f64() - (p.station_time.as_secs_f64() + rtt / 2.0);
+                self.status.send_modify(|s| {
+                    s.rtt_ms = Some(rtt * 1e3);
+                    s.clock_offset_ms = Some(offset * 1e3);
+                });
+            }
+            Uplink::Event(e) => tracing::info!("robot event: {:?} {:?}", e.severity, e.kind),
+            Uplink::HelloAck(_) => tracing::warn!("unexpected HelloAck on an open link"),
+            // Commands come with the control issue; until then acks and params are logged.
+            Uplink::Ack(a) => tracing::debug!("ack {} {:?}", a.id, a.status),
+            Uplink::Param(p) => tracing::debug!("param {} = {}", p.id, p.value),
+        }
+        if !matches!(msg, Uplink::Heartbeat(_)) {
+            self.status
+                .send_modify(|s| s.last_rx_s = Some(now.as_secs_f64()));
+        }
+    }
+}
+
+fn add(total: &mut LinkCounters, c: &LinkCounters) {
+    total.frames_rx += c.frames_rx;
+    total.frames_tx += c.frames_tx;
+    total.bytes_rx += c.bytes_rx;
+    total.bytes_tx += c.bytes_tx;
+    total.crc_errors += c.crc_errors;
+    total.framing_errors += c.framing_errors;
+    total.decode_errors += c.decode_errors;
+    total.oversize += c.oversize;
+    total.seq_gaps += c.seq_gaps;
+    total.frames_lost += c.frames_lost;
+}

@@ -1,0 +1,121 @@
+//! Shared helpers: finding the binaries, spawning them, reading what they print, polling the
+//! status endpoint until a condition holds (with a deadline, never a bare sleep).
+
+use serde_json::Value;
+use std::path::PathBuf;
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncBufReadExt, BufReader};
+use tokio::process::{Child, ChildStdout, Command};
+
+/// A workspace binary next to this test's executable (`target/<profile>/<name>`).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target/<profile>/deps");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: build the binaries first (`cargo build --workspace --bins`, which the README's test command does)",
+        path.display()
+    );
+    path
+}
+
+/// A child process that is killed when dropped, with its stdout lines readable.
+pub struct Proc {
+    /// The process.
+    pub child: Child,
+    lines: tokio::io::Lines<BufReader<ChildStdout>>,
+}
+
+impl Proc {
+    /// Spawn `name` with `args`.
+    pub fn spawn(name: &str, args: &[&str]) -> Proc {
+        let mut child = Command::new(bin(name))
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .kill_on_drop(true)
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawning {name}: {e}"));
+        let lines = BufReader::new(child.stdout.take().expect("piped stdout")).lines();
+        Proc { child, lines }
+    }
+
+    /// Wait (up to 10 s) for a stdout line starting with `prefix`; returns the rest of it.
+    pub async fn line_after(&mut self, prefix: &str) -> String {
+        let read = async {
+            while let Some(line) = self.lines.next_line().await.expect("reading stdout") {
+                if let Some(rest) = line.strip_prefix(prefix) {
+                    return rest.trim().to_owned();
+                }
+            }
+            panic!("process exited before printing {prefix:?}");
+        };
+        tokio::time::timeout(Duration::from_secs(10), read)
+            .await
+            .unwrap_or_else(|_| panic!("no line {prefix:?} within 10 s"))
+    }
+
+    /// SIGKILL and reap.
+    pub async fn kill(&mut self) {
+        self.child.kill().await.expect("kill");
+    }
+}
+
+/// Start the station binary with `args` plus an ephemeral HTTP port; returns the process and
+/// its base URL.
+pub async fn station(args: &[&str], data_dir: &std::path::Path) -> (Proc, String) {
+    let mut all = vec![
+        "--http",
+        "127.0.0.1:0",
+        "--data-dir",
+        data_dir.to_str().unwrap(),
+    ];
+    all.extend_from_slice(args);
+    let mut p = Proc::spawn("station", &all);
+    let url = p.line_after("station listening on ").await;
+    (p, url.trim_end_matches('/').to_owned())
+}
+
+/// GET `{base}/api/v1/status` as JSON (None if the station does not answer).
+pub async fn status(base: &str) -> Option<Value> {
+    let r = reqwest::get(format!("{base}/api/v1/status")).await.ok()?;
+    r.json().await.ok()
+}
+
+/// Poll the status every 20 ms until `cond` holds; panics with the last status after `limit`.
+/// Returns the status that satisfied it and the time it took.
+pub async fn until(
+    base: &str,
+    limit: Duration,
+    what: &str,
+    cond: impl Fn(&Value) -> bool,
+) -> (Value, Duration) {
+    let start = Instant::now();
+    let mut last = None;
+    while start.elapsed() < limit {
+        if let Some(s) = status(base).await {
+            if cond(&s) {
+                return (s, start.elapsed());
+            }
+            last = Some(s);
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!("not {what} within {limit:?}; last status: {last:#?}");
+}
+
+/// The link state of a status document.
+pub fn link_state(s: &Value) -> &str {
+    s["link"]["state"].as_str().unwrap_or("?")
+}
+
+/// The robot time of a status document's telemetry.
+pub fn robot_time(s: &Value) -> Option<f64> {
+    s["telemetry"]["robot_time_s"].as_f64()
+}

@@ -1,0 +1,8 @@
+//! End-to-end tests: one binary, one module per feature. Process tests run the real
+//! `station` and `robot-stub` binaries (built by the test command before the tests run);
+//! in-process tests start the station library on ephemeral ports.
+
+mod handshake;
+mod harness;
+mod processes;
+mod sim;
