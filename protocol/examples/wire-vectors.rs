@@ -13,26 +13,14 @@ fn main() {
         };
         let (n, body) = (n.expect("vector encodes"), body.expect("vector serialises"));
         println!("#### `{name}`\n\n`{v:?}`\n");
-        println!(
-            "Envelope, postcard ({} bytes):\n```\n{}\n```",
-            body.len(),
-            hex(&body)
-        );
-        println!(
-            "Frame on the wire ({n} bytes):\n```hex {name}\n{}\n```\n",
-            hex(&buf[..n])
-        );
+        println!("Envelope, postcard ({} bytes):\n```\n{}\n```", body.len(), hex(&body));
+        println!("Frame on the wire ({n} bytes):\n```hex {name}\n{}\n```\n", hex(&buf[..n]));
     }
 }
 
 fn hex(b: &[u8]) -> String {
     b.chunks(16)
-        .map(|c| {
-            c.iter()
-                .map(|x| format!("{x:02x}"))
-                .collect::<Vec<_>>()
-                .join(" ")
-        })
+        .map(|c| c.iter().map(|x| format!("{x:02x}")).collect::<Vec<_>>().join(" "))
         .collect::<Vec<_>>()
         .join("\n")
 }

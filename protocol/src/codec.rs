@@ -100,13 +100,10 @@ impl<In: DeserializeOwned, Out> Decoder for FrameCodec<In, Out> {
         if src.is_empty() {
             return Ok(None);
         }
-        let (used, found) = self.deframer.feed(src);
+        let (used, found) = self.deframer.feed(&mut src[..]);
         let result = match found {
             Deframed::NeedMore => None,
-            Deframed::Oversize { len } => Some(Err(WireError::Oversize {
-                len,
-                max: MAX_FRAME_LEN,
-            })),
+            Deframed::Oversize { len } => Some(Err(WireError::Oversize { len, max: MAX_FRAME_LEN })),
             Deframed::Frame(frame) => Some(decode_frame::<In>(frame)),
         };
         src.advance(used);
@@ -133,13 +130,9 @@ impl<In, Out: Serialize> Encoder<Out> for FrameCodec<In, Out> {
     type Error = io::Error;
 
     fn encode(&mut self, msg: Out, dst: &mut BytesMut) -> io::Result<()> {
-        let env = Envelope {
-            seq: self.tx_seq,
-            msg,
-        };
+        let env = Envelope { seq: self.tx_seq, msg };
         let mut buf = [0u8; MAX_FRAME_LEN];
-        let n = encode_frame(&env, &mut buf)
-            .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e))?;
+        let n = encode_frame(&env, &mut buf).map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e))?;
         dst.extend_from_slice(&buf[..n]);
         self.tx_seq = self.tx_seq.next();
         self.counters.frames_tx += 1;

@@ -7,12 +7,14 @@
 //! delimiter and never buffers more than the maximum.
 
 use crate::{MAX_ENVELOPE_LEN, MAX_FRAME_LEN, msg::Envelope};
-use crc::{CRC_32_ISO_HDLC, Crc, Table};
 use serde::{Serialize, de::DeserializeOwned};
 
-/// CRC-32 (ISO-HDLC, the zlib/Ethernet CRC): poly 0x04C11DB7 reflected, init and xorout
-/// 0xFFFFFFFF. Slice-by-16 tables, built at compile time.
-pub const CRC32: Crc<u32, Table<16>> = Crc::<u32, Table<16>>::new(&CRC_32_ISO_HDLC);
+/// CRC-32/ISO-HDLC (the zlib / Ethernet CRC): poly 0x04C11DB7 reflected, init and xorout
+/// 0xFFFFFFFF. `crc32fast` picks the carry-less-multiply kernel at run time where the CPU has
+/// one (about 4× the `crc` crate's slice-by-16 on a telemetry frame), and a table otherwise.
+pub fn crc32(data: &[u8]) -> u32 {
+    crc32fast::hash(data)
+}
 
 /// The frame delimiter.
 pub const DELIMITER: u8 = 0x00;
@@ -73,22 +75,30 @@ pub enum WireError {
 /// Encode `env` as one complete frame (with its trailing 0x00) into `out`; returns the
 /// number of bytes written. `out` of [`MAX_FRAME_LEN`] bytes always suffices.
 pub fn encode_frame<M: Serialize>(env: &Envelope<M>, out: &mut [u8]) -> Result<usize, WireError> {
+    // Fast path: serialise straight into `out` behind the first code byte and encode in place.
+    // It holds whenever body + CRC fit one COBS block (under 254 bytes): every frame but the
+    // largest parameter or event bursts, and always telemetry.
+    if out.len() >= 255 {
+        if let Ok(body) = postcard::to_slice(env, &mut out[1..250]) {
+            let n = body.len();
+            let crc = crc32(&out[1..1 + n]);
+            out[1 + n..5 + n].copy_from_slice(&crc.to_le_bytes());
+            crate::cobs::encode_shifted(&mut out[..5 + n]);
+            out[5 + n] = DELIMITER;
+            return Ok(6 + n);
+        }
+    }
     let mut body = [0u8; MAX_ENVELOPE_LEN + 4];
     let n = postcard::to_slice(env, &mut body[..MAX_ENVELOPE_LEN])
-        .map_err(|_| WireError::EnvelopeTooLong {
-            max: MAX_ENVELOPE_LEN,
-        })?
+        .map_err(|_| WireError::EnvelopeTooLong { max: MAX_ENVELOPE_LEN })?
         .len();
-    let crc = CRC32.checksum(&body[..n]);
+    let crc = crc32(&body[..n]);
     body[n..n + 4].copy_from_slice(&crc.to_le_bytes());
-    let need = cobs::max_encoding_length(n + 4) + 1;
+    let need = crate::cobs::max_encoded_len(n + 4) + 1;
     if out.len() < need {
-        return Err(WireError::BufferTooSmall {
-            need,
-            have: out.len(),
-        });
+        return Err(WireError::BufferTooSmall { need, have: out.len() });
     }
-    let k = cobs::encode(&body[..n + 4], out);
+    let k = crate::cobs::encode(&body[..n + 4], out);
     out[k] = DELIMITER;
     Ok(k + 1)
 }
@@ -97,19 +107,18 @@ pub fn encode_frame<M: Serialize>(env: &Envelope<M>, out: &mut [u8]) -> Result<u
 /// so `frame` is clobbered.
 pub fn decode_frame<M: DeserializeOwned>(frame: &mut [u8]) -> Result<Envelope<M>, WireError> {
     if frame.len() + 1 > MAX_FRAME_LEN {
-        return Err(WireError::Oversize {
-            len: frame.len() + 1,
-            max: MAX_FRAME_LEN,
-        });
+        return Err(WireError::Oversize { len: frame.len() + 1, max: MAX_FRAME_LEN });
     }
-    let n = cobs::decode_in_place(frame).map_err(|_| WireError::Cobs)?;
+    let range = crate::cobs::decode_in_place_range(frame).ok_or(WireError::Cobs)?;
+    let decoded = &frame[range];
+    let n = decoded.len();
     if n < 6 {
         // seq (≥1 byte) + variant (≥1 byte) + CRC (4 bytes)
         return Err(WireError::TooShort { len: n });
     }
-    let (body, crc) = frame[..n].split_at(n - 4);
+    let (body, crc) = decoded.split_at(n - 4);
     let received = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
-    let computed = CRC32.checksum(body);
+    let computed = crc32(body);
     if received != computed {
         return Err(WireError::Crc { received, computed });
     }
@@ -156,11 +165,7 @@ impl Default for Deframer {
 impl Deframer {
     /// An empty deframer.
     pub const fn new() -> Self {
-        Deframer {
-            buf: [0; MAX_FRAME_LEN],
-            len: 0,
-            overflow: 0,
-        }
+        Deframer { buf: [0; MAX_FRAME_LEN], len: 0, overflow: 0 }
     }
 
     /// Bytes held for a frame not yet complete.
@@ -169,37 +174,34 @@ impl Deframer {
     }
 
     /// Feed bytes. Returns how many of `input` were consumed and what was found; call again
-    /// with the rest. A returned frame borrows the internal buffer until the next call.
-    pub fn feed<'s>(&'s mut self, input: &[u8]) -> (usize, Deframed<'s>) {
-        // A finished frame was handed out by the last call; start afresh.
+    /// with the rest. A returned frame borrows either the internal buffer (a frame that
+    /// arrived in pieces) or, when a whole frame lies in `input`, `input` itself, so the
+    /// common case decodes in place without a copy.
+    pub fn feed<'s>(&'s mut self, input: &'s mut [u8]) -> (usize, Deframed<'s>) {
         let mut i = 0;
         while i < input.len() {
-            let rest = &input[i..];
-            match rest.iter().position(|&b| b == DELIMITER) {
-                None => {
-                    self.absorb(rest);
-                    return (input.len(), Deframed::NeedMore);
-                }
-                Some(p) => {
-                    self.absorb(&rest[..p]);
-                    i += p + 1;
-                    let (len, overflow) = (self.len, self.overflow);
-                    self.len = 0;
-                    self.overflow = 0;
-                    if overflow > 0 {
-                        return (
-                            i,
-                            Deframed::Oversize {
-                                len: len + overflow + 1,
-                            },
-                        );
-                    }
-                    if len == 0 {
-                        continue; // empty frame: padding
-                    }
-                    return (i, Deframed::Frame(&mut self.buf[..len]));
+            let Some(p) = memchr::memchr(DELIMITER, &input[i..]) else {
+                self.absorb(&input[i..]);
+                return (input.len(), Deframed::NeedMore);
+            };
+            let start = i;
+            i += p + 1;
+            if self.len == 0 && self.overflow == 0 {
+                // The whole frame is in `input`.
+                match p {
+                    0 => continue, // empty frame: padding
+                    p if p < MAX_FRAME_LEN => return (i, Deframed::Frame(&mut input[start..start + p])),
+                    p => return (i, Deframed::Oversize { len: p + 1 }),
                 }
             }
+            self.absorb(&input[start..start + p]);
+            let (len, overflow) = (self.len, self.overflow);
+            self.len = 0;
+            self.overflow = 0;
+            if overflow > 0 {
+                return (i, Deframed::Oversize { len: len + overflow + 1 });
+            }
+            return (i, Deframed::Frame(&mut self.buf[..len]));
         }
         (i, Deframed::NeedMore)
     }

@@ -17,9 +17,8 @@ struct WireSchema {
 
 /// FNV-1a 64 over the postcard schema of every message (types, field and variant order),
 /// computed at compile time. Any change to a wire type changes it.
-pub const SCHEMA_FINGERPRINT: Fingerprint = Fingerprint(u64::from_le_bytes(hash_ty_path::<
-    WireSchema,
->("ipcr-tether")));
+pub const SCHEMA_FINGERPRINT: Fingerprint =
+    Fingerprint(u64::from_le_bytes(hash_ty_path::<WireSchema>("ipcr-tether")));
 
 /// The two sides do not speak the same protocol.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -41,10 +40,7 @@ pub struct Incompatible {
 impl Hello {
     /// This build's hello.
     pub const fn ours() -> Hello {
-        Hello {
-            version: PROTOCOL_VERSION,
-            schema: SCHEMA_FINGERPRINT,
-        }
+        Hello { version: PROTOCOL_VERSION, schema: SCHEMA_FINGERPRINT }
     }
 }
 
@@ -67,10 +63,7 @@ pub fn check_hello(hello: &Hello) -> Result<(), Incompatible> {
 /// Station side: does the robot's answer open the link? A robot that refused, or whose
 /// version or schema differs from ours, is refused.
 pub fn check_hello_ack(ack: &HelloAck) -> Result<(), Incompatible> {
-    let theirs = Hello {
-        version: ack.version,
-        schema: ack.schema,
-    };
+    let theirs = Hello { version: ack.version, schema: ack.schema };
     compare(Hello::ours(), theirs)?;
     if ack.accepted {
         Ok(())

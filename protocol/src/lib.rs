@@ -11,6 +11,7 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod cobs;
 pub mod frame;
 pub mod handshake;
 pub mod msg;
@@ -39,4 +40,4 @@ pub const MAX_ENVELOPE_LEN: usize = 500;
 /// A receiver drops (and counts) any frame longer than this, and never buffers more.
 pub const MAX_FRAME_LEN: usize = 512;
 
-const _: () = assert!(cobs::max_encoding_length(MAX_ENVELOPE_LEN + 4) < MAX_FRAME_LEN);
+const _: () = assert!(cobs::max_encoded_len(MAX_ENVELOPE_LEN + 4) < MAX_FRAME_LEN);

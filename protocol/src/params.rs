@@ -44,30 +44,15 @@ pub const PARAMS: &[ParamInfo] = &[
         unit: "Hz",
         doc: "telemetry frames per second",
     },
-    ParamInfo {
-        id: MAX_SPEED_M_S,
-        name: "max_speed_m_s",
-        unit: "m/s",
-        doc: "drive speed limit (read only)",
-    },
-    ParamInfo {
-        id: MAX_ACCEL_M_S2,
-        name: "max_accel_m_s2",
-        unit: "m/s²",
-        doc: "drive acceleration limit",
-    },
+    ParamInfo { id: MAX_SPEED_M_S, name: "max_speed_m_s", unit: "m/s", doc: "drive speed limit (read only)" },
+    ParamInfo { id: MAX_ACCEL_M_S2, name: "max_accel_m_s2", unit: "m/s²", doc: "drive acceleration limit" },
     ParamInfo {
         id: MAX_JET_PRESSURE_PA,
         name: "max_jet_pressure_pa",
         unit: "Pa",
         doc: "jet pressure limit (read only)",
     },
-    ParamInfo {
-        id: WHEEL_MU,
-        name: "wheel_mu",
-        unit: "1",
-        doc: "wheel–wall adhesion coefficient μ",
-    },
+    ParamInfo { id: WHEEL_MU, name: "wheel_mu", unit: "1", doc: "wheel–wall adhesion coefficient μ" },
 ];
 
 /// Look a parameter up by id.

@@ -44,17 +44,10 @@ pub struct BadLinkAddr {
 impl FromStr for LinkAddr {
     type Err = BadLinkAddr;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = |why| BadLinkAddr {
-            input: s.to_owned(),
-            why,
-        };
+        let bad = |why| BadLinkAddr { input: s.to_owned(), why };
         if let Some(rest) = s.strip_prefix("serial:") {
             let (path, baud) = match rest.rsplit_once('@') {
-                Some((p, b)) => (
-                    p,
-                    b.parse::<u32>()
-                        .map_err(|_| bad("baud rate is not a number"))?,
-                ),
+                Some((p, b)) => (p, b.parse::<u32>().map_err(|_| bad("baud rate is not a number"))?),
                 None => (rest, DEFAULT_BAUD),
             };
             if path.is_empty() {
@@ -63,10 +56,7 @@ impl FromStr for LinkAddr {
             if !(300..=4_000_000).contains(&baud) {
                 return Err(bad("baud rate must be 300..=4000000"));
             }
-            Ok(LinkAddr::Serial {
-                path: path.into(),
-                baud,
-            })
+            Ok(LinkAddr::Serial { path: path.into(), baud })
         } else if let Some(rest) = s.strip_prefix("tcp:") {
             match rest.rsplit_once(':') {
                 Some((host, port)) if !host.is_empty() && port.parse::<u16>().is_ok() => {
@@ -118,17 +108,11 @@ pub fn open_serial(path: &std::path::Path, baud: u32) -> io::Result<tokio_serial
 /// A pseudo-terminal pair: the master end, and the slave's path for the other side to open.
 /// The slave end is returned too, kept open so the master never sees a hang-up while the
 /// other side reopens the path; the caller must not read from it.
-pub fn pty_pair() -> io::Result<(
-    tokio_serial::SerialStream,
-    tokio_serial::SerialStream,
-    PathBuf,
-)> {
+pub fn pty_pair() -> io::Result<(tokio_serial::SerialStream, tokio_serial::SerialStream, PathBuf)> {
     use tokio_serial::SerialPort;
     // The slave end from `pair()` holds no lock, so the other side's exclusive open succeeds.
     let (master, slave) = tokio_serial::SerialStream::pair()?;
-    let path = slave
-        .name()
-        .ok_or_else(|| io::Error::other("pseudo-terminal has no slave name"))?;
+    let path = slave.name().ok_or_else(|| io::Error::other("pseudo-terminal has no slave name"))?;
     Ok((master, slave, PathBuf::from(path)))
 }
 

@@ -46,18 +46,7 @@ impl Seq {
 /// A time stamp in microseconds on one side's own clock (the robot's since its boot, the
 /// station's since its start). Never compared across sides without the ping/pong offset.
 #[derive(
-    Serialize,
-    Deserialize,
-    Schema,
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Hash,
-    PartialOrd,
-    Ord,
-    Default,
+    Serialize, Deserialize, Schema, Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default,
 )]
 pub struct Micros(pub u64);
 

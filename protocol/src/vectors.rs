@@ -7,27 +7,16 @@ use crate::units::*;
 /// `(name, direction, envelope)` for every vector in WIRE.md.
 pub fn all() -> [(&'static str, Vector); 7] {
     [
-        (
-            "hello",
-            Vector::Down(Envelope {
-                seq: Seq(0),
-                msg: Downlink::Hello(Hello::ours()),
-            }),
-        ),
+        ("hello", Vector::Down(Envelope { seq: Seq(0), msg: Downlink::Hello(Hello::ours()) })),
         (
             "hello_ack",
-            Vector::Up(Envelope {
-                seq: Seq(0),
-                msg: Uplink::HelloAck(HelloAck::answer(&Hello::ours())),
-            }),
+            Vector::Up(Envelope { seq: Seq(0), msg: Uplink::HelloAck(HelloAck::answer(&Hello::ours())) }),
         ),
         (
             "station_heartbeat",
             Vector::Down(Envelope {
                 seq: Seq(1),
-                msg: Downlink::Heartbeat(StationHeartbeat {
-                    station_time: Micros(1_500_000),
-                }),
+                msg: Downlink::Heartbeat(StationHeartbeat { station_time: Micros(1_500_000) }),
             }),
         ),
         (
@@ -44,10 +33,7 @@ pub fn all() -> [(&'static str, Vector); 7] {
             "ack_done",
             Vector::Up(Envelope {
                 seq: Seq(300),
-                msg: Uplink::Ack(Ack {
-                    id: CommandId(7),
-                    status: AckStatus::Done,
-                }),
+                msg: Uplink::Ack(Ack { id: CommandId(7), status: AckStatus::Done }),
             }),
         ),
         (
@@ -65,13 +51,7 @@ pub fn all() -> [(&'static str, Vector); 7] {
                 }),
             }),
         ),
-        (
-            "telemetry",
-            Vector::Up(Envelope {
-                seq: Seq(1234),
-                msg: Uplink::Telemetry(telemetry()),
-            }),
-        ),
+        ("telemetry", Vector::Up(Envelope { seq: Seq(1234), msg: Uplink::Telemetry(telemetry()) })),
     ]
 }
 

@@ -26,10 +26,7 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn telemetry_frames_encode_and_decode_without_allocating() {
-    let env = Envelope {
-        seq: Seq(9),
-        msg: Uplink::Telemetry(vectors::telemetry()),
-    };
+    let env = Envelope { seq: Seq(9), msg: Uplink::Telemetry(vectors::telemetry()) };
 
     // The no_std core.
     let mut buf = [0u8; MAX_FRAME_LEN];
@@ -39,11 +36,7 @@ fn telemetry_frames_encode_and_decode_without_allocating() {
         let back: Envelope<Uplink> = decode_frame(&mut buf[..n - 1]).unwrap();
         assert_eq!(back.seq, Seq(9));
     }
-    assert_eq!(
-        ALLOCS.load(Ordering::Relaxed) - before,
-        0,
-        "core allocations per 1000 frames"
-    );
+    assert_eq!(ALLOCS.load(Ordering::Relaxed) - before, 0, "core allocations per 1000 frames");
 
     // The tokio codec, with its buffers sized once.
     let mut tx = RobotCodec::new();
@@ -52,18 +45,10 @@ fn telemetry_frames_encode_and_decode_without_allocating() {
     let before = ALLOCS.load(Ordering::Relaxed);
     for _ in 0..1000 {
         tx.encode(env.msg.clone(), &mut wire).unwrap();
-        let got = rx
-            .decode(&mut wire)
-            .unwrap()
-            .expect("a frame")
-            .expect("valid");
+        let got = rx.decode(&mut wire).unwrap().expect("a frame").expect("valid");
         assert!(matches!(got.msg, Uplink::Telemetry(_)));
     }
-    assert_eq!(
-        ALLOCS.load(Ordering::Relaxed) - before,
-        0,
-        "codec allocations per 1000 frames"
-    );
+    assert_eq!(ALLOCS.load(Ordering::Relaxed) - before, 0, "codec allocations per 1000 frames");
     assert_eq!(rx.counters().frames_rx, 1000);
     assert_eq!(rx.counters().frames_lost, 0);
 }

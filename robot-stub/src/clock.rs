@@ -19,14 +19,8 @@ pub struct Clock {
 impl Clock {
     /// A clock starting now at zero.
     pub fn new(speedup: f64) -> Clock {
-        assert!(
-            speedup.is_finite() && speedup > 0.0,
-            "speedup must be positive, got {speedup}"
-        );
-        Clock {
-            origin: Instant::now(),
-            speedup,
-        }
+        assert!(speedup.is_finite() && speedup > 0.0, "speedup must be positive, got {speedup}");
+        Clock { origin: Instant::now(), speedup }
     }
 
     /// The wall clock (speedup 1).

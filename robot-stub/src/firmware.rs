@@ -175,14 +175,10 @@ impl Firmware {
                 }
             }
             Downlink::Heartbeat(_) => self.last_station_heartbeat = Some(now),
-            Downlink::Ping(p) => out.push(Uplink::Pong(Pong {
-                id: p.id,
-                station_time: p.station_time,
-                robot_time: now,
-            })),
-            Downlink::Command(CommandFrame { id, command }) => {
-                self.on_command(now, id, command, out)
+            Downlink::Ping(p) => {
+                out.push(Uplink::Pong(Pong { id: p.id, station_time: p.station_time, robot_time: now }))
             }
+            Downlink::Command(CommandFrame { id, command }) => self.on_command(now, id, command, out),
         }
     }
 
@@ -222,9 +218,7 @@ impl Firmware {
         if self.failsafes.is_empty() {
             Ok(())
         } else {
-            Err(Reject::FailsafeActive {
-                failsafes: self.failsafes,
-            })
+            Err(Reject::FailsafeActive { failsafes: self.failsafes })
         }
     }
 
@@ -238,24 +232,11 @@ impl Firmware {
         let cfg = &self.cfg;
         match command {
             Command::Drive { velocity_m_s } => {
-                let v = in_range(
-                    Field::VelocityMS,
-                    velocity_m_s,
-                    -cfg.max_speed_m_s,
-                    cfg.max_speed_m_s,
-                )?;
+                let v = in_range(Field::VelocityMS, velocity_m_s, -cfg.max_speed_m_s, cfg.max_speed_m_s)?;
                 self.motion_allowed()?;
                 self.plant.target_velocity_m_s = v;
                 self.pending_stop = None;
-                self.set_mode(
-                    now,
-                    if v == 0.0 {
-                        Mode::Stopping
-                    } else {
-                        Mode::Driving
-                    },
-                    out,
-                );
+                self.set_mode(now, if v == 0.0 { Mode::Stopping } else { Mode::Driving }, out);
                 Ok(AckStatus::Done)
             }
             Command::Stop => {
@@ -279,24 +260,14 @@ impl Firmware {
             }
             Command::ClearFailsafe { failsafes } => {
                 let asked = failsafes.intersection(self.failsafes);
-                let persisting = if self.leak {
-                    asked.intersection(Failsafes::LEAK)
-                } else {
-                    Failsafes::NONE
-                };
+                let persisting =
+                    if self.leak { asked.intersection(Failsafes::LEAK) } else { Failsafes::NONE };
                 if !persisting.is_empty() {
-                    return Err(Reject::CausePersists {
-                        failsafes: persisting,
-                    });
+                    return Err(Reject::CausePersists { failsafes: persisting });
                 }
                 if !asked.is_empty() {
                     self.failsafes = self.failsafes.difference(asked);
-                    self.event(
-                        now,
-                        Severity::Info,
-                        EventKind::FailsafeCleared { failsafes: asked },
-                        out,
-                    );
+                    self.event(now, Severity::Info, EventKind::FailsafeCleared { failsafes: asked }, out);
                     if self.failsafes.is_empty() {
                         self.set_mode(now, Mode::Idle, out);
                     }
@@ -309,10 +280,8 @@ impl Firmware {
                         in_range(Field::PreloadCompressionM, c, 0.0, cfg.max_compression_m)?
                     }
                     PreloadTarget::NormalForceN(f) => {
-                        let f =
-                            in_range(Field::PreloadNormalForceN, f, 0.0, cfg.max_normal_force_n)?;
-                        f / crate::plant::REFERENCE_NORMAL_FORCE_N
-                            * crate::plant::REFERENCE_COMPRESSION_M
+                        let f = in_range(Field::PreloadNormalForceN, f, 0.0, cfg.max_normal_force_n)?;
+                        f / crate::plant::REFERENCE_NORMAL_FORCE_N * crate::plant::REFERENCE_COMPRESSION_M
                     }
                 };
                 let i = match frame {
@@ -324,11 +293,7 @@ impl Firmware {
             }
             Command::SetArm { rpm } => {
                 let (lo, hi) = cfg.arm_rpm_range;
-                let r = if rpm == 0.0 {
-                    0.0
-                } else {
-                    in_range(Field::ArmRpm, rpm, lo, hi)?
-                };
+                let r = if rpm == 0.0 { 0.0 } else { in_range(Field::ArmRpm, rpm, lo, hi)? };
                 if r != 0.0 {
                     self.motion_allowed()?;
                 }
@@ -336,12 +301,7 @@ impl Firmware {
                 Ok(AckStatus::Done)
             }
             Command::SetJet { on, pressure_pa } => {
-                let p = in_range(
-                    Field::JetPressurePa,
-                    pressure_pa,
-                    0.0,
-                    cfg.max_jet_pressure_pa,
-                )?;
+                let p = in_range(Field::JetPressurePa, pressure_pa, 0.0, cfg.max_jet_pressure_pa)?;
                 if on {
                     self.motion_allowed()?;
                 }
@@ -358,12 +318,7 @@ impl Firmware {
                 if !current.writable {
                     return Err(Reject::ReadOnlyParam { id });
                 }
-                let v = in_range(
-                    Field::ParamValue,
-                    value,
-                    f64::from(current.min),
-                    f64::from(current.max),
-                )?;
+                let v = in_range(Field::ParamValue, value, f64::from(current.min), f64::from(current.max))?;
                 match id {
                     params::LINK_TIMEOUT_S => self.cfg.link_timeout_s = v,
                     params::TELEMETRY_RATE_HZ => self.cfg.telemetry_rate_hz = v,
@@ -386,29 +341,18 @@ impl Firmware {
             params::TELEMETRY_RATE_HZ => (c.telemetry_rate_hz, 1.0, 100.0, true),
             params::MAX_SPEED_M_S => (c.max_speed_m_s, c.max_speed_m_s, c.max_speed_m_s, false),
             params::MAX_ACCEL_M_S2 => (c.max_accel_m_s2, 0.005, 0.2, true),
-            params::MAX_JET_PRESSURE_PA => (
-                c.max_jet_pressure_pa,
-                c.max_jet_pressure_pa,
-                c.max_jet_pressure_pa,
-                false,
-            ),
+            params::MAX_JET_PRESSURE_PA => {
+                (c.max_jet_pressure_pa, c.max_jet_pressure_pa, c.max_jet_pressure_pa, false)
+            }
             params::WHEEL_MU => (c.wheel_mu, 0.05, 1.0, true),
             _ => return Err(Reject::UnknownParam { id }),
         };
-        Ok(ParamValue {
-            id,
-            value: value as f32,
-            min: min as f32,
-            max: max as f32,
-            writable,
-        })
+        Ok(ParamValue { id, value: value as f32, min: min as f32, max: max as f32, writable })
     }
 
     /// Advance time: integrate the plant, run the watchdog, emit due telemetry and heartbeats.
     pub fn on_tick(&mut self, now: Micros, out: &mut Vec<Uplink>) {
-        let dt = self
-            .last_tick
-            .map_or(0.0, |t| now.saturating_sub(t).as_secs_f64());
+        let dt = self.last_tick.map_or(0.0, |t| now.saturating_sub(t).as_secs_f64());
         self.last_tick = Some(now);
         // Integrate in steps of at most 10 ms so a coarse tick (high speedup) stays accurate.
         let mut left = dt;
@@ -432,10 +376,7 @@ impl Firmware {
             if let Some(id) = self.pending_stop.take() {
                 self.remember(id, AckStatus::Done);
                 if self.session {
-                    out.push(Uplink::Ack(Ack {
-                        id,
-                        status: AckStatus::Done,
-                    }));
+                    out.push(Uplink::Ack(Ack { id, status: AckStatus::Done }));
                 }
             }
             if self.mode == Mode::Stopping {
@@ -456,8 +397,7 @@ impl Firmware {
         }
         if now >= self.next_telemetry {
             out.push(Uplink::Telemetry(self.telemetry(now)));
-            self.next_telemetry =
-                advance(self.next_telemetry, now, 1.0 / self.cfg.telemetry_rate_hz);
+            self.next_telemetry = advance(self.next_telemetry, now, 1.0 / self.cfg.telemetry_rate_hz);
         }
     }
 
@@ -469,12 +409,7 @@ impl Firmware {
         self.pending_stop = None;
         self.set_mode(now, Mode::Failsafe, out);
         if !new.is_empty() {
-            self.event(
-                now,
-                Severity::Critical,
-                EventKind::FailsafeRaised { failsafes: new },
-                out,
-            );
+            self.event(now, Severity::Critical, EventKind::FailsafeRaised { failsafes: new }, out);
         }
     }
 
@@ -482,22 +417,13 @@ impl Firmware {
         if self.mode != to {
             let from = self.mode;
             self.mode = to;
-            self.event(
-                now,
-                Severity::Info,
-                EventKind::ModeChanged { from, to },
-                out,
-            );
+            self.event(now, Severity::Info, EventKind::ModeChanged { from, to }, out);
         }
     }
 
     fn event(&self, now: Micros, severity: Severity, kind: EventKind, out: &mut Vec<Uplink>) {
         if self.session {
-            out.push(Uplink::Event(Event {
-                robot_time: now,
-                severity,
-                kind,
-            }));
+            out.push(Uplink::Event(Event { robot_time: now, severity, kind }));
         }
     }
 
@@ -524,8 +450,7 @@ impl Firmware {
             arm_rpm: p.arm_rpm as f32,
             jet_pressure_pa: p.jet_pressure_pa as f32,
             supply_voltage_v: 380.0,
-            supply_power_w: (300.0 + 1500.0 * moving + 40.0 * p.arm_rpm + p.jet_pressure_pa * 1e-4)
-                as f32,
+            supply_power_w: (300.0 + 1500.0 * moving + 40.0 * p.arm_rpm + p.jet_pressure_pa * 1e-4) as f32,
             cabin_temp_c: [30.0, 35.0],
             leak: self.leak,
             mode: self.mode,
@@ -550,11 +475,6 @@ fn in_range(field: Field, value: f32, min: f64, max: f64) -> Result<f64, Reject>
     if value.is_finite() && value >= min as f32 && value <= max as f32 {
         Ok(v)
     } else {
-        Err(Reject::OutOfRange {
-            field,
-            value,
-            min: min as f32,
-            max: max as f32,
-        })
+        Err(Reject::OutOfRange { field, value, min: min as f32, max: max as f32 })
     }
 }

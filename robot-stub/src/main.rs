@@ -49,16 +49,10 @@ async fn main() -> anyhow::Result<()> {
         bail!("--speedup must be a positive number, got {}", args.speedup);
     }
     if !(1.0..=100.0).contains(&args.telemetry_hz) {
-        bail!(
-            "--telemetry-hz must be within 1..=100, got {}",
-            args.telemetry_hz
-        );
+        bail!("--telemetry-hz must be within 1..=100, got {}", args.telemetry_hz);
     }
     if !(0.2..=30.0).contains(&args.link_timeout_s) {
-        bail!(
-            "--link-timeout-s must be within 0.2..=30, got {}",
-            args.link_timeout_s
-        );
+        bail!("--link-timeout-s must be within 0.2..=30, got {}", args.link_timeout_s);
     }
     let cfg = FirmwareConfig {
         telemetry_rate_hz: args.telemetry_hz,
@@ -75,50 +69,29 @@ async fn main() -> anyhow::Result<()> {
         let (master, slave, path) = transport::pty_pair().context("creating a pseudo-terminal")?;
         if let Some(link) = &args.pty_link {
             let _ = std::fs::remove_file(link);
-            std::os::unix::fs::symlink(&path, link)
-                .with_context(|| format!("linking {}", link.display()))?;
+            std::os::unix::fs::symlink(&path, link).with_context(|| format!("linking {}", link.display()))?;
         }
         writeln!(stdout, "PTY {}", path.display())?;
-        links_tx
-            .send(Box::new(master))
-            .await
-            .map_err(|_| anyhow::anyhow!("robot task gone"))?;
+        links_tx.send(Box::new(master)).await.map_err(|_| anyhow::anyhow!("robot task gone"))?;
         _keep = Some(slave);
     } else if let Some(s) = &args.serial {
         let addr: LinkAddr = format!("serial:{s}").parse()?;
-        let LinkAddr::Serial { path, baud } = addr else {
-            unreachable!("parsed as serial")
-        };
-        let port = transport::open_serial(&path, baud)
-            .with_context(|| format!("opening {}", path.display()))?;
+        let LinkAddr::Serial { path, baud } = addr else { unreachable!("parsed as serial") };
+        let port =
+            transport::open_serial(&path, baud).with_context(|| format!("opening {}", path.display()))?;
         writeln!(stdout, "SERIAL {}", path.display())?;
-        links_tx
-            .send(Box::new(port))
-            .await
-            .map_err(|_| anyhow::anyhow!("robot task gone"))?;
+        links_tx.send(Box::new(port)).await.map_err(|_| anyhow::anyhow!("robot task gone"))?;
     } else if let Some(a) = &args.tcp {
-        let listener = tokio::net::TcpListener::bind(a)
-            .await
-            .with_context(|| format!("binding {a}"))?;
+        let listener = tokio::net::TcpListener::bind(a).await.with_context(|| format!("binding {a}"))?;
         writeln!(stdout, "TCP {}", listener.local_addr()?)?;
-        tokio::spawn(server::accept_tcp(
-            listener,
-            links_tx.clone(),
-            shutdown.clone(),
-        ));
+        tokio::spawn(server::accept_tcp(listener, links_tx.clone(), shutdown.clone()));
     } else {
         bail!("choose a link: --pty, --serial PATH[@BAUD] or --tcp ADDR");
     }
     stdout.flush()?;
 
     let (view, _) = watch::channel(Default::default());
-    let robot = tokio::spawn(server::run(
-        cfg,
-        Clock::new(args.speedup),
-        links_rx,
-        view,
-        shutdown.clone(),
-    ));
+    let robot = tokio::spawn(server::run(cfg, Clock::new(args.speedup), links_rx, view, shutdown.clone()));
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = sigterm() => {}

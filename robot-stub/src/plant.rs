@@ -32,10 +32,7 @@ pub struct Plant {
 impl Plant {
     /// A robot standing at the entrance with the reference preload.
     pub fn new() -> Plant {
-        Plant {
-            compression_m: [REFERENCE_COMPRESSION_M; 2],
-            ..Plant::default()
-        }
+        Plant { compression_m: [REFERENCE_COMPRESSION_M; 2], ..Plant::default() }
     }
 
     /// Advance by `dt` seconds with acceleration limit `accel` (m/s²).

@@ -111,10 +111,7 @@ pub async fn run(
 /// How long the firmware loop may wait on a full transmit buffer before dropping output.
 const WRITE_STALL: Duration = Duration::from_millis(20);
 
-async fn write_all(
-    l: &mut Framed<BoxedStream, RobotCodec>,
-    out: &mut Vec<Uplink>,
-) -> std::io::Result<()> {
+async fn write_all(l: &mut Framed<BoxedStream, RobotCodec>, out: &mut Vec<Uplink>) -> std::io::Result<()> {
     for m in out.drain(..) {
         l.feed(m).await?;
     }

@@ -37,9 +37,7 @@ pub struct Config {
 }
 
 fn parse_speedup(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .parse()
-        .map_err(|_| format!("speedup {s:?} is not a number"))?;
+    let v: f64 = s.parse().map_err(|_| format!("speedup {s:?} is not a number"))?;
     if (0.01..=10_000.0).contains(&v) {
         Ok(v)
     } else {

@@ -44,10 +44,7 @@ impl Station {
         let (connector, sim): (Box<dyn link::Connector>, _) = match (&config.link, config.sim) {
             (Some(addr), false) => (Box::new(addr.clone()), None),
             (None, true) => {
-                let fw = FirmwareConfig {
-                    telemetry_rate_hz: config.sim_telemetry_hz,
-                    ..Default::default()
-                };
+                let fw = FirmwareConfig { telemetry_rate_hz: config.sim_telemetry_hz, ..Default::default() };
                 let (c, view) = sim::start(fw, clock, &tracker, shutdown.clone());
                 (Box::new(c), Some(view))
             }
@@ -65,26 +62,15 @@ impl Station {
             .await
             .with_context(|| format!("binding HTTP on {}", config.http))?;
         let http_addr = listener.local_addr()?;
-        let app = http::app(http::AppState {
-            link: link.clone(),
-            clock,
-        });
+        let app = http::app(http::AppState { link: link.clone(), clock });
         let stop = shutdown.clone();
         tracker.spawn(async move {
-            if let Err(e) = axum::serve(listener, app)
-                .with_graceful_shutdown(stop.cancelled_owned())
-                .await
-            {
+            if let Err(e) = axum::serve(listener, app).with_graceful_shutdown(stop.cancelled_owned()).await {
                 tracing::error!("HTTP server failed: {e}");
             }
         });
         tracker.close();
-        Ok(Station {
-            http_addr,
-            link,
-            sim,
-            tracker,
-        })
+        Ok(Station { http_addr, link, sim, tracker })
     }
 
     /// Wait until every task has stopped (after `shutdown` was cancelled).

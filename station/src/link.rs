@@ -174,20 +174,10 @@ pub fn start(
     clock: Clock,
     shutdown: CancellationToken,
 ) -> (LinkHandle, impl std::future::Future<Output = ()> + Send) {
-    let (status_tx, status) = watch::channel(LinkStatus {
-        transport: connector.describe(),
-        ..Default::default()
-    });
+    let (status_tx, status) =
+        watch::channel(LinkStatus { transport: connector.describe(), ..Default::default() });
     let (telemetry_tx, telemetry) = watch::channel(None);
-    let task = Link {
-        connector,
-        cfg,
-        clock,
-        status: status_tx,
-        telemetry: telemetry_tx,
-        shutdown,
-    }
-    .run();
+    let task = Link { connector, cfg, clock, status: status_tx, telemetry: telemetry_tx, shutdown }.run();
     (LinkHandle { status, telemetry }, task)
 }
 
@@ -224,9 +214,7 @@ impl Link {
                 r = self.connector.connect() => r,
             };
             let end = match opened {
-                Err(e) => {
-                    SessionEnd::Lost(format!("cannot open {}: {e}", self.connector.describe()))
-                }
+                Err(e) => SessionEnd::Lost(format!("cannot open {}: {e}", self.connector.describe())),
                 Ok(stream) => {
                     let mut framed = Framed::new(stream, StationCodec::new());
                     let Err(end) = self.session(&mut framed, &mut backoff).await;
@@ -275,20 +263,14 @@ impl Link {
 
     async fn send(&self, framed: &mut Stream, msg: Downlink) -> Result<(), SessionEnd> {
         // A transport that accepts no bytes for this long is as good as cut.
-        match tokio::time::timeout(self.clock.wall_duration(self.cfg.timeout), framed.send(msg))
-            .await
-        {
+        match tokio::time::timeout(self.clock.wall_duration(self.cfg.timeout), framed.send(msg)).await {
             Ok(Ok(())) => Ok(()),
             Ok(Err(e)) => Err(SessionEnd::Lost(format!("write failed: {e}"))),
             Err(_) => Err(SessionEnd::Lost("write stalled".into())),
         }
     }
 
-    async fn session(
-        &self,
-        framed: &mut Stream,
-        backoff: &mut Duration,
-    ) -> Result<Infallible, SessionEnd> {
+    async fn session(&self, framed: &mut Stream, backoff: &mut Duration) -> Result<Infallible, SessionEnd> {
         self.send(framed, Downlink::Hello(Hello::ours())).await?;
         let deadline = self.clock.sleep(self.cfg.handshake_timeout);
         tokio::pin!(deadline);
@@ -306,12 +288,8 @@ impl Link {
                 },
             }
         };
-        self.status.send_modify(|s| {
-            s.peer = Some(PeerInfo {
-                protocol_version: ack.version,
-                schema: ack.schema,
-            })
-        });
+        self.status
+            .send_modify(|s| s.peer = Some(PeerInfo { protocol_version: ack.version, schema: ack.schema }));
         check_hello_ack(&ack)?;
 
         *backoff = self.cfg.backoff_min;
@@ -370,10 +348,7 @@ impl Link {
     fn on_message(&self, now: Micros, msg: Uplink) {
         match msg {
             Uplink::Telemetry(t) => {
-                self.telemetry.send_replace(Some(TelemetrySample {
-                    telemetry: t,
-                    received: now,
-                }));
+                self.telemetry.send_replace(Some(TelemetrySample { telemetry: t, received: now }));
             }
             Uplink::Heartbeat(h) => self.status.send_modify(|s| {
                 s.robot_mode = Some(h.mode);
@@ -382,8 +357,7 @@ impl Link {
             }),
             Uplink::Pong(p) => {
                 let rtt = now.saturating_sub(p.station_time).as_secs_f64();
-                let offset =
-                    p.robot_time.as_secs_f64() - (p.station_time.as_secs_f64() + rtt / 2.0);
+                let offset = p.robot_time.as_secs_f64() - (p.station_time.as_secs_f64() + rtt / 2.0);
                 self.status.send_modify(|s| {
                     s.rtt_ms = Some(rtt * 1e3);
                     s.clock_offset_ms = Some(offset * 1e3);
@@ -396,8 +370,7 @@ impl Link {
             Uplink::Param(p) => tracing::debug!("param {} = {}", p.id, p.value),
         }
         if !matches!(msg, Uplink::Heartbeat(_)) {
-            self.status
-                .send_modify(|s| s.last_rx_s = Some(now.as_secs_f64()));
+            self.status.send_modify(|s| s.last_rx_s = Some(now.as_secs_f64()));
         }
     }
 }

@@ -27,9 +27,10 @@ impl Connector for SimConnector {
     fn connect(&self) -> BoxFuture<'_, io::Result<BoxedStream>> {
         Box::pin(async move {
             let (station_end, robot_end) = transport::memory_pair(PIPE_BUFFER);
-            self.links.send(Box::new(robot_end)).await.map_err(|_| {
-                io::Error::new(io::ErrorKind::NotConnected, "embedded robot stopped")
-            })?;
+            self.links
+                .send(Box::new(robot_end))
+                .await
+                .map_err(|_| io::Error::new(io::ErrorKind::NotConnected, "embedded robot stopped"))?;
             Ok(Box::new(station_end) as BoxedStream)
         })
     }

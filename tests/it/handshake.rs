@@ -54,31 +54,17 @@ async fn fake_robot(before: Vec<Uplink>, ack: Option<HelloAck>) -> std::net::Soc
 #[tokio::test]
 async fn a_robot_of_another_version_is_refused_naming_both_versions() {
     let dir = tempfile::tempdir().unwrap();
-    let addr = fake_robot(
-        vec![],
-        Some(HelloAck {
-            version: 99,
-            schema: Fingerprint(0x1234),
-            accepted: false,
-        }),
-    )
-    .await;
+    let addr =
+        fake_robot(vec![], Some(HelloAck { version: 99, schema: Fingerprint(0x1234), accepted: false }))
+            .await;
     let (st, url, stop) = station_against(addr, dir.path()).await;
-    let (s, _) = until(&url, Duration::from_secs(5), "refused", |s| {
-        link_state(s) == "refused"
-    })
-    .await;
+    let (s, _) = until(&url, Duration::from_secs(5), "refused", |s| link_state(s) == "refused").await;
     let err = s["link"]["last_error"].as_str().unwrap();
     assert!(
-        err.contains(&format!(
-            "station speaks v{PROTOCOL_VERSION} (schema {SCHEMA_FINGERPRINT})"
-        )),
+        err.contains(&format!("station speaks v{PROTOCOL_VERSION} (schema {SCHEMA_FINGERPRINT})")),
         "{err}"
     );
-    assert!(
-        err.contains("robot speaks v99 (schema 0x0000000000001234)"),
-        "{err}"
-    );
+    assert!(err.contains("robot speaks v99 (schema 0x0000000000001234)"), "{err}");
     assert_eq!(s["link"]["peer"]["protocol_version"], 99);
     assert_eq!(s["link"]["sessions"], 0);
     stop.cancel();
@@ -90,23 +76,13 @@ async fn a_robot_with_the_same_version_but_another_schema_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let addr = fake_robot(
         vec![],
-        Some(HelloAck {
-            version: PROTOCOL_VERSION,
-            schema: Fingerprint(7),
-            accepted: true,
-        }),
+        Some(HelloAck { version: PROTOCOL_VERSION, schema: Fingerprint(7), accepted: true }),
     )
     .await;
     let (st, url, stop) = station_against(addr, dir.path()).await;
-    let (s, _) = until(&url, Duration::from_secs(5), "refused", |s| {
-        link_state(s) == "refused"
-    })
-    .await;
+    let (s, _) = until(&url, Duration::from_secs(5), "refused", |s| link_state(s) == "refused").await;
     let err = s["link"]["last_error"].as_str().unwrap();
-    assert!(
-        err.contains("robot speaks v1 (schema 0x0000000000000007)"),
-        "{err}"
-    );
+    assert!(err.contains("robot speaks v1 (schema 0x0000000000000007)"), "{err}");
     assert!(s["telemetry"].is_null());
     stop.cancel();
     st.join().await;
@@ -119,21 +95,11 @@ async fn telemetry_before_the_handshake_is_not_acted_on() {
     // Telemetry first, then silence: no HelloAck ever.
     let addr = fake_robot(vec![Uplink::Telemetry(t), Uplink::Telemetry(t)], None).await;
     let (st, url, stop) = station_against(addr, dir.path()).await;
-    let (s, _) = until(
-        &url,
-        Duration::from_secs(5),
-        "down for want of a handshake",
-        |s| {
-            s["link"]["last_error"]
-                .as_str()
-                .is_some_and(|e| e.contains("no handshake reply"))
-        },
-    )
+    let (s, _) = until(&url, Duration::from_secs(5), "down for want of a handshake", |s| {
+        s["link"]["last_error"].as_str().is_some_and(|e| e.contains("no handshake reply"))
+    })
     .await;
-    assert!(
-        s["telemetry"].is_null(),
-        "pre-handshake telemetry was published: {s}"
-    );
+    assert!(s["telemetry"].is_null(), "pre-handshake telemetry was published: {s}");
     assert_eq!(s["link"]["sessions"], 0);
     stop.cancel();
     st.join().await;

@@ -11,10 +11,7 @@ use tokio::process::{Child, ChildStdout, Command};
 /// A workspace binary next to this test's executable (`target/<profile>/<name>`).
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
-    let dir = exe
-        .parent()
-        .and_then(|d| d.parent())
-        .expect("target/<profile>/deps");
+    let dir = exe.parent().and_then(|d| d.parent()).expect("target/<profile>/deps");
     let path = dir.join(name);
     assert!(
         path.exists(),
@@ -70,12 +67,7 @@ impl Proc {
 /// Start the station binary with `args` plus an ephemeral HTTP port; returns the process and
 /// its base URL.
 pub async fn station(args: &[&str], data_dir: &std::path::Path) -> (Proc, String) {
-    let mut all = vec![
-        "--http",
-        "127.0.0.1:0",
-        "--data-dir",
-        data_dir.to_str().unwrap(),
-    ];
+    let mut all = vec!["--http", "127.0.0.1:0", "--data-dir", data_dir.to_str().unwrap()];
     all.extend_from_slice(args);
     let mut p = Proc::spawn("station", &all);
     let url = p.line_after("station listening on ").await;

@@ -9,9 +9,7 @@ use tokio_util::sync::CancellationToken;
 async fn embedded_simulator_streams_telemetry_and_answers_pings() {
     let dir = tempfile::tempdir().unwrap();
     let stop = CancellationToken::new();
-    let st = Station::start(Config::sim_for_tests(dir.path().into()), stop.clone())
-        .await
-        .unwrap();
+    let st = Station::start(Config::sim_for_tests(dir.path().into()), stop.clone()).await.unwrap();
     let url = format!("http://{}", st.http_addr);
     let (s, _) = until(&url, Duration::from_secs(5), "up with an rtt", |s| {
         link_state(s) == "up" && s["link"]["rtt_ms"].is_number() && robot_time(s).is_some()
@@ -25,9 +23,7 @@ async fn embedded_simulator_streams_telemetry_and_answers_pings() {
     let view = *st.sim.as_ref().unwrap().borrow();
     assert!(view.handshaken, "the embedded robot saw the handshake");
     stop.cancel();
-    tokio::time::timeout(Duration::from_secs(5), st.join())
-        .await
-        .expect("every task stops on shutdown");
+    tokio::time::timeout(Duration::from_secs(5), st.join()).await.expect("every task stops on shutdown");
 }
 
 #[tokio::test]
@@ -38,10 +34,7 @@ async fn speedup_runs_the_shared_clock_faster() {
     cfg.speedup = 20.0;
     let st = Station::start(cfg, stop.clone()).await.unwrap();
     let url = format!("http://{}", st.http_addr);
-    let (a, _) = until(&url, Duration::from_secs(5), "telemetry", |s| {
-        robot_time(s).is_some()
-    })
-    .await;
+    let (a, _) = until(&url, Duration::from_secs(5), "telemetry", |s| robot_time(s).is_some()).await;
     let wall = std::time::Instant::now();
     let t0 = robot_time(&a).unwrap();
     let (b, _) = until(&url, Duration::from_secs(5), "10 s of robot time", |s| {
@@ -49,10 +42,7 @@ async fn speedup_runs_the_shared_clock_faster() {
     })
     .await;
     let ratio = (robot_time(&b).unwrap() - t0) / wall.elapsed().as_secs_f64();
-    assert!(
-        ratio > 10.0,
-        "robot time ran only {ratio:.1}x wall time at speedup 20"
-    );
+    assert!(ratio > 10.0, "robot time ran only {ratio:.1}x wall time at speedup 20");
     // The link stayed up throughout: the heartbeats and the robot's failsafe share the clock.
     assert_eq!(link_state(&b), "up");
     assert_eq!(b["link"]["robot_failsafes"], serde_json::json!([]));

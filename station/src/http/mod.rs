@@ -23,11 +23,6 @@ pub struct AppState {
 
 /// The whole HTTP application.
 pub fn app(state: AppState) -> Router {
-    let api = Router::new()
-        .merge(health::router())
-        .merge(status::router());
-    Router::new()
-        .nest("/api/v1", api)
-        .merge(dashboard::router())
-        .with_state(state)
+    let api = Router::new().merge(health::router()).merge(status::router());
+    Router::new().nest("/api/v1", api).merge(dashboard::router()).with_state(state)
 }

@@ -71,11 +71,7 @@ pub struct TelemetryJson {
 /// An `f32` wire value as the `f64` of its shortest decimal form (0.031219, not
 /// 0.031218999996781349), so JSON shows what the robot sent.
 fn wide(x: f32) -> f64 {
-    if x.is_finite() {
-        x.to_string().parse().unwrap_or(f64::NAN)
-    } else {
-        f64::NAN
-    }
+    if x.is_finite() { x.to_string().parse().unwrap_or(f64::NAN) } else { f64::NAN }
 }
 
 impl From<&WheelTelemetry> for WheelJson {
