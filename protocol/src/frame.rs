@@ -78,15 +78,15 @@ pub fn encode_frame<M: Serialize>(env: &Envelope<M>, out: &mut [u8]) -> Result<u
     // Fast path: serialise straight into `out` behind the first code byte and encode in place.
     // It holds whenever body + CRC fit one COBS block (under 254 bytes): every frame but the
     // largest parameter or event bursts, and always telemetry.
-    if out.len() >= 255 {
-        if let Ok(body) = postcard::to_slice(env, &mut out[1..250]) {
-            let n = body.len();
-            let crc = crc32(&out[1..1 + n]);
-            out[1 + n..5 + n].copy_from_slice(&crc.to_le_bytes());
-            crate::cobs::encode_shifted(&mut out[..5 + n]);
-            out[5 + n] = DELIMITER;
-            return Ok(6 + n);
-        }
+    if out.len() >= 255
+        && let Ok(body) = postcard::to_slice(env, &mut out[1..250])
+    {
+        let n = body.len();
+        let crc = crc32(&out[1..1 + n]);
+        out[1 + n..5 + n].copy_from_slice(&crc.to_le_bytes());
+        crate::cobs::encode_shifted(&mut out[..5 + n]);
+        out[5 + n] = DELIMITER;
+        return Ok(6 + n);
     }
     let mut body = [0u8; MAX_ENVELOPE_LEN + 4];
     let n = postcard::to_slice(env, &mut body[..MAX_ENVELOPE_LEN])
