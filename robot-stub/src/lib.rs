@@ -1,5 +1,6 @@
 //! `robot-stub`: the plant simulator that stands in for the robot, its tether and its winch.
 //!
+//! - [`model`]: the robot's statics as MODEL.md corrects the paper (pure functions).
 //! - [`plant`]: the robot's body (pure, stepped with an explicit time step).
 //! - [`firmware`]: the robot's firmware, sans-IO: protocol handling, limits, failsafes.
 //! - [`server`]: the one task that owns the firmware and serves a byte stream.
@@ -11,5 +12,6 @@
 
 pub mod clock;
 pub mod firmware;
+pub mod model;
 pub mod plant;
 pub mod server;
