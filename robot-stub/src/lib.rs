@@ -10,8 +10,10 @@
 //! the tether protocol (and, later, the winch's Modbus registers).
 #![warn(missing_docs)]
 
+pub mod analyze;
 pub mod clock;
 pub mod firmware;
 pub mod model;
 pub mod plant;
+pub mod profile;
 pub mod server;

@@ -9,9 +9,25 @@ use std::path::PathBuf;
 use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
 
-/// The simulated in-pipe cleaning robot.
+/// The simulated in-pipe cleaning robot: serves the tether protocol (`--pty`, `--serial`,
+/// `--tcp`), or computes the statics (`analyze`).
 #[derive(Parser, Debug)]
-#[command(version, about)]
+#[command(version, about, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Option<Cmd>,
+    #[command(flatten)]
+    serve: Args,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum Cmd {
+    /// Normal forces, traction, tether load, margin and reach (MODEL.md), as text or --json.
+    Analyze(robot_stub::analyze::AnalyzeArgs),
+}
+
+/// Serving options.
+#[derive(clap::Args, Debug)]
 struct Args {
     /// Create a pseudo-terminal pair and serve on it; prints `PTY <path>` for the station.
     #[arg(long, conflicts_with_all = ["serial", "tcp"])]
@@ -36,15 +52,35 @@ struct Args {
     speedup: f64,
 }
 
-#[tokio::main]
-async fn main() -> anyhow::Result<()> {
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Some(Cmd::Analyze(a)) => {
+            let r = match robot_stub::analyze::report(&a) {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("robot-stub analyze: {e:#}");
+                    std::process::exit(2);
+                }
+            };
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print!("{}", robot_stub::analyze::text(&a, &r));
+            }
+            Ok(())
+        }
+        None => tokio::runtime::Runtime::new()?.block_on(serve(cli.serve)),
+    }
+}
+
+async fn serve(args: Args) -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
         .init();
-    let args = Args::parse();
     if !(args.speedup > 0.0 && args.speedup.is_finite()) {
         bail!("--speedup must be a positive number, got {}", args.speedup);
     }

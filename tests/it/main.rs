@@ -2,6 +2,7 @@
 //! `station` and `robot-stub` binaries (built by the test command before the tests run);
 //! in-process tests start the station library on ephemeral ports.
 
+mod analyze;
 mod handshake;
 mod harness;
 mod processes;
