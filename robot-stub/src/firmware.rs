@@ -3,7 +3,7 @@
 //! with reasons, acknowledgements, duplicate detection, the link-loss failsafe, heartbeats and
 //! periodic telemetry. The async server in [`crate::server`] only moves bytes.
 
-use crate::plant::Plant;
+use crate::plant::{Plant, PreloadGoal};
 use protocol::params::{self, ParamInfo};
 use protocol::*;
 use std::collections::VecDeque;
@@ -50,6 +50,9 @@ impl Default for FirmwareConfig {
     }
 }
 
+/// Wheels turning without motion for this long latch the `STALL` failsafe, s.
+pub const STALL_TIME_S: f64 = 2.0;
+
 /// How many command ids the firmware remembers for duplicate detection.
 pub const REMEMBERED_COMMANDS: usize = 64;
 
@@ -94,8 +97,8 @@ pub struct Firmware {
     seen: VecDeque<(CommandId, AckStatus)>,
     /// A `Stop` waiting for standstill to report `Done`.
     pending_stop: Option<CommandId>,
-    /// The leak sensor (set by fault injection).
-    pub leak: bool,
+    /// How long the wheels have been turning without the robot moving, s.
+    stalled_s: f64,
     /// `Boot` has been reported.
     boot_reported: bool,
     /// Counters.
@@ -103,11 +106,16 @@ pub struct Firmware {
 }
 
 impl Firmware {
-    /// A freshly booted robot at the entrance.
+    /// A freshly booted robot at the entrance of the reference world (level profile).
     pub fn new(cfg: FirmwareConfig) -> Firmware {
+        Firmware::with_plant(cfg, Plant::reference())
+    }
+
+    /// A freshly booted robot in the given world.
+    pub fn with_plant(cfg: FirmwareConfig, plant: Plant) -> Firmware {
         Firmware {
             cfg,
-            plant: Plant::new(),
+            plant,
             session: false,
             mode: Mode::Idle,
             failsafes: Failsafes::NONE,
@@ -117,7 +125,7 @@ impl Firmware {
             next_heartbeat: Micros(0),
             seen: VecDeque::with_capacity(REMEMBERED_COMMANDS),
             pending_stop: None,
-            leak: false,
+            stalled_s: 0.0,
             boot_reported: false,
             counters: FirmwareCounters::default(),
         }
@@ -234,13 +242,13 @@ impl Firmware {
             Command::Drive { velocity_m_s } => {
                 let v = in_range(Field::VelocityMS, velocity_m_s, -cfg.max_speed_m_s, cfg.max_speed_m_s)?;
                 self.motion_allowed()?;
-                self.plant.target_velocity_m_s = v;
+                self.plant.drive(v);
                 self.pending_stop = None;
                 self.set_mode(now, if v == 0.0 { Mode::Stopping } else { Mode::Driving }, out);
                 Ok(AckStatus::Done)
             }
             Command::Stop => {
-                self.plant.target_velocity_m_s = 0.0;
+                self.plant.drive(0.0);
                 if self.plant.velocity_m_s == 0.0 {
                     if self.mode != Mode::Failsafe {
                         self.set_mode(now, Mode::Idle, out);
@@ -260,8 +268,11 @@ impl Firmware {
             }
             Command::ClearFailsafe { failsafes } => {
                 let asked = failsafes.intersection(self.failsafes);
-                let persisting =
-                    if self.leak { asked.intersection(Failsafes::LEAK) } else { Failsafes::NONE };
+                let persisting = if self.plant.faults.leak {
+                    asked.intersection(Failsafes::LEAK)
+                } else {
+                    Failsafes::NONE
+                };
                 if !persisting.is_empty() {
                     return Err(Reject::CausePersists { failsafes: persisting });
                 }
@@ -275,20 +286,25 @@ impl Firmware {
                 Ok(AckStatus::Done)
             }
             Command::SetPreload { frame, target } => {
-                let m = match target {
-                    PreloadTarget::CompressionM(c) => {
-                        in_range(Field::PreloadCompressionM, c, 0.0, cfg.max_compression_m)?
-                    }
-                    PreloadTarget::NormalForceN(f) => {
-                        let f = in_range(Field::PreloadNormalForceN, f, 0.0, cfg.max_normal_force_n)?;
-                        f / crate::plant::REFERENCE_NORMAL_FORCE_N * crate::plant::REFERENCE_COMPRESSION_M
-                    }
+                let goal = match target {
+                    PreloadTarget::CompressionM(c) => PreloadGoal::Compression(in_range(
+                        Field::PreloadCompressionM,
+                        c,
+                        0.0,
+                        cfg.max_compression_m,
+                    )?),
+                    PreloadTarget::NormalForceN(f) => PreloadGoal::NormalForce(in_range(
+                        Field::PreloadNormalForceN,
+                        f,
+                        0.0,
+                        cfg.max_normal_force_n,
+                    )?),
                 };
                 let i = match frame {
                     WheelFrame::Front => 0,
                     WheelFrame::Rear => 1,
                 };
-                self.plant.compression_m[i] = m.min(cfg.max_compression_m);
+                self.plant.preload_goal[i] = goal;
                 Ok(AckStatus::Done)
             }
             Command::SetArm { rpm } => {
@@ -368,11 +384,22 @@ impl Firmware {
                 self.raise(now, Failsafes::LINK_LOSS, out);
             }
         }
-        if self.leak && !self.failsafes.contains(Failsafes::LEAK) {
+        // Stall: the drive asks for motion, the wheels turn, the robot does not move.
+        let asked = self.plant.target_velocity_m_s.abs();
+        if asked > 0.0 && self.plant.slip() > 0.8 && self.plant.velocity_m_s.abs() < 0.2 * asked {
+            self.stalled_s += dt;
+        } else {
+            self.stalled_s = 0.0;
+        }
+        if self.stalled_s > STALL_TIME_S && !self.failsafes.contains(Failsafes::STALL) {
+            self.raise(now, Failsafes::STALL, out);
+        }
+        if self.plant.faults.leak && !self.failsafes.contains(Failsafes::LEAK) {
             self.raise(now, Failsafes::LEAK, out);
         }
 
         if self.plant.velocity_m_s == 0.0 && self.plant.target_velocity_m_s == 0.0 {
+            self.plant.brake = true;
             if let Some(id) = self.pending_stop.take() {
                 self.remember(id, AckStatus::Done);
                 if self.session {
@@ -430,32 +457,31 @@ impl Firmware {
     /// The current telemetry sample.
     pub fn telemetry(&self, now: Micros) -> Telemetry {
         let p = &self.plant;
-        let wheel = |i: usize| {
-            let frame = i / 3;
-            WheelTelemetry {
-                speed_m_s: p.velocity_m_s as f32,
-                torque_nm: p.wheel_torque_nm() as f32,
-                compression_m: p.compression_m[frame] as f32,
-                normal_force_n: p.normal_force_n(frame) as f32,
-            }
+        let forces = p.wheel_forces_n();
+        let torques = p.wheel_torques_nm();
+        let wheel = |i: usize| WheelTelemetry {
+            speed_m_s: p.wheel_speed_m_s as f32,
+            torque_nm: torques[i] as f32,
+            compression_m: p.compression_m(i / 3) as f32,
+            normal_force_n: forces[i] as f32,
         };
-        let moving = p.velocity_m_s.abs() / self.cfg.max_speed_m_s;
+        let drive_w = p.drive_force_n.abs() * p.wheel_speed_m_s.abs() / 0.85;
         Telemetry {
             robot_time: now,
-            odometry_m: p.position_m as f32,
+            odometry_m: p.odometry_m as f32,
             speed_m_s: p.velocity_m_s as f32,
             wheels: core::array::from_fn(wheel),
-            roll_rad: 0.0,
-            pitch_rad: 0.0,
+            roll_rad: p.roll_rad as f32,
+            pitch_rad: p.pitch_rad() as f32,
             arm_rpm: p.arm_rpm as f32,
             jet_pressure_pa: p.jet_pressure_pa as f32,
             supply_voltage_v: 380.0,
-            supply_power_w: (300.0 + 1500.0 * moving + 40.0 * p.arm_rpm + p.jet_pressure_pa * 1e-4) as f32,
+            supply_power_w: (300.0 + drive_w + 40.0 * p.arm_rpm) as f32,
             cabin_temp_c: [30.0, 35.0],
-            leak: self.leak,
+            leak: p.faults.leak,
             mode: self.mode,
             failsafes: self.failsafes,
-            slip: 0.0,
+            slip: p.slip() as f32,
         }
     }
 }
