@@ -17,3 +17,4 @@ pub mod model;
 pub mod plant;
 pub mod profile;
 pub mod server;
+pub mod winch;

@@ -3,7 +3,12 @@
 use anyhow::{Context, bail};
 use clap::Parser;
 use protocol::transport::{self, BoxedStream, LinkAddr};
-use robot_stub::{clock::Clock, firmware::FirmwareConfig, server};
+use robot_stub::firmware::{Firmware, FirmwareConfig};
+use robot_stub::model::Params;
+use robot_stub::plant::{Plant, TetherParams};
+use robot_stub::profile::Profile;
+use robot_stub::winch::WinchDrive;
+use robot_stub::{clock::Clock, server};
 use std::io::Write;
 use std::path::PathBuf;
 use tokio::sync::{mpsc, watch};
@@ -50,6 +55,12 @@ struct Args {
     /// Simulated time runs this many times faster than wall time.
     #[arg(long, default_value_t = 1.0)]
     speedup: f64,
+    /// The pipeline (TOML, see profiles/); default: the level 1500 m main.
+    #[arg(long)]
+    profile: Option<PathBuf>,
+    /// Serve the winch drive's Modbus TCP registers here (WINCH.md); prints `MODBUS <addr>`.
+    #[arg(long)]
+    modbus: Option<String>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -95,6 +106,12 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         link_timeout_s: args.link_timeout_s,
         ..Default::default()
     };
+    let profile = match &args.profile {
+        Some(p) => Profile::load(p)?,
+        None => Profile::level(),
+    };
+    let fw = Firmware::with_plant(cfg, Plant::new(Params::default(), TetherParams::default(), profile));
+    let winch = WinchDrive::new();
     let shutdown = CancellationToken::new();
     let (links_tx, links_rx) = mpsc::channel::<BoxedStream>(4);
     let mut stdout = std::io::stdout();
@@ -124,10 +141,17 @@ async fn serve(args: Args) -> anyhow::Result<()> {
     } else {
         bail!("choose a link: --pty, --serial PATH[@BAUD] or --tcp ADDR");
     }
+    if let Some(a) = &args.modbus {
+        let listener =
+            tokio::net::TcpListener::bind(a).await.with_context(|| format!("binding Modbus on {a}"))?;
+        writeln!(stdout, "MODBUS {}", listener.local_addr()?)?;
+        tokio::spawn(winch.clone().serve(listener, shutdown.clone().cancelled_owned()));
+    }
     stdout.flush()?;
 
     let (view, _) = watch::channel(Default::default());
-    let robot = tokio::spawn(server::run(cfg, Clock::new(args.speedup), links_rx, view, shutdown.clone()));
+    let robot =
+        tokio::spawn(server::run(fw, winch, Clock::new(args.speedup), links_rx, view, shutdown.clone()));
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = sigterm() => {}

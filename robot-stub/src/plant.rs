@@ -130,6 +130,8 @@ pub struct Plant {
     pub tether: TetherParams,
     /// Ground truth pipeline.
     pub profile: Profile,
+    /// Its diameter steps (derived once).
+    steps: Vec<crate::profile::Step>,
     /// Injected faults.
     pub faults: PlantFaults,
     /// Roll of the robot in the pipe φ, rad (set by the scenario; the robot does not roll).
@@ -195,6 +197,7 @@ impl Plant {
         let mut p = Plant {
             params,
             tether,
+            steps: profile.steps(),
             profile,
             faults: PlantFaults::default(),
             roll_rad: 0.0,
@@ -325,6 +328,31 @@ impl Plant {
             Some((a, b, mu)) if x >= a && x <= b => mu,
             _ => self.params.mu,
         }
+    }
+
+    /// Put the robot at chainage `x` with the tether paid out to it (scenario set-up).
+    pub fn place_at(&mut self, x: f64) {
+        self.position_m = x;
+        self.odometry_m = x;
+        self.winch.payout_m = x;
+        for f in [FRONT, REAR] {
+            let dx = self.compression_m(f);
+            let offset = if f == FRONT {
+                self.params.s1_s2(self.diameter_m[f]).0
+            } else {
+                -self.params.s1_s2(self.diameter_m[f]).1
+            };
+            let d = self.profile.diameter_at(x + offset);
+            self.diameter_m[f] = d;
+            if let Ok(l) = self.params.linkage(d, dx) {
+                self.slider_m[f] = l.x_a;
+            }
+        }
+    }
+
+    /// Diameter under a frame, m.
+    pub fn frame_diameter_m(&self, frame: usize) -> f64 {
+        self.diameter_m[frame]
     }
 
     /// Set the winch mode (from its Modbus registers).
@@ -489,7 +517,8 @@ impl Plant {
         let (s1, s2) = p.s1_s2(self.diameter_m[FRONT]);
         for (f, offset) in [(FRONT, s1), (REAR, -s2)] {
             let (from, to) = (self.position_m + offset, x + offset);
-            for step in self.profile.steps() {
+            for i in 0..self.steps.len() {
+                let step = self.steps[i];
                 let c = step.chainage_m;
                 if !((from < c && to >= c) || (from > c && to <= c)) {
                     continue;

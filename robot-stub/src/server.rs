@@ -3,7 +3,8 @@
 //! station's in-memory pipe in `--sim`); the robot's state outlives every link.
 
 use crate::clock::Clock;
-use crate::firmware::{Firmware, FirmwareConfig, FirmwareCounters};
+use crate::firmware::{Firmware, FirmwareCounters};
+use crate::winch::WinchDrive;
 use futures::{SinkExt, StreamExt};
 use protocol::codec::RobotCodec;
 use protocol::transport::BoxedStream;
@@ -31,18 +32,46 @@ pub struct RobotView {
     pub counters: FirmwareCounters,
     /// A link is attached and handshaken.
     pub handshaken: bool,
+    /// Tether paid out, m.
+    pub payout_m: f64,
+    /// Tension at the winch, N.
+    pub tension_n: f64,
+    /// Slack at the entrance, m.
+    pub slack_m: f64,
+    /// Simulated time, s.
+    pub time_s: f64,
+}
+
+impl RobotView {
+    /// The view of a firmware and its plant.
+    pub fn of(fw: &Firmware) -> RobotView {
+        let p = &fw.plant;
+        RobotView {
+            position_m: p.position_m,
+            velocity_m_s: p.velocity_m_s,
+            mode: fw.mode(),
+            failsafes: fw.failsafes(),
+            counters: fw.counters,
+            handshaken: fw.handshaken(),
+            payout_m: p.winch.payout_m,
+            tension_n: p.winch.tension_n,
+            slack_m: p.slack_m(),
+            time_s: p.time_s,
+        }
+    }
 }
 
 /// Run the robot until `shutdown`. `links` delivers byte streams; each new one replaces the
-/// current one. Publishes a [`RobotView`] after every tick.
+/// current one. The winch drive's registers are synchronised with the plant every tick.
+/// Publishes a [`RobotView`] after every tick.
 pub async fn run(
-    cfg: FirmwareConfig,
+    mut fw: Firmware,
+    winch: WinchDrive,
     clock: Clock,
     mut links: mpsc::Receiver<BoxedStream>,
     view: watch::Sender<RobotView>,
     shutdown: CancellationToken,
 ) {
-    let mut fw = Firmware::new(cfg);
     let mut link: Option<Framed<BoxedStream, RobotCodec>> = None;
     let mut tick = clock.interval(TICK);
     let mut out: Vec<Uplink> = Vec::with_capacity(16);
@@ -59,16 +88,10 @@ pub async fn run(
                 None => {}
             },
             _ = tick.tick() => {
-                fw.on_tick(clock.now(), &mut out);
-                let p = &fw.plant;
-                view.send_replace(RobotView {
-                    position_m: p.position_m,
-                    velocity_m_s: p.velocity_m_s,
-                    mode: fw.mode(),
-                    failsafes: fw.failsafes(),
-                    counters: fw.counters,
-                    handshaken: fw.handshaken(),
-                });
+                let now = clock.now();
+                winch.sync(&mut fw.plant, now.as_secs_f64());
+                fw.on_tick(now, &mut out);
+                view.send_replace(RobotView::of(&fw));
             }
             frame = next_frame(&mut link) => match frame {
                 Some(Ok(Ok(env))) => fw.on_frame(clock.now(), env, &mut out),

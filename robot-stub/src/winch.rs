@@ -1,0 +1,261 @@
+//! The winch drive's Modbus face: the register map of `WINCH.md`, served over Modbus TCP by
+//! tokio-modbus. The plant's winch is simulated in [`crate::plant`]; this module holds the
+//! drive's register image, which the simulation loop and the Modbus server share: the loop
+//! publishes readings into it every tick and takes the setpoints from it.
+
+use crate::plant::{Plant, WinchMode};
+use std::future::Future;
+use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+use tokio_modbus::prelude::*;
+use tokio_modbus::server::tcp::{Server, accept_tcp_connection};
+
+/// Holding registers (read/write): setpoints.
+pub mod holding {
+    /// 0 LOCK (brake), 1 SPEED, 2 TENSION.
+    pub const MODE: u16 = 0;
+    /// Line speed setpoint, i16, 0.1 mm/s, positive pays out.
+    pub const LINE_SPEED_SET: u16 = 1;
+    /// Tension setpoint, u16, N.
+    pub const TENSION_SET: u16 = 2;
+    /// Write 1 to clear latched faults.
+    pub const COMMAND: u16 = 3;
+    /// Master's watchdog counter: once written, it must change at least every
+    /// [`super::WATCHDOG_S`] seconds or the drive locks.
+    pub const WATCHDOG: u16 = 4;
+    /// Number of holding registers.
+    pub const COUNT: u16 = 5;
+}
+
+/// Input registers (read only): readings.
+pub mod input {
+    /// Payout at the level wind, i32 mm, high word first (registers 0 and 1).
+    pub const PAYOUT_HI: u16 = 0;
+    /// Low word of the payout.
+    pub const PAYOUT_LO: u16 = 1;
+    /// Line speed, i16, 0.1 mm/s, positive paying out.
+    pub const LINE_SPEED: u16 = 2;
+    /// Load cell at the level wind, u16, N.
+    pub const TENSION: u16 = 3;
+    /// Fault bits, see [`super::fault`].
+    pub const FAULTS: u16 = 4;
+    /// Mode in force (as [`super::holding::MODE`]).
+    pub const MODE: u16 = 5;
+    /// 1 while the brake holds.
+    pub const BRAKE: u16 = 6;
+    /// Increments with every update of the readings (the drive is alive).
+    pub const HEARTBEAT: u16 = 7;
+    /// Number of input registers.
+    pub const COUNT: u16 = 8;
+}
+
+/// Bits of [`input::FAULTS`]. Latched until reset through [`holding::COMMAND`].
+pub mod fault {
+    /// Tension above the hose rating (4 kN).
+    pub const OVER_TENSION: u16 = 1 << 0;
+    /// Slack beyond the limit at the entrance: the hose may kink.
+    pub const SLACK: u16 = 1 << 1;
+    /// The master's watchdog stopped changing; the drive locked itself.
+    pub const WATCHDOG: u16 = 1 << 2;
+}
+
+/// Watchdog timeout, s (on the simulation clock).
+pub const WATCHDOG_S: f64 = 2.0;
+/// Highest line-speed setpoint, 0.1 mm/s (10 m/min).
+pub const MAX_SPEED_SET: i16 = 1667;
+/// Highest tension setpoint, N.
+pub const MAX_TENSION_SET: u16 = 4000;
+
+/// The shared register image.
+#[derive(Debug, Default, Clone)]
+pub struct Image {
+    /// Holding registers.
+    pub holding: [u16; holding::COUNT as usize],
+    /// Input registers.
+    pub input: [u16; input::COUNT as usize],
+    /// Watchdog written at least once.
+    watchdog_armed: bool,
+    /// Last watchdog value seen by the simulation, and when it changed (s).
+    watchdog_seen: (u16, f64),
+    /// Latched watchdog fault.
+    watchdog_fault: bool,
+    /// A fault reset was requested.
+    reset_requested: bool,
+}
+
+/// The drive: the register image behind a lock, shared by the Modbus server and the plant loop.
+#[derive(Debug, Clone, Default)]
+pub struct WinchDrive {
+    image: Arc<Mutex<Image>>,
+}
+
+impl WinchDrive {
+    /// A drive in TENSION mode holding the plant's power-up back-tension (as the plant starts).
+    pub fn new() -> WinchDrive {
+        let d = WinchDrive::default();
+        {
+            let mut i = d.image.lock().expect("winch image");
+            i.holding[holding::MODE as usize] = 2;
+            i.holding[holding::TENSION_SET as usize] = crate::plant::DEFAULT_BACK_TENSION_N as u16;
+        }
+        d
+    }
+
+    /// A copy of the register image.
+    pub fn snapshot(&self) -> Image {
+        self.image.lock().expect("winch image").clone()
+    }
+
+    /// One simulation tick: apply the setpoints to the plant's winch, run the watchdog, then
+    /// publish the readings. `now_s` is simulation time.
+    pub fn sync(&self, plant: &mut Plant, now_s: f64) {
+        let mut i = self.image.lock().expect("winch image");
+        let wd = i.holding[holding::WATCHDOG as usize];
+        if wd != i.watchdog_seen.0 {
+            i.watchdog_seen = (wd, now_s);
+            i.watchdog_armed = true;
+        }
+        if i.watchdog_armed && now_s - i.watchdog_seen.1 > WATCHDOG_S {
+            i.watchdog_fault = true;
+        }
+        if std::mem::take(&mut i.reset_requested) {
+            plant.reset_winch_faults();
+            i.watchdog_fault = false;
+            i.watchdog_seen.1 = now_s;
+        }
+        let mode = if i.watchdog_fault {
+            WinchMode::Lock
+        } else {
+            match i.holding[holding::MODE as usize] {
+                1 => WinchMode::Speed(f64::from(i.holding[holding::LINE_SPEED_SET as usize] as i16) * 1e-4),
+                2 => WinchMode::Tension(f64::from(i.holding[holding::TENSION_SET as usize])),
+                _ => WinchMode::Lock,
+            }
+        };
+        plant.set_winch(mode);
+
+        let w = &plant.winch;
+        let payout_mm = (w.payout_m * 1e3).round() as i32;
+        let mut faults = 0;
+        if w.over_tension {
+            faults |= fault::OVER_TENSION;
+        }
+        if w.kinked {
+            faults |= fault::SLACK;
+        }
+        if i.watchdog_fault {
+            faults |= fault::WATCHDOG;
+        }
+        let heartbeat = i.input[input::HEARTBEAT as usize].wrapping_add(1);
+        i.input = [
+            (payout_mm >> 16) as u16,
+            payout_mm as u16,
+            ((w.line_speed_m_s * 1e4).round() as i16) as u16,
+            w.tension_n.round().clamp(0.0, 65535.0) as u16,
+            faults,
+            match mode {
+                WinchMode::Lock => 0,
+                WinchMode::Speed(_) => 1,
+                WinchMode::Tension(_) => 2,
+            },
+            u16::from(w.brake),
+            heartbeat,
+        ];
+    }
+
+    fn read(&self, table: Table, addr: u16, n: u16) -> Result<Vec<u16>, ExceptionCode> {
+        let i = self.image.lock().expect("winch image");
+        let regs: &[u16] = match table {
+            Table::Holding => &i.holding,
+            Table::Input => &i.input,
+        };
+        let (a, n) = (usize::from(addr), usize::from(n));
+        if n == 0 || a + n > regs.len() {
+            return Err(ExceptionCode::IllegalDataAddress);
+        }
+        Ok(regs[a..a + n].to_vec())
+    }
+
+    fn write(&self, addr: u16, values: &[u16]) -> Result<(), ExceptionCode> {
+        let mut i = self.image.lock().expect("winch image");
+        let a = usize::from(addr);
+        if values.is_empty() || a + values.len() > holding::COUNT as usize {
+            return Err(ExceptionCode::IllegalDataAddress);
+        }
+        // Validate everything before changing anything: a bad write changes nothing.
+        for (k, &v) in values.iter().enumerate() {
+            let ok = match (a + k) as u16 {
+                holding::MODE => v <= 2,
+                holding::LINE_SPEED_SET => (v as i16).unsigned_abs() <= MAX_SPEED_SET as u16,
+                holding::TENSION_SET => v <= MAX_TENSION_SET,
+                holding::COMMAND => v <= 1,
+                _ => true,
+            };
+            if !ok {
+                return Err(ExceptionCode::IllegalDataValue);
+            }
+        }
+        for (k, &v) in values.iter().enumerate() {
+            if (a + k) as u16 == holding::COMMAND {
+                if v == 1 {
+                    i.reset_requested = true;
+                }
+            } else {
+                i.holding[a + k] = v;
+            }
+        }
+        Ok(())
+    }
+
+    /// Serve Modbus TCP on `listener` until `stop` resolves.
+    pub async fn serve(
+        self,
+        listener: tokio::net::TcpListener,
+        stop: impl Future<Output = ()> + Send + Sync + 'static,
+    ) {
+        let server = Server::new(listener);
+        let new_service = move |_addr: SocketAddr| Ok(Some(self.clone()));
+        let on_connected = |stream, addr| {
+            let new_service = new_service.clone();
+            async move { accept_tcp_connection(stream, addr, new_service) }
+        };
+        let on_error = |e| tracing::warn!("modbus connection error: {e}");
+        if let Err(e) = server.serve_until(&on_connected, on_error, stop).await {
+            tracing::error!("modbus server stopped: {e}");
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Table {
+    Holding,
+    Input,
+}
+
+impl tokio_modbus::server::Service for WinchDrive {
+    type Request = SlaveRequest<'static>;
+    type Response = Response;
+    type Exception = ExceptionCode;
+    type Future = Pin<Box<dyn Future<Output = Result<Response, ExceptionCode>> + Send>>;
+
+    fn call(&self, req: Self::Request) -> Self::Future {
+        let r = match req.request {
+            Request::ReadHoldingRegisters(a, n) => {
+                self.read(Table::Holding, a, n).map(Response::ReadHoldingRegisters)
+            }
+            Request::ReadInputRegisters(a, n) => {
+                self.read(Table::Input, a, n).map(Response::ReadInputRegisters)
+            }
+            Request::WriteSingleRegister(a, v) => {
+                self.write(a, &[v]).map(|()| Response::WriteSingleRegister(a, v))
+            }
+            Request::WriteMultipleRegisters(a, vs) => {
+                let n = vs.len() as u16;
+                self.write(a, &vs).map(|()| Response::WriteMultipleRegisters(a, n))
+            }
+            _ => Err(ExceptionCode::IllegalFunction),
+        };
+        Box::pin(std::future::ready(r))
+    }
+}
