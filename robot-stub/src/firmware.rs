@@ -50,6 +50,9 @@ impl Default for FirmwareConfig {
     }
 }
 
+/// The plant's fixed integration step.
+pub const PLANT_STEP: Micros = Micros(10_000);
+
 /// Wheels turning without motion for this long latch the `STALL` failsafe, s.
 pub const STALL_TIME_S: f64 = 2.0;
 
@@ -87,8 +90,8 @@ pub struct Firmware {
     /// Last station heartbeat; `None` until the first one since boot (the watchdog is armed
     /// by the first heartbeat, so a robot powered up without a station just stands still).
     last_station_heartbeat: Option<Micros>,
-    /// Last tick time, for integrating the plant.
-    last_tick: Option<Micros>,
+    /// Time up to which the plant has been integrated.
+    plant_time: Option<Micros>,
     /// Next telemetry due.
     next_telemetry: Micros,
     /// Next heartbeat due.
@@ -120,7 +123,7 @@ impl Firmware {
             mode: Mode::Idle,
             failsafes: Failsafes::NONE,
             last_station_heartbeat: None,
-            last_tick: None,
+            plant_time: None,
             next_telemetry: Micros(0),
             next_heartbeat: Micros(0),
             seen: VecDeque::with_capacity(REMEMBERED_COMMANDS),
@@ -368,15 +371,16 @@ impl Firmware {
 
     /// Advance time: integrate the plant, run the watchdog, emit due telemetry and heartbeats.
     pub fn on_tick(&mut self, now: Micros, out: &mut Vec<Uplink>) {
-        let dt = self.last_tick.map_or(0.0, |t| now.saturating_sub(t).as_secs_f64());
-        self.last_tick = Some(now);
-        // Integrate in steps of at most 10 ms so a coarse tick (high speedup) stays accurate.
-        let mut left = dt;
-        while left > 0.0 {
-            let h = left.min(0.01);
-            self.plant.step(h, self.cfg.max_accel_m_s2);
-            left -= h;
+        // The plant advances on a fixed grid of PLANT_STEP, whatever the tick spacing: the
+        // same commands at the same simulated times give the same run at any speedup.
+        let mut t = *self.plant_time.get_or_insert(now);
+        let mut dt = 0.0;
+        while t.0 + PLANT_STEP.0 <= now.0 {
+            self.plant.step(PLANT_STEP.as_secs_f64(), self.cfg.max_accel_m_s2);
+            t.0 += PLANT_STEP.0;
+            dt += PLANT_STEP.as_secs_f64();
         }
+        self.plant_time = Some(t);
 
         if let Some(last) = self.last_station_heartbeat {
             let silent = now.saturating_sub(last).as_secs_f64();

@@ -98,6 +98,7 @@ impl WinchDrive {
             let mut i = d.image.lock().expect("winch image");
             i.holding[holding::MODE as usize] = 2;
             i.holding[holding::TENSION_SET as usize] = crate::plant::DEFAULT_BACK_TENSION_N as u16;
+            i.input[input::MODE as usize] = 2;
         }
         d
     }
