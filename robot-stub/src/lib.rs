@@ -12,6 +12,7 @@
 
 pub mod analyze;
 pub mod clock;
+pub mod faults;
 pub mod firmware;
 pub mod model;
 pub mod plant;

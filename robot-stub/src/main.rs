@@ -3,6 +3,7 @@
 use anyhow::{Context, bail};
 use clap::Parser;
 use protocol::transport::{self, BoxedStream, LinkAddr};
+use robot_stub::faults::FaultHandle;
 use robot_stub::firmware::{Firmware, FirmwareConfig};
 use robot_stub::model::Params;
 use robot_stub::plant::{Plant, TetherParams};
@@ -61,6 +62,70 @@ struct Args {
     /// Serve the winch drive's Modbus TCP registers here (WINCH.md); prints `MODBUS <addr>`.
     #[arg(long)]
     modbus: Option<String>,
+    /// Fault: probability that a byte on the link gets a bit flipped (0–1).
+    #[arg(long, default_value_t = 0.0)]
+    corrupt_rate: f64,
+    /// Fault: probability that a frame on the link is lost (0–1).
+    #[arg(long, default_value_t = 0.0)]
+    drop_rate: f64,
+    /// Fault: added one-way link latency, ms.
+    #[arg(long, default_value_t = 0.0)]
+    latency_ms: f64,
+    /// Fault: cut the link at this simulated time (s) ...
+    #[arg(long, requires = "cut_for_s")]
+    cut_at_s: Option<f64>,
+    /// ... for this long (s).
+    #[arg(long, requires = "cut_at_s")]
+    cut_for_s: Option<f64>,
+    /// Fault: limit the link to this many bit/s (8N1).
+    #[arg(long)]
+    baud: Option<u32>,
+    /// Fault: this drive motor (wheel 1–6) has failed; repeatable.
+    #[arg(long)]
+    fail_motor: Vec<u8>,
+    /// Fault: a slippery section FROM:TO:MU (m, m, adhesion).
+    #[arg(long)]
+    slippery: Option<String>,
+    /// Fault: the tether snags at CHAINAGE:LOAD (m, N).
+    #[arg(long)]
+    snag: Option<String>,
+    /// Fault: the leak sensor is wet.
+    #[arg(long)]
+    leak: bool,
+}
+
+impl Args {
+    /// The faults given on the command line, as the runtime commands would set them.
+    fn faults(&self) -> anyhow::Result<FaultHandle> {
+        let h = FaultHandle::default();
+        let mut cmds = vec![
+            format!("corrupt {}", self.corrupt_rate),
+            format!("drop {}", self.drop_rate),
+            format!("latency-ms {}", self.latency_ms),
+        ];
+        if let Some(b) = self.baud {
+            cmds.push(format!("baud {b}"));
+        }
+        for m in &self.fail_motor {
+            cmds.push(format!("motor {m}"));
+        }
+        if let Some(s) = &self.slippery {
+            cmds.push(format!("slippery {}", s.replace(':', " ")));
+        }
+        if let Some(s) = &self.snag {
+            cmds.push(format!("snag {}", s.replace(':', " ")));
+        }
+        if self.leak {
+            cmds.push("leak on".into());
+        }
+        for c in cmds {
+            h.apply(&c, 0.0).map_err(|e| anyhow::anyhow!("fault flag: {e}"))?;
+        }
+        if let (Some(at), Some(dur)) = (self.cut_at_s, self.cut_for_s) {
+            h.update(|f| f.link.cut = Some((at, dur)));
+        }
+        Ok(h)
+    }
 }
 
 fn main() -> anyhow::Result<()> {
@@ -112,6 +177,7 @@ async fn serve(args: Args) -> anyhow::Result<()> {
     };
     let fw = Firmware::with_plant(cfg, Plant::new(Params::default(), TetherParams::default(), profile));
     let winch = WinchDrive::new();
+    let faults = args.faults()?;
     let shutdown = CancellationToken::new();
     let (links_tx, links_rx) = mpsc::channel::<BoxedStream>(4);
     let mut stdout = std::io::stdout();
@@ -150,8 +216,27 @@ async fn serve(args: Args) -> anyhow::Result<()> {
     stdout.flush()?;
 
     let (view, _) = watch::channel(Default::default());
-    let robot =
-        tokio::spawn(server::run(fw, winch, Clock::new(args.speedup), links_rx, view, shutdown.clone()));
+    let clock = Clock::new(args.speedup);
+    // Faults can be changed while running: one `fault …` command per line on stdin.
+    let stdin_faults = faults.clone();
+    tokio::spawn(async move {
+        use tokio::io::AsyncBufReadExt;
+        let mut lines = tokio::io::BufReader::new(tokio::io::stdin()).lines();
+        while let Ok(Some(line)) = lines.next_line().await {
+            let Some(cmd) = line.trim().strip_prefix("fault ") else { continue };
+            match stdin_faults.apply(cmd, clock.now().as_secs_f64()) {
+                Ok(now) => tracing::info!("faults now {now}"),
+                Err(e) => tracing::warn!("fault command {cmd:?} refused: {e}"),
+            }
+        }
+    });
+    let robot = tokio::spawn(server::run(
+        server::Robot { firmware: fw, winch, faults },
+        clock,
+        links_rx,
+        view,
+        shutdown.clone(),
+    ));
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = sigterm() => {}

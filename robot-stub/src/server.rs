@@ -3,6 +3,7 @@
 //! station's in-memory pipe in `--sim`); the robot's state outlives every link.
 
 use crate::clock::Clock;
+use crate::faults::{self, FaultHandle};
 use crate::firmware::{Firmware, FirmwareCounters};
 use crate::winch::WinchDrive;
 use futures::{SinkExt, StreamExt};
@@ -61,18 +62,38 @@ impl RobotView {
     }
 }
 
+/// Everything the simulated robot is: its firmware (with the plant), the winch drive's
+/// registers and the injected faults.
+pub struct Robot {
+    /// Firmware and plant.
+    pub firmware: Firmware,
+    /// The winch drive's Modbus register image.
+    pub winch: WinchDrive,
+    /// Injected faults (link and plant).
+    pub faults: FaultHandle,
+}
+
+impl Robot {
+    /// A robot with the given firmware, a fresh winch drive and no faults.
+    pub fn new(firmware: Firmware) -> Robot {
+        Robot { firmware, winch: WinchDrive::new(), faults: FaultHandle::default() }
+    }
+}
+
 /// Run the robot until `shutdown`. `links` delivers byte streams; each new one replaces the
-/// current one. The winch drive's registers are synchronised with the plant every tick.
-/// Publishes a [`RobotView`] after every tick.
+/// current one, behind the link fault injector. The winch drive's registers and the plant
+/// faults are synchronised with the plant every tick. Publishes a [`RobotView`] after every
+/// tick.
 pub async fn run(
-    mut fw: Firmware,
-    winch: WinchDrive,
+    robot: Robot,
     clock: Clock,
     mut links: mpsc::Receiver<BoxedStream>,
     view: watch::Sender<RobotView>,
     shutdown: CancellationToken,
 ) {
+    let Robot { firmware: mut fw, winch, faults } = robot;
     let mut link: Option<Framed<BoxedStream, RobotCodec>> = None;
+    let mut link_stop = shutdown.child_token();
     let mut tick = clock.interval(TICK);
     let mut out: Vec<Uplink> = Vec::with_capacity(16);
     loop {
@@ -81,6 +102,9 @@ pub async fn run(
             stream = links.recv() => match stream {
                 Some(s) => {
                     tracing::info!("link attached");
+                    link_stop.cancel();
+                    link_stop = shutdown.child_token();
+                    let s = faults::impair(s, faults.clone(), clock, link_stop.clone());
                     link = Some(Framed::new(s, RobotCodec::new()));
                     fw.on_link_change();
                 }
@@ -89,6 +113,7 @@ pub async fn run(
             },
             _ = tick.tick() => {
                 let now = clock.now();
+                fw.plant.faults = faults.get().plant;
                 winch.sync(&mut fw.plant, now.as_secs_f64());
                 fw.on_tick(now, &mut out);
                 view.send_replace(RobotView::of(&fw));

@@ -65,8 +65,7 @@ async fn payout_and_tension_follow_the_robot_over_modbus() {
     let (links_tx, links_rx) = mpsc::channel(1);
     let (view_tx, mut view) = watch::channel(RobotView::default());
     tokio::spawn(server::run(
-        Firmware::new(FirmwareConfig::default()),
-        winch,
+        server::Robot { winch, ..server::Robot::new(Firmware::new(FirmwareConfig::default())) },
         clock,
         links_rx,
         view_tx,
@@ -165,8 +164,7 @@ async fn the_watchdog_locks_the_drive_when_the_master_goes_quiet() {
     let (_links_tx, links_rx) = mpsc::channel(1);
     let (view_tx, mut view) = watch::channel(RobotView::default());
     tokio::spawn(server::run(
-        Firmware::new(FirmwareConfig::default()),
-        winch,
+        server::Robot { winch, ..server::Robot::new(Firmware::new(FirmwareConfig::default())) },
         clock,
         links_rx,
         view_tx,

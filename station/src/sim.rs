@@ -8,7 +8,6 @@ use protocol::transport::{self, BoxedStream};
 use robot_stub::clock::Clock;
 use robot_stub::firmware::{Firmware, FirmwareConfig};
 use robot_stub::server::{self, RobotView};
-use robot_stub::winch::WinchDrive;
 use std::io;
 use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
@@ -49,6 +48,6 @@ pub fn start(
 ) -> (SimConnector, watch::Receiver<RobotView>) {
     let (links_tx, links_rx) = mpsc::channel(2);
     let (view_tx, view) = watch::channel(RobotView::default());
-    tracker.spawn(server::run(Firmware::new(cfg), WinchDrive::new(), clock, links_rx, view_tx, shutdown));
+    tracker.spawn(server::run(server::Robot::new(Firmware::new(cfg)), clock, links_rx, view_tx, shutdown));
     (SimConnector { links: links_tx }, view)
 }

@@ -1,0 +1,222 @@
+//! Fault injection: what a 1600 m tether and a robot in a water main do to a station.
+//!
+//! Link faults act on the byte stream between the robot's codec and the transport, as the
+//! tether would: [`impair`] puts two pumps (one per direction) between them that drop whole
+//! frames, flip bits, delay, cut the line for a while and limit the byte rate. Plant faults
+//! (a failed motor, a slippery section, a snagged tether, a leak) are applied to the plant
+//! every tick. All of them live in one [`FaultHandle`], set from the command line at start
+//! and changeable while running (`robot-stub` reads `fault …` lines on its standard input).
+
+use crate::clock::Clock;
+use crate::plant::PlantFaults;
+use protocol::transport::BoxedStream;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+
+/// Faults on the link.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LinkFaults {
+    /// Probability that a byte gets one bit flipped.
+    pub corrupt_rate: f64,
+    /// Probability that a whole frame is lost.
+    pub drop_rate: f64,
+    /// Added one-way delay (simulated time).
+    pub latency: Duration,
+    /// The line is cut from this simulated time (s) for this long (s).
+    pub cut: Option<(f64, f64)>,
+    /// Line rate limit, bit/s (8N1: 10 bits a byte).
+    pub baud: Option<u32>,
+}
+
+/// Every injectable fault.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Faults {
+    /// On the link.
+    pub link: LinkFaults,
+    /// In the plant.
+    pub plant: PlantFaults,
+}
+
+/// Shared, settable faults.
+#[derive(Debug, Clone, Default)]
+pub struct FaultHandle(Arc<Mutex<Faults>>);
+
+impl FaultHandle {
+    /// A handle holding `f`.
+    pub fn new(f: Faults) -> FaultHandle {
+        FaultHandle(Arc::new(Mutex::new(f)))
+    }
+    /// A copy of the current faults.
+    pub fn get(&self) -> Faults {
+        self.0.lock().expect("faults").clone()
+    }
+    /// Change the faults.
+    pub fn update(&self, f: impl FnOnce(&mut Faults)) {
+        f(&mut self.0.lock().expect("faults"));
+    }
+
+    /// Apply one runtime command, e.g. `corrupt 0.01`, `drop 0.05`, `latency-ms 200`,
+    /// `cut 3` (now, for 3 s), `baud 9600`, `baud off`, `motor 3` (wheel 3 fails),
+    /// `motor-ok 3`, `slippery 100 200 0.2`, `snag 300 2500`, `leak on|off`, `clear`.
+    /// `now_s` is simulated time. Returns what was set, or why the command is wrong.
+    pub fn apply(&self, line: &str, now_s: f64) -> Result<String, String> {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        let num = |i: usize, name: &str| -> Result<f64, String> {
+            words
+                .get(i)
+                .ok_or_else(|| format!("{name} is missing"))?
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("{name} must be a number, got {:?}", words[i]))
+        };
+        let prob = |i: usize, name: &str| -> Result<f64, String> {
+            let v = num(i, name)?;
+            if (0.0..=1.0).contains(&v) {
+                Ok(v)
+            } else {
+                Err(format!("{name} must be within 0–1, got {v}"))
+            }
+        };
+        let wheel = |i: usize| -> Result<usize, String> {
+            let v = num(i, "wheel")?;
+            if (1.0..=6.0).contains(&v) && v.fract() == 0.0 {
+                Ok(v as usize - 1)
+            } else {
+                Err(format!("wheel must be 1–6, got {v}"))
+            }
+        };
+        let mut f = self.get();
+        match words.first().copied() {
+            Some("corrupt") => f.link.corrupt_rate = prob(1, "corrupt rate")?,
+            Some("drop") => f.link.drop_rate = prob(1, "drop rate")?,
+            Some("latency-ms") => {
+                f.link.latency = Duration::from_secs_f64(num(1, "latency")?.clamp(0.0, 60_000.0) / 1e3)
+            }
+            Some("cut") => f.link.cut = Some((now_s, num(1, "cut duration")?.max(0.0))),
+            Some("baud") if words.get(1) == Some(&"off") => f.link.baud = None,
+            Some("baud") => {
+                let b = num(1, "baud")?;
+                if !(300.0..=10_000_000.0).contains(&b) {
+                    return Err(format!("baud must be within 300–10000000, got {b}"));
+                }
+                f.link.baud = Some(b as u32);
+            }
+            Some("motor") => f.plant.failed_motors[wheel(1)?] = true,
+            Some("motor-ok") => f.plant.failed_motors[wheel(1)?] = false,
+            Some("slippery") => f.plant.slippery = Some((num(1, "from")?, num(2, "to")?, prob(3, "mu")?)),
+            Some("slippery-off") => f.plant.slippery = None,
+            Some("snag") => f.plant.snag = Some((num(1, "chainage")?, num(2, "load")?.max(0.0))),
+            Some("snag-off") => f.plant.snag = None,
+            Some("leak") => {
+                f.plant.leak = match words.get(1).copied() {
+                    Some("on") => true,
+                    Some("off") => false,
+                    other => return Err(format!("leak takes on or off, got {other:?}")),
+                }
+            }
+            Some("clear") => f = Faults::default(),
+            Some(other) => return Err(format!("unknown fault {other:?}")),
+            None => return Err("empty fault command".into()),
+        }
+        let summary = format!("{f:?}");
+        self.update(|x| *x = f);
+        Ok(summary)
+    }
+}
+
+/// Bytes buffered between the codec and the impairment pumps.
+const PIPE: usize = 16 * 1024;
+
+/// Put the link faults of `faults` between a codec and `line`. Returns the stream the codec
+/// should use. The pumps stop when either side closes or `stop` is cancelled.
+pub fn impair(line: BoxedStream, faults: FaultHandle, clock: Clock, stop: CancellationToken) -> BoxedStream {
+    let (codec_side, inner) = tokio::io::duplex(PIPE);
+    let (inner_r, inner_w) = tokio::io::split(inner);
+    let (line_r, line_w) = tokio::io::split(line);
+    let seed = 0x1234_5678;
+    tokio::spawn(direction(inner_r, line_w, faults.clone(), clock, stop.clone(), seed));
+    tokio::spawn(direction(line_r, inner_w, faults, clock, stop, seed ^ 0xffff));
+    Box::new(codec_side)
+}
+
+/// One direction: split into frames at 0x00, then drop, corrupt, delay and pace them.
+async fn direction<R, W>(
+    mut from: R,
+    mut to: W,
+    faults: FaultHandle,
+    clock: Clock,
+    stop: CancellationToken,
+    seed: u64,
+) where
+    R: tokio::io::AsyncRead + Unpin + Send + 'static,
+    W: tokio::io::AsyncWrite + Unpin + Send + 'static,
+{
+    let (tx, mut rx) = mpsc::channel::<(Vec<u8>, f64)>(1024);
+    let reader_stop = stop.clone();
+    let reader_faults = faults.clone();
+    let reader = tokio::spawn(async move {
+        let mut rng = fastrand::Rng::with_seed(seed);
+        let mut buf = vec![0u8; 4096];
+        let mut frame = Vec::with_capacity(512);
+        // When the line is next free (simulated s): frames queue behind each other at the
+        // baud rate; latency shifts them all without limiting throughput.
+        let mut line_free = 0.0f64;
+        loop {
+            let n = tokio::select! {
+                _ = reader_stop.cancelled() => return,
+                r = from.read(&mut buf) => match r { Ok(0) | Err(_) => return, Ok(n) => n },
+            };
+            let f = reader_faults.get().link;
+            let now = clock.now().as_secs_f64();
+            if f.cut.is_some_and(|(at, dur)| now >= at && now < at + dur) {
+                frame.clear();
+                continue; // the tether is severed: the bytes go nowhere
+            }
+            for &b in &buf[..n] {
+                frame.push(b);
+                if b != 0 {
+                    continue;
+                }
+                let mut out = std::mem::take(&mut frame);
+                if rng.f64() < f.drop_rate {
+                    continue;
+                }
+                if f.corrupt_rate > 0.0 {
+                    for byte in out.iter_mut() {
+                        if rng.f64() < f.corrupt_rate {
+                            *byte ^= 1 << rng.u8(0..8);
+                        }
+                    }
+                }
+                let send = match f.baud {
+                    Some(baud) => {
+                        let start = line_free.max(now);
+                        line_free = start + out.len() as f64 * 10.0 / f64::from(baud);
+                        line_free
+                    }
+                    None => now,
+                } + f.latency.as_secs_f64();
+                if tx.send((out, send)).await.is_err() {
+                    return;
+                }
+            }
+        }
+    });
+    while let Some((bytes, due)) = rx.recv().await {
+        let wait = due - clock.now().as_secs_f64();
+        if wait > 0.0 {
+            tokio::select! {
+                _ = stop.cancelled() => break,
+                _ = clock.sleep(Duration::from_secs_f64(wait)) => {}
+            }
+        }
+        if to.write_all(&bytes).await.is_err() || to.flush().await.is_err() {
+            break;
+        }
+    }
+    reader.abort();
+}
