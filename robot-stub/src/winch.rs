@@ -165,6 +165,11 @@ impl WinchDrive {
         ];
     }
 
+    /// Read input registers as Modbus function 04 would.
+    pub fn read_input(&self, addr: u16, n: u16) -> Result<Vec<u16>, ExceptionCode> {
+        self.read(Table::Input, addr, n)
+    }
+
     fn read(&self, table: Table, addr: u16, n: u16) -> Result<Vec<u16>, ExceptionCode> {
         let i = self.image.lock().expect("winch image");
         let regs: &[u16] = match table {
@@ -178,7 +183,8 @@ impl WinchDrive {
         Ok(regs[a..a + n].to_vec())
     }
 
-    fn write(&self, addr: u16, values: &[u16]) -> Result<(), ExceptionCode> {
+    /// Write holding registers as Modbus function 16 would (validated whole, all or nothing).
+    pub fn write(&self, addr: u16, values: &[u16]) -> Result<(), ExceptionCode> {
         let mut i = self.image.lock().expect("winch image");
         let a = usize::from(addr);
         if values.is_empty() || a + values.len() > holding::COUNT as usize {

@@ -7,8 +7,10 @@
 #![warn(missing_docs)]
 
 pub mod config;
+pub mod control;
 pub mod http;
 pub mod link;
+pub mod lockstep;
 pub mod sim;
 
 pub use config::Config;

@@ -5,5 +5,6 @@
 mod analyze;
 mod handshake;
 mod harness;
+mod mission;
 mod processes;
 mod sim;

@@ -1,0 +1,731 @@
+//! The control core, sans-IO: `step(now, input) -> outputs`. Fed by telemetry, winch
+//! readings, link state, operator commands and ticks; it answers with robot commands, winch
+//! setpoints, alarms and mission checkpoints. It holds
+//! - the winch coordinator (AUTO: line speed follows the robot, trimmed to hold a small
+//!   back-tension; TENSION; LOCK; MANUAL),
+//! - the traction monitor ([`traction`]),
+//! - the safety supervisor: every alarm raised once with its reason, repeated while active,
+//!   cleared only by an operator,
+//! - the mission executor ([`mission`]).
+//!
+//! Invariant: no I/O and no clock; `now` is an argument. The same core runs in the station
+//! and in the lockstep harness against the plant.
+
+pub mod mission;
+pub mod traction;
+
+use mission::{Checkpoint, State, Step, Want};
+use protocol::{Command, Failsafes, PreloadTarget, Telemetry, WheelFrame};
+use robot_stub::model::Params;
+use robot_stub::profile::Profile;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use traction::{TractionMonitor, TractionState};
+
+/// How often the predicted reach is recomputed, s.
+pub const REACH_EVERY_S: f64 = 5.0;
+
+/// A reading of the winch drive (from its Modbus registers).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct WinchReading {
+    /// Payout, m.
+    pub payout_m: f64,
+    /// Line speed, m/s (positive paying out).
+    pub line_speed_m_s: f64,
+    /// Load cell, N.
+    pub tension_n: f64,
+    /// Fault bits (WINCH.md).
+    pub faults: u16,
+}
+
+/// What the winch drive is told.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum WinchSetpoint {
+    /// Brake.
+    Lock,
+    /// Line speed, m/s.
+    Speed(f64),
+    /// Hold tension, N.
+    Tension(f64),
+}
+
+/// How the coordinator runs the winch.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WinchMode {
+    /// Payout follows the robot, trimmed to hold the target back-tension.
+    Auto,
+    /// The drive holds the target tension (reversing, retrieval).
+    Tension,
+    /// Brake on.
+    Lock,
+    /// A fixed line speed set by an operator, m/s.
+    Manual(f64),
+}
+
+/// Operator commands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Operator {
+    /// Start a mission.
+    StartMission(Vec<Step>),
+    /// Pause the mission (stops the robot).
+    Pause,
+    /// Resume a paused mission.
+    Resume,
+    /// Abort: stop and hold.
+    Abort,
+    /// Clear an alarm (the operator's decision, with a reason).
+    ClearAlarm(AlarmKind, String),
+    /// Winch mode.
+    Winch(WinchMode),
+    /// Emergency stop.
+    EmergencyStop,
+}
+
+/// Inputs of the core.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Input {
+    /// A telemetry sample.
+    Telemetry(Telemetry),
+    /// A winch reading.
+    Winch(WinchReading),
+    /// The link came up.
+    LinkUp,
+    /// The link went down.
+    LinkDown,
+    /// An operator command.
+    Operator(Operator),
+    /// Time passed.
+    Tick,
+}
+
+/// Kinds of alarm the supervisor raises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlarmKind {
+    /// No link to the robot.
+    LinkLoss,
+    /// Winch tension near the hose rating.
+    OverTension,
+    /// Too much tether paid out at the entrance.
+    Slack,
+    /// Wheels slipping.
+    Slip,
+    /// Traction margin below the threshold.
+    LowMargin,
+    /// The tether is caught somewhere in the pipe.
+    Snag,
+    /// Water in the robot.
+    Leak,
+    /// The robot latched a failsafe of its own.
+    RobotFailsafe,
+    /// The winch drive reports a fault.
+    WinchFault,
+    /// An operator's emergency stop.
+    EmergencyStop,
+}
+
+/// Alarm severity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Severity {
+    /// Needs attention; motion continues (slowed).
+    Warning,
+    /// Motion stopped until an operator clears it.
+    Critical,
+}
+
+/// An alarm event.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Alarm {
+    /// Which.
+    pub kind: AlarmKind,
+    /// How bad.
+    pub severity: Severity,
+    /// Why, with the numbers.
+    pub reason: String,
+    /// Raised, repeated (still active) or cleared.
+    pub phase: AlarmPhase,
+}
+
+/// The life of an alarm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlarmPhase {
+    /// First raised.
+    Raised,
+    /// Still active (every [`ControlConfig::repeat_s`]).
+    Repeated,
+    /// Cleared by an operator.
+    Cleared,
+}
+
+/// Outputs of the core.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Output {
+    /// Send to the robot.
+    Robot(Command),
+    /// Set the winch.
+    Winch(WinchSetpoint),
+    /// An alarm event.
+    Alarm(Alarm),
+    /// The mission changed: store this.
+    Checkpoint(Checkpoint),
+}
+
+/// Thresholds and gains.
+#[derive(Debug, Clone)]
+pub struct ControlConfig {
+    /// Back-tension AUTO holds at the winch, N.
+    pub back_tension_n: f64,
+    /// Tension at which AUTO stops the robot, N (hose rating 4000).
+    pub over_tension_n: f64,
+    /// Slack estimate (payout − chainage) that raises an alarm, m.
+    pub slack_alarm_m: f64,
+    /// Slip ratio that counts as slipping.
+    pub slip_ratio: f64,
+    /// Slipping this long raises the alarm, s.
+    pub slip_s: f64,
+    /// Margin below which the robot is slowed, N.
+    pub slow_margin_n: f64,
+    /// Margin below which the robot is stopped, N.
+    pub stop_margin_n: f64,
+    /// Speed factor while the margin is low.
+    pub slow_factor: f64,
+    /// Effort above the model for this long means a snag, s.
+    pub snag_s: f64,
+    /// Active alarms are repeated this often, s.
+    pub repeat_s: f64,
+    /// Time constant of the AUTO tension trim, s.
+    pub auto_tau_s: f64,
+    /// Tether axial stiffness EA, N (for the AUTO trim gain).
+    pub tether_ea_n: f64,
+    /// Tether from drum to entrance, m.
+    pub surface_run_m: f64,
+    /// Winch line speed limit, m/s.
+    pub line_speed_max_m_s: f64,
+    /// Preload the core sets ahead of a narrowing step, m.
+    pub step_preload_m: f64,
+    /// Preload elsewhere, m.
+    pub cruise_preload_m: f64,
+    /// Start raising the preload this far before a narrowing step (and keep it this far
+    /// past), m.
+    pub step_lead_m: f64,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig {
+            back_tension_n: 150.0,
+            over_tension_n: 3500.0,
+            slack_alarm_m: 4.0,
+            slip_ratio: 0.3,
+            slip_s: 1.5,
+            slow_margin_n: 800.0,
+            stop_margin_n: 250.0,
+            slow_factor: 0.5,
+            snag_s: 1.0,
+            repeat_s: 10.0,
+            auto_tau_s: 2.0,
+            tether_ea_n: 2.0e6,
+            surface_run_m: 20.0,
+            line_speed_max_m_s: 10.0 / 60.0,
+            step_preload_m: 0.056,
+            cruise_preload_m: 0.031_219,
+            step_lead_m: 25.0,
+        }
+    }
+}
+
+/// An active alarm.
+#[derive(Debug, Clone)]
+struct Active {
+    severity: Severity,
+    reason: String,
+    last_said_s: f64,
+}
+
+/// A snapshot of the core, for the API and tests.
+#[derive(Debug, Clone, Serialize)]
+pub struct Snapshot {
+    /// Link up.
+    pub link_up: bool,
+    /// Winch mode.
+    pub winch_mode: WinchMode,
+    /// Latest traction assessment.
+    pub traction: Option<TractionState>,
+    /// Active alarms.
+    pub alarms: Vec<(AlarmKind, String)>,
+    /// Mission state.
+    pub mission: Option<MissionProgress>,
+}
+
+/// Mission progress.
+#[derive(Debug, Clone, Serialize)]
+pub struct MissionProgress {
+    /// Run state.
+    pub state: State,
+    /// Step in progress (0-based) and the number of steps.
+    pub step: usize,
+    /// Number of steps.
+    pub steps: usize,
+    /// Estimated time to completion, s.
+    pub eta_s: f64,
+    /// Why paused.
+    pub reason: Option<String>,
+}
+
+/// The control core.
+#[derive(Debug)]
+pub struct Core {
+    cfg: ControlConfig,
+    traction: TractionMonitor,
+    link_up: bool,
+    winch_mode: WinchMode,
+    last_winch: Option<WinchReading>,
+    last_telemetry: Option<Telemetry>,
+    last_traction: Option<TractionState>,
+    alarms: BTreeMap<AlarmKind, Active>,
+    mission: Option<Checkpoint>,
+    /// What was last sent, to send only changes.
+    sent_velocity: Option<f64>,
+    sent_arm: Option<f64>,
+    sent_jet: Option<f64>,
+    sent_preload: Option<f64>,
+    sent_winch: Option<WinchSetpoint>,
+    /// When slipping / excess effort started.
+    slipping_since: Option<f64>,
+    snag_since: Option<f64>,
+    /// The robot's failsafes in the last telemetry.
+    robot_failsafes: Failsafes,
+    /// The last reach scan: when (s) and its result.
+    reach: Option<(f64, Option<f64>)>,
+}
+
+impl Core {
+    /// A core for a planned profile.
+    pub fn new(cfg: ControlConfig, params: Params, planned: Profile) -> Core {
+        Core {
+            cfg,
+            traction: TractionMonitor::new(params, planned),
+            link_up: false,
+            winch_mode: WinchMode::Auto,
+            last_winch: None,
+            last_telemetry: None,
+            last_traction: None,
+            alarms: BTreeMap::new(),
+            mission: None,
+            sent_velocity: None,
+            sent_arm: None,
+            sent_jet: None,
+            sent_preload: None,
+            sent_winch: None,
+            slipping_since: None,
+            snag_since: None,
+            robot_failsafes: Failsafes::NONE,
+            reach: None,
+        }
+    }
+
+    /// Resume from a stored checkpoint (after a restart): the mission comes back paused.
+    pub fn restore(&mut self, mut cp: Checkpoint) {
+        if cp.state == State::Running {
+            cp.state = State::Paused;
+            cp.reason = Some("station restarted".into());
+        }
+        self.mission = Some(cp);
+    }
+
+    /// The traction monitor (same equations as `robot-stub analyze`).
+    pub fn traction_monitor(&self) -> &TractionMonitor {
+        &self.traction
+    }
+
+    /// The current state, for the API.
+    pub fn snapshot(&self) -> Snapshot {
+        let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
+        Snapshot {
+            link_up: self.link_up,
+            winch_mode: self.winch_mode,
+            traction: self.last_traction,
+            alarms: self.alarms.iter().map(|(k, a)| (*k, a.reason.clone())).collect(),
+            mission: self.mission.as_ref().map(|m| MissionProgress {
+                state: m.state,
+                step: m.step,
+                steps: m.steps.len(),
+                eta_s: m.eta_s(x),
+                reason: m.reason.clone(),
+            }),
+        }
+    }
+
+    /// The mission's checkpoint.
+    pub fn mission(&self) -> Option<&Checkpoint> {
+        self.mission.as_ref()
+    }
+
+    /// One step of the core at station time `now_s`.
+    pub fn step(&mut self, now_s: f64, input: Input) -> Vec<Output> {
+        let mut out = Vec::new();
+        match input {
+            Input::Telemetry(t) => {
+                self.last_telemetry = Some(t);
+                let t_w = self.last_winch.map_or(self.cfg.back_tension_n, |w| w.tension_n);
+                let mut st = self.traction.assess(&t, t_w);
+                // The reach scan walks the profile ahead: every few seconds is plenty.
+                let reach = match self.reach {
+                    Some((at, r)) if now_s - at < REACH_EVERY_S => r,
+                    _ => {
+                        let r = self.traction.reach_from(st.chainage_m, st.compression_m, t_w);
+                        self.reach = Some((now_s, r));
+                        r
+                    }
+                };
+                st.reach_m = reach;
+                self.last_traction = Some(st);
+                self.supervise(now_s, &t, &st, &mut out);
+            }
+            Input::Winch(w) => {
+                self.last_winch = Some(w);
+                self.supervise_winch(now_s, &w, &mut out);
+            }
+            Input::LinkUp => {
+                self.link_up = true;
+                // A new session: nothing sent before counts.
+                self.sent_velocity = None;
+                self.sent_arm = None;
+                self.sent_jet = None;
+                self.sent_preload = None;
+            }
+            Input::LinkDown => {
+                self.link_up = false;
+                self.raise(
+                    now_s,
+                    AlarmKind::LinkLoss,
+                    Severity::Critical,
+                    "no link to the robot".into(),
+                    &mut out,
+                );
+            }
+            Input::Operator(op) => self.operator(now_s, op, &mut out),
+            Input::Tick => {}
+        }
+        self.repeat_alarms(now_s, &mut out);
+        self.act(now_s, &mut out);
+        out
+    }
+
+    fn operator(&mut self, now_s: f64, op: Operator, out: &mut Vec<Output>) {
+        match op {
+            Operator::StartMission(steps) => {
+                self.mission = Some(Checkpoint::start(steps));
+                self.checkpoint(out);
+            }
+            Operator::Pause => self.pause("paused by the operator".into(), out),
+            Operator::Resume => {
+                let blocked = self.blocking();
+                if let Some(m) = &mut self.mission
+                    && m.state == State::Paused
+                    && blocked.is_none()
+                {
+                    m.state = State::Running;
+                    m.reason = None;
+                    self.checkpoint(out);
+                }
+            }
+            Operator::Abort => {
+                if let Some(m) = &mut self.mission
+                    && matches!(m.state, State::Running | State::Paused)
+                {
+                    m.state = State::Aborted;
+                    m.reason = Some("aborted by the operator".into());
+                    self.checkpoint(out);
+                }
+            }
+            Operator::ClearAlarm(kind, why) => {
+                if let Some(a) = self.alarms.remove(&kind) {
+                    out.push(Output::Alarm(Alarm {
+                        kind,
+                        severity: a.severity,
+                        reason: format!("cleared: {why}"),
+                        phase: AlarmPhase::Cleared,
+                    }));
+                    if kind == AlarmKind::Slip {
+                        self.slipping_since = None;
+                    }
+                    if kind == AlarmKind::Snag {
+                        self.snag_since = None;
+                    }
+                }
+            }
+            Operator::Winch(mode) => self.winch_mode = mode,
+            Operator::EmergencyStop => {
+                out.push(Output::Robot(Command::EmergencyStop));
+                self.sent_velocity = Some(0.0);
+                self.raise(
+                    now_s,
+                    AlarmKind::EmergencyStop,
+                    Severity::Critical,
+                    "emergency stop by an operator".into(),
+                    out,
+                );
+            }
+        }
+    }
+
+    /// A critical alarm that blocks motion, if any.
+    fn blocking(&self) -> Option<AlarmKind> {
+        self.alarms.iter().find(|(_, a)| a.severity == Severity::Critical).map(|(k, _)| *k)
+    }
+
+    fn pause(&mut self, reason: String, out: &mut Vec<Output>) {
+        if let Some(m) = &mut self.mission
+            && m.state == State::Running
+        {
+            m.state = State::Paused;
+            m.reason = Some(reason);
+            self.checkpoint(out);
+        }
+    }
+
+    fn checkpoint(&self, out: &mut Vec<Output>) {
+        if let Some(m) = &self.mission {
+            out.push(Output::Checkpoint(m.clone()));
+        }
+    }
+
+    fn raise(
+        &mut self,
+        now_s: f64,
+        kind: AlarmKind,
+        severity: Severity,
+        reason: String,
+        out: &mut Vec<Output>,
+    ) {
+        if self.alarms.contains_key(&kind) {
+            return;
+        }
+        out.push(Output::Alarm(Alarm { kind, severity, reason: reason.clone(), phase: AlarmPhase::Raised }));
+        self.alarms.insert(kind, Active { severity, reason: reason.clone(), last_said_s: now_s });
+        if severity == Severity::Critical {
+            self.pause(format!("{kind:?}: {reason}"), out);
+        }
+    }
+
+    fn repeat_alarms(&mut self, now_s: f64, out: &mut Vec<Output>) {
+        for (kind, a) in self.alarms.iter_mut() {
+            if now_s - a.last_said_s >= self.cfg.repeat_s {
+                a.last_said_s = now_s;
+                out.push(Output::Alarm(Alarm {
+                    kind: *kind,
+                    severity: a.severity,
+                    reason: a.reason.clone(),
+                    phase: AlarmPhase::Repeated,
+                }));
+            }
+        }
+    }
+
+    fn supervise(&mut self, now_s: f64, t: &Telemetry, st: &TractionState, out: &mut Vec<Output>) {
+        let c = self.cfg.clone();
+        let new_failsafes = t.failsafes.difference(self.robot_failsafes);
+        self.robot_failsafes = t.failsafes;
+        if !new_failsafes.is_empty() {
+            let names: Vec<_> = t.failsafes.names().collect();
+            self.raise(
+                now_s,
+                AlarmKind::RobotFailsafe,
+                Severity::Critical,
+                format!("robot failsafe: {}", names.join(", ")),
+                out,
+            );
+        }
+        if t.leak {
+            self.raise(now_s, AlarmKind::Leak, Severity::Critical, "leak sensor wet".into(), out);
+        }
+        let moving = t.speed_m_s.abs() > 0.005 || t.wheels.iter().any(|w| w.speed_m_s.abs() > 0.005);
+        if f64::from(t.slip) > c.slip_ratio && moving {
+            let since = *self.slipping_since.get_or_insert(now_s);
+            if now_s - since >= c.slip_s {
+                self.raise(
+                    now_s,
+                    AlarmKind::Slip,
+                    Severity::Critical,
+                    format!("wheels slipping: slip {:.2} for {:.1} s", t.slip, now_s - since),
+                    out,
+                );
+            }
+        } else {
+            self.slipping_since = None;
+        }
+        // Margin: warn and slow, then stop, before the robot stalls.
+        if moving && st.margin_n < c.stop_margin_n {
+            self.raise(
+                now_s,
+                AlarmKind::LowMargin,
+                Severity::Critical,
+                format!(
+                    "tether load {:.0} N (total load {:.0} N) leaves {:.0} N of the {:.0} N traction at {:.1} m",
+                    st.tether_load_n, st.load_n, st.margin_n, st.available_n, st.chainage_m
+                ),
+                out,
+            );
+        }
+        // Snag: effort far above the model while the winch tension is normal.
+        let tension_normal = self.last_winch.is_none_or(|w| w.tension_n < c.over_tension_n);
+        if moving && st.effort_excess_n > traction::SNAG_EXCESS_N && tension_normal {
+            let since = *self.snag_since.get_or_insert(now_s);
+            if now_s - since >= c.snag_s {
+                self.raise(
+                    now_s,
+                    AlarmKind::Snag,
+                    Severity::Critical,
+                    format!(
+                        "drive effort {:.0} N is {:.0} N above the model at {:.1} m: tether snagged?",
+                        st.effort_n, st.effort_excess_n, st.chainage_m
+                    ),
+                    out,
+                );
+            }
+        } else {
+            self.snag_since = None;
+        }
+    }
+
+    fn supervise_winch(&mut self, now_s: f64, w: &WinchReading, out: &mut Vec<Output>) {
+        let c = self.cfg.clone();
+        if w.tension_n > c.over_tension_n {
+            self.raise(
+                now_s,
+                AlarmKind::OverTension,
+                Severity::Critical,
+                format!("winch tension {:.0} N above {:.0} N", w.tension_n, c.over_tension_n),
+                out,
+            );
+        }
+        if let Some(st) = self.last_traction {
+            let slack = w.payout_m - st.chainage_m;
+            if slack > c.slack_alarm_m {
+                self.raise(
+                    now_s,
+                    AlarmKind::Slack,
+                    Severity::Critical,
+                    format!("slack {slack:.1} m at the entrance (limit {:.1} m)", c.slack_alarm_m),
+                    out,
+                );
+            }
+        }
+        if w.faults != 0 {
+            self.raise(
+                now_s,
+                AlarmKind::WinchFault,
+                Severity::Critical,
+                format!("winch drive faults {:#06x}", w.faults),
+                out,
+            );
+        }
+    }
+
+    /// Decide the robot's and the winch's commands from the mission and the alarms.
+    fn act(&mut self, now_s: f64, out: &mut Vec<Output>) {
+        let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
+        let mut want = match &mut self.mission {
+            Some(m) => {
+                let (w, changed) = m.advance(x, now_s);
+                if changed {
+                    out.push(Output::Checkpoint(m.clone()));
+                }
+                w
+            }
+            None => Want::STOP,
+        };
+        if self.blocking().is_some() || !self.link_up {
+            want = Want::STOP;
+        }
+        if want.velocity_m_s > 0.0 && self.last_traction.is_some_and(|t| t.margin_n < self.cfg.slow_margin_n)
+        {
+            want.velocity_m_s *= self.cfg.slow_factor;
+        }
+
+        // Robot commands, only when they change.
+        if self.link_up {
+            let preload = self.preload_for(x);
+            if self.sent_preload != Some(preload) {
+                for frame in [WheelFrame::Front, WheelFrame::Rear] {
+                    out.push(Output::Robot(Command::SetPreload {
+                        frame,
+                        target: PreloadTarget::CompressionM(preload as f32),
+                    }));
+                }
+                self.sent_preload = Some(preload);
+            }
+            if self.sent_jet != Some(want.jet_pa) {
+                out.push(Output::Robot(Command::SetJet {
+                    on: want.jet_pa > 0.0,
+                    pressure_pa: want.jet_pa as f32,
+                }));
+                self.sent_jet = Some(want.jet_pa);
+            }
+            if self.sent_arm != Some(want.arm_rpm) {
+                out.push(Output::Robot(Command::SetArm { rpm: want.arm_rpm as f32 }));
+                self.sent_arm = Some(want.arm_rpm);
+            }
+            if self.sent_velocity != Some(want.velocity_m_s) {
+                out.push(Output::Robot(if want.velocity_m_s == 0.0 {
+                    Command::Stop
+                } else {
+                    Command::Drive { velocity_m_s: want.velocity_m_s as f32 }
+                }));
+                self.sent_velocity = Some(want.velocity_m_s);
+            }
+        }
+
+        // The winch: hold on link loss; tension while reversing; else the operator's mode.
+        let mode = if !self.link_up || self.alarms.contains_key(&AlarmKind::OverTension) {
+            if self.alarms.contains_key(&AlarmKind::OverTension) {
+                WinchMode::Tension
+            } else {
+                WinchMode::Lock
+            }
+        } else if want.winch_tension || self.alarms.contains_key(&AlarmKind::Slack) {
+            WinchMode::Tension
+        } else {
+            self.winch_mode
+        };
+        let sp = match mode {
+            WinchMode::Lock => WinchSetpoint::Lock,
+            WinchMode::Tension => WinchSetpoint::Tension(self.cfg.back_tension_n),
+            WinchMode::Manual(v) => {
+                WinchSetpoint::Speed(v.clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s))
+            }
+            WinchMode::Auto => self.auto_speed(),
+        };
+        if self.sent_winch != Some(sp) {
+            out.push(Output::Winch(sp));
+            self.sent_winch = Some(sp);
+        }
+    }
+
+    /// AUTO: pay out at the robot's speed, trimmed by the tension error with a gain from the
+    /// tether's stiffness (so the loop has the same time constant at 10 m and at 1500 m).
+    fn auto_speed(&self) -> WinchSetpoint {
+        let (Some(t), Some(w)) = (self.last_telemetry, self.last_winch) else {
+            return WinchSetpoint::Tension(self.cfg.back_tension_n);
+        };
+        let k = self.cfg.tether_ea_n / (w.payout_m.max(0.0) + self.cfg.surface_run_m);
+        let trim = (w.tension_n - self.cfg.back_tension_n) / (k * self.cfg.auto_tau_s);
+        let v =
+            (f64::from(t.speed_m_s) + trim).clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s);
+        // Quantise to the drive's 0.1 mm/s so unchanged setpoints are not resent.
+        WinchSetpoint::Speed((v * 1e4).round() / 1e4)
+    }
+
+    /// Preload for chainage `x`: raised near a narrowing step of the planned profile (Eq. 40
+    /// needs it), the cruise value elsewhere.
+    fn preload_for(&self, x: f64) -> f64 {
+        let lead = self.cfg.step_lead_m;
+        let near_step =
+            self.traction.steps().iter().any(|s| x > s.chainage_m - lead && x < s.chainage_m + lead);
+        if near_step { self.cfg.step_preload_m } else { self.cfg.cruise_preload_m }
+    }
+}

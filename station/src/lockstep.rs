@@ -1,0 +1,148 @@
+//! The lockstep harness: the control core and the robot-stub plant stepped together in one
+//! process, no I/O, no wall clock. Commands go to the firmware as protocol envelopes, winch
+//! setpoints into the drive's registers (the same map the Modbus driver writes), telemetry
+//! and winch readings back into the core. Scenario tests and the mission benchmark use it.
+
+use crate::control::{Core, Input, Output, WinchReading, WinchSetpoint};
+use protocol::*;
+use robot_stub::firmware::Firmware;
+use robot_stub::winch::{WinchDrive, holding, input};
+
+/// The plant's tick, µs.
+const TICK_US: u64 = 10_000;
+
+/// Core + plant in lockstep.
+pub struct Lockstep {
+    /// The station's control core.
+    pub core: Core,
+    /// The robot's firmware and plant.
+    pub fw: Firmware,
+    /// The winch drive's registers.
+    pub winch: WinchDrive,
+    /// Simulated time.
+    pub now: Micros,
+    next_id: u32,
+    seq: u32,
+    /// Every output of the core so far (alarms, commands, checkpoints), with its time (s).
+    pub log: Vec<(f64, Output)>,
+    /// Acks received, for counting.
+    pub acks: Vec<Ack>,
+    /// Station heartbeats on (a link cut stops them).
+    pub link: bool,
+    uplink: Vec<Uplink>,
+}
+
+impl Lockstep {
+    /// A harness around a core and a firmware, link up and handshaken.
+    pub fn new(core: Core, fw: Firmware) -> Lockstep {
+        let mut h = Lockstep {
+            core,
+            fw,
+            winch: WinchDrive::new(),
+            now: Micros(0),
+            next_id: 1,
+            seq: 0,
+            log: Vec::new(),
+            acks: Vec::new(),
+            link: true,
+            uplink: Vec::new(),
+        };
+        h.down(Downlink::Hello(Hello::ours()));
+        h.feed(Input::LinkUp);
+        h
+    }
+
+    fn down(&mut self, msg: Downlink) {
+        self.seq = self.seq.wrapping_add(1);
+        let env = Envelope { seq: Seq(self.seq), msg };
+        self.fw.on_frame(self.now, env, &mut self.uplink);
+    }
+
+    /// Give the core an input and carry out its outputs.
+    pub fn feed(&mut self, input: Input) {
+        let outs = self.core.step(self.now.as_secs_f64(), input);
+        for o in outs {
+            match &o {
+                Output::Robot(c) if self.link => {
+                    let id = CommandId(self.next_id);
+                    self.next_id += 1;
+                    self.down(Downlink::Command(CommandFrame { id, command: *c }));
+                }
+                Output::Winch(sp) => {
+                    let regs: &[u16] = &match *sp {
+                        WinchSetpoint::Lock => [0, 0, 0],
+                        WinchSetpoint::Speed(v) => [1, ((v * 1e4).round() as i16) as u16, 0],
+                        WinchSetpoint::Tension(t) => [2, 0, t.round() as u16],
+                    };
+                    self.winch.write(holding::MODE, regs).expect("setpoint within the register limits");
+                }
+                _ => {}
+            }
+            self.log.push((self.now.as_secs_f64(), o));
+        }
+    }
+
+    /// The winch drive's readings, decoded as the Modbus driver does.
+    pub fn winch_reading(&self) -> WinchReading {
+        let r = self.winch.read_input(0, input::COUNT).expect("map");
+        WinchReading {
+            payout_m: f64::from(((u32::from(r[0]) << 16) | u32::from(r[1])) as i32) * 1e-3,
+            line_speed_m_s: f64::from(r[2] as i16) * 1e-4,
+            tension_n: f64::from(r[3]),
+            faults: r[4],
+        }
+    }
+
+    /// Advance one plant tick (10 ms).
+    pub fn tick(&mut self) {
+        self.now = Micros(self.now.0 + TICK_US);
+        if self.link && self.now.0.is_multiple_of(200_000) {
+            let now = self.now;
+            self.down(Downlink::Heartbeat(StationHeartbeat { station_time: now }));
+        }
+        self.winch.sync(&mut self.fw.plant, self.now.as_secs_f64());
+        let now = self.now;
+        self.fw.on_tick(now, &mut self.uplink);
+        let up = std::mem::take(&mut self.uplink);
+        if self.link {
+            for m in up {
+                match m {
+                    Uplink::Telemetry(t) => self.feed(Input::Telemetry(t)),
+                    Uplink::Ack(a) => self.acks.push(a),
+                    _ => {}
+                }
+            }
+        }
+        if self.now.0.is_multiple_of(100_000) {
+            let w = self.winch_reading();
+            self.feed(Input::Winch(w));
+        }
+        if self.now.0.is_multiple_of(1_000_000) {
+            self.feed(Input::Tick);
+        }
+    }
+
+    /// Run until `done` holds or `limit_s` of simulated time pass; returns whether it held.
+    pub fn run_until(&mut self, limit_s: f64, mut done: impl FnMut(&Lockstep) -> bool) -> bool {
+        let end = self.now.as_secs_f64() + limit_s;
+        while self.now.as_secs_f64() < end {
+            self.tick();
+            if done(self) {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Cut the link (heartbeats and telemetry stop) or restore it.
+    pub fn set_link(&mut self, up: bool) {
+        if up && !self.link {
+            self.link = true;
+            self.down(Downlink::Hello(Hello::ours()));
+            self.feed(Input::LinkUp);
+        } else if !up && self.link {
+            self.link = false;
+            self.feed(Input::LinkDown);
+        }
+    }
+}
