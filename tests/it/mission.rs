@@ -71,3 +71,145 @@ fn a_1500_m_cleaning_mission_on_the_level_main_runs_to_completion() {
     assert!(slack_max < TetherParams::default().slack_limit_m, "slack reached {slack_max:.2} m");
     assert!(track_max < 0.5, "payout strayed {track_max:.2} m from the robot's chainage");
 }
+
+fn raised(h: &Lockstep, kind: station::control::AlarmKind) -> Option<(f64, String)> {
+    h.log.iter().find_map(|(t, o)| match o {
+        Output::Alarm(a) if a.kind == kind && a.phase == AlarmPhase::Raised => Some((*t, a.reason.clone())),
+        _ => None,
+    })
+}
+
+#[test]
+fn on_the_climb_the_reach_is_predicted_and_the_robot_stopped_before_it_stalls() {
+    use station::control::AlarmKind;
+    // Where the plant alone stalls: drive it with no station until its STALL failsafe.
+    let stall_x = {
+        let mut h = harness(Profile::climb(), Profile::climb(), 1150.0);
+        h.fw.plant.drive(FULL);
+        h.fw.plant.brake = false;
+        // Bypass the core: command the robot directly through the firmware's plant.
+        let mut max_x: f64 = 0.0;
+        while !h.fw.failsafes().contains(Failsafes::STALL) && h.now.as_secs_f64() < 20_000.0 {
+            h.tick();
+            max_x = max_x.max(h.fw.plant.position_m);
+        }
+        max_x
+    };
+    let mut h = harness(Profile::climb(), Profile::climb(), 900.0);
+    h.feed(Input::Operator(Operator::StartMission(vec![Step::Advance { to_m: 1690.0, speed_m_s: FULL }])));
+    let mut predicted = None;
+    let mut slowed = false;
+    h.run_until(20_000.0, |h| {
+        let snap = h.core.snapshot();
+        if predicted.is_none() && h.fw.plant.position_m > 1000.0 {
+            predicted = snap.traction.and_then(|t| t.reach_m);
+        }
+        slowed |= h.fw.plant.target_velocity_m_s > 0.0 && h.fw.plant.target_velocity_m_s < FULL * 0.9;
+        snap.mission.is_some_and(|m| m.state != State::Running)
+    });
+    let predicted = predicted.expect("a reach prediction on the climb");
+    let err = (predicted - stall_x).abs() / stall_x;
+    eprintln!(
+        "climb: plant stalls at {stall_x:.1} m; station predicted {predicted:.1} m ({:.2} %); stopped at {:.1} m",
+        err * 100.0,
+        h.fw.plant.position_m
+    );
+    assert!(err < 0.02, "predicted reach {predicted:.1} m vs the plant's stall at {stall_x:.1} m");
+    assert!(slowed, "the robot was slowed as the margin shrank");
+    let (_, reason) = raised(&h, AlarmKind::LowMargin).expect("a low-margin alarm");
+    assert!(reason.contains("tether load"), "{reason}");
+    assert!(
+        h.fw.plant.position_m < stall_x,
+        "stopped at {:.1} m, before the stall at {stall_x:.1} m",
+        h.fw.plant.position_m
+    );
+    h.run_until(10.0, |_| false);
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0, "at rest");
+    assert!(!h.fw.failsafes().contains(Failsafes::STALL), "the robot never stalled");
+}
+
+#[test]
+fn a_link_cut_mid_mission_stops_both_sides_and_only_an_operator_resumes() {
+    use station::control::{AlarmKind, WinchSetpoint};
+    let mut h = harness(Profile::level(), Profile::level(), 100.0);
+    h.feed(Input::Operator(Operator::StartMission(vec![Step::Advance { to_m: 130.0, speed_m_s: FULL }])));
+    h.run_until(120.0, |h| h.fw.plant.position_m > 105.0);
+    h.set_link(false);
+    let cut_at = h.now.as_secs_f64();
+    // The robot's own failsafe stops it within its link timeout.
+    assert!(h.run_until(5.0, |h| h.fw.failsafes().contains(Failsafes::LINK_LOSS)), "robot failsafe");
+    assert!(h.now.as_secs_f64() - cut_at <= 1.5 + 0.011);
+    h.run_until(5.0, |_| false);
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0, "robot stopped");
+    // The station held the winch and paused the mission.
+    let after_cut = h.log.iter().filter(|(t, _)| *t >= cut_at);
+    assert!(after_cut.clone().any(|(_, o)| matches!(o, Output::Winch(WinchSetpoint::Lock))), "winch locked");
+    assert_eq!(h.core.mission().unwrap().state, State::Paused);
+    // The link returns: nothing moves by itself.
+    h.set_link(true);
+    h.run_until(30.0, |_| false);
+    let parked = h.fw.plant.position_m;
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0);
+    assert_eq!(h.core.mission().unwrap().state, State::Paused);
+    // Resume is refused while the alarms stand; the operator clears them, then resumes.
+    h.feed(Input::Operator(Operator::Resume));
+    assert_eq!(h.core.mission().unwrap().state, State::Paused, "resume refused with alarms active");
+    h.feed(Input::Operator(Operator::ClearAlarm(AlarmKind::LinkLoss, "link restored, checked".into())));
+    h.feed(Input::Operator(Operator::ClearAlarm(AlarmKind::RobotFailsafe, "robot checked".into())));
+    h.feed(Input::Operator(Operator::Resume));
+    assert_eq!(h.core.mission().unwrap().state, State::Running);
+    assert!(
+        h.run_until(2000.0, |h| h.core.mission().is_some_and(|m| m.state == State::Completed)),
+        "mission completed; alarms {:?}",
+        alarms(&h)
+    );
+    assert!(h.fw.plant.position_m > parked + 20.0);
+}
+
+#[test]
+fn a_snagged_tether_is_detected_and_the_robot_stopped_before_the_tension_limit() {
+    use station::control::AlarmKind;
+    let mut h = harness(Profile::level(), Profile::level(), 200.0);
+    h.fw.plant.faults.snag = Some((210.0, 6000.0));
+    h.feed(Input::Operator(Operator::StartMission(vec![Step::Advance { to_m: 300.0, speed_m_s: FULL }])));
+    let mut t_max: f64 = 0.0;
+    h.run_until(3000.0, |h| {
+        t_max = t_max.max(h.fw.plant.winch.tension_n);
+        h.core.mission().is_some_and(|m| m.state != State::Running)
+    });
+    let (at, reason) =
+        raised(&h, AlarmKind::Snag).unwrap_or_else(|| panic!("no snag alarm; alarms {:?}", alarms(&h)));
+    eprintln!("snag: {reason} (at {at:.0} s)");
+    h.run_until(10.0, |_| false);
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0, "robot stopped");
+    assert!(h.fw.plant.position_m < 211.0);
+    assert!(t_max < TetherParams::default().tension_limit_n, "winch tension reached {t_max:.0} N");
+}
+
+#[test]
+fn return_to_the_entrance_recovers_the_tether_under_tension() {
+    let mut h = harness(Profile::level(), Profile::level(), 0.0);
+    h.feed(Input::Operator(Operator::StartMission(vec![
+        Step::Advance { to_m: 40.0, speed_m_s: FULL },
+        Step::Hold { secs: 10.0 },
+        Step::Return { speed_m_s: FULL },
+    ])));
+    let (mut t_max, mut slack_max, mut reversed) = (0.0f64, 0.0f64, false);
+    let done = h.run_until(5000.0, |h| {
+        let p = &h.fw.plant;
+        t_max = t_max.max(p.winch.tension_n);
+        slack_max = slack_max.max(p.slack_m());
+        reversed |= p.velocity_m_s < -0.05;
+        h.core.mission().is_some_and(|m| m.state != State::Running)
+    });
+    eprintln!(
+        "return: tension max {t_max:.0} N, slack max {slack_max:.2} m, robot at {:.2} m, payout {:.2} m",
+        h.fw.plant.position_m, h.fw.plant.winch.payout_m
+    );
+    assert!(done && h.core.mission().unwrap().state == State::Completed, "alarms {:?}", alarms(&h));
+    assert!(reversed, "the robot drove back");
+    assert!(h.fw.plant.position_m < 0.6, "at the entrance: {}", h.fw.plant.position_m);
+    assert!(h.fw.plant.winch.payout_m < 5.0, "tether recovered: {} m still out", h.fw.plant.winch.payout_m);
+    assert!(t_max < TetherParams::default().tension_limit_n);
+    assert!(slack_max < TetherParams::default().slack_limit_m);
+}

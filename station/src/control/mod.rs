@@ -453,6 +453,12 @@ impl Core {
                     if kind == AlarmKind::Slip {
                         self.slipping_since = None;
                     }
+                    if matches!(kind, AlarmKind::RobotFailsafe | AlarmKind::EmergencyStop | AlarmKind::Leak) {
+                        // The operator's decision reaches the robot: its latched failsafes are
+                        // cleared (a cause that persists is refused there and raised again here).
+                        out.push(Output::Robot(Command::ClearFailsafe { failsafes: Failsafes::ALL }));
+                        self.robot_failsafes = Failsafes::NONE;
+                    }
                     if kind == AlarmKind::Snag {
                         self.snag_since = None;
                     }
