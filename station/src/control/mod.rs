@@ -636,14 +636,15 @@ impl Core {
     fn act(&mut self, now_s: f64, out: &mut Vec<Output>) {
         let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
         let mut want = match &mut self.mission {
-            Some(m) => {
+            // Nothing is decided before the robot's position is known.
+            Some(m) if self.last_traction.is_some() => {
                 let (w, changed) = m.advance(x, now_s);
                 if changed {
                     out.push(Output::Checkpoint(m.clone()));
                 }
                 w
             }
-            None => Want::STOP,
+            _ => Want::STOP,
         };
         if self.blocking().is_some() || !self.link_up {
             want = Want::STOP;
@@ -720,10 +721,9 @@ impl Core {
         };
         let k = self.cfg.tether_ea_n / (w.payout_m.max(0.0) + self.cfg.surface_run_m);
         let trim = (w.tension_n - self.cfg.back_tension_n) / (k * self.cfg.auto_tau_s);
-        let v =
-            (f64::from(t.speed_m_s) + trim).clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s);
-        // Quantise to the drive's 0.1 mm/s so unchanged setpoints are not resent.
-        WinchSetpoint::Speed((v * 1e4).round() / 1e4)
+        // Quantise to the drive's 0.1 mm/s so unchanged setpoints are not resent, then limit.
+        let v = ((f64::from(t.speed_m_s) + trim) * 1e4).round() / 1e4;
+        WinchSetpoint::Speed(v.clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s))
     }
 
     /// Preload for chainage `x`: raised near a narrowing step of the planned profile (Eq. 40

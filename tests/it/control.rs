@@ -1,0 +1,197 @@
+//! The control core's features through its small API, one `check` helper per feature.
+
+use crate::harness::bin;
+use protocol::{Telemetry, WheelTelemetry};
+use robot_stub::model::{Inputs, Params};
+use robot_stub::profile::Profile;
+use station::control::mission::Step;
+use station::control::traction::TractionMonitor;
+use station::control::{
+    ControlConfig, Core, Input, Operator, Output, WinchMode, WinchReading, WinchSetpoint,
+};
+
+/// Telemetry of a robot at `x` m moving at `v` m/s with the given wall forces.
+fn telemetry(x: f64, v: f64, forces: [f64; 6], compression_m: f64) -> Telemetry {
+    Telemetry {
+        odometry_m: x as f32,
+        speed_m_s: v as f32,
+        wheels: core::array::from_fn(|i| WheelTelemetry {
+            speed_m_s: v as f32,
+            torque_nm: 0.0,
+            compression_m: compression_m as f32,
+            normal_force_n: forces[i] as f32,
+        }),
+        ..Telemetry::default()
+    }
+}
+
+// ---- the winch coordinator ----
+
+struct Case {
+    v: f64,
+    payout_m: f64,
+    tension_n: f64,
+    mode: WinchMode,
+    link: bool,
+    returning: bool,
+}
+
+const BASE: Case =
+    Case { v: 0.08, payout_m: 500.0, tension_n: 150.0, mode: WinchMode::Auto, link: true, returning: false };
+
+/// Feed one situation to a fresh core; the last winch setpoint must be `expected`.
+fn check(case: Case, expected: impl Fn(WinchSetpoint) -> bool, what: &str) {
+    let mut core = Core::new(ControlConfig::default(), Params::default(), Profile::level());
+    let f = Params::default()
+        .analyze(&Inputs {
+            diameter_m: 1.4,
+            compression_m: 0.031_219,
+            roll_rad: 0.0,
+            slope_rad: 0.0,
+            tether_m: 0.0,
+            step_m: None,
+        })
+        .unwrap()
+        .wheel_forces_n;
+    let mut outs = Vec::new();
+    if case.link {
+        outs.extend(core.step(0.0, Input::LinkUp));
+    }
+    outs.extend(core.step(0.0, Input::Operator(Operator::Winch(case.mode))));
+    if case.returning {
+        outs.extend(
+            core.step(0.0, Input::Operator(Operator::StartMission(vec![Step::Return { speed_m_s: 0.08 }]))),
+        );
+    }
+    outs.extend(core.step(
+        0.1,
+        Input::Winch(WinchReading {
+            payout_m: case.payout_m,
+            line_speed_m_s: case.v,
+            tension_n: case.tension_n,
+            faults: 0,
+        }),
+    ));
+    outs.extend(core.step(
+        0.2,
+        Input::Telemetry(telemetry(
+            case.payout_m,
+            if case.returning { -case.v } else { case.v },
+            f,
+            0.031_219,
+        )),
+    ));
+    if !case.link {
+        outs.extend(core.step(0.3, Input::LinkDown));
+    }
+    let last = outs
+        .iter()
+        .rev()
+        .find_map(|o| match o {
+            Output::Winch(sp) => Some(*sp),
+            _ => None,
+        })
+        .expect("a winch setpoint");
+    assert!(expected(last), "{what}: got {last:?}");
+}
+
+#[test]
+fn coordinator() {
+    let speed = |sp: WinchSetpoint| match sp {
+        WinchSetpoint::Speed(v) => v,
+        other => panic!("not a speed: {other:?}"),
+    };
+    check(
+        BASE,
+        |sp| (speed(sp) - 0.08).abs() < 1e-4,
+        "AUTO at the target tension pays out at the robot's speed",
+    );
+    check(
+        Case { tension_n: 400.0, ..BASE },
+        |sp| speed(sp) > 0.08,
+        "tension above the target pays out faster",
+    );
+    check(
+        Case { tension_n: 60.0, ..BASE },
+        |sp| speed(sp) < 0.08,
+        "tension below the target pays out slower",
+    );
+    check(
+        Case { tension_n: 3000.0, ..BASE },
+        |sp| speed(sp) <= 10.0 / 60.0 + 1e-9,
+        "line speed limited to 10 m/min",
+    );
+    check(
+        Case { mode: WinchMode::Tension, ..BASE },
+        |sp| sp == WinchSetpoint::Tension(150.0),
+        "TENSION holds the back-tension",
+    );
+    check(Case { mode: WinchMode::Lock, ..BASE }, |sp| sp == WinchSetpoint::Lock, "LOCK brakes");
+    check(
+        Case { mode: WinchMode::Manual(0.5), ..BASE },
+        |sp| sp == WinchSetpoint::Speed(10.0 / 60.0),
+        "MANUAL is limited too",
+    );
+    check(Case { link: false, ..BASE }, |sp| sp == WinchSetpoint::Lock, "link loss holds the winch");
+    check(
+        Case { returning: true, ..BASE },
+        |sp| sp == WinchSetpoint::Tension(150.0),
+        "reversing runs the winch in TENSION",
+    );
+    check(
+        Case { tension_n: 3600.0, ..BASE },
+        |sp| sp == WinchSetpoint::Tension(150.0),
+        "over-tension switches to TENSION",
+    );
+}
+
+// ---- the traction monitor ----
+
+/// The monitor's numbers for a robot at `x` with forces from the model at (d, dx), against
+/// `robot-stub analyze --json` for the same inputs.
+fn check_traction(d_mm: f64, dx_mm: f64, x: f64) {
+    let out = std::process::Command::new(bin("robot-stub"))
+        .args([
+            "analyze",
+            "--json",
+            "--diameter-mm",
+            &d_mm.to_string(),
+            "--compression-mm",
+            &dx_mm.to_string(),
+            "--tether-m",
+            &x.to_string(),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let forces: Vec<f64> =
+        j["wheel_forces_n"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let profile = Profile::parse(
+        &format!("name = \"flat\"\n[[section]]\nlength_m = 2000.0\ndiameter_mm = {d_mm}\n"),
+        "flat",
+    )
+    .unwrap();
+    let m = TractionMonitor::new(Params::default(), profile);
+    let st = m.assess(&telemetry(x, 0.08, forces.try_into().unwrap(), dx_mm * 1e-3), 0.0);
+    let close = |a: f64, b: f64, what: &str| {
+        assert!((a - b).abs() < 0.05, "{what}: monitor {a}, analyze {b} (d {d_mm}, dx {dx_mm}, x {x})")
+    };
+    close(st.available_n, j["traction_n"].as_f64().unwrap(), "traction");
+    close(st.load_n, j["tether_load_n"].as_f64().unwrap(), "load (Eq. 42 with no back-tension)");
+    close(st.margin_n, j["margin_n"].as_f64().unwrap(), "margin");
+    let reach = m.reach_from(0.0, dx_mm * 1e-3, 0.0);
+    let eq42 = j["reach_m"].as_f64().unwrap();
+    match reach {
+        Some(r) => close(r, eq42, "reach"),
+        None => assert!(eq42 > 2000.0, "no stall on the 2000 m profile, analyze reach {eq42}"),
+    }
+}
+
+#[test]
+fn traction_monitor_agrees_with_robot_stub_analyze() {
+    check_traction(1400.0, 31.219, 0.0);
+    check_traction(1400.0, 31.219, 1500.0);
+    check_traction(1200.0, 20.0, 800.0);
+    check_traction(1300.0, 15.0, 1200.0);
+}
