@@ -31,6 +31,16 @@ pub struct Config {
     /// Robot silence after which the link counts as down, ms.
     #[arg(long, env = "STATION_LINK_TIMEOUT_MS", default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=30000))]
     pub link_timeout_ms: u64,
+    /// The winch drive: tcp:IP:PORT or rtu:PATH[@BAUD] (Modbus, robot-stub/WINCH.md). In
+    /// --sim the simulated drive is used.
+    #[arg(long, env = "STATION_WINCH")]
+    pub winch: Option<crate::winch::WinchAddr>,
+    /// The planned pipeline profile (TOML); default: the level 1500 m main.
+    #[arg(long, env = "STATION_PROFILE")]
+    pub profile: Option<PathBuf>,
+    /// The simulator's ground-truth profile, if it differs from the planned one.
+    #[arg(long, env = "STATION_SIM_PROFILE", requires = "sim")]
+    pub sim_profile: Option<PathBuf>,
     /// Telemetry rate of the embedded simulator, Hz.
     #[arg(long, env = "STATION_SIM_TELEMETRY_HZ", default_value_t = 50.0)]
     pub sim_telemetry_hz: f64,

@@ -6,18 +6,23 @@
 //! - [`http`]: the REST API and the dashboard.
 #![warn(missing_docs)]
 
+pub mod commands;
 pub mod config;
 pub mod control;
+pub mod controller;
 pub mod http;
 pub mod link;
 pub mod lockstep;
 pub mod sim;
+pub mod winch;
 
 pub use config::Config;
 
 use anyhow::Context;
 use robot_stub::clock::Clock;
 use robot_stub::firmware::FirmwareConfig;
+use robot_stub::model::Params;
+use robot_stub::profile::Profile;
 use std::net::SocketAddr;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
@@ -31,6 +36,10 @@ pub struct Station {
     pub link: link::LinkHandle,
     /// The embedded robot's ground truth, in `--sim`.
     pub sim: Option<tokio::sync::watch::Receiver<robot_stub::server::RobotView>>,
+    /// The embedded robot's fault injector, in `--sim`.
+    pub sim_faults: Option<robot_stub::faults::FaultHandle>,
+    /// The control task.
+    pub control: controller::ControlHandle,
     /// Every task of the station.
     tracker: TaskTracker,
 }
@@ -43,28 +52,63 @@ impl Station {
         let clock = Clock::new(config.speedup);
         let tracker = TaskTracker::new();
 
-        let (connector, sim): (Box<dyn link::Connector>, _) = match (&config.link, config.sim) {
-            (Some(addr), false) => (Box::new(addr.clone()), None),
-            (None, true) => {
-                let fw = FirmwareConfig { telemetry_rate_hz: config.sim_telemetry_hz, ..Default::default() };
-                let (c, view) = sim::start(fw, clock, &tracker, shutdown.clone());
-                (Box::new(c), Some(view))
-            }
-            _ => anyhow::bail!("give exactly one of --sim or --link"),
+        let load = |p: &Option<std::path::PathBuf>| -> anyhow::Result<Profile> {
+            Ok(match p {
+                Some(path) => Profile::load(path)?,
+                None => Profile::level(),
+            })
         };
+        let planned = load(&config.profile)?;
+        let (connector, sim, sim_faults, winch_addr): (Box<dyn link::Connector>, _, _, _) =
+            match (&config.link, config.sim) {
+                (Some(addr), false) => (Box::new(addr.clone()), None, None, config.winch.clone()),
+                (None, true) => {
+                    let truth = match &config.sim_profile {
+                        Some(_) => load(&config.sim_profile)?,
+                        None => planned.clone(),
+                    };
+                    let fw =
+                        FirmwareConfig { telemetry_rate_hz: config.sim_telemetry_hz, ..Default::default() };
+                    let s = sim::start(fw, truth, clock, &tracker, shutdown.clone()).await?;
+                    (
+                        Box::new(s.connector),
+                        Some(s.view),
+                        Some(s.faults),
+                        Some(winch::WinchAddr::Tcp(s.modbus)),
+                    )
+                }
+                _ => anyhow::bail!("give exactly one of --sim or --link"),
+            };
         let link_cfg = link::LinkConfig {
             heartbeat: Duration::from_millis(config.heartbeat_ms),
             timeout: Duration::from_millis(config.link_timeout_ms),
+            external_heartbeat: true,
             ..Default::default()
         };
         let (link, link_task) = link::start(connector, link_cfg, clock, shutdown.clone());
         tracker.spawn(link_task);
 
+        let winch: Option<Box<dyn winch::WinchDriver>> = match &winch_addr {
+            None => None,
+            Some(a) => match winch::ModbusWinch::connect(a).await {
+                Ok(w) => Some(Box::new(w)),
+                Err(e) => {
+                    tracing::error!("winch drive at {a} not reachable: {e}; running without winch control");
+                    None
+                }
+            },
+        };
+        let core = control::Core::new(control::ControlConfig::default(), Params::default(), planned);
+        let store = Box::new(controller::FileCheckpoints { path: config.data_dir.join("mission.json") });
+        let (control, control_task) =
+            controller::start(core, link.clone(), winch, store, clock, shutdown.clone());
+        tracker.spawn(control_task);
+
         let listener = tokio::net::TcpListener::bind(config.http)
             .await
             .with_context(|| format!("binding HTTP on {}", config.http))?;
         let http_addr = listener.local_addr()?;
-        let app = http::app(http::AppState { link: link.clone(), clock });
+        let app = http::app(http::AppState { link: link.clone(), control: control.clone(), clock });
         let stop = shutdown.clone();
         tracker.spawn(async move {
             if let Err(e) = axum::serve(listener, app).with_graceful_shutdown(stop.cancelled_owned()).await {
@@ -72,7 +116,7 @@ impl Station {
             }
         });
         tracker.close();
-        Ok(Station { http_addr, link, sim, tracker })
+        Ok(Station { http_addr, link, sim, sim_faults, control, tracker })
     }
 
     /// Wait until every task has stopped (after `shutdown` was cancelled).

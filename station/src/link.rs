@@ -5,6 +5,7 @@
 //! Invariant: nothing from the robot is acted on before an accepted handshake, and a
 //! mismatched robot is refused with both sides' versions named.
 
+use crate::commands::{CommandResult, CommandTable, TableConfig, TableStats};
 use futures::future::BoxFuture;
 use futures::{SinkExt, StreamExt};
 use protocol::codec::{LinkCounters, StationCodec};
@@ -15,7 +16,7 @@ use serde::Serialize;
 use std::convert::Infallible;
 use std::io;
 use std::time::Duration;
-use tokio::sync::watch;
+use tokio::sync::{mpsc, oneshot, watch};
 use tokio_util::codec::Framed;
 use tokio_util::sync::CancellationToken;
 
@@ -51,6 +52,11 @@ pub struct LinkConfig {
     pub backoff_max: Duration,
     /// One ping every this many heartbeats.
     pub ping_every: u32,
+    /// Heartbeats come from the control loop ([`LinkHandle::heartbeat`]) rather than from the
+    /// link's own timer.
+    pub external_heartbeat: bool,
+    /// The command table's timing.
+    pub commands: TableConfig,
 }
 
 impl Default for LinkConfig {
@@ -62,6 +68,8 @@ impl Default for LinkConfig {
             backoff_min: Duration::from_millis(100),
             backoff_max: Duration::from_secs(2),
             ping_every: 5,
+            external_heartbeat: false,
+            commands: TableConfig::default(),
         }
     }
 }
@@ -136,6 +144,8 @@ pub struct LinkStatus {
     /// Robot mode from its latest heartbeat.
     #[serde(serialize_with = "mode_name")]
     pub robot_mode: Option<Mode>,
+    /// The command table's counters.
+    pub commands: TableStats,
     /// Robot failsafes from its latest heartbeat, by name.
     #[serde(serialize_with = "failsafe_names")]
     pub robot_failsafes: Option<Failsafes>,
@@ -158,13 +168,38 @@ pub struct TelemetrySample {
     pub received: Micros,
 }
 
-/// Read side of the link.
+/// What reaches the link task from its handles.
+type CommandRequest = (Command, oneshot::Sender<CommandResult>);
+
+/// The link as the rest of the station sees it.
 #[derive(Clone)]
 pub struct LinkHandle {
     /// Link state and statistics.
     pub status: watch::Receiver<LinkStatus>,
     /// Latest telemetry.
     pub telemetry: watch::Receiver<Option<TelemetrySample>>,
+    /// Commands to the robot.
+    commands: mpsc::Sender<CommandRequest>,
+    /// Heartbeat requests from the control loop.
+    beats: mpsc::Sender<()>,
+}
+
+impl LinkHandle {
+    /// Send a command and wait for its final result. A command submitted while the link is
+    /// down ends at once as `LinkLost`: motion is never queued for a later session.
+    pub async fn command(&self, command: Command) -> CommandResult {
+        let (tx, rx) = oneshot::channel();
+        if self.commands.send((command, tx)).await.is_err() {
+            return CommandResult::LinkLost;
+        }
+        rx.await.unwrap_or(CommandResult::LinkLost)
+    }
+
+    /// Ask the link to send a heartbeat now (the control loop calls this every cycle, so a
+    /// stalled controller looks like a lost link to the robot).
+    pub fn heartbeat(&self) {
+        let _ = self.beats.try_send(());
+    }
 }
 
 /// Start the link task; returns its handle and the task's future (spawn it).
@@ -177,8 +212,21 @@ pub fn start(
     let (status_tx, status) =
         watch::channel(LinkStatus { transport: connector.describe(), ..Default::default() });
     let (telemetry_tx, telemetry) = watch::channel(None);
-    let task = Link { connector, cfg, clock, status: status_tx, telemetry: telemetry_tx, shutdown }.run();
-    (LinkHandle { status, telemetry }, task)
+    let (commands, commands_rx) = mpsc::channel(64);
+    let (beats, beats_rx) = mpsc::channel(4);
+    let task = Link {
+        table: CommandTable::new(cfg.commands),
+        connector,
+        cfg,
+        clock,
+        status: status_tx,
+        telemetry: telemetry_tx,
+        shutdown,
+        commands_rx,
+        beats_rx,
+    }
+    .run();
+    (LinkHandle { status, telemetry, commands, beats }, task)
 }
 
 struct Link {
@@ -188,6 +236,10 @@ struct Link {
     status: watch::Sender<LinkStatus>,
     telemetry: watch::Sender<Option<TelemetrySample>>,
     shutdown: CancellationToken,
+    /// Commands in flight, across sessions (ids keep increasing).
+    table: CommandTable<oneshot::Sender<CommandResult>>,
+    commands_rx: mpsc::Receiver<CommandRequest>,
+    beats_rx: mpsc::Receiver<()>,
 }
 
 /// Why a session ended.
@@ -204,20 +256,28 @@ enum SessionEnd {
 type Stream = Framed<BoxedStream, StationCodec>;
 
 impl Link {
-    async fn run(self) {
+    async fn run(mut self) {
         let mut backoff = self.cfg.backoff_min;
         loop {
             self.set_state(LinkState::Connecting, None);
             self.status.send_modify(|s| s.attempts += 1);
-            let opened = tokio::select! {
-                _ = self.shutdown.cancelled() => return,
-                r = self.connector.connect() => r,
+            let opened = loop {
+                tokio::select! {
+                    _ = self.shutdown.cancelled() => return,
+                    r = self.connector.connect() => break r,
+                    Some((_, reply)) = self.commands_rx.recv() => { let _ = reply.send(CommandResult::LinkLost); }
+                }
             };
             let end = match opened {
                 Err(e) => SessionEnd::Lost(format!("cannot open {}: {e}", self.connector.describe())),
                 Ok(stream) => {
                     let mut framed = Framed::new(stream, StationCodec::new());
                     let Err(end) = self.session(&mut framed, &mut backoff).await;
+                    for (reply, result) in self.table.fail_all() {
+                        let _ = reply.send(result);
+                    }
+                    let stats = self.table.stats();
+                    self.status.send_modify(|s| s.commands = stats);
                     let c = framed.codec().counters();
                     self.status.send_modify(|s| {
                         s.publish_session(c);
@@ -241,9 +301,14 @@ impl Link {
                     d
                 }
             };
-            tokio::select! {
-                _ = self.shutdown.cancelled() => return,
-                _ = self.clock.sleep(delay) => {}
+            let pause = self.clock.sleep(delay);
+            tokio::pin!(pause);
+            loop {
+                tokio::select! {
+                    _ = self.shutdown.cancelled() => return,
+                    _ = &mut pause => break,
+                    Some((_, reply)) = self.commands_rx.recv() => { let _ = reply.send(CommandResult::LinkLost); }
+                }
             }
         }
     }
@@ -270,9 +335,14 @@ impl Link {
         }
     }
 
-    async fn session(&self, framed: &mut Stream, backoff: &mut Duration) -> Result<Infallible, SessionEnd> {
+    async fn session(
+        &mut self,
+        framed: &mut Stream,
+        backoff: &mut Duration,
+    ) -> Result<Infallible, SessionEnd> {
         self.send(framed, Downlink::Hello(Hello::ours())).await?;
-        let deadline = self.clock.sleep(self.cfg.handshake_timeout);
+        let clock = self.clock;
+        let deadline = clock.sleep(self.cfg.handshake_timeout);
         tokio::pin!(deadline);
         let ack = loop {
             tokio::select! {
@@ -314,18 +384,26 @@ impl Link {
         loop {
             tokio::select! {
                 _ = self.shutdown.cancelled() => return Err(SessionEnd::Shutdown),
-                _ = heartbeat.tick() => {
-                    let now = self.clock.now();
-                    self.send(framed, Downlink::Heartbeat(StationHeartbeat { station_time: now })).await?;
-                    beats = beats.wrapping_add(1);
-                    if beats.is_multiple_of(self.cfg.ping_every) {
-                        next_ping = PingId(next_ping.0.wrapping_add(1));
-                        self.send(framed, Downlink::Ping(Ping { id: next_ping, station_time: now })).await?;
-                    }
-                    let c = framed.codec().counters();
-                    self.status.send_modify(|s| s.publish_session(c));
+                _ = heartbeat.tick(), if !self.cfg.external_heartbeat => {
+                    self.beat(framed, &mut beats, &mut next_ping).await?;
+                }
+                Some(()) = self.beats_rx.recv(), if self.cfg.external_heartbeat => {
+                    self.beat(framed, &mut beats, &mut next_ping).await?;
+                }
+                Some((command, reply)) = self.commands_rx.recv() => {
+                    let frame = self.table.submit(self.clock.now().as_secs_f64(), command, reply);
+                    self.send(framed, Downlink::Command(frame)).await?;
                 }
                 _ = watchdog.tick() => {
+                    let now_s = self.clock.now().as_secs_f64();
+                    let (resend, failed) = self.table.poll(now_s);
+                    for (reply, result) in failed {
+                        tracing::warn!("command without an answer: {result:?}");
+                        let _ = reply.send(result);
+                    }
+                    for frame in resend {
+                        self.send(framed, Downlink::Command(frame)).await?;
+                    }
                     let silent = self.clock.now().saturating_sub(last_rx);
                     if silent.as_secs_f64() > self.cfg.timeout.as_secs_f64() {
                         return Err(SessionEnd::Lost(format!(
@@ -345,7 +423,30 @@ impl Link {
         }
     }
 
-    fn on_message(&self, now: Micros, msg: Uplink) {
+    /// Send a heartbeat (and every few, a ping), and publish the counters.
+    async fn beat(
+        &mut self,
+        framed: &mut Stream,
+        beats: &mut u32,
+        next_ping: &mut PingId,
+    ) -> Result<(), SessionEnd> {
+        let now = self.clock.now();
+        self.send(framed, Downlink::Heartbeat(StationHeartbeat { station_time: now })).await?;
+        *beats = beats.wrapping_add(1);
+        if beats.is_multiple_of(self.cfg.ping_every) {
+            *next_ping = PingId(next_ping.0.wrapping_add(1));
+            self.send(framed, Downlink::Ping(Ping { id: *next_ping, station_time: now })).await?;
+        }
+        let c = framed.codec().counters();
+        let stats = self.table.stats();
+        self.status.send_modify(|s| {
+            s.publish_session(c);
+            s.commands = stats;
+        });
+        Ok(())
+    }
+
+    fn on_message(&mut self, now: Micros, msg: Uplink) {
         match msg {
             Uplink::Telemetry(t) => {
                 self.telemetry.send_replace(Some(TelemetrySample { telemetry: t, received: now }));
@@ -365,8 +466,11 @@ impl Link {
             }
             Uplink::Event(e) => tracing::info!("robot event: {:?} {:?}", e.severity, e.kind),
             Uplink::HelloAck(_) => tracing::warn!("unexpected HelloAck on an open link"),
-            // Commands come with the control issue; until then acks and params are logged.
-            Uplink::Ack(a) => tracing::debug!("ack {} {:?}", a.id, a.status),
+            Uplink::Ack(a) => {
+                if let Some((reply, result)) = self.table.on_ack(now.as_secs_f64(), &a) {
+                    let _ = reply.send(result);
+                }
+            }
             Uplink::Param(p) => tracing::debug!("param {} = {}", p.id, p.value),
         }
         if !matches!(msg, Uplink::Heartbeat(_)) {

@@ -6,6 +6,7 @@ use crate::link::Connector;
 use futures::future::BoxFuture;
 use protocol::transport::{self, BoxedStream};
 use robot_stub::clock::Clock;
+use robot_stub::faults::FaultHandle;
 use robot_stub::firmware::{Firmware, FirmwareConfig};
 use robot_stub::server::{self, RobotView};
 use std::io;
@@ -39,15 +40,39 @@ impl Connector for SimConnector {
     }
 }
 
-/// Start the embedded robot on `tracker`; returns the connector and the robot's view.
-pub fn start(
+/// The embedded robot, as the station sees it.
+pub struct Sim {
+    /// Connects the station's link to the robot.
+    pub connector: SimConnector,
+    /// Ground truth, for tests and logs.
+    pub view: watch::Receiver<RobotView>,
+    /// Faults to inject while running.
+    pub faults: FaultHandle,
+    /// Where the simulated winch drive serves Modbus TCP (loopback, ephemeral port).
+    pub modbus: std::net::SocketAddr,
+}
+
+/// Start the embedded robot (on `profile`) and its winch drive's Modbus server on `tracker`.
+pub async fn start(
     cfg: FirmwareConfig,
+    profile: robot_stub::profile::Profile,
     clock: Clock,
     tracker: &TaskTracker,
     shutdown: CancellationToken,
-) -> (SimConnector, watch::Receiver<RobotView>) {
+) -> std::io::Result<Sim> {
     let (links_tx, links_rx) = mpsc::channel(2);
     let (view_tx, view) = watch::channel(RobotView::default());
-    tracker.spawn(server::run(server::Robot::new(Firmware::new(cfg)), clock, links_rx, view_tx, shutdown));
-    (SimConnector { links: links_tx }, view)
+    let plant = robot_stub::plant::Plant::new(
+        robot_stub::model::Params::default(),
+        robot_stub::plant::TetherParams::default(),
+        profile,
+    );
+    let robot = server::Robot::new(Firmware::with_plant(cfg, plant));
+    let faults = robot.faults.clone();
+    // The station reaches the simulated winch through Modbus on loopback, like a real drive.
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let modbus = listener.local_addr()?;
+    tracker.spawn(robot.winch.clone().serve(listener, shutdown.clone().cancelled_owned()));
+    tracker.spawn(server::run(robot, clock, links_rx, view_tx, shutdown));
+    Ok(Sim { connector: SimConnector { links: links_tx }, view, faults, modbus })
 }

@@ -17,6 +17,8 @@ use robot_stub::clock::Clock;
 pub struct AppState {
     /// The link's published state and telemetry.
     pub link: LinkHandle,
+    /// The control task's published state.
+    pub control: crate::controller::ControlHandle,
     /// The station's clock (for ages of samples).
     pub clock: Clock,
 }

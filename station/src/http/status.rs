@@ -18,6 +18,10 @@ pub struct StatusJson {
     pub telemetry: Option<TelemetryJson>,
     /// Age of that sample on the station's clock, ms.
     pub telemetry_age_ms: Option<f64>,
+    /// The control core: winch mode, traction, active alarms, mission progress.
+    pub control: crate::control::Snapshot,
+    /// Recent alarm events, newest last.
+    pub alarm_log: Vec<crate::control::Alarm>,
 }
 
 /// One wheel, in display units.
@@ -116,6 +120,8 @@ async fn status(State(st): State<AppState>) -> Json<StatusJson> {
         link,
         telemetry: sample.as_ref().map(|s| TelemetryJson::from(&s.telemetry)),
         telemetry_age_ms: sample.map(|s| now.saturating_sub(s.received).as_secs_f64() * 1e3),
+        control: st.control.snapshot.borrow().clone(),
+        alarm_log: st.control.alarms.borrow().clone(),
     })
 }
 
