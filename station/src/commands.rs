@@ -135,11 +135,8 @@ impl<T> CommandTable<T> {
         let mut expired = Vec::new();
         for (id, p) in self.pending.iter_mut() {
             match p.accepted_at_s {
-                Some(at) => {
-                    if now_s - at > self.cfg.finish_timeout_s {
-                        expired.push(*id);
-                    }
-                }
+                Some(at) if now_s - at > self.cfg.finish_timeout_s => expired.push(*id),
+                Some(_) => {}
                 None if now_s - p.last_sent_s >= self.cfg.ack_timeout_s => {
                     if p.tries >= self.cfg.max_tries {
                         expired.push(*id);
@@ -169,5 +166,61 @@ impl<T> CommandTable<T> {
         let all = std::mem::take(&mut self.pending);
         self.stats.link_lost += all.len() as u64;
         all.into_values().map(|p| (p.token, CommandResult::LinkLost)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ack(id: CommandId, status: AckStatus) -> Ack {
+        Ack { id, status }
+    }
+
+    #[test]
+    fn a_command_ends_once_done_rejected_unanswered_or_lost() {
+        let mut t =
+            CommandTable::new(TableConfig { ack_timeout_s: 0.25, max_tries: 3, finish_timeout_s: 5.0 });
+        let a = t.submit(0.0, Command::Stop, "a").id;
+        let b = t.submit(0.0, Command::Stop, "b").id;
+        let c = t.submit(0.0, Command::Stop, "c").id;
+        let d = t.submit(0.0, Command::Stop, "d").id;
+        assert_eq!(t.on_ack(0.1, &ack(a, AckStatus::Done)), Some(("a", CommandResult::Done)));
+        assert_eq!(t.on_ack(0.2, &ack(a, AckStatus::Done)), None, "a late duplicate ack is ignored");
+        assert!(matches!(
+            t.on_ack(0.1, &ack(b, AckStatus::Rejected(Reject::Unavailable))),
+            Some(("b", CommandResult::Rejected { .. }))
+        ));
+        // d is accepted and still running: not resent, finishes later.
+        assert_eq!(t.on_ack(0.1, &ack(d, AckStatus::Accepted)), None);
+        // c gets no answer: resent with its id at 0.25 and 0.5, failed at 0.75.
+        let (r1, f1) = t.poll(0.25);
+        assert_eq!(r1.iter().map(|f| f.id).collect::<Vec<_>>(), [c]);
+        assert!(f1.is_empty());
+        let (r2, _) = t.poll(0.5);
+        assert_eq!(r2.len(), 1);
+        let (r3, f3) = t.poll(0.75);
+        assert!(r3.is_empty());
+        assert_eq!(f3, [("c", CommandResult::NoAnswer { tries: 3 })]);
+        assert_eq!(t.on_ack(1.0, &ack(d, AckStatus::Done)), Some(("d", CommandResult::Done)));
+        let e = t.submit(2.0, Command::Stop, "e");
+        assert!(e.id.0 > d.0, "ids keep increasing");
+        assert_eq!(t.fail_all(), [("e", CommandResult::LinkLost)]);
+        assert_eq!(t.in_flight(), 0);
+        let s = t.stats();
+        assert_eq!(
+            (s.submitted, s.done, s.rejected, s.no_answer, s.link_lost, s.resends),
+            (5, 2, 1, 1, 1, 2)
+        );
+    }
+
+    #[test]
+    fn an_accepted_command_that_never_finishes_fails_after_its_finish_timeout() {
+        let mut t =
+            CommandTable::new(TableConfig { ack_timeout_s: 0.25, max_tries: 3, finish_timeout_s: 5.0 });
+        let a = t.submit(0.0, Command::Stop, ()).id;
+        t.on_ack(0.1, &ack(a, AckStatus::InProgress));
+        assert!(t.poll(4.0).1.is_empty());
+        assert_eq!(t.poll(5.2).1.len(), 1);
     }
 }

@@ -9,3 +9,4 @@ mod harness;
 mod mission;
 mod processes;
 mod sim;
+mod station_control;

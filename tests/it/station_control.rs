@@ -1,0 +1,107 @@
+//! The whole station in-process on the embedded simulator: the control task, the link's
+//! command table and the Modbus winch driver against the plant, on one speeded-up clock.
+
+use crate::harness::*;
+use protocol::Command;
+use station::commands::CommandResult;
+use station::control::Operator;
+use station::control::mission::{State, Step};
+use station::{Config, Station};
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+
+async fn sim_station(speedup: f64) -> (Station, String, CancellationToken, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = Config::sim_for_tests(dir.path().into());
+    cfg.speedup = speedup;
+    let stop = CancellationToken::new();
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let url = format!("http://{}", st.http_addr);
+    until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+    (st, url, stop, dir)
+}
+
+#[tokio::test]
+async fn under_5_percent_frame_loss_every_command_ends_and_none_runs_twice() {
+    let (st, url, stop, _dir) = sim_station(5.0).await;
+    // Let the control loop's own start-up commands settle first.
+    until(&url, Duration::from_secs(10), "start-up commands done", |s| {
+        s["link"]["commands"]["submitted"].as_u64().unwrap_or(0) >= 5
+            && s["link"]["commands"]["done"] == s["link"]["commands"]["submitted"]
+    })
+    .await;
+    let faults = st.sim_faults.clone().unwrap();
+    faults.apply("drop 0.05", 0.0).unwrap();
+    let view = st.sim.clone().unwrap();
+    let before = view.borrow().counters;
+    let mut results = Vec::new();
+    for i in 0..100 {
+        // Alternate the arm between off and 20 rpm: harmless, and every command counts.
+        let rpm = if i % 2 == 0 { 20.0 } else { 0.0 };
+        let r = tokio::time::timeout(Duration::from_secs(30), st.link.command(Command::SetArm { rpm })).await;
+        results.push(r.expect("every command ends with a result"));
+    }
+    let done = results.iter().filter(|r| **r == CommandResult::Done).count() as u64;
+    // The robot's view trails by one tick; wait for it to catch up with the last command.
+    let mut v = view.clone();
+    let after = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let c = v.borrow_and_update().counters;
+            if c.executed - before.executed >= done {
+                return c;
+            }
+            v.changed().await.unwrap();
+        }
+    })
+    .await
+    .expect("executions counted");
+    let s = status(&url).await.unwrap();
+    eprintln!(
+        "100 commands at 5 % loss: {done} done, others {:?}; robot executed {}, recognised {} duplicates; link resends {}",
+        results.iter().filter(|r| **r != CommandResult::Done).collect::<Vec<_>>(),
+        after.executed - before.executed,
+        after.duplicates - before.duplicates,
+        s["link"]["commands"]["resends"]
+    );
+    assert!(done >= 99, "{done} of 100 done");
+    assert_eq!(after.executed - before.executed, done, "each done command executed exactly once");
+    assert!(after.duplicates > before.duplicates, "resends reached the robot and were recognised");
+    assert!(s["link"]["commands"]["resends"].as_u64().unwrap() > 0);
+    stop.cancel();
+    st.join().await;
+}
+
+#[tokio::test]
+async fn a_mission_runs_on_the_embedded_plant_at_speedup_with_the_winch_following() {
+    let (st, url, stop, _dir) = sim_station(50.0).await;
+    st.control
+        .operator(Operator::StartMission(vec![Step::Advance { to_m: 12.0, speed_m_s: 5.0 / 60.0 }]))
+        .await;
+    let mut snap = st.control.snapshot.clone();
+    tokio::time::timeout(Duration::from_secs(30), async {
+        loop {
+            if snap.borrow_and_update().mission.as_ref().is_some_and(|m| m.state == State::Completed) {
+                return;
+            }
+            snap.changed().await.unwrap();
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("mission not completed: {:?}", st.control.snapshot.borrow()));
+    let v = *st.sim.as_ref().unwrap().borrow();
+    assert!((v.position_m - 12.0).abs() < 0.3, "robot at {}", v.position_m);
+    assert!(
+        (v.payout_m - v.position_m).abs() < 0.5,
+        "payout {} follows the robot {}",
+        v.payout_m,
+        v.position_m
+    );
+    assert!(v.tension_n < 600.0, "back-tension {}", v.tension_n);
+    assert!(v.failsafes.is_empty());
+    let s = status(&url).await.unwrap();
+    assert_eq!(s["control"]["winch_mode"], "auto");
+    assert_eq!(s["control"]["mission"]["state"], "completed");
+    // The mission's checkpoint is on disk for a restart.
+    stop.cancel();
+    st.join().await;
+}
