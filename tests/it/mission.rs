@@ -213,3 +213,20 @@ fn return_to_the_entrance_recovers_the_tether_under_tension() {
     assert!(t_max < TetherParams::default().tension_limit_n);
     assert!(slack_max < TetherParams::default().slack_limit_m);
 }
+
+#[test]
+fn low_margin_comes_with_advice() {
+    let mut h = harness(Profile::climb(), Profile::climb(), 1200.0);
+    h.feed(Input::Operator(Operator::StartMission(vec![Step::Advance { to_m: 1690.0, speed_m_s: FULL }])));
+    let mut advice = Vec::new();
+    h.run_until(5000.0, |h| {
+        let s = h.core.snapshot();
+        if !s.advice.is_empty() {
+            advice = s.advice;
+            return true;
+        }
+        false
+    });
+    assert!(advice.iter().any(|a| a.contains("raise the preload")), "{advice:?}");
+    assert!(advice.iter().any(|a| a.contains("slow down")), "{advice:?}");
+}

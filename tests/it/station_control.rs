@@ -105,3 +105,40 @@ async fn a_mission_runs_on_the_embedded_plant_at_speedup_with_the_winch_followin
     stop.cancel();
     st.join().await;
 }
+
+#[tokio::test]
+async fn a_restarted_station_resumes_its_mission_paused() {
+    let dir = tempfile::tempdir().unwrap();
+    let start = |speedup: f64| {
+        let mut cfg = Config::sim_for_tests(dir.path().into());
+        cfg.speedup = speedup;
+        let stop = CancellationToken::new();
+        async move { (Station::start(cfg, stop.clone()).await.unwrap(), stop) }
+    };
+    let (st, stop) = start(20.0).await;
+    let url = format!("http://{}", st.http_addr);
+    until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+    st.control
+        .operator(Operator::StartMission(vec![
+            Step::Advance { to_m: 100.0, speed_m_s: 5.0 / 60.0 },
+            Step::Hold { secs: 5.0 },
+        ]))
+        .await;
+    until(&url, Duration::from_secs(10), "running", |s| s["control"]["mission"]["state"] == "running").await;
+    stop.cancel();
+    st.join().await;
+    assert!(dir.path().join("mission.json").exists(), "checkpoint written");
+
+    let (st, stop) = start(20.0).await;
+    let url = format!("http://{}", st.http_addr);
+    let (s, _) = until(&url, Duration::from_secs(10), "the mission back, paused", |s| {
+        s["control"]["mission"]["state"] == "paused"
+    })
+    .await;
+    // Paused by the restart, or already by the link going down as the first station stopped.
+    let reason = s["control"]["mission"]["reason"].as_str().unwrap_or_default();
+    assert!(reason == "station restarted" || reason.starts_with("LinkLoss"), "{reason}");
+    assert_eq!(s["control"]["mission"]["steps"], 2);
+    stop.cancel();
+    st.join().await;
+}

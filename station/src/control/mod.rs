@@ -256,6 +256,8 @@ pub struct Snapshot {
     pub traction: Option<TractionState>,
     /// Active alarms.
     pub alarms: Vec<(AlarmKind, String)>,
+    /// What the operator could do about a shrinking margin.
+    pub advice: Vec<String>,
     /// Mission state.
     pub mission: Option<MissionProgress>,
 }
@@ -349,6 +351,7 @@ impl Core {
             winch_mode: self.winch_mode,
             traction: self.last_traction,
             alarms: self.alarms.iter().map(|(k, a)| (*k, a.reason.clone())).collect(),
+            advice: self.advice(),
             mission: self.mission.as_ref().map(|m| MissionProgress {
                 state: m.state,
                 step: m.step,
@@ -357,6 +360,32 @@ impl Core {
                 reason: m.reason.clone(),
             }),
         }
+    }
+
+    /// Advice when the margin is low: more preload (within its limit) and less speed.
+    fn advice(&self) -> Vec<String> {
+        let Some(t) = self.last_traction else { return Vec::new() };
+        if t.margin_n >= self.cfg.slow_margin_n {
+            return Vec::new();
+        }
+        let p = &self.traction.params;
+        let mut out = Vec::new();
+        let d = self.traction.profile().diameter_at(t.chainage_m);
+        if t.compression_m < p.dx_max_m - 0.001
+            && let Ok(f) = p.normal_force(d, p.dx_max_m, p.mu)
+        {
+            let gain = 6.0 * p.mu * f - t.available_n;
+            if gain > 0.0 {
+                out.push(format!(
+                    "raise the preload from {:.1} mm toward {:.0} mm: up to {:.0} N more traction",
+                    t.compression_m * 1e3,
+                    p.dx_max_m * 1e3,
+                    gain
+                ));
+            }
+        }
+        out.push(format!("slow down: margin {:.0} N at {:.1} m", t.margin_n, t.chainage_m));
+        out
     }
 
     /// The mission's checkpoint.
