@@ -2,12 +2,18 @@
 //! station's clock it asks the link for a heartbeat (so a stalled controller looks like a lost
 //! link to the robot), polls the winch driver and ticks the core; telemetry, link changes and
 //! operator commands are fed as they come. Outputs go to the link's command table, the winch
-//! driver, the log and the checkpoint store.
+//! driver, the store (SQLite, through its writer task) and the MCAP recorder (its own thread).
+//!
+//! Invariant: nothing here waits on the disk. The store and the recorder take records through
+//! channels without blocking; a full disk becomes an alarm, not a stalled control loop.
 
 use crate::commands::CommandResult;
-use crate::control::mission::Checkpoint;
-use crate::control::{Alarm, Core, Input, Operator, Output, Snapshot};
+use crate::control::mission::{Checkpoint, State};
+use crate::control::{Alarm, AlarmPhase, Core, Input, Operator, Output, Snapshot};
+use crate::http::status::TelemetryJson;
 use crate::link::{LinkHandle, LinkState};
+use crate::store::mcap_rec::{CommandRecord, Recorder, Topic};
+use crate::store::{AuditRow, EventRow, Record, Store, SummaryRow};
 use crate::winch::WinchDriver;
 use robot_stub::clock::Clock;
 use std::path::PathBuf;
@@ -17,38 +23,6 @@ use tokio_util::sync::CancellationToken;
 
 /// The control period.
 pub const PERIOD: Duration = Duration::from_millis(100);
-
-/// Where mission checkpoints go. The SQLite store (store issue) implements it too.
-pub trait CheckpointStore: Send {
-    /// Persist the latest checkpoint.
-    fn save(&mut self, cp: &Checkpoint) -> std::io::Result<()>;
-    /// The checkpoint saved last, if any.
-    fn load(&self) -> std::io::Result<Option<Checkpoint>>;
-}
-
-/// Checkpoints as one JSON file, replaced atomically (write, fsync, rename).
-pub struct FileCheckpoints {
-    /// The file.
-    pub path: PathBuf,
-}
-
-impl CheckpointStore for FileCheckpoints {
-    fn save(&mut self, cp: &Checkpoint) -> std::io::Result<()> {
-        use std::io::Write;
-        let tmp = self.path.with_extension("json.tmp");
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(&serde_json::to_vec_pretty(cp)?)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, &self.path)
-    }
-    fn load(&self) -> std::io::Result<Option<Checkpoint>> {
-        match std::fs::read(&self.path) {
-            Ok(b) => Ok(Some(serde_json::from_slice(&b)?)),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-            Err(e) => Err(e),
-        }
-    }
-}
 
 /// The control task as the rest of the station sees it.
 #[derive(Clone)]
@@ -71,26 +45,174 @@ impl ControlHandle {
 /// Alarm events kept for the status document.
 const RECENT_ALARMS: usize = 50;
 
+/// Where records go.
+pub struct Recording {
+    /// The database.
+    pub store: Store,
+    /// The MCAP writer.
+    pub recorder: Recorder,
+    /// Where recordings are written.
+    pub dir: PathBuf,
+    /// UNIX time (ms) at the clock's zero.
+    pub epoch_ms: i64,
+    /// The next run id to use.
+    pub next_run: i64,
+    /// A run carried over from before a restart (interrupted), with its checkpoint.
+    pub resumed: Option<(i64, Checkpoint)>,
+}
+
+struct Books {
+    rec: Recording,
+    run: Option<i64>,
+    recording_open: bool,
+    part: u32,
+    last_summary_s: f64,
+    last_control_s: f64,
+    recorder_fault: bool,
+}
+
+impl Books {
+    fn at_ms(&self, clock: Clock) -> i64 {
+        self.rec.epoch_ms + (clock.now().0 / 1000) as i64
+    }
+
+    fn ns(&self, clock: Clock) -> u64 {
+        (self.rec.epoch_ms as u64) * 1_000_000 + clock.now().0 * 1000
+    }
+
+    fn open_recording(&mut self, run: i64, clock: Clock) {
+        let name = if self.part == 0 {
+            format!("run-{run}.mcap")
+        } else {
+            format!("run-{run}.part{}.mcap", self.part)
+        };
+        self.part += 1;
+        let path = self.rec.dir.join(name);
+        self.rec.recorder.open(path.clone());
+        self.recording_open = true;
+        let at_ms = self.at_ms(clock);
+        self.rec.store.record(Record::RecordingOpened {
+            run_id: run,
+            path: path.display().to_string(),
+            at_ms,
+        });
+    }
+
+    fn close_recording(&mut self, clock: Clock) {
+        if !std::mem::take(&mut self.recording_open) {
+            return;
+        }
+        let rec = self.rec.recorder.clone();
+        let store = self.rec.store.clone();
+        let at_ms = self.at_ms(clock);
+        let Some(run) = self.run else { return };
+        let dir = self.rec.dir.clone();
+        let part = self.part - 1;
+        tokio::task::spawn_blocking(move || {
+            let bytes = rec.close_and_wait().unwrap_or(0) as i64;
+            let name =
+                if part == 0 { format!("run-{run}.mcap") } else { format!("run-{run}.part{part}.mcap") };
+            store.record(Record::RecordingClosed {
+                path: dir.join(name).display().to_string(),
+                at_ms,
+                bytes,
+                state: "closed",
+            });
+        });
+    }
+
+    /// A checkpoint: start, record or end the run.
+    fn checkpoint(&mut self, cp: &Checkpoint, clock: Clock) {
+        let at_ms = self.at_ms(clock);
+        let running = cp.state == State::Running;
+        if self.run.is_none() && running {
+            let id = self.rec.next_run;
+            self.rec.next_run += 1;
+            self.run = Some(id);
+            self.part = 0;
+            self.rec.store.record(Record::RunStarted {
+                id,
+                steps_json: serde_json::to_string(&cp.steps).unwrap_or_default(),
+                at_ms,
+            });
+        }
+        let Some(run) = self.run else { return };
+        if running && !self.recording_open {
+            self.open_recording(run, clock);
+        }
+        let ended = matches!(cp.state, State::Completed | State::Aborted);
+        let state = match cp.state {
+            State::Running => "running",
+            State::Paused => "paused",
+            State::Aborted => "aborted",
+            State::Completed => "completed",
+        };
+        self.rec.store.record(Record::RunState {
+            run_id: run,
+            state,
+            checkpoint_json: serde_json::to_string(cp).unwrap_or_default(),
+            at_ms,
+            ended,
+        });
+        if ended {
+            self.close_recording(clock);
+            self.run = None;
+        }
+    }
+
+    fn alarm(&mut self, a: &Alarm, clock: Clock) {
+        let severity = match a.severity {
+            crate::control::Severity::Critical => "critical",
+            crate::control::Severity::Warning => "warning",
+        };
+        let phase = match a.phase {
+            AlarmPhase::Raised => "raised",
+            AlarmPhase::Repeated => "repeated",
+            AlarmPhase::Cleared => "cleared",
+        };
+        let at_ms = self.at_ms(clock);
+        self.rec.store.record(Record::Event(EventRow {
+            run_id: self.run,
+            at_ms,
+            source: "station".into(),
+            kind: format!("{:?}", a.kind),
+            phase: phase.into(),
+            severity: severity.into(),
+            reason: a.reason.clone(),
+        }));
+        if self.recording_open {
+            self.rec.recorder.message(Topic::Alarm, self.ns(clock), a);
+        }
+    }
+}
+
 /// Start the control task; returns its handle and its future (spawn it).
 pub fn start(
     mut core: Core,
     link: LinkHandle,
     mut winch: Option<Box<dyn WinchDriver>>,
-    mut store: Box<dyn CheckpointStore>,
+    mut rec: Recording,
     clock: Clock,
     shutdown: CancellationToken,
 ) -> (ControlHandle, impl std::future::Future<Output = ()> + Send) {
-    match store.load() {
-        Ok(Some(cp)) => {
-            tracing::info!("resuming mission from its checkpoint (step {}, {:?})", cp.step, cp.state);
-            core.restore(cp);
-        }
-        Ok(None) => {}
-        Err(e) => tracing::error!("cannot read the mission checkpoint: {e}"),
+    let mut run = None;
+    if let Some((id, cp)) = rec.resumed.take() {
+        tracing::info!("run {id} was interrupted; its mission is back, paused (step {})", cp.step);
+        core.restore(cp);
+        run = Some(id);
     }
     let (snap_tx, snapshot) = watch::channel(core.snapshot());
     let (alarms_tx, alarms) = watch::channel(Vec::new());
     let (ops, mut ops_rx) = mpsc::channel(32);
+    let mut books = Books {
+        rec,
+        run,
+        recording_open: false,
+        part: 0,
+        last_summary_s: f64::NEG_INFINITY,
+        last_control_s: f64::NEG_INFINITY,
+        recorder_fault: false,
+    };
     let task = async move {
         let mut telemetry = link.telemetry.clone();
         let mut status = link.status.clone();
@@ -98,23 +220,60 @@ pub fn start(
         let mut tick = clock.interval(PERIOD);
         loop {
             let input = tokio::select! {
-                _ = shutdown.cancelled() => return,
+                _ = shutdown.cancelled() => break,
                 _ = tick.tick() => {
                     link.heartbeat();
                     if let Some(w) = winch.as_mut() {
                         match tokio::time::timeout(clock.wall_duration(PERIOD * 5), w.read()).await {
                             Ok(Ok(r)) => {
+                                if books.recording_open {
+                                    books.rec.recorder.message(Topic::Winch, books.ns(clock), &r);
+                                }
                                 let outs = core.step(clock.now().as_secs_f64(), Input::Winch(r));
-                                carry_out(outs, &link, &mut winch, &mut store, &alarms_tx, clock).await;
+                                carry_out(outs, &link, &mut winch, &mut books, &alarms_tx, clock).await;
                             }
                             Ok(Err(e)) => tracing::warn!("winch read failed: {e}"),
                             Err(_) => tracing::warn!("winch read timed out"),
                         }
                     }
-                    Input::Tick
+                    match books.rec.recorder.health().error {
+                        Some(e) if !books.recorder_fault => {
+                            books.recorder_fault = true;
+                            Input::RecorderFault(e)
+                        }
+                        _ => Input::Tick,
+                    }
                 }
                 Ok(()) = telemetry.changed() => match *telemetry.borrow_and_update() {
-                    Some(s) => Input::Telemetry(s.telemetry),
+                    Some(s) => {
+                        let now_s = clock.now().as_secs_f64();
+                        if books.recording_open {
+                            books.rec.recorder.message(Topic::Telemetry, books.ns(clock), &TelemetryJson::from(&s.telemetry));
+                        }
+                        if let Some(run_id) = books.run
+                            && now_s - books.last_summary_s >= 1.0
+                        {
+                            books.last_summary_s = now_s;
+                            let snap = core.snapshot();
+                            let t = &s.telemetry;
+                            let tr = snap.traction;
+                            books.rec.store.record(Record::Summary(SummaryRow {
+                                run_id,
+                                at_ms: books.at_ms(clock),
+                                chainage_m: f64::from(t.odometry_m),
+                                speed_m_min: f64::from(t.speed_m_s) * 60.0,
+                                tension_n: None,
+                                payout_m: None,
+                                traction_n: tr.map(|x| x.available_n),
+                                load_n: tr.map(|x| x.load_n),
+                                margin_n: tr.map(|x| x.margin_n),
+                                slip_ratio: f64::from(t.slip),
+                                pitch_deg: f64::from(t.pitch_rad).to_degrees(),
+                                roll_deg: f64::from(t.roll_rad).to_degrees(),
+                            }));
+                        }
+                        Input::Telemetry(s.telemetry)
+                    }
                     None => continue,
                 },
                 Ok(()) = status.changed() => {
@@ -125,11 +284,32 @@ pub fn start(
                     was_up = up;
                     if up { Input::LinkUp } else { Input::LinkDown }
                 }
-                Some(op) = ops_rx.recv() => Input::Operator(op),
+                Some(op) = ops_rx.recv() => {
+                    let at_ms = books.at_ms(clock);
+                    books.rec.store.record(Record::Audit(AuditRow {
+                        at_ms,
+                        who: "operator".into(),
+                        action: "operator".into(),
+                        detail: format!("{op:?}"),
+                        result: "accepted".into(),
+                    }));
+                    Input::Operator(op)
+                }
             };
             let outs = core.step(clock.now().as_secs_f64(), input);
-            carry_out(outs, &link, &mut winch, &mut store, &alarms_tx, clock).await;
-            snap_tx.send_replace(core.snapshot());
+            carry_out(outs, &link, &mut winch, &mut books, &alarms_tx, clock).await;
+            let snap = core.snapshot();
+            let now_s = clock.now().as_secs_f64();
+            if books.recording_open && now_s - books.last_control_s >= 1.0 {
+                books.last_control_s = now_s;
+                books.rec.recorder.message(Topic::Control, books.ns(clock), &snap);
+            }
+            snap_tx.send_replace(snap);
+        }
+        // Shutting down: finish the recording properly.
+        if books.recording_open {
+            let rec = books.rec.recorder.clone();
+            let _ = tokio::task::spawn_blocking(move || rec.close_and_wait()).await;
         }
     };
     (ControlHandle { snapshot, ops, alarms }, task)
@@ -139,7 +319,7 @@ async fn carry_out(
     outs: Vec<Output>,
     link: &LinkHandle,
     winch: &mut Option<Box<dyn WinchDriver>>,
-    store: &mut Box<dyn CheckpointStore>,
+    books: &mut Books,
     alarms: &watch::Sender<Vec<Alarm>>,
     clock: Clock,
 ) {
@@ -148,10 +328,34 @@ async fn carry_out(
             Output::Robot(cmd) => {
                 // Results come back asynchronously; the core reads their effect in telemetry.
                 let link = link.clone();
+                let store = books.rec.store.clone();
+                let recorder = books.recording_open.then(|| books.rec.recorder.clone());
+                let epoch_ms = books.rec.epoch_ms;
                 tokio::spawn(async move {
-                    match link.command(cmd).await {
-                        CommandResult::Done => tracing::debug!("{cmd:?}: done"),
-                        other => tracing::warn!("{cmd:?}: {other:?}"),
+                    let result = link.command(cmd).await;
+                    if result != CommandResult::Done {
+                        tracing::warn!("{cmd:?}: {result:?}");
+                    }
+                    let now = clock.now();
+                    let text = format!("{result:?}");
+                    store.record(Record::Audit(AuditRow {
+                        at_ms: epoch_ms + (now.0 / 1000) as i64,
+                        who: "control".into(),
+                        action: command_name(&cmd).into(),
+                        detail: format!("{cmd:?}"),
+                        result: text.clone(),
+                    }));
+                    if let Some(r) = recorder {
+                        let ns = epoch_ms as u64 * 1_000_000 + now.0 * 1000;
+                        r.message(
+                            Topic::Command,
+                            ns,
+                            &CommandRecord {
+                                command: format!("{cmd:?}"),
+                                result: text,
+                                at_s: now.as_secs_f64(),
+                            },
+                        );
                     }
                 });
             }
@@ -173,6 +377,7 @@ async fn carry_out(
                         tracing::warn!("alarm {:?} {:?}: {}", a.kind, a.phase, a.reason)
                     }
                 }
+                books.alarm(&a, clock);
                 alarms.send_modify(|v| {
                     v.push(a);
                     if v.len() > RECENT_ALARMS {
@@ -180,11 +385,23 @@ async fn carry_out(
                     }
                 });
             }
-            Output::Checkpoint(cp) => {
-                if let Err(e) = store.save(&cp) {
-                    tracing::error!("cannot save the mission checkpoint: {e}");
-                }
-            }
+            Output::Checkpoint(cp) => books.checkpoint(&cp, clock),
         }
+    }
+}
+
+/// The protocol's name of a command, for the audit log.
+pub fn command_name(c: &protocol::Command) -> &'static str {
+    use protocol::Command::*;
+    match c {
+        Drive { .. } => "drive",
+        Stop => "stop",
+        EmergencyStop => "emergency_stop",
+        ClearFailsafe { .. } => "clear_failsafe",
+        SetPreload { .. } => "set_preload",
+        SetArm { .. } => "set_arm",
+        SetJet { .. } => "set_jet",
+        GetParam { .. } => "get_param",
+        SetParam { .. } => "set_param",
     }
 }

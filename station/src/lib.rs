@@ -14,6 +14,7 @@ pub mod http;
 pub mod link;
 pub mod lockstep;
 pub mod sim;
+pub mod store;
 pub mod winch;
 
 pub use config::Config;
@@ -59,6 +60,9 @@ impl Station {
             })
         };
         let planned = load(&config.profile)?;
+        // The records first: the link's handshake arms the robot's watchdog, and from then on
+        // the control loop must be there to send heartbeats.
+        let recording = open_records(&config, &tracker).await?;
         let (connector, sim, sim_faults, winch_addr): (Box<dyn link::Connector>, _, _, _) =
             match (&config.link, config.sim) {
                 (Some(addr), false) => (Box::new(addr.clone()), None, None, config.winch.clone()),
@@ -79,15 +83,6 @@ impl Station {
                 }
                 _ => anyhow::bail!("give exactly one of --sim or --link"),
             };
-        let link_cfg = link::LinkConfig {
-            heartbeat: Duration::from_millis(config.heartbeat_ms),
-            timeout: Duration::from_millis(config.link_timeout_ms),
-            external_heartbeat: true,
-            ..Default::default()
-        };
-        let (link, link_task) = link::start(connector, link_cfg, clock, shutdown.clone());
-        tracker.spawn(link_task);
-
         let winch: Option<Box<dyn winch::WinchDriver>> = match &winch_addr {
             None => None,
             Some(a) => match winch::ModbusWinch::connect(a).await {
@@ -98,10 +93,18 @@ impl Station {
                 }
             },
         };
+        let link_cfg = link::LinkConfig {
+            heartbeat: Duration::from_millis(config.heartbeat_ms),
+            timeout: Duration::from_millis(config.link_timeout_ms),
+            external_heartbeat: true,
+            ..Default::default()
+        };
+        let (link, link_task) = link::start(connector, link_cfg, clock, shutdown.clone());
+        tracker.spawn(link_task);
+
         let core = control::Core::new(control::ControlConfig::default(), Params::default(), planned);
-        let store = Box::new(controller::FileCheckpoints { path: config.data_dir.join("mission.json") });
         let (control, control_task) =
-            controller::start(core, link.clone(), winch, store, clock, shutdown.clone());
+            controller::start(core, link.clone(), winch, recording, clock, shutdown.clone());
         tracker.spawn(control_task);
 
         let listener = tokio::net::TcpListener::bind(config.http)
@@ -123,6 +126,57 @@ impl Station {
     pub async fn join(self) {
         self.tracker.wait().await;
     }
+}
+
+/// Open the database (migrating it), mark runs a dead station left as interrupted, repair
+/// their unfinished recordings, and start the recorder.
+async fn open_records(config: &Config, tracker: &TaskTracker) -> anyhow::Result<controller::Recording> {
+    let db = config.data_dir.join("station.db");
+    let (store, writer) =
+        store::Store::open(&db).await.with_context(|| format!("opening the database {}", db.display()))?;
+    tracker.spawn(async move {
+        let _ = writer.await;
+    });
+    let epoch_ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0);
+    let interrupted = store.recover(epoch_ms).await?;
+    for r in &interrupted {
+        tracing::warn!("run {} was left unfinished by a station that stopped; marked interrupted", r.id);
+    }
+    for rec in store.open_recordings().await? {
+        let path = std::path::PathBuf::from(&rec.path);
+        let p2 = path.clone();
+        match tokio::task::spawn_blocking(move || store::mcap_rec::repair(&p2)).await? {
+            Ok(n) => {
+                let bytes = std::fs::metadata(&path).map(|m| m.len() as i64).unwrap_or(0);
+                tracing::info!("repaired {} ({n} messages)", path.display());
+                store.record(store::Record::RecordingClosed {
+                    path: rec.path.clone(),
+                    at_ms: epoch_ms,
+                    bytes,
+                    state: "repaired",
+                });
+            }
+            Err(e) => tracing::error!("cannot repair {}: {e}", path.display()),
+        }
+    }
+    let resumed = interrupted.iter().find_map(|r| {
+        let cp: control::mission::Checkpoint = serde_json::from_str(r.checkpoint_json.as_deref()?).ok()?;
+        Some((r.id, cp))
+    });
+    let next_run = store.next_run_id().await?;
+    let dir = config.data_dir.join("recordings");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(controller::Recording {
+        store,
+        recorder: store::mcap_rec::Recorder::start(Default::default()),
+        dir,
+        epoch_ms,
+        next_run,
+        resumed,
+    })
 }
 
 /// Run the station until `shutdown` is cancelled.

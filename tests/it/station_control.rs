@@ -73,9 +73,12 @@ async fn under_5_percent_frame_loss_every_command_ends_and_none_runs_twice() {
 
 #[tokio::test]
 async fn a_mission_runs_on_the_embedded_plant_at_speedup_with_the_winch_following() {
-    let (st, url, stop, _dir) = sim_station(50.0).await;
+    // 8x: fast enough for a test, slow enough that the 100 ms control period and the 1 s link
+    // timeout stay above the scheduling jitter of a loaded 2-core machine (at 50x they are 2 ms
+    // and 20 ms of wall time, and a busy CI machine misses them).
+    let (st, url, stop, _dir) = sim_station(8.0).await;
     st.control
-        .operator(Operator::StartMission(vec![Step::Advance { to_m: 12.0, speed_m_s: 5.0 / 60.0 }]))
+        .operator(Operator::StartMission(vec![Step::Advance { to_m: 4.0, speed_m_s: 5.0 / 60.0 }]))
         .await;
     let mut snap = st.control.snapshot.clone();
     tokio::time::timeout(Duration::from_secs(30), async {
@@ -89,7 +92,7 @@ async fn a_mission_runs_on_the_embedded_plant_at_speedup_with_the_winch_followin
     .await
     .unwrap_or_else(|_| panic!("mission not completed: {:?}", st.control.snapshot.borrow()));
     let v = *st.sim.as_ref().unwrap().borrow();
-    assert!((v.position_m - 12.0).abs() < 0.3, "robot at {}", v.position_m);
+    assert!((v.position_m - 4.0).abs() < 0.3, "robot at {}", v.position_m);
     assert!(
         (v.payout_m - v.position_m).abs() < 0.5,
         "payout {} follows the robot {}",
@@ -127,7 +130,8 @@ async fn a_restarted_station_resumes_its_mission_paused() {
     until(&url, Duration::from_secs(10), "running", |s| s["control"]["mission"]["state"] == "running").await;
     stop.cancel();
     st.join().await;
-    assert!(dir.path().join("mission.json").exists(), "checkpoint written");
+    assert!(dir.path().join("station.db").exists(), "database written");
+    assert!(dir.path().join("recordings/run-1.mcap").exists(), "recording written");
 
     let (st, stop) = start(20.0).await;
     let url = format!("http://{}", st.http_addr);

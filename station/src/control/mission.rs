@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 /// One step of a mission.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Step {
     /// Drive to a chainage.
@@ -41,7 +41,7 @@ pub enum Step {
 }
 
 /// Where the mission stands.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum State {
     /// Executing.
@@ -55,7 +55,7 @@ pub enum State {
 }
 
 /// The mission's whole state: enough to resume after a restart.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Checkpoint {
     /// The steps.
     pub steps: Vec<Step>,

@@ -26,7 +26,7 @@ use traction::{TractionMonitor, TractionState};
 pub const REACH_EVERY_S: f64 = 5.0;
 
 /// A reading of the winch drive (from its Modbus registers).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, schemars::JsonSchema)]
 pub struct WinchReading {
     /// Payout, m.
     pub payout_m: f64,
@@ -39,7 +39,7 @@ pub struct WinchReading {
 }
 
 /// What the winch drive is told.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 pub enum WinchSetpoint {
     /// Brake.
     Lock,
@@ -50,7 +50,7 @@ pub enum WinchSetpoint {
 }
 
 /// How the coordinator runs the winch.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum WinchMode {
     /// Payout follows the robot, trimmed to hold the target back-tension.
@@ -97,10 +97,12 @@ pub enum Input {
     Operator(Operator),
     /// Time passed.
     Tick,
+    /// The recorder cannot write (a full disk, say).
+    RecorderFault(String),
 }
 
 /// Kinds of alarm the supervisor raises.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum AlarmKind {
     /// No link to the robot.
@@ -123,10 +125,12 @@ pub enum AlarmKind {
     WinchFault,
     /// An operator's emergency stop.
     EmergencyStop,
+    /// Recording to disk failed; control goes on.
+    Recorder,
 }
 
 /// Alarm severity.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Severity {
     /// Needs attention; motion continues (slowed).
@@ -136,7 +140,7 @@ pub enum Severity {
 }
 
 /// An alarm event.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Alarm {
     /// Which.
     pub kind: AlarmKind,
@@ -149,7 +153,7 @@ pub struct Alarm {
 }
 
 /// The life of an alarm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum AlarmPhase {
     /// First raised.
@@ -246,7 +250,7 @@ struct Active {
 }
 
 /// A snapshot of the core, for the API and tests.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct Snapshot {
     /// Link up.
     pub link_up: bool,
@@ -263,7 +267,7 @@ pub struct Snapshot {
 }
 
 /// Mission progress.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct MissionProgress {
     /// Run state.
     pub state: State,
@@ -438,6 +442,13 @@ impl Core {
             }
             Input::Operator(op) => self.operator(now_s, op, &mut out),
             Input::Tick => {}
+            Input::RecorderFault(why) => self.raise(
+                now_s,
+                AlarmKind::Recorder,
+                Severity::Warning,
+                format!("recording failed: {why}"),
+                &mut out,
+            ),
         }
         self.repeat_alarms(now_s, &mut out);
         self.act(now_s, &mut out);

@@ -12,7 +12,7 @@ use serde::Serialize;
 pub const SNAG_EXCESS_N: f64 = 1500.0;
 
 /// What the monitor concludes from one telemetry sample.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct TractionState {
     /// Robot chainage used (odometry), m.
     pub chainage_m: f64,

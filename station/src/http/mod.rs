@@ -6,7 +6,7 @@
 
 mod dashboard;
 mod health;
-mod status;
+pub mod status;
 
 use crate::link::LinkHandle;
 use axum::Router;

@@ -25,7 +25,7 @@ pub struct StatusJson {
 }
 
 /// One wheel, in display units.
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 pub struct WheelJson {
     /// Rim speed, m/min.
     pub speed_m_min: f64,
@@ -38,7 +38,7 @@ pub struct WheelJson {
 }
 
 /// Telemetry, in display units.
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 pub struct TelemetryJson {
     /// Robot clock, s.
     pub robot_time_s: f64,
@@ -125,6 +125,7 @@ async fn status(State(st): State<AppState>) -> Json<StatusJson> {
     })
 }
 
+/// `GET /status`.
 pub fn router() -> Router<AppState> {
     Router::new().route("/status", get(status))
 }

@@ -1,0 +1,390 @@
+//! The MCAP recorder: one file per run (rotated by size), JSON messages with JSON Schemas
+//! generated from the types (schemars, subschemas inlined) so Foxglove plots every numeric
+//! field without plugins, and the raw link frames in the protocol's own encoding.
+//!
+//! The writer is synchronous, so it runs on its own thread fed by a bounded channel: the
+//! control loop only ever `try_send`s. Chunks are flushed about once a wall-clock second, so a
+//! killed station loses at most that; a file left unfinished is repaired at the next start
+//! ([`repair`]). A write error (a full disk) is latched in [`RecorderHealth`] for the control
+//! loop to raise as an alarm; control goes on.
+
+use schemars::JsonSchema;
+use serde::Serialize;
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The channels of a recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Topic {
+    /// Every telemetry sample.
+    Telemetry,
+    /// Winch readings.
+    Winch,
+    /// The control core's snapshot.
+    Control,
+    /// Alarms.
+    Alarm,
+    /// Commands and their results.
+    Command,
+    /// Robot events.
+    RobotEvent,
+    /// Raw link frames, as on the wire.
+    RawFrames,
+}
+
+impl Topic {
+    fn name(self) -> &'static str {
+        match self {
+            Topic::Telemetry => "/robot/telemetry",
+            Topic::Winch => "/winch",
+            Topic::Control => "/station/control",
+            Topic::Alarm => "/station/alarm",
+            Topic::Command => "/station/command",
+            Topic::RobotEvent => "/robot/event",
+            Topic::RawFrames => "/link/frames",
+        }
+    }
+}
+
+/// A JSON Schema for `T` with every subschema inlined (Foxglove needs no `$ref`s).
+pub fn json_schema<T: JsonSchema>() -> serde_json::Value {
+    let settings = schemars::generate::SchemaSettings::draft07().with(|s| s.inline_subschemas = true);
+    serde_json::to_value(settings.into_generator().into_root_schema_for::<T>()).expect("schema serialises")
+}
+
+enum Job {
+    Open { path: PathBuf, schemas: Vec<(Topic, serde_json::Value)> },
+    Message { topic: Topic, log_time_ns: u64, data: Vec<u8> },
+    Close { done: Option<std::sync::mpsc::Sender<Result<u64, String>>> },
+}
+
+/// Health of the recorder, read by the control loop.
+#[derive(Debug, Clone, Default)]
+pub struct RecorderHealth {
+    /// The first write error since the last open, if any.
+    pub error: Option<String>,
+    /// Messages dropped because the writer fell behind.
+    pub dropped: u64,
+    /// Messages written.
+    pub written: u64,
+}
+
+/// Settings.
+#[derive(Debug, Clone)]
+pub struct RecorderConfig {
+    /// Start a new file beyond this size, bytes.
+    pub rotate_bytes: u64,
+    /// Flush (end the open chunk) this often.
+    pub flush_every: Duration,
+    /// Messages queued at most.
+    pub queue: usize,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        RecorderConfig { rotate_bytes: 256 * 1024 * 1024, flush_every: Duration::from_secs(1), queue: 8192 }
+    }
+}
+
+/// A handle to the recorder thread.
+#[derive(Clone)]
+pub struct Recorder {
+    tx: SyncSender<Job>,
+    health: Arc<Mutex<RecorderHealth>>,
+}
+
+impl Recorder {
+    /// Start the writer thread.
+    pub fn start(cfg: RecorderConfig) -> Recorder {
+        let (tx, rx) = sync_channel(cfg.queue);
+        let health = Arc::new(Mutex::new(RecorderHealth::default()));
+        let h = health.clone();
+        std::thread::Builder::new()
+            .name("mcap-writer".into())
+            .spawn(move || writer_thread(rx, h, cfg))
+            .expect("spawn the MCAP writer");
+        Recorder { tx, health }
+    }
+
+    /// Current health.
+    pub fn health(&self) -> RecorderHealth {
+        self.health.lock().expect("health").clone()
+    }
+
+    /// Open a recording at `path` with the standard channels.
+    pub fn open(&self, path: PathBuf) {
+        let schemas = standard_schemas();
+        let _ = self.tx.send(Job::Open { path, schemas });
+    }
+
+    /// Queue one message (JSON for every topic but raw frames). Never blocks.
+    pub fn message<T: Serialize>(&self, topic: Topic, log_time_ns: u64, value: &T) {
+        let data = serde_json::to_vec(value).expect("JSON");
+        self.raw(topic, log_time_ns, data);
+    }
+
+    /// Queue pre-encoded bytes. Never blocks.
+    pub fn raw(&self, topic: Topic, log_time_ns: u64, data: Vec<u8>) {
+        match self.tx.try_send(Job::Message { topic, log_time_ns, data }) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.health.lock().expect("health").dropped += 1;
+            }
+        }
+    }
+
+    /// Finish the open file; waits for the writer and returns the file's size.
+    pub fn close_and_wait(&self) -> Result<u64, String> {
+        let (done, rx) = std::sync::mpsc::channel();
+        self.tx.send(Job::Close { done: Some(done) }).map_err(|_| "recorder stopped".to_string())?;
+        rx.recv().map_err(|_| "recorder stopped".to_string())?
+    }
+
+    /// Finish the open file without waiting.
+    pub fn close(&self) {
+        let _ = self.tx.send(Job::Close { done: None });
+    }
+}
+
+/// The schemas of the standard channels.
+pub fn standard_schemas() -> Vec<(Topic, serde_json::Value)> {
+    vec![
+        (Topic::Telemetry, json_schema::<crate::http::status::TelemetryJson>()),
+        (Topic::Winch, json_schema::<crate::control::WinchReading>()),
+        (Topic::Control, json_schema::<crate::control::Snapshot>()),
+        (Topic::Alarm, json_schema::<crate::control::Alarm>()),
+        (Topic::Command, json_schema::<CommandRecord>()),
+        (Topic::RobotEvent, json_schema::<RobotEventRecord>()),
+    ]
+}
+
+/// A command as recorded.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct CommandRecord {
+    /// The command, as the protocol names it.
+    pub command: String,
+    /// How it ended.
+    pub result: String,
+    /// Station clock when it ended, s.
+    pub at_s: f64,
+}
+
+/// A robot event as recorded.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct RobotEventRecord {
+    /// Robot clock, s.
+    pub robot_time_s: f64,
+    /// Severity.
+    pub severity: String,
+    /// What happened.
+    pub kind: String,
+}
+
+type FileWriter = mcap::Writer<BufWriter<File>>;
+
+struct Open {
+    writer: FileWriter,
+    channels: HashMap<Topic, u16>,
+    schemas: Vec<(Topic, serde_json::Value)>,
+    path: PathBuf,
+    part: u32,
+    seq: u32,
+    bytes: u64,
+    last_flush: Instant,
+}
+
+fn create(
+    path: &Path,
+    schemas: &[(Topic, serde_json::Value)],
+) -> mcap::McapResult<(FileWriter, HashMap<Topic, u16>)> {
+    let file = File::create(path)?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_threads(0)
+        .profile("")
+        .create(BufWriter::new(file))?;
+    let mut channels = HashMap::new();
+    for (topic, schema) in schemas {
+        let data = serde_json::to_vec(schema).expect("schema JSON");
+        let sid = w.add_schema(topic.name(), "jsonschema", &data)?;
+        let cid = w.add_channel(sid, topic.name(), "json", &Default::default())?;
+        channels.insert(*topic, cid);
+    }
+    // Raw frames: the protocol's own encoding, no schema (WIRE.md describes it).
+    let cid = w.add_channel(0, Topic::RawFrames.name(), "ipcr-tether", &Default::default())?;
+    channels.insert(Topic::RawFrames, cid);
+    // Close a first (empty) chunk at once, so the schemas are safe on disk even if the
+    // process dies before the first flush.
+    w.flush()?;
+    Ok((w, channels))
+}
+
+fn part_path(base: &Path, part: u32) -> PathBuf {
+    if part == 0 {
+        base.to_path_buf()
+    } else {
+        let stem = base.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
+        base.with_file_name(format!("{stem}.{part}.mcap"))
+    }
+}
+
+fn writer_thread(rx: Receiver<Job>, health: Arc<Mutex<RecorderHealth>>, cfg: RecorderConfig) {
+    let mut open: Option<Open> = None;
+    let fail = |e: &dyn std::fmt::Display| {
+        let mut h = health.lock().expect("health");
+        if h.error.is_none() {
+            tracing::error!("MCAP recording failed: {e}");
+            h.error = Some(e.to_string());
+        }
+    };
+    loop {
+        let job = match rx.recv_timeout(cfg.flush_every) {
+            Ok(j) => Some(j),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        };
+        match job {
+            Some(Job::Open { path, schemas }) => {
+                if let Some(mut o) = open.take() {
+                    let _ = o.writer.finish();
+                }
+                health.lock().expect("health").error = None;
+                match create(&path, &schemas) {
+                    Ok((writer, channels)) => {
+                        open = Some(Open {
+                            writer,
+                            channels,
+                            schemas,
+                            path,
+                            part: 0,
+                            seq: 0,
+                            bytes: 0,
+                            last_flush: Instant::now(),
+                        })
+                    }
+                    Err(e) => fail(&e),
+                }
+            }
+            Some(Job::Message { topic, log_time_ns, data }) => {
+                let Some(o) = open.as_mut() else { continue };
+                let header = mcap::records::MessageHeader {
+                    channel_id: o.channels[&topic],
+                    sequence: o.seq,
+                    log_time: log_time_ns,
+                    publish_time: log_time_ns,
+                };
+                o.seq = o.seq.wrapping_add(1);
+                o.bytes += data.len() as u64 + 32;
+                match o.writer.write_to_known_channel(&header, &data) {
+                    Ok(()) => health.lock().expect("health").written += 1,
+                    Err(e) => fail(&e),
+                }
+                if o.bytes > cfg.rotate_bytes {
+                    // Rotate: finish this file, continue in the next part.
+                    if let Err(e) = o.writer.finish() {
+                        fail(&e);
+                    }
+                    o.part += 1;
+                    let next = part_path(&o.path, o.part);
+                    match create(&next, &o.schemas) {
+                        Ok((w, c)) => {
+                            o.writer = w;
+                            o.channels = c;
+                            o.bytes = 0;
+                        }
+                        Err(e) => {
+                            fail(&e);
+                            open = None;
+                        }
+                    }
+                }
+            }
+            Some(Job::Close { done }) => {
+                let result = match open.take() {
+                    Some(mut o) => {
+                        let r = o.writer.finish().map_err(|e| e.to_string());
+                        drop(o.writer);
+                        r.and_then(|_| std::fs::metadata(&o.path).map(|m| m.len()).map_err(|e| e.to_string()))
+                    }
+                    None => Ok(0),
+                };
+                if let Err(e) = &result {
+                    fail(e);
+                }
+                if let Some(d) = done {
+                    let _ = d.send(result);
+                }
+            }
+            None => {}
+        }
+        if let Some(o) = open.as_mut()
+            && o.last_flush.elapsed() >= cfg.flush_every
+        {
+            o.last_flush = Instant::now();
+            if let Err(e) = o.writer.flush() {
+                fail(&e);
+            }
+        }
+    }
+    if let Some(mut o) = open.take() {
+        let _ = o.writer.finish();
+    }
+}
+
+/// Rewrite an unfinished recording so ordinary readers open it: every message that can be
+/// read (up to the last flushed chunk) goes into a new, finished file that replaces it.
+/// Returns the number of messages kept.
+pub fn repair(path: &Path) -> Result<usize, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+    let tmp = path.with_extension("mcap.repair");
+    let file = File::create(&tmp).map_err(|e| e.to_string())?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_threads(0)
+        .create(BufWriter::new(file))
+        .map_err(|e| e.to_string())?;
+    let mut kept = 0;
+    let mut channels: HashMap<u16, u16> = HashMap::new();
+    let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
+    for m in mcap::MessageStream::new_with_options(&bytes, options).map_err(|e| e.to_string())? {
+        // A truncated tail (the chunk that was open at the kill) ends the stream with an
+        // error: keep everything before it.
+        let Ok(msg) = m else { break };
+        let cid = match channels.get(&msg.channel.id) {
+            Some(c) => *c,
+            None => {
+                let sid = match &msg.channel.schema {
+                    Some(s) => w.add_schema(&s.name, &s.encoding, &s.data).map_err(|e| e.to_string())?,
+                    None => 0,
+                };
+                let c = w
+                    .add_channel(
+                        sid,
+                        &msg.channel.topic,
+                        &msg.channel.message_encoding,
+                        &msg.channel.metadata,
+                    )
+                    .map_err(|e| e.to_string())?;
+                channels.insert(msg.channel.id, c);
+                c
+            }
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id: cid,
+            sequence: msg.sequence,
+            log_time: msg.log_time,
+            publish_time: msg.publish_time,
+        };
+        w.write_to_known_channel(&header, &msg.data).map_err(|e| e.to_string())?;
+        kept += 1;
+    }
+    w.finish().map_err(|e| e.to_string())?;
+    drop(w);
+    std::fs::rename(&tmp, path).map_err(|e| e.to_string())?;
+    Ok(kept)
+}

@@ -1,0 +1,489 @@
+//! The store: SQLite through sqlx, the schema in `migrations/`, applied at start.
+//!
+//! One writer task takes [`Record`]s from a channel and writes them in batches, one
+//! transaction per batch; reads go through the pool. Durability, chosen deliberately:
+//! WAL journal with `synchronous = NORMAL`. A `kill -9` of the station loses nothing that was
+//! committed (the WAL is in the file system); a power cut may lose the transactions of the
+//! last moments since the WAL was last synced (at most the last batch or two, about 100 ms of
+//! events), never corrupts the database. Records still queued in the channel when the process
+//! dies are lost: the writer commits every 50 ms.
+//!
+//! Times are milliseconds since the UNIX epoch on the station's clock (`*_at_ms`): the wall
+//! clock at start plus the injected clock's time, so a speeded-up simulation keeps a
+//! consistent, monotonic timeline.
+
+pub mod mcap_rec;
+
+use serde::Serialize;
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+use sqlx::{FromRow, Row};
+use std::path::Path;
+use std::time::Duration;
+use tokio::sync::{mpsc, oneshot};
+
+/// The embedded migrations.
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations");
+
+/// Store errors.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The database failed.
+    #[error("database: {0}")]
+    Db(#[from] sqlx::Error),
+    /// A migration failed (or an applied one was edited).
+    #[error("migration: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    /// The writer task has stopped.
+    #[error("the store's writer has stopped")]
+    Closed,
+}
+
+/// One thing to write.
+#[derive(Debug)]
+pub enum Record {
+    /// A run starts, with the id the control task gave it (see [`Store::next_run_id`]).
+    RunStarted {
+        /// The run's id.
+        id: i64,
+        /// The mission's steps, as JSON.
+        steps_json: String,
+        /// When.
+        at_ms: i64,
+    },
+    /// A run's state and checkpoint.
+    RunState {
+        /// Which run.
+        run_id: i64,
+        /// `running`, `paused`, …
+        state: &'static str,
+        /// The executor's checkpoint.
+        checkpoint_json: String,
+        /// When.
+        at_ms: i64,
+        /// Whether the run has ended.
+        ended: bool,
+    },
+    /// An alarm or a robot event.
+    Event(EventRow),
+    /// A command and its outcome.
+    Audit(AuditRow),
+    /// One second of telemetry, summarised.
+    Summary(SummaryRow),
+    /// A recording file was opened.
+    RecordingOpened {
+        /// Its run.
+        run_id: i64,
+        /// Its path.
+        path: String,
+        /// When.
+        at_ms: i64,
+    },
+    /// A recording file was closed or repaired.
+    RecordingClosed {
+        /// Its path.
+        path: String,
+        /// When.
+        at_ms: i64,
+        /// Its size.
+        bytes: i64,
+        /// `closed` or `repaired`.
+        state: &'static str,
+    },
+    /// Answer once everything before this is committed.
+    Flush(oneshot::Sender<()>),
+}
+
+/// An event row.
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+pub struct EventRow {
+    /// Its run, if one was in progress.
+    pub run_id: Option<i64>,
+    /// When.
+    pub at_ms: i64,
+    /// `station`, `robot` or `winch`.
+    pub source: String,
+    /// Kind of event.
+    pub kind: String,
+    /// `raised`, `repeated`, `cleared` or `info`.
+    pub phase: String,
+    /// `info`, `warning`, `error` or `critical`.
+    pub severity: String,
+    /// Why, with the numbers.
+    pub reason: String,
+}
+
+/// An audit row: who did what, and what came of it.
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+pub struct AuditRow {
+    /// When.
+    pub at_ms: i64,
+    /// Who (token name; `control` for the control loop itself).
+    pub who: String,
+    /// What.
+    pub action: String,
+    /// Its parameters.
+    pub detail: String,
+    /// How it ended.
+    pub result: String,
+}
+
+/// One row of the 1 Hz summary.
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+pub struct SummaryRow {
+    /// The run.
+    pub run_id: i64,
+    /// When.
+    pub at_ms: i64,
+    /// Chainage, m.
+    pub chainage_m: f64,
+    /// Speed, m/min.
+    pub speed_m_min: f64,
+    /// Winch tension, N.
+    pub tension_n: Option<f64>,
+    /// Payout, m.
+    pub payout_m: Option<f64>,
+    /// Traction available, N.
+    pub traction_n: Option<f64>,
+    /// Modelled load, N.
+    pub load_n: Option<f64>,
+    /// Margin, N.
+    pub margin_n: Option<f64>,
+    /// Slip, 0–1.
+    pub slip_ratio: f64,
+    /// Pitch, degrees.
+    pub pitch_deg: f64,
+    /// Roll, degrees.
+    pub roll_deg: f64,
+}
+
+/// A run as listed.
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+pub struct RunRow {
+    /// Id.
+    pub id: i64,
+    /// State.
+    pub state: String,
+    /// Started.
+    pub started_at_ms: i64,
+    /// Ended.
+    pub ended_at_ms: Option<i64>,
+    /// The executor's checkpoint.
+    pub checkpoint_json: Option<String>,
+}
+
+/// A recording as listed.
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+pub struct RecordingRow {
+    /// Id.
+    pub id: i64,
+    /// Its run.
+    pub run_id: i64,
+    /// File.
+    pub path: String,
+    /// Opened.
+    pub started_at_ms: i64,
+    /// Closed.
+    pub ended_at_ms: Option<i64>,
+    /// Size.
+    pub bytes: Option<i64>,
+    /// `open`, `closed` or `repaired`.
+    pub state: String,
+}
+
+/// The store: a pool for reads, a channel to the writer.
+#[derive(Clone)]
+pub struct Store {
+    /// Reads.
+    pub pool: SqlitePool,
+    writer: mpsc::Sender<Record>,
+}
+
+/// Records queued for the writer at most.
+const QUEUE: usize = 16 * 1024;
+/// Records per transaction at most.
+const BATCH: usize = 512;
+
+impl Store {
+    /// Open (creating) the database file, apply the migrations, start the writer.
+    pub async fn open(path: &Path) -> Result<(Store, tokio::task::JoinHandle<()>), StoreError> {
+        let opts = SqliteConnectOptions::new()
+            .filename(path)
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Normal)
+            .busy_timeout(Duration::from_secs(5))
+            .foreign_keys(true);
+        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await?;
+        MIGRATOR.run(&pool).await?;
+        let (writer, rx) = mpsc::channel(QUEUE);
+        let task = tokio::spawn(write_loop(pool.clone(), rx));
+        Ok((Store { pool, writer }, task))
+    }
+
+    /// Queue a record; never waits (a full queue drops it and says so).
+    pub fn record(&self, r: Record) -> bool {
+        match self.writer.try_send(r) {
+            Ok(()) => true,
+            Err(e) => {
+                tracing::error!("store queue full or closed; record dropped: {e}");
+                false
+            }
+        }
+    }
+
+    /// Wait until everything queued so far is committed.
+    pub async fn flush(&self) -> Result<(), StoreError> {
+        let (tx, rx) = oneshot::channel();
+        self.writer.send(Record::Flush(tx)).await.map_err(|_| StoreError::Closed)?;
+        rx.await.map_err(|_| StoreError::Closed)
+    }
+
+    /// The id the next run gets (runs are numbered by the control task, so starting one never
+    /// waits for the database).
+    pub async fn next_run_id(&self) -> Result<i64, StoreError> {
+        Ok(sqlx::query("SELECT COALESCE(MAX(id), 0) + 1 FROM runs").fetch_one(&self.pool).await?.get(0))
+    }
+
+    /// At start: runs left running or paused by a station that died are marked
+    /// `interrupted`; returns them, newest first, for the operator to resume.
+    pub async fn recover(&self, at_ms: i64) -> Result<Vec<RunRow>, StoreError> {
+        let rows: Vec<RunRow> = sqlx::query_as(
+            "UPDATE runs SET state = 'interrupted', updated_at_ms = ?1 WHERE state IN ('running', 'paused') \
+             RETURNING id, state, started_at_ms, ended_at_ms, checkpoint_json",
+        )
+        .bind(at_ms)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut rows = rows;
+        rows.sort_by_key(|r| std::cmp::Reverse(r.id));
+        Ok(rows)
+    }
+
+    /// Every run, newest first.
+    pub async fn runs(&self) -> Result<Vec<RunRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs ORDER BY id DESC",
+        )
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// One run.
+    pub async fn run(&self, id: i64) -> Result<Option<RunRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs WHERE id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?)
+    }
+
+    /// A run's recordings.
+    pub async fn recordings(&self, run_id: i64) -> Result<Vec<RecordingRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state FROM recordings WHERE run_id = ?1 ORDER BY id",
+        )
+        .bind(run_id)
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// Recordings still marked open (their writer died).
+    pub async fn open_recordings(&self) -> Result<Vec<RecordingRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state FROM recordings WHERE state = 'open'",
+        )
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// Events in `[from, to)` at `min_severity` or worse.
+    pub async fn events(
+        &self,
+        from_ms: i64,
+        to_ms: i64,
+        min_severity: &str,
+    ) -> Result<Vec<EventRow>, StoreError> {
+        let levels = ["info", "warning", "error", "critical"];
+        let min = levels.iter().position(|l| *l == min_severity).unwrap_or(0);
+        let allowed: Vec<&str> = levels[min..].to_vec();
+        let rows = sqlx::query(
+            "SELECT run_id, at_ms, source, kind, phase, severity, reason FROM events \
+             WHERE at_ms >= ?1 AND at_ms < ?2 ORDER BY at_ms, id",
+        )
+        .bind(from_ms)
+        .bind(to_ms)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut out = Vec::new();
+        for r in rows {
+            let e = EventRow::from_row(&r)?;
+            if allowed.contains(&e.severity.as_str()) {
+                out.push(e);
+            }
+        }
+        Ok(out)
+    }
+
+    /// The audit log in `[from, to)`.
+    pub async fn audit(&self, from_ms: i64, to_ms: i64) -> Result<Vec<AuditRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT at_ms, who, action, detail, result FROM audit WHERE at_ms >= ?1 AND at_ms < ?2 ORDER BY at_ms, id",
+        )
+        .bind(from_ms)
+        .bind(to_ms)
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// A run's 1 Hz history.
+    pub async fn history(&self, run_id: i64) -> Result<Vec<SummaryRow>, StoreError> {
+        Ok(sqlx::query_as("SELECT * FROM telemetry_1hz WHERE run_id = ?1 ORDER BY at_ms")
+            .bind(run_id)
+            .fetch_all(&self.pool)
+            .await?)
+    }
+
+    /// Rows in a table (tests and metrics).
+    pub async fn count(&self, table: &str) -> Result<i64, StoreError> {
+        let sql = match table {
+            "runs" => "SELECT COUNT(*) FROM runs",
+            "events" => "SELECT COUNT(*) FROM events",
+            "audit" => "SELECT COUNT(*) FROM audit",
+            "telemetry_1hz" => "SELECT COUNT(*) FROM telemetry_1hz",
+            "recordings" => "SELECT COUNT(*) FROM recordings",
+            other => panic!("unknown table {other}"),
+        };
+        Ok(sqlx::query(sql).fetch_one(&self.pool).await?.get(0))
+    }
+}
+
+async fn write_loop(pool: SqlitePool, mut rx: mpsc::Receiver<Record>) {
+    let mut batch = Vec::with_capacity(BATCH);
+    while let Some(first) = rx.recv().await {
+        batch.push(first);
+        // Gather what else is waiting, up to a batch, within 50 ms.
+        let deadline = tokio::time::Instant::now() + Duration::from_millis(50);
+        while batch.len() < BATCH {
+            match tokio::time::timeout_at(deadline, rx.recv()).await {
+                Ok(Some(r)) => batch.push(r),
+                Ok(None) | Err(_) => break,
+            }
+            if matches!(batch.last(), Some(Record::Flush(_))) {
+                break;
+            }
+        }
+        if let Err(e) = write_batch(&pool, &mut batch).await {
+            tracing::error!("store write failed, {} records lost: {e}", batch.len());
+        }
+        batch.clear();
+    }
+}
+
+async fn write_batch(pool: &SqlitePool, batch: &mut Vec<Record>) -> Result<(), sqlx::Error> {
+    let mut tx = pool.begin().await?;
+    let mut flushes = Vec::new();
+    for r in batch.drain(..) {
+        match r {
+            Record::RunStarted { id, steps_json, at_ms } => {
+                let mission: i64 =
+                    sqlx::query("INSERT INTO missions (name, steps_json, created_at_ms) VALUES ('ad hoc', ?1, ?2) RETURNING id")
+                        .bind(&steps_json)
+                        .bind(at_ms)
+                        .fetch_one(&mut *tx)
+                        .await?
+                        .get(0);
+                sqlx::query(
+                    "INSERT INTO runs (id, mission_id, state, started_at_ms, updated_at_ms) VALUES (?1, ?2, 'running', ?3, ?3)",
+                )
+                .bind(id)
+                .bind(mission)
+                .bind(at_ms)
+                .execute(&mut *tx)
+                .await?;
+            }
+            Record::RunState { run_id, state, checkpoint_json, at_ms, ended } => {
+                sqlx::query(
+                    "UPDATE runs SET state = ?2, checkpoint_json = ?3, updated_at_ms = ?4, \
+                     ended_at_ms = CASE WHEN ?5 THEN ?4 ELSE ended_at_ms END WHERE id = ?1",
+                )
+                .bind(run_id)
+                .bind(state)
+                .bind(checkpoint_json)
+                .bind(at_ms)
+                .bind(ended)
+                .execute(&mut *tx)
+                .await?;
+            }
+            Record::Event(e) => {
+                sqlx::query("INSERT INTO events (run_id, at_ms, source, kind, phase, severity, reason) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)")
+                    .bind(e.run_id)
+                    .bind(e.at_ms)
+                    .bind(e.source)
+                    .bind(e.kind)
+                    .bind(e.phase)
+                    .bind(e.severity)
+                    .bind(e.reason)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+            Record::Audit(a) => {
+                sqlx::query(
+                    "INSERT INTO audit (at_ms, who, action, detail, result) VALUES (?1, ?2, ?3, ?4, ?5)",
+                )
+                .bind(a.at_ms)
+                .bind(a.who)
+                .bind(a.action)
+                .bind(a.detail)
+                .bind(a.result)
+                .execute(&mut *tx)
+                .await?;
+            }
+            Record::Summary(s) => {
+                sqlx::query(
+                    "INSERT OR REPLACE INTO telemetry_1hz (run_id, at_ms, chainage_m, speed_m_min, tension_n, payout_m, \
+                     traction_n, load_n, margin_n, slip_ratio, pitch_deg, roll_deg) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+                )
+                .bind(s.run_id)
+                .bind(s.at_ms)
+                .bind(s.chainage_m)
+                .bind(s.speed_m_min)
+                .bind(s.tension_n)
+                .bind(s.payout_m)
+                .bind(s.traction_n)
+                .bind(s.load_n)
+                .bind(s.margin_n)
+                .bind(s.slip_ratio)
+                .bind(s.pitch_deg)
+                .bind(s.roll_deg)
+                .execute(&mut *tx)
+                .await?;
+            }
+            Record::RecordingOpened { run_id, path, at_ms } => {
+                sqlx::query("INSERT OR IGNORE INTO recordings (run_id, path, started_at_ms, state) VALUES (?1, ?2, ?3, 'open')")
+                    .bind(run_id)
+                    .bind(path)
+                    .bind(at_ms)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+            Record::RecordingClosed { path, at_ms, bytes, state } => {
+                sqlx::query("UPDATE recordings SET ended_at_ms = ?2, bytes = ?3, state = ?4 WHERE path = ?1")
+                    .bind(path)
+                    .bind(at_ms)
+                    .bind(bytes)
+                    .bind(state)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+            Record::Flush(done) => flushes.push(done),
+        }
+    }
+    tx.commit().await?;
+    for f in flushes {
+        let _ = f.send(());
+    }
+    Ok(())
+}
