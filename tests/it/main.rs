@@ -8,5 +8,7 @@ mod handshake;
 mod harness;
 mod mission;
 mod processes;
+mod recording;
 mod sim;
 mod station_control;
+mod store;

@@ -242,6 +242,16 @@ fn writer_thread(rx: Receiver<Job>, health: Arc<Mutex<RecorderHealth>>, cfg: Rec
             h.error = Some(e.to_string());
         }
     };
+    // mcap's errors hide their cause (the OS's "No space left on device") in `source()`.
+    let chain = |e: &mcap::McapError| {
+        let mut text = e.to_string();
+        let mut cause = std::error::Error::source(e);
+        while let Some(c) = cause {
+            text = format!("{text}: {c}");
+            cause = c.source();
+        }
+        text
+    };
     loop {
         let job = match rx.recv_timeout(cfg.flush_every) {
             Ok(j) => Some(j),
@@ -267,7 +277,7 @@ fn writer_thread(rx: Receiver<Job>, health: Arc<Mutex<RecorderHealth>>, cfg: Rec
                             last_flush: Instant::now(),
                         })
                     }
-                    Err(e) => fail(&e),
+                    Err(e) => fail(&chain(&e)),
                 }
             }
             Some(Job::Message { topic, log_time_ns, data }) => {
@@ -282,12 +292,12 @@ fn writer_thread(rx: Receiver<Job>, health: Arc<Mutex<RecorderHealth>>, cfg: Rec
                 o.bytes += data.len() as u64 + 32;
                 match o.writer.write_to_known_channel(&header, &data) {
                     Ok(()) => health.lock().expect("health").written += 1,
-                    Err(e) => fail(&e),
+                    Err(e) => fail(&chain(&e)),
                 }
                 if o.bytes > cfg.rotate_bytes {
                     // Rotate: finish this file, continue in the next part.
                     if let Err(e) = o.writer.finish() {
-                        fail(&e);
+                        fail(&chain(&e));
                     }
                     o.part += 1;
                     let next = part_path(&o.path, o.part);
@@ -298,7 +308,7 @@ fn writer_thread(rx: Receiver<Job>, health: Arc<Mutex<RecorderHealth>>, cfg: Rec
                             o.bytes = 0;
                         }
                         Err(e) => {
-                            fail(&e);
+                            fail(&chain(&e));
                             open = None;
                         }
                     }
@@ -307,7 +317,7 @@ fn writer_thread(rx: Receiver<Job>, health: Arc<Mutex<RecorderHealth>>, cfg: Rec
             Some(Job::Close { done }) => {
                 let result = match open.take() {
                     Some(mut o) => {
-                        let r = o.writer.finish().map_err(|e| e.to_string());
+                        let r = o.writer.finish().map_err(|e| chain(&e));
                         drop(o.writer);
                         r.and_then(|_| std::fs::metadata(&o.path).map(|m| m.len()).map_err(|e| e.to_string()))
                     }
@@ -327,7 +337,7 @@ fn writer_thread(rx: Receiver<Job>, health: Arc<Mutex<RecorderHealth>>, cfg: Rec
         {
             o.last_flush = Instant::now();
             if let Err(e) = o.writer.flush() {
-                fail(&e);
+                fail(&chain(&e));
             }
         }
     }

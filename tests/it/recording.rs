@@ -1,0 +1,96 @@
+//! Recordings of real runs on the embedded simulator: MCAP files read back with the `mcap`
+//! crate and validated against their own JSON Schemas; a full disk raises an alarm and the
+//! robot is still controlled.
+
+use crate::harness::*;
+use station::control::Operator;
+use station::control::mission::{State, Step};
+use station::store::Store;
+use station::{Config, Station};
+use std::collections::HashMap;
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+
+async fn run_short_mission(dir: &std::path::Path) -> String {
+    let mut cfg = Config::sim_for_tests(dir.into());
+    cfg.speedup = 8.0;
+    let stop = CancellationToken::new();
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let url = format!("http://{}", st.http_addr);
+    until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+    st.control
+        .operator(Operator::StartMission(vec![Step::Advance { to_m: 2.0, speed_m_s: 5.0 / 60.0 }]))
+        .await;
+    let mut snap = st.control.snapshot.clone();
+    tokio::time::timeout(Duration::from_secs(30), async {
+        while !snap.borrow_and_update().mission.as_ref().is_some_and(|m| m.state == State::Completed) {
+            snap.changed().await.unwrap();
+        }
+    })
+    .await
+    .expect("mission completed");
+    let last = status(&url).await.unwrap();
+    stop.cancel();
+    st.join().await;
+    serde_json::to_string(&last["alarm_log"]).unwrap()
+}
+
+#[tokio::test]
+async fn a_finished_runs_mcap_validates_every_message_against_its_channels_schema() {
+    let dir = tempfile::tempdir().unwrap();
+    run_short_mission(dir.path()).await;
+    let (store, _) = Store::open(&dir.path().join("station.db")).await.unwrap();
+    let recs = store.recordings(1).await.unwrap();
+    assert_eq!(recs.len(), 1, "{recs:?}");
+    assert_eq!(recs[0].state, "closed");
+    let bytes = std::fs::read(&recs[0].path).unwrap();
+    assert_eq!(recs[0].bytes, Some(bytes.len() as i64));
+    // A finished file: the summary is there and ordinary readers open it.
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary section");
+    assert!(summary.channels.len() >= 6);
+    let mut validators: HashMap<u16, jsonschema::Validator> = HashMap::new();
+    let mut counts: HashMap<String, usize> = HashMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        *counts.entry(m.channel.topic.clone()).or_default() += 1;
+        if m.channel.message_encoding != "json" {
+            continue;
+        }
+        let schema = m.channel.schema.as_ref().expect("every JSON channel has a schema");
+        assert_eq!(schema.encoding, "jsonschema");
+        let v = validators.entry(m.channel.id).or_insert_with(|| {
+            let s: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+            jsonschema::validator_for(&s).unwrap_or_else(|e| panic!("schema of {}: {e}", m.channel.topic))
+        });
+        let doc: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        if let Err(e) = v.validate(&doc) {
+            panic!("{} message does not match its schema: {e}\n{doc}", m.channel.topic);
+        }
+    }
+    eprintln!("recorded messages by topic: {counts:?}");
+    for topic in ["/robot/telemetry", "/winch", "/station/control", "/station/command"] {
+        assert!(counts.get(topic).copied().unwrap_or(0) > 0, "no {topic} messages: {counts:?}");
+    }
+    // The 1 Hz history and the audit log of the same run.
+    let history = store.history(1).await.unwrap();
+    assert!(history.len() >= 5, "{} history rows", history.len());
+    assert!(history.windows(2).all(|w| w[1].at_ms - w[0].at_ms >= 1000));
+    assert!(
+        store.audit(0, i64::MAX).await.unwrap().iter().any(|a| a.action == "drive" && a.result == "Done")
+    );
+}
+
+#[tokio::test]
+async fn a_full_disk_raises_an_alarm_and_the_robot_is_still_controlled() {
+    let dir = tempfile::tempdir().unwrap();
+    // The run's recording file is /dev/full: every write fails with ENOSPC.
+    std::fs::create_dir_all(dir.path().join("recordings")).unwrap();
+    std::os::unix::fs::symlink("/dev/full", dir.path().join("recordings/run-1.mcap")).unwrap();
+    let alarms = run_short_mission(dir.path()).await;
+    assert!(alarms.contains("\"Recorder\"") || alarms.contains("recorder"), "{alarms}");
+    assert!(alarms.contains("No space left on device"), "{alarms}");
+    // The database still holds the run.
+    let (store, _) = Store::open(&dir.path().join("station.db")).await.unwrap();
+    let runs = store.runs().await.unwrap();
+    assert_eq!(runs[0].state, "completed");
+}

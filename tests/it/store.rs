@@ -1,0 +1,106 @@
+//! The store: migrations, recovery, recordings — a real SQLite file, real MCAP files read
+//! back with the `mcap` crate.
+
+use sqlx::Row;
+use station::store::{MIGRATOR, Store};
+
+/// SHA-256 of every applied migration. A changed file fails this test: migrations are never
+/// edited once applied; add a new one (and its hash here) instead.
+const APPLIED: &[(&str, &str)] = &[
+    ("0001_missions_and_runs.sql", "11b3c561392babea6b57014ec7b6f00f7bdadd487b94526b3273657e07cabe68"),
+    ("0002_events_and_audit.sql", "790dafd03f4145cc12a2257a4a0dfc9c26c5730360a8c81c2415cb03d1813ceb"),
+    ("0003_history_and_recordings.sql", "8cd38af26dd691a7f81e7de3dd04227a23327fac68d4f9a702357978d3d18a85"),
+];
+
+#[test]
+fn migrations_are_never_edited() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../migrations");
+    let mut files: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".sql"))
+        .collect();
+    files.sort();
+    let listed: Vec<&str> = APPLIED.iter().map(|(f, _)| *f).collect();
+    assert_eq!(files, listed, "every migration is listed here with its hash");
+    for (file, want) in APPLIED {
+        let bytes = std::fs::read(format!("{dir}/{file}")).unwrap();
+        let got = sha256(&bytes);
+        assert_eq!(&got, want, "{file} changed after it was applied");
+    }
+}
+
+fn sha256(b: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(b).iter().map(|x| format!("{x:02x}")).collect()
+}
+
+async fn tables(pool: &sqlx::SqlitePool) -> Vec<String> {
+    sqlx::query("SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE '\\_%' ESCAPE '\\' AND name NOT LIKE 'sqlite%' ORDER BY name")
+        .fetch_all(pool)
+        .await
+        .unwrap()
+        .iter()
+        .map(|r| r.get::<String, _>(0))
+        .collect()
+}
+
+#[tokio::test]
+async fn migrations_apply_to_an_empty_database_and_from_every_earlier_one() {
+    let all = MIGRATOR.iter().count();
+    assert_eq!(all, APPLIED.len());
+    let want = {
+        let dir = tempfile::tempdir().unwrap();
+        let (s, _) = Store::open(&dir.path().join("fresh.db")).await.unwrap();
+        tables(&s.pool).await
+    };
+    assert_eq!(want, ["audit", "events", "missions", "pipelines", "recordings", "runs", "telemetry_1hz"]);
+    for upto in 1..all {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(format!("at-{upto}.db"));
+        // A database as an older station left it: only the first `upto` migrations.
+        {
+            let opts = sqlx::sqlite::SqliteConnectOptions::new().filename(&path).create_if_missing(true);
+            let pool = sqlx::SqlitePool::connect_with(opts).await.unwrap();
+            let mut older = sqlx::migrate::Migrator::new(std::path::Path::new(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../migrations"
+            )))
+            .await
+            .unwrap();
+            older.migrations = std::borrow::Cow::Owned(MIGRATOR.iter().take(upto).cloned().collect());
+            older.run(&pool).await.unwrap();
+            pool.close().await;
+        }
+        let (s, _) = Store::open(&path).await.unwrap();
+        assert_eq!(tables(&s.pool).await, want, "from migration {upto}");
+    }
+}
+
+#[tokio::test]
+async fn a_run_left_running_is_marked_interrupted_at_the_next_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("s.db");
+    {
+        let (s, _) = Store::open(&db).await.unwrap();
+        s.record(station::store::Record::RunStarted { id: 1, steps_json: "[]".into(), at_ms: 10 });
+        s.record(station::store::Record::RunStarted { id: 2, steps_json: "[]".into(), at_ms: 20 });
+        s.record(station::store::Record::RunState {
+            run_id: 1,
+            state: "completed",
+            checkpoint_json: "{}".into(),
+            at_ms: 30,
+            ended: true,
+        });
+        s.flush().await.unwrap();
+    }
+    let (s, _) = Store::open(&db).await.unwrap();
+    let interrupted = s.recover(40).await.unwrap();
+    assert_eq!(interrupted.iter().map(|r| r.id).collect::<Vec<_>>(), [2]);
+    let runs = s.runs().await.unwrap();
+    assert_eq!(
+        runs.iter().map(|r| (r.id, r.state.as_str())).collect::<Vec<_>>(),
+        [(2, "interrupted"), (1, "completed")]
+    );
+    assert_eq!(runs[1].ended_at_ms, Some(30));
+}
