@@ -41,6 +41,11 @@ pub struct Config {
     /// The simulator's ground-truth profile, if it differs from the planned one.
     #[arg(long, env = "STATION_SIM_PROFILE", requires = "sim")]
     pub sim_profile: Option<PathBuf>,
+    /// A mission to start at once (JSON: a list of steps, e.g.
+    /// `[{"kind": "advance", "to_m": 100, "speed_m_s": 0.083}]`), unless a run interrupted by
+    /// a previous station is waiting to be resumed.
+    #[arg(long, env = "STATION_MISSION")]
+    pub mission: Option<PathBuf>,
     /// Telemetry rate of the embedded simulator, Hz.
     #[arg(long, env = "STATION_SIM_TELEMETRY_HZ", default_value_t = 50.0)]
     pub sim_telemetry_hz: f64,

@@ -63,6 +63,20 @@ impl Station {
         // The records first: the link's handshake arms the robot's watchdog, and from then on
         // the control loop must be there to send heartbeats.
         let recording = open_records(&config, &tracker).await?;
+        let boot_mission = match (&config.mission, &recording.resumed) {
+            (Some(path), None) => {
+                let text =
+                    std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+                let steps: Vec<control::mission::Step> =
+                    serde_json::from_str(&text).with_context(|| format!("mission {}", path.display()))?;
+                Some(steps)
+            }
+            (Some(_), Some((id, _))) => {
+                tracing::warn!("not starting --mission: run {id} was interrupted and waits to be resumed");
+                None
+            }
+            (None, _) => None,
+        };
         let (connector, sim, sim_faults, winch_addr): (Box<dyn link::Connector>, _, _, _) =
             match (&config.link, config.sim) {
                 (Some(addr), false) => (Box::new(addr.clone()), None, None, config.winch.clone()),
@@ -106,6 +120,9 @@ impl Station {
         let (control, control_task) =
             controller::start(core, link.clone(), winch, recording, clock, shutdown.clone());
         tracker.spawn(control_task);
+        if let Some(steps) = boot_mission {
+            control.operator(control::Operator::StartMission(steps)).await;
+        }
 
         let listener = tokio::net::TcpListener::bind(config.http)
             .await

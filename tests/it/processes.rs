@@ -94,3 +94,94 @@ async fn the_readme_run_command_serves_the_simulator() {
     let page = reqwest::get(format!("{url}/")).await.unwrap().text().await.unwrap();
     assert!(page.contains("<script type=\"module\" src=\"/app.js\">"));
 }
+
+/// Rows in a table of a station's database, read-only while the station runs.
+async fn count(db: &std::path::Path, table: &str) -> i64 {
+    let opts = sqlx::sqlite::SqliteConnectOptions::new().filename(db).read_only(true);
+    let pool = sqlx::SqlitePool::connect_with(opts).await.unwrap();
+    let sql = match table {
+        "events" => "SELECT COUNT(*) FROM events",
+        "audit" => "SELECT COUNT(*) FROM audit",
+        _ => unreachable!(),
+    };
+    let n: i64 = sqlx::query_scalar(sql).fetch_one(&pool).await.unwrap();
+    pool.close().await;
+    n
+}
+
+#[tokio::test]
+async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let mission = dir.path().join("mission.json");
+    std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 200.0, "speed_m_s": 0.0833}]"#).unwrap();
+    let data = dir.path().join("data");
+    let data_s = data.to_str().unwrap().to_owned();
+    let args = ["--sim", "--speedup", "10", "--mission", mission.to_str().unwrap()];
+    let (mut station_proc, url) = station(&args, &data).await;
+    let (before, _) = until(&url, Duration::from_secs(20), "the mission under way", |s| {
+        s["control"]["mission"]["state"] == "running"
+            && s["telemetry"]["odometry_m"].as_f64().unwrap_or(0.0) > 2.0
+    })
+    .await;
+    let _ = before;
+    let db = data.join("station.db");
+    // A few flush periods of recording, then read what is committed and kill.
+    let mut last = status(&url).await.unwrap();
+    let t_end = std::time::Instant::now() + Duration::from_millis(2500);
+    while std::time::Instant::now() < t_end {
+        last = status(&url).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let events_before = count(&db, "events").await;
+    let audit_before = count(&db, "audit").await;
+    let robot_time_before = last["telemetry"]["robot_time_s"].as_f64().unwrap();
+    station_proc.kill().await;
+
+    // Restart on the same data directory.
+    let (_station2, url2) = station(&["--sim", "--speedup", "10"], &data).await;
+    let (s, _) = until(&url2, Duration::from_secs(20), "the mission back, paused", |s| {
+        s["control"]["mission"]["state"] == "paused"
+    })
+    .await;
+    assert_eq!(s["control"]["mission"]["steps"], 1);
+    let (store, _) = station::store::Store::open(&db).await.unwrap();
+    let runs = store.runs().await.unwrap();
+    assert_eq!(runs[0].id, 1);
+    assert_eq!(runs[0].state, "interrupted", "the run is marked interrupted");
+    assert!(count(&db, "events").await >= events_before, "events committed before the kill survive");
+    assert!(count(&db, "audit").await >= audit_before, "audit rows committed before the kill survive");
+    assert!(audit_before > 0 && events_before >= 0);
+    // The recording was repaired at start and reads back with the mcap crate.
+    // The repair is recorded by the store's writer, which commits every 50 ms.
+    let recs = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let recs = store.recordings(1).await.unwrap();
+            if recs[0].state != "open" {
+                return recs;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the repair recorded");
+    assert_eq!(recs[0].state, "repaired", "{recs:?}");
+    let bytes = std::fs::read(&recs[0].path).unwrap();
+    mcap::Summary::read(&bytes).unwrap().expect("a summary after the repair");
+    let mut last_robot_time: f64 = 0.0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.expect("every message reads back");
+        if m.channel.topic == "/robot/telemetry" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            last_robot_time = last_robot_time.max(v["robot_time_s"].as_f64().unwrap());
+        }
+    }
+    // Flushed about every wall second; at 10x that is 10 s of robot time, plus a margin.
+    eprintln!(
+        "kill: last robot time seen {robot_time_before:.1} s, last in the MCAP {last_robot_time:.1} s; events {events_before}, audit {audit_before}"
+    );
+    assert!(
+        last_robot_time >= robot_time_before - 15.0,
+        "MCAP ends at {last_robot_time:.1} s, the station saw {robot_time_before:.1} s"
+    );
+    let _ = data_s;
+}
