@@ -12,7 +12,7 @@ use crate::control::mission::{Checkpoint, State};
 use crate::control::{Alarm, AlarmPhase, Core, Input, Operator, Output, Snapshot};
 use crate::http::status::TelemetryJson;
 use crate::link::{LinkHandle, LinkState};
-use crate::store::mcap_rec::{CommandRecord, Recorder, Topic};
+use crate::store::mcap_rec::{CommandRecord, Recorder, RobotEventRecord, Topic};
 use crate::store::{AuditRow, EventRow, Record, Store, SummaryRow};
 use crate::winch::WinchDriver;
 use robot_stub::clock::Clock;
@@ -160,6 +160,34 @@ impl Books {
         }
     }
 
+    fn robot_event(&mut self, e: &protocol::Event, clock: Clock) {
+        let severity = match e.severity {
+            protocol::Severity::Info => "info",
+            protocol::Severity::Warning => "warning",
+            protocol::Severity::Error => "error",
+            protocol::Severity::Critical => "critical",
+        };
+        let kind = format!("{:?}", e.kind);
+        let at_ms = self.at_ms(clock);
+        self.rec.store.record(Record::Event(EventRow {
+            run_id: self.run,
+            at_ms,
+            source: "robot".into(),
+            kind: kind.split([' ', '{']).next().unwrap_or("event").to_owned(),
+            phase: "info".into(),
+            severity: severity.into(),
+            reason: kind.clone(),
+        }));
+        if self.recording_open {
+            let r = RobotEventRecord {
+                robot_time_s: e.robot_time.as_secs_f64(),
+                severity: severity.into(),
+                kind,
+            };
+            self.rec.recorder.message(Topic::RobotEvent, self.ns(clock), &r);
+        }
+    }
+
     fn alarm(&mut self, a: &Alarm, clock: Clock) {
         let severity = match a.severity {
             crate::control::Severity::Critical => "critical",
@@ -216,6 +244,7 @@ pub fn start(
     let task = async move {
         let mut telemetry = link.telemetry.clone();
         let mut status = link.status.clone();
+        let mut robot_events = link.robot_events();
         let mut was_up = false;
         let mut tick = clock.interval(PERIOD);
         loop {
@@ -283,6 +312,12 @@ pub fn start(
                     }
                     was_up = up;
                     if up { Input::LinkUp } else { Input::LinkDown }
+                }
+                ev = robot_events.recv() => {
+                    if let Ok(e) = ev {
+                        books.robot_event(&e, clock);
+                    }
+                    continue;
                 }
                 Some(op) = ops_rx.recv() => {
                     let at_ms = books.at_ms(clock);

@@ -16,7 +16,7 @@ use serde::Serialize;
 use std::convert::Infallible;
 use std::io;
 use std::time::Duration;
-use tokio::sync::{mpsc, oneshot, watch};
+use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::codec::Framed;
 use tokio_util::sync::CancellationToken;
 
@@ -182,6 +182,8 @@ pub struct LinkHandle {
     commands: mpsc::Sender<CommandRequest>,
     /// Heartbeat requests from the control loop.
     beats: mpsc::Sender<()>,
+    /// Events the robot reports.
+    events: broadcast::Sender<Event>,
 }
 
 impl LinkHandle {
@@ -193,6 +195,11 @@ impl LinkHandle {
             return CommandResult::LinkLost;
         }
         rx.await.unwrap_or(CommandResult::LinkLost)
+    }
+
+    /// Subscribe to the robot's events.
+    pub fn robot_events(&self) -> broadcast::Receiver<Event> {
+        self.events.subscribe()
     }
 
     /// Ask the link to send a heartbeat now (the control loop calls this every cycle, so a
@@ -214,6 +221,7 @@ pub fn start(
     let (telemetry_tx, telemetry) = watch::channel(None);
     let (commands, commands_rx) = mpsc::channel(64);
     let (beats, beats_rx) = mpsc::channel(4);
+    let (events, _) = broadcast::channel(256);
     let task = Link {
         table: CommandTable::new(cfg.commands),
         connector,
@@ -224,9 +232,10 @@ pub fn start(
         shutdown,
         commands_rx,
         beats_rx,
+        events: events.clone(),
     }
     .run();
-    (LinkHandle { status, telemetry, commands, beats }, task)
+    (LinkHandle { status, telemetry, commands, beats, events }, task)
 }
 
 struct Link {
@@ -240,6 +249,7 @@ struct Link {
     table: CommandTable<oneshot::Sender<CommandResult>>,
     commands_rx: mpsc::Receiver<CommandRequest>,
     beats_rx: mpsc::Receiver<()>,
+    events: broadcast::Sender<Event>,
 }
 
 /// Why a session ended.
@@ -464,7 +474,10 @@ impl Link {
                     s.clock_offset_ms = Some(offset * 1e3);
                 });
             }
-            Uplink::Event(e) => tracing::info!("robot event: {:?} {:?}", e.severity, e.kind),
+            Uplink::Event(e) => {
+                tracing::info!("robot event: {:?} {:?}", e.severity, e.kind);
+                let _ = self.events.send(e);
+            }
             Uplink::HelloAck(_) => tracing::warn!("unexpected HelloAck on an open link"),
             Uplink::Ack(a) => {
                 if let Some((reply, result)) = self.table.on_ack(now.as_secs_f64(), &a) {

@@ -150,7 +150,7 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
     assert_eq!(runs[0].state, "interrupted", "the run is marked interrupted");
     assert!(count(&db, "events").await >= events_before, "events committed before the kill survive");
     assert!(count(&db, "audit").await >= audit_before, "audit rows committed before the kill survive");
-    assert!(audit_before > 0 && events_before >= 0);
+    assert!(audit_before > 0 && events_before > 0, "there was something to keep");
     // The recording was repaired at start and reads back with the mcap crate.
     // The repair is recorded by the store's writer, which commits every 50 ms.
     let recs = tokio::time::timeout(Duration::from_secs(5), async {
