@@ -74,6 +74,11 @@ impl<In, Out> FrameCodec<In, Out> {
         }
     }
 
+    /// The sequence number the next frame sent will carry.
+    pub fn next_tx_seq(&self) -> Seq {
+        self.tx_seq
+    }
+
     /// The counters so far.
     pub fn counters(&self) -> LinkCounters {
         self.counters

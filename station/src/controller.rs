@@ -245,6 +245,7 @@ pub fn start(
         let mut telemetry = link.telemetry.clone();
         let mut status = link.status.clone();
         let mut robot_events = link.robot_events();
+        let mut raw_frames = link.raw_frames();
         let mut was_up = false;
         let mut tick = clock.interval(PERIOD);
         loop {
@@ -312,6 +313,23 @@ pub fn start(
                     }
                     was_up = up;
                     if up { Input::LinkUp } else { Input::LinkDown }
+                }
+                frame = raw_frames.recv() => {
+                    match frame {
+                        Ok(f) if books.recording_open => {
+                            let ns = books.rec.epoch_ms as u64 * 1_000_000 + f.at.0 * 1000;
+                            // One byte of direction (1 up, 0 down), then the frame as on the wire.
+                            let mut data = Vec::with_capacity(f.bytes.len() + 1);
+                            data.push(u8::from(f.uplink));
+                            data.extend_from_slice(&f.bytes);
+                            books.rec.recorder.raw(Topic::RawFrames, ns, data);
+                        }
+                        Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                            tracing::warn!("recorder missed {n} raw frames");
+                        }
+                        _ => {}
+                    }
+                    continue;
                 }
                 ev = robot_events.recv() => {
                     if let Ok(e) = ev {

@@ -184,9 +184,27 @@ pub struct LinkHandle {
     beats: mpsc::Sender<()>,
     /// Events the robot reports.
     events: broadcast::Sender<Event>,
+    /// Every good frame, both directions, as on the wire (only built while subscribed).
+    frames: broadcast::Sender<RawFrame>,
+}
+
+/// One frame as it crossed the tether.
+#[derive(Debug, Clone)]
+pub struct RawFrame {
+    /// True for robot → station.
+    pub uplink: bool,
+    /// Station clock when sent or received.
+    pub at: Micros,
+    /// The frame's bytes, delimiter included.
+    pub bytes: Vec<u8>,
 }
 
 impl LinkHandle {
+    /// Subscribe to the raw frames (for the recorder).
+    pub fn raw_frames(&self) -> broadcast::Receiver<RawFrame> {
+        self.frames.subscribe()
+    }
+
     /// Send a command and wait for its final result. A command submitted while the link is
     /// down ends at once as `LinkLost`: motion is never queued for a later session.
     pub async fn command(&self, command: Command) -> CommandResult {
@@ -222,6 +240,7 @@ pub fn start(
     let (commands, commands_rx) = mpsc::channel(64);
     let (beats, beats_rx) = mpsc::channel(4);
     let (events, _) = broadcast::channel(256);
+    let (frames, _) = broadcast::channel(1024);
     let task = Link {
         table: CommandTable::new(cfg.commands),
         connector,
@@ -233,9 +252,10 @@ pub fn start(
         commands_rx,
         beats_rx,
         events: events.clone(),
+        frames: frames.clone(),
     }
     .run();
-    (LinkHandle { status, telemetry, commands, beats, events }, task)
+    (LinkHandle { status, telemetry, commands, beats, events, frames }, task)
 }
 
 struct Link {
@@ -250,6 +270,7 @@ struct Link {
     commands_rx: mpsc::Receiver<CommandRequest>,
     beats_rx: mpsc::Receiver<()>,
     events: broadcast::Sender<Event>,
+    frames: broadcast::Sender<RawFrame>,
 }
 
 /// Why a session ended.
@@ -336,7 +357,20 @@ impl Link {
         });
     }
 
+    /// Publish a frame to the recorder, re-encoded: for a good frame these are exactly the
+    /// bytes on the wire (same envelope, same sequence number).
+    fn tap<M: serde::Serialize>(&self, uplink: bool, env: &Envelope<M>) {
+        if self.frames.receiver_count() == 0 {
+            return;
+        }
+        let mut buf = [0u8; MAX_FRAME_LEN];
+        if let Ok(n) = encode_frame(env, &mut buf) {
+            let _ = self.frames.send(RawFrame { uplink, at: self.clock.now(), bytes: buf[..n].to_vec() });
+        }
+    }
+
     async fn send(&self, framed: &mut Stream, msg: Downlink) -> Result<(), SessionEnd> {
+        self.tap(false, &Envelope { seq: framed.codec().next_tx_seq(), msg: msg.clone() });
         // A transport that accepts no bytes for this long is as good as cut.
         match tokio::time::timeout(self.clock.wall_duration(self.cfg.timeout), framed.send(msg)).await {
             Ok(Ok(())) => Ok(()),
@@ -426,6 +460,7 @@ impl Link {
                     Some(Ok(Err(e))) => tracing::debug!("dropped frame: {e}"),
                     Some(Ok(Ok(env))) => {
                         last_rx = self.clock.now();
+                        self.tap(true, &env);
                         self.on_message(last_rx, env.msg);
                     }
                 },

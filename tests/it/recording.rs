@@ -53,7 +53,17 @@ async fn a_finished_runs_mcap_validates_every_message_against_its_channels_schem
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         *counts.entry(m.channel.topic.clone()).or_default() += 1;
-        if m.channel.message_encoding != "json" {
+        if m.channel.message_encoding == "ipcr-tether" {
+            // Direction byte, then a whole frame that decodes by WIRE.md.
+            let (dir, frame) = m.data.split_first().unwrap();
+            let (last, body) = frame.split_last().unwrap();
+            assert_eq!(*last, 0);
+            let mut body = body.to_vec();
+            if *dir == 1 {
+                protocol::decode_frame::<protocol::Uplink>(&mut body).expect("an uplink frame");
+            } else {
+                protocol::decode_frame::<protocol::Downlink>(&mut body).expect("a downlink frame");
+            }
             continue;
         }
         let schema = m.channel.schema.as_ref().expect("every JSON channel has a schema");
@@ -68,7 +78,9 @@ async fn a_finished_runs_mcap_validates_every_message_against_its_channels_schem
         }
     }
     eprintln!("recorded messages by topic: {counts:?}");
-    for topic in ["/robot/telemetry", "/winch", "/station/control", "/station/command"] {
+    for topic in
+        ["/robot/telemetry", "/winch", "/station/control", "/station/command", "/link/frames", "/robot/event"]
+    {
         assert!(counts.get(topic).copied().unwrap_or(0) > 0, "no {topic} messages: {counts:?}");
     }
     // The 1 Hz history and the audit log of the same run.
