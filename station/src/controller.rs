@@ -289,7 +289,8 @@ pub fn start(
                             let tr = snap.traction;
                             books.rec.store.record(Record::Summary(SummaryRow {
                                 run_id,
-                                at_ms: books.at_ms(clock),
+                                // The same instant as the one-second check above.
+                                at_ms: books.rec.epoch_ms + (now_s * 1000.0).floor() as i64,
                                 chainage_m: f64::from(t.odometry_m),
                                 speed_m_min: f64::from(t.speed_m_s) * 60.0,
                                 tension_n: None,
