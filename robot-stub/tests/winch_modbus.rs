@@ -53,17 +53,24 @@ async fn until(
     .unwrap_or_else(|_| panic!("condition not met; last view {:?}", *view.borrow()))
 }
 
-#[tokio::test]
-async fn payout_and_tension_follow_the_robot_over_modbus() {
+/// A robot with its winch drive served on a loopback Modbus port, on a shared clock.
+async fn drive(
+    speedup: f64,
+) -> (
+    CancellationToken,
+    Clock,
+    std::net::SocketAddr,
+    mpsc::Sender<protocol::transport::BoxedStream>,
+    watch::Receiver<RobotView>,
+) {
     let stop = CancellationToken::new();
-    // 50× so a minute of driving takes about a second; the clock is shared by everything.
-    let clock = Clock::new(50.0);
+    let clock = Clock::new(speedup);
     let winch = WinchDrive::new();
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let modbus_addr = listener.local_addr().unwrap();
+    let addr = listener.local_addr().unwrap();
     tokio::spawn(winch.clone().serve(listener, stop.clone().cancelled_owned()));
     let (links_tx, links_rx) = mpsc::channel(1);
-    let (view_tx, mut view) = watch::channel(RobotView::default());
+    let (view_tx, view) = watch::channel(RobotView::default());
     tokio::spawn(server::run(
         server::Robot { winch, ..server::Robot::new(Firmware::new(FirmwareConfig::default())) },
         clock,
@@ -71,6 +78,13 @@ async fn payout_and_tension_follow_the_robot_over_modbus() {
         view_tx,
         stop.clone(),
     ));
+    (stop, clock, addr, links_tx, view)
+}
+
+#[tokio::test]
+async fn payout_and_tension_follow_the_robot_over_modbus() {
+    // 50× so a minute of driving takes about a second; the clock is shared by everything.
+    let (stop, clock, modbus_addr, links_tx, mut view) = drive(50.0).await;
 
     // The station side of the tether, minimal: handshake, heartbeats, one drive command.
     let (station_end, robot_end) = protocol::transport::memory_pair(64 * 1024);
@@ -155,21 +169,7 @@ async fn payout_and_tension_follow_the_robot_over_modbus() {
 
 #[tokio::test]
 async fn the_watchdog_locks_the_drive_when_the_master_goes_quiet() {
-    let stop = CancellationToken::new();
-    let clock = Clock::new(20.0);
-    let winch = WinchDrive::new();
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    tokio::spawn(winch.clone().serve(listener, stop.clone().cancelled_owned()));
-    let (_links_tx, links_rx) = mpsc::channel(1);
-    let (view_tx, mut view) = watch::channel(RobotView::default());
-    tokio::spawn(server::run(
-        server::Robot { winch, ..server::Robot::new(Firmware::new(FirmwareConfig::default())) },
-        clock,
-        links_rx,
-        view_tx,
-        stop.clone(),
-    ));
+    let (stop, _clock, addr, _links_tx, mut view) = drive(20.0).await;
     let mut ctx = tokio_modbus::client::tcp::connect(addr).await.unwrap();
     ctx.write_single_register(holding::WATCHDOG, 1).await.unwrap().unwrap();
     let t0 = until(&mut view, Duration::from_secs(5), |v| v.time_s > 0.0).await.time_s;

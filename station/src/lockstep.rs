@@ -3,7 +3,8 @@
 //! setpoints into the drive's registers (the same map the Modbus driver writes), telemetry
 //! and winch readings back into the core. Scenario tests and the mission benchmark use it.
 
-use crate::control::{Core, Input, Output, WinchReading, WinchSetpoint};
+use crate::control::{Core, Input, Output, WinchReading};
+use crate::winch::{decode_inputs, encode_setpoint};
 use protocol::*;
 use robot_stub::firmware::Firmware;
 use robot_stub::winch::{WinchDrive, holding, input};
@@ -69,12 +70,10 @@ impl Lockstep {
                     self.down(Downlink::Command(CommandFrame { id, command: *c }));
                 }
                 Output::Winch(sp) => {
-                    let regs: &[u16] = &match *sp {
-                        WinchSetpoint::Lock => [0, 0, 0],
-                        WinchSetpoint::Speed(v) => [1, ((v * 1e4).round() as i16) as u16, 0],
-                        WinchSetpoint::Tension(t) => [2, 0, t.round() as u16],
-                    };
-                    self.winch.write(holding::MODE, regs).expect("setpoint within the register limits");
+                    // The same registers the Modbus driver writes.
+                    self.winch
+                        .write(holding::MODE, &encode_setpoint(*sp))
+                        .expect("setpoint within the register limits");
                 }
                 _ => {}
             }
@@ -84,13 +83,7 @@ impl Lockstep {
 
     /// The winch drive's readings, decoded as the Modbus driver does.
     pub fn winch_reading(&self) -> WinchReading {
-        let r = self.winch.read_input(0, input::COUNT).expect("map");
-        WinchReading {
-            payout_m: f64::from(((u32::from(r[0]) << 16) | u32::from(r[1])) as i32) * 1e-3,
-            line_speed_m_s: f64::from(r[2] as i16) * 1e-4,
-            tension_n: f64::from(r[3]),
-            faults: r[4],
-        }
+        decode_inputs(&self.winch.read_input(0, input::COUNT).expect("map")).expect("a full map")
     }
 
     /// Advance one plant tick (10 ms).

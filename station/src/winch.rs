@@ -59,6 +59,25 @@ impl fmt::Display for WinchAddr {
     }
 }
 
+/// The drive's input registers (WINCH.md) as a reading; `None` if fewer than five.
+pub fn decode_inputs(r: &[u16]) -> Option<WinchReading> {
+    (r.len() >= 5).then(|| WinchReading {
+        payout_m: f64::from(((u32::from(r[0]) << 16) | u32::from(r[1])) as i32) * 1e-3,
+        line_speed_m_s: f64::from(r[2] as i16) * 1e-4,
+        tension_n: f64::from(r[3]),
+        faults: r[4],
+    })
+}
+
+/// The holding registers from `MODE` on that set `sp` (WINCH.md).
+pub fn encode_setpoint(sp: WinchSetpoint) -> Vec<u16> {
+    match sp {
+        WinchSetpoint::Lock => vec![0],
+        WinchSetpoint::Speed(v) => vec![1, ((v * 1e4).round().clamp(-1667.0, 1667.0) as i16) as u16],
+        WinchSetpoint::Tension(t) => vec![2, 0, t.round().clamp(0.0, 4000.0) as u16],
+    }
+}
+
 /// A winch drive on Modbus.
 pub struct ModbusWinch {
     ctx: tokio_modbus::client::Context,
@@ -86,24 +105,15 @@ impl ModbusWinch {
         self.watchdog = self.watchdog.wrapping_add(1);
         self.ctx.write_single_register(4, self.watchdog).await.map_err(modbus_err)?.map_err(modbus_err)?;
         let r = self.ctx.read_input_registers(0, 8).await.map_err(modbus_err)?.map_err(modbus_err)?;
-        if r.len() < 5 {
-            return Err(modbus_err("short read"));
-        }
-        Ok(WinchReading {
-            payout_m: f64::from(((u32::from(r[0]) << 16) | u32::from(r[1])) as i32) * 1e-3,
-            line_speed_m_s: f64::from(r[2] as i16) * 1e-4,
-            tension_n: f64::from(r[3]),
-            faults: r[4],
-        })
+        decode_inputs(&r).ok_or_else(|| modbus_err("short read"))
     }
 
     async fn do_write(&mut self, sp: WinchSetpoint) -> io::Result<()> {
-        let regs: Vec<u16> = match sp {
-            WinchSetpoint::Lock => vec![0],
-            WinchSetpoint::Speed(v) => vec![1, ((v * 1e4).round().clamp(-1667.0, 1667.0) as i16) as u16],
-            WinchSetpoint::Tension(t) => vec![2, 0, t.round().clamp(0.0, 4000.0) as u16],
-        };
-        self.ctx.write_multiple_registers(0, &regs).await.map_err(modbus_err)?.map_err(modbus_err)
+        self.ctx
+            .write_multiple_registers(0, &encode_setpoint(sp))
+            .await
+            .map_err(modbus_err)?
+            .map_err(modbus_err)
     }
 }
 
