@@ -46,6 +46,11 @@ pub struct Config {
     /// a previous station is waiting to be resumed.
     #[arg(long, env = "STATION_MISSION")]
     pub mission: Option<PathBuf>,
+    /// API tokens: `name:role:secret` entries separated by commas (roles viewer, operator,
+    /// admin; secrets of at least 16 characters). With none in --sim, an operator token is
+    /// made, printed once and written to DATA_DIR/operator.token (mode 0600).
+    #[arg(long, env = "STATION_TOKENS", hide_env_values = true)]
+    pub tokens: Option<String>,
     /// Telemetry rate of the embedded simulator, Hz.
     #[arg(long, env = "STATION_SIM_TELEMETRY_HZ", default_value_t = 50.0)]
     pub sim_telemetry_hz: f64,

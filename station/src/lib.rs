@@ -63,6 +63,7 @@ impl Station {
         // The records first: the link's handshake arms the robot's watchdog, and from then on
         // the control loop must be there to send heartbeats.
         let recording = open_records(&config, &tracker).await?;
+        let (store, epoch_ms) = (recording.store.clone(), recording.epoch_ms);
         let boot_mission = match (&config.mission, &recording.resumed) {
             (Some(path), None) => {
                 let text =
@@ -116,6 +117,7 @@ impl Station {
         let (link, link_task) = link::start(connector, link_cfg, clock, shutdown.clone());
         tracker.spawn(link_task);
 
+        let planned_length_m = planned.length_m();
         let core = control::Core::new(control::ControlConfig::default(), Params::default(), planned);
         let (control, control_task) =
             controller::start(core, link.clone(), winch, recording, clock, shutdown.clone());
@@ -128,7 +130,31 @@ impl Station {
             .await
             .with_context(|| format!("binding HTTP on {}", config.http))?;
         let http_addr = listener.local_addr()?;
-        let app = http::app(http::AppState { link: link.clone(), control: control.clone(), clock });
+        let tokens = match &config.tokens {
+            Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
+            None => http::auth::Tokens::default(),
+        };
+        let tokens = std::sync::Arc::new(if tokens.is_empty() && config.sim {
+            let mut t = tokens;
+            let secret = make_operator_token(&config.data_dir)?;
+            t.add("sim-operator", http::auth::Role::Operator, &secret);
+            t
+        } else {
+            if tokens.is_empty() {
+                tracing::warn!("no API tokens configured: every protected route answers 401");
+            }
+            tokens
+        });
+        let app = http::app(http::AppState {
+            link: link.clone(),
+            control: control.clone(),
+            tokens,
+            lease: Default::default(),
+            store: Some(store.clone()),
+            epoch_ms,
+            planned_length_m,
+            clock,
+        });
         let stop = shutdown.clone();
         tracker.spawn(async move {
             if let Err(e) = axum::serve(listener, app).with_graceful_shutdown(stop.cancelled_owned()).await {
@@ -143,6 +169,21 @@ impl Station {
     pub async fn join(self) {
         self.tracker.wait().await;
     }
+}
+
+/// A fresh operator token for `--sim`: printed once, written to DATA_DIR/operator.token (0600).
+fn make_operator_token(dir: &std::path::Path) -> anyhow::Result<String> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut bytes = [0u8; 24];
+    getrandom::fill(&mut bytes).map_err(|e| anyhow::anyhow!("no randomness for a token: {e}"))?;
+    let secret: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    let path = dir.join("operator.token");
+    let _ = std::fs::remove_file(&path);
+    let mut f = std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&path)?;
+    writeln!(f, "{secret}")?;
+    println!("operator token (also in {}): {secret}", path.display());
+    Ok(secret)
 }
 
 /// Open the database (migrating it), mark runs a dead station left as interrupted, repair

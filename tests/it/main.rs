@@ -3,6 +3,7 @@
 //! in-process tests start the station library on ephemeral ports.
 
 mod analyze;
+mod api;
 mod control;
 mod handshake;
 mod harness;

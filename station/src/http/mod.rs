@@ -4,9 +4,15 @@
 //! Invariant: handlers read state through handles and never touch the transport; JSON types
 //! live here and are converted from wire types explicitly, with units in the field names.
 
+pub mod auth;
+mod control;
 mod dashboard;
+mod error;
 mod health;
+mod runs;
 pub mod status;
+
+pub use error::ApiError;
 
 use crate::link::LinkHandle;
 use axum::Router;
@@ -19,12 +25,26 @@ pub struct AppState {
     pub link: LinkHandle,
     /// The control task's published state.
     pub control: crate::controller::ControlHandle,
+    /// The configured tokens (hashes only).
+    pub tokens: std::sync::Arc<auth::Tokens>,
+    /// The control lease.
+    pub lease: auth::Lease,
+    /// The store, for the audit log.
+    pub store: Option<crate::store::Store>,
+    /// UNIX ms at the clock's zero (audit times).
+    pub epoch_ms: i64,
+    /// Length of the planned profile, m (chainage limits of missions).
+    pub planned_length_m: f64,
     /// The station's clock (for ages of samples).
     pub clock: Clock,
 }
 
 /// The whole HTTP application.
 pub fn app(state: AppState) -> Router {
-    let api = Router::new().merge(health::router()).merge(status::router());
+    let api = Router::new()
+        .merge(health::router())
+        .merge(status::router())
+        .merge(control::router())
+        .merge(runs::router());
     Router::new().nest("/api/v1", api).merge(dashboard::router()).with_state(state)
 }

@@ -1,0 +1,182 @@
+//! Bearer tokens with roles (viewer < operator < admin), stored as SHA-256 hashes and compared
+//! in constant time, and the control lease: one operator at a time may move the robot.
+
+use super::{ApiError, AppState};
+use axum::extract::FromRequestParts;
+use axum::http::request::Parts;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+use std::sync::{Arc, Mutex};
+use subtle::ConstantTimeEq;
+
+/// What a token may do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Read everything, command nothing.
+    Viewer,
+    /// Command the robot (motion needs the lease; an emergency stop does not).
+    Operator,
+    /// Operator, and may break another's lease.
+    Admin,
+}
+
+impl std::str::FromStr for Role {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "viewer" => Ok(Role::Viewer),
+            "operator" => Ok(Role::Operator),
+            "admin" => Ok(Role::Admin),
+            other => Err(format!("unknown role {other:?} (viewer, operator, admin)")),
+        }
+    }
+}
+
+struct Entry {
+    name: String,
+    role: Role,
+    hash: [u8; 32],
+}
+
+/// The configured tokens. Only hashes are kept.
+#[derive(Default)]
+pub struct Tokens(Vec<Entry>);
+
+fn hash(secret: &str) -> [u8; 32] {
+    Sha256::digest(secret.as_bytes()).into()
+}
+
+impl Tokens {
+    /// From `name:role:secret` entries separated by commas (e.g. `STATION_TOKENS`).
+    pub fn parse(spec: &str) -> Result<Tokens, String> {
+        let mut out = Vec::new();
+        for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            let mut parts = item.splitn(3, ':');
+            let (Some(name), Some(role), Some(secret)) = (parts.next(), parts.next(), parts.next()) else {
+                return Err(format!(
+                    "token entry {:?}: expected name:role:secret",
+                    item.split(':').next().unwrap_or("")
+                ));
+            };
+            if secret.len() < 16 {
+                return Err(format!("token {name:?}: the secret must be at least 16 characters"));
+            }
+            out.push(Entry { name: name.to_owned(), role: role.parse()?, hash: hash(secret) });
+        }
+        Ok(Tokens(out))
+    }
+
+    /// Add one token.
+    pub fn add(&mut self, name: &str, role: Role, secret: &str) {
+        self.0.push(Entry { name: name.into(), role, hash: hash(secret) });
+    }
+
+    /// No token configured.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// Who presents `secret`: every entry is compared, in constant time, whatever matches.
+    pub fn check(&self, secret: &str) -> Option<Caller> {
+        let h = hash(secret);
+        let mut found = None;
+        for e in &self.0 {
+            if bool::from(e.hash.ct_eq(&h)) {
+                found = Some(Caller { name: e.name.clone(), role: e.role });
+            }
+        }
+        found
+    }
+}
+
+/// An authenticated caller.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Caller {
+    /// The token's name (in the audit log).
+    pub name: String,
+    /// Its role.
+    pub role: Role,
+}
+
+impl Caller {
+    /// Refuse unless the caller has at least `role`.
+    pub fn require(&self, role: Role) -> Result<(), ApiError> {
+        if self.role >= role { Ok(()) } else { Err(ApiError::Forbidden { need: role, have: self.role }) }
+    }
+}
+
+impl FromRequestParts<AppState> for Caller {
+    type Rejection = ApiError;
+    async fn from_request_parts(parts: &mut Parts, st: &AppState) -> Result<Caller, ApiError> {
+        let header = parts.headers.get(axum::http::header::AUTHORIZATION).and_then(|v| v.to_str().ok());
+        let secret = header.and_then(|h| h.strip_prefix("Bearer ")).ok_or(ApiError::Unauthorized)?;
+        st.tokens.check(secret.trim()).ok_or(ApiError::Unauthorized)
+    }
+}
+
+/// Who holds the control lease.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct LeaseHolder {
+    /// Token name.
+    pub holder: String,
+    /// Why they took it.
+    pub reason: String,
+    /// Station clock when taken, s.
+    pub since_s: f64,
+}
+
+/// The control lease.
+#[derive(Clone, Default)]
+pub struct Lease(Arc<Mutex<Option<LeaseHolder>>>);
+
+impl Lease {
+    /// The holder.
+    pub fn get(&self) -> Option<LeaseHolder> {
+        self.0.lock().expect("lease").clone()
+    }
+
+    /// Take it; an admin may break another's. Returns the new holder.
+    pub fn take(
+        &self,
+        who: &Caller,
+        reason: String,
+        now_s: f64,
+        break_it: bool,
+    ) -> Result<LeaseHolder, ApiError> {
+        let mut l = self.0.lock().expect("lease");
+        match &*l {
+            Some(h) if h.holder != who.name && !(break_it && who.role == Role::Admin) => {
+                Err(ApiError::LeaseHeld { holder: h.holder.clone() })
+            }
+            _ => {
+                let h = LeaseHolder { holder: who.name.clone(), reason, since_s: now_s };
+                *l = Some(h.clone());
+                Ok(h)
+            }
+        }
+    }
+
+    /// Give it back (the holder, or an admin).
+    pub fn release(&self, who: &Caller) -> Result<(), ApiError> {
+        let mut l = self.0.lock().expect("lease");
+        match &*l {
+            Some(h) if h.holder != who.name && who.role != Role::Admin => {
+                Err(ApiError::LeaseHeld { holder: h.holder.clone() })
+            }
+            _ => {
+                *l = None;
+                Ok(())
+            }
+        }
+    }
+
+    /// Refuse unless `who` holds the lease.
+    pub fn require(&self, who: &Caller) -> Result<(), ApiError> {
+        match self.get() {
+            Some(h) if h.holder == who.name => Ok(()),
+            Some(h) => Err(ApiError::LeaseHeld { holder: h.holder }),
+            None => Err(ApiError::NoLease),
+        }
+    }
+}

@@ -1,0 +1,265 @@
+//! The operators' API against a real server on port 0 (embedded simulator): tokens and roles,
+//! the control lease, bad input refused with the field named, every command audited.
+
+use crate::harness::*;
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use station::{Config, Station};
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+
+const VIEWER: &str = "viewer-secret-0123456789";
+const OP1: &str = "op1-secret-0123456789";
+const OP2: &str = "op2-secret-0123456789";
+const ADMIN: &str = "admin-secret-0123456789";
+
+async fn api_station() -> (Station, String, CancellationToken, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = Config::sim_for_tests(dir.path().into());
+    cfg.speedup = 4.0;
+    cfg.tokens =
+        Some(format!("eve:viewer:{VIEWER},op1:operator:{OP1},op2:operator:{OP2},root:admin:{ADMIN}"));
+    let stop = CancellationToken::new();
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let url = format!("http://{}", st.http_addr);
+    until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+    (st, url, stop, dir)
+}
+
+async fn call(
+    method: reqwest::Method,
+    url: &str,
+    token: Option<&str>,
+    body: Option<Value>,
+) -> (StatusCode, Value) {
+    let c = reqwest::Client::new();
+    let mut r = c.request(method, url);
+    if let Some(t) = token {
+        r = r.bearer_auth(t);
+    }
+    if let Some(b) = body {
+        r = r.json(&b);
+    }
+    let resp = r.send().await.unwrap();
+    let status = resp.status();
+    (status, resp.json().await.unwrap_or(Value::Null))
+}
+
+#[tokio::test]
+async fn roles_lease_validation_and_estop() {
+    use reqwest::Method as M;
+    let (st, url, stop, _dir) = api_station().await;
+    let api = |p: &str| format!("{url}/api/v1{p}");
+
+    // No token, a wrong token: 401.
+    assert_eq!(call(M::GET, &api("/control/lease"), None, None).await.0, StatusCode::UNAUTHORIZED);
+    assert_eq!(
+        call(
+            M::POST,
+            &api("/robot/drive"),
+            Some("nope-nope-nope-nope"),
+            Some(json!({"velocity_m_min": 1.0}))
+        )
+        .await
+        .0,
+        StatusCode::UNAUTHORIZED
+    );
+    // A viewer reads, and commands nothing.
+    assert_eq!(call(M::GET, &api("/control/lease"), Some(VIEWER), None).await.0, StatusCode::OK);
+    assert_eq!(
+        call(M::POST, &api("/robot/drive"), Some(VIEWER), Some(json!({"velocity_m_min": 1.0}))).await.0,
+        StatusCode::FORBIDDEN
+    );
+    assert_eq!(call(M::POST, &api("/estop"), Some(VIEWER), None).await.0, StatusCode::FORBIDDEN);
+    assert_eq!(
+        call(M::POST, &api("/control/lease"), Some(VIEWER), Some(json!({"reason": "x"}))).await.0,
+        StatusCode::FORBIDDEN
+    );
+    // Motion without the lease: 409.
+    assert_eq!(
+        call(M::POST, &api("/robot/drive"), Some(OP1), Some(json!({"velocity_m_min": 1.0}))).await.0,
+        StatusCode::CONFLICT
+    );
+    // op1 takes the lease; op2 cannot.
+    let (s, b) = call(M::POST, &api("/control/lease"), Some(OP1), Some(json!({"reason": "shift A"}))).await;
+    assert_eq!((s, b["holder"].as_str()), (StatusCode::OK, Some("op1")));
+    let (s, b) = call(M::POST, &api("/control/lease"), Some(OP2), Some(json!({"reason": "me too"}))).await;
+    assert_eq!((s, b["holder"].as_str()), (StatusCode::CONFLICT, Some("op1")));
+    // Bad input: 422 naming the field and its limits; nothing reaches the robot.
+    let executed = st.sim.as_ref().unwrap().borrow().counters.executed;
+    let (s, b) = call(M::POST, &api("/robot/drive"), Some(OP1), Some(json!({"velocity_m_min": 9.0}))).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(
+        (b["field"].as_str(), b["value"].as_f64(), b["max"].as_f64()),
+        (Some("velocity_m_min"), Some(9.0), Some(5.0))
+    );
+    assert_eq!(st.sim.as_ref().unwrap().borrow().counters.executed, executed, "nothing reached the robot");
+    // The lease holder drives.
+    let (s, b) = call(M::POST, &api("/robot/drive"), Some(OP1), Some(json!({"velocity_m_min": 3.0}))).await;
+    assert_eq!(s, StatusCode::OK, "{b}");
+    let mut view = st.sim.clone().unwrap();
+    tokio::time::timeout(Duration::from_secs(10), async {
+        while view.borrow_and_update().velocity_m_s < 0.04 {
+            view.changed().await.unwrap();
+        }
+    })
+    .await
+    .expect("the robot drives");
+    // Any operator's e-stop stops it while another holds the lease.
+    let (s, b) = call(M::POST, &api("/estop"), Some(OP2), None).await;
+    assert_eq!(s, StatusCode::OK, "{b}");
+    tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let v = *view.borrow_and_update();
+            if v.velocity_m_s == 0.0 && v.failsafes.contains(protocol::Failsafes::EMERGENCY_STOP) {
+                return;
+            }
+            view.changed().await.unwrap();
+        }
+    })
+    .await
+    .expect("stopped by the e-stop");
+    // An admin may break the lease.
+    let (s, b) = call(
+        M::POST,
+        &api("/control/lease"),
+        Some(ADMIN),
+        Some(json!({"reason": "handover", "break": true})),
+    )
+    .await;
+    assert_eq!((s, b["holder"].as_str()), (StatusCode::OK, Some("root")));
+    // Every command, accepted or refused, is audited with the token's name.
+    stop.cancel();
+    st.join().await;
+    let (db, _) = station::store::Store::open(&_dir.path().join("station.db")).await.unwrap();
+    let audit = db.audit(0, i64::MAX).await.unwrap();
+    let has = |who: &str, action: &str, result: &str| {
+        audit.iter().any(|a| a.who == who && a.action == action && a.result.starts_with(result))
+    };
+    assert!(has("op2", "emergency_stop", "accepted"), "{audit:#?}");
+    assert!(has("eve", "drive", "refused"));
+    assert!(has("op1", "drive", "refused: velocity_m_min = 9"));
+    assert!(has("op1", "drive", "accepted"));
+    assert!(has("op2", "take_lease", "refused"));
+}
+
+#[tokio::test]
+async fn sim_without_tokens_makes_an_operator_token_readable_only_by_its_owner() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let stop = CancellationToken::new();
+    let st = Station::start(Config::sim_for_tests(dir.path().into()), stop.clone()).await.unwrap();
+    let path = dir.path().join("operator.token");
+    let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600);
+    let token = std::fs::read_to_string(&path).unwrap().trim().to_owned();
+    let url = format!("http://{}/api/v1/control/lease", st.http_addr);
+    assert_eq!(
+        call(reqwest::Method::POST, &url, Some(&token), Some(json!({"reason": "sim"}))).await.0,
+        StatusCode::OK
+    );
+    stop.cancel();
+    st.join().await;
+}
+
+#[tokio::test]
+async fn missions_runs_logs_and_the_calculator() {
+    use reqwest::Method as M;
+    let (st, url, stop, _dir) = api_station().await;
+    let api = |p: &str| format!("{url}/api/v1{p}");
+    let good = json!({"steps": [{"kind": "advance", "to_m": 30.0, "speed_m_min": 5.0}]});
+    // The lease first.
+    assert_eq!(
+        call(M::POST, &api("/missions/start"), Some(OP1), Some(good.clone())).await.0,
+        StatusCode::CONFLICT
+    );
+    call(M::POST, &api("/control/lease"), Some(OP1), Some(json!({"reason": "mission"}))).await;
+    // Out of the robot's limits, out of the profile: 422 naming the step's field.
+    let (s, b) = call(
+        M::POST,
+        &api("/missions/start"),
+        Some(OP1),
+        Some(json!({"steps": [{"kind": "advance", "to_m": 30.0, "speed_m_min": 7.0}]})),
+    )
+    .await;
+    assert_eq!(
+        (s, b["field"].as_str(), b["max"].as_f64()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("steps[0].speed_m_min"), Some(5.0))
+    );
+    let (s, b) = call(M::POST, &api("/missions/start"), Some(OP1), Some(json!({"steps": [{"kind": "clean", "from_m": 0.0, "to_m": 2000.0, "speed_m_min": 3.0, "arm_rpm": 20.0, "jet_pressure_bar": 150.0}]}))).await;
+    assert_eq!(
+        (s, b["field"].as_str(), b["max"].as_f64()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("steps[0].to_m"), Some(1500.0))
+    );
+    let (s, b) = call(M::POST, &api("/missions/start"), Some(OP1), Some(json!({"steps": [{"kind": "clean", "from_m": 0.0, "to_m": 20.0, "speed_m_min": 3.0, "arm_rpm": 40.0, "jet_pressure_bar": 150.0}]}))).await;
+    assert_eq!((s, b["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("steps[0].arm_rpm")));
+    assert!(st.control.snapshot.borrow().mission.is_none(), "nothing started");
+    // A good mission runs.
+    assert_eq!(call(M::POST, &api("/missions/start"), Some(OP1), Some(good)).await.0, StatusCode::OK);
+    let runs = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let (_, r) = call(M::GET, &api("/runs"), Some(VIEWER), None).await;
+            if r.as_array().is_some_and(|a| !a.is_empty()) {
+                return r;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the run is listed");
+    assert_eq!(runs[0]["state"], "running");
+    let (s, b) = call(M::GET, &api("/runs/1"), Some(VIEWER), None).await;
+    assert_eq!((s, b["progress"]["state"].as_str()), (StatusCode::OK, Some("running")));
+    assert_eq!(call(M::GET, &api("/runs/9"), Some(VIEWER), None).await.0, StatusCode::NOT_FOUND);
+    assert_eq!(
+        call(M::POST, &api("/runs/1/pause"), Some(OP2), None).await.0,
+        StatusCode::CONFLICT,
+        "not the lease holder"
+    );
+    assert_eq!(call(M::POST, &api("/runs/1/pause"), Some(OP1), None).await.0, StatusCode::OK);
+    until(&url, Duration::from_secs(5), "paused", |s| s["control"]["mission"]["state"] == "paused").await;
+    assert_eq!(call(M::POST, &api("/runs/1/resume"), Some(OP1), None).await.0, StatusCode::OK);
+    until(&url, Duration::from_secs(5), "running again", |s| s["control"]["mission"]["state"] == "running")
+        .await;
+    assert_eq!(call(M::POST, &api("/runs/1/abort"), Some(OP1), None).await.0, StatusCode::OK);
+    until(&url, Duration::from_secs(5), "aborted", |s| s["control"]["mission"]["state"] == "aborted").await;
+    // Logs.
+    let (s, b) = call(M::GET, &api("/events?severity=bogus"), Some(VIEWER), None).await;
+    assert_eq!((s, b["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("severity")));
+    assert_eq!(call(M::GET, &api("/events?severity=info"), Some(VIEWER), None).await.0, StatusCode::OK);
+    let (_, a) = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let r = call(M::GET, &api("/audit"), Some(VIEWER), None).await;
+            if r.1.as_array().is_some_and(|a| a.iter().any(|x| x["action"] == "abort")) {
+                return r;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("audited");
+    assert!(a.as_array().unwrap().iter().any(|x| x["action"] == "start_mission"
+        && x["who"] == "op1"
+        && x["result"].as_str().unwrap().starts_with("refused")));
+    assert_eq!(call(M::GET, &api("/runs/1/history"), None, None).await.0, StatusCode::UNAUTHORIZED);
+    assert_eq!(call(M::GET, &api("/runs/1/history"), Some(VIEWER), None).await.0, StatusCode::OK);
+    assert_eq!(call(M::GET, &api("/runs/1/recordings"), Some(VIEWER), None).await.0, StatusCode::OK);
+    // The calculator: same numbers as robot-stub analyze; bad geometry named.
+    let (s, b) = call(
+        M::GET,
+        &api("/analysis?diameter_mm=1400&compression_mm=31.219&tether_m=1500"),
+        Some(VIEWER),
+        None,
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    assert!((b["traction_n"].as_f64().unwrap() - 6865.19).abs() < 1.0);
+    assert!((b["tether_load_n"].as_f64().unwrap() - 3648.7).abs() < 0.1);
+    let (s, b) = call(M::GET, &api("/analysis?diameter_mm=1500"), Some(VIEWER), None).await;
+    assert_eq!(
+        (s, b["field"].as_str(), b["max"].as_f64()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("diameter_mm"), Some(1400.0))
+    );
+    stop.cancel();
+    st.join().await;
+}
