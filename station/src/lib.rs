@@ -20,6 +20,7 @@ pub mod winch;
 pub use config::Config;
 
 use anyhow::Context;
+use axum::serve::ListenerExt;
 use robot_stub::clock::Clock;
 use robot_stub::firmware::FirmwareConfig;
 use robot_stub::model::Params;
@@ -153,11 +154,15 @@ impl Station {
             store: Some(store.clone()),
             epoch_ms,
             planned_length_m,
+            shutdown: shutdown.clone(),
             clock,
         });
         let stop = shutdown.clone();
         tracker.spawn(async move {
-            if let Err(e) = axum::serve(listener, app).with_graceful_shutdown(stop.cancelled_owned()).await {
+            if let Err(e) = axum::serve(listener.tap_io(limit_send_buffer), app)
+                .with_graceful_shutdown(stop.cancelled_owned())
+                .await
+            {
                 tracing::error!("HTTP server failed: {e}");
             }
         });
@@ -169,6 +174,16 @@ impl Station {
     pub async fn join(self) {
         self.tracker.wait().await;
     }
+}
+
+/// A modest kernel send buffer per HTTP connection (64 KiB): a WebSocket client that stops
+/// reading then backs up into its own task within a second, where it is noticed and told,
+/// instead of megabytes silently queueing in the kernel.
+fn limit_send_buffer(tcp: &mut tokio::net::TcpStream) {
+    if let Err(e) = socket2::SockRef::from(&*tcp).set_send_buffer_size(64 * 1024) {
+        tracing::debug!("cannot set the send buffer: {e}");
+    }
+    let _ = tcp.set_nodelay(true);
 }
 
 /// A fresh operator token for `--sim`: printed once, written to DATA_DIR/operator.token (0600).

@@ -166,6 +166,8 @@ pub struct TelemetrySample {
     pub telemetry: Telemetry,
     /// Station clock at receipt.
     pub received: Micros,
+    /// Samples received since the station started (1 for the first).
+    pub count: u64,
 }
 
 /// What reaches the link task from its handles.
@@ -494,7 +496,8 @@ impl Link {
     fn on_message(&mut self, now: Micros, msg: Uplink) {
         match msg {
             Uplink::Telemetry(t) => {
-                self.telemetry.send_replace(Some(TelemetrySample { telemetry: t, received: now }));
+                let count = self.telemetry.borrow().map_or(0, |s| s.count) + 1;
+                self.telemetry.send_replace(Some(TelemetrySample { telemetry: t, received: now, count }));
             }
             Uplink::Heartbeat(h) => self.status.send_modify(|s| {
                 s.robot_mode = Some(h.mode);

@@ -263,3 +263,84 @@ async fn missions_runs_logs_and_the_calculator() {
     stop.cancel();
     st.join().await;
 }
+
+async fn ws_connect(
+    addr: std::net::SocketAddr,
+    query: &str,
+    recv_buffer: Option<u32>,
+) -> tokio_tungstenite::WebSocketStream<tokio::net::TcpStream> {
+    let sock = tokio::net::TcpSocket::new_v4().unwrap();
+    if let Some(b) = recv_buffer {
+        sock.set_recv_buffer_size(b).unwrap();
+    }
+    let stream = sock.connect(addr).await.unwrap();
+    let (ws, _) =
+        tokio_tungstenite::client_async(format!("ws://{addr}/api/v1/ws?{query}"), stream).await.unwrap();
+    ws
+}
+
+#[tokio::test]
+async fn twenty_websocket_clients_one_stuck_the_others_and_the_control_loop_unaffected() {
+    use futures::StreamExt;
+    let (st, url, stop, _dir) = api_station().await;
+    let addr = st.http_addr;
+    // A token is required: none, a bad one.
+    assert!(tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/ws")).await.is_err());
+    assert!(
+        tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/ws?token=bad-bad-bad-bad-bad"))
+            .await
+            .is_err()
+    );
+    // The subprotocol form, as a browser sends it.
+    let mut req = tokio_tungstenite::tungstenite::client::IntoClientRequest::into_client_request(format!(
+        "ws://{addr}/api/v1/ws"
+    ))
+    .unwrap();
+    req.headers_mut().insert("sec-websocket-protocol", format!("bearer.{VIEWER}").parse().unwrap());
+    let (mut proto_client, resp) = tokio_tungstenite::connect_async(req).await.unwrap();
+    assert_eq!(resp.headers()["sec-websocket-protocol"], format!("bearer.{VIEWER}"));
+    assert!(tokio::time::timeout(Duration::from_secs(5), proto_client.next()).await.unwrap().is_some());
+
+    // One client that never reads, with a tiny receive buffer, at 50 Hz.
+    let stuck = ws_connect(addr, &format!("token={VIEWER}&rate_hz=50"), Some(4096)).await;
+    let mut readers = Vec::new();
+    for _ in 0..19 {
+        readers.push(ws_connect(addr, &format!("token={VIEWER}&rate_hz=10"), None).await);
+    }
+    let window = Duration::from_secs(3);
+    let counts = futures::future::join_all(readers.into_iter().map(|mut ws| async move {
+        let mut n = 0;
+        let end = tokio::time::Instant::now() + window;
+        while let Ok(Some(Ok(m))) = tokio::time::timeout_at(end, ws.next()).await {
+            let v: Value = serde_json::from_str(m.to_text().unwrap()).unwrap();
+            if v["type"] == "telemetry" {
+                n += 1;
+            }
+        }
+        n
+    }))
+    .await;
+    eprintln!("telemetry messages in 3 s per reading client at 10 Hz: {counts:?}");
+    assert!(counts.iter().all(|&n| (24..=32).contains(&n)), "{counts:?}");
+    // The control loop kept its timing: the link stayed up, the robot saw every heartbeat.
+    let s = status(&url).await.unwrap();
+    assert_eq!(link_state(&s), "up");
+    assert!(st.sim.as_ref().unwrap().borrow().failsafes.is_empty(), "no link-loss failsafe on the robot");
+    // The stuck client, once it reads, is told it missed ticks.
+    let mut stuck = stuck;
+    let told = tokio::time::timeout(Duration::from_secs(10), async {
+        while let Some(Ok(m)) = stuck.next().await {
+            if m.to_text().is_ok_and(|t| t.contains("\"missed\"")) {
+                return true;
+            }
+        }
+        false
+    })
+    .await
+    .unwrap_or(false);
+    assert!(told, "the slow client was told it missed messages");
+    stop.cancel();
+    tokio::time::timeout(Duration::from_secs(10), st.join())
+        .await
+        .expect("the station stops with WebSocket clients connected");
+}

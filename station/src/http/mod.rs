@@ -11,6 +11,7 @@ mod error;
 mod health;
 mod runs;
 pub mod status;
+mod ws;
 
 pub use error::ApiError;
 
@@ -35,6 +36,9 @@ pub struct AppState {
     pub epoch_ms: i64,
     /// Length of the planned profile, m (chainage limits of missions).
     pub planned_length_m: f64,
+    /// Cancelled at shutdown: WebSocket tasks end with it (graceful shutdown does not wait
+    /// for them, and a client that never reads would hold its connection forever).
+    pub shutdown: tokio_util::sync::CancellationToken,
     /// The station's clock (for ages of samples).
     pub clock: Clock,
 }
@@ -45,6 +49,7 @@ pub fn app(state: AppState) -> Router {
         .merge(health::router())
         .merge(status::router())
         .merge(control::router())
-        .merge(runs::router());
+        .merge(runs::router())
+        .merge(ws::router());
     Router::new().nest("/api/v1", api).merge(dashboard::router()).with_state(state)
 }

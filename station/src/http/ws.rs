@@ -1,0 +1,136 @@
+//! `GET /api/v1/ws`: a WebSocket streaming telemetry (rate-limited per client, default 10 Hz,
+//! `?rate_hz=` 1–50), alarms, mission progress and lease changes, as JSON text messages with a
+//! `type`. Browsers cannot set headers on a WebSocket, so the token comes in the query
+//! (`?token=`) or as the subprotocol `bearer.<token>`.
+//!
+//! Every client has its own task reading the station's `watch` channels: a client that does
+//! not read only delays itself. When it falls behind, it is told how many ticks it missed;
+//! nobody else, and never the control loop, waits for it.
+
+use super::auth::Role;
+use super::status::TelemetryJson;
+use super::{ApiError, AppState};
+use axum::Router;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::http::HeaderMap;
+use axum::response::Response;
+use axum::routing::get;
+use serde::Deserialize;
+use serde_json::json;
+use std::time::Duration;
+
+#[derive(Deserialize)]
+struct WsQuery {
+    token: Option<String>,
+    rate_hz: Option<f64>,
+}
+
+/// The subprotocol prefix carrying a token.
+const BEARER_PROTOCOL: &str = "bearer.";
+
+async fn upgrade(
+    State(st): State<AppState>,
+    Query(q): Query<WsQuery>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Result<Response, ApiError> {
+    let from_protocol = headers.get("sec-websocket-protocol").and_then(|v| v.to_str().ok()).and_then(|v| {
+        v.split(',').map(str::trim).find_map(|p| p.strip_prefix(BEARER_PROTOCOL)).map(str::to_owned)
+    });
+    let protocol = from_protocol.as_ref().map(|t| format!("{BEARER_PROTOCOL}{t}"));
+    let token = q.token.or(from_protocol).ok_or(ApiError::Unauthorized)?;
+    let who = st.tokens.check(&token).ok_or(ApiError::Unauthorized)?;
+    who.require(Role::Viewer)?;
+    let rate = q.rate_hz.unwrap_or(10.0);
+    if !(1.0..=50.0).contains(&rate) {
+        return Err(ApiError::OutOfRange { field: "rate_hz".into(), value: rate, min: 1.0, max: 50.0 });
+    }
+    let ws = match protocol {
+        Some(p) => ws.protocols([p]),
+        None => ws,
+    };
+    Ok(ws.on_upgrade(move |socket| client(socket, st, rate)))
+}
+
+async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
+    let mut telemetry = st.link.telemetry.clone();
+    let mut snapshot = st.control.snapshot.clone();
+    let mut alarms = st.control.alarms.clone();
+    let period = Duration::from_secs_f64(1.0 / rate_hz);
+    let mut tick = tokio::time::interval(period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut last_count = 0u64;
+    let mut last_tick = tokio::time::Instant::now();
+    let mut lease = st.lease.get();
+    let mut alarms_seen = alarms.borrow_and_update().len();
+    let _ = telemetry.borrow_and_update();
+    loop {
+        let msg = tokio::select! {
+            _ = st.shutdown.cancelled() => {
+                let _ = socket.send(Message::Close(None)).await;
+                return;
+            }
+            _ = tick.tick() => {
+                let now = tokio::time::Instant::now();
+                let late = now.duration_since(last_tick);
+                last_tick = now;
+                if late > period * 3 {
+                    let missed = (late.as_secs_f64() / period.as_secs_f64()) as u64 - 1;
+                    if send(&mut socket, &st, json!({ "type": "missed", "ticks": missed })).await.is_err() {
+                        return;
+                    }
+                }
+                let l = st.lease.get();
+                if l != lease {
+                    lease = l.clone();
+                    if send(&mut socket, &st, json!({ "type": "lease", "lease": l })).await.is_err() {
+                        return;
+                    }
+                }
+                let sample = *telemetry.borrow_and_update();
+                match sample {
+                    Some(s) if s.count > last_count => {
+                        let skipped = s.count - last_count - 1;
+                        last_count = s.count;
+                        json!({ "type": "telemetry", "skipped": skipped, "telemetry": TelemetryJson::from(&s.telemetry) })
+                    }
+                    _ => continue,
+                }
+            }
+            Ok(()) = snapshot.changed() => {
+                let s = snapshot.borrow_and_update().clone();
+                json!({ "type": "control", "mission": s.mission, "alarms": s.alarms, "traction": s.traction, "winch_mode": s.winch_mode })
+            }
+            Ok(()) = alarms.changed() => {
+                let all = alarms.borrow_and_update().clone();
+                let new: Vec<_> = all.iter().skip(alarms_seen.min(all.len())).cloned().collect();
+                alarms_seen = all.len();
+                if new.is_empty() {
+                    continue;
+                }
+                json!({ "type": "alarms", "alarms": new })
+            }
+            incoming = socket.recv() => match incoming {
+                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return,
+                Some(Ok(_)) => continue,
+            },
+        };
+        if send(&mut socket, &st, msg).await.is_err() {
+            return;
+        }
+    }
+}
+
+/// Send one message; a send blocked by a client that does not read ends at shutdown.
+async fn send(socket: &mut WebSocket, st: &AppState, v: serde_json::Value) -> Result<(), ()> {
+    tokio::select! {
+        r = socket.send(Message::Text(v.to_string().into())) => r.map_err(|_| ()),
+        _ = st.shutdown.cancelled() => Err(()),
+    }
+}
+
+/// `GET /ws`.
+pub fn router() -> Router<AppState> {
+    Router::new().route("/ws", get(upgrade))
+}
