@@ -245,10 +245,17 @@ pub fn start(
         let mut telemetry = link.telemetry.clone();
         let mut status = link.status.clone();
         let mut robot_events = link.robot_events();
-        let mut raw_frames = link.raw_frames();
+        // Subscribed only while a recording is open: the link re-encodes frames only for
+        // subscribers, so outside a run the hot path does no extra work.
+        let mut raw_frames: Option<tokio::sync::broadcast::Receiver<crate::link::RawFrame>> = None;
         let mut was_up = false;
         let mut tick = clock.interval(PERIOD);
         loop {
+            match (books.recording_open, raw_frames.is_some()) {
+                (true, false) => raw_frames = Some(link.raw_frames()),
+                (false, true) => raw_frames = None,
+                _ => {}
+            }
             let input = tokio::select! {
                 _ = shutdown.cancelled() => break,
                 _ = tick.tick() => {
@@ -315,7 +322,7 @@ pub fn start(
                     was_up = up;
                     if up { Input::LinkUp } else { Input::LinkDown }
                 }
-                frame = raw_frames.recv() => {
+                frame = next_raw(&mut raw_frames) => {
                     match frame {
                         Ok(f) if books.recording_open => {
                             let ns = books.rec.epoch_ms as u64 * 1_000_000 + f.at.0 * 1000;
@@ -367,6 +374,16 @@ pub fn start(
         }
     };
     (ControlHandle { snapshot, ops, alarms }, task)
+}
+
+/// The next raw frame, or never when not subscribed.
+async fn next_raw(
+    rx: &mut Option<tokio::sync::broadcast::Receiver<crate::link::RawFrame>>,
+) -> Result<crate::link::RawFrame, tokio::sync::broadcast::error::RecvError> {
+    match rx {
+        Some(r) => r.recv().await,
+        None => std::future::pending().await,
+    }
 }
 
 async fn carry_out(

@@ -166,30 +166,6 @@ impl Checkpoint {
         }
     }
 
-    /// Distance still to drive (m) and holds still to wait (s), from chainage `x`.
-    pub fn remaining(&self, x: f64) -> (f64, f64) {
-        let (mut dist, mut wait, mut pos) = (0.0, 0.0, x);
-        for (i, s) in self.steps.iter().enumerate().skip(self.step) {
-            match *s {
-                Step::Advance { to_m, .. } => {
-                    dist += (to_m - pos).abs();
-                    pos = to_m;
-                }
-                Step::Clean { from_m, to_m, .. } => {
-                    let start = if i == self.step && self.cleaning { pos } else { from_m };
-                    dist += (start - pos).abs() + (to_m - start).abs();
-                    pos = to_m;
-                }
-                Step::Hold { secs } => wait += secs,
-                Step::Return { .. } => {
-                    dist += pos;
-                    pos = 0.0;
-                }
-            }
-        }
-        (dist, wait)
-    }
-
     /// Estimated time to completion at the steps' speeds, s.
     pub fn eta_s(&self, x: f64) -> f64 {
         let (mut t, mut pos) = (0.0, x);

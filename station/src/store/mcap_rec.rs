@@ -144,11 +144,6 @@ impl Recorder {
         self.tx.send(Job::Close { done: Some(done) }).map_err(|_| "recorder stopped".to_string())?;
         rx.recv().map_err(|_| "recorder stopped".to_string())?
     }
-
-    /// Finish the open file without waiting.
-    pub fn close(&self) {
-        let _ = self.tx.send(Job::Close { done: None });
-    }
 }
 
 /// The schemas of the standard channels.
