@@ -32,7 +32,7 @@ fn mcap(n: u64, dir: &std::path::Path) -> (f64, u64, u64, u64) {
 
 async fn sqlite(n: i64, dir: &std::path::Path) -> f64 {
     let (store, _) = Store::open(&dir.join("bench.db")).await.unwrap();
-    store.record(Record::RunStarted { id: 1, steps_json: "[]".into(), at_ms: 0 });
+    store.record(Record::RunStarted { id: 1, mission_id: None, steps_json: "[]".into(), at_ms: 0 });
     let start = Instant::now();
     for i in 0..n {
         let row = SummaryRow {

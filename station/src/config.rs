@@ -51,6 +51,12 @@ pub struct Config {
     /// made, printed once and written to DATA_DIR/operator.token (mode 0600).
     #[arg(long, env = "STATION_TOKENS", hide_env_values = true)]
     pub tokens: Option<String>,
+    /// Origins allowed to call the API from another site's page (CORS); none: CORS off.
+    #[arg(long = "cors-origin", env = "STATION_CORS_ORIGINS", value_delimiter = ',')]
+    pub cors_origins: Vec<String>,
+    /// Sustained API requests per second per client (the emergency stop is never limited).
+    #[arg(long, env = "STATION_HTTP_RATE", default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub http_rate: u32,
     /// Telemetry rate of the embedded simulator, Hz.
     #[arg(long, env = "STATION_SIM_TELEMETRY_HZ", default_value_t = 50.0)]
     pub sim_telemetry_hz: f64,

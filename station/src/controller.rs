@@ -17,6 +17,7 @@ use crate::store::{AuditRow, EventRow, Record, Store, SummaryRow};
 use crate::winch::WinchDriver;
 use robot_stub::clock::Clock;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::time::Duration;
 use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
@@ -30,15 +31,94 @@ pub struct ControlHandle {
     /// The core's latest snapshot.
     pub snapshot: watch::Receiver<Snapshot>,
     /// Operator commands.
-    ops: mpsc::Sender<Operator>,
+    ops: mpsc::Sender<Request>,
     /// Recent alarm events (newest last, bounded).
     pub alarms: watch::Receiver<Vec<Alarm>>,
+    /// The run in progress (running or paused), if any.
+    pub run: watch::Receiver<Option<i64>>,
+    /// The loop's timing, for `/metrics`.
+    pub stats: std::sync::Arc<LoopStats>,
+}
+
+/// The control loop's timing.
+#[derive(Default, Debug)]
+pub struct LoopStats {
+    ticks: AtomicU64,
+    overruns: AtomicU64,
+    max_step_us: AtomicU64,
+    last_step_us: AtomicU64,
+}
+
+/// A copy of [`LoopStats`].
+#[derive(Debug, Clone, Copy)]
+pub struct LoopStatsSnapshot {
+    /// Control periods run.
+    pub ticks: u64,
+    /// Periods that began more than half a period late.
+    pub overruns: u64,
+    /// Longest step (core plus its outputs), µs of wall time.
+    pub max_step_us: u64,
+    /// Latest step, µs of wall time.
+    pub last_step_us: u64,
+}
+
+impl LoopStats {
+    /// Read them.
+    pub fn snapshot(&self) -> LoopStatsSnapshot {
+        LoopStatsSnapshot {
+            ticks: self.ticks.load(Relaxed),
+            overruns: self.overruns.load(Relaxed),
+            max_step_us: self.max_step_us.load(Relaxed),
+            last_step_us: self.last_step_us.load(Relaxed),
+        }
+    }
+
+    fn tick(&self, late: bool, step: Duration) {
+        self.ticks.fetch_add(1, Relaxed);
+        if late {
+            self.overruns.fetch_add(1, Relaxed);
+        }
+        let us = step.as_micros() as u64;
+        self.last_step_us.store(us, Relaxed);
+        self.max_step_us.fetch_max(us, Relaxed);
+    }
+}
+
+/// What the control task is asked to do.
+enum Request {
+    Op(Operator),
+    /// Start a stored mission on its pipeline: the run is linked to the mission, and the
+    /// core plans with the pipeline's profile.
+    Start {
+        mission_id: i64,
+        steps: Vec<crate::control::mission::Step>,
+        profile: robot_stub::profile::Profile,
+    },
 }
 
 impl ControlHandle {
     /// Send an operator command.
     pub async fn operator(&self, op: Operator) {
-        let _ = self.ops.send(op).await;
+        let _ = self.ops.send(Request::Op(op)).await;
+    }
+
+    /// Start a stored mission; returns the new run's id once the control task has opened it
+    /// (`None` if it did not within `wait`).
+    pub async fn start_mission(
+        &self,
+        mission_id: i64,
+        steps: Vec<crate::control::mission::Step>,
+        profile: robot_stub::profile::Profile,
+        wait: Duration,
+    ) -> Option<i64> {
+        let mut run = self.run.clone();
+        run.mark_unchanged();
+        let before = *run.borrow();
+        if self.ops.send(Request::Start { mission_id, steps, profile }).await.is_err() {
+            return None;
+        }
+        let opened = tokio::time::timeout(wait, run.wait_for(|r| r.is_some() && *r != before)).await;
+        opened.ok()?.ok().and_then(|r| *r)
     }
 }
 
@@ -69,6 +149,8 @@ struct Books {
     last_summary_s: f64,
     last_control_s: f64,
     recorder_fault: bool,
+    /// The stored mission the next run starts (none: an ad-hoc mission).
+    pending_mission: Option<i64>,
 }
 
 impl Books {
@@ -132,6 +214,7 @@ impl Books {
             self.part = 0;
             self.rec.store.record(Record::RunStarted {
                 id,
+                mission_id: self.pending_mission.take(),
                 steps_json: serde_json::to_string(&cp.steps).unwrap_or_default(),
                 at_ms,
             });
@@ -240,7 +323,11 @@ pub fn start(
         last_summary_s: f64::NEG_INFINITY,
         last_control_s: f64::NEG_INFINITY,
         recorder_fault: false,
+        pending_mission: None,
     };
+    let (run_tx, run_rx) = watch::channel(books.run);
+    let stats = std::sync::Arc::new(LoopStats::default());
+    let loop_stats = stats.clone();
     let task = async move {
         let mut telemetry = link.telemetry.clone();
         let mut status = link.status.clone();
@@ -250,6 +337,8 @@ pub fn start(
         let mut raw_frames: Option<tokio::sync::broadcast::Receiver<crate::link::RawFrame>> = None;
         let mut was_up = false;
         let mut tick = clock.interval(PERIOD);
+        let mut last_tick_s = f64::INFINITY;
+        let mut tick_started = None;
         loop {
             match (books.recording_open, raw_frames.is_some()) {
                 (true, false) => raw_frames = Some(link.raw_frames()),
@@ -259,6 +348,11 @@ pub fn start(
             let input = tokio::select! {
                 _ = shutdown.cancelled() => break,
                 _ = tick.tick() => {
+                    let started = std::time::Instant::now();
+                    let now_s = clock.now().as_secs_f64();
+                    // Late: more than one and a half periods since the last tick began.
+                    let late = now_s - last_tick_s > PERIOD.as_secs_f64() * 1.5;
+                    last_tick_s = now_s;
                     link.heartbeat();
                     if let Some(w) = winch.as_mut() {
                         match tokio::time::timeout(clock.wall_duration(PERIOD * 5), w.read()).await {
@@ -273,6 +367,7 @@ pub fn start(
                             Err(_) => tracing::warn!("winch read timed out"),
                         }
                     }
+                    tick_started = Some((started, late));
                     match books.rec.recorder.health().error {
                         Some(e) if !books.recorder_fault => {
                             books.recorder_fault = true;
@@ -345,7 +440,21 @@ pub fn start(
                     }
                     continue;
                 }
-                Some(op) = ops_rx.recv() => {
+                Some(req) = ops_rx.recv() => {
+                    let op = match req {
+                        Request::Op(op) => op,
+                        Request::Start { mission_id, steps, profile } => {
+                            let busy = core.snapshot().mission.is_some_and(|m| matches!(m.state, State::Running | State::Paused));
+                            if busy {
+                                tracing::warn!("mission {mission_id} not started: a run is in progress");
+                                continue;
+                            }
+                            books.pending_mission = Some(mission_id);
+                            let outs = core.step(clock.now().as_secs_f64(), Input::Operator(Operator::Plan(profile)));
+                            carry_out(outs, &link, &mut winch, &mut books, &alarms_tx, clock).await;
+                            Operator::StartMission(steps)
+                        }
+                    };
                     let at_ms = books.at_ms(clock);
                     books.rec.store.record(Record::Audit(AuditRow {
                         at_ms,
@@ -366,6 +475,10 @@ pub fn start(
                 books.rec.recorder.message(Topic::Control, books.ns(clock), &snap);
             }
             snap_tx.send_replace(snap);
+            run_tx.send_if_modified(|r| std::mem::replace(r, books.run) != books.run);
+            if let Some((started, late)) = tick_started.take() {
+                loop_stats.tick(late, started.elapsed());
+            }
         }
         // Shutting down: finish the recording properly.
         if books.recording_open {
@@ -373,7 +486,7 @@ pub fn start(
             let _ = tokio::task::spawn_blocking(move || rec.close_and_wait()).await;
         }
     };
-    (ControlHandle { snapshot, ops, alarms }, task)
+    (ControlHandle { snapshot, ops, alarms, run: run_rx, stats }, task)
 }
 
 /// The next raw frame, or never when not subscribed.

@@ -44,6 +44,10 @@ pub struct Station {
     pub control: controller::ControlHandle,
     /// Every task of the station.
     tracker: TaskTracker,
+    /// The HTTP application (the same state as the listener's), for in-process requests.
+    pub router: axum::Router,
+    /// The stored pipeline of the planned profile.
+    pub planned_pipeline: i64,
 }
 
 impl Station {
@@ -65,6 +69,8 @@ impl Station {
         // the control loop must be there to send heartbeats.
         let recording = open_records(&config, &tracker).await?;
         let (store, epoch_ms) = (recording.store.clone(), recording.epoch_ms);
+        let recorder = recording.recorder.clone();
+        let planned_pipeline = seed_pipeline(&store, &planned, epoch_ms).await?;
         let boot_mission = match (&config.mission, &recording.resumed) {
             (Some(path), None) => {
                 let text =
@@ -118,7 +124,6 @@ impl Station {
         let (link, link_task) = link::start(connector, link_cfg, clock, shutdown.clone());
         tracker.spawn(link_task);
 
-        let planned_length_m = planned.length_m();
         let core = control::Core::new(control::ControlConfig::default(), Params::default(), planned);
         let (control, control_task) =
             controller::start(core, link.clone(), winch, recording, clock, shutdown.clone());
@@ -146,19 +151,29 @@ impl Station {
             }
             tokens
         });
-        let app = http::app(http::AppState {
+        let state = http::AppState {
             link: link.clone(),
             control: control.clone(),
             tokens,
             lease: Default::default(),
             store: Some(store.clone()),
             epoch_ms,
-            planned_length_m,
             shutdown: shutdown.clone(),
             clock,
-        });
+            http: Default::default(),
+            recorder: Some(recorder),
+        };
+        let limits = http::HttpLimits {
+            requests_per_s: config.http_rate,
+            burst: config.http_rate.saturating_mul(2),
+            cors_origins: config.cors_origins.clone(),
+            ..Default::default()
+        };
+        let app = http::app(state, &limits);
+        let router = app.clone();
         let stop = shutdown.clone();
         tracker.spawn(async move {
+            let app = app.into_make_service_with_connect_info::<std::net::SocketAddr>();
             if let Err(e) = axum::serve(listener.tap_io(limit_send_buffer), app)
                 .with_graceful_shutdown(stop.cancelled_owned())
                 .await
@@ -167,13 +182,29 @@ impl Station {
             }
         });
         tracker.close();
-        Ok(Station { http_addr, link, sim, sim_faults, control, tracker })
+        Ok(Station { http_addr, link, sim, sim_faults, control, tracker, router, planned_pipeline })
     }
 
     /// Wait until every task has stopped (after `shutdown` was cancelled).
     pub async fn join(self) {
-        self.tracker.wait().await;
+        // Drop every handle first: the router holds the store, whose writer ends only when
+        // the last sender is gone.
+        let tracker = self.tracker.clone();
+        drop(self);
+        tracker.wait().await;
     }
+}
+
+/// The planned profile as a stored pipeline (found by name and content, else stored), so
+/// missions can be made on it at once; returns its id.
+async fn seed_pipeline(store: &store::Store, planned: &Profile, epoch_ms: i64) -> anyhow::Result<i64> {
+    let text = toml::to_string(planned)?;
+    let found =
+        store.pipelines().await?.into_iter().find(|p| p.name == planned.name && p.profile_toml == text);
+    Ok(match found {
+        Some(p) => p.id,
+        None => store.create_pipeline(&planned.name, &text, epoch_ms).await?,
+    })
 }
 
 /// A modest kernel send buffer per HTTP connection (64 KiB): a WebSocket client that stops

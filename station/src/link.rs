@@ -180,6 +180,8 @@ pub struct LinkHandle {
     pub status: watch::Receiver<LinkStatus>,
     /// Latest telemetry.
     pub telemetry: watch::Receiver<Option<TelemetrySample>>,
+    /// The robot's parameters as last reported (`Param` answers), by wire id.
+    pub params: watch::Receiver<std::collections::BTreeMap<u16, ParamValue>>,
     /// Commands to the robot.
     commands: mpsc::Sender<CommandRequest>,
     /// Heartbeat requests from the control loop.
@@ -239,6 +241,7 @@ pub fn start(
     let (status_tx, status) =
         watch::channel(LinkStatus { transport: connector.describe(), ..Default::default() });
     let (telemetry_tx, telemetry) = watch::channel(None);
+    let (params_tx, params) = watch::channel(Default::default());
     let (commands, commands_rx) = mpsc::channel(64);
     let (beats, beats_rx) = mpsc::channel(4);
     let (events, _) = broadcast::channel(256);
@@ -250,6 +253,7 @@ pub fn start(
         clock,
         status: status_tx,
         telemetry: telemetry_tx,
+        params: params_tx,
         shutdown,
         commands_rx,
         beats_rx,
@@ -257,7 +261,7 @@ pub fn start(
         frames: frames.clone(),
     }
     .run();
-    (LinkHandle { status, telemetry, commands, beats, events, frames }, task)
+    (LinkHandle { status, telemetry, params, commands, beats, events, frames }, task)
 }
 
 struct Link {
@@ -266,6 +270,7 @@ struct Link {
     clock: Clock,
     status: watch::Sender<LinkStatus>,
     telemetry: watch::Sender<Option<TelemetrySample>>,
+    params: watch::Sender<std::collections::BTreeMap<u16, ParamValue>>,
     shutdown: CancellationToken,
     /// Commands in flight, across sessions (ids keep increasing).
     table: CommandTable<oneshot::Sender<CommandResult>>,
@@ -522,7 +527,13 @@ impl Link {
                     let _ = reply.send(result);
                 }
             }
-            Uplink::Param(p) => tracing::debug!("param {} = {}", p.id, p.value),
+            // The robot sends `Param` before the command's `Done`, so a caller that waited for
+            // the command finds the value here.
+            Uplink::Param(p) => {
+                self.params.send_modify(|m| {
+                    m.insert(p.id.0, p);
+                });
+            }
         }
         if !matches!(msg, Uplink::Heartbeat(_)) {
             self.status.send_modify(|s| s.last_rx_s = Some(now.as_secs_f64()));

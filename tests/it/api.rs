@@ -15,10 +15,11 @@ const ADMIN: &str = "admin-secret-0123456789";
 
 async fn api_station() -> (Station, String, CancellationToken, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = Config::sim_for_tests(dir.path().into());
+    let mut cfg = test_config(dir.path().into());
     cfg.speedup = 4.0;
-    cfg.tokens =
-        Some(format!("eve:viewer:{VIEWER},op1:operator:{OP1},op2:operator:{OP2},root:admin:{ADMIN}"));
+    cfg.tokens = Some(format!(
+        "eve:viewer:{VIEWER},op1:operator:{OP1},op2:operator:{OP2},root:admin:{ADMIN},harness:viewer:{HARNESS_SECRET}"
+    ));
     let stop = CancellationToken::new();
     let st = Station::start(cfg, stop.clone()).await.unwrap();
     let url = format!("http://{}", st.http_addr);
@@ -167,35 +168,60 @@ async fn missions_runs_logs_and_the_calculator() {
     use reqwest::Method as M;
     let (st, url, stop, _dir) = api_station().await;
     let api = |p: &str| format!("{url}/api/v1{p}");
-    let good = json!({"steps": [{"kind": "advance", "to_m": 30.0, "speed_m_min": 5.0}]});
-    // The lease first.
-    assert_eq!(
-        call(M::POST, &api("/missions/start"), Some(OP1), Some(good.clone())).await.0,
-        StatusCode::CONFLICT
-    );
-    call(M::POST, &api("/control/lease"), Some(OP1), Some(json!({"reason": "mission"}))).await;
-    // Out of the robot's limits, out of the profile: 422 naming the step's field.
+    let pipeline = st.planned_pipeline;
+    let mission = |steps: Value| json!({"name": "t", "pipeline_id": pipeline, "steps": steps});
+    // The planned profile is a stored pipeline; a bad pipeline is refused naming the section.
+    let (s, b) = call(M::GET, &api(&format!("/pipelines/{pipeline}")), Some(VIEWER), None).await;
+    assert_eq!((s, b["length_m"].as_f64()), (StatusCode::OK, Some(1500.0)));
     let (s, b) = call(
         M::POST,
-        &api("/missions/start"),
+        &api("/pipelines"),
         Some(OP1),
-        Some(json!({"steps": [{"kind": "advance", "to_m": 30.0, "speed_m_min": 7.0}]})),
+        Some(json!({"name": "wide", "sections": [{"length_m": 100.0, "diameter_mm": 1400.0}, {"length_m": 100.0, "diameter_mm": 1500.0}]})),
+    )
+    .await;
+    assert_eq!(
+        (s, b["field"].as_str(), b["max"].as_f64()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("sections[1].diameter_mm"), Some(1400.0))
+    );
+    // Out of the robot's limits, out of the profile: 422 naming the step's field; nothing stored.
+    let (s, b) = call(
+        M::POST,
+        &api("/missions"),
+        Some(OP1),
+        Some(mission(json!([{"kind": "advance", "to_m": 30.0, "speed_m_min": 7.0}]))),
     )
     .await;
     assert_eq!(
         (s, b["field"].as_str(), b["max"].as_f64()),
         (StatusCode::UNPROCESSABLE_ENTITY, Some("steps[0].speed_m_min"), Some(5.0))
     );
-    let (s, b) = call(M::POST, &api("/missions/start"), Some(OP1), Some(json!({"steps": [{"kind": "clean", "from_m": 0.0, "to_m": 2000.0, "speed_m_min": 3.0, "arm_rpm": 20.0, "jet_pressure_bar": 150.0}]}))).await;
+    let (s, b) = call(M::POST, &api("/missions"), Some(OP1), Some(mission(json!([{"kind": "clean", "from_m": 0.0, "to_m": 2000.0, "speed_m_min": 3.0, "arm_rpm": 20.0, "jet_pressure_bar": 150.0}])))).await;
     assert_eq!(
         (s, b["field"].as_str(), b["max"].as_f64()),
         (StatusCode::UNPROCESSABLE_ENTITY, Some("steps[0].to_m"), Some(1500.0))
     );
-    let (s, b) = call(M::POST, &api("/missions/start"), Some(OP1), Some(json!({"steps": [{"kind": "clean", "from_m": 0.0, "to_m": 20.0, "speed_m_min": 3.0, "arm_rpm": 40.0, "jet_pressure_bar": 150.0}]}))).await;
+    let (s, b) = call(M::POST, &api("/missions"), Some(OP1), Some(mission(json!([{"kind": "clean", "from_m": 0.0, "to_m": 20.0, "speed_m_min": 3.0, "arm_rpm": 40.0, "jet_pressure_bar": 150.0}])))).await;
     assert_eq!((s, b["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("steps[0].arm_rpm")));
+    let (_, listed) = call(M::GET, &api("/missions"), Some(VIEWER), None).await;
+    assert_eq!(listed, json!([]), "nothing stored");
+    let (s, m) = call(
+        M::POST,
+        &api("/missions"),
+        Some(OP1),
+        Some(mission(json!([{"kind": "advance", "to_m": 30.0, "speed_m_min": 5.0}]))),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{m}");
+    let start = api(&format!("/missions/{}/start", m["id"]));
+    // The lease first.
+    assert_eq!(call(M::POST, &start, Some(OP1), None).await.0, StatusCode::CONFLICT);
     assert!(st.control.snapshot.borrow().mission.is_none(), "nothing started");
+    call(M::POST, &api("/control/lease"), Some(OP1), Some(json!({"reason": "mission"}))).await;
     // A good mission runs.
-    assert_eq!(call(M::POST, &api("/missions/start"), Some(OP1), Some(good)).await.0, StatusCode::OK);
+    let (s, b) = call(M::POST, &start, Some(OP1), None).await;
+    assert_eq!((s, b["run_id"].as_i64()), (StatusCode::OK, Some(1)), "{b}");
+    assert_eq!(call(M::POST, &start, Some(OP1), None).await.0, StatusCode::CONFLICT, "one run at a time");
     let runs = tokio::time::timeout(Duration::from_secs(10), async {
         loop {
             let (_, r) = call(M::GET, &api("/runs"), Some(VIEWER), None).await;

@@ -5,7 +5,7 @@ use crate::harness::*;
 use futures::{SinkExt, StreamExt};
 use protocol::codec::RobotCodec;
 use protocol::*;
-use station::{Config, Station};
+use station::Station;
 use std::time::Duration;
 use tokio::net::TcpListener;
 use tokio_util::codec::Framed;
@@ -16,7 +16,7 @@ async fn station_against(
     addr: std::net::SocketAddr,
     dir: &std::path::Path,
 ) -> (Station, String, CancellationToken) {
-    let mut cfg = Config::sim_for_tests(dir.to_path_buf());
+    let mut cfg = test_config(dir.to_path_buf());
     cfg.sim = false;
     cfg.link = Some(format!("tcp:{addr}").parse().unwrap());
     let stop = CancellationToken::new();

@@ -64,19 +64,51 @@ impl Proc {
     }
 }
 
+/// The viewer token the harness reads status with, on stations it did not give `--sim` alone
+/// (add `harness:viewer:{HARNESS_SECRET}` to the tokens of an in-process station).
+pub const HARNESS_SECRET: &str = "harness-viewer-secret-0123";
+
+/// Tokens of stations whose token is not [`HARNESS_SECRET`], by base URL.
+static TOKENS: std::sync::Mutex<Vec<(String, String)>> = std::sync::Mutex::new(Vec::new());
+
+/// Read `base`'s status with `token` from now on.
+pub fn register_token(base: &str, token: &str) {
+    TOKENS.lock().unwrap().push((base.to_owned(), token.to_owned()));
+}
+
+/// The token the harness uses for `base`.
+pub fn token_for(base: &str) -> String {
+    let t = TOKENS.lock().unwrap();
+    t.iter().rev().find(|(b, _)| b == base).map_or_else(|| HARNESS_SECRET.to_owned(), |(_, t)| t.clone())
+}
+
 /// Start the station binary with `args` plus an ephemeral HTTP port; returns the process and
-/// its base URL.
+/// its base URL. In `--sim` with no `--tokens` the station makes its operator token, which the
+/// harness reads from the data directory; otherwise it adds its own viewer token.
 pub async fn station(args: &[&str], data_dir: &std::path::Path) -> (Proc, String) {
     let mut all = vec!["--http", "127.0.0.1:0", "--data-dir", data_dir.to_str().unwrap()];
     all.extend_from_slice(args);
+    let own = format!("harness:viewer:{HARNESS_SECRET}");
+    let sim_token = args.contains(&"--sim") && !args.contains(&"--tokens");
+    if !sim_token && !args.contains(&"--tokens") {
+        all.extend(["--tokens", &own]);
+    }
     let mut p = Proc::spawn("station", &all);
-    let url = p.line_after("station listening on ").await;
-    (p, url.trim_end_matches('/').to_owned())
+    let url = p.line_after("station listening on ").await.trim_end_matches('/').to_owned();
+    if sim_token {
+        let t = std::fs::read_to_string(data_dir.join("operator.token")).expect("the sim operator token");
+        register_token(&url, t.trim());
+    }
+    (p, url)
 }
 
 /// GET `{base}/api/v1/status` as JSON (None if the station does not answer).
 pub async fn status(base: &str) -> Option<Value> {
-    let r = reqwest::get(format!("{base}/api/v1/status")).await.ok()?;
+    let c = reqwest::Client::new();
+    let r = c.get(format!("{base}/api/v1/status")).bearer_auth(token_for(base)).send().await.ok()?;
+    if !r.status().is_success() {
+        return None;
+    }
     r.json().await.ok()
 }
 
@@ -110,4 +142,11 @@ pub fn link_state(s: &Value) -> &str {
 /// The robot time of a status document's telemetry.
 pub fn robot_time(s: &Value) -> Option<f64> {
     s["telemetry"]["robot_time_s"].as_f64()
+}
+
+/// `Config::sim_for_tests` with the harness's viewer token, so [`status`] can read it.
+pub fn test_config(data_dir: PathBuf) -> station::Config {
+    let mut cfg = station::Config::sim_for_tests(data_dir);
+    cfg.tokens = Some(format!("harness:viewer:{HARNESS_SECRET}"));
+    cfg
 }

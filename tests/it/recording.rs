@@ -3,16 +3,16 @@
 //! robot is still controlled.
 
 use crate::harness::*;
+use station::Station;
 use station::control::Operator;
 use station::control::mission::{State, Step};
 use station::store::Store;
-use station::{Config, Station};
 use std::collections::HashMap;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
 async fn run_short_mission(dir: &std::path::Path) -> String {
-    let mut cfg = Config::sim_for_tests(dir.into());
+    let mut cfg = test_config(dir.into());
     cfg.speedup = 8.0;
     let stop = CancellationToken::new();
     let st = Station::start(cfg, stop.clone()).await.unwrap();

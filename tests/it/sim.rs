@@ -1,7 +1,7 @@
 //! `station --sim` in-process: the embedded robot over the real codec and link.
 
 use crate::harness::*;
-use station::{Config, Station};
+use station::Station;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
@@ -9,7 +9,7 @@ use tokio_util::sync::CancellationToken;
 async fn embedded_simulator_streams_telemetry_and_answers_pings() {
     let dir = tempfile::tempdir().unwrap();
     let stop = CancellationToken::new();
-    let st = Station::start(Config::sim_for_tests(dir.path().into()), stop.clone()).await.unwrap();
+    let st = Station::start(test_config(dir.path().into()), stop.clone()).await.unwrap();
     let url = format!("http://{}", st.http_addr);
     let (s, _) = until(&url, Duration::from_secs(5), "up with an rtt", |s| {
         link_state(s) == "up" && s["link"]["rtt_ms"].is_number() && robot_time(s).is_some()
@@ -30,7 +30,7 @@ async fn embedded_simulator_streams_telemetry_and_answers_pings() {
 async fn speedup_runs_the_shared_clock_faster() {
     let dir = tempfile::tempdir().unwrap();
     let stop = CancellationToken::new();
-    let mut cfg = Config::sim_for_tests(dir.path().into());
+    let mut cfg = test_config(dir.path().into());
     cfg.speedup = 20.0;
     let st = Station::start(cfg, stop.clone()).await.unwrap();
     let url = format!("http://{}", st.http_addr);

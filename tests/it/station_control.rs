@@ -3,16 +3,16 @@
 
 use crate::harness::*;
 use protocol::Command;
+use station::Station;
 use station::commands::CommandResult;
 use station::control::Operator;
 use station::control::mission::{State, Step};
-use station::{Config, Station};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
 async fn sim_station(speedup: f64) -> (Station, String, CancellationToken, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = Config::sim_for_tests(dir.path().into());
+    let mut cfg = test_config(dir.path().into());
     cfg.speedup = speedup;
     let stop = CancellationToken::new();
     let st = Station::start(cfg, stop.clone()).await.unwrap();
@@ -113,7 +113,7 @@ async fn a_mission_runs_on_the_embedded_plant_at_speedup_with_the_winch_followin
 async fn a_restarted_station_resumes_its_mission_paused() {
     let dir = tempfile::tempdir().unwrap();
     let start = |speedup: f64| {
-        let mut cfg = Config::sim_for_tests(dir.path().into());
+        let mut cfg = test_config(dir.path().into());
         cfg.speedup = speedup;
         let stop = CancellationToken::new();
         async move { (Station::start(cfg, stop.clone()).await.unwrap(), stop) }

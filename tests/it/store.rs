@@ -83,8 +83,18 @@ async fn a_run_left_running_is_marked_interrupted_at_the_next_start() {
     let db = dir.path().join("s.db");
     {
         let (s, _) = Store::open(&db).await.unwrap();
-        s.record(station::store::Record::RunStarted { id: 1, steps_json: "[]".into(), at_ms: 10 });
-        s.record(station::store::Record::RunStarted { id: 2, steps_json: "[]".into(), at_ms: 20 });
+        s.record(station::store::Record::RunStarted {
+            id: 1,
+            mission_id: None,
+            steps_json: "[]".into(),
+            at_ms: 10,
+        });
+        s.record(station::store::Record::RunStarted {
+            id: 2,
+            mission_id: None,
+            steps_json: "[]".into(),
+            at_ms: 20,
+        });
         s.record(station::store::Record::RunState {
             run_id: 1,
             state: "completed",

@@ -80,6 +80,8 @@ pub enum Operator {
     Winch(WinchMode),
     /// Emergency stop.
     EmergencyStop,
+    /// Plan with another pipeline profile (ignored while a mission is running or paused).
+    Plan(Profile),
 }
 
 /// Inputs of the core.
@@ -102,7 +104,19 @@ pub enum Input {
 }
 
 /// Kinds of alarm the supervisor raises.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, schemars::JsonSchema)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum AlarmKind {
     /// No link to the robot.
@@ -260,6 +274,8 @@ pub struct Snapshot {
     pub traction: Option<TractionState>,
     /// Active alarms.
     pub alarms: Vec<(AlarmKind, String)>,
+    /// The critical alarm that holds the robot (a mission cannot resume until it is cleared).
+    pub blocking: Option<AlarmKind>,
     /// What the operator could do about a shrinking margin.
     pub advice: Vec<String>,
     /// Mission state.
@@ -333,6 +349,11 @@ impl Core {
         }
     }
 
+    /// A mission is running or paused.
+    pub fn mission_active(&self) -> bool {
+        self.mission.as_ref().is_some_and(|m| matches!(m.state, State::Running | State::Paused))
+    }
+
     /// Resume from a stored checkpoint (after a restart): the mission comes back paused.
     pub fn restore(&mut self, mut cp: Checkpoint) {
         if cp.state == State::Running {
@@ -355,6 +376,7 @@ impl Core {
             winch_mode: self.winch_mode,
             traction: self.last_traction,
             alarms: self.alarms.iter().map(|(k, a)| (*k, a.reason.clone())).collect(),
+            blocking: self.blocking(),
             advice: self.advice(),
             mission: self.mission.as_ref().map(|m| MissionProgress {
                 state: m.state,
@@ -457,7 +479,15 @@ impl Core {
 
     fn operator(&mut self, now_s: f64, op: Operator, out: &mut Vec<Output>) {
         match op {
+            Operator::Plan(profile) => {
+                if !self.mission_active() {
+                    self.traction = TractionMonitor::new(self.traction.params.clone(), profile);
+                }
+            }
             Operator::StartMission(steps) => {
+                if self.mission_active() {
+                    return;
+                }
                 self.mission = Some(Checkpoint::start(steps));
                 self.checkpoint(out);
             }

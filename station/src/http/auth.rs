@@ -116,7 +116,7 @@ impl FromRequestParts<AppState> for Caller {
 }
 
 /// Who holds the control lease.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
 pub struct LeaseHolder {
     /// Token name.
     pub holder: String,

@@ -1,23 +1,36 @@
-//! Direct control: the lease, the emergency stop, drive and stop. Motion needs the lease;
-//! an emergency stop is accepted from any operator. Every command, accepted or refused, is in
-//! the audit log with the token's name; bad input is refused with 422 and nothing reaches the
-//! robot.
+//! Direct control: the lease, the emergency stop, drive and stop, preload, arm, jet, the winch,
+//! and clearing failsafes and alarms. Motion and winch commands need the lease; an emergency
+//! stop is accepted from any operator. Every command, accepted or refused, is in the audit log
+//! with the token's name; bad input is refused with 422 and nothing reaches the robot.
 
 use super::auth::{Caller, LeaseHolder, Role};
-use super::{ApiError, AppState};
+use super::error::{ApiJson, ApiPath};
+use super::{ApiError, AppState, ErrorBody, Outcome};
 use crate::commands::CommandResult;
+use crate::control::{AlarmKind, Operator, WinchMode};
 use crate::store::{AuditRow, Record};
+use axum::Json;
 use axum::extract::State;
-use axum::routing::{get, post};
-use axum::{Json, Router};
-use protocol::Command;
+use protocol::{Command, Failsafes, PreloadTarget, WheelFrame};
 use serde::Deserialize;
-use serde_json::{Value, json};
+use utoipa::ToSchema;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 /// Speed limit of the robot, m/min.
 pub const MAX_SPEED_M_MIN: f64 = 5.0;
+/// Cleaning arm speed range, rpm (0 is off).
+pub const ARM_RPM: (f64, f64) = (10.0, 30.0);
+/// Jet pressure range, bar.
+pub const JET_BAR: (f64, f64) = (0.0, 200.0);
+/// Preload spring compression range, mm.
+pub const COMPRESSION_MM: (f64, f64) = (0.0, 60.0);
+/// Preload mean wall force range, N.
+pub const NORMAL_FORCE_N: (f64, f64) = (0.0, 5000.0);
+/// Manual winch line speed limit, m/min (paying out is positive).
+pub const WINCH_SPEED_M_MIN: f64 = 10.0;
 
-fn audit(st: &AppState, who: &str, action: &str, detail: String, result: &str) {
+pub(super) fn audit(st: &AppState, who: &str, action: &str, detail: String, result: &str) {
     if let Some(store) = &st.store {
         let at_ms = st.epoch_ms + (st.clock.now().0 / 1000) as i64;
         store.record(Record::Audit(AuditRow {
@@ -30,114 +43,157 @@ fn audit(st: &AppState, who: &str, action: &str, detail: String, result: &str) {
     }
 }
 
-/// Audit a finished request's outcome.
-pub(super) fn audit_result(
+/// Run `f` (its checks and its command) and audit the outcome, accepted or refused.
+pub(super) async fn audited<T: serde::Serialize>(
     st: &AppState,
     who: &Caller,
     action: &str,
     detail: String,
-    r: &Result<Value, ApiError>,
-) {
-    let outcome = match r {
+    f: impl std::future::Future<Output = Result<T, ApiError>>,
+) -> Result<Json<T>, ApiError> {
+    let r = f.await;
+    let outcome = match &r {
         Ok(_) => "accepted".to_string(),
         Err(e) => format!("refused: {e}"),
     };
     audit(st, &who.name, action, detail, &outcome);
-}
-
-/// Run `f`'s checks and command, auditing the outcome either way.
-async fn audited(
-    st: &AppState,
-    who: &Caller,
-    action: &str,
-    detail: String,
-    f: impl std::future::Future<Output = Result<Value, ApiError>>,
-) -> Result<Json<Value>, ApiError> {
-    let r = f.await;
-    audit_result(st, who, action, detail, &r);
     r.map(Json)
 }
 
-async fn robot(st: &AppState, c: Command) -> Result<Value, ApiError> {
+/// A value within `min..=max`, or 422 naming the field.
+pub(super) fn within(field: impl Into<String>, value: f64, min: f64, max: f64) -> Result<f64, ApiError> {
+    if value.is_finite() && value >= min && value <= max {
+        Ok(value)
+    } else {
+        Err(ApiError::OutOfRange { field: field.into(), value, min, max })
+    }
+}
+
+/// Send a command and wait for the robot's final answer.
+pub(super) async fn robot(st: &AppState, c: Command) -> Result<Outcome, ApiError> {
     match st.link.command(c).await {
-        CommandResult::Done => Ok(json!({ "result": "done" })),
+        CommandResult::Done => Ok(Outcome::new("done")),
+        CommandResult::LinkLost if st.link.status.borrow().state != crate::link::LinkState::Up => {
+            Err(ApiError::LinkDown)
+        }
         other => Err(ApiError::Robot(format!("{other:?}"))),
     }
 }
 
-#[derive(Deserialize)]
-struct TakeLease {
+/// Direct motion fights a running mission: pause it first.
+fn no_run_in_progress(st: &AppState) -> Result<(), ApiError> {
+    let snap = st.control.snapshot.borrow();
+    match &snap.mission {
+        Some(m) if m.state == crate::control::mission::State::Running => {
+            Err(ApiError::Busy("a mission is running; pause it first".into()))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// Take the control lease.
+#[derive(Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TakeLease {
+    /// Why (in the audit log and shown to others).
     reason: String,
+    /// An admin breaks another's lease.
     #[serde(default, rename = "break")]
     break_it: bool,
 }
 
+/// Who holds the control lease (`null`: nobody).
+#[utoipa::path(get, path = "/control/lease", tag = "control",
+    responses((status = 200, body = Option<LeaseHolder>), (status = 401, body = ErrorBody)))]
 async fn get_lease(State(st): State<AppState>, who: Caller) -> Result<Json<Option<LeaseHolder>>, ApiError> {
     who.require(Role::Viewer)?;
     Ok(Json(st.lease.get()))
 }
 
+/// Take the control lease (an admin may break another's).
+#[utoipa::path(post, path = "/control/lease", tag = "control", request_body = TakeLease,
+    responses((status = 200, body = LeaseHolder), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 409, description = "held by another", body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
 async fn take_lease(
     State(st): State<AppState>,
     who: Caller,
-    Json(b): Json<TakeLease>,
-) -> Result<Json<Value>, ApiError> {
+    ApiJson(b): ApiJson<TakeLease>,
+) -> Result<Json<LeaseHolder>, ApiError> {
     let now = st.clock.now().as_secs_f64();
     audited(&st, &who, "take_lease", b.reason.clone(), async {
         who.require(Role::Operator)?;
+        if b.reason.trim().is_empty() {
+            return Err(ApiError::BadValue {
+                field: "reason".into(),
+                expected: "a reason, not empty".into(),
+            });
+        }
         let h = st.lease.take(&who, b.reason.clone(), now, b.break_it)?;
-        Ok(serde_json::to_value(h).expect("JSON"))
+        Ok(h)
     })
     .await
 }
 
-async fn release_lease(State(st): State<AppState>, who: Caller) -> Result<Json<Value>, ApiError> {
+/// Give the control lease back (the holder, or an admin).
+#[utoipa::path(delete, path = "/control/lease", tag = "control",
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 409, body = ErrorBody)))]
+async fn release_lease(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "release_lease", String::new(), async {
         who.require(Role::Operator)?;
         st.lease.release(&who)?;
-        Ok(json!({ "holder": null }))
+        Ok(Outcome::new("released"))
     })
     .await
 }
 
-async fn estop(State(st): State<AppState>, who: Caller) -> Result<Json<Value>, ApiError> {
+/// Emergency stop: any operator, lease or not. Latches until cleared.
+#[utoipa::path(post, path = "/estop", tag = "control",
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 502, body = ErrorBody), (status = 503, body = ErrorBody)))]
+async fn estop(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "emergency_stop", String::new(), async {
         who.require(Role::Operator)?;
         // Straight to the robot, and to the core so it holds everything until cleared.
-        st.control.operator(crate::control::Operator::EmergencyStop).await;
+        st.control.operator(Operator::EmergencyStop).await;
         robot(&st, Command::EmergencyStop).await
     })
     .await
 }
 
-#[derive(Deserialize, Debug)]
-struct Drive {
+/// Drive along the pipe.
+#[derive(Deserialize, ToSchema, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct Drive {
+    /// m/min, positive into the pipe, |v| ≤ 5.
     velocity_m_min: f64,
 }
 
+/// Drive at a signed speed (needs the lease; not while a mission runs).
+#[utoipa::path(post, path = "/robot/drive", tag = "robot", request_body = Drive,
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
 async fn drive(
     State(st): State<AppState>,
     who: Caller,
-    Json(b): Json<Drive>,
-) -> Result<Json<Value>, ApiError> {
+    ApiJson(b): ApiJson<Drive>,
+) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "drive", format!("{b:?}"), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
-        let v = b.velocity_m_min;
-        if !v.is_finite() || v.abs() > MAX_SPEED_M_MIN {
-            return Err(ApiError::OutOfRange {
-                field: "velocity_m_min".into(),
-                value: v,
-                min: -MAX_SPEED_M_MIN,
-                max: MAX_SPEED_M_MIN,
-            });
-        }
+        let v = within("velocity_m_min", b.velocity_m_min, -MAX_SPEED_M_MIN, MAX_SPEED_M_MIN)?;
+        no_run_in_progress(&st)?;
         robot(&st, Command::Drive { velocity_m_s: (v / 60.0) as f32 }).await
     })
     .await
 }
 
-async fn stop(State(st): State<AppState>, who: Caller) -> Result<Json<Value>, ApiError> {
+/// Controlled stop (needs the lease).
+#[utoipa::path(post, path = "/robot/stop", tag = "robot",
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 502, body = ErrorBody)))]
+async fn stop(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "stop", String::new(), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
@@ -146,11 +202,290 @@ async fn stop(State(st): State<AppState>, who: Caller) -> Result<Json<Value>, Ap
     .await
 }
 
+/// Which wheel frame.
+#[derive(Deserialize, ToSchema, Debug, Clone, Copy)]
+#[serde(rename_all = "snake_case")]
+pub enum Frame {
+    /// Wheels 1–3.
+    Front,
+    /// Wheels 4–6.
+    Rear,
+}
+
+/// A preload target: exactly one of compression or mean wall force.
+#[derive(Deserialize, ToSchema, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct Preload {
+    /// Which frame.
+    frame: Frame,
+    /// Spring compression to hold, mm (0–60).
+    compression_mm: Option<f64>,
+    /// Mean wall force per wheel to hold, N (0–5000).
+    normal_force_n: Option<f64>,
+}
+
+/// Set a frame's preload target (needs the lease; not while a mission runs).
+#[utoipa::path(post, path = "/robot/preload", tag = "robot", request_body = Preload,
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
+async fn preload(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiJson(b): ApiJson<Preload>,
+) -> Result<Json<Outcome>, ApiError> {
+    audited(&st, &who, "set_preload", format!("{b:?}"), async {
+        who.require(Role::Operator)?;
+        st.lease.require(&who)?;
+        let target = match (b.compression_mm, b.normal_force_n) {
+            (Some(c), None) => PreloadTarget::CompressionM(
+                (within("compression_mm", c, COMPRESSION_MM.0, COMPRESSION_MM.1)? * 1e-3) as f32,
+            ),
+            (None, Some(f)) => {
+                PreloadTarget::NormalForceN(
+                    within("normal_force_n", f, NORMAL_FORCE_N.0, NORMAL_FORCE_N.1)? as f32
+                )
+            }
+            _ => {
+                return Err(ApiError::BadValue {
+                    field: "compression_mm".into(),
+                    expected: "exactly one of compression_mm and normal_force_n".into(),
+                });
+            }
+        };
+        no_run_in_progress(&st)?;
+        let frame = match b.frame {
+            Frame::Front => WheelFrame::Front,
+            Frame::Rear => WheelFrame::Rear,
+        };
+        robot(&st, Command::SetPreload { frame, target }).await
+    })
+    .await
+}
+
+/// Cleaning arm speed.
+#[derive(Deserialize, ToSchema, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct Arm {
+    /// rpm: 0 (off) or 10–30.
+    rpm: f64,
+}
+
+/// Run or stop the cleaning arm (needs the lease; not while a mission runs).
+#[utoipa::path(post, path = "/robot/arm", tag = "robot", request_body = Arm,
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
+async fn arm(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiJson(b): ApiJson<Arm>,
+) -> Result<Json<Outcome>, ApiError> {
+    audited(&st, &who, "set_arm", format!("{b:?}"), async {
+        who.require(Role::Operator)?;
+        st.lease.require(&who)?;
+        let rpm = if b.rpm == 0.0 { 0.0 } else { within("rpm", b.rpm, ARM_RPM.0, ARM_RPM.1)? };
+        no_run_in_progress(&st)?;
+        robot(&st, Command::SetArm { rpm: rpm as f32 }).await
+    })
+    .await
+}
+
+/// The water jet.
+#[derive(Deserialize, ToSchema, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct Jet {
+    /// Valve open.
+    on: bool,
+    /// Target pressure, bar (0–200).
+    #[serde(default)]
+    pressure_bar: f64,
+}
+
+/// Open or close the water jet (needs the lease; not while a mission runs).
+#[utoipa::path(post, path = "/robot/jet", tag = "robot", request_body = Jet,
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
+async fn jet(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiJson(b): ApiJson<Jet>,
+) -> Result<Json<Outcome>, ApiError> {
+    audited(&st, &who, "set_jet", format!("{b:?}"), async {
+        who.require(Role::Operator)?;
+        st.lease.require(&who)?;
+        let bar = within("pressure_bar", b.pressure_bar, JET_BAR.0, JET_BAR.1)?;
+        no_run_in_progress(&st)?;
+        robot(&st, Command::SetJet { on: b.on, pressure_pa: (bar * 1e5) as f32 }).await
+    })
+    .await
+}
+
+/// The winch's mode.
+#[derive(Deserialize, ToSchema, Debug, Clone, Copy)]
+#[serde(rename_all = "snake_case")]
+pub enum WinchModeName {
+    /// Payout follows the robot at the target back-tension.
+    Auto,
+    /// Hold the target tension (reversing, retrieval).
+    Tension,
+    /// Brake on.
+    Lock,
+    /// A fixed line speed (`speed_m_min`).
+    Manual,
+}
+
+/// Set the winch's mode.
+#[derive(Deserialize, ToSchema, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct Winch {
+    /// Mode.
+    mode: WinchModeName,
+    /// Line speed for `manual`, m/min, positive pays out (|v| ≤ 10).
+    speed_m_min: Option<f64>,
+}
+
+/// Set the winch's mode and, in manual, its line speed (needs the lease).
+#[utoipa::path(post, path = "/winch", tag = "winch", request_body = Winch,
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
+async fn winch(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiJson(b): ApiJson<Winch>,
+) -> Result<Json<Outcome>, ApiError> {
+    audited(&st, &who, "winch_mode", format!("{b:?}"), async {
+        who.require(Role::Operator)?;
+        st.lease.require(&who)?;
+        let mode = match (b.mode, b.speed_m_min) {
+            (WinchModeName::Manual, Some(v)) => {
+                WinchMode::Manual(within("speed_m_min", v, -WINCH_SPEED_M_MIN, WINCH_SPEED_M_MIN)? / 60.0)
+            }
+            (WinchModeName::Manual, None) => {
+                return Err(ApiError::BadValue {
+                    field: "speed_m_min".into(),
+                    expected: "a line speed for manual mode".into(),
+                });
+            }
+            (_, Some(_)) => {
+                return Err(ApiError::BadValue {
+                    field: "speed_m_min".into(),
+                    expected: "no speed except in manual mode".into(),
+                });
+            }
+            (WinchModeName::Auto, None) => WinchMode::Auto,
+            (WinchModeName::Tension, None) => WinchMode::Tension,
+            (WinchModeName::Lock, None) => WinchMode::Lock,
+        };
+        st.control.operator(Operator::Winch(mode)).await;
+        Ok(Outcome::new("set"))
+    })
+    .await
+}
+
+/// Clear some of the robot's latched failsafes.
+#[derive(Deserialize, ToSchema, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct ClearFailsafes {
+    /// Failsafe names, as `/status` lists them (e.g. `EMERGENCY_STOP`).
+    failsafes: Vec<String>,
+    /// Why it is safe to go on (audited).
+    reason: String,
+}
+
+/// Clear latched failsafes on the robot (needs the lease). One whose cause persists stays.
+#[utoipa::path(post, path = "/robot/failsafes/clear", tag = "robot", request_body = ClearFailsafes,
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
+async fn clear_failsafes(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiJson(b): ApiJson<ClearFailsafes>,
+) -> Result<Json<Outcome>, ApiError> {
+    audited(&st, &who, "clear_failsafe", format!("{b:?}"), async {
+        who.require(Role::Operator)?;
+        st.lease.require(&who)?;
+        if b.reason.trim().is_empty() {
+            return Err(ApiError::BadValue {
+                field: "reason".into(),
+                expected: "a reason, not empty".into(),
+            });
+        }
+        let mut set = Failsafes::NONE;
+        for (i, name) in b.failsafes.iter().enumerate() {
+            let Some((f, _)) = Failsafes::NAMES.iter().find(|(_, n)| n == name) else {
+                let names: Vec<_> = Failsafes::NAMES.iter().map(|(_, n)| *n).collect();
+                return Err(ApiError::BadValue {
+                    field: format!("failsafes[{i}]"),
+                    expected: format!("one of {}", names.join(", ")),
+                });
+            };
+            set = set.union(*f);
+        }
+        if set == Failsafes::NONE {
+            return Err(ApiError::BadValue {
+                field: "failsafes".into(),
+                expected: "at least one name".into(),
+            });
+        }
+        robot(&st, Command::ClearFailsafe { failsafes: set }).await
+    })
+    .await
+}
+
+/// Clear a station alarm.
+#[derive(Deserialize, ToSchema, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct ClearAlarm {
+    /// Why it is safe to go on (audited, and in the alarm's cleared event).
+    reason: String,
+}
+
+/// Clear one of the station's alarms by kind (needs the lease): the operator's decision.
+#[utoipa::path(post, path = "/alarms/{kind}/clear", tag = "control", request_body = ClearAlarm,
+    params(("kind" = String, Path, description = "alarm kind, as /status lists it (e.g. emergency_stop)")),
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
+async fn clear_alarm(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiPath(kind): ApiPath<String>,
+    ApiJson(b): ApiJson<ClearAlarm>,
+) -> Result<Json<Outcome>, ApiError> {
+    audited(&st, &who, "clear_alarm", format!("{kind}: {}", b.reason), async {
+        who.require(Role::Operator)?;
+        st.lease.require(&who)?;
+        let k: AlarmKind = serde_json::from_value(serde_json::Value::String(kind.clone()))
+            .map_err(|_| ApiError::NotFound { what: format!("alarm kind {kind:?}") })?;
+        if b.reason.trim().is_empty() {
+            return Err(ApiError::BadValue {
+                field: "reason".into(),
+                expected: "a reason, not empty".into(),
+            });
+        }
+        let active = st.control.snapshot.borrow().alarms.iter().any(|(a, _)| *a == k);
+        if !active {
+            return Err(ApiError::NotFound { what: format!("active alarm {kind}") });
+        }
+        st.control.operator(Operator::ClearAlarm(k, b.reason.clone())).await;
+        Ok(Outcome::new("cleared"))
+    })
+    .await
+}
+
 /// The control routes.
-pub fn router() -> Router<AppState> {
-    Router::new()
-        .route("/control/lease", get(get_lease).post(take_lease).delete(release_lease))
-        .route("/estop", post(estop))
-        .route("/robot/drive", post(drive))
-        .route("/robot/stop", post(stop))
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(get_lease, take_lease, release_lease))
+        .routes(routes!(drive))
+        .routes(routes!(stop))
+        .routes(routes!(preload))
+        .routes(routes!(arm))
+        .routes(routes!(jet))
+        .routes(routes!(winch))
+        .routes(routes!(clear_failsafes))
+        .routes(routes!(clear_alarm))
+}
+
+/// The emergency stop, apart: it is never rate-limited.
+pub fn estop_router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(estop))
 }

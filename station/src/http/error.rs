@@ -51,6 +51,18 @@ pub enum ApiError {
         /// What is allowed.
         expected: String,
     },
+    /// The request conflicts with what the station is doing (a run in progress, say).
+    #[error("{0}")]
+    Busy(String),
+    /// The link to the robot is down: nothing was sent.
+    #[error("the link to the robot is down; nothing was sent")]
+    LinkDown,
+    /// Too many requests from this client.
+    #[error("too many requests; retry after {retry_after_s} s")]
+    TooMany {
+        /// Seconds.
+        retry_after_s: u64,
+    },
     /// No such thing.
     #[error("{what} not found")]
     NotFound {
@@ -65,12 +77,31 @@ pub enum ApiError {
     Internal(String),
 }
 
+/// The body of every error response.
+#[derive(serde::Serialize, utoipa::ToSchema)]
+pub struct ErrorBody {
+    /// What is wrong, in words.
+    pub error: String,
+    /// The request field at fault (422).
+    pub field: Option<String>,
+    /// The value sent (422, out of range).
+    pub value: Option<f64>,
+    /// Lowest allowed (422, out of range).
+    pub min: Option<f64>,
+    /// Highest allowed (422, out of range).
+    pub max: Option<f64>,
+    /// Who holds the lease (409).
+    pub holder: Option<String>,
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = match &self {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::Forbidden { .. } => StatusCode::FORBIDDEN,
-            ApiError::NoLease | ApiError::LeaseHeld { .. } => StatusCode::CONFLICT,
+            ApiError::NoLease | ApiError::LeaseHeld { .. } | ApiError::Busy(_) => StatusCode::CONFLICT,
+            ApiError::LinkDown => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::TooMany { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::OutOfRange { .. } | ApiError::BadValue { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::Robot(_) => StatusCode::BAD_GATEWAY,
@@ -92,10 +123,122 @@ impl IntoResponse for ApiError {
             _ => {}
         }
         let mut r = (status, Json(body)).into_response();
+        if let ApiError::TooMany { retry_after_s } = &self {
+            r.headers_mut().insert(axum::http::header::RETRY_AFTER, (*retry_after_s).into());
+        }
         if status == StatusCode::UNAUTHORIZED {
             r.headers_mut()
                 .insert(axum::http::header::WWW_AUTHENTICATE, axum::http::HeaderValue::from_static("Bearer"));
         }
         r
+    }
+}
+
+/// `Json<T>` whose rejection is an [`ApiError`]: a 422 naming the field serde stopped at.
+pub struct ApiJson<T>(pub T);
+
+/// `Query<T>` whose rejection is an [`ApiError`].
+pub struct ApiQuery<T>(pub T);
+
+/// `Path<T>` whose rejection is an [`ApiError`].
+pub struct ApiPath<T>(pub T);
+
+/// serde's message, as axum words it, split into the field it names and the whole text:
+/// `steps[0].speed_m_min: invalid type …` or `missing field `speed_m_min``.
+fn field_of(text: &str) -> (String, String) {
+    let text = text.split_once("target type: ").map_or(text, |(_, rest)| rest).to_string();
+    let named = |t: &str| t.split('`').nth(1).map(str::to_owned);
+    let field = match text.split_once(": ") {
+        Some((path, rest)) if !path.contains(' ') => match named(rest) {
+            Some(f) if rest.starts_with("missing field") || rest.starts_with("unknown field") => {
+                format!("{path}.{f}")
+            }
+            _ => path.to_owned(),
+        },
+        _ if text.starts_with("missing field") || text.starts_with("unknown field") => {
+            named(&text).unwrap_or_default()
+        }
+        _ => String::new(),
+    };
+    (if field.is_empty() { "body".into() } else { field }, text)
+}
+
+impl<S: Send + Sync, T: serde::de::DeserializeOwned> axum::extract::FromRequest<S> for ApiJson<T> {
+    type Rejection = ApiError;
+    async fn from_request(req: axum::extract::Request, state: &S) -> Result<Self, ApiError> {
+        use axum::extract::rejection::JsonRejection;
+        match Json::<T>::from_request(req, state).await {
+            Ok(Json(v)) => Ok(ApiJson(v)),
+            Err(JsonRejection::JsonDataError(e)) => {
+                let (field, text) = field_of(&e.body_text());
+                Err(ApiError::BadValue { field, expected: text })
+            }
+            Err(JsonRejection::JsonSyntaxError(e)) => Err(ApiError::BadValue {
+                field: "body".into(),
+                expected: format!("valid JSON ({})", e.body_text()),
+            }),
+            Err(JsonRejection::MissingJsonContentType(_)) => {
+                Err(ApiError::BadValue { field: "content-type".into(), expected: "application/json".into() })
+            }
+            Err(JsonRejection::BytesRejection(e)) => {
+                Err(ApiError::BadValue { field: "body".into(), expected: e.body_text() })
+            }
+            Err(e) => Err(ApiError::BadValue { field: "body".into(), expected: e.body_text() }),
+        }
+    }
+}
+
+impl<S: Send + Sync, T: serde::de::DeserializeOwned> axum::extract::FromRequestParts<S> for ApiQuery<T> {
+    type Rejection = ApiError;
+    async fn from_request_parts(parts: &mut axum::http::request::Parts, state: &S) -> Result<Self, ApiError> {
+        match axum::extract::Query::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Query(v)) => Ok(ApiQuery(v)),
+            Err(e) => {
+                let text = e.body_text();
+                let text = text.split_once("query string: ").map_or(text.as_str(), |(_, r)| r).to_owned();
+                let field = text.split_once(": ").map_or("query".to_owned(), |(f, _)| f.to_owned());
+                let field = if field.contains(' ') { "query".to_owned() } else { field };
+                Err(ApiError::BadValue { field, expected: text })
+            }
+        }
+    }
+}
+
+impl<S: Send + Sync, T: serde::de::DeserializeOwned + Send> axum::extract::FromRequestParts<S>
+    for ApiPath<T>
+{
+    type Rejection = ApiError;
+    async fn from_request_parts(parts: &mut axum::http::request::Parts, state: &S) -> Result<Self, ApiError> {
+        match axum::extract::Path::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Path(v)) => Ok(ApiPath(v)),
+            Err(e) => Err(ApiError::BadValue { field: "path".into(), expected: e.body_text() }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::field_of;
+
+    #[test]
+    fn serde_messages_name_their_field() {
+        let cases = [
+            (
+                "Failed to deserialize the JSON body into the target type: steps[0].speed_m_min: invalid type: string \"x\", expected f64 at line 1 column 9",
+                "steps[0].speed_m_min",
+            ),
+            (
+                "Failed to deserialize the JSON body into the target type: missing field `velocity_m_min` at line 1 column 2",
+                "velocity_m_min",
+            ),
+            (
+                "Failed to deserialize the JSON body into the target type: steps[1]: missing field `to_m` at line 1 column 2",
+                "steps[1].to_m",
+            ),
+            ("Failed to deserialize the JSON body into the target type: expected value at line 1", "body"),
+        ];
+        for (text, field) in cases {
+            assert_eq!(field_of(text).0, field, "{text}");
+        }
     }
 }

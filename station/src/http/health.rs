@@ -1,16 +1,23 @@
 //! `GET /api/v1/health`: unauthenticated liveness for load balancers and scripts.
 
 use super::AppState;
-use axum::{Json, Router, routing::get};
+use axum::Json;
 use serde::Serialize;
+use utoipa_axum::{router::OpenApiRouter, routes};
 
-#[derive(Serialize)]
+/// Liveness.
+#[derive(Serialize, utoipa::ToSchema)]
 struct Health {
+    /// `ok`.
     status: &'static str,
+    /// The station's version.
     version: &'static str,
+    /// The tether protocol's version.
     protocol_version: u16,
 }
 
+/// Liveness (no token).
+#[utoipa::path(get, path = "/health", tag = "meta", security(()), responses((status = 200, body = Health)))]
 async fn health() -> Json<Health> {
     Json(Health {
         status: "ok",
@@ -19,6 +26,6 @@ async fn health() -> Json<Health> {
     })
 }
 
-pub fn router() -> Router<AppState> {
-    Router::new().route("/health", get(health))
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(health))
 }

@@ -1,23 +1,35 @@
-//! Everything web. Each resource module exposes `router()`; [`app`] merges them under
-//! `/api/v1` and serves the dashboard at `/`.
+//! Everything web. Each resource module exposes an `OpenApiRouter` whose routes are
+//! registered with `utoipa_axum::routes!`, so a route and its OpenAPI entry are one
+//! declaration; [`api`] merges them under `/api/v1`, [`app`] adds the dashboard and the
+//! layers (request size and rate limits, HTTP metrics, CORS when configured).
 //!
 //! Invariant: handlers read state through handles and never touch the transport; JSON types
 //! live here and are converted from wire types explicitly, with units in the field names.
+//! The emergency stop is outside the rate limit: it must never be refused for being busy.
 
 pub mod auth;
 mod control;
 mod dashboard;
 mod error;
 mod health;
+mod metrics;
+mod missions;
+mod params;
 mod runs;
 pub mod status;
 mod ws;
 
-pub use error::ApiError;
+pub use control::{ARM_RPM, COMPRESSION_MM, JET_BAR, MAX_SPEED_M_MIN, NORMAL_FORCE_N};
+pub use error::{ApiError, ErrorBody};
+pub use metrics::HttpMetrics;
 
 use crate::link::LinkHandle;
 use axum::Router;
 use robot_stub::clock::Clock;
+use serde::Serialize;
+use std::sync::Arc;
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
 
 /// What the handlers can reach.
 #[derive(Clone)]
@@ -27,29 +39,151 @@ pub struct AppState {
     /// The control task's published state.
     pub control: crate::controller::ControlHandle,
     /// The configured tokens (hashes only).
-    pub tokens: std::sync::Arc<auth::Tokens>,
+    pub tokens: Arc<auth::Tokens>,
     /// The control lease.
     pub lease: auth::Lease,
     /// The store, for the audit log.
     pub store: Option<crate::store::Store>,
     /// UNIX ms at the clock's zero (audit times).
     pub epoch_ms: i64,
-    /// Length of the planned profile, m (chainage limits of missions).
-    pub planned_length_m: f64,
     /// Cancelled at shutdown: WebSocket tasks end with it (graceful shutdown does not wait
     /// for them, and a client that never reads would hold its connection forever).
     pub shutdown: tokio_util::sync::CancellationToken,
     /// The station's clock (for ages of samples).
     pub clock: Clock,
+    /// Request counters for `/metrics`.
+    pub http: Arc<HttpMetrics>,
+    /// Where the recorder's health is read (for `/metrics`).
+    pub recorder: Option<crate::store::mcap_rec::Recorder>,
+}
+
+/// Limits of the HTTP side.
+#[derive(Debug, Clone)]
+pub struct HttpLimits {
+    /// Largest request body, bytes.
+    pub max_body_bytes: usize,
+    /// Sustained requests per second per client (token, or peer address without one).
+    pub requests_per_s: u32,
+    /// Burst allowed above the sustained rate.
+    pub burst: u32,
+    /// Origins allowed to call the API from a browser; empty: CORS off (same origin only).
+    pub cors_origins: Vec<String>,
+}
+
+impl Default for HttpLimits {
+    fn default() -> Self {
+        HttpLimits { max_body_bytes: 64 * 1024, requests_per_s: 50, burst: 100, cors_origins: Vec::new() }
+    }
+}
+
+/// A command's outcome.
+#[derive(Serialize, utoipa::ToSchema, Debug)]
+pub struct Outcome {
+    /// `done` (the robot carried it out), `set`, `cleared`, `released`, `paused`, …
+    pub result: String,
+}
+
+impl Outcome {
+    fn new(r: &str) -> Outcome {
+        Outcome { result: r.into() }
+    }
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "Water-main cleaning robot: surface station",
+        description = "Operators' API. Bearer tokens with roles viewer < operator < admin; motion and \
+            winch commands need the control lease (POST /api/v1/control/lease); POST /api/v1/estop \
+            needs only the operator role. Errors are JSON naming the field, the value and the limit.",
+    ),
+    modifiers(&Bearer),
+    security(("bearer" = [])),
+)]
+struct Doc;
+
+struct Bearer;
+
+impl utoipa::Modify for Bearer {
+    fn modify(&self, doc: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        doc.components.get_or_insert_with(Default::default).add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(HttpBuilder::new().scheme(HttpAuthScheme::Bearer).build()),
+        );
+    }
+}
+
+/// The API routes under `/api/v1`, in two parts: rate-limited, and never limited (the
+/// emergency stop, health).
+fn api_parts() -> (OpenApiRouter<AppState>, OpenApiRouter<AppState>) {
+    let limited = OpenApiRouter::new()
+        .merge(status::router())
+        .merge(control::router())
+        .merge(missions::router())
+        .merge(runs::router())
+        .merge(params::router())
+        .merge(metrics::router())
+        .merge(ws::router())
+        .routes(utoipa_axum::routes!(openapi_json));
+    let unlimited = OpenApiRouter::new().merge(health::router()).merge(control::estop_router());
+    (limited, unlimited)
+}
+
+/// The OpenAPI document of every route the app serves.
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    let (limited, unlimited) = api_parts();
+    OpenApiRouter::with_openapi(Doc::openapi())
+        .nest("/api/v1", limited.merge(unlimited))
+        .merge(dashboard::router())
+        .into_openapi()
+}
+
+/// This document (OpenAPI 3.1).
+#[utoipa::path(get, path = "/openapi.json", tag = "meta", security(()),
+    responses((status = 200, description = "the OpenAPI document", content_type = "application/json")))]
+async fn openapi_json() -> axum::Json<utoipa::openapi::OpenApi> {
+    static DOC: std::sync::OnceLock<utoipa::openapi::OpenApi> = std::sync::OnceLock::new();
+    axum::Json(DOC.get_or_init(openapi).clone())
 }
 
 /// The whole HTTP application.
-pub fn app(state: AppState) -> Router {
-    let api = Router::new()
-        .merge(health::router())
-        .merge(status::router())
-        .merge(control::router())
-        .merge(runs::router())
-        .merge(ws::router());
-    Router::new().nest("/api/v1", api).merge(dashboard::router()).with_state(state)
+pub fn app(state: AppState, limits: &HttpLimits) -> Router {
+    use tower_governor::GovernorLayer;
+    use tower_governor::governor::GovernorConfigBuilder;
+    let (limited, unlimited) = api_parts();
+    let (limited, _) = limited.split_for_parts();
+    let (unlimited, _) = unlimited.split_for_parts();
+    let period = std::time::Duration::from_secs_f64(1.0 / f64::from(limits.requests_per_s.max(1)));
+    let governor = GovernorConfigBuilder::default()
+        .period(period)
+        .burst_size(limits.burst.max(1))
+        .key_extractor(metrics::ClientKey)
+        .finish()
+        .expect("rate and burst are positive");
+    let governor = GovernorLayer::new(governor).error_handler(|e| {
+        use axum::response::IntoResponse;
+        let retry_after_s = match e {
+            tower_governor::GovernorError::TooManyRequests { wait_time, .. } => wait_time.max(1),
+            _ => 1,
+        };
+        ApiError::TooMany { retry_after_s }.into_response()
+    });
+    let api = limited.layer(governor).merge(unlimited);
+    let (site, _) = dashboard::router().split_for_parts();
+    let mut app = Router::new()
+        .nest("/api/v1", api)
+        .merge(site)
+        .layer(axum::middleware::from_fn_with_state(state.http.clone(), metrics::count))
+        .layer(tower_http::limit::RequestBodyLimitLayer::new(limits.max_body_bytes));
+    if !limits.cors_origins.is_empty() {
+        let origins: Vec<_> = limits.cors_origins.iter().filter_map(|o| o.parse().ok()).collect();
+        app = app.layer(
+            tower_http::cors::CorsLayer::new()
+                .allow_origin(origins)
+                .allow_methods(tower_http::cors::Any)
+                .allow_headers([axum::http::header::AUTHORIZATION, axum::http::header::CONTENT_TYPE]),
+        );
+    }
+    app.with_state(state)
 }

@@ -1,153 +1,96 @@
-//! Missions and runs: start a mission (validated against the robot's limits and the planned
-//! profile), pause, resume, abort; list runs, their 1 Hz history and recordings; the event
-//! and audit logs; the traction calculator of `robot-stub analyze`.
+//! Runs: pause, resume, abort; list runs, their 1 Hz history and recordings, and download a
+//! recording; the event and audit logs; the traction calculator of `robot-stub analyze`.
 
 use super::auth::{Caller, Role};
-use super::{ApiError, AppState};
+use super::control::within;
+use super::error::{ApiPath, ApiQuery};
+use super::{ApiError, AppState, ErrorBody, Outcome};
 use crate::control::Operator;
-use crate::control::mission::Step;
-use axum::extract::{Path, Query, State};
-use axum::routing::{get, post};
-use axum::{Json, Router};
-use serde::Deserialize;
-use serde_json::{Value, json};
+use crate::control::mission::State as RunState;
+use crate::store::{AuditRow, EventRow, RecordingRow, RunRow, SummaryRow};
+use axum::Json;
+use axum::extract::State;
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
-/// A mission step as the API spells it (units in the names).
-#[derive(Debug, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum ApiStep {
-    /// Drive to a chainage.
-    Advance {
-        /// m.
-        to_m: f64,
-        /// m/min.
-        speed_m_min: f64,
-    },
-    /// Clean a section.
-    Clean {
-        /// m.
-        from_m: f64,
-        /// m.
-        to_m: f64,
-        /// m/min.
-        speed_m_min: f64,
-        /// rpm, 10–30.
-        arm_rpm: f64,
-        /// bar, 0–200.
-        jet_pressure_bar: f64,
-    },
-    /// Wait.
-    Hold {
-        /// s.
-        secs: f64,
-    },
-    /// Reverse to the entrance.
-    Return {
-        /// m/min.
-        speed_m_min: f64,
-    },
-}
-
-fn within(field: String, value: f64, min: f64, max: f64) -> Result<f64, ApiError> {
-    if value.is_finite() && value >= min && value <= max {
-        Ok(value)
-    } else {
-        Err(ApiError::OutOfRange { field, value, min, max })
+/// The run must be the one in progress.
+fn current(st: &AppState, id: i64) -> Result<(), ApiError> {
+    match *st.control.run.borrow() {
+        Some(r) if r == id => Ok(()),
+        Some(r) => Err(ApiError::Busy(format!("run {id} is not in progress (run {r} is)"))),
+        None => Err(ApiError::Busy(format!("run {id} is not in progress (none is)"))),
     }
-}
-
-/// Check the steps against the robot's limits and the planned profile's length; convert.
-pub fn validate(steps: &[ApiStep], length_m: f64) -> Result<Vec<Step>, ApiError> {
-    if steps.is_empty() {
-        return Err(ApiError::OutOfRange { field: "steps".into(), value: 0.0, min: 1.0, max: 1000.0 });
-    }
-    let max_v = super::control::MAX_SPEED_M_MIN;
-    steps
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            let f = |name: &str| format!("steps[{i}].{name}");
-            Ok(match *s {
-                ApiStep::Advance { to_m, speed_m_min } => Step::Advance {
-                    to_m: within(f("to_m"), to_m, 0.0, length_m)?,
-                    speed_m_s: within(f("speed_m_min"), speed_m_min, 0.1, max_v)? / 60.0,
-                },
-                ApiStep::Clean { from_m, to_m, speed_m_min, arm_rpm, jet_pressure_bar } => Step::Clean {
-                    from_m: within(f("from_m"), from_m, 0.0, length_m)?,
-                    to_m: within(f("to_m"), to_m, from_m, length_m)?,
-                    speed_m_s: within(f("speed_m_min"), speed_m_min, 0.1, max_v)? / 60.0,
-                    arm_rpm: within(f("arm_rpm"), arm_rpm, 10.0, 30.0)?,
-                    jet_pa: within(f("jet_pressure_bar"), jet_pressure_bar, 0.0, 200.0)? * 1e5,
-                },
-                ApiStep::Hold { secs } => Step::Hold { secs: within(f("secs"), secs, 0.0, 86_400.0)? },
-                ApiStep::Return { speed_m_min } => {
-                    Step::Return { speed_m_s: within(f("speed_m_min"), speed_m_min, 0.1, max_v)? / 60.0 }
-                }
-            })
-        })
-        .collect()
-}
-
-#[derive(Deserialize)]
-struct StartMission {
-    steps: Vec<ApiStep>,
-}
-
-async fn start_mission(
-    State(st): State<AppState>,
-    who: Caller,
-    Json(b): Json<StartMission>,
-) -> Result<Json<Value>, ApiError> {
-    let detail = format!("{:?}", b.steps);
-    let r = async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
-        let steps = validate(&b.steps, st.planned_length_m)?;
-        st.control.operator(Operator::StartMission(steps)).await;
-        Ok(json!({ "result": "started" }))
-    }
-    .await;
-    super::control::audit_result(&st, &who, "start_mission", detail, &r);
-    r.map(Json)
 }
 
 async fn run_op(
     st: AppState,
     who: Caller,
+    id: i64,
     action: &'static str,
     op: Operator,
-) -> Result<Json<Value>, ApiError> {
-    let r = async {
+) -> Result<Json<Outcome>, ApiError> {
+    super::control::audited(&st, &who, action, format!("run {id}"), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
+        current(&st, id)?;
+        let state = st.control.snapshot.borrow().mission.as_ref().map(|m| m.state);
+        if action == "resume"
+            && let Some(k) = st.control.snapshot.borrow().blocking
+        {
+            return Err(ApiError::Busy(format!("the {k:?} alarm holds the robot; clear it first")));
+        }
+        match (action, state) {
+            ("resume", Some(RunState::Running)) => {
+                return Err(ApiError::Busy(format!("run {id} is running")));
+            }
+            ("pause", Some(RunState::Paused)) => {
+                return Err(ApiError::Busy(format!("run {id} is already paused")));
+            }
+            _ => {}
+        }
         st.control.operator(op).await;
-        Ok(json!({ "result": action }))
-    }
-    .await;
-    super::control::audit_result(&st, &who, action, String::new(), &r);
-    r.map(Json)
+        Ok(Outcome { result: action.into() })
+    })
+    .await
 }
 
+/// Pause the run in progress (the robot stops; needs the lease).
+#[utoipa::path(post, path = "/runs/{id}/pause", tag = "runs", params(("id" = i64, Path)),
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn pause(
     State(st): State<AppState>,
     who: Caller,
-    Path(_id): Path<i64>,
-) -> Result<Json<Value>, ApiError> {
-    run_op(st, who, "pause", Operator::Pause).await
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Outcome>, ApiError> {
+    run_op(st, who, id, "pause", Operator::Pause).await
 }
+
+/// Resume a paused run (needs the lease; refused by the control core while an alarm blocks it).
+#[utoipa::path(post, path = "/runs/{id}/resume", tag = "runs", params(("id" = i64, Path)),
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn resume(
     State(st): State<AppState>,
     who: Caller,
-    Path(_id): Path<i64>,
-) -> Result<Json<Value>, ApiError> {
-    run_op(st, who, "resume", Operator::Resume).await
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Outcome>, ApiError> {
+    run_op(st, who, id, "resume", Operator::Resume).await
 }
+
+/// Abort the run in progress: stop and hold (needs the lease).
+#[utoipa::path(post, path = "/runs/{id}/abort", tag = "runs", params(("id" = i64, Path)),
+    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn abort(
     State(st): State<AppState>,
     who: Caller,
-    Path(_id): Path<i64>,
-) -> Result<Json<Value>, ApiError> {
-    run_op(st, who, "abort", Operator::Abort).await
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Outcome>, ApiError> {
+    run_op(st, who, id, "abort", Operator::Abort).await
 }
 
 fn store(st: &AppState) -> Result<&crate::store::Store, ApiError> {
@@ -158,52 +101,141 @@ fn internal(e: impl std::fmt::Display) -> ApiError {
     ApiError::Internal(e.to_string())
 }
 
-async fn runs(State(st): State<AppState>, who: Caller) -> Result<Json<Value>, ApiError> {
+/// Every run, newest first.
+#[utoipa::path(get, path = "/runs", tag = "runs",
+    responses((status = 200, body = Vec<RunRow>), (status = 401, body = ErrorBody)))]
+async fn runs(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<RunRow>>, ApiError> {
     who.require(Role::Viewer)?;
-    Ok(Json(json!(store(&st)?.runs().await.map_err(internal)?)))
+    Ok(Json(store(&st)?.runs().await.map_err(internal)?))
 }
 
-async fn run(State(st): State<AppState>, who: Caller, Path(id): Path<i64>) -> Result<Json<Value>, ApiError> {
+/// A run, with its live progress while it is the one in progress.
+#[derive(Serialize, ToSchema)]
+pub struct RunDetail {
+    /// The stored run.
+    run: RunRow,
+    /// Step, state, ETA (only for the run in progress).
+    #[schema(value_type = Option<Object>)]
+    progress: Option<crate::control::MissionProgress>,
+}
+
+/// One run: its stored state and, while in progress, its progress and ETA.
+#[utoipa::path(get, path = "/runs/{id}", tag = "runs", params(("id" = i64, Path)),
+    responses((status = 200, body = RunDetail), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+async fn run(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<RunDetail>, ApiError> {
     who.require(Role::Viewer)?;
     let r = store(&st)?
         .run(id)
         .await
         .map_err(internal)?
         .ok_or(ApiError::NotFound { what: format!("run {id}") })?;
-    let snap = st.control.snapshot.borrow().clone();
-    Ok(Json(json!({ "run": r, "progress": snap.mission })))
+    let live = *st.control.run.borrow() == Some(id);
+    let progress = if live { st.control.snapshot.borrow().mission.clone() } else { None };
+    Ok(Json(RunDetail { run: r, progress }))
 }
 
+/// A run's 1 Hz summary (chainage, speed, traction, load, margin, slip, attitude).
+#[utoipa::path(get, path = "/runs/{id}/history", tag = "runs", params(("id" = i64, Path)),
+    responses((status = 200, body = Vec<SummaryRow>), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
 async fn history(
     State(st): State<AppState>,
     who: Caller,
-    Path(id): Path<i64>,
-) -> Result<Json<Value>, ApiError> {
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Vec<SummaryRow>>, ApiError> {
     who.require(Role::Viewer)?;
-    Ok(Json(json!(store(&st)?.history(id).await.map_err(internal)?)))
+    let db = store(&st)?;
+    db.run(id).await.map_err(internal)?.ok_or(ApiError::NotFound { what: format!("run {id}") })?;
+    Ok(Json(db.history(id).await.map_err(internal)?))
 }
 
+/// A run's MCAP recordings.
+#[utoipa::path(get, path = "/runs/{id}/recordings", tag = "runs", params(("id" = i64, Path)),
+    responses((status = 200, body = Vec<RecordingRow>), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
 async fn recordings(
     State(st): State<AppState>,
     who: Caller,
-    Path(id): Path<i64>,
-) -> Result<Json<Value>, ApiError> {
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Vec<RecordingRow>>, ApiError> {
     who.require(Role::Viewer)?;
-    Ok(Json(json!(store(&st)?.recordings(id).await.map_err(internal)?)))
+    let db = store(&st)?;
+    db.run(id).await.map_err(internal)?.ok_or(ApiError::NotFound { what: format!("run {id}") })?;
+    Ok(Json(db.recordings(id).await.map_err(internal)?))
 }
 
-#[derive(Deserialize)]
-struct Range {
+/// Download one MCAP recording (streamed). A file still open reads up to its last flush.
+#[utoipa::path(get, path = "/recordings/{id}", tag = "runs", params(("id" = i64, Path)),
+    responses((status = 200, description = "the MCAP file", content_type = "application/octet-stream"),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+async fn download(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Response, ApiError> {
+    who.require(Role::Viewer)?;
+    let r = store(&st)?
+        .recording(id)
+        .await
+        .map_err(internal)?
+        .ok_or(ApiError::NotFound { what: format!("recording {id}") })?;
+    // Only paths the station itself recorded are ever opened.
+    let file = tokio::fs::File::open(&r.path)
+        .await
+        .map_err(|_| ApiError::NotFound { what: format!("recording {id}'s file") })?;
+    let len = file.metadata().await.map_err(internal)?.len();
+    let name = std::path::Path::new(&r.path)
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("recording.mcap")
+        .to_owned();
+    let body = axum::body::Body::from_stream(tokio_util::io::ReaderStream::new(file));
+    Ok((
+        [
+            (axum::http::header::CONTENT_TYPE, "application/octet-stream".to_owned()),
+            (axum::http::header::CONTENT_LENGTH, len.to_string()),
+            (axum::http::header::CONTENT_DISPOSITION, format!("attachment; filename=\"{name}\"")),
+        ],
+        body,
+    )
+        .into_response())
+}
+
+/// A time range (UNIX ms) and a lowest severity.
+#[derive(Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct EventQuery {
+    /// From, UNIX ms (default: the beginning).
     from_ms: Option<i64>,
+    /// To, UNIX ms (default: now).
     to_ms: Option<i64>,
+    /// Lowest severity: info (default), warning, error or critical.
     severity: Option<String>,
 }
 
+fn range(from: Option<i64>, to: Option<i64>) -> Result<(i64, i64), ApiError> {
+    let (from, to) = (from.unwrap_or(0), to.unwrap_or(i64::MAX));
+    if from > to {
+        return Err(ApiError::OutOfRange {
+            field: "from_ms".into(),
+            value: from as f64,
+            min: 0.0,
+            max: to as f64,
+        });
+    }
+    Ok((from, to))
+}
+
+/// Alarms and robot events, oldest first.
+#[utoipa::path(get, path = "/events", tag = "logs", params(EventQuery),
+    responses((status = 200, body = Vec<EventRow>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn events(
     State(st): State<AppState>,
     who: Caller,
-    Query(q): Query<Range>,
-) -> Result<Json<Value>, ApiError> {
+    ApiQuery(q): ApiQuery<EventQuery>,
+) -> Result<Json<Vec<EventRow>>, ApiError> {
     who.require(Role::Viewer)?;
     let sev = q.severity.unwrap_or_else(|| "info".into());
     if !["info", "warning", "error", "critical"].contains(&sev.as_str()) {
@@ -212,69 +244,94 @@ async fn events(
             expected: "info, warning, error or critical".into(),
         });
     }
-    let rows = store(&st)?
-        .events(q.from_ms.unwrap_or(0), q.to_ms.unwrap_or(i64::MAX), &sev)
-        .await
-        .map_err(internal)?;
-    Ok(Json(json!(rows)))
+    let (from, to) = range(q.from_ms, q.to_ms)?;
+    Ok(Json(store(&st)?.events(from, to, &sev).await.map_err(internal)?))
 }
 
+/// A time range (UNIX ms).
+#[derive(Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct AuditQuery {
+    /// From, UNIX ms (default: the beginning).
+    from_ms: Option<i64>,
+    /// To, UNIX ms (default: now).
+    to_ms: Option<i64>,
+}
+
+/// Every command, accepted or refused, with the token's name.
+#[utoipa::path(get, path = "/audit", tag = "logs", params(AuditQuery),
+    responses((status = 200, body = Vec<AuditRow>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn audit(
     State(st): State<AppState>,
     who: Caller,
-    Query(q): Query<Range>,
-) -> Result<Json<Value>, ApiError> {
+    ApiQuery(q): ApiQuery<AuditQuery>,
+) -> Result<Json<Vec<AuditRow>>, ApiError> {
     who.require(Role::Viewer)?;
-    let rows =
-        store(&st)?.audit(q.from_ms.unwrap_or(0), q.to_ms.unwrap_or(i64::MAX)).await.map_err(internal)?;
-    Ok(Json(json!(rows)))
+    let (from, to) = range(q.from_ms, q.to_ms)?;
+    Ok(Json(store(&st)?.audit(from, to).await.map_err(internal)?))
 }
 
-#[derive(Deserialize)]
-struct AnalysisQuery {
+/// The inputs of `robot-stub analyze`, in its units.
+#[derive(Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct AnalysisQuery {
+    /// Pipe inner diameter, mm (1200–1400; default 1400).
     diameter_mm: Option<f64>,
+    /// Spring compression, mm (0–60; default 31.219).
     compression_mm: Option<f64>,
+    /// Roll, degrees (−180…180; default 0).
     roll_deg: Option<f64>,
+    /// Slope, degrees (−45…45; default 0).
     slope_deg: Option<f64>,
+    /// Tether paid out, m (0–1600; default 0).
     tether_m: Option<f64>,
+    /// Wheel–wall adhesion μ (0.05–1.5; default the model's).
     mu: Option<f64>,
+    /// A diameter step ahead, mm (0–100).
     step_mm: Option<f64>,
 }
 
-async fn analysis(who: Caller, Query(q): Query<AnalysisQuery>) -> Result<Json<Value>, ApiError> {
+/// The traction and tether calculator: same inputs and keys as `robot-stub analyze --json`.
+#[utoipa::path(get, path = "/analysis", tag = "logs", params(AnalysisQuery),
+    responses((status = 200, description = "the analysis, keys as robot-stub analyze --json", body = Object),
+        (status = 401, body = ErrorBody), (status = 422, body = ErrorBody)))]
+async fn analysis(
+    who: Caller,
+    ApiQuery(q): ApiQuery<AnalysisQuery>,
+) -> Result<Json<serde_json::Value>, ApiError> {
     who.require(Role::Viewer)?;
     let mut p = robot_stub::model::Params::default();
     if let Some(mu) = q.mu {
-        p.mu = within("mu".into(), mu, 0.05, 1.5)?;
+        p.mu = within("mu", mu, 0.05, 1.5)?;
     }
     let d = q.diameter_mm.unwrap_or(1400.0);
     let dx = q.compression_mm.unwrap_or(31.219);
     let inputs = robot_stub::model::Inputs {
-        diameter_m: within("diameter_mm".into(), d, p.d_min_m * 1e3, p.d_max_m * 1e3)? * 1e-3,
-        compression_m: within("compression_mm".into(), dx, 0.0, p.dx_max_m * 1e3)? * 1e-3,
-        roll_rad: within("roll_deg".into(), q.roll_deg.unwrap_or(0.0), -180.0, 180.0)?.to_radians(),
-        slope_rad: within("slope_deg".into(), q.slope_deg.unwrap_or(0.0), -45.0, 45.0)?.to_radians(),
-        tether_m: within("tether_m".into(), q.tether_m.unwrap_or(0.0), 0.0, 1600.0)?,
-        step_m: q.step_mm.map(|h| within("step_mm".into(), h, 0.0, 100.0)).transpose()?.map(|h| h * 1e-3),
+        diameter_m: within("diameter_mm", d, p.d_min_m * 1e3, p.d_max_m * 1e3)? * 1e-3,
+        compression_m: within("compression_mm", dx, 0.0, p.dx_max_m * 1e3)? * 1e-3,
+        roll_rad: within("roll_deg", q.roll_deg.unwrap_or(0.0), -180.0, 180.0)?.to_radians(),
+        slope_rad: within("slope_deg", q.slope_deg.unwrap_or(0.0), -45.0, 45.0)?.to_radians(),
+        tether_m: within("tether_m", q.tether_m.unwrap_or(0.0), 0.0, 1600.0)?,
+        step_m: q.step_mm.map(|h| within("step_mm", h, 0.0, 100.0)).transpose()?.map(|h| h * 1e-3),
     };
     let a = p
         .analyze(&inputs)
         .map_err(|e| ApiError::BadValue { field: "geometry".into(), expected: e.to_string() })?;
-    Ok(Json(json!(a)))
+    Ok(Json(serde_json::to_value(a).map_err(internal)?))
 }
 
-/// The mission, run, log and analysis routes.
-pub fn router() -> Router<AppState> {
-    Router::new()
-        .route("/missions/start", post(start_mission))
-        .route("/runs", get(runs))
-        .route("/runs/{id}", get(run))
-        .route("/runs/{id}/pause", post(pause))
-        .route("/runs/{id}/resume", post(resume))
-        .route("/runs/{id}/abort", post(abort))
-        .route("/runs/{id}/history", get(history))
-        .route("/runs/{id}/recordings", get(recordings))
-        .route("/events", get(events))
-        .route("/audit", get(audit))
-        .route("/analysis", get(analysis))
+/// The run, log and analysis routes.
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(runs))
+        .routes(routes!(run))
+        .routes(routes!(pause))
+        .routes(routes!(resume))
+        .routes(routes!(abort))
+        .routes(routes!(history))
+        .routes(routes!(recordings))
+        .routes(routes!(download))
+        .routes(routes!(events))
+        .routes(routes!(audit))
+        .routes(routes!(analysis))
 }

@@ -3,29 +3,35 @@
 
 use super::AppState;
 use crate::link::LinkStatus;
-use axum::{Json, Router, extract::State, routing::get};
+use axum::{Json, extract::State};
 use protocol::{Telemetry, WheelTelemetry};
 use serde::Serialize;
+use utoipa_axum::{router::OpenApiRouter, routes};
 
 /// The whole status document.
-#[derive(Serialize)]
+#[derive(Serialize, utoipa::ToSchema)]
 pub struct StatusJson {
     /// Station clock, s since start.
     pub station_time_s: f64,
     /// The link.
+    #[schema(value_type = Object)]
     pub link: LinkStatus,
     /// Latest telemetry, `null` before the first sample.
     pub telemetry: Option<TelemetryJson>,
     /// Age of that sample on the station's clock, ms.
     pub telemetry_age_ms: Option<f64>,
     /// The control core: winch mode, traction, active alarms, mission progress.
+    #[schema(value_type = Object)]
     pub control: crate::control::Snapshot,
     /// Recent alarm events, newest last.
+    #[schema(value_type = Vec<Object>)]
     pub alarm_log: Vec<crate::control::Alarm>,
+    /// Who holds the control lease.
+    pub lease: Option<super::auth::LeaseHolder>,
 }
 
 /// One wheel, in display units.
-#[derive(Serialize, schemars::JsonSchema)]
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
 pub struct WheelJson {
     /// Rim speed, m/min.
     pub speed_m_min: f64,
@@ -38,7 +44,7 @@ pub struct WheelJson {
 }
 
 /// Telemetry, in display units.
-#[derive(Serialize, schemars::JsonSchema)]
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
 pub struct TelemetryJson {
     /// Robot clock, s.
     pub robot_time_s: f64,
@@ -111,21 +117,29 @@ impl From<&Telemetry> for TelemetryJson {
     }
 }
 
-async fn status(State(st): State<AppState>) -> Json<StatusJson> {
+/// Link, robot telemetry, winch, traction, alarms and failsafes, mission progress (viewer).
+#[utoipa::path(get, path = "/status", tag = "status",
+    responses((status = 200, body = StatusJson), (status = 401, body = super::ErrorBody)))]
+async fn status(
+    State(st): State<AppState>,
+    who: super::auth::Caller,
+) -> Result<Json<StatusJson>, super::ApiError> {
+    who.require(super::auth::Role::Viewer)?;
     let now = st.clock.now();
     let link = st.link.status.borrow().clone();
     let sample = *st.link.telemetry.borrow();
-    Json(StatusJson {
+    Ok(Json(StatusJson {
         station_time_s: now.as_secs_f64(),
         link,
         telemetry: sample.as_ref().map(|s| TelemetryJson::from(&s.telemetry)),
         telemetry_age_ms: sample.map(|s| now.saturating_sub(s.received).as_secs_f64() * 1e3),
         control: st.control.snapshot.borrow().clone(),
         alarm_log: st.control.alarms.borrow().clone(),
-    })
+        lease: st.lease.get(),
+    }))
 }
 
 /// `GET /status`.
-pub fn router() -> Router<AppState> {
-    Router::new().route("/status", get(status))
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(status))
 }

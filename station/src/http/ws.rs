@@ -10,25 +10,32 @@
 use super::auth::Role;
 use super::status::TelemetryJson;
 use super::{ApiError, AppState};
-use axum::Router;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
 use axum::http::HeaderMap;
 use axum::response::Response;
-use axum::routing::get;
 use serde::Deserialize;
 use serde_json::json;
 use std::time::Duration;
+use utoipa_axum::{router::OpenApiRouter, routes};
 
-#[derive(Deserialize)]
+/// How a WebSocket client authenticates and how fast it wants telemetry.
+#[derive(Deserialize, utoipa::IntoParams)]
 struct WsQuery {
+    /// The bearer token (or send the subprotocol `bearer.<token>`).
     token: Option<String>,
+    /// Telemetry messages per second, 1–50 (default 10).
     rate_hz: Option<f64>,
 }
 
 /// The subprotocol prefix carrying a token.
 const BEARER_PROTOCOL: &str = "bearer.";
 
+/// The live stream: JSON text messages with a `type` of `telemetry`, `control`, `alarms`,
+/// `lease` or `missed` (viewer).
+#[utoipa::path(get, path = "/ws", tag = "status", params(WsQuery), security(()),
+    responses((status = 101, description = "switching to the WebSocket protocol"),
+        (status = 401, body = super::ErrorBody), (status = 422, body = super::ErrorBody)))]
 async fn upgrade(
     State(st): State<AppState>,
     Query(q): Query<WsQuery>,
@@ -131,6 +138,6 @@ async fn send(socket: &mut WebSocket, st: &AppState, v: serde_json::Value) -> Re
 }
 
 /// `GET /ws`.
-pub fn router() -> Router<AppState> {
-    Router::new().route("/ws", get(upgrade))
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(upgrade))
 }

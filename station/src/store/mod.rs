@@ -47,6 +47,8 @@ pub enum Record {
     RunStarted {
         /// The run's id.
         id: i64,
+        /// The stored mission it runs; `None` for an ad-hoc one (a mission row is made).
+        mission_id: Option<i64>,
         /// The mission's steps, as JSON.
         steps_json: String,
         /// When.
@@ -96,7 +98,7 @@ pub enum Record {
 }
 
 /// An event row.
-#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct EventRow {
     /// Its run, if one was in progress.
     pub run_id: Option<i64>,
@@ -115,7 +117,7 @@ pub struct EventRow {
 }
 
 /// An audit row: who did what, and what came of it.
-#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct AuditRow {
     /// When.
     pub at_ms: i64,
@@ -130,7 +132,7 @@ pub struct AuditRow {
 }
 
 /// One row of the 1 Hz summary.
-#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct SummaryRow {
     /// The run.
     pub run_id: i64,
@@ -159,10 +161,12 @@ pub struct SummaryRow {
 }
 
 /// A run as listed.
-#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct RunRow {
     /// Id.
     pub id: i64,
+    /// The mission it runs.
+    pub mission_id: Option<i64>,
     /// State.
     pub state: String,
     /// Started.
@@ -173,8 +177,36 @@ pub struct RunRow {
     pub checkpoint_json: Option<String>,
 }
 
+/// A stored pipeline.
+#[derive(Debug, Clone, FromRow, PartialEq)]
+pub struct PipelineRow {
+    /// Id.
+    pub id: i64,
+    /// Name.
+    pub name: String,
+    /// Its profile, in the TOML of `robot-stub --profile`.
+    pub profile_toml: String,
+    /// Created.
+    pub created_at_ms: i64,
+}
+
+/// A stored mission.
+#[derive(Debug, Clone, FromRow, PartialEq)]
+pub struct MissionRow {
+    /// Id.
+    pub id: i64,
+    /// Name.
+    pub name: String,
+    /// Its pipeline (none for an ad-hoc mission).
+    pub pipeline_id: Option<i64>,
+    /// Its steps, as the API spells them.
+    pub steps_json: String,
+    /// Created.
+    pub created_at_ms: i64,
+}
+
 /// A recording as listed.
-#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct RecordingRow {
     /// Id.
     pub id: i64,
@@ -251,7 +283,7 @@ impl Store {
     pub async fn recover(&self, at_ms: i64) -> Result<Vec<RunRow>, StoreError> {
         let rows: Vec<RunRow> = sqlx::query_as(
             "UPDATE runs SET state = 'interrupted', updated_at_ms = ?1 WHERE state IN ('running', 'paused') \
-             RETURNING id, state, started_at_ms, ended_at_ms, checkpoint_json",
+             RETURNING id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json",
         )
         .bind(at_ms)
         .fetch_all(&self.pool)
@@ -264,7 +296,7 @@ impl Store {
     /// Every run, newest first.
     pub async fn runs(&self) -> Result<Vec<RunRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs ORDER BY id DESC",
+            "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs ORDER BY id DESC",
         )
         .fetch_all(&self.pool)
         .await?)
@@ -273,7 +305,90 @@ impl Store {
     /// One run.
     pub async fn run(&self, id: i64) -> Result<Option<RunRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs WHERE id = ?1",
+            "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs WHERE id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?)
+    }
+
+    /// Store a pipeline (validated by the caller); returns its id.
+    pub async fn create_pipeline(
+        &self,
+        name: &str,
+        profile_toml: &str,
+        at_ms: i64,
+    ) -> Result<i64, StoreError> {
+        Ok(sqlx::query(
+            "INSERT INTO pipelines (name, profile_toml, created_at_ms) VALUES (?1, ?2, ?3) RETURNING id",
+        )
+        .bind(name)
+        .bind(profile_toml)
+        .bind(at_ms)
+        .fetch_one(&self.pool)
+        .await?
+        .get(0))
+    }
+
+    /// Every pipeline, oldest first.
+    pub async fn pipelines(&self) -> Result<Vec<PipelineRow>, StoreError> {
+        Ok(sqlx::query_as("SELECT id, name, profile_toml, created_at_ms FROM pipelines ORDER BY id")
+            .fetch_all(&self.pool)
+            .await?)
+    }
+
+    /// One pipeline.
+    pub async fn pipeline(&self, id: i64) -> Result<Option<PipelineRow>, StoreError> {
+        Ok(sqlx::query_as("SELECT id, name, profile_toml, created_at_ms FROM pipelines WHERE id = ?1")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?)
+    }
+
+    /// Store a mission (validated by the caller); returns its id.
+    pub async fn create_mission(
+        &self,
+        name: &str,
+        pipeline_id: i64,
+        steps_json: &str,
+        at_ms: i64,
+    ) -> Result<i64, StoreError> {
+        Ok(sqlx::query(
+            "INSERT INTO missions (name, pipeline_id, steps_json, created_at_ms) VALUES (?1, ?2, ?3, ?4) RETURNING id",
+        )
+        .bind(name)
+        .bind(pipeline_id)
+        .bind(steps_json)
+        .bind(at_ms)
+        .fetch_one(&self.pool)
+        .await?
+        .get(0))
+    }
+
+    /// Every stored mission (not the ad-hoc ones), oldest first.
+    pub async fn missions(&self) -> Result<Vec<MissionRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT id, name, pipeline_id, steps_json, created_at_ms FROM missions \
+             WHERE pipeline_id IS NOT NULL ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// One mission.
+    pub async fn mission(&self, id: i64) -> Result<Option<MissionRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT id, name, pipeline_id, steps_json, created_at_ms FROM missions WHERE id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?)
+    }
+
+    /// One recording.
+    pub async fn recording(&self, id: i64) -> Result<Option<RecordingRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state FROM recordings WHERE id = ?1",
         )
         .bind(id)
         .fetch_optional(&self.pool)
@@ -387,14 +502,18 @@ async fn write_batch(pool: &SqlitePool, batch: &mut Vec<Record>) -> Result<(), s
     let mut flushes = Vec::new();
     for r in batch.drain(..) {
         match r {
-            Record::RunStarted { id, steps_json, at_ms } => {
-                let mission: i64 =
-                    sqlx::query("INSERT INTO missions (name, steps_json, created_at_ms) VALUES ('ad hoc', ?1, ?2) RETURNING id")
-                        .bind(&steps_json)
-                        .bind(at_ms)
-                        .fetch_one(&mut *tx)
-                        .await?
-                        .get(0);
+            Record::RunStarted { id, mission_id, steps_json, at_ms } => {
+                let mission: i64 = match mission_id {
+                    Some(m) => m,
+                    None => sqlx::query(
+                        "INSERT INTO missions (name, steps_json, created_at_ms) VALUES ('ad hoc', ?1, ?2) RETURNING id",
+                    )
+                    .bind(&steps_json)
+                    .bind(at_ms)
+                    .fetch_one(&mut *tx)
+                    .await?
+                    .get(0),
+                };
                 sqlx::query(
                     "INSERT INTO runs (id, mission_id, state, started_at_ms, updated_at_ms) VALUES (?1, ?2, 'running', ?3, ?3)",
                 )

@@ -1,0 +1,246 @@
+//! `GET /api/v1/metrics`: Prometheus text exposition (format 0.0.4) of the link, the control
+//! loop, the recorder and the HTTP side; and the request counter and client key behind it.
+
+use super::auth::{Caller, Role};
+use super::{ApiError, AppState};
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::header;
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::sync::{Arc, Mutex};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+/// Route template, method, status code.
+type RequestKey = (String, String, u16);
+
+/// Requests by route, method and status: count and total seconds.
+#[derive(Default)]
+pub struct HttpMetrics {
+    by_route: Mutex<BTreeMap<RequestKey, (u64, f64)>>,
+}
+
+/// Count one request (a middleware). Unmatched paths are counted under `unmatched`.
+pub(super) async fn count(State(m): State<Arc<HttpMetrics>>, req: Request, next: Next) -> Response {
+    let route =
+        req.extensions().get::<MatchedPath>().map_or("unmatched".to_owned(), |p| p.as_str().to_owned());
+    let method = req.method().to_string();
+    let t = std::time::Instant::now();
+    let resp = next.run(req).await;
+    let secs = t.elapsed().as_secs_f64();
+    let mut by = m.by_route.lock().expect("metrics");
+    let e = by.entry((route, method, resp.status().as_u16())).or_default();
+    e.0 += 1;
+    e.1 += secs;
+    resp
+}
+
+/// Rate-limit key: the bearer token (hashed), else the peer address, else one shared key.
+#[derive(Clone, Copy)]
+pub(super) struct ClientKey;
+
+impl tower_governor::key_extractor::KeyExtractor for ClientKey {
+    type Key = String;
+    fn extract<T>(&self, req: &axum::http::Request<T>) -> Result<String, tower_governor::GovernorError> {
+        if let Some(auth) = req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok()) {
+            use sha2::Digest;
+            return Ok(format!("token:{:x}", sha2::Sha256::digest(auth.as_bytes())));
+        }
+        Ok(req
+            .extensions()
+            .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+            .map_or_else(|| "anonymous".to_owned(), |c| format!("peer:{}", c.0.ip())))
+    }
+}
+
+fn metric(out: &mut String, name: &str, kind: &str, help: &str, samples: &[(String, f64)]) {
+    let _ = writeln!(out, "# HELP {name} {help}");
+    let _ = writeln!(out, "# TYPE {name} {kind}");
+    for (labels, v) in samples {
+        if labels.is_empty() {
+            let _ = writeln!(out, "{name} {v}");
+        } else {
+            let _ = writeln!(out, "{name}{{{labels}}} {v}");
+        }
+    }
+}
+
+fn one(v: f64) -> Vec<(String, f64)> {
+    vec![(String::new(), v)]
+}
+
+/// Prometheus label values escape `\`, `"` and newlines.
+fn esc(s: &str) -> String {
+    s.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
+}
+
+/// The station's metrics (viewer token).
+#[utoipa::path(get, path = "/metrics", tag = "meta",
+    responses((status = 200, description = "Prometheus text format", content_type = "text/plain"),
+        (status = 401, body = super::ErrorBody)))]
+async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, ApiError> {
+    who.require(Role::Viewer)?;
+    let mut out = String::with_capacity(8 * 1024);
+    let link = st.link.status.borrow().clone();
+    let up = link.state == crate::link::LinkState::Up;
+    metric(
+        &mut out,
+        "station_link_up",
+        "gauge",
+        "1 while the link to the robot is up",
+        &one(f64::from(u8::from(up))),
+    );
+    metric(
+        &mut out,
+        "station_link_sessions_total",
+        "counter",
+        "accepted handshakes",
+        &one(link.sessions as f64),
+    );
+    metric(
+        &mut out,
+        "station_link_attempts_total",
+        "counter",
+        "connection attempts",
+        &one(link.attempts as f64),
+    );
+    let t = &link.total;
+    let frames = vec![
+        ("direction=\"rx\"".to_owned(), t.frames_rx as f64),
+        ("direction=\"tx\"".to_owned(), t.frames_tx as f64),
+    ];
+    metric(&mut out, "station_link_frames_total", "counter", "good frames", &frames);
+    let bytes = vec![
+        ("direction=\"rx\"".to_owned(), t.bytes_rx as f64),
+        ("direction=\"tx\"".to_owned(), t.bytes_tx as f64),
+    ];
+    metric(&mut out, "station_link_bytes_total", "counter", "bytes on the tether", &bytes);
+    let errors = vec![
+        ("kind=\"crc\"".to_owned(), t.crc_errors as f64),
+        ("kind=\"framing\"".to_owned(), t.framing_errors as f64),
+        ("kind=\"decode\"".to_owned(), t.decode_errors as f64),
+        ("kind=\"oversize\"".to_owned(), t.oversize as f64),
+    ];
+    metric(&mut out, "station_link_frame_errors_total", "counter", "frames rejected, by cause", &errors);
+    metric(
+        &mut out,
+        "station_link_frames_lost_total",
+        "counter",
+        "frames missing by sequence number",
+        &one(t.frames_lost as f64),
+    );
+    if let Some(rtt) = link.rtt_ms {
+        metric(&mut out, "station_link_rtt_seconds", "gauge", "latest ping round trip", &one(rtt / 1e3));
+    }
+    let c = &link.commands;
+    let cmds = vec![
+        ("result=\"done\"".to_owned(), c.done as f64),
+        ("result=\"rejected\"".to_owned(), c.rejected as f64),
+        ("result=\"no_answer\"".to_owned(), c.no_answer as f64),
+        ("result=\"link_lost\"".to_owned(), c.link_lost as f64),
+    ];
+    metric(&mut out, "station_commands_total", "counter", "robot commands by final result", &cmds);
+    metric(
+        &mut out,
+        "station_command_resends_total",
+        "counter",
+        "command frames sent again",
+        &one(c.resends as f64),
+    );
+
+    let l = st.control.stats.snapshot();
+    metric(&mut out, "station_control_ticks_total", "counter", "control periods run", &one(l.ticks as f64));
+    metric(
+        &mut out,
+        "station_control_overruns_total",
+        "counter",
+        "control periods that started more than half a period late",
+        &one(l.overruns as f64),
+    );
+    metric(
+        &mut out,
+        "station_control_step_seconds_max",
+        "gauge",
+        "longest control step (core and its outputs)",
+        &one(l.max_step_us as f64 / 1e6),
+    );
+    metric(
+        &mut out,
+        "station_control_step_seconds_last",
+        "gauge",
+        "latest control step",
+        &one(l.last_step_us as f64 / 1e6),
+    );
+    let snap = st.control.snapshot.borrow().clone();
+    metric(
+        &mut out,
+        "station_alarms_active",
+        "gauge",
+        "active station alarms",
+        &one(snap.alarms.len() as f64),
+    );
+    if let Some(tr) = snap.traction {
+        metric(
+            &mut out,
+            "station_traction_margin_newtons",
+            "gauge",
+            "traction minus load",
+            &one(tr.margin_n),
+        );
+        metric(&mut out, "station_robot_chainage_meters", "gauge", "robot chainage", &one(tr.chainage_m));
+    }
+    if let Some(r) = &st.recorder {
+        let h = r.health();
+        metric(
+            &mut out,
+            "station_recorder_messages_total",
+            "counter",
+            "MCAP messages written",
+            &one(h.written as f64),
+        );
+        metric(
+            &mut out,
+            "station_recorder_dropped_total",
+            "counter",
+            "MCAP messages dropped (writer behind)",
+            &one(h.dropped as f64),
+        );
+        metric(
+            &mut out,
+            "station_recorder_failed",
+            "gauge",
+            "1 while the recorder cannot write",
+            &one(f64::from(u8::from(h.error.is_some()))),
+        );
+    }
+    let by = st.http.by_route.lock().expect("metrics").clone();
+    let reqs: Vec<_> = by
+        .iter()
+        .map(|((r, m, s), (n, _))| (format!("route=\"{}\",method=\"{m}\",status=\"{s}\"", esc(r)), *n as f64))
+        .collect();
+    metric(
+        &mut out,
+        "station_http_requests_total",
+        "counter",
+        "HTTP requests by route, method and status",
+        &reqs,
+    );
+    let secs: Vec<_> = by
+        .iter()
+        .map(|((r, m, s), (_, t))| (format!("route=\"{}\",method=\"{m}\",status=\"{s}\"", esc(r)), *t))
+        .collect();
+    metric(
+        &mut out,
+        "station_http_request_seconds_total",
+        "counter",
+        "time spent answering, by route, method and status",
+        &secs,
+    );
+    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], out).into_response())
+}
+
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(metrics))
+}

@@ -1,0 +1,443 @@
+//! Pipelines (planned profiles) and missions (steps on a pipeline), stored in SQLite, and
+//! starting a mission. Everything is validated against the robot's limits before it is
+//! stored: profile diameters 1.2–1.4 m, slopes, speeds ≤ 5 m/min, arm 10–30 rpm, jet pressure,
+//! chainages inside the pipeline. A refused request stores nothing and sends nothing.
+
+use super::auth::{Caller, Role};
+use super::control::{MAX_SPEED_M_MIN, audited, within};
+use super::error::{ApiJson, ApiPath};
+use super::{ApiError, AppState, ErrorBody};
+use crate::control::mission::Step;
+use axum::Json;
+use axum::extract::State;
+use robot_stub::profile::{Profile, ProfileError, Section};
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+use utoipa::ToSchema;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+/// Longest pipeline the tether can serve, m (1600 m of tether, margin at the entrance).
+pub const MAX_PIPELINE_M: f64 = 1500.0;
+
+/// One straight section of a pipeline.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ApiSection {
+    /// Length along the pipe, m.
+    pub length_m: f64,
+    /// Inner diameter, mm (1200–1400).
+    pub diameter_mm: f64,
+    /// Slope, degrees, positive climbs away from the entrance (−45…45).
+    #[serde(default)]
+    pub slope_deg: f64,
+}
+
+/// A pipeline to store.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NewPipeline {
+    /// Name.
+    pub name: String,
+    /// Sections from the entrance outwards.
+    pub sections: Vec<ApiSection>,
+}
+
+/// A diameter step.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DiameterStep {
+    /// Chainage, m.
+    pub chainage_m: f64,
+    /// Height, mm: positive where the bore narrows (the wheels climb).
+    pub height_mm: f64,
+}
+
+/// A stored pipeline.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Pipeline {
+    /// Id.
+    pub id: i64,
+    /// Name.
+    pub name: String,
+    /// Sections from the entrance outwards.
+    pub sections: Vec<ApiSection>,
+    /// Total length, m.
+    pub length_m: f64,
+    /// Where the diameter changes.
+    pub diameter_steps: Vec<DiameterStep>,
+    /// Created, UNIX ms.
+    pub created_at_ms: i64,
+}
+
+fn pipeline_json(id: i64, created_at_ms: i64, p: &Profile) -> Pipeline {
+    Pipeline {
+        id,
+        name: p.name.clone(),
+        sections: p
+            .sections
+            .iter()
+            .map(|s| ApiSection { length_m: s.length_m, diameter_mm: s.diameter_mm, slope_deg: s.slope_deg })
+            .collect(),
+        length_m: p.length_m(),
+        diameter_steps: p
+            .steps()
+            .iter()
+            .map(|s| DiameterStep { chainage_m: s.chainage_m, height_mm: s.height_m * 1e3 })
+            .collect(),
+        created_at_ms,
+    }
+}
+
+fn profile_error(e: ProfileError) -> ApiError {
+    let p = robot_stub::model::Params::default();
+    match e {
+        ProfileError::Range { index, field, value, .. } => {
+            let (min, max) = match field {
+                "length_m" => (0.1, MAX_PIPELINE_M),
+                "diameter_mm" => (p.d_min_m * 1e3, p.d_max_m * 1e3),
+                _ => (-robot_stub::profile::MAX_SLOPE_DEG, robot_stub::profile::MAX_SLOPE_DEG),
+            };
+            ApiError::OutOfRange { field: format!("sections[{}].{field}", index - 1), value, min, max }
+        }
+        ProfileError::Empty => {
+            ApiError::OutOfRange { field: "sections".into(), value: 0.0, min: 1.0, max: 1000.0 }
+        }
+        other => ApiError::BadValue { field: "sections".into(), expected: other.to_string() },
+    }
+}
+
+/// Check a pipeline; the profile it describes.
+pub fn validate_pipeline(b: &NewPipeline) -> Result<Profile, ApiError> {
+    if b.name.trim().is_empty() {
+        return Err(ApiError::BadValue { field: "name".into(), expected: "a name, not empty".into() });
+    }
+    let profile = Profile {
+        name: b.name.clone(),
+        sections: b
+            .sections
+            .iter()
+            .map(|s| Section { length_m: s.length_m, diameter_mm: s.diameter_mm, slope_deg: s.slope_deg })
+            .collect(),
+    };
+    profile.validate(&robot_stub::model::Params::default()).map_err(profile_error)?;
+    let length = profile.length_m();
+    if length > MAX_PIPELINE_M {
+        return Err(ApiError::OutOfRange {
+            field: "sections".into(),
+            value: length,
+            min: 0.1,
+            max: MAX_PIPELINE_M,
+        });
+    }
+    Ok(profile)
+}
+
+fn store(st: &AppState) -> Result<&crate::store::Store, ApiError> {
+    st.store.as_ref().ok_or_else(|| ApiError::Internal("no store".into()))
+}
+
+fn internal(e: impl std::fmt::Display) -> ApiError {
+    ApiError::Internal(e.to_string())
+}
+
+fn now_ms(st: &AppState) -> i64 {
+    st.epoch_ms + (st.clock.now().0 / 1000) as i64
+}
+
+fn parse_profile(row: &crate::store::PipelineRow) -> Result<Profile, ApiError> {
+    Profile::parse(&row.profile_toml, &format!("pipeline {}", row.id)).map_err(internal)
+}
+
+/// Store a pipeline (operator).
+#[utoipa::path(post, path = "/pipelines", tag = "missions", request_body = NewPipeline,
+    responses((status = 201, body = Pipeline), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
+async fn create_pipeline(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiJson(b): ApiJson<NewPipeline>,
+) -> Result<(axum::http::StatusCode, Json<Pipeline>), ApiError> {
+    let r = audited(&st, &who, "create_pipeline", b.name.clone(), async {
+        who.require(Role::Operator)?;
+        let profile = validate_pipeline(&b)?;
+        let text = toml::to_string(&profile).map_err(internal)?;
+        let at = now_ms(&st);
+        let id = store(&st)?.create_pipeline(&b.name, &text, at).await.map_err(internal)?;
+        Ok(pipeline_json(id, at, &profile))
+    })
+    .await?;
+    Ok((axum::http::StatusCode::CREATED, r))
+}
+
+/// Every stored pipeline.
+#[utoipa::path(get, path = "/pipelines", tag = "missions",
+    responses((status = 200, body = Vec<Pipeline>), (status = 401, body = ErrorBody)))]
+async fn list_pipelines(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Pipeline>>, ApiError> {
+    who.require(Role::Viewer)?;
+    let rows = store(&st)?.pipelines().await.map_err(internal)?;
+    rows.iter()
+        .map(|r| Ok(pipeline_json(r.id, r.created_at_ms, &parse_profile(r)?)))
+        .collect::<Result<_, _>>()
+        .map(Json)
+}
+
+/// One pipeline.
+#[utoipa::path(get, path = "/pipelines/{id}", tag = "missions", params(("id" = i64, Path)),
+    responses((status = 200, body = Pipeline), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+async fn get_pipeline(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Pipeline>, ApiError> {
+    who.require(Role::Viewer)?;
+    let r = store(&st)?
+        .pipeline(id)
+        .await
+        .map_err(internal)?
+        .ok_or(ApiError::NotFound { what: format!("pipeline {id}") })?;
+    Ok(Json(pipeline_json(r.id, r.created_at_ms, &parse_profile(&r)?)))
+}
+
+/// A mission step as the API spells it (units in the names).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ApiStep {
+    /// Drive to a chainage.
+    Advance {
+        /// m, inside the pipeline.
+        to_m: f64,
+        /// m/min, 0.1–5.
+        speed_m_min: f64,
+    },
+    /// Clean a section: drive from `from_m` to `to_m` with the arm and the jet on.
+    Clean {
+        /// m, inside the pipeline.
+        from_m: f64,
+        /// m, from `from_m` to the pipeline's end.
+        to_m: f64,
+        /// m/min, 0.1–5.
+        speed_m_min: f64,
+        /// rpm, 10–30.
+        arm_rpm: f64,
+        /// bar, 0–200.
+        jet_pressure_bar: f64,
+    },
+    /// Wait.
+    Hold {
+        /// s, 0–86400.
+        secs: f64,
+    },
+    /// Reverse to the entrance.
+    Return {
+        /// m/min, 0.1–5.
+        speed_m_min: f64,
+    },
+}
+
+/// Check the steps against the robot's limits and the pipeline's length; convert.
+pub fn validate(steps: &[ApiStep], length_m: f64) -> Result<Vec<Step>, ApiError> {
+    if steps.is_empty() || steps.len() > 1000 {
+        return Err(ApiError::OutOfRange {
+            field: "steps".into(),
+            value: steps.len() as f64,
+            min: 1.0,
+            max: 1000.0,
+        });
+    }
+    let (arm_min, arm_max) = super::control::ARM_RPM;
+    let (jet_min, jet_max) = super::control::JET_BAR;
+    let v_max = MAX_SPEED_M_MIN;
+    steps
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let f = |name: &str| format!("steps[{i}].{name}");
+            Ok(match *s {
+                ApiStep::Advance { to_m, speed_m_min } => Step::Advance {
+                    to_m: within(f("to_m"), to_m, 0.0, length_m)?,
+                    speed_m_s: within(f("speed_m_min"), speed_m_min, 0.1, v_max)? / 60.0,
+                },
+                ApiStep::Clean { from_m, to_m, speed_m_min, arm_rpm, jet_pressure_bar } => Step::Clean {
+                    from_m: within(f("from_m"), from_m, 0.0, length_m)?,
+                    to_m: within(f("to_m"), to_m, from_m, length_m)?,
+                    speed_m_s: within(f("speed_m_min"), speed_m_min, 0.1, v_max)? / 60.0,
+                    arm_rpm: within(f("arm_rpm"), arm_rpm, arm_min, arm_max)?,
+                    jet_pa: within(f("jet_pressure_bar"), jet_pressure_bar, jet_min, jet_max)? * 1e5,
+                },
+                ApiStep::Hold { secs } => Step::Hold { secs: within(f("secs"), secs, 0.0, 86_400.0)? },
+                ApiStep::Return { speed_m_min } => {
+                    Step::Return { speed_m_s: within(f("speed_m_min"), speed_m_min, 0.1, v_max)? / 60.0 }
+                }
+            })
+        })
+        .collect()
+}
+
+/// A mission to store.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NewMission {
+    /// Name.
+    pub name: String,
+    /// The pipeline it runs in.
+    pub pipeline_id: i64,
+    /// What to do, in order.
+    pub steps: Vec<ApiStep>,
+}
+
+/// A stored mission.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Mission {
+    /// Id.
+    pub id: i64,
+    /// Name.
+    pub name: String,
+    /// Its pipeline.
+    pub pipeline_id: i64,
+    /// Its steps.
+    pub steps: Vec<ApiStep>,
+    /// Created, UNIX ms.
+    pub created_at_ms: i64,
+}
+
+fn mission_json(r: &crate::store::MissionRow) -> Result<Mission, ApiError> {
+    Ok(Mission {
+        id: r.id,
+        name: r.name.clone(),
+        pipeline_id: r.pipeline_id.unwrap_or_default(),
+        steps: serde_json::from_str(&r.steps_json).map_err(internal)?,
+        created_at_ms: r.created_at_ms,
+    })
+}
+
+/// Store a mission (operator), validated against the robot's limits and its pipeline.
+#[utoipa::path(post, path = "/missions", tag = "missions", request_body = NewMission,
+    responses((status = 201, body = Mission), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
+async fn create_mission(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiJson(b): ApiJson<NewMission>,
+) -> Result<(axum::http::StatusCode, Json<Mission>), ApiError> {
+    let r =
+        audited(&st, &who, "create_mission", format!("{} on pipeline {}", b.name, b.pipeline_id), async {
+            who.require(Role::Operator)?;
+            if b.name.trim().is_empty() {
+                return Err(ApiError::BadValue {
+                    field: "name".into(),
+                    expected: "a name, not empty".into(),
+                });
+            }
+            let db = store(&st)?;
+            let Some(p) = db.pipeline(b.pipeline_id).await.map_err(internal)? else {
+                return Err(ApiError::BadValue {
+                    field: "pipeline_id".into(),
+                    expected: "the id of a stored pipeline".into(),
+                });
+            };
+            validate(&b.steps, parse_profile(&p)?.length_m())?;
+            let at = now_ms(&st);
+            let json = serde_json::to_string(&b.steps).map_err(internal)?;
+            let id = db.create_mission(&b.name, b.pipeline_id, &json, at).await.map_err(internal)?;
+            Ok(Mission {
+                id,
+                name: b.name.clone(),
+                pipeline_id: b.pipeline_id,
+                steps: b.steps.clone(),
+                created_at_ms: at,
+            })
+        })
+        .await?;
+    Ok((axum::http::StatusCode::CREATED, r))
+}
+
+/// Every stored mission.
+#[utoipa::path(get, path = "/missions", tag = "missions",
+    responses((status = 200, body = Vec<Mission>), (status = 401, body = ErrorBody)))]
+async fn list_missions(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Mission>>, ApiError> {
+    who.require(Role::Viewer)?;
+    store(&st)?
+        .missions()
+        .await
+        .map_err(internal)?
+        .iter()
+        .map(mission_json)
+        .collect::<Result<_, _>>()
+        .map(Json)
+}
+
+/// One mission.
+#[utoipa::path(get, path = "/missions/{id}", tag = "missions", params(("id" = i64, Path)),
+    responses((status = 200, body = Mission), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+async fn get_mission(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Mission>, ApiError> {
+    who.require(Role::Viewer)?;
+    let r = store(&st)?.mission(id).await.map_err(internal)?;
+    match r {
+        Some(r) if r.pipeline_id.is_some() => Ok(Json(mission_json(&r)?)),
+        _ => Err(ApiError::NotFound { what: format!("mission {id}") }),
+    }
+}
+
+/// A started run.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Started {
+    /// The new run.
+    pub run_id: i64,
+    /// Its mission.
+    pub mission_id: i64,
+}
+
+/// Start a stored mission (needs the lease; refused while another run is in progress).
+#[utoipa::path(post, path = "/missions/{id}/start", tag = "missions", params(("id" = i64, Path)),
+    responses((status = 200, body = Started), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody),
+        (status = 503, body = ErrorBody)))]
+async fn start(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Started>, ApiError> {
+    audited(&st, &who, "start_mission", format!("mission {id}"), async {
+        who.require(Role::Operator)?;
+        st.lease.require(&who)?;
+        let db = store(&st)?;
+        let m = match db.mission(id).await.map_err(internal)? {
+            Some(m) if m.pipeline_id.is_some() => m,
+            _ => return Err(ApiError::NotFound { what: format!("mission {id}") }),
+        };
+        let pipeline = db
+            .pipeline(m.pipeline_id.unwrap_or_default())
+            .await
+            .map_err(internal)?
+            .ok_or_else(|| ApiError::Internal(format!("mission {id} has no pipeline")))?;
+        let profile = parse_profile(&pipeline)?;
+        let steps: Vec<ApiStep> = serde_json::from_str(&m.steps_json).map_err(internal)?;
+        let steps = validate(&steps, profile.length_m())?;
+        if let Some(run) = *st.control.run.borrow() {
+            return Err(ApiError::Busy(format!("run {run} is in progress; abort it or let it finish")));
+        }
+        if st.link.status.borrow().state != crate::link::LinkState::Up {
+            return Err(ApiError::LinkDown);
+        }
+        let run_id = st
+            .control
+            .start_mission(id, steps, profile, Duration::from_secs(5))
+            .await
+            .ok_or_else(|| ApiError::Busy("the control task did not start the run".into()))?;
+        Ok(Started { run_id, mission_id: id })
+    })
+    .await
+}
+
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(create_pipeline, list_pipelines))
+        .routes(routes!(get_pipeline))
+        .routes(routes!(create_mission, list_missions))
+        .routes(routes!(get_mission))
+        .routes(routes!(start))
+}

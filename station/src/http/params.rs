@@ -1,0 +1,119 @@
+//! The robot's parameters, through the protocol's `GetParam`/`SetParam`: the robot answers
+//! with `Param` (value and limits) before its `Done`, and the link keeps the latest of each.
+//! A write is checked against the limits the robot last reported before it is sent.
+
+use super::auth::{Caller, Role};
+use super::control::{audited, robot};
+use super::error::{ApiJson, ApiPath};
+use super::{ApiError, AppState, ErrorBody};
+use axum::Json;
+use axum::extract::State;
+use protocol::{Command, ParamValue, params};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+/// One parameter, as the robot reports it.
+#[derive(Serialize, ToSchema, Debug, Clone)]
+pub struct Param {
+    /// API name.
+    name: &'static str,
+    /// Unit of value, min and max.
+    unit: &'static str,
+    /// What it does.
+    doc: &'static str,
+    /// Current value.
+    value: f64,
+    /// Lowest allowed.
+    min: f64,
+    /// Highest allowed.
+    max: f64,
+    /// Writable.
+    writable: bool,
+}
+
+fn to_json(info: &params::ParamInfo, v: &ParamValue) -> Param {
+    let wide = |x: f32| x.to_string().parse::<f64>().unwrap_or(f64::NAN);
+    Param {
+        name: info.name,
+        unit: info.unit,
+        doc: info.doc,
+        value: wide(v.value),
+        min: wide(v.min),
+        max: wide(v.max),
+        writable: v.writable,
+    }
+}
+
+/// Ask the robot for one parameter and read its answer.
+async fn fetch(st: &AppState, info: &params::ParamInfo) -> Result<ParamValue, ApiError> {
+    robot(st, Command::GetParam { id: info.id }).await?;
+    st.link
+        .params
+        .borrow()
+        .get(&info.id.0)
+        .copied()
+        .ok_or_else(|| ApiError::Robot(format!("no value for {} after Done", info.name)))
+}
+
+/// Every parameter, read from the robot now.
+#[utoipa::path(get, path = "/robot/params", tag = "robot",
+    responses((status = 200, body = Vec<Param>), (status = 401, body = ErrorBody),
+        (status = 502, body = ErrorBody), (status = 503, body = ErrorBody)))]
+async fn list(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Param>>, ApiError> {
+    who.require(Role::Viewer)?;
+    let mut out = Vec::with_capacity(params::PARAMS.len());
+    for info in params::PARAMS {
+        out.push(to_json(info, &fetch(&st, info).await?));
+    }
+    Ok(Json(out))
+}
+
+/// A parameter's new value.
+#[derive(Deserialize, ToSchema, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct SetParam {
+    /// In the parameter's unit, within its limits.
+    value: f64,
+}
+
+/// Write a parameter (needs the lease): checked against the robot's limits, then sent.
+#[utoipa::path(put, path = "/robot/params/{name}", tag = "robot", request_body = SetParam,
+    params(("name" = String, Path, description = "parameter name, as GET /robot/params lists it")),
+    responses((status = 200, body = Param), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody),
+        (status = 502, body = ErrorBody), (status = 503, body = ErrorBody)))]
+async fn set(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiPath(name): ApiPath<String>,
+    ApiJson(b): ApiJson<SetParam>,
+) -> Result<Json<Param>, ApiError> {
+    audited(&st, &who, "set_param", format!("{name} = {}", b.value), async {
+        who.require(Role::Operator)?;
+        st.lease.require(&who)?;
+        let info =
+            params::by_name(&name).ok_or(ApiError::NotFound { what: format!("parameter {name:?}") })?;
+        let cached = st.link.params.borrow().get(&info.id.0).copied();
+        let current = match cached {
+            Some(v) => v,
+            None => fetch(&st, info).await?,
+        };
+        if !current.writable {
+            return Err(ApiError::BadValue {
+                field: "name".into(),
+                expected: format!("{name} is read only"),
+            });
+        }
+        let v = super::control::within("value", b.value, f64::from(current.min), f64::from(current.max))?;
+        robot(&st, Command::SetParam { id: info.id, value: v as f32 }).await?;
+        let now = st.link.params.borrow().get(&info.id.0).copied().unwrap_or(current);
+        Ok(to_json(info, &now))
+    })
+    .await
+}
+
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(list)).routes(routes!(set))
+}
