@@ -10,6 +10,7 @@ mod harness;
 mod mission;
 mod processes;
 mod recording;
+mod routes;
 mod sim;
 mod station_control;
 mod store;

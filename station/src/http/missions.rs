@@ -428,6 +428,8 @@ async fn start(
             .start_mission(id, steps, profile, Duration::from_secs(5))
             .await
             .ok_or_else(|| ApiError::Busy("the control task did not start the run".into()))?;
+        // The run is in the database before its id is handed out.
+        db.flush().await.map_err(internal)?;
         Ok(Started { run_id, mission_id: id })
     })
     .await

@@ -10,8 +10,8 @@
 use super::auth::Role;
 use super::status::TelemetryJson;
 use super::{ApiError, AppState};
+use axum::extract::State;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
-use axum::extract::{Query, State};
 use axum::http::HeaderMap;
 use axum::response::Response;
 use serde::Deserialize;
@@ -38,26 +38,38 @@ const BEARER_PROTOCOL: &str = "bearer.";
         (status = 401, body = super::ErrorBody), (status = 422, body = super::ErrorBody)))]
 async fn upgrade(
     State(st): State<AppState>,
-    Query(q): Query<WsQuery>,
+    super::error::ApiQuery(q): super::error::ApiQuery<WsQuery>,
     headers: HeaderMap,
-    ws: WebSocketUpgrade,
-) -> Result<Response, ApiError> {
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+) -> Result<Response, axum::response::Response> {
+    use axum::response::IntoResponse;
+    // The token and the query first, so a plain GET learns what is wrong with it.
+    let ws = check(&st, &q, &headers).map_err(IntoResponse::into_response).and_then(|(rate, protocol)| {
+        let ws = ws.map_err(IntoResponse::into_response)?;
+        Ok((ws, rate, protocol))
+    });
+    let (ws, rate, protocol) = ws?;
+    let ws = match protocol {
+        Some(p) => ws.protocols([p]),
+        None => ws,
+    };
+    Ok(ws.on_upgrade(move |socket| client(socket, st, rate)))
+}
+
+/// The caller's token (query or subprotocol) and the rate asked for.
+fn check(st: &AppState, q: &WsQuery, headers: &HeaderMap) -> Result<(f64, Option<String>), ApiError> {
     let from_protocol = headers.get("sec-websocket-protocol").and_then(|v| v.to_str().ok()).and_then(|v| {
         v.split(',').map(str::trim).find_map(|p| p.strip_prefix(BEARER_PROTOCOL)).map(str::to_owned)
     });
     let protocol = from_protocol.as_ref().map(|t| format!("{BEARER_PROTOCOL}{t}"));
-    let token = q.token.or(from_protocol).ok_or(ApiError::Unauthorized)?;
+    let token = q.token.clone().or(from_protocol).ok_or(ApiError::Unauthorized)?;
     let who = st.tokens.check(&token).ok_or(ApiError::Unauthorized)?;
     who.require(Role::Viewer)?;
     let rate = q.rate_hz.unwrap_or(10.0);
     if !(1.0..=50.0).contains(&rate) {
         return Err(ApiError::OutOfRange { field: "rate_hz".into(), value: rate, min: 1.0, max: 50.0 });
     }
-    let ws = match protocol {
-        Some(p) => ws.protocols([p]),
-        None => ws,
-    };
-    Ok(ws.on_upgrade(move |socket| client(socket, st, rate)))
+    Ok((rate, protocol))
 }
 
 async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {

@@ -1,0 +1,520 @@
+//! Every route of the API, through `oneshot` on the station's router and through a real
+//! server on port 0: success, no token (401), too low a role (403), the lease held by someone
+//! else (409), bad input (422 naming the field). The table below is written by hand; the test
+//! compares it with the OpenAPI document, so a route missing from either fails here, and
+//! every method the document does not list for a path must answer 405.
+
+use crate::harness::*;
+use axum::body::Body;
+use http_body_util::BodyExt;
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use station::Station;
+use std::collections::{BTreeSet, HashMap};
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+use tower::ServiceExt;
+
+const VIEWER: &str = "viewer-secret-0123456789";
+const OP1: &str = "op1-secret-0123456789";
+const OP2: &str = "op2-secret-0123456789";
+
+#[derive(Clone, Copy, PartialEq)]
+enum Need {
+    Nothing,
+    Viewer,
+    Operator,
+    /// Operator holding the lease.
+    Lease,
+}
+
+struct Route {
+    method: &'static str,
+    /// As the OpenAPI document spells it.
+    spec: &'static str,
+    /// With `{name}`s filled from what earlier routes returned.
+    path: &'static str,
+    need: Need,
+    /// A good body.
+    body: Option<Value>,
+    /// Bad input: (path or query to use instead, body, the field the 422 names).
+    bad: Option<(&'static str, Option<Value>, &'static str)>,
+    /// Success is only observable through a real server (the WebSocket upgrade).
+    real_only: bool,
+}
+
+fn r(method: &'static str, spec: &'static str, path: &'static str, need: Need) -> Route {
+    Route { method, spec, path, need, body: None, bad: None, real_only: false }
+}
+
+impl Route {
+    fn body(mut self, b: Value) -> Route {
+        self.body = Some(b);
+        self
+    }
+    fn bad(mut self, path: &'static str, body: Option<Value>, field: &'static str) -> Route {
+        self.bad = Some((path, body, field));
+        self
+    }
+}
+
+/// Every route, in an order where each success leaves the station ready for the next.
+fn table() -> Vec<Route> {
+    use Need::*;
+    vec![
+        r("GET", "/api/v1/health", "/api/v1/health", Nothing),
+        r("GET", "/api/v1/openapi.json", "/api/v1/openapi.json", Nothing),
+        r("GET", "/", "/", Nothing),
+        r("GET", "/app.js", "/app.js", Nothing),
+        r("GET", "/style.css", "/style.css", Nothing),
+        r("GET", "/api/v1/status", "/api/v1/status", Viewer),
+        r("GET", "/api/v1/metrics", "/api/v1/metrics", Viewer),
+        r("GET", "/api/v1/control/lease", "/api/v1/control/lease", Viewer),
+        r("POST", "/api/v1/control/lease", "/api/v1/control/lease", Operator)
+            .body(json!({"reason": "route matrix"}))
+            .bad("/api/v1/control/lease", Some(json!({"reason": ""})), "reason"),
+        r("GET", "/api/v1/robot/params", "/api/v1/robot/params", Viewer),
+        r("PUT", "/api/v1/robot/params/{name}", "/api/v1/robot/params/telemetry_rate_hz", Lease)
+            .body(json!({"value": 50.0}))
+            .bad("/api/v1/robot/params/telemetry_rate_hz", Some(json!({"value": 100000.0})), "value"),
+        r("GET", "/api/v1/analysis", "/api/v1/analysis?diameter_mm=1300", Viewer).bad(
+            "/api/v1/analysis?diameter_mm=1500",
+            None,
+            "diameter_mm",
+        ),
+        r("GET", "/api/v1/events", "/api/v1/events?severity=warning", Viewer).bad(
+            "/api/v1/events?severity=bogus",
+            None,
+            "severity",
+        ),
+        r("GET", "/api/v1/audit", "/api/v1/audit", Viewer).bad("/api/v1/audit?from_ms=9&to_ms=1", None, "from_ms"),
+        r("POST", "/api/v1/pipelines", "/api/v1/pipelines", Operator)
+            .body(json!({"name": "short", "sections": [{"length_m": 50.0, "diameter_mm": 1300.0, "slope_deg": 1.0}]}))
+            .bad(
+                "/api/v1/pipelines",
+                Some(json!({"name": "wide", "sections": [{"length_m": 50.0, "diameter_mm": 1500.0}]})),
+                "sections[0].diameter_mm",
+            ),
+        r("GET", "/api/v1/pipelines", "/api/v1/pipelines", Viewer),
+        r("GET", "/api/v1/pipelines/{id}", "/api/v1/pipelines/{pipeline}", Viewer).bad(
+            "/api/v1/pipelines/abc",
+            None,
+            "path",
+        ),
+        r("POST", "/api/v1/missions", "/api/v1/missions", Operator)
+            .body(json!({"name": "hold", "pipeline_id": "{pipeline}", "steps": [{"kind": "hold", "secs": 3600.0}]}))
+            .bad(
+                "/api/v1/missions",
+                Some(json!({"name": "fast", "pipeline_id": "{pipeline}", "steps": [{"kind": "advance", "to_m": 10.0, "speed_m_min": 7.0}]})),
+                "steps[0].speed_m_min",
+            ),
+        r("GET", "/api/v1/missions", "/api/v1/missions", Viewer),
+        r("GET", "/api/v1/missions/{id}", "/api/v1/missions/{mission}", Viewer).bad(
+            "/api/v1/missions/abc",
+            None,
+            "path",
+        ),
+        r("POST", "/api/v1/missions/{id}/start", "/api/v1/missions/{mission}/start", Lease).bad(
+            "/api/v1/missions/abc/start",
+            None,
+            "path",
+        ),
+        r("GET", "/api/v1/runs", "/api/v1/runs", Viewer),
+        r("GET", "/api/v1/runs/{id}", "/api/v1/runs/{run}", Viewer).bad("/api/v1/runs/abc", None, "path"),
+        r("GET", "/api/v1/runs/{id}/history", "/api/v1/runs/{run}/history", Viewer).bad(
+            "/api/v1/runs/abc/history",
+            None,
+            "path",
+        ),
+        r("GET", "/api/v1/runs/{id}/recordings", "/api/v1/runs/{run}/recordings", Viewer).bad(
+            "/api/v1/runs/abc/recordings",
+            None,
+            "path",
+        ),
+        r("GET", "/api/v1/recordings/{id}", "/api/v1/recordings/{recording}", Viewer).bad(
+            "/api/v1/recordings/abc",
+            None,
+            "path",
+        ),
+        r("POST", "/api/v1/runs/{id}/pause", "/api/v1/runs/{run}/pause", Lease).bad(
+            "/api/v1/runs/abc/pause",
+            None,
+            "path",
+        ),
+        r("POST", "/api/v1/runs/{id}/resume", "/api/v1/runs/{run}/resume", Lease).bad(
+            "/api/v1/runs/abc/resume",
+            None,
+            "path",
+        ),
+        r("POST", "/api/v1/runs/{id}/abort", "/api/v1/runs/{run}/abort", Lease).bad(
+            "/api/v1/runs/abc/abort",
+            None,
+            "path",
+        ),
+        r("POST", "/api/v1/robot/drive", "/api/v1/robot/drive", Lease)
+            .body(json!({"velocity_m_min": 1.0}))
+            .bad("/api/v1/robot/drive", Some(json!({"velocity_m_min": 9.0})), "velocity_m_min"),
+        r("POST", "/api/v1/robot/stop", "/api/v1/robot/stop", Lease),
+        r("POST", "/api/v1/robot/preload", "/api/v1/robot/preload", Lease)
+            .body(json!({"frame": "front", "compression_mm": 30.0}))
+            .bad("/api/v1/robot/preload", Some(json!({"frame": "front", "compression_mm": 80.0})), "compression_mm"),
+        r("POST", "/api/v1/robot/arm", "/api/v1/robot/arm", Lease)
+            .body(json!({"rpm": 0.0}))
+            .bad("/api/v1/robot/arm", Some(json!({"rpm": 40.0})), "rpm"),
+        r("POST", "/api/v1/robot/jet", "/api/v1/robot/jet", Lease)
+            .body(json!({"on": false}))
+            .bad("/api/v1/robot/jet", Some(json!({"on": true, "pressure_bar": 300.0})), "pressure_bar"),
+        r("POST", "/api/v1/winch", "/api/v1/winch", Lease)
+            .body(json!({"mode": "auto"}))
+            .bad("/api/v1/winch", Some(json!({"mode": "manual", "speed_m_min": 50.0})), "speed_m_min"),
+        // Any operator's e-stop, while op1 holds the lease (the 409 check does not apply).
+        r("POST", "/api/v1/estop", "/api/v1/estop", Operator),
+        r("POST", "/api/v1/robot/failsafes/clear", "/api/v1/robot/failsafes/clear", Lease)
+            .body(json!({"failsafes": ["emergency_stop"], "reason": "route matrix"}))
+            .bad(
+                "/api/v1/robot/failsafes/clear",
+                Some(json!({"failsafes": ["BOGUS"], "reason": "x"})),
+                "failsafes[0]",
+            ),
+        r("POST", "/api/v1/alarms/{kind}/clear", "/api/v1/alarms/emergency_stop/clear", Lease)
+            .body(json!({"reason": "route matrix"}))
+            .bad("/api/v1/alarms/emergency_stop/clear", Some(json!({"reason": ""})), "reason"),
+        r("DELETE", "/api/v1/control/lease", "/api/v1/control/lease", Lease),
+        Route {
+            real_only: true,
+            ..r("GET", "/api/v1/ws", "/api/v1/ws?token={viewer}", Viewer).bad(
+                "/api/v1/ws?token={viewer}&rate_hz=500",
+                None,
+                "rate_hz",
+            )
+        },
+    ]
+}
+
+/// How requests reach the station.
+#[derive(Clone)]
+enum Via {
+    Oneshot(axum::Router),
+    Real(String),
+}
+
+impl Via {
+    async fn call(
+        &self,
+        method: &str,
+        path: &str,
+        token: Option<&str>,
+        body: Option<&Value>,
+    ) -> (StatusCode, Value) {
+        match self {
+            Via::Oneshot(router) => {
+                let mut req = axum::http::Request::builder().method(method).uri(path);
+                if let Some(t) = token {
+                    req = req.header("authorization", format!("Bearer {t}"));
+                }
+                let req = match body {
+                    Some(b) => req.header("content-type", "application/json").body(Body::from(b.to_string())),
+                    None => req.body(Body::empty()),
+                }
+                .unwrap();
+                let resp = router.clone().oneshot(req).await.unwrap();
+                let status = StatusCode::from_u16(resp.status().as_u16()).unwrap();
+                let bytes = resp.into_body().collect().await.unwrap().to_bytes();
+                (status, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
+            }
+            Via::Real(base) => {
+                let c = reqwest::Client::new();
+                let mut req = c.request(method.parse().unwrap(), format!("{base}{path}"));
+                if let Some(t) = token {
+                    req = req.bearer_auth(t);
+                }
+                if let Some(b) = body {
+                    req = req.json(b);
+                }
+                let resp = req.send().await.unwrap();
+                let status = resp.status();
+                (status, resp.json().await.unwrap_or(Value::Null))
+            }
+        }
+    }
+}
+
+/// Fill `{name}`s from the context (in paths and in JSON string values).
+fn fill(s: &str, ctx: &HashMap<&str, String>) -> String {
+    ctx.iter().fold(s.to_owned(), |acc, (k, v)| acc.replace(&format!("{{{k}}}"), v))
+}
+
+fn fill_json(v: &Value, ctx: &HashMap<&str, String>) -> Value {
+    match v {
+        Value::String(s) if s.starts_with('{') && s.ends_with('}') => {
+            let f = fill(s, ctx);
+            f.parse::<i64>().map(Value::from).unwrap_or(Value::String(f))
+        }
+        Value::Array(a) => Value::Array(a.iter().map(|x| fill_json(x, ctx)).collect()),
+        Value::Object(o) => Value::Object(o.iter().map(|(k, x)| (k.clone(), fill_json(x, ctx))).collect()),
+        other => other.clone(),
+    }
+}
+
+/// The run's state as the API spells it.
+fn run_state(st: &Station) -> Option<String> {
+    let m = st.control.snapshot.borrow().mission.clone()?;
+    serde_json::to_value(m.state).ok()?.as_str().map(str::to_owned)
+}
+
+async fn station_for_matrix() -> (Station, CancellationToken, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = test_config(dir.path().into());
+    cfg.speedup = 4.0;
+    cfg.http_rate = 10_000;
+    cfg.tokens = Some(format!(
+        "eve:viewer:{VIEWER},op1:operator:{OP1},op2:operator:{OP2},harness:viewer:{HARNESS_SECRET}"
+    ));
+    let stop = CancellationToken::new();
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let url = format!("http://{}", st.http_addr);
+    until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+    (st, stop, dir)
+}
+
+async fn matrix(via: Via, st: &Station) {
+    let mut ctx: HashMap<&str, String> = HashMap::new();
+    ctx.insert("pipeline", st.planned_pipeline.to_string());
+    ctx.insert("viewer", VIEWER.to_owned());
+    // op1 holds the lease throughout (taking it again is the route's success case).
+    let take = json!({"reason": "route matrix"});
+    assert_eq!(via.call("POST", "/api/v1/control/lease", Some(OP1), Some(&take)).await.0, StatusCode::OK);
+    for route in table() {
+        let path = fill(route.path, &ctx);
+        let body = route.body.as_ref().map(|b| fill_json(b, &ctx));
+        let m = route.method;
+        let what = format!("{m} {path}");
+        if route.need != Need::Nothing {
+            let no_token = fill(route.path, &ctx).replace(&format!("token={VIEWER}"), "token=");
+            let (s, _) = via.call(m, &no_token, None, body.as_ref()).await;
+            assert_eq!(s, StatusCode::UNAUTHORIZED, "{what} without a token");
+            let (s, _) = via.call(m, &path, Some("not-a-token-at-all"), body.as_ref()).await;
+            if !route.real_only {
+                assert_eq!(s, StatusCode::UNAUTHORIZED, "{what} with an unknown token");
+            }
+        }
+        if matches!(route.need, Need::Operator | Need::Lease) {
+            let (s, b) = via.call(m, &path, Some(VIEWER), body.as_ref()).await;
+            assert_eq!(s, StatusCode::FORBIDDEN, "{what} as a viewer: {b}");
+        }
+        if route.need == Need::Lease || route.path == "/api/v1/control/lease" && m == "POST" {
+            let (s, b) = via.call(m, &path, Some(OP2), body.as_ref()).await;
+            assert_eq!(
+                (s, b["holder"].as_str()),
+                (StatusCode::CONFLICT, Some("op1")),
+                "{what} while op1 holds the lease"
+            );
+        }
+        let token = match route.need {
+            Need::Nothing => None,
+            Need::Viewer => Some(VIEWER),
+            Need::Operator if m == "POST" && route.path == "/api/v1/estop" => Some(OP2),
+            _ => Some(OP1),
+        };
+        if let Some((bad_path, bad_body, field)) = &route.bad {
+            let bad_body = bad_body.as_ref().map(|b| fill_json(b, &ctx));
+            let (s, b) = via.call(m, &fill(bad_path, &ctx), token, bad_body.as_ref()).await;
+            assert_eq!(
+                (s, b["field"].as_str()),
+                (StatusCode::UNPROCESSABLE_ENTITY, Some(*field)),
+                "{what}: bad input answers 422 naming {field}: {b}"
+            );
+        }
+        if route.real_only {
+            if let Via::Real(base) = &via {
+                let ws = base.replace("http://", "ws://");
+                let (mut c, _) = tokio_tungstenite::connect_async(format!("{ws}{path}")).await.unwrap();
+                use futures::StreamExt;
+                let m = tokio::time::timeout(Duration::from_secs(5), c.next()).await.unwrap();
+                assert!(m.is_some_and(|m| m.is_ok()), "a WebSocket message");
+            }
+            continue;
+        }
+        // The run's recording is listed once the store's writer commits it.
+        if route.spec == "/api/v1/recordings/{id}" {
+            let run_recs = format!("/api/v1/runs/{}/recordings", ctx["run"]);
+            let id = tokio::time::timeout(Duration::from_secs(5), async {
+                loop {
+                    let (_, b) = via.call("GET", &run_recs, Some(VIEWER), None).await;
+                    if let Some(id) = b[0]["id"].as_i64() {
+                        return id;
+                    }
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+            })
+            .await
+            .expect("the run's recording is listed");
+            ctx.insert("recording", id.to_string());
+        }
+        let path = fill(route.path, &ctx);
+        let (s, b) = via.call(m, &path, token, body.as_ref()).await;
+        assert!(s.is_success(), "{what} succeeds: {s} {b}");
+        match route.spec {
+            "/api/v1/missions" if m == "POST" => {
+                ctx.insert("mission", b["id"].to_string());
+            }
+            "/api/v1/missions/{id}/start" => {
+                ctx.insert("run", b["run_id"].to_string());
+                until(
+                    &match &via {
+                        Via::Real(u) => u.clone(),
+                        Via::Oneshot(_) => format!("http://{}", st.http_addr),
+                    },
+                    Duration::from_secs(5),
+                    "the run running",
+                    |s| s["control"]["mission"]["state"] == "running",
+                )
+                .await;
+            }
+            "/api/v1/runs/{id}/pause" | "/api/v1/runs/{id}/abort" => {
+                let want = if route.spec.ends_with("pause") { "paused" } else { "aborted" };
+                tokio::time::timeout(Duration::from_secs(5), async {
+                    while run_state(st).as_deref() != Some(want) {
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                    }
+                })
+                .await
+                .unwrap_or_else(|_| panic!("run {want}"));
+            }
+            "/api/v1/runs/{id}/resume" => {
+                tokio::time::timeout(Duration::from_secs(5), async {
+                    while run_state(st).as_deref() != Some("running") {
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                    }
+                })
+                .await
+                .expect("run running again");
+            }
+            "/api/v1/estop" => {
+                tokio::time::timeout(Duration::from_secs(5), async {
+                    while st.control.snapshot.borrow().blocking.is_none() {
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                    }
+                })
+                .await
+                .expect("the e-stop alarm raised");
+            }
+            _ => {}
+        }
+        if route.spec == "/api/v1/recordings/{id}" {
+            assert!(b.is_null(), "the download is the MCAP file, not JSON");
+        }
+    }
+}
+
+#[tokio::test]
+async fn every_route_through_oneshot() {
+    let (st, stop, _dir) = station_for_matrix().await;
+    matrix(Via::Oneshot(st.router.clone()), &st).await;
+    stop.cancel();
+    st.join().await;
+}
+
+#[tokio::test]
+async fn every_route_through_a_real_server() {
+    let (st, stop, _dir) = station_for_matrix().await;
+    matrix(Via::Real(format!("http://{}", st.http_addr)), &st).await;
+    stop.cancel();
+    st.join().await;
+}
+
+#[tokio::test]
+async fn the_openapi_document_lists_every_route_the_router_serves() {
+    let dir = tempfile::tempdir().unwrap();
+    let stop = CancellationToken::new();
+    let mut cfg = test_config(dir.path().into());
+    cfg.http_rate = 10_000;
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let via = Via::Oneshot(st.router.clone());
+    let (s, doc) = via.call("GET", "/api/v1/openapi.json", None, None).await;
+    assert_eq!(s, StatusCode::OK);
+    let methods = ["get", "put", "post", "delete", "patch"];
+    let mut spec = BTreeSet::new();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for m in methods {
+            if let Some(op) = item.get(m) {
+                spec.insert((m.to_uppercase(), path.clone()));
+                assert!(
+                    op["responses"].as_object().is_some_and(|r| !r.is_empty()),
+                    "{m} {path} has responses"
+                );
+            }
+        }
+    }
+    let table: BTreeSet<_> = table().iter().map(|r| (r.method.to_owned(), r.spec.to_owned())).collect();
+    let missing: Vec<_> = table.difference(&spec).collect();
+    let extra: Vec<_> = spec.difference(&table).collect();
+    assert!(missing.is_empty(), "served but not in the OpenAPI document: {missing:?}");
+    assert!(extra.is_empty(), "in the OpenAPI document but not tested here: {extra:?}");
+    // Request bodies have schemas.
+    let drive =
+        &doc["paths"]["/api/v1/robot/drive"]["post"]["requestBody"]["content"]["application/json"]["schema"];
+    assert!(drive.is_object(), "POST /robot/drive documents its body");
+    // The router serves exactly those methods: any other on a listed path is 405.
+    let concrete = |p: &str| p.replace("{id}", "1").replace("{name}", "wheel_mu").replace("{kind}", "leak");
+    for path in doc["paths"].as_object().unwrap().keys() {
+        for m in methods {
+            let listed = spec.contains(&(m.to_uppercase(), path.clone()));
+            let (s, _) = via.call(&m.to_uppercase(), &concrete(path), None, None).await;
+            if listed {
+                assert!(
+                    s != StatusCode::NOT_FOUND && s != StatusCode::METHOD_NOT_ALLOWED,
+                    "{m} {path} is routed: {s}"
+                );
+            } else {
+                assert_eq!(
+                    s,
+                    StatusCode::METHOD_NOT_ALLOWED,
+                    "{m} {path} is not in the document, so not served"
+                );
+            }
+        }
+    }
+    // And a path the document does not have is not served.
+    assert_eq!(via.call("GET", "/api/v1/nothing-here", None, None).await.0, StatusCode::NOT_FOUND);
+    drop(via);
+    stop.cancel();
+    st.join().await;
+}
+
+#[tokio::test]
+async fn request_size_and_rate_limits_spare_the_emergency_stop() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = test_config(dir.path().into());
+    cfg.http_rate = 1;
+    cfg.tokens = Some(format!("op1:operator:{OP1},harness:viewer:{HARNESS_SECRET}"));
+    let stop = CancellationToken::new();
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let via = Via::Real(format!("http://{}", st.http_addr));
+    // A body over 64 KiB is refused before it is parsed.
+    let big = json!({"reason": "x".repeat(100 * 1024)});
+    assert_eq!(
+        via.call("POST", "/api/v1/control/lease", Some(OP1), Some(&big)).await.0,
+        StatusCode::PAYLOAD_TOO_LARGE
+    );
+    // One request a second, a burst of two: the next ones are 429 with Retry-After…
+    let mut statuses = Vec::new();
+    for _ in 0..4 {
+        statuses.push(via.call("GET", "/api/v1/control/lease", Some(OP1), None).await.0);
+    }
+    assert!(statuses.contains(&StatusCode::TOO_MANY_REQUESTS), "{statuses:?}");
+    // …while the emergency stop still goes through.
+    let (s, b) = via.call("POST", "/api/v1/estop", Some(OP1), None).await;
+    assert_eq!(s, StatusCode::OK, "{b}");
+    // CORS is off: no Access-Control-Allow-Origin for another site's page.
+    let Via::Real(base) = &via else { unreachable!() };
+    let resp = reqwest::Client::new()
+        .get(format!("{base}/api/v1/health"))
+        .header("origin", "http://elsewhere.example")
+        .send()
+        .await
+        .unwrap();
+    assert!(resp.headers().get("access-control-allow-origin").is_none());
+    stop.cancel();
+    st.join().await;
+}
