@@ -185,3 +185,32 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
     );
     let _ = data_s;
 }
+
+#[tokio::test]
+async fn the_run_mission_example_completes_on_the_simulator_at_100x() {
+    // README: `station --sim --speedup 100`, then `examples/run-mission` with its address and
+    // operator token; the script uses nothing but the REST API.
+    let dir = tempfile::tempdir().unwrap();
+    let (_station, url) = station(&["--sim", "--speedup", "100"], dir.path()).await;
+    let token = std::fs::read_to_string(dir.path().join("operator.token")).unwrap();
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/run-mission");
+    let out = tokio::time::timeout(
+        Duration::from_secs(120),
+        tokio::process::Command::new("python3")
+            .arg(&script)
+            .env("STATION_URL", &url)
+            .env("STATION_TOKEN", token.trim())
+            .env("STATION_TIMEOUT_S", "100")
+            .kill_on_drop(true)
+            .output(),
+    )
+    .await
+    .expect("the example finishes")
+    .expect("python3 runs the example");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!("{stdout}{stderr}");
+    assert!(out.status.success(), "exit {:?}: {stderr}", out.status.code());
+    assert!(stdout.contains("run 1: completed"), "{stdout}");
+    assert!(stdout.contains("farthest         6."), "the mission reached 6 m: {stdout}");
+}

@@ -302,14 +302,18 @@ impl Store {
         .await?)
     }
 
-    /// One run.
+    /// One run. (The one-row lookups read every row with `fetch_all`: a statement stopped
+    /// after its first row keeps SQLite's read transaction, and with it an old snapshot of the
+    /// WAL, open on that pooled connection, so a run committed since would not be seen.)
     pub async fn run(&self, id: i64) -> Result<Option<RunRow>, StoreError> {
         Ok(sqlx::query_as(
             "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs WHERE id = ?1",
         )
         .bind(id)
-        .fetch_optional(&self.pool)
-        .await?)
+        .fetch_all(&self.pool)
+        .await?
+        .into_iter()
+        .next())
     }
 
     /// Store a pipeline (validated by the caller); returns its id.
@@ -341,8 +345,10 @@ impl Store {
     pub async fn pipeline(&self, id: i64) -> Result<Option<PipelineRow>, StoreError> {
         Ok(sqlx::query_as("SELECT id, name, profile_toml, created_at_ms FROM pipelines WHERE id = ?1")
             .bind(id)
-            .fetch_optional(&self.pool)
-            .await?)
+            .fetch_all(&self.pool)
+            .await?
+            .into_iter()
+            .next())
     }
 
     /// Store a mission (validated by the caller); returns its id.
@@ -381,8 +387,10 @@ impl Store {
             "SELECT id, name, pipeline_id, steps_json, created_at_ms FROM missions WHERE id = ?1",
         )
         .bind(id)
-        .fetch_optional(&self.pool)
-        .await?)
+        .fetch_all(&self.pool)
+        .await?
+        .into_iter()
+        .next())
     }
 
     /// One recording.
@@ -391,8 +399,10 @@ impl Store {
             "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state FROM recordings WHERE id = ?1",
         )
         .bind(id)
-        .fetch_optional(&self.pool)
-        .await?)
+        .fetch_all(&self.pool)
+        .await?
+        .into_iter()
+        .next())
     }
 
     /// A run's recordings.
