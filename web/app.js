@@ -1,5 +1,16 @@
-// Polls /api/v1/status and shows it. Live streaming over the WebSocket comes with the API issue.
+// Polls /api/v1/status with the operator's token and shows it. The token comes from the
+// address (`#token=…`, then removed from it), or is asked for, and is kept for this tab only.
 const $ = (id) => document.getElementById(id);
+const fromHash = new URLSearchParams(location.hash.slice(1)).get("token");
+if (fromHash) {
+  sessionStorage.setItem("token", fromHash);
+  history.replaceState(null, "", location.pathname);
+}
+$("login").addEventListener("submit", (e) => {
+  e.preventDefault();
+  sessionStorage.setItem("token", $("token").value.trim());
+  $("login").hidden = true;
+});
 const fmt = (x, d = 1) => (x === null || x === undefined ? "—" : Number(x).toFixed(d));
 
 function show(status) {
@@ -31,7 +42,12 @@ function show(status) {
 
 async function poll() {
   try {
-    const r = await fetch("/api/v1/status", { cache: "no-store" });
+    const token = sessionStorage.getItem("token") ?? "";
+    const r = await fetch("/api/v1/status", { cache: "no-store", headers: { Authorization: `Bearer ${token}` } });
+    if (r.status === 401) {
+      $("login").hidden = false;
+      throw new Error("a token is needed");
+    }
     if (!r.ok) throw new Error(`HTTP ${r.status}`);
     show(await r.json());
   } catch (e) {
