@@ -256,6 +256,17 @@ fn fill_json(v: &Value, ctx: &HashMap<&str, String>) -> Value {
     }
 }
 
+/// Wait (up to 5 s) until the station's published state satisfies `cond`.
+async fn settle(st: &Station, what: &str, cond: impl Fn(&Station) -> bool) {
+    tokio::time::timeout(Duration::from_secs(5), async {
+        while !cond(st) {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("not {what} within 5 s"));
+}
+
 /// The run's state as the API spells it.
 fn run_state(st: &Station) -> Option<String> {
     let m = st.control.snapshot.borrow().mission.clone()?;
@@ -360,44 +371,20 @@ async fn matrix(via: Via, st: &Station) {
             }
             "/api/v1/missions/{id}/start" => {
                 ctx.insert("run", b["run_id"].to_string());
-                until(
-                    &match &via {
-                        Via::Real(u) => u.clone(),
-                        Via::Oneshot(_) => format!("http://{}", st.http_addr),
-                    },
-                    Duration::from_secs(5),
-                    "the run running",
-                    |s| s["control"]["mission"]["state"] == "running",
-                )
-                .await;
+                settle(st, "the run running", |st| run_state(st).as_deref() == Some("running")).await;
             }
-            "/api/v1/runs/{id}/pause" | "/api/v1/runs/{id}/abort" => {
-                let want = if route.spec.ends_with("pause") { "paused" } else { "aborted" };
-                tokio::time::timeout(Duration::from_secs(5), async {
-                    while run_state(st).as_deref() != Some(want) {
-                        tokio::time::sleep(Duration::from_millis(10)).await;
-                    }
-                })
-                .await
-                .unwrap_or_else(|_| panic!("run {want}"));
+            "/api/v1/runs/{id}/pause" => {
+                settle(st, "run paused", |st| run_state(st).as_deref() == Some("paused")).await
             }
             "/api/v1/runs/{id}/resume" => {
-                tokio::time::timeout(Duration::from_secs(5), async {
-                    while run_state(st).as_deref() != Some("running") {
-                        tokio::time::sleep(Duration::from_millis(10)).await;
-                    }
-                })
-                .await
-                .expect("run running again");
+                settle(st, "run running again", |st| run_state(st).as_deref() == Some("running")).await
+            }
+            "/api/v1/runs/{id}/abort" => {
+                settle(st, "run aborted", |st| run_state(st).as_deref() == Some("aborted")).await
             }
             "/api/v1/estop" => {
-                tokio::time::timeout(Duration::from_secs(5), async {
-                    while st.control.snapshot.borrow().blocking.is_none() {
-                        tokio::time::sleep(Duration::from_millis(10)).await;
-                    }
-                })
-                .await
-                .expect("the e-stop alarm raised");
+                settle(st, "the e-stop alarm raised", |st| st.control.snapshot.borrow().blocking.is_some())
+                    .await
             }
             _ => {}
         }

@@ -6,7 +6,7 @@
 use super::auth::{Caller, Role};
 use super::control::{MAX_SPEED_M_MIN, audited, within};
 use super::error::{ApiJson, ApiPath};
-use super::{ApiError, AppState, ErrorBody};
+use super::{ApiError, AppState, ErrorBody, internal, store};
 use crate::control::mission::Step;
 use axum::Json;
 use axum::extract::State;
@@ -130,14 +130,6 @@ pub fn validate_pipeline(b: &NewPipeline) -> Result<Profile, ApiError> {
         });
     }
     Ok(profile)
-}
-
-fn store(st: &AppState) -> Result<&crate::store::Store, ApiError> {
-    st.store.as_ref().ok_or_else(|| ApiError::Internal("no store".into()))
-}
-
-fn internal(e: impl std::fmt::Display) -> ApiError {
-    ApiError::Internal(e.to_string())
 }
 
 fn now_ms(st: &AppState) -> i64 {

@@ -19,7 +19,6 @@ mod runs;
 pub mod status;
 mod ws;
 
-pub use control::{ARM_RPM, COMPRESSION_MM, JET_BAR, MAX_SPEED_M_MIN, NORMAL_FORCE_N};
 pub use error::{ApiError, ErrorBody};
 pub use metrics::HttpMetrics;
 
@@ -87,6 +86,16 @@ impl Outcome {
     fn new(r: &str) -> Outcome {
         Outcome { result: r.into() }
     }
+}
+
+/// The store, for handlers that read or write it.
+fn store(st: &AppState) -> Result<&crate::store::Store, ApiError> {
+    st.store.as_ref().ok_or_else(|| ApiError::Internal("no store".into()))
+}
+
+/// An error the caller cannot act on: logged, answered with 500.
+fn internal(e: impl std::fmt::Display) -> ApiError {
+    ApiError::Internal(e.to_string())
 }
 
 #[derive(OpenApi)]

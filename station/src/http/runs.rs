@@ -4,7 +4,7 @@
 use super::auth::{Caller, Role};
 use super::control::within;
 use super::error::{ApiPath, ApiQuery};
-use super::{ApiError, AppState, ErrorBody, Outcome};
+use super::{ApiError, AppState, ErrorBody, Outcome, internal, store};
 use crate::control::Operator;
 use crate::control::mission::State as RunState;
 use crate::store::{AuditRow, EventRow, RecordingRow, RunRow, SummaryRow};
@@ -91,14 +91,6 @@ async fn abort(
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Json<Outcome>, ApiError> {
     run_op(st, who, id, "abort", Operator::Abort).await
-}
-
-fn store(st: &AppState) -> Result<&crate::store::Store, ApiError> {
-    st.store.as_ref().ok_or_else(|| ApiError::Internal("no store".into()))
-}
-
-fn internal(e: impl std::fmt::Display) -> ApiError {
-    ApiError::Internal(e.to_string())
 }
 
 /// Every run, newest first.
