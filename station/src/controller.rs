@@ -32,8 +32,8 @@ pub struct ControlHandle {
     pub snapshot: watch::Receiver<Snapshot>,
     /// Operator commands.
     ops: mpsc::Sender<Request>,
-    /// Recent alarm events (newest last, bounded).
-    pub alarms: watch::Receiver<Vec<Alarm>>,
+    /// Recent alarm events (newest last, bounded), with how many there have been.
+    pub alarms: watch::Receiver<AlarmLog>,
     /// The run in progress (running or paused), if any.
     pub run: watch::Receiver<Option<i64>>,
     /// The loop's timing, for `/metrics`.
@@ -124,6 +124,32 @@ impl ControlHandle {
 
 /// Alarm events kept for the status document.
 const RECENT_ALARMS: usize = 50;
+
+/// The latest alarm events and a count of all of them, so a reader that last saw `seen`
+/// events can tell which are new even after the oldest have been dropped.
+#[derive(Debug, Clone, Default)]
+pub struct AlarmLog {
+    /// Alarm events since the station started.
+    pub total: u64,
+    /// The latest of them, newest last, at most [`RECENT_ALARMS`].
+    pub recent: Vec<Alarm>,
+}
+
+impl AlarmLog {
+    fn push(&mut self, a: Alarm) {
+        self.total += 1;
+        self.recent.push(a);
+        if self.recent.len() > RECENT_ALARMS {
+            self.recent.remove(0);
+        }
+    }
+
+    /// The events after the first `seen` (those dropped from the log are not returned).
+    pub fn since(&self, seen: u64) -> &[Alarm] {
+        let new = self.total.saturating_sub(seen).min(self.recent.len() as u64) as usize;
+        &self.recent[self.recent.len() - new..]
+    }
+}
 
 /// Where records go.
 pub struct Recording {
@@ -313,7 +339,7 @@ pub fn start(
         run = Some(id);
     }
     let (snap_tx, snapshot) = watch::channel(core.snapshot());
-    let (alarms_tx, alarms) = watch::channel(Vec::new());
+    let (alarms_tx, alarms) = watch::channel(AlarmLog::default());
     let (ops, mut ops_rx) = mpsc::channel(32);
     let mut books = Books {
         rec,
@@ -504,7 +530,7 @@ async fn carry_out(
     link: &LinkHandle,
     winch: &mut Option<Box<dyn WinchDriver>>,
     books: &mut Books,
-    alarms: &watch::Sender<Vec<Alarm>>,
+    alarms: &watch::Sender<AlarmLog>,
     clock: Clock,
 ) {
     for o in outs {
@@ -562,12 +588,7 @@ async fn carry_out(
                     }
                 }
                 books.alarm(&a, clock);
-                alarms.send_modify(|v| {
-                    v.push(a);
-                    if v.len() > RECENT_ALARMS {
-                        v.remove(0);
-                    }
-                });
+                alarms.send_modify(|log| log.push(a));
             }
             Output::Checkpoint(cp) => books.checkpoint(&cp, clock),
         }
@@ -587,5 +608,36 @@ pub fn command_name(c: &protocol::Command) -> &'static str {
         SetJet { .. } => "set_jet",
         GetParam { .. } => "get_param",
         SetParam { .. } => "set_param",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{AlarmLog, RECENT_ALARMS};
+    use crate::control::{Alarm, AlarmKind, AlarmPhase, Severity};
+
+    fn alarm(i: usize) -> Alarm {
+        Alarm {
+            kind: AlarmKind::Slip,
+            severity: Severity::Warning,
+            reason: format!("{i}"),
+            phase: AlarmPhase::Raised,
+        }
+    }
+
+    #[test]
+    fn a_reader_finds_the_new_alarms_after_the_log_is_full() {
+        let mut log = AlarmLog::default();
+        for i in 0..RECENT_ALARMS + 10 {
+            log.push(alarm(i));
+        }
+        assert_eq!(log.recent.len(), RECENT_ALARMS);
+        let seen = log.total;
+        log.push(alarm(1000));
+        log.push(alarm(1001));
+        let new: Vec<_> = log.since(seen).iter().map(|a| a.reason.as_str()).collect();
+        assert_eq!(new, ["1000", "1001"]);
+        assert!(log.since(log.total).is_empty());
+        assert_eq!(log.since(0).len(), RECENT_ALARMS, "what was dropped is not returned");
     }
 }

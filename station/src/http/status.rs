@@ -134,7 +134,7 @@ async fn status(
         telemetry: sample.as_ref().map(|s| TelemetryJson::from(&s.telemetry)),
         telemetry_age_ms: sample.map(|s| now.saturating_sub(s.received).as_secs_f64() * 1e3),
         control: st.control.snapshot.borrow().clone(),
-        alarm_log: st.control.alarms.borrow().clone(),
+        alarm_log: st.control.alarms.borrow().recent.clone(),
         lease: st.lease.get(),
     }))
 }

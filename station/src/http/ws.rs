@@ -82,7 +82,7 @@ async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
     let mut last_count = 0u64;
     let mut last_tick = tokio::time::Instant::now();
     let mut lease = st.lease.get();
-    let mut alarms_seen = alarms.borrow_and_update().len();
+    let mut alarms_seen = alarms.borrow_and_update().total;
     let _ = telemetry.borrow_and_update();
     loop {
         let msg = tokio::select! {
@@ -122,9 +122,12 @@ async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
                 json!({ "type": "control", "mission": s.mission, "alarms": s.alarms, "traction": s.traction, "winch_mode": s.winch_mode })
             }
             Ok(()) = alarms.changed() => {
-                let all = alarms.borrow_and_update().clone();
-                let new: Vec<_> = all.iter().skip(alarms_seen.min(all.len())).cloned().collect();
-                alarms_seen = all.len();
+                let new = {
+                    let log = alarms.borrow_and_update();
+                    let new = log.since(alarms_seen).to_vec();
+                    alarms_seen = log.total;
+                    new
+                };
                 if new.is_empty() {
                     continue;
                 }
