@@ -498,3 +498,109 @@ pub struct ParamValue {
 pub type DownlinkEnvelope = Envelope<Downlink>;
 /// Uplink envelope.
 pub type UplinkEnvelope = Envelope<Uplink>;
+
+impl Severity {
+    /// Lower-case name for logs, records and JSON.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Severity::Info => "info",
+            Severity::Warning => "warning",
+            Severity::Error => "error",
+            Severity::Critical => "critical",
+        }
+    }
+}
+
+impl EventKind {
+    /// snake_case name of the kind, for records and JSON.
+    pub const fn name(&self) -> &'static str {
+        match self {
+            EventKind::Boot => "boot",
+            EventKind::FailsafeRaised { .. } => "failsafe_raised",
+            EventKind::FailsafeCleared { .. } => "failsafe_cleared",
+            EventKind::ModeChanged { .. } => "mode_changed",
+            EventKind::DuplicateCommand { .. } => "duplicate_command",
+            EventKind::NotHandshaken => "not_handshaken",
+        }
+    }
+}
+
+/// Writes failsafe names separated by ", " (`none` when empty).
+struct FailsafeList(Failsafes);
+
+impl core::fmt::Display for FailsafeList {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if self.0.is_empty() {
+            return f.write_str("none");
+        }
+        for (i, n) in self.0.names().enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            f.write_str(n)?;
+        }
+        Ok(())
+    }
+}
+
+/// Plain words, for operators and records: "failsafe raised: link_loss".
+impl core::fmt::Display for EventKind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            EventKind::Boot => f.write_str("the robot's firmware started"),
+            EventKind::FailsafeRaised { failsafes } => {
+                write!(f, "failsafe raised: {}", FailsafeList(*failsafes))
+            }
+            EventKind::FailsafeCleared { failsafes } => {
+                write!(f, "failsafe cleared: {}", FailsafeList(*failsafes))
+            }
+            EventKind::ModeChanged { from, to } => write!(f, "mode {} → {}", from.name(), to.name()),
+            EventKind::DuplicateCommand { id } => {
+                write!(f, "command {} was a resend and was not executed again", id.0)
+            }
+            EventKind::NotHandshaken => f.write_str("a frame arrived before the handshake and was ignored"),
+        }
+    }
+}
+
+impl Reject {
+    /// snake_case name of the reason, for records and JSON.
+    pub const fn name(&self) -> &'static str {
+        match self {
+            Reject::OutOfRange { .. } => "out_of_range",
+            Reject::FailsafeActive { .. } => "failsafe_active",
+            Reject::CausePersists { .. } => "cause_persists",
+            Reject::UnknownParam { .. } => "unknown_param",
+            Reject::ReadOnlyParam { .. } => "read_only_param",
+            Reject::Unavailable => "unavailable",
+        }
+    }
+
+    /// The failsafes the refusal names (none for the other reasons).
+    pub const fn failsafes(&self) -> Failsafes {
+        match self {
+            Reject::FailsafeActive { failsafes } | Reject::CausePersists { failsafes } => *failsafes,
+            _ => Failsafes::NONE,
+        }
+    }
+}
+
+/// Plain words, for operators and records: "failsafes active: emergency_stop".
+impl core::fmt::Display for Reject {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Reject::OutOfRange { field, value, min, max } => {
+                write!(f, "{} = {value} is outside {min}..={max}", field.name())
+            }
+            Reject::FailsafeActive { failsafes } => {
+                write!(f, "the robot holds latched failsafes: {}", FailsafeList(*failsafes))
+            }
+            Reject::CausePersists { failsafes } => {
+                write!(f, "the cause persists, so it stays latched: {}", FailsafeList(*failsafes))
+            }
+            Reject::UnknownParam { id } => write!(f, "the robot has no parameter {}", id.0),
+            Reject::ReadOnlyParam { id } => write!(f, "parameter {} is read only", id.0),
+            Reject::Unavailable => f.write_str("the robot cannot do it now (hardware unavailable)"),
+        }
+    }
+}

@@ -39,6 +39,8 @@ pub struct RobotView {
     pub tension_n: f64,
     /// Slack at the entrance, m.
     pub slack_m: f64,
+    /// The winch drive is commanded to LOCK (brake).
+    pub winch_lock: bool,
     /// Simulated time, s.
     pub time_s: f64,
 }
@@ -57,6 +59,7 @@ impl RobotView {
             payout_m: p.winch.payout_m,
             tension_n: p.winch.tension_n,
             slack_m: p.slack_m(),
+            winch_lock: matches!(p.winch.mode, crate::plant::WinchMode::Lock),
             time_s: p.time_s,
         }
     }

@@ -28,24 +28,89 @@ pub enum CommandResult {
         /// Frames sent.
         tries: u32,
     },
+    /// The robot accepted it but gave no final answer within the command's deadline (each
+    /// `InProgress` extends it).
+    Unfinished {
+        /// Seconds since the last `Accepted` or `InProgress`.
+        after_s: f64,
+    },
     /// The link went down before a final answer (not resent into a new session).
     LinkLost,
 }
+
+impl CommandResult {
+    /// snake_case name, for records and JSON.
+    pub fn name(&self) -> &'static str {
+        match self {
+            CommandResult::Done => "done",
+            CommandResult::Rejected { .. } => "rejected",
+            CommandResult::NoAnswer { .. } => "no_answer",
+            CommandResult::Unfinished { .. } => "unfinished",
+            CommandResult::LinkLost => "link_lost",
+        }
+    }
+}
+
+/// Plain words: "done", "rejected: the robot holds latched failsafes: emergency_stop".
+impl std::fmt::Display for CommandResult {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CommandResult::Done => f.write_str("done"),
+            CommandResult::Rejected { reason } => write!(f, "rejected: {reason}"),
+            CommandResult::NoAnswer { tries } => write!(f, "no answer after {tries} tries"),
+            CommandResult::Unfinished { after_s } => {
+                write!(f, "accepted but not finished within {after_s:.1} s")
+            }
+            CommandResult::LinkLost => f.write_str("the link went down before the robot answered"),
+        }
+    }
+}
+
+/// Resend an unanswered command after this, s (WIRE.md's timer table).
+pub const ACK_TIMEOUT_S: f64 = 0.25;
+/// Frames per unanswered command at most, the first send included.
+pub const MAX_TRIES: u32 = 5;
+/// An accepted command's id is resent this often to ask for its final result (a lost `Done`
+/// is recovered: the robot repeats its latest ack for an id it has seen), s.
+pub const STATUS_QUERY_S: f64 = 1.0;
+
+/// How long an accepted command may take to finish, s, counted from its `Accepted` and again
+/// from every `InProgress`: a preload move may take a minute, a stop a few seconds.
+pub fn finish_deadline_s(c: &Command) -> f64 {
+    match c {
+        Command::SetPreload { .. } => FINISH_PRELOAD_S,
+        Command::Stop => FINISH_STOP_S,
+        _ => FINISH_OTHER_S,
+    }
+}
+/// [`finish_deadline_s`] of `SetPreload`.
+pub const FINISH_PRELOAD_S: f64 = 90.0;
+/// [`finish_deadline_s`] of `Stop`.
+pub const FINISH_STOP_S: f64 = 30.0;
+/// [`finish_deadline_s`] of every other command.
+pub const FINISH_OTHER_S: f64 = 10.0;
 
 /// Timing and limits.
 #[derive(Debug, Clone, Copy)]
 pub struct TableConfig {
     /// Resend when no ack came within this, s.
     pub ack_timeout_s: f64,
-    /// Frames per command at most (first send included).
+    /// Frames per command at most (first send included), before any ack.
     pub max_tries: u32,
-    /// An accepted command (e.g. a stop still decelerating) must finish within this, s.
-    pub finish_timeout_s: f64,
+    /// After an `Accepted`, resend the id this often to ask for the final result, s.
+    pub status_query_s: f64,
+    /// Scales [`finish_deadline_s`] (1 in the station; tests shorten it).
+    pub finish_scale: f64,
 }
 
 impl Default for TableConfig {
     fn default() -> Self {
-        TableConfig { ack_timeout_s: 0.25, max_tries: 5, finish_timeout_s: 30.0 }
+        TableConfig {
+            ack_timeout_s: ACK_TIMEOUT_S,
+            max_tries: MAX_TRIES,
+            status_query_s: STATUS_QUERY_S,
+            finish_scale: 1.0,
+        }
     }
 }
 
@@ -54,14 +119,18 @@ impl Default for TableConfig {
 pub struct TableStats {
     /// Commands submitted.
     pub submitted: u64,
-    /// Resends.
+    /// Resends of unanswered commands.
     pub resends: u64,
+    /// Resends of accepted commands, asking for their final result.
+    pub status_queries: u64,
     /// Ended done.
     pub done: u64,
     /// Ended rejected.
     pub rejected: u64,
     /// Ended without an answer.
     pub no_answer: u64,
+    /// Ended accepted but unfinished.
+    pub unfinished: u64,
     /// Ended by a link loss.
     pub link_lost: u64,
 }
@@ -71,7 +140,8 @@ struct Pending<T> {
     token: T,
     tries: u32,
     last_sent_s: f64,
-    accepted_at_s: Option<f64>,
+    /// Once accepted: when the last `Accepted`/`InProgress` came, and the deadline it set.
+    accepted: Option<(f64, f64)>,
 }
 
 /// The table.
@@ -102,8 +172,7 @@ impl<T> CommandTable<T> {
     pub fn submit(&mut self, now_s: f64, command: Command, token: T) -> CommandFrame {
         let id = CommandId(self.next);
         self.next = self.next.wrapping_add(1).max(1);
-        self.pending
-            .insert(id, Pending { command, token, tries: 1, last_sent_s: now_s, accepted_at_s: None });
+        self.pending.insert(id, Pending { command, token, tries: 1, last_sent_s: now_s, accepted: None });
         self.stats.submitted += 1;
         CommandFrame { id, command }
     }
@@ -112,8 +181,11 @@ impl<T> CommandTable<T> {
     pub fn on_ack(&mut self, now_s: f64, ack: &Ack) -> Option<(T, CommandResult)> {
         let p = self.pending.get_mut(&ack.id)?; // late or duplicate ack: already final
         let result = match ack.status {
+            // The first acceptance starts the deadline; every `InProgress` restarts it.
+            AckStatus::Accepted if p.accepted.is_some() => return None,
             AckStatus::Accepted | AckStatus::InProgress => {
-                p.accepted_at_s.get_or_insert(now_s);
+                let deadline = now_s + finish_deadline_s(&p.command) * self.cfg.finish_scale;
+                p.accepted = Some((now_s, deadline));
                 return None;
             }
             AckStatus::Done => {
@@ -134,12 +206,21 @@ impl<T> CommandTable<T> {
         let mut resend = Vec::new();
         let mut expired = Vec::new();
         for (id, p) in self.pending.iter_mut() {
-            match p.accepted_at_s {
-                Some(at) if now_s - at > self.cfg.finish_timeout_s => expired.push(*id),
+            match p.accepted {
+                Some((at, deadline)) if now_s >= deadline => {
+                    expired.push((*id, CommandResult::Unfinished { after_s: now_s - at }))
+                }
+                // Accepted: ask for the final result now and then (a lost `Done` is answered
+                // again, since the robot repeats its latest ack for a resent id).
+                Some(_) if now_s - p.last_sent_s >= self.cfg.status_query_s => {
+                    p.last_sent_s = now_s;
+                    self.stats.status_queries += 1;
+                    resend.push(CommandFrame { id: *id, command: p.command });
+                }
                 Some(_) => {}
                 None if now_s - p.last_sent_s >= self.cfg.ack_timeout_s => {
                     if p.tries >= self.cfg.max_tries {
-                        expired.push(*id);
+                        expired.push((*id, CommandResult::NoAnswer { tries: p.tries }));
                     } else {
                         p.tries += 1;
                         p.last_sent_s = now_s;
@@ -152,10 +233,13 @@ impl<T> CommandTable<T> {
         }
         let failed = expired
             .into_iter()
-            .map(|id| {
+            .map(|(id, result)| {
                 let p = self.pending.remove(&id).expect("present");
-                self.stats.no_answer += 1;
-                (p.token, CommandResult::NoAnswer { tries: p.tries })
+                match result {
+                    CommandResult::Unfinished { .. } => self.stats.unfinished += 1,
+                    _ => self.stats.no_answer += 1,
+                }
+                (p.token, result)
             })
             .collect();
         (resend, failed)
@@ -179,8 +263,7 @@ mod tests {
 
     #[test]
     fn a_command_ends_once_done_rejected_unanswered_or_lost() {
-        let mut t =
-            CommandTable::new(TableConfig { ack_timeout_s: 0.25, max_tries: 3, finish_timeout_s: 5.0 });
+        let mut t = CommandTable::new(TableConfig { max_tries: 3, ..TableConfig::default() });
         let a = t.submit(0.0, Command::Stop, "a").id;
         let b = t.submit(0.0, Command::Stop, "b").id;
         let c = t.submit(0.0, Command::Stop, "c").id;
@@ -191,7 +274,7 @@ mod tests {
             t.on_ack(0.1, &ack(b, AckStatus::Rejected(Reject::Unavailable))),
             Some(("b", CommandResult::Rejected { .. }))
         ));
-        // d is accepted and still running: not resent, finishes later.
+        // d is accepted and still running: not resent before its status query, finishes later.
         assert_eq!(t.on_ack(0.1, &ack(d, AckStatus::Accepted)), None);
         // c gets no answer: resent with its id at 0.25 and 0.5, failed at 0.75.
         let (r1, f1) = t.poll(0.25);
@@ -214,13 +297,67 @@ mod tests {
         );
     }
 
+    /// Poll every 50 ms from `from` to `to` (as the link's watchdog does); the frames resent.
+    fn poll_until<T>(
+        t: &mut CommandTable<T>,
+        from: f64,
+        to: f64,
+    ) -> (Vec<CommandFrame>, Vec<(T, CommandResult)>) {
+        let (mut resent, mut ended) = (Vec::new(), Vec::new());
+        let mut now = from;
+        while now <= to + 1e-9 {
+            let (r, e) = t.poll(now);
+            resent.extend(r);
+            ended.extend(e);
+            now += 0.05;
+        }
+        (resent, ended)
+    }
+
     #[test]
-    fn an_accepted_command_that_never_finishes_fails_after_its_finish_timeout() {
-        let mut t =
-            CommandTable::new(TableConfig { ack_timeout_s: 0.25, max_tries: 3, finish_timeout_s: 5.0 });
+    fn an_accepted_command_that_never_finishes_fails_after_its_deadline() {
+        let mut t = CommandTable::new(TableConfig::default());
         let a = t.submit(0.0, Command::Stop, ()).id;
-        t.on_ack(0.1, &ack(a, AckStatus::InProgress));
-        assert!(t.poll(4.0).1.is_empty());
-        assert_eq!(t.poll(5.2).1.len(), 1);
+        t.on_ack(0.1, &ack(a, AckStatus::Accepted));
+        // Asked about once a second, never failed before the stop's deadline.
+        let (queries, ended) = poll_until(&mut t, 0.15, 0.1 + FINISH_STOP_S - 0.1);
+        assert!(ended.is_empty());
+        assert!(queries.iter().all(|f| f.id == a));
+        assert!((28..=30).contains(&queries.len()), "{} status queries", queries.len());
+        // A repeated Accepted (the robot answering a query) does not extend it.
+        t.on_ack(20.0, &ack(a, AckStatus::Accepted));
+        let (_, ended) = poll_until(&mut t, 0.1 + FINISH_STOP_S - 0.05, 0.1 + FINISH_STOP_S + 0.1);
+        assert!(matches!(ended[..], [((), CommandResult::Unfinished { .. })]), "{ended:?}");
+        assert_eq!(t.stats().unfinished, 1);
+    }
+
+    #[test]
+    fn in_progress_extends_the_deadline_and_a_lost_done_is_recovered_by_a_status_query() {
+        let mut t = CommandTable::new(TableConfig::default());
+        let a = t.submit(0.0, Command::SetArm { rpm: 20.0 }, "a").id;
+        t.on_ack(0.05, &ack(a, AckStatus::Accepted));
+        // InProgress every 5 s for 60 s: six times the plain deadline, never failed.
+        let mut now = 0.05;
+        while now < 60.0 {
+            let (_, ended) = poll_until(&mut t, now + 0.05, now + 5.0);
+            assert!(ended.is_empty(), "ended at {now}: {ended:?}");
+            now += 5.0;
+            t.on_ack(now, &ack(a, AckStatus::InProgress));
+        }
+        // The robot's Done is lost; the next status query is answered with Done.
+        let (queries, ended) = poll_until(&mut t, now + 0.05, now + STATUS_QUERY_S + 0.05);
+        assert!(ended.is_empty());
+        assert_eq!(queries.iter().map(|f| f.id).collect::<Vec<_>>(), [a]);
+        assert_eq!(t.on_ack(now + 1.1, &ack(a, AckStatus::Done)), Some(("a", CommandResult::Done)));
+    }
+
+    #[test]
+    fn a_preload_may_take_a_minute() {
+        assert!(
+            finish_deadline_s(&Command::SetPreload {
+                frame: protocol::WheelFrame::Front,
+                target: protocol::PreloadTarget::CompressionM(0.05)
+            }) >= 60.0
+        );
     }
 }

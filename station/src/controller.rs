@@ -9,17 +9,20 @@
 
 use crate::commands::CommandResult;
 use crate::control::mission::{Checkpoint, State};
-use crate::control::{Alarm, AlarmPhase, Core, Input, Operator, Output, Snapshot};
+use crate::control::{Alarm, Core, Input, Operator, Output, Refusal, Snapshot, WinchReading, WinchSetpoint};
 use crate::http::status::TelemetryJson;
 use crate::link::{LinkHandle, LinkState};
 use crate::store::mcap_rec::{CommandRecord, Recorder, RobotEventRecord, Topic};
 use crate::store::{AuditRow, EventRow, Record, Store, SummaryRow};
-use crate::winch::WinchDriver;
+use futures::StreamExt;
+use futures::future::BoxFuture;
+use futures::stream::FuturesUnordered;
+use protocol::Command;
 use robot_stub::clock::Clock;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::time::Duration;
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
 
 /// The control period.
@@ -86,39 +89,75 @@ impl LoopStats {
 
 /// What the control task is asked to do.
 enum Request {
-    Op(Operator),
+    /// An operator's command, answered with its outcome (`None`: nobody waits).
+    Op(Operator, Option<oneshot::Sender<OpOutcome>>),
     /// Start a stored mission on its pipeline: the run is linked to the mission, and the
     /// core plans with the pipeline's profile.
     Start {
         mission_id: i64,
         steps: Vec<crate::control::mission::Step>,
         profile: robot_stub::profile::Profile,
+        reply: oneshot::Sender<OpOutcome>,
     },
 }
 
+/// How an operator's command ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum OpOutcome {
+    /// Taken, and every robot command it led to ended done.
+    Done,
+    /// The control core refused it, saying why; nothing was sent.
+    Refused(Refusal),
+    /// A robot command it led to did not end done.
+    Robot {
+        /// The command.
+        command: Command,
+        /// How it ended.
+        result: CommandResult,
+    },
+    /// The control task is gone (the station is shutting down).
+    Unavailable,
+}
+
 impl ControlHandle {
-    /// Send an operator command.
+    /// Give the control core an operator's command and wait for its outcome: refused by the
+    /// core, or taken and carried out (the robot's results included). The one door through
+    /// which operators reach the robot, so the core always knows what the robot was told.
+    pub async fn command(&self, op: Operator) -> OpOutcome {
+        let (tx, rx) = oneshot::channel();
+        if self.ops.send(Request::Op(op, Some(tx))).await.is_err() {
+            return OpOutcome::Unavailable;
+        }
+        rx.await.unwrap_or(OpOutcome::Unavailable)
+    }
+
+    /// Give the core an operator's command without waiting for its outcome.
     pub async fn operator(&self, op: Operator) {
-        let _ = self.ops.send(Request::Op(op)).await;
+        let _ = self.ops.send(Request::Op(op, None)).await;
     }
 
     /// Start a stored mission; returns the new run's id once the control task has opened it
-    /// (`None` if it did not within `wait`).
+    /// (`Err` with the core's refusal, or `Unavailable` if it did not within `wait`).
     pub async fn start_mission(
         &self,
         mission_id: i64,
         steps: Vec<crate::control::mission::Step>,
         profile: robot_stub::profile::Profile,
         wait: Duration,
-    ) -> Option<i64> {
+    ) -> Result<i64, OpOutcome> {
         let mut run = self.run.clone();
         run.mark_unchanged();
         let before = *run.borrow();
-        if self.ops.send(Request::Start { mission_id, steps, profile }).await.is_err() {
-            return None;
+        let (tx, rx) = oneshot::channel();
+        if self.ops.send(Request::Start { mission_id, steps, profile, reply: tx }).await.is_err() {
+            return Err(OpOutcome::Unavailable);
+        }
+        match rx.await.unwrap_or(OpOutcome::Unavailable) {
+            OpOutcome::Done => {}
+            other => return Err(other),
         }
         let opened = tokio::time::timeout(wait, run.wait_for(|r| r.is_some() && *r != before)).await;
-        opened.ok()?.ok().and_then(|r| *r)
+        opened.ok().and_then(|r| r.ok()).and_then(|r| *r).ok_or(OpOutcome::Unavailable)
     }
 }
 
@@ -177,6 +216,8 @@ struct Books {
     recorder_fault: bool,
     /// The stored mission the next run starts (none: an ad-hoc mission).
     pending_mission: Option<i64>,
+    /// The station is shutting down: a paused run is recorded as `stopped`.
+    stopping: bool,
 }
 
 impl Books {
@@ -188,14 +229,15 @@ impl Books {
         (self.rec.epoch_ms as u64) * 1_000_000 + clock.now().0 * 1000
     }
 
+    /// The file of part `part` of run `run`'s recording.
+    fn part_path(&self, run: i64, part: u32) -> PathBuf {
+        let name = if part == 0 { format!("run-{run}.mcap") } else { format!("run-{run}.part{part}.mcap") };
+        self.rec.dir.join(name)
+    }
+
     fn open_recording(&mut self, run: i64, clock: Clock) {
-        let name = if self.part == 0 {
-            format!("run-{run}.mcap")
-        } else {
-            format!("run-{run}.part{}.mcap", self.part)
-        };
+        let path = self.part_path(run, self.part);
         self.part += 1;
-        let path = self.rec.dir.join(name);
         self.rec.recorder.open(path.clone());
         self.recording_open = true;
         let at_ms = self.at_ms(clock);
@@ -206,27 +248,26 @@ impl Books {
         });
     }
 
-    fn close_recording(&mut self, clock: Clock) {
+    /// Finish the open recording (its summary and footer written) on a blocking thread.
+    fn close_recording(&mut self, clock: Clock) -> Option<tokio::task::JoinHandle<()>> {
         if !std::mem::take(&mut self.recording_open) {
-            return;
+            return None;
         }
         let rec = self.rec.recorder.clone();
         let store = self.rec.store.clone();
         let at_ms = self.at_ms(clock);
-        let Some(run) = self.run else { return };
-        let dir = self.rec.dir.clone();
-        let part = self.part - 1;
-        tokio::task::spawn_blocking(move || {
-            let bytes = rec.close_and_wait().unwrap_or(0) as i64;
-            let name =
-                if part == 0 { format!("run-{run}.mcap") } else { format!("run-{run}.part{part}.mcap") };
-            store.record(Record::RecordingClosed {
-                path: dir.join(name).display().to_string(),
-                at_ms,
-                bytes,
-                state: "closed",
-            });
-        });
+        let run = self.run?;
+        let path = self.part_path(run, self.part - 1);
+        Some(tokio::task::spawn_blocking(move || {
+            let (bytes, state) = match rec.close_and_wait() {
+                Ok(b) => (b as i64, "closed"),
+                Err(e) => {
+                    tracing::error!("finishing {}: {e}", path.display());
+                    (std::fs::metadata(&path).map_or(0, |m| m.len() as i64), "closed")
+                }
+            };
+            store.record(Record::RecordingClosed { path: path.display().to_string(), at_ms, bytes, state });
+        }))
     }
 
     /// A checkpoint: start, record or end the run.
@@ -252,6 +293,7 @@ impl Books {
         let ended = matches!(cp.state, State::Completed | State::Aborted);
         let state = match cp.state {
             State::Running => "running",
+            State::Paused if self.stopping => "stopped",
             State::Paused => "paused",
             State::Aborted => "aborted",
             State::Completed => "completed",
@@ -264,77 +306,128 @@ impl Books {
             ended,
         });
         if ended {
-            self.close_recording(clock);
+            let _ = self.close_recording(clock);
             self.run = None;
         }
     }
 
     fn robot_event(&mut self, e: &protocol::Event, clock: Clock) {
-        let severity = match e.severity {
-            protocol::Severity::Info => "info",
-            protocol::Severity::Warning => "warning",
-            protocol::Severity::Error => "error",
-            protocol::Severity::Critical => "critical",
-        };
-        let kind = format!("{:?}", e.kind);
+        let severity = e.severity.name();
         let at_ms = self.at_ms(clock);
         self.rec.store.record(Record::Event(EventRow {
             run_id: self.run,
             at_ms,
             source: "robot".into(),
-            kind: kind.split([' ', '{']).next().unwrap_or("event").to_owned(),
+            kind: e.kind.name().into(),
             phase: "info".into(),
             severity: severity.into(),
-            reason: kind.clone(),
+            reason: e.kind.to_string(),
         }));
         if self.recording_open {
             let r = RobotEventRecord {
                 robot_time_s: e.robot_time.as_secs_f64(),
                 severity: severity.into(),
-                kind,
+                kind: e.kind.name().into(),
+                text: e.kind.to_string(),
             };
             self.rec.recorder.message(Topic::RobotEvent, self.ns(clock), &r);
         }
     }
 
     fn alarm(&mut self, a: &Alarm, clock: Clock) {
-        let severity = match a.severity {
-            crate::control::Severity::Critical => "critical",
-            crate::control::Severity::Warning => "warning",
-        };
-        let phase = match a.phase {
-            AlarmPhase::Raised => "raised",
-            AlarmPhase::Repeated => "repeated",
-            AlarmPhase::Cleared => "cleared",
-        };
         let at_ms = self.at_ms(clock);
         self.rec.store.record(Record::Event(EventRow {
             run_id: self.run,
             at_ms,
             source: "station".into(),
-            kind: format!("{:?}", a.kind),
-            phase: phase.into(),
-            severity: severity.into(),
+            kind: a.kind.name().into(),
+            phase: a.phase.name().into(),
+            severity: a.severity.name().into(),
             reason: a.reason.clone(),
         }));
         if self.recording_open {
             self.rec.recorder.message(Topic::Alarm, self.ns(clock), a);
         }
     }
+
+    /// Something the core did on its own, for the event log.
+    fn notice(&mut self, kind: &str, text: &str, clock: Clock) {
+        let at_ms = self.at_ms(clock);
+        self.rec.store.record(Record::Event(EventRow {
+            run_id: self.run,
+            at_ms,
+            source: "station".into(),
+            kind: kind.into(),
+            phase: "info".into(),
+            severity: "info".into(),
+            reason: text.into(),
+        }));
+    }
+
+    /// A robot command ended: audited and recorded.
+    fn command_ended(&mut self, cmd: &Command, result: &CommandResult, clock: Clock) {
+        let now = clock.now();
+        self.rec.store.record(Record::Audit(AuditRow {
+            at_ms: self.at_ms(clock),
+            who: "control".into(),
+            action: command_name(cmd).into(),
+            detail: command_args(cmd).to_string(),
+            result: result.to_string(),
+        }));
+        if self.recording_open {
+            self.rec.recorder.message(
+                Topic::Command,
+                self.ns(clock),
+                &CommandRecord {
+                    command: command_name(cmd).into(),
+                    args: command_args(cmd),
+                    result: result.name().into(),
+                    reason: result.to_string(),
+                    at_s: now.as_secs_f64(),
+                },
+            );
+        }
+    }
 }
 
-/// Start the control task; returns its handle and its future (spawn it).
+/// Robot commands in flight for one batch of the core's outputs, and who waits for them.
+type InFlight = BoxFuture<'static, (Vec<(Command, CommandResult)>, Option<oneshot::Sender<OpOutcome>>)>;
+
+/// How long a clean shutdown waits for the robot to confirm its stop, wall time.
+const SHUTDOWN_WAIT: Duration = Duration::from_secs(2);
+
+/// The control task's timing.
+#[derive(Debug, Clone, Copy)]
+pub struct ControlTiming {
+    /// Station heartbeats are asked of the link this often (from this loop, so a stalled
+    /// controller looks like a lost link to the robot).
+    pub heartbeat: Duration,
+}
+
+impl Default for ControlTiming {
+    fn default() -> Self {
+        ControlTiming { heartbeat: crate::link::HEARTBEAT }
+    }
+}
+
+/// Start the control task; returns its handle and its future (spawn it). When `shutdown` is
+/// cancelled it stops the robot, holds the winch, pauses the mission (the run is `stopped`),
+/// finishes the recording, and only then cancels `after`, which the link, the winch task and
+/// the simulator stop on.
+#[allow(clippy::too_many_arguments)]
 pub fn start(
     mut core: Core,
     link: LinkHandle,
-    mut winch: Option<Box<dyn WinchDriver>>,
+    winch: Option<crate::winch::WinchHandle>,
     mut rec: Recording,
     clock: Clock,
+    timing: ControlTiming,
     shutdown: CancellationToken,
+    after: CancellationToken,
 ) -> (ControlHandle, impl std::future::Future<Output = ()> + Send) {
     let mut run = None;
     if let Some((id, cp)) = rec.resumed.take() {
-        tracing::info!("run {id} was interrupted; its mission is back, paused (step {})", cp.step);
+        tracing::info!("run {id} did not finish; its mission is back, paused (step {})", cp.step);
         core.restore(cp);
         run = Some(id);
     }
@@ -350,21 +443,37 @@ pub fn start(
         last_control_s: f64::NEG_INFINITY,
         recorder_fault: false,
         pending_mission: None,
+        stopping: false,
     };
+    if let Some(id) = books.run {
+        // A run resumed after a restart keeps its earlier files: it goes on in the next part.
+        while books.part_path(id, books.part).exists() {
+            books.part += 1;
+        }
+    }
     let (run_tx, run_rx) = watch::channel(books.run);
     let stats = std::sync::Arc::new(LoopStats::default());
     let loop_stats = stats.clone();
     let task = async move {
+        // Whatever happens here, the link and the rest stop after this task.
+        let _after = after.drop_guard();
         let mut telemetry = link.telemetry.clone();
         let mut status = link.status.clone();
         let mut robot_events = link.robot_events();
+        let (setpoint, mut readings, mut winch_written) = match winch {
+            Some(w) => (Some(w.setpoint), Some(w.readings), Some(w.written)),
+            None => (None, None, None),
+        };
         // Subscribed only while a recording is open: the link re-encodes frames only for
         // subscribers, so outside a run the hot path does no extra work.
         let mut raw_frames: Option<tokio::sync::broadcast::Receiver<crate::link::RawFrame>> = None;
+        let mut in_flight: FuturesUnordered<InFlight> = FuturesUnordered::new();
         let mut was_up = false;
         let mut tick = clock.interval(PERIOD);
+        let mut beat = clock.interval(timing.heartbeat);
         let mut last_tick_s = f64::INFINITY;
         let mut tick_started = None;
+        let mut io = Io { link: &link, setpoint: setpoint.as_ref(), alarms: &alarms_tx, clock };
         loop {
             match (books.recording_open, raw_frames.is_some()) {
                 (true, false) => raw_frames = Some(link.raw_frames()),
@@ -373,26 +482,16 @@ pub fn start(
             }
             let input = tokio::select! {
                 _ = shutdown.cancelled() => break,
+                _ = beat.tick() => {
+                    link.heartbeat();
+                    continue;
+                }
                 _ = tick.tick() => {
                     let started = std::time::Instant::now();
                     let now_s = clock.now().as_secs_f64();
                     // Late: more than one and a half periods since the last tick began.
                     let late = now_s - last_tick_s > PERIOD.as_secs_f64() * 1.5;
                     last_tick_s = now_s;
-                    link.heartbeat();
-                    if let Some(w) = winch.as_mut() {
-                        match tokio::time::timeout(clock.wall_duration(PERIOD * 5), w.read()).await {
-                            Ok(Ok(r)) => {
-                                if books.recording_open {
-                                    books.rec.recorder.message(Topic::Winch, books.ns(clock), &r);
-                                }
-                                let outs = core.step(clock.now().as_secs_f64(), Input::Winch(r));
-                                carry_out(outs, &link, &mut winch, &mut books, &alarms_tx, clock).await;
-                            }
-                            Ok(Err(e)) => tracing::warn!("winch read failed: {e}"),
-                            Err(_) => tracing::warn!("winch read timed out"),
-                        }
-                    }
                     tick_started = Some((started, late));
                     match books.rec.recorder.health().error {
                         Some(e) if !books.recorder_fault => {
@@ -401,6 +500,32 @@ pub fn start(
                         }
                         _ => Input::Tick,
                     }
+                }
+                Some(r) = next_reading(&mut readings) => {
+                    if books.recording_open {
+                        books.rec.recorder.message(Topic::Winch, books.ns(clock), &r);
+                    }
+                    Input::Winch(r)
+                }
+                Some((ended, reply)) = in_flight.next(), if !in_flight.is_empty() => {
+                    let outcome = ended
+                        .iter()
+                        .find(|(_, r)| *r != CommandResult::Done)
+                        .map_or(OpOutcome::Done, |(c, r)| OpOutcome::Robot { command: *c, result: *r });
+                    if let Some(reply) = reply {
+                        let _ = reply.send(outcome);
+                    }
+                    for (cmd, result) in ended {
+                        books.command_ended(&cmd, &result, clock);
+                        if result != CommandResult::Done {
+                            tracing::warn!("{}: {result}", command_name(&cmd));
+                        }
+                        let outs = core.step(clock.now().as_secs_f64(), Input::CommandEnded(cmd, result));
+                        if let Some(f) = io.carry_out(outs, &mut books, None).await {
+                            in_flight.push(f);
+                        }
+                    }
+                    continue;
                 }
                 Ok(()) = telemetry.changed() => match *telemetry.borrow_and_update() {
                     Some(s) => {
@@ -421,8 +546,8 @@ pub fn start(
                                 at_ms: books.rec.epoch_ms + (now_s * 1000.0).floor() as i64,
                                 chainage_m: f64::from(t.odometry_m),
                                 speed_m_min: f64::from(t.speed_m_s) * 60.0,
-                                tension_n: None,
-                                payout_m: None,
+                                tension_n: snap.winch.map(|w| w.tension_n),
+                                payout_m: snap.winch.map(|w| w.payout_m),
                                 traction_n: tr.map(|x| x.available_n),
                                 load_n: tr.map(|x| x.load_n),
                                 margin_n: tr.map(|x| x.margin_n),
@@ -467,52 +592,114 @@ pub fn start(
                     continue;
                 }
                 Some(req) = ops_rx.recv() => {
-                    let op = match req {
-                        Request::Op(op) => op,
-                        Request::Start { mission_id, steps, profile } => {
-                            let busy = core.snapshot().mission.is_some_and(|m| matches!(m.state, State::Running | State::Paused));
-                            if busy {
-                                tracing::warn!("mission {mission_id} not started: a run is in progress");
+                    let (op, reply) = match req {
+                        Request::Op(op, reply) => (op, reply),
+                        Request::Start { mission_id, steps, profile, reply } => {
+                            let now_s = clock.now().as_secs_f64();
+                            let (planned, outs) = core.operate(now_s, Operator::Plan(profile));
+                            if let Some(f) = io.carry_out(outs, &mut books, None).await {
+                                in_flight.push(f);
+                            }
+                            if let Err(r) = planned {
+                                let _ = reply.send(OpOutcome::Refused(r));
                                 continue;
                             }
                             books.pending_mission = Some(mission_id);
-                            let outs = core.step(clock.now().as_secs_f64(), Input::Operator(Operator::Plan(profile)));
-                            carry_out(outs, &link, &mut winch, &mut books, &alarms_tx, clock).await;
-                            Operator::StartMission(steps)
+                            (Operator::StartMission(steps), Some(reply))
                         }
                     };
-                    let at_ms = books.at_ms(clock);
-                    books.rec.store.record(Record::Audit(AuditRow {
-                        at_ms,
-                        who: "operator".into(),
-                        action: "operator".into(),
-                        detail: format!("{op:?}"),
-                        result: "accepted".into(),
-                    }));
-                    Input::Operator(op)
+                    let (verdict, outs) = core.operate(clock.now().as_secs_f64(), op);
+                    let reply = match verdict {
+                        Ok(()) => reply,
+                        Err(r) => {
+                            books.pending_mission = None;
+                            if let Some(reply) = reply {
+                                let _ = reply.send(OpOutcome::Refused(r));
+                            }
+                            None
+                        }
+                    };
+                    // The reply waits for the robot commands the command led to; with none
+                    // it is done at once.
+                    if let Some(f) = io.carry_out(outs, &mut books, reply).await {
+                        in_flight.push(f);
+                    }
+                    publish(&core, &books, &snap_tx, &run_tx);
+                    continue;
                 }
             };
             let outs = core.step(clock.now().as_secs_f64(), input);
-            carry_out(outs, &link, &mut winch, &mut books, &alarms_tx, clock).await;
-            let snap = core.snapshot();
+            if let Some(f) = io.carry_out(outs, &mut books, None).await {
+                in_flight.push(f);
+            }
             let now_s = clock.now().as_secs_f64();
             if books.recording_open && now_s - books.last_control_s >= 1.0 {
                 books.last_control_s = now_s;
-                books.rec.recorder.message(Topic::Control, books.ns(clock), &snap);
+                books.rec.recorder.message(Topic::Control, books.ns(clock), &core.snapshot());
             }
-            snap_tx.send_replace(snap);
-            run_tx.send_if_modified(|r| std::mem::replace(r, books.run) != books.run);
+            publish(&core, &books, &snap_tx, &run_tx);
             if let Some((started, late)) = tick_started.take() {
                 loop_stats.tick(late, started.elapsed());
             }
         }
-        // Shutting down: finish the recording properly.
-        if books.recording_open {
-            let rec = books.rec.recorder.clone();
-            let _ = tokio::task::spawn_blocking(move || rec.close_and_wait()).await;
+        // Shutting down, the link still up: stop the robot, hold the winch, pause the
+        // mission (recorded as `stopped`), then finish the recording. Heartbeats go on
+        // meanwhile, so the robot sees an orderly stop rather than a lost link.
+        books.stopping = true;
+        let (_, outs) = core.operate(clock.now().as_secs_f64(), Operator::Shutdown);
+        if let Some(f) = io.carry_out(outs, &mut books, None).await {
+            in_flight.push(f);
+        }
+        let sequence = async {
+            let drain = async {
+                while let Some((ended, _)) = in_flight.next().await {
+                    for (cmd, result) in ended {
+                        books.command_ended(&cmd, &result, clock);
+                    }
+                }
+            };
+            if tokio::time::timeout(SHUTDOWN_WAIT, drain).await.is_err() {
+                tracing::warn!("shutting down: the robot did not confirm its stop within {SHUTDOWN_WAIT:?}");
+            }
+            // The winch held: wait for the drive to acknowledge LOCK, and a period to act on it.
+            if let Some(w) = winch_written.as_mut() {
+                let locked = async { w.wait_for(|sp| *sp == Some(WinchSetpoint::Lock)).await.is_ok() };
+                if tokio::time::timeout(SHUTDOWN_WAIT, locked).await == Ok(true) {
+                    clock.sleep(PERIOD).await;
+                } else {
+                    tracing::warn!("shutting down: the winch drive did not acknowledge LOCK");
+                }
+            }
+            publish(&core, &books, &snap_tx, &run_tx);
+            if let Some(closing) = books.close_recording(clock) {
+                let _ = closing.await;
+            }
+            if let Err(e) = books.rec.store.flush().await {
+                tracing::error!("shutting down: the last records were not written: {e}");
+            }
+        };
+        let beating = async {
+            loop {
+                beat.tick().await;
+                link.heartbeat();
+            }
+        };
+        tokio::select! {
+            () = sequence => {}
+            () = beating => {}
         }
     };
     (ControlHandle { snapshot, ops, alarms, run: run_rx, stats }, task)
+}
+
+fn publish(
+    core: &Core,
+    books: &Books,
+    snap_tx: &watch::Sender<Snapshot>,
+    run_tx: &watch::Sender<Option<i64>>,
+) {
+    snap_tx.send_replace(core.snapshot());
+    run_tx.send_if_modified(|r| std::mem::replace(r, books.run) != books.run);
 }
 
 /// The next raw frame, or never when not subscribed.
@@ -525,73 +712,99 @@ async fn next_raw(
     }
 }
 
-async fn carry_out(
-    outs: Vec<Output>,
-    link: &LinkHandle,
-    winch: &mut Option<Box<dyn WinchDriver>>,
-    books: &mut Books,
-    alarms: &watch::Sender<AlarmLog>,
+/// The next winch reading, or never without a winch.
+async fn next_reading(rx: &mut Option<mpsc::Receiver<WinchReading>>) -> Option<WinchReading> {
+    match rx {
+        Some(r) => r.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Where the core's outputs go.
+struct Io<'a> {
+    link: &'a LinkHandle,
+    setpoint: Option<&'a watch::Sender<Option<WinchSetpoint>>>,
+    alarms: &'a watch::Sender<AlarmLog>,
     clock: Clock,
-) {
-    for o in outs {
-        match o {
-            Output::Robot(cmd) => {
-                // Results come back asynchronously; the core reads their effect in telemetry.
-                let link = link.clone();
-                let store = books.rec.store.clone();
-                let recorder = books.recording_open.then(|| books.rec.recorder.clone());
-                let epoch_ms = books.rec.epoch_ms;
-                tokio::spawn(async move {
-                    let result = link.command(cmd).await;
-                    if result != CommandResult::Done {
-                        tracing::warn!("{cmd:?}: {result:?}");
-                    }
-                    let now = clock.now();
-                    let text = format!("{result:?}");
-                    store.record(Record::Audit(AuditRow {
-                        at_ms: epoch_ms + (now.0 / 1000) as i64,
-                        who: "control".into(),
-                        action: command_name(&cmd).into(),
-                        detail: format!("{cmd:?}"),
-                        result: text.clone(),
-                    }));
-                    if let Some(r) = recorder {
-                        let ns = epoch_ms as u64 * 1_000_000 + now.0 * 1000;
-                        r.message(
-                            Topic::Command,
-                            ns,
-                            &CommandRecord {
-                                command: format!("{cmd:?}"),
-                                result: text,
-                                at_s: now.as_secs_f64(),
-                            },
-                        );
-                    }
-                });
-            }
-            Output::Winch(sp) => {
-                if let Some(w) = winch.as_mut() {
-                    match tokio::time::timeout(clock.wall_duration(PERIOD * 5), w.write(sp)).await {
-                        Ok(Ok(())) => {}
-                        Ok(Err(e)) => tracing::warn!("winch setpoint {sp:?} failed: {e}"),
-                        Err(_) => tracing::warn!("winch setpoint {sp:?} timed out"),
+}
+
+impl Io<'_> {
+    /// Carry out the core's outputs. Robot commands are submitted to the link in order; the
+    /// returned future ends when all of them have their results (and answers `reply`). With
+    /// no robot command, `reply` is answered done at once.
+    async fn carry_out(
+        &mut self,
+        outs: Vec<Output>,
+        books: &mut Books,
+        reply: Option<oneshot::Sender<OpOutcome>>,
+    ) -> Option<InFlight> {
+        let mut submitted = Vec::new();
+        for o in outs {
+            match o {
+                Output::Robot(cmd) => submitted.push((cmd, self.link.submit(cmd).await)),
+                Output::Winch(sp) => {
+                    if let Some(tx) = self.setpoint {
+                        tx.send_replace(Some(sp));
                     }
                 }
-            }
-            Output::Alarm(a) => {
-                match a.severity {
-                    crate::control::Severity::Critical => {
-                        tracing::error!("alarm {:?} {:?}: {}", a.kind, a.phase, a.reason)
+                Output::Alarm(a) => {
+                    match a.severity {
+                        crate::control::Severity::Critical => {
+                            tracing::error!("alarm {} {}: {}", a.kind.name(), a.phase.name(), a.reason)
+                        }
+                        crate::control::Severity::Warning => {
+                            tracing::warn!("alarm {} {}: {}", a.kind.name(), a.phase.name(), a.reason)
+                        }
                     }
-                    crate::control::Severity::Warning => {
-                        tracing::warn!("alarm {:?} {:?}: {}", a.kind, a.phase, a.reason)
-                    }
+                    books.alarm(&a, self.clock);
+                    self.alarms.send_modify(|log| log.push(a));
                 }
-                books.alarm(&a, clock);
-                alarms.send_modify(|log| log.push(a));
+                Output::Checkpoint(cp) => books.checkpoint(&cp, self.clock),
+                Output::Notice { kind, text } => {
+                    tracing::info!("{kind}: {text}");
+                    books.notice(kind, &text, self.clock);
+                }
             }
-            Output::Checkpoint(cp) => books.checkpoint(&cp, clock),
         }
+        if submitted.is_empty() {
+            if let Some(reply) = reply {
+                let _ = reply.send(OpOutcome::Done);
+            }
+            return None;
+        }
+        Some(Box::pin(async move {
+            let mut ended = Vec::with_capacity(submitted.len());
+            for (cmd, rx) in submitted {
+                ended.push((cmd, rx.await.unwrap_or(CommandResult::LinkLost)));
+            }
+            (ended, reply)
+        }))
+    }
+}
+
+/// A command's fields as JSON, in SI units as sent (for the audit log and the MCAP).
+pub fn command_args(c: &Command) -> serde_json::Value {
+    use serde_json::json;
+    let preload = |t: &protocol::PreloadTarget| match t {
+        protocol::PreloadTarget::CompressionM(c) => json!({ "compression_m": f64::from(*c) }),
+        protocol::PreloadTarget::NormalForceN(f) => json!({ "normal_force_n": f64::from(*f) }),
+    };
+    match c {
+        Command::Drive { velocity_m_s } => json!({ "velocity_m_s": f64::from(*velocity_m_s) }),
+        Command::Stop | Command::EmergencyStop => json!({}),
+        Command::ClearFailsafe { failsafes } => json!({ "failsafes": failsafes.names().collect::<Vec<_>>() }),
+        Command::SetPreload { frame, target } => {
+            let mut v = preload(target);
+            v["frame"] = json!(match frame {
+                protocol::WheelFrame::Front => "front",
+                protocol::WheelFrame::Rear => "rear",
+            });
+            v
+        }
+        Command::SetArm { rpm } => json!({ "rpm": f64::from(*rpm) }),
+        Command::SetJet { on, pressure_pa } => json!({ "on": on, "pressure_pa": f64::from(*pressure_pa) }),
+        Command::GetParam { id } => json!({ "id": id.0 }),
+        Command::SetParam { id, value } => json!({ "id": id.0, "value": f64::from(*value) }),
     }
 }
 
@@ -608,6 +821,18 @@ pub fn command_name(c: &protocol::Command) -> &'static str {
         SetJet { .. } => "set_jet",
         GetParam { .. } => "get_param",
         SetParam { .. } => "set_param",
+    }
+}
+
+/// Plain words: "done", "refused: a mission is running; …", "drive: rejected: …".
+impl std::fmt::Display for OpOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            OpOutcome::Done => f.write_str("done"),
+            OpOutcome::Refused(r) => write!(f, "refused: {}", r.reason),
+            OpOutcome::Robot { command, result } => write!(f, "{}: {result}", command_name(command)),
+            OpOutcome::Unavailable => f.write_str("the control task is not running"),
+        }
     }
 }
 

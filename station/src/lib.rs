@@ -57,6 +57,10 @@ impl Station {
             .with_context(|| format!("creating data directory {}", config.data_dir.display()))?;
         let clock = Clock::new(config.speedup);
         let tracker = TaskTracker::new();
+        // The control task stops first (robot stopped, winch held, run `stopped`, recording
+        // finished) and then cancels `after`, on which the link, the winch and the simulator
+        // stop: a clean shutdown is never seen as a link loss.
+        let after = CancellationToken::new();
 
         let load = |p: &Option<std::path::PathBuf>| -> anyhow::Result<Profile> {
             Ok(match p {
@@ -95,7 +99,7 @@ impl Station {
                     };
                     let fw =
                         FirmwareConfig { telemetry_rate_hz: config.sim_telemetry_hz, ..Default::default() };
-                    let s = sim::start(fw, truth, clock, &tracker, shutdown.clone()).await?;
+                    let s = sim::start(fw, truth, clock, &tracker, after.clone()).await?;
                     (
                         Box::new(s.connector),
                         Some(s.view),
@@ -115,21 +119,46 @@ impl Station {
                 }
             },
         };
+        let winch = winch.map(|driver| {
+            let (handle, task) = winch::start(driver, clock, controller::PERIOD, after.clone());
+            tracker.spawn(task);
+            handle
+        });
+        let heartbeat = Duration::from_millis(config.heartbeat_ms);
         let link_cfg = link::LinkConfig {
-            heartbeat: Duration::from_millis(config.heartbeat_ms),
+            heartbeat,
             timeout: Duration::from_millis(config.link_timeout_ms),
             external_heartbeat: true,
             ..Default::default()
         };
-        let (link, link_task) = link::start(connector, link_cfg, clock, shutdown.clone());
+        let (link, link_task) = link::start(connector, link_cfg, clock, after.clone());
         tracker.spawn(link_task);
 
         let core = control::Core::new(control::ControlConfig::default(), Params::default(), planned);
-        let (control, control_task) =
-            controller::start(core, link.clone(), winch, recording, clock, shutdown.clone());
+        let (control, control_task) = controller::start(
+            core,
+            link.clone(),
+            winch,
+            recording,
+            clock,
+            controller::ControlTiming { heartbeat },
+            shutdown.clone(),
+            after.clone(),
+        );
         tracker.spawn(control_task);
         if let Some(steps) = boot_mission {
-            control.operator(control::Operator::StartMission(steps)).await;
+            let detail = serde_json::to_string(&steps).unwrap_or_default();
+            let outcome = control.command(control::Operator::StartMission(steps)).await;
+            store.record(store::Record::Audit(store::AuditRow {
+                at_ms: epoch_ms + (clock.now().0 / 1000) as i64,
+                who: "boot (--mission)".into(),
+                action: "start_mission".into(),
+                detail,
+                result: match &outcome {
+                    controller::OpOutcome::Done => "accepted".into(),
+                    other => format!("refused: {other}"),
+                },
+            }));
         }
 
         let listener = tokio::net::TcpListener::bind(config.http)
@@ -247,7 +276,11 @@ async fn open_records(config: &Config, tracker: &TaskTracker) -> anyhow::Result<
         .unwrap_or(0);
     let interrupted = store.recover(epoch_ms).await?;
     for r in &interrupted {
-        tracing::warn!("run {} was left unfinished by a station that stopped; marked interrupted", r.id);
+        if r.state == "stopped" {
+            tracing::info!("run {} was stopped with the station; its mission comes back paused", r.id);
+        } else {
+            tracing::warn!("run {} was left unfinished by a station that died; marked interrupted", r.id);
+        }
     }
     for rec in store.open_recordings().await? {
         let path = std::path::PathBuf::from(&rec.path);

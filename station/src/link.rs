@@ -37,6 +37,20 @@ impl Connector for LinkAddr {
     }
 }
 
+/// Station heartbeat period (WIRE.md's timer table; `--heartbeat-ms`).
+pub const HEARTBEAT: Duration = Duration::from_millis(200);
+/// Robot silence after which the link counts as down (`--link-timeout-ms`).
+pub const LINK_TIMEOUT: Duration = Duration::from_millis(1000);
+/// How long the station waits for `HelloAck` before it closes the transport and tries again
+/// (a new connection and a new `Hello`) after the backoff.
+pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(2);
+/// First reconnect delay; doubles up to [`BACKOFF_MAX`].
+pub const BACKOFF_MIN: Duration = Duration::from_millis(100);
+/// Longest reconnect delay (also the retry delay for a refused robot).
+pub const BACKOFF_MAX: Duration = Duration::from_secs(2);
+/// One ping every this many heartbeats.
+pub const PING_EVERY: u32 = 5;
+
 /// Link timings.
 #[derive(Debug, Clone, Copy)]
 pub struct LinkConfig {
@@ -62,12 +76,12 @@ pub struct LinkConfig {
 impl Default for LinkConfig {
     fn default() -> Self {
         LinkConfig {
-            heartbeat: Duration::from_millis(200),
-            timeout: Duration::from_millis(1000),
-            handshake_timeout: Duration::from_secs(2),
-            backoff_min: Duration::from_millis(100),
-            backoff_max: Duration::from_secs(2),
-            ping_every: 5,
+            heartbeat: HEARTBEAT,
+            timeout: LINK_TIMEOUT,
+            handshake_timeout: HANDSHAKE_TIMEOUT,
+            backoff_min: BACKOFF_MIN,
+            backoff_max: BACKOFF_MAX,
+            ping_every: PING_EVERY,
             external_heartbeat: false,
             commands: TableConfig::default(),
         }
@@ -217,6 +231,16 @@ impl LinkHandle {
             return CommandResult::LinkLost;
         }
         rx.await.unwrap_or(CommandResult::LinkLost)
+    }
+
+    /// Hand a command to the link now (so commands keep the order they were given in) and
+    /// return where its final result will arrive.
+    pub async fn submit(&self, command: Command) -> oneshot::Receiver<CommandResult> {
+        let (tx, rx) = oneshot::channel();
+        if let Err(mpsc::error::SendError((_, tx))) = self.commands.send((command, tx)).await {
+            let _ = tx.send(CommandResult::LinkLost);
+        }
+        rx
     }
 
     /// Subscribe to the robot's events.
@@ -449,7 +473,7 @@ impl Link {
                     let now_s = self.clock.now().as_secs_f64();
                     let (resend, failed) = self.table.poll(now_s);
                     for (reply, result) in failed {
-                        tracing::warn!("command without an answer: {result:?}");
+                        tracing::warn!("command without a final answer: {result}");
                         let _ = reply.send(result);
                     }
                     for frame in resend {
@@ -518,7 +542,7 @@ impl Link {
                 });
             }
             Uplink::Event(e) => {
-                tracing::info!("robot event: {:?} {:?}", e.severity, e.kind);
+                tracing::info!("robot event ({}): {}", e.severity.name(), e.kind);
                 let _ = self.events.send(e);
             }
             Uplink::HelloAck(_) => tracing::warn!("unexpected HelloAck on an open link"),

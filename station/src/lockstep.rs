@@ -3,6 +3,7 @@
 //! setpoints into the drive's registers (the same map the Modbus driver writes), telemetry
 //! and winch readings back into the core. Scenario tests and the mission benchmark use it.
 
+use crate::commands::CommandResult;
 use crate::control::{Core, Input, Output, WinchReading};
 use crate::winch::{decode_inputs, encode_setpoint};
 use protocol::*;
@@ -28,6 +29,8 @@ pub struct Lockstep {
     pub log: Vec<(f64, Output)>,
     /// Acks received, for counting.
     pub acks: Vec<Ack>,
+    /// Commands sent and not yet final, by id (their results go back to the core).
+    pending: std::collections::BTreeMap<u32, Command>,
     /// Station heartbeats on (a link cut stops them).
     pub link: bool,
     uplink: Vec<Uplink>,
@@ -45,6 +48,7 @@ impl Lockstep {
             seq: 0,
             log: Vec::new(),
             acks: Vec::new(),
+            pending: Default::default(),
             link: true,
             uplink: Vec::new(),
         };
@@ -62,11 +66,13 @@ impl Lockstep {
     /// Give the core an input and carry out its outputs.
     pub fn feed(&mut self, input: Input) {
         let outs = self.core.step(self.now.as_secs_f64(), input);
+        let mut lost = Vec::new();
         for o in outs {
             match &o {
                 Output::Robot(c) if self.link => {
                     let id = CommandId(self.next_id);
                     self.next_id += 1;
+                    self.pending.insert(id.0, *c);
                     self.down(Downlink::Command(CommandFrame { id, command: *c }));
                 }
                 Output::Winch(sp) => {
@@ -75,9 +81,14 @@ impl Lockstep {
                         .write(holding::MODE, &encode_setpoint(*sp))
                         .expect("setpoint within the register limits");
                 }
+                // Given while the link is down: it fails at once, as the station's link does.
+                Output::Robot(c) => lost.push(*c),
                 _ => {}
             }
             self.log.push((self.now.as_secs_f64(), o));
+        }
+        for c in lost {
+            self.feed(Input::CommandEnded(c, CommandResult::LinkLost));
         }
     }
 
@@ -101,7 +112,19 @@ impl Lockstep {
             for m in up {
                 match m {
                     Uplink::Telemetry(t) => self.feed(Input::Telemetry(t)),
-                    Uplink::Ack(a) => self.acks.push(a),
+                    Uplink::Ack(a) => {
+                        self.acks.push(a);
+                        let result = match a.status {
+                            AckStatus::Done => Some(CommandResult::Done),
+                            AckStatus::Rejected(reason) => Some(CommandResult::Rejected { reason }),
+                            _ => None,
+                        };
+                        if let Some(result) = result
+                            && let Some(c) = self.pending.remove(&a.id.0)
+                        {
+                            self.feed(Input::CommandEnded(c, result));
+                        }
+                    }
                     _ => {}
                 }
             }
@@ -135,6 +158,10 @@ impl Lockstep {
             self.feed(Input::LinkUp);
         } else if !up && self.link {
             self.link = false;
+            // Commands in flight end with the link, as the station's command table ends them.
+            for (_, c) in std::mem::take(&mut self.pending) {
+                self.feed(Input::CommandEnded(c, CommandResult::LinkLost));
+            }
             self.feed(Input::LinkDown);
         }
     }

@@ -4,10 +4,15 @@
 use crate::control::{WinchReading, WinchSetpoint};
 use futures::future::BoxFuture;
 use protocol::transport;
+use robot_stub::clock::Clock;
+use robot_stub::winch::{holding, input};
 use std::fmt;
 use std::io;
 use std::str::FromStr;
+use std::time::Duration;
+use tokio::sync::{mpsc, watch};
 use tokio_modbus::prelude::*;
+use tokio_util::sync::CancellationToken;
 
 /// What the control loop needs of a winch drive.
 pub trait WinchDriver: Send {
@@ -78,42 +83,137 @@ pub fn encode_setpoint(sp: WinchSetpoint) -> Vec<u16> {
     }
 }
 
-/// A winch drive on Modbus.
+/// How long one Modbus request may take before the connection is dropped, wall time. A
+/// reply that comes later would answer the next request; dropping the connection (TCP) or
+/// reopening the port (RTU) makes sure it never does.
+pub const REQUEST_TIMEOUT: Duration = Duration::from_millis(250);
+/// First reconnect delay after a failure; doubles up to [`RECONNECT_MAX`].
+pub const RECONNECT_MIN: Duration = Duration::from_millis(100);
+/// Longest reconnect delay.
+pub const RECONNECT_MAX: Duration = Duration::from_secs(2);
+
+/// A winch drive on Modbus. After any failed or late request the connection is dropped and
+/// opened again (with backoff), so a stale reply is never taken for a fresh one.
 pub struct ModbusWinch {
-    ctx: tokio_modbus::client::Context,
+    addr: WinchAddr,
+    ctx: Option<tokio_modbus::client::Context>,
     watchdog: u16,
+    /// No reconnect before this (backoff), and the current delay.
+    retry: (std::time::Instant, Duration),
+    /// Connections opened so far.
+    connects: u64,
 }
 
 fn modbus_err(e: impl fmt::Display) -> io::Error {
     io::Error::other(format!("modbus: {e}"))
 }
 
+async fn open(addr: &WinchAddr) -> io::Result<tokio_modbus::client::Context> {
+    Ok(match addr {
+        WinchAddr::Tcp(a) => tokio_modbus::client::tcp::connect(*a).await?,
+        WinchAddr::Rtu { path, baud } => {
+            let port = transport::open_serial(path, *baud)?;
+            tokio_modbus::client::rtu::attach_slave(port, Slave(1))
+        }
+    })
+}
+
 impl ModbusWinch {
     /// Connect to a drive.
     pub async fn connect(addr: &WinchAddr) -> io::Result<ModbusWinch> {
-        let ctx = match addr {
-            WinchAddr::Tcp(a) => tokio_modbus::client::tcp::connect(*a).await?,
-            WinchAddr::Rtu { path, baud } => {
-                let port = transport::open_serial(path, *baud)?;
-                tokio_modbus::client::rtu::attach_slave(port, Slave(1))
+        let ctx = tokio::time::timeout(REQUEST_TIMEOUT * 4, open(addr))
+            .await
+            .map_err(|_| io::Error::new(io::ErrorKind::TimedOut, "connecting timed out"))??;
+        Ok(ModbusWinch {
+            addr: addr.clone(),
+            ctx: Some(ctx),
+            watchdog: 0,
+            retry: (std::time::Instant::now(), RECONNECT_MIN),
+            connects: 1,
+        })
+    }
+
+    /// Connections opened so far (1 until a failure made it reconnect).
+    pub fn connects(&self) -> u64 {
+        self.connects
+    }
+
+    /// The open context, reconnecting (after the backoff) if the last request failed.
+    async fn ctx(&mut self) -> io::Result<&mut tokio_modbus::client::Context> {
+        if self.ctx.is_none() {
+            let now = std::time::Instant::now();
+            if now < self.retry.0 {
+                return Err(io::Error::new(io::ErrorKind::NotConnected, "winch drive: reconnecting"));
             }
-        };
-        Ok(ModbusWinch { ctx, watchdog: 0 })
+            match tokio::time::timeout(REQUEST_TIMEOUT * 4, open(&self.addr)).await {
+                Ok(Ok(ctx)) => {
+                    self.ctx = Some(ctx);
+                    self.connects += 1;
+                    self.retry.1 = RECONNECT_MIN;
+                }
+                Ok(Err(e)) => return Err(self.failed(e)),
+                Err(_) => {
+                    return Err(self.failed(io::Error::new(io::ErrorKind::TimedOut, "connecting timed out")));
+                }
+            }
+        }
+        Ok(self.ctx.as_mut().expect("just opened"))
+    }
+
+    /// A request failed: drop the connection (a late reply dies with it) and back off.
+    fn failed(&mut self, e: io::Error) -> io::Error {
+        self.ctx = None;
+        let delay = self.retry.1;
+        self.retry = (std::time::Instant::now() + delay, (delay * 2).min(RECONNECT_MAX));
+        e
+    }
+
+    /// Run one exchange with the per-request timeout; any failure drops the connection.
+    async fn exchange<T>(
+        &mut self,
+        f: impl for<'c> FnOnce(&'c mut tokio_modbus::client::Context) -> BoxFuture<'c, io::Result<T>>,
+    ) -> io::Result<T> {
+        let ctx = self.ctx().await?;
+        match tokio::time::timeout(REQUEST_TIMEOUT, f(ctx)).await {
+            Ok(Ok(v)) => Ok(v),
+            Ok(Err(e)) => Err(self.failed(e)),
+            Err(_) => Err(self.failed(io::Error::new(
+                io::ErrorKind::TimedOut,
+                format!("winch drive did not answer within {REQUEST_TIMEOUT:?}"),
+            ))),
+        }
     }
 
     async fn do_read(&mut self) -> io::Result<WinchReading> {
         self.watchdog = self.watchdog.wrapping_add(1);
-        self.ctx.write_single_register(4, self.watchdog).await.map_err(modbus_err)?.map_err(modbus_err)?;
-        let r = self.ctx.read_input_registers(0, 8).await.map_err(modbus_err)?.map_err(modbus_err)?;
-        decode_inputs(&r).ok_or_else(|| modbus_err("short read"))
+        let wd = self.watchdog;
+        self.exchange(move |ctx| {
+            Box::pin(async move {
+                ctx.write_single_register(holding::WATCHDOG, wd)
+                    .await
+                    .map_err(modbus_err)?
+                    .map_err(modbus_err)?;
+                let r = ctx
+                    .read_input_registers(0, input::COUNT)
+                    .await
+                    .map_err(modbus_err)?
+                    .map_err(modbus_err)?;
+                decode_inputs(&r).ok_or_else(|| modbus_err("short read"))
+            })
+        })
+        .await
     }
 
     async fn do_write(&mut self, sp: WinchSetpoint) -> io::Result<()> {
-        self.ctx
-            .write_multiple_registers(0, &encode_setpoint(sp))
-            .await
-            .map_err(modbus_err)?
-            .map_err(modbus_err)
+        self.exchange(move |ctx| {
+            Box::pin(async move {
+                ctx.write_multiple_registers(holding::MODE, &encode_setpoint(sp))
+                    .await
+                    .map_err(modbus_err)?
+                    .map_err(modbus_err)
+            })
+        })
+        .await
     }
 }
 
@@ -124,4 +224,76 @@ impl WinchDriver for ModbusWinch {
     fn write(&mut self, sp: WinchSetpoint) -> BoxFuture<'_, io::Result<()>> {
         Box::pin(self.do_write(sp))
     }
+}
+
+/// The winch task as the control task sees it: the latest setpoint goes in, readings come out.
+pub struct WinchHandle {
+    /// The setpoint the drive should have (latest wins; written when it changes, and again
+    /// after a failed write).
+    pub setpoint: watch::Sender<Option<WinchSetpoint>>,
+    /// Readings, one per period while the drive answers.
+    pub readings: mpsc::Receiver<WinchReading>,
+    /// The last setpoint the drive acknowledged.
+    pub written: watch::Receiver<Option<WinchSetpoint>>,
+}
+
+/// Start the winch task: it owns the driver, reads the drive every `period` of the station's
+/// clock (keeping the drive's watchdog alive) and writes setpoints, so the control loop never
+/// waits on Modbus. When `shutdown` is cancelled it writes the latest setpoint once more (the
+/// control task sets LOCK before it lets the rest stop) and ends.
+pub fn start(
+    mut driver: Box<dyn WinchDriver>,
+    clock: Clock,
+    period: Duration,
+    shutdown: CancellationToken,
+) -> (WinchHandle, impl std::future::Future<Output = ()> + Send) {
+    let (setpoint, mut wanted) = watch::channel(None);
+    let (readings_tx, readings) = mpsc::channel(8);
+    let (written_tx, written_rx) = watch::channel(None);
+    let task = async move {
+        let mut tick = clock.interval(period);
+        let mut written: Option<WinchSetpoint> = None;
+        let mut failing = false;
+        loop {
+            tokio::select! {
+                _ = shutdown.cancelled() => break,
+                _ = tick.tick() => {}
+            }
+            let want = *wanted.borrow_and_update();
+            let wrote = match want {
+                Some(sp) if want != written => driver.write(sp).await.map(|()| {
+                    written = want;
+                    written_tx.send_replace(want);
+                }),
+                _ => Ok(()),
+            };
+            let result = match wrote {
+                Ok(()) => driver.read().await,
+                Err(e) => Err(e),
+            };
+            match result {
+                Ok(r) => {
+                    if failing {
+                        tracing::info!("winch drive answering again");
+                        failing = false;
+                    }
+                    // The control loop takes every reading; if it is behind, the newest wins.
+                    let _ = readings_tx.try_send(r);
+                }
+                Err(e) if !failing => {
+                    tracing::warn!("winch drive: {e}");
+                    failing = true;
+                }
+                Err(e) => tracing::debug!("winch drive: {e}"),
+            }
+        }
+        let last = *wanted.borrow();
+        if let Some(sp) = last
+            && last != written
+            && let Err(e) = driver.write(sp).await
+        {
+            tracing::error!("shutting down: the winch setpoint {} was not written: {e}", sp.name());
+        }
+    };
+    (WinchHandle { setpoint, readings, written: written_rx }, task)
 }

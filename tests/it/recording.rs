@@ -87,8 +87,13 @@ async fn a_finished_runs_mcap_validates_every_message_against_its_channels_schem
     let history = store.history(1).await.unwrap();
     assert!(history.len() >= 5, "{} history rows", history.len());
     assert!(history.windows(2).all(|w| w[1].at_ms - w[0].at_ms >= 1000));
+    // Every row after the first winch reading carries the winch's tension and payout.
     assert!(
-        store.audit(0, i64::MAX).await.unwrap().iter().any(|a| a.action == "drive" && a.result == "Done")
+        history.iter().skip(1).all(|h| h.tension_n.is_some_and(|t| t > 0.0) && h.payout_m.is_some()),
+        "{history:?}"
+    );
+    assert!(
+        store.audit(0, i64::MAX).await.unwrap().iter().any(|a| a.action == "drive" && a.result == "done")
     );
 }
 

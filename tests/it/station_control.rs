@@ -110,7 +110,7 @@ async fn a_mission_runs_on_the_embedded_plant_at_speedup_with_the_winch_followin
 }
 
 #[tokio::test]
-async fn a_restarted_station_resumes_its_mission_paused() {
+async fn a_clean_shutdown_mid_run_stops_the_robot_holds_the_winch_and_the_restart_resumes_it_paused() {
     let dir = tempfile::tempdir().unwrap();
     let start = |speedup: f64| {
         let mut cfg = test_config(dir.path().into());
@@ -127,11 +127,48 @@ async fn a_restarted_station_resumes_its_mission_paused() {
             Step::Hold { secs: 5.0 },
         ]))
         .await;
-    until(&url, Duration::from_secs(10), "running", |s| s["control"]["mission"]["state"] == "running").await;
+    until(&url, Duration::from_secs(10), "driving", |s| {
+        s["control"]["mission"]["state"] == "running" && s["telemetry"]["speed_m_min"].as_f64() > Some(4.0)
+    })
+    .await;
+    let truth = st.sim.clone().expect("the embedded robot");
+    let snapshot = st.control.snapshot.clone();
     stop.cancel();
     st.join().await;
-    assert!(dir.path().join("station.db").exists(), "database written");
-    assert!(dir.path().join("recordings/run-1.mcap").exists(), "recording written");
+    // The robot was stopped and the winch held before the link went away.
+    let robot = *truth.borrow();
+    assert_eq!(robot.velocity_m_s, 0.0, "robot stopped at shutdown: {robot:?}");
+    assert!(robot.winch_lock, "winch locked at shutdown");
+    assert!(
+        !robot.failsafes.contains(protocol::Failsafes::LINK_LOSS),
+        "the robot saw an orderly stop, not a lost link: {:?}",
+        robot.failsafes
+    );
+    let last = snapshot.borrow().clone();
+    assert_eq!(last.winch_commanded, Some(station::control::WinchSetpoint::Lock));
+    let m = last.mission.expect("the mission");
+    assert_eq!(m.reason.as_deref(), Some("the station was stopped"));
+
+    let db = dir.path().join("station.db");
+    {
+        let (store, _) = station::store::Store::open(&db).await.unwrap();
+        let runs = store.runs().await.unwrap();
+        assert_eq!(runs[0].state, "stopped", "the run says the station stopped it");
+        let recs = store.recordings(1).await.unwrap();
+        assert_eq!(recs[0].state, "closed", "{recs:?}");
+        let bytes = std::fs::read(&recs[0].path).unwrap();
+        mcap::Summary::read(&bytes).unwrap().expect("the MCAP opens with its summary and footer");
+        let events = store.events(0, i64::MAX, "info").await.unwrap();
+        assert!(
+            !events.iter().any(|e| e.kind == "link_loss"),
+            "no link loss logged for a clean shutdown: {events:?}"
+        );
+        let audit = store.audit(0, i64::MAX).await.unwrap();
+        assert!(
+            audit.iter().any(|a| a.action == "stop" && a.result == "done"),
+            "the stop confirmed: {audit:?}"
+        );
+    }
 
     let (st, stop) = start(20.0).await;
     let url = format!("http://{}", st.http_addr);
@@ -139,9 +176,7 @@ async fn a_restarted_station_resumes_its_mission_paused() {
         s["control"]["mission"]["state"] == "paused"
     })
     .await;
-    // Paused by the restart, or already by the link going down as the first station stopped.
-    let reason = s["control"]["mission"]["reason"].as_str().unwrap_or_default();
-    assert!(reason == "station restarted" || reason.starts_with("LinkLoss"), "{reason}");
+    assert_eq!(s["control"]["mission"]["reason"], "the station was stopped");
     assert_eq!(s["control"]["mission"]["steps"], 2);
     stop.cancel();
     st.join().await;

@@ -10,6 +10,7 @@ const APPLIED: &[(&str, &str)] = &[
     ("0001_missions_and_runs.sql", "11b3c561392babea6b57014ec7b6f00f7bdadd487b94526b3273657e07cabe68"),
     ("0002_events_and_audit.sql", "790dafd03f4145cc12a2257a4a0dfc9c26c5730360a8c81c2415cb03d1813ceb"),
     ("0003_history_and_recordings.sql", "8cd38af26dd691a7f81e7de3dd04227a23327fac68d4f9a702357978d3d18a85"),
+    ("0004_run_stopped_state.sql", "87dddbf05bb7a43baa01c76fdfc4f58fb64d8631d2b517b55079461bfd3480d5"),
 ];
 
 #[test]

@@ -14,16 +14,25 @@
 pub mod mission;
 pub mod traction;
 
+use crate::commands::CommandResult;
 use mission::{Checkpoint, State, Step, Want};
-use protocol::{Command, Failsafes, PreloadTarget, Telemetry, WheelFrame};
+use protocol::{Command, Failsafes, PreloadTarget, Reject, Telemetry, WheelFrame};
 use robot_stub::model::Params;
 use robot_stub::profile::Profile;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use traction::{TractionMonitor, TractionState};
 
+/// The robot's speed limit, m/s (5 m/min).
+pub const MAX_SPEED_M_S: f64 = 5.0 / 60.0;
+
 /// How often the predicted reach is recomputed, s.
 pub const REACH_EVERY_S: f64 = 5.0;
+
+/// After a `ClearFailsafe`, telemetry that still shows the cleared bits (sent before the robot
+/// acted on it) is not taken as a new failsafe for this long, s. A cause that persists is
+/// reported by the robot's refusal at once.
+pub const CLEAR_GRACE_S: f64 = 1.0;
 
 /// A reading of the winch drive (from its Modbus registers).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, schemars::JsonSchema)]
@@ -40,6 +49,7 @@ pub struct WinchReading {
 
 /// What the winch drive is told.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
 pub enum WinchSetpoint {
     /// Brake.
     Lock,
@@ -63,9 +73,40 @@ pub enum WinchMode {
     Manual(f64),
 }
 
-/// Operator commands.
+/// Operator commands. Every operator action reaches the robot through these, so the core
+/// always knows what the robot was told and its alarms act on manual driving as on missions.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Operator {
+    /// Drive at a signed speed, m/s (no mission running).
+    Drive {
+        /// m/s, positive into the pipe.
+        velocity_m_s: f64,
+    },
+    /// Stop driving (pauses a running mission).
+    Stop,
+    /// Hold a preload target on one frame (no mission running).
+    Preload {
+        /// Which frame.
+        frame: WheelFrame,
+        /// What to hold.
+        target: PreloadTarget,
+    },
+    /// Run the cleaning arm, rpm (0 off; no mission running).
+    Arm {
+        /// rpm.
+        rpm: f64,
+    },
+    /// The water jet (no mission running).
+    Jet {
+        /// Valve open.
+        on: bool,
+        /// Pa.
+        pressure_pa: f64,
+    },
+    /// Clear latched failsafes on the robot (one whose cause persists stays).
+    ClearFailsafes(Failsafes),
+    /// The station is shutting down: stop the robot, hold the winch, pause the mission.
+    Shutdown,
     /// Start a mission.
     StartMission(Vec<Step>),
     /// Pause the mission (stops the robot).
@@ -99,6 +140,8 @@ pub enum Input {
     Operator(Operator),
     /// Time passed.
     Tick,
+    /// A robot command ended (its result from the link's command table).
+    CommandEnded(Command, CommandResult),
     /// The recorder cannot write (a full disk, say).
     RecorderFault(String),
 }
@@ -189,6 +232,103 @@ pub enum Output {
     Alarm(Alarm),
     /// The mission changed: store this.
     Checkpoint(Checkpoint),
+    /// Something the core did on its own that the operator should find in the log (say, the
+    /// state restored after a reconnect).
+    Notice {
+        /// snake_case kind.
+        kind: &'static str,
+        /// Plain words.
+        text: String,
+    },
+}
+
+/// Why the core refused an operator's command.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Refusal {
+    /// snake_case code (`mission_running`, `alarm_active`, `link_down`, …).
+    pub code: &'static str,
+    /// Plain words for the operator.
+    pub reason: String,
+}
+
+impl Refusal {
+    fn new(code: &'static str, reason: impl Into<String>) -> Refusal {
+        Refusal { code, reason: reason.into() }
+    }
+}
+
+impl AlarmKind {
+    /// snake_case name, as the API, the records and the page spell it.
+    pub const fn name(self) -> &'static str {
+        match self {
+            AlarmKind::LinkLoss => "link_loss",
+            AlarmKind::OverTension => "over_tension",
+            AlarmKind::Slack => "slack",
+            AlarmKind::Slip => "slip",
+            AlarmKind::LowMargin => "low_margin",
+            AlarmKind::Snag => "snag",
+            AlarmKind::Leak => "leak",
+            AlarmKind::RobotFailsafe => "robot_failsafe",
+            AlarmKind::WinchFault => "winch_fault",
+            AlarmKind::EmergencyStop => "emergency_stop",
+            AlarmKind::Recorder => "recorder",
+        }
+    }
+}
+
+impl Severity {
+    /// snake_case name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Severity::Warning => "warning",
+            Severity::Critical => "critical",
+        }
+    }
+}
+
+impl AlarmPhase {
+    /// snake_case name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            AlarmPhase::Raised => "raised",
+            AlarmPhase::Repeated => "repeated",
+            AlarmPhase::Cleared => "cleared",
+        }
+    }
+}
+
+impl WinchSetpoint {
+    /// snake_case name of the drive mode it commands.
+    pub const fn name(self) -> &'static str {
+        match self {
+            WinchSetpoint::Lock => "lock",
+            WinchSetpoint::Speed(_) => "speed",
+            WinchSetpoint::Tension(_) => "tension",
+        }
+    }
+}
+
+impl WinchMode {
+    /// snake_case name (`manual` without its speed).
+    pub const fn name(self) -> &'static str {
+        match self {
+            WinchMode::Auto => "auto",
+            WinchMode::Tension => "tension",
+            WinchMode::Lock => "lock",
+            WinchMode::Manual(_) => "manual",
+        }
+    }
+}
+
+/// What the operator set by hand (used while no mission runs). Motion is forgotten on a
+/// critical alarm; arm and jet survive a link loss (restored once it is cleared); a preload
+/// target is kept until the operator changes it or a mission starts.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Manual {
+    velocity_m_s: f64,
+    arm_rpm: f64,
+    jet_pa: f64,
+    preload: [Option<PreloadTarget>; 2],
 }
 
 /// Thresholds and gains.
@@ -268,8 +408,13 @@ struct Active {
 pub struct Snapshot {
     /// Link up.
     pub link_up: bool,
-    /// Winch mode.
+    /// Winch mode the operator chose.
     pub winch_mode: WinchMode,
+    /// Winch mode actually commanded (TENSION while reversing or on slack, LOCK on link
+    /// loss, …); `None` before the first setpoint.
+    pub winch_commanded: Option<WinchSetpoint>,
+    /// The winch drive's latest reading.
+    pub winch: Option<WinchReading>,
     /// Latest traction assessment.
     pub traction: Option<TractionState>,
     /// Active alarms.
@@ -313,13 +458,23 @@ pub struct Core {
     sent_velocity: Option<f64>,
     sent_arm: Option<f64>,
     sent_jet: Option<f64>,
-    sent_preload: Option<f64>,
+    sent_preload: [Option<PreloadTarget>; 2],
     sent_winch: Option<WinchSetpoint>,
     /// When slipping / excess effort started.
     slipping_since: Option<f64>,
     snag_since: Option<f64>,
     /// The robot's failsafes in the last telemetry.
     robot_failsafes: Failsafes,
+    /// The robot's failsafes the `RobotFailsafe` alarm stands for (those no other alarm names).
+    robot_alarm_bits: Failsafes,
+    /// Failsafes being cleared, and until when telemetry showing them is not news.
+    clearing: (Failsafes, f64),
+    /// What the operator set by hand.
+    manual: Manual,
+    /// An emergency stop not yet confirmed done by the robot (sent again on reconnect).
+    estop_pending: bool,
+    /// The station is shutting down.
+    stopping: bool,
     /// The last reach scan: when (s) and its result.
     reach: Option<(f64, Option<f64>)>,
 }
@@ -340,11 +495,16 @@ impl Core {
             sent_velocity: None,
             sent_arm: None,
             sent_jet: None,
-            sent_preload: None,
+            sent_preload: [None, None],
             sent_winch: None,
             slipping_since: None,
             snag_since: None,
             robot_failsafes: Failsafes::NONE,
+            robot_alarm_bits: Failsafes::NONE,
+            clearing: (Failsafes::NONE, f64::NEG_INFINITY),
+            manual: Manual::default(),
+            estop_pending: false,
+            stopping: false,
             reach: None,
         }
     }
@@ -374,6 +534,8 @@ impl Core {
         Snapshot {
             link_up: self.link_up,
             winch_mode: self.winch_mode,
+            winch_commanded: self.sent_winch,
+            winch: self.last_winch,
             traction: self.last_traction,
             alarms: self.alarms.iter().map(|(k, a)| (*k, a.reason.clone())).collect(),
             blocking: self.blocking(),
@@ -421,7 +583,30 @@ impl Core {
 
     /// One step of the core at station time `now_s`.
     pub fn step(&mut self, now_s: f64, input: Input) -> Vec<Output> {
+        match input {
+            Input::Operator(op) => self.operate(now_s, op).1,
+            other => {
+                let mut out = Vec::new();
+                self.input(now_s, other, &mut out);
+                self.repeat_alarms(now_s, &mut out);
+                self.act(now_s, &mut out);
+                out
+            }
+        }
+    }
+
+    /// An operator's command: whether the core takes it (or refuses it, saying why) and the
+    /// outputs it leads to. The robot commands among them carry it out; their results are the
+    /// rest of the operator's answer.
+    pub fn operate(&mut self, now_s: f64, op: Operator) -> (Result<(), Refusal>, Vec<Output>) {
         let mut out = Vec::new();
+        let verdict = self.operator(now_s, op, &mut out);
+        self.repeat_alarms(now_s, &mut out);
+        self.act(now_s, &mut out);
+        (verdict, out)
+    }
+
+    fn input(&mut self, now_s: f64, input: Input, out: &mut Vec<Output>) {
         match input {
             Input::Telemetry(t) => {
                 self.last_telemetry = Some(t);
@@ -438,106 +623,241 @@ impl Core {
                 };
                 st.reach_m = reach;
                 self.last_traction = Some(st);
-                self.supervise(now_s, &t, &st, &mut out);
+                self.supervise(now_s, &t, &st, out);
             }
             Input::Winch(w) => {
                 self.last_winch = Some(w);
-                self.supervise_winch(now_s, &w, &mut out);
+                self.supervise_winch(now_s, &w, out);
             }
             Input::LinkUp => {
                 self.link_up = true;
-                // A new session: nothing sent before counts.
+                // A new session: nothing sent before counts, so `act` sends the whole state
+                // again. Motion never resumes by itself (a link loss is a critical alarm).
                 self.sent_velocity = None;
                 self.sent_arm = None;
                 self.sent_jet = None;
-                self.sent_preload = None;
+                self.sent_preload = [None, None];
+                if self.estop_pending {
+                    out.push(Output::Robot(Command::EmergencyStop));
+                }
+                out.push(Output::Notice { kind: "state_restored", text: self.restore_text() });
             }
             Input::LinkDown => {
                 self.link_up = false;
-                self.raise(
-                    now_s,
-                    AlarmKind::LinkLoss,
-                    Severity::Critical,
-                    "no link to the robot".into(),
-                    &mut out,
-                );
+                if !self.stopping {
+                    self.raise(
+                        now_s,
+                        AlarmKind::LinkLoss,
+                        Severity::Critical,
+                        "no link to the robot".into(),
+                        out,
+                    );
+                }
             }
-            Input::Operator(op) => self.operator(now_s, op, &mut out),
+            Input::Operator(op) => {
+                let _ = self.operator(now_s, op, out);
+            }
             Input::Tick => {}
             Input::RecorderFault(why) => self.raise(
                 now_s,
                 AlarmKind::Recorder,
                 Severity::Warning,
                 format!("recording failed: {why}"),
-                &mut out,
+                out,
             ),
+            Input::CommandEnded(cmd, result) => self.command_ended(now_s, cmd, result, out),
         }
-        self.repeat_alarms(now_s, &mut out);
-        self.act(now_s, &mut out);
-        out
     }
 
-    fn operator(&mut self, now_s: f64, op: Operator, out: &mut Vec<Output>) {
+    /// What a reconnect sends again, in words for the event log.
+    fn restore_text(&self) -> String {
+        let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
+        let [front, rear] = self.preload_targets(x);
+        let mut text = format!(
+            "link up: preload front {}, rear {} sent again; the robot stays stopped",
+            describe_preload(front),
+            describe_preload(rear)
+        );
+        let m = self.manual;
+        if m.arm_rpm > 0.0 || m.jet_pa > 0.0 {
+            text.push_str(&format!(
+                "; arm {:.0} rpm and jet {:.0} bar come back once no critical alarm holds the robot",
+                m.arm_rpm,
+                m.jet_pa / 1e5
+            ));
+        }
+        if self.estop_pending {
+            text.push_str("; the emergency stop is sent again");
+        }
+        text
+    }
+
+    /// A robot command ended. A failed one leaves the robot's state unknown: it is sent again
+    /// from what the core wants, and an operator's setting the robot refused is dropped.
+    fn command_ended(&mut self, now_s: f64, cmd: Command, result: CommandResult, out: &mut Vec<Output>) {
+        if let CommandResult::Rejected { reason } = result {
+            match reason {
+                Reject::FailsafeActive { failsafes } => self.robot_failsafes_seen(now_s, failsafes, out),
+                Reject::CausePersists { failsafes } => {
+                    self.clearing.0 = self.clearing.0.difference(failsafes);
+                    self.robot_alarm_bits = self.robot_alarm_bits.union(failsafes);
+                    self.raise(
+                        now_s,
+                        AlarmKind::RobotFailsafe,
+                        Severity::Critical,
+                        format!("robot failsafe: {} (its cause persists)", names(failsafes)),
+                        out,
+                    );
+                }
+                _ => {}
+            }
+        }
+        if cmd == Command::EmergencyStop && result == CommandResult::Done {
+            self.estop_pending = false;
+        }
+        if result == CommandResult::Done {
+            return;
+        }
+        let refused = matches!(result, CommandResult::Rejected { .. });
+        match cmd {
+            Command::Drive { velocity_m_s } => {
+                if refused && self.manual.velocity_m_s as f32 == velocity_m_s {
+                    self.manual.velocity_m_s = 0.0;
+                }
+                self.sent_velocity = None;
+            }
+            Command::Stop => self.sent_velocity = None,
+            Command::SetArm { rpm } => {
+                if refused && self.manual.arm_rpm as f32 == rpm {
+                    self.manual.arm_rpm = 0.0;
+                }
+                self.sent_arm = None;
+            }
+            Command::SetJet { pressure_pa, .. } => {
+                if refused && self.manual.jet_pa as f32 == pressure_pa {
+                    self.manual.jet_pa = 0.0;
+                }
+                self.sent_jet = None;
+            }
+            Command::SetPreload { frame, target } => {
+                let i = frame_index(frame);
+                if refused && self.manual.preload[i] == Some(target) {
+                    self.manual.preload[i] = None;
+                }
+                self.sent_preload[i] = None;
+            }
+            Command::ClearFailsafe { failsafes } if !refused => {
+                // Not known to have been cleared: take the latched bits as news again.
+                self.clearing.0 = self.clearing.0.difference(failsafes);
+            }
+            _ => {}
+        }
+    }
+
+    fn operator(&mut self, now_s: f64, op: Operator, out: &mut Vec<Output>) -> Result<(), Refusal> {
+        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
+        let by_hand = |what: &str| -> Result<(), Refusal> {
+            if running {
+                Err(Refusal::new("mission_running", format!("a mission is running; pause it before {what}")))
+            } else {
+                Ok(())
+            }
+        };
         match op {
             Operator::Plan(profile) => {
-                if !self.mission_active() {
-                    self.traction = TractionMonitor::new(self.traction.params.clone(), profile);
+                if self.mission_active() {
+                    return Err(Refusal::new("mission_active", "a run is in progress; the plan stays"));
                 }
+                self.traction = TractionMonitor::new(self.traction.params.clone(), profile);
             }
             Operator::StartMission(steps) => {
                 if self.mission_active() {
-                    return;
+                    return Err(Refusal::new("mission_active", "a run is in progress (running or paused)"));
                 }
+                if self.stopping {
+                    return Err(Refusal::new("stopping", "the station is shutting down"));
+                }
+                // The mission takes over from anything set by hand.
+                self.manual = Manual::default();
                 self.mission = Some(Checkpoint::start(steps));
                 self.checkpoint(out);
             }
-            Operator::Pause => self.pause("paused by the operator".into(), out),
+            Operator::Pause => {
+                if !running {
+                    return Err(Refusal::new("not_running", "no mission is running"));
+                }
+                self.pause("paused by the operator".into(), out);
+            }
             Operator::Resume => {
-                let blocked = self.blocking();
-                if let Some(m) = &mut self.mission
-                    && m.state == State::Paused
-                    && blocked.is_none()
-                {
+                if !self.mission.as_ref().is_some_and(|m| m.state == State::Paused) {
+                    return Err(Refusal::new("not_paused", "no mission is paused"));
+                }
+                if let Some(k) = self.blocking() {
+                    return Err(Refusal::new(
+                        "alarm_active",
+                        format!("the {} alarm holds the robot; clear it first", k.name()),
+                    ));
+                }
+                if !self.link_up {
+                    return Err(Refusal::new("link_down", "no link to the robot"));
+                }
+                if let Some(m) = &mut self.mission {
                     m.state = State::Running;
                     m.reason = None;
-                    self.checkpoint(out);
                 }
+                self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
+                self.checkpoint(out);
             }
             Operator::Abort => {
-                if let Some(m) = &mut self.mission
-                    && matches!(m.state, State::Running | State::Paused)
-                {
+                if !self.mission_active() {
+                    return Err(Refusal::new("no_mission", "no mission is running or paused"));
+                }
+                if let Some(m) = &mut self.mission {
                     m.state = State::Aborted;
                     m.reason = Some("aborted by the operator".into());
-                    self.checkpoint(out);
                 }
+                self.checkpoint(out);
             }
             Operator::ClearAlarm(kind, why) => {
-                if let Some(a) = self.alarms.remove(&kind) {
-                    out.push(Output::Alarm(Alarm {
-                        kind,
-                        severity: a.severity,
-                        reason: format!("cleared: {why}"),
-                        phase: AlarmPhase::Cleared,
-                    }));
-                    if kind == AlarmKind::Slip {
-                        self.slipping_since = None;
-                    }
-                    if matches!(kind, AlarmKind::RobotFailsafe | AlarmKind::EmergencyStop | AlarmKind::Leak) {
-                        // The operator's decision reaches the robot: its latched failsafes are
-                        // cleared (a cause that persists is refused there and raised again here).
-                        out.push(Output::Robot(Command::ClearFailsafe { failsafes: Failsafes::ALL }));
-                        self.robot_failsafes = Failsafes::NONE;
-                    }
-                    if kind == AlarmKind::Snag {
-                        self.snag_since = None;
-                    }
+                if !self.alarms.contains_key(&kind) {
+                    return Err(Refusal::new("not_active", format!("no {} alarm is active", kind.name())));
                 }
+                if kind == AlarmKind::LinkLoss && !self.link_up {
+                    return Err(Refusal::new("link_down", "the link is still down"));
+                }
+                let a = self.alarms.remove(&kind).expect("checked");
+                out.push(Output::Alarm(Alarm {
+                    kind,
+                    severity: a.severity,
+                    reason: format!("cleared: {why}"),
+                    phase: AlarmPhase::Cleared,
+                }));
+                match kind {
+                    AlarmKind::Slip => self.slipping_since = None,
+                    AlarmKind::Snag => self.snag_since = None,
+                    _ => {}
+                }
+                // The failsafe the alarm names is cleared on the robot, and only that one.
+                let bits = self.failsafes_of(kind);
+                if kind == AlarmKind::RobotFailsafe {
+                    self.robot_alarm_bits = Failsafes::NONE;
+                }
+                if !bits.is_empty() && self.link_up {
+                    self.clear_on_robot(now_s, bits, out);
+                }
+            }
+            Operator::ClearFailsafes(f) => {
+                if !self.link_up {
+                    return Err(Refusal::new("link_down", "no link to the robot"));
+                }
+                self.clear_on_robot(now_s, f, out);
             }
             Operator::Winch(mode) => self.winch_mode = mode,
             Operator::EmergencyStop => {
                 out.push(Output::Robot(Command::EmergencyStop));
+                self.estop_pending = true;
                 self.sent_velocity = Some(0.0);
+                self.manual.velocity_m_s = 0.0;
                 self.raise(
                     now_s,
                     AlarmKind::EmergencyStop,
@@ -546,7 +866,120 @@ impl Core {
                     out,
                 );
             }
+            Operator::Drive { velocity_m_s } => {
+                by_hand("driving by hand")?;
+                let max = MAX_SPEED_M_S;
+                if !(velocity_m_s.is_finite() && velocity_m_s.abs() <= max + 1e-9) {
+                    return Err(Refusal::new(
+                        "out_of_range",
+                        format!("velocity {velocity_m_s} m/s is outside ±{max:.4} m/s"),
+                    ));
+                }
+                if velocity_m_s != 0.0 {
+                    if let Some(k) = self.blocking() {
+                        return Err(Refusal::new(
+                            "alarm_active",
+                            format!("the {} alarm holds the robot; clear it first", k.name()),
+                        ));
+                    }
+                    if !self.link_up {
+                        return Err(Refusal::new("link_down", "no link to the robot"));
+                    }
+                }
+                self.manual.velocity_m_s = velocity_m_s;
+            }
+            Operator::Stop => {
+                self.manual.velocity_m_s = 0.0;
+                if running {
+                    self.pause("stopped by the operator".into(), out);
+                }
+                // Sent even if the core believes the robot stands: the operator asked.
+                self.sent_velocity = None;
+            }
+            Operator::Preload { frame, target } => {
+                by_hand("setting the preload")?;
+                self.manual.preload[frame_index(frame)] = Some(target);
+            }
+            Operator::Arm { rpm } => {
+                by_hand("running the arm")?;
+                if rpm > 0.0
+                    && let Some(k) = self.blocking()
+                {
+                    return Err(Refusal::new(
+                        "alarm_active",
+                        format!("the {} alarm holds the robot; clear it first", k.name()),
+                    ));
+                }
+                self.manual.arm_rpm = rpm;
+            }
+            Operator::Jet { on, pressure_pa } => {
+                by_hand("opening the jet")?;
+                if on && let Some(k) = self.blocking() {
+                    return Err(Refusal::new(
+                        "alarm_active",
+                        format!("the {} alarm holds the robot; clear it first", k.name()),
+                    ));
+                }
+                self.manual.jet_pa = if on { pressure_pa.max(0.0) } else { 0.0 };
+            }
+            Operator::Shutdown => {
+                self.stopping = true;
+                self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
+                if let Some(m) = &mut self.mission
+                    && matches!(m.state, State::Running | State::Paused)
+                {
+                    m.state = State::Paused;
+                    m.reason = Some("the station was stopped".into());
+                    self.checkpoint(out);
+                }
+            }
         }
+        Ok(())
+    }
+
+    /// Send `ClearFailsafe` for `bits`; telemetry still showing them is not news for a moment.
+    fn clear_on_robot(&mut self, now_s: f64, bits: Failsafes, out: &mut Vec<Output>) {
+        out.push(Output::Robot(Command::ClearFailsafe { failsafes: bits }));
+        self.clearing = (self.clearing.0.union(bits), now_s + CLEAR_GRACE_S);
+        self.robot_failsafes = self.robot_failsafes.difference(bits);
+    }
+
+    /// The robot failsafes an alarm stands for.
+    fn failsafes_of(&self, kind: AlarmKind) -> Failsafes {
+        match kind {
+            AlarmKind::LinkLoss => Failsafes::LINK_LOSS,
+            AlarmKind::EmergencyStop => Failsafes::EMERGENCY_STOP,
+            AlarmKind::Leak => Failsafes::LEAK,
+            AlarmKind::RobotFailsafe => self.robot_alarm_bits,
+            _ => Failsafes::NONE,
+        }
+    }
+
+    /// The robot reports latched failsafes (telemetry, or a refusal naming them): those that
+    /// are new and that no active alarm already stands for raise `RobotFailsafe`.
+    fn robot_failsafes_seen(&mut self, now_s: f64, latched: Failsafes, out: &mut Vec<Output>) {
+        if now_s > self.clearing.1 {
+            self.clearing.0 = Failsafes::NONE;
+        }
+        let latched_news = latched.difference(self.clearing.0);
+        let new = latched_news.difference(self.robot_failsafes);
+        self.robot_failsafes = latched_news;
+        let mut covered = Failsafes::NONE;
+        for k in self.alarms.keys() {
+            covered = covered.union(self.failsafes_of(*k));
+        }
+        let uncovered = new.difference(covered);
+        if uncovered.is_empty() {
+            return;
+        }
+        self.robot_alarm_bits = self.robot_alarm_bits.union(uncovered);
+        self.raise(
+            now_s,
+            AlarmKind::RobotFailsafe,
+            Severity::Critical,
+            format!("robot failsafe: {}", names(self.robot_alarm_bits)),
+            out,
+        );
     }
 
     /// A critical alarm that blocks motion, if any.
@@ -584,7 +1017,14 @@ impl Core {
         out.push(Output::Alarm(Alarm { kind, severity, reason: reason.clone(), phase: AlarmPhase::Raised }));
         self.alarms.insert(kind, Active { severity, reason: reason.clone(), last_said_s: now_s });
         if severity == Severity::Critical {
-            self.pause(format!("{kind:?}: {reason}"), out);
+            self.pause(format!("{}: {reason}", kind.name()), out);
+            // Driving by hand ends as a mission does; arm and jet survive only a link loss
+            // (restored once it is cleared).
+            self.manual.velocity_m_s = 0.0;
+            if kind != AlarmKind::LinkLoss {
+                self.manual.arm_rpm = 0.0;
+                self.manual.jet_pa = 0.0;
+            }
         }
     }
 
@@ -604,21 +1044,10 @@ impl Core {
 
     fn supervise(&mut self, now_s: f64, t: &Telemetry, st: &TractionState, out: &mut Vec<Output>) {
         let c = self.cfg.clone();
-        let new_failsafes = t.failsafes.difference(self.robot_failsafes);
-        self.robot_failsafes = t.failsafes;
-        if !new_failsafes.is_empty() {
-            let names: Vec<_> = t.failsafes.names().collect();
-            self.raise(
-                now_s,
-                AlarmKind::RobotFailsafe,
-                Severity::Critical,
-                format!("robot failsafe: {}", names.join(", ")),
-                out,
-            );
-        }
         if t.leak {
             self.raise(now_s, AlarmKind::Leak, Severity::Critical, "leak sensor wet".into(), out);
         }
+        self.robot_failsafes_seen(now_s, t.failsafes, out);
         let moving = t.speed_m_s.abs() > 0.005 || t.wheels.iter().any(|w| w.speed_m_s.abs() > 0.005);
         if f64::from(t.slip) > c.slip_ratio && moving {
             let since = *self.slipping_since.get_or_insert(now_s);
@@ -705,18 +1134,26 @@ impl Core {
     /// Decide the robot's and the winch's commands from the mission and the alarms.
     fn act(&mut self, now_s: f64, out: &mut Vec<Output>) {
         let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
+        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
         let mut want = match &mut self.mission {
             // Nothing is decided before the robot's position is known.
-            Some(m) if self.last_traction.is_some() => {
+            Some(m) if running && self.last_traction.is_some() => {
                 let (w, changed) = m.advance(x, now_s);
                 if changed {
                     out.push(Output::Checkpoint(m.clone()));
                 }
                 w
             }
-            _ => Want::STOP,
+            Some(_) if running => Want::STOP,
+            // No mission running: what the operator set by hand (reversing holds tension).
+            _ => Want {
+                velocity_m_s: self.manual.velocity_m_s,
+                arm_rpm: self.manual.arm_rpm,
+                jet_pa: self.manual.jet_pa,
+                winch_tension: self.manual.velocity_m_s < 0.0,
+            },
         };
-        if self.blocking().is_some() || !self.link_up {
+        if self.blocking().is_some() || !self.link_up || self.stopping {
             want = Want::STOP;
         }
         if want.velocity_m_s > 0.0 && self.last_traction.is_some_and(|t| t.margin_n < self.cfg.slow_margin_n)
@@ -726,15 +1163,12 @@ impl Core {
 
         // Robot commands, only when they change.
         if self.link_up {
-            let preload = self.preload_for(x);
-            if self.sent_preload != Some(preload) {
-                for frame in [WheelFrame::Front, WheelFrame::Rear] {
-                    out.push(Output::Robot(Command::SetPreload {
-                        frame,
-                        target: PreloadTarget::CompressionM(preload as f32),
-                    }));
+            let targets = self.preload_targets(x);
+            for (i, frame) in [WheelFrame::Front, WheelFrame::Rear].into_iter().enumerate() {
+                if self.sent_preload[i] != Some(targets[i]) {
+                    out.push(Output::Robot(Command::SetPreload { frame, target: targets[i] }));
+                    self.sent_preload[i] = Some(targets[i]);
                 }
-                self.sent_preload = Some(preload);
             }
             if self.sent_jet != Some(want.jet_pa) {
                 out.push(Output::Robot(Command::SetJet {
@@ -758,7 +1192,9 @@ impl Core {
         }
 
         // The winch: hold on link loss; tension while reversing; else the operator's mode.
-        let mode = if !self.link_up || self.alarms.contains_key(&AlarmKind::OverTension) {
+        let mode = if self.stopping {
+            WinchMode::Lock
+        } else if !self.link_up || self.alarms.contains_key(&AlarmKind::OverTension) {
             if self.alarms.contains_key(&AlarmKind::OverTension) {
                 WinchMode::Tension
             } else {
@@ -796,6 +1232,14 @@ impl Core {
         WinchSetpoint::Speed(v.clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s))
     }
 
+    /// Preload targets (front, rear) for chainage `x`: the operator's while no mission runs,
+    /// else the policy's.
+    fn preload_targets(&self, x: f64) -> [PreloadTarget; 2] {
+        let policy = PreloadTarget::CompressionM(self.preload_for(x) as f32);
+        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
+        if running { [policy; 2] } else { self.manual.preload.map(|p| p.unwrap_or(policy)) }
+    }
+
     /// Preload for chainage `x`: raised near a narrowing step of the planned profile (Eq. 40
     /// needs it), the cruise value elsewhere.
     fn preload_for(&self, x: f64) -> f64 {
@@ -803,5 +1247,24 @@ impl Core {
         let near_step =
             self.traction.steps().iter().any(|s| x > s.chainage_m - lead && x < s.chainage_m + lead);
         if near_step { self.cfg.step_preload_m } else { self.cfg.cruise_preload_m }
+    }
+}
+
+fn frame_index(f: WheelFrame) -> usize {
+    match f {
+        WheelFrame::Front => 0,
+        WheelFrame::Rear => 1,
+    }
+}
+
+fn names(f: Failsafes) -> String {
+    let v: Vec<_> = f.names().collect();
+    if v.is_empty() { "none".into() } else { v.join(", ") }
+}
+
+fn describe_preload(p: PreloadTarget) -> String {
+    match p {
+        PreloadTarget::CompressionM(c) => format!("{:.1} mm", f64::from(c) * 1e3),
+        PreloadTarget::NormalForceN(f) => format!("{f:.0} N"),
     }
 }

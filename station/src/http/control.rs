@@ -7,12 +7,13 @@ use super::auth::{Caller, LeaseHolder, Role};
 use super::error::{ApiJson, ApiPath};
 use super::{ApiError, AppState, ErrorBody, Outcome};
 use crate::commands::CommandResult;
-use crate::control::{AlarmKind, Operator, WinchMode};
+use crate::control::{AlarmKind, Operator, Refusal, WinchMode};
+use crate::controller::OpOutcome;
 use crate::store::{AuditRow, Record};
 use axum::Json;
 use axum::extract::State;
 use protocol::{Command, Failsafes, PreloadTarget, WheelFrame};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -69,26 +70,54 @@ pub(super) fn within(field: impl Into<String>, value: f64, min: f64, max: f64) -
     }
 }
 
-/// Send a command and wait for the robot's final answer.
+/// Send a parameter command straight to the link (the only commands that do not go through
+/// the control core: they move nothing) and wait for the robot's final answer.
 pub(super) async fn robot(st: &AppState, c: Command) -> Result<Outcome, ApiError> {
-    match st.link.command(c).await {
-        CommandResult::Done => Ok(Outcome::new("done")),
+    let result = st.link.command(c).await;
+    robot_result(st, c, result).map(|()| Outcome::new("done"))
+}
+
+/// A robot command's result as the API answers it: a refusal is 409 naming the reason and the
+/// failsafes, no final answer 504, a link that is down 503.
+fn robot_result(st: &AppState, command: Command, result: CommandResult) -> Result<(), ApiError> {
+    let name = crate::controller::command_name(&command).to_string();
+    match result {
+        CommandResult::Done => Ok(()),
+        CommandResult::Rejected { reason } => Err(ApiError::RobotRefused {
+            command: name,
+            code: reason.name().into(),
+            reason: reason.to_string(),
+            failsafes: reason.failsafes().names().collect(),
+        }),
         CommandResult::LinkLost if st.link.status.borrow().state != crate::link::LinkState::Up => {
             Err(ApiError::LinkDown)
         }
-        other => Err(ApiError::Robot(format!("{other:?}"))),
+        other => Err(ApiError::NoAnswer { command: name, reason: other.to_string() }),
     }
 }
 
-/// Direct motion fights a running mission: pause it first.
-fn no_run_in_progress(st: &AppState) -> Result<(), ApiError> {
-    let snap = st.control.snapshot.borrow();
-    match &snap.mission {
-        Some(m) if m.state == crate::control::mission::State::Running => {
-            Err(ApiError::Busy("a mission is running; pause it first".into()))
+/// Give the control core an operator's command (the one path to the robot) and answer with
+/// its outcome: refused by the core (409, nothing sent), or carried out with the robot's
+/// results.
+pub(super) async fn through_core(st: &AppState, op: Operator) -> Result<Outcome, ApiError> {
+    match st.control.command(op).await {
+        OpOutcome::Done => Ok(Outcome::new("done")),
+        OpOutcome::Refused(r) => Err(refusal(r)),
+        OpOutcome::Robot { command, result } => {
+            robot_result(st, command, result).map(|()| Outcome::new("done"))
         }
-        _ => Ok(()),
+        OpOutcome::Unavailable => Err(ApiError::Busy("the station is shutting down".into())),
     }
+}
+
+/// The core's refusal as the API answers it.
+pub(super) fn refusal(r: Refusal) -> ApiError {
+    ApiError::Refused { code: r.code.into(), reason: r.reason }
+}
+
+/// A request body as the audit log keeps it (JSON, the request's own field names).
+fn json_detail<T: serde::Serialize>(b: &T) -> String {
+    serde_json::to_string(b).unwrap_or_default()
 }
 
 /// Take the control lease.
@@ -155,15 +184,14 @@ async fn release_lease(State(st): State<AppState>, who: Caller) -> Result<Json<O
 async fn estop(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "emergency_stop", String::new(), async {
         who.require(Role::Operator)?;
-        // Straight to the robot, and to the core so it holds everything until cleared.
-        st.control.operator(Operator::EmergencyStop).await;
-        robot(&st, Command::EmergencyStop).await
+        // One EmergencyStop, through the core, which holds everything until it is cleared.
+        through_core(&st, Operator::EmergencyStop).await
     })
     .await
 }
 
 /// Drive along the pipe.
-#[derive(Deserialize, ToSchema, Debug)]
+#[derive(Deserialize, ToSchema, Debug, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Drive {
     /// m/min, positive into the pipe, |v| ≤ 5.
@@ -179,12 +207,11 @@ async fn drive(
     who: Caller,
     ApiJson(b): ApiJson<Drive>,
 ) -> Result<Json<Outcome>, ApiError> {
-    audited(&st, &who, "drive", format!("{b:?}"), async {
+    audited(&st, &who, "drive", json_detail(&b), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         let v = within("velocity_m_min", b.velocity_m_min, -MAX_SPEED_M_MIN, MAX_SPEED_M_MIN)?;
-        no_run_in_progress(&st)?;
-        robot(&st, Command::Drive { velocity_m_s: (v / 60.0) as f32 }).await
+        through_core(&st, Operator::Drive { velocity_m_s: v / 60.0 }).await
     })
     .await
 }
@@ -197,13 +224,13 @@ async fn stop(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, 
     audited(&st, &who, "stop", String::new(), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
-        robot(&st, Command::Stop).await
+        through_core(&st, Operator::Stop).await
     })
     .await
 }
 
 /// Which wheel frame.
-#[derive(Deserialize, ToSchema, Debug, Clone, Copy)]
+#[derive(Deserialize, ToSchema, Debug, Clone, Copy, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Frame {
     /// Wheels 1–3.
@@ -213,7 +240,7 @@ pub enum Frame {
 }
 
 /// A preload target: exactly one of compression or mean wall force.
-#[derive(Deserialize, ToSchema, Debug)]
+#[derive(Deserialize, ToSchema, Debug, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Preload {
     /// Which frame.
@@ -233,7 +260,7 @@ async fn preload(
     who: Caller,
     ApiJson(b): ApiJson<Preload>,
 ) -> Result<Json<Outcome>, ApiError> {
-    audited(&st, &who, "set_preload", format!("{b:?}"), async {
+    audited(&st, &who, "set_preload", json_detail(&b), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         let target = match (b.compression_mm, b.normal_force_n) {
@@ -252,18 +279,17 @@ async fn preload(
                 });
             }
         };
-        no_run_in_progress(&st)?;
         let frame = match b.frame {
             Frame::Front => WheelFrame::Front,
             Frame::Rear => WheelFrame::Rear,
         };
-        robot(&st, Command::SetPreload { frame, target }).await
+        through_core(&st, Operator::Preload { frame, target }).await
     })
     .await
 }
 
 /// Cleaning arm speed.
-#[derive(Deserialize, ToSchema, Debug)]
+#[derive(Deserialize, ToSchema, Debug, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Arm {
     /// rpm: 0 (off) or 10–30.
@@ -279,18 +305,17 @@ async fn arm(
     who: Caller,
     ApiJson(b): ApiJson<Arm>,
 ) -> Result<Json<Outcome>, ApiError> {
-    audited(&st, &who, "set_arm", format!("{b:?}"), async {
+    audited(&st, &who, "set_arm", json_detail(&b), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         let rpm = if b.rpm == 0.0 { 0.0 } else { within("rpm", b.rpm, ARM_RPM.0, ARM_RPM.1)? };
-        no_run_in_progress(&st)?;
-        robot(&st, Command::SetArm { rpm: rpm as f32 }).await
+        through_core(&st, Operator::Arm { rpm }).await
     })
     .await
 }
 
 /// The water jet.
-#[derive(Deserialize, ToSchema, Debug)]
+#[derive(Deserialize, ToSchema, Debug, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Jet {
     /// Valve open.
@@ -309,18 +334,17 @@ async fn jet(
     who: Caller,
     ApiJson(b): ApiJson<Jet>,
 ) -> Result<Json<Outcome>, ApiError> {
-    audited(&st, &who, "set_jet", format!("{b:?}"), async {
+    audited(&st, &who, "set_jet", json_detail(&b), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         let bar = within("pressure_bar", b.pressure_bar, JET_BAR.0, JET_BAR.1)?;
-        no_run_in_progress(&st)?;
-        robot(&st, Command::SetJet { on: b.on, pressure_pa: (bar * 1e5) as f32 }).await
+        through_core(&st, Operator::Jet { on: b.on, pressure_pa: bar * 1e5 }).await
     })
     .await
 }
 
 /// The winch's mode.
-#[derive(Deserialize, ToSchema, Debug, Clone, Copy)]
+#[derive(Deserialize, ToSchema, Debug, Clone, Copy, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WinchModeName {
     /// Payout follows the robot at the target back-tension.
@@ -334,7 +358,7 @@ pub enum WinchModeName {
 }
 
 /// Set the winch's mode.
-#[derive(Deserialize, ToSchema, Debug)]
+#[derive(Deserialize, ToSchema, Debug, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Winch {
     /// Mode.
@@ -352,7 +376,7 @@ async fn winch(
     who: Caller,
     ApiJson(b): ApiJson<Winch>,
 ) -> Result<Json<Outcome>, ApiError> {
-    audited(&st, &who, "winch_mode", format!("{b:?}"), async {
+    audited(&st, &who, "winch_mode", json_detail(&b), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         let mode = match (b.mode, b.speed_m_min) {
@@ -375,17 +399,16 @@ async fn winch(
             (WinchModeName::Tension, None) => WinchMode::Tension,
             (WinchModeName::Lock, None) => WinchMode::Lock,
         };
-        st.control.operator(Operator::Winch(mode)).await;
-        Ok(Outcome::new("set"))
+        through_core(&st, Operator::Winch(mode)).await
     })
     .await
 }
 
 /// Clear some of the robot's latched failsafes.
-#[derive(Deserialize, ToSchema, Debug)]
+#[derive(Deserialize, ToSchema, Debug, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClearFailsafes {
-    /// Failsafe names, as `/status` lists them (e.g. `EMERGENCY_STOP`).
+    /// Failsafe names, as `/status` lists them (e.g. `emergency_stop`).
     failsafes: Vec<String>,
     /// Why it is safe to go on (audited).
     reason: String,
@@ -400,7 +423,7 @@ async fn clear_failsafes(
     who: Caller,
     ApiJson(b): ApiJson<ClearFailsafes>,
 ) -> Result<Json<Outcome>, ApiError> {
-    audited(&st, &who, "clear_failsafe", format!("{b:?}"), async {
+    audited(&st, &who, "clear_failsafe", json_detail(&b), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         if b.reason.trim().is_empty() {
@@ -426,7 +449,7 @@ async fn clear_failsafes(
                 expected: "at least one name".into(),
             });
         }
-        robot(&st, Command::ClearFailsafe { failsafes: set }).await
+        through_core(&st, Operator::ClearFailsafes(set)).await
     })
     .await
 }
@@ -450,11 +473,12 @@ async fn clear_alarm(
     ApiPath(kind): ApiPath<String>,
     ApiJson(b): ApiJson<ClearAlarm>,
 ) -> Result<Json<Outcome>, ApiError> {
-    audited(&st, &who, "clear_alarm", format!("{kind}: {}", b.reason), async {
+    let detail = serde_json::json!({ "kind": kind, "reason": b.reason }).to_string();
+    audited(&st, &who, "clear_alarm", detail, async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         let k: AlarmKind = serde_json::from_value(serde_json::Value::String(kind.clone()))
-            .map_err(|_| ApiError::NotFound { what: format!("alarm kind {kind:?}") })?;
+            .map_err(|_| ApiError::NotFound { what: format!("alarm kind '{kind}'") })?;
         if b.reason.trim().is_empty() {
             return Err(ApiError::BadValue {
                 field: "reason".into(),
@@ -465,8 +489,7 @@ async fn clear_alarm(
         if !active {
             return Err(ApiError::NotFound { what: format!("active alarm {kind}") });
         }
-        st.control.operator(Operator::ClearAlarm(k, b.reason.clone())).await;
-        Ok(Outcome::new("cleared"))
+        through_core(&st, Operator::ClearAlarm(k, b.reason.clone())).await
     })
     .await
 }

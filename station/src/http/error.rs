@@ -15,7 +15,7 @@ pub enum ApiError {
     #[error("a valid bearer token is required")]
     Unauthorized,
     /// The token's role is too low.
-    #[error("this needs the {need:?} role; the token has {have:?}")]
+    #[error("this needs the {} role; the token has {}", need.name(), have.name())]
     Forbidden {
         /// Needed.
         need: Role,
@@ -69,7 +69,35 @@ pub enum ApiError {
         /// What.
         what: String,
     },
-    /// The robot refused or did not answer.
+    /// The control core refused the command: nothing was sent.
+    #[error("refused: {reason}")]
+    Refused {
+        /// snake_case code (`mission_running`, `alarm_active`, …).
+        code: String,
+        /// Plain words.
+        reason: String,
+    },
+    /// The robot refused the command: it executed nothing.
+    #[error("the robot refused {command}: {reason}")]
+    RobotRefused {
+        /// The command, as the protocol names it.
+        command: String,
+        /// snake_case code of the robot's reason (`failsafe_active`, `out_of_range`, …).
+        code: String,
+        /// The robot's reason, in plain words.
+        reason: String,
+        /// The failsafes it names.
+        failsafes: Vec<&'static str>,
+    },
+    /// The robot did not give a final answer in time (it may or may not have acted).
+    #[error("the robot did not answer {command}: {reason}")]
+    NoAnswer {
+        /// The command, as the protocol names it.
+        command: String,
+        /// What happened, in plain words.
+        reason: String,
+    },
+    /// The robot's answer lacked something expected.
     #[error("the robot did not carry it out: {0}")]
     Robot(String),
     /// Something broke inside.
@@ -92,6 +120,13 @@ pub struct ErrorBody {
     pub max: Option<f64>,
     /// Who holds the lease (409).
     pub holder: Option<String>,
+    /// snake_case code of a refusal (409): the control core's (`mission_running`,
+    /// `alarm_active`, …) or the robot's (`failsafe_active`, `cause_persists`, …).
+    pub code: Option<String>,
+    /// Why it was refused, in plain words (409).
+    pub reason: Option<String>,
+    /// The robot's failsafes that a refusal names (409).
+    pub failsafes: Option<Vec<String>>,
 }
 
 impl IntoResponse for ApiError {
@@ -99,7 +134,12 @@ impl IntoResponse for ApiError {
         let status = match &self {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::Forbidden { .. } => StatusCode::FORBIDDEN,
-            ApiError::NoLease | ApiError::LeaseHeld { .. } | ApiError::Busy(_) => StatusCode::CONFLICT,
+            ApiError::NoLease
+            | ApiError::LeaseHeld { .. }
+            | ApiError::Busy(_)
+            | ApiError::Refused { .. }
+            | ApiError::RobotRefused { .. } => StatusCode::CONFLICT,
+            ApiError::NoAnswer { .. } => StatusCode::GATEWAY_TIMEOUT,
             ApiError::LinkDown => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::TooMany { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::OutOfRange { .. } | ApiError::BadValue { .. } => StatusCode::UNPROCESSABLE_ENTITY,
@@ -120,6 +160,15 @@ impl IntoResponse for ApiError {
             }
             ApiError::LeaseHeld { holder } => body["holder"] = json!(holder),
             ApiError::BadValue { field, .. } => body["field"] = json!(field),
+            ApiError::Refused { code, reason } => {
+                body["code"] = json!(code);
+                body["reason"] = json!(reason);
+            }
+            ApiError::RobotRefused { code, reason, failsafes, .. } => {
+                body["code"] = json!(code);
+                body["reason"] = json!(reason);
+                body["failsafes"] = json!(failsafes);
+            }
             _ => {}
         }
         let mut r = (status, Json(body)).into_response();

@@ -393,7 +393,8 @@ async fn start(
     who: Caller,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Json<Started>, ApiError> {
-    audited(&st, &who, "start_mission", format!("mission {id}"), async {
+    let detail = serde_json::json!({ "mission_id": id }).to_string();
+    audited(&st, &who, "start_mission", detail, async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         let db = store(&st)?;
@@ -415,11 +416,12 @@ async fn start(
         if st.link.status.borrow().state != crate::link::LinkState::Up {
             return Err(ApiError::LinkDown);
         }
-        let run_id = st
-            .control
-            .start_mission(id, steps, profile, Duration::from_secs(5))
-            .await
-            .ok_or_else(|| ApiError::Busy("the control task did not start the run".into()))?;
+        let run_id = st.control.start_mission(id, steps, profile, Duration::from_secs(5)).await.map_err(
+            |o| match o {
+                crate::controller::OpOutcome::Refused(r) => super::control::refusal(r),
+                other => ApiError::Busy(format!("the control task did not start the run: {other}")),
+            },
+        )?;
         // The run is in the database before its id is handed out.
         db.flush().await.map_err(internal)?;
         Ok(Started { run_id, mission_id: id })

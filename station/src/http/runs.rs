@@ -6,7 +6,6 @@ use super::control::within;
 use super::error::{ApiPath, ApiQuery};
 use super::{ApiError, AppState, ErrorBody, Outcome, internal, store};
 use crate::control::Operator;
-use crate::control::mission::State as RunState;
 use crate::store::{AuditRow, EventRow, RecordingRow, RunRow, SummaryRow};
 use axum::Json;
 use axum::extract::State;
@@ -32,26 +31,13 @@ async fn run_op(
     action: &'static str,
     op: Operator,
 ) -> Result<Json<Outcome>, ApiError> {
-    super::control::audited(&st, &who, action, format!("run {id}"), async {
+    let detail = serde_json::json!({ "run_id": id }).to_string();
+    super::control::audited(&st, &who, action, detail, async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         current(&st, id)?;
-        let state = st.control.snapshot.borrow().mission.as_ref().map(|m| m.state);
-        if action == "resume"
-            && let Some(k) = st.control.snapshot.borrow().blocking
-        {
-            return Err(ApiError::Busy(format!("the {k:?} alarm holds the robot; clear it first")));
-        }
-        match (action, state) {
-            ("resume", Some(RunState::Running)) => {
-                return Err(ApiError::Busy(format!("run {id} is running")));
-            }
-            ("pause", Some(RunState::Paused)) => {
-                return Err(ApiError::Busy(format!("run {id} is already paused")));
-            }
-            _ => {}
-        }
-        st.control.operator(op).await;
+        // The control core decides (not running, not paused, an alarm that holds the robot).
+        super::control::through_core(&st, op).await?;
         Ok(Outcome { result: action.into() })
     })
     .await

@@ -161,10 +161,14 @@ pub fn standard_schemas() -> Vec<(Topic, serde_json::Value)> {
 /// A command as recorded.
 #[derive(Debug, Clone, Serialize, JsonSchema)]
 pub struct CommandRecord {
-    /// The command, as the protocol names it.
+    /// The command, as the protocol names it (snake_case: `drive`, `set_preload`, …).
     pub command: String,
-    /// How it ended.
+    /// Its fields, in SI units as sent.
+    pub args: serde_json::Value,
+    /// How it ended: `done`, `rejected`, `no_answer`, `unfinished`, `link_lost`.
     pub result: String,
+    /// The result in plain words (the robot's reason for a refusal).
+    pub reason: String,
     /// Station clock when it ended, s.
     pub at_s: f64,
 }
@@ -176,8 +180,10 @@ pub struct RobotEventRecord {
     pub robot_time_s: f64,
     /// Severity.
     pub severity: String,
-    /// What happened.
+    /// What happened (snake_case kind).
     pub kind: String,
+    /// What happened, in plain words.
+    pub text: String,
 }
 
 type FileWriter = mcap::Writer<BufWriter<File>>;

@@ -279,16 +279,24 @@ impl Store {
     }
 
     /// At start: runs left running or paused by a station that died are marked
-    /// `interrupted`; returns them, newest first, for the operator to resume.
+    /// `interrupted`; returns them and the runs a station stopped cleanly (`stopped`), newest
+    /// first, for the operator to resume.
     pub async fn recover(&self, at_ms: i64) -> Result<Vec<RunRow>, StoreError> {
-        let rows: Vec<RunRow> = sqlx::query_as(
+        let mut rows: Vec<RunRow> = sqlx::query_as(
             "UPDATE runs SET state = 'interrupted', updated_at_ms = ?1 WHERE state IN ('running', 'paused') \
              RETURNING id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json",
         )
         .bind(at_ms)
         .fetch_all(&self.pool)
         .await?;
-        let mut rows = rows;
+        // A run the station stopped cleanly keeps its state `stopped`; it is resumed paused too.
+        let stopped: Vec<RunRow> = sqlx::query_as(
+            "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs \
+             WHERE state = 'stopped'",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        rows.extend(stopped);
         rows.sort_by_key(|r| std::cmp::Reverse(r.id));
         Ok(rows)
     }
