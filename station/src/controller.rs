@@ -41,6 +41,8 @@ pub struct ControlHandle {
     pub run: watch::Receiver<Option<i64>>,
     /// The loop's timing, for `/metrics`.
     pub stats: std::sync::Arc<LoopStats>,
+    /// The winch link's counters (none without a winch).
+    pub winch_stats: Option<std::sync::Arc<crate::winch::WinchStats>>,
 }
 
 /// The control loop's timing.
@@ -454,6 +456,7 @@ pub fn start(
     let (run_tx, run_rx) = watch::channel(books.run);
     let stats = std::sync::Arc::new(LoopStats::default());
     let loop_stats = stats.clone();
+    let winch_stats = winch.as_ref().map(|w| w.stats.clone());
     let task = async move {
         // Whatever happens here, the link and the rest stop after this task.
         let _after = after.drop_guard();
@@ -689,7 +692,7 @@ pub fn start(
             () = beating => {}
         }
     };
-    (ControlHandle { snapshot, ops, alarms, run: run_rx, stats }, task)
+    (ControlHandle { snapshot, ops, alarms, run: run_rx, stats, winch_stats }, task)
 }
 
 fn publish(

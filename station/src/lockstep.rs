@@ -66,6 +66,11 @@ impl Lockstep {
     /// Give the core an input and carry out its outputs.
     pub fn feed(&mut self, input: Input) {
         let outs = self.core.step(self.now.as_secs_f64(), input);
+        self.carry_out(outs);
+    }
+
+    /// Carry out outputs of the core (for example those of [`Core::operate`]).
+    pub fn carry_out(&mut self, outs: Vec<Output>) {
         let mut lost = Vec::new();
         for o in outs {
             match &o {

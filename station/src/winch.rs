@@ -128,7 +128,7 @@ impl ModbusWinch {
             addr: addr.clone(),
             ctx: Some(ctx),
             watchdog: 0,
-            retry: (std::time::Instant::now(), RECONNECT_MIN),
+            retry: (std::time::Instant::now(), Duration::ZERO),
             connects: 1,
         })
     }
@@ -143,13 +143,14 @@ impl ModbusWinch {
         if self.ctx.is_none() {
             let now = std::time::Instant::now();
             if now < self.retry.0 {
-                return Err(io::Error::new(io::ErrorKind::NotConnected, "winch drive: reconnecting"));
+                // Waiting out the backoff: not an exchange, not counted as a failure.
+                return Err(io::Error::new(io::ErrorKind::WouldBlock, "waiting to reconnect"));
             }
             match tokio::time::timeout(REQUEST_TIMEOUT * 4, open(&self.addr)).await {
                 Ok(Ok(ctx)) => {
                     self.ctx = Some(ctx);
                     self.connects += 1;
-                    self.retry.1 = RECONNECT_MIN;
+                    self.retry.1 = Duration::ZERO;
                 }
                 Ok(Err(e)) => return Err(self.failed(e)),
                 Err(_) => {
@@ -160,11 +161,12 @@ impl ModbusWinch {
         Ok(self.ctx.as_mut().expect("just opened"))
     }
 
-    /// A request failed: drop the connection (a late reply dies with it) and back off.
+    /// A request failed: drop the connection (a late reply dies with it). The first reconnect
+    /// is at once; while it keeps failing the delay doubles from [`RECONNECT_MIN`].
     fn failed(&mut self, e: io::Error) -> io::Error {
         self.ctx = None;
         let delay = self.retry.1;
-        self.retry = (std::time::Instant::now() + delay, (delay * 2).min(RECONNECT_MAX));
+        self.retry = (std::time::Instant::now() + delay, (delay * 2).clamp(RECONNECT_MIN, RECONNECT_MAX));
         e
     }
 
@@ -226,6 +228,20 @@ impl WinchDriver for ModbusWinch {
     }
 }
 
+/// The drive's fault bits (WINCH.md), by name.
+pub use crate::control::winch_fault_names as fault_names;
+
+/// The winch link's counters, for `/status` and `/metrics`.
+#[derive(Debug, Default)]
+pub struct WinchStats {
+    /// Readings taken.
+    pub reads: std::sync::atomic::AtomicU64,
+    /// Setpoints written.
+    pub writes: std::sync::atomic::AtomicU64,
+    /// Failed or late exchanges (each drops the connection).
+    pub errors: std::sync::atomic::AtomicU64,
+}
+
 /// The winch task as the control task sees it: the latest setpoint goes in, readings come out.
 pub struct WinchHandle {
     /// The setpoint the drive should have (latest wins; written when it changes, and again
@@ -235,6 +251,8 @@ pub struct WinchHandle {
     pub readings: mpsc::Receiver<WinchReading>,
     /// The last setpoint the drive acknowledged.
     pub written: watch::Receiver<Option<WinchSetpoint>>,
+    /// Counters.
+    pub stats: std::sync::Arc<WinchStats>,
 }
 
 /// Start the winch task: it owns the driver, reads the drive every `period` of the station's
@@ -250,7 +268,10 @@ pub fn start(
     let (setpoint, mut wanted) = watch::channel(None);
     let (readings_tx, readings) = mpsc::channel(8);
     let (written_tx, written_rx) = watch::channel(None);
+    let stats = std::sync::Arc::new(WinchStats::default());
+    let counters = stats.clone();
     let task = async move {
+        use std::sync::atomic::Ordering::Relaxed;
         let mut tick = clock.interval(period);
         let mut written: Option<WinchSetpoint> = None;
         let mut failing = false;
@@ -262,6 +283,7 @@ pub fn start(
             let want = *wanted.borrow_and_update();
             let wrote = match want {
                 Some(sp) if want != written => driver.write(sp).await.map(|()| {
+                    counters.writes.fetch_add(1, Relaxed);
                     written = want;
                     written_tx.send_replace(want);
                 }),
@@ -273,6 +295,7 @@ pub fn start(
             };
             match result {
                 Ok(r) => {
+                    counters.reads.fetch_add(1, Relaxed);
                     if failing {
                         tracing::info!("winch drive answering again");
                         failing = false;
@@ -280,11 +303,16 @@ pub fn start(
                     // The control loop takes every reading; if it is behind, the newest wins.
                     let _ = readings_tx.try_send(r);
                 }
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
                 Err(e) if !failing => {
+                    counters.errors.fetch_add(1, Relaxed);
                     tracing::warn!("winch drive: {e}");
                     failing = true;
                 }
-                Err(e) => tracing::debug!("winch drive: {e}"),
+                Err(e) => {
+                    counters.errors.fetch_add(1, Relaxed);
+                    tracing::debug!("winch drive: {e}");
+                }
             }
         }
         let last = *wanted.borrow();
@@ -295,5 +323,5 @@ pub fn start(
             tracing::error!("shutting down: the winch setpoint {} was not written: {e}", sp.name());
         }
     };
-    (WinchHandle { setpoint, readings, written: written_rx }, task)
+    (WinchHandle { setpoint, readings, written: written_rx, stats }, task)
 }

@@ -1125,7 +1125,7 @@ impl Core {
                 now_s,
                 AlarmKind::WinchFault,
                 Severity::Critical,
-                format!("winch drive faults {:#06x}", w.faults),
+                format!("winch drive faults: {}", winch_fault_names(w.faults).join(", ")),
                 out,
             );
         }
@@ -1267,4 +1267,14 @@ fn describe_preload(p: PreloadTarget) -> String {
         PreloadTarget::CompressionM(c) => format!("{:.1} mm", f64::from(c) * 1e3),
         PreloadTarget::NormalForceN(f) => format!("{f:.0} N"),
     }
+}
+
+/// The drive's fault bits (WINCH.md), by name.
+pub fn winch_fault_names(bits: u16) -> Vec<&'static str> {
+    use robot_stub::winch::fault;
+    [(fault::OVER_TENSION, "over_tension"), (fault::SLACK, "slack"), (fault::WATCHDOG, "watchdog")]
+        .into_iter()
+        .filter(|(b, _)| bits & b != 0)
+        .map(|(_, n)| n)
+        .collect()
 }

@@ -139,6 +139,7 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
         ("result=\"done\"".to_owned(), c.done as f64),
         ("result=\"rejected\"".to_owned(), c.rejected as f64),
         ("result=\"no_answer\"".to_owned(), c.no_answer as f64),
+        ("result=\"unfinished\"".to_owned(), c.unfinished as f64),
         ("result=\"link_lost\"".to_owned(), c.link_lost as f64),
     ];
     metric(&mut out, "station_commands_total", "counter", "robot commands by final result", &cmds);
@@ -190,6 +191,48 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
             &one(tr.margin_n),
         );
         metric(&mut out, "station_robot_chainage_meters", "gauge", "robot chainage", &one(tr.chainage_m));
+    }
+    if let Some(w) = snap.winch {
+        metric(&mut out, "station_winch_payout_meters", "gauge", "tether paid out", &one(w.payout_m));
+        metric(&mut out, "station_winch_tension_newtons", "gauge", "winch load cell", &one(w.tension_n));
+        metric(
+            &mut out,
+            "station_winch_line_speed_meters_per_second",
+            "gauge",
+            "winch line speed, positive paying out",
+            &one(w.line_speed_m_s),
+        );
+        metric(
+            &mut out,
+            "station_winch_faults",
+            "gauge",
+            "winch drive fault bits",
+            &one(f64::from(w.faults)),
+        );
+        if let Some(t) = snap.traction {
+            metric(
+                &mut out,
+                "station_winch_slack_meters",
+                "gauge",
+                "payout beyond the robot's chainage",
+                &one(w.payout_m - t.chainage_m),
+            );
+        }
+    }
+    if let Some(ws) = &st.control.winch_stats {
+        use std::sync::atomic::Ordering::Relaxed;
+        let counts = [
+            ("kind=\"read\"".to_owned(), ws.reads.load(Relaxed) as f64),
+            ("kind=\"write\"".to_owned(), ws.writes.load(Relaxed) as f64),
+            ("kind=\"error\"".to_owned(), ws.errors.load(Relaxed) as f64),
+        ];
+        metric(
+            &mut out,
+            "station_winch_exchanges_total",
+            "counter",
+            "Modbus exchanges with the winch drive",
+            &counts,
+        );
     }
     if let Some(r) = &st.recorder {
         let h = r.health();

@@ -20,6 +20,8 @@ pub struct StatusJson {
     pub telemetry: Option<TelemetryJson>,
     /// Age of that sample on the station's clock, ms.
     pub telemetry_age_ms: Option<f64>,
+    /// The winch as measured and as commanded, `null` before its first reading.
+    pub winch: Option<WinchJson>,
     /// The control core: winch mode, traction, active alarms, mission progress.
     #[schema(value_type = Object)]
     pub control: crate::control::Snapshot,
@@ -28,6 +30,56 @@ pub struct StatusJson {
     pub alarm_log: Vec<crate::control::Alarm>,
     /// Who holds the control lease.
     pub lease: Option<super::auth::LeaseHolder>,
+}
+
+/// The winch: its drive's latest reading and what it is told.
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
+pub struct WinchJson {
+    /// Tether paid out at the drum, m.
+    pub payout_m: f64,
+    /// Line speed, m/min, positive paying out.
+    pub line_speed_m_min: f64,
+    /// Load cell, N.
+    pub tension_n: f64,
+    /// Tether paid out beyond the robot's chainage, m (`null` before the robot's position is
+    /// known).
+    pub slack_m: Option<f64>,
+    /// The drive's latched faults, by name (`over_tension`, `slack`, `watchdog`).
+    pub faults: Vec<&'static str>,
+    /// The mode the operator chose (`auto`, `tension`, `lock`, `manual`).
+    pub mode: &'static str,
+    /// The drive mode actually commanded (`lock`, `speed`, `tension`): TENSION while
+    /// reversing or on slack, LOCK on a link loss, whatever the operator chose.
+    pub commanded: Option<&'static str>,
+    /// The commanded line speed in `speed`, m/min.
+    pub commanded_speed_m_min: Option<f64>,
+    /// The commanded tension in `tension`, N.
+    pub commanded_tension_n: Option<f64>,
+}
+
+impl WinchJson {
+    /// From the control core's snapshot; `None` before the first reading.
+    pub fn from_snapshot(s: &crate::control::Snapshot) -> Option<WinchJson> {
+        use crate::control::WinchSetpoint;
+        let w = s.winch?;
+        Some(WinchJson {
+            payout_m: w.payout_m,
+            line_speed_m_min: w.line_speed_m_s * 60.0,
+            tension_n: w.tension_n,
+            slack_m: s.traction.map(|t| w.payout_m - t.chainage_m),
+            faults: crate::winch::fault_names(w.faults),
+            mode: s.winch_mode.name(),
+            commanded: s.winch_commanded.map(|c| c.name()),
+            commanded_speed_m_min: match s.winch_commanded {
+                Some(WinchSetpoint::Speed(v)) => Some(v * 60.0),
+                _ => None,
+            },
+            commanded_tension_n: match s.winch_commanded {
+                Some(WinchSetpoint::Tension(t)) => Some(t),
+                _ => None,
+            },
+        })
+    }
 }
 
 /// One wheel, in display units.
@@ -133,6 +185,7 @@ async fn status(
         link,
         telemetry: sample.as_ref().map(|s| TelemetryJson::from(&s.telemetry)),
         telemetry_age_ms: sample.map(|s| now.saturating_sub(s.received).as_secs_f64() * 1e3),
+        winch: WinchJson::from_snapshot(&st.control.snapshot.borrow()),
         control: st.control.snapshot.borrow().clone(),
         alarm_log: st.control.alarms.borrow().recent.clone(),
         lease: st.lease.get(),

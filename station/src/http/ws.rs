@@ -119,7 +119,8 @@ async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
             }
             Ok(()) = snapshot.changed() => {
                 let s = snapshot.borrow_and_update().clone();
-                json!({ "type": "control", "mission": s.mission, "alarms": s.alarms, "traction": s.traction, "winch_mode": s.winch_mode })
+                json!({ "type": "control", "mission": s.mission, "alarms": s.alarms, "traction": s.traction,
+                        "winch_mode": s.winch_mode, "winch": super::status::WinchJson::from_snapshot(&s) })
             }
             Ok(()) = alarms.changed() => {
                 let new = {

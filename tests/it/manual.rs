@@ -1,0 +1,190 @@
+//! Driving by hand in the lockstep harness. The operator's commands are inputs of the control
+//! core, so its alarms stop a robot driven by hand exactly as they stop a mission, the e-stop
+//! is one command, an alarm's clear clears the failsafe it names, and a reconnect restores what
+//! the operator set without moving the robot.
+
+use protocol::{Command, Failsafes, PreloadTarget, WheelFrame};
+use robot_stub::firmware::{Firmware, FirmwareConfig};
+use robot_stub::model::Params;
+use robot_stub::plant::{Plant, PreloadGoal, TetherParams};
+use robot_stub::profile::Profile;
+use station::control::{AlarmKind, AlarmPhase, ControlConfig, Core, Operator, Output};
+use station::lockstep::Lockstep;
+
+const FULL: f64 = 5.0 / 60.0;
+/// The control period: the robot must be told to stop within one.
+const PERIOD_S: f64 = 0.1;
+
+fn harness(profile: Profile, at_m: f64) -> Lockstep {
+    let core = Core::new(ControlConfig::default(), Params::default(), profile.clone());
+    let mut plant = Plant::new(Params::default(), TetherParams::default(), profile);
+    plant.place_at(at_m);
+    Lockstep::new(core, Firmware::with_plant(FirmwareConfig::default(), plant))
+}
+
+/// Give the core an operator's command; panics if it refuses.
+fn operate(h: &mut Lockstep, op: Operator) {
+    let now = h.now.as_secs_f64();
+    let (verdict, outs) = h.core.operate(now, op.clone());
+    verdict.unwrap_or_else(|r| panic!("{op:?} refused: {}", r.reason));
+    h.carry_out(outs);
+}
+
+fn raised(h: &Lockstep, kind: AlarmKind) -> Option<f64> {
+    h.log.iter().find_map(|(t, o)| match o {
+        Output::Alarm(a) if a.kind == kind && a.phase == AlarmPhase::Raised => Some(*t),
+        _ => None,
+    })
+}
+
+fn commands_since(h: &Lockstep, from_s: f64) -> Vec<(f64, Command)> {
+    h.log
+        .iter()
+        .filter_map(|(t, o)| match o {
+            Output::Robot(c) if *t >= from_s => Some((*t, *c)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Drive by hand until `kind` is raised; the robot must be told to stop within one control
+/// period of it, and stand still soon after.
+fn driving_by_hand_is_stopped_by(mut h: Lockstep, kind: AlarmKind, limit_s: f64) {
+    let start_m = h.fw.plant.position_m;
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    let hit = h.run_until(limit_s, |h| raised(h, kind).is_some());
+    let all: Vec<_> = h
+        .log
+        .iter()
+        .filter_map(|(t, o)| match o {
+            Output::Alarm(a) if a.phase == AlarmPhase::Raised => Some(format!("{t:.1}s {}", a.kind.name())),
+            _ => None,
+        })
+        .collect();
+    assert!(hit, "no {} alarm within {limit_s} s; alarms {all:?}", kind.name());
+    let at = raised(&h, kind).unwrap();
+    assert!(h.fw.plant.position_m > start_m + 1.0, "the robot was driving by hand before the alarm");
+    let stop = commands_since(&h, at)
+        .into_iter()
+        .find(|(_, c)| *c == Command::Stop)
+        .map(|(t, _)| t)
+        .unwrap_or_else(|| panic!("no Stop after the {} alarm at {at:.2} s", kind.name()));
+    eprintln!("{}: raised at {at:.2} s, Stop sent at {stop:.2} s", kind.name());
+    assert!(stop - at <= PERIOD_S, "Stop {:.3} s after the alarm", stop - at);
+    h.run_until(15.0, |_| false);
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0, "the robot stands");
+    // The operator's speed is forgotten: clearing the alarm does not drive it again.
+    operate(&mut h, Operator::ClearAlarm(kind, "checked".into()));
+    h.run_until(5.0, |_| false);
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0, "motion never resumes by itself");
+}
+
+#[test]
+fn a_snag_stops_a_robot_driven_by_hand_within_one_control_period() {
+    let mut h = harness(Profile::level(), 200.0);
+    h.fw.plant.faults.snag = Some((205.0, 6000.0));
+    driving_by_hand_is_stopped_by(h, AlarmKind::Snag, 600.0);
+}
+
+#[test]
+fn slip_stops_a_robot_driven_by_hand_within_one_control_period() {
+    let mut h = harness(Profile::level(), 200.0);
+    h.fw.plant.faults.slippery = Some((203.0, 260.0, 0.03));
+    driving_by_hand_is_stopped_by(h, AlarmKind::Slip, 600.0);
+}
+
+#[test]
+fn low_margin_stops_a_robot_driven_by_hand_within_one_control_period() {
+    // On the climb the tether's weight eats the margin; the core slows, then stops the robot.
+    let h = harness(Profile::climb(), 1200.0);
+    driving_by_hand_is_stopped_by(h, AlarmKind::LowMargin, 20_000.0);
+}
+
+#[test]
+fn an_emergency_stop_while_driving_by_hand_is_one_command_and_its_clear_clears_only_it() {
+    let mut h = harness(Profile::level(), 50.0);
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    h.run_until(5.0, |_| false);
+    assert!(h.fw.plant.velocity_m_s > 0.05, "driving");
+    let t0 = h.now.as_secs_f64();
+    operate(&mut h, Operator::EmergencyStop);
+    h.run_until(10.0, |_| false);
+    let sent = commands_since(&h, t0);
+    let estops = sent.iter().filter(|(_, c)| *c == Command::EmergencyStop).count();
+    assert_eq!(estops, 1, "exactly one EmergencyStop reached the robot: {sent:?}");
+    assert!(h.acks.iter().any(|a| a.status == protocol::AckStatus::Done));
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0);
+    assert_eq!(h.fw.failsafes(), Failsafes::EMERGENCY_STOP);
+    let snap = h.core.snapshot();
+    let kinds: Vec<_> = snap.alarms.iter().map(|(k, _)| *k).collect();
+    assert_eq!(kinds, [AlarmKind::EmergencyStop], "the robot's latch is the e-stop's, no second alarm");
+
+    // Driving is refused while it holds, and nothing is sent.
+    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL });
+    let r = verdict.expect_err("refused while the e-stop holds");
+    assert_eq!(r.code, "alarm_active");
+    assert!(!outs.iter().any(|o| matches!(o, Output::Robot(Command::Drive { .. }))));
+
+    // The clear sends ClearFailsafe for the failsafe the alarm names, not every bit.
+    let t1 = h.now.as_secs_f64();
+    operate(&mut h, Operator::ClearAlarm(AlarmKind::EmergencyStop, "area checked".into()));
+    h.run_until(1.0, |_| false);
+    let clears: Vec<_> = commands_since(&h, t1)
+        .into_iter()
+        .filter_map(|(_, c)| match c {
+            Command::ClearFailsafe { failsafes } => Some(failsafes),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(clears, [Failsafes::EMERGENCY_STOP]);
+    assert!(h.fw.failsafes().is_empty());
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    h.run_until(5.0, |_| false);
+    assert!(h.fw.plant.velocity_m_s > 0.05, "driving again after the operator's clear and drive");
+}
+
+#[test]
+fn a_reconnect_restores_the_operators_preload_arm_and_jet_but_never_motion() {
+    let mut h = harness(Profile::level(), 50.0);
+    let preload = PreloadTarget::CompressionM(0.045);
+    operate(&mut h, Operator::Preload { frame: WheelFrame::Front, target: preload });
+    operate(&mut h, Operator::Arm { rpm: 20.0 });
+    operate(&mut h, Operator::Jet { on: true, pressure_pa: 1.0e7 });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    h.run_until(5.0, |_| false);
+    assert_eq!(h.fw.plant.arm_rpm, 20.0);
+    // A cut long enough for the robot's own link-loss failsafe.
+    h.set_link(false);
+    h.run_until(3.0, |_| false);
+    assert!(h.fw.failsafes().contains(Failsafes::LINK_LOSS));
+    // The robot is told to forget the front preload; the reconnect sends it again.
+    h.fw.plant.preload_goal[0] = PreloadGoal::Compression(0.031_219);
+    let t0 = h.now.as_secs_f64();
+    h.set_link(true);
+    h.run_until(2.0, |_| false);
+    let after: Vec<_> = commands_since(&h, t0).into_iter().map(|(_, c)| c).collect();
+    assert!(
+        after.contains(&Command::SetPreload { frame: WheelFrame::Front, target: preload }),
+        "the operator's preload sent again: {after:?}"
+    );
+    assert_eq!(h.fw.plant.preload_goal[0], PreloadGoal::Compression(f64::from(0.045f32)));
+    assert!(!after.iter().any(|c| matches!(c, Command::Drive { .. })), "no motion: {after:?}");
+    assert!(!after.iter().any(|c| matches!(c, Command::SetArm { rpm } if *rpm > 0.0)), "arm held back");
+    let notice = h.log.iter().rev().find_map(|(_, o)| match o {
+        Output::Notice { kind: "state_restored", text } => Some(text.clone()),
+        _ => None,
+    });
+    let notice = notice.expect("the restore is recorded");
+    assert!(notice.contains("45.0 mm") && notice.contains("arm 20 rpm"), "{notice}");
+
+    // The operator clears the link loss: arm and jet come back, the robot stays put.
+    let t1 = h.now.as_secs_f64();
+    operate(&mut h, Operator::ClearAlarm(AlarmKind::LinkLoss, "link back".into()));
+    h.run_until(3.0, |_| false);
+    let after: Vec<_> = commands_since(&h, t1).into_iter().map(|(_, c)| c).collect();
+    assert_eq!(after.first(), Some(&Command::ClearFailsafe { failsafes: Failsafes::LINK_LOSS }), "{after:?}");
+    assert!(h.fw.failsafes().is_empty());
+    assert_eq!(h.fw.plant.arm_rpm, 20.0, "arm restored");
+    assert_eq!(h.fw.plant.jet_pressure_pa, 1.0e7, "jet restored");
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0, "motion never resumes by itself");
+}
