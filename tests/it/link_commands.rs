@@ -129,11 +129,14 @@ async fn link_to_fake() -> (link::LinkHandle, watch::Receiver<Seen>, Cancellatio
     (handle, seen, stop, clock)
 }
 
+/// What a command's result must be.
+type Expect = fn(&CommandResult) -> bool;
+
 #[tokio::test(start_paused = true)]
 async fn against_a_robot_that_loses_every_first_done_every_command_ends_with_its_true_result() {
     let (link, seen, stop, _) = link_to_fake().await;
     let full = 5.0 / 60.0;
-    let cases: Vec<(Command, fn(&CommandResult) -> bool)> = vec![
+    let cases: Vec<(Command, Expect)> = vec![
         (Command::Drive { velocity_m_s: full }, |r| *r == CommandResult::Done),
         (Command::SetArm { rpm: 50.0 }, |r| {
             matches!(r, CommandResult::Rejected { reason: Reject::OutOfRange { field: Field::ArmRpm, .. } })
