@@ -370,3 +370,51 @@ async fn twenty_websocket_clients_one_stuck_the_others_and_the_control_loop_unaf
         .await
         .expect("the station stops with WebSocket clients connected");
 }
+
+#[tokio::test]
+async fn status_and_the_websocket_carry_the_winch_measured_and_commanded() {
+    use futures::StreamExt;
+    let (st, url, stop, _dir) = api_station().await;
+    // Reversing by hand: the core commands TENSION whatever the operator's mode (auto).
+    let lease = json!({"reason": "winch view"});
+    assert_eq!(
+        call(reqwest::Method::POST, &format!("{url}/api/v1/control/lease"), Some(OP1), Some(lease)).await.0,
+        200
+    );
+    let drive = json!({"velocity_m_min": -2.0});
+    let (s, b) =
+        call(reqwest::Method::POST, &format!("{url}/api/v1/robot/drive"), Some(OP1), Some(drive)).await;
+    assert_eq!(s, 200, "{b}");
+    let (s, _) = until(&url, Duration::from_secs(10), "the winch in tension, reported", |s| {
+        s["winch"]["commanded"] == "tension"
+    })
+    .await;
+    let w = &s["winch"];
+    for f in ["payout_m", "line_speed_m_min", "tension_n", "slack_m", "commanded_tension_n"] {
+        assert!(w[f].is_number(), "/status winch.{f}: {w}");
+    }
+    assert_eq!(w["mode"], "auto", "the operator's choice is kept apart from what is commanded");
+    assert!(w["faults"].is_array());
+
+    let mut ws = ws_connect(st.http_addr, &format!("token={VIEWER}&rate_hz=10"), None).await;
+    let winch = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let m = ws.next().await.expect("open").expect("a message");
+            let v: Value = serde_json::from_str(m.to_text().unwrap()).unwrap();
+            if v["type"] == "control" && v["winch"].is_object() {
+                return v["winch"].clone();
+            }
+        }
+    })
+    .await
+    .expect("a control message with the winch");
+    for f in ["payout_m", "line_speed_m_min", "tension_n", "slack_m"] {
+        assert!(winch[f].is_number(), "WebSocket winch.{f}: {winch}");
+    }
+    assert_eq!(winch["commanded"], "tension");
+    let (s, _) = call(reqwest::Method::POST, &format!("{url}/api/v1/robot/stop"), Some(OP1), None).await;
+    assert_eq!(s, 200);
+    drop(ws);
+    stop.cancel();
+    st.join().await;
+}

@@ -216,3 +216,51 @@ async fn the_run_mission_example_completes_on_the_simulator() {
     assert!(stdout.contains("run 1: completed"), "{stdout}");
     assert!(stdout.contains("farthest         6."), "the mission reached 6 m: {stdout}");
 }
+
+#[tokio::test]
+async fn sigterm_mid_run_stops_the_station_cleanly_and_the_restart_resumes_the_mission_paused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mission = dir.path().join("mission.json");
+    std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 200.0, "speed_m_s": 0.0833}]"#).unwrap();
+    let data = dir.path().join("data");
+    let args = ["--sim", "--speedup", "10", "--mission", mission.to_str().unwrap()];
+    let (mut station_proc, url) = station(&args, &data).await;
+    until(&url, Duration::from_secs(20), "the mission under way", |s| {
+        s["control"]["mission"]["state"] == "running"
+            && s["telemetry"]["odometry_m"].as_f64().unwrap_or(0.0) > 1.0
+    })
+    .await;
+    let pid = station_proc.child.id().expect("running").to_string();
+    let sent = std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    assert!(sent.success());
+    let exit = tokio::time::timeout(Duration::from_secs(15), station_proc.child.wait())
+        .await
+        .expect("the station exits after SIGTERM")
+        .unwrap();
+    assert!(exit.success(), "clean exit: {exit:?}");
+
+    let db = data.join("station.db");
+    {
+        let (store, _) = station::store::Store::open(&db).await.unwrap();
+        let runs = store.runs().await.unwrap();
+        assert_eq!(runs[0].state, "stopped", "the run says the station stopped it");
+        let recs = store.recordings(1).await.unwrap();
+        assert_eq!(recs[0].state, "closed", "{recs:?}");
+        let bytes = std::fs::read(&recs[0].path).unwrap();
+        mcap::Summary::read(&bytes).unwrap().expect("the MCAP opens with its summary");
+        let events = store.events(0, i64::MAX, "info").await.unwrap();
+        assert!(!events.iter().any(|e| e.kind == "link_loss"), "no link loss for a shutdown: {events:?}");
+        let audit = store.audit(0, i64::MAX).await.unwrap();
+        assert!(
+            audit.iter().any(|a| a.who == "control" && a.action == "stop" && a.result == "done"),
+            "the robot confirmed its stop: {audit:?}"
+        );
+    }
+
+    let (_station2, url2) = station(&["--sim", "--speedup", "10"], &data).await;
+    let (s, _) = until(&url2, Duration::from_secs(20), "the mission back, paused", |s| {
+        s["control"]["mission"]["state"] == "paused"
+    })
+    .await;
+    assert_eq!(s["control"]["mission"]["reason"], "the station was stopped");
+}

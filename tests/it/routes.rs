@@ -199,7 +199,20 @@ enum Via {
 }
 
 impl Via {
+    /// One request; no answer of the station may be a 5xx.
     async fn call(
+        &self,
+        method: &str,
+        path: &str,
+        token: Option<&str>,
+        body: Option<&Value>,
+    ) -> (StatusCode, Value) {
+        let (status, body) = self.call_any(method, path, token, body).await;
+        assert!(!status.is_server_error(), "{method} {path} answered {status}: {body}");
+        (status, body)
+    }
+
+    async fn call_any(
         &self,
         method: &str,
         path: &str,
@@ -346,6 +359,33 @@ async fn matrix(via: Via, st: &Station) {
             }
             continue;
         }
+        // A robot's refusal is a 409 with its reason and the failsafes it names: a leak on the
+        // robot cannot be cleared while the cabin is wet.
+        if route.spec == "/api/v1/robot/failsafes/clear" {
+            let faults = st.sim_faults.as_ref().expect("the embedded robot's faults");
+            faults.update(|f| f.plant.leak = true);
+            settle(st, "the leak latched", |st| {
+                st.sim.as_ref().unwrap().borrow().failsafes.contains(protocol::Failsafes::LEAK)
+            })
+            .await;
+            let clear = json!({"failsafes": ["leak"], "reason": "route matrix"});
+            let (s, b) = via.call(m, &path, token, Some(&clear)).await;
+            assert_eq!(s, StatusCode::CONFLICT, "{what}: a robot refusal is 409: {b}");
+            assert_eq!(b["code"], "cause_persists", "{b}");
+            assert_eq!(b["failsafes"], json!(["leak"]), "{b}");
+            assert!(b["reason"].as_str().is_some_and(|r| r.contains("leak")), "{b}");
+            faults.update(|f| f.plant.leak = false);
+            settle(st, "the cabin dry", |st| st.link.telemetry.borrow().is_some_and(|t| !t.telemetry.leak))
+                .await;
+            let (s, b) = via.call("GET", "/api/v1/status", token, None).await;
+            assert!(s.is_success());
+            let active: Vec<_> =
+                b["control"]["alarms"].as_array().unwrap().iter().map(|a| a[0].clone()).collect();
+            assert!(active.contains(&json!("leak")), "the leak alarm stands while refused: {active:?}");
+            let (s, b) =
+                via.call("POST", "/api/v1/alarms/leak/clear", token, Some(&json!({"reason": "dried"}))).await;
+            assert!(s.is_success(), "the leak cleared once dry: {s} {b}");
+        }
         // The run's recording is listed once the store's writer commits it.
         if route.spec == "/api/v1/recordings/{id}" {
             let run_recs = format!("/api/v1/runs/{}/recordings", ctx["run"]);
@@ -394,10 +434,101 @@ async fn matrix(via: Via, st: &Station) {
     }
 }
 
+/// A Rust `Debug` form in text meant for people: a CamelCase word (`EmergencyStop`,
+/// `FailsafeActive`), or a capitalised word opening a struct or tuple (`Rejected {`, `Some(`).
+fn debug_form(text: &str) -> Option<String> {
+    let words: Vec<(usize, &str)> = text
+        .match_indices(|c: char| c.is_alphanumeric())
+        .map(|(i, _)| i)
+        .filter(|&i| i == 0 || !text[..i].ends_with(|c: char| c.is_alphanumeric()))
+        .map(|i| {
+            let end = text[i..].find(|c: char| !c.is_alphanumeric()).map_or(text.len(), |e| i + e);
+            (i, &text[i..end])
+        })
+        .collect();
+    for (i, w) in words {
+        let mut chars = w.chars();
+        let first_upper = chars.next().is_some_and(|c| c.is_ascii_uppercase());
+        let camel = first_upper
+            && w.chars().skip(1).any(|c| c.is_ascii_uppercase())
+            && w.chars().any(|c| c.is_ascii_lowercase());
+        let after = text[i + w.len()..].trim_start_matches(' ');
+        let opens = first_upper && w.len() > 1 && (after.starts_with('{') || after.starts_with('('));
+        if camel || opens {
+            return Some(w.to_owned());
+        }
+    }
+    None
+}
+
+#[test]
+fn the_debug_form_detector_finds_debug_text() {
+    assert_eq!(debug_form("Rejected { reason: FailsafeActive }").as_deref(), Some("Rejected"));
+    assert_eq!(debug_form("EmergencyStop").as_deref(), Some("EmergencyStop"));
+    assert_eq!(debug_form("Some(3)").as_deref(), Some("Some"));
+    assert_eq!(debug_form("the robot holds latched failsafes: emergency_stop"), None);
+    assert_eq!(debug_form("{\"velocity_m_min\":1.0}"), None);
+    assert_eq!(debug_form("link up: preload front 31.2 mm (HTTP 200)"), None);
+}
+
+/// Every event and audit row of the matrix: kinds and actions are snake_case words, and no
+/// text holds a Rust `Debug` form. The e-stop is one command, audited once under the token.
+async fn the_books_hold_words_not_debug_text(via: &Via) {
+    // The store's writer commits every 50 ms: wait for the matrix's last rows.
+    let (events, audit) = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let (_, events) = via.call("GET", "/api/v1/events", Some(VIEWER), None).await;
+            let (_, audit) = via.call("GET", "/api/v1/audit", Some(VIEWER), None).await;
+            let leak_cleared =
+                events.as_array().unwrap().iter().any(|e| e["kind"] == "leak" && e["phase"] == "cleared");
+            let released = audit.as_array().unwrap().iter().any(|a| a["action"] == "release_lease");
+            if leak_cleared && released {
+                return (events, audit);
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the matrix's rows committed");
+    let (events, audit) = (events.as_array().unwrap(), audit.as_array().unwrap());
+    assert!(events.len() > 5 && audit.len() > 20, "{} events, {} audit rows", events.len(), audit.len());
+    let snake = |w: &str| {
+        !w.is_empty() && w.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+    };
+    for e in events {
+        for f in ["kind", "phase", "severity", "source"] {
+            assert!(snake(e[f].as_str().unwrap()), "event {f} is not a snake_case word: {e}");
+        }
+        assert_eq!(debug_form(e["reason"].as_str().unwrap()), None, "event reason: {e}");
+    }
+    for a in audit {
+        assert!(snake(a["action"].as_str().unwrap()), "audit action: {a}");
+        for f in ["detail", "result"] {
+            assert_eq!(debug_form(a[f].as_str().unwrap()), None, "audit {f}: {a}");
+        }
+    }
+    let estops = |who: &str| {
+        audit
+            .iter()
+            .filter(|a| {
+                a["action"] == "emergency_stop"
+                    && a["who"] == who
+                    && a["result"] != "refused: this needs the operator role; the token has viewer"
+            })
+            .count()
+    };
+    assert_eq!(estops("op2"), 1, "the e-stop audited once under the token's name");
+    assert_eq!(estops("control"), 1, "one EmergencyStop sent to the robot");
+}
+
 #[tokio::test]
 async fn every_route_through_oneshot() {
     let (st, stop, _dir) = station_for_matrix().await;
-    matrix(Via::Oneshot(st.router.clone()), &st).await;
+    let via = Via::Oneshot(st.router.clone());
+    matrix(via.clone(), &st).await;
+    the_books_hold_words_not_debug_text(&via).await;
+    // The router holds the store: drop it, or the store's writer never ends.
+    drop(via);
     stop.cancel();
     st.join().await;
 }
@@ -405,7 +536,9 @@ async fn every_route_through_oneshot() {
 #[tokio::test]
 async fn every_route_through_a_real_server() {
     let (st, stop, _dir) = station_for_matrix().await;
-    matrix(Via::Real(format!("http://{}", st.http_addr)), &st).await;
+    let via = Via::Real(format!("http://{}", st.http_addr));
+    matrix(via.clone(), &st).await;
+    the_books_hold_words_not_debug_text(&via).await;
     stop.cancel();
     st.join().await;
 }

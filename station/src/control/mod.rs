@@ -699,15 +699,33 @@ impl Core {
             match reason {
                 Reject::FailsafeActive { failsafes } => self.robot_failsafes_seen(now_s, failsafes, out),
                 Reject::CausePersists { failsafes } => {
+                    // Still latched: the alarm that stands for it comes back, saying why.
                     self.clearing.0 = self.clearing.0.difference(failsafes);
-                    self.robot_alarm_bits = self.robot_alarm_bits.union(failsafes);
-                    self.raise(
-                        now_s,
-                        AlarmKind::RobotFailsafe,
-                        Severity::Critical,
-                        format!("robot failsafe: {} (its cause persists)", names(failsafes)),
-                        out,
-                    );
+                    self.robot_failsafes = self.robot_failsafes.union(failsafes);
+                    let mut rest = failsafes;
+                    for kind in [AlarmKind::LinkLoss, AlarmKind::EmergencyStop, AlarmKind::Leak] {
+                        let bits = self.failsafes_of(kind);
+                        if failsafes.contains(bits) {
+                            rest = rest.difference(bits);
+                            self.raise(
+                                now_s,
+                                kind,
+                                Severity::Critical,
+                                format!("{} is still latched on the robot: its cause persists", names(bits)),
+                                out,
+                            );
+                        }
+                    }
+                    if !rest.is_empty() {
+                        self.robot_alarm_bits = self.robot_alarm_bits.union(rest);
+                        self.raise(
+                            now_s,
+                            AlarmKind::RobotFailsafe,
+                            Severity::Critical,
+                            format!("robot failsafe: {} (its cause persists)", names(rest)),
+                            out,
+                        );
+                    }
                 }
                 _ => {}
             }
