@@ -88,7 +88,8 @@ impl<In, Out> FrameCodec<In, Out> {
         if let Some(expected) = self.rx_expected {
             let gap = seq.0.wrapping_sub(expected.0);
             // A jump backwards (a restarted peer) is not a loss; only count forward gaps.
-            if gap != 0 && gap < u32::MAX / 2 {
+            // WIRE.md §5: n = (seq − expected) mod 2³², a loss of n when 0 < n < 2³¹.
+            if gap != 0 && gap < 1 << 31 {
                 self.counters.seq_gaps += 1;
                 self.counters.frames_lost += u64::from(gap);
             }

@@ -40,4 +40,8 @@ pub const MAX_ENVELOPE_LEN: usize = 500;
 /// A receiver drops (and counts) any frame longer than this, and never buffers more.
 pub const MAX_FRAME_LEN: usize = 512;
 
+/// A robot working on a command sends `InProgress` at least this often, ms (WIRE.md §5): the
+/// station's deadline for an accepted command restarts with each one.
+pub const IN_PROGRESS_EVERY_MS: u32 = 5000;
+
 const _: () = assert!(cobs::max_encoded_len(MAX_ENVELOPE_LEN + 4) < MAX_FRAME_LEN);

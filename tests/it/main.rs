@@ -17,3 +17,4 @@ mod sim;
 mod station_control;
 mod store;
 mod winch_link;
+mod wire_timers;
