@@ -181,3 +181,36 @@ async fn a_clean_shutdown_mid_run_stops_the_robot_holds_the_winch_and_the_restar
     stop.cancel();
     st.join().await;
 }
+
+/// Frames the station sent per second of its clock, measured over `window_s` of it.
+async fn frames_per_s(url: &str, window_s: f64) -> f64 {
+    let first = status(url).await.unwrap();
+    let t0 = first["station_time_s"].as_f64().unwrap();
+    let n0 = first["link"]["session"]["frames_tx"].as_f64().unwrap();
+    let (last, _) = until(url, Duration::from_secs(30), "the window over", |s| {
+        s["station_time_s"].as_f64().unwrap() > t0 + window_s
+    })
+    .await;
+    let dt = last["station_time_s"].as_f64().unwrap() - t0;
+    (last["link"]["session"]["frames_tx"].as_f64().unwrap() - n0) / dt
+}
+
+#[tokio::test]
+async fn the_heartbeat_flag_sets_the_rate_of_station_heartbeats() {
+    for (heartbeat_ms, expected) in [(500u64, 2.4), (100, 12.0)] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = test_config(dir.path().into());
+        cfg.speedup = 5.0;
+        cfg.heartbeat_ms = heartbeat_ms;
+        let stop = CancellationToken::new();
+        let st = Station::start(cfg, stop.clone()).await.unwrap();
+        let url = format!("http://{}", st.http_addr);
+        until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+        // Idle: heartbeats and a ping every fifth one (1.2 frames per heartbeat).
+        let rate = frames_per_s(&url, 10.0).await;
+        eprintln!("--heartbeat-ms {heartbeat_ms}: {rate:.2} frames/s (expected {expected})");
+        assert!((rate - expected).abs() < expected * 0.2, "{heartbeat_ms} ms: {rate:.2} frames/s");
+        stop.cancel();
+        st.join().await;
+    }
+}
