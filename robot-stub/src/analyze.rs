@@ -1,7 +1,8 @@
 //! `robot-stub analyze`: the engineers' calculator over [`crate::model`].
 
-use crate::model::{Analysis, Inputs, Params, ProfileReach};
+use crate::model::{Analysis, Inputs, Params};
 use crate::profile::Profile;
+use crate::profile::ProfileReach;
 use clap::Args;
 use serde::Serialize;
 use std::path::PathBuf;

@@ -11,61 +11,7 @@ use std::sync::{Arc, Mutex};
 use tokio_modbus::prelude::*;
 use tokio_modbus::server::tcp::{Server, accept_tcp_connection};
 
-/// Holding registers (read/write): setpoints.
-pub mod holding {
-    /// 0 LOCK (brake), 1 SPEED, 2 TENSION.
-    pub const MODE: u16 = 0;
-    /// Line speed setpoint, i16, 0.1 mm/s, positive pays out.
-    pub const LINE_SPEED_SET: u16 = 1;
-    /// Tension setpoint, u16, N.
-    pub const TENSION_SET: u16 = 2;
-    /// Write 1 to clear latched faults.
-    pub const COMMAND: u16 = 3;
-    /// Master's watchdog counter: once written, it must change at least every
-    /// [`super::WATCHDOG_S`] seconds or the drive locks.
-    pub const WATCHDOG: u16 = 4;
-    /// Number of holding registers.
-    pub const COUNT: u16 = 5;
-}
-
-/// Input registers (read only): readings.
-pub mod input {
-    /// Payout at the level wind, i32 mm, high word first (registers 0 and 1).
-    pub const PAYOUT_HI: u16 = 0;
-    /// Low word of the payout.
-    pub const PAYOUT_LO: u16 = 1;
-    /// Line speed, i16, 0.1 mm/s, positive paying out.
-    pub const LINE_SPEED: u16 = 2;
-    /// Load cell at the level wind, u16, N.
-    pub const TENSION: u16 = 3;
-    /// Fault bits, see [`super::fault`].
-    pub const FAULTS: u16 = 4;
-    /// Mode in force (as [`super::holding::MODE`]).
-    pub const MODE: u16 = 5;
-    /// 1 while the brake holds.
-    pub const BRAKE: u16 = 6;
-    /// Increments with every update of the readings (the drive is alive).
-    pub const HEARTBEAT: u16 = 7;
-    /// Number of input registers.
-    pub const COUNT: u16 = 8;
-}
-
-/// Bits of [`input::FAULTS`]. Latched until reset through [`holding::COMMAND`].
-pub mod fault {
-    /// Tension above the hose rating (4 kN).
-    pub const OVER_TENSION: u16 = 1 << 0;
-    /// Slack beyond the limit at the entrance: the hose may kink.
-    pub const SLACK: u16 = 1 << 1;
-    /// The master's watchdog stopped changing; the drive locked itself.
-    pub const WATCHDOG: u16 = 1 << 2;
-}
-
-/// Watchdog timeout, s (on the simulation clock).
-pub const WATCHDOG_S: f64 = 2.0;
-/// Highest line-speed setpoint, 0.1 mm/s (10 m/min).
-pub const MAX_SPEED_SET: i16 = 1667;
-/// Highest tension setpoint, N.
-pub const MAX_TENSION_SET: u16 = 4000;
+pub use domain::winch::{MAX_SPEED_SET, MAX_TENSION_SET, WATCHDOG_S, fault, holding, input};
 
 /// The shared register image.
 #[derive(Debug, Default, Clone)]

@@ -6,7 +6,7 @@ use robot_stub::model::Params;
 use robot_stub::profile::Profile;
 use station::control::mission::{State, Step};
 use station::control::{ControlConfig, Core, Input, Operator};
-use station::lockstep::Lockstep;
+use station::sim::lockstep::Lockstep;
 use std::time::Instant;
 
 fn main() {

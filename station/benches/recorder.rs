@@ -6,9 +6,9 @@
 //! 2. SQLite: 1 Hz summary rows (and events) through the batching writer; rows/s committed.
 //! 3. The operating point: 50 Hz telemetry for 60 s of (simulated) time, bytes per hour.
 
-use station::http::status::TelemetryJson;
 use station::store::mcap_rec::{Recorder, RecorderConfig, Topic};
 use station::store::{EventRow, Record, Store, SummaryRow};
+use station::views::TelemetryJson;
 use std::time::Instant;
 
 fn mcap(n: u64, dir: &std::path::Path) -> (f64, u64, u64, u64) {

@@ -10,15 +10,15 @@
 use crate::commands::CommandResult;
 use crate::control::mission::{Checkpoint, State};
 use crate::control::{Alarm, Core, Input, Operator, Output, Refusal, Snapshot, WinchReading, WinchSetpoint};
-use crate::http::status::TelemetryJson;
 use crate::link::{LinkHandle, LinkState};
 use crate::store::mcap_rec::{CommandRecord, Recorder, RobotEventRecord, Topic};
 use crate::store::{AuditRow, EventRow, Record, Store, SummaryRow};
+use crate::views::{ControlJson, TelemetryJson};
+use domain::clock::Clock;
 use futures::StreamExt;
 use futures::future::BoxFuture;
 use futures::stream::FuturesUnordered;
 use protocol::Command;
-use robot_stub::clock::Clock;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::time::Duration;
@@ -98,7 +98,7 @@ enum Request {
     Start {
         mission_id: i64,
         steps: Vec<crate::control::mission::Step>,
-        profile: robot_stub::profile::Profile,
+        profile: domain::profile::Profile,
         reply: oneshot::Sender<OpOutcome>,
     },
 }
@@ -144,7 +144,7 @@ impl ControlHandle {
         &self,
         mission_id: i64,
         steps: Vec<crate::control::mission::Step>,
-        profile: robot_stub::profile::Profile,
+        profile: domain::profile::Profile,
         wait: Duration,
     ) -> Result<i64, OpOutcome> {
         let mut run = self.run.clone();
@@ -348,7 +348,7 @@ impl Books {
             reason: a.reason.clone(),
         }));
         if self.recording_open {
-            self.rec.recorder.message(Topic::Alarm, self.ns(clock), a);
+            self.rec.recorder.message(Topic::Alarm, self.ns(clock), &crate::views::AlarmJson::from(a));
         }
     }
 
@@ -638,7 +638,11 @@ pub fn start(
             let now_s = clock.now().as_secs_f64();
             if books.recording_open && now_s - books.last_control_s >= 1.0 {
                 books.last_control_s = now_s;
-                books.rec.recorder.message(Topic::Control, books.ns(clock), &core.snapshot());
+                books.rec.recorder.message(
+                    Topic::Control,
+                    books.ns(clock),
+                    &ControlJson::from(&core.snapshot()),
+                );
             }
             publish(&core, &books, &snap_tx, &run_tx);
             if let Some((started, late)) = tick_started.take() {

@@ -12,19 +12,18 @@ pub mod control;
 pub mod controller;
 pub mod http;
 pub mod link;
-pub mod lockstep;
 pub mod sim;
 pub mod store;
+pub mod views;
 pub mod winch;
 
 pub use config::Config;
 
 use anyhow::Context;
 use axum::serve::ListenerExt;
-use robot_stub::clock::Clock;
-use robot_stub::firmware::FirmwareConfig;
-use robot_stub::model::Params;
-use robot_stub::profile::Profile;
+use domain::clock::Clock;
+use domain::model::Params;
+use domain::profile::Profile;
 use std::net::SocketAddr;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
@@ -37,9 +36,9 @@ pub struct Station {
     /// The link's published state.
     pub link: link::LinkHandle,
     /// The embedded robot's ground truth, in `--sim`.
-    pub sim: Option<tokio::sync::watch::Receiver<robot_stub::server::RobotView>>,
+    pub sim: Option<tokio::sync::watch::Receiver<sim::RobotView>>,
     /// The embedded robot's fault injector, in `--sim`.
-    pub sim_faults: Option<robot_stub::faults::FaultHandle>,
+    pub sim_faults: Option<sim::FaultHandle>,
     /// The control task.
     pub control: controller::ControlHandle,
     /// Every task of the station.
@@ -97,8 +96,10 @@ impl Station {
                         Some(_) => load(&config.sim_profile)?,
                         None => planned.clone(),
                     };
-                    let fw =
-                        FirmwareConfig { telemetry_rate_hz: config.sim_telemetry_hz, ..Default::default() };
+                    let fw = sim::FirmwareConfig {
+                        telemetry_rate_hz: config.sim_telemetry_hz,
+                        ..Default::default()
+                    };
                     let s = sim::start(fw, truth, clock, &tracker, after.clone()).await?;
                     (
                         Box::new(s.connector),

@@ -6,12 +6,12 @@
 //! mismatched robot is refused with both sides' versions named.
 
 use crate::commands::{CommandResult, CommandTable, TableConfig, TableStats};
+use domain::clock::Clock;
 use futures::future::BoxFuture;
 use futures::{SinkExt, StreamExt};
 use protocol::codec::{LinkCounters, StationCodec};
 use protocol::transport::{self, BoxedStream, LinkAddr};
 use protocol::*;
-use robot_stub::clock::Clock;
 use serde::Serialize;
 use std::convert::Infallible;
 use std::io;

@@ -2,10 +2,10 @@
 //! RTU (tokio-modbus), behind [`WinchDriver`] so the control loop never sees Modbus.
 
 use crate::control::{WinchReading, WinchSetpoint};
+use domain::clock::Clock;
+use domain::winch::{holding, input};
 use futures::future::BoxFuture;
 use protocol::transport;
-use robot_stub::clock::Clock;
-use robot_stub::winch::{holding, input};
 use std::fmt;
 use std::io;
 use std::str::FromStr;
@@ -64,24 +64,7 @@ impl fmt::Display for WinchAddr {
     }
 }
 
-/// The drive's input registers (WINCH.md) as a reading; `None` if fewer than five.
-pub fn decode_inputs(r: &[u16]) -> Option<WinchReading> {
-    (r.len() >= 5).then(|| WinchReading {
-        payout_m: f64::from(((u32::from(r[0]) << 16) | u32::from(r[1])) as i32) * 1e-3,
-        line_speed_m_s: f64::from(r[2] as i16) * 1e-4,
-        tension_n: f64::from(r[3]),
-        faults: r[4],
-    })
-}
-
-/// The holding registers from `MODE` on that set `sp` (WINCH.md).
-pub fn encode_setpoint(sp: WinchSetpoint) -> Vec<u16> {
-    match sp {
-        WinchSetpoint::Lock => vec![0],
-        WinchSetpoint::Speed(v) => vec![1, ((v * 1e4).round().clamp(-1667.0, 1667.0) as i16) as u16],
-        WinchSetpoint::Tension(t) => vec![2, 0, t.round().clamp(0.0, 4000.0) as u16],
-    }
-}
+pub use domain::winch::{decode_inputs, encode_setpoint};
 
 /// How long one Modbus request may take before the connection is dropped, wall time. A
 /// reply that comes later would answer the next request; dropping the connection (TCP) or

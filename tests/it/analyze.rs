@@ -69,11 +69,11 @@ fn reference_tether_reach_and_step() {
 
 #[test]
 fn a_profile_reports_where_the_margin_reaches_zero() {
-    let climb = concat!(env!("CARGO_MANIFEST_DIR"), "/../robot-stub/profiles/climb.toml");
+    let climb = concat!(env!("CARGO_MANIFEST_DIR"), "/../domain/profiles/climb.toml");
     let j = json(&["--profile", climb]);
     let stall = j["profile"]["stall_chainage_m"].as_f64().expect("the climb profile stalls");
     assert!(stall > 800.0 && stall < 1700.0, "on the climb: {stall}");
-    let level = concat!(env!("CARGO_MANIFEST_DIR"), "/../robot-stub/profiles/level.toml");
+    let level = concat!(env!("CARGO_MANIFEST_DIR"), "/../domain/profiles/level.toml");
     let j = json(&["--profile", level]);
     assert!(j["profile"]["stall_chainage_m"].is_null(), "the level main is drivable: {j}");
 }

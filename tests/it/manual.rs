@@ -9,7 +9,7 @@ use robot_stub::model::Params;
 use robot_stub::plant::{Plant, PreloadGoal, TetherParams};
 use robot_stub::profile::Profile;
 use station::control::{AlarmKind, AlarmPhase, ControlConfig, Core, Operator, Output};
-use station::lockstep::Lockstep;
+use station::sim::lockstep::Lockstep;
 
 const FULL: f64 = 5.0 / 60.0;
 /// The control period: the robot must be told to stop within one.

@@ -8,7 +8,7 @@ use robot_stub::plant::{Plant, TetherParams};
 use robot_stub::profile::Profile;
 use station::control::mission::{State, Step};
 use station::control::{AlarmPhase, ControlConfig, Core, Input, Operator, Output};
-use station::lockstep::Lockstep;
+use station::sim::lockstep::Lockstep;
 
 const FULL: f64 = 5.0 / 60.0;
 

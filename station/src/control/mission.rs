@@ -54,6 +54,18 @@ pub enum State {
     Completed,
 }
 
+impl State {
+    /// snake_case name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            State::Running => "running",
+            State::Paused => "paused",
+            State::Aborted => "aborted",
+            State::Completed => "completed",
+        }
+    }
+}
+
 /// The mission's whole state: enough to resume after a restart.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Checkpoint {

@@ -15,10 +15,10 @@ pub mod mission;
 pub mod traction;
 
 use crate::commands::CommandResult;
+use domain::model::Params;
+use domain::profile::Profile;
 use mission::{Checkpoint, State, Step, Want};
 use protocol::{Command, Failsafes, PreloadTarget, Reject, Telemetry, WheelFrame};
-use robot_stub::model::Params;
-use robot_stub::profile::Profile;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use traction::{TractionMonitor, TractionState};
@@ -34,30 +34,9 @@ pub const REACH_EVERY_S: f64 = 5.0;
 /// reported by the robot's refusal at once.
 pub const CLEAR_GRACE_S: f64 = 1.0;
 
-/// A reading of the winch drive (from its Modbus registers).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, schemars::JsonSchema)]
-pub struct WinchReading {
-    /// Payout, m.
-    pub payout_m: f64,
-    /// Line speed, m/s (positive paying out).
-    pub line_speed_m_s: f64,
-    /// Load cell, N.
-    pub tension_n: f64,
-    /// Fault bits (WINCH.md).
-    pub faults: u16,
-}
-
-/// What the winch drive is told.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum WinchSetpoint {
-    /// Brake.
-    Lock,
-    /// Line speed, m/s.
-    Speed(f64),
-    /// Hold tension, N.
-    Tension(f64),
-}
+pub use domain::winch::{
+    Reading as WinchReading, Setpoint as WinchSetpoint, fault_names as winch_fault_names,
+};
 
 /// How the coordinator runs the winch.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
@@ -293,17 +272,6 @@ impl AlarmPhase {
             AlarmPhase::Raised => "raised",
             AlarmPhase::Repeated => "repeated",
             AlarmPhase::Cleared => "cleared",
-        }
-    }
-}
-
-impl WinchSetpoint {
-    /// snake_case name of the drive mode it commands.
-    pub const fn name(self) -> &'static str {
-        match self {
-            WinchSetpoint::Lock => "lock",
-            WinchSetpoint::Speed(_) => "speed",
-            WinchSetpoint::Tension(_) => "tension",
         }
     }
 }
@@ -1285,14 +1253,4 @@ fn describe_preload(p: PreloadTarget) -> String {
         PreloadTarget::CompressionM(c) => format!("{:.1} mm", f64::from(c) * 1e3),
         PreloadTarget::NormalForceN(f) => format!("{f:.0} N"),
     }
-}
-
-/// The drive's fault bits (WINCH.md), by name.
-pub fn winch_fault_names(bits: u16) -> Vec<&'static str> {
-    use robot_stub::winch::fault;
-    [(fault::OVER_TENSION, "over_tension"), (fault::SLACK, "slack"), (fault::WATCHDOG, "watchdog")]
-        .into_iter()
-        .filter(|(b, _)| bits & b != 0)
-        .map(|(_, n)| n)
-        .collect()
 }

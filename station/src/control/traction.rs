@@ -1,11 +1,11 @@
 //! The traction monitor: the traction the robot can make now (from its measured wall forces),
 //! the load of the tether over the planned profile (Eq. 42 section by section, with the
 //! tether's weight where it climbs), the margin, the predicted reach, and a snag detector.
-//! All forces come from `robot_stub::model`, the same equations as `robot-stub analyze`.
+//! All forces come from `domain::model`, the same equations as `robot-stub analyze`.
 
+use domain::model::Params;
+use domain::profile::Profile;
 use protocol::Telemetry;
-use robot_stub::model::Params;
-use robot_stub::profile::Profile;
 use serde::Serialize;
 
 /// Measured drive effort this far above the model, while moving, means a snag.
@@ -43,7 +43,7 @@ pub struct TractionMonitor {
     /// The planned pipeline.
     profile: Profile,
     /// Its diameter steps.
-    steps: Vec<robot_stub::profile::Step>,
+    steps: Vec<domain::profile::Step>,
 }
 
 impl TractionMonitor {
@@ -58,7 +58,7 @@ impl TractionMonitor {
     }
 
     /// Its diameter steps.
-    pub fn steps(&self) -> &[robot_stub::profile::Step] {
+    pub fn steps(&self) -> &[domain::profile::Step] {
         &self.steps
     }
 

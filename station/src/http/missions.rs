@@ -10,7 +10,7 @@ use super::{ApiError, AppState, ErrorBody, internal, store};
 use crate::control::mission::Step;
 use axum::Json;
 use axum::extract::State;
-use robot_stub::profile::{Profile, ProfileError, Section};
+use domain::profile::{Profile, ProfileError, Section};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 use utoipa::ToSchema;
@@ -89,13 +89,13 @@ fn pipeline_json(id: i64, created_at_ms: i64, p: &Profile) -> Pipeline {
 }
 
 fn profile_error(e: ProfileError) -> ApiError {
-    let p = robot_stub::model::Params::default();
+    let p = domain::model::Params::default();
     match e {
         ProfileError::Range { index, field, value, .. } => {
             let (min, max) = match field {
                 "length_m" => (0.1, MAX_PIPELINE_M),
                 "diameter_mm" => (p.d_min_m * 1e3, p.d_max_m * 1e3),
-                _ => (-robot_stub::profile::MAX_SLOPE_DEG, robot_stub::profile::MAX_SLOPE_DEG),
+                _ => (-domain::profile::MAX_SLOPE_DEG, domain::profile::MAX_SLOPE_DEG),
             };
             ApiError::OutOfRange { field: format!("sections[{}].{field}", index - 1), value, min, max }
         }
@@ -119,7 +119,7 @@ pub fn validate_pipeline(b: &NewPipeline) -> Result<Profile, ApiError> {
             .map(|s| Section { length_m: s.length_m, diameter_mm: s.diameter_mm, slope_deg: s.slope_deg })
             .collect(),
     };
-    profile.validate(&robot_stub::model::Params::default()).map_err(profile_error)?;
+    profile.validate(&domain::model::Params::default()).map_err(profile_error)?;
     let length = profile.length_m();
     if length > MAX_PIPELINE_M {
         return Err(ApiError::OutOfRange {

@@ -24,7 +24,7 @@ pub use metrics::HttpMetrics;
 
 use crate::link::LinkHandle;
 use axum::Router;
-use robot_stub::clock::Clock;
+use domain::clock::Clock;
 use serde::Serialize;
 use std::sync::Arc;
 use utoipa::OpenApi;

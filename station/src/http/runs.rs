@@ -278,13 +278,13 @@ async fn analysis(
     ApiQuery(q): ApiQuery<AnalysisQuery>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
     who.require(Role::Viewer)?;
-    let mut p = robot_stub::model::Params::default();
+    let mut p = domain::model::Params::default();
     if let Some(mu) = q.mu {
         p.mu = within("mu", mu, 0.05, 1.5)?;
     }
     let d = q.diameter_mm.unwrap_or(1400.0);
     let dx = q.compression_mm.unwrap_or(31.219);
-    let inputs = robot_stub::model::Inputs {
+    let inputs = domain::model::Inputs {
         diameter_m: within("diameter_mm", d, p.d_min_m * 1e3, p.d_max_m * 1e3)? * 1e-3,
         compression_m: within("compression_mm", dx, 0.0, p.dx_max_m * 1e3)? * 1e-3,
         roll_rad: within("roll_deg", q.roll_deg.unwrap_or(0.0), -180.0, 180.0)?.to_radians(),

@@ -8,8 +8,8 @@
 //! nobody else, and never the control loop, waits for it.
 
 use super::auth::Role;
-use super::status::TelemetryJson;
 use super::{ApiError, AppState};
+use crate::views::{ControlJson, TelemetryJson, WinchJson};
 use axum::extract::State;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::http::HeaderMap;
@@ -119,13 +119,14 @@ async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
             }
             Ok(()) = snapshot.changed() => {
                 let s = snapshot.borrow_and_update().clone();
-                json!({ "type": "control", "mission": s.mission, "alarms": s.alarms, "traction": s.traction,
-                        "winch_mode": s.winch_mode, "winch": super::status::WinchJson::from_snapshot(&s) })
+                let c = ControlJson::from(&s);
+                json!({ "type": "control", "mission": c.mission, "alarms": c.alarms, "traction": c.traction,
+                        "winch_mode": c.winch_mode, "winch": WinchJson::from_snapshot(&s) })
             }
             Ok(()) = alarms.changed() => {
                 let new = {
                     let log = alarms.borrow_and_update();
-                    let new = log.since(alarms_seen).to_vec();
+                    let new: Vec<_> = log.since(alarms_seen).iter().map(crate::views::AlarmJson::from).collect();
                     alarms_seen = log.total;
                     new
                 };

@@ -149,10 +149,10 @@ impl Recorder {
 /// The schemas of the standard channels.
 pub fn standard_schemas() -> Vec<(Topic, serde_json::Value)> {
     vec![
-        (Topic::Telemetry, json_schema::<crate::http::status::TelemetryJson>()),
+        (Topic::Telemetry, json_schema::<crate::views::TelemetryJson>()),
         (Topic::Winch, json_schema::<crate::control::WinchReading>()),
-        (Topic::Control, json_schema::<crate::control::Snapshot>()),
-        (Topic::Alarm, json_schema::<crate::control::Alarm>()),
+        (Topic::Control, json_schema::<crate::views::ControlJson>()),
+        (Topic::Alarm, json_schema::<crate::views::AlarmJson>()),
         (Topic::Command, json_schema::<CommandRecord>()),
         (Topic::RobotEvent, json_schema::<RobotEventRecord>()),
     ]

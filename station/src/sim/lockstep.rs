@@ -5,7 +5,7 @@
 
 use crate::commands::CommandResult;
 use crate::control::{Core, Input, Output, WinchReading};
-use crate::winch::{decode_inputs, encode_setpoint};
+use domain::winch::{decode_inputs, encode_setpoint};
 use protocol::*;
 use robot_stub::firmware::Firmware;
 use robot_stub::winch::{WinchDrive, holding, input};

@@ -1,14 +1,23 @@
-//! `--sim`: the robot-stub plant in this process. The station still reaches it through
+//! The one door of the simulator (`robot-stub`) into the station: the embedded robot of
+//! `--sim` and the lockstep harness ([`lockstep`]). No other station module names
+//! `robot_stub` (`scripts/check-layers` enforces it).
+//!
+//! `--sim` runs the robot-stub plant in this process. The station still reaches it through
 //! encoded frames over an in-memory byte pipe — the same codec and link code as a real
 //! tether — and both sides run on one shared [`Clock`].
 
+pub mod lockstep;
+
 use crate::link::Connector;
+use domain::clock::Clock;
 use futures::future::BoxFuture;
 use protocol::transport::{self, BoxedStream};
-use robot_stub::clock::Clock;
-use robot_stub::faults::FaultHandle;
-use robot_stub::firmware::{Firmware, FirmwareConfig};
-use robot_stub::server::{self, RobotView};
+use robot_stub::firmware::Firmware;
+use robot_stub::server;
+
+pub use robot_stub::faults::FaultHandle;
+pub use robot_stub::firmware::FirmwareConfig;
+pub use robot_stub::server::RobotView;
 use std::io;
 use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
@@ -55,7 +64,7 @@ pub struct Sim {
 /// Start the embedded robot (on `profile`) and its winch drive's Modbus server on `tracker`.
 pub async fn start(
     cfg: FirmwareConfig,
-    profile: robot_stub::profile::Profile,
+    profile: domain::profile::Profile,
     clock: Clock,
     tracker: &TaskTracker,
     shutdown: CancellationToken,

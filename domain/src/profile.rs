@@ -12,7 +12,7 @@
 //!
 //! A profile is the plant's ground truth; the station may plan with a different one.
 
-use crate::model::Params;
+use crate::model::{ModelError, Params};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -207,5 +207,63 @@ impl Profile {
     pub fn load_at(&self, p: &Params, x: f64, t_w: f64) -> f64 {
         let (drag, weight) = self.tether_drag_and_weight(p, x);
         p.f_i_n + p.weight_n() * self.slope_at(x).sin() + t_w + drag + weight
+    }
+}
+
+/// Where the margin along a profile first reaches zero.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct ProfileReach {
+    /// The first chainage where traction no longer covers the load, m; `None` if the whole
+    /// profile can be driven.
+    pub stall_chainage_m: Option<f64>,
+    /// The smallest margin met on the way, N.
+    pub min_margin_n: f64,
+    /// Where that was, m.
+    pub min_margin_at_m: f64,
+}
+
+impl Params {
+    /// Traction at chainage `x` of `profile` with compression `dx` on both frames, N.
+    pub fn traction_at(&self, profile: &Profile, x: f64, dx: f64, roll: f64) -> Result<f64, ModelError> {
+        let d = profile.diameter_at(x);
+        let f_bar = self.normal_force(d, dx, self.mu)?;
+        let f = self.wheel_forces(d, [f_bar; 2], roll, profile.slope_at(x));
+        Ok((self.mu * f.iter().sum::<f64>()).min(self.torque_limit_n(6)))
+    }
+
+    /// Scan a profile in steps of `step_m` for the first chainage where the margin (traction
+    /// minus the steady load with back-tension `t_w`, the tether lying on the profile) is
+    /// negative.
+    pub fn profile_reach(
+        &self,
+        profile: &Profile,
+        dx: f64,
+        roll: f64,
+        t_w: f64,
+        step_m: f64,
+    ) -> Result<ProfileReach, ModelError> {
+        let margin = |x: f64| -> Result<f64, ModelError> {
+            Ok(self.traction_at(profile, x, dx, roll)? - profile.load_at(self, x, t_w))
+        };
+        let end = profile.length_m();
+        let mut best = (f64::INFINITY, 0.0);
+        let mut x = 0.0;
+        while x <= end {
+            let m = margin(x)?;
+            if m < best.0 {
+                best = (m, x);
+            }
+            if m < 0.0 {
+                // Refine between the last good point and here.
+                let (mut lo, mut hi) = ((x - step_m).max(0.0), x);
+                for _ in 0..40 {
+                    let mid = 0.5 * (lo + hi);
+                    if margin(mid)? < 0.0 { hi = mid } else { lo = mid }
+                }
+                return Ok(ProfileReach { stall_chainage_m: Some(hi), min_margin_n: m, min_margin_at_m: x });
+            }
+            x += step_m;
+        }
+        Ok(ProfileReach { stall_chainage_m: None, min_margin_n: best.0, min_margin_at_m: best.1 })
     }
 }

@@ -1,0 +1,277 @@
+//! The views: the JSON forms of wire and core types that the API serves and the recordings
+//! store, with the unit in every field name, converted explicitly (no core or wire type is
+//! served as it is, so either can change without breaking a client or a recording).
+//!
+//! Architecture invariant: this layer sits below both `http/` and the store; it imports the
+//! core's and the wire's types and nothing of HTTP.
+
+use crate::control::{AlarmKind, Snapshot, WinchMode, WinchSetpoint};
+use protocol::{Telemetry, WheelTelemetry};
+use serde::Serialize;
+
+/// The winch: its drive's latest reading and what it is told.
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
+pub struct WinchJson {
+    /// Tether paid out at the drum, m.
+    pub payout_m: f64,
+    /// Line speed, m/min, positive paying out.
+    pub line_speed_m_min: f64,
+    /// Load cell, N.
+    pub tension_n: f64,
+    /// Tether paid out beyond the robot's chainage, m (`null` before the robot's position is
+    /// known).
+    pub slack_m: Option<f64>,
+    /// The drive's latched faults, by name (`over_tension`, `slack`, `watchdog`).
+    pub faults: Vec<&'static str>,
+    /// The mode the operator chose (`auto`, `tension`, `lock`, `manual`).
+    pub mode: &'static str,
+    /// The drive mode actually commanded (`lock`, `speed`, `tension`): TENSION while
+    /// reversing or on slack, LOCK on a link loss, whatever the operator chose.
+    pub commanded: Option<&'static str>,
+    /// The commanded line speed in `speed`, m/min.
+    pub commanded_speed_m_min: Option<f64>,
+    /// The commanded tension in `tension`, N.
+    pub commanded_tension_n: Option<f64>,
+}
+
+impl WinchJson {
+    /// From the control core's snapshot; `None` before the first reading.
+    pub fn from_snapshot(s: &crate::control::Snapshot) -> Option<WinchJson> {
+        let w = s.winch?;
+        Some(WinchJson {
+            payout_m: w.payout_m,
+            line_speed_m_min: w.line_speed_m_s * 60.0,
+            tension_n: w.tension_n,
+            slack_m: s.traction.map(|t| w.payout_m - t.chainage_m),
+            faults: crate::winch::fault_names(w.faults),
+            mode: s.winch_mode.name(),
+            commanded: s.winch_commanded.map(|c| c.name()),
+            commanded_speed_m_min: match s.winch_commanded {
+                Some(WinchSetpoint::Speed(v)) => Some(v * 60.0),
+                _ => None,
+            },
+            commanded_tension_n: match s.winch_commanded {
+                Some(WinchSetpoint::Tension(t)) => Some(t),
+                _ => None,
+            },
+        })
+    }
+}
+
+/// One wheel, in display units.
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
+pub struct WheelJson {
+    /// Rim speed, m/min.
+    pub speed_m_min: f64,
+    /// Motor torque, N·m.
+    pub torque_nm: f64,
+    /// Spring compression, mm.
+    pub compression_mm: f64,
+    /// Wall force, N.
+    pub normal_force_n: f64,
+}
+
+/// Telemetry, in display units.
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
+pub struct TelemetryJson {
+    /// Robot clock, s.
+    pub robot_time_s: f64,
+    /// Odometry along the pipe, m.
+    pub odometry_m: f64,
+    /// Body speed, m/min.
+    pub speed_m_min: f64,
+    /// Wheels 1–3 front, 4–6 rear.
+    pub wheels: Vec<WheelJson>,
+    /// Roll, degrees.
+    pub roll_deg: f64,
+    /// Pitch (slope), degrees.
+    pub pitch_deg: f64,
+    /// Arm, rpm.
+    pub arm_rpm: f64,
+    /// Jet pressure, bar.
+    pub jet_pressure_bar: f64,
+    /// Supply, V.
+    pub supply_voltage_v: f64,
+    /// Power, W.
+    pub supply_power_w: f64,
+    /// Cabin temperatures, °C.
+    pub cabin_temp_c: [f64; 2],
+    /// Leak sensor wet.
+    pub leak: bool,
+    /// Robot mode.
+    pub mode: &'static str,
+    /// Latched failsafes, by name.
+    pub failsafes: Vec<&'static str>,
+    /// Slip estimate, 0–1.
+    pub slip_ratio: f64,
+}
+
+/// An `f32` wire value as the `f64` of its shortest decimal form (0.031219, not
+/// 0.031218999996781349), so JSON shows what the robot sent.
+fn wide(x: f32) -> f64 {
+    if x.is_finite() { x.to_string().parse().unwrap_or(f64::NAN) } else { f64::NAN }
+}
+
+impl From<&WheelTelemetry> for WheelJson {
+    fn from(w: &WheelTelemetry) -> Self {
+        WheelJson {
+            speed_m_min: wide(w.speed_m_s) * 60.0,
+            torque_nm: wide(w.torque_nm),
+            compression_mm: wide(w.compression_m) * 1e3,
+            normal_force_n: wide(w.normal_force_n),
+        }
+    }
+}
+
+impl From<&Telemetry> for TelemetryJson {
+    fn from(t: &Telemetry) -> Self {
+        TelemetryJson {
+            robot_time_s: t.robot_time.as_secs_f64(),
+            odometry_m: wide(t.odometry_m),
+            speed_m_min: wide(t.speed_m_s) * 60.0,
+            wheels: t.wheels.iter().map(WheelJson::from).collect(),
+            roll_deg: wide(t.roll_rad).to_degrees(),
+            pitch_deg: wide(t.pitch_rad).to_degrees(),
+            arm_rpm: wide(t.arm_rpm),
+            jet_pressure_bar: wide(t.jet_pressure_pa) / 1e5,
+            supply_voltage_v: wide(t.supply_voltage_v),
+            supply_power_w: wide(t.supply_power_w),
+            cabin_temp_c: t.cabin_temp_c.map(wide),
+            leak: t.leak,
+            mode: t.mode.name(),
+            failsafes: t.failsafes.names().collect(),
+            slip_ratio: wide(t.slip),
+        }
+    }
+}
+
+/// The control core's state, as `/status`, the WebSocket and the recordings show it.
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
+pub struct ControlJson {
+    /// The robot link is up.
+    pub link_up: bool,
+    /// The winch mode the operator chose: `auto`, `tension`, `lock`, or `{"manual": m/s}`.
+    #[schema(value_type = Object)]
+    pub winch_mode: WinchModeJson,
+    /// Latest traction assessment.
+    pub traction: Option<TractionJson>,
+    /// Active alarms as `[kind, reason]` pairs.
+    pub alarms: Vec<(&'static str, String)>,
+    /// The critical alarm that holds the robot (a mission cannot resume until it is cleared).
+    pub blocking: Option<&'static str>,
+    /// What the operator could do about a shrinking margin.
+    pub advice: Vec<String>,
+    /// The mission in progress, if any.
+    pub mission: Option<MissionJson>,
+}
+
+/// The operator's winch mode.
+#[derive(Serialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum WinchModeJson {
+    /// Payout follows the robot.
+    Auto,
+    /// Hold the target tension.
+    Tension,
+    /// Brake on.
+    Lock,
+    /// A fixed line speed, m/s.
+    Manual(f64),
+}
+
+/// The traction monitor's assessment.
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
+pub struct TractionJson {
+    /// Robot chainage used (odometry), m.
+    pub chainage_m: f64,
+    /// Traction available, N.
+    pub available_n: f64,
+    /// Modelled load at the robot, N.
+    pub load_n: f64,
+    /// The tether's part of it, N.
+    pub tether_load_n: f64,
+    /// available − load, N.
+    pub margin_n: f64,
+    /// Where ahead the margin reaches zero at the current preload, m (`null`: nowhere).
+    pub reach_m: Option<f64>,
+    /// Measured drive effort, N.
+    pub effort_n: f64,
+    /// Effort above the model, N.
+    pub effort_excess_n: f64,
+    /// Mean measured spring compression, m.
+    pub compression_m: f64,
+}
+
+/// A mission's progress.
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
+pub struct MissionJson {
+    /// `running`, `paused`, `aborted` or `completed`.
+    pub state: &'static str,
+    /// Step in progress, 0-based.
+    pub step: usize,
+    /// Number of steps.
+    pub steps: usize,
+    /// Estimated time to completion, s.
+    pub eta_s: f64,
+    /// Why it is paused or ended.
+    pub reason: Option<String>,
+}
+
+impl From<&Snapshot> for ControlJson {
+    fn from(s: &Snapshot) -> ControlJson {
+        ControlJson {
+            link_up: s.link_up,
+            winch_mode: match s.winch_mode {
+                WinchMode::Auto => WinchModeJson::Auto,
+                WinchMode::Tension => WinchModeJson::Tension,
+                WinchMode::Lock => WinchModeJson::Lock,
+                WinchMode::Manual(v) => WinchModeJson::Manual(v),
+            },
+            traction: s.traction.map(|t| TractionJson {
+                chainage_m: t.chainage_m,
+                available_n: t.available_n,
+                load_n: t.load_n,
+                tether_load_n: t.tether_load_n,
+                margin_n: t.margin_n,
+                reach_m: t.reach_m,
+                effort_n: t.effort_n,
+                effort_excess_n: t.effort_excess_n,
+                compression_m: t.compression_m,
+            }),
+            alarms: s.alarms.iter().map(|(k, r)| (k.name(), r.clone())).collect(),
+            blocking: s.blocking.map(AlarmKind::name),
+            advice: s.advice.clone(),
+            mission: s.mission.as_ref().map(|m| MissionJson {
+                state: m.state.name(),
+                step: m.step,
+                steps: m.steps,
+                eta_s: m.eta_s,
+                reason: m.reason.clone(),
+            }),
+        }
+    }
+}
+
+/// An alarm event (raised, repeated, cleared).
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
+pub struct AlarmJson {
+    /// snake_case kind (`link_loss`, `emergency_stop`, …).
+    pub kind: &'static str,
+    /// `warning` or `critical`.
+    pub severity: &'static str,
+    /// Why, with the numbers.
+    pub reason: String,
+    /// `raised`, `repeated` or `cleared`.
+    pub phase: &'static str,
+}
+
+impl From<&crate::control::Alarm> for AlarmJson {
+    fn from(a: &crate::control::Alarm) -> AlarmJson {
+        AlarmJson {
+            kind: a.kind.name(),
+            severity: a.severity.name(),
+            reason: a.reason.clone(),
+            phase: a.phase.name(),
+        }
+    }
+}
