@@ -32,11 +32,16 @@ fn mcap(n: u64, dir: &std::path::Path) -> (f64, u64, u64, u64) {
 
 async fn sqlite(n: i64, dir: &std::path::Path) -> f64 {
     let (store, _) = Store::open(&dir.join("bench.db")).await.unwrap();
-    store.record(Record::RunStarted { id: 1, mission_id: None, steps_json: "[]".into(), at_ms: 0 });
+    store.record(Record::RunStarted {
+        id: station::ids::RunId(1),
+        mission_id: None,
+        steps_json: "[]".into(),
+        at_ms: 0,
+    });
     let start = Instant::now();
     for i in 0..n {
         let row = SummaryRow {
-            run_id: 1,
+            run_id: station::ids::RunId(1),
             at_ms: i * 1000,
             chainage_m: i as f64 * 0.08,
             speed_m_min: 5.0,
@@ -54,10 +59,10 @@ async fn sqlite(n: i64, dir: &std::path::Path) -> f64 {
         }
         if i % 10 == 0 {
             let e = EventRow {
-                run_id: Some(1),
+                run_id: Some(station::ids::RunId(1)),
                 at_ms: i * 1000,
                 source: "station".into(),
-                kind: "Bench".into(),
+                kind: "bench".into(),
                 phase: "info".into(),
                 severity: "info".into(),
                 reason: "bench".into(),

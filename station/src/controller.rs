@@ -10,6 +10,7 @@
 use crate::commands::CommandResult;
 use crate::control::mission::{Checkpoint, State};
 use crate::control::{Alarm, Core, Input, Operator, Output, Refusal, Snapshot, WinchReading, WinchSetpoint};
+use crate::ids::{MissionId, RecordingState, RunId, RunState, Timeline};
 use crate::link::{LinkHandle, LinkState};
 use crate::store::mcap_rec::{CommandRecord, Recorder, RobotEventRecord, Topic};
 use crate::store::{AuditRow, EventRow, Record, Store, SummaryRow};
@@ -38,7 +39,7 @@ pub struct ControlHandle {
     /// Recent alarm events (newest last, bounded), with how many there have been.
     pub alarms: watch::Receiver<AlarmLog>,
     /// The run in progress (running or paused), if any.
-    pub run: watch::Receiver<Option<i64>>,
+    pub run: watch::Receiver<Option<RunId>>,
     /// The loop's timing, for `/metrics`.
     pub stats: std::sync::Arc<LoopStats>,
     /// The winch link's counters (none without a winch).
@@ -96,7 +97,7 @@ enum Request {
     /// Start a stored mission on its pipeline: the run is linked to the mission, and the
     /// core plans with the pipeline's profile.
     Start {
-        mission_id: i64,
+        mission_id: MissionId,
         steps: Vec<crate::control::mission::Step>,
         profile: domain::profile::Profile,
         reply: oneshot::Sender<OpOutcome>,
@@ -142,11 +143,11 @@ impl ControlHandle {
     /// (`Err` with the core's refusal, or `Unavailable` if it did not within `wait`).
     pub async fn start_mission(
         &self,
-        mission_id: i64,
+        mission_id: MissionId,
         steps: Vec<crate::control::mission::Step>,
         profile: domain::profile::Profile,
         wait: Duration,
-    ) -> Result<i64, OpOutcome> {
+    ) -> Result<RunId, OpOutcome> {
         let mut run = self.run.clone();
         run.mark_unchanged();
         let before = *run.borrow();
@@ -200,44 +201,44 @@ pub struct Recording {
     pub recorder: Recorder,
     /// Where recordings are written.
     pub dir: PathBuf,
-    /// UNIX time (ms) at the clock's zero.
-    pub epoch_ms: i64,
+    /// The records' timeline.
+    pub timeline: Timeline,
     /// The next run id to use.
-    pub next_run: i64,
+    pub next_run: RunId,
     /// A run carried over from before a restart (interrupted), with its checkpoint.
-    pub resumed: Option<(i64, Checkpoint)>,
+    pub resumed: Option<(RunId, Checkpoint)>,
 }
 
 struct Books {
     rec: Recording,
-    run: Option<i64>,
+    run: Option<RunId>,
     recording_open: bool,
     part: u32,
     last_summary_s: f64,
     last_control_s: f64,
     recorder_fault: bool,
     /// The stored mission the next run starts (none: an ad-hoc mission).
-    pending_mission: Option<i64>,
+    pending_mission: Option<MissionId>,
     /// The station is shutting down: a paused run is recorded as `stopped`.
     stopping: bool,
 }
 
 impl Books {
     fn at_ms(&self, clock: Clock) -> i64 {
-        self.rec.epoch_ms + (clock.now().0 / 1000) as i64
+        self.rec.timeline.ms_at(clock.now())
     }
 
     fn ns(&self, clock: Clock) -> u64 {
-        (self.rec.epoch_ms as u64) * 1_000_000 + clock.now().0 * 1000
+        self.rec.timeline.ns_at(clock.now())
     }
 
     /// The file of part `part` of run `run`'s recording.
-    fn part_path(&self, run: i64, part: u32) -> PathBuf {
+    fn part_path(&self, run: RunId, part: u32) -> PathBuf {
         let name = if part == 0 { format!("run-{run}.mcap") } else { format!("run-{run}.part{part}.mcap") };
         self.rec.dir.join(name)
     }
 
-    fn open_recording(&mut self, run: i64, clock: Clock) {
+    fn open_recording(&mut self, run: RunId, clock: Clock) {
         let path = self.part_path(run, self.part);
         self.part += 1;
         self.rec.recorder.open(path.clone());
@@ -262,10 +263,10 @@ impl Books {
         let path = self.part_path(run, self.part - 1);
         Some(tokio::task::spawn_blocking(move || {
             let (bytes, state) = match rec.close_and_wait() {
-                Ok(b) => (b as i64, "closed"),
+                Ok(b) => (b as i64, RecordingState::Closed),
                 Err(e) => {
                     tracing::error!("finishing {}: {e}", path.display());
-                    (std::fs::metadata(&path).map_or(0, |m| m.len() as i64), "closed")
+                    (std::fs::metadata(&path).map_or(0, |m| m.len() as i64), RecordingState::Closed)
                 }
             };
             store.record(Record::RecordingClosed { path: path.display().to_string(), at_ms, bytes, state });
@@ -278,7 +279,7 @@ impl Books {
         let running = cp.state == State::Running;
         if self.run.is_none() && running {
             let id = self.rec.next_run;
-            self.rec.next_run += 1;
+            self.rec.next_run = RunId(id.0 + 1);
             self.run = Some(id);
             self.part = 0;
             self.rec.store.record(Record::RunStarted {
@@ -294,11 +295,11 @@ impl Books {
         }
         let ended = matches!(cp.state, State::Completed | State::Aborted);
         let state = match cp.state {
-            State::Running => "running",
-            State::Paused if self.stopping => "stopped",
-            State::Paused => "paused",
-            State::Aborted => "aborted",
-            State::Completed => "completed",
+            State::Running => RunState::Running,
+            State::Paused if self.stopping => RunState::Stopped,
+            State::Paused => RunState::Paused,
+            State::Aborted => RunState::Aborted,
+            State::Completed => RunState::Completed,
         };
         self.rec.store.record(Record::RunState {
             run_id: run,
@@ -546,7 +547,7 @@ pub fn start(
                             books.rec.store.record(Record::Summary(SummaryRow {
                                 run_id,
                                 // The same instant as the one-second check above.
-                                at_ms: books.rec.epoch_ms + (now_s * 1000.0).floor() as i64,
+                                at_ms: books.rec.timeline.ms_at_secs(now_s),
                                 chainage_m: f64::from(t.odometry_m),
                                 speed_m_min: f64::from(t.speed_m_s) * 60.0,
                                 tension_n: snap.winch.map(|w| w.tension_n),
@@ -574,7 +575,7 @@ pub fn start(
                 frame = next_raw(&mut raw_frames) => {
                     match frame {
                         Ok(f) if books.recording_open => {
-                            let ns = books.rec.epoch_ms as u64 * 1_000_000 + f.at.0 * 1000;
+                            let ns = books.rec.timeline.ns_at(f.at);
                             // One byte of direction (1 up, 0 down), then the frame as on the wire.
                             let mut data = Vec::with_capacity(f.bytes.len() + 1);
                             data.push(u8::from(f.uplink));
@@ -703,7 +704,7 @@ fn publish(
     core: &Core,
     books: &Books,
     snap_tx: &watch::Sender<Snapshot>,
-    run_tx: &watch::Sender<Option<i64>>,
+    run_tx: &watch::Sender<Option<RunId>>,
 ) {
     snap_tx.send_replace(core.snapshot());
     run_tx.send_if_modified(|r| std::mem::replace(r, books.run) != books.run);

@@ -11,6 +11,7 @@ pub mod config;
 pub mod control;
 pub mod controller;
 pub mod http;
+pub mod ids;
 pub mod link;
 pub mod sim;
 pub mod store;
@@ -46,7 +47,7 @@ pub struct Station {
     /// The HTTP application (the same state as the listener's), for in-process requests.
     pub router: axum::Router,
     /// The stored pipeline of the planned profile.
-    pub planned_pipeline: i64,
+    pub planned_pipeline: ids::PipelineId,
 }
 
 impl Station {
@@ -70,8 +71,9 @@ impl Station {
         let planned = load(&config.profile)?;
         // The records first: the link's handshake arms the robot's watchdog, and from then on
         // the control loop must be there to send heartbeats.
-        let recording = open_records(&config, &tracker).await?;
-        let (store, epoch_ms) = (recording.store.clone(), recording.epoch_ms);
+        let recording = open_records(&config, clock, &tracker).await?;
+        let (store, timeline) = (recording.store.clone(), recording.timeline);
+        let epoch_ms = timeline.epoch_ms;
         let recorder = recording.recorder.clone();
         let planned_pipeline = seed_pipeline(&store, &planned, epoch_ms).await?;
         let boot_mission = match (&config.mission, &recording.resumed) {
@@ -151,7 +153,7 @@ impl Station {
             let detail = serde_json::to_string(&steps).unwrap_or_default();
             let outcome = control.command(control::Operator::StartMission(steps)).await;
             store.record(store::Record::Audit(store::AuditRow {
-                at_ms: epoch_ms + (clock.now().0 / 1000) as i64,
+                at_ms: timeline.now_ms(),
                 who: "boot (--mission)".into(),
                 action: "start_mission".into(),
                 detail,
@@ -187,7 +189,7 @@ impl Station {
             tokens,
             lease: Default::default(),
             store: Some(store.clone()),
-            epoch_ms,
+            timeline,
             shutdown: shutdown.clone(),
             clock,
             http: Default::default(),
@@ -227,7 +229,11 @@ impl Station {
 
 /// The planned profile as a stored pipeline (found by name and content, else stored), so
 /// missions can be made on it at once; returns its id.
-async fn seed_pipeline(store: &store::Store, planned: &Profile, epoch_ms: i64) -> anyhow::Result<i64> {
+async fn seed_pipeline(
+    store: &store::Store,
+    planned: &Profile,
+    epoch_ms: i64,
+) -> anyhow::Result<ids::PipelineId> {
     let text = toml::to_string(planned)?;
     let found =
         store.pipelines().await?.into_iter().find(|p| p.name == planned.name && p.profile_toml == text);
@@ -264,20 +270,22 @@ fn make_operator_token(dir: &std::path::Path) -> anyhow::Result<String> {
 
 /// Open the database (migrating it), mark runs a dead station left as interrupted, repair
 /// their unfinished recordings, and start the recorder.
-async fn open_records(config: &Config, tracker: &TaskTracker) -> anyhow::Result<controller::Recording> {
+async fn open_records(
+    config: &Config,
+    clock: Clock,
+    tracker: &TaskTracker,
+) -> anyhow::Result<controller::Recording> {
     let db = config.data_dir.join("station.db");
     let (store, writer) =
         store::Store::open(&db).await.with_context(|| format!("opening the database {}", db.display()))?;
     tracker.spawn(async move {
         let _ = writer.await;
     });
-    let epoch_ms = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_millis() as i64)
-        .unwrap_or(0);
+    let timeline = ids::Timeline::starting_now(clock);
+    let epoch_ms = timeline.epoch_ms;
     let interrupted = store.recover(epoch_ms).await?;
     for r in &interrupted {
-        if r.state == "stopped" {
+        if r.state == ids::RunState::Stopped {
             tracing::info!("run {} was stopped with the station; its mission comes back paused", r.id);
         } else {
             tracing::warn!("run {} was left unfinished by a station that died; marked interrupted", r.id);
@@ -294,7 +302,7 @@ async fn open_records(config: &Config, tracker: &TaskTracker) -> anyhow::Result<
                     path: rec.path.clone(),
                     at_ms: epoch_ms,
                     bytes,
-                    state: "repaired",
+                    state: ids::RecordingState::Repaired,
                 });
             }
             Err(e) => tracing::error!("cannot repair {}: {e}", path.display()),
@@ -311,7 +319,7 @@ async fn open_records(config: &Config, tracker: &TaskTracker) -> anyhow::Result<
         store,
         recorder: store::mcap_rec::Recorder::start(Default::default()),
         dir,
-        epoch_ms,
+        timeline,
         next_run,
         resumed,
     })

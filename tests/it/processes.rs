@@ -1,6 +1,7 @@
 //! `robot-stub` and `station` as two processes over a pseudo-terminal and over TCP.
 
 use crate::harness::*;
+use station::ids::{RecordingState, RunId, RunState};
 use std::time::Duration;
 
 #[tokio::test]
@@ -146,8 +147,8 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
     assert_eq!(s["control"]["mission"]["steps"], 1);
     let (store, _) = station::store::Store::open(&db).await.unwrap();
     let runs = store.runs().await.unwrap();
-    assert_eq!(runs[0].id, 1);
-    assert_eq!(runs[0].state, "interrupted", "the run is marked interrupted");
+    assert_eq!(runs[0].id, RunId(1));
+    assert_eq!(runs[0].state, RunState::Interrupted, "the run is marked interrupted");
     assert!(count(&db, "events").await >= events_before, "events committed before the kill survive");
     assert!(count(&db, "audit").await >= audit_before, "audit rows committed before the kill survive");
     assert!(audit_before > 0 && events_before > 0, "there was something to keep");
@@ -155,8 +156,8 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
     // The repair is recorded by the store's writer, which commits every 50 ms.
     let recs = tokio::time::timeout(Duration::from_secs(5), async {
         loop {
-            let recs = store.recordings(1).await.unwrap();
-            if recs[0].state != "open" {
+            let recs = store.recordings(RunId(1)).await.unwrap();
+            if recs[0].state != RecordingState::Open {
                 return recs;
             }
             tokio::time::sleep(Duration::from_millis(20)).await;
@@ -164,7 +165,7 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
     })
     .await
     .expect("the repair recorded");
-    assert_eq!(recs[0].state, "repaired", "{recs:?}");
+    assert_eq!(recs[0].state, RecordingState::Repaired, "{recs:?}");
     let bytes = std::fs::read(&recs[0].path).unwrap();
     mcap::Summary::read(&bytes).unwrap().expect("a summary after the repair");
     let mut last_robot_time: f64 = 0.0;
@@ -243,9 +244,9 @@ async fn sigterm_mid_run_stops_the_station_cleanly_and_the_restart_resumes_the_m
     {
         let (store, _) = station::store::Store::open(&db).await.unwrap();
         let runs = store.runs().await.unwrap();
-        assert_eq!(runs[0].state, "stopped", "the run says the station stopped it");
-        let recs = store.recordings(1).await.unwrap();
-        assert_eq!(recs[0].state, "closed", "{recs:?}");
+        assert_eq!(runs[0].state, RunState::Stopped, "the run says the station stopped it");
+        let recs = store.recordings(RunId(1)).await.unwrap();
+        assert_eq!(recs[0].state, RecordingState::Closed, "{recs:?}");
         let bytes = std::fs::read(&recs[0].path).unwrap();
         mcap::Summary::read(&bytes).unwrap().expect("the MCAP opens with its summary");
         let events = store.events(0, i64::MAX, "info").await.unwrap();

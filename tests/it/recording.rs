@@ -6,6 +6,7 @@ use crate::harness::*;
 use station::Station;
 use station::control::Operator;
 use station::control::mission::{State, Step};
+use station::ids::{RecordingState, RunId, RunState};
 use station::store::Store;
 use std::collections::HashMap;
 use std::time::Duration;
@@ -40,9 +41,9 @@ async fn a_finished_runs_mcap_validates_every_message_against_its_channels_schem
     let dir = tempfile::tempdir().unwrap();
     run_short_mission(dir.path()).await;
     let (store, _) = Store::open(&dir.path().join("station.db")).await.unwrap();
-    let recs = store.recordings(1).await.unwrap();
+    let recs = store.recordings(RunId(1)).await.unwrap();
     assert_eq!(recs.len(), 1, "{recs:?}");
-    assert_eq!(recs[0].state, "closed");
+    assert_eq!(recs[0].state, RecordingState::Closed);
     let bytes = std::fs::read(&recs[0].path).unwrap();
     assert_eq!(recs[0].bytes, Some(bytes.len() as i64));
     // A finished file: the summary is there and ordinary readers open it.
@@ -84,7 +85,7 @@ async fn a_finished_runs_mcap_validates_every_message_against_its_channels_schem
         assert!(counts.get(topic).copied().unwrap_or(0) > 0, "no {topic} messages: {counts:?}");
     }
     // The 1 Hz history and the audit log of the same run.
-    let history = store.history(1).await.unwrap();
+    let history = store.history(RunId(1)).await.unwrap();
     assert!(history.len() >= 5, "{} history rows", history.len());
     assert!(history.windows(2).all(|w| w[1].at_ms - w[0].at_ms >= 1000));
     // Every row after the first winch reading carries the winch's tension and payout.
@@ -109,5 +110,5 @@ async fn a_full_disk_raises_an_alarm_and_the_robot_is_still_controlled() {
     // The database still holds the run.
     let (store, _) = Store::open(&dir.path().join("station.db")).await.unwrap();
     let runs = store.runs().await.unwrap();
-    assert_eq!(runs[0].state, "completed");
+    assert_eq!(runs[0].state, RunState::Completed);
 }

@@ -2,6 +2,7 @@
 //! back with the `mcap` crate.
 
 use sqlx::Row;
+use station::ids::{RunId, RunState};
 use station::store::{MIGRATOR, Store};
 
 /// SHA-256 of every applied migration. A changed file fails this test: migrations are never
@@ -85,20 +86,20 @@ async fn a_run_left_running_is_marked_interrupted_at_the_next_start() {
     {
         let (s, _) = Store::open(&db).await.unwrap();
         s.record(station::store::Record::RunStarted {
-            id: 1,
+            id: RunId(1),
             mission_id: None,
             steps_json: "[]".into(),
             at_ms: 10,
         });
         s.record(station::store::Record::RunStarted {
-            id: 2,
+            id: RunId(2),
             mission_id: None,
             steps_json: "[]".into(),
             at_ms: 20,
         });
         s.record(station::store::Record::RunState {
-            run_id: 1,
-            state: "completed",
+            run_id: RunId(1),
+            state: RunState::Completed,
             checkpoint_json: "{}".into(),
             at_ms: 30,
             ended: true,
@@ -107,11 +108,11 @@ async fn a_run_left_running_is_marked_interrupted_at_the_next_start() {
     }
     let (s, _) = Store::open(&db).await.unwrap();
     let interrupted = s.recover(40).await.unwrap();
-    assert_eq!(interrupted.iter().map(|r| r.id).collect::<Vec<_>>(), [2]);
+    assert_eq!(interrupted.iter().map(|r| r.id).collect::<Vec<_>>(), [RunId(2)]);
     let runs = s.runs().await.unwrap();
     assert_eq!(
-        runs.iter().map(|r| (r.id, r.state.as_str())).collect::<Vec<_>>(),
-        [(2, "interrupted"), (1, "completed")]
+        runs.iter().map(|r| (r.id, r.state)).collect::<Vec<_>>(),
+        [(RunId(2), RunState::Interrupted), (RunId(1), RunState::Completed)]
     );
     assert_eq!(runs[1].ended_at_ms, Some(30));
 }

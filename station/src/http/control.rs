@@ -33,7 +33,7 @@ pub const WINCH_SPEED_M_MIN: f64 = 10.0;
 
 pub(super) fn audit(st: &AppState, who: &str, action: &str, detail: String, result: &str) {
     if let Some(store) = &st.store {
-        let at_ms = st.epoch_ms + (st.clock.now().0 / 1000) as i64;
+        let at_ms = st.timeline.now_ms();
         store.record(Record::Audit(AuditRow {
             at_ms,
             who: who.into(),

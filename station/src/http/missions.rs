@@ -8,6 +8,7 @@ use super::control::{MAX_SPEED_M_MIN, audited, within};
 use super::error::{ApiJson, ApiPath};
 use super::{ApiError, AppState, ErrorBody, internal, store};
 use crate::control::mission::Step;
+use crate::ids::{MissionId, PipelineId, RunId};
 use axum::Json;
 use axum::extract::State;
 use domain::profile::{Profile, ProfileError, Section};
@@ -56,7 +57,7 @@ pub struct DiameterStep {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Pipeline {
     /// Id.
-    pub id: i64,
+    pub id: PipelineId,
     /// Name.
     pub name: String,
     /// Sections from the entrance outwards.
@@ -69,7 +70,7 @@ pub struct Pipeline {
     pub created_at_ms: i64,
 }
 
-fn pipeline_json(id: i64, created_at_ms: i64, p: &Profile) -> Pipeline {
+fn pipeline_json(id: PipelineId, created_at_ms: i64, p: &Profile) -> Pipeline {
     Pipeline {
         id,
         name: p.name.clone(),
@@ -133,7 +134,7 @@ pub fn validate_pipeline(b: &NewPipeline) -> Result<Profile, ApiError> {
 }
 
 fn now_ms(st: &AppState) -> i64 {
-    st.epoch_ms + (st.clock.now().0 / 1000) as i64
+    st.timeline.now_ms()
 }
 
 fn parse_profile(row: &crate::store::PipelineRow) -> Result<Profile, ApiError> {
@@ -179,7 +180,7 @@ async fn list_pipelines(State(st): State<AppState>, who: Caller) -> Result<Json<
 async fn get_pipeline(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<PipelineId>,
 ) -> Result<Json<Pipeline>, ApiError> {
     who.require(Role::Viewer)?;
     let r = store(&st)?
@@ -272,7 +273,7 @@ pub struct NewMission {
     /// Name.
     pub name: String,
     /// The pipeline it runs in.
-    pub pipeline_id: i64,
+    pub pipeline_id: PipelineId,
     /// What to do, in order.
     pub steps: Vec<ApiStep>,
 }
@@ -281,11 +282,11 @@ pub struct NewMission {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Mission {
     /// Id.
-    pub id: i64,
+    pub id: MissionId,
     /// Name.
     pub name: String,
     /// Its pipeline.
-    pub pipeline_id: i64,
+    pub pipeline_id: PipelineId,
     /// Its steps.
     pub steps: Vec<ApiStep>,
     /// Created, UNIX ms.
@@ -296,7 +297,7 @@ fn mission_json(r: &crate::store::MissionRow) -> Result<Mission, ApiError> {
     Ok(Mission {
         id: r.id,
         name: r.name.clone(),
-        pipeline_id: r.pipeline_id.unwrap_or_default(),
+        pipeline_id: r.pipeline_id.unwrap_or(PipelineId(0)),
         steps: serde_json::from_str(&r.steps_json).map_err(internal)?,
         created_at_ms: r.created_at_ms,
     })
@@ -364,7 +365,7 @@ async fn list_missions(State(st): State<AppState>, who: Caller) -> Result<Json<V
 async fn get_mission(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<MissionId>,
 ) -> Result<Json<Mission>, ApiError> {
     who.require(Role::Viewer)?;
     let r = store(&st)?.mission(id).await.map_err(internal)?;
@@ -378,9 +379,9 @@ async fn get_mission(
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Started {
     /// The new run.
-    pub run_id: i64,
+    pub run_id: RunId,
     /// Its mission.
-    pub mission_id: i64,
+    pub mission_id: MissionId,
 }
 
 /// Start a stored mission (needs the lease; refused while another run is in progress).
@@ -391,7 +392,7 @@ pub struct Started {
 async fn start(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<MissionId>,
 ) -> Result<Json<Started>, ApiError> {
     let detail = serde_json::json!({ "mission_id": id }).to_string();
     audited(&st, &who, "start_mission", detail, async {
@@ -403,7 +404,7 @@ async fn start(
             _ => return Err(ApiError::NotFound { what: format!("mission {id}") }),
         };
         let pipeline = db
-            .pipeline(m.pipeline_id.unwrap_or_default())
+            .pipeline(m.pipeline_id.unwrap_or(PipelineId(0)))
             .await
             .map_err(internal)?
             .ok_or_else(|| ApiError::Internal(format!("mission {id} has no pipeline")))?;

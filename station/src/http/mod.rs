@@ -43,8 +43,8 @@ pub struct AppState {
     pub lease: auth::Lease,
     /// The store, for the audit log.
     pub store: Option<crate::store::Store>,
-    /// UNIX ms at the clock's zero (audit times).
-    pub epoch_ms: i64,
+    /// The records' timeline (audit times).
+    pub timeline: crate::ids::Timeline,
     /// Cancelled at shutdown: WebSocket tasks end with it (graceful shutdown does not wait
     /// for them, and a client that never reads would hold its connection forever).
     pub shutdown: tokio_util::sync::CancellationToken,

@@ -6,6 +6,7 @@ use super::control::within;
 use super::error::{ApiPath, ApiQuery};
 use super::{ApiError, AppState, ErrorBody, Outcome, internal, store};
 use crate::control::Operator;
+use crate::ids::{RecordingId, RunId};
 use crate::store::{AuditRow, EventRow, RecordingRow, RunRow, SummaryRow};
 use axum::Json;
 use axum::extract::State;
@@ -16,7 +17,7 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 /// The run must be the one in progress.
-fn current(st: &AppState, id: i64) -> Result<(), ApiError> {
+fn current(st: &AppState, id: RunId) -> Result<(), ApiError> {
     match *st.control.run.borrow() {
         Some(r) if r == id => Ok(()),
         Some(r) => Err(ApiError::Busy(format!("run {id} is not in progress (run {r} is)"))),
@@ -27,7 +28,7 @@ fn current(st: &AppState, id: i64) -> Result<(), ApiError> {
 async fn run_op(
     st: AppState,
     who: Caller,
-    id: i64,
+    id: RunId,
     action: &'static str,
     op: Operator,
 ) -> Result<Json<Outcome>, ApiError> {
@@ -50,7 +51,7 @@ async fn run_op(
 async fn pause(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Outcome>, ApiError> {
     run_op(st, who, id, "pause", Operator::Pause).await
 }
@@ -62,7 +63,7 @@ async fn pause(
 async fn resume(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Outcome>, ApiError> {
     run_op(st, who, id, "resume", Operator::Resume).await
 }
@@ -74,7 +75,7 @@ async fn resume(
 async fn abort(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Outcome>, ApiError> {
     run_op(st, who, id, "abort", Operator::Abort).await
 }
@@ -103,7 +104,7 @@ pub struct RunDetail {
 async fn run(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<RunDetail>, ApiError> {
     who.require(Role::Viewer)?;
     let r = store(&st)?
@@ -122,7 +123,7 @@ async fn run(
 async fn history(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Vec<SummaryRow>>, ApiError> {
     who.require(Role::Viewer)?;
     let db = store(&st)?;
@@ -136,7 +137,7 @@ async fn history(
 async fn recordings(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Vec<RecordingRow>>, ApiError> {
     who.require(Role::Viewer)?;
     let db = store(&st)?;
@@ -151,7 +152,7 @@ async fn recordings(
 async fn download(
     State(st): State<AppState>,
     who: Caller,
-    ApiPath(id): ApiPath<i64>,
+    ApiPath(id): ApiPath<RecordingId>,
 ) -> Result<Response, ApiError> {
     who.require(Role::Viewer)?;
     let r = store(&st)?

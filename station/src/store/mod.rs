@@ -14,6 +14,7 @@
 
 pub mod mcap_rec;
 
+use crate::ids::{MissionId, PipelineId, RecordingId, RecordingState, RunId, RunState};
 use serde::Serialize;
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
@@ -46,9 +47,9 @@ pub enum Record {
     /// A run starts, with the id the control task gave it (see [`Store::next_run_id`]).
     RunStarted {
         /// The run's id.
-        id: i64,
+        id: RunId,
         /// The stored mission it runs; `None` for an ad-hoc one (a mission row is made).
-        mission_id: Option<i64>,
+        mission_id: Option<MissionId>,
         /// The mission's steps, as JSON.
         steps_json: String,
         /// When.
@@ -57,9 +58,9 @@ pub enum Record {
     /// A run's state and checkpoint.
     RunState {
         /// Which run.
-        run_id: i64,
-        /// `running`, `paused`, …
-        state: &'static str,
+        run_id: RunId,
+        /// Its state.
+        state: RunState,
         /// The executor's checkpoint.
         checkpoint_json: String,
         /// When.
@@ -76,7 +77,7 @@ pub enum Record {
     /// A recording file was opened.
     RecordingOpened {
         /// Its run.
-        run_id: i64,
+        run_id: RunId,
         /// Its path.
         path: String,
         /// When.
@@ -91,7 +92,7 @@ pub enum Record {
         /// Its size.
         bytes: i64,
         /// `closed` or `repaired`.
-        state: &'static str,
+        state: RecordingState,
     },
     /// Answer once everything before this is committed.
     Flush(oneshot::Sender<()>),
@@ -101,7 +102,7 @@ pub enum Record {
 #[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct EventRow {
     /// Its run, if one was in progress.
-    pub run_id: Option<i64>,
+    pub run_id: Option<RunId>,
     /// When.
     pub at_ms: i64,
     /// `station`, `robot` or `winch`.
@@ -135,7 +136,7 @@ pub struct AuditRow {
 #[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct SummaryRow {
     /// The run.
-    pub run_id: i64,
+    pub run_id: RunId,
     /// When.
     pub at_ms: i64,
     /// Chainage, m.
@@ -164,11 +165,11 @@ pub struct SummaryRow {
 #[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct RunRow {
     /// Id.
-    pub id: i64,
+    pub id: RunId,
     /// The mission it runs.
-    pub mission_id: Option<i64>,
+    pub mission_id: Option<MissionId>,
     /// State.
-    pub state: String,
+    pub state: RunState,
     /// Started.
     pub started_at_ms: i64,
     /// Ended.
@@ -181,7 +182,7 @@ pub struct RunRow {
 #[derive(Debug, Clone, FromRow, PartialEq)]
 pub struct PipelineRow {
     /// Id.
-    pub id: i64,
+    pub id: PipelineId,
     /// Name.
     pub name: String,
     /// Its profile, in the TOML of `robot-stub --profile`.
@@ -194,11 +195,11 @@ pub struct PipelineRow {
 #[derive(Debug, Clone, FromRow, PartialEq)]
 pub struct MissionRow {
     /// Id.
-    pub id: i64,
+    pub id: MissionId,
     /// Name.
     pub name: String,
     /// Its pipeline (none for an ad-hoc mission).
-    pub pipeline_id: Option<i64>,
+    pub pipeline_id: Option<PipelineId>,
     /// Its steps, as the API spells them.
     pub steps_json: String,
     /// Created.
@@ -209,9 +210,9 @@ pub struct MissionRow {
 #[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct RecordingRow {
     /// Id.
-    pub id: i64,
+    pub id: RecordingId,
     /// Its run.
-    pub run_id: i64,
+    pub run_id: RunId,
     /// File.
     pub path: String,
     /// Opened.
@@ -220,8 +221,8 @@ pub struct RecordingRow {
     pub ended_at_ms: Option<i64>,
     /// Size.
     pub bytes: Option<i64>,
-    /// `open`, `closed` or `repaired`.
-    pub state: String,
+    /// Its state.
+    pub state: RecordingState,
 }
 
 /// The store: a pool for reads, a channel to the writer.
@@ -274,8 +275,10 @@ impl Store {
 
     /// The id the next run gets (runs are numbered by the control task, so starting one never
     /// waits for the database).
-    pub async fn next_run_id(&self) -> Result<i64, StoreError> {
-        Ok(sqlx::query("SELECT COALESCE(MAX(id), 0) + 1 FROM runs").fetch_one(&self.pool).await?.get(0))
+    pub async fn next_run_id(&self) -> Result<RunId, StoreError> {
+        Ok(RunId(
+            sqlx::query("SELECT COALESCE(MAX(id), 0) + 1 FROM runs").fetch_one(&self.pool).await?.get(0),
+        ))
     }
 
     /// At start: runs left running or paused by a station that died are marked
@@ -313,7 +316,7 @@ impl Store {
     /// One run. (The one-row lookups read every row with `fetch_all`: a statement stopped
     /// after its first row keeps SQLite's read transaction, and with it an old snapshot of the
     /// WAL, open on that pooled connection, so a run committed since would not be seen.)
-    pub async fn run(&self, id: i64) -> Result<Option<RunRow>, StoreError> {
+    pub async fn run(&self, id: RunId) -> Result<Option<RunRow>, StoreError> {
         Ok(sqlx::query_as(
             "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs WHERE id = ?1",
         )
@@ -330,7 +333,7 @@ impl Store {
         name: &str,
         profile_toml: &str,
         at_ms: i64,
-    ) -> Result<i64, StoreError> {
+    ) -> Result<PipelineId, StoreError> {
         Ok(sqlx::query(
             "INSERT INTO pipelines (name, profile_toml, created_at_ms) VALUES (?1, ?2, ?3) RETURNING id",
         )
@@ -339,7 +342,7 @@ impl Store {
         .bind(at_ms)
         .fetch_one(&self.pool)
         .await?
-        .get(0))
+        .get::<PipelineId, _>(0))
     }
 
     /// Every pipeline, oldest first.
@@ -350,7 +353,7 @@ impl Store {
     }
 
     /// One pipeline.
-    pub async fn pipeline(&self, id: i64) -> Result<Option<PipelineRow>, StoreError> {
+    pub async fn pipeline(&self, id: PipelineId) -> Result<Option<PipelineRow>, StoreError> {
         Ok(sqlx::query_as("SELECT id, name, profile_toml, created_at_ms FROM pipelines WHERE id = ?1")
             .bind(id)
             .fetch_all(&self.pool)
@@ -363,10 +366,10 @@ impl Store {
     pub async fn create_mission(
         &self,
         name: &str,
-        pipeline_id: i64,
+        pipeline_id: PipelineId,
         steps_json: &str,
         at_ms: i64,
-    ) -> Result<i64, StoreError> {
+    ) -> Result<MissionId, StoreError> {
         Ok(sqlx::query(
             "INSERT INTO missions (name, pipeline_id, steps_json, created_at_ms) VALUES (?1, ?2, ?3, ?4) RETURNING id",
         )
@@ -376,7 +379,7 @@ impl Store {
         .bind(at_ms)
         .fetch_one(&self.pool)
         .await?
-        .get(0))
+        .get::<MissionId, _>(0))
     }
 
     /// Every stored mission (not the ad-hoc ones), oldest first.
@@ -390,7 +393,7 @@ impl Store {
     }
 
     /// One mission.
-    pub async fn mission(&self, id: i64) -> Result<Option<MissionRow>, StoreError> {
+    pub async fn mission(&self, id: MissionId) -> Result<Option<MissionRow>, StoreError> {
         Ok(sqlx::query_as(
             "SELECT id, name, pipeline_id, steps_json, created_at_ms FROM missions WHERE id = ?1",
         )
@@ -402,7 +405,7 @@ impl Store {
     }
 
     /// One recording.
-    pub async fn recording(&self, id: i64) -> Result<Option<RecordingRow>, StoreError> {
+    pub async fn recording(&self, id: RecordingId) -> Result<Option<RecordingRow>, StoreError> {
         Ok(sqlx::query_as(
             "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state FROM recordings WHERE id = ?1",
         )
@@ -414,7 +417,7 @@ impl Store {
     }
 
     /// A run's recordings.
-    pub async fn recordings(&self, run_id: i64) -> Result<Vec<RecordingRow>, StoreError> {
+    pub async fn recordings(&self, run_id: RunId) -> Result<Vec<RecordingRow>, StoreError> {
         Ok(sqlx::query_as(
             "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state FROM recordings WHERE run_id = ?1 ORDER BY id",
         )
@@ -472,7 +475,7 @@ impl Store {
     }
 
     /// A run's 1 Hz history.
-    pub async fn history(&self, run_id: i64) -> Result<Vec<SummaryRow>, StoreError> {
+    pub async fn history(&self, run_id: RunId) -> Result<Vec<SummaryRow>, StoreError> {
         Ok(sqlx::query_as("SELECT * FROM telemetry_1hz WHERE run_id = ?1 ORDER BY at_ms")
             .bind(run_id)
             .fetch_all(&self.pool)
@@ -521,7 +524,7 @@ async fn write_batch(pool: &SqlitePool, batch: &mut Vec<Record>) -> Result<(), s
     for r in batch.drain(..) {
         match r {
             Record::RunStarted { id, mission_id, steps_json, at_ms } => {
-                let mission: i64 = match mission_id {
+                let mission: MissionId = match mission_id {
                     Some(m) => m,
                     None => sqlx::query(
                         "INSERT INTO missions (name, steps_json, created_at_ms) VALUES ('ad hoc', ?1, ?2) RETURNING id",
