@@ -9,7 +9,7 @@
 pub mod commands;
 pub mod config;
 pub mod control;
-pub mod controller;
+pub mod control_task;
 pub mod http;
 pub mod ids;
 pub mod link;
@@ -41,7 +41,7 @@ pub struct Station {
     /// The embedded robot's fault injector, in `--sim`.
     pub sim_faults: Option<sim::FaultHandle>,
     /// The control task.
-    pub control: controller::ControlHandle,
+    pub control: control_task::ControlHandle,
     /// Every task of the station.
     tracker: TaskTracker,
     /// The HTTP application (the same state as the listener's), for in-process requests.
@@ -123,7 +123,7 @@ impl Station {
             },
         };
         let winch = winch.map(|driver| {
-            let (handle, task) = winch::start(driver, clock, controller::PERIOD, after.clone());
+            let (handle, task) = winch::start(driver, clock, control_task::PERIOD, after.clone());
             tracker.spawn(task);
             handle
         });
@@ -138,13 +138,13 @@ impl Station {
         tracker.spawn(link_task);
 
         let core = control::Core::new(control::ControlConfig::default(), Params::default(), planned);
-        let (control, control_task) = controller::start(
+        let (control, control_task) = control_task::start(
             core,
             link.clone(),
             winch,
             recording,
             clock,
-            controller::ControlTiming { heartbeat },
+            control_task::ControlTiming { heartbeat },
             shutdown.clone(),
             after.clone(),
         );
@@ -158,7 +158,7 @@ impl Station {
                 action: "start_mission".into(),
                 detail,
                 result: match &outcome {
-                    controller::OpOutcome::Done => "accepted".into(),
+                    control_task::OpOutcome::Done => "accepted".into(),
                     other => format!("refused: {other}"),
                 },
             }));
@@ -274,7 +274,7 @@ async fn open_records(
     config: &Config,
     clock: Clock,
     tracker: &TaskTracker,
-) -> anyhow::Result<controller::Recording> {
+) -> anyhow::Result<control_task::Recording> {
     let db = config.data_dir.join("station.db");
     let (store, writer) =
         store::Store::open(&db).await.with_context(|| format!("opening the database {}", db.display()))?;
@@ -315,7 +315,7 @@ async fn open_records(
     let next_run = store.next_run_id().await?;
     let dir = config.data_dir.join("recordings");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(controller::Recording {
+    Ok(control_task::Recording {
         store,
         recorder: store::mcap_rec::Recorder::start(Default::default()),
         dir,

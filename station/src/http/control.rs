@@ -8,7 +8,7 @@ use super::error::{ApiJson, ApiPath};
 use super::{ApiError, AppState, ErrorBody, Outcome};
 use crate::commands::CommandResult;
 use crate::control::{AlarmKind, Operator, Refusal, WinchMode};
-use crate::controller::OpOutcome;
+use crate::control_task::OpOutcome;
 use crate::store::{AuditRow, Record};
 use axum::Json;
 use axum::extract::State;
@@ -80,7 +80,7 @@ pub(super) async fn robot(st: &AppState, c: Command) -> Result<Outcome, ApiError
 /// A robot command's result as the API answers it: a refusal is 409 naming the reason and the
 /// failsafes, no final answer 504, a link that is down 503.
 fn robot_result(st: &AppState, command: Command, result: CommandResult) -> Result<(), ApiError> {
-    let name = crate::controller::command_name(&command).to_string();
+    let name = crate::control_task::command_name(&command).to_string();
     match result {
         CommandResult::Done => Ok(()),
         CommandResult::Rejected { reason } => Err(ApiError::RobotRefused {

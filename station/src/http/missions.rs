@@ -419,7 +419,7 @@ async fn start(
         }
         let run_id = st.control.start_mission(id, steps, profile, Duration::from_secs(5)).await.map_err(
             |o| match o {
-                crate::controller::OpOutcome::Refused(r) => super::control::refusal(r),
+                crate::control_task::OpOutcome::Refused(r) => super::control::refusal(r),
                 other => ApiError::Busy(format!("the control task did not start the run: {other}")),
             },
         )?;

@@ -36,7 +36,7 @@ pub struct AppState {
     /// The link's published state and telemetry.
     pub link: LinkHandle,
     /// The control task's published state.
-    pub control: crate::controller::ControlHandle,
+    pub control: crate::control_task::ControlHandle,
     /// The configured tokens (hashes only).
     pub tokens: Arc<auth::Tokens>,
     /// The control lease.

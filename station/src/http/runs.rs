@@ -25,21 +25,42 @@ fn current(st: &AppState, id: RunId) -> Result<(), ApiError> {
     }
 }
 
-async fn run_op(
-    st: AppState,
-    who: Caller,
-    id: RunId,
-    action: &'static str,
-    op: Operator,
-) -> Result<Json<Outcome>, ApiError> {
+/// What an operator does to the run in progress.
+#[derive(Debug, Clone, Copy)]
+enum RunAction {
+    Pause,
+    Resume,
+    Abort,
+}
+
+impl RunAction {
+    /// As the audit log and the answer name it.
+    fn name(self) -> &'static str {
+        match self {
+            RunAction::Pause => "pause",
+            RunAction::Resume => "resume",
+            RunAction::Abort => "abort",
+        }
+    }
+
+    fn operator(self) -> Operator {
+        match self {
+            RunAction::Pause => Operator::Pause,
+            RunAction::Resume => Operator::Resume,
+            RunAction::Abort => Operator::Abort,
+        }
+    }
+}
+
+async fn run_op(st: AppState, who: Caller, id: RunId, action: RunAction) -> Result<Json<Outcome>, ApiError> {
     let detail = serde_json::json!({ "run_id": id }).to_string();
-    super::control::audited(&st, &who, action, detail, async {
+    super::control::audited(&st, &who, action.name(), detail, async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         current(&st, id)?;
         // The control core decides (not running, not paused, an alarm that holds the robot).
-        super::control::through_core(&st, op).await?;
-        Ok(Outcome { result: action.into() })
+        super::control::through_core(&st, action.operator()).await?;
+        Ok(Outcome { result: action.name().into() })
     })
     .await
 }
@@ -53,7 +74,7 @@ async fn pause(
     who: Caller,
     ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Outcome>, ApiError> {
-    run_op(st, who, id, "pause", Operator::Pause).await
+    run_op(st, who, id, RunAction::Pause).await
 }
 
 /// Resume a paused run (needs the lease; refused by the control core while an alarm blocks it).
@@ -65,7 +86,7 @@ async fn resume(
     who: Caller,
     ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Outcome>, ApiError> {
-    run_op(st, who, id, "resume", Operator::Resume).await
+    run_op(st, who, id, RunAction::Resume).await
 }
 
 /// Abort the run in progress: stop and hold (needs the lease).
@@ -77,7 +98,7 @@ async fn abort(
     who: Caller,
     ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Outcome>, ApiError> {
-    run_op(st, who, id, "abort", Operator::Abort).await
+    run_op(st, who, id, RunAction::Abort).await
 }
 
 /// Every run, newest first.

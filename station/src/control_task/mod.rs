@@ -7,20 +7,25 @@
 //! Invariant: nothing here waits on the disk. The store and the recorder take records through
 //! channels without blocking; a full disk becomes an alarm, not a stalled control loop.
 
+mod alarm_log;
+mod records;
+
+pub use alarm_log::AlarmLog;
+use records::Books;
+pub use records::Recording;
+
 use crate::commands::CommandResult;
-use crate::control::mission::{Checkpoint, State};
-use crate::control::{Alarm, Core, Input, Operator, Output, Refusal, Snapshot, WinchReading, WinchSetpoint};
-use crate::ids::{MissionId, RecordingState, RunId, RunState, Timeline};
+use crate::control::{Core, Input, Operator, Output, Refusal, Snapshot, WinchReading, WinchSetpoint};
+use crate::ids::{MissionId, RunId};
 use crate::link::{LinkHandle, LinkState};
-use crate::store::mcap_rec::{CommandRecord, Recorder, RobotEventRecord, Topic};
-use crate::store::{AuditRow, EventRow, Record, Store, SummaryRow};
+use crate::store::mcap_rec::Topic;
+use crate::store::{Record, SummaryRow};
 use crate::views::{ControlJson, TelemetryJson};
 use domain::clock::Clock;
 use futures::StreamExt;
 use futures::future::BoxFuture;
 use futures::stream::FuturesUnordered;
 use protocol::Command;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot, watch};
@@ -164,235 +169,6 @@ impl ControlHandle {
     }
 }
 
-/// Alarm events kept for the status document.
-const RECENT_ALARMS: usize = 50;
-
-/// The latest alarm events and a count of all of them, so a reader that last saw `seen`
-/// events can tell which are new even after the oldest have been dropped.
-#[derive(Debug, Clone, Default)]
-pub struct AlarmLog {
-    /// Alarm events since the station started.
-    pub total: u64,
-    /// The latest of them, newest last, at most [`RECENT_ALARMS`].
-    pub recent: Vec<Alarm>,
-}
-
-impl AlarmLog {
-    fn push(&mut self, a: Alarm) {
-        self.total += 1;
-        self.recent.push(a);
-        if self.recent.len() > RECENT_ALARMS {
-            self.recent.remove(0);
-        }
-    }
-
-    /// The events after the first `seen` (those dropped from the log are not returned).
-    pub fn since(&self, seen: u64) -> &[Alarm] {
-        let new = self.total.saturating_sub(seen).min(self.recent.len() as u64) as usize;
-        &self.recent[self.recent.len() - new..]
-    }
-}
-
-/// Where records go.
-pub struct Recording {
-    /// The database.
-    pub store: Store,
-    /// The MCAP writer.
-    pub recorder: Recorder,
-    /// Where recordings are written.
-    pub dir: PathBuf,
-    /// The records' timeline.
-    pub timeline: Timeline,
-    /// The next run id to use.
-    pub next_run: RunId,
-    /// A run carried over from before a restart (interrupted), with its checkpoint.
-    pub resumed: Option<(RunId, Checkpoint)>,
-}
-
-struct Books {
-    rec: Recording,
-    run: Option<RunId>,
-    recording_open: bool,
-    part: u32,
-    last_summary_s: f64,
-    last_control_s: f64,
-    recorder_fault: bool,
-    /// The stored mission the next run starts (none: an ad-hoc mission).
-    pending_mission: Option<MissionId>,
-    /// The station is shutting down: a paused run is recorded as `stopped`.
-    stopping: bool,
-}
-
-impl Books {
-    fn at_ms(&self, clock: Clock) -> i64 {
-        self.rec.timeline.ms_at(clock.now())
-    }
-
-    fn ns(&self, clock: Clock) -> u64 {
-        self.rec.timeline.ns_at(clock.now())
-    }
-
-    /// The file of part `part` of run `run`'s recording.
-    fn part_path(&self, run: RunId, part: u32) -> PathBuf {
-        let name = if part == 0 { format!("run-{run}.mcap") } else { format!("run-{run}.part{part}.mcap") };
-        self.rec.dir.join(name)
-    }
-
-    fn open_recording(&mut self, run: RunId, clock: Clock) {
-        let path = self.part_path(run, self.part);
-        self.part += 1;
-        self.rec.recorder.open(path.clone());
-        self.recording_open = true;
-        let at_ms = self.at_ms(clock);
-        self.rec.store.record(Record::RecordingOpened {
-            run_id: run,
-            path: path.display().to_string(),
-            at_ms,
-        });
-    }
-
-    /// Finish the open recording (its summary and footer written) on a blocking thread.
-    fn close_recording(&mut self, clock: Clock) -> Option<tokio::task::JoinHandle<()>> {
-        if !std::mem::take(&mut self.recording_open) {
-            return None;
-        }
-        let rec = self.rec.recorder.clone();
-        let store = self.rec.store.clone();
-        let at_ms = self.at_ms(clock);
-        let run = self.run?;
-        let path = self.part_path(run, self.part - 1);
-        Some(tokio::task::spawn_blocking(move || {
-            let (bytes, state) = match rec.close_and_wait() {
-                Ok(b) => (b as i64, RecordingState::Closed),
-                Err(e) => {
-                    tracing::error!("finishing {}: {e}", path.display());
-                    (std::fs::metadata(&path).map_or(0, |m| m.len() as i64), RecordingState::Closed)
-                }
-            };
-            store.record(Record::RecordingClosed { path: path.display().to_string(), at_ms, bytes, state });
-        }))
-    }
-
-    /// A checkpoint: start, record or end the run.
-    fn checkpoint(&mut self, cp: &Checkpoint, clock: Clock) {
-        let at_ms = self.at_ms(clock);
-        let running = cp.state == State::Running;
-        if self.run.is_none() && running {
-            let id = self.rec.next_run;
-            self.rec.next_run = RunId(id.0 + 1);
-            self.run = Some(id);
-            self.part = 0;
-            self.rec.store.record(Record::RunStarted {
-                id,
-                mission_id: self.pending_mission.take(),
-                steps_json: serde_json::to_string(&cp.steps).unwrap_or_default(),
-                at_ms,
-            });
-        }
-        let Some(run) = self.run else { return };
-        if running && !self.recording_open {
-            self.open_recording(run, clock);
-        }
-        let ended = matches!(cp.state, State::Completed | State::Aborted);
-        let state = match cp.state {
-            State::Running => RunState::Running,
-            State::Paused if self.stopping => RunState::Stopped,
-            State::Paused => RunState::Paused,
-            State::Aborted => RunState::Aborted,
-            State::Completed => RunState::Completed,
-        };
-        self.rec.store.record(Record::RunState {
-            run_id: run,
-            state,
-            checkpoint_json: serde_json::to_string(cp).unwrap_or_default(),
-            at_ms,
-            ended,
-        });
-        if ended {
-            let _ = self.close_recording(clock);
-            self.run = None;
-        }
-    }
-
-    fn robot_event(&mut self, e: &protocol::Event, clock: Clock) {
-        let severity = e.severity.name();
-        let at_ms = self.at_ms(clock);
-        self.rec.store.record(Record::Event(EventRow {
-            run_id: self.run,
-            at_ms,
-            source: "robot".into(),
-            kind: e.kind.name().into(),
-            phase: "info".into(),
-            severity: severity.into(),
-            reason: e.kind.to_string(),
-        }));
-        if self.recording_open {
-            let r = RobotEventRecord {
-                robot_time_s: e.robot_time.as_secs_f64(),
-                severity: severity.into(),
-                kind: e.kind.name().into(),
-                text: e.kind.to_string(),
-            };
-            self.rec.recorder.message(Topic::RobotEvent, self.ns(clock), &r);
-        }
-    }
-
-    fn alarm(&mut self, a: &Alarm, clock: Clock) {
-        let at_ms = self.at_ms(clock);
-        self.rec.store.record(Record::Event(EventRow {
-            run_id: self.run,
-            at_ms,
-            source: "station".into(),
-            kind: a.kind.name().into(),
-            phase: a.phase.name().into(),
-            severity: a.severity.name().into(),
-            reason: a.reason.clone(),
-        }));
-        if self.recording_open {
-            self.rec.recorder.message(Topic::Alarm, self.ns(clock), &crate::views::AlarmJson::from(a));
-        }
-    }
-
-    /// Something the core did on its own, for the event log.
-    fn notice(&mut self, kind: &str, text: &str, clock: Clock) {
-        let at_ms = self.at_ms(clock);
-        self.rec.store.record(Record::Event(EventRow {
-            run_id: self.run,
-            at_ms,
-            source: "station".into(),
-            kind: kind.into(),
-            phase: "info".into(),
-            severity: "info".into(),
-            reason: text.into(),
-        }));
-    }
-
-    /// A robot command ended: audited and recorded.
-    fn command_ended(&mut self, cmd: &Command, result: &CommandResult, clock: Clock) {
-        let now = clock.now();
-        self.rec.store.record(Record::Audit(AuditRow {
-            at_ms: self.at_ms(clock),
-            who: "control".into(),
-            action: command_name(cmd).into(),
-            detail: command_args(cmd).to_string(),
-            result: result.to_string(),
-        }));
-        if self.recording_open {
-            self.rec.recorder.message(
-                Topic::Command,
-                self.ns(clock),
-                &CommandRecord {
-                    command: command_name(cmd).into(),
-                    args: command_args(cmd),
-                    result: result.name().into(),
-                    reason: result.to_string(),
-                    at_s: now.as_secs_f64(),
-                },
-            );
-        }
-    }
-}
-
 /// Robot commands in flight for one batch of the core's outputs, and who waits for them.
 type InFlight = BoxFuture<'static, (Vec<(Command, CommandResult)>, Option<oneshot::Sender<OpOutcome>>)>;
 
@@ -447,6 +223,7 @@ pub fn start(
         recorder_fault: false,
         pending_mission: None,
         stopping: false,
+        closing: Vec::new(),
     };
     if let Some(id) = books.run {
         // A run resumed after a restart keeps its earlier files: it goes on in the next part.
@@ -680,6 +457,9 @@ pub fn start(
             }
             publish(&core, &books, &snap_tx, &run_tx);
             if let Some(closing) = books.close_recording(clock) {
+                books.closing.push(closing);
+            }
+            for closing in std::mem::take(&mut books.closing) {
                 let _ = closing.await;
             }
             if let Err(e) = books.rec.store.flush().await {
@@ -841,36 +621,5 @@ impl std::fmt::Display for OpOutcome {
             OpOutcome::Robot { command, result } => write!(f, "{}: {result}", command_name(command)),
             OpOutcome::Unavailable => f.write_str("the control task is not running"),
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::{AlarmLog, RECENT_ALARMS};
-    use crate::control::{Alarm, AlarmKind, AlarmPhase, Severity};
-
-    fn alarm(i: usize) -> Alarm {
-        Alarm {
-            kind: AlarmKind::Slip,
-            severity: Severity::Warning,
-            reason: format!("{i}"),
-            phase: AlarmPhase::Raised,
-        }
-    }
-
-    #[test]
-    fn a_reader_finds_the_new_alarms_after_the_log_is_full() {
-        let mut log = AlarmLog::default();
-        for i in 0..RECENT_ALARMS + 10 {
-            log.push(alarm(i));
-        }
-        assert_eq!(log.recent.len(), RECENT_ALARMS);
-        let seen = log.total;
-        log.push(alarm(1000));
-        log.push(alarm(1001));
-        let new: Vec<_> = log.since(seen).iter().map(|a| a.reason.as_str()).collect();
-        assert_eq!(new, ["1000", "1001"]);
-        assert!(log.since(log.total).is_empty());
-        assert_eq!(log.since(0).len(), RECENT_ALARMS, "what was dropped is not returned");
     }
 }

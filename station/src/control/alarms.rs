@@ -1,0 +1,312 @@
+//! The safety supervisor: the kinds of alarm, their life (raised once with the reason,
+//! repeated while active, cleared only by an operator), what raises them from telemetry and
+//! winch readings, and which robot failsafe each stands for.
+
+use super::io::Output;
+use super::traction::{self, TractionState};
+use super::{CLEAR_GRACE_S, Core, WinchReading, names, winch_fault_names};
+use protocol::{Command, Failsafes, Telemetry};
+use serde::Serialize;
+
+/// Kinds of alarm the supervisor raises.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum AlarmKind {
+    /// No link to the robot.
+    LinkLoss,
+    /// Winch tension near the hose rating.
+    OverTension,
+    /// Too much tether paid out at the entrance.
+    Slack,
+    /// Wheels slipping.
+    Slip,
+    /// Traction margin below the threshold.
+    LowMargin,
+    /// The tether is caught somewhere in the pipe.
+    Snag,
+    /// Water in the robot.
+    Leak,
+    /// The robot latched a failsafe of its own.
+    RobotFailsafe,
+    /// The winch drive reports a fault.
+    WinchFault,
+    /// An operator's emergency stop.
+    EmergencyStop,
+    /// Recording to disk failed; control goes on.
+    Recorder,
+}
+
+/// Alarm severity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Severity {
+    /// Needs attention; motion continues (slowed).
+    Warning,
+    /// Motion stopped until an operator clears it.
+    Critical,
+}
+
+/// An alarm event.
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
+pub struct Alarm {
+    /// Which.
+    pub kind: AlarmKind,
+    /// How bad.
+    pub severity: Severity,
+    /// Why, with the numbers.
+    pub reason: String,
+    /// Raised, repeated (still active) or cleared.
+    pub phase: AlarmPhase,
+}
+
+/// The life of an alarm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum AlarmPhase {
+    /// First raised.
+    Raised,
+    /// Still active (every [`ControlConfig::repeat_s`]).
+    Repeated,
+    /// Cleared by an operator.
+    Cleared,
+}
+
+impl AlarmKind {
+    /// snake_case name, as the API, the records and the page spell it.
+    pub const fn name(self) -> &'static str {
+        match self {
+            AlarmKind::LinkLoss => "link_loss",
+            AlarmKind::OverTension => "over_tension",
+            AlarmKind::Slack => "slack",
+            AlarmKind::Slip => "slip",
+            AlarmKind::LowMargin => "low_margin",
+            AlarmKind::Snag => "snag",
+            AlarmKind::Leak => "leak",
+            AlarmKind::RobotFailsafe => "robot_failsafe",
+            AlarmKind::WinchFault => "winch_fault",
+            AlarmKind::EmergencyStop => "emergency_stop",
+            AlarmKind::Recorder => "recorder",
+        }
+    }
+}
+
+impl Severity {
+    /// snake_case name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Severity::Warning => "warning",
+            Severity::Critical => "critical",
+        }
+    }
+}
+
+impl AlarmPhase {
+    /// snake_case name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            AlarmPhase::Raised => "raised",
+            AlarmPhase::Repeated => "repeated",
+            AlarmPhase::Cleared => "cleared",
+        }
+    }
+}
+
+/// An active alarm.
+#[derive(Debug, Clone)]
+pub(super) struct Active {
+    pub(super) severity: Severity,
+    pub(super) reason: String,
+    pub(super) last_said_s: f64,
+}
+
+impl Core {
+    /// Send `ClearFailsafe` for `bits`; telemetry still showing them is not news for a moment.
+    pub(super) fn clear_on_robot(&mut self, now_s: f64, bits: Failsafes, out: &mut Vec<Output>) {
+        out.push(Output::Robot(Command::ClearFailsafe { failsafes: bits }));
+        self.clearing = (self.clearing.0.union(bits), now_s + CLEAR_GRACE_S);
+        self.robot_failsafes = self.robot_failsafes.difference(bits);
+    }
+
+    /// The robot failsafes an alarm stands for.
+    pub(super) fn failsafes_of(&self, kind: AlarmKind) -> Failsafes {
+        match kind {
+            AlarmKind::LinkLoss => Failsafes::LINK_LOSS,
+            AlarmKind::EmergencyStop => Failsafes::EMERGENCY_STOP,
+            AlarmKind::Leak => Failsafes::LEAK,
+            AlarmKind::RobotFailsafe => self.robot_alarm_bits,
+            _ => Failsafes::NONE,
+        }
+    }
+
+    /// The robot reports latched failsafes (telemetry, or a refusal naming them): those that
+    /// are new and that no active alarm already stands for raise `RobotFailsafe`.
+    pub(super) fn robot_failsafes_seen(&mut self, now_s: f64, latched: Failsafes, out: &mut Vec<Output>) {
+        if now_s > self.clearing.1 {
+            self.clearing.0 = Failsafes::NONE;
+        }
+        let latched_news = latched.difference(self.clearing.0);
+        let new = latched_news.difference(self.robot_failsafes);
+        self.robot_failsafes = latched_news;
+        let mut covered = Failsafes::NONE;
+        for k in self.alarms.keys() {
+            covered = covered.union(self.failsafes_of(*k));
+        }
+        let uncovered = new.difference(covered);
+        if uncovered.is_empty() {
+            return;
+        }
+        self.robot_alarm_bits = self.robot_alarm_bits.union(uncovered);
+        self.raise(
+            now_s,
+            AlarmKind::RobotFailsafe,
+            Severity::Critical,
+            format!("robot failsafe: {}", names(self.robot_alarm_bits)),
+            out,
+        );
+    }
+
+    /// A critical alarm that blocks motion, if any.
+    pub(super) fn blocking(&self) -> Option<AlarmKind> {
+        self.alarms.iter().find(|(_, a)| a.severity == Severity::Critical).map(|(k, _)| *k)
+    }
+
+    pub(super) fn raise(
+        &mut self,
+        now_s: f64,
+        kind: AlarmKind,
+        severity: Severity,
+        reason: String,
+        out: &mut Vec<Output>,
+    ) {
+        if self.alarms.contains_key(&kind) {
+            return;
+        }
+        out.push(Output::Alarm(Alarm { kind, severity, reason: reason.clone(), phase: AlarmPhase::Raised }));
+        self.alarms.insert(kind, Active { severity, reason: reason.clone(), last_said_s: now_s });
+        if severity == Severity::Critical {
+            self.pause(format!("{}: {reason}", kind.name()), out);
+            // Driving by hand ends as a mission does; arm and jet survive only a link loss
+            // (restored once it is cleared).
+            self.manual.velocity_m_s = 0.0;
+            if kind != AlarmKind::LinkLoss {
+                self.manual.arm_rpm = 0.0;
+                self.manual.jet_pa = 0.0;
+            }
+        }
+    }
+
+    pub(super) fn repeat_alarms(&mut self, now_s: f64, out: &mut Vec<Output>) {
+        for (kind, a) in self.alarms.iter_mut() {
+            if now_s - a.last_said_s >= self.cfg.repeat_s {
+                a.last_said_s = now_s;
+                out.push(Output::Alarm(Alarm {
+                    kind: *kind,
+                    severity: a.severity,
+                    reason: a.reason.clone(),
+                    phase: AlarmPhase::Repeated,
+                }));
+            }
+        }
+    }
+
+    pub(super) fn supervise(&mut self, now_s: f64, t: &Telemetry, st: &TractionState, out: &mut Vec<Output>) {
+        let c = self.cfg.clone();
+        if t.leak {
+            self.raise(now_s, AlarmKind::Leak, Severity::Critical, "leak sensor wet".into(), out);
+        }
+        self.robot_failsafes_seen(now_s, t.failsafes, out);
+        let moving = t.speed_m_s.abs() > 0.005 || t.wheels.iter().any(|w| w.speed_m_s.abs() > 0.005);
+        if f64::from(t.slip) > c.slip_ratio && moving {
+            let since = *self.slipping_since.get_or_insert(now_s);
+            if now_s - since >= c.slip_s {
+                self.raise(
+                    now_s,
+                    AlarmKind::Slip,
+                    Severity::Critical,
+                    format!("wheels slipping: slip {:.2} for {:.1} s", t.slip, now_s - since),
+                    out,
+                );
+            }
+        } else {
+            self.slipping_since = None;
+        }
+        // Margin: warn and slow, then stop, before the robot stalls.
+        if moving && st.margin_n < c.stop_margin_n {
+            self.raise(
+                now_s,
+                AlarmKind::LowMargin,
+                Severity::Critical,
+                format!(
+                    "tether load {:.0} N (total load {:.0} N) leaves {:.0} N of the {:.0} N traction at {:.1} m",
+                    st.tether_load_n, st.load_n, st.margin_n, st.available_n, st.chainage_m
+                ),
+                out,
+            );
+        }
+        // Snag: effort far above the model while the winch tension is normal.
+        let tension_normal = self.last_winch.is_none_or(|w| w.tension_n < c.over_tension_n);
+        if moving && st.effort_excess_n > traction::SNAG_EXCESS_N && tension_normal {
+            let since = *self.snag_since.get_or_insert(now_s);
+            if now_s - since >= c.snag_s {
+                self.raise(
+                    now_s,
+                    AlarmKind::Snag,
+                    Severity::Critical,
+                    format!(
+                        "drive effort {:.0} N is {:.0} N above the model at {:.1} m: tether snagged?",
+                        st.effort_n, st.effort_excess_n, st.chainage_m
+                    ),
+                    out,
+                );
+            }
+        } else {
+            self.snag_since = None;
+        }
+    }
+
+    pub(super) fn supervise_winch(&mut self, now_s: f64, w: &WinchReading, out: &mut Vec<Output>) {
+        let c = self.cfg.clone();
+        if w.tension_n > c.over_tension_n {
+            self.raise(
+                now_s,
+                AlarmKind::OverTension,
+                Severity::Critical,
+                format!("winch tension {:.0} N above {:.0} N", w.tension_n, c.over_tension_n),
+                out,
+            );
+        }
+        if let Some(st) = self.last_traction {
+            let slack = w.payout_m - st.chainage_m;
+            if slack > c.slack_alarm_m {
+                self.raise(
+                    now_s,
+                    AlarmKind::Slack,
+                    Severity::Critical,
+                    format!("slack {slack:.1} m at the entrance (limit {:.1} m)", c.slack_alarm_m),
+                    out,
+                );
+            }
+        }
+        if w.faults != 0 {
+            self.raise(
+                now_s,
+                AlarmKind::WinchFault,
+                Severity::Critical,
+                format!("winch drive faults: {}", winch_fault_names(w.faults).join(", ")),
+                out,
+            );
+        }
+    }
+}

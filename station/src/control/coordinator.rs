@@ -1,0 +1,79 @@
+//! The winch coordinator: AUTO (payout follows the robot, trimmed to hold a small
+//! back-tension), TENSION (reversing, slack, over-tension), LOCK (link loss, shutdown) and
+//! MANUAL; what the drive is told follows from the mode, the alarms and the motion wanted.
+
+use super::alarms::AlarmKind;
+use super::io::Output;
+use super::{Core, WinchSetpoint};
+use serde::Serialize;
+
+/// How the coordinator runs the winch.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum WinchMode {
+    /// Payout follows the robot, trimmed to hold the target back-tension.
+    Auto,
+    /// The drive holds the target tension (reversing, retrieval).
+    Tension,
+    /// Brake on.
+    Lock,
+    /// A fixed line speed set by an operator, m/s.
+    Manual(f64),
+}
+
+impl WinchMode {
+    /// snake_case name (`manual` without its speed).
+    pub const fn name(self) -> &'static str {
+        match self {
+            WinchMode::Auto => "auto",
+            WinchMode::Tension => "tension",
+            WinchMode::Lock => "lock",
+            WinchMode::Manual(_) => "manual",
+        }
+    }
+}
+
+impl Core {
+    /// The winch: hold on link loss; tension while reversing or on slack or over-tension;
+    /// else the operator's mode.
+    pub(super) fn act_winch(&mut self, reversing: bool, out: &mut Vec<Output>) {
+        let mode = if self.stopping {
+            WinchMode::Lock
+        } else if !self.link_up || self.alarms.contains_key(&AlarmKind::OverTension) {
+            if self.alarms.contains_key(&AlarmKind::OverTension) {
+                WinchMode::Tension
+            } else {
+                WinchMode::Lock
+            }
+        } else if reversing || self.alarms.contains_key(&AlarmKind::Slack) {
+            WinchMode::Tension
+        } else {
+            self.winch_mode
+        };
+        let sp = match mode {
+            WinchMode::Lock => WinchSetpoint::Lock,
+            WinchMode::Tension => WinchSetpoint::Tension(self.cfg.back_tension_n),
+            WinchMode::Manual(v) => {
+                WinchSetpoint::Speed(v.clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s))
+            }
+            WinchMode::Auto => self.auto_speed(),
+        };
+        if self.sent_winch != Some(sp) {
+            out.push(Output::Winch(sp));
+            self.sent_winch = Some(sp);
+        }
+    }
+
+    /// AUTO: pay out at the robot's speed, trimmed by the tension error with a gain from the
+    /// tether's stiffness (so the loop has the same time constant at 10 m and at 1500 m).
+    pub(super) fn auto_speed(&self) -> WinchSetpoint {
+        let (Some(t), Some(w)) = (self.last_telemetry, self.last_winch) else {
+            return WinchSetpoint::Tension(self.cfg.back_tension_n);
+        };
+        let k = self.cfg.tether_ea_n / (w.payout_m.max(0.0) + self.cfg.surface_run_m);
+        let trim = (w.tension_n - self.cfg.back_tension_n) / (k * self.cfg.auto_tau_s);
+        // Quantise to the drive's 0.1 mm/s so unchanged setpoints are not resent, then limit.
+        let v = ((f64::from(t.speed_m_s) + trim) * 1e4).round() / 1e4;
+        WinchSetpoint::Speed(v.clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s))
+    }
+}

@@ -1,0 +1,309 @@
+//! Operator commands: each checked against the core's state (refused with a reason in plain
+//! words, or taken), and the results of the robot commands they led to, fed back.
+
+use super::alarms::{Alarm, AlarmKind, AlarmPhase, Severity};
+use super::io::{Operator, Output, Refusal};
+use super::mission::{Checkpoint, State};
+use super::traction::TractionMonitor;
+use super::{Core, MAX_SPEED_M_S, Manual, describe_preload, frame_index, names};
+use crate::commands::CommandResult;
+use protocol::{Command, Failsafes, Reject};
+
+impl Core {
+    pub(super) fn operator(
+        &mut self,
+        now_s: f64,
+        op: Operator,
+        out: &mut Vec<Output>,
+    ) -> Result<(), Refusal> {
+        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
+        let by_hand = |what: &str| -> Result<(), Refusal> {
+            if running {
+                Err(Refusal::new("mission_running", format!("a mission is running; pause it before {what}")))
+            } else {
+                Ok(())
+            }
+        };
+        match op {
+            Operator::Plan(profile) => {
+                if self.mission_active() {
+                    return Err(Refusal::new("mission_active", "a run is in progress; the plan stays"));
+                }
+                self.traction = TractionMonitor::new(self.traction.params.clone(), profile);
+            }
+            Operator::StartMission(steps) => {
+                if self.mission_active() {
+                    return Err(Refusal::new("mission_active", "a run is in progress (running or paused)"));
+                }
+                if self.stopping {
+                    return Err(Refusal::new("stopping", "the station is shutting down"));
+                }
+                // The mission takes over from anything set by hand.
+                self.manual = Manual::default();
+                self.mission = Some(Checkpoint::start(steps));
+                self.checkpoint(out);
+            }
+            Operator::Pause => {
+                if !running {
+                    return Err(Refusal::new("not_running", "no mission is running"));
+                }
+                self.pause("paused by the operator".into(), out);
+            }
+            Operator::Resume => {
+                if !self.mission.as_ref().is_some_and(|m| m.state == State::Paused) {
+                    return Err(Refusal::new("not_paused", "no mission is paused"));
+                }
+                if let Some(k) = self.blocking() {
+                    return Err(Refusal::new(
+                        "alarm_active",
+                        format!("the {} alarm holds the robot; clear it first", k.name()),
+                    ));
+                }
+                if !self.link_up {
+                    return Err(Refusal::new("link_down", "no link to the robot"));
+                }
+                if let Some(m) = &mut self.mission {
+                    m.state = State::Running;
+                    m.reason = None;
+                }
+                self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
+                self.checkpoint(out);
+            }
+            Operator::Abort => {
+                if !self.mission_active() {
+                    return Err(Refusal::new("no_mission", "no mission is running or paused"));
+                }
+                if let Some(m) = &mut self.mission {
+                    m.state = State::Aborted;
+                    m.reason = Some("aborted by the operator".into());
+                }
+                self.checkpoint(out);
+            }
+            Operator::ClearAlarm(kind, why) => {
+                if !self.alarms.contains_key(&kind) {
+                    return Err(Refusal::new("not_active", format!("no {} alarm is active", kind.name())));
+                }
+                if kind == AlarmKind::LinkLoss && !self.link_up {
+                    return Err(Refusal::new("link_down", "the link is still down"));
+                }
+                let a = self.alarms.remove(&kind).expect("checked");
+                out.push(Output::Alarm(Alarm {
+                    kind,
+                    severity: a.severity,
+                    reason: format!("cleared: {why}"),
+                    phase: AlarmPhase::Cleared,
+                }));
+                match kind {
+                    AlarmKind::Slip => self.slipping_since = None,
+                    AlarmKind::Snag => self.snag_since = None,
+                    _ => {}
+                }
+                // The failsafe the alarm names is cleared on the robot, and only that one.
+                let bits = self.failsafes_of(kind);
+                if kind == AlarmKind::RobotFailsafe {
+                    self.robot_alarm_bits = Failsafes::NONE;
+                }
+                if !bits.is_empty() && self.link_up {
+                    self.clear_on_robot(now_s, bits, out);
+                }
+            }
+            Operator::ClearFailsafes(f) => {
+                if !self.link_up {
+                    return Err(Refusal::new("link_down", "no link to the robot"));
+                }
+                self.clear_on_robot(now_s, f, out);
+            }
+            Operator::Winch(mode) => self.winch_mode = mode,
+            Operator::EmergencyStop => {
+                out.push(Output::Robot(Command::EmergencyStop));
+                self.estop_pending = true;
+                self.sent_velocity = Some(0.0);
+                self.manual.velocity_m_s = 0.0;
+                self.raise(
+                    now_s,
+                    AlarmKind::EmergencyStop,
+                    Severity::Critical,
+                    "emergency stop by an operator".into(),
+                    out,
+                );
+            }
+            Operator::Drive { velocity_m_s } => {
+                by_hand("driving by hand")?;
+                let max = MAX_SPEED_M_S;
+                if !(velocity_m_s.is_finite() && velocity_m_s.abs() <= max + 1e-9) {
+                    return Err(Refusal::new(
+                        "out_of_range",
+                        format!("velocity {velocity_m_s} m/s is outside ±{max:.4} m/s"),
+                    ));
+                }
+                if velocity_m_s != 0.0 {
+                    if let Some(k) = self.blocking() {
+                        return Err(Refusal::new(
+                            "alarm_active",
+                            format!("the {} alarm holds the robot; clear it first", k.name()),
+                        ));
+                    }
+                    if !self.link_up {
+                        return Err(Refusal::new("link_down", "no link to the robot"));
+                    }
+                }
+                self.manual.velocity_m_s = velocity_m_s;
+            }
+            Operator::Stop => {
+                self.manual.velocity_m_s = 0.0;
+                if running {
+                    self.pause("stopped by the operator".into(), out);
+                }
+                // Sent even if the core believes the robot stands: the operator asked.
+                self.sent_velocity = None;
+            }
+            Operator::Preload { frame, target } => {
+                by_hand("setting the preload")?;
+                self.manual.preload[frame_index(frame)] = Some(target);
+            }
+            Operator::Arm { rpm } => {
+                by_hand("running the arm")?;
+                if rpm > 0.0
+                    && let Some(k) = self.blocking()
+                {
+                    return Err(Refusal::new(
+                        "alarm_active",
+                        format!("the {} alarm holds the robot; clear it first", k.name()),
+                    ));
+                }
+                self.manual.arm_rpm = rpm;
+            }
+            Operator::Jet { on, pressure_pa } => {
+                by_hand("opening the jet")?;
+                if on && let Some(k) = self.blocking() {
+                    return Err(Refusal::new(
+                        "alarm_active",
+                        format!("the {} alarm holds the robot; clear it first", k.name()),
+                    ));
+                }
+                self.manual.jet_pa = if on { pressure_pa.max(0.0) } else { 0.0 };
+            }
+            Operator::Shutdown => {
+                self.stopping = true;
+                self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
+                if let Some(m) = &mut self.mission
+                    && matches!(m.state, State::Running | State::Paused)
+                {
+                    m.state = State::Paused;
+                    m.reason = Some("the station was stopped".into());
+                    self.checkpoint(out);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A robot command ended. A failed one leaves the robot's state unknown: it is sent again
+    /// from what the core wants, and an operator's setting the robot refused is dropped.
+    pub(super) fn command_ended(
+        &mut self,
+        now_s: f64,
+        cmd: Command,
+        result: CommandResult,
+        out: &mut Vec<Output>,
+    ) {
+        if let CommandResult::Rejected { reason } = result {
+            match reason {
+                Reject::FailsafeActive { failsafes } => self.robot_failsafes_seen(now_s, failsafes, out),
+                Reject::CausePersists { failsafes } => {
+                    // Still latched: the alarm that stands for it comes back, saying why.
+                    self.clearing.0 = self.clearing.0.difference(failsafes);
+                    self.robot_failsafes = self.robot_failsafes.union(failsafes);
+                    let mut rest = failsafes;
+                    for kind in [AlarmKind::LinkLoss, AlarmKind::EmergencyStop, AlarmKind::Leak] {
+                        let bits = self.failsafes_of(kind);
+                        if failsafes.contains(bits) {
+                            rest = rest.difference(bits);
+                            self.raise(
+                                now_s,
+                                kind,
+                                Severity::Critical,
+                                format!("{} is still latched on the robot: its cause persists", names(bits)),
+                                out,
+                            );
+                        }
+                    }
+                    if !rest.is_empty() {
+                        self.robot_alarm_bits = self.robot_alarm_bits.union(rest);
+                        self.raise(
+                            now_s,
+                            AlarmKind::RobotFailsafe,
+                            Severity::Critical,
+                            format!("robot failsafe: {} (its cause persists)", names(rest)),
+                            out,
+                        );
+                    }
+                }
+                _ => {}
+            }
+        }
+        if cmd == Command::EmergencyStop && result == CommandResult::Done {
+            self.estop_pending = false;
+        }
+        if result == CommandResult::Done {
+            return;
+        }
+        let refused = matches!(result, CommandResult::Rejected { .. });
+        match cmd {
+            Command::Drive { velocity_m_s } => {
+                if refused && self.manual.velocity_m_s as f32 == velocity_m_s {
+                    self.manual.velocity_m_s = 0.0;
+                }
+                self.sent_velocity = None;
+            }
+            Command::Stop => self.sent_velocity = None,
+            Command::SetArm { rpm } => {
+                if refused && self.manual.arm_rpm as f32 == rpm {
+                    self.manual.arm_rpm = 0.0;
+                }
+                self.sent_arm = None;
+            }
+            Command::SetJet { pressure_pa, .. } => {
+                if refused && self.manual.jet_pa as f32 == pressure_pa {
+                    self.manual.jet_pa = 0.0;
+                }
+                self.sent_jet = None;
+            }
+            Command::SetPreload { frame, target } => {
+                let i = frame_index(frame);
+                if refused && self.manual.preload[i] == Some(target) {
+                    self.manual.preload[i] = None;
+                }
+                self.sent_preload[i] = None;
+            }
+            Command::ClearFailsafe { failsafes } if !refused => {
+                // Not known to have been cleared: take the latched bits as news again.
+                self.clearing.0 = self.clearing.0.difference(failsafes);
+            }
+            _ => {}
+        }
+    }
+
+    /// What a reconnect sends again, in words for the event log.
+    pub(super) fn restore_text(&self) -> String {
+        let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
+        let [front, rear] = self.preload_targets(x);
+        let mut text = format!(
+            "link up: preload front {}, rear {} sent again; the robot stays stopped",
+            describe_preload(front),
+            describe_preload(rear)
+        );
+        let m = self.manual;
+        if m.arm_rpm > 0.0 || m.jet_pa > 0.0 {
+            text.push_str(&format!(
+                "; arm {:.0} rpm and jet {:.0} bar come back once no critical alarm holds the robot",
+                m.arm_rpm,
+                m.jet_pa / 1e5
+            ));
+        }
+        if self.estop_pending {
+            text.push_str("; the emergency stop is sent again");
+        }
+        text
+    }
+}

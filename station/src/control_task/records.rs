@@ -1,0 +1,227 @@
+//! The control task's records: the run in progress, its rows in the store (runs, events,
+//! audit, 1 Hz history) and its MCAP recording, written without waiting on the disk.
+
+use super::command_args;
+use super::command_name;
+use crate::commands::CommandResult;
+use crate::control::Alarm;
+use crate::control::mission::{Checkpoint, State};
+use crate::ids::{MissionId, RecordingState, RunId, RunState, Timeline};
+use crate::store::mcap_rec::{CommandRecord, Recorder, RobotEventRecord, Topic};
+use crate::store::{AuditRow, EventRow, Record, Store};
+use domain::clock::Clock;
+use protocol::Command;
+use std::path::PathBuf;
+
+/// Where records go.
+pub struct Recording {
+    /// The database.
+    pub store: Store,
+    /// The MCAP writer.
+    pub recorder: Recorder,
+    /// Where recordings are written.
+    pub dir: PathBuf,
+    /// The records' timeline.
+    pub timeline: Timeline,
+    /// The next run id to use.
+    pub next_run: RunId,
+    /// A run carried over from before a restart (interrupted), with its checkpoint.
+    pub resumed: Option<(RunId, Checkpoint)>,
+}
+
+/// The run in progress and where its records go.
+pub(super) struct Books {
+    /// Where records go.
+    pub(super) rec: Recording,
+    /// The run in progress (running or paused).
+    pub(super) run: Option<RunId>,
+    /// An MCAP file of the run is open.
+    pub(super) recording_open: bool,
+    /// The next part number of the run's recording (files rotate and resume in parts).
+    pub(super) part: u32,
+    /// When the last 1 Hz summary was stored (station clock, s).
+    pub(super) last_summary_s: f64,
+    /// When the last control snapshot was recorded (station clock, s).
+    pub(super) last_control_s: f64,
+    /// The recorder's failure was already raised as an alarm.
+    pub(super) recorder_fault: bool,
+    /// The stored mission the next run starts (none: an ad-hoc mission).
+    pub(super) pending_mission: Option<MissionId>,
+    /// The station is shutting down: a paused run is recorded as `stopped`.
+    pub(super) stopping: bool,
+    /// Recordings being finished on blocking threads (awaited at shutdown, so none is cut).
+    pub(super) closing: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Books {
+    pub(super) fn at_ms(&self, clock: Clock) -> i64 {
+        self.rec.timeline.ms_at(clock.now())
+    }
+
+    pub(super) fn ns(&self, clock: Clock) -> u64 {
+        self.rec.timeline.ns_at(clock.now())
+    }
+
+    /// The file of part `part` of run `run`'s recording.
+    pub(super) fn part_path(&self, run: RunId, part: u32) -> PathBuf {
+        let name = if part == 0 { format!("run-{run}.mcap") } else { format!("run-{run}.part{part}.mcap") };
+        self.rec.dir.join(name)
+    }
+
+    pub(super) fn open_recording(&mut self, run: RunId, clock: Clock) {
+        let path = self.part_path(run, self.part);
+        self.part += 1;
+        self.rec.recorder.open(path.clone());
+        self.recording_open = true;
+        let at_ms = self.at_ms(clock);
+        self.rec.store.record(Record::RecordingOpened {
+            run_id: run,
+            path: path.display().to_string(),
+            at_ms,
+        });
+    }
+
+    /// Finish the open recording (its summary and footer written) on a blocking thread.
+    pub(super) fn close_recording(&mut self, clock: Clock) -> Option<tokio::task::JoinHandle<()>> {
+        if !std::mem::take(&mut self.recording_open) {
+            return None;
+        }
+        let rec = self.rec.recorder.clone();
+        let store = self.rec.store.clone();
+        let at_ms = self.at_ms(clock);
+        let run = self.run?;
+        let path = self.part_path(run, self.part - 1);
+        Some(tokio::task::spawn_blocking(move || {
+            let (bytes, state) = match rec.close_and_wait() {
+                Ok(b) => (b as i64, RecordingState::Closed),
+                Err(e) => {
+                    tracing::error!("finishing {}: {e}", path.display());
+                    (std::fs::metadata(&path).map_or(0, |m| m.len() as i64), RecordingState::Closed)
+                }
+            };
+            store.record(Record::RecordingClosed { path: path.display().to_string(), at_ms, bytes, state });
+        }))
+    }
+
+    /// A checkpoint: start, record or end the run.
+    pub(super) fn checkpoint(&mut self, cp: &Checkpoint, clock: Clock) {
+        let at_ms = self.at_ms(clock);
+        let running = cp.state == State::Running;
+        if self.run.is_none() && running {
+            let id = self.rec.next_run;
+            self.rec.next_run = RunId(id.0 + 1);
+            self.run = Some(id);
+            self.part = 0;
+            self.rec.store.record(Record::RunStarted {
+                id,
+                mission_id: self.pending_mission.take(),
+                steps_json: serde_json::to_string(&cp.steps).unwrap_or_default(),
+                at_ms,
+            });
+        }
+        let Some(run) = self.run else { return };
+        if running && !self.recording_open {
+            self.open_recording(run, clock);
+        }
+        let ended = matches!(cp.state, State::Completed | State::Aborted);
+        let state = match cp.state {
+            State::Running => RunState::Running,
+            State::Paused if self.stopping => RunState::Stopped,
+            State::Paused => RunState::Paused,
+            State::Aborted => RunState::Aborted,
+            State::Completed => RunState::Completed,
+        };
+        self.rec.store.record(Record::RunState {
+            run_id: run,
+            state,
+            checkpoint_json: serde_json::to_string(cp).unwrap_or_default(),
+            at_ms,
+            ended,
+        });
+        if ended {
+            self.closing.retain(|h| !h.is_finished());
+            if let Some(h) = self.close_recording(clock) {
+                self.closing.push(h);
+            }
+            self.run = None;
+        }
+    }
+
+    pub(super) fn robot_event(&mut self, e: &protocol::Event, clock: Clock) {
+        let severity = e.severity.name();
+        let at_ms = self.at_ms(clock);
+        self.rec.store.record(Record::Event(EventRow {
+            run_id: self.run,
+            at_ms,
+            source: "robot".into(),
+            kind: e.kind.name().into(),
+            phase: "info".into(),
+            severity: severity.into(),
+            reason: e.kind.to_string(),
+        }));
+        if self.recording_open {
+            let r = RobotEventRecord {
+                robot_time_s: e.robot_time.as_secs_f64(),
+                severity: severity.into(),
+                kind: e.kind.name().into(),
+                text: e.kind.to_string(),
+            };
+            self.rec.recorder.message(Topic::RobotEvent, self.ns(clock), &r);
+        }
+    }
+
+    pub(super) fn alarm(&mut self, a: &Alarm, clock: Clock) {
+        let at_ms = self.at_ms(clock);
+        self.rec.store.record(Record::Event(EventRow {
+            run_id: self.run,
+            at_ms,
+            source: "station".into(),
+            kind: a.kind.name().into(),
+            phase: a.phase.name().into(),
+            severity: a.severity.name().into(),
+            reason: a.reason.clone(),
+        }));
+        if self.recording_open {
+            self.rec.recorder.message(Topic::Alarm, self.ns(clock), &crate::views::AlarmJson::from(a));
+        }
+    }
+
+    /// Something the core did on its own, for the event log.
+    pub(super) fn notice(&mut self, kind: &str, text: &str, clock: Clock) {
+        let at_ms = self.at_ms(clock);
+        self.rec.store.record(Record::Event(EventRow {
+            run_id: self.run,
+            at_ms,
+            source: "station".into(),
+            kind: kind.into(),
+            phase: "info".into(),
+            severity: "info".into(),
+            reason: text.into(),
+        }));
+    }
+
+    /// A robot command ended: audited and recorded.
+    pub(super) fn command_ended(&mut self, cmd: &Command, result: &CommandResult, clock: Clock) {
+        let now = clock.now();
+        self.rec.store.record(Record::Audit(AuditRow {
+            at_ms: self.at_ms(clock),
+            who: "control".into(),
+            action: command_name(cmd).into(),
+            detail: command_args(cmd).to_string(),
+            result: result.to_string(),
+        }));
+        if self.recording_open {
+            self.rec.recorder.message(
+                Topic::Command,
+                self.ns(clock),
+                &CommandRecord {
+                    command: command_name(cmd).into(),
+                    args: command_args(cmd),
+                    result: result.name().into(),
+                    reason: result.to_string(),
+                    at_s: now.as_secs_f64(),
+                },
+            );
+        }
+    }
+}
