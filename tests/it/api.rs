@@ -222,17 +222,11 @@ async fn missions_runs_logs_and_the_calculator() {
     let (s, b) = call(M::POST, &start, Some(OP1), None).await;
     assert_eq!((s, b["run_id"].as_i64()), (StatusCode::OK, Some(1)), "{b}");
     assert_eq!(call(M::POST, &start, Some(OP1), None).await.0, StatusCode::CONFLICT, "one run at a time");
-    let runs = tokio::time::timeout(Duration::from_secs(10), async {
-        loop {
-            let (_, r) = call(M::GET, &api("/runs"), Some(VIEWER), None).await;
-            if r.as_array().is_some_and(|a| !a.is_empty()) {
-                return r;
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+    let runs = eventually(Duration::from_secs(10), "the run listed", || async {
+        let (_, r) = call(M::GET, &api("/runs"), Some(VIEWER), None).await;
+        if r.as_array().is_some_and(|a| !a.is_empty()) { Ok(r) } else { Err(r) }
     })
-    .await
-    .expect("the run is listed");
+    .await;
     assert_eq!(runs[0]["state"], "running");
     let (s, b) = call(M::GET, &api("/runs/1"), Some(VIEWER), None).await;
     assert_eq!((s, b["progress"]["state"].as_str()), (StatusCode::OK, Some("running")));
@@ -253,17 +247,15 @@ async fn missions_runs_logs_and_the_calculator() {
     let (s, b) = call(M::GET, &api("/events?severity=bogus"), Some(VIEWER), None).await;
     assert_eq!((s, b["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("severity")));
     assert_eq!(call(M::GET, &api("/events?severity=info"), Some(VIEWER), None).await.0, StatusCode::OK);
-    let (_, a) = tokio::time::timeout(Duration::from_secs(5), async {
-        loop {
-            let r = call(M::GET, &api("/audit"), Some(VIEWER), None).await;
-            if r.1.as_array().is_some_and(|a| a.iter().any(|x| x["action"] == "abort")) {
-                return r;
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
+    let (_, a) = eventually(Duration::from_secs(5), "the abort audited", || async {
+        let r = call(M::GET, &api("/audit"), Some(VIEWER), None).await;
+        if r.1.as_array().is_some_and(|a| a.iter().any(|x| x["action"] == "abort")) {
+            Ok(r)
+        } else {
+            Err(r.1)
         }
     })
-    .await
-    .expect("audited");
+    .await;
     assert!(a.as_array().unwrap().iter().any(|x| x["action"] == "start_mission"
         && x["who"] == "op1"
         && x["result"].as_str().unwrap().starts_with("refused")));

@@ -112,8 +112,28 @@ pub async fn status(base: &str) -> Option<Value> {
     r.json().await.ok()
 }
 
-/// Poll the status every 20 ms until `cond` holds; panics with the last status after `limit`.
-/// Returns the status that satisfied it and the time it took.
+/// The one wait helper of the tests: poll `probe` every 20 ms until it yields a value, and
+/// return it; panic naming `what` (and the last thing seen, from `probe`'s `Err`) after
+/// `limit`. Never a bare sleep: the wait ends on the event itself.
+pub async fn eventually<T, E: std::fmt::Debug, Fut: std::future::Future<Output = Result<T, E>>>(
+    limit: Duration,
+    what: &str,
+    mut probe: impl FnMut() -> Fut,
+) -> T {
+    let start = Instant::now();
+    let mut last = None;
+    while start.elapsed() < limit {
+        match probe().await {
+            Ok(v) => return v,
+            Err(seen) => last = Some(seen),
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!("not {what} within {limit:?}; last seen: {last:#?}");
+}
+
+/// Poll the status until `cond` holds (through [`eventually`]); panics with the last status
+/// after `limit`. Returns the status that satisfied it and the time it took.
 pub async fn until(
     base: &str,
     limit: Duration,
@@ -121,17 +141,14 @@ pub async fn until(
     cond: impl Fn(&Value) -> bool,
 ) -> (Value, Duration) {
     let start = Instant::now();
-    let mut last = None;
-    while start.elapsed() < limit {
-        if let Some(s) = status(base).await {
-            if cond(&s) {
-                return (s, start.elapsed());
-            }
-            last = Some(s);
+    let s = eventually(limit, what, || async {
+        match status(base).await {
+            Some(s) if cond(&s) => Ok(s),
+            other => Err(other),
         }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    panic!("not {what} within {limit:?}; last status: {last:#?}");
+    })
+    .await;
+    (s, start.elapsed())
 }
 
 /// The link state of a status document.

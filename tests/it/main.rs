@@ -8,6 +8,7 @@ mod control;
 mod handshake;
 mod harness;
 mod link_commands;
+mod link_timers;
 mod manual;
 mod mission;
 mod processes;

@@ -127,12 +127,12 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
     let _ = before;
     let db = data.join("station.db");
     // A few flush periods of recording, then read what is committed and kill.
-    let mut last = status(&url).await.unwrap();
-    let t_end = std::time::Instant::now() + Duration::from_millis(2500);
-    while std::time::Instant::now() < t_end {
-        last = status(&url).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    let t0 = robot_time(&status(&url).await.unwrap()).unwrap();
+    // Two and a half wall seconds of flushes at 10x: 25 s of robot time.
+    let (last, _) = until(&url, Duration::from_secs(20), "25 s of robot time recorded", |s| {
+        robot_time(s).is_some_and(|t| t >= t0 + 25.0)
+    })
+    .await;
     let events_before = count(&db, "events").await;
     let audit_before = count(&db, "audit").await;
     let robot_time_before = last["telemetry"]["robot_time_s"].as_f64().unwrap();
@@ -154,17 +154,11 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
     assert!(audit_before > 0 && events_before > 0, "there was something to keep");
     // The recording was repaired at start and reads back with the mcap crate.
     // The repair is recorded by the store's writer, which commits every 50 ms.
-    let recs = tokio::time::timeout(Duration::from_secs(5), async {
-        loop {
-            let recs = store.recordings(RunId(1)).await.unwrap();
-            if recs[0].state != RecordingState::Open {
-                return recs;
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+    let recs = eventually(Duration::from_secs(5), "the repair recorded", || async {
+        let recs = store.recordings(RunId(1)).await.unwrap();
+        if recs[0].state != RecordingState::Open { Ok(recs) } else { Err(recs) }
     })
-    .await
-    .expect("the repair recorded");
+    .await;
     assert_eq!(recs[0].state, RecordingState::Repaired, "{recs:?}");
     let bytes = std::fs::read(&recs[0].path).unwrap();
     mcap::Summary::read(&bytes).unwrap().expect("a summary after the repair");

@@ -271,13 +271,7 @@ fn fill_json(v: &Value, ctx: &HashMap<&str, String>) -> Value {
 
 /// Wait (up to 5 s) until the station's published state satisfies `cond`.
 async fn settle(st: &Station, what: &str, cond: impl Fn(&Station) -> bool) {
-    tokio::time::timeout(Duration::from_secs(5), async {
-        while !cond(st) {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-    })
-    .await
-    .unwrap_or_else(|_| panic!("not {what} within 5 s"));
+    eventually(Duration::from_secs(5), what, || async { if cond(st) { Ok(()) } else { Err(()) } }).await;
 }
 
 /// The run's state as the API spells it.
@@ -389,17 +383,11 @@ async fn matrix(via: Via, st: &Station) {
         // The run's recording is listed once the store's writer commits it.
         if route.spec == "/api/v1/recordings/{id}" {
             let run_recs = format!("/api/v1/runs/{}/recordings", ctx["run"]);
-            let id = tokio::time::timeout(Duration::from_secs(5), async {
-                loop {
-                    let (_, b) = via.call("GET", &run_recs, Some(VIEWER), None).await;
-                    if let Some(id) = b[0]["id"].as_i64() {
-                        return id;
-                    }
-                    tokio::time::sleep(Duration::from_millis(20)).await;
-                }
+            let id = eventually(Duration::from_secs(5), "the run's recording listed", || async {
+                let (_, b) = via.call("GET", &run_recs, Some(VIEWER), None).await;
+                b[0]["id"].as_i64().ok_or(b)
             })
-            .await
-            .expect("the run's recording is listed");
+            .await;
             ctx.insert("recording", id.to_string());
         }
         let path = fill(route.path, &ctx);
@@ -475,21 +463,15 @@ fn the_debug_form_detector_finds_debug_text() {
 /// text holds a Rust `Debug` form. The e-stop is one command, audited once under the token.
 async fn the_books_hold_words_not_debug_text(via: &Via) {
     // The store's writer commits every 50 ms: wait for the matrix's last rows.
-    let (events, audit) = tokio::time::timeout(Duration::from_secs(5), async {
-        loop {
-            let (_, events) = via.call("GET", "/api/v1/events", Some(VIEWER), None).await;
-            let (_, audit) = via.call("GET", "/api/v1/audit", Some(VIEWER), None).await;
-            let leak_cleared =
-                events.as_array().unwrap().iter().any(|e| e["kind"] == "leak" && e["phase"] == "cleared");
-            let released = audit.as_array().unwrap().iter().any(|a| a["action"] == "release_lease");
-            if leak_cleared && released {
-                return (events, audit);
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+    let (events, audit) = eventually(Duration::from_secs(5), "the matrix's rows committed", || async {
+        let (_, events) = via.call("GET", "/api/v1/events", Some(VIEWER), None).await;
+        let (_, audit) = via.call("GET", "/api/v1/audit", Some(VIEWER), None).await;
+        let leak_cleared =
+            events.as_array().unwrap().iter().any(|e| e["kind"] == "leak" && e["phase"] == "cleared");
+        let released = audit.as_array().unwrap().iter().any(|a| a["action"] == "release_lease");
+        if leak_cleared && released { Ok((events, audit)) } else { Err((leak_cleared, released)) }
     })
-    .await
-    .expect("the matrix's rows committed");
+    .await;
     let (events, audit) = (events.as_array().unwrap(), audit.as_array().unwrap());
     assert!(events.len() > 5 && audit.len() > 20, "{} events, {} audit rows", events.len(), audit.len());
     let snake = |w: &str| {

@@ -120,25 +120,20 @@ async fn a_late_modbus_reply_is_never_used_the_winch_stays_controlled_and_the_li
         link_state(s) == "up" && s["winch"]["payout_m"].is_number()
     })
     .await;
-    tokio::time::timeout(Duration::from_secs(15), async {
-        while seen.replies.load(SeqCst) < 40 + 30 {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+    eventually(Duration::from_secs(15), "the drive answering after the late reply", || async {
+        let n = seen.replies.load(SeqCst);
+        if n >= 40 + 30 { Ok(()) } else { Err(n) }
     })
-    .await
-    .expect("the drive kept answering after the late reply");
+    .await;
     assert!(seen.late_done.load(SeqCst));
 
     // Still controlled: driving by hand changes the AUTO payout speed, which is written.
     assert_eq!(post(&url, "/control/lease", serde_json::json!({"reason": "winch test"})).await, 200);
     assert_eq!(post(&url, "/robot/drive", serde_json::json!({"velocity_m_min": 3.0})).await, 200);
-    tokio::time::timeout(Duration::from_secs(5), async {
-        while seen.writes_after.load(SeqCst) == 0 {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+    eventually(Duration::from_secs(5), "setpoints written after the late reply", || async {
+        if seen.writes_after.load(SeqCst) > 0 { Ok(()) } else { Err(()) }
     })
-    .await
-    .expect("setpoints written after the late reply");
+    .await;
     let (s, _) = until(&url, Duration::from_secs(5), "paying out", |s| {
         s["winch"]["line_speed_m_min"].as_f64().is_some_and(|v| v > 1.0)
     })

@@ -14,7 +14,8 @@ use std::collections::HashMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -94,21 +95,29 @@ impl Default for RecorderConfig {
 /// A handle to the recorder thread.
 #[derive(Clone)]
 pub struct Recorder {
-    tx: SyncSender<Job>,
+    /// One queue for everything, so an open or a close is never stuck behind a full queue
+    /// and nothing the control loop sends can block it.
+    tx: Sender<Job>,
+    /// Messages queued and not yet taken by the writer: beyond the configured bound a message
+    /// is dropped and counted instead of queued.
+    queued: Arc<AtomicUsize>,
+    /// The bound.
+    queue: usize,
     health: Arc<Mutex<RecorderHealth>>,
 }
 
 impl Recorder {
     /// Start the writer thread.
     pub fn start(cfg: RecorderConfig) -> Recorder {
-        let (tx, rx) = sync_channel(cfg.queue);
+        let (tx, rx) = channel();
         let health = Arc::new(Mutex::new(RecorderHealth::default()));
-        let h = health.clone();
+        let queued = Arc::new(AtomicUsize::new(0));
+        let (h, q, queue) = (health.clone(), queued.clone(), cfg.queue);
         std::thread::Builder::new()
             .name("mcap-writer".into())
-            .spawn(move || writer_thread(rx, h, cfg))
+            .spawn(move || writer_thread(rx, h, q, cfg))
             .expect("spawn the MCAP writer");
-        Recorder { tx, health }
+        Recorder { tx, queued, queue, health }
     }
 
     /// Current health.
@@ -116,7 +125,7 @@ impl Recorder {
         self.health.lock().expect("health").clone()
     }
 
-    /// Open a recording at `path` with the standard channels.
+    /// Open a recording at `path` with the standard channels. Never blocks.
     pub fn open(&self, path: PathBuf) {
         let schemas = standard_schemas();
         let _ = self.tx.send(Job::Open { path, schemas });
@@ -130,11 +139,11 @@ impl Recorder {
 
     /// Queue pre-encoded bytes. Never blocks.
     pub fn raw(&self, topic: Topic, log_time_ns: u64, data: Vec<u8>) {
-        match self.tx.try_send(Job::Message { topic, log_time_ns, data }) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.health.lock().expect("health").dropped += 1;
-            }
+        if self.queued.fetch_add(1, Ordering::Relaxed) >= self.queue
+            || self.tx.send(Job::Message { topic, log_time_ns, data }).is_err()
+        {
+            self.queued.fetch_sub(1, Ordering::Relaxed);
+            self.health.lock().expect("health").dropped += 1;
         }
     }
 
@@ -234,7 +243,12 @@ fn part_path(base: &Path, part: u32) -> PathBuf {
     }
 }
 
-fn writer_thread(rx: Receiver<Job>, health: Arc<Mutex<RecorderHealth>>, cfg: RecorderConfig) {
+fn writer_thread(
+    rx: Receiver<Job>,
+    health: Arc<Mutex<RecorderHealth>>,
+    queued: Arc<AtomicUsize>,
+    cfg: RecorderConfig,
+) {
     let mut open: Option<Open> = None;
     let fail = |e: &dyn std::fmt::Display| {
         let mut h = health.lock().expect("health");
@@ -255,7 +269,12 @@ fn writer_thread(rx: Receiver<Job>, health: Arc<Mutex<RecorderHealth>>, cfg: Rec
     };
     loop {
         let job = match rx.recv_timeout(cfg.flush_every) {
-            Ok(j) => Some(j),
+            Ok(j) => {
+                if matches!(j, Job::Message { .. }) {
+                    queued.fetch_sub(1, Ordering::Relaxed);
+                }
+                Some(j)
+            }
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         };
