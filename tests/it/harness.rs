@@ -167,3 +167,27 @@ pub fn test_config(data_dir: PathBuf) -> station::Config {
     cfg.tokens = Some(format!("harness:viewer:{HARNESS_SECRET}"));
     cfg
 }
+
+/// The records of a station that was stopped cleanly during run 1: the run `stopped`, its
+/// recording closed and opening with its summary, no link loss logged, the robot's stop
+/// confirmed (audited by the control task as done).
+pub async fn stopped_cleanly(db: &std::path::Path) {
+    use station::ids::{RecordingState, RunId, RunState};
+    let (store, _) = station::store::Store::open(db).await.unwrap();
+    let runs = store.runs().await.unwrap();
+    assert_eq!(runs[0].state, RunState::Stopped, "the run says the station stopped it");
+    let recs = store.recordings(RunId(1)).await.unwrap();
+    assert_eq!(recs[0].state, RecordingState::Closed, "{recs:?}");
+    let bytes = std::fs::read(&recs[0].path).unwrap();
+    mcap::Summary::read(&bytes).unwrap().expect("the MCAP opens with its summary and footer");
+    let events = store.events(0, i64::MAX, "info").await.unwrap();
+    assert!(
+        !events.iter().any(|e| e.kind == "link_loss"),
+        "no link loss logged for a clean shutdown: {events:?}"
+    );
+    let audit = store.audit(0, i64::MAX).await.unwrap();
+    assert!(
+        audit.iter().any(|a| a.who == "control" && a.action == "stop" && a.result == "done"),
+        "the robot confirmed its stop: {audit:?}"
+    );
+}

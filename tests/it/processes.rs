@@ -235,22 +235,7 @@ async fn sigterm_mid_run_stops_the_station_cleanly_and_the_restart_resumes_the_m
     assert!(exit.success(), "clean exit: {exit:?}");
 
     let db = data.join("station.db");
-    {
-        let (store, _) = station::store::Store::open(&db).await.unwrap();
-        let runs = store.runs().await.unwrap();
-        assert_eq!(runs[0].state, RunState::Stopped, "the run says the station stopped it");
-        let recs = store.recordings(RunId(1)).await.unwrap();
-        assert_eq!(recs[0].state, RecordingState::Closed, "{recs:?}");
-        let bytes = std::fs::read(&recs[0].path).unwrap();
-        mcap::Summary::read(&bytes).unwrap().expect("the MCAP opens with its summary");
-        let events = store.events(0, i64::MAX, "info").await.unwrap();
-        assert!(!events.iter().any(|e| e.kind == "link_loss"), "no link loss for a shutdown: {events:?}");
-        let audit = store.audit(0, i64::MAX).await.unwrap();
-        assert!(
-            audit.iter().any(|a| a.who == "control" && a.action == "stop" && a.result == "done"),
-            "the robot confirmed its stop: {audit:?}"
-        );
-    }
+    stopped_cleanly(&db).await;
 
     let (_station2, url2) = station(&["--sim", "--speedup", "10"], &data).await;
     let (s, _) = until(&url2, Duration::from_secs(20), "the mission back, paused", |s| {

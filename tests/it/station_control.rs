@@ -7,7 +7,6 @@ use station::Station;
 use station::commands::CommandResult;
 use station::control::Operator;
 use station::control::mission::{State, Step};
-use station::ids::{RecordingState, RunId, RunState};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
@@ -151,25 +150,7 @@ async fn a_clean_shutdown_mid_run_stops_the_robot_holds_the_winch_and_the_restar
     assert_eq!(m.reason.as_deref(), Some("the station was stopped"));
 
     let db = dir.path().join("station.db");
-    {
-        let (store, _) = station::store::Store::open(&db).await.unwrap();
-        let runs = store.runs().await.unwrap();
-        assert_eq!(runs[0].state, RunState::Stopped, "the run says the station stopped it");
-        let recs = store.recordings(RunId(1)).await.unwrap();
-        assert_eq!(recs[0].state, RecordingState::Closed, "{recs:?}");
-        let bytes = std::fs::read(&recs[0].path).unwrap();
-        mcap::Summary::read(&bytes).unwrap().expect("the MCAP opens with its summary and footer");
-        let events = store.events(0, i64::MAX, "info").await.unwrap();
-        assert!(
-            !events.iter().any(|e| e.kind == "link_loss"),
-            "no link loss logged for a clean shutdown: {events:?}"
-        );
-        let audit = store.audit(0, i64::MAX).await.unwrap();
-        assert!(
-            audit.iter().any(|a| a.action == "stop" && a.result == "done"),
-            "the stop confirmed: {audit:?}"
-        );
-    }
+    stopped_cleanly(&db).await;
 
     let (st, stop) = start(20.0).await;
     let url = format!("http://{}", st.http_addr);

@@ -53,15 +53,7 @@ impl Core {
                 if !self.mission.as_ref().is_some_and(|m| m.state == State::Paused) {
                     return Err(Refusal::new("not_paused", "no mission is paused"));
                 }
-                if let Some(k) = self.blocking() {
-                    return Err(Refusal::new(
-                        "alarm_active",
-                        format!("the {} alarm holds the robot; clear it first", k.name()),
-                    ));
-                }
-                if !self.link_up {
-                    return Err(Refusal::new("link_down", "no link to the robot"));
-                }
+                self.may_move()?;
                 if let Some(m) = &mut self.mission {
                     m.state = State::Running;
                     m.reason = None;
@@ -137,15 +129,7 @@ impl Core {
                     ));
                 }
                 if velocity_m_s != 0.0 {
-                    if let Some(k) = self.blocking() {
-                        return Err(Refusal::new(
-                            "alarm_active",
-                            format!("the {} alarm holds the robot; clear it first", k.name()),
-                        ));
-                    }
-                    if !self.link_up {
-                        return Err(Refusal::new("link_down", "no link to the robot"));
-                    }
+                    self.may_move()?;
                 }
                 self.manual.velocity_m_s = velocity_m_s;
             }
@@ -163,23 +147,15 @@ impl Core {
             }
             Operator::Arm { rpm } => {
                 by_hand("running the arm")?;
-                if rpm > 0.0
-                    && let Some(k) = self.blocking()
-                {
-                    return Err(Refusal::new(
-                        "alarm_active",
-                        format!("the {} alarm holds the robot; clear it first", k.name()),
-                    ));
+                if rpm > 0.0 {
+                    self.not_held()?;
                 }
                 self.manual.arm_rpm = rpm;
             }
             Operator::Jet { on, pressure_pa } => {
                 by_hand("opening the jet")?;
-                if on && let Some(k) = self.blocking() {
-                    return Err(Refusal::new(
-                        "alarm_active",
-                        format!("the {} alarm holds the robot; clear it first", k.name()),
-                    ));
+                if on {
+                    self.not_held()?;
                 }
                 self.manual.jet_pa = if on { pressure_pa.max(0.0) } else { 0.0 };
             }
@@ -305,5 +281,22 @@ impl Core {
             text.push_str("; the emergency stop is sent again");
         }
         text
+    }
+
+    /// No critical alarm holds the robot.
+    fn not_held(&self) -> Result<(), Refusal> {
+        match self.blocking() {
+            Some(k) => Err(Refusal::new(
+                "alarm_active",
+                format!("the {} alarm holds the robot; clear it first", k.name()),
+            )),
+            None => Ok(()),
+        }
+    }
+
+    /// The robot may be set moving: nothing holds it and the link is up.
+    fn may_move(&self) -> Result<(), Refusal> {
+        self.not_held()?;
+        if self.link_up { Ok(()) } else { Err(Refusal::new("link_down", "no link to the robot")) }
     }
 }
