@@ -20,6 +20,8 @@ pub trait WinchDriver: Send {
     fn read(&mut self) -> BoxFuture<'_, io::Result<WinchReading>>;
     /// Set the drive's mode and setpoint.
     fn write(&mut self, sp: WinchSetpoint) -> BoxFuture<'_, io::Result<()>>;
+    /// Reset the drive's latched faults (WINCH.md: write 1 to `COMMAND`).
+    fn reset_faults(&mut self) -> BoxFuture<'_, io::Result<()>>;
 }
 
 /// Where the winch drive is: `tcp:HOST:PORT` or `rtu:PATH[@BAUD]`.
@@ -209,6 +211,13 @@ impl WinchDriver for ModbusWinch {
     fn write(&mut self, sp: WinchSetpoint) -> BoxFuture<'_, io::Result<()>> {
         Box::pin(self.do_write(sp))
     }
+    fn reset_faults(&mut self) -> BoxFuture<'_, io::Result<()>> {
+        Box::pin(self.exchange(|ctx| {
+            Box::pin(async move {
+                ctx.write_single_register(holding::COMMAND, 1).await.map_err(modbus_err)?.map_err(modbus_err)
+            })
+        }))
+    }
 }
 
 /// The drive's fault bits (WINCH.md), by name.
@@ -236,6 +245,8 @@ pub struct WinchHandle {
     pub written: watch::Receiver<Option<WinchSetpoint>>,
     /// Counters.
     pub stats: std::sync::Arc<WinchStats>,
+    /// Ask the task to reset the drive's latched faults.
+    pub reset: mpsc::Sender<()>,
 }
 
 /// Start the winch task: it owns the driver, reads the drive every `period` of the station's
@@ -251,6 +262,7 @@ pub fn start(
     let (setpoint, mut wanted) = watch::channel(None);
     let (readings_tx, readings) = mpsc::channel(8);
     let (written_tx, written_rx) = watch::channel(None);
+    let (reset, mut reset_rx) = mpsc::channel(4);
     let stats = std::sync::Arc::new(WinchStats::default());
     let counters = stats.clone();
     let task = async move {
@@ -262,6 +274,12 @@ pub fn start(
             tokio::select! {
                 _ = shutdown.cancelled() => break,
                 _ = tick.tick() => {}
+            }
+            if reset_rx.try_recv().is_ok() {
+                match driver.reset_faults().await {
+                    Ok(()) => tracing::info!("winch drive: latched faults reset"),
+                    Err(e) => tracing::warn!("winch drive: fault reset failed: {e}"),
+                }
             }
             let want = *wanted.borrow_and_update();
             let wrote = match want {
@@ -306,5 +324,5 @@ pub fn start(
             tracing::error!("shutting down: the winch setpoint {} was not written: {e}", sp.name());
         }
     };
-    (WinchHandle { setpoint, readings, written: written_rx, stats }, task)
+    (WinchHandle { setpoint, readings, written: written_rx, stats, reset }, task)
 }

@@ -410,3 +410,23 @@ async fn status_and_the_websocket_carry_the_winch_measured_and_commanded() {
     stop.cancel();
     st.join().await;
 }
+
+#[tokio::test]
+async fn opening_the_jet_needs_a_pressure() {
+    let (st, url, stop, _dir) = api_station().await;
+    let api = |p: &str| format!("{url}/api/v1{p}");
+    let lease = json!({"reason": "jet"});
+    assert_eq!(call(reqwest::Method::POST, &api("/control/lease"), Some(OP1), Some(lease)).await.0, 200);
+    for body in [json!({"on": true}), json!({"on": true, "pressure_bar": 0.0})] {
+        let (s, b) = call(reqwest::Method::POST, &api("/robot/jet"), Some(OP1), Some(body.clone())).await;
+        assert_eq!(
+            (s, b["field"].as_str()),
+            (StatusCode::UNPROCESSABLE_ENTITY, Some("pressure_bar")),
+            "{body}: {b}"
+        );
+    }
+    let (s, b) = call(reqwest::Method::POST, &api("/robot/jet"), Some(OP1), Some(json!({"on": false}))).await;
+    assert_eq!(s, StatusCode::OK, "closing needs none: {b}");
+    stop.cancel();
+    st.join().await;
+}

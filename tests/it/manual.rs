@@ -188,3 +188,28 @@ fn a_reconnect_restores_the_operators_preload_arm_and_jet_but_never_motion() {
     assert_eq!(h.fw.plant.jet_pressure_pa, 1.0e7, "jet restored");
     assert_eq!(h.fw.plant.velocity_m_s, 0.0, "motion never resumes by itself");
 }
+
+#[test]
+fn the_winch_cannot_be_locked_under_a_moving_robot_and_a_winch_fault_clear_resets_the_drive() {
+    use station::control::{WinchMode, WinchReading};
+    let mut h = harness(Profile::level(), 50.0);
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    h.run_until(5.0, |_| false);
+    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Winch(WinchMode::Lock));
+    assert_eq!(verdict.expect_err("refused while moving").code, "robot_moving");
+    assert!(!outs.iter().any(|o| matches!(o, Output::Winch(_))), "the winch is not touched: {outs:?}");
+    operate(&mut h, Operator::Stop);
+    h.run_until(10.0, |h| h.fw.plant.velocity_m_s == 0.0);
+    h.run_until(1.0, |_| false);
+    operate(&mut h, Operator::Winch(WinchMode::Lock));
+
+    // A latched drive fault raises winch_fault; clearing it resets the drive's faults.
+    let faulty = WinchReading { faults: robot_stub::winch::fault::WATCHDOG, ..h.winch_reading() };
+    h.feed(station::control::Input::Winch(faulty));
+    assert!(raised(&h, AlarmKind::WinchFault).is_some());
+    let (verdict, outs) = h
+        .core
+        .operate(h.now.as_secs_f64(), Operator::ClearAlarm(AlarmKind::WinchFault, "drive checked".into()));
+    verdict.unwrap();
+    assert!(outs.contains(&Output::WinchResetFaults), "{outs:?}");
+}

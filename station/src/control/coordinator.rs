@@ -38,7 +38,8 @@ impl Core {
     /// else the operator's mode.
     pub(super) fn act_winch(&mut self, reversing: bool, out: &mut Vec<Output>) {
         let mode = if self.stopping {
-            WinchMode::Lock
+            // Hold the tether taut while the robot stops; brake once it is confirmed standing.
+            if self.winch_locked_for_shutdown { WinchMode::Lock } else { WinchMode::Tension }
         } else if !self.link_up || self.alarms.contains_key(&AlarmKind::OverTension) {
             if self.alarms.contains_key(&AlarmKind::OverTension) {
                 WinchMode::Tension

@@ -93,6 +93,8 @@ pub enum Output {
     Alarm(Alarm),
     /// The mission changed: store this.
     Checkpoint(Checkpoint),
+    /// Reset the winch drive's latched faults (an operator cleared the `winch_fault` alarm).
+    WinchResetFaults,
     /// Something the core did on its own that the operator should find in the log (say, the
     /// state restored after a reconnect).
     Notice {

@@ -196,6 +196,8 @@ pub struct Core {
     estop_pending: bool,
     /// The station is shutting down.
     stopping: bool,
+    /// Shutting down and the robot's stop confirmed: the winch brakes.
+    winch_locked_for_shutdown: bool,
     /// The last reach scan: when (s) and its result.
     reach: Option<(f64, Option<f64>)>,
 }
@@ -226,6 +228,7 @@ impl Core {
             manual: Manual::default(),
             estop_pending: false,
             stopping: false,
+            winch_locked_for_shutdown: false,
             reach: None,
         }
     }
@@ -294,6 +297,14 @@ impl Core {
             }
         }
         out.push(format!("slow down: margin {:.0} N at {:.1} m", t.margin_n, t.chainage_m));
+        out
+    }
+
+    /// Shutting down, the robot's stop confirmed (or given up on): brake the winch.
+    pub fn lock_winch_for_shutdown(&mut self, now_s: f64) -> Vec<Output> {
+        self.winch_locked_for_shutdown = true;
+        let mut out = Vec::new();
+        self.act(now_s, &mut out);
         out
     }
 

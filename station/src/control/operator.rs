@@ -1,6 +1,7 @@
 //! Operator commands: each checked against the core's state (refused with a reason in plain
 //! words, or taken), and the results of the robot commands they led to, fed back.
 
+use super::WinchMode;
 use super::alarms::{Alarm, AlarmKind, AlarmPhase, Severity};
 use super::io::{Operator, Output, Refusal};
 use super::mission::{Checkpoint, State};
@@ -88,6 +89,8 @@ impl Core {
                 match kind {
                     AlarmKind::Slip => self.slipping_since = None,
                     AlarmKind::Snag => self.snag_since = None,
+                    // The drive's latched faults are reset through its command register.
+                    AlarmKind::WinchFault => out.push(Output::WinchResetFaults),
                     _ => {}
                 }
                 // The failsafe the alarm names is cleared on the robot, and only that one.
@@ -105,7 +108,21 @@ impl Core {
                 }
                 self.clear_on_robot(now_s, f, out);
             }
-            Operator::Winch(mode) => self.winch_mode = mode,
+            Operator::Winch(mode) => {
+                let moving = self.last_telemetry.is_some_and(|t| t.speed_m_s.abs() > 0.005)
+                    || self.manual.velocity_m_s != 0.0
+                    || running;
+                if mode == WinchMode::Lock && moving {
+                    return Err(Refusal::new(
+                        "robot_moving",
+                        format!(
+                            "the robot is moving: stop it before the winch goes to {} (the tether would be pulled or left slack)",
+                            mode.name()
+                        ),
+                    ));
+                }
+                self.winch_mode = mode;
+            }
             Operator::EmergencyStop => {
                 out.push(Output::Robot(Command::EmergencyStop));
                 self.estop_pending = true;

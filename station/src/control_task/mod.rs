@@ -241,9 +241,9 @@ pub fn start(
         let mut telemetry = link.telemetry.clone();
         let mut status = link.status.clone();
         let mut robot_events = link.robot_events();
-        let (setpoint, mut readings, mut winch_written) = match winch {
-            Some(w) => (Some(w.setpoint), Some(w.readings), Some(w.written)),
-            None => (None, None, None),
+        let (setpoint, mut readings, mut winch_written, winch_reset) = match winch {
+            Some(w) => (Some(w.setpoint), Some(w.readings), Some(w.written), Some(w.reset)),
+            None => (None, None, None, None),
         };
         // Subscribed only while a recording is open: the link re-encodes frames only for
         // subscribers, so outside a run the hot path does no extra work.
@@ -254,7 +254,13 @@ pub fn start(
         let mut beat = clock.interval(timing.heartbeat);
         let mut last_tick_s = f64::INFINITY;
         let mut tick_started = None;
-        let mut io = Io { link: &link, setpoint: setpoint.as_ref(), alarms: &alarms_tx, clock };
+        let mut io = Io {
+            link: &link,
+            setpoint: setpoint.as_ref(),
+            reset: winch_reset.as_ref(),
+            alarms: &alarms_tx,
+            clock,
+        };
         loop {
             match (books.recording_open, raw_frames.is_some()) {
                 (true, false) => raw_frames = Some(link.raw_frames()),
@@ -446,6 +452,9 @@ pub fn start(
             if tokio::time::timeout(SHUTDOWN_WAIT, drain).await.is_err() {
                 tracing::warn!("shutting down: the robot did not confirm its stop within {SHUTDOWN_WAIT:?}");
             }
+            // The robot stands (or did not say so in time): now brake the winch.
+            let outs = core.lock_winch_for_shutdown(clock.now().as_secs_f64());
+            let _ = io.carry_out(outs, &mut books, None).await;
             // The winch held: wait for the drive to acknowledge LOCK, and a period to act on it.
             if let Some(w) = winch_written.as_mut() {
                 let locked = async { w.wait_for(|sp| *sp == Some(WinchSetpoint::Lock)).await.is_ok() };
@@ -512,6 +521,7 @@ async fn next_reading(rx: &mut Option<mpsc::Receiver<WinchReading>>) -> Option<W
 struct Io<'a> {
     link: &'a LinkHandle,
     setpoint: Option<&'a watch::Sender<Option<WinchSetpoint>>>,
+    reset: Option<&'a mpsc::Sender<()>>,
     alarms: &'a watch::Sender<AlarmLog>,
     clock: Clock,
 }
@@ -548,6 +558,11 @@ impl Io<'_> {
                     self.alarms.send_modify(|log| log.push(a));
                 }
                 Output::Checkpoint(cp) => books.checkpoint(&cp, self.clock),
+                Output::WinchResetFaults => {
+                    if let Some(tx) = self.reset {
+                        let _ = tx.try_send(());
+                    }
+                }
                 Output::Notice { kind, text } => {
                     tracing::info!("{kind}: {text}");
                     books.notice(kind, &text, self.clock);

@@ -320,7 +320,7 @@ async fn arm(
 pub struct Jet {
     /// Valve open.
     on: bool,
-    /// Target pressure, bar (0–200).
+    /// Target pressure, bar (0–200; above 0 when `on`).
     #[serde(default)]
     pressure_bar: f64,
 }
@@ -338,6 +338,12 @@ async fn jet(
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         let bar = within("pressure_bar", b.pressure_bar, JET_BAR.0, JET_BAR.1)?;
+        if b.on && bar <= 0.0 {
+            return Err(ApiError::BadValue {
+                field: "pressure_bar".into(),
+                expected: format!("a pressure above 0 and up to {} bar to open the jet", JET_BAR.1),
+            });
+        }
         through_core(&st, Operator::Jet { on: b.on, pressure_pa: bar * 1e5 }).await
     })
     .await

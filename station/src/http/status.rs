@@ -41,13 +41,16 @@ async fn status(
     let now = st.clock.now();
     let link = st.link.status.borrow().clone();
     let sample = *st.link.telemetry.borrow();
+    // One borrow, cloned and released at once: two read guards of one watch alive together
+    // deadlock with the control task's `send_replace` waiting between them.
+    let snap = st.control.snapshot.borrow().clone();
     Ok(Json(StatusJson {
         station_time_s: now.as_secs_f64(),
         link,
         telemetry: sample.as_ref().map(|s| TelemetryJson::from(&s.telemetry)),
         telemetry_age_ms: sample.map(|s| now.saturating_sub(s.received).as_secs_f64() * 1e3),
-        winch: WinchJson::from_snapshot(&st.control.snapshot.borrow()),
-        control: ControlJson::from(&*st.control.snapshot.borrow()),
+        winch: WinchJson::from_snapshot(&snap),
+        control: ControlJson::from(&snap),
         alarm_log: st.control.alarms.borrow().recent.iter().map(crate::views::AlarmJson::from).collect(),
         lease: st.lease.get(),
     }))
