@@ -70,7 +70,7 @@ pub enum ApiError {
         what: String,
     },
     /// The control core refused the command: nothing was sent.
-    #[error("refused: {reason}")]
+    #[error("{reason}")]
     Refused {
         /// snake_case code (`mission_running`, `alarm_active`, …).
         code: String,
