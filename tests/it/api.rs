@@ -373,6 +373,15 @@ async fn status_and_the_websocket_carry_the_winch_measured_and_commanded() {
         call(reqwest::Method::POST, &format!("{url}/api/v1/control/lease"), Some(OP1), Some(lease)).await.0,
         200
     );
+    // Into the pipe first: the robot does not reverse out of the entrance.
+    let fwd = json!({"velocity_m_min": 5.0});
+    let (s, b) =
+        call(reqwest::Method::POST, &format!("{url}/api/v1/robot/drive"), Some(OP1), Some(fwd)).await;
+    assert_eq!(s, 200, "{b}");
+    until(&url, Duration::from_secs(20), "a metre and a half in", |s| {
+        s["telemetry"]["odometry_m"].as_f64() > Some(1.5)
+    })
+    .await;
     let drive = json!({"velocity_m_min": -2.0});
     let (s, b) =
         call(reqwest::Method::POST, &format!("{url}/api/v1/robot/drive"), Some(OP1), Some(drive)).await;

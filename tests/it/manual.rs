@@ -213,3 +213,22 @@ fn the_winch_cannot_be_locked_under_a_moving_robot_and_a_winch_fault_clear_reset
     verdict.unwrap();
     assert!(outs.contains(&Output::WinchResetFaults), "{outs:?}");
 }
+
+#[test]
+fn reversing_by_hand_stops_at_the_entrance_and_is_refused_there() {
+    let mut h = harness(Profile::level(), 3.0);
+    h.run_until(1.0, |_| false);
+    operate(&mut h, Operator::Drive { velocity_m_s: -FULL });
+    let stopped = h.run_until(120.0, |h| {
+        h.log.iter().any(|(_, o)| matches!(o, Output::Notice { kind: "entrance_reached", .. }))
+    });
+    assert!(stopped, "the core stopped the reversing robot at the entrance");
+    h.run_until(10.0, |_| false);
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0);
+    let x = h.fw.plant.position_m;
+    assert!(x > 0.2 && x <= 0.55, "stands at {x:.2} m, inside the pipe");
+    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: -FULL });
+    assert_eq!(verdict.expect_err("refused at the entrance").code, "at_entrance");
+    assert!(!outs.iter().any(|o| matches!(o, Output::Robot(Command::Drive { .. }))));
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+}

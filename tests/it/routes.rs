@@ -323,8 +323,8 @@ async fn matrix(via: Via, st: &Station) {
         if route.need == Need::Lease || route.path == "/api/v1/control/lease" && m == "POST" {
             let (s, b) = via.call(m, &path, Some(OP2), body.as_ref()).await;
             assert_eq!(
-                (s, b["holder"].as_str()),
-                (StatusCode::CONFLICT, Some("op1")),
+                (s, b["holder"].as_str(), b["code"].as_str()),
+                (StatusCode::CONFLICT, Some("op1"), Some("lease_held")),
                 "{what} while op1 holds the lease"
             );
         }

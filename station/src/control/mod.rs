@@ -34,6 +34,10 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use traction::{TractionMonitor, TractionState};
 
+/// Reversing by hand stops here, m of chainage: the robot stays in the pipe (a Return step
+/// ends at the same place).
+pub const ENTRANCE_M: f64 = 0.5;
+
 /// The robot's speed limit, m/s (5 m/min).
 pub const MAX_SPEED_M_S: f64 = 5.0 / 60.0;
 
@@ -431,7 +435,16 @@ impl Core {
                 w
             }
             Some(_) if running => Want::STOP,
-            // No mission running: what the operator set by hand (reversing holds tension).
+            // No mission running: what the operator set by hand (reversing holds tension and
+            // stops at the entrance).
+            _ if self.manual.velocity_m_s < 0.0 && x <= ENTRANCE_M => {
+                self.manual.velocity_m_s = 0.0;
+                out.push(Output::Notice {
+                    kind: "entrance_reached",
+                    text: format!("reversing by hand stopped at the entrance ({x:.2} m)"),
+                });
+                Want { arm_rpm: self.manual.arm_rpm, jet_pa: self.manual.jet_pa, ..Want::STOP }
+            }
             _ => Want {
                 velocity_m_s: self.manual.velocity_m_s,
                 arm_rpm: self.manual.arm_rpm,

@@ -6,7 +6,7 @@ use super::alarms::{Alarm, AlarmKind, AlarmPhase, Severity};
 use super::io::{Operator, Output, Refusal};
 use super::mission::{Checkpoint, State};
 use super::traction::TractionMonitor;
-use super::{Core, MAX_SPEED_M_S, Manual, describe_preload, frame_index, names};
+use super::{Core, ENTRANCE_M, MAX_SPEED_M_S, Manual, describe_preload, frame_index, names};
 use crate::commands::CommandResult;
 use protocol::{Command, Failsafes, Reject};
 
@@ -147,6 +147,13 @@ impl Core {
                 }
                 if velocity_m_s != 0.0 {
                     self.may_move()?;
+                }
+                let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
+                if velocity_m_s < 0.0 && x <= ENTRANCE_M {
+                    return Err(Refusal::new(
+                        "at_entrance",
+                        format!("the robot is at the entrance ({x:.2} m): it cannot reverse further"),
+                    ));
                 }
                 self.manual.velocity_m_s = velocity_m_s;
             }

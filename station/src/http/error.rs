@@ -158,7 +158,19 @@ impl IntoResponse for ApiError {
                 body["min"] = json!(min);
                 body["max"] = json!(max);
             }
-            ApiError::LeaseHeld { holder } => body["holder"] = json!(holder),
+            ApiError::LeaseHeld { holder } => {
+                body["holder"] = json!(holder);
+                body["code"] = json!("lease_held");
+                body["reason"] = json!(self.to_string());
+            }
+            ApiError::NoLease => {
+                body["code"] = json!("no_lease");
+                body["reason"] = json!(self.to_string());
+            }
+            ApiError::Busy(why) => {
+                body["code"] = json!("busy");
+                body["reason"] = json!(why);
+            }
             ApiError::BadValue { field, .. } => body["field"] = json!(field),
             ApiError::Refused { code, reason } => {
                 body["code"] = json!(code);
