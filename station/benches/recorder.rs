@@ -53,6 +53,10 @@ async fn sqlite(n: i64, dir: &std::path::Path) -> f64 {
             slip_ratio: 0.01,
             pitch_deg: 0.0,
             roll_deg: 0.0,
+            supply_voltage_v: Some(370.0),
+            supply_power_w: Some(2400.0),
+            arm_rpm: Some(20.0),
+            jet_pressure_bar: Some(150.0),
         };
         while !store.record(Record::Summary(row.clone())) {
             tokio::task::yield_now().await;

@@ -48,6 +48,8 @@ pub struct Station {
     pub router: axum::Router,
     /// The stored pipeline of the planned profile.
     pub planned_pipeline: ids::PipelineId,
+    /// The operator token `--sim` made or kept (none when tokens are configured).
+    pub sim_token: Option<String>,
 }
 
 impl Station {
@@ -172,9 +174,11 @@ impl Station {
             Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
             None => http::auth::Tokens::default(),
         };
+        let mut sim_token = None;
         let tokens = std::sync::Arc::new(if tokens.is_empty() && config.sim {
             let mut t = tokens;
             let secret = make_operator_token(&config.data_dir)?;
+            sim_token = Some(secret.clone());
             t.add("sim-operator", http::auth::Role::Operator, &secret);
             t
         } else {
@@ -214,7 +218,17 @@ impl Station {
             }
         });
         tracker.close();
-        Ok(Station { http_addr, link, sim, sim_faults, control, tracker, router, planned_pipeline })
+        Ok(Station {
+            http_addr,
+            link,
+            sim,
+            sim_faults,
+            control,
+            tracker,
+            router,
+            planned_pipeline,
+            sim_token,
+        })
     }
 
     /// Wait until every task has stopped (after `shutdown` was cancelled).
@@ -253,14 +267,24 @@ fn limit_send_buffer(tcp: &mut tokio::net::TcpStream) {
     let _ = tcp.set_nodelay(true);
 }
 
-/// A fresh operator token for `--sim`: printed once, written to DATA_DIR/operator.token (0600).
+/// The operator token of `--sim`: the one in DATA_DIR/operator.token if a previous run left a
+/// well-formed one there (so a bookmarked `#token=` survives a restart), else a fresh one
+/// written there (0600). Printed either way.
 fn make_operator_token(dir: &std::path::Path) -> anyhow::Result<String> {
     use std::io::Write;
     use std::os::unix::fs::OpenOptionsExt;
+    let path = dir.join("operator.token");
+    if let Ok(kept) = std::fs::read_to_string(&path) {
+        let kept = kept.trim();
+        if kept.len() == 48 && kept.bytes().all(|b| b.is_ascii_hexdigit()) {
+            println!("operator token (kept in {}): {kept}", path.display());
+            return Ok(kept.to_owned());
+        }
+        tracing::warn!("{} is not a token of this station; making a new one", path.display());
+    }
     let mut bytes = [0u8; 24];
     getrandom::fill(&mut bytes).map_err(|e| anyhow::anyhow!("no randomness for a token: {e}"))?;
     let secret: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
-    let path = dir.join("operator.token");
     let _ = std::fs::remove_file(&path);
     let mut f = std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&path)?;
     writeln!(f, "{secret}")?;

@@ -19,6 +19,9 @@ async fn main() -> anyhow::Result<()> {
     // The one line scripts and tests read: where to point a browser.
     let mut out = std::io::stdout();
     writeln!(out, "station listening on http://{}/", station.http_addr)?;
+    if let Some(t) = &station.sim_token {
+        writeln!(out, "console: http://{}/#token={t}", station.http_addr)?;
+    }
     out.flush()?;
     tokio::spawn(async move {
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();

@@ -155,14 +155,25 @@ pub struct ControlJson {
     pub winch_mode: WinchModeJson,
     /// Latest traction assessment.
     pub traction: Option<TractionJson>,
-    /// Active alarms as `[kind, reason]` pairs.
-    pub alarms: Vec<(&'static str, String)>,
+    /// Active alarms.
+    pub alarms: Vec<ActiveAlarmJson>,
     /// The critical alarm that holds the robot (a mission cannot resume until it is cleared).
     pub blocking: Option<&'static str>,
     /// What the operator could do about a shrinking margin.
     pub advice: Vec<String>,
     /// The mission in progress, if any.
     pub mission: Option<MissionJson>,
+}
+
+/// An active alarm.
+#[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
+pub struct ActiveAlarmJson {
+    /// snake_case kind (`snag`, `link_loss`, …).
+    pub kind: &'static str,
+    /// `warning` or `critical` (a critical alarm stops the robot and holds the mission).
+    pub severity: &'static str,
+    /// Why, with the numbers.
+    pub reason: String,
 }
 
 /// The operator's winch mode.
@@ -238,7 +249,15 @@ impl From<&Snapshot> for ControlJson {
                 effort_excess_n: t.effort_excess_n,
                 compression_m: t.compression_m,
             }),
-            alarms: s.alarms.iter().map(|(k, r)| (k.name(), r.clone())).collect(),
+            alarms: s
+                .alarms
+                .iter()
+                .map(|(k, sev, r)| ActiveAlarmJson {
+                    kind: k.name(),
+                    severity: sev.name(),
+                    reason: r.clone(),
+                })
+                .collect(),
             blocking: s.blocking.map(AlarmKind::name),
             advice: s.advice.clone(),
             mission: s.mission.as_ref().map(|m| MissionJson {

@@ -439,3 +439,63 @@ async fn opening_the_jet_needs_a_pressure() {
     stop.cancel();
     st.join().await;
 }
+
+#[tokio::test]
+async fn the_websocket_sends_at_the_rate_asked_and_its_first_sample_skips_nothing() {
+    use futures::StreamExt;
+    let (st, url, stop, _dir) = api_station().await;
+    let api = |p: &str| format!("{url}/api/v1{p}");
+    assert_eq!(
+        call(reqwest::Method::POST, &api("/control/lease"), Some(OP1), Some(json!({"reason": "ws"}))).await.0,
+        200
+    );
+    // Driving makes the core's state change every control period.
+    let (s, b) =
+        call(reqwest::Method::POST, &api("/robot/drive"), Some(OP1), Some(json!({"velocity_m_min": 2.0})))
+            .await;
+    assert_eq!(s, 200, "{b}");
+    until(&url, Duration::from_secs(5), "moving", |s| s["telemetry"]["speed_m_min"].as_f64() > Some(0.5))
+        .await;
+    let mut ws = ws_connect(st.http_addr, &format!("token={VIEWER}&rate_hz=2"), None).await;
+    let mut seen: Vec<Value> = Vec::new();
+    let window = Duration::from_secs(3);
+    let _ = tokio::time::timeout(window, async {
+        while let Some(Ok(m)) = ws.next().await {
+            seen.push(serde_json::from_str(m.to_text().unwrap()).unwrap());
+        }
+    })
+    .await;
+    let count = |t: &str| seen.iter().filter(|v| v["type"] == t).count();
+    let (telemetry, control, link) = (count("telemetry"), count("control"), count("link"));
+    eprintln!(
+        "in 3 s at rate_hz=2: {telemetry} telemetry, {control} control, {link} link, {} in all",
+        seen.len()
+    );
+    assert_eq!(seen[0]["type"], "lease", "the lease is told first: {}", seen[0]);
+    let first = seen.iter().find(|v| v["type"] == "telemetry").expect("telemetry");
+    // Skipped counts the samples since the last message to this client: at first, since it
+    // connected (was: every sample since the station started); then the robot's rate / 2 Hz.
+    assert!(
+        first["skipped"].as_u64() <= Some(2),
+        "the first sample skips only what came since connecting: {first}"
+    );
+    let later: Vec<_> = seen
+        .iter()
+        .filter(|v| v["type"] == "telemetry")
+        .skip(1)
+        .map(|v| v["skipped"].as_u64().unwrap())
+        .collect();
+    assert!(later.iter().all(|s| *s >= 10), "skipped per message at 2 Hz: {later:?}");
+    assert!((5..=8).contains(&telemetry), "telemetry at 2 Hz: {telemetry}");
+    assert!((5..=8).contains(&control), "the core's state at most once a tick: {control}");
+    assert!((5..=8).contains(&link), "the link's state twice a second: {link}");
+    let l = seen.iter().find(|v| v["type"] == "link").unwrap();
+    assert_eq!(l["link"]["state"], "up");
+    assert!(l["telemetry_age_ms"].as_f64().is_some_and(|a| a < 1000.0), "{l}");
+    let c = seen.iter().find(|v| v["type"] == "control").unwrap();
+    assert!(c["alarms"].is_array() && c["link_up"] == true, "{c}");
+    let _ = call(reqwest::Method::POST, &api("/robot/stop"), Some(OP1), None).await;
+    drop(ws);
+    stop.cancel();
+    st.join().await;
+}

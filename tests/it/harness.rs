@@ -31,8 +31,19 @@ pub struct Proc {
 impl Proc {
     /// Spawn `name` with `args`.
     pub fn spawn(name: &str, args: &[&str]) -> Proc {
+        Proc::spawn_with(name, args, Stdio::inherit())
+    }
+
+    /// Spawn `name` with `args` and its standard input a pipe (`child.stdin`), for
+    /// robot-stub's `fault …` commands.
+    pub fn spawn_fed(name: &str, args: &[&str]) -> Proc {
+        Proc::spawn_with(name, args, Stdio::piped())
+    }
+
+    fn spawn_with(name: &str, args: &[&str], stdin: Stdio) -> Proc {
         let mut child = Command::new(bin(name))
             .args(args)
+            .stdin(stdin)
             .env("RUST_LOG", std::env::var("CHILD_LOG").unwrap_or_else(|_| "warn".into()))
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())

@@ -4,6 +4,7 @@
 
 mod analyze;
 mod api;
+mod browser;
 mod control;
 mod handshake;
 mod harness;

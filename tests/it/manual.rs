@@ -116,7 +116,7 @@ fn an_emergency_stop_while_driving_by_hand_is_one_command_and_its_clear_clears_o
     assert_eq!(h.fw.plant.velocity_m_s, 0.0);
     assert_eq!(h.fw.failsafes(), Failsafes::EMERGENCY_STOP);
     let snap = h.core.snapshot();
-    let kinds: Vec<_> = snap.alarms.iter().map(|(k, _)| *k).collect();
+    let kinds: Vec<_> = snap.alarms.iter().map(|(k, _, _)| *k).collect();
     assert_eq!(kinds, [AlarmKind::EmergencyStop], "the robot's latch is the e-stop's, no second alarm");
 
     // Driving is refused while it holds, and nothing is sent.

@@ -244,3 +244,30 @@ async fn sigterm_mid_run_stops_the_station_cleanly_and_the_restart_resumes_the_m
     .await;
     assert_eq!(s["control"]["mission"]["reason"], "the station was stopped");
 }
+
+#[tokio::test]
+async fn the_sim_keeps_its_operator_token_across_restarts_so_a_bookmarked_console_still_logs_in() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().to_str().unwrap();
+    let me = |url: String, token: String| async move {
+        let r =
+            reqwest::Client::new().get(format!("{url}/api/v1/me")).bearer_auth(token).send().await.unwrap();
+        (r.status().as_u16(), r.text().await.unwrap())
+    };
+    let mut first = Proc::spawn("station", &["--sim", "--http", "127.0.0.1:0", "--data-dir", data]);
+    let token = first.line_after("operator token (also in ").await;
+    let token = token.rsplit(' ').next().unwrap().to_owned();
+    let url = first.line_after("station listening on ").await.trim_end_matches('/').to_owned();
+    let console = first.line_after("console: ").await;
+    assert_eq!(console, format!("{url}/#token={token}"), "the console's address, token included");
+    assert_eq!(me(url, token.clone()).await.0, 200);
+    first.kill().await;
+
+    let mut second = Proc::spawn("station", &["--sim", "--http", "127.0.0.1:0", "--data-dir", data]);
+    let kept = second.line_after("operator token (kept in ").await;
+    assert!(kept.ends_with(&token), "the same token: {kept}");
+    let url = second.line_after("station listening on ").await.trim_end_matches('/').to_owned();
+    let (status, body) = me(url, token).await;
+    assert_eq!(status, 200, "the first run's token logs in after the restart: {body}");
+    assert!(body.contains("\"role\":\"operator\""), "{body}");
+}

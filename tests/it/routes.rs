@@ -67,6 +67,13 @@ fn table() -> Vec<Route> {
         r("GET", "/", "/", Nothing),
         r("GET", "/app.js", "/app.js", Nothing),
         r("GET", "/style.css", "/style.css", Nothing),
+        r("GET", "/common.js", "/common.js", Nothing),
+        r("GET", "/report.html", "/report.html", Nothing),
+        r("GET", "/report.js", "/report.js", Nothing),
+        r("GET", "/vendor/uplot/uPlot.iife.min.js", "/vendor/uplot/uPlot.iife.min.js", Nothing),
+        r("GET", "/vendor/uplot/uPlot.min.css", "/vendor/uplot/uPlot.min.css", Nothing),
+        r("GET", "/vendor/uplot/LICENSE", "/vendor/uplot/LICENSE", Nothing),
+        r("GET", "/api/v1/me", "/api/v1/me", Viewer),
         r("GET", "/api/v1/status", "/api/v1/status", Viewer),
         r("GET", "/api/v1/metrics", "/api/v1/metrics", Viewer),
         r("GET", "/api/v1/control/lease", "/api/v1/control/lease", Viewer),
@@ -374,7 +381,7 @@ async fn matrix(via: Via, st: &Station) {
             let (s, b) = via.call("GET", "/api/v1/status", token, None).await;
             assert!(s.is_success());
             let active: Vec<_> =
-                b["control"]["alarms"].as_array().unwrap().iter().map(|a| a[0].clone()).collect();
+                b["control"]["alarms"].as_array().unwrap().iter().map(|a| a["kind"].clone()).collect();
             assert!(active.contains(&json!("leak")), "the leak alarm stands while refused: {active:?}");
             let (s, b) =
                 via.call("POST", "/api/v1/alarms/leak/clear", token, Some(&json!({"reason": "dried"}))).await;

@@ -12,6 +12,7 @@ const APPLIED: &[(&str, &str)] = &[
     ("0002_events_and_audit.sql", "790dafd03f4145cc12a2257a4a0dfc9c26c5730360a8c81c2415cb03d1813ceb"),
     ("0003_history_and_recordings.sql", "8cd38af26dd691a7f81e7de3dd04227a23327fac68d4f9a702357978d3d18a85"),
     ("0004_run_stopped_state.sql", "87dddbf05bb7a43baa01c76fdfc4f58fb64d8631d2b517b55079461bfd3480d5"),
+    ("0005_history_power_and_tools.sql", "8c86d4025fb608fcc2e9fea01c659dd408cf50d906d19744807c2b96aa31b066"),
 ];
 
 #[test]

@@ -142,8 +142,8 @@ pub struct Snapshot {
     pub winch: Option<WinchReading>,
     /// Latest traction assessment.
     pub traction: Option<TractionState>,
-    /// Active alarms.
-    pub alarms: Vec<(AlarmKind, String)>,
+    /// Active alarms: kind, severity, reason.
+    pub alarms: Vec<(AlarmKind, Severity, String)>,
     /// The critical alarm that holds the robot (a mission cannot resume until it is cleared).
     pub blocking: Option<AlarmKind>,
     /// What the operator could do about a shrinking margin.
@@ -265,7 +265,7 @@ impl Core {
             winch_commanded: self.sent_winch,
             winch: self.last_winch,
             traction: self.last_traction,
-            alarms: self.alarms.iter().map(|(k, a)| (*k, a.reason.clone())).collect(),
+            alarms: self.alarms.iter().map(|(k, a)| (*k, a.severity, a.reason.clone())).collect(),
             blocking: self.blocking(),
             advice: self.advice(),
             mission: self.mission.as_ref().map(|m| MissionProgress {

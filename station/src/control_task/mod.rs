@@ -341,6 +341,10 @@ pub fn start(
                                 slip_ratio: f64::from(t.slip),
                                 pitch_deg: f64::from(t.pitch_rad).to_degrees(),
                                 roll_deg: f64::from(t.roll_rad).to_degrees(),
+                                supply_voltage_v: Some(f64::from(t.supply_voltage_v)),
+                                supply_power_w: Some(f64::from(t.supply_power_w)),
+                                arm_rpm: Some(f64::from(t.arm_rpm)),
+                                jet_pressure_bar: Some(f64::from(t.jet_pressure_pa) / 1e5),
                             }));
                         }
                         Input::Telemetry(s.telemetry)

@@ -131,6 +131,23 @@ pub struct TakeLease {
     break_it: bool,
 }
 
+/// Who is calling: the token's name and role.
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct Me {
+    /// Token name (as the audit log and the lease show it).
+    pub name: String,
+    /// `viewer`, `operator` or `admin`.
+    pub role: &'static str,
+}
+
+/// The caller's name and role, so a client can enable what the role allows (viewer).
+#[utoipa::path(get, path = "/me", tag = "control",
+    responses((status = 200, body = Me), (status = 401, body = ErrorBody)))]
+async fn me(who: Caller) -> Result<Json<Me>, ApiError> {
+    who.require(Role::Viewer)?;
+    Ok(Json(Me { name: who.name.clone(), role: who.role.name() }))
+}
+
 /// Who holds the control lease (`null`: nobody).
 #[utoipa::path(get, path = "/control/lease", tag = "control",
     responses((status = 200, body = Option<LeaseHolder>), (status = 401, body = ErrorBody)))]
@@ -491,7 +508,7 @@ async fn clear_alarm(
                 expected: "a reason, not empty".into(),
             });
         }
-        let active = st.control.snapshot.borrow().alarms.iter().any(|(a, _)| *a == k);
+        let active = st.control.snapshot.borrow().alarms.iter().any(|(a, _, _)| *a == k);
         if !active {
             return Err(ApiError::NotFound { what: format!("active alarm {kind}") });
         }
@@ -503,6 +520,7 @@ async fn clear_alarm(
 /// The control routes.
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
+        .routes(routes!(me))
         .routes(routes!(get_lease, take_lease, release_lease))
         .routes(routes!(drive))
         .routes(routes!(stop))

@@ -1,40 +1,76 @@
-//! The operators' dashboard: static files compiled into the binary, so the station needs
-//! nothing else at run time.
+//! The operators' console: static files compiled into the binary, so the station needs
+//! nothing else at run time (no build step, no network). `web/` holds them; uPlot is vendored
+//! under `web/vendor/uplot/` with its licence, which is served too.
 
 use super::AppState;
 use axum::http::header;
 use axum::response::IntoResponse;
 use utoipa_axum::{router::OpenApiRouter, routes};
 
-const INDEX_HTML: &str = include_str!("../../../web/index.html");
-const APP_JS: &str = include_str!("../../../web/app.js");
-const STYLE_CSS: &str = include_str!("../../../web/style.css");
-
 fn file(mime: &'static str, body: &'static str) -> impl IntoResponse {
     ([(header::CONTENT_TYPE, mime), (header::CACHE_CONTROL, "no-cache")], body)
 }
 
-/// The dashboard page.
-#[utoipa::path(get, path = "/", tag = "dashboard", security(()),
-    responses((status = 200, content_type = "text/html")))]
-async fn index() -> impl IntoResponse {
-    file("text/html; charset=utf-8", INDEX_HTML)
+/// One handler per file, each with its OpenAPI entry.
+macro_rules! static_file {
+    ($name:ident, $path:literal, $mime:literal, $file:literal, $doc:literal) => {
+        #[doc = $doc]
+        #[utoipa::path(get, path = $path, tag = "dashboard", security(()), responses((status = 200, description = $doc, content_type = $mime)))]
+        async fn $name() -> impl IntoResponse {
+            file(concat!($mime, "; charset=utf-8"), include_str!(concat!("../../../web/", $file)))
+        }
+    };
 }
 
-/// The dashboard's script.
-#[utoipa::path(get, path = "/app.js", tag = "dashboard", security(()),
-    responses((status = 200, content_type = "text/javascript")))]
-async fn app_js() -> impl IntoResponse {
-    file("text/javascript; charset=utf-8", APP_JS)
-}
-
-/// The dashboard's style sheet.
-#[utoipa::path(get, path = "/style.css", tag = "dashboard", security(()),
-    responses((status = 200, content_type = "text/css")))]
-async fn style_css() -> impl IntoResponse {
-    file("text/css; charset=utf-8", STYLE_CSS)
-}
+static_file!(index, "/", "text/html", "index.html", "The console.");
+static_file!(app_js, "/app.js", "text/javascript", "app.js", "The console's script.");
+static_file!(
+    common_js,
+    "/common.js",
+    "text/javascript",
+    "common.js",
+    "What the console and the report share."
+);
+static_file!(style_css, "/style.css", "text/css", "style.css", "The style sheet.");
+static_file!(
+    report_html,
+    "/report.html",
+    "text/html",
+    "report.html",
+    "A run's report (`?run=ID`), printable to A4."
+);
+static_file!(report_js, "/report.js", "text/javascript", "report.js", "The report's script.");
+static_file!(
+    uplot_js,
+    "/vendor/uplot/uPlot.iife.min.js",
+    "text/javascript",
+    "vendor/uplot/uPlot.iife.min.js",
+    "uPlot 1.6.32."
+);
+static_file!(
+    uplot_css,
+    "/vendor/uplot/uPlot.min.css",
+    "text/css",
+    "vendor/uplot/uPlot.min.css",
+    "uPlot's style sheet."
+);
+static_file!(
+    uplot_license,
+    "/vendor/uplot/LICENSE",
+    "text/plain",
+    "vendor/uplot/LICENSE",
+    "uPlot's licence (MIT)."
+);
 
 pub fn router() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new().routes(routes!(index)).routes(routes!(app_js)).routes(routes!(style_css))
+    OpenApiRouter::new()
+        .routes(routes!(index))
+        .routes(routes!(app_js))
+        .routes(routes!(common_js))
+        .routes(routes!(style_css))
+        .routes(routes!(report_html))
+        .routes(routes!(report_js))
+        .routes(routes!(uplot_js))
+        .routes(routes!(uplot_css))
+        .routes(routes!(uplot_license))
 }

@@ -31,8 +31,10 @@ struct WsQuery {
 /// The subprotocol prefix carrying a token.
 const BEARER_PROTOCOL: &str = "bearer.";
 
-/// The live stream: JSON text messages with a `type` of `telemetry`, `control`, `alarms`,
-/// `lease` or `missed` (viewer).
+/// The live stream: JSON text messages with a `type`: `telemetry` (at `rate_hz`, when a new
+/// sample came), `control` (the core's state, at most once per telemetry tick), `link` (link
+/// state, statistics and the telemetry's age, twice a second), `alarms` (as raised and
+/// cleared), `lease` (at connection and on change), `missed` (the client fell behind) (viewer).
 #[utoipa::path(get, path = "/ws", tag = "status", params(WsQuery), security(()),
     responses((status = 101, description = "switching to the WebSocket protocol"),
         (status = 401, body = super::ErrorBody), (status = 422, body = super::ErrorBody)))]
@@ -79,13 +81,17 @@ async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut last_count = 0u64;
+    // The sample already there is the first one sent, with nothing skipped before it.
+    let mut last_count = telemetry.borrow_and_update().map_or(0, |s| s.count.saturating_sub(1));
     let mut last_tick = tokio::time::Instant::now();
-    let mut lease = st.lease.get();
+    let mut last_link: Option<tokio::time::Instant> = None;
+    // `None` first, so the lease is told at once, whoever holds it.
+    let mut lease: Option<Option<super::auth::LeaseHolder>> = None;
     let mut alarms_seen = alarms.borrow_and_update().total;
-    let _ = telemetry.borrow_and_update();
+    snapshot.mark_changed();
     loop {
-        let msg = tokio::select! {
+        let mut out = Vec::new();
+        tokio::select! {
             _ = st.shutdown.cancelled() => {
                 let _ = socket.send(Message::Close(None)).await;
                 return;
@@ -96,55 +102,63 @@ async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
                 last_tick = now;
                 if late > period * 3 {
                     let missed = (late.as_secs_f64() / period.as_secs_f64()) as u64 - 1;
-                    if send(&mut socket, &st, json!({ "type": "missed", "ticks": missed })).await.is_err() {
-                        return;
-                    }
+                    out.push(json!({ "type": "missed", "ticks": missed }));
                 }
                 let l = st.lease.get();
-                if l != lease {
-                    lease = l.clone();
-                    if send(&mut socket, &st, json!({ "type": "lease", "lease": l })).await.is_err() {
-                        return;
-                    }
+                if lease.as_ref() != Some(&l) {
+                    out.push(json!({ "type": "lease", "lease": l }));
+                    lease = Some(l);
                 }
                 let sample = *telemetry.borrow_and_update();
-                match sample {
-                    Some(s) if s.count > last_count => {
-                        let skipped = s.count - last_count - 1;
-                        last_count = s.count;
-                        json!({ "type": "telemetry", "skipped": skipped, "telemetry": TelemetryJson::from(&s.telemetry) })
-                    }
-                    _ => continue,
+                if let Some(s) = sample.filter(|s| s.count > last_count) {
+                    let skipped = s.count - last_count - 1;
+                    last_count = s.count;
+                    out.push(json!({ "type": "telemetry", "skipped": skipped, "telemetry": TelemetryJson::from(&s.telemetry) }));
                 }
-            }
-            Ok(()) = snapshot.changed() => {
-                let s = snapshot.borrow_and_update().clone();
-                let c = ControlJson::from(&s);
-                json!({ "type": "control", "mission": c.mission, "alarms": c.alarms, "traction": c.traction,
-                        "winch_mode": c.winch_mode, "winch": WinchJson::from_snapshot(&s) })
+                // The core's state at most once a tick, however often it changes.
+                if snapshot.has_changed().unwrap_or(false) {
+                    let s = snapshot.borrow_and_update().clone();
+                    let c = ControlJson::from(&s);
+                    out.push(json!({ "type": "control", "link_up": c.link_up, "mission": c.mission,
+                        "alarms": c.alarms, "blocking": c.blocking, "advice": c.advice, "traction": c.traction,
+                        "winch_mode": c.winch_mode, "winch": WinchJson::from_snapshot(&s) }));
+                }
+                // The link's state and the sample's age twice a second (or every tick, if slower),
+                // so a client sees a stale link or stale telemetry without asking.
+                // (A tick's jitter must not halve the rate at 2 Hz.)
+                if last_link.is_none_or(|t| now.duration_since(t) + Duration::from_millis(25) >= LINK_EVERY) {
+                    last_link = Some(now);
+                    let clock_now = st.clock.now();
+                    let link = st.link.status.borrow().clone();
+                    out.push(json!({ "type": "link", "station_time_s": clock_now.as_secs_f64(),
+                        "telemetry_age_ms": sample.map(|s| clock_now.saturating_sub(s.received).as_secs_f64() * 1e3),
+                        "link": link }));
+                }
             }
             Ok(()) = alarms.changed() => {
-                let new = {
-                    let log = alarms.borrow_and_update();
-                    let new: Vec<_> = log.since(alarms_seen).iter().map(crate::views::AlarmJson::from).collect();
-                    alarms_seen = log.total;
-                    new
-                };
-                if new.is_empty() {
-                    continue;
+                let log = alarms.borrow_and_update();
+                let new: Vec<_> = log.since(alarms_seen).iter().map(crate::views::AlarmJson::from).collect();
+                alarms_seen = log.total;
+                drop(log);
+                if !new.is_empty() {
+                    out.push(json!({ "type": "alarms", "alarms": new }));
                 }
-                json!({ "type": "alarms", "alarms": new })
             }
             incoming = socket.recv() => match incoming {
                 None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return,
                 Some(Ok(_)) => continue,
             },
         };
-        if send(&mut socket, &st, msg).await.is_err() {
-            return;
+        for msg in out {
+            if send(&mut socket, &st, msg).await.is_err() {
+                return;
+            }
         }
     }
 }
+
+/// How often the link's state is sent.
+const LINK_EVERY: Duration = Duration::from_millis(500);
 
 /// Send one message; a send blocked by a client that does not read ends at shutdown.
 async fn send(socket: &mut WebSocket, st: &AppState, v: serde_json::Value) -> Result<(), ()> {

@@ -159,6 +159,14 @@ pub struct SummaryRow {
     pub pitch_deg: f64,
     /// Roll, degrees.
     pub roll_deg: f64,
+    /// The robot's supply voltage, V (`null` in rows older than migration 0005).
+    pub supply_voltage_v: Option<f64>,
+    /// The robot's power draw, W.
+    pub supply_power_w: Option<f64>,
+    /// Cleaning arm, rpm.
+    pub arm_rpm: Option<f64>,
+    /// Jet pressure, bar.
+    pub jet_pressure_bar: Option<f64>,
 }
 
 /// A run as listed.
@@ -584,7 +592,8 @@ async fn write_batch(pool: &SqlitePool, batch: &mut Vec<Record>) -> Result<(), s
             Record::Summary(s) => {
                 sqlx::query(
                     "INSERT OR REPLACE INTO telemetry_1hz (run_id, at_ms, chainage_m, speed_m_min, tension_n, payout_m, \
-                     traction_n, load_n, margin_n, slip_ratio, pitch_deg, roll_deg) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+                     traction_n, load_n, margin_n, slip_ratio, pitch_deg, roll_deg, supply_voltage_v, supply_power_w, arm_rpm, \
+                     jet_pressure_bar) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16)",
                 )
                 .bind(s.run_id)
                 .bind(s.at_ms)
@@ -598,6 +607,10 @@ async fn write_batch(pool: &SqlitePool, batch: &mut Vec<Record>) -> Result<(), s
                 .bind(s.slip_ratio)
                 .bind(s.pitch_deg)
                 .bind(s.roll_deg)
+                .bind(s.supply_voltage_v)
+                .bind(s.supply_power_w)
+                .bind(s.arm_rpm)
+                .bind(s.jet_pressure_bar)
                 .execute(&mut *tx)
                 .await?;
             }

@@ -1,0 +1,447 @@
+//! The operators' console in a real browser: Debian's Chromium, headless, driven over
+//! WebDriver (chromedriver) against the station binary. Each test clicks what an operator
+//! clicks and checks the outcome through the API as well as on the page; screenshots go to
+//! `target/screenshots/`; the browser's console must stay free of errors.
+
+use crate::harness::{Proc, eventually, link_state, register_token, station, status, token_for, until};
+use fantoccini::{Client, ClientBuilder, Locator};
+use serde_json::{Value, json};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tokio::io::AsyncWriteExt;
+
+/// A program on the PATH (the test command installs Chromium and chromedriver when missing).
+fn program(name: &str) -> PathBuf {
+    std::env::var_os("PATH")
+        .and_then(|p| std::env::split_paths(&p).map(|d| d.join(name)).find(|f| f.is_file()))
+        .unwrap_or_else(|| panic!("{name} is not installed: the README's test command installs Debian's chromium and chromium-driver"))
+}
+
+/// Where the screenshots go: `target/screenshots/`.
+fn screenshots() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.ancestors().nth(3).unwrap().join("screenshots");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The browser's console log (chromedriver's `se/log`): what the page logged since last asked.
+#[derive(Debug)]
+struct BrowserLog;
+
+impl fantoccini::wd::WebDriverCompatibleCommand for BrowserLog {
+    fn endpoint(&self, base: &url::Url, session: Option<&str>) -> Result<url::Url, url::ParseError> {
+        base.join(&format!("session/{}/se/log", session.unwrap_or_default()))
+    }
+    fn method_and_body(&self, _: &url::Url) -> (http::Method, Option<String>) {
+        (http::Method::POST, Some(json!({ "type": "browser" }).to_string()))
+    }
+}
+
+/// A headless Chromium with its own chromedriver and empty profile, killed when dropped.
+struct Browser {
+    client: Client,
+    /// Every console entry seen so far.
+    log: Vec<Value>,
+    _driver: tokio::process::Child,
+    _profile: tempfile::TempDir,
+}
+
+impl Browser {
+    async fn start(width: u32, height: u32) -> Browser {
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let driver = tokio::process::Command::new(program("chromedriver"))
+            .arg(format!("--port={port}"))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .kill_on_drop(true)
+            .spawn()
+            .expect("chromedriver starts");
+        let base = format!("http://127.0.0.1:{port}");
+        eventually(Duration::from_secs(15), "chromedriver answering", || async {
+            reqwest::get(format!("{base}/status")).await.map(|_| ())
+        })
+        .await;
+        let profile = tempfile::tempdir().unwrap();
+        let caps = json!({
+            "browserName": "chrome",
+            "goog:loggingPrefs": { "browser": "ALL" },
+            "goog:chromeOptions": {
+                "binary": program("chromium"),
+                "args": [
+                    "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                    "--no-first-run", "--disable-quic", format!("--window-size={width},{height}"),
+                    format!("--user-data-dir={}", profile.path().display()),
+                ],
+            },
+        });
+        let Value::Object(caps) = caps else { unreachable!() };
+        let client = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+            .capabilities(caps)
+            .connect(&base)
+            .await
+            .expect("a Chromium session");
+        let mut b = Browser { client, log: Vec::new(), _driver: driver, _profile: profile };
+        // The console log is read at all: a probe error must come back, then it is forgotten.
+        b.js("console.error('log probe')", json!(null)).await;
+        let probe = b.drain_log().await;
+        assert!(
+            probe
+                .iter()
+                .any(|e| e["level"] == "SEVERE"
+                    && e["message"].as_str().is_some_and(|m| m.contains("log probe"))),
+            "the browser log works: {probe:?}"
+        );
+        b.log.clear();
+        b
+    }
+
+    /// Run `script` (a function body; `arguments[0]` is `arg`) in the page.
+    async fn js(&self, script: &str, arg: Value) -> Value {
+        self.client.execute(script, vec![arg]).await.expect("script runs")
+    }
+
+    /// The text of the element `css` (`null` if there is none).
+    async fn text(&self, css: &str) -> Option<String> {
+        self.js(
+            "const e = document.querySelector(arguments[0]); return e ? e.textContent : null;",
+            json!(css),
+        )
+        .await
+        .as_str()
+        .map(str::to_owned)
+    }
+
+    /// Wait until the text of `css` satisfies `ok`; returns it.
+    async fn wait_text(&self, css: &str, limit: Duration, what: &str, ok: impl Fn(&str) -> bool) -> String {
+        eventually(limit, what, || async {
+            match self.text(css).await {
+                Some(t) if ok(&t) => Ok(t),
+                other => Err(other),
+            }
+        })
+        .await
+    }
+
+    /// Whether `css` is shown (present and not hidden).
+    async fn shown(&self, css: &str) -> bool {
+        self.js("const e = document.querySelector(arguments[0]); return !!e && !e.hidden && e.offsetParent !== null;", json!(css))
+            .await
+            .as_bool()
+            .unwrap_or(false)
+    }
+
+    /// Click `css` as a user would (WebDriver's click: visible, enabled, on top).
+    async fn click(&self, css: &str) {
+        let e = self.client.find(Locator::Css(css)).await.unwrap_or_else(|e| panic!("{css}: {e}"));
+        e.click().await.unwrap_or_else(|e| panic!("clicking {css}: {e}"));
+    }
+
+    /// Type `value` into the field `css`, replacing what was there.
+    async fn fill(&self, css: &str, value: &str) {
+        let e = self.client.find(Locator::Css(css)).await.unwrap_or_else(|e| panic!("{css}: {e}"));
+        e.clear().await.unwrap();
+        e.send_keys(value).await.unwrap();
+    }
+
+    /// Make the page's viewport `width`×`height` CSS pixels (the window is larger by its frame).
+    async fn viewport(&self, width: u32, height: u32) {
+        self.client.set_window_size(width, height).await.unwrap();
+        let frame = self.js("return [outerWidth - innerWidth, outerHeight - innerHeight]", json!(null)).await;
+        let (dw, dh) = (frame[0].as_u64().unwrap_or(0) as u32, frame[1].as_u64().unwrap_or(0) as u32);
+        self.client.set_window_size(width + dw, height + dh).await.unwrap();
+        eventually(Duration::from_secs(5), "the viewport at its size", || async {
+            let v = self.js("return [innerWidth, innerHeight]", json!(null)).await;
+            if v == json!([width, height]) { Ok(()) } else { Err(v) }
+        })
+        .await;
+    }
+
+    async fn screenshot(&self, name: &str) -> PathBuf {
+        let png = self.client.screenshot().await.expect("a screenshot");
+        let path = screenshots().join(name);
+        std::fs::write(&path, png).unwrap();
+        eprintln!("screenshot: {}", path.display());
+        path
+    }
+
+    /// Collect the console's new entries.
+    async fn drain_log(&mut self) -> Vec<Value> {
+        let v = self.client.issue_cmd(BrowserLog).await.expect("the browser log");
+        let new = v.as_array().cloned().unwrap_or_default();
+        self.log.extend(new.iter().cloned());
+        new
+    }
+
+    /// Assert the console logged no error (SEVERE) so far.
+    async fn assert_no_console_errors(&mut self) {
+        self.drain_log().await;
+        let errors: Vec<_> = self.log.iter().filter(|e| e["level"] == "SEVERE").collect();
+        assert!(errors.is_empty(), "console errors: {errors:#?}");
+        eprintln!("console: {} entries, no errors", self.log.len());
+    }
+}
+
+fn f(s: &str) -> f64 {
+    s.trim().parse().unwrap_or(f64::NAN)
+}
+
+#[tokio::test]
+async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operator_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_station, url) = station(&["--sim", "--speedup", "5"], dir.path()).await;
+    let token = token_for(&url);
+    let mut b = Browser::start(1366, 768).await;
+    b.client.goto(&format!("{url}/#token={token}")).await.unwrap();
+    b.wait_text("#link-state", Duration::from_secs(10), "link up on the page", |t| t == "link up").await;
+    b.wait_text("#socket-state", Duration::from_secs(5), "the stream live", |t| t == "station live").await;
+    assert!(!b.shown("#login").await, "a token in the address logs in");
+
+    // Telemetry values change on screen.
+    let t1 = f(&b.wait_text("#robot-time", Duration::from_secs(5), "a robot clock", |t| f(t) > 0.0).await);
+    b.wait_text("#robot-time", Duration::from_secs(5), "the robot clock moving", |t| f(t) > t1 + 0.2).await;
+
+    // Take the lease, make a mission in the form, start it from the page.
+    b.click("#lease-take").await;
+    b.wait_text("#lease", Duration::from_secs(5), "the lease ours", |t| t.contains("(you)")).await;
+    b.click("#new-mission-box summary").await;
+    b.fill("#nm-name", "browser test").await;
+    b.fill("#nm-from", "0").await;
+    b.fill("#nm-to", "40").await;
+    b.fill("#nm-speed", "5").await;
+    b.click("#new-mission button[type=submit]").await;
+    eventually(Duration::from_secs(5), "the new mission chosen", || async {
+        let v = b.js("return document.querySelector('#mission').value", json!(null)).await;
+        if v.as_str().is_some_and(|s| !s.is_empty()) { Ok(()) } else { Err(v) }
+    })
+    .await;
+    b.click("#start").await;
+    b.wait_text("#run-state", Duration::from_secs(5), "the run running", |t| t.contains("RUNNING")).await;
+    b.wait_text("#chainage", Duration::from_secs(20), "the robot advancing on the page", |t| f(t) > 0.5)
+        .await;
+    let (s, _) = until(&url, Duration::from_secs(5), "the run progressing (API)", |s| {
+        s["control"]["mission"]["state"] == "running" && s["telemetry"]["odometry_m"].as_f64() > Some(0.5)
+    })
+    .await;
+    eprintln!("running at {} m", s["telemetry"]["odometry_m"]);
+    b.wait_text("#progress", Duration::from_secs(5), "progress and ETA", |t| {
+        t.contains("step 1 of 2") && t.contains("ETA")
+    })
+    .await;
+
+    // Opening the page mid-run shows the run so far, from its history, at once.
+    until(&url, Duration::from_secs(10), "a few seconds of history", |s| {
+        s["telemetry"]["odometry_m"].as_f64() > Some(1.0)
+    })
+    .await;
+    b.client.refresh().await.unwrap();
+    let opened = Instant::now();
+    eventually(Duration::from_secs(3), "the plots filled from the run's history", || async {
+        let v =
+            b.js("return Number(document.querySelector('#plots').dataset.points || 0)", json!(null)).await;
+        if v.as_u64() >= Some(5) { Ok(()) } else { Err(v) }
+    })
+    .await;
+    eprintln!("history on the plots {:?} after the reload", opened.elapsed());
+    b.wait_text("#run-state", Duration::from_secs(5), "the run shown after the reload", |t| {
+        t.contains("run 1 RUNNING")
+    })
+    .await;
+
+    // Screenshots of the main view during the run, at 1366×768 and at tablet width.
+    b.viewport(1366, 768).await;
+    b.js("window.scrollTo(0, 0)", json!(null)).await;
+    b.screenshot("console-1366x768.png").await;
+    b.viewport(800, 1200).await;
+    eventually(Duration::from_secs(5), "the page laid out at 800 px with the e-stop on screen", || async {
+        let r = b
+            .js("const r = document.querySelector('#estop').getBoundingClientRect(); return [innerWidth, r.left, r.right, r.top];", json!(null))
+            .await;
+        let v: Vec<f64> = r.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        if v[0] <= 800.0 && v[1] >= 0.0 && v[2] <= v[0] && v[3] >= 0.0 { Ok(()) } else { Err(v) }
+    })
+    .await;
+    b.js("window.scrollTo(0, 0)", json!(null)).await;
+    b.screenshot("console-800x1200.png").await;
+    b.viewport(1366, 768).await;
+
+    // The e-stop button stops the simulated robot (asserted through the API).
+    b.click("#estop").await;
+    let (s, took) = until(&url, Duration::from_secs(5), "the robot stopped and latched", |s| {
+        let t = &s["telemetry"];
+        t["failsafes"].as_array().is_some_and(|f| f.iter().any(|x| x == "emergency_stop"))
+            && t["speed_m_min"].as_f64().is_some_and(|v| v.abs() < 0.05)
+    })
+    .await;
+    eprintln!("e-stop: robot stopped and latched {took:?} after the click, mode {}", s["telemetry"]["mode"]);
+    b.wait_text("#robot-state", Duration::from_secs(3), "the failsafe on the page", |t| {
+        t.contains("ROBOT FAILSAFE")
+    })
+    .await;
+    assert!(b.shown("#banner").await, "the alarm banner is shown");
+    assert!(b.shown("#recovery").await, "the recovery steps are shown");
+
+    // The recovery steps, in order, bring it back.
+    b.fill("#recovery-reason", "the browser test pressed the stop; nothing in the pipe").await;
+    let mut done = Vec::new();
+    for _ in 0..8 {
+        if !b.shown("#recovery").await {
+            break;
+        }
+        let first = eventually(Duration::from_secs(5), "a recovery step to press", || async {
+            let v = b
+                .js("const e = document.querySelector('#recovery-steps button'); return e && !e.disabled ? e.dataset.action + ': ' + e.textContent : null;", json!(null))
+                .await;
+            v.as_str().map(str::to_owned).ok_or(v)
+        })
+        .await;
+        b.click("#recovery-steps button").await;
+        eventually(Duration::from_secs(5), "the step done", || async {
+            let v = b.js("const e = document.querySelector('#recovery-steps button'); return e ? e.dataset.action + ': ' + e.textContent : null;", json!(null)).await;
+            if v.as_str() != Some(first.as_str()) || !b.shown("#recovery").await { Ok(()) } else { Err(v) }
+        })
+        .await;
+        done.push(first);
+    }
+    eprintln!("recovery steps pressed: {done:?}");
+    assert!(!b.shown("#recovery").await, "nothing left to recover after {done:?}");
+    assert!(
+        done.iter().any(|d| d.contains("emergency_stop")),
+        "the failsafe was cleared from the page: {done:?}"
+    );
+    assert!(done.iter().any(|d| d.contains("Resume")), "the run was resumed from the page: {done:?}");
+    let before = status(&url).await.unwrap()["telemetry"]["odometry_m"].as_f64().unwrap();
+    until(&url, Duration::from_secs(10), "driving again after the recovery", |s| {
+        s["control"]["mission"]["state"] == "running"
+            && s["telemetry"]["failsafes"].as_array().is_some_and(|f| f.is_empty())
+            && s["telemetry"]["odometry_m"].as_f64() > Some(before + 0.2)
+    })
+    .await;
+
+    // Abort (a second press confirms), then the run's report.
+    b.click("#abort").await;
+    b.wait_text("#abort", Duration::from_secs(2), "asked to confirm", |t| t.contains("Confirm")).await;
+    b.click("#abort").await;
+    b.wait_text("#run-state", Duration::from_secs(5), "the run aborted", |t| t.contains("aborted")).await;
+    b.viewport(1100, 1500).await;
+    b.client.goto(&format!("{url}/report.html?run=1")).await.unwrap();
+    eventually(Duration::from_secs(10), "the report built", || async {
+        let v = b.js("return document.body.dataset.ready ?? null", json!(null)).await;
+        if v == "true" { Ok(()) } else { Err(b.text("#error").await) }
+    })
+    .await;
+    let summary = b.text("#summary").await.unwrap();
+    assert!(summary.contains("Farthest") && summary.contains("aborted"), "{summary}");
+    let audit = b.text("#report-audit").await.unwrap();
+    assert!(
+        audit.contains("emergency_stop") && audit.contains("clear_failsafe"),
+        "operator actions listed: {audit}"
+    );
+    b.screenshot("report.png").await;
+    b.assert_no_console_errors().await;
+}
+
+#[tokio::test]
+async fn a_viewer_sees_every_control_disabled_and_an_unknown_token_is_asked_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let tokens = "op:operator:browser-operator-secret-1,watch:viewer:browser-viewer-secret-22";
+    let (_station, url) = station(&["--sim", "--tokens", tokens], dir.path()).await;
+    register_token(&url, "browser-operator-secret-1");
+    let mut b = Browser::start(1366, 768).await;
+    b.client.goto(&format!("{url}/#token=browser-viewer-secret-22")).await.unwrap();
+    b.wait_text("#link-state", Duration::from_secs(10), "link up", |t| t == "link up").await;
+    b.wait_text("#who", Duration::from_secs(5), "logged in as the viewer", |t| t.contains("viewer")).await;
+    b.wait_text("#robot-time", Duration::from_secs(5), "telemetry for the viewer", |t| f(t) > 0.0).await;
+    let enabled = b
+        .js(
+            "return [...document.querySelectorAll('button, input, select')]
+                .filter(e => !e.disabled && !e.closest('#login'))
+                .filter(e => !e.classList.contains('sev') && e.name !== 'plot-x' && e.id !== 'logout')
+                .map(e => e.id || e.outerHTML.slice(0, 80));",
+            json!(null),
+        )
+        .await;
+    assert_eq!(enabled, json!([]), "controls a viewer could press");
+    let all = b.js("return document.querySelectorAll('#console button, #estop').length", json!(null)).await;
+    assert!(all.as_u64() > Some(15), "the controls are there, disabled: {all}");
+    b.assert_no_console_errors().await;
+
+    // An unknown token: the page asks for one, saying why (its 401 is the one console error).
+    b.client.goto(&format!("{url}/#token=not-a-token-of-this-station")).await.unwrap();
+    b.client.refresh().await.unwrap();
+    b.wait_text("#login-error", Duration::from_secs(5), "told the token is unknown", |t| {
+        t.contains("not known")
+    })
+    .await;
+    assert!(b.shown("#login").await);
+}
+
+#[tokio::test]
+async fn the_console_shows_a_robot_failsafe_with_the_link_up_and_a_killed_simulator_within_3_s() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Proc::spawn_fed("robot-stub", &["--tcp", "127.0.0.1:0"]);
+    let addr = robot.line_after("TCP ").await;
+    let tokens = "op:operator:browser-operator-secret-1";
+    let (_station, url) = station(&["--link", &format!("tcp:{addr}"), "--tokens", tokens], dir.path()).await;
+    register_token(&url, "browser-operator-secret-1");
+    until(&url, Duration::from_secs(10), "up", |s| link_state(s) == "up").await;
+    let mut b = Browser::start(1366, 768).await;
+    b.client.goto(&format!("{url}/#token=browser-operator-secret-1")).await.unwrap();
+    b.wait_text("#link-state", Duration::from_secs(10), "link up", |t| t == "link up").await;
+
+    // A failsafe the robot latches by itself, while the link stays up.
+    let mut stdin = robot.child.stdin.take().unwrap();
+    stdin.write_all(b"fault leak on\n").await.unwrap();
+    stdin.flush().await.unwrap();
+    let seen = eventually(Duration::from_secs(5), "the leak failsafe shown with the link up", || async {
+        let v = b
+            .js("return [document.querySelector('#link-state').textContent, document.querySelector('#robot-state').textContent, document.querySelector('#banner').textContent]", json!(null))
+            .await;
+        let ok = v[0] == "link up" && v[1].as_str().is_some_and(|t| t.contains("ROBOT FAILSAFE") && t.contains("leak"))
+            && v[2].as_str().is_some_and(|t| t.contains("ROBOT FAILSAFE"));
+        if ok { Ok(v) } else { Err(v) }
+    })
+    .await;
+    eprintln!("shown with the link up: {seen}");
+
+    // A refused action shows the server's reason: driving with the failsafe latched.
+    b.click("#lease-take").await;
+    b.wait_text("#lease", Duration::from_secs(5), "the lease ours", |t| t.contains("(you)")).await;
+    b.click("#drive").await;
+    let said =
+        b.wait_text("#toast", Duration::from_secs(5), "the refusal shown", |t| t.contains("refused")).await;
+    eprintln!("refusal shown: {said}");
+    assert!(said.contains("leak"), "the server's reason names the latched failsafe: {said}");
+    // Chromium logs the refused request itself (409) as a console error: that one only.
+    let refused = b.drain_log().await;
+    assert!(
+        refused.iter().all(|e| e["message"].as_str().is_some_and(|m| m.contains("409"))),
+        "only the refusal: {refused:#?}"
+    );
+    b.log.clear();
+
+    // Kill the simulator: the page says the link is down within 3 s, and marks the data stale.
+    robot.kill().await;
+    let killed = Instant::now();
+    b.wait_text("#link-state", Duration::from_secs(3), "the link down on the page", |t| {
+        t.starts_with("LINK DOWN")
+    })
+    .await;
+    let took = killed.elapsed();
+    eprintln!("link down on the page {took:?} after the kill");
+    assert!(took < Duration::from_secs(3));
+    assert!(b.shown("#stale").await, "the data is marked stale");
+    b.screenshot("console-link-down.png").await;
+
+    // A new simulator on the same port: the page recovers by itself.
+    let mut robot = Proc::spawn("robot-stub", &["--tcp", &addr]);
+    robot.line_after("TCP ").await;
+    b.wait_text("#link-state", Duration::from_secs(10), "the link up again on the page", |t| t == "link up")
+        .await;
+    eventually(Duration::from_secs(5), "fresh data, not stale", || async {
+        if b.shown("#stale").await { Err(()) } else { Ok(()) }
+    })
+    .await;
+    b.assert_no_console_errors().await;
+}

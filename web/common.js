@@ -1,0 +1,165 @@
+// What the console (app.js) and the run report (report.js) share: the token, API calls,
+// formatting in the units an operator uses, and the pipeline strip.
+
+export const $ = (id) => document.getElementById(id);
+
+// The token: from the address (`#token=…`, then taken out of the address bar so it is not
+// shown over a shoulder), else this tab's session.
+export function token() {
+  const fromHash = new URLSearchParams(location.hash.slice(1)).get("token");
+  if (fromHash) {
+    localStorage.setItem("token", fromHash);
+    history.replaceState(null, "", location.pathname + location.search);
+  }
+  return localStorage.getItem("token") ?? "";
+}
+
+export function setToken(t) {
+  if (t) localStorage.setItem("token", t);
+  else localStorage.removeItem("token");
+}
+
+// An API error: the server's JSON body is kept so its reason can be shown as it is.
+export class ApiError extends Error {
+  constructor(status, body) {
+    super(describe(status, body));
+    this.status = status;
+    this.body = body;
+  }
+}
+
+function describe(status, body) {
+  if (!body || typeof body !== "object") return `HTTP ${status}`;
+  let s = body.reason || body.error || `HTTP ${status}`;
+  if (body.error && body.reason && !body.reason.includes(body.error)) s = `${body.error}: ${body.reason}`;
+  if (body.holder) s += ` (lease held by ${body.holder})`;
+  if (body.failsafes?.length) s += ` [${body.failsafes.join(", ")}]`;
+  return s;
+}
+
+// Call `/api/v1{path}`; resolves with the parsed JSON, rejects with an ApiError.
+export async function api(path, { method = "GET", body } = {}) {
+  const headers = { Authorization: `Bearer ${localStorage.getItem("token") ?? ""}` };
+  if (body !== undefined) headers["content-type"] = "application/json";
+  const r = await fetch(`/api/v1${path}`, {
+    method,
+    headers,
+    cache: "no-store",
+    body: body === undefined ? undefined : JSON.stringify(body),
+  });
+  const text = await r.text();
+  let parsed = null;
+  try {
+    parsed = text ? JSON.parse(text) : null;
+  } catch {
+    parsed = { error: text };
+  }
+  if (!r.ok) throw new ApiError(r.status, parsed);
+  return parsed;
+}
+
+const dash = "—";
+export const num = (x, d = 1) => (x === null || x === undefined || !Number.isFinite(Number(x)) ? dash : Number(x).toFixed(d));
+export const kN = (n, d = 2) => (n === null || n === undefined ? dash : num(n / 1000, d));
+
+// Seconds as h:mm:ss.
+export function hms(s) {
+  if (s === null || s === undefined || !Number.isFinite(s)) return dash;
+  s = Math.max(0, Math.round(s));
+  const h = Math.floor(s / 3600);
+  const m = Math.floor((s % 3600) / 60);
+  const sec = s % 60;
+  return `${h}:${String(m).padStart(2, "0")}:${String(sec).padStart(2, "0")}`;
+}
+
+export const clock = (ms) => (ms ? new Date(ms).toLocaleTimeString([], { hour12: false }) : dash);
+export const dateTime = (ms) => (ms ? new Date(ms).toLocaleString([], { hour12: false }) : dash);
+
+// Text that is safe inside HTML.
+export function esc(s) {
+  return String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
+}
+
+// The pipeline's elevation at each section boundary, m, from the slopes.
+function elevations(sections) {
+  const pts = [{ x: 0, z: 0 }];
+  let x = 0;
+  let z = 0;
+  for (const s of sections) {
+    x += s.length_m;
+    z += s.length_m * Math.sin(((s.slope_deg ?? 0) * Math.PI) / 180);
+    pts.push({ x, z });
+  }
+  return pts;
+}
+
+// The pipeline as a horizontal strip (SVG): chainage axis, elevation profile, diameter by
+// section, diameter steps, bends when the profile has them, the stretches cleaned, the
+// robot's position and the predicted reach. `marks` = { robot_m, reach_m, cleaned: [[from, to]],
+// planned: [[from, to]] }.
+export function pipelineStrip(svg, pipeline, marks = {}) {
+  const W = 1000;
+  const H = 130;
+  const L = pipeline?.length_m || 1;
+  const X = (m) => 10 + (Math.min(Math.max(m, 0), L) / L) * (W - 20);
+  const parts = [];
+  // Diameter band: thicker where the bore is wider.
+  let x0 = 0;
+  for (const s of pipeline?.sections ?? []) {
+    const h = 14 + ((s.diameter_mm - 1200) / 200) * 16;
+    parts.push(`<rect class="bore" x="${X(x0)}" y="${80 - h / 2}" width="${X(x0 + s.length_m) - X(x0)}" height="${h}">
+      <title>${esc(`${num(x0, 0)}–${num(x0 + s.length_m, 0)} m: ⌀ ${num(s.diameter_mm, 0)} mm, slope ${num(s.slope_deg ?? 0, 1)}°`)}</title></rect>`);
+    if (s.bend_deg) {
+      const bx = X(x0 + s.length_m);
+      parts.push(`<path class="bend" d="M${bx - 5},58 L${bx},50 L${bx + 5},58 Z"><title>bend ${num(s.bend_deg, 0)}° ${esc(s.bend_plane ?? "")}</title></path>`);
+    }
+    x0 += s.length_m;
+  }
+  for (const [from, to] of marks.planned ?? []) {
+    parts.push(`<rect class="planned" x="${X(from)}" y="97" width="${Math.max(1, X(to) - X(from))}" height="5"><title>to clean ${num(from, 0)}–${num(to, 0)} m</title></rect>`);
+  }
+  for (const [from, to] of marks.cleaned ?? []) {
+    parts.push(`<rect class="cleaned" x="${X(from)}" y="95" width="${Math.max(1, X(to) - X(from))}" height="9"><title>cleaned ${num(from, 1)}–${num(to, 1)} m</title></rect>`);
+  }
+  for (const d of pipeline?.diameter_steps ?? []) {
+    parts.push(`<line class="step" x1="${X(d.chainage_m)}" x2="${X(d.chainage_m)}" y1="64" y2="96"><title>diameter step ${num(d.height_mm, 0)} mm at ${num(d.chainage_m, 0)} m</title></line>`);
+  }
+  // Elevation profile above the band, scaled to its own range.
+  const el = elevations(pipeline?.sections ?? []);
+  const zs = el.map((p) => p.z);
+  const zmin = Math.min(...zs);
+  const zmax = Math.max(...zs);
+  const Z = (z) => (zmax - zmin < 0.01 ? 30 : 44 - ((z - zmin) / (zmax - zmin)) * 30);
+  parts.push(`<polyline class="elevation" points="${el.map((p) => `${X(p.x)},${Z(p.z)}`).join(" ")}"><title>elevation ${num(zmin, 1)} to ${num(zmax, 1)} m</title></polyline>`);
+  // Chainage axis.
+  const tick = L > 1000 ? 250 : L > 400 ? 100 : L > 100 ? 50 : 10;
+  for (let m = 0; m <= L + 1e-9; m += tick) {
+    parts.push(`<line class="tick" x1="${X(m)}" x2="${X(m)}" y1="108" y2="113"/><text class="tick" x="${X(m)}" y="125">${m} m</text>`);
+  }
+  if (marks.reach_m !== null && marks.reach_m !== undefined) {
+    const rx = X(marks.reach_m);
+    parts.push(`<line class="reach" x1="${rx}" x2="${rx}" y1="48" y2="108"/><text class="reach" x="${rx}" y="46">reach ${num(marks.reach_m, 0)} m</text>`);
+  }
+  if (marks.robot_m !== null && marks.robot_m !== undefined) {
+    const rx = X(marks.robot_m);
+    parts.push(`<path class="robot" d="M${rx - 7},70 L${rx + 7},80 L${rx - 7},90 Z"/><text class="robot" x="${rx}" y="62">${num(marks.robot_m, 1)} m</text>`);
+  }
+  svg.setAttribute("viewBox", `0 0 ${W} ${H}`);
+  svg.innerHTML = parts.join("");
+}
+
+// The stretches a mission's clean steps cover, and how much of them is done, given the step
+// in progress and the robot's chainage.
+export function cleanedStretches(steps, stepIndex, chainage, finished) {
+  const planned = [];
+  const cleaned = [];
+  (steps ?? []).forEach((s, i) => {
+    if (s.kind !== "clean") return;
+    const lo = Math.min(s.from_m, s.to_m);
+    const hi = Math.max(s.from_m, s.to_m);
+    planned.push([lo, hi]);
+    if (finished || i < stepIndex) cleaned.push([lo, hi]);
+    else if (i === stepIndex && chainage !== null && chainage !== undefined && chainage > lo) cleaned.push([lo, Math.min(chainage, hi)]);
+  });
+  return { planned, cleaned };
+}

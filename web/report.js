@@ -1,0 +1,162 @@
+// A run's report: what was done, where, by whom, from the station's records (the run, its
+// mission and pipeline, the 1 Hz history, events, audit, recordings). Printable to A4.
+import { $, api, token, num, kN, hms, clock, dateTime, esc, pipelineStrip, cleanedStretches } from "./common.js";
+
+const SHAPE = { info: "·", warning: "▲", error: "◆", critical: "■" };
+
+// The chainage at a moment, from the history (the last sample at or before it).
+function chainageAt(history, ms) {
+  let c = history.length ? history[0].chainage_m : null;
+  for (const h of history) {
+    if (h.at_ms > ms) break;
+    c = h.chainage_m;
+  }
+  return c;
+}
+
+// Stretches where the arm turned and the jet was on, from the history.
+function cleaned(history) {
+  const out = [];
+  let open = null;
+  for (const h of history) {
+    const on = (h.arm_rpm ?? 0) > 1 && (h.jet_pressure_bar ?? 0) > 1;
+    if (on && !open) open = [h.chainage_m, h.chainage_m];
+    if (on) {
+      open[0] = Math.min(open[0], h.chainage_m);
+      open[1] = Math.max(open[1], h.chainage_m);
+    }
+    if (!on && open) {
+      out.push(open);
+      open = null;
+    }
+  }
+  if (open) out.push(open);
+  return out;
+}
+
+async function show(runId) {
+  const d = await api(`/runs/${runId}`);
+  const run = d.run;
+  const [mission, history, recordings] = await Promise.all([
+    run.mission_id ? api(`/missions/${run.mission_id}`).catch(() => null) : null,
+    api(`/runs/${runId}/history`),
+    api(`/runs/${runId}/recordings`).catch(() => []),
+  ]);
+  const pipeline = mission ? await api(`/pipelines/${mission.pipeline_id}`).catch(() => null) : null;
+  const to = run.ended_at_ms ?? Date.now();
+  const [events, audit] = await Promise.all([
+    api(`/events?from_ms=${run.started_at_ms}&to_ms=${to}&severity=info`).catch(() => []),
+    api(`/audit?from_ms=${run.started_at_ms}&to_ms=${to}`).catch(() => []),
+  ]);
+  $("title").textContent = `Run ${run.id}${mission ? `: ${mission.name}` : ""}`;
+  document.title = `IPCR run ${run.id} report`;
+
+  // Energy: the power samples integrated over their 1 s steps.
+  let energyWh = 0;
+  let haveEnergy = false;
+  for (let i = 1; i < history.length; i++) {
+    const p = history[i].supply_power_w;
+    if (p === null || p === undefined) continue;
+    haveEnergy = true;
+    energyWh += (p * (history[i].at_ms - history[i - 1].at_ms)) / 3.6e6;
+  }
+  const far = history.reduce((m, h) => Math.max(m, h.chainage_m), 0);
+  let travelled = 0;
+  for (let i = 1; i < history.length; i++) travelled += Math.abs(history[i].chainage_m - history[i - 1].chainage_m);
+  const margins = history.filter((h) => h.margin_n !== null && h.margin_n !== undefined);
+  const least = margins.reduce((m, h) => (!m || h.margin_n < m.margin_n ? h : m), null);
+  const tensions = history.map((h) => h.tension_n).filter((t) => t !== null && t !== undefined);
+  const volts = history.map((h) => h.supply_voltage_v).filter((v) => v !== null && v !== undefined);
+  const moving = history.filter((h) => Math.abs(h.speed_m_min) > 0.05).length;
+  const clean = cleaned(history);
+  const cleanedM = clean.reduce((s, [a, b]) => s + (b - a), 0);
+  const alarms = events.filter((e) => e.severity === "critical" || e.severity === "warning");
+  const row = (k, v) => `<dt>${esc(k)}</dt><dd>${v}</dd>`;
+  $("summary").innerHTML = [
+    row("State", esc(run.state)),
+    row("Pipeline", esc(pipeline?.name ?? "—")),
+    row("Started", dateTime(run.started_at_ms)),
+    row("Ended", run.ended_at_ms ? dateTime(run.ended_at_ms) : "in progress"),
+    row("Duration", hms((to - run.started_at_ms) / 1000)),
+    row("Moving", hms(moving)),
+    row("Farthest", `${num(far, 1)} m`),
+    row("Travelled", `${num(travelled, 1)} m`),
+    row("Cleaned", `${num(cleanedM, 1)} m`),
+    row("Least margin", least ? `${kN(least.margin_n)} kN at ${num(least.chainage_m, 1)} m` : "—"),
+    row("Highest tension", tensions.length ? `${kN(Math.max(...tensions))} kN` : "—"),
+    row("Lowest supply", volts.length ? `${num(Math.min(...volts), 0)} V` : "—"),
+    row("Energy", haveEnergy ? `${num(energyWh / 1000, 2)} kWh` : "not recorded"),
+    row("Warnings / alarms", String(alarms.length)),
+    row("Operator actions", String(audit.filter((a) => a.who !== "control").length)),
+  ].join("");
+
+  if (pipeline) {
+    $("pipe-name").textContent = `${pipeline.name}, ${num(pipeline.length_m, 0)} m`;
+    const planned = cleanedStretches(mission?.steps, 0, null, false).planned;
+    pipelineStrip($("strip"), pipeline, { robot_m: far, cleaned: clean, planned });
+  }
+
+  const box = $("plots");
+  box.innerHTML = "";
+  const xs = history.map((h) => h.chainage_m);
+  const order = xs.map((_, i) => i).sort((a, b) => xs[a] - xs[b]);
+  const col = (f) => order.map((i) => f(history[i]));
+  const x = col((h) => h.chainage_m);
+  [
+    ["speed m/min", "#39f", (h) => h.speed_m_min],
+    ["tension kN", "#c80", (h) => (h.tension_n === null ? null : h.tension_n / 1000)],
+    ["margin kN", "#2a2", (h) => (h.margin_n === null ? null : h.margin_n / 1000)],
+  ].forEach(([label, stroke, f]) => {
+    const div = document.createElement("div");
+    box.appendChild(div);
+    new uPlot(
+      {
+        width: Math.min(300, Math.max(240, box.clientWidth / 3 - 12)),
+        height: 160,
+        scales: { x: { time: false } },
+        series: [{ label: "chainage m" }, { label, stroke, width: 1.5, spanGaps: true, points: { show: false } }],
+        axes: [{ values: (u, v) => v.map((m) => `${m} m`) }, {}],
+      },
+      [x, col(f)],
+      div,
+    );
+  });
+
+  $("report-events").innerHTML = events
+    .map((e) => `<tr><td>${clock(e.at_ms)}</td><td>${num(chainageAt(history, e.at_ms), 1)}</td><td>${SHAPE[e.severity] ?? ""} ${esc(e.severity)}</td><td>${esc(e.kind)}${e.phase && e.phase !== "info" ? ` (${esc(e.phase)})` : ""}</td><td>${esc(e.reason)}</td></tr>`)
+    .join("") || `<tr><td colspan="5">none</td></tr>`;
+  $("report-audit").innerHTML = audit
+    .filter((a) => a.who !== "control")
+    .map((a) => `<tr><td>${clock(a.at_ms)}</td><td>${num(chainageAt(history, a.at_ms), 1)}</td><td>${esc(a.who)}</td><td>${esc(a.action)} ${esc(a.detail)}</td><td>${esc(a.result)}</td></tr>`)
+    .join("") || `<tr><td colspan="5">none</td></tr>`;
+  $("recordings").innerHTML = recordings
+    .map((r) => `<li>${esc(r.path.split("/").pop())}: ${esc(r.state)}${r.bytes ? `, ${num(r.bytes / 1e6, 1)} MB` : ""} (recording ${r.id}, <code>GET /api/v1/recordings/${r.id}</code>)</li>`)
+    .join("") || "<li>none</li>";
+  document.body.dataset.ready = "true";
+}
+
+async function main() {
+  if (!token()) {
+    $("error").textContent = "No token: open the console first and log in.";
+    return;
+  }
+  try {
+    const runs = (await api("/runs")).sort((a, b) => b.id - a.id);
+    const want = Number(new URLSearchParams(location.search).get("run")) || runs[0]?.id;
+    $("runs").innerHTML = runs.map((r) => `<option value="${r.id}">run ${r.id} (${esc(r.state)})</option>`).join("");
+    if (!want) {
+      $("error").textContent = "No runs yet.";
+      return;
+    }
+    $("runs").value = String(want);
+    await show(want);
+  } catch (e) {
+    $("error").textContent = `Cannot build the report: ${e.message}`;
+  }
+}
+$("runs").addEventListener("change", () => {
+  history.replaceState(null, "", `?run=${$("runs").value}`);
+  show(Number($("runs").value)).catch((e) => ($("error").textContent = e.message));
+});
+$("print").addEventListener("click", () => window.print());
+main();
