@@ -256,7 +256,8 @@ function renderMission() {
     const name = st.runMission ? `“${st.runMission.name}”: ` : "";
     const step = st.runMission?.steps?.[m.step];
     const what = step ? describeStep(step) : "";
-    $("progress").innerHTML = `${esc(name)}step ${m.step + 1} of ${m.steps}${what ? ` (${esc(what)})` : ""}, ${esc(m.state)}${m.reason ? `: <b>${esc(m.reason)}</b>` : ""}. ETA ${hms(m.eta_s)}`;
+    const live = m.state === "running" || m.state === "paused";
+    $("progress").innerHTML = `${esc(name)}step ${m.step + 1} of ${m.steps}${what ? ` (${esc(what)})` : ""}, ${esc(m.state)}${m.reason ? `: <b>${esc(m.reason)}</b>` : ""}.${live ? ` ETA ${hms(m.eta_s)}` : ""}`;
     const done = m.state === "completed" ? 1 : m.steps ? m.step / m.steps : 0;
     $("progress-bar").style.width = `${Math.round(done * 100)}%`;
   }
@@ -327,7 +328,8 @@ function renderRobotBadge() {
     badge.textContent = `ROBOT FAILSAFE: ${fs.join(", ")}`;
     badge.className = "badge bad";
   } else {
-    badge.textContent = `robot ${st.telemetry?.mode ?? "—"}`;
+    const stale = st.link?.link?.state !== "up" || telemetryStale();
+    badge.textContent = `robot ${st.telemetry?.mode ?? "—"}${st.telemetry && stale ? " (last known)" : ""}`;
     badge.className = "badge quiet";
   }
 }
@@ -342,6 +344,13 @@ const telemetryStale = () => !st.telemetryAt || performance.now() - st.telemetry
 function refreshStale() {
   const notes = [];
   const sock = $("socket-state");
+  if (!st.me) {
+    sock.textContent = "not logged in";
+    sock.className = "badge quiet";
+    $("stale").hidden = true;
+    document.body.classList.remove("stale-data");
+    return;
+  }
   if (!st.socketOpen) {
     notes.push("No connection to the station: reconnecting. Values shown are from before.");
     sock.textContent = "station: reconnecting";
@@ -399,6 +408,8 @@ function renderRecovery() {
   if (paused) steps.push({ text: `Run paused${m.reason ? `: ${m.reason}` : ""}.`, action: "resume", label: "Resume the run" });
   const box = $("recovery");
   box.hidden = steps.length === 0;
+  // One reason serves one recovery; the next incident needs its own.
+  if (steps.length === 0) $("recovery-reason").value = "";
   // Only the first step can be done now; the ones after wait for it.
   const key = JSON.stringify(steps);
   if (box.dataset.key === key) return refreshRecoveryButtons();
@@ -486,11 +497,16 @@ function refreshControls() {
       b.title = why;
     }
   };
-  sel("start", !active && $("mission").value && up, active ? "a run is in progress" : !up ? "the robot link is down" : "choose a mission");
+  const held = st.control?.blocking ? `the ${st.control.blocking} alarm holds the robot: clear it first (Recovery)` : robotFailsafes().length ? "the robot has a failsafe latched: clear it first (Recovery)" : "";
+  sel("start", !active && $("mission").value && up && !held, active ? "a run is in progress" : !up ? "the robot link is down" : held || "choose a mission");
   sel("pause", m?.state === "running", "no run is running");
-  sel("resume", m?.state === "paused", "no run is paused");
+  sel("resume", m?.state === "paused" && !held, held || "no run is paused");
   sel("abort", active, "no run in progress");
-  sel("return", up, "the robot link is down");
+  sel("return", up && !held && (chainage() ?? 0) > 0.5, held || (up ? "the robot is at the entrance" : "the robot link is down"));
+  for (const id of ["drive", "preload", "arm-set", "jet-on"]) sel(id, !held, held);
+  const mine = st.lease?.holder === st.me?.name;
+  sel("lease-take", !mine, "you hold the lease");
+  sel("lease-release", mine || (st.lease && st.me?.role === "admin"), st.lease ? `held by ${st.lease.holder}` : "nobody holds the lease");
   $("estop").disabled = !st.me || st.me.role === "viewer";
   $("estop").title = $("estop").disabled ? "a viewer cannot stop the robot" : "Emergency stop (Esc)";
   for (const i of document.querySelectorAll("#console input, #console select")) {
@@ -517,8 +533,9 @@ async function act(button, call, done = "done") {
   const was = button?.textContent;
   if (button) button.disabled = true;
   try {
-    const r = await call();
-    toast(`${was ?? "command"}: ${r?.result ?? done}`);
+    const r = (await call()) ?? {};
+    const said = r.result && r.result.toLowerCase() !== (was ?? "").toLowerCase() ? r.result : done;
+    toast(`${was ?? "command"}: ${said}`);
     return r;
   } catch (e) {
     toast(`${was ?? "command"} refused: ${e.message}`, true);
@@ -654,7 +671,9 @@ $("return").addEventListener("click", (e) => {
     const m = st.control?.mission;
     if (st.run && m && (m.state === "running" || m.state === "paused")) await api(`/runs/${st.run.id}/abort`, { method: "POST" });
     const pipeline_id = st.runMission?.pipeline_id ?? Number($("pipeline").value);
-    const mission = await api("/missions", { method: "POST", body: { name: "return to the entrance", pipeline_id, steps: [{ kind: "return", speed_m_min: 3 }] } });
+    const name = "return to the entrance";
+    const known = (await api("/missions")).find((x) => x.pipeline_id === pipeline_id && x.name === name && x.steps.length === 1 && x.steps[0].kind === "return");
+    const mission = known ?? (await api("/missions", { method: "POST", body: { name, pipeline_id, steps: [{ kind: "return", speed_m_min: 3 }] } }));
     const r = await api(`/missions/${mission.id}/start`, { method: "POST" });
     await loadMissions();
     await loadRuns();
@@ -683,8 +702,8 @@ function push(t, x, speed, tension, margin) {
   s.tension.push(tension === null || tension === undefined ? null : tension / 1000);
   s.margin.push(margin === null || margin === undefined ? null : margin / 1000);
   if (s.t.length > PLOT_POINTS) for (const k of Object.keys(s)) s[k].shift();
-  if (x !== null && x !== undefined) {
-    st.byChainage.set(Math.round(x / BIN_M), [speed, tension / 1000, margin === null || margin === undefined ? null : margin / 1000]);
+  if (speed !== null && x !== null && x !== undefined) {
+    st.byChainage.set(Math.round(x / BIN_M), [speed, tension === null || tension === undefined ? null : tension / 1000, margin === null || margin === undefined ? null : margin / 1000]);
   }
 }
 
@@ -692,7 +711,11 @@ function sample() {
   const now = performance.now();
   if (now - st.lastPlotAt < 1000) return;
   st.lastPlotAt = now;
-  push(Date.now() / 1000, chainage(), st.telemetry?.speed_m_min ?? null, st.control?.winch?.tension_n ?? null, st.control?.traction?.margin_n ?? null);
+  if (document.body.classList.contains("stale-data")) {
+    push(Date.now() / 1000, null, null, null, null); // a gap, not the last values drawn on
+  } else {
+    push(Date.now() / 1000, chainage(), st.telemetry?.speed_m_min ?? null, st.control?.winch?.tension_n ?? null, st.control?.traction?.margin_n ?? null);
+  }
   redrawPlots();
 }
 
@@ -716,11 +739,11 @@ function makePlots() {
         height: 150,
         scales: { x: { time: !byX } },
         axes: [
-          { stroke: "#aaa", grid: { stroke: "#333" }, values: byX ? (u, v) => v.map((x) => `${x} m`) : undefined },
+          { stroke: "#aaa", grid: { stroke: "#333" }, space: 90, values: byX ? (u, v) => v.map((x) => `${x} m`) : undefined },
           { stroke: "#aaa", grid: { stroke: "#333" } },
         ],
         legend: { show: true },
-        series: [{ label: byX ? "chainage m" : "time" }, { label, stroke, width: 2, spanGaps: true }],
+        series: [{ label: byX ? "chainage m" : "time" }, { label, stroke, width: 2, spanGaps: false }],
       },
       [[], []],
       div,

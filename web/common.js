@@ -30,8 +30,9 @@ export class ApiError extends Error {
 
 function describe(status, body) {
   if (!body || typeof body !== "object") return `HTTP ${status}`;
-  let s = body.reason || body.error || `HTTP ${status}`;
-  if (body.error && body.reason && !body.reason.includes(body.error)) s = `${body.error}: ${body.reason}`;
+  const { error, reason } = body;
+  let s = error || reason || `HTTP ${status}`;
+  if (error && reason && !error.includes(reason)) s = reason.includes(error) ? reason : `${error}: ${reason}`;
   if (body.holder) s += ` (lease held by ${body.holder})`;
   if (body.failsafes?.length) s += ` [${body.failsafes.join(", ")}]`;
   return s;
@@ -59,7 +60,11 @@ export async function api(path, { method = "GET", body } = {}) {
 }
 
 const dash = "—";
-export const num = (x, d = 1) => (x === null || x === undefined || !Number.isFinite(Number(x)) ? dash : Number(x).toFixed(d));
+export function num(x, d = 1) {
+  if (x === null || x === undefined || !Number.isFinite(Number(x))) return dash;
+  const s = Number(x).toFixed(d);
+  return /^-0(\.0*)?$/.test(s) ? s.slice(1) : s; // no "−0.00"
+}
 export const kN = (n, d = 2) => (n === null || n === undefined ? dash : num(n / 1000, d));
 
 // Seconds as h:mm:ss.
@@ -138,11 +143,13 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
   }
   if (marks.reach_m !== null && marks.reach_m !== undefined) {
     const rx = X(marks.reach_m);
-    parts.push(`<line class="reach" x1="${rx}" x2="${rx}" y1="48" y2="108"/><text class="reach" x="${rx}" y="46">reach ${num(marks.reach_m, 0)} m</text>`);
+    const tx = Math.min(Math.max(rx, 45), W - 45);
+    parts.push(`<line class="reach" x1="${rx}" x2="${rx}" y1="48" y2="108"/><text class="reach" x="${tx}" y="46">reach ${num(marks.reach_m, 0)} m</text>`);
   }
   if (marks.robot_m !== null && marks.robot_m !== undefined) {
     const rx = X(marks.robot_m);
-    parts.push(`<path class="robot" d="M${rx - 7},70 L${rx + 7},80 L${rx - 7},90 Z"/><text class="robot" x="${rx}" y="62">${num(marks.robot_m, 1)} m</text>`);
+    const tx = Math.min(Math.max(rx, 30), W - 30); // the label stays inside the strip
+    parts.push(`<path class="robot" d="M${rx - 7},70 L${rx + 7},80 L${rx - 7},90 Z"/><text class="robot" x="${tx}" y="62">${num(marks.robot_m, 1)} m</text>`);
   }
   svg.setAttribute("viewBox", `0 0 ${W} ${H}`);
   svg.innerHTML = parts.join("");

@@ -70,7 +70,8 @@ async function show(runId) {
   const moving = history.filter((h) => Math.abs(h.speed_m_min) > 0.05).length;
   const clean = cleaned(history);
   const cleanedM = clean.reduce((s, [a, b]) => s + (b - a), 0);
-  const alarms = events.filter((e) => e.severity === "critical" || e.severity === "warning");
+  // Raised, not their 10 s repeats or their clears.
+  const alarms = events.filter((e) => (e.severity === "critical" || e.severity === "warning") && e.phase === "raised");
   const row = (k, v) => `<dt>${esc(k)}</dt><dd>${v}</dd>`;
   $("summary").innerHTML = [
     row("State", esc(run.state)),

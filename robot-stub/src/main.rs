@@ -157,6 +157,10 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
+    // Signals first: a SIGTERM that comes as soon as the address is printed is a clean stop,
+    // not the default action's kill.
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    let mut int = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     if !(args.speedup > 0.0 && args.speedup.is_finite()) {
         bail!("--speedup must be a positive number, got {}", args.speedup);
     }
@@ -217,12 +221,22 @@ async fn serve(args: Args) -> anyhow::Result<()> {
 
     let (view, _) = watch::channel(Default::default());
     let clock = Clock::new(args.speedup);
-    // Faults can be changed while running: one `fault …` command per line on stdin.
+    // Faults can be changed while running: one `fault …` command per line on stdin. Read on a
+    // plain thread, not tokio's blocking pool: the runtime waits for its blocking threads at
+    // exit, and a read of an open stdin never ends, so SIGTERM would not end the process.
     let stdin_faults = faults.clone();
+    let (lines_tx, mut lines) = tokio::sync::mpsc::unbounded_channel::<String>();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::stdin().lock().lines() {
+            let Ok(line) = line else { break };
+            if lines_tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
     tokio::spawn(async move {
-        use tokio::io::AsyncBufReadExt;
-        let mut lines = tokio::io::BufReader::new(tokio::io::stdin()).lines();
-        while let Ok(Some(line)) = lines.next_line().await {
+        while let Some(line) = lines.recv().await {
             let Some(cmd) = line.trim().strip_prefix("fault ") else { continue };
             match stdin_faults.apply(cmd, clock.now().as_secs_f64()) {
                 Ok(now) => tracing::info!("faults now {now}"),
@@ -238,8 +252,8 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         shutdown.clone(),
     ));
     tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = sigterm() => {}
+        _ = int.recv() => {}
+        _ = term.recv() => {}
     }
     shutdown.cancel();
     robot.await?;
@@ -248,13 +262,4 @@ async fn serve(args: Args) -> anyhow::Result<()> {
     }
     drop(links_tx);
     Ok(())
-}
-
-async fn sigterm() {
-    match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-        Ok(mut s) => {
-            s.recv().await;
-        }
-        Err(_) => std::future::pending().await,
-    }
 }

@@ -24,7 +24,7 @@ fn mcap(n: u64, dir: &std::path::Path) -> (f64, u64, u64, u64) {
         let ns = i * 20_000_000;
         rec.message(Topic::Telemetry, ns, &TelemetryJson::from(&s));
     }
-    let bytes = rec.close_and_wait().unwrap();
+    let bytes = rec.close_and_wait().unwrap().bytes;
     let wall = start.elapsed().as_secs_f64();
     let h = rec.health();
     (wall, h.written, h.dropped, bytes)

@@ -41,9 +41,9 @@ pub struct Config {
     /// The simulator's ground-truth profile, if it differs from the planned one.
     #[arg(long, env = "STATION_SIM_PROFILE", requires = "sim")]
     pub sim_profile: Option<PathBuf>,
-    /// A mission to start at once (JSON: a list of steps, e.g.
-    /// `[{"kind": "advance", "to_m": 100, "speed_m_s": 0.083}]`), unless a run interrupted by
-    /// a previous station is waiting to be resumed.
+    /// A mission to start at once: JSON, a list of steps as `POST /api/v1/missions` takes them
+    /// and checked by the same rules (e.g. `[{"kind": "advance", "to_m": 100, "speed_m_min": 5}]`),
+    /// unless a run interrupted by a previous station is waiting to be resumed.
     #[arg(long, env = "STATION_MISSION")]
     pub mission: Option<PathBuf>,
     /// API tokens: `name:role:secret` entries separated by commas (roles viewer, operator,
@@ -60,6 +60,10 @@ pub struct Config {
     /// Telemetry rate of the embedded simulator, Hz.
     #[arg(long, env = "STATION_SIM_TELEMETRY_HZ", default_value_t = 50.0)]
     pub sim_telemetry_hz: f64,
+    /// A run's recording goes on in a new file (`run-N.1.mcap`, …) beyond this size, bytes.
+    #[arg(long, env = "STATION_RECORDING_ROTATE_BYTES", default_value_t = 256 * 1024 * 1024,
+        value_parser = clap::value_parser!(u64).range(65_536..))]
+    pub recording_rotate_bytes: u64,
 }
 
 fn parse_speedup(s: &str) -> Result<f64, String> {

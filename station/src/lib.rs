@@ -82,8 +82,11 @@ impl Station {
             (Some(path), None) => {
                 let text =
                     std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-                let steps: Vec<control::mission::Step> =
-                    serde_json::from_str(&text).with_context(|| format!("mission {}", path.display()))?;
+                // The API's vocabulary and the API's limits: nothing out of range reaches the robot.
+                let steps: Vec<http::ApiStep> =
+                    serde_json::from_str(&text).with_context(|| format!("--mission {}", path.display()))?;
+                let steps = http::validate_steps(&steps, planned.length_m())
+                    .map_err(|e| anyhow::anyhow!("--mission {}: {e}", path.display()))?;
                 Some(steps)
             }
             (Some(_), Some((id, _))) => {
@@ -152,18 +155,35 @@ impl Station {
         );
         tracker.spawn(control_task);
         if let Some(steps) = boot_mission {
-            let detail = serde_json::to_string(&steps).unwrap_or_default();
-            let outcome = control.command(control::Operator::StartMission(steps)).await;
-            store.record(store::Record::Audit(store::AuditRow {
-                at_ms: timeline.now_ms(),
-                who: "boot (--mission)".into(),
-                action: "start_mission".into(),
-                detail,
-                result: match &outcome {
-                    control_task::OpOutcome::Done => "accepted".into(),
-                    other => format!("refused: {other}"),
-                },
-            }));
+            // Started once the link is up (a start needs it, as a resume does).
+            let (control, store, stop) = (control.clone(), store.clone(), shutdown.clone());
+            tracker.spawn(async move {
+                let mut snap = control.snapshot.clone();
+                let up = async {
+                    while !snap.borrow_and_update().link_up {
+                        if snap.changed().await.is_err() {
+                            return false;
+                        }
+                    }
+                    true
+                };
+                let up = tokio::select! { up = up => up, _ = stop.cancelled() => false };
+                if !up {
+                    return;
+                }
+                let detail = serde_json::to_string(&steps).unwrap_or_default();
+                let outcome = control.command(control::Operator::StartMission(steps)).await;
+                store.record(store::Record::Audit(store::AuditRow {
+                    at_ms: timeline.now_ms(),
+                    who: "boot (--mission)".into(),
+                    action: "start_mission".into(),
+                    detail,
+                    result: match &outcome {
+                        control_task::OpOutcome::Done => "accepted".into(),
+                        other => format!("refused: {other}"),
+                    },
+                }));
+            });
         }
 
         let listener = tokio::net::TcpListener::bind(config.http)
@@ -341,7 +361,10 @@ async fn open_records(
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     Ok(control_task::Recording {
         store,
-        recorder: store::mcap_rec::Recorder::start(Default::default()),
+        recorder: store::mcap_rec::Recorder::start(store::mcap_rec::RecorderConfig {
+            rotate_bytes: config.recording_rotate_bytes,
+            ..Default::default()
+        }),
         dir,
         timeline,
         next_run,

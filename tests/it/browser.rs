@@ -405,18 +405,28 @@ async fn the_console_shows_a_robot_failsafe_with_the_link_up_and_a_killed_simula
     .await;
     eprintln!("shown with the link up: {seen}");
 
-    // A refused action shows the server's reason: driving with the failsafe latched.
+    // What cannot work is disabled, saying why: motion while the failsafe is latched.
     b.click("#lease-take").await;
     b.wait_text("#lease", Duration::from_secs(5), "the lease ours", |t| t.contains("(you)")).await;
-    b.click("#drive").await;
+    let drive =
+        b.js("const e = document.querySelector('#drive'); return [e.disabled, e.title]", json!(null)).await;
+    assert_eq!(drive[0], true, "drive disabled with a failsafe latched: {drive}");
+    assert!(drive[1].as_str().is_some_and(|t| t.contains("failsafe") || t.contains("alarm")), "{drive}");
+    // A refused action shows the server's reason: a manual winch speed beyond its limit.
+    b.js("document.querySelector('#winch-select').value = 'manual'", json!(null)).await;
+    b.fill("#winch-speed", "50").await;
+    b.click("#winch-set").await;
     let said =
         b.wait_text("#toast", Duration::from_secs(5), "the refusal shown", |t| t.contains("refused")).await;
     eprintln!("refusal shown: {said}");
-    assert!(said.contains("leak"), "the server's reason names the latched failsafe: {said}");
-    // Chromium logs the refused request itself (409) as a console error: that one only.
+    assert!(
+        said.contains("speed_m_min") && said.contains("10"),
+        "the server's reason names the field and its limit: {said}"
+    );
+    // Chromium logs the refused request itself (422) as a console error: that one only.
     let refused = b.drain_log().await;
     assert!(
-        refused.iter().all(|e| e["message"].as_str().is_some_and(|m| m.contains("409"))),
+        refused.iter().all(|e| e["message"].as_str().is_some_and(|m| m.contains("422"))),
         "only the refusal: {refused:#?}"
     );
     b.log.clear();

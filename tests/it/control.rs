@@ -57,21 +57,21 @@ fn check(case: Case, expected: impl Fn(WinchSetpoint) -> bool, what: &str) {
     if case.link {
         outs.extend(core.step(0.0, Input::LinkUp));
     }
+    let reading = Input::Winch(WinchReading {
+        payout_m: case.payout_m,
+        line_speed_m_s: case.v,
+        tension_n: case.tension_n,
+        faults: 0,
+    });
+    // The mode is set with a drive answering and the robot stopped, as the core demands.
+    outs.extend(core.step(0.0, reading.clone()));
     outs.extend(core.step(0.0, Input::Operator(Operator::Winch(case.mode))));
     if case.returning {
         outs.extend(
             core.step(0.0, Input::Operator(Operator::StartMission(vec![Step::Return { speed_m_s: 0.08 }]))),
         );
     }
-    outs.extend(core.step(
-        0.1,
-        Input::Winch(WinchReading {
-            payout_m: case.payout_m,
-            line_speed_m_s: case.v,
-            tension_n: case.tension_n,
-            faults: 0,
-        }),
-    ));
+    outs.extend(core.step(0.1, reading));
     outs.extend(core.step(
         0.2,
         Input::Telemetry(telemetry(

@@ -232,3 +232,61 @@ fn reversing_by_hand_stops_at_the_entrance_and_is_refused_there() {
     assert!(!outs.iter().any(|o| matches!(o, Output::Robot(Command::Drive { .. }))));
     operate(&mut h, Operator::Drive { velocity_m_s: FULL });
 }
+
+/// Found trying the console: with `link_loss` latched and holding the robot, a new run was
+/// accepted, and clearing the alarms then drove the robot off with no resume.
+#[test]
+fn a_new_run_is_refused_while_an_alarm_holds_the_robot_and_a_clear_never_starts_it() {
+    use station::control::mission::Step;
+    let mut h = harness(Profile::level(), 50.0);
+    h.set_link(false);
+    h.run_until(3.0, |_| false);
+    assert!(h.fw.failsafes().contains(Failsafes::LINK_LOSS));
+    h.set_link(true);
+    h.run_until(2.0, |_| false);
+    assert_eq!(h.core.snapshot().blocking, Some(AlarmKind::LinkLoss), "the link loss holds the robot");
+    let (verdict, outs) =
+        h.core.operate(h.now.as_secs_f64(), Operator::StartMission(vec![Step::Return { speed_m_s: FULL }]));
+    let r = verdict.expect_err("a run is refused while the alarm holds");
+    assert_eq!(r.code, "alarm_active", "{}", r.reason);
+    assert!(h.core.snapshot().mission.is_none(), "no run started");
+    assert!(!outs.iter().any(|o| matches!(o, Output::Robot(Command::Drive { .. }))));
+    // Clearing it sends the robot's clear and nothing that moves it.
+    let t0 = h.now.as_secs_f64();
+    operate(&mut h, Operator::ClearAlarm(AlarmKind::LinkLoss, "tether checked".into()));
+    h.run_until(5.0, |_| false);
+    let sent = commands_since(&h, t0);
+    assert!(!sent.iter().any(|(_, c)| matches!(c, Command::Drive { .. })), "{sent:?}");
+    assert_eq!(h.fw.plant.velocity_m_s, 0.0, "the robot stands");
+    // Now a run may start.
+    operate(&mut h, Operator::StartMission(vec![Step::Return { speed_m_s: FULL }]));
+    h.run_until(5.0, |_| false);
+    assert!(h.fw.plant.velocity_m_s < -0.05, "returning once asked");
+}
+
+/// Found trying the console: reeling in by hand (manual −2 m/min) under a robot driving
+/// forward was accepted and over-tensioned the tether to 3.7 kN; with no winch drive at all,
+/// a winch mode was answered "done".
+#[test]
+fn a_fixed_winch_speed_under_a_moving_robot_is_refused_and_without_a_drive_every_mode_is() {
+    use station::control::{Input, WinchMode};
+    let mut h = harness(Profile::level(), 50.0);
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    h.run_until(3.0, |_| false);
+    for mode in [WinchMode::Manual(-2.0 / 60.0), WinchMode::Manual(0.1), WinchMode::Lock] {
+        let (verdict, _) = h.core.operate(h.now.as_secs_f64(), Operator::Winch(mode));
+        assert_eq!(verdict.expect_err("refused under a moving robot").code, "robot_moving", "{mode:?}");
+    }
+    assert_eq!(h.core.snapshot().winch_mode, WinchMode::Auto, "the winch still follows");
+    operate(&mut h, Operator::Stop);
+    h.run_until(5.0, |h| h.fw.plant.velocity_m_s == 0.0);
+    h.run_until(1.0, |_| false);
+    operate(&mut h, Operator::Winch(WinchMode::Manual(0.1)));
+
+    let mut core = Core::new(ControlConfig::default(), Params::default(), Profile::level());
+    core.step(0.0, Input::LinkUp);
+    for mode in [WinchMode::Auto, WinchMode::Tension, WinchMode::Lock] {
+        let (verdict, _) = core.operate(0.1, Operator::Winch(mode));
+        assert_eq!(verdict.expect_err("no drive to command").code, "no_winch", "{mode:?}");
+    }
+}

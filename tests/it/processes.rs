@@ -114,7 +114,7 @@ async fn count(db: &std::path::Path, table: &str) -> i64 {
 async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_recording() {
     let dir = tempfile::tempdir().unwrap();
     let mission = dir.path().join("mission.json");
-    std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 200.0, "speed_m_s": 0.0833}]"#).unwrap();
+    std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 200.0, "speed_m_min": 5}]"#).unwrap();
     let data = dir.path().join("data");
     let data_s = data.to_str().unwrap().to_owned();
     let args = ["--sim", "--speedup", "10", "--mission", mission.to_str().unwrap()];
@@ -184,11 +184,12 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
 #[tokio::test]
 async fn the_run_mission_example_completes_on_the_simulator() {
     // README: `station --sim --speedup 100`, then `examples/run-mission` with its address and
-    // operator token; the script uses nothing but the REST API. Here at 25×: a debug build at
-    // 100× on a loaded 2-core machine lets the embedded winch fall behind the robot (an
-    // over-tension alarm pauses the run), which says nothing about the script.
+    // operator token; the script uses nothing but the REST API. Here at 10×: a debug build at
+    // 100×, or at 25× beside the browser tests, on a loaded 2-core machine lets the embedded
+    // winch fall behind the robot (an over-tension alarm pauses the run, seen), which says
+    // nothing about the script (issue 15 takes up time that keeps up).
     let dir = tempfile::tempdir().unwrap();
-    let (_station, url) = station(&["--sim", "--speedup", "25"], dir.path()).await;
+    let (_station, url) = station(&["--sim", "--speedup", "10"], dir.path()).await;
     let token = std::fs::read_to_string(dir.path().join("operator.token")).unwrap();
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/run-mission");
     let out = tokio::time::timeout(
@@ -216,7 +217,7 @@ async fn the_run_mission_example_completes_on_the_simulator() {
 async fn sigterm_mid_run_stops_the_station_cleanly_and_the_restart_resumes_the_mission_paused() {
     let dir = tempfile::tempdir().unwrap();
     let mission = dir.path().join("mission.json");
-    std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 200.0, "speed_m_s": 0.0833}]"#).unwrap();
+    std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 200.0, "speed_m_min": 5}]"#).unwrap();
     let data = dir.path().join("data");
     let args = ["--sim", "--speedup", "10", "--mission", mission.to_str().unwrap()];
     let (mut station_proc, url) = station(&args, &data).await;
@@ -270,4 +271,52 @@ async fn the_sim_keeps_its_operator_token_across_restarts_so_a_bookmarked_consol
     let (status, body) = me(url, token).await;
     assert_eq!(status, 200, "the first run's token logs in after the restart: {body}");
     assert!(body.contains("\"role\":\"operator\""), "{body}");
+}
+
+/// Issue 11, finding 11: robot-stub ignored SIGTERM while its standard input was open (the
+/// runtime waited at exit for the blocking thread reading it).
+#[tokio::test]
+async fn robot_stub_exits_on_sigterm_while_its_standard_input_is_open() {
+    let mut robot = Proc::spawn_fed("robot-stub", &["--tcp", "127.0.0.1:0"]);
+    robot.line_after("TCP ").await;
+    let _stdin = robot.child.stdin.take().expect("stdin piped and kept open");
+    let pid = robot.child.id().unwrap().to_string();
+    let sent = std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    assert!(sent.success());
+    let status = tokio::time::timeout(Duration::from_secs(5), robot.child.wait())
+        .await
+        .expect("robot-stub exits within 5 s of SIGTERM with its stdin open")
+        .unwrap();
+    assert!(status.success(), "a clean exit: {status}");
+}
+
+/// Issue 11, finding 9: `--mission` is checked by the API's rules (was: `speed_m_s: 1e9` sent
+/// Drive 1e9 m/s to the robot).
+#[tokio::test]
+async fn a_mission_given_on_the_command_line_is_checked_by_the_apis_rules() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Proc::spawn("robot-stub", &["--tcp", "127.0.0.1:0"]);
+    let addr = robot.line_after("TCP ").await;
+    let mission = dir.path().join("mission.json");
+    std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 100, "speed_m_min": 1e9}]"#).unwrap();
+    let out = tokio::time::timeout(
+        Duration::from_secs(20),
+        tokio::process::Command::new(bin("station"))
+            .args(["--link", &format!("tcp:{addr}"), "--http", "127.0.0.1:0", "--mission"])
+            .arg(&mission)
+            .arg("--data-dir")
+            .arg(dir.path().join("data"))
+            .args(["--tokens", "op:operator:operator-secret-0001"])
+            .output(),
+    )
+    .await
+    .expect("the station refuses at once")
+    .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "refused: {err}");
+    assert!(
+        err.contains("steps[0].speed_m_min") && err.contains("0.1") && err.contains('5'),
+        "names the field and its limits: {err}"
+    );
+    robot.kill().await;
 }

@@ -112,3 +112,67 @@ async fn a_full_disk_raises_an_alarm_and_the_robot_is_still_controlled() {
     let runs = store.runs().await.unwrap();
     assert_eq!(runs[0].state, RunState::Completed);
 }
+
+/// Issue 11, finding 7: a recording rotated by size left its later files unregistered (only
+/// `run-1.mcap` was listed, still "open"; the others could not be downloaded or repaired).
+#[tokio::test]
+async fn every_file_of_a_rotated_recording_is_registered_closed_and_downloadable() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = test_config(dir.path().into());
+    cfg.speedup = 8.0;
+    cfg.recording_rotate_bytes = 65_536;
+    let stop = CancellationToken::new();
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let url = format!("http://{}", st.http_addr);
+    until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+    st.control
+        .operator(Operator::StartMission(vec![Step::Advance { to_m: 50.0, speed_m_s: 5.0 / 60.0 }]))
+        .await;
+    let (store, _) = Store::open(&dir.path().join("station.db")).await.unwrap();
+    eventually(Duration::from_secs(30), "three files of run 1", || async {
+        let n = store.recordings(RunId(1)).await.map(|r| r.len()).unwrap_or(0);
+        if n >= 3 { Ok(()) } else { Err(n) }
+    })
+    .await;
+    st.control.operator(Operator::Abort).await;
+    let mut snap = st.control.snapshot.clone();
+    tokio::time::timeout(Duration::from_secs(10), async {
+        while !snap.borrow_and_update().mission.as_ref().is_some_and(|m| m.state == State::Aborted) {
+            snap.changed().await.unwrap();
+        }
+    })
+    .await
+    .expect("aborted");
+    let recs = eventually(Duration::from_secs(10), "every file closed", || async {
+        let recs = store.recordings(RunId(1)).await.unwrap();
+        if recs.iter().all(|r| r.state == RecordingState::Closed) { Ok(recs) } else { Err(recs) }
+    })
+    .await;
+    let on_disk = std::fs::read_dir(dir.path().join("recordings")).unwrap().count();
+    assert_eq!(recs.len(), on_disk, "every file on disk is registered: {recs:?}");
+    let token = token_for(&url);
+    let mut messages = 0;
+    for r in &recs {
+        let file = std::fs::read(&r.path).unwrap();
+        assert_eq!(r.bytes, Some(file.len() as i64), "{} registered with its size", r.path);
+        let got = reqwest::Client::new()
+            .get(format!("{url}/api/v1/recordings/{}", r.id))
+            .bearer_auth(&token)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(got.status(), 200, "{} downloadable", r.path);
+        assert_eq!(got.bytes().await.unwrap().len(), file.len());
+        let summary = mcap::Summary::read(&file).unwrap().expect("each file finished with its summary");
+        let n: u64 = summary.stats.as_ref().map_or(0, |s| s.message_count);
+        assert!(n > 0, "{} holds messages", r.path);
+        messages += n;
+    }
+    eprintln!(
+        "{} files, {messages} messages: {:?}",
+        recs.len(),
+        recs.iter().map(|r| (&r.path, r.bytes)).collect::<Vec<_>>()
+    );
+    stop.cancel();
+    st.join().await;
+}

@@ -39,6 +39,9 @@ impl Core {
                 if self.stopping {
                     return Err(Refusal::new("stopping", "the station is shutting down"));
                 }
+                // A new run sets the robot moving: what refuses a resume refuses a start (a
+                // latched alarm, no link), or clearing the alarm would drive off unasked.
+                self.may_move()?;
                 // The mission takes over from anything set by hand.
                 self.manual = Manual::default();
                 self.mission = Some(Checkpoint::start(steps));
@@ -112,7 +115,15 @@ impl Core {
                 let moving = self.last_telemetry.is_some_and(|t| t.speed_m_s.abs() > 0.005)
                     || self.manual.velocity_m_s != 0.0
                     || running;
-                if mode == WinchMode::Lock && moving {
+                if self.last_winch.is_none() {
+                    return Err(Refusal::new(
+                        "no_winch",
+                        "no readings from a winch drive (none configured, or it does not answer)",
+                    ));
+                }
+                // A brake or a fixed line speed under a moving robot pulls the tether against
+                // it or leaves it slack: both are set with the robot stopped.
+                if matches!(mode, WinchMode::Lock | WinchMode::Manual(_)) && moving {
                     return Err(Refusal::new(
                         "robot_moving",
                         format!(

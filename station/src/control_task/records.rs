@@ -7,7 +7,7 @@ use crate::commands::CommandResult;
 use crate::control::Alarm;
 use crate::control::mission::{Checkpoint, State};
 use crate::ids::{MissionId, RecordingState, RunId, RunState, Timeline};
-use crate::store::mcap_rec::{CommandRecord, Recorder, RobotEventRecord, Topic};
+use crate::store::mcap_rec::{CommandRecord, Recorder, RobotEventRecord, Rotated, Topic};
 use crate::store::{AuditRow, EventRow, Record, Store};
 use domain::clock::Clock;
 use protocol::Command;
@@ -71,7 +71,30 @@ impl Books {
     pub(super) fn open_recording(&mut self, run: RunId, clock: Clock) {
         let path = self.part_path(run, self.part);
         self.part += 1;
-        self.rec.recorder.open(path.clone());
+        // A file filled to the rotation size is finished and the next one opened on the
+        // recorder's thread: both are registered, so every file of the run is listed,
+        // downloadable and repaired like the first.
+        let store = self.rec.store.clone();
+        self.rec.recorder.open_notifying(
+            path.clone(),
+            Box::new(move |r: Rotated| {
+                let at_ms = (r.at_ns / 1_000_000) as i64;
+                if r.clean {
+                    store.record(Record::RecordingClosed {
+                        path: r.finished.display().to_string(),
+                        at_ms,
+                        bytes: r.bytes as i64,
+                        state: RecordingState::Closed,
+                    });
+                }
+                // (Unclean: left `open`, so the next start repairs it.)
+                store.record(Record::RecordingOpened {
+                    run_id: run,
+                    path: r.next.display().to_string(),
+                    at_ms,
+                });
+            }),
+        );
         self.recording_open = true;
         let at_ms = self.at_ms(clock);
         self.rec.store.record(Record::RecordingOpened {
@@ -90,10 +113,16 @@ impl Books {
         let store = self.rec.store.clone();
         let at_ms = self.at_ms(clock);
         let run = self.run?;
-        let path = self.part_path(run, self.part - 1);
+        let mut path = self.part_path(run, self.part - 1);
         Some(tokio::task::spawn_blocking(move || {
             let (bytes, state) = match rec.close_and_wait() {
-                Ok(b) => (b as i64, RecordingState::Closed),
+                Ok(c) => {
+                    // After rotations the last file is a later part than the one opened.
+                    if !c.path.as_os_str().is_empty() {
+                        path = c.path;
+                    }
+                    (c.bytes as i64, RecordingState::Closed)
+                }
                 Err(e) => {
                     tracing::error!("finishing {}: {e}", path.display());
                     (std::fs::metadata(&path).map_or(0, |m| m.len() as i64), RecordingState::Closed)

@@ -21,6 +21,7 @@ mod ws;
 
 pub use error::{ApiError, ErrorBody};
 pub use metrics::HttpMetrics;
+pub use missions::{ApiStep, validate as validate_steps};
 
 use crate::link::LinkHandle;
 use axum::Router;

@@ -163,11 +163,13 @@ impl Lockstep {
             self.feed(Input::LinkUp);
         } else if !up && self.link {
             self.link = false;
-            // Commands in flight end with the link, as the station's command table ends them.
+            // The core learns of the loss first, then commands in flight end with the link, as
+            // the station's command table ends them (the other order had a core still
+            // thinking the link up resend them, each lost at once, without end).
+            self.feed(Input::LinkDown);
             for (_, c) in std::mem::take(&mut self.pending) {
                 self.feed(Input::CommandEnded(c, CommandResult::LinkLost));
             }
-            self.feed(Input::LinkDown);
         }
     }
 }

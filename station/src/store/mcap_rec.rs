@@ -58,10 +58,39 @@ pub fn json_schema<T: JsonSchema>() -> serde_json::Value {
     serde_json::to_value(settings.into_generator().into_root_schema_for::<T>()).expect("schema serialises")
 }
 
+/// A file of a recording finished because it reached the rotation size, and the next one
+/// opened in its place: the caller registers both (every part is listed, downloadable and
+/// repaired like the first).
+#[derive(Debug, Clone)]
+pub struct Rotated {
+    /// The finished file.
+    pub finished: PathBuf,
+    /// Its size, bytes.
+    pub bytes: u64,
+    /// Whether it was finished cleanly (summary and footer written).
+    pub clean: bool,
+    /// The file the recording goes on in.
+    pub next: PathBuf,
+    /// The log time of the message that filled it (UNIX ns).
+    pub at_ns: u64,
+}
+
+/// Told of every rotation, on the writer thread (must not block).
+pub type OnRotate = Box<dyn Fn(Rotated) + Send>;
+
 enum Job {
-    Open { path: PathBuf, schemas: Vec<(Topic, serde_json::Value)> },
+    Open { path: PathBuf, schemas: Vec<(Topic, serde_json::Value)>, on_rotate: Option<OnRotate> },
     Message { topic: Topic, log_time_ns: u64, data: Vec<u8> },
-    Close { done: Option<std::sync::mpsc::Sender<Result<u64, String>>> },
+    Close { done: Option<std::sync::mpsc::Sender<Result<Closed, String>>> },
+}
+
+/// The last file of a recording, finished.
+#[derive(Debug, Clone)]
+pub struct Closed {
+    /// Its path (the first file's, or the last part's after rotations).
+    pub path: PathBuf,
+    /// Its size, bytes.
+    pub bytes: u64,
 }
 
 /// Health of the recorder, read by the control loop.
@@ -128,7 +157,13 @@ impl Recorder {
     /// Open a recording at `path` with the standard channels. Never blocks.
     pub fn open(&self, path: PathBuf) {
         let schemas = standard_schemas();
-        let _ = self.tx.send(Job::Open { path, schemas });
+        let _ = self.tx.send(Job::Open { path, schemas, on_rotate: None });
+    }
+
+    /// [`Recorder::open`], telling `on_rotate` of every file finished by rotation.
+    pub fn open_notifying(&self, path: PathBuf, on_rotate: OnRotate) {
+        let schemas = standard_schemas();
+        let _ = self.tx.send(Job::Open { path, schemas, on_rotate: Some(on_rotate) });
     }
 
     /// Queue one message (JSON for every topic but raw frames). Never blocks.
@@ -148,7 +183,7 @@ impl Recorder {
     }
 
     /// Finish the open file; waits for the writer and returns the file's size.
-    pub fn close_and_wait(&self) -> Result<u64, String> {
+    pub fn close_and_wait(&self) -> Result<Closed, String> {
         let (done, rx) = std::sync::mpsc::channel();
         self.tx.send(Job::Close { done: Some(done) }).map_err(|_| "recorder stopped".to_string())?;
         rx.recv().map_err(|_| "recorder stopped".to_string())?
@@ -202,6 +237,9 @@ struct Open {
     channels: HashMap<Topic, u16>,
     schemas: Vec<(Topic, serde_json::Value)>,
     path: PathBuf,
+    /// The file being written (`path`, or its latest part).
+    current: PathBuf,
+    on_rotate: Option<OnRotate>,
     part: u32,
     seq: u32,
     bytes: u64,
@@ -279,7 +317,7 @@ fn writer_thread(
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         };
         match job {
-            Some(Job::Open { path, schemas }) => {
+            Some(Job::Open { path, schemas, on_rotate }) => {
                 if let Some(mut o) = open.take() {
                     let _ = o.writer.finish();
                 }
@@ -290,7 +328,9 @@ fn writer_thread(
                             writer,
                             channels,
                             schemas,
+                            current: path.clone(),
                             path,
+                            on_rotate,
                             part: 0,
                             seq: 0,
                             bytes: 0,
@@ -315,10 +355,14 @@ fn writer_thread(
                     Err(e) => fail(&chain(&e)),
                 }
                 if o.bytes > cfg.rotate_bytes {
-                    // Rotate: finish this file, continue in the next part.
-                    if let Err(e) = o.writer.finish() {
-                        fail(&chain(&e));
-                    }
+                    // Rotate: finish this file, continue in the next part, and say so.
+                    let clean = match o.writer.finish() {
+                        Ok(_) => true,
+                        Err(e) => {
+                            fail(&chain(&e));
+                            false
+                        }
+                    };
                     o.part += 1;
                     let next = part_path(&o.path, o.part);
                     match create(&next, &o.schemas) {
@@ -326,6 +370,11 @@ fn writer_thread(
                             o.writer = w;
                             o.channels = c;
                             o.bytes = 0;
+                            let finished = std::mem::replace(&mut o.current, next.clone());
+                            if let Some(tell) = &o.on_rotate {
+                                let bytes = std::fs::metadata(&finished).map_or(0, |m| m.len());
+                                tell(Rotated { finished, bytes, clean, next, at_ns: log_time_ns });
+                            }
                         }
                         Err(e) => {
                             fail(&chain(&e));
@@ -339,9 +388,12 @@ fn writer_thread(
                     Some(mut o) => {
                         let r = o.writer.finish().map_err(|e| chain(&e));
                         drop(o.writer);
-                        r.and_then(|_| std::fs::metadata(&o.path).map(|m| m.len()).map_err(|e| e.to_string()))
+                        r.and_then(|_| {
+                            std::fs::metadata(&o.current).map(|m| m.len()).map_err(|e| e.to_string())
+                        })
+                        .map(|bytes| Closed { path: o.current.clone(), bytes })
                     }
-                    None => Ok(0),
+                    None => Ok(Closed { path: PathBuf::new(), bytes: 0 }),
                 };
                 if let Err(e) = &result {
                     fail(e);
