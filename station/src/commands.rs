@@ -66,8 +66,12 @@ impl std::fmt::Display for CommandResult {
     }
 }
 
-/// Resend an unanswered command after this, s (WIRE.md's timer table).
+/// Resend an unanswered command after this at least, s (WIRE.md's timer table). On a slower
+/// link the timeout follows the measured round trip: SRTT + 4·RTTVAR (RFC 6298's estimator),
+/// up to [`ACK_TIMEOUT_MAX_S`].
 pub const ACK_TIMEOUT_S: f64 = 0.25;
+/// The longest ack timeout, however slow the round trip, s.
+pub const ACK_TIMEOUT_MAX_S: f64 = 3.0;
 /// Frames per unanswered command at most, the first send included.
 pub const MAX_TRIES: u32 = 5;
 /// An accepted command's id is resent this often to ask for its final result (a lost `Done`
@@ -93,8 +97,10 @@ pub const FINISH_OTHER_S: f64 = 10.0;
 /// Timing and limits.
 #[derive(Debug, Clone, Copy)]
 pub struct TableConfig {
-    /// Resend when no ack came within this, s.
+    /// Resend when no ack came within this, s, at least (the round trip may make it longer).
     pub ack_timeout_s: f64,
+    /// The ack timeout at most, s.
+    pub ack_timeout_max_s: f64,
     /// Frames per command at most (first send included), before any ack.
     pub max_tries: u32,
     /// After an `Accepted`, resend the id this often to ask for the final result, s.
@@ -107,6 +113,7 @@ impl Default for TableConfig {
     fn default() -> Self {
         TableConfig {
             ack_timeout_s: ACK_TIMEOUT_S,
+            ack_timeout_max_s: ACK_TIMEOUT_MAX_S,
             max_tries: MAX_TRIES,
             status_query_s: STATUS_QUERY_S,
             finish_scale: 1.0,
@@ -150,12 +157,56 @@ pub struct CommandTable<T> {
     next: u32,
     pending: BTreeMap<CommandId, Pending<T>>,
     stats: TableStats,
+    rtt: RttEstimator,
+}
+
+/// The round trip as RFC 6298 estimates it (smoothed mean and mean deviation), from pongs and
+/// the first ack of commands sent once (Karn: a resent command's ack says nothing sure).
+#[derive(Debug, Clone, Copy, Default)]
+struct RttEstimator {
+    /// (SRTT, RTTVAR), s; `None` before the first sample.
+    est: Option<(f64, f64)>,
+}
+
+impl RttEstimator {
+    fn sample(&mut self, r: f64) {
+        if !(r.is_finite() && r >= 0.0) {
+            return;
+        }
+        self.est = Some(match self.est {
+            None => (r, r / 2.0),
+            Some((srtt, var)) => {
+                let var = 0.75 * var + 0.25 * (srtt - r).abs();
+                (0.875 * srtt + 0.125 * r, var)
+            }
+        });
+    }
+
+    fn timeout(&self, min_s: f64, max_s: f64) -> f64 {
+        self.est.map_or(min_s, |(srtt, var)| (srtt + 4.0 * var).clamp(min_s, max_s.max(min_s)))
+    }
 }
 
 impl<T> CommandTable<T> {
     /// An empty table; ids start at 1.
     pub fn new(cfg: TableConfig) -> CommandTable<T> {
-        CommandTable { cfg, next: 1, pending: BTreeMap::new(), stats: TableStats::default() }
+        CommandTable {
+            cfg,
+            next: 1,
+            pending: BTreeMap::new(),
+            stats: TableStats::default(),
+            rtt: Default::default(),
+        }
+    }
+
+    /// A measured round trip (a pong), s.
+    pub fn observe_rtt(&mut self, rtt_s: f64) {
+        self.rtt.sample(rtt_s);
+    }
+
+    /// The ack timeout now, s: [`TableConfig::ack_timeout_s`] at least, longer on a slow link.
+    pub fn ack_timeout_s(&self) -> f64 {
+        self.rtt.timeout(self.cfg.ack_timeout_s, self.cfg.ack_timeout_max_s)
     }
 
     /// Counters so far.
@@ -180,6 +231,9 @@ impl<T> CommandTable<T> {
     /// An ack arrived; returns the command's token and result if it is final.
     pub fn on_ack(&mut self, now_s: f64, ack: &Ack) -> Option<(T, CommandResult)> {
         let p = self.pending.get_mut(&ack.id)?; // late or duplicate ack: already final
+        if p.tries == 1 && p.accepted.is_none() {
+            self.rtt.sample(now_s - p.last_sent_s);
+        }
         let result = match ack.status {
             // The first acceptance starts the deadline; every `InProgress` restarts it.
             AckStatus::Accepted if p.accepted.is_some() => return None,
@@ -203,6 +257,9 @@ impl<T> CommandTable<T> {
 
     /// Time passed: frames to resend, and commands that ran out of tries.
     pub fn poll(&mut self, now_s: f64) -> (Vec<CommandFrame>, Vec<(T, CommandResult)>) {
+        let ack_timeout_s = self.ack_timeout_s();
+        // Asking an accepted command for its result is no use faster than the round trip.
+        let status_query_s = self.cfg.status_query_s.max(ack_timeout_s);
         let mut resend = Vec::new();
         let mut expired = Vec::new();
         for (id, p) in self.pending.iter_mut() {
@@ -212,13 +269,13 @@ impl<T> CommandTable<T> {
                 }
                 // Accepted: ask for the final result now and then (a lost `Done` is answered
                 // again, since the robot repeats its latest ack for a resent id).
-                Some(_) if now_s - p.last_sent_s >= self.cfg.status_query_s => {
+                Some(_) if now_s - p.last_sent_s >= status_query_s => {
                     p.last_sent_s = now_s;
                     self.stats.status_queries += 1;
                     resend.push(CommandFrame { id: *id, command: p.command });
                 }
                 Some(_) => {}
-                None if now_s - p.last_sent_s >= self.cfg.ack_timeout_s => {
+                None if now_s - p.last_sent_s >= ack_timeout_s => {
                     if p.tries >= self.cfg.max_tries {
                         expired.push((*id, CommandResult::NoAnswer { tries: p.tries }));
                     } else {
@@ -268,14 +325,15 @@ mod tests {
         let b = t.submit(0.0, Command::Stop, "b").id;
         let c = t.submit(0.0, Command::Stop, "c").id;
         let d = t.submit(0.0, Command::Stop, "d").id;
-        assert_eq!(t.on_ack(0.1, &ack(a, AckStatus::Done)), Some(("a", CommandResult::Done)));
-        assert_eq!(t.on_ack(0.2, &ack(a, AckStatus::Done)), None, "a late duplicate ack is ignored");
+        // (Answers within 10 ms: a fast link, so the ack timeout stays at its floor.)
+        assert_eq!(t.on_ack(0.01, &ack(a, AckStatus::Done)), Some(("a", CommandResult::Done)));
+        assert_eq!(t.on_ack(0.02, &ack(a, AckStatus::Done)), None, "a late duplicate ack is ignored");
         assert!(matches!(
-            t.on_ack(0.1, &ack(b, AckStatus::Rejected(Reject::Unavailable))),
+            t.on_ack(0.01, &ack(b, AckStatus::Rejected(Reject::Unavailable))),
             Some(("b", CommandResult::Rejected { .. }))
         ));
         // d is accepted and still running: not resent before its status query, finishes later.
-        assert_eq!(t.on_ack(0.1, &ack(d, AckStatus::Accepted)), None);
+        assert_eq!(t.on_ack(0.01, &ack(d, AckStatus::Accepted)), None);
         // c gets no answer: resent with its id at 0.25 and 0.5, failed at 0.75.
         let (r1, f1) = t.poll(0.25);
         assert_eq!(r1.iter().map(|f| f.id).collect::<Vec<_>>(), [c]);
@@ -349,6 +407,33 @@ mod tests {
         assert!(ended.is_empty());
         assert_eq!(queries.iter().map(|f| f.id).collect::<Vec<_>>(), [a]);
         assert_eq!(t.on_ack(now + 1.1, &ack(a, AckStatus::Done)), Some(("a", CommandResult::Done)));
+    }
+
+    /// Issue 11, finding 8: at 700 ms of latency each way every command ended "no answer"
+    /// (the ack timeout was a fixed 0.25 s against a 1.4 s round trip).
+    #[test]
+    fn the_ack_timeout_follows_a_slow_round_trip_within_its_bounds() {
+        let mut t: CommandTable<()> = CommandTable::new(TableConfig::default());
+        assert_eq!(t.ack_timeout_s(), ACK_TIMEOUT_S, "no sample yet: the floor");
+        for _ in 0..20 {
+            t.observe_rtt(0.002);
+        }
+        assert_eq!(t.ack_timeout_s(), ACK_TIMEOUT_S, "a fast link keeps the floor");
+        for _ in 0..20 {
+            t.observe_rtt(1.4);
+        }
+        let rto = t.ack_timeout_s();
+        assert!(rto > 1.4 && rto <= ACK_TIMEOUT_MAX_S, "{rto}");
+        // A command over that link is not resent before its ack can be back, and ends done.
+        let a = t.submit(0.0, Command::Stop, ()).id;
+        let (resent, ended) = poll_until(&mut t, 0.05, 1.4);
+        assert!(resent.is_empty() && ended.is_empty(), "{resent:?} {ended:?}");
+        assert_eq!(t.on_ack(1.4, &ack(a, AckStatus::Done)), Some(((), CommandResult::Done)));
+        assert_eq!(t.stats().resends, 0);
+        for _ in 0..50 {
+            t.observe_rtt(30.0);
+        }
+        assert_eq!(t.ack_timeout_s(), ACK_TIMEOUT_MAX_S, "bounded however slow");
     }
 
     #[test]

@@ -415,8 +415,9 @@ impl Link {
         framed: &mut Stream,
         backoff: &mut Duration,
     ) -> Result<Infallible, SessionEnd> {
-        self.send(framed, Downlink::Hello(Hello::ours())).await?;
         let clock = self.clock;
+        let hello_at = clock.now();
+        self.send(framed, Downlink::Hello(Hello::ours())).await?;
         let deadline = clock.sleep(self.cfg.handshake_timeout);
         tokio::pin!(deadline);
         let ack = loop {
@@ -427,7 +428,12 @@ impl Link {
                 frame = framed.next() => match frame {
                     None => return Err(SessionEnd::Lost("closed during handshake".into())),
                     Some(Err(e)) => return Err(SessionEnd::Lost(format!("read failed: {e}"))),
-                    Some(Ok(Ok(Envelope { msg: Uplink::HelloAck(ack), .. }))) => break ack,
+                    Some(Ok(Ok(Envelope { msg: Uplink::HelloAck(ack), .. }))) => {
+                        // The first round trip: the commands sent at once after the handshake
+                        // (the restored preload, …) already wait as long as the link needs.
+                        self.table.observe_rtt(clock.now().saturating_sub(hello_at).as_secs_f64());
+                        break ack;
+                    }
                     // Anything else before the handshake is ignored (counted by the codec).
                     Some(Ok(_)) => {}
                 },
@@ -535,6 +541,7 @@ impl Link {
             }),
             Uplink::Pong(p) => {
                 let rtt = now.saturating_sub(p.station_time).as_secs_f64();
+                self.table.observe_rtt(rtt);
                 let offset = p.robot_time.as_secs_f64() - (p.station_time.as_secs_f64() + rtt / 2.0);
                 self.status.send_modify(|s| {
                     s.rtt_ms = Some(rtt * 1e3);

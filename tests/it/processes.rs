@@ -320,3 +320,49 @@ async fn a_mission_given_on_the_command_line_is_checked_by_the_apis_rules() {
     );
     robot.kill().await;
 }
+
+/// Issue 11, finding 8: at 700 ms of link latency each way the link stayed up but every
+/// command ended "no answer after 5 tries" and `/estop` answered 502 although the robot had
+/// latched it (the ack timeout was a fixed 0.25 s).
+#[tokio::test]
+async fn a_slow_but_working_tether_carries_every_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Proc::spawn("robot-stub", &["--tcp", "127.0.0.1:0", "--latency-ms", "700"]);
+    let addr = robot.line_after("TCP ").await;
+    let tokens = "op:operator:slow-link-operator-01";
+    let (_station, url) = station(&["--link", &format!("tcp:{addr}"), "--tokens", tokens], dir.path()).await;
+    register_token(&url, "slow-link-operator-01");
+    let (s, _) = until(&url, Duration::from_secs(15), "up with the round trip measured", |s| {
+        link_state(s) == "up" && s["link"]["rtt_ms"].as_f64() > Some(1000.0)
+    })
+    .await;
+    eprintln!("round trip {} ms", s["link"]["rtt_ms"]);
+    let c = reqwest::Client::new();
+    let post = |path: &str, body: serde_json::Value| {
+        c.post(format!("{url}/api/v1{path}")).bearer_auth("slow-link-operator-01").json(&body).send()
+    };
+    let mut answers = Vec::new();
+    for (path, body) in [
+        ("/control/lease", serde_json::json!({"reason": "slow tether"})),
+        ("/robot/drive", serde_json::json!({"velocity_m_min": 1.0})),
+        ("/robot/stop", serde_json::json!(null)),
+        ("/robot/arm", serde_json::json!({"rpm": 20.0})),
+        ("/robot/arm", serde_json::json!({"rpm": 0.0})),
+        ("/estop", serde_json::json!(null)),
+        ("/robot/failsafes/clear", serde_json::json!({"failsafes": ["emergency_stop"], "reason": "test"})),
+    ] {
+        let r = post(path, body).await.unwrap();
+        let status = r.status().as_u16();
+        let text = r.text().await.unwrap();
+        answers.push(format!("{path}: {status} {text}"));
+        assert_eq!(status, 200, "{path} over a 1.4 s round trip: {text}");
+    }
+    eprintln!("{answers:#?}");
+    let s = status(&url).await.unwrap();
+    let cmds = &s["link"]["commands"];
+    eprintln!("commands: {cmds}");
+    assert_eq!(cmds["no_answer"], 0, "{cmds}");
+    assert_eq!(cmds["unfinished"], 0, "{cmds}");
+    assert!(cmds["resends"].as_u64() <= Some(2), "hardly a resend once the round trip is known: {cmds}");
+    assert_eq!(link_state(&s), "up");
+}

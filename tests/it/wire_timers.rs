@@ -40,6 +40,7 @@ fn wire_timers_match_the_constants_in_the_code() {
         ("station.backoff_max", ms(link::BACKOFF_MAX)),
         ("station.ping_every", f64::from(link::PING_EVERY)),
         ("station.ack_timeout", commands::ACK_TIMEOUT_S * 1e3),
+        ("station.ack_timeout_max", commands::ACK_TIMEOUT_MAX_S * 1e3),
         ("station.max_tries", f64::from(commands::MAX_TRIES)),
         ("station.status_query", commands::STATUS_QUERY_S * 1e3),
         (
