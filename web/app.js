@@ -229,6 +229,10 @@ function onControl(c) {
     ? `${w.commanded}${w.commanded_speed_m_min !== null && w.commanded_speed_m_min !== undefined ? ` ${num(w.commanded_speed_m_min, 2)} m/min` : ""}${w.commanded_tension_n ? ` ${kN(w.commanded_tension_n)} kN` : ""}`
     : "—";
   $("winch-faults").textContent = w?.faults?.length ? w.faults.join(", ") : "none";
+  // A drive that stopped answering: its last reading is shown as such.
+  const winchStale = (w?.age_ms ?? 0) > 1000;
+  document.querySelector("#tether-h").closest("section").classList.toggle("stale-panel", winchStale);
+  $("winch-age").textContent = winchStale ? ` (no reading for ${num(w.age_ms / 1000, 1)} s)` : "";
   $("winch-faults").className = w?.faults?.length ? "bad-text" : "";
   renderMission();
   renderBanner();
@@ -402,7 +406,11 @@ function renderRecovery() {
   if (fs.length) {
     steps.push({ text: `The robot latched ${fs.join(", ")}. Find and remove the cause, then clear it on the robot.`, action: "failsafes", label: `Clear the robot's ${fs.join(", ")}` });
   }
-  for (const a of alarms) {
+  // The drive first (its reset, its link), the tether's state last (its tension must have
+  // come down, which the winch does once its drive answers).
+  const order = ["emergency_stop", "leak", "robot_failsafe", "link_loss", "winch_fault", "winch_link"];
+  const rank = (k) => (order.includes(k) ? order.indexOf(k) : order.length);
+  for (const a of [...alarms].sort((x, y) => rank(x.kind) - rank(y.kind))) {
     steps.push({ text: `Station alarm ${a.kind} (${a.severity}): ${a.reason}.`, action: `alarm:${a.kind}`, label: `Clear alarm ${a.kind}` });
   }
   if (paused) steps.push({ text: `Run paused${m.reason ? `: ${m.reason}` : ""}.`, action: "resume", label: "Resume the run" });

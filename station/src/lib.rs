@@ -142,7 +142,12 @@ impl Station {
         let (link, link_task) = link::start(connector, link_cfg, clock, after.clone());
         tracker.spawn(link_task);
 
-        let core = control::Core::new(control::ControlConfig::default(), Params::default(), planned);
+        // The drive's timeouts and reconnects are wall time: its silence is judged in wall time.
+        let control_cfg = control::ControlConfig {
+            winch_stale_s: control::ControlConfig::default().winch_stale_s * config.speedup.max(1.0),
+            ..Default::default()
+        };
+        let core = control::Core::new(control_cfg, Params::default(), planned);
         let (control, control_task) = control_task::start(
             core,
             link.clone(),

@@ -32,6 +32,9 @@ pub struct WinchJson {
     pub commanded_speed_m_min: Option<f64>,
     /// The commanded tension in `tension`, N.
     pub commanded_tension_n: Option<f64>,
+    /// Age of this reading, ms (the drive is read every 50 ms; `winch_link` is raised when it
+    /// stays silent).
+    pub age_ms: Option<f64>,
 }
 
 impl WinchJson {
@@ -54,6 +57,7 @@ impl WinchJson {
                 Some(WinchSetpoint::Tension(t)) => Some(t),
                 _ => None,
             },
+            age_ms: s.winch_age_s.map(|a| a * 1e3),
         })
     }
 }

@@ -46,6 +46,8 @@ pub enum AlarmKind {
     EmergencyStop,
     /// Recording to disk failed; control goes on.
     Recorder,
+    /// The winch drive stopped answering: the payout no longer follows the robot.
+    WinchLink,
 }
 
 /// Alarm severity.
@@ -98,6 +100,7 @@ impl AlarmKind {
             AlarmKind::WinchFault => "winch_fault",
             AlarmKind::EmergencyStop => "emergency_stop",
             AlarmKind::Recorder => "recorder",
+            AlarmKind::WinchLink => "winch_link",
         }
     }
 }
@@ -276,6 +279,24 @@ impl Core {
         }
     }
 
+    /// A drive that answered before and has been silent for `winch_stale_s`: the robot is
+    /// stopped (the payout no longer follows it) until an operator clears it with the drive
+    /// answering again.
+    pub(super) fn supervise_winch_link(&mut self, now_s: f64, out: &mut Vec<Output>) {
+        if let Some(at) = self.last_winch_at_s
+            && now_s - at > self.cfg.winch_stale_s
+            && !self.stopping
+        {
+            self.raise(
+                now_s,
+                AlarmKind::WinchLink,
+                Severity::Critical,
+                format!("no reading from the winch drive for {:.1} s", now_s - at),
+                out,
+            );
+        }
+    }
+
     pub(super) fn supervise_winch(&mut self, now_s: f64, w: &WinchReading, out: &mut Vec<Output>) {
         let c = self.cfg.clone();
         if w.tension_n > c.over_tension_n {
@@ -299,7 +320,8 @@ impl Core {
                 );
             }
         }
-        if w.faults != 0 {
+        let resetting = self.winch_reset_at_s.is_some_and(|at| now_s - at < super::WINCH_RESET_GRACE_S);
+        if w.faults != 0 && !resetting {
             self.raise(
                 now_s,
                 AlarmKind::WinchFault,

@@ -49,6 +49,11 @@ pub const REACH_EVERY_S: f64 = 5.0;
 /// reported by the robot's refusal at once.
 pub const CLEAR_GRACE_S: f64 = 1.0;
 
+/// After the winch drive is told to reset its faults, readings older than the reset may still
+/// arrive (one is in flight, the drive applies the reset on its next cycle): their faults are
+/// not taken as new for this long, s. Faults still latched after it raise `winch_fault` again.
+pub const WINCH_RESET_GRACE_S: f64 = 0.5;
+
 pub use domain::winch::{
     Reading as WinchReading, Setpoint as WinchSetpoint, fault_names as winch_fault_names,
 };
@@ -102,6 +107,9 @@ pub struct ControlConfig {
     /// Start raising the preload this far before a narrowing step (and keep it this far
     /// past), m.
     pub step_lead_m: f64,
+    /// A winch drive silent this long raises `winch_link`, s of the station's clock (the
+    /// station scales it with `--speedup`: the drive's timeouts are wall time).
+    pub winch_stale_s: f64,
 }
 
 impl Default for ControlConfig {
@@ -124,6 +132,7 @@ impl Default for ControlConfig {
             step_preload_m: 0.056,
             cruise_preload_m: 0.031_219,
             step_lead_m: 25.0,
+            winch_stale_s: 1.0,
         }
     }
 }
@@ -140,6 +149,8 @@ pub struct Snapshot {
     pub winch_commanded: Option<WinchSetpoint>,
     /// The winch drive's latest reading.
     pub winch: Option<WinchReading>,
+    /// How old that reading is, s (station clock).
+    pub winch_age_s: Option<f64>,
     /// Latest traction assessment.
     pub traction: Option<TractionState>,
     /// Active alarms: kind, severity, reason.
@@ -175,6 +186,12 @@ pub struct Core {
     link_up: bool,
     winch_mode: WinchMode,
     last_winch: Option<WinchReading>,
+    /// When the winch's latest reading came (station clock, s).
+    last_winch_at_s: Option<f64>,
+    /// When the drive was last told to reset its latched faults (station clock, s).
+    winch_reset_at_s: Option<f64>,
+    /// The latest time the core was stepped, s.
+    now_s: f64,
     last_telemetry: Option<Telemetry>,
     last_traction: Option<TractionState>,
     alarms: BTreeMap<AlarmKind, Active>,
@@ -215,6 +232,9 @@ impl Core {
             link_up: false,
             winch_mode: WinchMode::Auto,
             last_winch: None,
+            last_winch_at_s: None,
+            winch_reset_at_s: None,
+            now_s: 0.0,
             last_telemetry: None,
             last_traction: None,
             alarms: BTreeMap::new(),
@@ -264,6 +284,7 @@ impl Core {
             winch_mode: self.winch_mode,
             winch_commanded: self.sent_winch,
             winch: self.last_winch,
+            winch_age_s: self.last_winch_at_s.map(|at| (self.now_s - at).max(0.0)),
             traction: self.last_traction,
             alarms: self.alarms.iter().map(|(k, a)| (*k, a.severity, a.reason.clone())).collect(),
             blocking: self.blocking(),
@@ -319,6 +340,7 @@ impl Core {
 
     /// One step of the core at station time `now_s`.
     pub fn step(&mut self, now_s: f64, input: Input) -> Vec<Output> {
+        self.now_s = self.now_s.max(now_s);
         match input {
             Input::Operator(op) => self.operate(now_s, op).1,
             other => {
@@ -360,9 +382,11 @@ impl Core {
                 st.reach_m = reach;
                 self.last_traction = Some(st);
                 self.supervise(now_s, &t, &st, out);
+                self.supervise_winch_link(now_s, out);
             }
             Input::Winch(w) => {
                 self.last_winch = Some(w);
+                self.last_winch_at_s = Some(now_s);
                 self.supervise_winch(now_s, &w, out);
             }
             Input::LinkUp => {
@@ -393,7 +417,7 @@ impl Core {
             Input::Operator(op) => {
                 let _ = self.operator(now_s, op, out);
             }
-            Input::Tick => {}
+            Input::Tick => self.supervise_winch_link(now_s, out),
             Input::RecorderFault(why) => self.raise(
                 now_s,
                 AlarmKind::Recorder,

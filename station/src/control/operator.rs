@@ -82,6 +82,14 @@ impl Core {
                 if kind == AlarmKind::LinkLoss && !self.link_up {
                     return Err(Refusal::new("link_down", "the link is still down"));
                 }
+                if kind == AlarmKind::WinchLink
+                    && self.last_winch_at_s.is_none_or(|at| self.now_s.max(now_s) - at > 0.5)
+                {
+                    return Err(Refusal::new(
+                        "cause_persists",
+                        "the winch drive is still not answering; it must read again before the alarm is cleared",
+                    ));
+                }
                 let a = self.alarms.remove(&kind).expect("checked");
                 out.push(Output::Alarm(Alarm {
                     kind,
@@ -93,7 +101,10 @@ impl Core {
                     AlarmKind::Slip => self.slipping_since = None,
                     AlarmKind::Snag => self.snag_since = None,
                     // The drive's latched faults are reset through its command register.
-                    AlarmKind::WinchFault => out.push(Output::WinchResetFaults),
+                    AlarmKind::WinchFault => {
+                        out.push(Output::WinchResetFaults);
+                        self.winch_reset_at_s = Some(now_s);
+                    }
                     _ => {}
                 }
                 // The failsafe the alarm names is cleared on the robot, and only that one.
