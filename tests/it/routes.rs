@@ -627,3 +627,30 @@ async fn request_size_and_rate_limits_spare_the_emergency_stop() {
     stop.cancel();
     st.join().await;
 }
+
+/// Issue 11, finding 1: a different `Authorization: Bearer bogus-N` on every request got 803 164
+/// answers 401 and none 429 (the limiter was keyed on the raw header, one new bucket each).
+#[tokio::test]
+async fn a_new_bogus_token_on_every_request_is_limited_by_address_and_spares_the_operators() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = test_config(dir.path().into());
+    cfg.http_rate = 5;
+    cfg.tokens = Some(format!("op1:operator:{OP1},harness:viewer:{HARNESS_SECRET}"));
+    let stop = CancellationToken::new();
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let base = format!("http://{}", st.http_addr);
+    let c = reqwest::Client::new();
+    let mut by_status = std::collections::BTreeMap::new();
+    for i in 0..300 {
+        let r =
+            c.get(format!("{base}/api/v1/status")).bearer_auth(format!("bogus-{i}")).send().await.unwrap();
+        *by_status.entry(r.status().as_u16()).or_insert(0) += 1;
+    }
+    eprintln!("300 requests, each with a new bogus token: {by_status:?}");
+    assert!(by_status.get(&429).copied().unwrap_or(0) >= 150, "limited by address: {by_status:?}");
+    // The operator's token has its own allowance: the flood from that address does not starve it.
+    let r = c.get(format!("{base}/api/v1/status")).bearer_auth(OP1).send().await.unwrap();
+    assert_eq!(r.status(), 200, "the operator is served");
+    stop.cancel();
+    st.join().await;
+}

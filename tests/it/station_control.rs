@@ -118,7 +118,9 @@ async fn a_clean_shutdown_mid_run_stops_the_robot_holds_the_winch_and_the_restar
         let stop = CancellationToken::new();
         async move { (Station::start(cfg, stop.clone()).await.unwrap(), stop) }
     };
-    let (st, stop) = start(20.0).await;
+    // 10×: at 20× the drive's 2 s watchdog is 0.1 s of wall time, which a loaded 2-core machine
+    // can miss (seen beside the browser tests).
+    let (st, stop) = start(10.0).await;
     let url = format!("http://{}", st.http_addr);
     until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
     st.control
@@ -152,7 +154,7 @@ async fn a_clean_shutdown_mid_run_stops_the_robot_holds_the_winch_and_the_restar
     let db = dir.path().join("station.db");
     stopped_cleanly(&db).await;
 
-    let (st, stop) = start(20.0).await;
+    let (st, stop) = start(10.0).await;
     let url = format!("http://{}", st.http_addr);
     let (s, _) = until(&url, Duration::from_secs(10), "the mission back, paused", |s| {
         s["control"]["mission"]["state"] == "paused"

@@ -37,16 +37,25 @@ pub(super) async fn count(State(m): State<Arc<HttpMetrics>>, req: Request, next:
     resp
 }
 
-/// Rate-limit key: the bearer token (hashed), else the peer address, else one shared key.
-#[derive(Clone, Copy)]
-pub(super) struct ClientKey;
+/// Rate-limit key: the authenticated caller, else the peer address, else one shared key.
+#[derive(Clone)]
+pub(super) struct ClientKey(pub(super) std::sync::Arc<super::auth::Tokens>);
 
 impl tower_governor::key_extractor::KeyExtractor for ClientKey {
     type Key = String;
+    /// The authenticated caller (one key per configured token, so the state is bounded by the
+    /// configuration), else the peer's address: a request without a token, or with a token
+    /// the station does not know, counts against its address. (Keyed on the raw header, a
+    /// new bogus token per request was never limited and grew the state without bound.)
     fn extract<T>(&self, req: &axum::http::Request<T>) -> Result<String, tower_governor::GovernorError> {
-        if let Some(auth) = req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok()) {
-            use sha2::Digest;
-            return Ok(format!("token:{:x}", sha2::Sha256::digest(auth.as_bytes())));
+        let caller = req
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|h| h.strip_prefix("Bearer "))
+            .and_then(|secret| self.0.check(secret.trim()));
+        if let Some(c) = caller {
+            return Ok(format!("caller:{}", c.name));
         }
         Ok(req
             .extensions()

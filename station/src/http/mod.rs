@@ -168,9 +168,23 @@ pub fn app(state: AppState, limits: &HttpLimits) -> Router {
     let governor = GovernorConfigBuilder::default()
         .period(period)
         .burst_size(limits.burst.max(1))
-        .key_extractor(metrics::ClientKey)
+        .key_extractor(metrics::ClientKey(state.tokens.clone()))
         .finish()
         .expect("rate and burst are positive");
+    // Peers' buckets are forgotten once full again, so the state stays bounded by the peers
+    // seen in the last minute.
+    let limiter = governor.limiter().clone();
+    let stop = state.shutdown.clone();
+    if let Ok(rt) = tokio::runtime::Handle::try_current() {
+        rt.spawn(async move {
+            loop {
+                tokio::select! {
+                    _ = tokio::time::sleep(std::time::Duration::from_secs(60)) => limiter.retain_recent(),
+                    _ = stop.cancelled() => return,
+                }
+            }
+        });
+    }
     let governor = GovernorLayer::new(governor).error_handler(|e| {
         use axum::response::IntoResponse;
         let retry_after_s = match e {
