@@ -21,7 +21,6 @@ pub mod winch;
 pub use config::Config;
 
 use anyhow::Context;
-use axum::serve::ListenerExt;
 use domain::clock::Clock;
 use domain::model::Params;
 use domain::profile::Profile;
@@ -212,6 +211,8 @@ impl Station {
             }
             tokens
         });
+        let http_metrics: std::sync::Arc<http::HttpMetrics> = Default::default();
+        let conn_stats = http_metrics.connections.clone();
         let state = http::AppState {
             link: link.clone(),
             control: control.clone(),
@@ -221,7 +222,7 @@ impl Station {
             timeline,
             shutdown: shutdown.clone(),
             clock,
-            http: Default::default(),
+            http: http_metrics.clone(),
             recorder: Some(recorder),
         };
         let limits = http::HttpLimits {
@@ -233,15 +234,8 @@ impl Station {
         let app = http::app(state, &limits);
         let router = app.clone();
         let stop = shutdown.clone();
-        tracker.spawn(async move {
-            let app = app.into_make_service_with_connect_info::<std::net::SocketAddr>();
-            if let Err(e) = axum::serve(listener.tap_io(limit_send_buffer), app)
-                .with_graceful_shutdown(stop.cancelled_owned())
-                .await
-            {
-                tracing::error!("HTTP server failed: {e}");
-            }
-        });
+        let conns = tracker.clone();
+        tracker.spawn(http::serve::serve(listener, app, conn_stats, stop, conns, limit_send_buffer));
         tracker.close();
         Ok(Station {
             http_addr,

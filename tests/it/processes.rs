@@ -366,3 +366,108 @@ async fn a_slow_but_working_tether_carries_every_command() {
     assert!(cmds["resends"].as_u64() <= Some(2), "hardly a resend once the round trip is known: {cmds}");
     assert_eq!(link_state(&s), "up");
 }
+
+/// Issue 11, finding 2: 200 idle sockets (or one header line every 2 s) were held for 45 s;
+/// with 256 file descriptors, 300 idle sockets made `/health` and `/status` time out ("accept
+/// error: Too many open files"), and the e-stop is HTTP too.
+#[tokio::test]
+async fn idle_and_trickling_sockets_are_closed_and_never_crowd_out_the_emergency_stop() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().to_str().unwrap().to_owned();
+    // The station with 256 descriptors, as the finding had it (its hard limit too).
+    let mut child = tokio::process::Command::new("bash")
+        .arg("-c")
+        .arg(r#"ulimit -n 256 && exec "$0" "$@""#)
+        .arg(bin("station"))
+        .args(["--sim", "--http", "127.0.0.1:0", "--data-dir", &data])
+        .args(["--tokens", "op:operator:idle-test-operator-1"])
+        .stdout(std::process::Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap();
+    let mut out = tokio::io::BufReader::new(child.stdout.take().unwrap());
+    let url = tokio::time::timeout(Duration::from_secs(10), async {
+        let mut line = String::new();
+        loop {
+            line.clear();
+            tokio::io::AsyncBufReadExt::read_line(&mut out, &mut line).await.unwrap();
+            if let Some(u) = line.trim().strip_prefix("station listening on ") {
+                return u.trim_end_matches('/').to_owned();
+            }
+        }
+    })
+    .await
+    .expect("the station starts");
+    let addr: std::net::SocketAddr = url.trim_start_matches("http://").parse().unwrap();
+
+    // One socket that trickles a header line every 2 s (accepted first), and 300 that never
+    // send a byte.
+    let mut slow = tokio::net::TcpStream::connect(addr).await.unwrap();
+    slow.write_all(b"GET /api/v1/health HTTP/1.1\r\n").await.unwrap();
+    let mut idle = Vec::new();
+    for _ in 0..300 {
+        if let Ok(s) = tokio::net::TcpStream::connect(addr).await {
+            idle.push(s);
+        }
+    }
+    let trickle = tokio::spawn(async move {
+        let started = std::time::Instant::now();
+        for i in 0..30 {
+            tokio::time::sleep(Duration::from_secs(2)).await;
+            if slow.write_all(format!("x-slow-{i}: 1\r\n").as_bytes()).await.is_err() {
+                return started.elapsed();
+            }
+            let mut b = [0u8; 64];
+            if let Ok(Ok(0)) = tokio::time::timeout(Duration::from_millis(10), slow.read(&mut b)).await {
+                return started.elapsed();
+            }
+        }
+        started.elapsed()
+    });
+
+    // Another address (the operator's tablet) is served at once: health and the e-stop.
+    let other = reqwest::Client::builder()
+        .local_address(Some("127.0.0.2".parse().unwrap()))
+        .timeout(Duration::from_secs(2))
+        .build()
+        .unwrap();
+    let h = other
+        .get(format!("{url}/api/v1/health"))
+        .send()
+        .await
+        .expect("health answered beside 300 idle sockets");
+    assert_eq!(h.status(), 200);
+    let e =
+        other.post(format!("{url}/api/v1/estop")).bearer_auth("idle-test-operator-1").send().await.unwrap();
+    assert_eq!(e.status(), 200, "the e-stop is served: {}", e.text().await.unwrap());
+
+    // The idle sockets are closed by the station within its header-read timeout.
+    let started = std::time::Instant::now();
+    let mut closed = 0;
+    for mut s in idle {
+        let mut b = [0u8; 16];
+        match tokio::time::timeout(Duration::from_secs(15), s.read(&mut b)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => closed += 1,
+            other => panic!("an idle socket was not closed: {other:?}"),
+        }
+    }
+    eprintln!("300 idle sockets closed within {:?}", started.elapsed());
+    assert_eq!(closed, 300);
+    let trickled = trickle.await.unwrap();
+    eprintln!("the trickling socket was closed after {trickled:?}");
+    assert!(
+        trickled > Duration::from_secs(8) && trickled < Duration::from_secs(15),
+        "a trickled header is cut at the header-read timeout: {trickled:?}"
+    );
+    let m =
+        other.get(format!("{url}/api/v1/metrics")).bearer_auth("idle-test-operator-1").send().await.unwrap();
+    let text = m.text().await.unwrap();
+    let refused = text
+        .lines()
+        .find(|l| l.starts_with("station_http_connections_total{kind=\"refused_peer\"}"))
+        .unwrap();
+    eprintln!("{refused}");
+    let n: f64 = refused.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(n >= 200.0, "most of the 300 refused at once by the per-address cap: {refused}");
+}

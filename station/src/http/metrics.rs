@@ -20,6 +20,8 @@ type RequestKey = (String, String, u16);
 #[derive(Default)]
 pub struct HttpMetrics {
     by_route: Mutex<BTreeMap<RequestKey, (u64, f64)>>,
+    /// The accept loop's counters.
+    pub connections: Arc<super::serve::ConnStats>,
 }
 
 /// Count one request (a middleware). Unmatched paths are counted under `unmatched`.
@@ -289,6 +291,19 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
         "counter",
         "time spent answering, by route, method and status",
         &secs,
+    );
+    let c = &st.http.connections;
+    let load = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed) as f64;
+    metric(
+        &mut out,
+        "station_http_connections_total",
+        "counter",
+        "HTTP connections: accepted, or closed at once for the per-address or the total cap",
+        &[
+            ("kind=\"accepted\"".to_owned(), load(&c.accepted)),
+            ("kind=\"refused_peer\"".to_owned(), load(&c.refused_peer)),
+            ("kind=\"refused_total\"".to_owned(), load(&c.refused_total)),
+        ],
     );
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], out).into_response())
 }

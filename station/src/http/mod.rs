@@ -16,6 +16,7 @@ mod metrics;
 mod missions;
 mod params;
 mod runs;
+pub mod serve;
 pub mod status;
 mod ws;
 
