@@ -290,3 +290,47 @@ fn a_fixed_winch_speed_under_a_moving_robot_is_refused_and_without_a_drive_every
         assert_eq!(verdict.expect_err("no drive to command").code, "no_winch", "{mode:?}");
     }
 }
+
+/// Issue 11, finding 10: a robot that restarted mid-run went unnoticed (odometry 8.26 m → 0,
+/// no alarm beyond the link loss); after the clears the mission drove on 28 m with its
+/// chainage wrong.
+#[test]
+fn a_robot_restart_is_an_alarm_the_chainage_is_carried_over_and_motion_waits_for_the_operator() {
+    let mut h = harness(Profile::level(), 50.0);
+    h.fw.plant.odometry_m = 50.0;
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    h.run_until(20.0, |_| false);
+    operate(&mut h, Operator::Stop);
+    h.run_until(5.0, |h| h.fw.plant.velocity_m_s == 0.0);
+    h.run_until(1.0, |_| false);
+    let before = h.core.snapshot().traction.unwrap().chainage_m;
+    assert!(before > 51.0, "{before}");
+    // The robot reboots where it stands: a new firmware, its odometry from 0.
+    h.set_link(false);
+    let mut plant = h.fw.plant.clone();
+    plant.odometry_m = 0.0;
+    h.fw = Firmware::with_plant(FirmwareConfig::default(), plant);
+    h.set_link(true);
+    h.run_until(2.0, |_| false);
+    let snap = h.core.snapshot();
+    let restart = snap.alarms.iter().find(|(k, _, _)| *k == AlarmKind::RobotRestart);
+    let (_, _, why) = restart.expect("robot_restart raised");
+    eprintln!("{why}");
+    assert!(why.contains("chainage carried over"), "{why}");
+    let after = snap.traction.unwrap().chainage_m;
+    assert!((after - before).abs() < 0.05, "chainage carried over: {before:.2} → {after:.2}");
+    // Motion waits for the operator's confirmation.
+    let (verdict, _) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL });
+    assert_eq!(verdict.expect_err("held").code, "alarm_active");
+    for (k, _, _) in h.core.snapshot().alarms {
+        operate(&mut h, Operator::ClearAlarm(k, "chainage checked against the payout".into()));
+    }
+    h.run_until(2.0, |_| false);
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    h.run_until(12.0, |_| false);
+    let moved = h.core.snapshot().traction.unwrap().chainage_m;
+    assert!(
+        moved > after + 0.5 && moved < after + 2.0,
+        "driving on from the carried-over chainage: {moved:.2}"
+    );
+}

@@ -48,6 +48,9 @@ pub enum AlarmKind {
     Recorder,
     /// The winch drive stopped answering: the payout no longer follows the robot.
     WinchLink,
+    /// The robot restarted (its clock went back, or its odometry jumped): the chainage is
+    /// carried over and must be confirmed by an operator before motion.
+    RobotRestart,
 }
 
 /// Alarm severity.
@@ -101,6 +104,7 @@ impl AlarmKind {
             AlarmKind::EmergencyStop => "emergency_stop",
             AlarmKind::Recorder => "recorder",
             AlarmKind::WinchLink => "winch_link",
+            AlarmKind::RobotRestart => "robot_restart",
         }
     }
 }

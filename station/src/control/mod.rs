@@ -49,6 +49,10 @@ pub const REACH_EVERY_S: f64 = 5.0;
 /// reported by the robot's refusal at once.
 pub const CLEAR_GRACE_S: f64 = 1.0;
 
+/// An odometry step between two samples beyond this (and beyond what full speed covers in
+/// their interval) is a restart, not motion, m.
+pub const ODOMETRY_JUMP_M: f64 = 0.5;
+
 /// After the winch drive is told to reset its faults, readings older than the reset may still
 /// arrive (one is in flight, the drive applies the reset on its next cycle): their faults are
 /// not taken as new for this long, s. Faults still latched after it raise `winch_fault` again.
@@ -190,6 +194,8 @@ pub struct Core {
     last_winch_at_s: Option<f64>,
     /// When the drive was last told to reset its latched faults (station clock, s).
     winch_reset_at_s: Option<f64>,
+    /// Added to the robot's odometry for the chainage: what its restarts reset, m.
+    odometry_offset_m: f64,
     /// The latest time the core was stepped, s.
     now_s: f64,
     last_telemetry: Option<Telemetry>,
@@ -234,6 +240,7 @@ impl Core {
             last_winch: None,
             last_winch_at_s: None,
             winch_reset_at_s: None,
+            odometry_offset_m: 0.0,
             now_s: 0.0,
             last_telemetry: None,
             last_traction: None,
@@ -367,7 +374,40 @@ impl Core {
     fn input(&mut self, now_s: f64, input: Input, out: &mut Vec<Output>) {
         match input {
             Input::Telemetry(t) => {
+                // A restarted robot starts its clock and its odometry again: the chainage is
+                // carried over from before (a restart does not move it) and held for the
+                // operator to confirm.
+                if let Some(prev) = self.last_telemetry {
+                    let back_s = prev.robot_time.as_secs_f64() - t.robot_time.as_secs_f64();
+                    let jump_m = f64::from(t.odometry_m) - f64::from(prev.odometry_m);
+                    let dt = (t.robot_time.as_secs_f64() - prev.robot_time.as_secs_f64()).abs().max(0.02);
+                    let impossible = jump_m.abs() > ODOMETRY_JUMP_M.max(2.0 * MAX_SPEED_M_S * dt);
+                    if back_s > 1.0 || impossible {
+                        let before = f64::from(prev.odometry_m) + self.odometry_offset_m;
+                        self.odometry_offset_m = before - f64::from(t.odometry_m);
+                        let payout = self
+                            .last_winch
+                            .map_or(String::new(), |w| format!(", winch payout {:.2} m", w.payout_m));
+                        self.raise(
+                            now_s,
+                            AlarmKind::RobotRestart,
+                            Severity::Critical,
+                            format!(
+                                "the robot restarted (its clock {:.1} s → {:.1} s, odometry {:.2} m → {:.2} m): chainage carried over at {before:.2} m{payout}; confirm it before motion",
+                                prev.robot_time.as_secs_f64(),
+                                t.robot_time.as_secs_f64(),
+                                prev.odometry_m,
+                                t.odometry_m
+                            ),
+                            out,
+                        );
+                    }
+                }
                 self.last_telemetry = Some(t);
+                // The chainage the station works with: the robot's odometry plus the offset
+                // carried over its restarts.
+                let mut t = t;
+                t.odometry_m = (f64::from(t.odometry_m) + self.odometry_offset_m) as f32;
                 let t_w = self.last_winch.map_or(self.cfg.back_tension_n, |w| w.tension_n);
                 let mut st = self.traction.assess(&t, t_w);
                 // The reach scan walks the profile ahead: every few seconds is plenty.

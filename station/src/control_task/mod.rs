@@ -331,7 +331,8 @@ pub fn start(
                                 run_id,
                                 // The same instant as the one-second check above.
                                 at_ms: books.rec.timeline.ms_at_secs(now_s),
-                                chainage_m: f64::from(t.odometry_m),
+                                // The core's chainage (odometry carried over robot restarts).
+                                chainage_m: tr.map_or(f64::from(t.odometry_m), |x| x.chainage_m),
                                 speed_m_min: f64::from(t.speed_m_s) * 60.0,
                                 tension_n: snap.winch.map(|w| w.tension_n),
                                 payout_m: snap.winch.map(|w| w.payout_m),
