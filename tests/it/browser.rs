@@ -38,17 +38,23 @@ impl fantoccini::wd::WebDriverCompatibleCommand for BrowserLog {
     }
 }
 
+/// One browser at a time: Chromium is the heaviest thing in the suite, and three at once on
+/// two cores starve the simulated stations beside them.
+static ONE_BROWSER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 /// A headless Chromium with its own chromedriver and empty profile, killed when dropped.
 struct Browser {
     client: Client,
     /// Every console entry seen so far.
     log: Vec<Value>,
+    _turn: tokio::sync::MutexGuard<'static, ()>,
     _driver: tokio::process::Child,
     _profile: tempfile::TempDir,
 }
 
 impl Browser {
     async fn start(width: u32, height: u32) -> Browser {
+        let turn = ONE_BROWSER.lock().await;
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let driver = tokio::process::Command::new(program("chromedriver"))
             .arg(format!("--port={port}"))
@@ -82,7 +88,7 @@ impl Browser {
             .connect(&base)
             .await
             .expect("a Chromium session");
-        let mut b = Browser { client, log: Vec::new(), _driver: driver, _profile: profile };
+        let mut b = Browser { client, log: Vec::new(), _turn: turn, _driver: driver, _profile: profile };
         // The console log is read at all: a probe error must come back, then it is forgotten.
         b.js("console.error('log probe')", json!(null)).await;
         let probe = b.drain_log().await;
@@ -190,7 +196,7 @@ fn f(s: &str) -> f64 {
 #[tokio::test]
 async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operator_back() {
     let dir = tempfile::tempdir().unwrap();
-    let (_station, url) = station(&["--sim", "--speedup", "5"], dir.path()).await;
+    let (_station, url) = station(&["--sim", "--speedup", "3"], dir.path()).await;
     let token = token_for(&url);
     let mut b = Browser::start(1366, 768).await;
     b.client.goto(&format!("{url}/#token={token}")).await.unwrap();

@@ -117,7 +117,7 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
     std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 200.0, "speed_m_min": 5}]"#).unwrap();
     let data = dir.path().join("data");
     let data_s = data.to_str().unwrap().to_owned();
-    let args = ["--sim", "--speedup", "10", "--mission", mission.to_str().unwrap()];
+    let args = ["--sim", "--speedup", "5", "--mission", mission.to_str().unwrap()];
     let (mut station_proc, url) = station(&args, &data).await;
     let (before, _) = until(&url, Duration::from_secs(20), "the mission under way", |s| {
         s["control"]["mission"]["state"] == "running"
@@ -139,7 +139,7 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
     station_proc.kill().await;
 
     // Restart on the same data directory.
-    let (_station2, url2) = station(&["--sim", "--speedup", "10"], &data).await;
+    let (_station2, url2) = station(&["--sim", "--speedup", "5"], &data).await;
     let (s, _) = until(&url2, Duration::from_secs(20), "the mission back, paused", |s| {
         s["control"]["mission"]["state"] == "paused"
     })
