@@ -184,12 +184,13 @@ async fn a_station_killed_mid_mission_comes_back_with_its_run_events_audit_and_r
 #[tokio::test]
 async fn the_run_mission_example_completes_on_the_simulator() {
     // README: `station --sim --speedup 100`, then `examples/run-mission` with its address and
-    // operator token; the script uses nothing but the REST API. Here at 10×: a debug build at
-    // 100×, or at 25× beside the browser tests, on a loaded 2-core machine lets the embedded
-    // winch fall behind the robot (an over-tension alarm pauses the run, seen), which says
-    // nothing about the script (issue 15 takes up time that keeps up).
+    // operator token; the script uses nothing but the REST API. Here at 4×: on a loaded 2-core
+    // machine a debug build at 100×, 25× and even 10× let the embedded winch fall behind the
+    // robot near the entrance, where the short tether is stiffest (1 cm of lag is 1 kN): an
+    // over-tension alarm paused the run (seen), which says nothing about the script. Issue 15
+    // takes up time that keeps up at any speedup.
     let dir = tempfile::tempdir().unwrap();
-    let (_station, url) = station(&["--sim", "--speedup", "10"], dir.path()).await;
+    let (_station, url) = station(&["--sim", "--speedup", "4"], dir.path()).await;
     let token = std::fs::read_to_string(dir.path().join("operator.token")).unwrap();
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/run-mission");
     let out = tokio::time::timeout(
