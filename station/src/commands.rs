@@ -260,6 +260,13 @@ impl<T> CommandTable<T> {
         let ack_timeout_s = self.ack_timeout_s();
         // Asking an accepted command for its result is no use faster than the round trip.
         let status_query_s = self.cfg.status_query_s.max(ack_timeout_s);
+        let floor_s = self.cfg.ack_timeout_s;
+        let stop = |c: &Command| matches!(c, Command::Stop | Command::EmergencyStop);
+        let resend_s = |c: &Command| if stop(c) { floor_s } else { ack_timeout_s };
+        let max_tries = self.cfg.max_tries;
+        let tries_for = |c: &Command| {
+            if stop(c) { (f64::from(max_tries) * ack_timeout_s / floor_s).ceil() as u32 } else { max_tries }
+        };
         let mut resend = Vec::new();
         let mut expired = Vec::new();
         for (id, p) in self.pending.iter_mut() {
@@ -275,8 +282,11 @@ impl<T> CommandTable<T> {
                     resend.push(CommandFrame { id: *id, command: p.command });
                 }
                 Some(_) => {}
-                None if now_s - p.last_sent_s >= ack_timeout_s => {
-                    if p.tries >= self.cfg.max_tries {
+                // A stop is resent at the short timeout whatever the round trip (a lost e-stop
+                // frame must not wait seconds; the robot knows a resent id), for as long as any
+                // other command would be.
+                None if now_s - p.last_sent_s >= resend_s(&p.command) => {
+                    if p.tries >= tries_for(&p.command) {
                         expired.push((*id, CommandResult::NoAnswer { tries: p.tries }));
                     } else {
                         p.tries += 1;
@@ -425,11 +435,16 @@ mod tests {
         let rto = t.ack_timeout_s();
         assert!(rto > 1.4 && rto <= ACK_TIMEOUT_MAX_S, "{rto}");
         // A command over that link is not resent before its ack can be back, and ends done.
-        let a = t.submit(0.0, Command::Stop, ()).id;
+        let a = t.submit(0.0, Command::SetArm { rpm: 20.0 }, ()).id;
         let (resent, ended) = poll_until(&mut t, 0.05, 1.4);
         assert!(resent.is_empty() && ended.is_empty(), "{resent:?} {ended:?}");
         assert_eq!(t.on_ack(1.4, &ack(a, AckStatus::Done)), Some(((), CommandResult::Done)));
         assert_eq!(t.stats().resends, 0);
+        // An e-stop is resent at the short timeout all the same, and given as long as others.
+        let e = t.submit(2.0, Command::EmergencyStop, ()).id;
+        let (resent, ended) = poll_until(&mut t, 2.05, 3.0);
+        assert!(resent.len() >= 3 && resent.iter().all(|f| f.id == e) && ended.is_empty(), "{resent:?}");
+        assert_eq!(t.on_ack(3.4, &ack(e, AckStatus::Done)), Some(((), CommandResult::Done)));
         for _ in 0..50 {
             t.observe_rtt(30.0);
         }

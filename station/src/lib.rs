@@ -144,6 +144,7 @@ impl Station {
         // The drive's timeouts and reconnects are wall time: its silence is judged in wall time.
         let control_cfg = control::ControlConfig {
             winch_stale_s: control::ControlConfig::default().winch_stale_s * config.speedup.max(1.0),
+            winch_expected: winch_addr.is_some(),
             ..Default::default()
         };
         let core = control::Core::new(control_cfg, Params::default(), planned);

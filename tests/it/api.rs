@@ -499,3 +499,44 @@ async fn the_websocket_sends_at_the_rate_asked_and_its_first_sample_skips_nothin
     stop.cancel();
     st.join().await;
 }
+
+/// Found in review: an upgraded WebSocket left the server's connection counts, so one token
+/// could open sockets without bound (and take every descriptor, the e-stop's included).
+#[tokio::test]
+async fn websockets_count_against_the_per_address_connection_cap() {
+    let (st, url, stop, _dir) = api_station().await;
+    let addr = st.http_addr;
+    let mut open = Vec::new();
+    let mut refused = 0;
+    for _ in 0..80 {
+        let Ok(stream) = tokio::net::TcpStream::connect(addr).await else {
+            refused += 1;
+            continue;
+        };
+        match tokio_tungstenite::client_async(
+            format!("ws://{addr}/api/v1/ws?token={VIEWER}&rate_hz=1"),
+            stream,
+        )
+        .await
+        {
+            Ok((ws, _)) => open.push(ws),
+            Err(_) => refused += 1,
+        }
+    }
+    eprintln!("80 WebSockets from one address: {} open, {refused} refused", open.len());
+    assert!(open.len() <= station::http::serve::PER_PEER, "{} open", open.len());
+    assert!(refused >= 80 - station::http::serve::PER_PEER, "{refused} refused");
+    // Closing them gives the places back.
+    drop(open);
+    eventually(Duration::from_secs(10), "a WebSocket accepted again", || async {
+        let stream = tokio::net::TcpStream::connect(addr).await.map_err(|e| e.to_string())?;
+        tokio_tungstenite::client_async(format!("ws://{addr}/api/v1/ws?token={VIEWER}&rate_hz=1"), stream)
+            .await
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    })
+    .await;
+    let _ = url;
+    stop.cancel();
+    st.join().await;
+}

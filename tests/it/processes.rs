@@ -364,7 +364,9 @@ async fn a_slow_but_working_tether_carries_every_command() {
     eprintln!("commands: {cmds}");
     assert_eq!(cmds["no_answer"], 0, "{cmds}");
     assert_eq!(cmds["unfinished"], 0, "{cmds}");
-    assert!(cmds["resends"].as_u64() <= Some(2), "hardly a resend once the round trip is known: {cmds}");
+    // (Stops are resent at the short timeout whatever the round trip; the rest wait for it,
+    // which the command table's unit test shows.)
+    assert!(cmds["resends"].as_u64() <= Some(30), "no resend storm: {cmds}");
     assert_eq!(link_state(&s), "up");
 }
 

@@ -287,7 +287,9 @@ impl Core {
     /// stopped (the payout no longer follows it) until an operator clears it with the drive
     /// answering again.
     pub(super) fn supervise_winch_link(&mut self, now_s: f64, out: &mut Vec<Output>) {
-        if let Some(at) = self.last_winch_at_s
+        // Silence since the first step counts when a drive is configured but never answered.
+        let since = self.last_winch_at_s.or(self.cfg.winch_expected.then_some(self.started_s).flatten());
+        if let Some(at) = since
             && now_s - at > self.cfg.winch_stale_s
             && !self.stopping
         {
@@ -324,7 +326,8 @@ impl Core {
                 );
             }
         }
-        let resetting = self.winch_reset_at_s.is_some_and(|at| now_s - at < super::WINCH_RESET_GRACE_S);
+        let grace_s = super::WINCH_RESET_GRACE * self.cfg.winch_stale_s;
+        let resetting = self.winch_reset_at_s.is_some_and(|at| now_s - at < grace_s);
         if w.faults != 0 && !resetting {
             self.raise(
                 now_s,

@@ -55,8 +55,9 @@ pub const ODOMETRY_JUMP_M: f64 = 0.5;
 
 /// After the winch drive is told to reset its faults, readings older than the reset may still
 /// arrive (one is in flight, the drive applies the reset on its next cycle): their faults are
-/// not taken as new for this long, s. Faults still latched after it raise `winch_fault` again.
-pub const WINCH_RESET_GRACE_S: f64 = 0.5;
+/// not taken as new for this share of [`ControlConfig::winch_stale_s`] (0.5 s at 1×). Faults
+/// still latched after it raise `winch_fault` again.
+pub const WINCH_RESET_GRACE: f64 = 0.5;
 
 pub use domain::winch::{
     Reading as WinchReading, Setpoint as WinchSetpoint, fault_names as winch_fault_names,
@@ -112,8 +113,12 @@ pub struct ControlConfig {
     /// past), m.
     pub step_lead_m: f64,
     /// A winch drive silent this long raises `winch_link`, s of the station's clock (the
-    /// station scales it with `--speedup`: the drive's timeouts are wall time).
+    /// station scales it with `--speedup`: the drive's timeouts are wall time). Half of it is
+    /// the grace after a fault reset (readings from before the reset are not new faults).
     pub winch_stale_s: f64,
+    /// A winch drive is configured: silence from the start counts too (a drive that never
+    /// answers raises `winch_link`, so nothing moves with the payout unmanaged).
+    pub winch_expected: bool,
 }
 
 impl Default for ControlConfig {
@@ -137,6 +142,7 @@ impl Default for ControlConfig {
             cruise_preload_m: 0.031_219,
             step_lead_m: 25.0,
             winch_stale_s: 1.0,
+            winch_expected: false,
         }
     }
 }
@@ -196,6 +202,8 @@ pub struct Core {
     winch_reset_at_s: Option<f64>,
     /// Added to the robot's odometry for the chainage: what its restarts reset, m.
     odometry_offset_m: f64,
+    /// The first time the core was stepped, s.
+    started_s: Option<f64>,
     /// The latest time the core was stepped, s.
     now_s: f64,
     last_telemetry: Option<Telemetry>,
@@ -241,6 +249,7 @@ impl Core {
             last_winch_at_s: None,
             winch_reset_at_s: None,
             odometry_offset_m: 0.0,
+            started_s: None,
             now_s: 0.0,
             last_telemetry: None,
             last_traction: None,
@@ -348,6 +357,7 @@ impl Core {
     /// One step of the core at station time `now_s`.
     pub fn step(&mut self, now_s: f64, input: Input) -> Vec<Output> {
         self.now_s = self.now_s.max(now_s);
+        self.started_s.get_or_insert(now_s);
         match input {
             Input::Operator(op) => self.operate(now_s, op).1,
             other => {

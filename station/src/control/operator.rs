@@ -83,7 +83,9 @@ impl Core {
                     return Err(Refusal::new("link_down", "the link is still down"));
                 }
                 if kind == AlarmKind::WinchLink
-                    && self.last_winch_at_s.is_none_or(|at| self.now_s.max(now_s) - at > 0.5)
+                    && self
+                        .last_winch_at_s
+                        .is_none_or(|at| self.now_s.max(now_s) - at > self.cfg.winch_stale_s / 2.0)
                 {
                     return Err(Refusal::new(
                         "cause_persists",
@@ -123,7 +125,9 @@ impl Core {
                 self.clear_on_robot(now_s, f, out);
             }
             Operator::Winch(mode) => {
-                let moving = self.last_telemetry.is_some_and(|t| t.speed_m_s.abs() > 0.005)
+                // (Telemetry from before a link loss says nothing: the robot has stopped on its
+                // own failsafe, and the operator may need to brake or reel by hand.)
+                let moving = (self.link_up && self.last_telemetry.is_some_and(|t| t.speed_m_s.abs() > 0.005))
                     || self.manual.velocity_m_s != 0.0
                     || running;
                 if self.last_winch.is_none() {

@@ -6,13 +6,17 @@
 //!   or of its previous response (hyper's `header_read_timeout`): an idle keep-alive socket, a
 //!   socket that never sends, or one that trickles a header line every few seconds is closed.
 //!   A request being answered is never cut (a preload may take a minute).
-//! - At most [`PER_PEER`] connections per address and a total below the descriptor limit
-//!   (raised to its hard limit at start, less [`RESERVED_FDS`] for the database, the
-//!   recordings and the links); beyond either the connection is closed at once and counted.
+//! - A write that makes no progress for [`WRITE_STALL_TIMEOUT`] (a client that stopped
+//!   reading, a WebSocket included) ends the connection.
+//! - At most [`PER_PEER`] connections per address (an IPv6 /64 counts as one) and a total
+//!   below the descriptor limit (raised to its hard limit at start, less [`RESERVED_FDS`] for
+//!   the database, the recordings and the links); beyond either the connection is closed at
+//!   once and counted. An upgraded WebSocket keeps its place until it ends.
 
 use axum::Router;
 use axum::extract::ConnectInfo;
 use std::collections::HashMap;
+use std::future::Future;
 use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -29,6 +33,86 @@ pub const PER_PEER: usize = 64;
 pub const RESERVED_FDS: u64 = 64;
 /// Connections at most, whatever the descriptor limit.
 pub const MAX_CONNECTIONS: usize = 1024;
+/// A write pending this long without progress ends the connection.
+pub const WRITE_STALL_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// The address a connection counts against: the IPv6 /64 (one host's addresses), or the IPv4.
+fn peer_key(ip: IpAddr) -> IpAddr {
+    match ip {
+        IpAddr::V6(v6) => {
+            let s = v6.segments();
+            IpAddr::V6(std::net::Ipv6Addr::new(s[0], s[1], s[2], s[3], 0, 0, 0, 0))
+        }
+        v4 => v4,
+    }
+}
+
+/// A connection's place in the counts, shared with its upgraded WebSocket (in the request's
+/// extensions): it is given back when the last holder drops it.
+#[derive(Clone)]
+pub struct ConnSlot(#[allow(dead_code)] Arc<Slot>);
+
+/// The stream, with writes that fail once stalled for [`WRITE_STALL_TIMEOUT`].
+struct StallTimeout {
+    inner: tokio::net::TcpStream,
+    stalled: Option<std::pin::Pin<Box<tokio::time::Sleep>>>,
+}
+
+impl StallTimeout {
+    fn check(&mut self, cx: &mut std::task::Context<'_>, pending: bool) -> Option<std::io::Error> {
+        if !pending {
+            self.stalled = None;
+            return None;
+        }
+        let timer = self.stalled.get_or_insert_with(|| Box::pin(tokio::time::sleep(WRITE_STALL_TIMEOUT)));
+        match timer.as_mut().poll(cx) {
+            std::task::Poll::Ready(()) => {
+                Some(std::io::Error::new(std::io::ErrorKind::TimedOut, "the client has not read for 30 s"))
+            }
+            std::task::Poll::Pending => None,
+        }
+    }
+}
+
+impl tokio::io::AsyncRead for StallTimeout {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.inner).poll_read(cx, buf)
+    }
+}
+
+impl tokio::io::AsyncWrite for StallTimeout {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        data: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        let r = std::pin::Pin::new(&mut self.inner).poll_write(cx, data);
+        match self.check(cx, r.is_pending()) {
+            Some(e) => std::task::Poll::Ready(Err(e)),
+            None => r,
+        }
+    }
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        let r = std::pin::Pin::new(&mut self.inner).poll_flush(cx);
+        match self.check(cx, r.is_pending()) {
+            Some(e) => std::task::Poll::Ready(Err(e)),
+            None => r,
+        }
+    }
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.inner).poll_shutdown(cx)
+    }
+}
 
 /// Raise the soft descriptor limit to the hard one; returns the soft limit now.
 pub fn raise_fd_limit() -> u64 {
@@ -66,7 +150,7 @@ struct Open {
 }
 
 /// Holds a connection's place in the counts until dropped.
-struct Slot {
+pub struct Slot {
     open: Arc<Mutex<Open>>,
     peer: IpAddr,
 }
@@ -110,9 +194,10 @@ pub async fn serve(
                 }
             },
         };
+        let key = peer_key(peer.ip());
         let slot = {
             let mut o = open.lock().expect("connection counts");
-            let mine = o.by_peer.get(&peer.ip()).copied().unwrap_or(0);
+            let mine = o.by_peer.get(&key).copied().unwrap_or(0);
             if mine >= PER_PEER {
                 stats.refused_peer.fetch_add(1, Ordering::Relaxed);
                 None
@@ -121,8 +206,8 @@ pub async fn serve(
                 None
             } else {
                 o.total += 1;
-                *o.by_peer.entry(peer.ip()).or_insert(0) += 1;
-                Some(Slot { open: open.clone(), peer: peer.ip() })
+                *o.by_peer.entry(key).or_insert(0) += 1;
+                Some(ConnSlot(Arc::new(Slot { open: open.clone(), peer: key })))
             }
         };
         let Some(slot) = slot else {
@@ -131,8 +216,11 @@ pub async fn serve(
         };
         stats.accepted.fetch_add(1, Ordering::Relaxed);
         on_accept(&mut stream);
+        let held = slot.clone();
         let svc = tower::ServiceExt::map_request(app.clone(), move |mut req: axum::http::Request<_>| {
             req.extensions_mut().insert(ConnectInfo::<SocketAddr>(peer));
+            // A WebSocket takes it along when the connection is upgraded.
+            req.extensions_mut().insert(held.clone());
             req
         });
         let svc = hyper_util::service::TowerToHyperService::new(svc);
@@ -142,7 +230,10 @@ pub async fn serve(
             let conn = hyper::server::conn::http1::Builder::new()
                 .timer(hyper_util::rt::TokioTimer::new())
                 .header_read_timeout(HEADER_READ_TIMEOUT)
-                .serve_connection(hyper_util::rt::TokioIo::new(stream), svc)
+                .serve_connection(
+                    hyper_util::rt::TokioIo::new(StallTimeout { inner: stream, stalled: None }),
+                    svc,
+                )
                 .with_upgrades();
             tokio::pin!(conn);
             tokio::select! {

@@ -42,6 +42,7 @@ async fn upgrade(
     State(st): State<AppState>,
     super::error::ApiQuery(q): super::error::ApiQuery<WsQuery>,
     headers: HeaderMap,
+    slot: Option<axum::Extension<super::serve::ConnSlot>>,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Result<Response, axum::response::Response> {
     use axum::response::IntoResponse;
@@ -55,7 +56,11 @@ async fn upgrade(
         Some(p) => ws.protocols([p]),
         None => ws,
     };
-    Ok(ws.on_upgrade(move |socket| client(socket, st, rate)))
+    // The connection's place in the server's caps stays taken while the socket lives.
+    Ok(ws.on_upgrade(move |socket| async move {
+        let _slot = slot;
+        client(socket, st, rate).await
+    }))
 }
 
 /// The caller's token (query or subprotocol) and the rate asked for.
