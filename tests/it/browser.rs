@@ -48,7 +48,7 @@ struct Browser {
     /// Every console entry seen so far.
     log: Vec<Value>,
     _turn: tokio::sync::MutexGuard<'static, ()>,
-    _driver: tokio::process::Child,
+    driver: tokio::process::Child,
     _profile: tempfile::TempDir,
 }
 
@@ -56,7 +56,11 @@ impl Browser {
     async fn start(width: u32, height: u32) -> Browser {
         let turn = ONE_BROWSER.lock().await;
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        // Its own process group: chromedriver's Chromium (and its renderers) die with it.
+        // Killing chromedriver alone left every Chromium of the suite running, pages and
+        // WebSockets live, for the rest of the run.
         let driver = tokio::process::Command::new(program("chromedriver"))
+            .process_group(0)
             .arg(format!("--port={port}"))
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())
@@ -88,7 +92,7 @@ impl Browser {
             .connect(&base)
             .await
             .expect("a Chromium session");
-        let mut b = Browser { client, log: Vec::new(), _turn: turn, _driver: driver, _profile: profile };
+        let mut b = Browser { client, log: Vec::new(), _turn: turn, driver, _profile: profile };
         // The console log is read at all: a probe error must come back, then it is forgotten.
         b.js("console.error('log probe')", json!(null)).await;
         let probe = b.drain_log().await;
@@ -186,6 +190,15 @@ impl Browser {
         let errors: Vec<_> = self.log.iter().filter(|e| e["level"] == "SEVERE").collect();
         assert!(errors.is_empty(), "console errors: {errors:#?}");
         eprintln!("console: {} entries, no errors", self.log.len());
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        if let Some(pid) = self.driver.id() {
+            let _ =
+                std::process::Command::new("kill").args(["-s", "KILL", "--", &format!("-{pid}")]).status();
+        }
     }
 }
 
