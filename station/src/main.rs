@@ -13,6 +13,11 @@ async fn main() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
+    // Records and the token are the operator's business only: files 0600, directories 0700.
+    // SAFETY: umask only sets the process's file-creation mask.
+    unsafe {
+        libc::umask(0o077);
+    }
     let config = Config::parse();
     let shutdown = CancellationToken::new();
     let station = Station::start(config, shutdown.clone()).await?;

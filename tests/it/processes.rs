@@ -474,3 +474,40 @@ async fn idle_and_trickling_sockets_are_closed_and_never_crowd_out_the_emergency
     let n: f64 = refused.rsplit(' ').next().unwrap().parse().unwrap();
     assert!(n >= 200.0, "most of the 300 refused at once by the per-address cap: {refused}");
 }
+
+/// Issue 11, finding 12 (in part): duplicate token names or secrets were accepted, and the
+/// database files were 0644 beside a 0600 token.
+#[tokio::test]
+async fn duplicate_tokens_are_refused_and_the_records_are_the_operators_only() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let run = |tokens: &'static str| {
+        let data = data.clone();
+        async move {
+            let out = tokio::time::timeout(
+                Duration::from_secs(20),
+                tokio::process::Command::new(bin("station"))
+                    .args(["--sim", "--http", "127.0.0.1:0", "--tokens", tokens, "--data-dir"])
+                    .arg(&data)
+                    .output(),
+            )
+            .await
+            .expect("refused at once")
+            .unwrap();
+            (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+        }
+    };
+    let (ok, err) = run("a:operator:secret-aaaaaaaaaaaaaaaa,a:viewer:secret-bbbbbbbbbbbbbbbb").await;
+    assert!(!ok && err.contains("\"a\"") && err.contains("given twice"), "{err}");
+    let (ok, err) = run("a:operator:secret-aaaaaaaaaaaaaaaa,b:viewer:secret-aaaaaaaaaaaaaaaa").await;
+    assert!(!ok && err.contains("another token's"), "{err}");
+
+    let (_station, _url) = station(&["--sim"], &data).await;
+    for f in ["station.db", "operator.token"] {
+        let mode = std::fs::metadata(data.join(f)).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode & 0o077, 0, "{f} is {mode:o}");
+    }
+    let mode = std::fs::metadata(data.join("recordings")).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode & 0o077, 0, "recordings/ is {mode:o}");
+}

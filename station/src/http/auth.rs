@@ -73,7 +73,16 @@ impl Tokens {
             if secret.len() < 16 {
                 return Err(format!("token {name:?}: the secret must be at least 16 characters"));
             }
-            out.push(Entry { name: name.to_owned(), role: role.parse()?, hash: hash(secret) });
+            // A name is who the audit log says acted and who holds the lease; a secret is who
+            // is let in: neither may stand for two tokens.
+            let h = hash(secret);
+            if out.iter().any(|e: &Entry| e.name == name) {
+                return Err(format!("token {name:?}: that name is given twice"));
+            }
+            if out.iter().any(|e: &Entry| e.hash == h) {
+                return Err(format!("token {name:?}: its secret is another token's too"));
+            }
+            out.push(Entry { name: name.to_owned(), role: role.parse()?, hash: h });
         }
         Ok(Tokens(out))
     }
