@@ -1,5 +1,7 @@
 //! No allocation per frame: encode and decode through the core and through the tokio codec
-//! with a counting global allocator. Its own test binary, so the allocator sees nothing else.
+//! with a counting global allocator. Its own test binary, and only the test's own thread is
+//! counted: the test harness's main thread allocates now and then while a test runs (seen
+//! once as "4 allocations per 1000 frames" on a loaded machine).
 
 use bytes::BytesMut;
 use protocol::codec::{RobotCodec, StationCodec};
@@ -11,9 +13,17 @@ use tokio_util::codec::{Decoder, Encoder};
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// This thread's allocations are counted (a const-initialised cell: reading it allocates
+    /// nothing).
+    static COUNTED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        if COUNTED.try_with(|c| c.get()).unwrap_or(false) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
@@ -26,6 +36,11 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn telemetry_frames_encode_and_decode_without_allocating() {
+    COUNTED.with(|c| c.set(true));
+    // The counter sees this thread's allocations (else the test could not fail).
+    let probe = ALLOCS.load(Ordering::Relaxed);
+    drop(std::hint::black_box(vec![1u8; 10]));
+    assert!(ALLOCS.load(Ordering::Relaxed) > probe, "the counting allocator counts this thread");
     let env = Envelope { seq: Seq(9), msg: Uplink::Telemetry(vectors::telemetry()) };
 
     // The no_std core.
