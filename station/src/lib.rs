@@ -70,6 +70,29 @@ impl Station {
             })
         };
         let planned = load(&config.profile)?;
+        // What can be wrong on the command line is found before the robot is touched: the
+        // tokens, the HTTP port (a busy one fails here, not after the link's handshake).
+        let listener = tokio::net::TcpListener::bind(config.http)
+            .await
+            .with_context(|| format!("binding HTTP on {}", config.http))?;
+        let http_addr = listener.local_addr()?;
+        let tokens = match &config.tokens {
+            Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
+            None => http::auth::Tokens::default(),
+        };
+        let mut sim_token = None;
+        let tokens = std::sync::Arc::new(if tokens.is_empty() && config.sim {
+            let mut t = tokens;
+            let secret = make_operator_token(&config.data_dir)?;
+            sim_token = Some(secret.clone());
+            t.add("sim-operator", http::auth::Role::Operator, &secret);
+            t
+        } else {
+            if tokens.is_empty() {
+                tracing::warn!("no API tokens configured: every protected route answers 401");
+            }
+            tokens
+        });
         // The records first: the link's handshake arms the robot's watchdog, and from then on
         // the control loop must be there to send heartbeats.
         let recording = open_records(&config, clock, &tracker).await?;
@@ -191,27 +214,6 @@ impl Station {
             });
         }
 
-        let listener = tokio::net::TcpListener::bind(config.http)
-            .await
-            .with_context(|| format!("binding HTTP on {}", config.http))?;
-        let http_addr = listener.local_addr()?;
-        let tokens = match &config.tokens {
-            Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
-            None => http::auth::Tokens::default(),
-        };
-        let mut sim_token = None;
-        let tokens = std::sync::Arc::new(if tokens.is_empty() && config.sim {
-            let mut t = tokens;
-            let secret = make_operator_token(&config.data_dir)?;
-            sim_token = Some(secret.clone());
-            t.add("sim-operator", http::auth::Role::Operator, &secret);
-            t
-        } else {
-            if tokens.is_empty() {
-                tracing::warn!("no API tokens configured: every protected route answers 401");
-            }
-            tokens
-        });
         let http_metrics: std::sync::Arc<http::HttpMetrics> = Default::default();
         let conn_stats = http_metrics.connections.clone();
         let state = http::AppState {

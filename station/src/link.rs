@@ -450,6 +450,8 @@ impl Link {
             s.last_error = None;
             s.last_rx_s = Some(last_rx.as_secs_f64());
         });
+        // A new session may be a restarted robot with other values: read them afresh.
+        self.params.send_modify(std::collections::BTreeMap::clear);
         self.set_state(LinkState::Up, None);
         tracing::info!(
             "link up: {} (robot v{}, schema {})",

@@ -367,7 +367,8 @@ async fn twenty_websocket_clients_one_stuck_the_others_and_the_control_loop_unaf
 async fn status_and_the_websocket_carry_the_winch_measured_and_commanded() {
     use futures::StreamExt;
     let (st, url, stop, _dir) = api_station().await;
-    // Reversing by hand: the core commands TENSION whatever the operator's mode (auto).
+    // Reversing by hand: the core hauls in at the robot's speed whatever the operator's mode
+    // (auto), and says so.
     let lease = json!({"reason": "winch view"});
     assert_eq!(
         call(reqwest::Method::POST, &format!("{url}/api/v1/control/lease"), Some(OP1), Some(lease)).await.0,
@@ -386,12 +387,12 @@ async fn status_and_the_websocket_carry_the_winch_measured_and_commanded() {
     let (s, b) =
         call(reqwest::Method::POST, &format!("{url}/api/v1/robot/drive"), Some(OP1), Some(drive)).await;
     assert_eq!(s, 200, "{b}");
-    let (s, _) = until(&url, Duration::from_secs(10), "the winch in tension, reported", |s| {
-        s["winch"]["commanded"] == "tension"
+    let (s, _) = until(&url, Duration::from_secs(10), "the winch hauling in, reported", |s| {
+        s["winch"]["commanded"] == "speed" && s["winch"]["commanded_speed_m_min"].as_f64() < Some(-1.0)
     })
     .await;
     let w = &s["winch"];
-    for f in ["payout_m", "line_speed_m_min", "tension_n", "slack_m", "commanded_tension_n"] {
+    for f in ["payout_m", "line_speed_m_min", "tension_n", "slack_m", "commanded_speed_m_min"] {
         assert!(w[f].is_number(), "/status winch.{f}: {w}");
     }
     assert_eq!(w["mode"], "auto", "the operator's choice is kept apart from what is commanded");
@@ -412,7 +413,7 @@ async fn status_and_the_websocket_carry_the_winch_measured_and_commanded() {
     for f in ["payout_m", "line_speed_m_min", "tension_n", "slack_m"] {
         assert!(winch[f].is_number(), "WebSocket winch.{f}: {winch}");
     }
-    assert_eq!(winch["commanded"], "tension");
+    assert_eq!(winch["commanded"], "speed");
     let (s, _) = call(reqwest::Method::POST, &format!("{url}/api/v1/robot/stop"), Some(OP1), None).await;
     assert_eq!(s, 200);
     drop(ws);

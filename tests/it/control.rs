@@ -135,8 +135,8 @@ fn coordinator() {
     check(Case { link: false, ..BASE }, |sp| sp == WinchSetpoint::Lock, "link loss holds the winch");
     check(
         Case { returning: true, ..BASE },
-        |sp| sp == WinchSetpoint::Tension(150.0),
-        "reversing runs the winch in TENSION",
+        |sp| (speed(sp) + 0.08).abs() < 1e-4,
+        "reversing hauls in at the robot's speed (at the target tension, no trim)",
     );
     check(
         Case { tension_n: 3600.0, ..BASE },

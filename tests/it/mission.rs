@@ -214,6 +214,38 @@ fn return_to_the_entrance_recovers_the_tether_under_tension() {
     assert!(slack_max < TetherParams::default().slack_limit_m);
 }
 
+/// A return straight after a short advance, at full speed: the tether is hauled in as fast as
+/// the robot reverses, so no slack builds at the entrance and nothing pauses (it paused 12
+/// times on "slack 4.0 m" from 8 m, 279 times from 20 m, when TENSION waited for the tension
+/// to fall before hauling in).
+#[test]
+fn a_full_speed_return_right_after_a_short_advance_never_builds_slack() {
+    for to_m in [8.0, 20.0] {
+        let mut h = harness(Profile::level(), Profile::level(), 0.0);
+        h.feed(Input::Operator(Operator::StartMission(vec![
+            Step::Advance { to_m, speed_m_s: FULL },
+            Step::Return { speed_m_s: FULL },
+        ])));
+        let (mut slack_max, mut t_max) = (0.0f64, 0.0f64);
+        let done = h.run_until(2000.0, |h| {
+            let p = &h.fw.plant;
+            if p.velocity_m_s < 0.0 {
+                slack_max = slack_max.max(p.winch.payout_m - p.position_m);
+            }
+            t_max = t_max.max(p.winch.tension_n);
+            h.core.mission().is_some_and(|m| m.state != State::Running)
+        });
+        let raised = alarms(&h);
+        eprintln!(
+            "return from {to_m} m: payout − position at most {slack_max:.2} m while reversing, tension max {t_max:.0} N"
+        );
+        assert!(done && h.core.mission().unwrap().state == State::Completed, "from {to_m} m: {raised:?}");
+        assert!(raised.is_empty(), "from {to_m} m, alarms: {raised:?}");
+        assert!(slack_max < 1.0, "from {to_m} m: {slack_max:.2} m of slack while reversing");
+        assert!(h.fw.plant.winch.payout_m < 1.5, "tether in: {:.2} m out", h.fw.plant.winch.payout_m);
+    }
+}
+
 #[test]
 fn low_margin_comes_with_advice() {
     let mut h = harness(Profile::climb(), Profile::climb(), 1200.0);

@@ -654,3 +654,119 @@ async fn a_new_bogus_token_on_every_request_is_limited_by_address_and_spares_the
     stop.cancel();
     st.join().await;
 }
+
+/// Issue 11, finding 12: a 413 was plain text (and a chunked body beyond the limit got 422);
+/// an unknown field was named `x.x`; names took NUL, ESC and bidirectional overrides up to
+/// 60 KB; every viewer's `GET /robot/params` sent six `GetParam`s to the robot.
+#[tokio::test]
+async fn the_smaller_edges_oversized_bodies_unknown_fields_control_characters_and_parameter_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = test_config(dir.path().into());
+    cfg.tokens = Some(format!("op1:operator:{OP1},eve:viewer:{VIEWER},harness:viewer:{HARNESS_SECRET}"));
+    let stop = CancellationToken::new();
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let base = format!("http://{}", st.http_addr);
+    until(&base, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+    let via = Via::Real(base.clone());
+    let c = reqwest::Client::new();
+
+    // Beyond the body limit, declared or chunked: 413 in JSON naming the limit.
+    let big = json!({"reason": "x".repeat(100 * 1024)}).to_string();
+    let declared = c
+        .post(format!("{base}/api/v1/control/lease"))
+        .bearer_auth(OP1)
+        .header("content-type", "application/json")
+        .body(big.clone())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(declared.status(), StatusCode::PAYLOAD_TOO_LARGE);
+    let b: Value = declared.json().await.expect("a JSON body");
+    assert_eq!((b["field"].as_str(), b["max"].as_u64()), (Some("body"), Some(64 * 1024)), "{b}");
+    // The same body chunked (no length declared), by hand over a socket.
+    let chunked = {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut sock = tokio::net::TcpStream::connect(st.http_addr).await.unwrap();
+        let head = format!(
+            "POST /api/v1/control/lease HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {OP1}\r\n\
+             content-type: application/json\r\ntransfer-encoding: chunked\r\nconnection: close\r\n\r\n"
+        );
+        sock.write_all(head.as_bytes()).await.unwrap();
+        for chunk in big.as_bytes().chunks(4096) {
+            let framed = [format!("{:x}\r\n", chunk.len()).as_bytes(), chunk, b"\r\n"].concat();
+            if sock.write_all(&framed).await.is_err() {
+                break; // the station answered and closed early
+            }
+        }
+        let _ = sock.write_all(b"0\r\n\r\n").await;
+        let mut answer = Vec::new();
+        let _ = tokio::time::timeout(Duration::from_secs(10), sock.read_to_end(&mut answer)).await;
+        String::from_utf8_lossy(&answer).into_owned()
+    };
+    assert!(chunked.starts_with("HTTP/1.1 413"), "{chunked}");
+    let body = chunked.split_once("\r\n\r\n").map_or("", |(_, b)| b);
+    // (The body may itself be chunked: find the JSON object in it.)
+    let json_text = &body[body.find('{').unwrap_or(0)..=body.rfind('}').unwrap_or(0)];
+    let b: Value = serde_json::from_str(json_text).unwrap_or_else(|e| panic!("{e}: {chunked}"));
+    assert_eq!(b["max"].as_u64(), Some(64 * 1024), "{b}");
+
+    // An unknown field is named once.
+    let (s, b) =
+        via.call("POST", "/api/v1/control/lease", Some(OP1), Some(&json!({"reason": "r", "x": 1}))).await;
+    assert_eq!((s, b["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("x")), "{b}");
+
+    // Control characters, bidirectional overrides and very long names are refused, naming
+    // the field and the limit.
+    for (name, why) in [
+        ("bad\u{0}name", "control characters"),
+        ("esc\u{1b}[31m", "control characters"),
+        ("evil\u{202e}txt.exe", "bidirectional"),
+    ] {
+        let (s, b) = via
+            .call(
+                "POST",
+                "/api/v1/pipelines",
+                Some(OP1),
+                Some(&json!({"name": name, "sections": [{"length_m": 10.0, "diameter_mm": 1400.0}]})),
+            )
+            .await;
+        assert_eq!(
+            (s, b["field"].as_str()),
+            (StatusCode::UNPROCESSABLE_ENTITY, Some("name")),
+            "{name:?}: {b}"
+        );
+        assert!(b["error"].as_str().unwrap().contains(why), "{b}");
+    }
+    let (s, b) =
+        via.call("POST", "/api/v1/control/lease", Some(OP1), Some(&json!({"reason": "r".repeat(501)}))).await;
+    assert_eq!((s, b["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("reason")), "{b}");
+    assert!(b["error"].as_str().unwrap().contains("500 characters"), "{b}");
+
+    // A viewer's reloads of the parameters send the robot nothing after the first read.
+    let sent = |text: &str| -> f64 {
+        text.lines()
+            .filter(|l| l.starts_with("station_commands_total"))
+            .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+            .sum()
+    };
+    let metrics = || async {
+        c.get(format!("{base}/api/v1/metrics"))
+            .bearer_auth(VIEWER)
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap()
+    };
+    let (s, first) = via.call("GET", "/api/v1/robot/params", Some(VIEWER), None).await;
+    assert_eq!(s, StatusCode::OK, "{first}");
+    let before = sent(&metrics().await);
+    for _ in 0..5 {
+        let (s, again) = via.call("GET", "/api/v1/robot/params", Some(VIEWER), None).await;
+        assert_eq!((s, &again), (StatusCode::OK, &first));
+    }
+    assert_eq!(sent(&metrics().await), before, "five reloads sent the robot commands");
+    stop.cancel();
+    st.join().await;
+}

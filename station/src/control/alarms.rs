@@ -51,6 +51,9 @@ pub enum AlarmKind {
     /// The robot restarted (its clock went back, or its odometry jumped): the chainage is
     /// carried over and must be confirmed by an operator before motion.
     RobotRestart,
+    /// The database cannot be written (a full disk, say): records wait in memory, or were
+    /// dropped; control goes on.
+    Database,
 }
 
 /// Alarm severity.
@@ -105,6 +108,7 @@ impl AlarmKind {
             AlarmKind::Recorder => "recorder",
             AlarmKind::WinchLink => "winch_link",
             AlarmKind::RobotRestart => "robot_restart",
+            AlarmKind::Database => "database",
         }
     }
 }

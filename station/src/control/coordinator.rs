@@ -33,26 +33,34 @@ impl WinchMode {
     }
 }
 
+/// Payout beyond the robot's chainage that the follow law leaves alone (odometry and payout
+/// do not agree to the centimetre), m.
+pub const SLACK_DEADBAND_M: f64 = 0.2;
+
 impl Core {
     /// The winch: hold on link loss; tension while reversing or on slack or over-tension;
     /// else the operator's mode.
     pub(super) fn act_winch(&mut self, reversing: bool, out: &mut Vec<Output>) {
-        let mode = if self.stopping {
+        let over = self.alarms.contains_key(&AlarmKind::OverTension);
+        // `follow`: reversing or slack, the winch hauls in at the robot's speed plus the trims
+        // (the drive's own tension loop waited for the tension to fall, which a slack tether
+        // never shows: the slack grew at the robot's speed until the alarm).
+        let (mode, follow) = if self.stopping {
             // Hold the tether taut while the robot stops; brake once it is confirmed standing.
-            if self.winch_locked_for_shutdown { WinchMode::Lock } else { WinchMode::Tension }
-        } else if !self.link_up || self.alarms.contains_key(&AlarmKind::OverTension) {
-            if self.alarms.contains_key(&AlarmKind::OverTension) {
-                WinchMode::Tension
-            } else {
-                WinchMode::Lock
-            }
+            (if self.winch_locked_for_shutdown { WinchMode::Lock } else { WinchMode::Tension }, false)
+        } else if over {
+            // The drive itself holds the tension: it pays out above it.
+            (WinchMode::Tension, false)
+        } else if !self.link_up {
+            (WinchMode::Lock, false)
         } else if reversing || self.alarms.contains_key(&AlarmKind::Slack) {
-            WinchMode::Tension
+            (WinchMode::Tension, true)
         } else {
-            self.winch_mode
+            (self.winch_mode, false)
         };
         let sp = match mode {
             WinchMode::Lock => WinchSetpoint::Lock,
+            WinchMode::Tension if follow => self.auto_speed(),
             WinchMode::Tension => WinchSetpoint::Tension(self.cfg.back_tension_n),
             WinchMode::Manual(v) => {
                 WinchSetpoint::Speed(v.clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s))
@@ -65,14 +73,25 @@ impl Core {
         }
     }
 
-    /// AUTO: pay out at the robot's speed, trimmed by the tension error with a gain from the
-    /// tether's stiffness (so the loop has the same time constant at 10 m and at 1500 m).
+    /// Follow the robot (AUTO, and TENSION while reversing or on slack): pay out or haul in
+    /// at the robot's speed, trimmed by the tension error with a gain from the tether's
+    /// stiffness (so the loop has the same time constant at 10 m and at 1500 m); and, while
+    /// the tension is below the target, by the slack the payout shows beyond the robot's
+    /// chainage (a slack tether's tension says nothing of how much is slack).
     pub(super) fn auto_speed(&self) -> WinchSetpoint {
         let (Some(t), Some(w)) = (self.last_telemetry, self.last_winch) else {
             return WinchSetpoint::Tension(self.cfg.back_tension_n);
         };
         let k = self.cfg.tether_ea_n / (w.payout_m.max(0.0) + self.cfg.surface_run_m);
-        let trim = (w.tension_n - self.cfg.back_tension_n) / (k * self.cfg.auto_tau_s);
+        let mut trim = (w.tension_n - self.cfg.back_tension_n) / (k * self.cfg.auto_tau_s);
+        if let Some(st) = self.last_traction
+            && w.tension_n < self.cfg.back_tension_n
+        {
+            let slack = w.payout_m - st.chainage_m - SLACK_DEADBAND_M;
+            if slack > 0.0 {
+                trim -= slack / self.cfg.auto_tau_s;
+            }
+        }
         // Quantise to the drive's 0.1 mm/s so unchanged setpoints are not resent, then limit.
         let v = ((f64::from(t.speed_m_s) + trim) * 1e4).round() / 1e4;
         WinchSetpoint::Speed(v.clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s))

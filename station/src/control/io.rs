@@ -80,6 +80,8 @@ pub enum Input {
     CommandEnded(Command, CommandResult),
     /// The recorder cannot write (a full disk, say).
     RecorderFault(String),
+    /// The database cannot be written, or records were dropped: what waits, what was lost.
+    StoreFault(String),
 }
 
 /// Outputs of the core.

@@ -475,6 +475,7 @@ impl Core {
                 format!("recording failed: {why}"),
                 out,
             ),
+            Input::StoreFault(why) => self.raise(now_s, AlarmKind::Database, Severity::Warning, why, out),
             Input::CommandEnded(cmd, result) => self.command_ended(now_s, cmd, result, out),
         }
     }

@@ -221,6 +221,7 @@ pub fn start(
         last_summary_s: f64::NEG_INFINITY,
         last_control_s: f64::NEG_INFINITY,
         recorder_fault: false,
+        store_fault: (false, 0),
         pending_mission: None,
         stopping: false,
         closing: Vec::new(),
@@ -285,7 +286,12 @@ pub fn start(
                             books.recorder_fault = true;
                             Input::RecorderFault(e)
                         }
-                        _ => Input::Tick,
+                        error => {
+                            // A recorder that writes again (a new file after space returned)
+                            // raises its alarm again the next time it fails.
+                            books.recorder_fault &= error.is_some();
+                            books.store_fault().map_or(Input::Tick, Input::StoreFault)
+                        }
                     }
                 }
                 Some(r) = next_reading(&mut readings) => {

@@ -45,6 +45,8 @@ pub(super) struct Books {
     pub(super) last_control_s: f64,
     /// The recorder's failure was already raised as an alarm.
     pub(super) recorder_fault: bool,
+    /// The database's trouble was raised: while its writes fail, and the losses counted then.
+    pub(super) store_fault: (bool, u64),
     /// The stored mission the next run starts (none: an ad-hoc mission).
     pub(super) pending_mission: Option<MissionId>,
     /// The station is shutting down: a paused run is recorded as `stopped`.
@@ -54,6 +56,26 @@ pub(super) struct Books {
 }
 
 impl Books {
+    /// A new database trouble to raise: writes began to fail, or records were dropped.
+    pub(super) fn store_fault(&mut self) -> Option<String> {
+        use crate::store::StoreHealth;
+        let h = self.rec.store.health();
+        let (failing, lost_seen) = self.store_fault;
+        let lost = h.lost_total();
+        self.store_fault = (h.error.is_some(), lost);
+        let newly = (h.error.is_some() && !failing) || lost > lost_seen;
+        newly.then(|| match &h.error {
+            Some(e) => format!(
+                "database writes fail: {e}; waiting to be written: {}; lost: {}",
+                StoreHealth::describe(&h.waiting),
+                StoreHealth::describe(&h.lost)
+            ),
+            None => {
+                format!("records could not be written and were dropped: {}", StoreHealth::describe(&h.lost))
+            }
+        })
+    }
+
     pub(super) fn at_ms(&self, clock: Clock) -> i64 {
         self.rec.timeline.ms_at(clock.now())
     }
@@ -124,8 +146,13 @@ impl Books {
                     (c.bytes as i64, RecordingState::Closed)
                 }
                 Err(e) => {
-                    tracing::error!("finishing {}: {e}", path.display());
-                    (std::fs::metadata(&path).map_or(0, |m| m.len() as i64), RecordingState::Closed)
+                    // Not a finished file (a full disk, say): left `open`, so the next start
+                    // repairs it like a crashed one, rather than listed as closed.
+                    tracing::error!(
+                        "finishing {}: {e}; it stays open and is repaired at the next start",
+                        path.display()
+                    );
+                    return;
                 }
             };
             store.record(Record::RecordingClosed { path: path.display().to_string(), at_ms, bytes, state });

@@ -70,6 +70,28 @@ pub(super) fn within(field: impl Into<String>, value: f64, min: f64, max: f64) -
     }
 }
 
+/// Names (pipelines, missions) at most this many characters.
+pub const NAME_MAX_CHARS: usize = 100;
+/// Reasons (lease, clears, overrides) at most this many characters.
+pub const REASON_MAX_CHARS: usize = 500;
+
+/// A name or reason an operator typed: not empty, at most `max` characters, no control
+/// characters (NUL, ESC, newlines) and no bidirectional overrides, which would make the audit
+/// and the page show other text than was stored. 422 naming the field and the limit.
+pub(super) fn text(field: &str, value: &str, what: &str, max: usize) -> Result<(), ApiError> {
+    let bidi = |c: char| matches!(c, '\u{200e}' | '\u{200f}' | '\u{061c}' | '\u{202a}'..='\u{202e}' | '\u{2066}'..='\u{2069}');
+    let bad = |expected: String| Err(ApiError::BadValue { field: field.into(), expected });
+    if value.trim().is_empty() {
+        bad(format!("{what}, not empty"))
+    } else if value.chars().count() > max {
+        bad(format!("{what} of at most {max} characters"))
+    } else if value.chars().any(|c| c.is_control() || bidi(c)) {
+        bad(format!("{what} without control characters or bidirectional overrides"))
+    } else {
+        Ok(())
+    }
+}
+
 /// Send a parameter command straight to the link (the only commands that do not go through
 /// the control core: they move nothing) and wait for the robot's final answer.
 pub(super) async fn robot(st: &AppState, c: Command) -> Result<Outcome, ApiError> {
@@ -169,12 +191,7 @@ async fn take_lease(
     let now = st.clock.now().as_secs_f64();
     audited(&st, &who, "take_lease", b.reason.clone(), async {
         who.require(Role::Operator)?;
-        if b.reason.trim().is_empty() {
-            return Err(ApiError::BadValue {
-                field: "reason".into(),
-                expected: "a reason, not empty".into(),
-            });
-        }
+        text("reason", &b.reason, "a reason", REASON_MAX_CHARS)?;
         let h = st.lease.take(&who, b.reason.clone(), now, b.break_it)?;
         Ok(h)
     })
@@ -449,12 +466,7 @@ async fn clear_failsafes(
     audited(&st, &who, "clear_failsafe", json_detail(&b), async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
-        if b.reason.trim().is_empty() {
-            return Err(ApiError::BadValue {
-                field: "reason".into(),
-                expected: "a reason, not empty".into(),
-            });
-        }
+        text("reason", &b.reason, "a reason", REASON_MAX_CHARS)?;
         let mut set = Failsafes::NONE;
         for (i, name) in b.failsafes.iter().enumerate() {
             let Some((f, _)) = Failsafes::NAMES.iter().find(|(_, n)| n == name) else {
@@ -502,12 +514,7 @@ async fn clear_alarm(
         st.lease.require(&who)?;
         let k: AlarmKind = serde_json::from_value(serde_json::Value::String(kind.clone()))
             .map_err(|_| ApiError::NotFound { what: format!("alarm kind '{kind}'") })?;
-        if b.reason.trim().is_empty() {
-            return Err(ApiError::BadValue {
-                field: "reason".into(),
-                expected: "a reason, not empty".into(),
-            });
-        }
+        text("reason", &b.reason, "a reason", REASON_MAX_CHARS)?;
         let active = st.control.snapshot.borrow().alarms.iter().any(|(a, _, _)| *a == k);
         if !active {
             return Err(ApiError::NotFound { what: format!("active alarm {kind}") });

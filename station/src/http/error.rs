@@ -100,9 +100,19 @@ pub enum ApiError {
     /// The robot's answer lacked something expected.
     #[error("the robot did not carry it out: {0}")]
     Robot(String),
+    /// The station's database cannot be written now (a full disk): nothing was changed, or
+    /// what was is kept in memory and written when space returns, as the message says.
+    #[error("{0}")]
+    Storage(String),
     /// Something broke inside.
     #[error("internal error")]
     Internal(String),
+    /// A request body beyond the limit.
+    #[error("the request body is larger than {limit_bytes} bytes")]
+    TooLarge {
+        /// The limit, bytes.
+        limit_bytes: usize,
+    },
 }
 
 /// The body of every error response.
@@ -145,6 +155,11 @@ impl IntoResponse for ApiError {
             ApiError::OutOfRange { .. } | ApiError::BadValue { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::Robot(_) => StatusCode::BAD_GATEWAY,
+            ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::Storage(e) => {
+                tracing::error!("storage: {e}");
+                StatusCode::INSUFFICIENT_STORAGE
+            }
             ApiError::Internal(e) => {
                 tracing::error!("internal error: {e}");
                 StatusCode::INTERNAL_SERVER_ERROR
@@ -172,6 +187,14 @@ impl IntoResponse for ApiError {
                 body["reason"] = json!(why);
             }
             ApiError::BadValue { field, .. } => body["field"] = json!(field),
+            ApiError::TooLarge { limit_bytes } => {
+                body["field"] = json!("body");
+                body["max"] = json!(limit_bytes);
+            }
+            ApiError::Storage(why) => {
+                body["code"] = json!("storage");
+                body["reason"] = json!(why);
+            }
             ApiError::Refused { code, reason } => {
                 body["code"] = json!(code);
                 body["reason"] = json!(reason);
@@ -211,6 +234,12 @@ fn field_of(text: &str) -> (String, String) {
     let named = |t: &str| t.split('`').nth(1).map(str::to_owned);
     let field = match text.split_once(": ") {
         Some((path, rest)) if !path.contains(' ') => match named(rest) {
+            // An unknown field is already the path's last segment (`x: unknown field `x``).
+            Some(f)
+                if rest.starts_with("unknown field") && (path == f || path.ends_with(&format!(".{f}"))) =>
+            {
+                path.to_owned()
+            }
             Some(f) if rest.starts_with("missing field") || rest.starts_with("unknown field") => {
                 format!("{path}.{f}")
             }
@@ -240,6 +269,10 @@ impl<S: Send + Sync, T: serde::de::DeserializeOwned> axum::extract::FromRequest<
             }),
             Err(JsonRejection::MissingJsonContentType(_)) => {
                 Err(ApiError::BadValue { field: "content-type".into(), expected: "application/json".into() })
+            }
+            Err(JsonRejection::BytesRejection(e)) if e.status() == StatusCode::PAYLOAD_TOO_LARGE => {
+                // (The limit is named by the layer that knows it: `http::json_413`.)
+                Err(ApiError::TooLarge { limit_bytes: 0 })
             }
             Err(JsonRejection::BytesRejection(e)) => {
                 Err(ApiError::BadValue { field: "body".into(), expected: e.body_text() })
@@ -297,6 +330,14 @@ mod tests {
                 "steps[1].to_m",
             ),
             ("Failed to deserialize the JSON body into the target type: expected value at line 1", "body"),
+            (
+                "Failed to deserialize the JSON body into the target type: x: unknown field `x`, expected `reason` at line 1 column 4",
+                "x",
+            ),
+            (
+                "Failed to deserialize the JSON body into the target type: steps[0].x: unknown field `x`, expected `to_m` at line 1 column 4",
+                "steps[0].x",
+            ),
         ];
         for (text, field) in cases {
             assert_eq!(field_of(text).0, field, "{text}");

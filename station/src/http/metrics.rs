@@ -269,6 +269,43 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
             &one(f64::from(u8::from(h.error.is_some()))),
         );
     }
+    if let Some(db) = &st.store {
+        let h = db.health();
+        let by_table = |m: &std::collections::BTreeMap<String, u64>| -> Vec<(String, f64)> {
+            ["runs", "events", "audit", "telemetry_1hz", "recordings"]
+                .iter()
+                .map(|t| (format!("table=\"{t}\""), m.get(*t).copied().unwrap_or(0) as f64))
+                .collect()
+        };
+        metric(
+            &mut out,
+            "station_store_waiting_records",
+            "gauge",
+            "Records waiting to be written to the database (it cannot be written now)",
+            &by_table(&h.waiting),
+        );
+        metric(
+            &mut out,
+            "station_store_lost_records_total",
+            "counter",
+            "Records that could not be written to the database and were dropped",
+            &by_table(&h.lost),
+        );
+        metric(
+            &mut out,
+            "station_store_write_failures_total",
+            "counter",
+            "Failed database write attempts (each retried)",
+            &one(h.write_failures as f64),
+        );
+        metric(
+            &mut out,
+            "station_store_failed",
+            "gauge",
+            "1 while the database cannot be written",
+            &one(f64::from(u8::from(h.error.is_some()))),
+        );
+    }
     let by = st.http.by_route.lock().expect("metrics").clone();
     let reqs: Vec<_> = by
         .iter()

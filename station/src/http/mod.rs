@@ -96,8 +96,32 @@ fn store(st: &AppState) -> Result<&crate::store::Store, ApiError> {
 }
 
 /// An error the caller cannot act on: logged, answered with 500.
+/// Every 413 in the API's JSON naming the limit: the body limit's own (a declared length
+/// beyond it, answered before any handler) and a handler's (a chunked body that grew beyond it).
+async fn json_413(
+    axum::extract::State(limit_bytes): axum::extract::State<usize>,
+    r: axum::response::Response,
+) -> axum::response::Response {
+    use axum::response::IntoResponse;
+    if r.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+        ApiError::TooLarge { limit_bytes }.into_response()
+    } else {
+        r
+    }
+}
+
 fn internal(e: impl std::fmt::Display) -> ApiError {
-    ApiError::Internal(e.to_string())
+    let said = e.to_string();
+    // A full disk (SQLITE_FULL, 13) or a failing one (SQLITE_IOERR, 10) is the station's
+    // storage, not a bug: 507 with sqlite's words, so an operator knows what to free.
+    if said.contains("database or disk is full")
+        || said.contains("disk I/O error")
+        || said.contains("cannot be written now")
+    {
+        ApiError::Storage(said)
+    } else {
+        ApiError::Internal(said)
+    }
 }
 
 #[derive(OpenApi)]
@@ -200,7 +224,8 @@ pub fn app(state: AppState, limits: &HttpLimits) -> Router {
         .nest("/api/v1", api)
         .merge(site)
         .layer(axum::middleware::from_fn_with_state(state.http.clone(), metrics::count))
-        .layer(tower_http::limit::RequestBodyLimitLayer::new(limits.max_body_bytes));
+        .layer(tower_http::limit::RequestBodyLimitLayer::new(limits.max_body_bytes))
+        .layer(axum::middleware::map_response_with_state(limits.max_body_bytes, json_413));
     if !limits.cors_origins.is_empty() {
         let origins: Vec<_> = limits.cors_origins.iter().filter_map(|o| o.parse().ok()).collect();
         app = app.layer(

@@ -57,7 +57,9 @@ async fn fetch(st: &AppState, info: &params::ParamInfo) -> Result<ParamValue, Ap
         .ok_or_else(|| ApiError::Robot(format!("no value for {} after Done", info.name)))
 }
 
-/// Every parameter, read from the robot now.
+/// Every parameter: each read from the robot once per link session, then served from what
+/// the robot last said (its answers to `GetParam` and `SetParam`), so a viewer's reload sends
+/// the robot nothing.
 #[utoipa::path(get, path = "/robot/params", tag = "robot",
     responses((status = 200, body = Vec<Param>), (status = 401, body = ErrorBody),
         (status = 502, body = ErrorBody), (status = 503, body = ErrorBody)))]
@@ -65,7 +67,12 @@ async fn list(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Param>
     who.require(Role::Viewer)?;
     let mut out = Vec::with_capacity(params::PARAMS.len());
     for info in params::PARAMS {
-        out.push(to_json(info, &fetch(&st, info).await?));
+        let cached = st.link.params.borrow().get(&info.id.0).copied();
+        let v = match cached {
+            Some(v) => v,
+            None => fetch(&st, info).await?,
+        };
+        out.push(to_json(info, &v));
     }
     Ok(Json(out))
 }

@@ -28,6 +28,9 @@ pub struct StatusJson {
     pub alarm_log: Vec<crate::views::AlarmJson>,
     /// Who holds the control lease.
     pub lease: Option<super::auth::LeaseHolder>,
+    /// The database's writer: why writes fail (if they do), what waits, what was lost
+    /// (`null` without a database).
+    pub store: Option<crate::store::StoreHealth>,
 }
 
 /// Link, robot telemetry, winch, traction, alarms and failsafes, mission progress (viewer).
@@ -53,6 +56,7 @@ async fn status(
         control: ControlJson::from(&snap),
         alarm_log: st.control.alarms.borrow().recent.iter().map(crate::views::AlarmJson::from).collect(),
         lease: st.lease.get(),
+        store: st.store.as_ref().map(crate::store::Store::health),
     }))
 }
 

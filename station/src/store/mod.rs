@@ -13,6 +13,9 @@
 //! consistent, monotonic timeline.
 
 pub mod mcap_rec;
+pub mod writer;
+
+pub use writer::StoreHealth;
 
 use crate::ids::{MissionId, PipelineId, RecordingId, RecordingState, RunId, RunState};
 use serde::Serialize;
@@ -39,6 +42,9 @@ pub enum StoreError {
     /// The writer task has stopped.
     #[error("the store's writer has stopped")]
     Closed,
+    /// Writes fail for now (the records are kept and written when they can be).
+    #[error("the database cannot be written now: {0}")]
+    Write(String),
 }
 
 /// One thing to write.
@@ -94,8 +100,8 @@ pub enum Record {
         /// `closed` or `repaired`.
         state: RecordingState,
     },
-    /// Answer once everything before this is committed.
-    Flush(oneshot::Sender<()>),
+    /// Answer once everything before this is committed (or at once with why it cannot be).
+    Flush(oneshot::Sender<Result<(), String>>),
 }
 
 /// An event row.
@@ -239,12 +245,11 @@ pub struct Store {
     /// Reads.
     pub pool: SqlitePool,
     writer: mpsc::Sender<Record>,
+    health: writer::Health,
 }
 
 /// Records queued for the writer at most.
 const QUEUE: usize = 16 * 1024;
-/// Records per transaction at most.
-const BATCH: usize = 512;
 
 impl Store {
     /// Open (creating) the database file, apply the migrations, start the writer.
@@ -259,26 +264,35 @@ impl Store {
         let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await?;
         MIGRATOR.run(&pool).await?;
         let (writer, rx) = mpsc::channel(QUEUE);
-        let task = tokio::spawn(write_loop(pool.clone(), rx));
-        Ok((Store { pool, writer }, task))
+        let health = writer::Health::default();
+        let task = tokio::spawn(writer::write_loop(pool.clone(), rx, health.clone()));
+        Ok((Store { pool, writer, health }, task))
     }
 
-    /// Queue a record; never waits (a full queue drops it and says so).
+    /// Queue a record; never waits (a full queue drops it, counted in [`Store::health`]).
     pub fn record(&self, r: Record) -> bool {
+        let table = r.table();
         match self.writer.try_send(r) {
             Ok(()) => true,
             Err(e) => {
-                tracing::error!("store queue full or closed; record dropped: {e}");
+                tracing::error!("store queue full or closed; a {table} record dropped: {e}");
+                *self.health.lock().unwrap().lost.entry(table.into()).or_default() += 1;
                 false
             }
         }
     }
 
-    /// Wait until everything queued so far is committed.
+    /// Wait until everything queued so far is committed; while writes fail, at once with why
+    /// (the records stay queued and are written when the database can be written again).
     pub async fn flush(&self) -> Result<(), StoreError> {
         let (tx, rx) = oneshot::channel();
         self.writer.send(Record::Flush(tx)).await.map_err(|_| StoreError::Closed)?;
-        rx.await.map_err(|_| StoreError::Closed)
+        rx.await.map_err(|_| StoreError::Closed)?.map_err(StoreError::Write)
+    }
+
+    /// What the writer has waiting and what it lost.
+    pub fn health(&self) -> StoreHealth {
+        self.health.lock().unwrap().clone()
     }
 
     /// The id the next run gets (runs are numbered by the control task, so starting one never
@@ -504,40 +518,21 @@ impl Store {
     }
 }
 
-async fn write_loop(pool: SqlitePool, mut rx: mpsc::Receiver<Record>) {
-    let mut batch = Vec::with_capacity(BATCH);
-    while let Some(first) = rx.recv().await {
-        batch.push(first);
-        // Gather what else is waiting, up to a batch, within 50 ms.
-        let deadline = tokio::time::Instant::now() + Duration::from_millis(50);
-        while batch.len() < BATCH {
-            match tokio::time::timeout_at(deadline, rx.recv()).await {
-                Ok(Some(r)) => batch.push(r),
-                Ok(None) | Err(_) => break,
-            }
-            if matches!(batch.last(), Some(Record::Flush(_))) {
-                break;
-            }
-        }
-        if let Err(e) = write_batch(&pool, &mut batch).await {
-            tracing::error!("store write failed, {} records lost: {e}", batch.len());
-        }
-        batch.clear();
-    }
-}
-
-async fn write_batch(pool: &SqlitePool, batch: &mut Vec<Record>) -> Result<(), sqlx::Error> {
+/// Write `batch` in one transaction (all or nothing).
+pub(crate) async fn write_batch<'a>(
+    pool: &SqlitePool,
+    batch: impl IntoIterator<Item = &'a Record>,
+) -> Result<(), sqlx::Error> {
     let mut tx = pool.begin().await?;
-    let mut flushes = Vec::new();
-    for r in batch.drain(..) {
+    for r in batch {
         match r {
             Record::RunStarted { id, mission_id, steps_json, at_ms } => {
                 let mission: MissionId = match mission_id {
-                    Some(m) => m,
+                    Some(m) => *m,
                     None => sqlx::query(
                         "INSERT INTO missions (name, steps_json, created_at_ms) VALUES ('ad hoc', ?1, ?2) RETURNING id",
                     )
-                    .bind(&steps_json)
+                    .bind(steps_json)
                     .bind(at_ms)
                     .fetch_one(&mut *tx)
                     .await?
@@ -569,11 +564,11 @@ async fn write_batch(pool: &SqlitePool, batch: &mut Vec<Record>) -> Result<(), s
                 sqlx::query("INSERT INTO events (run_id, at_ms, source, kind, phase, severity, reason) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)")
                     .bind(e.run_id)
                     .bind(e.at_ms)
-                    .bind(e.source)
-                    .bind(e.kind)
-                    .bind(e.phase)
-                    .bind(e.severity)
-                    .bind(e.reason)
+                    .bind(&e.source)
+                    .bind(&e.kind)
+                    .bind(&e.phase)
+                    .bind(&e.severity)
+                    .bind(&e.reason)
                     .execute(&mut *tx)
                     .await?;
             }
@@ -582,10 +577,10 @@ async fn write_batch(pool: &SqlitePool, batch: &mut Vec<Record>) -> Result<(), s
                     "INSERT INTO audit (at_ms, who, action, detail, result) VALUES (?1, ?2, ?3, ?4, ?5)",
                 )
                 .bind(a.at_ms)
-                .bind(a.who)
-                .bind(a.action)
-                .bind(a.detail)
-                .bind(a.result)
+                .bind(&a.who)
+                .bind(&a.action)
+                .bind(&a.detail)
+                .bind(&a.result)
                 .execute(&mut *tx)
                 .await?;
             }
@@ -631,12 +626,8 @@ async fn write_batch(pool: &SqlitePool, batch: &mut Vec<Record>) -> Result<(), s
                     .execute(&mut *tx)
                     .await?;
             }
-            Record::Flush(done) => flushes.push(done),
+            Record::Flush(_) => {}
         }
     }
-    tx.commit().await?;
-    for f in flushes {
-        let _ = f.send(());
-    }
-    Ok(())
+    tx.commit().await
 }

@@ -1,0 +1,261 @@
+//! The store's writer: records from the channel are committed in batches; a batch that fails
+//! for a reason that passes (a full disk, an I/O error, a locked database) is kept and retried
+//! until it commits, newer records waiting behind it in memory, so nothing is lost while the
+//! disk is full and the order of the books is kept (a run's row before its events). A record
+//! that can never be written (a constraint it breaks) is written alone, and if it still
+//! fails, dropped and counted. What waits and what was lost is in [`StoreHealth`]: in
+//! `/metrics`, `/status` and the `database` alarm.
+
+use super::{Record, write_batch};
+use serde::Serialize;
+use sqlx::sqlite::SqlitePool;
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::{mpsc, oneshot};
+
+/// Records per transaction at most.
+const BATCH: usize = 512;
+/// A failed batch is tried again this often.
+pub const RETRY: Duration = Duration::from_secs(1);
+/// Records kept in memory while the database cannot be written; beyond it, new 1 Hz history
+/// rows and events are dropped and counted (runs, audit and recordings rows are always kept:
+/// there are few of them and they are the books).
+pub const WAITING_MAX: usize = 200_000;
+
+/// The writer's state as the operator sees it.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, utoipa::ToSchema, schemars::JsonSchema)]
+pub struct StoreHealth {
+    /// Why the last write failed, while writes fail (`null` once a batch commits again).
+    pub error: Option<String>,
+    /// Records waiting to be written, by table.
+    pub waiting: BTreeMap<String, u64>,
+    /// Records that could not be written and were dropped, by table, since the start.
+    pub lost: BTreeMap<String, u64>,
+    /// Failed write attempts since the start.
+    pub write_failures: u64,
+}
+
+impl StoreHealth {
+    /// Records waiting, all tables.
+    pub fn waiting_total(&self) -> u64 {
+        self.waiting.values().sum()
+    }
+
+    /// Records lost, all tables.
+    pub fn lost_total(&self) -> u64 {
+        self.lost.values().sum()
+    }
+
+    /// "3 audit, 12 events" (or "none").
+    pub fn describe(counts: &BTreeMap<String, u64>) -> String {
+        let parts: Vec<String> =
+            counts.iter().filter(|(_, n)| **n > 0).map(|(t, n)| format!("{n} {t}")).collect();
+        if parts.is_empty() { "none".into() } else { parts.join(", ") }
+    }
+}
+
+/// Shared between the writer and its readers.
+pub(crate) type Health = Arc<Mutex<StoreHealth>>;
+
+impl Record {
+    /// The table the record goes to.
+    pub fn table(&self) -> &'static str {
+        match self {
+            Record::RunStarted { .. } | Record::RunState { .. } => "runs",
+            Record::Event(_) => "events",
+            Record::Audit(_) => "audit",
+            Record::Summary(_) => "telemetry_1hz",
+            Record::RecordingOpened { .. } | Record::RecordingClosed { .. } => "recordings",
+            Record::Flush(_) => "",
+        }
+    }
+
+    /// Dropped first when memory runs out while the disk is full.
+    fn expendable(&self) -> bool {
+        matches!(self, Record::Summary(_) | Record::Event(_))
+    }
+}
+
+/// Whether a failed write may succeed later (the disk fills and empties, a lock passes); a
+/// constraint or a type that does not fit will fail whenever it is tried.
+fn passes(e: &sqlx::Error) -> bool {
+    match e {
+        sqlx::Error::Database(d) => {
+            let primary = d.code().and_then(|c| c.parse::<i32>().ok()).map(|c| c & 0xff);
+            // SQLITE_ERROR, SQLITE_CONSTRAINT, SQLITE_MISMATCH, SQLITE_RANGE
+            !matches!(primary, Some(1 | 19 | 20 | 25))
+        }
+        _ => true,
+    }
+}
+
+/// One line for an error: sqlite's message, with its code.
+fn said(e: &sqlx::Error) -> String {
+    match e {
+        sqlx::Error::Database(d) => match d.code() {
+            Some(c) => format!("{} (sqlite code {c})", d.message()),
+            None => d.message().to_string(),
+        },
+        other => other.to_string(),
+    }
+}
+
+struct Writer {
+    pool: SqlitePool,
+    health: Health,
+    waiting: VecDeque<Record>,
+    /// Sequence number of the last record accepted, and of the last committed.
+    accepted: u64,
+    committed: u64,
+    flushes: Vec<(u64, oneshot::Sender<Result<(), String>>)>,
+}
+
+impl Writer {
+    fn accept(&mut self, r: Record) {
+        if let Record::Flush(done) = r {
+            if self.accepted == self.committed {
+                let _ = done.send(Ok(()));
+            } else if let Some(e) = self.health.lock().unwrap().error.clone() {
+                // Nobody waits on a disk that is full: the caller hears why at once (its
+                // records stay queued and are written when space returns).
+                let _ = done.send(Err(e));
+            } else {
+                self.flushes.push((self.accepted, done));
+            }
+            return;
+        }
+        let mut h = self.health.lock().unwrap();
+        if self.waiting.len() >= WAITING_MAX && r.expendable() {
+            *h.lost.entry(r.table().into()).or_default() += 1;
+            return;
+        }
+        *h.waiting.entry(r.table().into()).or_default() += 1;
+        drop(h);
+        self.accepted += 1;
+        self.waiting.push_back(r);
+    }
+
+    fn written(&mut self, n: usize, lost: &[&'static str]) {
+        let mut h = self.health.lock().unwrap();
+        for r in self.waiting.drain(..n) {
+            if let Some(w) = h.waiting.get_mut(r.table()) {
+                *w = w.saturating_sub(1);
+            }
+        }
+        for t in lost {
+            *h.lost.entry((*t).into()).or_default() += 1;
+        }
+        h.waiting.retain(|_, n| *n > 0);
+        h.error = None;
+        drop(h);
+        self.committed += n as u64;
+        let committed = self.committed;
+        let (done, still): (Vec<_>, Vec<_>) = self.flushes.drain(..).partition(|(seq, _)| *seq <= committed);
+        self.flushes = still;
+        for (_, f) in done {
+            let _ = f.send(Ok(()));
+        }
+    }
+
+    fn failed(&mut self, e: &sqlx::Error) {
+        let why = said(e);
+        let mut h = self.health.lock().unwrap();
+        if h.error.is_none() {
+            tracing::error!(
+                "store write failed: {why}; kept to write again every {} s (waiting: {})",
+                RETRY.as_secs(),
+                StoreHealth::describe(&h.waiting)
+            );
+        }
+        h.error = Some(why.clone());
+        h.write_failures += 1;
+        drop(h);
+        for (_, f) in self.flushes.drain(..) {
+            let _ = f.send(Err(why.clone()));
+        }
+    }
+
+    /// Write the front of the queue; false when it failed and is to be tried again.
+    async fn write_front(&mut self) -> bool {
+        let n = self.waiting.len().min(BATCH);
+        match write_batch(&self.pool, self.waiting.range(..n)).await {
+            Ok(()) => {
+                self.written(n, &[]);
+                true
+            }
+            Err(e) if passes(&e) => {
+                self.failed(&e);
+                false
+            }
+            Err(e) => {
+                // Something in the batch can never be written: each alone, the bad one dropped.
+                let mut lost = Vec::new();
+                for r in self.waiting.range(..n) {
+                    if let Err(e1) = write_batch(&self.pool, std::iter::once(r)).await {
+                        if passes(&e1) {
+                            self.failed(&e1);
+                            return false;
+                        }
+                        tracing::error!(
+                            "a {} record cannot be written and is dropped: {}",
+                            r.table(),
+                            said(&e1)
+                        );
+                        lost.push(r.table());
+                    }
+                }
+                let _ = e;
+                self.written(n, &lost);
+                true
+            }
+        }
+    }
+}
+
+pub(crate) async fn write_loop(pool: SqlitePool, mut rx: mpsc::Receiver<Record>, health: Health) {
+    let mut w =
+        Writer { pool, health, waiting: VecDeque::new(), accepted: 0, committed: 0, flushes: Vec::new() };
+    let mut open = true;
+    let mut retry_at: Option<tokio::time::Instant> = None;
+    while open || !w.waiting.is_empty() {
+        if w.waiting.is_empty() {
+            match rx.recv().await {
+                Some(r) => w.accept(r),
+                None => break,
+            }
+        }
+        // Gather what else is waiting, up to a batch, within 50 ms; while failing, keep
+        // taking records (so the channel never fills) until the next try.
+        let deadline = retry_at.unwrap_or_else(|| tokio::time::Instant::now() + Duration::from_millis(50));
+        while open && (retry_at.is_some() || w.waiting.len() < BATCH) {
+            match tokio::time::timeout_at(deadline, rx.recv()).await {
+                Ok(Some(r)) => {
+                    let flush = matches!(r, Record::Flush(_));
+                    w.accept(r);
+                    if flush && retry_at.is_none() {
+                        break;
+                    }
+                }
+                Ok(None) => open = false,
+                Err(_) => break,
+            }
+        }
+        if w.waiting.is_empty() {
+            continue;
+        }
+        if w.write_front().await {
+            retry_at = None;
+        } else if !open {
+            // Shutting down on a disk that stays full: say what is lost, once.
+            let h = w.health.lock().unwrap().clone();
+            tracing::error!(
+                "the station stops with records it could not write (disk full?): {}",
+                StoreHealth::describe(&h.waiting)
+            );
+            break;
+        } else {
+            retry_at = Some(tokio::time::Instant::now() + RETRY);
+        }
+    }
+}
