@@ -9,5 +9,6 @@
 
 pub mod clock;
 pub mod model;
+pub mod power;
 pub mod profile;
 pub mod winch;

@@ -320,6 +320,14 @@ pub fn wheel_angles(roll: f64) -> [f64; 6] {
     [roll, roll - t, roll + t, roll, roll - t, roll + t]
 }
 
+/// Wheel speed ratios in a bend of centreline radius `r_m` whose centre lies at `centre_rad`
+/// around the pipe axis (see [`crate::profile::BendPlane::centre_angle_rad`]), pipe diameter
+/// `d`, roll `roll`: wheel i runs on R_i = R − (d/2) cos(φ_i − ψ_b) and rolls without slip at
+/// v·R_i/R (MODEL.md, "Wheels in a bend"). Wheels 1–6, front then rear.
+pub fn bend_wheel_speed_ratios(d: f64, r_m: f64, centre_rad: f64, roll: f64) -> [f64; 6] {
+    wheel_angles(roll).map(|phi| (r_m - d / 2.0 * (phi - centre_rad).cos()) / r_m)
+}
+
 /// Everything `robot-stub analyze` reports for one configuration.
 #[derive(Debug, Clone, Serialize)]
 pub struct Analysis {

@@ -442,15 +442,16 @@ impl Plant {
         let x = self.position_m.max(0.0);
         let stretch = (x - self.winch.payout_m).max(0.0);
         let t_w = self.tether.tension_floor_n + self.tether_stiffness() * stretch;
-        let (drag, weight) = self.profile.tether_drag_and_weight(&self.params, x);
         let snag = match self.faults.snag {
             Some((at, load)) if x > at => load,
             _ => 0.0,
         };
+        // MODEL.md's tension along the path (bends, dirty stretches): the friction adds while
+        // the tether slides toward the robot, takes away while it slides back to the winch.
         let tail = if dir > 0.0 {
-            t_w + drag + weight + snag
+            self.profile.tether_tension(&self.params, x, t_w, 1.0) + snag
         } else if dir < 0.0 {
-            (t_w - drag - weight).max(0.0)
+            self.profile.tether_tension(&self.params, x, t_w, -1.0)
         } else {
             t_w + snag
         };

@@ -25,9 +25,10 @@ fn the_climb_profile_exhausts_the_traction_only_with_the_tethers_weight() {
     assert!(stall > 800.0 && stall < p.length_m(), "{stall}");
     // Without the tether's own weight (Eq. 42 alone) the same robot would go much further.
     let x = stall;
-    let (drag, weight) = p.tether_drag_and_weight(&params, x);
+    let weight = params.u_kg_m * params.g * (x - 800.0) * 10f64.to_radians().sin();
+    let tether = p.tether_tension(&params, x, 50.0, 1.0);
     let traction = params.traction_at(&p, x, 0.031_219, 0.0).unwrap();
-    let eq42_load = params.f_i_n + params.weight_n() * p.slope_at(x).sin() + 50.0 + drag;
+    let eq42_load = params.f_i_n + params.weight_n() * p.slope_at(x).sin() + tether - weight;
     assert!(traction - eq42_load > 0.3 * weight, "the weight term is what ends it");
 }
 

@@ -68,8 +68,7 @@ impl TractionMonitor {
         let x = f64::from(t.odometry_m).max(0.0);
         let forces: f64 = t.wheels.iter().map(|w| f64::from(w.normal_force_n).max(0.0)).sum();
         let available = (p.mu * forces).min(p.torque_limit_n(6));
-        let (drag, weight) = self.profile.tether_drag_and_weight(p, x);
-        let tether = t_w + drag + weight;
+        let tether = self.profile.tether_tension(p, x, t_w, 1.0);
         let load = p.f_i_n + p.weight_n() * self.profile.slope_at(x).sin() + tether;
         let effort = t.wheels.iter().map(|w| f64::from(w.torque_nm)).sum::<f64>() / p.r_d_m;
         let compression = t.wheels.iter().map(|w| f64::from(w.compression_m)).sum::<f64>() / 6.0;

@@ -21,17 +21,51 @@ use utoipa_axum::routes;
 /// Longest pipeline the tether can serve, m (1600 m of tether, margin at the entrance).
 pub const MAX_PIPELINE_M: f64 = 1500.0;
 
-/// One straight section of a pipeline.
+/// One section of a pipeline: straight, or a bend when `bend_deg` is given (MODEL.md's
+/// profile, as the TOML spells it).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ApiSection {
-    /// Length along the pipe, m.
+    /// Length along the pipe, m (0.1–1500); a bend's is R·φ (leave it out).
+    #[serde(default)]
     pub length_m: f64,
     /// Inner diameter, mm (1200–1400).
     pub diameter_mm: f64,
-    /// Slope, degrees, positive climbs away from the entrance (−45…45).
+    /// Slope, degrees, positive climbs away from the entrance (−45…45); a bend's follows from
+    /// the section before it, and a straight after a vertical bend carries the slope it ends on.
     #[serde(default)]
     pub slope_deg: f64,
+    /// A bend's angle, degrees (1–180).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1.0, maximum = 180.0)]
+    pub bend_deg: Option<f64>,
+    /// A bend's centreline radius, m (the robot's minimum 2.0 … 1000).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 2.0, maximum = 1000.0)]
+    pub bend_radius_m: Option<f64>,
+    /// A bend's plane: `left`, `right` (horizontal), `crest` or `sag` (vertical).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bend_plane: Option<String>,
+    /// The tether's friction on this section (0–1; default the robot's 0.06; tuberculated
+    /// cast iron is nearer 0.3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0, maximum = 1.0)]
+    pub tether_mu: Option<f64>,
+}
+
+/// A bend of a stored pipeline, placed.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct BendJson {
+    /// Where it starts, m.
+    pub from_m: f64,
+    /// Where it ends, m.
+    pub to_m: f64,
+    /// Angle, degrees.
+    pub bend_deg: f64,
+    /// Radius, m.
+    pub bend_radius_m: f64,
+    /// `left`, `right`, `crest` or `sag`.
+    pub bend_plane: &'static str,
 }
 
 /// A pipeline to store.
@@ -66,6 +100,8 @@ pub struct Pipeline {
     pub length_m: f64,
     /// Where the diameter changes.
     pub diameter_steps: Vec<DiameterStep>,
+    /// Its bends, placed along it.
+    pub bends: Vec<BendJson>,
     /// Created, UNIX ms.
     pub created_at_ms: i64,
 }
@@ -77,9 +113,31 @@ fn pipeline_json(id: PipelineId, created_at_ms: i64, p: &Profile) -> Pipeline {
         sections: p
             .sections
             .iter()
-            .map(|s| ApiSection { length_m: s.length_m, diameter_mm: s.diameter_mm, slope_deg: s.slope_deg })
+            .map(|s| ApiSection {
+                length_m: s.len_m(),
+                diameter_mm: s.diameter_mm,
+                slope_deg: s.slope_deg,
+                bend_deg: s.bend_deg,
+                bend_radius_m: s.bend_radius_m,
+                bend_plane: s.bend_plane.map(|b| b.name().to_owned()),
+                tether_mu: s.tether_mu,
+            })
             .collect(),
         length_m: p.length_m(),
+        bends: p
+            .bends()
+            .into_iter()
+            .filter_map(|(from_m, to_m, s)| {
+                let (phi, r, plane) = s.bend_of()?;
+                Some(BendJson {
+                    from_m,
+                    to_m,
+                    bend_deg: phi.to_degrees(),
+                    bend_radius_m: r,
+                    bend_plane: plane.name(),
+                })
+            })
+            .collect(),
         diameter_steps: p
             .steps()
             .iter()
@@ -96,6 +154,9 @@ fn profile_error(e: ProfileError) -> ApiError {
             let (min, max) = match field {
                 "length_m" => (0.1, MAX_PIPELINE_M),
                 "diameter_mm" => (p.d_min_m * 1e3, p.d_max_m * 1e3),
+                "bend_deg" => (1.0, domain::profile::BEND_DEG_MAX),
+                "bend_radius_m" => (domain::profile::BEND_RADIUS_MIN_M, 1000.0),
+                "tether_mu" => domain::profile::TETHER_MU_RANGE,
                 _ => (-domain::profile::MAX_SLOPE_DEG, domain::profile::MAX_SLOPE_DEG),
             };
             ApiError::OutOfRange { field: format!("sections[{}].{field}", index - 1), value, min, max }
@@ -103,23 +164,39 @@ fn profile_error(e: ProfileError) -> ApiError {
         ProfileError::Empty => {
             ApiError::OutOfRange { field: "sections".into(), value: 0.0, min: 1.0, max: 1000.0 }
         }
+        ProfileError::Section { index, message } => {
+            ApiError::BadValue { field: format!("sections[{}]", index - 1), expected: message }
+        }
         other => ApiError::BadValue { field: "sections".into(), expected: other.to_string() },
     }
 }
 
 /// Check a pipeline; the profile it describes.
 pub fn validate_pipeline(b: &NewPipeline) -> Result<Profile, ApiError> {
-    if b.name.trim().is_empty() {
-        return Err(ApiError::BadValue { field: "name".into(), expected: "a name, not empty".into() });
+    super::control::text("name", &b.name, "a name", super::control::NAME_MAX_CHARS)?;
+    let mut sections = Vec::with_capacity(b.sections.len());
+    for (i, s) in b.sections.iter().enumerate() {
+        let bend_plane = match &s.bend_plane {
+            None => None,
+            Some(name) => {
+                Some(domain::profile::BendPlane::parse(name).ok_or_else(|| ApiError::BadValue {
+                    field: format!("sections[{i}].bend_plane"),
+                    expected: "left, right, crest or sag".into(),
+                })?)
+            }
+        };
+        sections.push(Section {
+            // A bend's length is R·φ: the one the request echoes back is not checked twice.
+            length_m: if s.bend_deg.is_some() { 0.0 } else { s.length_m },
+            diameter_mm: s.diameter_mm,
+            slope_deg: s.slope_deg,
+            bend_deg: s.bend_deg,
+            bend_radius_m: s.bend_radius_m,
+            bend_plane,
+            tether_mu: s.tether_mu,
+        });
     }
-    let profile = Profile {
-        name: b.name.clone(),
-        sections: b
-            .sections
-            .iter()
-            .map(|s| Section { length_m: s.length_m, diameter_mm: s.diameter_mm, slope_deg: s.slope_deg })
-            .collect(),
-    };
+    let profile = Profile { name: b.name.clone(), sections };
     profile.validate(&domain::model::Params::default()).map_err(profile_error)?;
     let length = profile.length_m();
     if length > MAX_PIPELINE_M {
@@ -315,12 +392,7 @@ async fn create_mission(
     let r =
         audited(&st, &who, "create_mission", format!("{} on pipeline {}", b.name, b.pipeline_id), async {
             who.require(Role::Operator)?;
-            if b.name.trim().is_empty() {
-                return Err(ApiError::BadValue {
-                    field: "name".into(),
-                    expected: "a name, not empty".into(),
-                });
-            }
+            super::control::text("name", &b.name, "a name", super::control::NAME_MAX_CHARS)?;
             let db = store(&st)?;
             let Some(p) = db.pipeline(b.pipeline_id).await.map_err(internal)? else {
                 return Err(ApiError::BadValue {
@@ -388,7 +460,7 @@ pub struct Started {
 #[utoipa::path(post, path = "/missions/{id}/start", tag = "missions", params(("id" = i64, Path)),
     responses((status = 200, body = Started), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
         (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody),
-        (status = 503, body = ErrorBody)))]
+        (status = 503, body = ErrorBody), (status = 507, body = ErrorBody)))]
 async fn start(
     State(st): State<AppState>,
     who: Caller,
@@ -411,6 +483,11 @@ async fn start(
         let profile = parse_profile(&pipeline)?;
         let steps: Vec<ApiStep> = serde_json::from_str(&m.steps_json).map_err(internal)?;
         let steps = validate(&steps, profile.length_m())?;
+        if let Some(e) = db.health().error {
+            return Err(ApiError::Storage(format!(
+                "the database cannot be written ({e}); no run was started: free space on the station's disk"
+            )));
+        }
         if let Some(run) = *st.control.run.borrow() {
             return Err(ApiError::Busy(format!("run {run} is in progress; abort it or let it finish")));
         }
@@ -423,8 +500,16 @@ async fn start(
                 other => ApiError::Busy(format!("the control task did not start the run: {other}")),
             },
         )?;
-        // The run is in the database before its id is handed out.
-        db.flush().await.map_err(internal)?;
+        // The run is in the database before its id is handed out; a run whose row cannot be
+        // written does not drive (its records wait in memory and are written when space
+        // returns, its abort with them).
+        if let Err(e) = db.flush().await {
+            st.control.operator(crate::control::Operator::Abort).await;
+            return Err(ApiError::Storage(format!(
+                "run {run_id} could not be written to the database ({e}): it was aborted and the robot stopped; \
+                 its records are kept and written when space returns"
+            )));
+        }
         Ok(Started { run_id, mission_id: id })
     })
     .await
