@@ -271,11 +271,19 @@ impl Firmware {
             }
             Command::ClearFailsafe { failsafes } => {
                 let asked = failsafes.intersection(self.failsafes);
-                let persisting = if self.plant.faults.leak {
+                let mut persisting = if self.plant.faults.leak {
                     asked.intersection(Failsafes::LEAK)
                 } else {
                     Failsafes::NONE
                 };
+                // Undervoltage clears once the input is back above the minimum.
+                if asked.contains(Failsafes::UNDERVOLTAGE) {
+                    if self.plant.supply_voltage_v() < self.plant.tether.power.min_input_v {
+                        persisting = persisting.union(Failsafes::UNDERVOLTAGE);
+                    } else {
+                        self.plant.browned_out = false;
+                    }
+                }
                 if !persisting.is_empty() {
                     return Err(Reject::CausePersists { failsafes: persisting });
                 }
@@ -401,6 +409,9 @@ impl Firmware {
         if self.plant.faults.leak && !self.failsafes.contains(Failsafes::LEAK) {
             self.raise(now, Failsafes::LEAK, out);
         }
+        if self.plant.browned_out && !self.failsafes.contains(Failsafes::UNDERVOLTAGE) {
+            self.raise(now, Failsafes::UNDERVOLTAGE, out);
+        }
 
         if self.plant.velocity_m_s == 0.0 && self.plant.target_velocity_m_s == 0.0 {
             self.plant.brake = true;
@@ -469,7 +480,6 @@ impl Firmware {
             compression_m: p.compression_m(i / 3) as f32,
             normal_force_n: forces[i] as f32,
         };
-        let drive_w = p.drive_force_n.abs() * p.wheel_speed_m_s.abs() / 0.85;
         Telemetry {
             robot_time: now,
             odometry_m: p.odometry_m as f32,
@@ -479,8 +489,8 @@ impl Firmware {
             pitch_rad: p.pitch_rad() as f32,
             arm_rpm: p.arm_rpm as f32,
             jet_pressure_pa: p.jet_pressure_pa as f32,
-            supply_voltage_v: 380.0,
-            supply_power_w: (300.0 + drive_w + 40.0 * p.arm_rpm) as f32,
+            supply_voltage_v: p.supply_voltage_v() as f32,
+            supply_power_w: p.power_w() as f32,
             cabin_temp_c: [30.0, 35.0],
             leak: p.faults.leak,
             mode: self.mode,

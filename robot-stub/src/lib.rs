@@ -18,4 +18,4 @@ pub mod server;
 pub mod winch;
 
 /// The statics, profiles and clock live in the domain crate, shared with the station.
-pub use domain::{clock, model, profile};
+pub use domain::{clock, model, power, profile};

@@ -44,6 +44,8 @@ pub struct TetherParams {
     pub surface_run_m: f64,
     /// Natural frequency of the drive's tension loop, rad/s.
     pub tension_loop_rad_s: f64,
+    /// The supply and the conductors in the tether (MODEL.md, "Power over the tether").
+    pub power: domain::power::PowerParams,
 }
 
 impl Default for TetherParams {
@@ -58,6 +60,7 @@ impl Default for TetherParams {
             length_m: 1600.0,
             surface_run_m: 20.0,
             tension_loop_rad_s: 1.0,
+            power: domain::power::PowerParams::default(),
         }
     }
 }
@@ -176,6 +179,8 @@ pub struct Plant {
     pub winch: WinchState,
     /// Simulated time, s.
     pub time_s: f64,
+    /// The robot's input fell below its minimum since the last reset (it halted).
+    pub browned_out: bool,
 }
 
 /// Back-tension the winch holds at power-up, N.
@@ -221,6 +226,7 @@ impl Plant {
             jet_pressure_pa: 0.0,
             winch: WinchState { mode: WinchMode::Tension(DEFAULT_BACK_TENSION_N), ..Default::default() },
             time_s: 0.0,
+            browned_out: false,
         };
         p.winch.tension_n = p.tether.tension_floor_n;
         p
@@ -373,6 +379,24 @@ impl Plant {
         self.step_winch(dt);
         self.step_robot(dt, accel);
         self.step_vibration(dt);
+        if self.supply_voltage_v() < self.tether.power.min_input_v {
+            // Brown-out: the drives drop out (the electronics' reset is the firmware's).
+            self.browned_out = true;
+            self.halt();
+        }
+    }
+
+    /// The robot's electrical draw now: idle, the drive's mechanical power over its
+    /// efficiency, the arm, W.
+    pub fn power_w(&self) -> f64 {
+        self.tether.power.draw_w(self.drive_force_n, self.velocity_m_s, self.arm_rpm)
+    }
+
+    /// The robot's input voltage: the larger root of V² − V_s V + P R_loop = 0 over the
+    /// payout plus the surface run, V (0 when the tether cannot carry the draw).
+    pub fn supply_voltage_v(&self) -> f64 {
+        let pw = &self.tether.power;
+        pw.robot_v(self.power_w(), pw.loop_ohm(self.winch.payout_m)).unwrap_or(0.0)
     }
 
     fn step_preload(&mut self, dt: f64) {

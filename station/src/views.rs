@@ -167,6 +167,10 @@ pub struct ControlJson {
     pub advice: Vec<String>,
     /// The mission in progress, if any.
     pub mission: Option<MissionJson>,
+    /// Power over the tether: the robot's input and draw, the headroom, the input predicted
+    /// ahead (`null` before telemetry carries them).
+    #[schema(value_type = Option<Object>)]
+    pub power: Option<crate::control::PowerState>,
 }
 
 /// An active alarm.
@@ -242,6 +246,7 @@ impl From<&Snapshot> for ControlJson {
                 WinchMode::Lock => WinchModeJson::Lock,
                 WinchMode::Manual(v) => WinchModeJson::Manual(v),
             },
+            power: s.power,
             traction: s.traction.map(|t| TractionJson {
                 chainage_m: t.chainage_m,
                 available_n: t.available_n,

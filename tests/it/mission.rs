@@ -262,3 +262,46 @@ fn low_margin_comes_with_advice() {
     assert!(advice.iter().any(|a| a.contains("raise the preload")), "{advice:?}");
     assert!(advice.iter().any(|a| a.contains("slow down")), "{advice:?}");
 }
+
+/// Issue 14, acceptance 3: on a long tether with a thin conductor (0.25 mm²) the station warns
+/// (`low_voltage`), then stops motion (`voltage_limit`) before the robot's input falls below
+/// its minimum; the plant never browns out.
+#[test]
+fn on_a_thin_conductor_the_station_warns_then_stops_before_the_robot_browns_out() {
+    use robot_stub::power::PowerParams;
+    use station::control::AlarmKind;
+    let thin = PowerParams { conductor_mm2: 0.25, ..PowerParams::default() };
+    let core = Core::new(ControlConfig { power: thin, ..ControlConfig::default() }, Params::default(), Profile::level());
+    let tether = TetherParams { power: thin, ..TetherParams::default() };
+    let plant = Plant::new(Params::default(), tether, Profile::level());
+    let mut h = Lockstep::new(core, Firmware::with_plant(FirmwareConfig::default(), plant));
+    h.feed(Input::Operator(Operator::StartMission(vec![Step::Clean {
+        from_m: 0.0,
+        to_m: 1000.0,
+        speed_m_s: 3.0 / 60.0,
+        arm_rpm: 30.0,
+        jet_pa: 150e5,
+    }])));
+    let (mut v_min, mut browned) = (f64::INFINITY, false);
+    let stopped = h.run_until(40_000.0, |h| {
+        let p = &h.fw.plant;
+        if p.time_s > 1.0 {
+            v_min = v_min.min(p.supply_voltage_v());
+        }
+        browned |= p.browned_out || h.fw.failsafes().contains(Failsafes::UNDERVOLTAGE);
+        h.core.mission().is_some_and(|m| m.state != State::Running) && p.velocity_m_s == 0.0
+    });
+    let warned = raised(&h, AlarmKind::LowVoltage).expect("a low_voltage warning");
+    let stop = raised(&h, AlarmKind::VoltageLimit).expect("a voltage_limit stop");
+    eprintln!(
+        "thin conductor: warned at {:.0} s ({}), stopped at {:.0} s ({}); robot at {:.1} m; lowest input {v_min:.1} V",
+        warned.0, warned.1, stop.0, stop.1, h.fw.plant.position_m
+    );
+    assert!(stopped, "the robot stopped: {:?}", alarms(&h));
+    assert!(warned.0 < stop.0, "the warning came first");
+    assert_eq!(h.core.mission().unwrap().state, State::Paused);
+    assert!(!browned, "the plant browned out");
+    assert!(v_min >= thin.min_input_v, "input fell to {v_min:.1} V");
+    // The stop came near the end of what the tether carries, not at the start.
+    assert!(h.fw.plant.position_m > 100.0, "stopped at {:.1} m", h.fw.plant.position_m);
+}

@@ -513,30 +513,23 @@ async fn duplicate_tokens_are_refused_and_the_records_are_the_operators_only() {
 }
 
 /// Issue 11, finding 12: a bad `--tokens` or a busy HTTP port was reported only after the
-/// link's handshake (against a robot that never answers it: never). Both are found first.
+/// link's handshake (the log said "link up" first: the robot had been touched, its watchdog
+/// armed). Both are found before the link is opened.
 #[tokio::test]
 async fn a_busy_port_or_bad_tokens_are_reported_before_the_robot_is_touched() {
-    // A robot that takes the connection and never answers the handshake.
-    let silent = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let robot = format!("tcp:{}", silent.local_addr().unwrap());
-    let held = tokio::spawn(async move {
-        let mut kept = Vec::new();
-        while let Ok((s, _)) = silent.accept().await {
-            kept.push(s);
-        }
-    });
     let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let busy_addr = busy.local_addr().unwrap().to_string();
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().to_str().unwrap();
     let cases: [(&[&str], &str); 2] = [
-        (&["--http", &busy_addr, "--tokens", "a:viewer:0123456789abcdef"], "binding HTTP"),
+        (&["--http", &busy_addr], "binding HTTP"),
         (&["--http", "127.0.0.1:0", "--tokens", "a:viewer:short"], "--tokens"),
     ];
     for (args, says) in cases {
         let run = tokio::process::Command::new(bin("station"))
-            .args(["--link", &robot, "--data-dir", data])
+            .args(["--sim", "--data-dir", data])
             .args(args)
+            .env("RUST_LOG", "info")
             .kill_on_drop(true)
             .output();
         let out = tokio::time::timeout(Duration::from_secs(10), run)
@@ -546,7 +539,6 @@ async fn a_busy_port_or_bad_tokens_are_reported_before_the_robot_is_touched() {
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{args:?}: exit {:?}", out.status);
         assert!(stderr.contains(says), "{args:?}: {stderr}");
-        assert!(!stderr.contains("link up"), "{args:?}: {stderr}");
+        assert!(!stderr.contains("link up"), "{args:?}: the robot was touched first: {stderr}");
     }
-    held.abort();
 }

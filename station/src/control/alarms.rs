@@ -4,7 +4,7 @@
 
 use super::io::Output;
 use super::traction::{self, TractionState};
-use super::{CLEAR_GRACE_S, Core, WinchReading, names, winch_fault_names};
+use super::{CLEAR_GRACE_S, Core, PowerState, WinchReading, names, winch_fault_names};
 use protocol::{Command, Failsafes, Telemetry};
 use serde::Serialize;
 
@@ -54,6 +54,10 @@ pub enum AlarmKind {
     /// The database cannot be written (a full disk, say): records wait in memory, or were
     /// dropped; control goes on.
     Database,
+    /// The robot's input voltage is, or soon will be, near its minimum (a warning).
+    LowVoltage,
+    /// Motion stopped before the robot's input falls below its minimum (a brown-out).
+    VoltageLimit,
 }
 
 /// Alarm severity.
@@ -109,6 +113,8 @@ impl AlarmKind {
             AlarmKind::WinchLink => "winch_link",
             AlarmKind::RobotRestart => "robot_restart",
             AlarmKind::Database => "database",
+            AlarmKind::LowVoltage => "low_voltage",
+            AlarmKind::VoltageLimit => "voltage_limit",
         }
     }
 }
@@ -266,6 +272,7 @@ impl Core {
                 out,
             );
         }
+        self.supervise_power(now_s, t, st, moving, out);
         // Snag: effort far above the model while the winch tension is normal.
         let tension_normal = self.last_winch.is_none_or(|w| w.tension_n < c.over_tension_n);
         if moving && st.effort_excess_n > traction::SNAG_EXCESS_N && tension_normal {
@@ -284,6 +291,72 @@ impl Core {
             }
         } else {
             self.snag_since = None;
+        }
+    }
+
+    /// Power over the tether: the input measured, and predicted ahead at the present draw
+    /// scaled with the load there (MODEL.md's V_r over the longer payout). Warn, then stop
+    /// motion before the robot browns out.
+    fn supervise_power(&mut self, now_s: f64, t: &Telemetry, st: &TractionState, moving: bool, out: &mut Vec<Output>) {
+        let c = self.cfg.clone();
+        let pw = c.power;
+        let (v, p_now) = (f64::from(t.supply_voltage_v), f64::from(t.supply_power_w));
+        if v <= 0.0 || p_now <= 0.0 {
+            self.last_power = None;
+            return;
+        }
+        let payout = self.last_winch.map_or(st.chainage_m, |w| w.payout_m);
+        let speed = f64::from(t.speed_m_s);
+        let t_w = self.last_winch.map_or(c.back_tension_n, |w| w.tension_n);
+        let profile = self.traction.profile();
+        let params = &self.traction.params;
+        let x = st.chainage_m;
+        let predict = |ahead_m: f64| -> Option<f64> {
+            let more = profile.load_at(params, x + ahead_m, t_w) - profile.load_at(params, x, t_w);
+            let p = p_now + more.max(0.0) * speed.abs() / pw.drive_efficiency;
+            pw.robot_v(p, pw.loop_ohm(payout + ahead_m))
+        };
+        let advancing = speed > 0.005;
+        let warn_at = if advancing { predict(c.power_lookahead_m) } else { Some(v) };
+        let stop_ahead_m = speed.max(0.0) * c.power_stop_lookahead_s;
+        let stop_at = if advancing { predict(stop_ahead_m) } else { Some(v) };
+        self.last_power = Some(PowerState {
+            supply_voltage_v: v,
+            supply_power_w: p_now,
+            min_input_v: pw.min_input_v,
+            power_headroom_w: pw.headroom_w(payout) - p_now,
+            predicted_voltage_v: warn_at,
+        });
+        let said = |u: Option<f64>| u.map_or("below any voltage (the tether cannot carry the draw)".into(), |u| format!("{u:.0} V"));
+        let stop_floor = pw.min_input_v + c.voltage_stop_margin_v;
+        if moving && (v < stop_floor || stop_at.is_none_or(|u| u < stop_floor)) {
+            self.raise(
+                now_s,
+                AlarmKind::VoltageLimit,
+                Severity::Critical,
+                format!(
+                    "robot input {v:.0} V at {p_now:.0} W, {payout:.0} m out; {stop_ahead_m:.1} m further it would be {} \
+                     (minimum {:.0} V): stopped before a brown-out; lower the arm or drive speed, or return",
+                    said(stop_at),
+                    pw.min_input_v
+                ),
+                out,
+            );
+        }
+        let warn_floor = pw.min_input_v + c.voltage_warn_margin_v;
+        if v < warn_floor || warn_at.is_none_or(|u| u < warn_floor) {
+            self.raise(
+                now_s,
+                AlarmKind::LowVoltage,
+                Severity::Warning,
+                format!(
+                    "robot input {v:.0} V at {p_now:.0} W, {payout:.0} m out; {:.0} m further at this draw: {} (minimum {:.0} V)",
+                    c.power_lookahead_m,
+                    said(warn_at),
+                    pw.min_input_v
+                ),
+                out,
+            );
         }
     }
 

@@ -119,6 +119,18 @@ pub struct ControlConfig {
     /// A winch drive is configured: silence from the start counts too (a drive that never
     /// answers raises `winch_link`, so nothing moves with the payout unmanaged).
     pub winch_expected: bool,
+    /// The surface supply and the tether's conductors, as the station knows them.
+    pub power: domain::power::PowerParams,
+    /// `low_voltage` (a warning) when the robot's input is, or is predicted to be within
+    /// [`ControlConfig::power_lookahead_m`], this close to its minimum, V.
+    pub voltage_warn_margin_v: f64,
+    /// `voltage_limit` (motion stopped) when it is, or would be within
+    /// [`ControlConfig::power_stop_lookahead_s`] of driving at the present speed, this close, V.
+    pub voltage_stop_margin_v: f64,
+    /// How far ahead the warning looks, m.
+    pub power_lookahead_m: f64,
+    /// How far ahead (in time at the present speed) the stop looks, s.
+    pub power_stop_lookahead_s: f64,
 }
 
 impl Default for ControlConfig {
@@ -143,6 +155,11 @@ impl Default for ControlConfig {
             step_lead_m: 25.0,
             winch_stale_s: 1.0,
             winch_expected: false,
+            power: domain::power::PowerParams::default(),
+            voltage_warn_margin_v: 15.0,
+            voltage_stop_margin_v: 5.0,
+            power_lookahead_m: 50.0,
+            power_stop_lookahead_s: 20.0,
         }
     }
 }
@@ -171,6 +188,24 @@ pub struct Snapshot {
     pub advice: Vec<String>,
     /// Mission state.
     pub mission: Option<MissionProgress>,
+    /// Power over the tether, from the latest telemetry.
+    pub power: Option<PowerState>,
+}
+
+/// Power over the tether as the core sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
+pub struct PowerState {
+    /// The robot's input, V (measured).
+    pub supply_voltage_v: f64,
+    /// Its draw, W (measured).
+    pub supply_power_w: f64,
+    /// The lowest input it works at, V.
+    pub min_input_v: f64,
+    /// More it could draw at this payout before its input falls to the minimum, W.
+    pub power_headroom_w: f64,
+    /// The input predicted [`ControlConfig::power_lookahead_m`] ahead at the present draw
+    /// (scaled with the load there), V (`None`: the tether could not carry it).
+    pub predicted_voltage_v: Option<f64>,
 }
 
 /// Mission progress.
@@ -235,6 +270,8 @@ pub struct Core {
     winch_locked_for_shutdown: bool,
     /// The last reach scan: when (s) and its result.
     reach: Option<(f64, Option<f64>)>,
+    /// Power over the tether, from the latest telemetry.
+    last_power: Option<PowerState>,
 }
 
 impl Core {
@@ -270,6 +307,7 @@ impl Core {
             stopping: false,
             winch_locked_for_shutdown: false,
             reach: None,
+            last_power: None,
         }
     }
 
@@ -302,6 +340,7 @@ impl Core {
             winch: self.last_winch,
             winch_age_s: self.last_winch_at_s.map(|at| (self.now_s - at).max(0.0)),
             traction: self.last_traction,
+            power: self.last_power,
             alarms: self.alarms.iter().map(|(k, a)| (*k, a.severity, a.reason.clone())).collect(),
             blocking: self.blocking(),
             advice: self.advice(),
