@@ -297,12 +297,16 @@ impl Profile {
                 }
                 (Some(deg), Some(r), Some(_)) => {
                     range("bend_deg", deg, 1.0, BEND_DEG_MAX, "°")?;
-                    if !(r.is_finite() && r >= BEND_RADIUS_MIN_M) {
-                        return section(format!(
-                            "bend_radius_m = {r} is tighter than the robot's minimum radius {BEND_RADIUS_MIN_M} m"
-                        ));
+                    if !(r.is_finite() && (BEND_RADIUS_MIN_M..=1000.0).contains(&r)) {
+                        return Err(ProfileError::Range {
+                            index: i + 1,
+                            field: "bend_radius_m",
+                            value: r,
+                            limits: format!(
+                                "{BEND_RADIUS_MIN_M}–1000 m (the robot's minimum radius is {BEND_RADIUS_MIN_M} m)"
+                            ),
+                        });
                     }
-                    range("bend_radius_m", r, BEND_RADIUS_MIN_M, 1000.0, "m")?;
                     let len = r * deg.to_radians();
                     if s.length_m != 0.0 && (s.length_m - len).abs() > 0.01 {
                         return section(format!(

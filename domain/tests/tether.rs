@@ -81,7 +81,7 @@ fn vertical_bends_change_the_slope_and_the_next_straight_must_match() {
         ],
     };
     match tight.validate(&params) {
-        Err(e @ ProfileError::Section { index: 2, .. }) => {
+        Err(e @ ProfileError::Range { index: 2, field: "bend_radius_m", .. }) => {
             assert!(e.to_string().contains("minimum radius"), "{e}")
         }
         other => panic!("{other:?}"),

@@ -377,6 +377,19 @@ impl Firmware {
         Ok(ParamValue { id, value: value as f32, min: min as f32, max: max as f32, writable })
     }
 
+    /// Skip to `to` at once in steady motion ([`crate::plant::Plant::cruise`]), as if the station's
+    /// heartbeats had kept coming (the dry run's long steps; see the station's lockstep).
+    pub fn fast_forward(&mut self, to: Micros) {
+        let from = self.plant_time.unwrap_or(to);
+        if to.0 > from.0 {
+            self.plant.cruise((to.0 - from.0) as f64 * 1e-6);
+            self.plant_time = Some(to);
+        }
+        if self.last_station_heartbeat.is_some() {
+            self.last_station_heartbeat = Some(to);
+        }
+    }
+
     /// Advance time: integrate the plant, run the watchdog, emit due telemetry and heartbeats.
     pub fn on_tick(&mut self, now: Micros, out: &mut Vec<Uplink>) {
         // The plant advances on a fixed grid of PLANT_STEP, whatever the tick spacing: the

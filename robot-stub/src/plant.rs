@@ -386,6 +386,17 @@ impl Plant {
         }
     }
 
+    /// Skip `dt` of steady motion at once (the dry run's long steps): the robot keeps its
+    /// speed, the tether its stretch; position, odometry and payout advance with the robot.
+    /// Only for a stretch with nothing in it (no step, bend, section change or command): the
+    /// caller's to check.
+    pub fn cruise(&mut self, dt: f64) {
+        self.time_s += dt;
+        self.position_m += self.velocity_m_s * dt;
+        self.odometry_m += self.wheel_speed_m_s * dt;
+        self.winch.payout_m = (self.winch.payout_m + self.velocity_m_s * dt).clamp(0.0, self.tether.length_m);
+    }
+
     /// The robot's electrical draw now: idle, the drive's mechanical power over its
     /// efficiency, the arm, W.
     pub fn power_w(&self) -> f64 {

@@ -170,6 +170,8 @@ impl Station {
             winch_expected: winch_addr.is_some(),
             ..Default::default()
         };
+        let planning =
+            std::sync::Arc::new(http::Planning { params: Params::default(), control: control_cfg.clone() });
         let core = control::Core::new(control_cfg, Params::default(), planned);
         let (control, control_task) = control_task::start(
             core,
@@ -227,6 +229,7 @@ impl Station {
             clock,
             http: http_metrics.clone(),
             recorder: Some(recorder),
+            planning,
         };
         let limits = http::HttpLimits {
             requests_per_s: config.http_rate,

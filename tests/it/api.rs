@@ -541,3 +541,116 @@ async fn websockets_count_against_the_per_address_connection_cap() {
     stop.cancel();
     st.join().await;
 }
+
+/// Issue 14: the dry run through the API, and a start that it refuses (409 naming the chainage)
+/// unless an operator overrides with a reason, which the audit keeps; bends through the
+/// pipelines API, refused naming the section when tighter than the robot can pass.
+#[tokio::test]
+async fn a_dry_run_predicts_the_mission_and_a_stalling_one_is_refused_at_start_unless_overridden() {
+    use reqwest::Method as M;
+    let (st, url, stop, _dir) = api_station().await;
+    let api = |p: &str| format!("{url}/api/v1{p}");
+    // A bend tighter than the robot's 2.0 m is refused naming the section.
+    let tight = json!({"name": "tight", "sections": [
+        {"length_m": 100.0, "diameter_mm": 1400.0},
+        {"bend_deg": 90.0, "bend_radius_m": 1.5, "bend_plane": "right", "diameter_mm": 1400.0}]});
+    let (s, b) = call(M::POST, &api("/pipelines"), Some(OP1), Some(tight)).await;
+    assert_eq!(
+        (s, b["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("sections[1].bend_radius_m")),
+        "{b}"
+    );
+    // Two right-angle bends and a tuberculated stretch: stored and returned with the bends placed.
+    let bends = json!({"name": "bends", "sections": [
+        {"length_m": 200.0, "diameter_mm": 1400.0},
+        {"bend_deg": 90.0, "bend_radius_m": 2.1, "bend_plane": "right", "diameter_mm": 1400.0},
+        {"length_m": 100.0, "diameter_mm": 1400.0, "tether_mu": 0.3},
+        {"bend_deg": 90.0, "bend_radius_m": 2.1, "bend_plane": "left", "diameter_mm": 1400.0},
+        {"length_m": 100.0, "diameter_mm": 1400.0}]});
+    let (s, b) = call(M::POST, &api("/pipelines"), Some(OP1), Some(bends)).await;
+    assert_eq!(s, StatusCode::CREATED, "{b}");
+    assert_eq!(b["bends"].as_array().map(Vec::len), Some(2), "{b}");
+    assert!((b["bends"][0]["from_m"].as_f64().unwrap() - 200.0).abs() < 1e-9, "{b}");
+    assert_eq!(b["sections"][2]["tether_mu"], 0.3);
+
+    // The planned (level) pipeline: a short mission completes in the dry run.
+    let pipeline = st.planned_pipeline;
+    let (s, m) = call(
+        M::POST,
+        &api("/missions"),
+        Some(OP1),
+        Some(json!({"name": "short", "pipeline_id": pipeline,
+        "steps": [{"kind": "advance", "to_m": 20.0, "speed_m_min": 4.0}]})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{m}");
+    let (s, d) = call(M::POST, &api(&format!("/missions/{}/dry-run", m["id"])), Some(VIEWER), None).await;
+    assert_eq!(s, StatusCode::OK, "{d}");
+    assert_eq!(d["outcome"], "completes", "{d}");
+    let dur = d["duration_s"].as_f64().unwrap();
+    assert!((dur - 300.0).abs() < 10.0, "20 m at 4 m/min: {dur} s");
+    assert_eq!(d["steps"].as_array().map(Vec::len), Some(1));
+    for f in ["least_margin_n", "max_tether_tension_n", "min_voltage_v", "energy_kwh"] {
+        assert!(d[f].as_f64().is_some_and(|v| v > 0.0), "{f}: {d}");
+    }
+
+    // A climb the robot cannot make: the dry run stalls, the start is refused naming where.
+    let climb = json!({"name": "climb", "sections": [
+        {"length_m": 800.0, "diameter_mm": 1400.0},
+        {"length_m": 700.0, "diameter_mm": 1400.0, "slope_deg": 10.0}]});
+    let (s, p) = call(M::POST, &api("/pipelines"), Some(OP1), Some(climb)).await;
+    assert_eq!(s, StatusCode::CREATED, "{p}");
+    let (s, m) = call(
+        M::POST,
+        &api("/missions"),
+        Some(OP1),
+        Some(json!({"name": "up", "pipeline_id": p["id"],
+        "steps": [{"kind": "advance", "to_m": 1500.0, "speed_m_min": 5.0}]})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{m}");
+    let id = m["id"].as_i64().unwrap();
+    let (s, d) = call(M::POST, &api(&format!("/missions/{id}/dry-run")), Some(VIEWER), None).await;
+    assert_eq!((s, d["outcome"].as_str()), (StatusCode::OK, Some("stalls")), "{d}");
+    let stall = d["stall_chainage_m"].as_f64().expect("a stall chainage");
+    assert!(stall > 800.0 && stall < 1500.0, "{stall}");
+    let (s, b) = call(M::POST, &api("/control/lease"), Some(OP1), Some(json!({"reason": "dry run"}))).await;
+    assert_eq!(s, StatusCode::OK, "{b}");
+    let (s, b) = call(M::POST, &api(&format!("/missions/{id}/start")), Some(OP1), None).await;
+    assert_eq!((s, b["code"].as_str()), (StatusCode::CONFLICT, Some("dry_run_stalls")), "{b}");
+    let reason = b["reason"].as_str().unwrap();
+    assert!(reason.contains(&format!("{stall:.1} m")), "names the chainage: {reason}");
+    assert!(status(&url).await.unwrap()["control"]["mission"].is_null(), "nothing started");
+    let (s, b) = call(
+        M::POST,
+        &api(&format!("/missions/{id}/start")),
+        Some(OP1),
+        Some(json!({"override_reason": "\u{1b}"})),
+    )
+    .await;
+    assert_eq!((s, b["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("override_reason")), "{b}");
+    let why = "survey: drive to the slope and stop short, traction checked by hand";
+    let (s, b) = call(
+        M::POST,
+        &api(&format!("/missions/{id}/start")),
+        Some(OP1),
+        Some(json!({"override_reason": why})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK, "{b}");
+    // (The audit row is written by the store's writer, which commits every 50 ms.)
+    let starts = eventually(Duration::from_secs(5), "the override audited", || async {
+        let (_, audit) = call(M::GET, &api("/audit"), Some(VIEWER), None).await;
+        let starts: Vec<Value> =
+            audit.as_array().unwrap().iter().filter(|a| a["action"] == "start_mission").cloned().collect();
+        let overridden =
+            starts.iter().any(|a| a["result"] == "accepted" && a["detail"].as_str().unwrap().contains(why));
+        if overridden { Ok(starts) } else { Err(starts) }
+    })
+    .await;
+    assert!(starts.iter().any(|a| a["result"].as_str().unwrap().contains("dry run stalls")), "{starts:?}");
+    let (s, _) = call(M::POST, &api("/estop"), Some(OP1), None).await;
+    assert_eq!(s, StatusCode::OK);
+    stop.cancel();
+    st.join().await;
+}

@@ -271,7 +271,11 @@ fn on_a_thin_conductor_the_station_warns_then_stops_before_the_robot_browns_out(
     use robot_stub::power::PowerParams;
     use station::control::AlarmKind;
     let thin = PowerParams { conductor_mm2: 0.25, ..PowerParams::default() };
-    let core = Core::new(ControlConfig { power: thin, ..ControlConfig::default() }, Params::default(), Profile::level());
+    let core = Core::new(
+        ControlConfig { power: thin, ..ControlConfig::default() },
+        Params::default(),
+        Profile::level(),
+    );
     let tether = TetherParams { power: thin, ..TetherParams::default() };
     let plant = Plant::new(Params::default(), tether, Profile::level());
     let mut h = Lockstep::new(core, Firmware::with_plant(FirmwareConfig::default(), plant));
@@ -304,4 +308,74 @@ fn on_a_thin_conductor_the_station_warns_then_stops_before_the_robot_browns_out(
     assert!(v_min >= thin.min_input_v, "input fell to {v_min:.1} V");
     // The stop came near the end of what the tether carries, not at the start.
     assert!(h.fw.plant.position_m > 100.0, "stopped at {:.1} m", h.fw.plant.position_m);
+}
+
+/// Issue 14, acceptance 4: the dry run of the level 1500 m mission with long steps agrees with
+/// the fine 10 ms run within 1 % on the duration and the least margin; one that would stall
+/// says where.
+#[test]
+fn the_dry_run_agrees_with_the_fine_run_and_names_a_stall() {
+    use station::sim::dryrun::{Stepping, dry_run};
+    let steps = [
+        Step::Advance { to_m: 5.0, speed_m_s: FULL },
+        Step::Clean { from_m: 5.0, to_m: 1500.0, speed_m_s: FULL, arm_rpm: 20.0, jet_pa: 1.5e7 },
+    ];
+    let (params, cfg, tether) = (Params::default(), ControlConfig::default(), TetherParams::default());
+    let t = std::time::Instant::now();
+    let fast = dry_run(&steps, &Profile::level(), &params, &cfg, &tether, Stepping::Fast);
+    let fast_wall = t.elapsed();
+    let t = std::time::Instant::now();
+    let fine = dry_run(&steps, &Profile::level(), &params, &cfg, &tether, Stepping::Fine);
+    let fine_wall = t.elapsed();
+    eprintln!(
+        "dry run: fast {:.0} s, least margin {:.0} N at {:.0} m, {} long steps, {fast_wall:?}; fine {:.0} s, {:.0} N at {:.0} m, {fine_wall:?}",
+        fast.duration_s,
+        fast.least_margin_n,
+        fast.least_margin_at_m,
+        fast.long_steps,
+        fine.duration_s,
+        fine.least_margin_n,
+        fine.least_margin_at_m
+    );
+    assert_eq!((fast.outcome, fine.outcome), ("completes", "completes"), "{:?} {:?}", fast.cause, fine.cause);
+    assert!(fast.long_steps > 10, "long steps taken: {}", fast.long_steps);
+    let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
+    assert!(
+        rel(fast.duration_s, fine.duration_s) < 0.01,
+        "duration {} against {}",
+        fast.duration_s,
+        fine.duration_s
+    );
+    assert!(
+        rel(fast.least_margin_n, fine.least_margin_n) < 0.01,
+        "margin {} against {}",
+        fast.least_margin_n,
+        fine.least_margin_n
+    );
+    assert_eq!(fast.steps.len(), 2);
+    assert!(
+        fast.energy_kwh > 0.0 && fast.min_voltage_v > 320.0 && fast.series.len() > 100,
+        "energy {} kWh, {} V, {} points",
+        fast.energy_kwh,
+        fast.min_voltage_v,
+        fast.series.len()
+    );
+    assert!(
+        rel(fast.energy_kwh, fine.energy_kwh) < 0.02,
+        "energy {} against {}",
+        fast.energy_kwh,
+        fine.energy_kwh
+    );
+
+    // The climb: the core stops the robot before the stall the model places on the slope.
+    let climb = [Step::Advance { to_m: 1500.0, speed_m_s: FULL }];
+    let r = dry_run(&climb, &Profile::climb(), &params, &cfg, &tether, Stepping::Fast);
+    eprintln!(
+        "climb dry run: {} at {:?} m, stall at {:?} m: {:?}",
+        r.outcome, r.stopped_at_m, r.stall_chainage_m, r.cause
+    );
+    assert_eq!(r.outcome, "stalls", "{r:?}");
+    let stall = r.stall_chainage_m.expect("a stall chainage");
+    assert!(stall > 800.0 && stall < 1500.0, "{stall}");
+    assert!(r.stopped_at_m.unwrap() < stall);
 }

@@ -121,6 +121,11 @@ fn table() -> Vec<Route> {
             None,
             "path",
         ),
+        r("POST", "/api/v1/missions/{id}/dry-run", "/api/v1/missions/{mission}/dry-run", Viewer).bad(
+            "/api/v1/missions/abc/dry-run",
+            None,
+            "path",
+        ),
         r("POST", "/api/v1/missions/{id}/start", "/api/v1/missions/{mission}/start", Lease).bad(
             "/api/v1/missions/abc/start",
             None,

@@ -297,7 +297,14 @@ impl Core {
     /// Power over the tether: the input measured, and predicted ahead at the present draw
     /// scaled with the load there (MODEL.md's V_r over the longer payout). Warn, then stop
     /// motion before the robot browns out.
-    fn supervise_power(&mut self, now_s: f64, t: &Telemetry, st: &TractionState, moving: bool, out: &mut Vec<Output>) {
+    fn supervise_power(
+        &mut self,
+        now_s: f64,
+        t: &Telemetry,
+        st: &TractionState,
+        moving: bool,
+        out: &mut Vec<Output>,
+    ) {
         let c = self.cfg.clone();
         let pw = c.power;
         let (v, p_now) = (f64::from(t.supply_voltage_v), f64::from(t.supply_power_w));
@@ -327,7 +334,9 @@ impl Core {
             power_headroom_w: pw.headroom_w(payout) - p_now,
             predicted_voltage_v: warn_at,
         });
-        let said = |u: Option<f64>| u.map_or("below any voltage (the tether cannot carry the draw)".into(), |u| format!("{u:.0} V"));
+        let said = |u: Option<f64>| {
+            u.map_or("below any voltage (the tether cannot carry the draw)".into(), |u| format!("{u:.0} V"))
+        };
         let stop_floor = pw.min_input_v + c.voltage_stop_margin_v;
         if moving && (v < stop_floor || stop_at.is_none_or(|u| u < stop_floor)) {
             self.raise(

@@ -325,6 +325,16 @@ impl Core {
         self.mission = Some(cp);
     }
 
+    /// The latest traction assessment.
+    pub fn traction(&self) -> Option<TractionState> {
+        self.last_traction
+    }
+
+    /// No alarm is active.
+    pub fn alarms_quiet(&self) -> bool {
+        self.alarms.is_empty()
+    }
+
     /// The traction monitor (same equations as `robot-stub analyze`).
     pub fn traction_monitor(&self) -> &TractionMonitor {
         &self.traction

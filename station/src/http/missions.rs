@@ -9,6 +9,7 @@ use super::error::{ApiJson, ApiPath};
 use super::{ApiError, AppState, ErrorBody, internal, store};
 use crate::control::mission::Step;
 use crate::ids::{MissionId, PipelineId, RunId};
+use crate::sim::dryrun::DryRun;
 use axum::Json;
 use axum::extract::State;
 use domain::profile::{Profile, ProfileError, Section};
@@ -456,8 +457,72 @@ pub struct Started {
     pub mission_id: MissionId,
 }
 
-/// Start a stored mission (needs the lease; refused while another run is in progress).
+/// How a start may go on against its dry run.
+#[derive(Debug, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StartMission {
+    /// Start although the dry run stalls or browns out: why (audited; 1–500 characters).
+    #[serde(default)]
+    pub override_reason: Option<String>,
+}
+
+/// A stored mission, its pipeline's profile and its checked steps.
+async fn mission_plan(st: &AppState, id: MissionId) -> Result<(Profile, Vec<Step>), ApiError> {
+    let db = store(st)?;
+    let m = match db.mission(id).await.map_err(internal)? {
+        Some(m) if m.pipeline_id.is_some() => m,
+        _ => return Err(ApiError::NotFound { what: format!("mission {id}") }),
+    };
+    let pipeline = db
+        .pipeline(m.pipeline_id.unwrap_or(PipelineId(0)))
+        .await
+        .map_err(internal)?
+        .ok_or_else(|| ApiError::Internal(format!("mission {id} has no pipeline")))?;
+    let profile = parse_profile(&pipeline)?;
+    let steps: Vec<ApiStep> = serde_json::from_str(&m.steps_json).map_err(internal)?;
+    let steps = validate(&steps, profile.length_m())?;
+    Ok((profile, steps))
+}
+
+/// Dry-run a mission on a blocking thread (a second or so for 1500 m).
+/// From where the robot is now (its chainage), or the entrance before any telemetry.
+async fn dry_run_of(st: &AppState, profile: Profile, steps: Vec<Step>) -> Result<DryRun, ApiError> {
+    let planning = st.planning.clone();
+    let from_m = st.control.snapshot.borrow().traction.map_or(0.0, |t| t.chainage_m.max(0.0));
+    tokio::task::spawn_blocking(move || {
+        crate::sim::dryrun::dry_run_as_configured(
+            &steps,
+            &profile,
+            &planning.params,
+            &planning.control,
+            from_m,
+        )
+    })
+    .await
+    .map_err(internal)
+}
+
+/// Dry-run a stored mission: the station's control core against the simulator on the
+/// mission's pipeline profile, before anything moves (viewer). Predicted duration and step
+/// ends, least traction margin and where, the stall the model predicts, highest tether
+/// tension, lowest robot voltage, energy, the alarms it would raise, series over chainage.
+#[utoipa::path(post, path = "/missions/{id}/dry-run", tag = "missions", params(("id" = i64, Path)),
+    responses((status = 200, body = DryRun), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
+async fn dry_run(
+    State(st): State<AppState>,
+    who: Caller,
+    ApiPath(id): ApiPath<MissionId>,
+) -> Result<Json<DryRun>, ApiError> {
+    who.require(Role::Viewer)?;
+    let (profile, steps) = mission_plan(&st, id).await?;
+    Ok(Json(dry_run_of(&st, profile, steps).await?))
+}
+
+/// Start a stored mission (needs the lease; refused while another run is in progress, and
+/// when its dry run stalls or browns out unless `override_reason` says why to go on).
 #[utoipa::path(post, path = "/missions/{id}/start", tag = "missions", params(("id" = i64, Path)),
+    request_body(content = Option<StartMission>, description = "optional: an override of the dry run's refusal"),
     responses((status = 200, body = Started), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
         (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody),
         (status = 503, body = ErrorBody), (status = 507, body = ErrorBody)))]
@@ -465,34 +530,51 @@ async fn start(
     State(st): State<AppState>,
     who: Caller,
     ApiPath(id): ApiPath<MissionId>,
+    body: axum::body::Bytes,
 ) -> Result<Json<Started>, ApiError> {
-    let detail = serde_json::json!({ "mission_id": id }).to_string();
+    // An empty body is no override; a body is the API's JSON, checked like any other.
+    let b: StartMission = if body.iter().all(u8::is_ascii_whitespace) {
+        StartMission::default()
+    } else {
+        serde_json::from_slice(&body).map_err(|e| ApiError::BadValue {
+            field: "body".into(),
+            expected: format!("{{\"override_reason\": \"…\"}} or nothing ({e})"),
+        })?
+    };
+    let detail = serde_json::json!({ "mission_id": id, "override_reason": b.override_reason }).to_string();
     audited(&st, &who, "start_mission", detail, async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
+        if let Some(r) = &b.override_reason {
+            super::control::text("override_reason", r, "a reason", super::control::REASON_MAX_CHARS)?;
+        }
         let db = store(&st)?;
-        let m = match db.mission(id).await.map_err(internal)? {
-            Some(m) if m.pipeline_id.is_some() => m,
-            _ => return Err(ApiError::NotFound { what: format!("mission {id}") }),
-        };
-        let pipeline = db
-            .pipeline(m.pipeline_id.unwrap_or(PipelineId(0)))
-            .await
-            .map_err(internal)?
-            .ok_or_else(|| ApiError::Internal(format!("mission {id} has no pipeline")))?;
-        let profile = parse_profile(&pipeline)?;
-        let steps: Vec<ApiStep> = serde_json::from_str(&m.steps_json).map_err(internal)?;
-        let steps = validate(&steps, profile.length_m())?;
+        let (profile, steps) = mission_plan(&st, id).await?;
+        if let Some(run) = *st.control.run.borrow() {
+            return Err(ApiError::Busy(format!("run {run} is in progress; abort it or let it finish")));
+        }
         if let Some(e) = db.health().error {
             return Err(ApiError::Storage(format!(
                 "the database cannot be written ({e}); no run was started: free space on the station's disk"
             )));
         }
-        if let Some(run) = *st.control.run.borrow() {
-            return Err(ApiError::Busy(format!("run {run} is in progress; abort it or let it finish")));
-        }
         if st.link.status.borrow().state != crate::link::LinkState::Up {
             return Err(ApiError::LinkDown);
+        }
+        // Then the dry run: a mission that would stall or brown out is not started unless
+        // an operator says why to go on.
+        let dry = dry_run_of(&st, profile.clone(), steps.clone()).await?;
+        if matches!(dry.outcome, "stalls" | "browns_out") && b.override_reason.is_none() {
+            let at = dry.stopped_at_m.map_or(String::new(), |x| format!(" at {x:.1} m"));
+            let stall = dry.stall_chainage_m.map_or(String::new(), |x| format!("; the model's stall is at {x:.1} m"));
+            return Err(ApiError::Refused {
+                code: format!("dry_run_{}", dry.outcome),
+                reason: format!(
+                    "the dry run {}{at}{stall}: {}; start with an override_reason to run it anyway",
+                    if dry.outcome == "stalls" { "stalls" } else { "browns out" },
+                    dry.cause.as_deref().unwrap_or("stopped")
+                ),
+            });
         }
         let run_id = st.control.start_mission(id, steps, profile, Duration::from_secs(5)).await.map_err(
             |o| match o {
@@ -522,4 +604,5 @@ pub(super) fn router() -> OpenApiRouter<AppState> {
         .routes(routes!(create_mission, list_missions))
         .routes(routes!(get_mission))
         .routes(routes!(start))
+        .routes(routes!(dry_run))
 }

@@ -56,6 +56,17 @@ pub struct AppState {
     pub http: Arc<HttpMetrics>,
     /// Where the recorder's health is read (for `/metrics`).
     pub recorder: Option<crate::store::mcap_rec::Recorder>,
+    /// The robot's parameters and the control core's configuration, for dry runs.
+    pub planning: Arc<Planning>,
+}
+
+/// What a dry run plans with: the robot's parameters and the station's control configuration.
+#[derive(Debug, Clone, Default)]
+pub struct Planning {
+    /// The robot.
+    pub params: domain::model::Params,
+    /// The control core's thresholds, gains and the tether's conductors.
+    pub control: crate::control::ControlConfig,
 }
 
 /// Limits of the HTTP side.

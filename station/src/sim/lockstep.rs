@@ -155,6 +155,33 @@ impl Lockstep {
         false
     }
 
+    /// Skip `dt_s` of steady motion at once (rounded down to whole ticks): the plant cruises,
+    /// the firmware takes the heartbeats as given, and the core gets a fresh telemetry sample
+    /// and winch reading at once (so no silence is seen). For the dry run's long steps over
+    /// stretches with nothing in them.
+    pub fn fast_forward(&mut self, dt_s: f64) {
+        let ticks = (dt_s * 1e6 / TICK_US as f64) as u64;
+        if ticks == 0 {
+            return;
+        }
+        // The core hears, at the new time: the drive's reading from before the jump (so the
+        // drive is not silent), the robot's telemetry from after it, the drive's after it
+        // (each consistent with what the core already knows: no false slack, no false loss).
+        let before = self.winch_reading();
+        self.now = Micros(self.now.0 + ticks * TICK_US);
+        let now = self.now;
+        self.fw.fast_forward(now);
+        self.feed(Input::Winch(before));
+        if self.link {
+            self.down(Downlink::Heartbeat(StationHeartbeat { station_time: now }));
+            let t = self.fw.telemetry(now);
+            self.feed(Input::Telemetry(t));
+        }
+        self.winch.sync(&mut self.fw.plant, now.as_secs_f64());
+        let after = self.winch_reading();
+        self.feed(Input::Winch(after));
+    }
+
     /// Cut the link (heartbeats and telemetry stop) or restore it.
     pub fn set_link(&mut self, up: bool) {
         if up && !self.link {
