@@ -532,14 +532,16 @@ async fn start(
     ApiPath(id): ApiPath<MissionId>,
     body: axum::body::Bytes,
 ) -> Result<Json<Started>, ApiError> {
-    // An empty body is no override; a body is the API's JSON, checked like any other.
+    // An empty body (or `null`) is no override; a body is the API's JSON, checked like any other.
     let b: StartMission = if body.iter().all(u8::is_ascii_whitespace) {
         StartMission::default()
     } else {
-        serde_json::from_slice(&body).map_err(|e| ApiError::BadValue {
-            field: "body".into(),
-            expected: format!("{{\"override_reason\": \"…\"}} or nothing ({e})"),
-        })?
+        serde_json::from_slice::<Option<StartMission>>(&body)
+            .map_err(|e| ApiError::BadValue {
+                field: "body".into(),
+                expected: format!("{{\"override_reason\": \"…\"}}, null or nothing ({e})"),
+            })?
+            .unwrap_or_default()
     };
     let detail = serde_json::json!({ "mission_id": id, "override_reason": b.override_reason }).to_string();
     audited(&st, &who, "start_mission", detail, async {
