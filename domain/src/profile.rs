@@ -251,6 +251,13 @@ impl Profile {
             .expect("shipped profile")
     }
 
+    /// Two right-angle bends with a tuberculated stretch between them (shipped as
+    /// `profiles/bends.toml`).
+    pub fn two_bends() -> Profile {
+        Profile::parse(include_str!("../profiles/bends.toml"), "profiles/bends.toml")
+            .expect("shipped profile")
+    }
+
     /// Read and validate a TOML file.
     pub fn load(path: &Path) -> Result<Profile, ProfileError> {
         let p = path.display().to_string();
@@ -435,7 +442,8 @@ impl Profile {
     /// winch (retrieval: it takes away; the tension never goes below zero). On a straight N =
     /// W cos θ and the step is exact; in a bend N also carries the tension's pull T κ (at
     /// right angles to the weight in a left/right bend, with it on a crest, against it in a
-    /// sag), integrated by RK4 in steps of at most 2°.
+    /// sag), integrated by RK4 in steps of at most 5° (a level left/right bend in
+    /// IEEE 1185's closed form).
     pub fn tether_tension(&self, p: &Params, x: f64, t_w: f64, dir: f64) -> f64 {
         let w = p.u_kg_m * p.g;
         let mut t = t_w;
@@ -450,6 +458,11 @@ impl Profile {
                     let th = pl.slope_in;
                     t = (t + (dir * mu * w * th.cos() + w * th.sin()) * dl).max(0.0);
                 }
+                Some((_, r, BendPlane::Left | BendPlane::Right)) if pl.slope_in == 0.0 => {
+                    // Level: IEEE 1185's closed form, T cosh(μφ) ± √(T² + (W R)²) sinh(μφ).
+                    let (mu_phi, wr) = (dir * mu * dl / r, w * r);
+                    t = (t * mu_phi.cosh() + (t * t + wr * wr).sqrt() * mu_phi.sinh()).max(0.0);
+                }
                 Some((phi, r, plane)) => {
                     let kappa = 1.0 / r;
                     let rate = |s: f64, t: f64| {
@@ -462,7 +475,7 @@ impl Profile {
                         };
                         dir * mu * n + w * th.sin()
                     };
-                    let n = ((dl / pl.length_m * phi).to_degrees() / 2.0).ceil().max(1.0) as usize;
+                    let n = ((dl / pl.length_m * phi).to_degrees() / 5.0).ceil().max(1.0) as usize;
                     let h = dl / n as f64;
                     for i in 0..n {
                         let s = i as f64 * h;

@@ -23,10 +23,18 @@ fn model_md_bend_reference_values() {
     let leaving = p.tether_tension(&params, p.length_m(), 50.0, 1.0);
     assert!((entering - 1109.48).abs() < 0.01, "entering {entering}");
     assert!((leaving - 1219.29).abs() < 0.01, "leaving {leaving}");
-    // IEEE 1185's closed form for a horizontal bend.
+    // IEEE 1185's closed form for a horizontal bend (used on the level; RK4 on a slope, which
+    // a bend on a 0.001° slope checks against it).
     let (mu_phi, wr) = (params.mu1 * std::f64::consts::FRAC_PI_2, params.u_kg_m * params.g * 2.1);
     let closed = entering * mu_phi.cosh() + (entering * entering + wr * wr).sqrt() * mu_phi.sinh();
-    assert!((leaving - closed).abs() < 1e-6, "RK4 {leaving} against the closed form {closed}");
+    assert!((leaving - closed).abs() < 1e-6, "{leaving} against the closed form {closed}");
+    let sloped = profile(vec![
+        Section::straight(600.0, 1400.0, 0.001),
+        Section::bend(90.0, 2.1, BendPlane::Right, 1400.0),
+    ]);
+    let rk = sloped.tether_tension(&params, sloped.length_m(), 50.0, 1.0);
+    let rise = params.u_kg_m * params.g * 600.0 * 0.001f64.to_radians().sin();
+    assert!((rk - closed - rise).abs() < 0.05, "RK4 {rk} against the closed form {closed} + {rise}");
     let r = bend_wheel_speed_ratios(1.4, 2.1, BendPlane::Right.centre_angle_rad(), 0.0);
     for (got, want) in r.iter().zip([1.0, 1.2887, 0.7113, 1.0, 1.2887, 0.7113]) {
         assert!((got - want).abs() < 1e-4, "{r:?}");

@@ -37,6 +37,26 @@ pub struct AnalyzeArgs {
     /// Back-tension held at the winch for the profile scan, N.
     #[arg(long, default_value_t = 50.0)]
     pub back_tension_n: f64,
+    /// A bend's centreline radius, m (with `--bend-plane`): reports the six wheels' speed
+    /// ratios for rolling without slip.
+    #[arg(long, requires = "bend_plane")]
+    pub bend_radius_m: Option<f64>,
+    /// A bend's plane: left, right, crest or sag.
+    #[arg(long, requires = "bend_radius_m")]
+    pub bend_plane: Option<String>,
+    /// Tether paid out, m: reports the robot's input voltage and the power headroom at the
+    /// draw of driving the load there (with `--speed-m-min` and `--arm-rpm`).
+    #[arg(long)]
+    pub payout_m: Option<f64>,
+    /// Drive speed for the power report, m/min.
+    #[arg(long, default_value_t = 5.0)]
+    pub speed_m_min: f64,
+    /// Cleaning arm speed for the power report, rpm.
+    #[arg(long, default_value_t = 0.0)]
+    pub arm_rpm: f64,
+    /// Conductor cross-section for the power report, mm² (default 6).
+    #[arg(long)]
+    pub conductor_mm2: Option<f64>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -51,6 +71,33 @@ pub struct Report {
     /// The profile scan, if a profile was given.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub profile: Option<ProfileReport>,
+    /// Wheel speed ratios v_i/v in the bend given, wheels 1–6 (front 1–3, rear 4–6).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bend_wheel_speed_ratios: Option<[f64; 6]>,
+    /// Power over the tether at the payout given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub power: Option<PowerReport>,
+}
+
+/// Power over the tether for one payout and load (MODEL.md, "Power over the tether").
+#[derive(Serialize)]
+pub struct PowerReport {
+    /// Tether paid out, m.
+    pub payout_m: f64,
+    /// Loop resistance of the two conductors, Ω.
+    pub loop_resistance_ohm: f64,
+    /// Drive force: the steady load at that payout on the level (F_I + T_w + tether), N.
+    pub drive_force_n: f64,
+    /// The robot's draw, W.
+    pub power_w: f64,
+    /// Its input voltage, V (`null`: the tether cannot carry that power).
+    pub robot_voltage_v: Option<f64>,
+    /// Input voltage above the robot's minimum, V.
+    pub voltage_headroom_v: Option<f64>,
+    /// The most the robot may draw there before its input falls to the minimum, W.
+    pub max_power_w: f64,
+    /// That less the draw, W.
+    pub power_headroom_w: f64,
 }
 
 /// The profile part of the report.
@@ -98,7 +145,60 @@ pub fn report(a: &AnalyzeArgs) -> anyhow::Result<Report> {
             Some(ProfileReport { name: prof.name.clone(), length_m: prof.length_m(), reach })
         }
     };
-    Ok(Report { analysis, profile })
+    let bend_wheel_speed_ratios = match (a.bend_radius_m, &a.bend_plane) {
+        (Some(r), Some(plane)) => {
+            let plane = crate::profile::BendPlane::parse(plane).ok_or_else(|| {
+                anyhow::anyhow!("--bend-plane must be left, right, crest or sag, got {plane:?}")
+            })?;
+            anyhow::ensure!(
+                r.is_finite() && r >= crate::profile::BEND_RADIUS_MIN_M,
+                "--bend-radius-m must be at least the robot's minimum radius {} m, got {r}",
+                crate::profile::BEND_RADIUS_MIN_M
+            );
+            Some(crate::model::bend_wheel_speed_ratios(
+                inputs.diameter_m,
+                r,
+                plane.centre_angle_rad(),
+                inputs.roll_rad,
+            ))
+        }
+        _ => None,
+    };
+    let power = match a.payout_m {
+        None => None,
+        Some(payout) => {
+            anyhow::ensure!(payout.is_finite() && payout >= 0.0, "--payout-m must be ≥ 0, got {payout}");
+            let mut pw = crate::power::PowerParams::default();
+            if let Some(mm2) = a.conductor_mm2 {
+                anyhow::ensure!(mm2.is_finite() && mm2 > 0.0, "--conductor-mm2 must be > 0, got {mm2}");
+                pw.conductor_mm2 = mm2;
+            }
+            let level = Profile {
+                name: "level".into(),
+                sections: vec![crate::profile::Section::straight(
+                    payout.max(0.1),
+                    inputs.diameter_m * 1e3,
+                    0.0,
+                )],
+            };
+            let drive = level.load_at(&p, payout, a.back_tension_n);
+            let r = pw.loop_ohm(payout);
+            let power_w = pw.draw_w(drive, a.speed_m_min / 60.0, a.arm_rpm);
+            let v = pw.robot_v(power_w, r);
+            let max_power_w = pw.power_at_w(pw.min_input_v, r);
+            Some(PowerReport {
+                payout_m: payout,
+                loop_resistance_ohm: r,
+                drive_force_n: drive,
+                power_w,
+                robot_voltage_v: v,
+                voltage_headroom_v: v.map(|v| v - pw.min_input_v),
+                max_power_w,
+                power_headroom_w: max_power_w - power_w,
+            })
+        }
+    };
+    Ok(Report { analysis, profile, bend_wheel_speed_ratios, power })
 }
 
 /// Text for people.
@@ -143,6 +243,22 @@ pub fn text(a: &AnalyzeArgs, r: &Report) -> String {
         s += &format!(
             "step angle λ                {l:9.3} °\nstep balance Eq. 40         {m:9.2} N   ({})\n",
             if ok { "passes" } else { "does NOT pass" }
+        );
+    }
+    if let Some(b) = &r.bend_wheel_speed_ratios {
+        s += &format!(
+            "bend wheel speed ratios 1–6  {}\n",
+            b.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(" ")
+        );
+    }
+    if let Some(p) = &r.power {
+        s += &format!(
+            "power at {:.0} m out           {:.0} W drawn, loop {:.3} Ω, input {}, headroom {:.0} W\n",
+            p.payout_m,
+            p.power_w,
+            p.loop_resistance_ohm,
+            p.robot_voltage_v.map_or("none (the tether cannot carry it)".into(), |v| format!("{v:.1} V")),
+            p.power_headroom_w
         );
     }
     if let Some(p) = &r.profile {

@@ -96,3 +96,32 @@ fn text_output_for_people() {
     assert!(out.contains("traction F_T") && out.contains("6865.19 N"), "{out}");
     assert!(out.contains("reach Eq. 42") && out.contains("3321.5 m"), "{out}");
 }
+
+#[test]
+fn bends_friction_and_power_in_the_calculator() {
+    // MODEL.md: d = 1.4 m, R = 2.1 m, roll 0, right bend: [1, 1.2887, 0.7113] per frame.
+    let j = json(&["--bend-radius-m", "2.1", "--bend-plane", "right"]);
+    let r = j["bend_wheel_speed_ratios"].as_array().expect("six ratios");
+    for (got, want) in r.iter().zip([1.0, 1.2887, 0.7113, 1.0, 1.2887, 0.7113]) {
+        close(got, want, 1e-4, "bend wheel speed ratio");
+    }
+    let (code, _, err) = analyze(&["--bend-radius-m", "1.5", "--bend-plane", "right"]);
+    assert!(code != 0 && err.contains("minimum radius"), "{err}");
+    // The bends profile: the stall falls in the second bend, after the tuberculated stretch.
+    let bends = concat!(env!("CARGO_MANIFEST_DIR"), "/../domain/profiles/bends.toml");
+    let j = json(&["--profile", bends, "--back-tension-n", "150"]);
+    let stall = j["profile"]["stall_chainage_m"].as_f64().expect("it stalls");
+    let second_bend = 300.0 + 2.0 * std::f64::consts::FRAC_PI_2 + 500.0;
+    assert!(stall > second_bend && stall < second_bend + 3.0 * std::f64::consts::FRAC_PI_2, "{stall}");
+    // Power: MODEL.md's reference point at 1500 m out: R_loop 8.8667 Ω; headroom positive.
+    let j = json(&["--payout-m", "1500", "--speed-m-min", "5", "--arm-rpm", "30"]);
+    close(&j["power"]["loop_resistance_ohm"], 8.8667, 1e-4, "loop resistance");
+    assert!(j["power"]["robot_voltage_v"].as_f64().unwrap() > 320.0, "{j}");
+    assert!(j["power"]["power_headroom_w"].as_f64().unwrap() > 0.0, "{j}");
+    // A thin conductor cannot carry it.
+    let j = json(&["--payout-m", "1500", "--arm-rpm", "30", "--conductor-mm2", "0.5"]);
+    assert!(
+        j["power"]["robot_voltage_v"].is_null() && j["power"]["power_headroom_w"].as_f64().unwrap() < 0.0,
+        "{j}"
+    );
+}

@@ -379,3 +379,44 @@ fn the_dry_run_agrees_with_the_fine_run_and_names_a_stall() {
     assert!(stall > 800.0 && stall < 1500.0, "{stall}");
     assert!(r.stopped_at_m.unwrap() < stall);
 }
+
+/// Issue 14, acceptance 2 (the stall): two right-angle bends with a tuberculated stretch
+/// between them; the station's predicted stall (its traction monitor's reach, with the
+/// capstan effect and the dirty stretch's friction) is within 2 % of where the plant stalls.
+#[test]
+fn in_two_bends_and_a_tuberculated_stretch_the_predicted_stall_is_where_the_plant_stalls() {
+    use station::control::AlarmKind;
+    let stall_x = {
+        let mut h = harness(Profile::two_bends(), Profile::two_bends(), 700.0);
+        h.fw.plant.drive(FULL);
+        h.fw.plant.brake = false;
+        let mut max_x: f64 = 0.0;
+        while !h.fw.failsafes().contains(Failsafes::STALL) && h.now.as_secs_f64() < 5_000.0 {
+            h.tick();
+            max_x = max_x.max(h.fw.plant.position_m);
+        }
+        assert!(h.fw.failsafes().contains(Failsafes::STALL), "the plant stalls");
+        max_x
+    };
+    let mut h = harness(Profile::two_bends(), Profile::two_bends(), 600.0);
+    h.feed(Input::Operator(Operator::StartMission(vec![Step::Advance { to_m: 1000.0, speed_m_s: FULL }])));
+    let mut predicted = None;
+    h.run_until(10_000.0, |h| {
+        let snap = h.core.snapshot();
+        if predicted.is_none() && h.fw.plant.position_m > 650.0 {
+            predicted = snap.traction.and_then(|t| t.reach_m);
+        }
+        snap.mission.is_some_and(|m| m.state != State::Running)
+    });
+    let predicted = predicted.expect("a reach prediction");
+    let err = (predicted - stall_x).abs() / stall_x;
+    eprintln!(
+        "two bends: plant stalls at {stall_x:.1} m; station predicted {predicted:.1} m ({:.2} %); stopped at {:.1} m",
+        err * 100.0,
+        h.fw.plant.position_m
+    );
+    assert!(err < 0.02, "predicted {predicted:.1} m vs the plant's stall at {stall_x:.1} m");
+    raised(&h, AlarmKind::LowMargin).expect("stopped on the margin");
+    assert!(h.fw.plant.position_m < stall_x, "stopped before the stall");
+    assert!(!h.fw.failsafes().contains(Failsafes::STALL), "the robot never stalled");
+}
