@@ -185,6 +185,15 @@ pub enum Command {
         /// New value, in the parameter's unit.
         value: f32,
     },
+    /// The pipe's curvature where the robot is (the station's profile at its chainage; zero
+    /// on a straight): the firmware drives each wheel at v·R_i/R so none scrubs (v2).
+    SetBend {
+        /// Curvature κ = 1/R, 1/m (0, or 1/1000 … 1/2.0: the robot's minimum radius).
+        curvature_per_m: f32,
+        /// Where the bend's centre lies around the pipe axis, rad (clockwise from the top,
+        /// looking in the direction of travel: sag 0, right π/2, crest π, left 3π/2).
+        centre_rad: f32,
+    },
 }
 
 /// An acknowledgement of one command.
@@ -231,6 +240,8 @@ pub enum Field {
     PreloadNormalForceN,
     /// `SetParam.value`.
     ParamValue,
+    /// `SetBend.curvature_per_m`.
+    BendCurvature,
 }
 
 impl Field {
@@ -243,6 +254,7 @@ impl Field {
             Field::PreloadCompressionM => "compression_m",
             Field::PreloadNormalForceN => "normal_force_n",
             Field::ParamValue => "value",
+            Field::BendCurvature => "curvature_per_m",
         }
     }
 }

@@ -5,7 +5,7 @@ use crate::msg::*;
 use crate::units::*;
 
 /// `(name, direction, envelope)` for every vector in WIRE.md.
-pub fn all() -> [(&'static str, Vector); 7] {
+pub fn all() -> [(&'static str, Vector); 8] {
     [
         ("hello", Vector::Down(Envelope { seq: Seq(0), msg: Downlink::Hello(Hello::ours()) })),
         (
@@ -26,6 +26,19 @@ pub fn all() -> [(&'static str, Vector); 7] {
                 msg: Downlink::Command(CommandFrame {
                     id: CommandId(7),
                     command: Command::Drive { velocity_m_s: 0.05 },
+                }),
+            }),
+        ),
+        (
+            "set_bend",
+            Vector::Down(Envelope {
+                seq: Seq(3),
+                msg: Downlink::Command(CommandFrame {
+                    id: CommandId(9),
+                    command: Command::SetBend {
+                        curvature_per_m: 0.5,
+                        centre_rad: core::f32::consts::FRAC_PI_2,
+                    },
                 }),
             }),
         ),

@@ -335,6 +335,25 @@ impl Firmware {
                 self.plant.jet_pressure_pa = if on { p } else { 0.0 };
                 Ok(AckStatus::Done)
             }
+            Command::SetBend { curvature_per_m, centre_rad } => {
+                // Moves nothing: accepted in any mode, also during a failsafe.
+                let k = in_range(
+                    Field::BendCurvature,
+                    curvature_per_m,
+                    0.0,
+                    1.0 / crate::profile::BEND_RADIUS_MIN_M,
+                )?;
+                if !centre_rad.is_finite() {
+                    return Err(Reject::OutOfRange {
+                        field: Field::BendCurvature,
+                        value: centre_rad,
+                        min: 0.0,
+                        max: std::f32::consts::TAU,
+                    });
+                }
+                self.plant.bend_told = (k > 0.0).then(|| (1.0 / k, f64::from(centre_rad)));
+                Ok(AckStatus::Done)
+            }
             Command::GetParam { id } => {
                 let value = self.param(id)?;
                 out.push(Uplink::Param(value));
@@ -487,8 +506,9 @@ impl Firmware {
         let p = &self.plant;
         let forces = p.wheel_forces_n();
         let torques = p.wheel_torques_nm();
+        let ratios = p.wheel_ratios_driven();
         let wheel = |i: usize| WheelTelemetry {
-            speed_m_s: p.wheel_speed_m_s as f32,
+            speed_m_s: (p.wheel_speed_m_s * ratios[i]) as f32,
             torque_nm: torques[i] as f32,
             compression_m: p.compression_m(i / 3) as f32,
             normal_force_n: forces[i] as f32,

@@ -181,6 +181,14 @@ pub struct Plant {
     pub time_s: f64,
     /// The robot's input fell below its minimum since the last reset (it halted).
     pub browned_out: bool,
+    /// The bend the firmware was told of (radius m, centre angle rad): it drives each wheel
+    /// at v·R_i/R; `None`: all at v.
+    pub bend_told: Option<(f64, f64)>,
+    /// Scrub now: the largest mismatch between a wheel's driven and its path's speed, as a
+    /// fraction of the speed (0 when rolling clean).
+    pub scrub: f64,
+    /// The resistance the scrubbing wheels add, N.
+    pub scrub_force_n: f64,
 }
 
 /// Back-tension the winch holds at power-up, N.
@@ -227,6 +235,9 @@ impl Plant {
             winch: WinchState { mode: WinchMode::Tension(DEFAULT_BACK_TENSION_N), ..Default::default() },
             time_s: 0.0,
             browned_out: false,
+            bend_told: None,
+            scrub: 0.0,
+            scrub_force_n: 0.0,
         };
         p.winch.tension_n = p.tether.tension_floor_n;
         p
@@ -317,7 +328,35 @@ impl Plant {
     /// Slip ratio 0–1.
     pub fn slip(&self) -> f64 {
         let w = self.wheel_speed_m_s.abs();
-        if w < 1e-6 { 0.0 } else { ((w - self.velocity_m_s.abs()) / w).clamp(0.0, 1.0) }
+        let body = if w < 1e-6 { 0.0 } else { ((w - self.velocity_m_s.abs()) / w).clamp(0.0, 1.0) };
+        body.max(self.scrub)
+    }
+
+    /// The speed ratio each wheel's path needs here (MODEL.md, "Wheels in a bend": v·R_i/R in
+    /// a bend, 1 on a straight), wheels 1–6.
+    pub fn wheel_ratios_needed(&self) -> [f64; 6] {
+        match self.profile.placed_at(self.position_m).section.bend_of() {
+            Some((_, r, plane)) => crate::model::bend_wheel_speed_ratios(
+                self.profile.diameter_at(self.position_m),
+                r,
+                plane.centre_angle_rad(),
+                self.roll_rad,
+            ),
+            None => [1.0; 6],
+        }
+    }
+
+    /// The speed ratio the firmware drives each wheel at: the bend it was told of, else 1.
+    pub fn wheel_ratios_driven(&self) -> [f64; 6] {
+        match self.bend_told {
+            Some((r, centre)) => crate::model::bend_wheel_speed_ratios(
+                self.profile.diameter_at(self.position_m),
+                r,
+                centre,
+                self.roll_rad,
+            ),
+            None => [1.0; 6],
+        }
     }
 
     /// Motor torque per wheel (equal share among working motors), N·m.
@@ -527,17 +566,26 @@ impl Plant {
         let dir = if v0 != 0.0 { v0.signum() } else { self.ref_velocity_m_s.signum() };
         let (tail, _) = self.tether_forces(dir);
         self.tail_load_n = tail;
-        let wanted = p.mass_kg * (self.ref_velocity_m_s - v0) / DRIVE_TAU_S + g_sin + tail + p.f_i_n * dir;
+        // Scrub: a wheel driven at another speed than its path in a bend needs slides on the
+        // wall; each slipping wheel costs its kinetic friction μ F_i times its mismatch.
+        let (needed, driven) = (self.wheel_ratios_needed(), self.wheel_ratios_driven());
+        let moving = v0.abs() > 1e-4 || self.ref_velocity_m_s.abs() > 1e-4;
+        let mismatch: [f64; 6] = core::array::from_fn(|i| (driven[i] - needed[i]).abs());
+        self.scrub = if moving { mismatch.iter().copied().fold(0.0, f64::max) } else { 0.0 };
+        self.scrub_force_n =
+            if moving { forces.iter().zip(mismatch).map(|(f, m)| mu * f * m.min(1.0)).sum() } else { 0.0 };
+        let f_i = p.f_i_n + self.scrub_force_n;
+        let wanted = p.mass_kg * (self.ref_velocity_m_s - v0) / DRIVE_TAU_S + g_sin + tail + f_i * dir;
         let force = wanted.clamp(-avail, avail);
         self.drive_force_n = force;
         let slipping = wanted.abs() > avail + 1e-9;
 
         let net = force - g_sin - tail;
         let mut v = if v0 == 0.0 {
-            // Static: rolling resistance holds up to F_I either way.
-            if net.abs() <= p.f_i_n { 0.0 } else { (net - p.f_i_n * net.signum()) / p.mass_kg * dt }
+            // Static: rolling resistance (and scrub) holds up to F_I either way.
+            if net.abs() <= f_i { 0.0 } else { (net - f_i * net.signum()) / p.mass_kg * dt }
         } else {
-            let v1 = v0 + (net - p.f_i_n * v0.signum()) / p.mass_kg * dt;
+            let v1 = v0 + (net - f_i * v0.signum()) / p.mass_kg * dt;
             if v1.signum() != v0.signum() { 0.0 } else { v1 }
         };
         // Standstill detection: the drive brakes the last millimetres per second.

@@ -420,3 +420,66 @@ fn in_two_bends_and_a_tuberculated_stretch_the_predicted_stall_is_where_the_plan
     assert!(h.fw.plant.position_m < stall_x, "stopped before the stall");
     assert!(!h.fw.failsafes().contains(Failsafes::STALL), "the robot never stalled");
 }
+
+/// Issue 14, acceptance 2 (the wheels): through two right-angle bends at the robot's minimum
+/// radius, a robot told the curvature (`SetBend`, from the station's profile) drives each
+/// wheel at its path's speed and passes without a slip alarm; with it withheld, every wheel
+/// runs at one speed and the plant scrubs: slip beyond the alarm's threshold, extra effort
+/// the station takes for a snag, and the robot is stopped in the bend.
+#[test]
+fn told_the_curvature_the_robot_passes_the_bends_clean_and_withheld_it_scrubs() {
+    use robot_stub::profile::{BendPlane, Section};
+    use station::control::AlarmKind;
+    let profile = Profile {
+        name: "two right angles".into(),
+        sections: vec![
+            Section::straight(20.0, 1400.0, 0.0),
+            Section::bend(90.0, 2.0, BendPlane::Right, 1400.0),
+            Section::straight(20.0, 1400.0, 0.0),
+            Section::bend(90.0, 2.0, BendPlane::Left, 1400.0),
+            Section::straight(20.0, 1400.0, 0.0),
+        ],
+    };
+    let run = |tell: bool| {
+        let cfg = ControlConfig { tell_bends: tell, ..ControlConfig::default() };
+        let core = Core::new(cfg, Params::default(), profile.clone());
+        let plant = Plant::new(Params::default(), TetherParams::default(), profile.clone());
+        let mut h = Lockstep::new(core, Firmware::with_plant(FirmwareConfig::default(), plant));
+        h.feed(Input::Operator(Operator::StartMission(vec![Step::Advance { to_m: 55.0, speed_m_s: FULL }])));
+        let (mut scrub, mut force, mut wheel_spread) = (0.0f64, 0.0f64, 0.0f64);
+        h.run_until(3000.0, |h| {
+            let p = &h.fw.plant;
+            scrub = scrub.max(p.scrub);
+            force = force.max(p.scrub_force_n);
+            let t = h.fw.telemetry(h.now);
+            let speeds: Vec<f64> = t.wheels.iter().map(|w| f64::from(w.speed_m_s)).collect();
+            let spread = speeds.iter().copied().fold(f64::MIN, f64::max)
+                - speeds.iter().copied().fold(f64::MAX, f64::min);
+            wheel_spread = wheel_spread.max(spread);
+            h.core.mission().is_some_and(|m| m.state != State::Running)
+        });
+        (h, scrub, force, wheel_spread)
+    };
+    let (told, scrub, force, spread) = run(true);
+    eprintln!(
+        "told: scrub at most {scrub:.3}, scrub force {force:.0} N, wheel speed spread {:.1} mm/s; alarms {:?}",
+        spread * 1e3,
+        alarms(&told)
+    );
+    assert_eq!(told.core.mission().unwrap().state, State::Completed, "{:?}", alarms(&told));
+    assert!(raised(&told, AlarmKind::Slip).is_none(), "no slip alarm: {:?}", alarms(&told));
+    assert!(scrub < 0.05, "scrub {scrub}");
+    assert!(spread > 0.04, "the wheels ran at their paths' speeds: spread {spread}");
+    let (withheld, scrub, force, _) = run(false);
+    eprintln!("withheld: scrub at most {scrub:.3}, scrub force {force:.0} N; alarms {:?}", alarms(&withheld));
+    assert!(scrub > 0.28, "the plant scrubs: {scrub}");
+    assert!(force > 1000.0, "extra effort: {force:.0} N");
+    // The station sees it as effort far above its model (the snag detector, after 1 s) or as
+    // slip (after 1.5 s), and stops the robot in the bend.
+    assert!(
+        raised(&withheld, AlarmKind::Snag).or(raised(&withheld, AlarmKind::Slip)).is_some(),
+        "an alarm: {:?}",
+        alarms(&withheld)
+    );
+    assert_ne!(withheld.core.mission().unwrap().state, State::Completed);
+}

@@ -131,6 +131,9 @@ pub struct ControlConfig {
     pub power_lookahead_m: f64,
     /// How far ahead (in time at the present speed) the stop looks, s.
     pub power_stop_lookahead_s: f64,
+    /// Tell the robot the pipe's curvature where it is (`SetBend`, from the planned profile).
+    /// Off only to show what a robot that is not told does in a bend: it scrubs.
+    pub tell_bends: bool,
 }
 
 impl Default for ControlConfig {
@@ -160,6 +163,7 @@ impl Default for ControlConfig {
             voltage_stop_margin_v: 5.0,
             power_lookahead_m: 50.0,
             power_stop_lookahead_s: 20.0,
+            tell_bends: true,
         }
     }
 }
@@ -251,6 +255,8 @@ pub struct Core {
     sent_jet: Option<f64>,
     sent_preload: [Option<PreloadTarget>; 2],
     sent_winch: Option<WinchSetpoint>,
+    /// The bend last told to the robot (curvature 1/m, centre rad).
+    sent_bend: Option<(f32, f32)>,
     /// When slipping / excess effort started.
     slipping_since: Option<f64>,
     snag_since: Option<f64>,
@@ -297,6 +303,7 @@ impl Core {
             sent_jet: None,
             sent_preload: [None, None],
             sent_winch: None,
+            sent_bend: None,
             slipping_since: None,
             snag_since: None,
             robot_failsafes: Failsafes::NONE,
@@ -496,6 +503,7 @@ impl Core {
                 self.sent_arm = None;
                 self.sent_jet = None;
                 self.sent_preload = [None, None];
+                self.sent_bend = None;
                 if self.estop_pending {
                     out.push(Output::Robot(Command::EmergencyStop));
                 }
@@ -603,6 +611,16 @@ impl Core {
             if self.sent_arm != Some(want.arm_rpm) {
                 out.push(Output::Robot(Command::SetArm { rpm: want.arm_rpm as f32 }));
                 self.sent_arm = Some(want.arm_rpm);
+            }
+            // The pipe's curvature where the robot is, from the planned profile: the firmware
+            // drives each wheel at its path's speed (MODEL.md, "Wheels in a bend").
+            let bend = match self.traction.profile().placed_at(x).section.bend_of() {
+                Some((_, r, plane)) => ((1.0 / r) as f32, plane.centre_angle_rad() as f32),
+                None => (0.0, 0.0),
+            };
+            if self.cfg.tell_bends && self.sent_bend != Some(bend) {
+                out.push(Output::Robot(Command::SetBend { curvature_per_m: bend.0, centre_rad: bend.1 }));
+                self.sent_bend = Some(bend);
             }
             if self.sent_velocity != Some(want.velocity_m_s) {
                 out.push(Output::Robot(if want.velocity_m_s == 0.0 {

@@ -302,6 +302,7 @@ impl Core {
                 }
                 self.sent_preload[i] = None;
             }
+            Command::SetBend { .. } => self.sent_bend = None,
             Command::ClearFailsafe { failsafes } if !refused => {
                 // Not known to have been cleared: take the latched bits as news again.
                 self.clearing.0 = self.clearing.0.difference(failsafes);

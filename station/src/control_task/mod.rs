@@ -619,6 +619,9 @@ pub fn command_args(c: &Command) -> serde_json::Value {
         Command::SetJet { on, pressure_pa } => json!({ "on": on, "pressure_pa": f64::from(*pressure_pa) }),
         Command::GetParam { id } => json!({ "id": id.0 }),
         Command::SetParam { id, value } => json!({ "id": id.0, "value": f64::from(*value) }),
+        Command::SetBend { curvature_per_m, centre_rad } => {
+            json!({ "curvature_per_m": f64::from(*curvature_per_m), "centre_deg": f64::from(*centre_rad).to_degrees() })
+        }
     }
 }
 
@@ -635,6 +638,7 @@ pub fn command_name(c: &protocol::Command) -> &'static str {
         SetJet { .. } => "set_jet",
         GetParam { .. } => "get_param",
         SetParam { .. } => "set_param",
+        SetBend { .. } => "set_bend",
     }
 }
 
