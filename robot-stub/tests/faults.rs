@@ -41,11 +41,17 @@ async fn corruption_is_caught_by_the_crc_and_never_decoded() {
         "{:?}",
         &s.errors[..5]
     );
-    // Every decoded telemetry frame is intact: the values the robot sends are physical.
+    // Every decoded telemetry frame is intact: the values the robot sends are physical, and
+    // the standing robot's input voltage (idle draw at the entrance) is the same bit for bit.
+    let power = robot_stub::power::PowerParams::default();
+    let idle_v = power.robot_v(power.idle_w, power.loop_ohm(0.0)).expect("carried") as f32;
     for (_, m) in &s.messages {
         if let Uplink::Telemetry(t) = m {
             assert!(t.wheels.iter().all(|w| w.normal_force_n.is_finite() && w.normal_force_n < 10_000.0));
-            assert!(t.supply_voltage_v == 380.0, "a corrupted frame got through: {t:?}");
+            assert!(
+                t.supply_voltage_v == idle_v && t.supply_power_w == 300.0,
+                "a corrupted frame got through: {t:?}"
+            );
         }
     }
     rig.stop.cancel();
