@@ -2,7 +2,7 @@
 // subprotocol `bearer.<token>`); every button is one REST call that goes through the station's
 // control core, and a refusal is shown with the server's own reason. Nothing here decides
 // what is safe: the page only disables what cannot work and says why.
-import { $, api, token, setToken, num, kN, hms, clock, esc, pipelineStrip, cleanedStretches } from "./common.js";
+import { $, api, ApiError, token, setToken, num, kN, hms, clock, esc, pipelineStrip, cleanedStretches } from "./common.js";
 
 const RATE_HZ = 10;
 const STALE_TELEMETRY_MS = 1000; // the robot sends at 50 Hz; a second without a sample is stale
@@ -662,9 +662,46 @@ async function loadHistory(runId) {
   redrawPlots();
 }
 
+// The dry run: the station's core against the simulator on the mission's pipeline.
+function dryRunText(d) {
+  const verdict = {
+    completes: "completes",
+    stalls: `STALLS${d.stopped_at_m !== null ? ` (stopped at ${num(d.stopped_at_m, 1)} m)` : ""}`,
+    browns_out: `BROWNS OUT${d.stopped_at_m !== null ? ` (stopped at ${num(d.stopped_at_m, 1)} m)` : ""}`,
+    stops: "is stopped by an alarm",
+    too_long: "does not finish in 40 h",
+  }[d.outcome] ?? d.outcome;
+  const stall = d.stall_chainage_m !== null ? `; the model's stall at ${num(d.stall_chainage_m, 1)} m` : "";
+  return (
+    `Dry run: ${verdict} in ${hms(d.duration_s)}; least margin ${kN(d.least_margin_n)} kN at ${num(d.least_margin_at_m, 0)} m${stall}; ` +
+    `tension at most ${kN(d.max_tether_tension_n)} kN; lowest input ${num(d.min_voltage_v, 0)} V; ${num(d.energy_kwh, 2)} kWh` +
+    (d.cause ? `. ${d.cause}` : "")
+  );
+}
+$("dry-run").addEventListener("click", (e) =>
+  act(e.target, async () => {
+    const d = await api(`/missions/${$("mission").value}/dry-run`, { method: "POST" });
+    $("dry-run-result").textContent = dryRunText(d);
+    $("dry-run-result").classList.toggle("bad-text", d.outcome !== "completes");
+    return { result: d.outcome.replace("_", " ") };
+  }),
+);
 $("start").addEventListener("click", (e) =>
   act(e.target, async () => {
-    const r = await api(`/missions/${$("mission").value}/start`, { method: "POST" });
+    const path = `/missions/${$("mission").value}/start`;
+    let r;
+    try {
+      r = await api(path, { method: "POST" });
+    } catch (err) {
+      // A dry run that stalls or browns out refuses the start: the operator may go on with a
+      // reason, which the audit keeps.
+      if (!(err instanceof ApiError) || !String(err.body?.code ?? "").startsWith("dry_run_")) throw err;
+      $("dry-run-result").textContent = err.body.reason;
+      $("dry-run-result").classList.add("bad-text");
+      const why = window.prompt(`${err.body.reason}\n\nStart anyway? Give the reason (audited):`);
+      if (!why || !why.trim()) throw err;
+      r = await api(path, { method: "POST", body: { override_reason: why.trim() } });
+    }
     await loadRuns();
     return { result: `run ${r.run_id} started` };
   }),

@@ -235,6 +235,12 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
         if v.as_str().is_some_and(|s| !s.is_empty()) { Ok(()) } else { Err(v) }
     })
     .await;
+    // The dry run first: what the run will do, on the page.
+    b.click("#dry-run").await;
+    let said = b
+        .wait_text("#dry-run-result", Duration::from_secs(20), "the dry run's answer", |t| t.starts_with("Dry run:"))
+        .await;
+    assert!(said.contains("completes") && said.contains("least margin") && said.contains(" V"), "{said}");
     b.click("#start").await;
     b.wait_text("#run-state", Duration::from_secs(5), "the run running", |t| t.contains("RUNNING")).await;
     b.wait_text("#chainage", Duration::from_secs(20), "the robot advancing on the page", |t| f(t) > 0.5)
