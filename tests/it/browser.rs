@@ -238,7 +238,9 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     // The dry run first: what the run will do, on the page.
     b.click("#dry-run").await;
     let said = b
-        .wait_text("#dry-run-result", Duration::from_secs(20), "the dry run's answer", |t| t.starts_with("Dry run:"))
+        .wait_text("#dry-run-result", Duration::from_secs(20), "the dry run's answer", |t| {
+            t.starts_with("Dry run:")
+        })
         .await;
     assert!(said.contains("completes") && said.contains("least margin") && said.contains(" V"), "{said}");
     b.click("#start").await;

@@ -422,7 +422,7 @@ fn in_two_bends_and_a_tuberculated_stretch_the_predicted_stall_is_where_the_plan
 }
 
 /// Issue 14, acceptance 2 (the wheels): through two right-angle bends at the robot's minimum
-/// radius, a robot told the curvature (`SetBend`, from the station's profile) drives each
+/// radius with a tuberculated stretch between them (short enough to pass), a robot told the curvature (`SetBend`, from the station's profile) drives each
 /// wheel at its path's speed and passes without a slip alarm; with it withheld, every wheel
 /// runs at one speed and the plant scrubs: slip beyond the alarm's threshold, extra effort
 /// the station takes for a snag, and the robot is stopped in the bend.
@@ -431,11 +431,12 @@ fn told_the_curvature_the_robot_passes_the_bends_clean_and_withheld_it_scrubs() 
     use robot_stub::profile::{BendPlane, Section};
     use station::control::AlarmKind;
     let profile = Profile {
-        name: "two right angles".into(),
+        name: "two right angles, tuberculated between".into(),
         sections: vec![
             Section::straight(20.0, 1400.0, 0.0),
             Section::bend(90.0, 2.0, BendPlane::Right, 1400.0),
-            Section::straight(20.0, 1400.0, 0.0),
+            // Tuberculated between the bends.
+            Section { tether_mu: Some(0.3), ..Section::straight(20.0, 1400.0, 0.0) },
             Section::bend(90.0, 2.0, BendPlane::Left, 1400.0),
             Section::straight(20.0, 1400.0, 0.0),
         ],
