@@ -213,6 +213,11 @@ function onControl(c) {
   $("reach").textContent = tr?.reach_m === null || tr?.reach_m === undefined ? "the whole pipeline" : `margin gone at ${num(tr.reach_m, 0)} m`;
   $("tether-model").textContent = kN(tr?.tether_load_n);
   $("advice").innerHTML = (c.advice ?? []).map((a) => `<li>${esc(a)}</li>`).join("");
+  const pw = c.power;
+  $("power-headroom").textContent = pw
+    ? `${num(pw.power_headroom_w / 1000, 2)} kW (minimum ${num(pw.min_input_v, 0)} V; 50 m ahead ${pw.predicted_voltage_v === null ? "the tether cannot carry it" : `${num(pw.predicted_voltage_v, 0)} V`})`
+    : "—";
+  $("power-headroom").className = pw && (pw.predicted_voltage_v === null || pw.predicted_voltage_v < pw.min_input_v + 15) ? "bad-text" : "";
   if (tr) {
     st.marginTrend.push(tr.margin_n);
     if (st.marginTrend.length > 600) st.marginTrend.shift();

@@ -114,6 +114,10 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
     const h = 14 + ((s.diameter_mm - 1200) / 200) * 16;
     parts.push(`<rect class="bore" x="${X(x0)}" y="${80 - h / 2}" width="${X(x0 + s.length_m) - X(x0)}" height="${h}">
       <title>${esc(`${num(x0, 0)}–${num(x0 + s.length_m, 0)} m: ⌀ ${num(s.diameter_mm, 0)} mm, slope ${num(s.slope_deg ?? 0, 1)}°`)}</title></rect>`);
+    if (s.tether_mu !== undefined && s.tether_mu !== null && s.tether_mu > 0.1) {
+      parts.push(`<rect class="dirty" x="${X(x0)}" y="66" width="${Math.max(1, X(x0 + s.length_m) - X(x0))}" height="4">
+        <title>${esc(`${num(x0, 0)}–${num(x0 + s.length_m, 0)} m: dirty wall, tether friction ${num(s.tether_mu, 2)}`)}</title></rect>`);
+    }
     if (s.bend_deg) {
       const bx = X(x0 + s.length_m);
       parts.push(`<path class="bend" d="M${bx - 5},58 L${bx},50 L${bx + 5},58 Z"><title>bend ${num(s.bend_deg, 0)}° ${esc(s.bend_plane ?? "")}</title></path>`);

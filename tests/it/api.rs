@@ -560,6 +560,18 @@ async fn a_dry_run_predicts_the_mission_and_a_stalling_one_is_refused_at_start_u
         (StatusCode::UNPROCESSABLE_ENTITY, Some("sections[1].bend_radius_m")),
         "{b}"
     );
+    // A straight after a vertical bend must carry the slope the bend ends on.
+    let sag = json!({"name": "sag", "sections": [
+        {"length_m": 100.0, "diameter_mm": 1400.0},
+        {"bend_deg": 10.0, "bend_radius_m": 20.0, "bend_plane": "sag", "diameter_mm": 1400.0},
+        {"length_m": 100.0, "diameter_mm": 1400.0, "slope_deg": 0.0}]});
+    let (s, b) = call(M::POST, &api("/pipelines"), Some(OP1), Some(sag)).await;
+    assert_eq!(
+        (s, b["field"].as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, Some("sections[2].slope_deg")),
+        "{b}"
+    );
+    assert!(b["error"].as_str().unwrap().contains("sag bend before it, which ends on 10.00°"), "{b}");
     // Two right-angle bends and a tuberculated stretch: stored and returned with the bends placed.
     let bends = json!({"name": "bends", "sections": [
         {"length_m": 200.0, "diameter_mm": 1400.0},

@@ -166,7 +166,15 @@ fn profile_error(e: ProfileError) -> ApiError {
             ApiError::OutOfRange { field: "sections".into(), value: 0.0, min: 1.0, max: 1000.0 }
         }
         ProfileError::Section { index, message } => {
-            ApiError::BadValue { field: format!("sections[{}]", index - 1), expected: message }
+            // A slope that does not match the vertical bend before it names the slope.
+            let field = match message.split_once(" = ") {
+                Some((f, _)) if !f.contains(' ') => format!("sections[{}].{f}", index - 1),
+                _ => format!("sections[{}]", index - 1),
+            };
+            ApiError::BadValue {
+                field,
+                expected: format!("a section that fits the ones before it ({message})"),
+            }
         }
         other => ApiError::BadValue { field: "sections".into(), expected: other.to_string() },
     }

@@ -126,7 +126,7 @@ async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
                     let c = ControlJson::from(&s);
                     out.push(json!({ "type": "control", "link_up": c.link_up, "mission": c.mission,
                         "alarms": c.alarms, "blocking": c.blocking, "advice": c.advice, "traction": c.traction,
-                        "winch_mode": c.winch_mode, "winch": WinchJson::from_snapshot(&s) }));
+                        "winch_mode": c.winch_mode, "power": c.power, "winch": WinchJson::from_snapshot(&s) }));
                 }
                 // The link's state and the sample's age twice a second (or every tick, if slower),
                 // so a client sees a stale link or stale telemetry without asking.
