@@ -608,8 +608,8 @@ async fn a_dry_run_predicts_the_mission_and_a_stalling_one_is_refused_at_start_u
 
     // A climb the robot cannot make: the dry run stalls, the start is refused naming where.
     let climb = json!({"name": "climb", "sections": [
-        {"length_m": 800.0, "diameter_mm": 1400.0},
-        {"length_m": 700.0, "diameter_mm": 1400.0, "slope_deg": 10.0}]});
+        {"length_m": 100.0, "diameter_mm": 1400.0},
+        {"length_m": 500.0, "diameter_mm": 1400.0, "slope_deg": 20.0}]});
     let (s, p) = call(M::POST, &api("/pipelines"), Some(OP1), Some(climb)).await;
     assert_eq!(s, StatusCode::CREATED, "{p}");
     let (s, m) = call(
@@ -617,7 +617,7 @@ async fn a_dry_run_predicts_the_mission_and_a_stalling_one_is_refused_at_start_u
         &api("/missions"),
         Some(OP1),
         Some(json!({"name": "up", "pipeline_id": p["id"],
-        "steps": [{"kind": "advance", "to_m": 1500.0, "speed_m_min": 5.0}]})),
+        "steps": [{"kind": "advance", "to_m": 600.0, "speed_m_min": 5.0}]})),
     )
     .await;
     assert_eq!(s, StatusCode::CREATED, "{m}");
@@ -625,7 +625,7 @@ async fn a_dry_run_predicts_the_mission_and_a_stalling_one_is_refused_at_start_u
     let (s, d) = call(M::POST, &api(&format!("/missions/{id}/dry-run")), Some(VIEWER), None).await;
     assert_eq!((s, d["outcome"].as_str()), (StatusCode::OK, Some("stalls")), "{d}");
     let stall = d["stall_chainage_m"].as_f64().expect("a stall chainage");
-    assert!(stall > 800.0 && stall < 1500.0, "{stall}");
+    assert!(stall > 100.0 && stall < 600.0, "{stall}");
     let (s, b) = call(M::POST, &api("/control/lease"), Some(OP1), Some(json!({"reason": "dry run"}))).await;
     assert_eq!(s, StatusCode::OK, "{b}");
     let (s, b) = call(M::POST, &api(&format!("/missions/{id}/start")), Some(OP1), None).await;

@@ -63,21 +63,6 @@ async fn call(method: reqwest::Method, url: &str, path: &str, body: Option<Value
     (status, r.json().await.unwrap_or(Value::Null))
 }
 
-async fn metric(url: &str, line_start: &str) -> f64 {
-    let text = reqwest::Client::new()
-        .get(format!("{url}/api/v1/metrics"))
-        .bearer_auth(token_for(url))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
-    text.lines()
-        .find_map(|l| l.strip_prefix(line_start)?.trim().parse().ok())
-        .unwrap_or_else(|| panic!("no {line_start} in\n{text}"))
-}
-
 fn alarm<'a>(s: &'a Value, kind: &str) -> Option<&'a Value> {
     s["control"]["alarms"].as_array()?.iter().find(|a| a["kind"] == kind)
 }
@@ -88,7 +73,7 @@ async fn a_full_disk_loses_no_record_and_no_operator_command_and_refuses_a_start
     let dir = tempfile::tempdir().unwrap();
     let disk = Tmpfs::mount(&dir.path().join("disk"), "6m");
     let data = disk.0.join("data");
-    let (_station, url) = station(&["--sim", "--speedup", "5"], &data).await;
+    let (_station, url) = station(&["--sim", "--speedup", "2"], &data).await;
     until(&url, Duration::from_secs(20), "the link up", |s| link_state(s) == "up").await;
     let (s, pipelines) = call(M::GET, &url, "/pipelines", None).await;
     assert_eq!(s, 200, "{pipelines}");

@@ -202,3 +202,19 @@ pub async fn stopped_cleanly(db: &std::path::Path) {
         "the robot confirmed its stop: {audit:?}"
     );
 }
+
+/// A figure of the station's `/metrics`: the value on the line starting `line_start`.
+pub async fn metric(url: &str, line_start: &str) -> f64 {
+    let text = reqwest::Client::new()
+        .get(format!("{url}/api/v1/metrics"))
+        .bearer_auth(token_for(url))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix(line_start)?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no {line_start} in\n{text}"))
+}

@@ -14,7 +14,9 @@ use tokio_util::sync::CancellationToken;
 
 async fn run_short_mission(dir: &std::path::Path) -> String {
     let mut cfg = test_config(dir.into());
-    cfg.speedup = 8.0;
+    // 4×: near the entrance the stiff short tether makes any lag of the embedded winch an
+    // over-tension at higher speedups on a loaded machine (issue 15's "time that keeps up").
+    cfg.speedup = 4.0;
     let stop = CancellationToken::new();
     let st = Station::start(cfg, stop.clone()).await.unwrap();
     let url = format!("http://{}", st.http_addr);

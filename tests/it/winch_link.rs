@@ -75,22 +75,6 @@ async fn late_proxy(drive: SocketAddr, late: u64, delay: Duration) -> (SocketAdd
     (addr, stats)
 }
 
-/// A counter of the station's `/metrics`.
-async fn metric(url: &str, line_start: &str) -> f64 {
-    let text = reqwest::Client::new()
-        .get(format!("{url}/api/v1/metrics"))
-        .bearer_auth(token_for(url))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
-    text.lines()
-        .find_map(|l| l.strip_prefix(line_start)?.trim().parse().ok())
-        .unwrap_or_else(|| panic!("no {line_start} in\n{text}"))
-}
-
 async fn post(url: &str, path: &str, body: serde_json::Value) -> reqwest::StatusCode {
     reqwest::Client::new()
         .post(format!("{url}/api/v1{path}"))
