@@ -29,6 +29,21 @@ pub struct LinkFaults {
     pub cut: Option<(f64, f64)>,
     /// Line rate limit, bit/s (8N1: 10 bits a byte).
     pub baud: Option<u32>,
+    /// A flood of extra telemetry frames (a robot gone wrong, or a load test).
+    pub flood: Option<Flood>,
+}
+
+/// Extra telemetry frames, each a copy of the current sample with its own sequence number,
+/// sent in bursts: `burst` frames back to back whenever `frames_per_s` has earned them, until
+/// `until_s` (simulated time). The robot prints `FLOODED <n>` when it ends.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Flood {
+    /// Offered rate, frames/s.
+    pub frames_per_s: f64,
+    /// Frames per burst.
+    pub burst: u32,
+    /// Ends at this simulated time, s.
+    pub until_s: f64,
 }
 
 /// Every injectable fault.
@@ -59,7 +74,8 @@ impl FaultHandle {
     }
 
     /// Apply one runtime command, e.g. `corrupt 0.01`, `drop 0.05`, `latency-ms 200`,
-    /// `cut 3` (now, for 3 s), `baud 9600`, `baud off`, `motor 3` (wheel 3 fails),
+    /// `cut 3` (now, for 3 s), `baud 9600`, `baud off`, `flood 100000 2000 10` (frames/s,
+    /// frames a burst, seconds), `flood off`, `motor 3` (wheel 3 fails),
     /// `motor-ok 3`, `slippery 100 200 0.2`, `snag 300 2500`, `leak on|off`, `clear`.
     /// `now_s` is simulated time. Returns what was set, or why the command is wrong.
     pub fn apply(&self, line: &str, now_s: f64) -> Result<String, String> {
@@ -104,6 +120,20 @@ impl FaultHandle {
                     return Err(format!("baud must be within 300–10000000, got {b}"));
                 }
                 f.link.baud = Some(b as u32);
+            }
+            Some("flood") if words.get(1) == Some(&"off") => f.link.flood = None,
+            Some("flood") => {
+                let frames_per_s = num(1, "flood rate")?;
+                let burst = num(2, "flood burst")?;
+                let for_s = num(3, "flood duration")?;
+                if !(1.0..=1_000_000.0).contains(&frames_per_s) {
+                    return Err(format!("flood rate must be within 1–1000000 frames/s, got {frames_per_s}"));
+                }
+                if !(1.0..=100_000.0).contains(&burst) || burst.fract() != 0.0 {
+                    return Err(format!("flood burst must be a whole 1–100000 frames, got {burst}"));
+                }
+                f.link.flood =
+                    Some(Flood { frames_per_s, burst: burst as u32, until_s: now_s + for_s.max(0.0) });
             }
             Some("motor") => f.plant.failed_motors[wheel(1)?] = true,
             Some("motor-ok") => f.plant.failed_motors[wheel(1)?] = false,

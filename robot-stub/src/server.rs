@@ -99,6 +99,8 @@ pub async fn run(
     let mut link_stop = shutdown.child_token();
     let mut tick = clock.interval(TICK);
     let mut out: Vec<Uplink> = Vec::with_capacity(16);
+    // A flood in progress: frames earned and not yet sent, frames sent, when last earned.
+    let mut flood = FloodState::default();
     loop {
         tokio::select! {
             _ = shutdown.cancelled() => break,
@@ -119,6 +121,7 @@ pub async fn run(
                 fw.plant.faults = faults.get().plant;
                 winch.sync(&mut fw.plant, now.as_secs_f64());
                 fw.on_tick(now, &mut out);
+                flood.tick(faults.get().link.flood, now.as_secs_f64(), || fw.telemetry(now), link.is_some(), &mut out);
                 view.send_replace(RobotView::of(&fw));
             }
             frame = next_frame(&mut link) => match frame {
@@ -155,6 +158,49 @@ pub async fn run(
                 }
             },
             None => out.clear(),
+        }
+    }
+}
+
+/// A flood's progress.
+#[derive(Default)]
+struct FloodState {
+    /// Frames earned and not yet sent.
+    credit: f64,
+    /// Frames sent by this flood.
+    sent: u64,
+    /// When frames were last earned (simulated s); none outside a flood.
+    last_s: Option<f64>,
+}
+
+impl FloodState {
+    fn tick(
+        &mut self,
+        flood: Option<crate::faults::Flood>,
+        now_s: f64,
+        sample: impl Fn() -> protocol::Telemetry,
+        linked: bool,
+        out: &mut Vec<Uplink>,
+    ) {
+        match flood {
+            Some(f) if now_s < f.until_s && linked => {
+                let last = self.last_s.replace(now_s).unwrap_or(now_s);
+                self.credit += f.frames_per_s * (now_s - last);
+                let t = sample();
+                while self.credit >= f64::from(f.burst) {
+                    self.credit -= f64::from(f.burst);
+                    self.sent += u64::from(f.burst);
+                    out.extend(std::iter::repeat_n(Uplink::Telemetry(t), f.burst as usize));
+                }
+            }
+            _ => {
+                if self.last_s.take().is_some() {
+                    // Read by the tests and by whoever runs the flood by hand.
+                    println!("FLOODED {}", self.sent);
+                    tracing::info!("flood ended: {} extra telemetry frames offered", self.sent);
+                }
+                *self = FloodState::default();
+            }
         }
     }
 }

@@ -6,9 +6,8 @@
 //! 2. SQLite: 1 Hz summary rows (and events) through the batching writer; rows/s committed.
 //! 3. The operating point: 50 Hz telemetry for 60 s of (simulated) time, bytes per hour.
 
-use station::store::mcap_rec::{Recorder, RecorderConfig, Topic};
+use station::store::mcap_rec::{Recorder, RecorderConfig};
 use station::store::{EventRow, Record, Store, SummaryRow};
-use station::views::TelemetryJson;
 use std::time::Instant;
 
 fn mcap(n: u64, dir: &std::path::Path) -> (f64, u64, u64, u64) {
@@ -22,12 +21,12 @@ fn mcap(n: u64, dir: &std::path::Path) -> (f64, u64, u64, u64) {
         s.robot_time = protocol::Micros(i * 20_000);
         s.odometry_m = i as f32 * 0.001;
         let ns = i * 20_000_000;
-        rec.message(Topic::Telemetry, ns, &TelemetryJson::from(&s));
+        rec.telemetry(ns, &s);
     }
     let bytes = rec.close_and_wait().unwrap().bytes;
     let wall = start.elapsed().as_secs_f64();
     let h = rec.health();
-    (wall, h.written, h.dropped, bytes)
+    (wall, h.written, h.lost, bytes)
 }
 
 async fn sqlite(n: i64, dir: &std::path::Path) -> f64 {

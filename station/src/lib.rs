@@ -352,6 +352,9 @@ async fn open_records(
                     at_ms: epoch_ms,
                     bytes,
                     state: ids::RecordingState::Repaired,
+                    // What the file kept; what the crash cost is not known.
+                    messages: Some(n as i64),
+                    lost_messages: None,
                 });
             }
             Err(e) => tracing::error!("cannot repair {}: {e}", path.display()),

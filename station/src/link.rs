@@ -6,6 +6,8 @@
 //! mismatched robot is refused with both sides' versions named.
 
 use crate::commands::{CommandResult, CommandTable, TableConfig, TableStats};
+use crate::ids::Timeline;
+use crate::store::mcap_rec::{Recorder, Topic};
 use domain::clock::Clock;
 use futures::future::BoxFuture;
 use futures::{SinkExt, StreamExt};
@@ -184,6 +186,17 @@ pub struct TelemetrySample {
     pub count: u64,
 }
 
+/// Where the link hands every good frame (both directions, as on the wire) and every telemetry
+/// sample while a run is recorded: straight to the recorder's queue, which never blocks and
+/// counts what it cannot take. No channel in between drops anything unseen.
+#[derive(Clone)]
+pub struct Tap {
+    /// The recorder.
+    pub recorder: Recorder,
+    /// The station clock's times as the recording's (UNIX ns).
+    pub timeline: Timeline,
+}
+
 /// What reaches the link task from its handles.
 type CommandRequest = (Command, oneshot::Sender<CommandResult>);
 
@@ -202,25 +215,14 @@ pub struct LinkHandle {
     beats: mpsc::Sender<()>,
     /// Events the robot reports.
     events: broadcast::Sender<Event>,
-    /// Every good frame, both directions, as on the wire (only built while subscribed).
-    frames: broadcast::Sender<RawFrame>,
-}
-
-/// One frame as it crossed the tether.
-#[derive(Debug, Clone)]
-pub struct RawFrame {
-    /// True for robot → station.
-    pub uplink: bool,
-    /// Station clock when sent or received.
-    pub at: Micros,
-    /// The frame's bytes, delimiter included.
-    pub bytes: Vec<u8>,
+    /// Where frames and samples are recorded (none: no run is recorded).
+    tap: std::sync::Arc<watch::Sender<Option<Tap>>>,
 }
 
 impl LinkHandle {
-    /// Subscribe to the raw frames (for the recorder).
-    pub fn raw_frames(&self) -> broadcast::Receiver<RawFrame> {
-        self.frames.subscribe()
+    /// Record every frame and telemetry sample from now on (`Some`), or stop (`None`).
+    pub fn set_tap(&self, tap: Option<Tap>) {
+        self.tap.send_replace(tap);
     }
 
     /// Send a command and wait for its final result. A command submitted while the link is
@@ -269,7 +271,7 @@ pub fn start(
     let (commands, commands_rx) = mpsc::channel(64);
     let (beats, beats_rx) = mpsc::channel(4);
     let (events, _) = broadcast::channel(256);
-    let (frames, _) = broadcast::channel(1024);
+    let (tap, tap_rx) = watch::channel(None);
     let task = Link {
         table: CommandTable::new(cfg.commands),
         connector,
@@ -282,10 +284,10 @@ pub fn start(
         commands_rx,
         beats_rx,
         events: events.clone(),
-        frames: frames.clone(),
+        tap: tap_rx,
     }
     .run();
-    (LinkHandle { status, telemetry, params, commands, beats, events, frames }, task)
+    (LinkHandle { status, telemetry, params, commands, beats, events, tap: std::sync::Arc::new(tap) }, task)
 }
 
 struct Link {
@@ -301,7 +303,7 @@ struct Link {
     commands_rx: mpsc::Receiver<CommandRequest>,
     beats_rx: mpsc::Receiver<()>,
     events: broadcast::Sender<Event>,
-    frames: broadcast::Sender<RawFrame>,
+    tap: watch::Receiver<Option<Tap>>,
 }
 
 /// Why a session ended.
@@ -388,15 +390,16 @@ impl Link {
         });
     }
 
-    /// Publish a frame to the recorder, re-encoded: for a good frame these are exactly the
-    /// bytes on the wire (same envelope, same sequence number).
+    /// Hand a frame to the recorder, re-encoded: for a good frame these are exactly the bytes
+    /// on the wire (same envelope, same sequence number). One byte of direction (1 up, 0
+    /// down), then the frame with its delimiter.
     fn tap<M: serde::Serialize>(&self, uplink: bool, env: &Envelope<M>) {
-        if self.frames.receiver_count() == 0 {
-            return;
-        }
-        let mut buf = [0u8; MAX_FRAME_LEN];
-        if let Ok(n) = encode_frame(env, &mut buf) {
-            let _ = self.frames.send(RawFrame { uplink, at: self.clock.now(), bytes: buf[..n].to_vec() });
+        let tap = self.tap.borrow();
+        let Some(tap) = tap.as_ref() else { return };
+        let mut buf = [0u8; MAX_FRAME_LEN + 1];
+        buf[0] = u8::from(uplink);
+        if let Ok(n) = encode_frame(env, &mut buf[1..]) {
+            tap.recorder.raw(Topic::RawFrames, tap.timeline.ns_at(self.clock.now()), buf[..=n].to_vec());
         }
     }
 
@@ -533,6 +536,9 @@ impl Link {
     fn on_message(&mut self, now: Micros, msg: Uplink) {
         match msg {
             Uplink::Telemetry(t) => {
+                if let Some(tap) = self.tap.borrow().as_ref() {
+                    tap.recorder.telemetry(tap.timeline.ns_at(now), &t);
+                }
                 let count = self.telemetry.borrow().map_or(0, |s| s.count) + 1;
                 self.telemetry.send_replace(Some(TelemetrySample { telemetry: t, received: now, count }));
             }
@@ -569,7 +575,12 @@ impl Link {
             }
         }
         if !matches!(msg, Uplink::Heartbeat(_)) {
-            self.status.send_modify(|s| s.last_rx_s = Some(now.as_secs_f64()));
+            // Read by whoever looks; nobody is woken for it (a flood would wake them all for
+            // every frame).
+            self.status.send_if_modified(|s| {
+                s.last_rx_s = Some(now.as_secs_f64());
+                false
+            });
         }
     }
 }

@@ -65,14 +65,21 @@ impl WinchJson {
 /// One wheel, in display units.
 #[derive(Serialize, schemars::JsonSchema, utoipa::ToSchema)]
 pub struct WheelJson {
-    /// Rim speed, m/min.
+    /// Rim speed, m/min (to 0.001).
     pub speed_m_min: f64,
-    /// Motor torque, N·m.
+    /// Motor torque, N·m (to 0.01).
     pub torque_nm: f64,
-    /// Spring compression, mm.
+    /// Spring compression, mm (to 0.001).
     pub compression_mm: f64,
-    /// Wall force, N.
+    /// Wall force, N (to 0.1).
     pub normal_force_n: f64,
+}
+
+/// `x` to the nearest 1/`per_unit` (1000: thousandths), printed as that decimal: display
+/// values carry the resolution of what they measure, not the noise of a float's last digits
+/// (the recording's raw frames keep the robot's exact values). A non-finite value stays so.
+fn to(x: f64, per_unit: f64) -> f64 {
+    if x.is_finite() { (x * per_unit).round() / per_unit } else { x }
 }
 
 /// Telemetry, in display units.
@@ -80,25 +87,25 @@ pub struct WheelJson {
 pub struct TelemetryJson {
     /// Robot clock, s.
     pub robot_time_s: f64,
-    /// Odometry along the pipe, m.
+    /// Odometry along the pipe, m (to 1 mm).
     pub odometry_m: f64,
-    /// Body speed, m/min.
+    /// Body speed, m/min (to 0.001).
     pub speed_m_min: f64,
     /// Wheels 1–3 front, 4–6 rear.
     pub wheels: Vec<WheelJson>,
-    /// Roll, degrees.
+    /// Roll, degrees (to 0.001).
     pub roll_deg: f64,
-    /// Pitch (slope), degrees.
+    /// Pitch (slope), degrees (to 0.001).
     pub pitch_deg: f64,
-    /// Arm, rpm.
+    /// Arm, rpm (to 0.01).
     pub arm_rpm: f64,
-    /// Jet pressure, bar.
+    /// Jet pressure, bar (to 0.001).
     pub jet_pressure_bar: f64,
-    /// Supply, V.
+    /// Supply, V (to 0.01).
     pub supply_voltage_v: f64,
-    /// Power, W.
+    /// Power, W (to 0.1).
     pub supply_power_w: f64,
-    /// Cabin temperatures, °C.
+    /// Cabin temperatures, °C (to 0.01).
     pub cabin_temp_c: [f64; 2],
     /// Leak sensor wet.
     pub leak: bool,
@@ -106,7 +113,7 @@ pub struct TelemetryJson {
     pub mode: &'static str,
     /// Latched failsafes, by name.
     pub failsafes: Vec<&'static str>,
-    /// Slip estimate, 0–1.
+    /// Slip estimate, 0–1 (to 0.0001).
     pub slip_ratio: f64,
 }
 
@@ -119,10 +126,10 @@ fn wide(x: f32) -> f64 {
 impl From<&WheelTelemetry> for WheelJson {
     fn from(w: &WheelTelemetry) -> Self {
         WheelJson {
-            speed_m_min: wide(w.speed_m_s) * 60.0,
-            torque_nm: wide(w.torque_nm),
-            compression_mm: wide(w.compression_m) * 1e3,
-            normal_force_n: wide(w.normal_force_n),
+            speed_m_min: to(wide(w.speed_m_s) * 60.0, 1e3),
+            torque_nm: to(wide(w.torque_nm), 1e2),
+            compression_mm: to(wide(w.compression_m) * 1e3, 1e3),
+            normal_force_n: to(wide(w.normal_force_n), 10.0),
         }
     }
 }
@@ -131,20 +138,20 @@ impl From<&Telemetry> for TelemetryJson {
     fn from(t: &Telemetry) -> Self {
         TelemetryJson {
             robot_time_s: t.robot_time.as_secs_f64(),
-            odometry_m: wide(t.odometry_m),
-            speed_m_min: wide(t.speed_m_s) * 60.0,
+            odometry_m: to(wide(t.odometry_m), 1e3),
+            speed_m_min: to(wide(t.speed_m_s) * 60.0, 1e3),
             wheels: t.wheels.iter().map(WheelJson::from).collect(),
-            roll_deg: wide(t.roll_rad).to_degrees(),
-            pitch_deg: wide(t.pitch_rad).to_degrees(),
-            arm_rpm: wide(t.arm_rpm),
-            jet_pressure_bar: wide(t.jet_pressure_pa) / 1e5,
-            supply_voltage_v: wide(t.supply_voltage_v),
-            supply_power_w: wide(t.supply_power_w),
-            cabin_temp_c: t.cabin_temp_c.map(wide),
+            roll_deg: to(wide(t.roll_rad).to_degrees(), 1e3),
+            pitch_deg: to(wide(t.pitch_rad).to_degrees(), 1e3),
+            arm_rpm: to(wide(t.arm_rpm), 1e2),
+            jet_pressure_bar: to(wide(t.jet_pressure_pa) / 1e5, 1e3),
+            supply_voltage_v: to(wide(t.supply_voltage_v), 1e2),
+            supply_power_w: to(wide(t.supply_power_w), 10.0),
+            cabin_temp_c: t.cabin_temp_c.map(|c| to(wide(c), 1e2)),
             leak: t.leak,
             mode: t.mode.name(),
             failsafes: t.failsafes.names().collect(),
-            slip_ratio: wide(t.slip),
+            slip_ratio: to(wide(t.slip), 1e4),
         }
     }
 }

@@ -56,6 +56,11 @@ impl Proc {
 
     /// Wait (up to 10 s) for a stdout line starting with `prefix`; returns the rest of it.
     pub async fn line_after(&mut self, prefix: &str) -> String {
+        self.line_after_within(prefix, Duration::from_secs(10)).await
+    }
+
+    /// [`Proc::line_after`], waiting up to `limit`.
+    pub async fn line_after_within(&mut self, prefix: &str, limit: Duration) -> String {
         let read = async {
             while let Some(line) = self.lines.next_line().await.expect("reading stdout") {
                 if let Some(rest) = line.strip_prefix(prefix) {
@@ -64,9 +69,9 @@ impl Proc {
             }
             panic!("process exited before printing {prefix:?}");
         };
-        tokio::time::timeout(Duration::from_secs(10), read)
+        tokio::time::timeout(limit, read)
             .await
-            .unwrap_or_else(|_| panic!("no line {prefix:?} within 10 s"))
+            .unwrap_or_else(|_| panic!("no line {prefix:?} within {limit:?}"))
     }
 
     /// SIGKILL and reap.

@@ -13,6 +13,7 @@ const APPLIED: &[(&str, &str)] = &[
     ("0003_history_and_recordings.sql", "8cd38af26dd691a7f81e7de3dd04227a23327fac68d4f9a702357978d3d18a85"),
     ("0004_run_stopped_state.sql", "87dddbf05bb7a43baa01c76fdfc4f58fb64d8631d2b517b55079461bfd3480d5"),
     ("0005_history_power_and_tools.sql", "8c86d4025fb608fcc2e9fea01c659dd408cf50d906d19744807c2b96aa31b066"),
+    ("0006_recording_losses.sql", "19c523b1e10876ad55d07ecbbacc816bb3997b569bd4e1d147c9a5bbce43b390"),
 ];
 
 #[test]

@@ -80,6 +80,8 @@ pub enum Input {
     CommandEnded(Command, CommandResult),
     /// The recorder cannot write (a full disk, say).
     RecorderFault(String),
+    /// The recorder lost messages (its queue full, a write that failed): how many, by topic.
+    RecordsLost(String),
     /// The database cannot be written, or records were dropped: what waits, what was lost.
     StoreFault(String),
 }

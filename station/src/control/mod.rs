@@ -533,6 +533,7 @@ impl Core {
                 out,
             ),
             Input::StoreFault(why) => self.raise(now_s, AlarmKind::Database, Severity::Warning, why, out),
+            Input::RecordsLost(why) => self.raise(now_s, AlarmKind::Recorder, Severity::Warning, why, out),
             Input::CommandEnded(cmd, result) => self.command_ended(now_s, cmd, result, out),
         }
     }

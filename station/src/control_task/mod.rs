@@ -20,7 +20,7 @@ use crate::ids::{MissionId, RunId};
 use crate::link::{LinkHandle, LinkState};
 use crate::store::mcap_rec::Topic;
 use crate::store::{Record, SummaryRow};
-use crate::views::{ControlJson, TelemetryJson};
+use crate::views::ControlJson;
 use domain::clock::Clock;
 use futures::StreamExt;
 use futures::future::BoxFuture;
@@ -225,6 +225,8 @@ pub fn start(
         pending_mission: None,
         stopping: false,
         closing: Vec::new(),
+        link: link.clone(),
+        recorder_lost_seen: 0,
     };
     if let Some(id) = books.run {
         // A run resumed after a restart keeps its earlier files: it goes on in the next part.
@@ -246,9 +248,6 @@ pub fn start(
             Some(w) => (Some(w.setpoint), Some(w.readings), Some(w.written), Some(w.reset)),
             None => (None, None, None, None),
         };
-        // Subscribed only while a recording is open: the link re-encodes frames only for
-        // subscribers, so outside a run the hot path does no extra work.
-        let mut raw_frames: Option<tokio::sync::broadcast::Receiver<crate::link::RawFrame>> = None;
         let mut in_flight: FuturesUnordered<InFlight> = FuturesUnordered::new();
         let mut was_up = false;
         let mut tick = clock.interval(PERIOD);
@@ -263,11 +262,6 @@ pub fn start(
             clock,
         };
         loop {
-            match (books.recording_open, raw_frames.is_some()) {
-                (true, false) => raw_frames = Some(link.raw_frames()),
-                (false, true) => raw_frames = None,
-                _ => {}
-            }
             let input = tokio::select! {
                 _ = shutdown.cancelled() => break,
                 _ = beat.tick() => {
@@ -281,7 +275,7 @@ pub fn start(
                     let late = now_s - last_tick_s > PERIOD.as_secs_f64() * 1.5;
                     last_tick_s = now_s;
                     tick_started = Some((started, late));
-                    match books.rec.recorder.health().error {
+                    match books.rec.recorder.error() {
                         Some(e) if !books.recorder_fault => {
                             books.recorder_fault = true;
                             Input::RecorderFault(e)
@@ -290,7 +284,11 @@ pub fn start(
                             // A recorder that writes again (a new file after space returned)
                             // raises its alarm again the next time it fails.
                             books.recorder_fault &= error.is_some();
-                            books.store_fault().map_or(Input::Tick, Input::StoreFault)
+                            books
+                                .store_fault()
+                                .map(Input::StoreFault)
+                                .or_else(|| books.recorder_losses().map(Input::RecordsLost))
+                                .unwrap_or(Input::Tick)
                         }
                     }
                 }
@@ -323,9 +321,6 @@ pub fn start(
                 Ok(()) = telemetry.changed() => match *telemetry.borrow_and_update() {
                     Some(s) => {
                         let now_s = clock.now().as_secs_f64();
-                        if books.recording_open {
-                            books.rec.recorder.message(Topic::Telemetry, books.ns(clock), &TelemetryJson::from(&s.telemetry));
-                        }
                         if let Some(run_id) = books.run
                             && now_s - books.last_summary_s >= 1.0
                         {
@@ -365,23 +360,6 @@ pub fn start(
                     }
                     was_up = up;
                     if up { Input::LinkUp } else { Input::LinkDown }
-                }
-                frame = next_raw(&mut raw_frames) => {
-                    match frame {
-                        Ok(f) if books.recording_open => {
-                            let ns = books.rec.timeline.ns_at(f.at);
-                            // One byte of direction (1 up, 0 down), then the frame as on the wire.
-                            let mut data = Vec::with_capacity(f.bytes.len() + 1);
-                            data.push(u8::from(f.uplink));
-                            data.extend_from_slice(&f.bytes);
-                            books.rec.recorder.raw(Topic::RawFrames, ns, data);
-                        }
-                        Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
-                            tracing::warn!("recorder missed {n} raw frames");
-                        }
-                        _ => {}
-                    }
-                    continue;
                 }
                 ev = robot_events.recv() => {
                     if let Ok(e) = ev {
@@ -508,16 +486,6 @@ fn publish(
 ) {
     snap_tx.send_replace(core.snapshot());
     run_tx.send_if_modified(|r| std::mem::replace(r, books.run) != books.run);
-}
-
-/// The next raw frame, or never when not subscribed.
-async fn next_raw(
-    rx: &mut Option<tokio::sync::broadcast::Receiver<crate::link::RawFrame>>,
-) -> Result<crate::link::RawFrame, tokio::sync::broadcast::error::RecvError> {
-    match rx {
-        Some(r) => r.recv().await,
-        None => std::future::pending().await,
-    }
 }
 
 /// The next winch reading, or never without a winch.

@@ -53,6 +53,10 @@ pub(super) struct Books {
     pub(super) stopping: bool,
     /// Recordings being finished on blocking threads (awaited at shutdown, so none is cut).
     pub(super) closing: Vec<tokio::task::JoinHandle<()>>,
+    /// The link, told where to hand its frames and samples while a file is open.
+    pub(super) link: crate::link::LinkHandle,
+    /// The recorder's losses already raised as an alarm.
+    pub(super) recorder_lost_seen: u64,
 }
 
 impl Books {
@@ -74,6 +78,22 @@ impl Books {
                 format!("records could not be written and were dropped: {}", StoreHealth::describe(&h.lost))
             }
         })
+    }
+
+    /// New recorder losses to raise: the count since the station started, by topic (the
+    /// alarm is raised once while active; `/metrics` and each file's row keep counting).
+    pub(super) fn recorder_losses(&mut self) -> Option<String> {
+        let lost = self.rec.recorder.lost_total();
+        if lost <= self.recorder_lost_seen {
+            return None;
+        }
+        self.recorder_lost_seen = lost;
+        let h = self.rec.recorder.health();
+        Some(format!(
+            "records lost: {} messages not recorded ({}); the recorder fell behind or could not write",
+            h.lost,
+            h.describe_lost()
+        ))
     }
 
     pub(super) fn at_ms(&self, clock: Clock) -> i64 {
@@ -107,6 +127,8 @@ impl Books {
                         at_ms,
                         bytes: r.bytes as i64,
                         state: RecordingState::Closed,
+                        messages: Some(r.messages as i64),
+                        lost_messages: Some(r.lost_messages as i64),
                     });
                 }
                 // (Unclean: left `open`, so the next start repairs it.)
@@ -118,6 +140,11 @@ impl Books {
             }),
         );
         self.recording_open = true;
+        // After the open (the same queue): every frame and sample from here on is this file's.
+        self.link.set_tap(Some(crate::link::Tap {
+            recorder: self.rec.recorder.clone(),
+            timeline: self.rec.timeline,
+        }));
         let at_ms = self.at_ms(clock);
         self.rec.store.record(Record::RecordingOpened {
             run_id: run,
@@ -131,19 +158,21 @@ impl Books {
         if !std::mem::take(&mut self.recording_open) {
             return None;
         }
+        // Before the close (the same queue), so nothing tapped after it is taken for lost.
+        self.link.set_tap(None);
         let rec = self.rec.recorder.clone();
         let store = self.rec.store.clone();
         let at_ms = self.at_ms(clock);
         let run = self.run?;
         let mut path = self.part_path(run, self.part - 1);
         Some(tokio::task::spawn_blocking(move || {
-            let (bytes, state) = match rec.close_and_wait() {
+            let (bytes, state, messages, lost) = match rec.close_and_wait() {
                 Ok(c) => {
                     // After rotations the last file is a later part than the one opened.
                     if !c.path.as_os_str().is_empty() {
                         path = c.path;
                     }
-                    (c.bytes as i64, RecordingState::Closed)
+                    (c.bytes as i64, RecordingState::Closed, c.messages as i64, c.lost_messages as i64)
                 }
                 Err(e) => {
                     // Not a finished file (a full disk, say): left `open`, so the next start
@@ -155,7 +184,14 @@ impl Books {
                     return;
                 }
             };
-            store.record(Record::RecordingClosed { path: path.display().to_string(), at_ms, bytes, state });
+            store.record(Record::RecordingClosed {
+                path: path.display().to_string(),
+                at_ms,
+                bytes,
+                state,
+                messages: Some(messages),
+                lost_messages: Some(lost),
+            });
         }))
     }
 

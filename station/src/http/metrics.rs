@@ -254,12 +254,14 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
             "MCAP messages written",
             &one(h.written as f64),
         );
+        let lost: Vec<(String, f64)> =
+            h.lost_by_topic.iter().map(|(t, n)| (format!("topic=\"{t}\""), *n as f64)).collect();
         metric(
             &mut out,
-            "station_recorder_dropped_total",
+            "station_recorder_lost_messages_total",
             "counter",
-            "MCAP messages dropped (writer behind)",
-            &one(h.dropped as f64),
+            "MCAP messages lost, by topic: queued beyond the bound (writer behind) or not written (write failed)",
+            &lost,
         );
         metric(
             &mut out,

@@ -14,7 +14,7 @@ use std::collections::HashMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -39,7 +39,37 @@ pub enum Topic {
 }
 
 impl Topic {
-    fn name(self) -> &'static str {
+    /// Every topic, in the order of their counters.
+    pub const ALL: [Topic; 7] = [
+        Topic::Telemetry,
+        Topic::Winch,
+        Topic::Control,
+        Topic::Alarm,
+        Topic::Command,
+        Topic::RobotEvent,
+        Topic::RawFrames,
+    ];
+
+    fn index(self) -> usize {
+        self as usize
+    }
+
+    /// The topic's snake_case kind (the `topic` label in `/metrics`, the keys of the counts in
+    /// an MCAP's `recorder` metadata and in the loss alarm).
+    pub fn kind(self) -> &'static str {
+        match self {
+            Topic::Telemetry => "telemetry",
+            Topic::Winch => "winch",
+            Topic::Control => "control",
+            Topic::Alarm => "alarm",
+            Topic::Command => "command",
+            Topic::RobotEvent => "robot_event",
+            Topic::RawFrames => "raw_frames",
+        }
+    }
+
+    /// The MCAP topic.
+    pub fn name(self) -> &'static str {
         match self {
             Topic::Telemetry => "/robot/telemetry",
             Topic::Winch => "/winch",
@@ -73,15 +103,34 @@ pub struct Rotated {
     pub next: PathBuf,
     /// The log time of the message that filled it (UNIX ns).
     pub at_ns: u64,
+    /// Messages written to it.
+    pub messages: u64,
+    /// Messages of its time that were lost.
+    pub lost_messages: u64,
 }
 
 /// Told of every rotation, on the writer thread (must not block).
 pub type OnRotate = Box<dyn Fn(Rotated) + Send>;
 
 enum Job {
-    Open { path: PathBuf, schemas: Vec<(Topic, serde_json::Value)>, on_rotate: Option<OnRotate> },
-    Message { topic: Topic, log_time_ns: u64, data: Vec<u8> },
-    Close { done: Option<std::sync::mpsc::Sender<Result<Closed, String>>> },
+    Open {
+        path: PathBuf,
+        schemas: Vec<(Topic, serde_json::Value)>,
+        on_rotate: Option<OnRotate>,
+    },
+    Message {
+        topic: Topic,
+        log_time_ns: u64,
+        data: Vec<u8>,
+    },
+    /// A telemetry sample, turned into JSON on the writer's thread (not on the link's).
+    Telemetry {
+        log_time_ns: u64,
+        sample: Box<protocol::Telemetry>,
+    },
+    Close {
+        done: Option<std::sync::mpsc::Sender<Result<Closed, String>>>,
+    },
 }
 
 /// The last file of a recording, finished.
@@ -91,17 +140,33 @@ pub struct Closed {
     pub path: PathBuf,
     /// Its size, bytes.
     pub bytes: u64,
+    /// Messages written to it.
+    pub messages: u64,
+    /// Messages of its time that were lost (the writer behind, a write that failed).
+    pub lost_messages: u64,
 }
 
-/// Health of the recorder, read by the control loop.
+/// Health of the recorder, read by the control loop and `/metrics`.
 #[derive(Debug, Clone, Default)]
 pub struct RecorderHealth {
     /// The first write error since the last open, if any.
     pub error: Option<String>,
-    /// Messages dropped because the writer fell behind.
-    pub dropped: u64,
-    /// Messages written.
+    /// Messages lost since the station started: queued beyond the bound (the writer behind),
+    /// or not written (a write that failed, a file that could not be opened).
+    pub lost: u64,
+    /// Messages written since the station started.
     pub written: u64,
+    /// Losses by topic ([`Topic::kind`]), every topic listed.
+    pub lost_by_topic: Vec<(&'static str, u64)>,
+}
+
+impl RecorderHealth {
+    /// The losses in words, by topic (those with none left out): `telemetry 12, raw_frames 40`.
+    pub fn describe_lost(&self) -> String {
+        let parts: Vec<String> =
+            self.lost_by_topic.iter().filter(|(_, n)| *n > 0).map(|(t, n)| format!("{t} {n}")).collect();
+        if parts.is_empty() { "none".into() } else { parts.join(", ") }
+    }
 }
 
 /// Settings.
@@ -115,9 +180,39 @@ pub struct RecorderConfig {
     pub queue: usize,
 }
 
+/// Messages queued at most by default: about 20 s of a 100 000 frames/s flood's bursts, some
+/// 60 MB at the most (a queued message holds its frame or sample, not its JSON).
+pub const QUEUE_DEFAULT: usize = 262_144;
+
 impl Default for RecorderConfig {
     fn default() -> Self {
-        RecorderConfig { rotate_bytes: 256 * 1024 * 1024, flush_every: Duration::from_secs(1), queue: 8192 }
+        RecorderConfig {
+            rotate_bytes: 256 * 1024 * 1024,
+            flush_every: Duration::from_secs(1),
+            queue: QUEUE_DEFAULT,
+        }
+    }
+}
+
+/// The recorder's counters, by topic: shared by the senders (losses at the queue) and the
+/// writer (messages written, and lost to write errors).
+#[derive(Default)]
+struct Counters {
+    written: [AtomicU64; 7],
+    lost: [AtomicU64; 7],
+}
+
+impl Counters {
+    fn lose(&self, topic: Topic) {
+        self.lost[topic.index()].fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn lost_total(&self) -> u64 {
+        self.lost.iter().map(|c| c.load(Ordering::Relaxed)).sum()
+    }
+
+    fn written_total(&self) -> u64 {
+        self.written.iter().map(|c| c.load(Ordering::Relaxed)).sum()
     }
 }
 
@@ -132,26 +227,46 @@ pub struct Recorder {
     queued: Arc<AtomicUsize>,
     /// The bound.
     queue: usize,
-    health: Arc<Mutex<RecorderHealth>>,
+    counters: Arc<Counters>,
+    error: Arc<Mutex<Option<String>>>,
 }
 
 impl Recorder {
     /// Start the writer thread.
     pub fn start(cfg: RecorderConfig) -> Recorder {
         let (tx, rx) = channel();
-        let health = Arc::new(Mutex::new(RecorderHealth::default()));
+        let error = Arc::new(Mutex::new(None));
+        let counters = Arc::new(Counters::default());
         let queued = Arc::new(AtomicUsize::new(0));
-        let (h, q, queue) = (health.clone(), queued.clone(), cfg.queue);
+        let (e, c, q, queue) = (error.clone(), counters.clone(), queued.clone(), cfg.queue);
         std::thread::Builder::new()
             .name("mcap-writer".into())
-            .spawn(move || writer_thread(rx, h, q, cfg))
+            .spawn(move || writer_thread(rx, e, c, q, cfg))
             .expect("spawn the MCAP writer");
-        Recorder { tx, queued, queue, health }
+        Recorder { tx, queued, queue, counters, error }
     }
 
     /// Current health.
     pub fn health(&self) -> RecorderHealth {
-        self.health.lock().expect("health").clone()
+        RecorderHealth {
+            error: self.error.lock().expect("recorder error").clone(),
+            lost: self.counters.lost_total(),
+            written: self.counters.written_total(),
+            lost_by_topic: Topic::ALL
+                .iter()
+                .map(|t| (t.kind(), self.counters.lost[t.index()].load(Ordering::Relaxed)))
+                .collect(),
+        }
+    }
+
+    /// The first write error since the last open (cheap: for a check every control period).
+    pub fn error(&self) -> Option<String> {
+        self.error.lock().expect("recorder error").clone()
+    }
+
+    /// Messages lost since the station started (cheap: for a check every control period).
+    pub fn lost_total(&self) -> u64 {
+        self.counters.lost_total()
     }
 
     /// Open a recording at `path` with the standard channels. Never blocks.
@@ -174,11 +289,19 @@ impl Recorder {
 
     /// Queue pre-encoded bytes. Never blocks.
     pub fn raw(&self, topic: Topic, log_time_ns: u64, data: Vec<u8>) {
-        if self.queued.fetch_add(1, Ordering::Relaxed) >= self.queue
-            || self.tx.send(Job::Message { topic, log_time_ns, data }).is_err()
-        {
+        self.queue_job(topic, Job::Message { topic, log_time_ns, data });
+    }
+
+    /// Queue a telemetry sample (`/robot/telemetry`, as [`crate::views::TelemetryJson`]); the
+    /// JSON is made on the writer's thread. Never blocks.
+    pub fn telemetry(&self, log_time_ns: u64, sample: &protocol::Telemetry) {
+        self.queue_job(Topic::Telemetry, Job::Telemetry { log_time_ns, sample: Box::new(*sample) });
+    }
+
+    fn queue_job(&self, topic: Topic, job: Job) {
+        if self.queued.fetch_add(1, Ordering::Relaxed) >= self.queue || self.tx.send(job).is_err() {
             self.queued.fetch_sub(1, Ordering::Relaxed);
-            self.health.lock().expect("health").dropped += 1;
+            self.counters.lose(topic);
         }
     }
 
@@ -244,6 +367,41 @@ struct Open {
     seq: u32,
     bytes: u64,
     last_flush: Instant,
+    /// This file's counts: written by topic, and the losses counter when it opened.
+    file: FileCounts,
+}
+
+/// What one file holds and what was lost in its time, for its `recorder` metadata record.
+#[derive(Default)]
+struct FileCounts {
+    written: [u64; 7],
+    lost_at_open: [u64; 7],
+}
+
+impl FileCounts {
+    fn starting(counters: &Counters) -> FileCounts {
+        FileCounts {
+            written: [0; 7],
+            lost_at_open: std::array::from_fn(|i| counters.lost[i].load(Ordering::Relaxed)),
+        }
+    }
+
+    fn lost(&self, counters: &Counters) -> [u64; 7] {
+        std::array::from_fn(|i| counters.lost[i].load(Ordering::Relaxed).saturating_sub(self.lost_at_open[i]))
+    }
+
+    /// The `recorder` metadata record: messages written and lost, in all and by topic.
+    fn metadata(&self, counters: &Counters) -> mcap::records::Metadata {
+        let lost = self.lost(counters);
+        let mut m = std::collections::BTreeMap::new();
+        m.insert("messages".to_string(), self.written.iter().sum::<u64>().to_string());
+        m.insert("lost_messages".to_string(), lost.iter().sum::<u64>().to_string());
+        for t in Topic::ALL {
+            m.insert(format!("messages.{}", t.kind()), self.written[t.index()].to_string());
+            m.insert(format!("lost_messages.{}", t.kind()), lost[t.index()].to_string());
+        }
+        mcap::records::Metadata { name: "recorder".into(), metadata: m }
+    }
 }
 
 fn create(
@@ -272,6 +430,13 @@ fn create(
     Ok((w, channels))
 }
 
+/// Finish a file: its `recorder` metadata (what it holds, what was lost), summary and footer.
+fn finish(o: &mut Open, counters: &Counters) -> mcap::McapResult<()> {
+    o.writer.write_metadata(&o.file.metadata(counters))?;
+    o.writer.finish()?;
+    Ok(())
+}
+
 fn part_path(base: &Path, part: u32) -> PathBuf {
     if part == 0 {
         base.to_path_buf()
@@ -283,16 +448,19 @@ fn part_path(base: &Path, part: u32) -> PathBuf {
 
 fn writer_thread(
     rx: Receiver<Job>,
-    health: Arc<Mutex<RecorderHealth>>,
+    error: Arc<Mutex<Option<String>>>,
+    counters: Arc<Counters>,
     queued: Arc<AtomicUsize>,
     cfg: RecorderConfig,
 ) {
     let mut open: Option<Open> = None;
+    // A recording was opened and not closed: a message with no file to go to is lost.
+    let mut expecting = false;
     let fail = |e: &dyn std::fmt::Display| {
-        let mut h = health.lock().expect("health");
-        if h.error.is_none() {
+        let mut h = error.lock().expect("recorder error");
+        if h.is_none() {
             tracing::error!("MCAP recording failed: {e}");
-            h.error = Some(e.to_string());
+            *h = Some(e.to_string());
         }
     };
     // mcap's errors hide their cause (the OS's "No space left on device") in `source()`.
@@ -308,7 +476,7 @@ fn writer_thread(
     loop {
         let job = match rx.recv_timeout(cfg.flush_every) {
             Ok(j) => {
-                if matches!(j, Job::Message { .. }) {
+                if matches!(j, Job::Message { .. } | Job::Telemetry { .. }) {
                     queued.fetch_sub(1, Ordering::Relaxed);
                 }
                 Some(j)
@@ -316,12 +484,19 @@ fn writer_thread(
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         };
-        match job {
+        let message = match job {
+            Some(Job::Message { topic, log_time_ns, data }) => Some((topic, log_time_ns, data)),
+            Some(Job::Telemetry { log_time_ns, sample }) => Some((
+                Topic::Telemetry,
+                log_time_ns,
+                serde_json::to_vec(&crate::views::TelemetryJson::from(&*sample)).expect("JSON"),
+            )),
             Some(Job::Open { path, schemas, on_rotate }) => {
                 if let Some(mut o) = open.take() {
-                    let _ = o.writer.finish();
+                    let _ = finish(&mut o, &counters);
                 }
-                health.lock().expect("health").error = None;
+                expecting = true;
+                *error.lock().expect("recorder error") = None;
                 match create(&path, &schemas) {
                     Ok((writer, channels)) => {
                         open = Some(Open {
@@ -335,65 +510,32 @@ fn writer_thread(
                             seq: 0,
                             bytes: 0,
                             last_flush: Instant::now(),
+                            file: FileCounts::starting(&counters),
                         })
                     }
                     Err(e) => fail(&chain(&e)),
                 }
-            }
-            Some(Job::Message { topic, log_time_ns, data }) => {
-                let Some(o) = open.as_mut() else { continue };
-                let header = mcap::records::MessageHeader {
-                    channel_id: o.channels[&topic],
-                    sequence: o.seq,
-                    log_time: log_time_ns,
-                    publish_time: log_time_ns,
-                };
-                o.seq = o.seq.wrapping_add(1);
-                o.bytes += data.len() as u64 + 32;
-                match o.writer.write_to_known_channel(&header, &data) {
-                    Ok(()) => health.lock().expect("health").written += 1,
-                    Err(e) => fail(&chain(&e)),
-                }
-                if o.bytes > cfg.rotate_bytes {
-                    // Rotate: finish this file, continue in the next part, and say so.
-                    let clean = match o.writer.finish() {
-                        Ok(_) => true,
-                        Err(e) => {
-                            fail(&chain(&e));
-                            false
-                        }
-                    };
-                    o.part += 1;
-                    let next = part_path(&o.path, o.part);
-                    match create(&next, &o.schemas) {
-                        Ok((w, c)) => {
-                            o.writer = w;
-                            o.channels = c;
-                            o.bytes = 0;
-                            let finished = std::mem::replace(&mut o.current, next.clone());
-                            if let Some(tell) = &o.on_rotate {
-                                let bytes = std::fs::metadata(&finished).map_or(0, |m| m.len());
-                                tell(Rotated { finished, bytes, clean, next, at_ns: log_time_ns });
-                            }
-                        }
-                        Err(e) => {
-                            fail(&chain(&e));
-                            open = None;
-                        }
-                    }
-                }
+                None
             }
             Some(Job::Close { done }) => {
+                expecting = false;
                 let result = match open.take() {
                     Some(mut o) => {
-                        let r = o.writer.finish().map_err(|e| chain(&e));
+                        let lost = o.file.lost(&counters).iter().sum();
+                        let messages = o.file.written.iter().sum();
+                        let r = finish(&mut o, &counters).map_err(|e| chain(&e));
                         drop(o.writer);
-                        r.and_then(|_| {
+                        r.and_then(|()| {
                             std::fs::metadata(&o.current).map(|m| m.len()).map_err(|e| e.to_string())
                         })
-                        .map(|bytes| Closed { path: o.current.clone(), bytes })
+                        .map(|bytes| Closed {
+                            path: o.current.clone(),
+                            bytes,
+                            messages,
+                            lost_messages: lost,
+                        })
                     }
-                    None => Ok(Closed { path: PathBuf::new(), bytes: 0 }),
+                    None => Ok(Closed { path: PathBuf::new(), bytes: 0, messages: 0, lost_messages: 0 }),
                 };
                 if let Err(e) = &result {
                     fail(e);
@@ -401,8 +543,76 @@ fn writer_thread(
                 if let Some(d) = done {
                     let _ = d.send(result);
                 }
+                None
             }
-            None => {}
+            None => None,
+        };
+        if let Some((topic, log_time_ns, data)) = message {
+            match open.as_mut() {
+                // Between recordings (a frame tapped as the run closed): nobody's record.
+                None if !expecting => {}
+                // The file could not be opened, or was lost at a rotation.
+                None => counters.lose(topic),
+                Some(o) => {
+                    let header = mcap::records::MessageHeader {
+                        channel_id: o.channels[&topic],
+                        sequence: o.seq,
+                        log_time: log_time_ns,
+                        publish_time: log_time_ns,
+                    };
+                    o.seq = o.seq.wrapping_add(1);
+                    o.bytes += data.len() as u64 + 32;
+                    match o.writer.write_to_known_channel(&header, &data) {
+                        Ok(()) => {
+                            o.file.written[topic.index()] += 1;
+                            counters.written[topic.index()].fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(e) => {
+                            counters.lose(topic);
+                            fail(&chain(&e));
+                        }
+                    }
+                    if o.bytes > cfg.rotate_bytes {
+                        // Rotate: finish this file, continue in the next part, and say so.
+                        let messages = o.file.written.iter().sum();
+                        let lost_messages = o.file.lost(&counters).iter().sum();
+                        let clean = match finish(o, &counters) {
+                            Ok(()) => true,
+                            Err(e) => {
+                                fail(&chain(&e));
+                                false
+                            }
+                        };
+                        o.part += 1;
+                        let next = part_path(&o.path, o.part);
+                        match create(&next, &o.schemas) {
+                            Ok((w, c)) => {
+                                o.writer = w;
+                                o.channels = c;
+                                o.bytes = 0;
+                                o.file = FileCounts::starting(&counters);
+                                let finished = std::mem::replace(&mut o.current, next.clone());
+                                if let Some(tell) = &o.on_rotate {
+                                    let bytes = std::fs::metadata(&finished).map_or(0, |m| m.len());
+                                    tell(Rotated {
+                                        finished,
+                                        bytes,
+                                        clean,
+                                        next,
+                                        at_ns: log_time_ns,
+                                        messages,
+                                        lost_messages,
+                                    });
+                                }
+                            }
+                            Err(e) => {
+                                fail(&chain(&e));
+                                open = None;
+                            }
+                        }
+                    }
+                }
+            }
         }
         if let Some(o) = open.as_mut()
             && o.last_flush.elapsed() >= cfg.flush_every
@@ -414,7 +624,7 @@ fn writer_thread(
         }
     }
     if let Some(mut o) = open.take() {
-        let _ = o.writer.finish();
+        let _ = finish(&mut o, &counters);
     }
 }
 

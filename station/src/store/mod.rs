@@ -99,6 +99,10 @@ pub enum Record {
         bytes: i64,
         /// `closed` or `repaired`.
         state: RecordingState,
+        /// Messages the file holds.
+        messages: Option<i64>,
+        /// Messages lost in its time (unknown for a repaired file).
+        lost_messages: Option<i64>,
     },
     /// Answer once everything before this is committed (or at once with why it cannot be).
     Flush(oneshot::Sender<Result<(), String>>),
@@ -237,6 +241,11 @@ pub struct RecordingRow {
     pub bytes: Option<i64>,
     /// Its state.
     pub state: RecordingState,
+    /// Messages the file holds (set when it is closed or repaired).
+    pub messages: Option<i64>,
+    /// Messages lost in its time: the recorder's queue full or a write that failed (set when
+    /// it is closed; unknown for a file repaired after a crash).
+    pub lost_messages: Option<i64>,
 }
 
 /// The store: a pool for reads, a channel to the writer.
@@ -429,7 +438,7 @@ impl Store {
     /// One recording.
     pub async fn recording(&self, id: RecordingId) -> Result<Option<RecordingRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state FROM recordings WHERE id = ?1",
+            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state, messages, lost_messages FROM recordings WHERE id = ?1",
         )
         .bind(id)
         .fetch_all(&self.pool)
@@ -441,7 +450,7 @@ impl Store {
     /// A run's recordings.
     pub async fn recordings(&self, run_id: RunId) -> Result<Vec<RecordingRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state FROM recordings WHERE run_id = ?1 ORDER BY id",
+            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state, messages, lost_messages FROM recordings WHERE run_id = ?1 ORDER BY id",
         )
         .bind(run_id)
         .fetch_all(&self.pool)
@@ -451,7 +460,7 @@ impl Store {
     /// Recordings still marked open (their writer died).
     pub async fn open_recordings(&self) -> Result<Vec<RecordingRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state FROM recordings WHERE state = 'open'",
+            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state, messages, lost_messages FROM recordings WHERE state = 'open'",
         )
         .fetch_all(&self.pool)
         .await?)
@@ -617,14 +626,19 @@ pub(crate) async fn write_batch<'a>(
                     .execute(&mut *tx)
                     .await?;
             }
-            Record::RecordingClosed { path, at_ms, bytes, state } => {
-                sqlx::query("UPDATE recordings SET ended_at_ms = ?2, bytes = ?3, state = ?4 WHERE path = ?1")
-                    .bind(path)
-                    .bind(at_ms)
-                    .bind(bytes)
-                    .bind(state)
-                    .execute(&mut *tx)
-                    .await?;
+            Record::RecordingClosed { path, at_ms, bytes, state, messages, lost_messages } => {
+                sqlx::query(
+                    "UPDATE recordings SET ended_at_ms = ?2, bytes = ?3, state = ?4, messages = ?5, \
+                     lost_messages = ?6 WHERE path = ?1",
+                )
+                .bind(path)
+                .bind(at_ms)
+                .bind(bytes)
+                .bind(state)
+                .bind(messages)
+                .bind(lost_messages)
+                .execute(&mut *tx)
+                .await?;
             }
             Record::Flush(_) => {}
         }
