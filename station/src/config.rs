@@ -9,11 +9,14 @@ use std::path::PathBuf;
 #[derive(Parser, Debug, Clone)]
 #[command(version, about)]
 pub struct Config {
+    /// Print the HTTP API's OpenAPI document (as `/api/v1/openapi.json` serves it) and exit.
+    #[arg(long)]
+    pub print_openapi: bool,
     /// Run the robot simulator embedded in this process (no hardware needed).
     #[arg(long, env = "STATION_SIM", conflicts_with = "link")]
     pub sim: bool,
     /// The robot's link: serial:PATH[@BAUD] or tcp:HOST:PORT.
-    #[arg(long, env = "STATION_LINK", required_unless_present = "sim")]
+    #[arg(long, env = "STATION_LINK", required_unless_present_any = ["sim", "print_openapi"])]
     pub link: Option<LinkAddr>,
     /// Address of the HTTP API and dashboard (port 0 picks a free port).
     #[arg(long, env = "STATION_HTTP", default_value = "127.0.0.1:8080")]

@@ -19,6 +19,11 @@ async fn main() -> anyhow::Result<()> {
         libc::umask(0o077);
     }
     let config = Config::parse();
+    if config.print_openapi {
+        serde_json::to_writer_pretty(std::io::stdout(), &station::http::openapi())?;
+        println!();
+        return Ok(());
+    }
     let shutdown = CancellationToken::new();
     let station = Station::start(config, shutdown.clone()).await?;
     // The one line scripts and tests read: where to point a browser.

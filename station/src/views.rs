@@ -162,7 +162,7 @@ pub struct ControlJson {
     /// The robot link is up.
     pub link_up: bool,
     /// The winch mode the operator chose: `auto`, `tension`, `lock`, or `{"manual": m/s}`.
-    #[schema(value_type = Object)]
+    #[schema(value_type = serde_json::Value)]
     pub winch_mode: WinchModeJson,
     /// Latest traction assessment.
     pub traction: Option<TractionJson>,

@@ -146,7 +146,12 @@ fn json_detail<T: serde::Serialize>(b: &T) -> String {
 #[derive(Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TakeLease {
-    /// Why (in the audit log and shown to others).
+    /// Why (in the audit log and shown to others; 1–500 characters).
+    #[schema(
+        min_length = 1,
+        max_length = 500,
+        pattern = "^[^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*[^\\s\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069][^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*$"
+    )]
     reason: String,
     /// An admin breaks another's lease.
     #[serde(default, rename = "break")]
@@ -229,6 +234,7 @@ async fn estop(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>,
 #[serde(deny_unknown_fields)]
 pub struct Drive {
     /// m/min, positive into the pipe, |v| ≤ 5.
+    #[schema(minimum = -5.0, maximum = 5.0)]
     velocity_m_min: f64,
 }
 
@@ -280,8 +286,10 @@ pub struct Preload {
     /// Which frame.
     frame: Frame,
     /// Spring compression to hold, mm (0–60).
+    #[schema(minimum = 0.0, maximum = 60.0)]
     compression_mm: Option<f64>,
     /// Mean wall force per wheel to hold, N (0–5000).
+    #[schema(minimum = 0.0, maximum = 5000.0)]
     normal_force_n: Option<f64>,
 }
 
@@ -327,6 +335,7 @@ async fn preload(
 #[serde(deny_unknown_fields)]
 pub struct Arm {
     /// rpm: 0 (off) or 10–30.
+    #[schema(minimum = 0.0, maximum = 30.0)]
     rpm: f64,
 }
 
@@ -356,6 +365,7 @@ pub struct Jet {
     on: bool,
     /// Target pressure, bar (0–200; above 0 when `on`).
     #[serde(default)]
+    #[schema(minimum = 0.0, maximum = 200.0)]
     pressure_bar: f64,
 }
 
@@ -404,6 +414,7 @@ pub struct Winch {
     /// Mode.
     mode: WinchModeName,
     /// Line speed for `manual`, m/min, positive pays out (|v| ≤ 10).
+    #[schema(minimum = -10.0, maximum = 10.0)]
     speed_m_min: Option<f64>,
 }
 
@@ -448,9 +459,15 @@ async fn winch(
 #[derive(Deserialize, ToSchema, Debug, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClearFailsafes {
-    /// Failsafe names, as `/status` lists them (e.g. `emergency_stop`).
+    /// Failsafe names, as `/status` lists them (e.g. `emergency_stop`); at least one.
+    #[schema(min_items = 1)]
     failsafes: Vec<String>,
-    /// Why it is safe to go on (audited).
+    /// Why it is safe to go on (audited; 1–500 characters).
+    #[schema(
+        min_length = 1,
+        max_length = 500,
+        pattern = "^[^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*[^\\s\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069][^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*$"
+    )]
     reason: String,
 }
 
@@ -493,7 +510,12 @@ async fn clear_failsafes(
 #[derive(Deserialize, ToSchema, Debug)]
 #[serde(deny_unknown_fields)]
 pub struct ClearAlarm {
-    /// Why it is safe to go on (audited, and in the alarm's cleared event).
+    /// Why it is safe to go on (audited, and in the alarm's cleared event; 1–500 characters).
+    #[schema(
+        min_length = 1,
+        max_length = 500,
+        pattern = "^[^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*[^\\s\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069][^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*$"
+    )]
     reason: String,
 }
 

@@ -29,12 +29,15 @@ pub const MAX_PIPELINE_M: f64 = 1500.0;
 pub struct ApiSection {
     /// Length along the pipe, m (0.1–1500); a bend's is R·φ (leave it out).
     #[serde(default)]
+    #[schema(minimum = 0.0, maximum = 1500.0)]
     pub length_m: f64,
     /// Inner diameter, mm (1200–1400).
+    #[schema(minimum = 1200.0, maximum = 1400.0)]
     pub diameter_mm: f64,
     /// Slope, degrees, positive climbs away from the entrance (−45…45); a bend's follows from
     /// the section before it, and a straight after a vertical bend carries the slope it ends on.
     #[serde(default)]
+    #[schema(minimum = -45.0, maximum = 45.0)]
     pub slope_deg: f64,
     /// A bend's angle, degrees (1–180).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -46,6 +49,7 @@ pub struct ApiSection {
     pub bend_radius_m: Option<f64>,
     /// A bend's plane: `left`, `right` (horizontal), `crest` or `sag` (vertical).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(pattern = "^(left|right|crest|sag)$")]
     pub bend_plane: Option<String>,
     /// The tether's friction on this section (0–1; default the robot's 0.06; tuberculated
     /// cast iron is nearer 0.3).
@@ -73,9 +77,15 @@ pub struct BendJson {
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NewPipeline {
-    /// Name.
+    /// Name (1–100 characters).
+    #[schema(
+        min_length = 1,
+        max_length = 100,
+        pattern = "^[^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*[^\\s\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069][^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*$"
+    )]
     pub name: String,
-    /// Sections from the entrance outwards.
+    /// Sections from the entrance outwards (1–1000; at most 1500 m in all).
+    #[schema(min_items = 1, max_items = 1000)]
     pub sections: Vec<ApiSection>,
 }
 
@@ -185,6 +195,11 @@ pub fn validate_pipeline(b: &NewPipeline) -> Result<Profile, ApiError> {
     super::control::text("name", &b.name, "a name", super::control::NAME_MAX_CHARS)?;
     let mut sections = Vec::with_capacity(b.sections.len());
     for (i, s) in b.sections.iter().enumerate() {
+        // Every section's slope is within the limits, a bend's too (its own follows from the
+        // section before it, but what is stored and echoed back must not say otherwise).
+        let max_slope = domain::profile::MAX_SLOPE_DEG;
+        super::control::within(format!("sections[{i}].slope_deg"), s.slope_deg, -max_slope, max_slope)?;
+        super::control::within(format!("sections[{i}].length_m"), s.length_m, 0.0, MAX_PIPELINE_M)?;
         let bend_plane = match &s.bend_plane {
             None => None,
             Some(name) => {
@@ -284,31 +299,40 @@ pub enum ApiStep {
     /// Drive to a chainage.
     Advance {
         /// m, inside the pipeline.
+        #[schema(minimum = 0.0, maximum = 1500.0)]
         to_m: f64,
         /// m/min, 0.1–5.
+        #[schema(minimum = 0.1, maximum = 5.0)]
         speed_m_min: f64,
     },
     /// Clean a section: drive from `from_m` to `to_m` with the arm and the jet on.
     Clean {
         /// m, inside the pipeline.
+        #[schema(minimum = 0.0, maximum = 1500.0)]
         from_m: f64,
         /// m, from `from_m` to the pipeline's end.
+        #[schema(minimum = 0.0, maximum = 1500.0)]
         to_m: f64,
         /// m/min, 0.1–5.
+        #[schema(minimum = 0.1, maximum = 5.0)]
         speed_m_min: f64,
         /// rpm, 10–30.
+        #[schema(minimum = 10.0, maximum = 30.0)]
         arm_rpm: f64,
         /// bar, 0–200.
+        #[schema(minimum = 0.0, maximum = 200.0)]
         jet_pressure_bar: f64,
     },
     /// Wait.
     Hold {
         /// s, 0–86400.
+        #[schema(minimum = 0.0, maximum = 86400.0)]
         secs: f64,
     },
     /// Reverse to the entrance.
     Return {
         /// m/min, 0.1–5.
+        #[schema(minimum = 0.1, maximum = 5.0)]
         speed_m_min: f64,
     },
 }
@@ -356,7 +380,12 @@ pub fn validate(steps: &[ApiStep], length_m: f64) -> Result<Vec<Step>, ApiError>
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NewMission {
-    /// Name.
+    /// Name (1–100 characters).
+    #[schema(
+        min_length = 1,
+        max_length = 100,
+        pattern = "^[^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*[^\\s\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069][^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*$"
+    )]
     pub name: String,
     /// The pipeline it runs in.
     pub pipeline_id: PipelineId,
@@ -471,6 +500,11 @@ pub struct Started {
 pub struct StartMission {
     /// Start although the dry run stalls or browns out: why (audited; 1–500 characters).
     #[serde(default)]
+    #[schema(
+        min_length = 1,
+        max_length = 500,
+        pattern = "^[^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*[^\\s\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069][^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*$"
+    )]
     pub override_reason: Option<String>,
 }
 
@@ -615,4 +649,36 @@ pub(super) fn router() -> OpenApiRouter<AppState> {
         .routes(routes!(get_mission))
         .routes(routes!(start))
         .routes(routes!(dry_run))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pipeline(section: serde_json::Value) -> Result<Profile, ApiError> {
+        let b: NewPipeline =
+            serde_json::from_value(serde_json::json!({"name": "p", "sections": [section]})).unwrap();
+        validate_pipeline(&b)
+    }
+
+    /// Found by schemathesis: a bend's slope and length are not its own (they follow from the
+    /// section before it and from R·φ), so out-of-range ones were stored and echoed back.
+    #[test]
+    fn a_bends_slope_and_length_are_held_to_the_limits_too() {
+        let bend = |slope: f64, length: f64| {
+            serde_json::json!({"diameter_mm": 1200.0, "slope_deg": slope, "length_m": length,
+                "bend_deg": 1.0, "bend_radius_m": 2.0, "bend_plane": "left"})
+        };
+        assert!(pipeline(bend(0.0, 0.0)).is_ok());
+        match pipeline(bend(-46.0, 0.0)) {
+            Err(ApiError::OutOfRange { field, min, max, .. }) => {
+                assert_eq!((field.as_str(), min, max), ("sections[0].slope_deg", -45.0, 45.0))
+            }
+            other => panic!("{other:?}"),
+        }
+        match pipeline(bend(0.0, -1.0)) {
+            Err(ApiError::OutOfRange { field, .. }) => assert_eq!(field, "sections[0].length_m"),
+            other => panic!("{other:?}"),
+        }
+    }
 }

@@ -179,10 +179,78 @@ fn api_parts() -> (OpenApiRouter<AppState>, OpenApiRouter<AppState>) {
 /// The OpenAPI document of every route the app serves.
 pub fn openapi() -> utoipa::openapi::OpenApi {
     let (limited, unlimited) = api_parts();
-    OpenApiRouter::with_openapi(Doc::openapi())
+    let mut doc = OpenApiRouter::with_openapi(Doc::openapi())
         .nest("/api/v1", limited.merge(unlimited))
         .merge(dashboard::router())
-        .into_openapi()
+        .into_openapi();
+    describe_responses(&mut doc);
+    doc
+}
+
+/// Every response gets its description (OpenAPI requires one): a status means the same on
+/// every route, so it is said once, here, unless the route said more.
+fn describe_responses(doc: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::RefOr;
+    for (path, item) in doc.paths.paths.iter_mut() {
+        let has_id = path.contains('{');
+        let ops = [
+            &mut item.get,
+            &mut item.put,
+            &mut item.post,
+            &mut item.delete,
+            &mut item.options,
+            &mut item.head,
+            &mut item.patch,
+            &mut item.trace,
+        ];
+        for op in ops.into_iter().flatten() {
+            // A path parameter that does not parse (an id beyond i64, a word) is 422, as a
+            // bad field is.
+            if has_id && !op.responses.responses.contains_key("422") {
+                let body = utoipa::openapi::ContentBuilder::new()
+                    .schema(Some(utoipa::openapi::Ref::from_schema_name("ErrorBody")))
+                    .build();
+                op.responses.responses.insert(
+                    "422".into(),
+                    RefOr::T(
+                        utoipa::openapi::ResponseBuilder::new().content("application/json", body).build(),
+                    ),
+                );
+            }
+            for (status, r) in op.responses.responses.iter_mut() {
+                if let RefOr::T(r) = r
+                    && r.description.is_empty()
+                {
+                    r.description = status_meaning(status).into();
+                }
+            }
+        }
+    }
+}
+
+/// What a status means from this API (the error body's `error` says it in words; `field`,
+/// `min`, `max`, `code` and `reason` where they apply).
+fn status_meaning(status: &str) -> &'static str {
+    match status {
+        "200" => "done",
+        "201" => "created",
+        "401" => "no token, or one the station does not know",
+        "403" => "the token's role may not do this",
+        "404" => "no such thing",
+        "409" => {
+            "refused in the present state: the lease is someone else's or not taken (`code: lease_held`, `no_lease`), the control core or the robot refused (`code` and `reason`), or busy"
+        }
+        "413" => "the body is larger than the limit (`field: body`, `max` in bytes)",
+        "422" => {
+            "a field out of its limits or of the wrong kind, named with its limits (`field`, `min`, `max`)"
+        }
+        "429" => "too many requests from this client; `Retry-After` says when",
+        "502" => "the robot did not carry it out",
+        "503" => "the link to the robot is down; nothing was sent",
+        "504" => "the robot did not answer",
+        "507" => "the records cannot be written (a full disk): nothing was started (`code: storage`)",
+        _ => "see the body",
+    }
 }
 
 /// This document (OpenAPI 3.1).
@@ -247,4 +315,76 @@ pub fn app(state: AppState, limits: &HttpLimits) -> Router {
         );
     }
     app.with_state(state)
+}
+
+#[cfg(test)]
+mod tests {
+    /// What `control::text` accepts, as the OpenAPI schemas say it (a literal in each field's
+    /// attribute): at least one character that is not white space, and no control character
+    /// or bidirectional override anywhere.
+    const TEXT_PATTERN: &str = "^[^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*[^\\s\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069][^\\u0000-\\u001f\\u007f-\\u009f\\u200e\\u200f\\u061c\\u202a-\\u202e\\u2066-\\u2069]*$";
+
+    fn schemas(doc: &serde_json::Value, out: &mut Vec<(String, serde_json::Value)>, at: &str) {
+        match doc {
+            serde_json::Value::Object(m) => {
+                if m.contains_key("maxLength") {
+                    out.push((at.to_owned(), doc.clone()));
+                }
+                for (k, v) in m {
+                    schemas(v, out, &format!("{at}/{k}"));
+                }
+            }
+            serde_json::Value::Array(a) => a.iter().for_each(|v| schemas(v, out, at)),
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn every_typed_text_field_declares_the_limits_and_the_pattern_the_handlers_check() {
+        let doc = serde_json::to_value(super::openapi()).unwrap();
+        let mut found = Vec::new();
+        schemas(&doc, &mut found, "");
+        let names: Vec<&str> = found.iter().map(|(at, _)| at.rsplit('/').next().unwrap()).collect();
+        for field in ["reason", "name", "override_reason"] {
+            assert!(names.contains(&field), "{field} has no maxLength in {names:?}");
+        }
+        for (at, s) in &found {
+            assert_eq!(s["minLength"], 1, "{at}");
+            let max = s["maxLength"].as_u64().unwrap() as usize;
+            let expected = if at.ends_with("/name") {
+                super::control::NAME_MAX_CHARS
+            } else {
+                super::control::REASON_MAX_CHARS
+            };
+            assert_eq!(max, expected, "{at}");
+            assert_eq!(s["pattern"], TEXT_PATTERN, "{at}");
+        }
+    }
+
+    #[test]
+    fn every_response_has_a_description_and_every_path_parameter_may_be_refused() {
+        let doc = serde_json::to_value(super::openapi()).unwrap();
+        for (path, item) in doc["paths"].as_object().unwrap() {
+            for (method, op) in item.as_object().unwrap() {
+                for (status, r) in op["responses"].as_object().unwrap() {
+                    assert!(
+                        r["description"].as_str().is_some_and(|d| !d.is_empty()),
+                        "{method} {path} {status}"
+                    );
+                }
+                if path.contains('{') {
+                    assert!(op["responses"].get("422").is_some(), "{method} {path} documents no 422");
+                }
+                for p in op["parameters"].as_array().into_iter().flatten() {
+                    if p["in"] == "path" {
+                        let name = p["name"].as_str().unwrap();
+                        assert!(
+                            path.contains(&format!("{{{name}}}")),
+                            "{method} {path}: {name} is not in the path"
+                        );
+                    }
+                }
+            }
+        }
+    }
 }

@@ -205,6 +205,7 @@ async fn download(
 
 /// A time range (UNIX ms) and a lowest severity.
 #[derive(Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct EventQuery {
     /// From, UNIX ms (default: the beginning).
@@ -212,6 +213,7 @@ pub struct EventQuery {
     /// To, UNIX ms (default: now).
     to_ms: Option<i64>,
     /// Lowest severity: info (default), warning, error or critical.
+    #[param(pattern = "^(info|warning|error|critical)$")]
     severity: Option<String>,
 }
 
@@ -250,6 +252,7 @@ async fn events(
 
 /// A time range (UNIX ms).
 #[derive(Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct AuditQuery {
     /// From, UNIX ms (default: the beginning).
@@ -273,21 +276,29 @@ async fn audit(
 
 /// The inputs of `robot-stub analyze`, in its units.
 #[derive(Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct AnalysisQuery {
     /// Pipe inner diameter, mm (1200–1400; default 1400).
+    #[param(minimum = 1200.0, maximum = 1400.0)]
     diameter_mm: Option<f64>,
     /// Spring compression, mm (0–60; default 31.219).
+    #[param(minimum = 0.0, maximum = 60.0)]
     compression_mm: Option<f64>,
     /// Roll, degrees (−180…180; default 0).
+    #[param(minimum = -180.0, maximum = 180.0)]
     roll_deg: Option<f64>,
     /// Slope, degrees (−45…45; default 0).
+    #[param(minimum = -45.0, maximum = 45.0)]
     slope_deg: Option<f64>,
     /// Tether paid out, m (0–1600; default 0).
+    #[param(minimum = 0.0, maximum = 1600.0)]
     tether_m: Option<f64>,
     /// Wheel–wall adhesion μ (0.05–1.5; default the model's).
+    #[param(minimum = 0.05, maximum = 1.5)]
     mu: Option<f64>,
     /// A diameter step ahead, mm (0–100).
+    #[param(minimum = 0.0, maximum = 100.0)]
     step_mm: Option<f64>,
 }
 

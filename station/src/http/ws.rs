@@ -21,10 +21,12 @@ use utoipa_axum::{router::OpenApiRouter, routes};
 
 /// How a WebSocket client authenticates and how fast it wants telemetry.
 #[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 struct WsQuery {
     /// The bearer token (or send the subprotocol `bearer.<token>`).
     token: Option<String>,
     /// Telemetry messages per second, 1–50 (default 10).
+    #[param(minimum = 1.0, maximum = 50.0)]
     rate_hz: Option<f64>,
 }
 

@@ -371,17 +371,21 @@ fn long_step(
     profile: &Profile,
 ) -> Option<f64> {
     let m = h.core.mission()?;
-    if m.state != State::Running || !h.core.alarms_quiet() {
+    if m.state != State::Running {
         return None;
     }
     let p = &h.fw.plant;
-    // A hold with the robot standing: on to a second before its end.
+    // A hold with the robot standing: on to a second before its end, alarms or none (a
+    // warning changes nothing while the robot stands; a day's hold is not 8.6 million ticks).
     if let (Some(Step::Hold { secs }), Some(started)) = (m.steps.get(m.step), m.hold_started_s)
         && p.velocity_m_s == 0.0
         && p.target_velocity_m_s == 0.0
     {
         let left = secs - (h.now.as_secs_f64() - started) - 1.0;
         return (left > 2.0).then_some(left);
+    }
+    if !h.core.alarms_quiet() {
+        return None;
     }
     let v = p.velocity_m_s;
     // Cruising: at the commanded speed, wheels not slipping, brake off.
