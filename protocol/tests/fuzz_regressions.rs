@@ -43,11 +43,21 @@ fn the_seed_frames_of_wire_md_decode() {
 
 #[test]
 fn the_frame_decoders_inputs_that_once_failed_decode_or_are_refused() {
-    for (name, data) in inputs("frame") {
+    let found = inputs("frame");
+    for (name, data) in &found {
         let _ = decode_frame::<Uplink>(&mut data.clone());
-        let _ = decode_frame::<Downlink>(&mut data.clone());
+        let down = decode_frame::<Downlink>(&mut data.clone());
+        if name.ends_with("set-bend-nan-centre") {
+            // A NaN decodes: it is the robot's to refuse (its firmware checks every value).
+            let env = down.expect("a downlink frame");
+            assert!(
+                matches!(env.msg, Downlink::Command(c) if matches!(c.command, protocol::Command::SetBend { centre_rad, .. } if centre_rad.is_nan())),
+                "{env:?}"
+            );
+        }
         eprintln!("replayed {name}");
     }
+    assert!(!found.is_empty(), "the kept inputs are found");
 }
 
 #[test]
