@@ -160,6 +160,10 @@ pub async fn run(
             None => out.clear(),
         }
     }
+    // What the firmware did with the commands it was given, for whoever ran it (the fault
+    // matrix reads it: a resend executed twice would show as more executions than commands).
+    let c = fw.counters;
+    println!("COMMANDS executed {} rejected {} duplicates {}", c.executed, c.rejected, c.duplicates);
 }
 
 /// A flood's progress.

@@ -83,6 +83,8 @@ fn check(case: Case, expected: impl Fn(WinchSetpoint) -> bool, what: &str) {
     ));
     if !case.link {
         outs.extend(core.step(0.3, Input::LinkDown));
+        // The robot stops by its own failsafe meanwhile; then the winch brakes.
+        outs.extend(core.step(0.3 + ControlConfig::default().link_loss_tension_s + 0.1, Input::Tick));
     }
     let last = outs
         .iter()
@@ -132,7 +134,11 @@ fn coordinator() {
         |sp| sp == WinchSetpoint::Speed(10.0 / 60.0),
         "MANUAL is limited too",
     );
-    check(Case { link: false, ..BASE }, |sp| sp == WinchSetpoint::Lock, "link loss holds the winch");
+    check(
+        Case { link: false, ..BASE },
+        |sp| sp == WinchSetpoint::Lock,
+        "link loss brakes the winch once the robot stood",
+    );
     check(
         Case { returning: true, ..BASE },
         |sp| (speed(sp) + 0.08).abs() < 1e-4,
@@ -194,4 +200,42 @@ fn traction_monitor_agrees_with_robot_stub_analyze() {
     check_traction(1400.0, 31.219, 1500.0);
     check_traction(1200.0, 20.0, 800.0);
     check_traction(1300.0, 15.0, 1200.0);
+}
+
+/// Issue 15's fault matrix: a 3 s cut near the entrance raised `over_tension` because the
+/// winch braked at once under a robot still coasting to its failsafe stop (the tether there is
+/// short and stiff). Now it holds the back-tension for `link_loss_tension_s`, then brakes.
+#[test]
+fn a_link_loss_holds_the_tension_while_the_robot_stops_then_brakes() {
+    let mut core = Core::new(ControlConfig::default(), Params::default(), Profile::level());
+    let f = Params::default()
+        .analyze(&Inputs {
+            diameter_m: 1.4,
+            compression_m: 0.031_219,
+            roll_rad: 0.0,
+            slope_rad: 0.0,
+            tether_m: 0.0,
+            step_m: None,
+        })
+        .unwrap()
+        .wheel_forces_n;
+    core.step(0.0, Input::LinkUp);
+    let reading =
+        Input::Winch(WinchReading { payout_m: 1.0, line_speed_m_s: 0.08, tension_n: 150.0, faults: 0 });
+    core.step(0.0, reading.clone());
+    core.step(0.1, reading.clone());
+    core.step(0.2, Input::Telemetry(telemetry(1.0, 0.08, f, 0.031_219)));
+    let last = |outs: Vec<Output>| {
+        outs.into_iter().rev().find_map(|o| match o {
+            Output::Winch(sp) => Some(sp),
+            _ => None,
+        })
+    };
+    let hold = ControlConfig::default().link_loss_tension_s;
+    assert_eq!(last(core.step(1.0, Input::LinkDown)), Some(WinchSetpoint::Tension(150.0)), "taut at once");
+    assert_eq!(last(core.step(1.0 + hold - 0.1, reading.clone())), None, "still taut");
+    assert_eq!(last(core.step(1.0 + hold + 0.1, Input::Tick)), Some(WinchSetpoint::Lock), "then braked");
+    // Back up, the operator's mode again; a second loss starts its own wait.
+    core.step(10.0, Input::LinkUp);
+    assert_eq!(last(core.step(20.0, Input::LinkDown)), Some(WinchSetpoint::Tension(150.0)));
 }

@@ -198,3 +198,32 @@ async fn the_heartbeat_flag_sets_the_rate_of_station_heartbeats() {
         st.join().await;
     }
 }
+
+/// Issue 15: an alarm still active was said again every 10 s of the station's clock, so at
+/// 100× an idle station wrote an event and an ERROR line every 0.1 s. Now a repeat comes at
+/// most every 10 s of wall time, at any speedup.
+#[tokio::test]
+async fn an_active_alarm_is_repeated_by_wall_time_not_by_the_speeded_up_clock() {
+    let (st, url, stop, _dir) = sim_station(20.0).await;
+    st.control.operator(Operator::EmergencyStop).await;
+    let t0 = status(&url).await.unwrap()["station_time_s"].as_f64().unwrap();
+    // 60 s of station time: six of the core's 10 s repeat periods, three wall seconds at 20×.
+    let (s, _) = until(&url, Duration::from_secs(20), "60 s of station time", |s| {
+        s["station_time_s"].as_f64().is_some_and(|t| t >= t0 + 60.0)
+    })
+    .await;
+    let log = st.control.alarms.borrow().clone();
+    let said = |phase: &str| {
+        log.recent.iter().filter(|a| a.kind.name() == "emergency_stop" && a.phase.name() == phase).count()
+    };
+    eprintln!(
+        "emergency_stop: raised {}, repeated {}; alarm log {:?}",
+        said("raised"),
+        said("repeated"),
+        s["alarm_log"]
+    );
+    assert_eq!(said("raised"), 1);
+    assert_eq!(said("repeated"), 0, "six core repeats in three wall seconds, none said");
+    stop.cancel();
+    st.join().await;
+}

@@ -38,7 +38,8 @@ impl WinchMode {
 pub const SLACK_DEADBAND_M: f64 = 0.2;
 
 impl Core {
-    /// The winch: hold on link loss; tension while reversing or on slack or over-tension;
+    /// The winch: on link loss taut while the robot stops, then braked; tension while
+    /// reversing or on slack or over-tension;
     /// else the operator's mode.
     pub(super) fn act_winch(&mut self, reversing: bool, out: &mut Vec<Output>) {
         let over = self.alarms.contains_key(&AlarmKind::OverTension);
@@ -52,7 +53,10 @@ impl Core {
             // The drive itself holds the tension: it pays out above it.
             (WinchMode::Tension, false)
         } else if !self.link_up {
-            (WinchMode::Lock, false)
+            // Taut while the robot stops on its own failsafe, then braked (as at shutdown).
+            let stopping =
+                self.link_down_at_s.is_some_and(|at| self.now_s - at < self.cfg.link_loss_tension_s);
+            (if stopping { WinchMode::Tension } else { WinchMode::Lock }, false)
         } else if reversing || self.alarms.contains_key(&AlarmKind::Slack) {
             (WinchMode::Tension, true)
         } else {

@@ -97,6 +97,11 @@ pub struct ControlConfig {
     pub snag_s: f64,
     /// Active alarms are repeated this often, s.
     pub repeat_s: f64,
+    /// After a link loss the winch holds the back-tension this long, then brakes, s: the
+    /// robot stops by its own failsafe (1.5 s of silence, then its deceleration) and a brake
+    /// under a robot still moving near the entrance, where the tether is short and stiff, is
+    /// an over-tension.
+    pub link_loss_tension_s: f64,
     /// Time constant of the AUTO tension trim, s.
     pub auto_tau_s: f64,
     /// Tether axial stiffness EA, N (for the AUTO trim gain).
@@ -149,6 +154,7 @@ impl Default for ControlConfig {
             slow_factor: 0.5,
             snag_s: 1.0,
             repeat_s: 10.0,
+            link_loss_tension_s: 3.0,
             auto_tau_s: 2.0,
             tether_ea_n: 2.0e6,
             surface_run_m: 20.0,
@@ -245,6 +251,8 @@ pub struct Core {
     started_s: Option<f64>,
     /// The latest time the core was stepped, s.
     now_s: f64,
+    /// When the link went down (none while it is up, or before it was ever up), s.
+    link_down_at_s: Option<f64>,
     last_telemetry: Option<Telemetry>,
     last_traction: Option<TractionState>,
     alarms: BTreeMap<AlarmKind, Active>,
@@ -294,6 +302,7 @@ impl Core {
             odometry_offset_m: 0.0,
             started_s: None,
             now_s: 0.0,
+            link_down_at_s: None,
             last_telemetry: None,
             last_traction: None,
             alarms: BTreeMap::new(),
@@ -497,6 +506,7 @@ impl Core {
             }
             Input::LinkUp => {
                 self.link_up = true;
+                self.link_down_at_s = None;
                 // A new session: nothing sent before counts, so `act` sends the whole state
                 // again. Motion never resumes by itself (a link loss is a critical alarm).
                 self.sent_velocity = None;
@@ -511,6 +521,7 @@ impl Core {
             }
             Input::LinkDown => {
                 self.link_up = false;
+                self.link_down_at_s.get_or_insert(now_s);
                 if !self.stopping {
                     self.raise(
                         now_s,

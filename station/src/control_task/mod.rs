@@ -227,6 +227,7 @@ pub fn start(
         closing: Vec::new(),
         link: link.clone(),
         recorder_lost_seen: 0,
+        repeated_at: std::collections::HashMap::new(),
     };
     if let Some(id) = books.run {
         // A run resumed after a restart keeps its earlier files: it goes on in the next part.
@@ -497,6 +498,9 @@ async fn next_reading(rx: &mut Option<mpsc::Receiver<WinchReading>>) -> Option<W
 }
 
 /// Where the core's outputs go.
+/// An active alarm is said again (logged, stored, published) at most this often in wall time.
+const REPEAT_WALL: Duration = Duration::from_secs(10);
+
 struct Io<'a> {
     link: &'a LinkHandle,
     setpoint: Option<&'a watch::Sender<Option<WinchSetpoint>>>,
@@ -525,6 +529,22 @@ impl Io<'_> {
                     }
                 }
                 Output::Alarm(a) => {
+                    // An alarm still active is said again at most every REPEAT_WALL of wall
+                    // time, whatever the clock's speedup: at 100× the core's 10 s are 0.1 s,
+                    // and the log and the event table would fill with the same line.
+                    let now = std::time::Instant::now();
+                    if a.phase == crate::control::AlarmPhase::Repeated {
+                        if books
+                            .repeated_at
+                            .get(&a.kind)
+                            .is_some_and(|t| now.duration_since(*t) < REPEAT_WALL)
+                        {
+                            continue;
+                        }
+                        books.repeated_at.insert(a.kind, now);
+                    } else {
+                        books.repeated_at.insert(a.kind, now);
+                    }
                     match a.severity {
                         crate::control::Severity::Critical => {
                             tracing::error!("alarm {} {}: {}", a.kind.name(), a.phase.name(), a.reason)

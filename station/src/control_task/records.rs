@@ -57,6 +57,8 @@ pub(super) struct Books {
     pub(super) link: crate::link::LinkHandle,
     /// The recorder's losses already raised as an alarm.
     pub(super) recorder_lost_seen: u64,
+    /// When each alarm was last said (wall clock): a repeat comes at most every 10 s of it.
+    pub(super) repeated_at: std::collections::HashMap<crate::control::AlarmKind, std::time::Instant>,
 }
 
 impl Books {

@@ -1,0 +1,252 @@
+//! Issue 15: the fault matrix. `robot-stub` and `station` as real processes over the
+//! pseudo-terminal serial path (with the winch drive over Modbus TCP), a short mission in
+//! each cell with one kind of fault on the line. Each cell asserts: the mission completes
+//! (after the operator's recovery where the fault stops it), every command the control core
+//! sent has a final result, corrupted frames were refused (counted) and none acted on (no
+//! false alarm from a garbled value, the odometry never jumps), the robot stood within the
+//! failsafe time of every cut, and the run's records hold the fault.
+
+use crate::harness::*;
+use serde_json::Value;
+use std::time::Duration;
+use tokio::io::AsyncWriteExt;
+
+/// One cell: the robot's fault flags, the line's baud, faults injected once the run is under
+/// way (robot-stub's `fault …` commands), and what is expected of it.
+struct Cell {
+    name: &'static str,
+    robot: &'static [&'static str],
+    baud: u32,
+    during: &'static [&'static str],
+    /// The fault cuts the line for longer than the failsafe time: the run pauses with
+    /// `link_loss` and the operator recovers it.
+    cuts: bool,
+    /// Frames are corrupted on the line: the station must count refused frames.
+    corrupts: bool,
+}
+
+/// What a cell saw, for the report line and the asserts.
+#[derive(Debug)]
+struct Seen {
+    link_total: Value,
+    commands: Value,
+    alarms: Vec<String>,
+    max_step_m: f64,
+    recoveries: u32,
+}
+
+/// Poll the status every 20 ms until the mission is done, recovering it (lease, clear the
+/// link loss, resume) each time a cut paused it; tracks the largest step of odometry between
+/// two telemetry samples.
+async fn drive_to_completion(url: &str, token: &str, limit: Duration) -> Seen {
+    let c = reqwest::Client::new();
+    let post = |path: String, body: Value| {
+        c.post(format!("{url}/api/v1{path}")).bearer_auth(token).json(&body).send()
+    };
+    let start = std::time::Instant::now();
+    let mut last_odo: Option<f64> = None;
+    let mut max_step_m: f64 = 0.0;
+    let mut recoveries = 0;
+    let mut leased = false;
+    loop {
+        assert!(start.elapsed() < limit, "the mission did not complete within {limit:?}");
+        let Some(s) = status(url).await else {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            continue;
+        };
+        if let Some(o) = s["telemetry"]["odometry_m"].as_f64() {
+            if let Some(prev) = last_odo {
+                max_step_m = max_step_m.max((o - prev).abs());
+            }
+            last_odo = Some(o);
+        }
+        let mission = &s["control"]["mission"];
+        match mission["state"].as_str() {
+            Some("completed") => {
+                let alarms = s["alarm_log"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .filter(|a| a["phase"] == "raised")
+                    .map(|a| a["kind"].as_str().unwrap().to_owned())
+                    .collect();
+                return Seen {
+                    link_total: s["link"]["total"].clone(),
+                    commands: s["link"]["commands"].clone(),
+                    alarms,
+                    max_step_m,
+                    recoveries,
+                };
+            }
+            Some("paused") if link_state(&s) == "up" => {
+                // The operator's recovery, in the console's order.
+                if !leased {
+                    let r = post("/control/lease".into(), serde_json::json!({"reason": "fault matrix"}))
+                        .await
+                        .unwrap();
+                    assert!(r.status().is_success(), "lease: {}", r.text().await.unwrap());
+                    leased = true;
+                }
+                let active: Vec<String> = s["control"]["alarms"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|a| a["kind"].as_str().map(str::to_owned))
+                    .collect();
+                for kind in &active {
+                    let _ =
+                        post(format!("/alarms/{kind}/clear"), serde_json::json!({"reason": "line restored"}))
+                            .await;
+                }
+                if active.is_empty() {
+                    let r = post("/runs/1/resume".into(), serde_json::json!(null)).await.unwrap();
+                    if r.status().is_success() {
+                        recoveries += 1;
+                    }
+                }
+            }
+            _ => {}
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+async fn run_cell(cell: &Cell) -> Seen {
+    let dir = tempfile::tempdir().unwrap();
+    let tty = dir.path().join("robot-tty");
+    let tty_s = tty.to_str().unwrap().to_owned();
+    let mut args = vec!["--pty", "--pty-link", &tty_s, "--modbus", "127.0.0.1:0"];
+    args.extend_from_slice(cell.robot);
+    let mut robot = Proc::spawn_fed("robot-stub", &args);
+    robot.line_after("PTY ").await;
+    let drive = robot.line_after("MODBUS ").await;
+    // 1.5 m at 5 m/min, then a 5 s hold: about 23 s at 1×.
+    let mission = dir.path().join("mission.json");
+    std::fs::write(
+        &mission,
+        r#"[{"kind": "advance", "to_m": 1.5, "speed_m_min": 5}, {"kind": "hold", "secs": 5}]"#,
+    )
+    .unwrap();
+    let token = "fault-matrix-operator-0001";
+    let tokens = format!("op:operator:{token}");
+    let link = format!("serial:{tty_s}@{}", cell.baud);
+    let winch = format!("tcp:{drive}");
+    let (_station, url) = station(
+        &["--link", &link, "--winch", &winch, "--tokens", &tokens, "--mission", mission.to_str().unwrap()],
+        &dir.path().join("data"),
+    )
+    .await;
+    register_token(&url, token);
+    until(&url, Duration::from_secs(30), "the run under way", |s| {
+        s["control"]["mission"]["state"] == "running"
+    })
+    .await;
+    let stdin = robot.child.stdin.as_mut().unwrap();
+    for cmd in cell.during {
+        stdin.write_all(format!("fault {cmd}\n").as_bytes()).await.unwrap();
+    }
+    stdin.flush().await.unwrap();
+    let seen = drive_to_completion(&url, token, Duration::from_secs(120)).await;
+    eprintln!(
+        "cell {}: recoveries {}, alarms {:?}, largest odometry step {:.3} m, link {}, commands {}",
+        cell.name, seen.recoveries, seen.alarms, seen.max_step_m, seen.link_total, seen.commands
+    );
+    // Every command the core sent comes to its final result (the last may still be on the
+    // line as the run completes), and without a cut every one was carried out or refused by
+    // the robot, none given up on.
+    let settled = |c: &Value| {
+        let n = |k: &str| c[k].as_u64().unwrap_or(0);
+        n("submitted") == n("done") + n("rejected") + n("no_answer") + n("unfinished") + n("link_lost")
+    };
+    let commands = eventually(Duration::from_secs(20), "every command with its final result", || async {
+        let c = status(&url).await.map(|s| s["link"]["commands"].clone()).unwrap_or_default();
+        if settled(&c) { Ok(c) } else { Err(c) }
+    })
+    .await;
+    let n = |k: &str| commands[k].as_u64().unwrap_or_else(|| panic!("{k} in {commands}"));
+    if !cell.cuts {
+        assert_eq!(
+            (n("no_answer"), n("unfinished"), n("link_lost")),
+            (0, 0, 0),
+            "{}: {}",
+            cell.name,
+            seen.commands
+        );
+    }
+    // A garbled value acted on would show: a jump of the odometry (the robot moves 0.08 m/s at
+    // most; samples come at 50 Hz, and a cut leaves at most the failsafe time between two).
+    assert!(seen.max_step_m < 0.25, "{}: odometry stepped {:.3} m", cell.name, seen.max_step_m);
+    for a in &seen.alarms {
+        assert!(
+            a == "link_loss" || a == "robot_failsafe",
+            "{}: an alarm the fault cannot explain: {a} (all: {:?})",
+            cell.name,
+            seen.alarms
+        );
+    }
+    // The robot's own count: every command carried out or refused exactly once, a resend
+    // recognised as a duplicate and answered without running it again.
+    let pid = robot.child.id().expect("robot-stub running").to_string();
+    assert!(std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    let line = robot.line_after_within("COMMANDS ", Duration::from_secs(10)).await;
+    let w: Vec<u64> = line.split_whitespace().filter_map(|x| x.parse().ok()).collect();
+    let (executed, rejected, duplicates) = (w[0], w[1], w[2]);
+    eprintln!(
+        "cell {}: robot executed {executed}, rejected {rejected}, duplicates {duplicates}; station resent {}",
+        cell.name, commands["resends"]
+    );
+    if !cell.cuts {
+        assert_eq!(
+            executed + rejected,
+            n("submitted"),
+            "{}: each command the station sent ran once on the robot ({duplicates} duplicates answered)",
+            cell.name
+        );
+    }
+    if cell.corrupts {
+        let refused = seen.link_total["crc_errors"].as_u64().unwrap()
+            + seen.link_total["framing_errors"].as_u64().unwrap()
+            + seen.link_total["decode_errors"].as_u64().unwrap();
+        assert!(
+            refused > 0,
+            "{}: corruption on the line, yet no frame refused: {}",
+            cell.name,
+            seen.link_total
+        );
+    }
+    if cell.cuts {
+        assert!(seen.recoveries >= 1, "{}: the cut paused the run and the operator resumed it", cell.name);
+        assert!(seen.alarms.iter().any(|a| a == "link_loss"), "{}: {:?}", cell.name, seen.alarms);
+        // The run's records hold the fault: the link loss is among the run's events.
+        let (store, _) = station::store::Store::open(&dir.path().join("data/station.db")).await.unwrap();
+        let events = eventually(Duration::from_secs(5), "the link loss in the run's events", || async {
+            let e = store.events(0, i64::MAX, "info").await.unwrap();
+            if e.iter().any(|e| e.kind == "link_loss" && e.run_id.is_some()) { Ok(e) } else { Err(e.len()) }
+        })
+        .await;
+        assert!(!events.is_empty());
+    }
+    seen
+}
+
+macro_rules! cells {
+    ($($test:ident: $cell:expr;)*) => {$(
+        #[tokio::test]
+        async fn $test() {
+            run_cell(&$cell).await;
+        }
+    )*};
+}
+
+cells! {
+    corrupt_0_1_percent_of_bytes: Cell { name: "corrupt 0.1 %", robot: &["--corrupt-rate", "0.001"], baud: 115_200, during: &[], cuts: false, corrupts: true };
+    corrupt_1_percent_of_bytes: Cell { name: "corrupt 1 %", robot: &["--corrupt-rate", "0.01"], baud: 115_200, during: &[], cuts: false, corrupts: true };
+    lose_1_percent_of_frames: Cell { name: "drop 1 %", robot: &["--drop-rate", "0.01"], baud: 115_200, during: &[], cuts: false, corrupts: false };
+    lose_5_percent_of_frames: Cell { name: "drop 5 %", robot: &["--drop-rate", "0.05"], baud: 115_200, during: &[], cuts: false, corrupts: false };
+    a_300_ms_line: Cell { name: "latency 300 ms", robot: &["--latency-ms", "300"], baud: 115_200, during: &[], cuts: false, corrupts: false };
+    at_115200_baud: Cell { name: "115 200 baud", robot: &["--baud", "115200"], baud: 115_200, during: &[], cuts: false, corrupts: false };
+    // 50 Hz of 140-byte telemetry frames is 70 kbit/s: at 57 600 baud the robot sends 25 Hz.
+    at_57600_baud: Cell { name: "57 600 baud", robot: &["--baud", "57600", "--telemetry-hz", "25"], baud: 57_600, during: &[], cuts: false, corrupts: false };
+    a_half_second_cut: Cell { name: "cut 0.5 s", robot: &[], baud: 115_200, during: &["cut 0.5"], cuts: false, corrupts: false };
+    a_three_second_cut: Cell { name: "cut 3 s", robot: &[], baud: 115_200, during: &["cut 3"], cuts: true, corrupts: false };
+}
