@@ -23,6 +23,17 @@ struct Cell {
     cuts: bool,
     /// Frames are corrupted on the line: the station must count refused frames.
     corrupts: bool,
+    /// A process is killed mid-run and started again.
+    restart: Option<Restart>,
+}
+
+/// Which process a cell kills (SIGKILL) once the robot is 0.5 m in, and starts again.
+#[derive(Clone, Copy, PartialEq)]
+enum Restart {
+    /// The station, on the same data directory: its run comes back paused.
+    Station,
+    /// The simulator, on the same link path and winch port: a restarted robot.
+    Robot,
 }
 
 /// What a cell saw, for the report line and the asserts.
@@ -115,7 +126,10 @@ async fn run_cell(cell: &Cell) -> Seen {
     let dir = tempfile::tempdir().unwrap();
     let tty = dir.path().join("robot-tty");
     let tty_s = tty.to_str().unwrap().to_owned();
-    let mut args = vec!["--pty", "--pty-link", &tty_s, "--modbus", "127.0.0.1:0"];
+    // A fixed winch port, so that a restarted simulator serves the drive where it was.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let modbus = format!("127.0.0.1:{port}");
+    let mut args = vec!["--pty", "--pty-link", &tty_s, "--modbus", &modbus];
     args.extend_from_slice(cell.robot);
     let mut robot = Proc::spawn_fed("robot-stub", &args);
     robot.line_after("PTY ").await;
@@ -131,11 +145,11 @@ async fn run_cell(cell: &Cell) -> Seen {
     let tokens = format!("op:operator:{token}");
     let link = format!("serial:{tty_s}@{}", cell.baud);
     let winch = format!("tcp:{drive}");
-    let (_station, url) = station(
-        &["--link", &link, "--winch", &winch, "--tokens", &tokens, "--mission", mission.to_str().unwrap()],
-        &dir.path().join("data"),
-    )
-    .await;
+    let data = dir.path().join("data");
+    let base = ["--link", link.as_str(), "--winch", winch.as_str(), "--tokens", tokens.as_str()];
+    let mut first = base.to_vec();
+    first.extend(["--mission", mission.to_str().unwrap()]);
+    let (mut station_proc, mut url) = station(&first, &data).await;
     register_token(&url, token);
     until(&url, Duration::from_secs(30), "the run under way", |s| {
         s["control"]["mission"]["state"] == "running"
@@ -146,7 +160,27 @@ async fn run_cell(cell: &Cell) -> Seen {
         stdin.write_all(format!("fault {cmd}\n").as_bytes()).await.unwrap();
     }
     stdin.flush().await.unwrap();
+    if let Some(which) = cell.restart {
+        until(&url, Duration::from_secs(30), "0.5 m in", |s| {
+            s["telemetry"]["odometry_m"].as_f64() > Some(0.5)
+        })
+        .await;
+        match which {
+            Restart::Station => {
+                station_proc.kill().await;
+                let (p, u) = station(&base, &data).await;
+                (station_proc, url) = (p, u);
+                register_token(&url, token);
+            }
+            Restart::Robot => {
+                robot.kill().await;
+                robot = Proc::spawn_fed("robot-stub", &args);
+                robot.line_after("PTY ").await;
+            }
+        }
+    }
     let seen = drive_to_completion(&url, token, Duration::from_secs(120)).await;
+    let _ = &station_proc;
     eprintln!(
         "cell {}: recoveries {}, alarms {:?}, largest odometry step {:.3} m, link {}, commands {}",
         cell.name, seen.recoveries, seen.alarms, seen.max_step_m, seen.link_total, seen.commands
@@ -164,7 +198,7 @@ async fn run_cell(cell: &Cell) -> Seen {
     })
     .await;
     let n = |k: &str| commands[k].as_u64().unwrap_or_else(|| panic!("{k} in {commands}"));
-    if !cell.cuts {
+    if !cell.cuts && cell.restart.is_none() {
         assert_eq!(
             (n("no_answer"), n("unfinished"), n("link_lost")),
             (0, 0, 0),
@@ -175,10 +209,15 @@ async fn run_cell(cell: &Cell) -> Seen {
     }
     // A garbled value acted on would show: a jump of the odometry (the robot moves 0.08 m/s at
     // most; samples come at 50 Hz, and a cut leaves at most the failsafe time between two).
-    assert!(seen.max_step_m < 0.25, "{}: odometry stepped {:.3} m", cell.name, seen.max_step_m);
+    // (A restarted robot starts its odometry again at 0: the station carries the chainage.)
+    if cell.restart != Some(Restart::Robot) {
+        assert!(seen.max_step_m < 0.25, "{}: odometry stepped {:.3} m", cell.name, seen.max_step_m);
+    }
     for a in &seen.alarms {
         assert!(
-            a == "link_loss" || a == "robot_failsafe",
+            a == "link_loss"
+                || a == "robot_failsafe"
+                || (cell.restart == Some(Restart::Robot) && (a == "robot_restart" || a == "winch_link")),
             "{}: an alarm the fault cannot explain: {a} (all: {:?})",
             cell.name,
             seen.alarms
@@ -195,7 +234,8 @@ async fn run_cell(cell: &Cell) -> Seen {
         "cell {}: robot executed {executed}, rejected {rejected}, duplicates {duplicates}; station resent {}",
         cell.name, commands["resends"]
     );
-    if !cell.cuts {
+    // (Across a restart the two sides' counts begin at different times.)
+    if !cell.cuts && cell.restart.is_none() {
         assert_eq!(
             executed + rejected,
             n("submitted"),
@@ -214,7 +254,10 @@ async fn run_cell(cell: &Cell) -> Seen {
             seen.link_total
         );
     }
-    if cell.cuts {
+    if cell.restart.is_some() {
+        assert!(seen.recoveries >= 1, "{}: the run came back paused and the operator resumed it", cell.name);
+    }
+    if cell.cuts && cell.restart.is_none() {
         assert!(seen.recoveries >= 1, "{}: the cut paused the run and the operator resumed it", cell.name);
         assert!(seen.alarms.iter().any(|a| a == "link_loss"), "{}: {:?}", cell.name, seen.alarms);
         // The run's records hold the fault: the link loss is among the run's events.
@@ -239,14 +282,17 @@ macro_rules! cells {
 }
 
 cells! {
-    corrupt_0_1_percent_of_bytes: Cell { name: "corrupt 0.1 %", robot: &["--corrupt-rate", "0.001"], baud: 115_200, during: &[], cuts: false, corrupts: true };
-    corrupt_1_percent_of_bytes: Cell { name: "corrupt 1 %", robot: &["--corrupt-rate", "0.01"], baud: 115_200, during: &[], cuts: false, corrupts: true };
-    lose_1_percent_of_frames: Cell { name: "drop 1 %", robot: &["--drop-rate", "0.01"], baud: 115_200, during: &[], cuts: false, corrupts: false };
-    lose_5_percent_of_frames: Cell { name: "drop 5 %", robot: &["--drop-rate", "0.05"], baud: 115_200, during: &[], cuts: false, corrupts: false };
-    a_300_ms_line: Cell { name: "latency 300 ms", robot: &["--latency-ms", "300"], baud: 115_200, during: &[], cuts: false, corrupts: false };
-    at_115200_baud: Cell { name: "115 200 baud", robot: &["--baud", "115200"], baud: 115_200, during: &[], cuts: false, corrupts: false };
+    corrupt_0_1_percent_of_bytes: Cell { name: "corrupt 0.1 %", robot: &["--corrupt-rate", "0.001"], baud: 115_200, during: &[], cuts: false, corrupts: true, restart: None };
+    corrupt_1_percent_of_bytes: Cell { name: "corrupt 1 %", robot: &["--corrupt-rate", "0.01"], baud: 115_200, during: &[], cuts: false, corrupts: true, restart: None };
+    lose_1_percent_of_frames: Cell { name: "drop 1 %", robot: &["--drop-rate", "0.01"], baud: 115_200, during: &[], cuts: false, corrupts: false, restart: None };
+    lose_5_percent_of_frames: Cell { name: "drop 5 %", robot: &["--drop-rate", "0.05"], baud: 115_200, during: &[], cuts: false, corrupts: false, restart: None };
+    a_300_ms_line: Cell { name: "latency 300 ms", robot: &["--latency-ms", "300"], baud: 115_200, during: &[], cuts: false, corrupts: false, restart: None };
+    at_115200_baud: Cell { name: "115 200 baud", robot: &["--baud", "115200"], baud: 115_200, during: &[], cuts: false, corrupts: false, restart: None };
     // 50 Hz of 140-byte telemetry frames is 70 kbit/s: at 57 600 baud the robot sends 25 Hz.
-    at_57600_baud: Cell { name: "57 600 baud", robot: &["--baud", "57600", "--telemetry-hz", "25"], baud: 57_600, during: &[], cuts: false, corrupts: false };
-    a_half_second_cut: Cell { name: "cut 0.5 s", robot: &[], baud: 115_200, during: &["cut 0.5"], cuts: false, corrupts: false };
-    a_three_second_cut: Cell { name: "cut 3 s", robot: &[], baud: 115_200, during: &["cut 3"], cuts: true, corrupts: false };
+    at_57600_baud: Cell { name: "57 600 baud", robot: &["--baud", "57600", "--telemetry-hz", "25"], baud: 57_600, during: &[], cuts: false, corrupts: false, restart: None };
+    a_half_second_cut: Cell { name: "cut 0.5 s", robot: &[], baud: 115_200, during: &["cut 0.5"], cuts: false, corrupts: false, restart: None };
+    a_ten_second_cut: Cell { name: "cut 10 s", robot: &[], baud: 115_200, during: &["cut 10"], cuts: true, corrupts: false, restart: None };
+    the_station_killed_and_started_again: Cell { name: "station restart", robot: &[], baud: 115_200, during: &[], cuts: true, corrupts: false, restart: Some(Restart::Station) };
+    the_simulator_killed_and_started_again: Cell { name: "simulator restart", robot: &[], baud: 115_200, during: &[], cuts: true, corrupts: false, restart: Some(Restart::Robot) };
+    a_three_second_cut: Cell { name: "cut 3 s", robot: &[], baud: 115_200, during: &["cut 3"], cuts: true, corrupts: false, restart: None };
 }
