@@ -365,6 +365,23 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
         audit.contains("emergency_stop") && audit.contains("clear_failsafe"),
         "operator actions listed: {audit}"
     );
+    // The recording with what it holds and what it lost (its row is written when the file is
+    // finished, just after the abort: the page is read again until it is).
+    let recordings = eventually(Duration::from_secs(15), "the recording listed with its counts", || async {
+        b.client.goto(&format!("{url}/report.html?run=1")).await.unwrap();
+        eventually(Duration::from_secs(10), "the report built again", || async {
+            let v = b.js("return document.body.dataset.ready ?? null", json!(null)).await;
+            if v == "true" { Ok(()) } else { Err(v) }
+        })
+        .await;
+        let t = b.text("#recordings").await.unwrap_or_default();
+        if t.contains(" lost") { Ok(t) } else { Err(t) }
+    })
+    .await;
+    assert!(
+        recordings.contains("run-1.mcap: closed") && recordings.contains(" messages, 0 lost"),
+        "{recordings}"
+    );
     b.screenshot("report.png").await;
     b.assert_no_console_errors().await;
 }

@@ -169,6 +169,12 @@ async fn a_flood_of_frames_is_recorded_whole_or_every_loss_is_counted_where_an_o
     assert_eq!(lost_frames, missing_frames, "frames lost by the recorder's count vs missing from the file");
     assert_eq!(metrics_frames, lost_frames, "/metrics counts what the file's metadata counts");
     assert_eq!(metrics_telemetry, lost_telemetry);
+    let now = status(&url).await.unwrap();
+    assert_eq!(
+        now["recorder"]["lost_messages_by_topic"]["raw_frames"], lost_frames,
+        "/status counts them too"
+    );
+    assert_eq!(now["recorder"]["lost_messages_by_topic"]["telemetry"], lost_telemetry);
     assert_eq!(
         rec.lost_messages,
         Some(meta("lost_messages") as i64),

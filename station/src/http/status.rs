@@ -31,6 +31,23 @@ pub struct StatusJson {
     /// The database's writer: why writes fail (if they do), what waits, what was lost
     /// (`null` without a database).
     pub store: Option<crate::store::StoreHealth>,
+    /// The MCAP recorder: messages written and lost since the station started, and why it
+    /// cannot write (if it cannot); `null` without one.
+    pub recorder: Option<RecorderJson>,
+}
+
+/// The recorder's health, as `/status` shows it (the same counts as `/metrics`).
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct RecorderJson {
+    /// The first write error since the last file was opened.
+    pub error: Option<String>,
+    /// Messages written since the station started.
+    pub written_messages: u64,
+    /// Messages lost since the station started: the writer behind, or a write that failed.
+    pub lost_messages: u64,
+    /// The losses by topic (`telemetry`, `raw_frames`, `winch`, `control`, `alarm`,
+    /// `command`, `robot_event`).
+    pub lost_messages_by_topic: std::collections::BTreeMap<String, u64>,
 }
 
 /// Link, robot telemetry, winch, traction, alarms and failsafes, mission progress (viewer).
@@ -57,6 +74,15 @@ async fn status(
         alarm_log: st.control.alarms.borrow().recent.iter().map(crate::views::AlarmJson::from).collect(),
         lease: st.lease.get(),
         store: st.store.as_ref().map(crate::store::Store::health),
+        recorder: st.recorder.as_ref().map(|r| {
+            let h = r.health();
+            RecorderJson {
+                error: h.error,
+                written_messages: h.written,
+                lost_messages: h.lost,
+                lost_messages_by_topic: h.lost_by_topic.into_iter().map(|(t, n)| (t.to_owned(), n)).collect(),
+            }
+        }),
     }))
 }
 
