@@ -238,4 +238,23 @@ fn a_link_loss_holds_the_tension_while_the_robot_stops_then_brakes() {
     // Back up, the operator's mode again; a second loss starts its own wait.
     core.step(10.0, Input::LinkUp);
     assert_eq!(last(core.step(20.0, Input::LinkDown)), Some(WinchSetpoint::Tension(150.0)));
+    // The line running out faster than the robot drives (a robot without power sliding down a
+    // slope): braked at once, not after the wait.
+    let sliding =
+        Input::Winch(WinchReading { payout_m: 1.05, line_speed_m_s: 0.2, tension_n: 400.0, faults: 0 });
+    assert_eq!(last(core.step(20.2, sliding)), Some(WinchSetpoint::Lock), "a robot sliding away is braked");
+    // And further than it could have driven since the loss, even slowly.
+    core.step(30.0, Input::LinkUp);
+    core.step(
+        30.0,
+        Input::Winch(WinchReading { payout_m: 2.0, line_speed_m_s: 0.0, tension_n: 150.0, faults: 0 }),
+    );
+    assert_eq!(last(core.step(31.0, Input::LinkDown)), Some(WinchSetpoint::Tension(150.0)));
+    let crept =
+        Input::Winch(WinchReading { payout_m: 2.3, line_speed_m_s: 0.09, tension_n: 300.0, faults: 0 });
+    assert_eq!(
+        last(core.step(32.0, crept)),
+        Some(WinchSetpoint::Lock),
+        "0.3 m in 1 s is more than 5 m/min allows"
+    );
 }

@@ -53,9 +53,18 @@ impl Core {
             // The drive itself holds the tension: it pays out above it.
             (WinchMode::Tension, false)
         } else if !self.link_up {
-            // Taut while the robot stops on its own failsafe, then braked (as at shutdown).
-            let stopping =
-                self.link_down_at_s.is_some_and(|at| self.now_s - at < self.cfg.link_loss_tension_s);
+            // Taut while the robot stops on its own failsafe, then braked (as at shutdown); at
+            // once if the line runs out faster or further than the robot can drive: that is a
+            // robot sliding away, which only the brake holds.
+            let v_max = self.cfg.robot_speed_max_m_s;
+            let stopping = self.link_down_at_s.is_some_and(|at| {
+                let since = self.now_s - at;
+                let runaway = self.last_winch.is_some_and(|w| {
+                    w.line_speed_m_s > 1.2 * v_max
+                        || self.link_down_payout_m.is_some_and(|p0| w.payout_m - p0 > v_max * since + 0.1)
+                });
+                since < self.cfg.link_loss_tension_s && !runaway
+            });
             (if stopping { WinchMode::Tension } else { WinchMode::Lock }, false)
         } else if reversing || self.alarms.contains_key(&AlarmKind::Slack) {
             (WinchMode::Tension, true)

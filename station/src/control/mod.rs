@@ -102,6 +102,10 @@ pub struct ControlConfig {
     /// under a robot still moving near the entrance, where the tether is short and stiff, is
     /// an over-tension.
     pub link_loss_tension_s: f64,
+    /// The robot's own top speed, m/s: during that hold, a line paying out faster, or further
+    /// than this speed allows since the loss, is a robot sliding away (a brown-out on a
+    /// downhill), not one coasting to its stop, and the winch brakes at once.
+    pub robot_speed_max_m_s: f64,
     /// Time constant of the AUTO tension trim, s.
     pub auto_tau_s: f64,
     /// Tether axial stiffness EA, N (for the AUTO trim gain).
@@ -155,6 +159,7 @@ impl Default for ControlConfig {
             snag_s: 1.0,
             repeat_s: 10.0,
             link_loss_tension_s: 3.0,
+            robot_speed_max_m_s: 5.0 / 60.0,
             auto_tau_s: 2.0,
             tether_ea_n: 2.0e6,
             surface_run_m: 20.0,
@@ -251,8 +256,10 @@ pub struct Core {
     started_s: Option<f64>,
     /// The latest time the core was stepped, s.
     now_s: f64,
-    /// When the link went down (none while it is up, or before it was ever up), s.
+    /// When the link went down (none while it is up, or before it was ever up), s, and the
+    /// payout then, m.
     link_down_at_s: Option<f64>,
+    link_down_payout_m: Option<f64>,
     last_telemetry: Option<Telemetry>,
     last_traction: Option<TractionState>,
     alarms: BTreeMap<AlarmKind, Active>,
@@ -303,6 +310,7 @@ impl Core {
             started_s: None,
             now_s: 0.0,
             link_down_at_s: None,
+            link_down_payout_m: None,
             last_telemetry: None,
             last_traction: None,
             alarms: BTreeMap::new(),
@@ -507,6 +515,7 @@ impl Core {
             Input::LinkUp => {
                 self.link_up = true;
                 self.link_down_at_s = None;
+                self.link_down_payout_m = None;
                 // A new session: nothing sent before counts, so `act` sends the whole state
                 // again. Motion never resumes by itself (a link loss is a critical alarm).
                 self.sent_velocity = None;
@@ -521,7 +530,10 @@ impl Core {
             }
             Input::LinkDown => {
                 self.link_up = false;
-                self.link_down_at_s.get_or_insert(now_s);
+                if self.link_down_at_s.is_none() {
+                    self.link_down_at_s = Some(now_s);
+                    self.link_down_payout_m = self.last_winch.map(|w| w.payout_m);
+                }
                 if !self.stopping {
                     self.raise(
                         now_s,

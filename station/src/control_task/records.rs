@@ -162,30 +162,33 @@ impl Books {
         }
         // Before the close (the same queue), so nothing tapped after it is taken for lost.
         self.link.set_tap(None);
-        let rec = self.rec.recorder.clone();
+        // The finish is queued here, before the next run's open can be: only the wait for it
+        // goes to the blocking thread.
+        let closed = self.rec.recorder.close();
         let store = self.rec.store.clone();
         let at_ms = self.at_ms(clock);
         let run = self.run?;
         let mut path = self.part_path(run, self.part - 1);
         Some(tokio::task::spawn_blocking(move || {
-            let (bytes, state, messages, lost) = match rec.close_and_wait() {
-                Ok(c) => {
-                    // After rotations the last file is a later part than the one opened.
-                    if !c.path.as_os_str().is_empty() {
-                        path = c.path;
+            let (bytes, state, messages, lost) =
+                match closed.recv().map_err(|_| "recorder stopped".to_string()).and_then(|r| r) {
+                    Ok(c) => {
+                        // After rotations the last file is a later part than the one opened.
+                        if !c.path.as_os_str().is_empty() {
+                            path = c.path;
+                        }
+                        (c.bytes as i64, RecordingState::Closed, c.messages as i64, c.lost_messages as i64)
                     }
-                    (c.bytes as i64, RecordingState::Closed, c.messages as i64, c.lost_messages as i64)
-                }
-                Err(e) => {
-                    // Not a finished file (a full disk, say): left `open`, so the next start
-                    // repairs it like a crashed one, rather than listed as closed.
-                    tracing::error!(
-                        "finishing {}: {e}; it stays open and is repaired at the next start",
-                        path.display()
-                    );
-                    return;
-                }
-            };
+                    Err(e) => {
+                        // Not a finished file (a full disk, say): left `open`, so the next start
+                        // repairs it like a crashed one, rather than listed as closed.
+                        tracing::error!(
+                            "finishing {}: {e}; it stays open and is repaired at the next start",
+                            path.display()
+                        );
+                        return;
+                    }
+                };
             store.record(Record::RecordingClosed {
                 path: path.display().to_string(),
                 at_ms,

@@ -305,11 +305,18 @@ impl Recorder {
         }
     }
 
+    /// Queue the open file's finish now (in order with every open and message queued before
+    /// and after it); the answer comes on the returned channel. Never blocks.
+    pub fn close(&self) -> std::sync::mpsc::Receiver<Result<Closed, String>> {
+        let (done, rx) = std::sync::mpsc::channel();
+        // (A stopped writer drops `done`: the receiver then reads an error.)
+        let _ = self.tx.send(Job::Close { done: Some(done) });
+        rx
+    }
+
     /// Finish the open file; waits for the writer and returns the file's size.
     pub fn close_and_wait(&self) -> Result<Closed, String> {
-        let (done, rx) = std::sync::mpsc::channel();
-        self.tx.send(Job::Close { done: Some(done) }).map_err(|_| "recorder stopped".to_string())?;
-        rx.recv().map_err(|_| "recorder stopped".to_string())?
+        self.close().recv().map_err(|_| "recorder stopped".to_string())?
     }
 }
 
