@@ -2,8 +2,18 @@
 //! `speedup` times faster. Every timer of the simulator and of the station in `--sim` goes
 //! through one shared `Clock`, so a 1.5 s failsafe stays 1.5 s of simulated time at any
 //! speedup. Built on `tokio::time::Instant`, so tests can pause and advance it.
+//!
+//! A **paced** clock ([`Clock::paced`], the station's `--sim`) is a virtual clock that runs at
+//! most `speedup` times faster than wall time and never further ahead than its [`Keeper`]s
+//! allow: each keeper (the simulated robot's tick, the station's link and control loops, the
+//! bytes in flight between them) says since when it owes work, and time stops at that instant
+//! plus [`Pace::ALLOWANCE`] until the work is done. A starved task (a loaded machine, a debug
+//! build at 100×) therefore slows the simulation instead of being seen as a dead robot; time
+//! lost while held is not made up afterwards. A keeper that owes nothing holds nothing, so a
+//! real silence (a cut tether in the simulator) still runs on and is still detected.
 
 use protocol::Micros;
+use std::sync::Mutex;
 use std::time::Duration;
 use tokio::time::{Instant, Interval, MissedTickBehavior};
 
@@ -14,13 +24,194 @@ pub struct Clock {
     origin: Instant,
     /// Simulated seconds per wall second.
     speedup: f64,
+    /// The keepers of a paced clock (one per process run: leaked so that the clock stays
+    /// `Copy` like an `Instant`).
+    pace: Option<&'static Pace>,
+}
+
+/// The shared state of a paced clock.
+#[derive(Debug)]
+pub struct Pace {
+    state: Mutex<PaceState>,
+}
+
+#[derive(Debug)]
+struct PaceState {
+    /// Simulated seconds at `base_wall`.
+    base_s: f64,
+    base_wall: Instant,
+    /// The last time handed out (the clock never goes back).
+    last_s: f64,
+    /// Per keeper slot: the clock time it holds the clock at (simulated seconds) and when it
+    /// said so (wall), `None` when it holds nothing.
+    owed: Vec<Option<(f64, Instant)>>,
+    /// Slots free for reuse.
+    free: Vec<usize>,
+    /// Simulated seconds the clock was held back in total.
+    held_s: f64,
+    /// Debts given up after [`Pace::HOLD_LIMIT`] of wall time.
+    expired: u64,
+}
+
+impl Pace {
+    /// How far the clock may run past the oldest work owed: well under the link's timeout
+    /// (1 s) and the robot's watchdog (1.5 s) even when two keepers' allowances add up (a late
+    /// tick, then its frame late in the pipe).
+    pub const ALLOWANCE_S: f64 = 0.2;
+
+    /// A debt holds the clock for at most this much wall time: a keeper that cannot pay
+    /// because it waits on clock time itself (a paced line queue behind a full buffer) costs a
+    /// stall, never a deadlock. Counted in [`Clock::pace_stats`].
+    pub const HOLD_LIMIT: Duration = Duration::from_secs(2);
+
+    /// The time now, settled: when it would pass the cap, it stops there and runs on from
+    /// there (`base` moves).
+    fn settle(st: &mut PaceState, speedup: f64, wall: Instant) -> f64 {
+        let mut cap = f64::INFINITY;
+        let mut expired = false;
+        for debt in st.owed.iter_mut() {
+            match *debt {
+                Some((_, said)) if wall.saturating_duration_since(said) > Pace::HOLD_LIMIT => {
+                    *debt = None;
+                    expired = true;
+                }
+                Some((t, _)) => cap = cap.min(t),
+                None => {}
+            }
+        }
+        if expired {
+            // Given up: time runs on from where it was last seen, without a jump.
+            st.expired += 1;
+            st.base_s = st.last_s.max(st.base_s);
+            st.base_wall = wall;
+        }
+        let free_run = st.base_s + wall.saturating_duration_since(st.base_wall).as_secs_f64() * speedup;
+        let t = if free_run > cap {
+            st.held_s += free_run - cap.max(st.base_s);
+            st.base_s = cap.max(st.base_s);
+            st.base_wall = wall;
+            st.base_s
+        } else {
+            free_run
+        };
+        st.last_s = st.last_s.max(t);
+        st.last_s
+    }
+}
+
+/// A participant in a paced clock's time: it says since when it owes work, and the clock waits
+/// for it. On an unpaced clock it does nothing. Dropping it releases whatever it held.
+#[derive(Debug)]
+pub struct Keeper {
+    clock: Clock,
+    slot: usize,
+}
+
+impl Keeper {
+    /// Owe work since `since` (clock time), or none: the clock waits at `since` plus
+    /// [`Pace::ALLOWANCE_S`].
+    pub fn owe(&self, since: Option<Micros>) {
+        self.hold_until(since.map(|t| Micros(t.0 + (Pace::ALLOWANCE_S * 1e6) as u64)));
+    }
+
+    /// Hold the clock at `until` (clock time) at the latest, or not at all.
+    pub fn hold_until(&self, until: Option<Micros>) {
+        if let Some(pace) = self.clock.pace {
+            let mut st = pace.state.lock().unwrap_or_else(|e| e.into_inner());
+            // Settle under the old cap first: a release must not hand out the held time.
+            let wall = Instant::now();
+            Pace::settle(&mut st, self.clock.speedup, wall);
+            st.owed[self.slot] = until.map(|t| (t.as_secs_f64(), wall));
+        }
+    }
+
+    /// Owe the next round of a loop with this period, due one period after now.
+    pub fn owe_next(&self, period: Duration) {
+        if self.clock.pace.is_some() {
+            self.owe(Some(Micros(self.clock.now().0 + period.as_micros() as u64)));
+        }
+    }
+
+    /// Owe work that must be done within `span` of clock time from now (a request to a
+    /// device that answers in milliseconds: time waits for the answer).
+    pub fn owe_within(&self, span: Duration) {
+        if self.clock.pace.is_some() {
+            self.hold_until(Some(Micros(self.clock.now().0 + span.as_micros() as u64)));
+        }
+    }
+}
+
+impl Drop for Keeper {
+    fn drop(&mut self) {
+        if let Some(pace) = self.clock.pace {
+            let mut st = pace.state.lock().unwrap_or_else(|e| e.into_inner());
+            Pace::settle(&mut st, self.clock.speedup, Instant::now());
+            st.owed[self.slot] = None;
+            st.free.push(self.slot);
+        }
+    }
 }
 
 impl Clock {
     /// A clock starting now at zero.
     pub fn new(speedup: f64) -> Clock {
         assert!(speedup.is_finite() && speedup > 0.0, "speedup must be positive, got {speedup}");
-        Clock { origin: Instant::now(), speedup }
+        Clock { origin: Instant::now(), speedup, pace: None }
+    }
+
+    /// A paced clock starting now at zero: at most `speedup` times faster than wall time, and
+    /// held back by its keepers (see the module's text). Meant for one per process run (the
+    /// state is leaked, a few hundred bytes).
+    pub fn paced(speedup: f64) -> Clock {
+        let mut c = Clock::new(speedup);
+        let state = PaceState {
+            base_s: 0.0,
+            base_wall: c.origin,
+            last_s: 0.0,
+            owed: Vec::new(),
+            free: Vec::new(),
+            held_s: 0.0,
+            expired: 0,
+        };
+        c.pace = Some(Box::leak(Box::new(Pace { state: Mutex::new(state) })));
+        c
+    }
+
+    /// Whether keepers hold this clock back.
+    pub fn is_paced(&self) -> bool {
+        self.pace.is_some()
+    }
+
+    /// A new keeper of this clock, owing nothing yet.
+    pub fn keeper(&self) -> Keeper {
+        let slot = match self.pace {
+            Some(pace) => {
+                let mut st = pace.state.lock().unwrap_or_else(|e| e.into_inner());
+                match st.free.pop() {
+                    Some(i) => i,
+                    None => {
+                        st.owed.push(None);
+                        st.owed.len() - 1
+                    }
+                }
+            }
+            None => 0,
+        };
+        Keeper { clock: *self, slot }
+    }
+
+    /// Simulated seconds a paced clock was held back by its keepers so far (0 unpaced).
+    pub fn held_s(&self) -> f64 {
+        self.pace_stats().0
+    }
+
+    /// A paced clock's figures: simulated seconds held back, and debts given up after
+    /// [`Pace::HOLD_LIMIT`] (zeros unpaced).
+    pub fn pace_stats(&self) -> (f64, u64) {
+        self.pace.map_or((0.0, 0), |p| {
+            let st = p.state.lock().unwrap_or_else(|e| e.into_inner());
+            (st.held_s, st.expired)
+        })
     }
 
     /// The wall clock (speedup 1).
@@ -35,8 +226,13 @@ impl Clock {
 
     /// Time since the clock's origin.
     pub fn now(&self) -> Micros {
-        let wall = self.origin.elapsed().as_secs_f64();
-        Micros::from_secs_f64(wall * self.speedup)
+        match self.pace {
+            None => Micros::from_secs_f64(self.origin.elapsed().as_secs_f64() * self.speedup),
+            Some(pace) => {
+                let mut st = pace.state.lock().unwrap_or_else(|e| e.into_inner());
+                Micros::from_secs_f64(Pace::settle(&mut st, self.speedup, Instant::now()))
+            }
+        }
     }
 
     /// The wall duration of a span of clock time (never below 1 ms, tokio's timer resolution).
@@ -44,9 +240,19 @@ impl Clock {
         clock.div_f64(self.speedup).max(Duration::from_millis(1))
     }
 
-    /// Sleep for a span of clock time.
+    /// Sleep for a span of clock time (on a paced clock, until that much clock time passed).
     pub async fn sleep(&self, clock: Duration) {
-        tokio::time::sleep(clock.div_f64(self.speedup)).await
+        if self.pace.is_none() {
+            return tokio::time::sleep(clock.div_f64(self.speedup)).await;
+        }
+        let until = self.now().as_secs_f64() + clock.as_secs_f64();
+        loop {
+            let left = until - self.now().as_secs_f64();
+            if left <= 0.0 {
+                return;
+            }
+            tokio::time::sleep(Duration::from_secs_f64(left / self.speedup)).await;
+        }
     }
 
     /// A ticker with a period of clock time. Missed ticks are delayed, not bunched: callers
@@ -55,5 +261,99 @@ impl Clock {
         let mut i = tokio::time::interval(self.wall_duration(clock));
         i.set_missed_tick_behavior(MissedTickBehavior::Delay);
         i
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn s(c: &Clock) -> f64 {
+        c.now().as_secs_f64()
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_paced_clock_without_debts_runs_at_its_speedup() {
+        let c = Clock::paced(100.0);
+        let idle = c.keeper();
+        idle.owe(None);
+        tokio::time::advance(Duration::from_millis(50)).await;
+        assert!((s(&c) - 5.0).abs() < 1e-3, "{}", s(&c));
+        assert_eq!(c.held_s(), 0.0);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_debt_holds_the_clock_at_its_allowance_and_time_runs_on_from_there_when_paid() {
+        let c = Clock::paced(100.0);
+        let k = c.keeper();
+        k.owe(Some(c.now())); // owes work since 0
+        tokio::time::advance(Duration::from_millis(500)).await; // 50 s of free run
+        assert!((s(&c) - Pace::ALLOWANCE_S).abs() < 1e-6, "held at the allowance: {}", s(&c));
+        tokio::time::advance(Duration::from_millis(500)).await;
+        assert!((s(&c) - Pace::ALLOWANCE_S).abs() < 1e-6, "still held: {}", s(&c));
+        k.owe(None); // paid: runs on from where it stood, without the held time
+        tokio::time::advance(Duration::from_millis(10)).await;
+        assert!((s(&c) - (Pace::ALLOWANCE_S + 1.0)).abs() < 1e-3, "{}", s(&c));
+        assert!(c.held_s() > 99.0, "{}", c.held_s());
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_release_unobserved_does_not_hand_out_the_held_time_and_a_dropped_keeper_holds_nothing() {
+        let c = Clock::paced(10.0);
+        let k = c.keeper();
+        k.owe(Some(Micros(0)));
+        // Nobody reads the clock while it is held; then the debt is paid.
+        tokio::time::advance(Duration::from_millis(1500)).await;
+        drop(k);
+        assert!((s(&c) - Pace::ALLOWANCE_S).abs() < 1e-6, "{}", s(&c));
+        tokio::time::advance(Duration::from_secs(1)).await;
+        assert!((s(&c) - (Pace::ALLOWANCE_S + 10.0)).abs() < 1e-3, "{}", s(&c));
+        // A fresh keeper reuses the slot and owes nothing until it says so.
+        let k2 = c.keeper();
+        tokio::time::advance(Duration::from_secs(1)).await;
+        assert!((s(&c) - (Pace::ALLOWANCE_S + 20.0)).abs() < 1e-3, "{}", s(&c));
+        drop(k2);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn the_oldest_debt_rules_and_sleep_waits_for_clock_time() {
+        let c = Clock::paced(100.0);
+        let (a, b) = (c.keeper(), c.keeper());
+        a.owe(Some(Micros::from_secs_f64(0.1)));
+        b.owe(Some(Micros::from_secs_f64(0.05)));
+        tokio::time::advance(Duration::from_millis(500)).await;
+        assert!((s(&c) - (0.05 + Pace::ALLOWANCE_S)).abs() < 1e-6, "{}", s(&c));
+        // A sleep of 1 s of clock time does not end while the clock is held.
+        let sleeper = tokio::spawn(async move { c.sleep(Duration::from_secs(1)).await });
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        assert!(!sleeper.is_finished(), "the sleep ended on wall time, not clock time");
+        b.owe(None);
+        a.owe(None);
+        tokio::time::timeout(Duration::from_secs(1), sleeper).await.expect("ends once time runs").unwrap();
+        assert!(s(&c) >= 0.05 + Pace::ALLOWANCE_S + 1.0, "{}", s(&c));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_debt_never_paid_holds_the_clock_for_the_hold_limit_only() {
+        let c = Clock::paced(100.0);
+        let k = c.keeper();
+        k.owe(Some(Micros(0)));
+        tokio::time::advance(Pace::HOLD_LIMIT - Duration::from_millis(10)).await;
+        assert!((s(&c) - Pace::ALLOWANCE_S).abs() < 1e-6, "{}", s(&c));
+        tokio::time::advance(Duration::from_millis(20)).await;
+        let _ = s(&c); // the debt expires here
+        tokio::time::advance(Duration::from_millis(10)).await;
+        assert!((s(&c) - (Pace::ALLOWANCE_S + 1.0)).abs() < 1e-3, "{}", s(&c));
+        assert_eq!(c.pace_stats().1, 1);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn an_unpaced_clock_ignores_keepers() {
+        let c = Clock::new(10.0);
+        let k = c.keeper();
+        k.owe(Some(Micros(0)));
+        tokio::time::advance(Duration::from_secs(1)).await;
+        assert!((s(&c) - 10.0).abs() < 1e-3);
+        assert!(!c.is_paced());
     }
 }

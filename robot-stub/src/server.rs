@@ -98,6 +98,9 @@ pub async fn run(
     let mut link: Option<Framed<BoxedStream, RobotCodec>> = None;
     let mut link_stop = shutdown.child_token();
     let mut tick = clock.interval(TICK);
+    // On a paced clock (the station's `--sim`), time waits for the robot's next tick.
+    let keeper = clock.keeper();
+    keeper.owe_next(TICK);
     let mut out: Vec<Uplink> = Vec::with_capacity(16);
     // A flood in progress: frames earned and not yet sent, frames sent, when last earned.
     let mut flood = FloodState::default();
@@ -123,6 +126,7 @@ pub async fn run(
                 fw.on_tick(now, &mut out);
                 flood.tick(faults.get().link.flood, now.as_secs_f64(), || fw.telemetry(now), link.is_some(), &mut out);
                 view.send_replace(RobotView::of(&fw));
+                keeper.owe_next(TICK);
             }
             frame = next_frame(&mut link) => match frame {
                 Some(Ok(Ok(env))) => fw.on_frame(clock.now(), env, &mut out),

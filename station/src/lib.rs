@@ -56,7 +56,10 @@ impl Station {
     pub async fn start(config: Config, shutdown: CancellationToken) -> anyhow::Result<Station> {
         std::fs::create_dir_all(&config.data_dir)
             .with_context(|| format!("creating data directory {}", config.data_dir.display()))?;
-        let clock = Clock::new(config.speedup);
+        // The embedded simulator runs on a virtual clock that waits for whoever is late (the
+        // robot's tick, the link, the control loop, the winch, bytes in the pipe), so that any
+        // speedup slows down on a loaded machine instead of losing the link (domain::clock).
+        let clock = if config.sim { Clock::paced(config.speedup) } else { Clock::new(config.speedup) };
         let tracker = TaskTracker::new();
         // The control task stops first (robot stopped, winch held, run `stopped`, recording
         // finished) and then cancels `after`, on which the link, the winch and the simulator

@@ -464,7 +464,11 @@ impl Link {
         );
 
         let mut heartbeat = self.clock.interval(self.cfg.heartbeat);
-        let mut watchdog = self.clock.interval(Duration::from_millis(50));
+        const WATCHDOG: Duration = Duration::from_millis(50);
+        let mut watchdog = self.clock.interval(WATCHDOG);
+        // On a paced clock (`--sim`), time waits for this loop's next watchdog round.
+        let keeper = self.clock.keeper();
+        keeper.owe_next(WATCHDOG);
         let mut beats: u32 = 0;
         let mut next_ping = PingId(0);
         loop {
@@ -481,6 +485,7 @@ impl Link {
                     self.send(framed, Downlink::Command(frame)).await?;
                 }
                 _ = watchdog.tick() => {
+                    keeper.owe_next(WATCHDOG);
                     let now_s = self.clock.now().as_secs_f64();
                     let (resend, failed) = self.table.poll(now_s);
                     for (reply, result) in failed {

@@ -72,6 +72,9 @@ pub use domain::winch::{decode_inputs, encode_setpoint};
 /// reply that comes later would answer the next request; dropping the connection (TCP) or
 /// reopening the port (RTU) makes sure it never does.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_millis(250);
+/// On a paced clock (`--sim`), the simulated time a Modbus transaction may take: a drive on a
+/// real bus answers in a few milliseconds.
+pub const MODBUS_SIM_LATENCY: Duration = Duration::from_millis(50);
 /// First reconnect delay after a failure; doubles up to [`RECONNECT_MAX`].
 pub const RECONNECT_MIN: Duration = Duration::from_millis(100);
 /// Longest reconnect delay.
@@ -268,6 +271,9 @@ pub fn start(
     let task = async move {
         use std::sync::atomic::Ordering::Relaxed;
         let mut tick = clock.interval(period);
+        // On a paced clock (`--sim`), time waits for the drive's next reading.
+        let keeper = clock.keeper();
+        keeper.owe_next(period);
         let mut written: Option<WinchSetpoint> = None;
         let mut failing = false;
         loop {
@@ -275,6 +281,10 @@ pub fn start(
                 _ = shutdown.cancelled() => break,
                 _ = tick.tick() => {}
             }
+            // The drive answers within milliseconds: time waits for it (at 100x a loopback
+            // round trip would otherwise be a tenth of a simulated second, and the payout would
+            // trail the robot near the entrance, where the short tether is stiffest).
+            keeper.owe_within(MODBUS_SIM_LATENCY);
             if reset_rx.try_recv().is_ok() {
                 match driver.reset_faults().await {
                     Ok(()) => tracing::info!("winch drive: latched faults reset"),
@@ -294,6 +304,7 @@ pub fn start(
                 Ok(()) => driver.read().await,
                 Err(e) => Err(e),
             };
+            keeper.owe_next(period);
             match result {
                 Ok(r) => {
                     counters.reads.fetch_add(1, Relaxed);

@@ -8,10 +8,16 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, ChildStdout, Command};
 
-/// A workspace binary next to this test's executable (`target/<profile>/<name>`).
+/// A workspace binary next to this test's executable (`target/<profile>/<name>`), or in
+/// `E2E_BIN_DIR` when set (the soak runs the release station from the debug tests).
 pub fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable path");
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target/<profile>/deps");
+    let dir = match std::env::var_os("E2E_BIN_DIR") {
+        Some(d) => PathBuf::from(d),
+        None => {
+            let exe = std::env::current_exe().expect("test executable path");
+            exe.parent().and_then(|d| d.parent()).expect("target/<profile>/deps").to_owned()
+        }
+    };
     let path = dir.join(name);
     assert!(
         path.exists(),

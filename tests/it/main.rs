@@ -6,6 +6,7 @@ mod analyze;
 mod api;
 mod browser;
 mod control;
+mod endurance;
 mod fault_matrix;
 mod flood;
 mod full_disk;

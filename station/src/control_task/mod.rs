@@ -252,6 +252,9 @@ pub fn start(
         let mut in_flight: FuturesUnordered<InFlight> = FuturesUnordered::new();
         let mut was_up = false;
         let mut tick = clock.interval(PERIOD);
+        // On a paced clock (`--sim`), time waits for the control loop's next period.
+        let keeper = clock.keeper();
+        keeper.owe_next(PERIOD);
         let mut beat = clock.interval(timing.heartbeat);
         let mut last_tick_s = f64::INFINITY;
         let mut tick_started = None;
@@ -270,6 +273,7 @@ pub fn start(
                     continue;
                 }
                 _ = tick.tick() => {
+                    keeper.owe_next(PERIOD);
                     let started = std::time::Instant::now();
                     let now_s = clock.now().as_secs_f64();
                     // Late: more than one and a half periods since the last tick began.
@@ -423,6 +427,9 @@ pub fn start(
                 loop_stats.tick(late, started.elapsed());
             }
         }
+        // The loop is over: the clock no longer waits for it (the robot needs clock time to
+        // come to a stand below).
+        keeper.owe(None);
         // Shutting down, the link still up: stop the robot, hold the winch, pause the
         // mission (recorded as `stopped`), then finish the recording. Heartbeats go on
         // meanwhile, so the robot sees an orderly stop rather than a lost link.

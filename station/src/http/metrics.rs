@@ -117,6 +117,30 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
         "connection attempts",
         &one(link.attempts as f64),
     );
+    if st.clock.is_paced() {
+        let (held_s, expired) = st.clock.pace_stats();
+        metric(
+            &mut out,
+            "station_clock_held_seconds_total",
+            "counter",
+            "simulated seconds the paced clock (--sim) waited for a late task",
+            &one(held_s),
+        );
+        metric(
+            &mut out,
+            "station_clock_holds_expired_total",
+            "counter",
+            "waits of the paced clock given up after its wall-time limit (2 s)",
+            &one(expired as f64),
+        );
+        metric(
+            &mut out,
+            "station_clock_seconds",
+            "gauge",
+            "simulated seconds since the station started",
+            &one(st.clock.now().as_secs_f64()),
+        );
+    }
     let t = &link.total;
     let frames = vec![
         ("direction=\"rx\"".to_owned(), t.frames_rx as f64),
