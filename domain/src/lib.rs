@@ -9,6 +9,7 @@
 
 pub mod clock;
 pub mod model;
+pub mod paced_pipe;
 pub mod power;
 pub mod profile;
 pub mod winch;

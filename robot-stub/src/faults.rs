@@ -9,6 +9,7 @@
 
 use crate::clock::Clock;
 use crate::plant::PlantFaults;
+use protocol::Micros;
 use protocol::transport::BoxedStream;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -164,7 +165,9 @@ const PIPE: usize = 16 * 1024;
 /// Put the link faults of `faults` between a codec and `line`. Returns the stream the codec
 /// should use. The pumps stop when either side closes or `stop` is cancelled.
 pub fn impair(line: BoxedStream, faults: FaultHandle, clock: Clock, stop: CancellationToken) -> BoxedStream {
-    let (codec_side, inner) = tokio::io::duplex(PIPE);
+    // On a paced clock (the station's `--sim`) the bytes in this pipe, and the frames queued
+    // between the two halves of each direction, hold the clock until they are passed on.
+    let (codec_side, inner) = domain::paced_pipe::pair(clock, PIPE);
     let (inner_r, inner_w) = tokio::io::split(inner);
     let (line_r, line_w) = tokio::io::split(line);
     let seed = 0x1234_5678;
@@ -186,6 +189,9 @@ async fn direction<R, W>(
     W: tokio::io::AsyncWrite + Unpin + Send + 'static,
 {
     let (tx, mut rx) = mpsc::channel::<(Vec<u8>, f64)>(1024);
+    // The due times of the frames queued between the two halves, oldest first.
+    let queued = Arc::new(Mutex::new((clock.keeper(), std::collections::VecDeque::new())));
+    let reader_queued = queued.clone();
     let reader_stop = stop.clone();
     let reader_faults = faults.clone();
     let reader = tokio::spawn(async move {
@@ -230,6 +236,14 @@ async fn direction<R, W>(
                     }
                     None => now,
                 } + f.latency.as_secs_f64();
+                {
+                    let mut q = reader_queued.lock().unwrap_or_else(|e| e.into_inner());
+                    let due = Micros::from_secs_f64(send);
+                    if q.1.is_empty() {
+                        q.0.owe(Some(due));
+                    }
+                    q.1.push_back(due);
+                }
                 if tx.send((out, send)).await.is_err() {
                     return;
                 }
@@ -247,6 +261,11 @@ async fn direction<R, W>(
         if to.write_all(&bytes).await.is_err() || to.flush().await.is_err() {
             break;
         }
+        let mut q = queued.lock().unwrap_or_else(|e| e.into_inner());
+        q.1.pop_front();
+        let next = q.1.front().copied();
+        q.0.owe(next);
     }
     reader.abort();
+    queued.lock().unwrap_or_else(|e| e.into_inner()).0.owe(None);
 }
