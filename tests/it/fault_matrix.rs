@@ -155,11 +155,22 @@ async fn run_cell(cell: &Cell) -> Seen {
         s["control"]["mission"]["state"] == "running"
     })
     .await;
-    let stdin = robot.child.stdin.as_mut().unwrap();
-    for cmd in cell.during {
-        stdin.write_all(format!("fault {cmd}\n").as_bytes()).await.unwrap();
-    }
-    stdin.flush().await.unwrap();
+    // The faults, in order, while the run goes on and the operator recovers it: `wait S`
+    // spaces them (wall seconds; the cells run at 1x).
+    let mut stdin = robot.child.stdin.take().unwrap();
+    let during = cell.during;
+    let faults = tokio::spawn(async move {
+        for cmd in during {
+            match cmd.strip_prefix("wait ") {
+                Some(secs) => tokio::time::sleep(Duration::from_secs_f64(secs.parse().unwrap())).await,
+                None => {
+                    stdin.write_all(format!("fault {cmd}\n").as_bytes()).await.unwrap();
+                    stdin.flush().await.unwrap();
+                }
+            }
+        }
+        stdin
+    });
     if let Some(which) = cell.restart {
         until(&url, Duration::from_secs(30), "0.5 m in", |s| {
             s["telemetry"]["odometry_m"].as_f64() > Some(0.5)
@@ -181,6 +192,9 @@ async fn run_cell(cell: &Cell) -> Seen {
     }
     let seen = drive_to_completion(&url, token, Duration::from_secs(120)).await;
     let _ = &station_proc;
+    assert!(faults.is_finished(), "{}: the run completed before its faults were all injected", cell.name);
+    // (robot-stub's stdin stays open to the end, as it would with an operator at it.)
+    let _stdin = faults.await.unwrap();
     eprintln!(
         "cell {}: recoveries {}, alarms {:?}, largest odometry step {:.3} m, link {}, commands {}",
         cell.name, seen.recoveries, seen.alarms, seen.max_step_m, seen.link_total, seen.commands
@@ -258,7 +272,29 @@ async fn run_cell(cell: &Cell) -> Seen {
         assert!(seen.recoveries >= 1, "{}: the run came back paused and the operator resumed it", cell.name);
     }
     if cell.cuts && cell.restart.is_none() {
-        assert!(seen.recoveries >= 1, "{}: the cut paused the run and the operator resumed it", cell.name);
+        // Each cut longer than the link timeout (1 s) pauses the run once.
+        let long_cuts = cell
+            .during
+            .iter()
+            .filter_map(|c| c.strip_prefix("cut ")?.parse::<f64>().ok())
+            .filter(|&s| s > 1.5)
+            .count() as u32;
+        // The robot stood within the failsafe time of every cut: across the gap in its
+        // telemetry it moved at most its top speed (5 m/min) for the 1.5 s of the failsafe,
+        // plus a sample's travel; a robot driving on through a 3 s cut would be 0.25 m on.
+        let failsafe_travel_m = 5.0 / 60.0 * 1.5 + 0.03;
+        assert!(
+            seen.max_step_m <= failsafe_travel_m,
+            "{}: the robot moved {:.3} m across a cut, more than {failsafe_travel_m:.3} m",
+            cell.name,
+            seen.max_step_m
+        );
+        assert!(
+            seen.recoveries >= long_cuts,
+            "{}: each of the {long_cuts} cuts paused the run and the operator resumed it (recoveries {})",
+            cell.name,
+            seen.recoveries
+        );
         assert!(seen.alarms.iter().any(|a| a == "link_loss"), "{}: {:?}", cell.name, seen.alarms);
         // The run's records hold the fault: the link loss is among the run's events.
         let (store, _) = station::store::Store::open(&dir.path().join("data/station.db")).await.unwrap();
@@ -295,4 +331,6 @@ cells! {
     the_station_killed_and_started_again: Cell { name: "station restart", robot: &[], baud: 115_200, during: &[], cuts: true, corrupts: false, restart: Some(Restart::Station) };
     the_simulator_killed_and_started_again: Cell { name: "simulator restart", robot: &[], baud: 115_200, during: &[], cuts: true, corrupts: false, restart: Some(Restart::Robot) };
     a_three_second_cut: Cell { name: "cut 3 s", robot: &[], baud: 115_200, during: &["cut 3"], cuts: true, corrupts: false, restart: None };
+    // Repeated cuts in one run: a short one the link rides through, then two that pause it.
+    repeated_cuts: Cell { name: "cuts 0.5 s, 3 s, 2 s", robot: &[], baud: 115_200, during: &["cut 0.5", "wait 5", "cut 3", "wait 9", "cut 2"], cuts: true, corrupts: false, restart: None };
 }
