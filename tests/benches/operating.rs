@@ -154,25 +154,37 @@ async fn main() {
     drop(st);
     drop(robot);
 
-    // A 115 200-baud pseudo-terminal, the robot's line paced at the baud rate.
-    let mut robot = Proc::spawn("robot-stub", &["--pty", "--baud", "115200", "--modbus", "127.0.0.1:0"]);
-    let pty = robot.line_after("PTY ").await;
-    let drive = robot.line_after("MODBUS ").await;
-    let (st, url) =
-        station_on(&format!("serial:{pty}@115200"), &format!("tcp:{drive}"), &dir.path().join("pty")).await;
-    let readers = clients(&url, 20).await;
-    let rtt = stops(&url, N).await;
+    // A 115 200-baud pseudo-terminal, the robot's line paced at the baud rate: with the 50 Hz
+    // telemetry sharing the line (68 % of it), and with telemetry at 1 Hz (the line to itself).
     let wire = wire_ms(115_200.0);
-    println!(
-        "POST /robot/stop over a 115 200-baud pty, 50 Hz telemetry on the same line, 20 WebSocket clients, {N} sequential: \
-         p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms; the bytes need {wire:.2} ms on the wire \
-         (p50 {:.2}x of it)",
-        q(&rtt, 0.5),
-        q(&rtt, 0.9),
-        q(&rtt, 0.99),
-        rtt[rtt.len() - 1],
-        q(&rtt, 0.5) / wire
-    );
-    drop(readers);
-    drop(st);
+    for hz in ["50", "1"] {
+        let mut robot = Proc::spawn(
+            "robot-stub",
+            &["--pty", "--baud", "115200", "--telemetry-hz", hz, "--modbus", "127.0.0.1:0"],
+        );
+        let pty = robot.line_after("PTY ").await;
+        let drive = robot.line_after("MODBUS ").await;
+        let (st, url) = station_on(
+            &format!("serial:{pty}@115200"),
+            &format!("tcp:{drive}"),
+            &dir.path().join(format!("pty-{hz}")),
+        )
+        .await;
+        let readers = clients(&url, 20).await;
+        let rtt = stops(&url, N).await;
+        println!(
+            "POST /robot/stop over a 115 200-baud pty, {hz} Hz telemetry on the same line, 20 WebSocket clients, \
+             {N} sequential: p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms; the bytes need {wire:.2} ms \
+             on the wire (p50 {:.2}x, p99 {:.2}x of it)",
+            q(&rtt, 0.5),
+            q(&rtt, 0.9),
+            q(&rtt, 0.99),
+            rtt[rtt.len() - 1],
+            q(&rtt, 0.5) / wire,
+            q(&rtt, 0.99) / wire
+        );
+        drop(readers);
+        drop(st);
+        drop(robot);
+    }
 }

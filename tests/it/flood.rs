@@ -19,12 +19,22 @@ struct Contents {
     gaps: [u64; 2],
     telemetry_frames: u64,
     telemetry_messages: u64,
-    metadata: BTreeMap<String, String>,
+    /// The numeric `recorder` metadata, summed over the files.
+    metadata: BTreeMap<String, u64>,
 }
 
-fn read_mcap(bytes: &[u8]) -> Contents {
+/// The files of one run in order (a recording rotates to its next file beyond a size), read
+/// as one stream: a gap across a file boundary counts like any other.
+fn read_mcaps(files: &[Vec<u8>]) -> Contents {
     let mut c = Contents::default();
     let mut last: [Option<u32>; 2] = [None, None];
+    for bytes in files {
+        read_mcap(bytes, &mut c, &mut last);
+    }
+    c
+}
+
+fn read_mcap(bytes: &[u8], c: &mut Contents, last: &mut [Option<u32>; 2]) {
     for m in mcap::MessageStream::new(bytes).unwrap() {
         let m = m.unwrap();
         match m.channel.topic.as_str() {
@@ -60,10 +70,13 @@ fn read_mcap(bytes: &[u8]) -> Contents {
     for idx in &summary.metadata_indexes {
         let meta = mcap::read::metadata(bytes, idx).unwrap();
         if meta.name == "recorder" {
-            c.metadata = meta.metadata.into_iter().collect();
+            for (k, v) in meta.metadata {
+                if let Ok(n) = v.parse::<u64>() {
+                    *c.metadata.entry(k).or_default() += n;
+                }
+            }
         }
     }
-    c
 }
 
 #[tokio::test]
@@ -124,19 +137,23 @@ async fn a_flood_of_frames_is_recorded_whole_or_every_loss_is_counted_where_an_o
     assert_eq!(link_state(&s), "up", "the link held through the flood: {}", s["link"]);
     let db = dir.path().join("data/station.db");
     let (store, _) = station::store::Store::open(&db).await.unwrap();
-    let rec = eventually(Duration::from_secs(30), "the recording closed", || async {
+    // Every file of the run closed (a flood fills one beyond its rotation size).
+    let recs = eventually(Duration::from_secs(30), "the run's recordings closed", || async {
         let recs = store.recordings(station::ids::RunId(1)).await.unwrap();
-        match recs.first() {
-            Some(r) if r.state == station::ids::RecordingState::Closed => Ok(r.clone()),
-            other => Err(format!("{other:?}")),
+        if !recs.is_empty() && recs.iter().all(|r| r.state == station::ids::RecordingState::Closed) {
+            Ok(recs)
+        } else {
+            Err(format!("{recs:?}"))
         }
     })
     .await;
-    let bytes = std::fs::read(&rec.path).unwrap();
-    let c = read_mcap(&bytes);
-    let meta = |k: &str| -> u64 {
-        c.metadata.get(k).unwrap_or_else(|| panic!("no {k} in {:?}", c.metadata)).parse().unwrap()
-    };
+    let files: Vec<Vec<u8>> = recs.iter().map(|r| std::fs::read(&r.path).unwrap()).collect();
+    let bytes: usize = files.iter().map(Vec::len).sum();
+    let c = read_mcaps(&files);
+    let meta =
+        |k: &str| -> u64 { *c.metadata.get(k).unwrap_or_else(|| panic!("no {k} in {:?}", c.metadata)) };
+    let row_messages: i64 = recs.iter().map(|r| r.messages.unwrap_or(0)).sum();
+    let row_lost: i64 = recs.iter().map(|r| r.lost_messages.unwrap_or(0)).sum();
     let lost_frames = meta("lost_messages.raw_frames");
     let lost_telemetry = meta("lost_messages.telemetry");
     let missing_frames = c.gaps[0] + c.gaps[1];
@@ -149,16 +166,14 @@ async fn a_flood_of_frames_is_recorded_whole_or_every_loss_is_counted_where_an_o
         "flood: {flooded} extra frames offered; station received {} frames ({} sequence gaps on the wire); \
          recorded {} up + {} down frames, {missing_frames} missing by sequence number; \
          lost counted: frames {lost_frames} (metrics {metrics_frames}), telemetry {lost_telemetry} (metrics {metrics_telemetry}); \
-         telemetry: {} messages, {} telemetry frames in the file; recording {} bytes, {} messages, {} lost",
+         telemetry: {} messages, {} telemetry frames in the files; {} files, {bytes} bytes, {row_messages} messages, {row_lost} lost",
         link_counters["frames_rx"],
         link_counters["seq_gaps"],
         c.frames[1],
         c.frames[0],
         c.telemetry_messages,
         c.telemetry_frames,
-        bytes.len(),
-        rec.messages.unwrap_or(-1),
-        rec.lost_messages.unwrap_or(-1),
+        recs.len(),
     );
     assert!(flooded >= 900_000, "the flood offered {flooded} frames");
     assert_eq!(link_counters["seq_gaps"], 0, "TCP loses nothing: every gap in the file is the recorder's");
@@ -175,12 +190,8 @@ async fn a_flood_of_frames_is_recorded_whole_or_every_loss_is_counted_where_an_o
         "/status counts them too"
     );
     assert_eq!(now["recorder"]["lost_messages_by_topic"]["telemetry"], lost_telemetry);
-    assert_eq!(
-        rec.lost_messages,
-        Some(meta("lost_messages") as i64),
-        "the run's row counts the file's losses"
-    );
-    assert_eq!(rec.messages, Some(meta("messages") as i64));
+    assert_eq!(row_lost, meta("lost_messages") as i64, "the run's rows count the files' losses");
+    assert_eq!(row_messages, meta("messages") as i64);
     // Each telemetry frame is also a telemetry message: recorded or counted. (A missing frame
     // may have been a heartbeat; hence a range when frames were lost.)
     let telemetry = c.telemetry_messages + lost_telemetry;

@@ -211,6 +211,12 @@ impl Counters {
         self.lost.iter().map(|c| c.load(Ordering::Relaxed)).sum()
     }
 
+    /// The losses by topic now: read once where one file ends and the next begins, so that
+    /// every loss is charged to exactly one file.
+    fn lost_now(&self) -> [u64; 7] {
+        std::array::from_fn(|i| self.lost[i].load(Ordering::Relaxed))
+    }
+
     fn written_total(&self) -> u64 {
         self.written.iter().map(|c| c.load(Ordering::Relaxed)).sum()
     }
@@ -386,20 +392,17 @@ struct FileCounts {
 }
 
 impl FileCounts {
-    fn starting(counters: &Counters) -> FileCounts {
-        FileCounts {
-            written: [0; 7],
-            lost_at_open: std::array::from_fn(|i| counters.lost[i].load(Ordering::Relaxed)),
-        }
+    fn starting(lost_now: [u64; 7]) -> FileCounts {
+        FileCounts { written: [0; 7], lost_at_open: lost_now }
     }
 
-    fn lost(&self, counters: &Counters) -> [u64; 7] {
-        std::array::from_fn(|i| counters.lost[i].load(Ordering::Relaxed).saturating_sub(self.lost_at_open[i]))
+    fn lost(&self, lost_now: &[u64; 7]) -> [u64; 7] {
+        std::array::from_fn(|i| lost_now[i].saturating_sub(self.lost_at_open[i]))
     }
 
     /// The `recorder` metadata record: messages written and lost, in all and by topic.
-    fn metadata(&self, counters: &Counters) -> mcap::records::Metadata {
-        let lost = self.lost(counters);
+    fn metadata(&self, lost_now: &[u64; 7]) -> mcap::records::Metadata {
+        let lost = self.lost(lost_now);
         let mut m = std::collections::BTreeMap::new();
         m.insert("messages".to_string(), self.written.iter().sum::<u64>().to_string());
         m.insert("lost_messages".to_string(), lost.iter().sum::<u64>().to_string());
@@ -438,8 +441,8 @@ fn create(
 }
 
 /// Finish a file: its `recorder` metadata (what it holds, what was lost), summary and footer.
-fn finish(o: &mut Open, counters: &Counters) -> mcap::McapResult<()> {
-    o.writer.write_metadata(&o.file.metadata(counters))?;
+fn finish(o: &mut Open, lost_now: &[u64; 7]) -> mcap::McapResult<()> {
+    o.writer.write_metadata(&o.file.metadata(lost_now))?;
     o.writer.finish()?;
     Ok(())
 }
@@ -499,8 +502,9 @@ fn writer_thread(
                 serde_json::to_vec(&crate::views::TelemetryJson::from(&*sample)).expect("JSON"),
             )),
             Some(Job::Open { path, schemas, on_rotate }) => {
+                let lost_now = counters.lost_now();
                 if let Some(mut o) = open.take() {
-                    let _ = finish(&mut o, &counters);
+                    let _ = finish(&mut o, &lost_now);
                 }
                 expecting = true;
                 *error.lock().expect("recorder error") = None;
@@ -517,7 +521,7 @@ fn writer_thread(
                             seq: 0,
                             bytes: 0,
                             last_flush: Instant::now(),
-                            file: FileCounts::starting(&counters),
+                            file: FileCounts::starting(lost_now),
                         })
                     }
                     Err(e) => fail(&chain(&e)),
@@ -528,9 +532,10 @@ fn writer_thread(
                 expecting = false;
                 let result = match open.take() {
                     Some(mut o) => {
-                        let lost = o.file.lost(&counters).iter().sum();
+                        let lost_now = counters.lost_now();
+                        let lost = o.file.lost(&lost_now).iter().sum();
                         let messages = o.file.written.iter().sum();
-                        let r = finish(&mut o, &counters).map_err(|e| chain(&e));
+                        let r = finish(&mut o, &lost_now).map_err(|e| chain(&e));
                         drop(o.writer);
                         r.and_then(|()| {
                             std::fs::metadata(&o.current).map(|m| m.len()).map_err(|e| e.to_string())
@@ -582,8 +587,9 @@ fn writer_thread(
                     if o.bytes > cfg.rotate_bytes {
                         // Rotate: finish this file, continue in the next part, and say so.
                         let messages = o.file.written.iter().sum();
-                        let lost_messages = o.file.lost(&counters).iter().sum();
-                        let clean = match finish(o, &counters) {
+                        let lost_now = counters.lost_now();
+                        let lost_messages = o.file.lost(&lost_now).iter().sum();
+                        let clean = match finish(o, &lost_now) {
                             Ok(()) => true,
                             Err(e) => {
                                 fail(&chain(&e));
@@ -597,7 +603,7 @@ fn writer_thread(
                                 o.writer = w;
                                 o.channels = c;
                                 o.bytes = 0;
-                                o.file = FileCounts::starting(&counters);
+                                o.file = FileCounts::starting(lost_now);
                                 let finished = std::mem::replace(&mut o.current, next.clone());
                                 if let Some(tell) = &o.on_rotate {
                                     let bytes = std::fs::metadata(&finished).map_or(0, |m| m.len());
@@ -631,7 +637,7 @@ fn writer_thread(
         }
     }
     if let Some(mut o) = open.take() {
-        let _ = finish(&mut o, &counters);
+        let _ = finish(&mut o, &counters.lost_now());
     }
 }
 
