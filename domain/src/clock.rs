@@ -54,10 +54,11 @@ struct PaceState {
 }
 
 impl Pace {
-    /// How far the clock may run past the oldest work owed: well under the link's timeout
-    /// (1 s) and the robot's watchdog (1.5 s) even when two keepers' allowances add up (a late
-    /// tick, then its frame late in the pipe).
-    pub const ALLOWANCE_S: f64 = 0.2;
+    /// How far the clock may run past the oldest work owed. The allowances of a frame's path
+    /// add up (the robot's tick, its pipe to the fault injector, the injector's queue, the
+    /// pipe to the link: each holds from when it got the frame), so four of them and a tick
+    /// (0.41 s) stay well under the link's timeout (1 s) and the robot's watchdog (1.5 s).
+    pub const ALLOWANCE_S: f64 = 0.1;
 
     /// A debt holds the clock for at most this much wall time: a keeper that cannot pay
     /// because it waits on clock time itself (a paced line queue behind a full buffer) costs a
@@ -87,8 +88,10 @@ impl Pace {
         }
         let free_run = st.base_s + wall.saturating_duration_since(st.base_wall).as_secs_f64() * speedup;
         let t = if free_run > cap {
-            st.held_s += free_run - cap.max(st.base_s);
-            st.base_s = cap.max(st.base_s);
+            // (A hold below the time already handed out stops the clock where it is.)
+            let at = cap.max(st.last_s);
+            st.held_s += (free_run - at).max(0.0);
+            st.base_s = at;
             st.base_wall = wall;
             st.base_s
         } else {

@@ -49,6 +49,11 @@ impl InFlight {
             return;
         }
         self.written += n as u64;
+        // The reader may have taken these bytes already (it runs on another thread between
+        // the write and this note): then they hold nothing.
+        if self.read >= self.written {
+            return;
+        }
         self.marks.push_back((self.written, now));
         if self.marks.len() == 1 {
             self.keeper.owe(Some(now));
@@ -122,5 +127,51 @@ impl Drop for PacedEnd {
     fn drop(&mut self) {
         // What was sent to this end will never be read.
         lock(&self.inbound).close();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    #[tokio::test(start_paused = true)]
+    async fn unread_bytes_hold_the_clock_and_reading_them_releases_it() {
+        let clock = Clock::paced(100.0);
+        let (mut a, mut b) = pair(clock, 1024);
+        a.write_all(b"frame\0").await.unwrap();
+        tokio::time::advance(Duration::from_secs(1)).await;
+        let held = clock.now().as_secs_f64();
+        assert!((held - crate::clock::Pace::ALLOWANCE_S).abs() < 0.01, "held at the allowance: {held}");
+        let mut buf = [0u8; 16];
+        let n = b.read(&mut buf).await.unwrap();
+        assert_eq!(&buf[..n], b"frame\0");
+        tokio::time::advance(Duration::from_millis(100)).await;
+        assert!(clock.now().as_secs_f64() > held + 9.0, "runs on once read");
+    }
+
+    #[test]
+    fn a_write_noted_after_its_bytes_were_read_holds_nothing() {
+        let clock = Clock::paced(100.0);
+        let dir = InFlight::new(&clock);
+        let mut d = dir.lock().unwrap();
+        d.took(6); // the reader got there first
+        d.wrote(6, Micros(0));
+        assert!(d.marks.is_empty(), "{:?}", d.marks);
+        d.wrote(4, Micros(1));
+        assert_eq!(d.marks.len(), 1);
+        d.took(4);
+        assert!(d.marks.is_empty());
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_dropped_reader_releases_what_was_sent_to_it() {
+        let clock = Clock::paced(100.0);
+        let (mut a, b) = pair(clock, 1024);
+        a.write_all(b"lost\0").await.unwrap();
+        drop(b);
+        tokio::time::advance(Duration::from_millis(100)).await;
+        assert!(clock.now().as_secs_f64() > 9.0, "{}", clock.now().as_secs_f64());
     }
 }

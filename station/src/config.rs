@@ -1,22 +1,47 @@
-//! Configuration: command-line flags, each also settable from the environment.
+//! Configuration: command-line flags, each also settable from the environment and from a
+//! TOML file (`--config station.toml`, one key per flag, the flag's name in snake_case).
+//! A flag beats the environment, which beats the file, which beats the default: the file's
+//! values become the flags' defaults ([`Config::load_from`]). A key the station does not know
+//! is an error naming it. `station config check FILE` validates a file without starting.
 
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches, Parser, ValueEnum};
 use protocol::transport::LinkAddr;
+use std::ffi::OsString;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+/// How the log is written (to standard error).
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogFormat {
+    /// Human-readable lines; colour only when standard error is a terminal.
+    Text,
+    /// One JSON object a line (for the journal or a log shipper).
+    Json,
+}
 
 /// The surface control station of the in-pipe cleaning robot.
 #[derive(Parser, Debug, Clone)]
-#[command(version, about)]
+#[command(
+    version,
+    about,
+    after_help = "Every flag can also be given as a key of the --config file (its name in snake_case, \
+        e.g. data_dir = \"/var/lib/station\"); flags and the environment override the file.\n\
+        `station config check FILE` validates a configuration file without starting."
+)]
 pub struct Config {
     /// Print the HTTP API's OpenAPI document (as `/api/v1/openapi.json` serves it) and exit.
     #[arg(long)]
     pub print_openapi: bool,
-    /// Run the robot simulator embedded in this process (no hardware needed).
-    #[arg(long, env = "STATION_SIM", conflicts_with = "link")]
+    /// A TOML file holding any of these flags (snake_case keys); flags and environment
+    /// override it.
+    #[arg(long, env = "STATION_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Run the robot simulator embedded in this process (no hardware needed). Exactly one of
+    /// --sim and --link.
+    #[arg(long, env = "STATION_SIM")]
     pub sim: bool,
     /// The robot's link: serial:PATH[@BAUD] or tcp:HOST:PORT.
-    #[arg(long, env = "STATION_LINK", required_unless_present_any = ["sim", "print_openapi"])]
+    #[arg(long, env = "STATION_LINK")]
     pub link: Option<LinkAddr>,
     /// Address of the HTTP API and dashboard (port 0 picks a free port).
     #[arg(long, env = "STATION_HTTP", default_value = "127.0.0.1:8080")]
@@ -41,8 +66,8 @@ pub struct Config {
     /// The planned pipeline profile (TOML); default: the level 1500 m main.
     #[arg(long, env = "STATION_PROFILE")]
     pub profile: Option<PathBuf>,
-    /// The simulator's ground-truth profile, if it differs from the planned one.
-    #[arg(long, env = "STATION_SIM_PROFILE", requires = "sim")]
+    /// The simulator's ground-truth profile, if it differs from the planned one (with --sim).
+    #[arg(long, env = "STATION_SIM_PROFILE")]
     pub sim_profile: Option<PathBuf>,
     /// A mission to start at once: JSON, a list of steps as `POST /api/v1/missions` takes them
     /// and checked by the same rules (e.g. `[{"kind": "advance", "to_m": 100, "speed_m_min": 5}]`),
@@ -54,6 +79,10 @@ pub struct Config {
     /// made, printed once and written to DATA_DIR/operator.token (mode 0600).
     #[arg(long, env = "STATION_TOKENS", hide_env_values = true)]
     pub tokens: Option<String>,
+    /// A file holding the --tokens entries (one per line, or separated by commas), so that
+    /// secrets stay out of the command line and the configuration file.
+    #[arg(long, env = "STATION_TOKENS_FILE")]
+    pub tokens_file: Option<PathBuf>,
     /// Origins allowed to call the API from another site's page (CORS); none: CORS off.
     #[arg(long = "cors-origin", env = "STATION_CORS_ORIGINS", value_delimiter = ',')]
     pub cors_origins: Vec<String>,
@@ -67,6 +96,136 @@ pub struct Config {
     #[arg(long, env = "STATION_RECORDING_ROTATE_BYTES", default_value_t = 256 * 1024 * 1024,
         value_parser = clap::value_parser!(u64).range(65_536..))]
     pub recording_rotate_bytes: u64,
+    /// Log format on standard error: text (colour only on a terminal) or json.
+    #[arg(long, env = "STATION_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+/// A configuration that cannot be used: the file, a key in it, or the flags.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {error}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// The file is not TOML.
+    #[error("{path}: {error}")]
+    Toml {
+        /// The file.
+        path: PathBuf,
+        /// Where and why.
+        error: Box<toml::de::Error>,
+    },
+    /// A key the station does not know.
+    #[error("{path}: unknown key `{key}` (the keys are the flags' names in snake_case: {known})")]
+    UnknownKey {
+        /// The file.
+        path: PathBuf,
+        /// The key.
+        key: String,
+        /// The keys there are.
+        known: String,
+    },
+    /// A value of a type no flag takes (a table, a date).
+    #[error("{path}: key `{key}`: {expected}")]
+    BadValue {
+        /// The file.
+        path: PathBuf,
+        /// The key.
+        key: String,
+        /// What it should be.
+        expected: String,
+    },
+    /// The flags, the environment and the file together (clap's message names the flag).
+    #[error("{0}")]
+    Args(#[from] clap::Error),
+}
+
+/// Flags that are not configuration (the file cannot hold them).
+const NOT_IN_FILE: [&str; 4] = ["config", "print_openapi", "help", "version"];
+
+impl Config {
+    /// Parse `args` (the program name first) with the environment and, when `--config` (or
+    /// `STATION_CONFIG`) names one, the configuration file beneath them.
+    pub fn load_from<I, T>(args: I) -> Result<Config, ConfigError>
+    where
+        I: IntoIterator<Item = T>,
+        T: Into<OsString>,
+    {
+        let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
+        let file = config_path(&args).or_else(|| std::env::var_os("STATION_CONFIG").map(PathBuf::from));
+        let mut cmd = Config::command();
+        if let Some(path) = file {
+            cmd = with_file_defaults(cmd, &path)?;
+        }
+        let matches = cmd.try_get_matches_from(args)?;
+        Ok(Config::from_arg_matches(&matches)?)
+    }
+
+    /// The keys a configuration file may hold.
+    pub fn file_keys() -> Vec<String> {
+        Config::command()
+            .get_arguments()
+            .map(|a| a.get_id().as_str().to_owned())
+            .filter(|k| !NOT_IN_FILE.contains(&k.as_str()))
+            .collect()
+    }
+}
+
+/// `--config PATH` or `--config=PATH` among the arguments.
+fn config_path(args: &[OsString]) -> Option<PathBuf> {
+    let mut it = args.iter().skip(1);
+    while let Some(a) = it.next() {
+        let a = a.to_string_lossy();
+        if a == "--config" {
+            return it.next().map(PathBuf::from);
+        }
+        if let Some(p) = a.strip_prefix("--config=") {
+            return Some(PathBuf::from(p));
+        }
+    }
+    None
+}
+
+/// Every key of the file becomes its flag's default.
+fn with_file_defaults(mut cmd: clap::Command, path: &Path) -> Result<clap::Command, ConfigError> {
+    let text =
+        std::fs::read_to_string(path).map_err(|error| ConfigError::Read { path: path.into(), error })?;
+    let table: toml::Table =
+        text.parse().map_err(|error| ConfigError::Toml { path: path.into(), error: Box::new(error) })?;
+    let known = Config::file_keys();
+    for (key, value) in table {
+        if !known.contains(&key) {
+            return Err(ConfigError::UnknownKey { path: path.into(), key, known: known.join(", ") });
+        }
+        let bad = |expected: &str| ConfigError::BadValue {
+            path: path.into(),
+            key: key.clone(),
+            expected: expected.into(),
+        };
+        let scalar = |v: &toml::Value| -> Option<String> {
+            match v {
+                toml::Value::String(s) => Some(s.clone()),
+                toml::Value::Integer(i) => Some(i.to_string()),
+                toml::Value::Float(f) => Some(f.to_string()),
+                toml::Value::Boolean(b) => Some(b.to_string()),
+                _ => None,
+            }
+        };
+        let values: Vec<String> = match &value {
+            toml::Value::Array(items) => items
+                .iter()
+                .map(|v| scalar(v).ok_or_else(|| bad("a list of strings or numbers")))
+                .collect::<Result<_, _>>()?,
+            v => vec![scalar(v).ok_or_else(|| bad("a string, a number, a boolean or a list of them"))?],
+        };
+        cmd = cmd.mut_arg(key.as_str(), |a| a.default_values(values));
+    }
+    Ok(cmd)
 }
 
 fn parse_speedup(s: &str) -> Result<f64, String> {
@@ -79,6 +238,22 @@ fn parse_speedup(s: &str) -> Result<f64, String> {
 }
 
 impl Config {
+    /// The tokens spec: `--tokens`, else the contents of `--tokens-file`.
+    pub fn tokens_spec(&self) -> anyhow::Result<Option<String>> {
+        match (&self.tokens, &self.tokens_file) {
+            (Some(_), Some(_)) => anyhow::bail!("give --tokens or --tokens-file, not both"),
+            (Some(t), None) => Ok(Some(t.clone())),
+            (None, Some(path)) => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| anyhow::anyhow!("--tokens-file {}: {e}", path.display()))?;
+                let entries: Vec<&str> =
+                    text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).collect();
+                Ok(Some(entries.join(",")))
+            }
+            (None, None) => Ok(None),
+        }
+    }
+
     /// A configuration for tests: simulator, ephemeral HTTP port, the given data directory.
     pub fn sim_for_tests(data_dir: PathBuf) -> Config {
         Config::parse_from(
@@ -87,5 +262,146 @@ impl Config {
                 .copied()
                 .chain([data_dir.to_str().expect("utf-8 path")]),
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every key the file can hold, each with a value unlike its default.
+    const FULL: &str = r#"
+sim = true
+link = "tcp:10.0.0.2:7000"
+http = "0.0.0.0:9090"
+data_dir = "/var/lib/station"
+speedup = 2.5
+heartbeat_ms = 150
+link_timeout_ms = 1500
+winch = "tcp:10.0.0.3:502"
+profile = "/etc/station/main.toml"
+sim_profile = "/etc/station/truth.toml"
+mission = "/etc/station/mission.json"
+tokens = "ops:operator:0123456789abcdef0123"
+tokens_file = "/etc/station/tokens"
+cors_origins = ["https://scada.example", "https://ops.example"]
+http_rate = 80
+sim_telemetry_hz = 25.0
+recording_rotate_bytes = 1048576
+log_format = "json"
+"#;
+
+    fn write(text: &str) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("station.toml");
+        std::fs::write(&path, text).unwrap();
+        (dir, path)
+    }
+
+    fn load(path: &Path, extra: &[&str]) -> Result<Config, ConfigError> {
+        let mut args = vec!["station", "--config", path.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        Config::load_from(args)
+    }
+
+    #[test]
+    fn every_value_in_the_file_is_what_the_station_runs_with() {
+        // The test's file holds every key there is: a new flag fails here until it is added.
+        let table: toml::Table = FULL.parse().unwrap();
+        for key in Config::file_keys() {
+            assert!(table.contains_key(&key), "the round-trip file lacks `{key}`");
+        }
+        let (_dir, path) = write(FULL);
+        let c = load(&path, &[]).unwrap();
+        assert!(c.sim);
+        assert_eq!(c.link, Some("tcp:10.0.0.2:7000".parse().unwrap()));
+        assert_eq!(c.http, "0.0.0.0:9090".parse().unwrap());
+        assert_eq!(c.data_dir, PathBuf::from("/var/lib/station"));
+        assert_eq!(c.speedup, 2.5);
+        assert_eq!(c.heartbeat_ms, 150);
+        assert_eq!(c.link_timeout_ms, 1500);
+        assert_eq!(c.winch, Some("tcp:10.0.0.3:502".parse().unwrap()));
+        assert_eq!(c.profile, Some(PathBuf::from("/etc/station/main.toml")));
+        assert_eq!(c.sim_profile, Some(PathBuf::from("/etc/station/truth.toml")));
+        assert_eq!(c.mission, Some(PathBuf::from("/etc/station/mission.json")));
+        assert_eq!(c.tokens.as_deref(), Some("ops:operator:0123456789abcdef0123"));
+        assert_eq!(c.tokens_file, Some(PathBuf::from("/etc/station/tokens")));
+        assert_eq!(c.cors_origins, ["https://scada.example", "https://ops.example"]);
+        assert_eq!(c.http_rate, 80);
+        assert_eq!(c.sim_telemetry_hz, 25.0);
+        assert_eq!(c.recording_rotate_bytes, 1_048_576);
+        assert_eq!(c.log_format, LogFormat::Json);
+        assert_eq!(c.config, Some(path));
+    }
+
+    #[test]
+    fn a_flag_beats_the_file_and_the_file_beats_the_default() {
+        let (_dir, path) = write("speedup = 4.0\nhttp_rate = 70\nsim = true\n");
+        let c = load(&path, &["--speedup", "8", "--data-dir", "elsewhere"]).unwrap();
+        assert_eq!(c.speedup, 8.0, "the flag");
+        assert_eq!(c.http_rate, 70, "the file");
+        assert_eq!(c.data_dir, PathBuf::from("elsewhere"), "the flag");
+        assert_eq!(c.heartbeat_ms, 200, "the default");
+        let c = load(&path, &[]).unwrap();
+        assert_eq!(c.speedup, 4.0);
+        // --config=PATH is found as well.
+        let c = Config::load_from(["station".to_owned(), format!("--config={}", path.display())]).unwrap();
+        assert_eq!(c.http_rate, 70);
+    }
+
+    #[test]
+    fn an_unknown_key_fails_naming_it_and_a_bad_value_names_its_flag_and_limit() {
+        let (_dir, path) = write("sim = true\ndata_dri = \"/tmp\"\n");
+        let e = load(&path, &[]).unwrap_err().to_string();
+        assert!(e.contains("unknown key `data_dri`") && e.contains("data_dir"), "{e}");
+        let (_dir, path) = write("sim = true\nheartbeat_ms = 5\n");
+        let e = load(&path, &[]).unwrap_err().to_string();
+        assert!(e.contains("--heartbeat-ms") && e.contains("20"), "{e}");
+        let (_dir, path) = write("sim = true\nprint_openapi = true\n");
+        let e = load(&path, &[]).unwrap_err().to_string();
+        assert!(e.contains("unknown key `print_openapi`"), "{e}");
+        let (_dir, path) = write("sim = true\nhttp = { port = 1 }\n");
+        let e = load(&path, &[]).unwrap_err().to_string();
+        assert!(e.contains("key `http`"), "{e}");
+        let (_dir, path) = write("sim = \n");
+        assert!(matches!(load(&path, &[]), Err(ConfigError::Toml { .. })));
+    }
+
+    #[test]
+    fn tokens_come_from_their_file_one_a_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let tokens = dir.path().join("tokens");
+        std::fs::write(
+            &tokens,
+            "# the crew\nops:operator:0123456789abcdef0123\n\nview:viewer:fedcba9876543210fedc\n",
+        )
+        .unwrap();
+        let c = Config::load_from(["station", "--sim", "--tokens-file", tokens.to_str().unwrap()]).unwrap();
+        assert_eq!(
+            c.tokens_spec().unwrap().as_deref(),
+            Some("ops:operator:0123456789abcdef0123,view:viewer:fedcba9876543210fedc")
+        );
+        let c = Config::load_from(["station", "--sim", "--tokens-file", "/nonexistent/tokens"]).unwrap();
+        assert!(c.tokens_spec().unwrap_err().to_string().contains("/nonexistent/tokens"));
+    }
+
+    #[test]
+    fn the_readmes_example_holds_every_key_and_loads() {
+        let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md")).unwrap();
+        let section = &readme[readme.find("### A configuration file").expect("the README's section")..];
+        let start = section.find("```toml\n").expect("its example") + "```toml\n".len();
+        let example = &section[start..start + section[start..].find("```").unwrap()];
+        let table: toml::Table = example.parse().unwrap();
+        for key in Config::file_keys() {
+            // (A key that excludes another is shown commented out.)
+            assert!(
+                table.contains_key(&key) || example.contains(&format!("# {key} = ")),
+                "the README's example lacks `{key}`"
+            );
+        }
+        let (_dir, path) = write(example);
+        let c = load(&path, &[]).unwrap();
+        assert_eq!(c.data_dir, PathBuf::from("/var/lib/station"));
+        assert!(!c.sim && c.link.is_some());
     }
 }

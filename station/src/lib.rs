@@ -79,7 +79,10 @@ impl Station {
             .await
             .with_context(|| format!("binding HTTP on {}", config.http))?;
         let http_addr = listener.local_addr()?;
-        let tokens = match &config.tokens {
+        if config.sim_profile.is_some() && !config.sim {
+            anyhow::bail!("--sim-profile is the embedded simulator's: give it with --sim");
+        }
+        let tokens = match &config.tokens_spec()? {
             Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
             None => http::auth::Tokens::default(),
         };

@@ -405,11 +405,11 @@ impl Link {
 
     async fn send(&self, framed: &mut Stream, msg: Downlink) -> Result<(), SessionEnd> {
         self.tap(false, &Envelope { seq: framed.codec().next_tx_seq(), msg: msg.clone() });
-        // A transport that accepts no bytes for this long is as good as cut.
-        match tokio::time::timeout(self.clock.wall_duration(self.cfg.timeout), framed.send(msg)).await {
-            Ok(Ok(())) => Ok(()),
-            Ok(Err(e)) => Err(SessionEnd::Lost(format!("write failed: {e}"))),
-            Err(_) => Err(SessionEnd::Lost("write stalled".into())),
+        // A transport that accepts no bytes for this long (clock time: on a paced clock the
+        // bytes in flight hold it) is as good as cut.
+        tokio::select! {
+            r = framed.send(msg) => r.map_err(|e| SessionEnd::Lost(format!("write failed: {e}"))),
+            _ = self.clock.sleep(self.cfg.timeout) => Err(SessionEnd::Lost("write stalled".into())),
         }
     }
 

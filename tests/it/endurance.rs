@@ -82,6 +82,11 @@ async fn long_mission(
             n
         }));
     }
+    // The link's first handshake and the run's start, before the first sample is judged.
+    until(&url, Duration::from_secs(60), "the link up and the run under way", |s| {
+        link_state(s) == "up" && s["control"]["mission"]["state"] == "running"
+    })
+    .await;
     let start = Instant::now();
     let mut samples = Vec::new();
     let last = loop {

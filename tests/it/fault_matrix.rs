@@ -272,7 +272,7 @@ async fn run_cell(cell: &Cell) -> Seen {
         assert!(seen.recoveries >= 1, "{}: the run came back paused and the operator resumed it", cell.name);
     }
     if cell.cuts && cell.restart.is_none() {
-        // Each cut longer than the link timeout (1 s) pauses the run once.
+        // Each cut well beyond the link timeout (1 s) pauses the run once.
         let long_cuts = cell
             .during
             .iter()
