@@ -128,10 +128,13 @@ impl Keeper {
         }
     }
 
-    /// Owe the next round of a loop with this period, due one period after now.
+    /// Owe the next round of a loop with this period (a [`Clock::interval`]), due one period
+    /// after now: the period as the timer keeps it, which at a high speedup is tokio's 1 ms
+    /// resolution times the speedup rather than the period asked for.
     pub fn owe_next(&self, period: Duration) {
         if self.clock.pace.is_some() {
-            self.owe(Some(Micros(self.clock.now().0 + period.as_micros() as u64)));
+            let kept = self.clock.wall_duration(period).as_secs_f64() * self.clock.speedup;
+            self.owe(Some(Micros(self.clock.now().0 + (kept * 1e6) as u64)));
         }
     }
 
