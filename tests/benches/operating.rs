@@ -14,7 +14,6 @@
 #[path = "../it/harness.rs"]
 mod harness;
 
-use futures::StreamExt;
 use harness::*;
 use std::time::{Duration, Instant};
 
@@ -35,26 +34,6 @@ async fn cpu_percent(pid: u32) -> f64 {
     let (c0, t0) = (cpu_s(pid), Instant::now());
     tokio::time::sleep(CPU_SPAN).await;
     (cpu_s(pid) - c0) / t0.elapsed().as_secs_f64() * 100.0
-}
-
-async fn clients(url: &str, n: usize) -> Vec<tokio::task::JoinHandle<u64>> {
-    let ws_addr = url.trim_start_matches("http://").to_owned();
-    let mut v = Vec::new();
-    for _ in 0..n {
-        let (ws, _) =
-            tokio_tungstenite::connect_async(format!("ws://{ws_addr}/api/v1/ws?token={}", token_for(url)))
-                .await
-                .expect("a WebSocket client");
-        v.push(tokio::spawn(async move {
-            let mut ws = ws;
-            let mut n = 0u64;
-            while let Some(Ok(_)) = ws.next().await {
-                n += 1;
-            }
-            n
-        }));
-    }
-    v
 }
 
 /// `n` sequential stops after 100 warm-up; sorted round trips, ms.
@@ -131,7 +110,7 @@ async fn main() {
     let pid = st.child.id().unwrap();
     tokio::time::sleep(Duration::from_secs(5)).await; // past the start's one-off work
     let idle = cpu_percent(pid).await;
-    let readers = clients(&url, 20).await;
+    let readers = ws_readers(&url, 20).await;
     let with_clients = cpu_percent(pid).await;
     println!(
         "CPU of the station at 50 Hz telemetry, recording, {}s each: {idle:.2} % of one core with no client, \
@@ -170,7 +149,7 @@ async fn main() {
             &dir.path().join(format!("pty-{hz}")),
         )
         .await;
-        let readers = clients(&url, 20).await;
+        let readers = ws_readers(&url, 20).await;
         let rtt = stops(&url, N).await;
         println!(
             "POST /robot/stop over a 115 200-baud pty, {hz} Hz telemetry on the same line, 20 WebSocket clients, \

@@ -11,7 +11,6 @@
 //!   as the paced clock goes); BENCHMARKS.md has the command and the figures.
 
 use crate::harness::*;
-use futures::StreamExt;
 use std::time::{Duration, Instant};
 
 /// After the first tenth of the run (caches, the first recording file, the WebSocket
@@ -66,22 +65,7 @@ async fn long_mission(
     )
     .await;
     let pid = station.child.id().expect("the station's pid");
-    let ws_addr = url.trim_start_matches("http://").to_owned();
-    let mut readers = Vec::new();
-    for _ in 0..clients {
-        let (ws, _) =
-            tokio_tungstenite::connect_async(format!("ws://{ws_addr}/api/v1/ws?token={}", token_for(&url)))
-                .await
-                .expect("a WebSocket client");
-        readers.push(tokio::spawn(async move {
-            let mut ws = ws;
-            let mut n = 0u64;
-            while let Some(Ok(_)) = ws.next().await {
-                n += 1;
-            }
-            n
-        }));
-    }
+    let readers = ws_readers(&url, clients).await;
     // The link's first handshake and the run's start, before the first sample is judged.
     until(&url, Duration::from_secs(60), "the link up and the run under way", |s| {
         link_state(s) == "up" && s["control"]["mission"]["state"] == "running"

@@ -6,7 +6,6 @@
 //! numbers (the robot numbers every frame; TCP loses none).
 
 use crate::harness::*;
-use futures::StreamExt;
 use std::collections::BTreeMap;
 use std::time::Duration;
 use tokio::io::AsyncWriteExt;
@@ -107,22 +106,7 @@ async fn a_flood_of_frames_is_recorded_whole_or_every_loss_is_counted_where_an_o
     .await;
 
     // Twenty WebSocket clients reading everything the station sends, as fast as it comes.
-    let ws_addr = url.trim_start_matches("http://").to_owned();
-    let mut readers = Vec::new();
-    for _ in 0..20 {
-        let (ws, _) =
-            tokio_tungstenite::connect_async(format!("ws://{ws_addr}/api/v1/ws?token={}", token_for(&url)))
-                .await
-                .expect("a WebSocket client");
-        readers.push(tokio::spawn(async move {
-            let mut ws = ws;
-            let mut n = 0u64;
-            while let Some(Ok(_)) = ws.next().await {
-                n += 1;
-            }
-            n
-        }));
-    }
+    let readers = ws_readers(&url, 20).await;
 
     // 100 000 frames/s in bursts of 2000 for 10 s: a million frames.
     let stdin = robot.child.stdin.as_mut().expect("robot-stub's stdin");

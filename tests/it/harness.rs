@@ -229,3 +229,25 @@ pub async fn metric(url: &str, line_start: &str) -> f64 {
         .find_map(|l| l.strip_prefix(line_start)?.trim().parse().ok())
         .unwrap_or_else(|| panic!("no {line_start} in\n{text}"))
 }
+
+/// `n` WebSocket clients of `/api/v1/ws` (the harness's token for `url`), each reading
+/// everything the station sends as fast as it comes; each task ends with the messages it read.
+pub async fn ws_readers(url: &str, n: usize) -> Vec<tokio::task::JoinHandle<u64>> {
+    use futures::StreamExt;
+    let ws_addr = url.trim_start_matches("http://").to_owned();
+    let mut v = Vec::new();
+    for _ in 0..n {
+        let (mut ws, _) =
+            tokio_tungstenite::connect_async(format!("ws://{ws_addr}/api/v1/ws?token={}", token_for(url)))
+                .await
+                .expect("a WebSocket client");
+        v.push(tokio::spawn(async move {
+            let mut n = 0u64;
+            while let Some(Ok(_)) = ws.next().await {
+                n += 1;
+            }
+            n
+        }));
+    }
+    v
+}
