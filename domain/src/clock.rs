@@ -111,6 +111,9 @@ pub struct Keeper {
 }
 
 impl Keeper {
+    /// The longest period a loop is owed for when the timer keeps a longer one than asked.
+    const MAX_KEPT_PERIOD_S: f64 = 0.2;
+
     /// Owe work since `since` (clock time), or none: the clock waits at `since` plus
     /// [`Pace::ALLOWANCE_S`].
     pub fn owe(&self, since: Option<Micros>) {
@@ -133,7 +136,11 @@ impl Keeper {
     /// resolution times the speedup rather than the period asked for.
     pub fn owe_next(&self, period: Duration) {
         if self.clock.pace.is_some() {
-            let kept = self.clock.wall_duration(period).as_secs_f64() * self.clock.speedup;
+            // (At most 0.2 s: beyond it, as at 1000x where the timer keeps 1 s, a tick's frames
+            // would come further apart than the link's timeout allows.)
+            let asked = period.as_secs_f64();
+            let kept = (self.clock.wall_duration(period).as_secs_f64() * self.clock.speedup)
+                .min(asked.max(Self::MAX_KEPT_PERIOD_S));
             self.owe(Some(Micros(self.clock.now().0 + (kept * 1e6) as u64)));
         }
     }
