@@ -99,6 +99,20 @@ pub struct Config {
     /// Log format on standard error: text (colour only on a terminal) or json.
     #[arg(long, env = "STATION_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
+    /// This station's id: tags its rows in a fleet database and names its MQTT topics
+    /// (1–64 of a–z, 0–9, `-`, `_`).
+    #[arg(long, env = "STATION_ID", default_value = "station", value_parser = parse_station_id)]
+    pub station_id: String,
+    /// A SCADA's MQTT broker (mqtt://HOST:PORT): the station publishes its state, alarms and
+    /// events there, and accepts nothing from it (the bridge subscribes to nothing).
+    #[arg(long, env = "STATION_MQTT")]
+    pub mqtt: Option<crate::mqtt::MqttAddr>,
+    /// `state` messages per second on MQTT (0.1–10).
+    #[arg(long, env = "STATION_MQTT_STATE_HZ", default_value_t = 1.0, value_parser = parse_state_hz)]
+    pub mqtt_state_hz: f64,
+    /// The first level of the MQTT topics (`PREFIX/STATION_ID/state`, …).
+    #[arg(long, env = "STATION_MQTT_PREFIX", default_value = "ipcr", value_parser = parse_topic_level)]
+    pub mqtt_prefix: String,
 }
 
 /// A configuration that cannot be used: the file, a key in it, or the flags.
@@ -228,6 +242,25 @@ fn with_file_defaults(mut cmd: clap::Command, path: &Path) -> Result<clap::Comma
     Ok(cmd)
 }
 
+fn parse_station_id(s: &str) -> Result<String, String> {
+    let ok = (1..=64).contains(&s.len())
+        && s.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
+    if ok { Ok(s.to_owned()) } else { Err(format!("station id {s:?}: 1 to 64 of a-z, 0-9, '-', '_'")) }
+}
+
+fn parse_topic_level(s: &str) -> Result<String, String> {
+    if s.is_empty() || s.len() > 64 || s.contains(['/', '+', '#', '\0']) {
+        Err(format!("topic prefix {s:?}: 1 to 64 characters, none of '/', '+', '#'"))
+    } else {
+        Ok(s.to_owned())
+    }
+}
+
+fn parse_state_hz(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("rate {s:?} is not a number"))?;
+    if (0.1..=10.0).contains(&v) { Ok(v) } else { Err(format!("must be within 0.1..=10 Hz, got {v}")) }
+}
+
 fn parse_speedup(s: &str) -> Result<f64, String> {
     let v: f64 = s.parse().map_err(|_| format!("speedup {s:?} is not a number"))?;
     if (0.01..=10_000.0).contains(&v) {
@@ -289,6 +322,10 @@ http_rate = 80
 sim_telemetry_hz = 25.0
 recording_rotate_bytes = 1048576
 log_format = "json"
+station_id = "crew-7"
+mqtt = "mqtt://scada.example:1884"
+mqtt_state_hz = 2.0
+mqtt_prefix = "utility"
 "#;
 
     fn write(text: &str) -> (tempfile::TempDir, PathBuf) {
@@ -331,6 +368,10 @@ log_format = "json"
         assert_eq!(c.sim_telemetry_hz, 25.0);
         assert_eq!(c.recording_rotate_bytes, 1_048_576);
         assert_eq!(c.log_format, LogFormat::Json);
+        assert_eq!(c.station_id, "crew-7");
+        assert_eq!(c.mqtt, Some("scada.example:1884".parse().unwrap()));
+        assert_eq!(c.mqtt_state_hz, 2.0);
+        assert_eq!(c.mqtt_prefix, "utility");
         assert_eq!(c.config, Some(path));
     }
 

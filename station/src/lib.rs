@@ -13,6 +13,7 @@ pub mod control_task;
 pub mod http;
 pub mod ids;
 pub mod link;
+pub mod mqtt;
 pub mod sim;
 pub mod store;
 pub mod views;
@@ -222,6 +223,18 @@ impl Station {
             });
         }
 
+        // The SCADA bridge: publishes, never listens.
+        let mqtt = config.mqtt.clone().map(|addr| {
+            let cfg = mqtt::MqttConfig {
+                addr,
+                station_id: config.station_id.clone(),
+                prefix: config.mqtt_prefix.clone(),
+                state_hz: config.mqtt_state_hz,
+            };
+            let (stats, task) = mqtt::start(cfg, link.clone(), control.clone(), timeline, shutdown.clone());
+            tracker.spawn(task);
+            stats
+        });
         let http_metrics: std::sync::Arc<http::HttpMetrics> = Default::default();
         let conn_stats = http_metrics.connections.clone();
         let state = http::AppState {
@@ -236,6 +249,7 @@ impl Station {
             http: http_metrics.clone(),
             recorder: Some(recorder),
             planning,
+            mqtt,
         };
         let limits = http::HttpLimits {
             requests_per_s: config.http_rate,

@@ -16,6 +16,7 @@ mod link_commands;
 mod link_timers;
 mod manual;
 mod mission;
+mod mqtt;
 mod processes;
 mod recording;
 mod routes;

@@ -269,6 +269,44 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
             &counts,
         );
     }
+    if let Some(m) = &st.mqtt {
+        use std::sync::atomic::Ordering::Relaxed;
+        metric(
+            &mut out,
+            "station_mqtt_connected",
+            "gauge",
+            "1 while the SCADA's MQTT broker is connected",
+            &one(f64::from(u8::from(m.connected.load(Relaxed)))),
+        );
+        metric(
+            &mut out,
+            "station_mqtt_connections_total",
+            "counter",
+            "connections the MQTT broker accepted",
+            &one(m.connections.load(Relaxed) as f64),
+        );
+        metric(
+            &mut out,
+            "station_mqtt_published_total",
+            "counter",
+            "MQTT messages handed to the broker's queue",
+            &one(m.published.load(Relaxed) as f64),
+        );
+        metric(
+            &mut out,
+            "station_mqtt_dropped_total",
+            "counter",
+            "MQTT alarm, event and state messages lost: the queue full while the broker was away",
+            &one(m.dropped.load(Relaxed) as f64),
+        );
+        metric(
+            &mut out,
+            "station_mqtt_state_skipped_total",
+            "counter",
+            "MQTT state messages not sent while the broker was away (state is not queued)",
+            &one(m.state_skipped.load(Relaxed) as f64),
+        );
+    }
     if let Some(r) = &st.recorder {
         let h = r.health();
         metric(

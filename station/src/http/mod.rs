@@ -58,6 +58,8 @@ pub struct AppState {
     pub recorder: Option<crate::store::mcap_rec::Recorder>,
     /// The robot's parameters and the control core's configuration, for dry runs.
     pub planning: Arc<Planning>,
+    /// The SCADA bridge's counters (for `/metrics`), when it runs.
+    pub mqtt: Option<Arc<crate::mqtt::MqttStats>>,
 }
 
 /// What a dry run plans with: the robot's parameters and the station's control configuration.

@@ -1,0 +1,325 @@
+//! The SCADA bridge: the station's state published over MQTT for a control room's historian,
+//! and never a way in (the bridge subscribes to nothing; commands come only through the API,
+//! its tokens and the control core).
+//!
+//! Topics, under `{prefix}/{station_id}/` (prefix `ipcr` by default), JSON payloads with the
+//! unit in every field name (the API's views):
+//! - `status`, retained, QoS 1: `{"online": true, …}` when the station connects (the birth);
+//!   the broker publishes the retained last will `{"online": false, "reason":
+//!   "connection_lost"}` when the station goes away without a word (killed, cable pulled);
+//!   a clean stop publishes `{"online": false, "reason": "stopped"}` itself.
+//! - `state`, QoS 0, at `--mqtt-state-hz`: link, robot telemetry, winch, traction and its
+//!   margin, the run's progress, the active alarms.
+//! - `alarms`, QoS 1: each alarm as it is raised, repeated or cleared.
+//! - `events`, QoS 1: the link going up or down, a run starting, pausing or ending.
+//!
+//! Nothing waits on the broker: the control loop publishes to `watch` channels as it always
+//! does, this task reads them. Messages that cannot be queued (the broker away for long) are
+//! counted in `/metrics` (`station_mqtt_dropped_total`), never only logged. The `state` topic
+//! is not queued while the broker is away (a stale state is worth nothing); alarms and events
+//! are, up to [`QUEUE`] messages.
+
+use crate::control_task::ControlHandle;
+use crate::ids::Timeline;
+use crate::link::{LinkHandle, LinkState};
+use crate::views::{ActiveAlarmJson, AlarmJson, ControlJson, TelemetryJson, WinchJson};
+use rumqttc::{AsyncClient, Event, LastWill, MqttOptions, Packet, QoS};
+use serde_json::json;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+
+/// Messages queued for the broker at most (alarms and events while it is away).
+pub const QUEUE: usize = 256;
+
+/// A broker: `mqtt://HOST:PORT`, `HOST:PORT` or `HOST` (port 1883).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MqttAddr {
+    /// Host name or address.
+    pub host: String,
+    /// TCP port.
+    pub port: u16,
+}
+
+impl std::str::FromStr for MqttAddr {
+    type Err = String;
+    fn from_str(s: &str) -> Result<MqttAddr, String> {
+        let rest = s.strip_prefix("mqtt://").unwrap_or(s);
+        if rest.contains("://") {
+            return Err(format!("mqtt {s:?}: only plain mqtt:// brokers are supported"));
+        }
+        let (host, port) = match rest.rsplit_once(':') {
+            Some((h, p)) => {
+                (h, p.parse::<u16>().map_err(|_| format!("mqtt {s:?}: port {p:?} is not 1..=65535"))?)
+            }
+            None => (rest, 1883),
+        };
+        if host.is_empty() || port == 0 {
+            return Err(format!("mqtt {s:?}: give mqtt://HOST:PORT"));
+        }
+        Ok(MqttAddr { host: host.to_owned(), port })
+    }
+}
+
+impl std::fmt::Display for MqttAddr {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "mqtt://{}:{}", self.host, self.port)
+    }
+}
+
+/// The bridge's settings.
+#[derive(Debug, Clone)]
+pub struct MqttConfig {
+    /// The broker.
+    pub addr: MqttAddr,
+    /// This station's id (a topic level).
+    pub station_id: String,
+    /// The first topic level.
+    pub prefix: String,
+    /// `state` messages per second.
+    pub state_hz: f64,
+}
+
+impl MqttConfig {
+    /// `{prefix}/{station_id}/{leaf}`.
+    pub fn topic(&self, leaf: &str) -> String {
+        format!("{}/{}/{leaf}", self.prefix, self.station_id)
+    }
+}
+
+/// What the bridge did, for `/metrics`.
+#[derive(Debug, Default)]
+pub struct MqttStats {
+    /// Connected to the broker now.
+    pub connected: AtomicBool,
+    /// Connections accepted by the broker (a reconnect counts again).
+    pub connections: AtomicU64,
+    /// Messages handed to the client.
+    pub published: AtomicU64,
+    /// Messages lost: the queue full while the broker was away.
+    pub dropped: AtomicU64,
+    /// `state` messages not sent because the broker was away.
+    pub state_skipped: AtomicU64,
+}
+
+/// Start the bridge; it stops (saying so on `status`) when `shutdown` is cancelled.
+pub fn start(
+    cfg: MqttConfig,
+    link: LinkHandle,
+    control: ControlHandle,
+    timeline: Timeline,
+    shutdown: CancellationToken,
+) -> (Arc<MqttStats>, impl std::future::Future<Output = ()> + Send + 'static) {
+    let stats = Arc::new(MqttStats::default());
+    let task = run(cfg, link, control, timeline, shutdown, stats.clone());
+    (stats, task)
+}
+
+async fn run(
+    cfg: MqttConfig,
+    link: LinkHandle,
+    control: ControlHandle,
+    timeline: Timeline,
+    shutdown: CancellationToken,
+    stats: Arc<MqttStats>,
+) {
+    let status = cfg.topic("status");
+    let mut opts =
+        MqttOptions::new(format!("ipcr-station-{}", cfg.station_id), &cfg.addr.host, cfg.addr.port);
+    opts.set_keep_alive(Duration::from_secs(5));
+    opts.set_clean_session(true);
+    opts.set_last_will(LastWill::new(
+        &status,
+        json!({ "online": false, "station_id": cfg.station_id, "reason": "connection_lost" }).to_string(),
+        QoS::AtLeastOnce,
+        true,
+    ));
+    let (client, mut events) = AsyncClient::new(opts, QUEUE);
+    let birth = json!({ "online": true, "station_id": cfg.station_id, "version": env!("CARGO_PKG_VERSION"),
+        "state_hz": cfg.state_hz, "topics": ["state", "alarms", "events"] })
+    .to_string();
+
+    // The connection: rumqttc reconnects when polled again after an error.
+    let conn_stats = stats.clone();
+    let (conn_client, conn_stop, addr) = (client.clone(), shutdown.clone(), cfg.addr.clone());
+    let connection = async move {
+        let mut warned = false;
+        loop {
+            let ev = tokio::select! {
+                ev = events.poll() => ev,
+                _ = conn_stop.cancelled() => return events,
+            };
+            match ev {
+                Ok(Event::Incoming(Packet::ConnAck(_))) => {
+                    conn_stats.connected.store(true, Ordering::Relaxed);
+                    conn_stats.connections.fetch_add(1, Ordering::Relaxed);
+                    tracing::info!("MQTT: connected to {addr}");
+                    warned = false;
+                    if conn_client.try_publish(status.clone(), QoS::AtLeastOnce, true, birth.clone()).is_err()
+                    {
+                        conn_stats.dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    conn_stats.connected.store(false, Ordering::Relaxed);
+                    // Said once per outage, not at every retry.
+                    if !warned {
+                        tracing::warn!("MQTT: broker {addr} not reachable: {e}; retrying every second");
+                        warned = true;
+                    }
+                    tokio::select! {
+                        _ = tokio::time::sleep(Duration::from_secs(1)) => {}
+                        _ = conn_stop.cancelled() => return events,
+                    }
+                }
+            }
+        }
+    };
+    let connection = tokio::spawn(connection);
+
+    let publish = |topic: &str, qos: QoS, payload: String| {
+        match client.try_publish(topic, qos, false, payload) {
+            Ok(()) => stats.published.fetch_add(1, Ordering::Relaxed),
+            Err(_) => stats.dropped.fetch_add(1, Ordering::Relaxed),
+        };
+    };
+    let (state_topic, alarms_topic, events_topic) =
+        (cfg.topic("state"), cfg.topic("alarms"), cfg.topic("events"));
+    let mut alarms = control.alarms.clone();
+    let mut alarms_seen = alarms.borrow_and_update().total;
+    let mut snapshot = control.snapshot.clone();
+    let mut run_id = control.run.clone();
+    let mut last_link: Option<bool> = None;
+    let mut last_mission: Option<&'static str> = None;
+    let mut last_run = *run_id.borrow_and_update();
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / cfg.state_hz));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut seq: u64 = 0;
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => break,
+            _ = tick.tick() => {
+                if !stats.connected.load(Ordering::Relaxed) {
+                    stats.state_skipped.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+                seq += 1;
+                let msg = state_message(&cfg, &link, &control, &timeline, seq);
+                publish(&state_topic, QoS::AtMostOnce, msg.to_string());
+            }
+            Ok(()) = alarms.changed() => {
+                let log = alarms.borrow_and_update();
+                let new: Vec<AlarmJson> = log.since(alarms_seen).iter().map(AlarmJson::from).collect();
+                alarms_seen = log.total;
+                drop(log);
+                let at_ms = timeline.now_ms();
+                for a in new {
+                    let msg = json!({ "station_id": cfg.station_id, "at_ms": at_ms, "alarm": a });
+                    publish(&alarms_topic, QoS::AtLeastOnce, msg.to_string());
+                }
+            }
+            Ok(()) = snapshot.changed() => {
+                let (up, mission) = {
+                    let s = snapshot.borrow_and_update();
+                    (s.link_up, s.mission.as_ref().map(|m| m.state.name()))
+                };
+                let at_ms = timeline.now_ms();
+                let run = *run_id.borrow_and_update();
+                let mut events = Vec::new();
+                if last_link != Some(up) {
+                    if last_link.is_some() || up {
+                        events.push(json!({ "kind": if up { "link_up" } else { "link_down" } }));
+                    }
+                    last_link = Some(up);
+                }
+                if run != last_run {
+                    if let Some(id) = run {
+                        events.push(json!({ "kind": "run_started", "run_id": id }));
+                    }
+                    last_run = run;
+                }
+                if mission != last_mission {
+                    if let Some(state) = mission {
+                        events.push(json!({ "kind": format!("run_{state}"), "run_id": run }));
+                    }
+                    last_mission = mission;
+                }
+                for mut e in events {
+                    e["station_id"] = json!(cfg.station_id);
+                    e["at_ms"] = json!(at_ms);
+                    publish(&events_topic, QoS::AtLeastOnce, e.to_string());
+                }
+            }
+        }
+    }
+    // A clean stop says so (retained), then leaves; a broker away costs at most a second here.
+    let bye = json!({ "online": false, "station_id": cfg.station_id, "reason": "stopped" }).to_string();
+    let _ = client.try_publish(cfg.topic("status"), QoS::AtLeastOnce, true, bye);
+    let _ = client.try_disconnect();
+    let Ok(mut events) = connection.await else { return };
+    if stats.connected.load(Ordering::Relaxed) {
+        let drain = async {
+            loop {
+                match events.poll().await {
+                    Ok(Event::Outgoing(rumqttc::Outgoing::Disconnect)) | Err(_) => return,
+                    Ok(_) => {}
+                }
+            }
+        };
+        let _ = tokio::time::timeout(Duration::from_secs(1), drain).await;
+    }
+    stats.connected.store(false, Ordering::Relaxed);
+}
+
+/// One `state` message.
+fn state_message(
+    cfg: &MqttConfig,
+    link: &LinkHandle,
+    control: &ControlHandle,
+    timeline: &Timeline,
+    seq: u64,
+) -> serde_json::Value {
+    let link_status = link.status.borrow().clone();
+    let sample = *link.telemetry.borrow();
+    let snap = control.snapshot.borrow().clone();
+    let run_id = *control.run.borrow();
+    let now = timeline.clock.now();
+    let c = ControlJson::from(&snap);
+    json!({
+        "station_id": cfg.station_id,
+        "seq": seq,
+        "at_ms": timeline.now_ms(),
+        "link": {
+            "state": link_status.state,
+            "up": link_status.state == LinkState::Up,
+            "rtt_ms": link_status.rtt_ms,
+            "sessions": link_status.sessions,
+        },
+        "robot": sample.as_ref().map(|s| TelemetryJson::from(&s.telemetry)),
+        "telemetry_age_ms": sample.map(|s| now.saturating_sub(s.received).as_secs_f64() * 1e3),
+        "winch": WinchJson::from_snapshot(&snap),
+        "traction": c.traction,
+        "run": { "run_id": run_id, "mission": c.mission },
+        "alarms": c.alarms.iter().collect::<Vec<&ActiveAlarmJson>>(),
+        "power": c.power,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::MqttAddr;
+
+    #[test]
+    fn a_broker_address_is_read_with_or_without_scheme_and_port() {
+        let a: MqttAddr = "mqtt://scada.local:1884".parse().unwrap();
+        assert_eq!((a.host.as_str(), a.port), ("scada.local", 1884));
+        let a: MqttAddr = "10.0.0.9".parse().unwrap();
+        assert_eq!((a.host.as_str(), a.port), ("10.0.0.9", 1883));
+        assert_eq!(a.to_string(), "mqtt://10.0.0.9:1883");
+        assert!("mqtts://x:8883".parse::<MqttAddr>().unwrap_err().contains("plain mqtt://"));
+        assert!("x:99999".parse::<MqttAddr>().unwrap_err().contains("port"));
+        assert!(":1883".parse::<MqttAddr>().is_err());
+    }
+}

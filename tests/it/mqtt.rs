@@ -1,0 +1,205 @@
+//! The SCADA bridge against a real broker: Debian's Mosquitto, started here on a free port
+//! (the README's test command installs it), the station as a real process, a subscriber
+//! with rumqttc. State at the configured rate, an alarm within a second of being raised, the
+//! retained last will when the station is killed, and a clean stop said as such. The
+//! broker's log shows the station never subscribes: nothing can command it over MQTT.
+
+use crate::harness::{station, token_for};
+use rumqttc::{AsyncClient, Event, MqttOptions, Packet, QoS};
+use serde_json::Value;
+use std::time::{Duration, Instant};
+
+/// A Mosquitto of its own, on a free port, logging every subscription to a file.
+struct Broker {
+    child: tokio::process::Child,
+    port: u16,
+    log: std::path::PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl Broker {
+    async fn start() -> Broker {
+        let exe = ["/usr/sbin/mosquitto", "/usr/bin/mosquitto"]
+            .into_iter()
+            .find(|p| std::path::Path::new(p).exists())
+            .expect("Mosquitto is not installed: the README's test command installs Debian's mosquitto");
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("mosquitto.log");
+        let conf = dir.path().join("mosquitto.conf");
+        std::fs::write(
+            &conf,
+            format!(
+                "listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n\
+                 log_dest file {}\nlog_type all\nconnection_messages true\n\
+                 # (run as root, it stays root: its own user could not write the log here)\nuser root\n",
+                log.display()
+            ),
+        )
+        .unwrap();
+        let child = tokio::process::Command::new(exe)
+            .arg("-c")
+            .arg(&conf)
+            .kill_on_drop(true)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::inherit())
+            .spawn()
+            .expect("starting mosquitto");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while tokio::net::TcpStream::connect(("127.0.0.1", port)).await.is_err() {
+            assert!(Instant::now() < deadline, "mosquitto did not listen on {port} within 10 s");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        Broker { child, port, log, _dir: dir }
+    }
+}
+
+/// A subscriber to everything under `ipcr/{id}/`, its messages with their arrival times.
+async fn subscribe(
+    port: u16,
+    id: &str,
+    client_id: &str,
+) -> tokio::sync::mpsc::UnboundedReceiver<(Instant, String, Value)> {
+    let mut opts = MqttOptions::new(client_id, "127.0.0.1", port);
+    opts.set_keep_alive(Duration::from_secs(5));
+    let (client, mut events) = AsyncClient::new(opts, 64);
+    client.subscribe(format!("ipcr/{id}/#"), QoS::AtLeastOnce).await.unwrap();
+    let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+    let (subscribed_tx, subscribed) = tokio::sync::oneshot::channel();
+    let mut subscribed_tx = Some(subscribed_tx);
+    tokio::spawn(async move {
+        let _client = client;
+        loop {
+            match events.poll().await {
+                Ok(Event::Incoming(Packet::SubAck(_))) => {
+                    if let Some(t) = subscribed_tx.take() {
+                        let _ = t.send(());
+                    }
+                }
+                Ok(Event::Incoming(Packet::Publish(p))) => {
+                    let v: Value = serde_json::from_slice(&p.payload).expect("a JSON payload");
+                    if tx.send((Instant::now(), p.topic.clone(), v)).is_err() {
+                        return;
+                    }
+                }
+                Ok(_) => {}
+                // (The late subscriber is dropped while its task polls on.)
+                Err(e) if tx.is_closed() => return drop(e),
+                Err(e) => panic!("the test's subscriber lost the broker: {e}"),
+            }
+        }
+    });
+    tokio::time::timeout(Duration::from_secs(10), subscribed).await.expect("SUBACK within 10 s").unwrap();
+    rx
+}
+
+/// The next message on `topic` (others are passed to `seen`), within `limit`.
+async fn next_on(
+    rx: &mut tokio::sync::mpsc::UnboundedReceiver<(Instant, String, Value)>,
+    topic: &str,
+    limit: Duration,
+    mut seen: impl FnMut(&str, &Value),
+) -> (Instant, Value) {
+    let wait = async {
+        loop {
+            let (at, t, v) = rx.recv().await.expect("the subscriber ended");
+            if t == topic {
+                return (at, v);
+            }
+            seen(&t, &v);
+        }
+    };
+    tokio::time::timeout(limit, wait).await.unwrap_or_else(|_| panic!("nothing on {topic} within {limit:?}"))
+}
+
+#[tokio::test]
+async fn a_scada_sees_state_at_its_rate_alarms_within_a_second_and_the_last_will_when_the_station_dies() {
+    let broker = Broker::start().await;
+    let id = "crew-test";
+    let mut rx = subscribe(broker.port, id, "scada-crew-test").await;
+    let data = tempfile::tempdir().unwrap();
+    let mqtt = format!("mqtt://127.0.0.1:{}", broker.port);
+    let args = ["--sim", "--mqtt", &mqtt, "--station-id", id, "--mqtt-state-hz", "5"];
+    let (mut st, url) = station(&args, data.path()).await;
+
+    // The birth, retained.
+    let (_, birth) = next_on(&mut rx, "ipcr/crew-test/status", Duration::from_secs(10), |_, _| {}).await;
+    assert_eq!(birth["online"], true, "{birth}");
+    assert_eq!(birth["station_id"], id);
+
+    // State at 5 Hz: 16 consecutive messages, their spacing and their content.
+    let mut times = Vec::new();
+    let mut last = Value::Null;
+    while times.len() < 16 {
+        let (at, v) = next_on(&mut rx, "ipcr/crew-test/state", Duration::from_secs(5), |_, _| {}).await;
+        times.push(at);
+        last = v;
+    }
+    let span = times.last().unwrap().duration_since(times[0]).as_secs_f64();
+    let period = span / (times.len() - 1) as f64;
+    println!("mqtt state: 16 messages, mean period {:.1} ms (configured 200 ms)", period * 1e3);
+    assert!((0.16..=0.24).contains(&period), "mean period {period} s at 5 Hz");
+    assert_eq!(last["station_id"], id);
+    for key in ["link", "robot", "winch", "traction", "run", "alarms"] {
+        assert!(last.get(key).is_some(), "state lacks `{key}`: {last}");
+    }
+    assert_eq!(last["link"]["up"], true, "{last}");
+    assert!(last["traction"]["margin_n"].is_number(), "the traction margin: {last}");
+    assert!(last["robot"]["odometry_m"].is_number(), "{last}");
+
+    // An alarm: the emergency stop, raised through the API, seen on MQTT within a second.
+    let c = reqwest::Client::new();
+    let asked = Instant::now();
+    let r = c.post(format!("{url}/api/v1/estop")).bearer_auth(token_for(&url)).send().await.unwrap();
+    assert!(r.status().is_success(), "estop: {}", r.status());
+    let (at, alarm) = loop {
+        let (at, v) = next_on(&mut rx, "ipcr/crew-test/alarms", Duration::from_secs(5), |_, _| {}).await;
+        if v["alarm"]["kind"] == "emergency_stop" {
+            break (at, v);
+        }
+    };
+    let after = at.duration_since(asked);
+    println!(
+        "mqtt alarm: {} {} after {:.0} ms",
+        alarm["alarm"]["kind"],
+        alarm["alarm"]["phase"],
+        after.as_secs_f64() * 1e3
+    );
+    assert_eq!(alarm["alarm"]["phase"], "raised");
+    assert_eq!(alarm["alarm"]["severity"], "critical");
+    assert!(after < Duration::from_secs(1), "the alarm came {after:?} after it was raised");
+
+    // Killed: the broker publishes the retained last will.
+    let killed = Instant::now();
+    st.kill().await;
+    let (at, will) = next_on(&mut rx, "ipcr/crew-test/status", Duration::from_secs(10), |_, _| {}).await;
+    println!("mqtt last will {:.0} ms after the kill: {will}", at.duration_since(killed).as_secs_f64() * 1e3);
+    assert_eq!(will["online"], false);
+    assert_eq!(will["reason"], "connection_lost");
+
+    // A late subscriber finds the station offline (retained), and a restarted one online.
+    let mut late = subscribe(broker.port, id, "scada-late").await;
+    let (_, kept) = next_on(&mut late, "ipcr/crew-test/status", Duration::from_secs(5), |_, _| {}).await;
+    assert_eq!(kept["online"], false, "the retained status after the kill: {kept}");
+    drop(late);
+    let (mut st2, _url2) = station(&args, data.path()).await;
+    let (_, birth) = next_on(&mut rx, "ipcr/crew-test/status", Duration::from_secs(10), |_, _| {}).await;
+    assert_eq!(birth["online"], true);
+    // Stopped cleanly: said by the station itself.
+    let pid = st2.child.id().expect("pid");
+    let _ = std::process::Command::new("kill").arg("-TERM").arg(pid.to_string()).status();
+    let (_, bye) = next_on(&mut rx, "ipcr/crew-test/status", Duration::from_secs(15), |_, _| {}).await;
+    assert_eq!(bye["online"], false);
+    assert_eq!(bye["reason"], "stopped", "{bye}");
+    let _ = tokio::time::timeout(Duration::from_secs(15), st2.child.wait()).await;
+
+    // Nothing to command it with: the station subscribed to no topic at all.
+    let log = std::fs::read_to_string(&broker.log).unwrap();
+    let station_client = "ipcr-station-crew-test";
+    assert!(log.contains(station_client), "the broker saw the station connect:\n{log}");
+    let subscribed: Vec<&str> =
+        log.lines().filter(|l| l.contains(&format!("Received SUBSCRIBE from {station_client}"))).collect();
+    assert!(subscribed.is_empty(), "the station subscribed: {subscribed:?}");
+    assert!(log.contains("Received SUBSCRIBE from scada-crew-test"), "the broker logs subscriptions:\n{log}");
+    drop(broker.child);
+}
