@@ -99,6 +99,10 @@ pub struct Config {
     /// Log format on standard error: text (colour only on a terminal) or json.
     #[arg(long, env = "STATION_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
+    /// The store: a PostgreSQL URL (`postgres://USER:PASSWORD@HOST/DB`) to keep the records
+    /// there; default: SQLite in DATA_DIR/station.db. (Recordings stay in DATA_DIR.)
+    #[arg(long, env = "STATION_DATABASE_URL", hide_env_values = true)]
+    pub database_url: Option<String>,
     /// This station's id: tags its rows in a fleet database and names its MQTT topics
     /// (1–64 of a–z, 0–9, `-`, `_`).
     #[arg(long, env = "STATION_ID", default_value = "station", value_parser = parse_station_id)]
@@ -323,6 +327,7 @@ sim_telemetry_hz = 25.0
 recording_rotate_bytes = 1048576
 log_format = "json"
 station_id = "crew-7"
+database_url = "postgres://station@fleet.example/fleet"
 mqtt = "mqtt://scada.example:1884"
 mqtt_state_hz = 2.0
 mqtt_prefix = "utility"
@@ -369,6 +374,7 @@ mqtt_prefix = "utility"
         assert_eq!(c.recording_rotate_bytes, 1_048_576);
         assert_eq!(c.log_format, LogFormat::Json);
         assert_eq!(c.station_id, "crew-7");
+        assert_eq!(c.database_url.as_deref(), Some("postgres://station@fleet.example/fleet"));
         assert_eq!(c.mqtt, Some("scada.example:1884".parse().unwrap()));
         assert_eq!(c.mqtt_state_hz, 2.0);
         assert_eq!(c.mqtt_prefix, "utility");

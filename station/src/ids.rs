@@ -89,6 +89,29 @@ pub enum RecordingState {
     Repaired,
 }
 
+/// A text enum through sqlx's `Any` driver (the store runs on SQLite or PostgreSQL): the
+/// derive gives SQLite's and PostgreSQL's impls only; encoding is the derive's, generic.
+macro_rules! any_text {
+    ($t:ty) => {
+        impl sqlx::Type<sqlx::Any> for $t {
+            fn type_info() -> sqlx::any::AnyTypeInfo {
+                <str as sqlx::Type<sqlx::Any>>::type_info()
+            }
+            fn compatible(ty: &sqlx::any::AnyTypeInfo) -> bool {
+                <str as sqlx::Type<sqlx::Any>>::compatible(ty)
+            }
+        }
+        impl<'r> sqlx::Decode<'r, sqlx::Any> for $t {
+            fn decode(v: sqlx::any::AnyValueRef<'r>) -> Result<Self, sqlx::error::BoxDynError> {
+                let s = <&str as sqlx::Decode<'r, sqlx::Any>>::decode(v)?;
+                Ok(serde_json::from_value(serde_json::Value::String(s.to_owned()))?)
+            }
+        }
+    };
+}
+any_text!(RunState);
+any_text!(RecordingState);
+
 /// The station's clock on the records' timeline: UNIX milliseconds (and nanoseconds for
 /// MCAP) of the wall clock at start plus the injected clock's time, so a speeded-up run keeps
 /// one monotonic timeline.

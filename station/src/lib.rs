@@ -344,9 +344,18 @@ async fn open_records(
     clock: Clock,
     tracker: &TaskTracker,
 ) -> anyhow::Result<control_task::Recording> {
-    let db = config.data_dir.join("station.db");
-    let (store, writer) =
-        store::Store::open(&db).await.with_context(|| format!("opening the database {}", db.display()))?;
+    let (store, writer) = match &config.database_url {
+        None => {
+            let db = config.data_dir.join("station.db");
+            store::Store::open_sqlite(&db, &config.station_id)
+                .await
+                .with_context(|| format!("opening the database {}", db.display()))?
+        }
+        Some(url) => store::Store::connect(url, &config.station_id)
+            .await
+            // (The URL may hold a password: not in the message.)
+            .context("opening the database of --database-url")?,
+    };
     tracker.spawn(async move {
         let _ = writer.await;
     });

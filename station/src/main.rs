@@ -1,5 +1,6 @@
 //! `station`: parse the configuration (flags, environment, `--config` file), set up tracing,
-//! run until ctrl-c or SIGTERM. `station config check FILE` validates a file and exits.
+//! run until ctrl-c or SIGTERM. `station config check FILE` validates a file and exits;
+//! `station sync --to URL --archive DIR` copies finished runs to a fleet database.
 
 use station::config::LogFormat;
 use station::{Config, Station};
@@ -18,6 +19,11 @@ async fn main() -> anyhow::Result<()> {
         }
         return Ok(());
     }
+    if args.get(1).is_some_and(|a| a == "sync") {
+        init_tracing(LogFormat::Text);
+        let code = sync_command(&args[1..]).await;
+        std::process::exit(code);
+    }
     let config = match Config::load_from(&args) {
         Ok(c) => c,
         Err(station::config::ConfigError::Args(e)) => e.exit(),
@@ -26,13 +32,7 @@ async fn main() -> anyhow::Result<()> {
             std::process::exit(2);
         }
     };
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    let log = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
-    match config.log_format {
-        // Colour codes only for a person at a terminal, never into a file or the journal.
-        LogFormat::Text => log.with_ansi(std::io::stderr().is_terminal()).init(),
-        LogFormat::Json => log.json().with_ansi(false).init(),
-    }
+    init_tracing(config.log_format);
     // Records and the token are the operator's business only: files 0600, directories 0700.
     // SAFETY: umask only sets the process's file-creation mask.
     unsafe {
@@ -86,5 +86,89 @@ fn config_command(args: &[std::ffi::OsString]) -> anyhow::Result<()> {
             Ok(())
         }
         _ => anyhow::bail!("{usage}"),
+    }
+}
+
+fn init_tracing(format: LogFormat) {
+    // (sqlx tells of every migration it finds applied at info.)
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,sqlx=warn".into());
+    let log = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    match format {
+        // Colour codes only for a person at a terminal, never into a file or the journal.
+        LogFormat::Text => log.with_ansi(std::io::stderr().is_terminal()).init(),
+        LogFormat::Json => log.json().with_ansi(false).init(),
+    }
+}
+
+/// `station sync`: copy the finished runs of a field station to the fleet.
+#[derive(clap::Parser)]
+#[command(name = "station sync")]
+struct SyncArgs {
+    /// The fleet database: postgres://USER:PASSWORD@HOST/DB (or sqlite://PATH).
+    #[arg(long, env = "STATION_FLEET_URL", hide_env_values = true)]
+    to: String,
+    /// The archive for the recordings (a mounted share): files go into ARCHIVE/STATION_ID/.
+    #[arg(long, env = "STATION_ARCHIVE")]
+    archive: std::path::PathBuf,
+    /// The field station's data directory (its station.db and recordings).
+    #[arg(long, env = "STATION_DATA_DIR", default_value = "data")]
+    data_dir: std::path::PathBuf,
+}
+
+/// Copies the finished runs (completed or aborted) and their recordings; the station's id is
+/// the one its rows carry. Exit 0 when everything is copied, 1 when a sync stopped (run it
+/// again to go on), 2 for bad arguments.
+async fn sync_command(args: &[std::ffi::OsString]) -> i32 {
+    use clap::Parser;
+    let a = match SyncArgs::try_parse_from(args) {
+        Ok(a) => a,
+        Err(e) => e.exit(),
+    };
+    let db = a.data_dir.join("station.db");
+    if !db.exists() {
+        eprintln!("error: no station database at {}", db.display());
+        return 2;
+    }
+    let run = async {
+        let url = format!("sqlite://{}?mode=rw", db.display());
+        let (local, _w) = station::store::Store::connect(&url, station::store::DEFAULT_STATION).await?;
+        let stations = local.stations().await?;
+        let id = match stations.as_slice() {
+            [] => {
+                println!("synced: no runs in {}", db.display());
+                return Ok(0);
+            }
+            [one] => one.clone(),
+            many => anyhow::bail!("{} holds the runs of several stations ({many:?})", db.display()),
+        };
+        let local = local.reading(&id);
+        let (fleet, _w) = station::store::Store::connect(&a.to, &id)
+            .await
+            .map_err(|e| anyhow::anyhow!("the fleet database of --to: {e}"))?;
+        let recordings = a.data_dir.join("recordings");
+        let mut show = |p: station::store::sync::Progress<'_>| match p {
+            station::store::sync::Progress::FileArchived { run_id, path } => {
+                println!("run {run_id}: archived {}", path.display())
+            }
+            station::store::sync::Progress::RunCopied { run_id } => println!("run {run_id}: copied"),
+        };
+        match station::store::sync::sync(&local, &fleet, &a.archive, &recordings, &mut show).await {
+            Ok(report) => {
+                println!("synced station {id}: {report}");
+                Ok(0)
+            }
+            Err(e) => {
+                eprintln!("error: sync stopped: {e}; run it again to go on");
+                Ok(1)
+            }
+        }
+    };
+    match run.await {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            1
+        }
     }
 }

@@ -8,6 +8,7 @@ mod browser;
 mod control;
 mod endurance;
 mod fault_matrix;
+mod fleet;
 mod flood;
 mod full_disk;
 mod handshake;

@@ -14,6 +14,7 @@ const APPLIED: &[(&str, &str)] = &[
     ("0004_run_stopped_state.sql", "87dddbf05bb7a43baa01c76fdfc4f58fb64d8631d2b517b55079461bfd3480d5"),
     ("0005_history_power_and_tools.sql", "8c86d4025fb608fcc2e9fea01c659dd408cf50d906d19744807c2b96aa31b066"),
     ("0006_recording_losses.sql", "19c523b1e10876ad55d07ecbbacc816bb3997b569bd4e1d147c9a5bbce43b390"),
+    ("0007_station_id.sql", "9a01fd0fc5cfb3311a886ebd12948b505b758c6177dfd68126a483daa6e85b82"),
 ];
 
 #[test]
@@ -39,7 +40,7 @@ fn sha256(b: &[u8]) -> String {
     sha2::Sha256::digest(b).iter().map(|x| format!("{x:02x}")).collect()
 }
 
-async fn tables(pool: &sqlx::SqlitePool) -> Vec<String> {
+async fn tables(pool: &sqlx::AnyPool) -> Vec<String> {
     sqlx::query("SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE '\\_%' ESCAPE '\\' AND name NOT LIKE 'sqlite%' ORDER BY name")
         .fetch_all(pool)
         .await

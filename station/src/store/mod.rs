@@ -1,4 +1,8 @@
-//! The store: SQLite through sqlx, the schema in `migrations/`, applied at start.
+//! The store: SQLite (a field station's file) or PostgreSQL (a fleet database, or a station
+//! given `--database-url postgres://…`) through sqlx's `Any` driver, one set of queries for
+//! both; the schemas in `migrations/` and `migrations/postgres/`, kept in step file for file,
+//! applied at start. Every row carries its station's id (`--station-id`), and every query
+//! names it, so a fleet database holds many stations side by side.
 //!
 //! One writer task takes [`Record`]s from a channel and writes them in batches, one
 //! transaction per batch; reads go through the pool. Durability, chosen deliberately:
@@ -19,16 +23,31 @@ pub use writer::StoreHealth;
 
 use crate::ids::{MissionId, PipelineId, RecordingId, RecordingState, RunId, RunState};
 use serde::Serialize;
-use sqlx::sqlite::{
-    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
-};
-use sqlx::{FromRow, Row};
+use sqlx::AnyPool;
+use sqlx::any::AnyPoolOptions;
+use sqlx::{Executor, FromRow, Row};
 use std::path::Path;
-use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
 
-/// The embedded migrations.
+pub mod sync;
+
+/// The embedded migrations (SQLite).
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations");
+/// The embedded migrations (PostgreSQL), in step with [`MIGRATOR`].
+pub static PG_MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations/postgres");
+
+/// Which database a store runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// A file, for one station.
+    Sqlite,
+    /// A server, for one station or a fleet.
+    Postgres,
+}
+
+/// The tables every station's rows are in, parents first.
+pub const TABLES: [&str; 7] =
+    ["pipelines", "missions", "runs", "events", "audit", "telemetry_1hz", "recordings"];
 
 /// Store errors.
 #[derive(Debug, thiserror::Error)]
@@ -252,7 +271,11 @@ pub struct RecordingRow {
 #[derive(Clone)]
 pub struct Store {
     /// Reads.
-    pub pool: SqlitePool,
+    pub pool: AnyPool,
+    /// The database it runs on.
+    pub backend: Backend,
+    /// Whose rows it reads and writes.
+    station_id: std::sync::Arc<str>,
     writer: mpsc::Sender<Record>,
     health: writer::Health,
 }
@@ -260,22 +283,99 @@ pub struct Store {
 /// Records queued for the writer at most.
 const QUEUE: usize = 16 * 1024;
 
+/// The station id of a store opened without one (`--station-id`'s default).
+pub const DEFAULT_STATION: &str = "station";
+
 impl Store {
-    /// Open (creating) the database file, apply the migrations, start the writer.
+    /// Open (creating) the database file, apply the migrations, start the writer; the rows
+    /// are the default station's.
     pub async fn open(path: &Path) -> Result<(Store, tokio::task::JoinHandle<()>), StoreError> {
-        let opts = SqliteConnectOptions::new()
-            .filename(path)
-            .create_if_missing(true)
-            .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Normal)
-            .busy_timeout(Duration::from_secs(5))
-            .foreign_keys(true);
-        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await?;
-        MIGRATOR.run(&pool).await?;
+        Store::open_sqlite(path, DEFAULT_STATION).await
+    }
+
+    /// Open (creating) a station's SQLite file. The file holds one station: rows another id
+    /// left (the station's id changed) are given this one.
+    pub async fn open_sqlite(
+        path: &Path,
+        station_id: &str,
+    ) -> Result<(Store, tokio::task::JoinHandle<()>), StoreError> {
+        let url = format!("sqlite://{}?mode=rwc", path.display());
+        let (store, task) = Store::connect(&url, station_id).await?;
+        let mut tx = store.pool.begin().await?;
+        for t in TABLES {
+            sqlx::query(sqlx::AssertSqlSafe(format!(
+                "UPDATE {t} SET station_id = $1 WHERE station_id <> $1"
+            )))
+            .bind(station_id)
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
+        Ok((store, task))
+    }
+
+    /// Connect to `url` (`sqlite://PATH?mode=rwc` or `postgres://…`), apply its backend's
+    /// migrations, start the writer; the rows read and written are `station_id`'s.
+    pub async fn connect(
+        url: &str,
+        station_id: &str,
+    ) -> Result<(Store, tokio::task::JoinHandle<()>), StoreError> {
+        sqlx::any::install_default_drivers();
+        let backend = if url.starts_with("sqlite:") {
+            Backend::Sqlite
+        } else if url.starts_with("postgres:") || url.starts_with("postgresql:") {
+            Backend::Postgres
+        } else {
+            return Err(StoreError::Write(format!(
+                "database URL {:?}: give sqlite://PATH or postgres://…",
+                url.split('@').next_back().unwrap_or("")
+            )));
+        };
+        let pool = AnyPoolOptions::new()
+            .max_connections(4)
+            // A server that does not answer is an error in 10 s, not 30.
+            .acquire_timeout(std::time::Duration::from_secs(10))
+            .after_connect(move |conn, _| {
+                Box::pin(async move {
+                    if backend == Backend::Sqlite {
+                        // Durability as chosen above; a busy file waits up to 5 s.
+                        conn.execute(
+                            "PRAGMA journal_mode = WAL; PRAGMA synchronous = NORMAL; \
+                             PRAGMA busy_timeout = 5000; PRAGMA foreign_keys = ON;",
+                        )
+                        .await?;
+                    }
+                    Ok(())
+                })
+            })
+            .connect(url)
+            .await?;
+        match backend {
+            Backend::Sqlite => MIGRATOR.run(&pool).await?,
+            Backend::Postgres => PG_MIGRATOR.run(&pool).await?,
+        }
         let (writer, rx) = mpsc::channel(QUEUE);
         let health = writer::Health::default();
-        let task = tokio::spawn(writer::write_loop(pool.clone(), rx, health.clone()));
-        Ok((Store { pool, writer, health }, task))
+        let station: std::sync::Arc<str> = station_id.into();
+        let task = tokio::spawn(writer::write_loop(pool.clone(), station.clone(), rx, health.clone()));
+        Ok((Store { pool, backend, station_id: station, writer, health }, task))
+    }
+
+    /// Whose rows this store reads and writes.
+    pub fn station_id(&self) -> &str {
+        &self.station_id
+    }
+
+    /// The stations whose runs the database holds (one, in a field station's file).
+    pub async fn stations(&self) -> Result<Vec<String>, StoreError> {
+        Ok(sqlx::query_scalar("SELECT DISTINCT station_id FROM runs ORDER BY station_id")
+            .fetch_all(&self.pool)
+            .await?)
+    }
+
+    /// The same database, reading `station_id`'s rows (its writer still writes this store's).
+    pub fn reading(&self, station_id: &str) -> Store {
+        Store { station_id: station_id.into(), ..self.clone() }
     }
 
     /// Queue a record; never waits (a full queue drops it, counted in [`Store::health`]).
@@ -308,7 +408,11 @@ impl Store {
     /// waits for the database).
     pub async fn next_run_id(&self) -> Result<RunId, StoreError> {
         Ok(RunId(
-            sqlx::query("SELECT COALESCE(MAX(id), 0) + 1 FROM runs").fetch_one(&self.pool).await?.get(0),
+            sqlx::query("SELECT COALESCE(MAX(id), 0) + 1 FROM runs WHERE station_id = $1")
+                .bind(self.station_id())
+                .fetch_one(&self.pool)
+                .await?
+                .get(0),
         ))
     }
 
@@ -317,17 +421,20 @@ impl Store {
     /// first, for the operator to resume.
     pub async fn recover(&self, at_ms: i64) -> Result<Vec<RunRow>, StoreError> {
         let mut rows: Vec<RunRow> = sqlx::query_as(
-            "UPDATE runs SET state = 'interrupted', updated_at_ms = ?1 WHERE state IN ('running', 'paused') \
+            "UPDATE runs SET state = 'interrupted', updated_at_ms = $1 \
+             WHERE station_id = $2 AND state IN ('running', 'paused') \
              RETURNING id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json",
         )
         .bind(at_ms)
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?;
         // A run the station stopped cleanly keeps its state `stopped`; it is resumed paused too.
         let stopped: Vec<RunRow> = sqlx::query_as(
             "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs \
-             WHERE state = 'stopped'",
+             WHERE station_id = $1 AND state = 'stopped'",
         )
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?;
         rows.extend(stopped);
@@ -338,8 +445,10 @@ impl Store {
     /// Every run, newest first.
     pub async fn runs(&self) -> Result<Vec<RunRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs ORDER BY id DESC",
+            "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs \
+             WHERE station_id = $1 ORDER BY id DESC",
         )
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?)
     }
@@ -349,9 +458,11 @@ impl Store {
     /// WAL, open on that pooled connection, so a run committed since would not be seen.)
     pub async fn run(&self, id: RunId) -> Result<Option<RunRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs WHERE id = ?1",
+            "SELECT id, mission_id, state, started_at_ms, ended_at_ms, checkpoint_json FROM runs \
+             WHERE station_id = $2 AND id = $1",
         )
         .bind(id)
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?
         .into_iter()
@@ -366,8 +477,9 @@ impl Store {
         at_ms: i64,
     ) -> Result<PipelineId, StoreError> {
         Ok(sqlx::query(
-            "INSERT INTO pipelines (name, profile_toml, created_at_ms) VALUES (?1, ?2, ?3) RETURNING id",
+            "INSERT INTO pipelines (station_id, name, profile_toml, created_at_ms) VALUES ($1, $2, $3, $4) RETURNING id",
         )
+        .bind(self.station_id())
         .bind(name)
         .bind(profile_toml)
         .bind(at_ms)
@@ -378,19 +490,25 @@ impl Store {
 
     /// Every pipeline, oldest first.
     pub async fn pipelines(&self) -> Result<Vec<PipelineRow>, StoreError> {
-        Ok(sqlx::query_as("SELECT id, name, profile_toml, created_at_ms FROM pipelines ORDER BY id")
-            .fetch_all(&self.pool)
-            .await?)
+        Ok(sqlx::query_as(
+            "SELECT id, name, profile_toml, created_at_ms FROM pipelines WHERE station_id = $1 ORDER BY id",
+        )
+        .bind(self.station_id())
+        .fetch_all(&self.pool)
+        .await?)
     }
 
     /// One pipeline.
     pub async fn pipeline(&self, id: PipelineId) -> Result<Option<PipelineRow>, StoreError> {
-        Ok(sqlx::query_as("SELECT id, name, profile_toml, created_at_ms FROM pipelines WHERE id = ?1")
-            .bind(id)
-            .fetch_all(&self.pool)
-            .await?
-            .into_iter()
-            .next())
+        Ok(sqlx::query_as(
+            "SELECT id, name, profile_toml, created_at_ms FROM pipelines WHERE station_id = $2 AND id = $1",
+        )
+        .bind(id)
+        .bind(self.station_id())
+        .fetch_all(&self.pool)
+        .await?
+        .into_iter()
+        .next())
     }
 
     /// Store a mission (validated by the caller); returns its id.
@@ -402,8 +520,10 @@ impl Store {
         at_ms: i64,
     ) -> Result<MissionId, StoreError> {
         Ok(sqlx::query(
-            "INSERT INTO missions (name, pipeline_id, steps_json, created_at_ms) VALUES (?1, ?2, ?3, ?4) RETURNING id",
+            "INSERT INTO missions (station_id, name, pipeline_id, steps_json, created_at_ms) \
+             VALUES ($1, $2, $3, $4, $5) RETURNING id",
         )
+        .bind(self.station_id())
         .bind(name)
         .bind(pipeline_id)
         .bind(steps_json)
@@ -417,18 +537,20 @@ impl Store {
     pub async fn missions(&self) -> Result<Vec<MissionRow>, StoreError> {
         Ok(sqlx::query_as(
             "SELECT id, name, pipeline_id, steps_json, created_at_ms FROM missions \
-             WHERE pipeline_id IS NOT NULL ORDER BY id",
+             WHERE station_id = $1 AND pipeline_id IS NOT NULL ORDER BY id",
         )
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?)
     }
 
-    /// One mission.
+    /// One mission (an ad-hoc one too).
     pub async fn mission(&self, id: MissionId) -> Result<Option<MissionRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, name, pipeline_id, steps_json, created_at_ms FROM missions WHERE id = ?1",
+            "SELECT id, name, pipeline_id, steps_json, created_at_ms FROM missions WHERE station_id = $2 AND id = $1",
         )
         .bind(id)
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?
         .into_iter()
@@ -438,9 +560,11 @@ impl Store {
     /// One recording.
     pub async fn recording(&self, id: RecordingId) -> Result<Option<RecordingRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state, messages, lost_messages FROM recordings WHERE id = ?1",
+            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state, messages, lost_messages \
+             FROM recordings WHERE station_id = $2 AND id = $1",
         )
         .bind(id)
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?
         .into_iter()
@@ -450,9 +574,11 @@ impl Store {
     /// A run's recordings.
     pub async fn recordings(&self, run_id: RunId) -> Result<Vec<RecordingRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state, messages, lost_messages FROM recordings WHERE run_id = ?1 ORDER BY id",
+            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state, messages, lost_messages \
+             FROM recordings WHERE station_id = $2 AND run_id = $1 ORDER BY id",
         )
         .bind(run_id)
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?)
     }
@@ -460,8 +586,10 @@ impl Store {
     /// Recordings still marked open (their writer died).
     pub async fn open_recordings(&self) -> Result<Vec<RecordingRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state, messages, lost_messages FROM recordings WHERE state = 'open'",
+            "SELECT id, run_id, path, started_at_ms, ended_at_ms, bytes, state, messages, lost_messages \
+             FROM recordings WHERE station_id = $1 AND state = 'open'",
         )
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?)
     }
@@ -476,60 +604,67 @@ impl Store {
         let levels = ["info", "warning", "error", "critical"];
         let min = levels.iter().position(|l| *l == min_severity).unwrap_or(0);
         let allowed: Vec<&str> = levels[min..].to_vec();
-        let rows = sqlx::query(
+        let rows: Vec<EventRow> = sqlx::query_as(
             "SELECT run_id, at_ms, source, kind, phase, severity, reason FROM events \
-             WHERE at_ms >= ?1 AND at_ms < ?2 ORDER BY at_ms, id",
+             WHERE station_id = $3 AND at_ms >= $1 AND at_ms < $2 ORDER BY at_ms, id",
         )
         .bind(from_ms)
         .bind(to_ms)
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?;
-        let mut out = Vec::new();
-        for r in rows {
-            let e = EventRow::from_row(&r)?;
-            if allowed.contains(&e.severity.as_str()) {
-                out.push(e);
-            }
-        }
-        Ok(out)
+        Ok(rows.into_iter().filter(|e| allowed.contains(&e.severity.as_str())).collect())
+    }
+
+    /// A run's events, in order.
+    pub async fn run_events(&self, run_id: RunId) -> Result<Vec<EventRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT run_id, at_ms, source, kind, phase, severity, reason FROM events \
+             WHERE station_id = $2 AND run_id = $1 ORDER BY at_ms, id",
+        )
+        .bind(run_id)
+        .bind(self.station_id())
+        .fetch_all(&self.pool)
+        .await?)
     }
 
     /// The audit log in `[from, to)`.
     pub async fn audit(&self, from_ms: i64, to_ms: i64) -> Result<Vec<AuditRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT at_ms, who, action, detail, result FROM audit WHERE at_ms >= ?1 AND at_ms < ?2 ORDER BY at_ms, id",
+            "SELECT at_ms, who, action, detail, result FROM audit \
+             WHERE station_id = $3 AND at_ms >= $1 AND at_ms < $2 ORDER BY at_ms, id",
         )
         .bind(from_ms)
         .bind(to_ms)
+        .bind(self.station_id())
         .fetch_all(&self.pool)
         .await?)
     }
 
     /// A run's 1 Hz history.
     pub async fn history(&self, run_id: RunId) -> Result<Vec<SummaryRow>, StoreError> {
-        Ok(sqlx::query_as("SELECT * FROM telemetry_1hz WHERE run_id = ?1 ORDER BY at_ms")
+        Ok(sqlx::query_as("SELECT * FROM telemetry_1hz WHERE station_id = $2 AND run_id = $1 ORDER BY at_ms")
             .bind(run_id)
+            .bind(self.station_id())
             .fetch_all(&self.pool)
             .await?)
     }
 
-    /// Rows in a table (tests and metrics).
+    /// This station's rows in a table (tests, metrics, sync).
     pub async fn count(&self, table: &str) -> Result<i64, StoreError> {
-        let sql = match table {
-            "runs" => "SELECT COUNT(*) FROM runs",
-            "events" => "SELECT COUNT(*) FROM events",
-            "audit" => "SELECT COUNT(*) FROM audit",
-            "telemetry_1hz" => "SELECT COUNT(*) FROM telemetry_1hz",
-            "recordings" => "SELECT COUNT(*) FROM recordings",
-            other => panic!("unknown table {other}"),
-        };
-        Ok(sqlx::query(sql).fetch_one(&self.pool).await?.get(0))
+        let t = TABLES.iter().find(|t| **t == table).unwrap_or_else(|| panic!("unknown table {table}"));
+        Ok(sqlx::query(sqlx::AssertSqlSafe(format!("SELECT COUNT(*) FROM {t} WHERE station_id = $1")))
+            .bind(self.station_id())
+            .fetch_one(&self.pool)
+            .await?
+            .get(0))
     }
 }
 
-/// Write `batch` in one transaction (all or nothing).
+/// Write `batch` in one transaction (all or nothing), as `station`'s rows.
 pub(crate) async fn write_batch<'a>(
-    pool: &SqlitePool,
+    pool: &AnyPool,
+    station: &str,
     batch: impl IntoIterator<Item = &'a Record>,
 ) -> Result<(), sqlx::Error> {
     let mut tx = pool.begin().await?;
@@ -539,8 +674,10 @@ pub(crate) async fn write_batch<'a>(
                 let mission: MissionId = match mission_id {
                     Some(m) => *m,
                     None => sqlx::query(
-                        "INSERT INTO missions (name, steps_json, created_at_ms) VALUES ('ad hoc', ?1, ?2) RETURNING id",
+                        "INSERT INTO missions (station_id, name, steps_json, created_at_ms) \
+                         VALUES ($1, 'ad hoc', $2, $3) RETURNING id",
                     )
+                    .bind(station)
                     .bind(steps_json)
                     .bind(at_ms)
                     .fetch_one(&mut *tx)
@@ -548,8 +685,10 @@ pub(crate) async fn write_batch<'a>(
                     .get(0),
                 };
                 sqlx::query(
-                    "INSERT INTO runs (id, mission_id, state, started_at_ms, updated_at_ms) VALUES (?1, ?2, 'running', ?3, ?3)",
+                    "INSERT INTO runs (station_id, id, mission_id, state, started_at_ms, updated_at_ms) \
+                     VALUES ($1, $2, $3, 'running', $4, $4)",
                 )
+                .bind(station)
                 .bind(id)
                 .bind(mission)
                 .bind(at_ms)
@@ -558,78 +697,37 @@ pub(crate) async fn write_batch<'a>(
             }
             Record::RunState { run_id, state, checkpoint_json, at_ms, ended } => {
                 sqlx::query(
-                    "UPDATE runs SET state = ?2, checkpoint_json = ?3, updated_at_ms = ?4, \
-                     ended_at_ms = CASE WHEN ?5 THEN ?4 ELSE ended_at_ms END WHERE id = ?1",
+                    "UPDATE runs SET state = $2, checkpoint_json = $3, updated_at_ms = $4, \
+                     ended_at_ms = CASE WHEN $5 THEN $4 ELSE ended_at_ms END WHERE station_id = $6 AND id = $1",
                 )
                 .bind(run_id)
                 .bind(state)
                 .bind(checkpoint_json)
                 .bind(at_ms)
                 .bind(ended)
+                .bind(station)
                 .execute(&mut *tx)
                 .await?;
             }
-            Record::Event(e) => {
-                sqlx::query("INSERT INTO events (run_id, at_ms, source, kind, phase, severity, reason) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)")
-                    .bind(e.run_id)
-                    .bind(e.at_ms)
-                    .bind(&e.source)
-                    .bind(&e.kind)
-                    .bind(&e.phase)
-                    .bind(&e.severity)
-                    .bind(&e.reason)
-                    .execute(&mut *tx)
-                    .await?;
-            }
-            Record::Audit(a) => {
-                sqlx::query(
-                    "INSERT INTO audit (at_ms, who, action, detail, result) VALUES (?1, ?2, ?3, ?4, ?5)",
-                )
-                .bind(a.at_ms)
-                .bind(&a.who)
-                .bind(&a.action)
-                .bind(&a.detail)
-                .bind(&a.result)
-                .execute(&mut *tx)
-                .await?;
-            }
-            Record::Summary(s) => {
-                sqlx::query(
-                    "INSERT OR REPLACE INTO telemetry_1hz (run_id, at_ms, chainage_m, speed_m_min, tension_n, payout_m, \
-                     traction_n, load_n, margin_n, slip_ratio, pitch_deg, roll_deg, supply_voltage_v, supply_power_w, arm_rpm, \
-                     jet_pressure_bar) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16)",
-                )
-                .bind(s.run_id)
-                .bind(s.at_ms)
-                .bind(s.chainage_m)
-                .bind(s.speed_m_min)
-                .bind(s.tension_n)
-                .bind(s.payout_m)
-                .bind(s.traction_n)
-                .bind(s.load_n)
-                .bind(s.margin_n)
-                .bind(s.slip_ratio)
-                .bind(s.pitch_deg)
-                .bind(s.roll_deg)
-                .bind(s.supply_voltage_v)
-                .bind(s.supply_power_w)
-                .bind(s.arm_rpm)
-                .bind(s.jet_pressure_bar)
-                .execute(&mut *tx)
-                .await?;
-            }
+            Record::Event(e) => insert_event(&mut tx, station, None, e).await?,
+            Record::Audit(a) => insert_audit(&mut tx, station, None, a).await?,
+            Record::Summary(s) => upsert_summary(&mut tx, station, s).await?,
             Record::RecordingOpened { run_id, path, at_ms } => {
-                sqlx::query("INSERT OR IGNORE INTO recordings (run_id, path, started_at_ms, state) VALUES (?1, ?2, ?3, 'open')")
-                    .bind(run_id)
-                    .bind(path)
-                    .bind(at_ms)
-                    .execute(&mut *tx)
-                    .await?;
+                sqlx::query(
+                    "INSERT INTO recordings (station_id, run_id, path, started_at_ms, state) \
+                     VALUES ($1, $2, $3, $4, 'open') ON CONFLICT (station_id, path) DO NOTHING",
+                )
+                .bind(station)
+                .bind(run_id)
+                .bind(path)
+                .bind(at_ms)
+                .execute(&mut *tx)
+                .await?;
             }
             Record::RecordingClosed { path, at_ms, bytes, state, messages, lost_messages } => {
                 sqlx::query(
-                    "UPDATE recordings SET ended_at_ms = ?2, bytes = ?3, state = ?4, messages = ?5, \
-                     lost_messages = ?6 WHERE path = ?1",
+                    "UPDATE recordings SET ended_at_ms = $2, bytes = $3, state = $4, messages = $5, \
+                     lost_messages = $6 WHERE station_id = $7 AND path = $1",
                 )
                 .bind(path)
                 .bind(at_ms)
@@ -637,6 +735,7 @@ pub(crate) async fn write_batch<'a>(
                 .bind(state)
                 .bind(messages)
                 .bind(lost_messages)
+                .bind(station)
                 .execute(&mut *tx)
                 .await?;
             }
@@ -644,4 +743,108 @@ pub(crate) async fn write_batch<'a>(
         }
     }
     tx.commit().await
+}
+
+type Tx<'c> = sqlx::Transaction<'c, sqlx::Any>;
+
+/// An event row (with its id when copied from another database, which keeps it).
+pub(crate) async fn insert_event(
+    tx: &mut Tx<'_>,
+    station: &str,
+    id: Option<i64>,
+    e: &EventRow,
+) -> Result<(), sqlx::Error> {
+    let sql = match id {
+        None => {
+            "INSERT INTO events (station_id, run_id, at_ms, source, kind, phase, severity, reason) \
+                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8)"
+        }
+        Some(_) => {
+            "INSERT INTO events (station_id, run_id, at_ms, source, kind, phase, severity, reason, id) \
+                    VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) ON CONFLICT (station_id, id) DO NOTHING"
+        }
+    };
+    let q = sqlx::query(sql)
+        .bind(station)
+        .bind(e.run_id)
+        .bind(e.at_ms)
+        .bind(&e.source)
+        .bind(&e.kind)
+        .bind(&e.phase)
+        .bind(&e.severity)
+        .bind(&e.reason);
+    match id {
+        None => q.execute(&mut **tx).await?,
+        Some(id) => q.bind(id).execute(&mut **tx).await?,
+    };
+    Ok(())
+}
+
+/// An audit row (with its id when copied, which keeps it).
+pub(crate) async fn insert_audit(
+    tx: &mut Tx<'_>,
+    station: &str,
+    id: Option<i64>,
+    a: &AuditRow,
+) -> Result<(), sqlx::Error> {
+    let sql = match id {
+        None => {
+            "INSERT INTO audit (station_id, at_ms, who, action, detail, result) VALUES ($1, $2, $3, $4, $5, $6)"
+        }
+        Some(_) => {
+            "INSERT INTO audit (station_id, at_ms, who, action, detail, result, id) \
+                    VALUES ($1, $2, $3, $4, $5, $6, $7) ON CONFLICT (station_id, id) DO NOTHING"
+        }
+    };
+    let q = sqlx::query(sql)
+        .bind(station)
+        .bind(a.at_ms)
+        .bind(&a.who)
+        .bind(&a.action)
+        .bind(&a.detail)
+        .bind(&a.result);
+    match id {
+        None => q.execute(&mut **tx).await?,
+        Some(id) => q.bind(id).execute(&mut **tx).await?,
+    };
+    Ok(())
+}
+
+/// A second of history (a second written again replaces the first).
+pub(crate) async fn upsert_summary(
+    tx: &mut Tx<'_>,
+    station: &str,
+    s: &SummaryRow,
+) -> Result<(), sqlx::Error> {
+    sqlx::query(
+        "INSERT INTO telemetry_1hz (station_id, run_id, at_ms, chainage_m, speed_m_min, tension_n, payout_m, \
+         traction_n, load_n, margin_n, slip_ratio, pitch_deg, roll_deg, supply_voltage_v, supply_power_w, arm_rpm, \
+         jet_pressure_bar) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17) \
+         ON CONFLICT (station_id, run_id, at_ms) DO UPDATE SET chainage_m = excluded.chainage_m, \
+         speed_m_min = excluded.speed_m_min, tension_n = excluded.tension_n, payout_m = excluded.payout_m, \
+         traction_n = excluded.traction_n, load_n = excluded.load_n, margin_n = excluded.margin_n, \
+         slip_ratio = excluded.slip_ratio, pitch_deg = excluded.pitch_deg, roll_deg = excluded.roll_deg, \
+         supply_voltage_v = excluded.supply_voltage_v, supply_power_w = excluded.supply_power_w, \
+         arm_rpm = excluded.arm_rpm, jet_pressure_bar = excluded.jet_pressure_bar",
+    )
+    .bind(station)
+    .bind(s.run_id)
+    .bind(s.at_ms)
+    .bind(s.chainage_m)
+    .bind(s.speed_m_min)
+    .bind(s.tension_n)
+    .bind(s.payout_m)
+    .bind(s.traction_n)
+    .bind(s.load_n)
+    .bind(s.margin_n)
+    .bind(s.slip_ratio)
+    .bind(s.pitch_deg)
+    .bind(s.roll_deg)
+    .bind(s.supply_voltage_v)
+    .bind(s.supply_power_w)
+    .bind(s.arm_rpm)
+    .bind(s.jet_pressure_bar)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
 }

@@ -8,7 +8,7 @@
 
 use super::{Record, write_batch};
 use serde::Serialize;
-use sqlx::sqlite::SqlitePool;
+use sqlx::AnyPool;
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -82,6 +82,11 @@ impl Record {
 fn passes(e: &sqlx::Error) -> bool {
     match e {
         sqlx::Error::Database(d) => {
+            // PostgreSQL: data exceptions, integrity and syntax are for good; the rest (the
+            // server away, a disk full, a lock) may pass.
+            if let Some(pg) = d.try_downcast_ref::<sqlx::postgres::PgDatabaseError>() {
+                return !matches!(&pg.code()[..2.min(pg.code().len())], "22" | "23" | "42");
+            }
             let primary = d.code().and_then(|c| c.parse::<i32>().ok()).map(|c| c & 0xff);
             // SQLITE_ERROR, SQLITE_CONSTRAINT, SQLITE_MISMATCH, SQLITE_RANGE
             !matches!(primary, Some(1 | 19 | 20 | 25))
@@ -90,11 +95,11 @@ fn passes(e: &sqlx::Error) -> bool {
     }
 }
 
-/// One line for an error: sqlite's message, with its code.
+/// One line for an error: the database's message, with its code.
 fn said(e: &sqlx::Error) -> String {
     match e {
         sqlx::Error::Database(d) => match d.code() {
-            Some(c) => format!("{} (sqlite code {c})", d.message()),
+            Some(c) => format!("{} (code {c})", d.message()),
             None => d.message().to_string(),
         },
         other => other.to_string(),
@@ -102,7 +107,8 @@ fn said(e: &sqlx::Error) -> String {
 }
 
 struct Writer {
-    pool: SqlitePool,
+    pool: AnyPool,
+    station: std::sync::Arc<str>,
     health: Health,
     waiting: VecDeque<Record>,
     /// Sequence number of the last record accepted, and of the last committed.
@@ -179,7 +185,7 @@ impl Writer {
     /// Write the front of the queue; false when it failed and is to be tried again.
     async fn write_front(&mut self) -> bool {
         let n = self.waiting.len().min(BATCH);
-        match write_batch(&self.pool, self.waiting.range(..n)).await {
+        match write_batch(&self.pool, &self.station, self.waiting.range(..n)).await {
             Ok(()) => {
                 self.written(n, &[]);
                 true
@@ -192,7 +198,7 @@ impl Writer {
                 // Something in the batch can never be written: each alone, the bad one dropped.
                 let mut lost = Vec::new();
                 for r in self.waiting.range(..n) {
-                    if let Err(e1) = write_batch(&self.pool, std::iter::once(r)).await {
+                    if let Err(e1) = write_batch(&self.pool, &self.station, std::iter::once(r)).await {
                         if passes(&e1) {
                             self.failed(&e1);
                             return false;
@@ -213,9 +219,21 @@ impl Writer {
     }
 }
 
-pub(crate) async fn write_loop(pool: SqlitePool, mut rx: mpsc::Receiver<Record>, health: Health) {
-    let mut w =
-        Writer { pool, health, waiting: VecDeque::new(), accepted: 0, committed: 0, flushes: Vec::new() };
+pub(crate) async fn write_loop(
+    pool: AnyPool,
+    station: std::sync::Arc<str>,
+    mut rx: mpsc::Receiver<Record>,
+    health: Health,
+) {
+    let mut w = Writer {
+        pool,
+        station,
+        health,
+        waiting: VecDeque::new(),
+        accepted: 0,
+        committed: 0,
+        flushes: Vec::new(),
+    };
     let mut open = true;
     let mut retry_at: Option<tokio::time::Instant> = None;
     while open || !w.waiting.is_empty() {

@@ -1,0 +1,316 @@
+//! `station sync`: a field station's finished runs (completed or aborted), their rows and
+//! their MCAP files, copied to a fleet database and an archive directory (a mounted share).
+//!
+//! One run at a time, oldest first: its files are copied into `ARCHIVE/STATION_ID/` (each to a
+//! `.part` file, synced, then renamed: a file there is whole), then its rows go into the fleet
+//! database in one transaction, the run's row with them. A run whose row is in the fleet
+//! database is done, and is passed over: a second sync copies nothing. A sync cut anywhere
+//! (the database away, the share gone, the process killed) leaves whole runs or none in the
+//! database and whole files or `.part` files in the archive; the next sync goes on from there
+//! (a file already archived whole is not copied again).
+
+use super::{AuditRow, Backend, EventRow, Store, StoreError, insert_audit, insert_event, upsert_summary};
+use crate::ids::{RunId, RunState};
+use sqlx::Row;
+use std::path::{Path, PathBuf};
+
+/// What a sync did.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct SyncReport {
+    /// Finished runs copied now.
+    pub runs_copied: u64,
+    /// Finished runs the fleet database had already.
+    pub runs_present: u64,
+    /// Rows copied (runs, events, history, recordings, audit, missions, pipelines).
+    pub rows_copied: u64,
+    /// Recording files copied into the archive.
+    pub files_copied: u64,
+    /// Recording files the archive had already, whole.
+    pub files_present: u64,
+    /// Bytes copied into the archive.
+    pub bytes_copied: u64,
+}
+
+impl std::fmt::Display for SyncReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} runs copied ({} rows), {} already in the fleet database; {} files archived ({} bytes), {} already there",
+            self.runs_copied,
+            self.rows_copied,
+            self.runs_present,
+            self.files_copied,
+            self.bytes_copied,
+            self.files_present
+        )
+    }
+}
+
+/// A step done, for a caller that shows progress (or, in a test, cuts the connection).
+#[derive(Debug)]
+pub enum Progress<'a> {
+    /// A recording file is whole in the archive.
+    FileArchived {
+        /// Its run.
+        run_id: RunId,
+        /// Where it is now.
+        path: &'a Path,
+    },
+    /// A run's rows are committed in the fleet database.
+    RunCopied {
+        /// The run.
+        run_id: RunId,
+    },
+}
+
+/// Why a sync stopped (what it did until then is in `done`).
+#[derive(Debug, thiserror::Error)]
+#[error("{what} ({done} before it stopped)")]
+pub struct SyncError {
+    /// What failed.
+    pub what: String,
+    /// What was done.
+    pub done: SyncReport,
+}
+
+/// Copy `local`'s finished runs to `fleet` and `archive`. `recordings_dir` is where the
+/// station's recordings are, for paths stored relative to a station's working directory.
+pub async fn sync(
+    local: &Store,
+    fleet: &Store,
+    archive: &Path,
+    recordings_dir: &Path,
+    on: &mut (dyn FnMut(Progress<'_>) + Send),
+) -> Result<SyncReport, SyncError> {
+    let mut done = SyncReport::default();
+    match sync_runs(local, fleet, archive, recordings_dir, on, &mut done).await {
+        Ok(()) => Ok(done),
+        Err(what) => Err(SyncError { what, done }),
+    }
+}
+
+async fn sync_runs(
+    local: &Store,
+    fleet: &Store,
+    archive: &Path,
+    recordings_dir: &Path,
+    on: &mut (dyn FnMut(Progress<'_>) + Send),
+    done: &mut SyncReport,
+) -> Result<(), String> {
+    let station = local.station_id().to_owned();
+    if fleet.station_id() != station {
+        return Err(format!("the fleet store is {}'s, the runs are {station}'s", fleet.station_id()));
+    }
+    let db = |e: StoreError| format!("the field database: {e}");
+    let mut runs = local.runs().await.map_err(db)?;
+    runs.retain(|r| matches!(r.state, RunState::Completed | RunState::Aborted) && r.ended_at_ms.is_some());
+    runs.sort_by_key(|r| r.id);
+    let dir = archive.join(&station);
+    for run in runs {
+        if fleet.run(run.id).await.map_err(|e| format!("the fleet database: {e}"))?.is_some() {
+            done.runs_present += 1;
+            continue;
+        }
+        // The files first: a run's rows in the fleet database mean its files are archived.
+        let recordings = local.recordings(run.id).await.map_err(db)?;
+        let mut archived = Vec::new();
+        for rec in &recordings {
+            let stored = PathBuf::from(&rec.path);
+            let name =
+                stored.file_name().ok_or_else(|| format!("recording {:?} has no file name", rec.path))?;
+            let src = if stored.exists() { stored.clone() } else { recordings_dir.join(name) };
+            let dest = dir.join(name);
+            let (copied, bytes) = archive_file(&src, &dest)
+                .await
+                .map_err(|e| format!("archiving {} to {}: {e}", src.display(), dest.display()))?;
+            if copied {
+                done.files_copied += 1;
+                done.bytes_copied += bytes;
+            } else {
+                done.files_present += 1;
+            }
+            on(Progress::FileArchived { run_id: run.id, path: &dest });
+            archived.push((rec, dest));
+        }
+        // The rows, all or none.
+        let fleet_err = |e: sqlx::Error| format!("the fleet database: {e}");
+        let mut rows = 0u64;
+        let mission = match run.mission_id {
+            Some(m) => local.mission(m).await.map_err(db)?,
+            None => None,
+        };
+        let pipeline = match mission.as_ref().and_then(|m| m.pipeline_id) {
+            Some(p) => local.pipeline(p).await.map_err(db)?,
+            None => None,
+        };
+        let events = id_rows::<EventRow>(
+            local,
+            "SELECT id, run_id, at_ms, source, kind, phase, severity, reason FROM events \
+             WHERE station_id = $1 AND run_id = $2 ORDER BY id",
+            run.id.0,
+            None,
+        )
+        .await?;
+        // The commands given while it ran (the audit log has no run: by time).
+        let audit = id_rows::<AuditRow>(
+            local,
+            "SELECT id, at_ms, who, action, detail, result FROM audit \
+             WHERE station_id = $1 AND at_ms >= $2 AND at_ms <= $3 ORDER BY id",
+            run.started_at_ms,
+            run.ended_at_ms,
+        )
+        .await?;
+        let history = local.history(run.id).await.map_err(db)?;
+        let mut tx = fleet.pool.begin().await.map_err(fleet_err)?;
+        if let Some(p) = &pipeline {
+            sqlx::query(
+                "INSERT INTO pipelines (station_id, id, name, profile_toml, created_at_ms) VALUES ($1, $2, $3, $4, $5) \
+                 ON CONFLICT (station_id, id) DO NOTHING",
+            )
+            .bind(&station)
+            .bind(p.id)
+            .bind(&p.name)
+            .bind(&p.profile_toml)
+            .bind(p.created_at_ms)
+            .execute(&mut *tx)
+            .await
+            .map_err(fleet_err)?;
+            rows += 1;
+        }
+        if let Some(m) = &mission {
+            sqlx::query(
+                "INSERT INTO missions (station_id, id, name, pipeline_id, steps_json, created_at_ms) \
+                 VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT (station_id, id) DO NOTHING",
+            )
+            .bind(&station)
+            .bind(m.id)
+            .bind(&m.name)
+            .bind(m.pipeline_id)
+            .bind(&m.steps_json)
+            .bind(m.created_at_ms)
+            .execute(&mut *tx)
+            .await
+            .map_err(fleet_err)?;
+            rows += 1;
+        }
+        sqlx::query(
+            "INSERT INTO runs (station_id, id, mission_id, state, started_at_ms, ended_at_ms, updated_at_ms, checkpoint_json) \
+             VALUES ($1, $2, $3, $4, $5, $6, $6, $7)",
+        )
+        .bind(&station)
+        .bind(run.id)
+        .bind(mission.as_ref().map(|m| m.id))
+        .bind(run.state)
+        .bind(run.started_at_ms)
+        .bind(run.ended_at_ms)
+        .bind(&run.checkpoint_json)
+        .execute(&mut *tx)
+        .await
+        .map_err(fleet_err)?;
+        rows += 1;
+        for (id, e) in &events {
+            insert_event(&mut tx, &station, Some(*id), e).await.map_err(fleet_err)?;
+        }
+        for (id, a) in &audit {
+            insert_audit(&mut tx, &station, Some(*id), a).await.map_err(fleet_err)?;
+        }
+        for s in &history {
+            upsert_summary(&mut tx, &station, s).await.map_err(fleet_err)?;
+        }
+        rows += (events.len() + audit.len() + history.len()) as u64;
+        for (rec, dest) in &archived {
+            sqlx::query(
+                "INSERT INTO recordings (station_id, id, run_id, path, started_at_ms, ended_at_ms, bytes, state, \
+                 messages, lost_messages) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10) \
+                 ON CONFLICT (station_id, id) DO NOTHING",
+            )
+            .bind(&station)
+            .bind(rec.id)
+            .bind(rec.run_id)
+            .bind(dest.to_string_lossy().into_owned())
+            .bind(rec.started_at_ms)
+            .bind(rec.ended_at_ms)
+            .bind(rec.bytes)
+            .bind(rec.state)
+            .bind(rec.messages)
+            .bind(rec.lost_messages)
+            .execute(&mut *tx)
+            .await
+            .map_err(fleet_err)?;
+            rows += 1;
+        }
+        if fleet.backend == Backend::Postgres {
+            // Ids were copied: a row the fleet database makes itself must not take one.
+            for t in ["pipelines", "missions", "events", "audit", "recordings"] {
+                // (`t` is one of the names above.)
+                sqlx::query(sqlx::AssertSqlSafe(format!(
+                    "SELECT setval(pg_get_serial_sequence('{t}', 'id'), GREATEST((SELECT MAX(id) FROM {t}), 1))"
+                )))
+                .execute(&mut *tx)
+                .await
+                .map_err(fleet_err)?;
+            }
+        }
+        tx.commit().await.map_err(fleet_err)?;
+        done.runs_copied += 1;
+        done.rows_copied += rows;
+        on(Progress::RunCopied { run_id: run.id });
+    }
+    Ok(())
+}
+
+/// Rows with their ids, for copies that keep them (a row copied twice is one row).
+async fn id_rows<T: for<'r> sqlx::FromRow<'r, sqlx::any::AnyRow>>(
+    local: &Store,
+    sql: &'static str,
+    a: i64,
+    b: Option<i64>,
+) -> Result<Vec<(i64, T)>, String> {
+    let q = sqlx::query(sql).bind(local.station_id()).bind(a);
+    let q = match b {
+        Some(b) => q.bind(b),
+        None => q,
+    };
+    let rows = q.fetch_all(&local.pool).await.map_err(|e| format!("the field database: {e}"))?;
+    rows.iter()
+        .map(|r| Ok((r.try_get::<i64, _>("id")?, T::from_row(r)?)))
+        .collect::<Result<_, sqlx::Error>>()
+        .map_err(|e| format!("the field database: {e}"))
+}
+
+/// Copy `src` to `dest` whole (a `.part` file, synced, renamed); `(false, 0)` when `dest` is
+/// already there with the same size and contents.
+async fn archive_file(src: &Path, dest: &Path) -> std::io::Result<(bool, u64)> {
+    let (src, dest) = (src.to_owned(), dest.to_owned());
+    tokio::task::spawn_blocking(move || {
+        let len = std::fs::metadata(&src)?.len();
+        if std::fs::metadata(&dest).is_ok_and(|m| m.len() == len) && same_contents(&src, &dest)? {
+            return Ok((false, 0));
+        }
+        let parent = dest.parent().expect("an archive directory");
+        std::fs::create_dir_all(parent)?;
+        let mut part = dest.clone().into_os_string();
+        part.push(".part");
+        let part = PathBuf::from(part);
+        let bytes = std::fs::copy(&src, &part)?;
+        let f = std::fs::OpenOptions::new().write(true).open(&part)?;
+        f.sync_all()?;
+        drop(f);
+        std::fs::rename(&part, &dest)?;
+        // The rename itself, on the directory.
+        std::fs::File::open(parent)?.sync_all()?;
+        Ok((true, bytes))
+    })
+    .await
+    .map_err(std::io::Error::other)?
+}
+
+fn same_contents(a: &Path, b: &Path) -> std::io::Result<bool> {
+    use sha2::Digest;
+    let hash = |p: &Path| -> std::io::Result<Vec<u8>> {
+        let mut h = sha2::Sha256::new();
+        std::io::copy(&mut std::fs::File::open(p)?, &mut h)?;
+        Ok(h.finalize().to_vec())
+    };
+    Ok(hash(a)? == hash(b)?)
+}
