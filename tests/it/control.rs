@@ -7,7 +7,7 @@ use robot_stub::profile::Profile;
 use station::control::mission::Step;
 use station::control::traction::TractionMonitor;
 use station::control::{
-    ControlConfig, Core, Input, Operator, Output, WinchMode, WinchReading, WinchSetpoint,
+    AlarmKind, ControlConfig, Core, Input, Operator, Output, WinchMode, WinchReading, WinchSetpoint,
 };
 
 /// Telemetry of a robot at `x` m moving at `v` m/s with the given wall forces.
@@ -257,4 +257,72 @@ fn a_link_loss_holds_the_tension_while_the_robot_stops_then_brakes() {
         Some(WinchSetpoint::Lock),
         "0.3 m in 1 s is more than 5 m/min allows"
     );
+}
+
+/// The winch pays out as the robot is told to drive, not only once telemetry shows it moving:
+/// on a short, stiff tether the link's latency alone (or a late station) was enough for an
+/// `over_tension` at a start or at the resume after a cut. Not while it reverses or slows.
+#[test]
+fn the_winch_pays_out_as_the_robot_is_told_to_drive_at_a_start_and_at_a_resume() {
+    use station::control::coordinator::FEEDFORWARD_S;
+    let mut core = Core::new(ControlConfig::default(), Params::default(), Profile::level());
+    let f = Params::default()
+        .analyze(&Inputs {
+            diameter_m: 1.4,
+            compression_m: 0.031_219,
+            roll_rad: 0.0,
+            slope_rad: 0.0,
+            tether_m: 0.0,
+            step_m: None,
+        })
+        .unwrap()
+        .wheel_forces_n;
+    let speed = |outs: Vec<Output>| {
+        outs.into_iter().rev().find_map(|o| match o {
+            Output::Winch(WinchSetpoint::Speed(v)) => Some(v),
+            _ => None,
+        })
+    };
+    let drives = |outs: &[Output]| {
+        outs.iter().any(
+            |o| matches!(o, Output::Robot(protocol::Command::Drive { velocity_m_s }) if *velocity_m_s > 0.0),
+        )
+    };
+    let reading =
+        Input::Winch(WinchReading { payout_m: 1.0, line_speed_m_s: 0.0, tension_n: 150.0, faults: 0 });
+    let standing = Input::Telemetry(telemetry(1.0, 0.0, f, 0.031_219));
+    core.step(0.0, Input::LinkUp);
+    core.step(0.0, reading.clone());
+    core.step(0.1, standing.clone());
+    let told = 5.0 / 60.0;
+    let outs = core.step(
+        0.2,
+        Input::Operator(Operator::StartMission(vec![Step::Advance { to_m: 50.0, speed_m_s: told }])),
+    );
+    let mut outs = outs;
+    outs.extend(core.step(0.25, standing.clone()));
+    assert!(drives(&outs), "the mission drives: {outs:?}");
+    let v = speed(outs).expect("a winch speed with the drive");
+    assert!((v - told).abs() < 2e-4, "the winch pays out at the speed told ({told:.4} m/s) at once, got {v}");
+    // A robot that does not come up to speed (held, slipping) is not followed for long.
+    let mut outs = core.step(0.2 + FEEDFORWARD_S + 0.1, reading.clone());
+    outs.extend(core.step(0.2 + FEEDFORWARD_S + 0.2, standing.clone()));
+    let v = speed(outs).expect("a new winch speed");
+    assert!(v.abs() < 1e-3, "after {FEEDFORWARD_S} s the measured speed again, got {v}");
+
+    // A cut: the robot stops by its failsafe, the winch brakes; then the resume.
+    core.step(5.0, Input::LinkDown);
+    core.step(5.0 + ControlConfig::default().link_loss_tension_s + 0.5, Input::Tick);
+    core.step(12.0, Input::LinkUp);
+    core.step(12.0, reading.clone());
+    core.step(12.1, standing.clone());
+    // The operator clears what the cut raised, as the console does, and resumes.
+    for kind in [AlarmKind::LinkLoss, AlarmKind::WinchLink] {
+        core.step(12.15, Input::Operator(Operator::ClearAlarm(kind, "line restored".into())));
+    }
+    let mut outs = core.step(12.2, Input::Operator(Operator::Resume));
+    outs.extend(core.step(12.25, standing.clone()));
+    assert!(drives(&outs), "the resume drives again: {outs:?}");
+    let v = speed(outs).expect("a winch speed with the resumed drive");
+    assert!((v - told).abs() < 2e-4, "at the resume too the winch pays out at once, got {v}");
 }

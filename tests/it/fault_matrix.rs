@@ -44,6 +44,8 @@ struct Seen {
     alarms: Vec<String>,
     max_step_m: f64,
     recoveries: u32,
+    /// The highest winch tension seen, N (the drive's over-tension limit is 3500 N).
+    max_tension_n: f64,
 }
 
 /// Poll the status every 20 ms until the mission is done, recovering it (lease, clear the
@@ -57,6 +59,7 @@ async fn drive_to_completion(url: &str, token: &str, limit: Duration) -> Seen {
     let start = std::time::Instant::now();
     let mut last_odo: Option<f64> = None;
     let mut max_step_m: f64 = 0.0;
+    let mut max_tension_n: f64 = 0.0;
     let mut recoveries = 0;
     let mut leased = false;
     loop {
@@ -70,6 +73,9 @@ async fn drive_to_completion(url: &str, token: &str, limit: Duration) -> Seen {
                 max_step_m = max_step_m.max((o - prev).abs());
             }
             last_odo = Some(o);
+        }
+        if let Some(t) = s["winch"]["tension_n"].as_f64() {
+            max_tension_n = max_tension_n.max(t);
         }
         let mission = &s["control"]["mission"];
         match mission["state"].as_str() {
@@ -87,6 +93,7 @@ async fn drive_to_completion(url: &str, token: &str, limit: Duration) -> Seen {
                     alarms,
                     max_step_m,
                     recoveries,
+                    max_tension_n,
                 };
             }
             Some("paused") if link_state(&s) == "up" => {
@@ -196,8 +203,14 @@ async fn run_cell(cell: &Cell) -> Seen {
     // (robot-stub's stdin stays open to the end, as it would with an operator at it.)
     let _stdin = faults.await.unwrap();
     eprintln!(
-        "cell {}: recoveries {}, alarms {:?}, largest odometry step {:.3} m, link {}, commands {}",
-        cell.name, seen.recoveries, seen.alarms, seen.max_step_m, seen.link_total, seen.commands
+        "cell {}: recoveries {}, alarms {:?}, largest odometry step {:.3} m, highest winch tension {:.0} N, link {}, commands {}",
+        cell.name,
+        seen.recoveries,
+        seen.alarms,
+        seen.max_step_m,
+        seen.max_tension_n,
+        seen.link_total,
+        seen.commands
     );
     // Every command the core sent comes to its final result (the last may still be on the
     // line as the run completes), and without a cut every one was carried out or refused by
@@ -228,10 +241,14 @@ async fn run_cell(cell: &Cell) -> Seen {
         assert!(seen.max_step_m < 0.25, "{}: odometry stepped {:.3} m", cell.name, seen.max_step_m);
     }
     for a in &seen.alarms {
-        // KNOWN DEFECT, open: after a long cut (the winch braked, the robot stopped) the
-        // resume sometimes raises `over_tension` on a loaded machine (seen in 2 of 3 fresh-clone
-        // runs, once per run, in the 10 s and the repeated-cut cells). Accepted here for cells
-        // that pause, so that it is counted and printed rather than hidden behind a red run.
+        // KNOWN DEFECT, mitigated, not shown gone: after a long cut the winch was braked with
+        // the tether taut (held at the back-tension first), so at the resume the robot pulled
+        // at once on a line that paid out only when telemetry showed it moving; on a loaded
+        // machine that lag raised `over_tension` (2 of 3 fresh-clone runs, the 10 s and the
+        // repeated-cut cells; never reproduced unloaded, where the highest tension printed
+        // above stays near 60 N). The winch now pays out at the speed the robot is told
+        // (control::the_winch_pays_out_as_the_robot_is_told_to_drive…); a late Modbus write
+        // can still lag. Accepted here for cells that pause, counted and printed.
         let resume_transient = a == "over_tension" && (cell.cuts || cell.restart.is_some());
         if resume_transient {
             eprintln!("cell {}: over_tension after a resume (known defect, open)", cell.name);

@@ -33,6 +33,14 @@ impl WinchMode {
     }
 }
 
+/// For this long after the robot is told a faster forward speed, the winch pays out at the
+/// speed told rather than the speed telemetry shows, s. Telemetry shows the robot's speed a
+/// link's latency late, and the station may be late too; on a short, stiff tether (95 kN/m
+/// at 1 m) 0.4 s of a robot at 5 m/min against a line that does not yet pay out is 3 kN more
+/// tension: `over_tension` at every start or resume on a loaded machine. Paying out early
+/// instead leaves a few centimetres of slack, which the slack trim takes back.
+pub const FEEDFORWARD_S: f64 = 2.0;
+
 /// Payout beyond the robot's chainage that the follow law leaves alone (odometry and payout
 /// do not agree to the centimetre), m.
 pub const SLACK_DEADBAND_M: f64 = 0.2;
@@ -87,7 +95,8 @@ impl Core {
     }
 
     /// Follow the robot (AUTO, and TENSION while reversing or on slack): pay out or haul in
-    /// at the robot's speed, trimmed by the tension error with a gain from the tether's
+    /// at the robot's speed (the speed it was told, while it comes up to it going forward),
+    /// trimmed by the tension error with a gain from the tether's
     /// stiffness (so the loop has the same time constant at 10 m and at 1500 m); and, while
     /// the tension is below the target, by the slack the payout shows beyond the robot's
     /// chainage (a slack tether's tension says nothing of how much is slack).
@@ -105,8 +114,15 @@ impl Core {
                 trim -= slack / self.cfg.auto_tau_s;
             }
         }
+        // While the robot comes up to a forward speed it was told, that speed (never while it
+        // slows or reverses: there a late winch means slack, an early one tension).
+        let measured = f64::from(t.speed_m_s);
+        let robot = match self.told_forward {
+            Some((told, at)) if self.now_s - at < FEEDFORWARD_S && told > measured => told,
+            _ => measured,
+        };
         // Quantise to the drive's 0.1 mm/s so unchanged setpoints are not resent, then limit.
-        let v = ((f64::from(t.speed_m_s) + trim) * 1e4).round() / 1e4;
+        let v = ((robot + trim) * 1e4).round() / 1e4;
         WinchSetpoint::Speed(v.clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s))
     }
 }

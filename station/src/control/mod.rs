@@ -264,6 +264,9 @@ pub struct Core {
     last_traction: Option<TractionState>,
     alarms: BTreeMap<AlarmKind, Active>,
     mission: Option<Checkpoint>,
+    /// A forward speed the robot was told, and when: while it comes up to it the winch
+    /// pays out at that speed (see `auto_speed`).
+    told_forward: Option<(f64, f64)>,
     /// What was last sent, to send only changes.
     sent_velocity: Option<f64>,
     sent_arm: Option<f64>,
@@ -315,6 +318,7 @@ impl Core {
             last_traction: None,
             alarms: BTreeMap::new(),
             mission: None,
+            told_forward: None,
             sent_velocity: None,
             sent_arm: None,
             sent_jet: None,
@@ -653,7 +657,15 @@ impl Core {
                     Command::Drive { velocity_m_s: want.velocity_m_s as f32 }
                 }));
                 self.sent_velocity = Some(want.velocity_m_s);
+                if want.velocity_m_s <= 0.0 {
+                    self.told_forward = None;
+                } else if self.told_forward.is_none_or(|(v, _)| v != want.velocity_m_s) {
+                    self.told_forward = Some((want.velocity_m_s, now_s));
+                }
             }
+        } else {
+            // A robot without a link stops on its own failsafe: the next drive starts it anew.
+            self.told_forward = None;
         }
 
         self.act_winch(want.winch_tension, out);
