@@ -105,7 +105,8 @@ fn init_tracing(format: LogFormat) {
 #[derive(clap::Parser)]
 #[command(name = "station sync")]
 struct SyncArgs {
-    /// The fleet database: postgres://USER:PASSWORD@HOST/DB (or sqlite://PATH).
+    /// The fleet database: postgres://USER@HOST/DB (the password in STATION_FLEET_URL or
+    /// ~/.pgpass rather than on the command line, where `ps` shows it).
     #[arg(long, env = "STATION_FLEET_URL", hide_env_values = true)]
     to: String,
     /// The archive for the recordings (a mounted share): files go into ARCHIVE/STATION_ID/.
@@ -125,6 +126,10 @@ async fn sync_command(args: &[std::ffi::OsString]) -> i32 {
         Ok(a) => a,
         Err(e) => e.exit(),
     };
+    if !(a.to.starts_with("postgres://") || a.to.starts_with("postgresql://")) {
+        eprintln!("error: --to: give the fleet database as postgres://…");
+        return 2;
+    }
     let db = a.data_dir.join("station.db");
     if !db.exists() {
         eprintln!("error: no station database at {}", db.display());
@@ -156,7 +161,8 @@ async fn sync_command(args: &[std::ffi::OsString]) -> i32 {
         match station::store::sync::sync(&local, &fleet, &a.archive, &recordings, &mut show).await {
             Ok(report) => {
                 println!("synced station {id}: {report}");
-                Ok(0)
+                // A run that cannot be copied is not done: a timer running this sees it.
+                Ok(if report.skipped.is_empty() { 0 } else { 1 })
             }
             Err(e) => {
                 eprintln!("error: sync stopped: {e}; run it again to go on");

@@ -128,7 +128,9 @@ async fn run(
     let mut opts =
         MqttOptions::new(format!("ipcr-station-{}", cfg.station_id), &cfg.addr.host, cfg.addr.port);
     opts.set_keep_alive(Duration::from_secs(5));
-    opts.set_clean_session(true);
+    // A kept session: what was in flight when the connection broke is sent again after the
+    // reconnect (a broker restarted without persistence loses it; the bridge cannot know).
+    opts.set_clean_session(false);
     opts.set_last_will(LastWill::new(
         &status,
         json!({ "online": false, "station_id": cfg.station_id, "reason": "connection_lost" }).to_string(),
@@ -140,8 +142,12 @@ async fn run(
         "state_hz": cfg.state_hz, "topics": ["state", "alarms", "events"] })
     .to_string();
 
+    let birth_again = birth.clone();
+    // The birth is owed on every connection until the queue takes it.
+    let birth_owed = Arc::new(AtomicBool::new(false));
     // The connection: rumqttc reconnects when polled again after an error.
     let conn_stats = stats.clone();
+    let owed = birth_owed.clone();
     let (conn_client, conn_stop, addr) = (client.clone(), shutdown.clone(), cfg.addr.clone());
     let connection = async move {
         let mut warned = false;
@@ -158,7 +164,8 @@ async fn run(
                     warned = false;
                     if conn_client.try_publish(status.clone(), QoS::AtLeastOnce, true, birth.clone()).is_err()
                     {
-                        conn_stats.dropped.fetch_add(1, Ordering::Relaxed);
+                        // Tried again at the next state tick.
+                        owed.store(true, Ordering::Relaxed);
                     }
                 }
                 Ok(_) => {}
@@ -194,6 +201,7 @@ async fn run(
     let mut last_link: Option<bool> = None;
     let mut last_mission: Option<&'static str> = None;
     let mut last_run = *run_id.borrow_and_update();
+    let mut ended_run = None;
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / cfg.state_hz));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut seq: u64 = 0;
@@ -204,6 +212,11 @@ async fn run(
                 if !stats.connected.load(Ordering::Relaxed) {
                     stats.state_skipped.fetch_add(1, Ordering::Relaxed);
                     continue;
+                }
+                if birth_owed.load(Ordering::Relaxed)
+                    && client.try_publish(cfg.topic("status"), QoS::AtLeastOnce, true, birth_again.clone()).is_ok()
+                {
+                    birth_owed.store(false, Ordering::Relaxed);
                 }
                 seq += 1;
                 let msg = state_message(&cfg, &link, &control, &timeline, seq);
@@ -238,11 +251,13 @@ async fn run(
                     if let Some(id) = run {
                         events.push(json!({ "kind": "run_started", "run_id": id }));
                     }
+                    ended_run = last_run.or(ended_run);
                     last_run = run;
                 }
                 if mission != last_mission {
                     if let Some(state) = mission {
-                        events.push(json!({ "kind": format!("run_{state}"), "run_id": run }));
+                        // (An ended run is no longer the current one: it was the last.)
+                        events.push(json!({ "kind": format!("run_{state}"), "run_id": run.or(ended_run) }));
                     }
                     last_mission = mission;
                 }

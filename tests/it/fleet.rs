@@ -268,7 +268,8 @@ async fn two_finished_runs(data: &std::path::Path) {
     let mission = data.parent().unwrap().join("mission.json");
     std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 1.5, "speed_m_min": 5}]"#).unwrap();
     for run in 1..=2 {
-        let args = ["--sim", "--speedup", "20", "--mission", mission.to_str().unwrap()];
+        let args =
+            ["--sim", "--speedup", "20", "--station-id", "crew-test", "--mission", mission.to_str().unwrap()];
         let (mut p, url): (Proc, String) = station(&args, data).await;
         until(&url, Duration::from_secs(60), &format!("run {run} completed"), |s| {
             s["control"]["mission"]["state"] == "completed"
@@ -296,10 +297,8 @@ async fn sync_copies_finished_runs_and_their_recordings_resumes_after_a_cut_and_
         .next()
         .unwrap();
 
-    let (local, _w) =
-        Store::connect(&format!("sqlite://{}?mode=rw", data.join("station.db").display()), "station")
-            .await
-            .unwrap();
+    let field = format!("sqlite://{}?mode=rw", data.join("station.db").display());
+    let (local, _w) = Store::connect(&field, "crew-test").await.unwrap();
     let runs = local.runs().await.unwrap();
     assert_eq!(
         runs.iter().map(|r| (r.id.0, r.state)).collect::<Vec<_>>(),
@@ -310,7 +309,7 @@ async fn sync_copies_finished_runs_and_their_recordings_resumes_after_a_cut_and_
     // its rows are written.
     let relay = Relay::start(pg_addr).await;
     let relayed = pg.url.replace(&format!(":{}/", pg_addr.port()), &format!(":{}/", relay.port));
-    let (fleet, _w) = Store::connect(&relayed, "station").await.unwrap();
+    let (fleet, _w) = Store::connect(&relayed, "crew-test").await.unwrap();
     let mut on = |p: Progress<'_>| {
         if let Progress::FileArchived { run_id: RunId(2), .. } = p {
             relay.cut();
@@ -324,7 +323,7 @@ async fn sync_copies_finished_runs_and_their_recordings_resumes_after_a_cut_and_
     drop(fleet);
 
     // In the fleet database: run 1, whole; nothing of run 2.
-    let (direct, _w) = Store::connect(&pg.url, "station").await.unwrap();
+    let (direct, _w) = Store::connect(&pg.url, "crew-test").await.unwrap();
     let fleet_runs = direct.runs().await.unwrap();
     assert_eq!(fleet_runs.iter().map(|r| r.id.0).collect::<Vec<_>>(), [1]);
     assert!(direct.history(RunId(2)).await.unwrap().is_empty());
@@ -356,7 +355,7 @@ async fn sync_copies_finished_runs_and_their_recordings_resumes_after_a_cut_and_
         for (ra, rb) in a.iter().zip(&b) {
             assert_eq!((ra.id, ra.bytes, ra.messages, ra.state), (rb.id, rb.bytes, rb.messages, rb.state));
             let archived = std::path::Path::new(&rb.path);
-            assert!(archived.starts_with(archive.join("station")), "{}", rb.path);
+            assert!(archived.starts_with(archive.join("crew-test")), "{}", rb.path);
             let name = archived.file_name().unwrap();
             let original = std::fs::read(recordings.join(name)).unwrap();
             assert_eq!(std::fs::read(archived).unwrap(), original, "{} archived whole", rb.path);
@@ -364,7 +363,7 @@ async fn sync_copies_finished_runs_and_their_recordings_resumes_after_a_cut_and_
         }
     }
     assert!(direct.count("audit").await.unwrap() > 0, "the commands of the runs");
-    let leftovers: Vec<_> = std::fs::read_dir(archive.join("station"))
+    let leftovers: Vec<_> = std::fs::read_dir(archive.join("crew-test"))
         .unwrap()
         .filter_map(|e| e.ok()?.file_name().into_string().ok())
         .filter(|n| n.ends_with(".part"))
@@ -388,12 +387,37 @@ async fn sync_copies_finished_runs_and_their_recordings_resumes_after_a_cut_and_
     println!("station sync: {stdout}{}", String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success());
     assert!(
-        stdout.contains("synced station station: 0 runs copied (0 rows), 2 already in the fleet database; 0 files archived (0 bytes), 0 already there"),
+        stdout.contains("synced station crew-test: 0 runs copied (0 rows), 2 already in the fleet database; 0 files archived (0 bytes), 0 already there"),
         "{stdout}"
     );
     let total: i64 =
         sqlx::query("SELECT COUNT(*) FROM telemetry_1hz").fetch_one(&direct.pool).await.unwrap().get(0);
     assert_eq!(total, local.count("telemetry_1hz").await.unwrap(), "no row twice");
+
+    // Another station database whose run 1 is not the fleet's run 1 (made anew, or a second
+    // station given the same id): refused, not passed over as already there.
+    let other = tempfile::tempdir().unwrap();
+    let (anew, _w) = Store::open_sqlite(&other.path().join("station.db"), "crew-test").await.unwrap();
+    anew.record(Record::RunStarted { id: RunId(1), mission_id: None, steps_json: "[]".into(), at_ms: 7 });
+    anew.record(Record::RunState {
+        run_id: RunId(1),
+        state: RunState::Completed,
+        checkpoint_json: "{}".into(),
+        at_ms: 8,
+        ended: true,
+    });
+    anew.flush().await.unwrap();
+    let e = sync(&anew, &direct, &archive, other.path(), &mut quiet).await.unwrap_err();
+    assert!(e.what.contains("is another run"), "{e}");
+    // Runs with the default id, which every station without one shares: refused.
+    let (unnamed, _w) = Store::open(&other.path().join("unnamed.db")).await.unwrap();
+    let (fleet_default, _w) = Store::connect(&pg.url, "station").await.unwrap();
+    let e = sync(&unnamed, &fleet_default, &archive, other.path(), &mut quiet).await.unwrap_err();
+    assert!(e.what.contains("--station-id"), "{e}");
+    // A field file opened with another station's id is refused, never relabelled.
+    let e = Store::open_sqlite(&data.join("station.db"), "crew-9").await.err().expect("refused");
+    assert!(e.to_string().contains("crew-test"), "{e}");
+    drop((fleet_default, anew));
     drop(direct);
     pg.drop_now().await;
 }

@@ -17,18 +17,33 @@ const APPLIED: &[(&str, &str)] = &[
     ("0007_station_id.sql", "9a01fd0fc5cfb3311a886ebd12948b505b758c6177dfd68126a483daa6e85b82"),
 ];
 
+/// The same for PostgreSQL's migrations (migrations/postgres/, in step with the above).
+const PG_APPLIED: &[(&str, &str)] = &[
+    ("0001_missions_and_runs.sql", "bb3eeaecc68aa0fa5d58bba423a799f4b983696f251d752750daedd1db088a9f"),
+    ("0002_events_and_audit.sql", "d8ceeecf6e6556cb3ebcce6b9e554a72648006d1061123d28651fb1d812c4f37"),
+    ("0003_history_and_recordings.sql", "1305dc8288cfaae6ebbf14d7379d93af792964fcd45d39037a8543f431f541ea"),
+    ("0004_run_stopped_state.sql", "6b95fef61b0a33de19cab0e2ceabe66d1575eb13f862a1dd4e4b102b104671b3"),
+    ("0005_history_power_and_tools.sql", "b105e24018e5783ce869e101988c709c6630bfd976084a948b475bd445907d5b"),
+    ("0006_recording_losses.sql", "f097c1f6ebd836bed9b27ab92fd9e3052991931c114d70d6baf714377a36e18c"),
+    ("0007_station_id.sql", "248b838b9d4ec0a4c3450d09d6e00963948bb2fd36d19030a83e7bcdd5ee2a51"),
+];
+
 #[test]
 fn migrations_are_never_edited() {
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../migrations");
+    check_applied(concat!(env!("CARGO_MANIFEST_DIR"), "/../migrations"), APPLIED);
+    check_applied(concat!(env!("CARGO_MANIFEST_DIR"), "/../migrations/postgres"), PG_APPLIED);
+}
+
+fn check_applied(dir: &str, applied: &[(&str, &str)]) {
     let mut files: Vec<String> = std::fs::read_dir(dir)
         .unwrap()
         .filter_map(|e| e.ok()?.file_name().into_string().ok())
         .filter(|n| n.ends_with(".sql"))
         .collect();
     files.sort();
-    let listed: Vec<&str> = APPLIED.iter().map(|(f, _)| *f).collect();
+    let listed: Vec<&str> = applied.iter().map(|(f, _)| *f).collect();
     assert_eq!(files, listed, "every migration is listed here with its hash");
-    for (file, want) in APPLIED {
+    for (file, want) in applied {
         let bytes = std::fs::read(format!("{dir}/{file}")).unwrap();
         let got = sha256(&bytes);
         assert_eq!(&got, want, "{file} changed after it was applied");

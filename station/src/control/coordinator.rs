@@ -81,12 +81,13 @@ impl Core {
         };
         let sp = match mode {
             WinchMode::Lock => WinchSetpoint::Lock,
-            WinchMode::Tension if follow => self.auto_speed(),
+            // (Reversing or slack: no feed-forward, which only pays out more.)
+            WinchMode::Tension if follow => self.auto_speed(false),
             WinchMode::Tension => WinchSetpoint::Tension(self.cfg.back_tension_n),
             WinchMode::Manual(v) => {
                 WinchSetpoint::Speed(v.clamp(-self.cfg.line_speed_max_m_s, self.cfg.line_speed_max_m_s))
             }
-            WinchMode::Auto => self.auto_speed(),
+            WinchMode::Auto => self.auto_speed(true),
         };
         if self.sent_winch != Some(sp) {
             out.push(Output::Winch(sp));
@@ -100,7 +101,7 @@ impl Core {
     /// stiffness (so the loop has the same time constant at 10 m and at 1500 m); and, while
     /// the tension is below the target, by the slack the payout shows beyond the robot's
     /// chainage (a slack tether's tension says nothing of how much is slack).
-    pub(super) fn auto_speed(&self) -> WinchSetpoint {
+    pub(super) fn auto_speed(&self, feed_forward: bool) -> WinchSetpoint {
         let (Some(t), Some(w)) = (self.last_telemetry, self.last_winch) else {
             return WinchSetpoint::Tension(self.cfg.back_tension_n);
         };
@@ -118,7 +119,7 @@ impl Core {
         // slows or reverses: there a late winch means slack, an early one tension).
         let measured = f64::from(t.speed_m_s);
         let robot = match self.told_forward {
-            Some((told, at)) if self.now_s - at < FEEDFORWARD_S && told > measured => told,
+            Some((told, at)) if feed_forward && self.now_s - at < FEEDFORWARD_S && told > measured => told,
             _ => measured,
         };
         // Quantise to the drive's 0.1 mm/s so unchanged setpoints are not resent, then limit.

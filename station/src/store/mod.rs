@@ -64,6 +64,18 @@ pub enum StoreError {
     /// Writes fail for now (the records are kept and written when they can be).
     #[error("the database cannot be written now: {0}")]
     Write(String),
+    /// A station's file opened with another station's id.
+    #[error(
+        "{path} holds the records of station {held:?}, not of --station-id {given:?}: give that id, or another data directory"
+    )]
+    OtherStation {
+        /// The file.
+        path: String,
+        /// The ids its rows carry.
+        held: Vec<String>,
+        /// The id given.
+        given: String,
+    },
 }
 
 /// One thing to write.
@@ -293,24 +305,45 @@ impl Store {
         Store::open_sqlite(path, DEFAULT_STATION).await
     }
 
-    /// Open (creating) a station's SQLite file. The file holds one station: rows another id
-    /// left (the station's id changed) are given this one.
+    /// Open (creating) a station's SQLite file. The file holds one station: rows of the
+    /// default id (a file older than migration 0007, or a station that had no id) are given
+    /// this one; a file holding another station's rows is refused, never relabelled.
     pub async fn open_sqlite(
         path: &Path,
         station_id: &str,
     ) -> Result<(Store, tokio::task::JoinHandle<()>), StoreError> {
         let url = format!("sqlite://{}?mode=rwc", path.display());
         let (store, task) = Store::connect(&url, station_id).await?;
-        let mut tx = store.pool.begin().await?;
+        let mut held: Vec<String> = Vec::new();
         for t in TABLES {
-            sqlx::query(sqlx::AssertSqlSafe(format!(
-                "UPDATE {t} SET station_id = $1 WHERE station_id <> $1"
-            )))
-            .bind(station_id)
-            .execute(&mut *tx)
-            .await?;
+            let ids: Vec<String> =
+                sqlx::query_scalar(sqlx::AssertSqlSafe(format!("SELECT DISTINCT station_id FROM {t}")))
+                    .fetch_all(&store.pool)
+                    .await?;
+            held.extend(ids.into_iter().filter(|i| i != station_id && i != DEFAULT_STATION));
         }
-        tx.commit().await?;
+        held.sort();
+        held.dedup();
+        if !held.is_empty() {
+            return Err(StoreError::OtherStation {
+                path: path.display().to_string(),
+                held,
+                given: station_id.into(),
+            });
+        }
+        if station_id != DEFAULT_STATION {
+            let mut tx = store.pool.begin().await?;
+            for t in TABLES {
+                sqlx::query(sqlx::AssertSqlSafe(format!(
+                    "UPDATE {t} SET station_id = $1 WHERE station_id = $2"
+                )))
+                .bind(station_id)
+                .bind(DEFAULT_STATION)
+                .execute(&mut *tx)
+                .await?;
+            }
+            tx.commit().await?;
+        }
         Ok((store, task))
     }
 
@@ -326,9 +359,10 @@ impl Store {
         } else if url.starts_with("postgres:") || url.starts_with("postgresql:") {
             Backend::Postgres
         } else {
+            // (Only the scheme: the rest may hold a password.)
+            let scheme = url.split_once(':').map_or("none", |(s, _)| s);
             return Err(StoreError::Write(format!(
-                "database URL {:?}: give sqlite://PATH or postgres://…",
-                url.split('@').next_back().unwrap_or("")
+                "database URL of scheme {scheme:?}: give sqlite://PATH or postgres://…"
             )));
         };
         let pool = AnyPoolOptions::new()

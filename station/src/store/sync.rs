@@ -29,6 +29,10 @@ pub struct SyncReport {
     pub files_present: u64,
     /// Bytes copied into the archive.
     pub bytes_copied: u64,
+    /// Finished runs left for a later sync: a recording still being finished.
+    pub runs_deferred: u64,
+    /// Runs that cannot be copied, and why (a recording file missing).
+    pub skipped: Vec<String>,
 }
 
 impl std::fmt::Display for SyncReport {
@@ -42,7 +46,14 @@ impl std::fmt::Display for SyncReport {
             self.files_copied,
             self.bytes_copied,
             self.files_present
-        )
+        )?;
+        if self.runs_deferred > 0 {
+            write!(f, "; {} runs left for later (a recording still being finished)", self.runs_deferred)?;
+        }
+        for why in &self.skipped {
+            write!(f, "; not copied: {why}")?;
+        }
+        Ok(())
     }
 }
 
@@ -101,26 +112,61 @@ async fn sync_runs(
     if fleet.station_id() != station {
         return Err(format!("the fleet store is {}'s, the runs are {station}'s", fleet.station_id()));
     }
+    if station == super::DEFAULT_STATION {
+        return Err(format!(
+            "the runs carry the default station id {station:?}, which every station without one shares: give this \
+             station its own --station-id (station_id in its configuration) and start it once, then sync"
+        ));
+    }
+    // The fleet database keeps where the files are: a path that means the same from anywhere.
+    let archive =
+        &std::path::absolute(archive).map_err(|e| format!("the archive {}: {e}", archive.display()))?;
     let db = |e: StoreError| format!("the field database: {e}");
     let mut runs = local.runs().await.map_err(db)?;
     runs.retain(|r| matches!(r.state, RunState::Completed | RunState::Aborted) && r.ended_at_ms.is_some());
     runs.sort_by_key(|r| r.id);
     let dir = archive.join(&station);
     for run in runs {
-        if fleet.run(run.id).await.map_err(|e| format!("the fleet database: {e}"))?.is_some() {
+        if let Some(there) = fleet.run(run.id).await.map_err(|e| format!("the fleet database: {e}"))? {
+            // The same run, or another that took its number: never passed over unseen.
+            if there.started_at_ms != run.started_at_ms {
+                return Err(format!(
+                    "run {} in the fleet database is another run (started at {} ms; this one at {} ms): a \
+                     station database made anew, or two stations with one id",
+                    run.id, there.started_at_ms, run.started_at_ms
+                ));
+            }
             done.runs_present += 1;
             continue;
         }
         // The files first: a run's rows in the fleet database mean its files are archived.
         let recordings = local.recordings(run.id).await.map_err(db)?;
+        if recordings.iter().any(|r| r.state == crate::ids::RecordingState::Open) {
+            // Its recording is being finished (the run has just ended): the next sync takes it.
+            done.runs_deferred += 1;
+            continue;
+        }
+        // Where the station keeps its recordings first (a stored path may be relative to the
+        // station's working directory), else the path as stored.
+        let sources: Vec<PathBuf> = recordings
+            .iter()
+            .map(|rec| {
+                let stored = PathBuf::from(&rec.path);
+                match stored.file_name() {
+                    Some(name) if recordings_dir.join(name).exists() => recordings_dir.join(name),
+                    _ => stored,
+                }
+            })
+            .collect();
+        if let Some((rec, _)) = recordings.iter().zip(&sources).find(|(_, src)| !src.exists()) {
+            done.skipped.push(format!("run {}: its recording {} is missing", run.id, rec.path));
+            continue;
+        }
         let mut archived = Vec::new();
-        for rec in &recordings {
-            let stored = PathBuf::from(&rec.path);
-            let name =
-                stored.file_name().ok_or_else(|| format!("recording {:?} has no file name", rec.path))?;
-            let src = if stored.exists() { stored.clone() } else { recordings_dir.join(name) };
+        for (rec, src) in recordings.iter().zip(&sources) {
+            let name = src.file_name().ok_or_else(|| format!("recording {:?} has no file name", rec.path))?;
             let dest = dir.join(name);
-            let (copied, bytes) = archive_file(&src, &dest)
+            let (copied, bytes) = archive_file(src, &dest)
                 .await
                 .map_err(|e| format!("archiving {} to {}: {e}", src.display(), dest.display()))?;
             if copied {
