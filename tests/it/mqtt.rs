@@ -14,6 +14,8 @@ struct Broker {
     child: tokio::process::Child,
     port: u16,
     log: std::path::PathBuf,
+    exe: &'static str,
+    conf: std::path::PathBuf,
     _dir: tempfile::TempDir,
 }
 
@@ -30,16 +32,23 @@ impl Broker {
         std::fs::write(
             &conf,
             format!(
-                "listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n\
+                "listener {port} 127.0.0.1\nallow_anonymous true\n\
+                 persistence true\npersistence_location {}/\n\
                  log_dest file {}\nlog_type all\nconnection_messages true\n\
                  # (run as root, it stays root: its own user could not write the log here)\nuser root\n",
+                dir.path().display(),
                 log.display()
             ),
         )
         .unwrap();
+        let child = Broker::spawn(exe, &conf, port).await;
+        Broker { child, port, log, exe, conf, _dir: dir }
+    }
+
+    async fn spawn(exe: &str, conf: &std::path::Path, port: u16) -> tokio::process::Child {
         let child = tokio::process::Command::new(exe)
             .arg("-c")
-            .arg(&conf)
+            .arg(conf)
             .kill_on_drop(true)
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::inherit())
@@ -50,7 +59,21 @@ impl Broker {
             assert!(Instant::now() < deadline, "mosquitto did not listen on {port} within 10 s");
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        Broker { child, port, log, _dir: dir }
+        child
+    }
+
+    /// Stopped (SIGTERM: it saves its sessions), until `start_again`.
+    async fn stop(&mut self) {
+        let pid = self.child.id().expect("mosquitto running");
+        let _ = std::process::Command::new("kill").arg("-TERM").arg(pid.to_string()).status();
+        tokio::time::timeout(Duration::from_secs(10), self.child.wait())
+            .await
+            .expect("mosquitto stops")
+            .unwrap();
+    }
+
+    async fn start_again(&mut self) {
+        self.child = Broker::spawn(self.exe, &self.conf, self.port).await;
     }
 }
 
@@ -60,8 +83,19 @@ async fn subscribe(
     id: &str,
     client_id: &str,
 ) -> tokio::sync::mpsc::UnboundedReceiver<(Instant, String, Value)> {
+    subscribe_with(port, id, client_id, false).await
+}
+
+/// [`subscribe`]; a `persistent` subscriber keeps its session in the broker and reconnects.
+async fn subscribe_with(
+    port: u16,
+    id: &str,
+    client_id: &str,
+    persistent: bool,
+) -> tokio::sync::mpsc::UnboundedReceiver<(Instant, String, Value)> {
     let mut opts = MqttOptions::new(client_id, "127.0.0.1", port);
     opts.set_keep_alive(Duration::from_secs(5));
+    opts.set_clean_session(!persistent);
     let (client, mut events) = AsyncClient::new(opts, 64);
     client.subscribe(format!("ipcr/{id}/#"), QoS::AtLeastOnce).await.unwrap();
     let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
@@ -85,6 +119,7 @@ async fn subscribe(
                 Ok(_) => {}
                 // (The late subscriber is dropped while its task polls on.)
                 Err(e) if tx.is_closed() => return drop(e),
+                Err(_) if persistent => tokio::time::sleep(Duration::from_millis(100)).await,
                 Err(e) => panic!("the test's subscriber lost the broker: {e}"),
             }
         }
@@ -202,4 +237,37 @@ async fn a_scada_sees_state_at_its_rate_alarms_within_a_second_and_the_last_will
     assert!(subscribed.is_empty(), "the station subscribed: {subscribed:?}");
     assert!(log.contains("Received SUBSCRIBE from scada-crew-test"), "the broker logs subscriptions:\n{log}");
     drop(broker.child);
+}
+
+#[tokio::test]
+async fn an_alarm_raised_while_the_broker_is_away_arrives_when_it_is_back() {
+    let mut broker = Broker::start().await;
+    let id = "crew-outage";
+    let mut rx = subscribe_with(broker.port, id, "scada-outage", true).await;
+    let data = tempfile::tempdir().unwrap();
+    let mqtt = format!("mqtt://127.0.0.1:{}", broker.port);
+    let (_st, url) = station(&["--sim", "--mqtt", &mqtt, "--station-id", id], data.path()).await;
+    let (_, birth) = next_on(&mut rx, "ipcr/crew-outage/status", Duration::from_secs(10), |_, _| {}).await;
+    assert_eq!(birth["online"], true);
+
+    broker.stop().await;
+    crate::harness::eventually(Duration::from_secs(15), "the station sees the broker gone", || async {
+        let up = crate::harness::metric(&url, "station_mqtt_connected ").await;
+        if up == 0.0 { Ok(()) } else { Err(up) }
+    })
+    .await;
+    let c = reqwest::Client::new();
+    let r = c.post(format!("{url}/api/v1/estop")).bearer_auth(token_for(&url)).send().await.unwrap();
+    assert!(r.status().is_success());
+    broker.start_again().await;
+    let (_, alarm) = loop {
+        let (at, v) = next_on(&mut rx, "ipcr/crew-outage/alarms", Duration::from_secs(20), |_, _| {}).await;
+        if v["alarm"]["kind"] == "emergency_stop" {
+            break (at, v);
+        }
+    };
+    assert_eq!(alarm["alarm"]["phase"], "raised");
+    println!("mqtt: the alarm raised during the outage arrived after it: {alarm}");
+    assert_eq!(crate::harness::metric(&url, "station_mqtt_dropped_total ").await, 0.0, "nothing lost");
+    assert!(crate::harness::metric(&url, "station_mqtt_connections_total ").await >= 2.0, "connected again");
 }
