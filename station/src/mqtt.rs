@@ -269,7 +269,9 @@ async fn run(
             }
         }
     }
-    // A clean stop says so (retained), then leaves; a broker away costs at most a second here.
+    // A clean stop says so (retained), then leaves; a broker away costs at most 5 s here (a
+    // loaded machine's shutdown takes its time: a second was seen to be too short, and the
+    // broker then told the control room "connection_lost" for a clean stop).
     let bye = json!({ "online": false, "station_id": cfg.station_id, "reason": "stopped" }).to_string();
     let _ = client.try_publish(cfg.topic("status"), QoS::AtLeastOnce, true, bye);
     let _ = client.try_disconnect();
@@ -283,7 +285,9 @@ async fn run(
                 }
             }
         };
-        let _ = tokio::time::timeout(Duration::from_secs(1), drain).await;
+        if tokio::time::timeout(Duration::from_secs(5), drain).await.is_err() {
+            tracing::warn!("MQTT: the broker did not take the goodbye within 5 s");
+        }
     }
     stats.connected.store(false, Ordering::Relaxed);
 }

@@ -327,6 +327,9 @@ async fn twenty_websocket_clients_one_stuck_the_others_and_the_control_loop_unaf
     }
     let window = Duration::from_secs(3);
     let counts = futures::future::join_all(readers.into_iter().map(|mut ws| async move {
+        // What queued while the other clients connected is read first, and not counted: the
+        // window measures the rate, not how long connecting took on a loaded machine.
+        while let Ok(Some(Ok(_))) = tokio::time::timeout(Duration::from_millis(2), ws.next()).await {}
         let mut n = 0;
         let end = tokio::time::Instant::now() + window;
         while let Ok(Some(Ok(m))) = tokio::time::timeout_at(end, ws.next()).await {

@@ -269,7 +269,7 @@ async fn two_finished_runs(data: &std::path::Path) {
     std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 1.5, "speed_m_min": 5}]"#).unwrap();
     for run in 1..=2 {
         let args =
-            ["--sim", "--speedup", "20", "--station-id", "crew-test", "--mission", mission.to_str().unwrap()];
+            ["--sim", "--speedup", "10", "--station-id", "crew-test", "--mission", mission.to_str().unwrap()];
         let (mut p, url): (Proc, String) = station(&args, data).await;
         until(&url, Duration::from_secs(60), &format!("run {run} completed"), |s| {
             s["control"]["mission"]["state"] == "completed"
@@ -284,6 +284,7 @@ async fn two_finished_runs(data: &std::path::Path) {
 }
 
 #[tokio::test]
+#[ignore = "two stations running missions, then the syncs: one at a time with the load tests (scripts/test)"]
 async fn sync_copies_finished_runs_and_their_recordings_resumes_after_a_cut_and_then_copies_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
