@@ -186,11 +186,26 @@ async fn run(
     };
     let connection = tokio::spawn(connection);
 
-    let publish = |topic: &str, qos: QoS, payload: String| {
+    // Alarms and events wait here while the broker is away, and go out once it has taken the
+    // connection: handed to the client before that, a new session's first ConnAck would
+    // discard them (seen: a `link_up` lost at start).
+    let mut outbox: std::collections::VecDeque<(String, String)> = std::collections::VecDeque::new();
+    let send = |topic: &str, qos: QoS, payload: String| {
         match client.try_publish(topic, qos, false, payload) {
             Ok(()) => stats.published.fetch_add(1, Ordering::Relaxed),
             Err(_) => stats.dropped.fetch_add(1, Ordering::Relaxed),
         };
+    };
+    let keep = |outbox: &mut std::collections::VecDeque<(String, String)>, topic: &str, payload: String| {
+        if stats.connected.load(Ordering::Relaxed) && outbox.is_empty() {
+            send(topic, QoS::AtLeastOnce, payload);
+            return;
+        }
+        if outbox.len() >= QUEUE {
+            outbox.pop_front();
+            stats.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+        outbox.push_back((topic.to_owned(), payload));
     };
     let (state_topic, alarms_topic, events_topic) =
         (cfg.topic("state"), cfg.topic("alarms"), cfg.topic("events"));
@@ -213,6 +228,9 @@ async fn run(
                     stats.state_skipped.fetch_add(1, Ordering::Relaxed);
                     continue;
                 }
+                while let Some((topic, payload)) = outbox.pop_front() {
+                    send(&topic, QoS::AtLeastOnce, payload);
+                }
                 if birth_owed.load(Ordering::Relaxed)
                     && client.try_publish(cfg.topic("status"), QoS::AtLeastOnce, true, birth_again.clone()).is_ok()
                 {
@@ -220,7 +238,7 @@ async fn run(
                 }
                 seq += 1;
                 let msg = state_message(&cfg, &link, &control, &timeline, seq);
-                publish(&state_topic, QoS::AtMostOnce, msg.to_string());
+                send(&state_topic, QoS::AtMostOnce, msg.to_string());
             }
             Ok(()) = alarms.changed() => {
                 let log = alarms.borrow_and_update();
@@ -230,7 +248,7 @@ async fn run(
                 let at_ms = timeline.now_ms();
                 for a in new {
                     let msg = json!({ "station_id": cfg.station_id, "at_ms": at_ms, "alarm": a });
-                    publish(&alarms_topic, QoS::AtLeastOnce, msg.to_string());
+                    keep(&mut outbox, &alarms_topic, msg.to_string());
                 }
             }
             Ok(()) = snapshot.changed() => {
@@ -264,7 +282,7 @@ async fn run(
                 for mut e in events {
                     e["station_id"] = json!(cfg.station_id);
                     e["at_ms"] = json!(at_ms);
-                    publish(&events_topic, QoS::AtLeastOnce, e.to_string());
+                    keep(&mut outbox, &events_topic, e.to_string());
                 }
             }
         }

@@ -165,8 +165,14 @@ async fn a_scada_sees_state_at_its_rate_alarms_within_a_second_and_the_last_will
     // State at 5 Hz: 16 consecutive messages, their spacing and their content.
     let mut times = Vec::new();
     let mut last = Value::Null;
+    let mut events: Vec<String> = Vec::new();
     while times.len() < 16 {
-        let (at, v) = next_on(&mut rx, "ipcr/crew-test/state", Duration::from_secs(5), |_, _| {}).await;
+        let (at, v) = next_on(&mut rx, "ipcr/crew-test/state", Duration::from_secs(5), |t, v| {
+            if t.ends_with("/events") {
+                events.push(v["kind"].as_str().unwrap_or_default().to_owned());
+            }
+        })
+        .await;
         times.push(at);
         last = v;
     }
@@ -175,6 +181,8 @@ async fn a_scada_sees_state_at_its_rate_alarms_within_a_second_and_the_last_will
     println!("mqtt state: 16 messages, mean period {:.1} ms (configured 200 ms)", period * 1e3);
     assert!((0.16..=0.24).contains(&period), "mean period {period} s at 5 Hz");
     assert_eq!(last["station_id"], id);
+    // The link came up as the station started, before its broker connection may have: told.
+    assert!(events.contains(&"link_up".to_owned()), "events seen: {events:?}");
     for key in ["link", "robot", "winch", "traction", "run", "alarms"] {
         assert!(last.get(key).is_some(), "state lacks `{key}`: {last}");
     }
