@@ -152,11 +152,26 @@ async fn run(
     let connection = async move {
         let mut warned = false;
         loop {
-            let ev = tokio::select! {
-                ev = events.poll() => ev,
-                _ = conn_stop.cancelled() => return events,
+            // Connected, `poll` is never cancelled (rumqttc does not say it is cancel-safe: a
+            // packet half written at a stop is a malformed one, and the broker then publishes
+            // the last will, "connection_lost", for a clean stop; seen on a loaded machine). At
+            // a stop the goodbye and the DISCONNECT are queued, and the loop ends once the
+            // DISCONNECT is out; `run` gives it 5 s. Not connected, there is nothing to lose.
+            let ev = if conn_stats.connected.load(Ordering::Relaxed) {
+                events.poll().await
+            } else {
+                tokio::select! {
+                    ev = events.poll() => ev,
+                    _ = conn_stop.cancelled() => return,
+                }
             };
             match ev {
+                Ok(Event::Outgoing(rumqttc::Outgoing::Disconnect)) => {
+                    // Written; the broker closes the connection on it.
+                    let _ = tokio::time::timeout(Duration::from_secs(1), events.poll()).await;
+                    conn_stats.connected.store(false, Ordering::Relaxed);
+                    return;
+                }
                 Ok(Event::Incoming(Packet::ConnAck(_))) => {
                     conn_stats.connected.store(true, Ordering::Relaxed);
                     conn_stats.connections.fetch_add(1, Ordering::Relaxed);
@@ -169,6 +184,10 @@ async fn run(
                     }
                 }
                 Ok(_) => {}
+                Err(_) if conn_stop.is_cancelled() => {
+                    conn_stats.connected.store(false, Ordering::Relaxed);
+                    return;
+                }
                 Err(e) => {
                     conn_stats.connected.store(false, Ordering::Relaxed);
                     // Said once per outage, not at every retry.
@@ -178,7 +197,7 @@ async fn run(
                     }
                     tokio::select! {
                         _ = tokio::time::sleep(Duration::from_secs(1)) => {}
-                        _ = conn_stop.cancelled() => return events,
+                        _ = conn_stop.cancelled() => return,
                     }
                 }
             }
@@ -293,19 +312,10 @@ async fn run(
     let bye = json!({ "online": false, "station_id": cfg.station_id, "reason": "stopped" }).to_string();
     let _ = client.try_publish(cfg.topic("status"), QoS::AtLeastOnce, true, bye);
     let _ = client.try_disconnect();
-    let Ok(mut events) = connection.await else { return };
-    if stats.connected.load(Ordering::Relaxed) {
-        let drain = async {
-            loop {
-                match events.poll().await {
-                    Ok(Event::Outgoing(rumqttc::Outgoing::Disconnect)) | Err(_) => return,
-                    Ok(_) => {}
-                }
-            }
-        };
-        if tokio::time::timeout(Duration::from_secs(5), drain).await.is_err() {
-            tracing::warn!("MQTT: the broker did not take the goodbye within 5 s");
-        }
+    let mut connection = connection;
+    if tokio::time::timeout(Duration::from_secs(5), &mut connection).await.is_err() {
+        tracing::warn!("MQTT: the broker did not take the goodbye within 5 s");
+        connection.abort();
     }
     stats.connected.store(false, Ordering::Relaxed);
 }

@@ -206,6 +206,8 @@ fn f(s: &str) -> f64 {
     s.trim().parse().unwrap_or(f64::NAN)
 }
 
+/// (Its waits are bounds for a loaded 2-core machine, where four tests run at once, not
+/// latency targets: each ends on the event, and the times it took are printed.)
 #[tokio::test]
 async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operator_back() {
     let dir = tempfile::tempdir().unwrap();
@@ -213,24 +215,24 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     let token = token_for(&url);
     let mut b = Browser::start(1366, 768).await;
     b.client.goto(&format!("{url}/#token={token}")).await.unwrap();
-    b.wait_text("#link-state", Duration::from_secs(10), "link up on the page", |t| t == "link up").await;
-    b.wait_text("#socket-state", Duration::from_secs(5), "the stream live", |t| t == "station live").await;
+    b.wait_text("#link-state", Duration::from_secs(20), "link up on the page", |t| t == "link up").await;
+    b.wait_text("#socket-state", Duration::from_secs(15), "the stream live", |t| t == "station live").await;
     assert!(!b.shown("#login").await, "a token in the address logs in");
 
     // Telemetry values change on screen.
-    let t1 = f(&b.wait_text("#robot-time", Duration::from_secs(5), "a robot clock", |t| f(t) > 0.0).await);
-    b.wait_text("#robot-time", Duration::from_secs(5), "the robot clock moving", |t| f(t) > t1 + 0.2).await;
+    let t1 = f(&b.wait_text("#robot-time", Duration::from_secs(15), "a robot clock", |t| f(t) > 0.0).await);
+    b.wait_text("#robot-time", Duration::from_secs(15), "the robot clock moving", |t| f(t) > t1 + 0.2).await;
 
     // Take the lease, make a mission in the form, start it from the page.
     b.click("#lease-take").await;
-    b.wait_text("#lease", Duration::from_secs(5), "the lease ours", |t| t.contains("(you)")).await;
+    b.wait_text("#lease", Duration::from_secs(15), "the lease ours", |t| t.contains("(you)")).await;
     b.click("#new-mission-box summary").await;
     b.fill("#nm-name", "browser test").await;
     b.fill("#nm-from", "0").await;
     b.fill("#nm-to", "40").await;
     b.fill("#nm-speed", "5").await;
     b.click("#new-mission button[type=submit]").await;
-    eventually(Duration::from_secs(5), "the new mission chosen", || async {
+    eventually(Duration::from_secs(15), "the new mission chosen", || async {
         let v = b.js("return document.querySelector('#mission').value", json!(null)).await;
         if v.as_str().is_some_and(|s| !s.is_empty()) { Ok(()) } else { Err(v) }
     })
@@ -244,15 +246,15 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
         .await;
     assert!(said.contains("completes") && said.contains("least margin") && said.contains(" V"), "{said}");
     b.click("#start").await;
-    b.wait_text("#run-state", Duration::from_secs(5), "the run running", |t| t.contains("RUNNING")).await;
+    b.wait_text("#run-state", Duration::from_secs(15), "the run running", |t| t.contains("RUNNING")).await;
     b.wait_text("#chainage", Duration::from_secs(20), "the robot advancing on the page", |t| f(t) > 0.5)
         .await;
-    let (s, _) = until(&url, Duration::from_secs(5), "the run progressing (API)", |s| {
+    let (s, _) = until(&url, Duration::from_secs(15), "the run progressing (API)", |s| {
         s["control"]["mission"]["state"] == "running" && s["telemetry"]["odometry_m"].as_f64() > Some(0.5)
     })
     .await;
     eprintln!("running at {} m", s["telemetry"]["odometry_m"]);
-    b.wait_text("#progress", Duration::from_secs(5), "progress and ETA", |t| {
+    b.wait_text("#progress", Duration::from_secs(15), "progress and ETA", |t| {
         t.contains("step 1 of 2") && t.contains("ETA")
     })
     .await;
@@ -264,14 +266,14 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     .await;
     b.client.refresh().await.unwrap();
     let opened = Instant::now();
-    eventually(Duration::from_secs(3), "the plots filled from the run's history", || async {
+    eventually(Duration::from_secs(10), "the plots filled from the run's history", || async {
         let v =
             b.js("return Number(document.querySelector('#plots').dataset.points || 0)", json!(null)).await;
         if v.as_u64() >= Some(5) { Ok(()) } else { Err(v) }
     })
     .await;
     eprintln!("history on the plots {:?} after the reload", opened.elapsed());
-    b.wait_text("#run-state", Duration::from_secs(5), "the run shown after the reload", |t| {
+    b.wait_text("#run-state", Duration::from_secs(15), "the run shown after the reload", |t| {
         t.contains("run 1 RUNNING")
     })
     .await;
@@ -281,7 +283,7 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     b.js("window.scrollTo(0, 0)", json!(null)).await;
     b.screenshot("console-1366x768.png").await;
     b.viewport(800, 1200).await;
-    eventually(Duration::from_secs(5), "the page laid out at 800 px with the e-stop on screen", || async {
+    eventually(Duration::from_secs(15), "the page laid out at 800 px with the e-stop on screen", || async {
         let r = b
             .js("const r = document.querySelector('#estop').getBoundingClientRect(); return [innerWidth, r.left, r.right, r.top];", json!(null))
             .await;
@@ -295,14 +297,14 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
 
     // The e-stop button stops the simulated robot (asserted through the API).
     b.click("#estop").await;
-    let (s, took) = until(&url, Duration::from_secs(5), "the robot stopped and latched", |s| {
+    let (s, took) = until(&url, Duration::from_secs(10), "the robot stopped and latched", |s| {
         let t = &s["telemetry"];
         t["failsafes"].as_array().is_some_and(|f| f.iter().any(|x| x == "emergency_stop"))
             && t["speed_m_min"].as_f64().is_some_and(|v| v.abs() < 0.05)
     })
     .await;
     eprintln!("e-stop: robot stopped and latched {took:?} after the click, mode {}", s["telemetry"]["mode"]);
-    b.wait_text("#robot-state", Duration::from_secs(3), "the failsafe on the page", |t| {
+    b.wait_text("#robot-state", Duration::from_secs(10), "the failsafe on the page", |t| {
         t.contains("ROBOT FAILSAFE")
     })
     .await;
@@ -316,7 +318,7 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
         if !b.shown("#recovery").await {
             break;
         }
-        let first = eventually(Duration::from_secs(5), "a recovery step to press", || async {
+        let first = eventually(Duration::from_secs(15), "a recovery step to press", || async {
             let v = b
                 .js("const e = document.querySelector('#recovery-steps button'); return e && !e.disabled ? e.dataset.action + ': ' + e.textContent : null;", json!(null))
                 .await;
@@ -324,7 +326,7 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
         })
         .await;
         b.click("#recovery-steps button").await;
-        eventually(Duration::from_secs(5), "the step done", || async {
+        eventually(Duration::from_secs(15), "the step done", || async {
             let v = b.js("const e = document.querySelector('#recovery-steps button'); return e ? e.dataset.action + ': ' + e.textContent : null;", json!(null)).await;
             if v.as_str() != Some(first.as_str()) || !b.shown("#recovery").await { Ok(()) } else { Err(v) }
         })
@@ -339,7 +341,7 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     );
     assert!(done.iter().any(|d| d.contains("Resume")), "the run was resumed from the page: {done:?}");
     let before = status(&url).await.unwrap()["telemetry"]["odometry_m"].as_f64().unwrap();
-    until(&url, Duration::from_secs(10), "driving again after the recovery", |s| {
+    until(&url, Duration::from_secs(20), "driving again after the recovery", |s| {
         s["control"]["mission"]["state"] == "running"
             && s["telemetry"]["failsafes"].as_array().is_some_and(|f| f.is_empty())
             && s["telemetry"]["odometry_m"].as_f64() > Some(before + 0.2)
@@ -348,9 +350,9 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
 
     // Abort (a second press confirms), then the run's report.
     b.click("#abort").await;
-    b.wait_text("#abort", Duration::from_secs(2), "asked to confirm", |t| t.contains("Confirm")).await;
+    b.wait_text("#abort", Duration::from_secs(3), "asked to confirm", |t| t.contains("Confirm")).await;
     b.click("#abort").await;
-    b.wait_text("#run-state", Duration::from_secs(5), "the run aborted", |t| t.contains("aborted")).await;
+    b.wait_text("#run-state", Duration::from_secs(15), "the run aborted", |t| t.contains("aborted")).await;
     b.viewport(1100, 1500).await;
     b.client.goto(&format!("{url}/report.html?run=1")).await.unwrap();
     eventually(Duration::from_secs(10), "the report built", || async {

@@ -151,7 +151,7 @@ pub async fn eventually<T, E: std::fmt::Debug, Fut: std::future::Future<Output =
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    panic!("not {what} within {limit:?}; last seen: {last:#?}");
+    panic!("not {what} within {limit:?}; last seen: {last:?}");
 }
 
 /// Poll the status until `cond` holds (through [`eventually`]); panics with the last status
@@ -166,11 +166,53 @@ pub async fn until(
     let s = eventually(limit, what, || async {
         match status(base).await {
             Some(s) if cond(&s) => Ok(s),
-            other => Err(other),
+            Some(s) => Err(Brief(brief(&s), s)),
+            None => Err(Brief("the station did not answer".into(), Value::Null)),
         }
     })
     .await;
     (s, start.elapsed())
+}
+
+/// A status as a failing wait prints it: the fields a reader looks at first, on one line,
+/// then the whole document on one line (short enough to be read in a CI log's tail).
+struct Brief(String, Value);
+
+impl std::fmt::Debug for Brief {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}\n  whole status: {}", self.0, self.1)
+    }
+}
+
+/// The status's link, run, alarms, robot and winch, on one line.
+pub fn brief(s: &Value) -> String {
+    let kinds = |v: &Value| -> Vec<String> {
+        v.as_array()
+            .map(|a| a.iter().map(|x| x["kind"].as_str().or(x.as_str()).unwrap_or("?").to_owned()).collect())
+            .unwrap_or_default()
+    };
+    let (t, w, m) = (&s["telemetry"], &s["winch"], &s["control"]["mission"]);
+    format!(
+        "link {} | run {} {} | alarms {:?} | robot mode {} at {} m, {} m/min, failsafes {:?} | \
+         winch {} (told {} {} m/min {} N): line {} m/min, payout {} m, tension {} N, faults {}, age {} ms",
+        link_state(s),
+        m["state"],
+        m["reason"],
+        kinds(&s["control"]["alarms"]),
+        t["mode"],
+        t["odometry_m"],
+        t["speed_m_min"],
+        kinds(&t["failsafes"]),
+        w["mode"],
+        w["commanded"],
+        w["commanded_speed_m_min"],
+        w["commanded_tension_n"],
+        w["line_speed_m_min"],
+        w["payout_m"],
+        w["tension_n"],
+        w["faults"],
+        w["age_ms"],
+    )
 }
 
 /// The link state of a status document.

@@ -72,6 +72,13 @@ impl Broker {
             .unwrap();
     }
 
+    /// The last `n` lines of the broker's log (for a failure's message).
+    fn log_tail(&self, n: usize) -> String {
+        let log = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = log.lines().collect();
+        lines[lines.len().saturating_sub(n)..].join("\n")
+    }
+
     async fn start_again(&mut self) {
         self.child = Broker::spawn(self.exe, &self.conf, self.port).await;
     }
@@ -233,7 +240,7 @@ async fn a_scada_sees_state_at_its_rate_alarms_within_a_second_and_the_last_will
     let _ = std::process::Command::new("kill").arg("-TERM").arg(pid.to_string()).status();
     let (_, bye) = next_on(&mut rx, "ipcr/crew-test/status", Duration::from_secs(15), |_, _| {}).await;
     assert_eq!(bye["online"], false);
-    assert_eq!(bye["reason"], "stopped", "{bye}");
+    assert_eq!(bye["reason"], "stopped", "{bye}; the broker's log ends:\n{}", broker.log_tail(40));
     let _ = tokio::time::timeout(Duration::from_secs(15), st2.child.wait()).await;
 
     // Nothing to command it with: the station subscribed to no topic at all.

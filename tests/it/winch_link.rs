@@ -255,7 +255,7 @@ async fn a_silent_winch_drive_raises_winch_link_holds_the_mission_and_the_driver
     })
     .await;
     assert_eq!(post(&url, "/runs/1/resume", serde_json::json!(null)).await, 200);
-    until(&url, Duration::from_secs(10), "moving again with the winch following", |s| {
+    until(&url, Duration::from_secs(20), "moving again with the winch following", |s| {
         s["control"]["mission"]["state"] == "running"
             && s["telemetry"]["speed_m_min"].as_f64() > Some(1.0)
             && s["winch"]["line_speed_m_min"].as_f64() > Some(1.0)
