@@ -145,7 +145,9 @@ async fn sync_command(args: &[std::ffi::OsString]) -> i32 {
                 return Ok(0);
             }
             [one] => one.clone(),
-            many => anyhow::bail!("{} holds the runs of several stations ({many:?})", db.display()),
+            many => {
+                anyhow::bail!("{} holds the runs of several stations ({})", db.display(), many.join(", "))
+            }
         };
         let local = local.reading(&id);
         let (fleet, _w) = station::store::Store::connect(&a.to, &id)

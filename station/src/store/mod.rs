@@ -66,7 +66,8 @@ pub enum StoreError {
     Write(String),
     /// A station's file opened with another station's id.
     #[error(
-        "{path} holds the records of station {held:?}, not of --station-id {given:?}: give that id, or another data directory"
+        "{path} holds the records of station {}, not of --station-id `{given}`: give that id, or another data directory",
+        held.iter().map(|h| format!("`{h}`")).collect::<Vec<_>>().join(" and ")
     )]
     OtherStation {
         /// The file.
@@ -362,7 +363,7 @@ impl Store {
             // (Only the scheme: the rest may hold a password.)
             let scheme = url.split_once(':').map_or("none", |(s, _)| s);
             return Err(StoreError::Write(format!(
-                "database URL of scheme {scheme:?}: give sqlite://PATH or postgres://…"
+                "database URL of scheme `{scheme}`: give sqlite://PATH or postgres://…"
             )));
         };
         let pool = AnyPoolOptions::new()

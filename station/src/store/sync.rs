@@ -114,7 +114,7 @@ async fn sync_runs(
     }
     if station == super::DEFAULT_STATION {
         return Err(format!(
-            "the runs carry the default station id {station:?}, which every station without one shares: give this \
+            "the runs carry the default station id `{station}`, which every station without one shares: give this \
              station its own --station-id (station_id in its configuration) and start it once, then sync"
         ));
     }
@@ -164,7 +164,7 @@ async fn sync_runs(
         }
         let mut archived = Vec::new();
         for (rec, src) in recordings.iter().zip(&sources) {
-            let name = src.file_name().ok_or_else(|| format!("recording {:?} has no file name", rec.path))?;
+            let name = src.file_name().ok_or_else(|| format!("recording {} has no file name", rec.path))?;
             let dest = dir.join(name);
             let (copied, bytes) = archive_file(src, &dest)
                 .await
