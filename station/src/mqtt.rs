@@ -203,7 +203,7 @@ async fn run(
             }
         }
     };
-    let connection = tokio::spawn(connection);
+    let mut connection = tokio::spawn(connection);
 
     // Alarms and events wait here while the broker is away, and go out once it has taken the
     // connection: handed to the client before that, a new session's first ConnAck would
@@ -309,10 +309,17 @@ async fn run(
     // A clean stop says so (retained), then leaves; a broker away costs at most 5 s here (a
     // loaded machine's shutdown takes its time: a second was seen to be too short, and the
     // broker then told the control room "connection_lost" for a clean stop).
+    // What waits in the outbox goes first; with the broker away it is lost, and counted.
+    if stats.connected.load(Ordering::Relaxed) {
+        while let Some((topic, payload)) = outbox.pop_front() {
+            send(&topic, QoS::AtLeastOnce, payload);
+        }
+    } else {
+        stats.dropped.fetch_add(outbox.len() as u64, Ordering::Relaxed);
+    }
     let bye = json!({ "online": false, "station_id": cfg.station_id, "reason": "stopped" }).to_string();
     let _ = client.try_publish(cfg.topic("status"), QoS::AtLeastOnce, true, bye);
     let _ = client.try_disconnect();
-    let mut connection = connection;
     if tokio::time::timeout(Duration::from_secs(5), &mut connection).await.is_err() {
         tracing::warn!("MQTT: the broker did not take the goodbye within 5 s");
         connection.abort();
