@@ -43,6 +43,12 @@ async fn main() -> anyhow::Result<()> {
         println!();
         return Ok(());
     }
+    // The stop signals are taken before anything starts: a SIGTERM while the station starts
+    // (a service stopped at once, a test that stops it as soon as MQTT tells its birth) would
+    // otherwise kill it with records open and the broker told "connection_lost".
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut term = signal(SignalKind::terminate())?;
+    let mut int = signal(SignalKind::interrupt())?;
     let shutdown = CancellationToken::new();
     let station = Station::start(config, shutdown.clone()).await?;
     // The one line scripts and tests read: where to point a browser.
@@ -53,10 +59,9 @@ async fn main() -> anyhow::Result<()> {
     }
     out.flush()?;
     tokio::spawn(async move {
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
         tokio::select! {
-            _ = tokio::signal::ctrl_c() => {}
-            _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
+            _ = int.recv() => {}
+            _ = term.recv() => {}
         }
         tracing::info!("shutting down");
         shutdown.cancel();

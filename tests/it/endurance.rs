@@ -59,15 +59,18 @@ async fn long_mission(
         format!(r#"[{{"kind": "advance", "to_m": {to_m}, "speed_m_min": {speed_m_min}}}]"#),
     )
     .unwrap();
-    let (station, url) = station(
+    // (Starting, the station and the simulator get what a loaded machine leaves them: the
+    // bounds of the start are wide, and each wait ends on its event.)
+    let (station, url) = station_within(
         &["--sim", "--speedup", speedup, "--mission", mission.to_str().unwrap()],
         &dir.path().join("data"),
+        Duration::from_secs(300),
     )
     .await;
     let pid = station.child.id().expect("the station's pid");
     let readers = ws_readers(&url, clients).await;
     // The link's first handshake and the run's start, before the first sample is judged.
-    until(&url, Duration::from_secs(60), "the link up and the run under way", |s| {
+    until(&url, Duration::from_secs(300), "the link up and the run under way", |s| {
         link_state(s) == "up" && s["control"]["mission"]["state"] == "running"
     })
     .await;

@@ -108,6 +108,12 @@ pub fn token_for(base: &str) -> String {
 /// its base URL. In `--sim` with no `--tokens` the station makes its operator token, which the
 /// harness reads from the data directory; otherwise it adds its own viewer token.
 pub async fn station(args: &[&str], data_dir: &std::path::Path) -> (Proc, String) {
+    station_within(args, data_dir, Duration::from_secs(10)).await
+}
+
+/// [`station`], waiting up to `limit` for it to listen (a station started at the lowest
+/// priority beside the suite).
+pub async fn station_within(args: &[&str], data_dir: &std::path::Path, limit: Duration) -> (Proc, String) {
     let mut all = vec!["--http", "127.0.0.1:0", "--data-dir", data_dir.to_str().unwrap()];
     all.extend_from_slice(args);
     let own = format!("harness:viewer:{HARNESS_SECRET}");
@@ -116,7 +122,7 @@ pub async fn station(args: &[&str], data_dir: &std::path::Path) -> (Proc, String
         all.extend(["--tokens", &own]);
     }
     let mut p = Proc::spawn("station", &all);
-    let url = p.line_after("station listening on ").await.trim_end_matches('/').to_owned();
+    let url = p.line_after_within("station listening on ", limit).await.trim_end_matches('/').to_owned();
     if sim_token {
         let t = std::fs::read_to_string(data_dir.join("operator.token")).expect("the sim operator token");
         register_token(&url, t.trim());

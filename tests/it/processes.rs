@@ -247,6 +247,53 @@ async fn sigterm_mid_run_stops_the_station_cleanly_and_the_restart_resumes_the_m
     assert_eq!(s["control"]["mission"]["reason"], "the station was stopped");
 }
 
+/// A SIGTERM while the station is still starting (a service stopped at once; a SCADA test
+/// that stops it on the MQTT birth) is a clean stop once the start is done: the signal was
+/// taken only after the start, so it killed the process (records open, the broker told
+/// `connection_lost`). Sent here on the first thing the station logs, the embedded link's.
+#[tokio::test]
+async fn a_sigterm_while_the_station_starts_is_a_clean_stop() {
+    use tokio::io::AsyncBufReadExt;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let mut child = tokio::process::Command::new(bin("station"))
+        .args(["--sim", "--http", "127.0.0.1:0", "--data-dir", data.to_str().unwrap()])
+        .env("RUST_LOG", "info")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap();
+    let mut lines = tokio::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    let first = tokio::time::timeout(Duration::from_secs(20), async {
+        while let Some(l) = lines.next_line().await.unwrap() {
+            if l.contains("link attached") || l.contains("link up") {
+                return l;
+            }
+        }
+        panic!("the station ended before its link came up");
+    })
+    .await
+    .expect("the embedded link up within 20 s");
+    let pid = child.id().expect("running").to_string();
+    assert!(std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    // (The rest of its log drained, so that it never waits on a full pipe.)
+    let rest = tokio::spawn(async move {
+        let mut all = Vec::new();
+        while let Ok(Some(l)) = lines.next_line().await {
+            all.push(l);
+        }
+        all
+    });
+    let exit = tokio::time::timeout(Duration::from_secs(20), child.wait())
+        .await
+        .expect("the station exits within 20 s of the SIGTERM")
+        .unwrap();
+    let log = rest.await.unwrap();
+    assert!(exit.success(), "a clean exit after a SIGTERM at `{first}`, not {exit}; its log: {log:?}");
+    assert!(log.iter().any(|l| l.contains("shutting down")), "{log:?}");
+}
+
 #[tokio::test]
 async fn the_sim_keeps_its_operator_token_across_restarts_so_a_bookmarked_console_still_logs_in() {
     let dir = tempfile::tempdir().unwrap();
