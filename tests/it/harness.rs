@@ -130,10 +130,24 @@ pub async fn station_within(args: &[&str], data_dir: &std::path::Path, limit: Du
     (p, url)
 }
 
+/// GET `{base}{path}` with the harness's token for `base` (None if the request fails). A
+/// token registered for `base` that is refused is one of an earlier station whose port this
+/// one got again (ephemeral ports come round in a long run; seen: a handshake test's
+/// in-process station read with a finished sim station's token): the harness's own viewer
+/// token is tried then.
+pub async fn get_as_harness(base: &str, path: &str) -> Option<reqwest::Response> {
+    let c = reqwest::Client::new();
+    let token = token_for(base);
+    let r = c.get(format!("{base}{path}")).bearer_auth(&token).send().await.ok()?;
+    if r.status() == reqwest::StatusCode::UNAUTHORIZED && token != HARNESS_SECRET {
+        return c.get(format!("{base}{path}")).bearer_auth(HARNESS_SECRET).send().await.ok();
+    }
+    Some(r)
+}
+
 /// GET `{base}/api/v1/status` as JSON (None if the station does not answer).
 pub async fn status(base: &str) -> Option<Value> {
-    let c = reqwest::Client::new();
-    let r = c.get(format!("{base}/api/v1/status")).bearer_auth(token_for(base)).send().await.ok()?;
+    let r = get_as_harness(base, "/api/v1/status").await?;
     if !r.status().is_success() {
         return None;
     }
@@ -264,15 +278,8 @@ pub async fn stopped_cleanly(db: &std::path::Path) {
 
 /// A figure of the station's `/metrics`: the value on the line starting `line_start`.
 pub async fn metric(url: &str, line_start: &str) -> f64 {
-    let text = reqwest::Client::new()
-        .get(format!("{url}/api/v1/metrics"))
-        .bearer_auth(token_for(url))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text =
+        get_as_harness(url, "/api/v1/metrics").await.expect("the station's /metrics").text().await.unwrap();
     text.lines()
         .find_map(|l| l.strip_prefix(line_start)?.trim().parse().ok())
         .unwrap_or_else(|| panic!("no {line_start} in\n{text}"))

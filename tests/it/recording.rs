@@ -53,9 +53,28 @@ async fn a_finished_runs_mcap_validates_every_message_against_its_channels_schem
     assert!(summary.channels.len() >= 6);
     let mut validators: HashMap<u16, jsonschema::Validator> = HashMap::new();
     let mut counts: HashMap<String, usize> = HashMap::new();
+    // The `/log` lines: (UNIX ms, level, message, name).
+    let mut log: Vec<(i64, u64, String, String)> = Vec::new();
+    let (mut first_ns, mut last_ns) = (u64::MAX, 0);
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         *counts.entry(m.channel.topic.clone()).or_default() += 1;
+        (first_ns, last_ns) = (first_ns.min(m.log_time), last_ns.max(m.log_time));
+        if m.channel.topic == "/log" {
+            // Foxglove's own log message: its Log panel finds the channel by the schema's name.
+            assert_eq!(m.channel.schema.as_ref().unwrap().name, "foxglove.Log");
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            let (sec, nsec) =
+                (v["timestamp"]["sec"].as_i64().unwrap(), v["timestamp"]["nsec"].as_i64().unwrap());
+            assert_eq!((sec * 1_000_000_000 + nsec) as u64, m.log_time, "{v}");
+            let text = |k: &str| v[k].as_str().unwrap().to_owned();
+            log.push((
+                sec * 1000 + nsec / 1_000_000,
+                v["level"].as_u64().unwrap(),
+                text("message"),
+                text("name"),
+            ));
+        }
         if m.channel.message_encoding == "ipcr-tether" {
             // Direction byte, then a whole frame that decodes by WIRE.md.
             let (dir, frame) = m.data.split_first().unwrap();
@@ -81,11 +100,46 @@ async fn a_finished_runs_mcap_validates_every_message_against_its_channels_schem
         }
     }
     eprintln!("recorded messages by topic: {counts:?}");
-    for topic in
-        ["/robot/telemetry", "/winch", "/station/control", "/station/command", "/link/frames", "/robot/event"]
-    {
+    for topic in [
+        "/robot/telemetry",
+        "/winch",
+        "/station/control",
+        "/station/command",
+        "/link/frames",
+        "/robot/event",
+        "/log",
+    ] {
         assert!(counts.get(topic).copied().unwrap_or(0) > 0, "no {topic} messages: {counts:?}");
     }
+    // The file's log is the database's: every event of the run in the file's time is a line,
+    // with its kind, source and level, and no line is anything else.
+    let events: Vec<_> = store
+        .events(0, i64::MAX, "info")
+        .await
+        .unwrap()
+        .into_iter()
+        .filter(|e| e.run_id == Some(RunId(1)))
+        .filter(|e| (first_ns / 1_000_000..=last_ns / 1_000_000).contains(&(e.at_ms as u64)))
+        .collect();
+    let level = |severity: &str, phase: &str| match (phase, severity) {
+        ("cleared", _) | (_, "info") => 2,
+        (_, "warning") => 3,
+        (_, "error") => 4,
+        _ => 5,
+    };
+    let mut expected: Vec<_> = events
+        .iter()
+        .map(|e| (e.at_ms, level(&e.severity, &e.phase), e.kind.clone(), e.source.clone()))
+        .collect();
+    let mut seen: Vec<_> = log
+        .iter()
+        .map(|(ms, lvl, msg, name)| {
+            (*ms, *lvl, msg.split([' ', ':']).next().unwrap().to_owned(), name.clone())
+        })
+        .collect();
+    expected.sort();
+    seen.sort();
+    assert_eq!(seen, expected, "the file's log lines against the run's events: {log:?}");
     // The 1 Hz history and the audit log of the same run.
     let history = store.history(RunId(1)).await.unwrap();
     assert!(history.len() >= 5, "{} history rows", history.len());

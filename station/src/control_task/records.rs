@@ -7,10 +7,10 @@ use crate::commands::CommandResult;
 use crate::control::Alarm;
 use crate::control::mission::{Checkpoint, State};
 use crate::ids::{MissionId, RecordingState, RunId, RunState, Timeline};
-use crate::store::mcap_rec::{CommandRecord, Recorder, RobotEventRecord, Rotated, Topic};
+use crate::store::mcap_rec::{CommandRecord, FoxgloveLog, Recorder, RobotEventRecord, Rotated, Topic};
 use crate::store::{AuditRow, EventRow, Record, Store};
 use domain::clock::Clock;
-use protocol::Command;
+use protocol::{Command, Micros};
 use std::path::PathBuf;
 
 /// Where records go.
@@ -244,18 +244,38 @@ impl Books {
         }
     }
 
+    /// One row of the event log: into the database, and into the recording (when one is
+    /// open) as a `foxglove.Log` line at the same time, so the file's log is the run's.
+    fn event(&mut self, row: EventRow, now: Micros) {
+        if self.recording_open {
+            let line = FoxgloveLog::event(
+                self.rec.timeline.ns_at(now),
+                &row.source,
+                &row.kind,
+                &row.phase,
+                &row.severity,
+                &row.reason,
+            );
+            self.rec.recorder.message(Topic::Log, self.rec.timeline.ns_at(now), &line);
+        }
+        self.rec.store.record(Record::Event(row));
+    }
+
     pub(super) fn robot_event(&mut self, e: &protocol::Event, clock: Clock) {
         let severity = e.severity.name();
-        let at_ms = self.at_ms(clock);
-        self.rec.store.record(Record::Event(EventRow {
-            run_id: self.run,
-            at_ms,
-            source: "robot".into(),
-            kind: e.kind.name().into(),
-            phase: "info".into(),
-            severity: severity.into(),
-            reason: e.kind.to_string(),
-        }));
+        let now = clock.now();
+        self.event(
+            EventRow {
+                run_id: self.run,
+                at_ms: self.rec.timeline.ms_at(now),
+                source: "robot".into(),
+                kind: e.kind.name().into(),
+                phase: "info".into(),
+                severity: severity.into(),
+                reason: e.kind.to_string(),
+            },
+            now,
+        );
         if self.recording_open {
             let r = RobotEventRecord {
                 robot_time_s: e.robot_time.as_secs_f64(),
@@ -263,38 +283,45 @@ impl Books {
                 kind: e.kind.name().into(),
                 text: e.kind.to_string(),
             };
-            self.rec.recorder.message(Topic::RobotEvent, self.ns(clock), &r);
+            self.rec.recorder.message(Topic::RobotEvent, self.rec.timeline.ns_at(now), &r);
         }
     }
 
     pub(super) fn alarm(&mut self, a: &Alarm, clock: Clock) {
-        let at_ms = self.at_ms(clock);
-        self.rec.store.record(Record::Event(EventRow {
-            run_id: self.run,
-            at_ms,
-            source: "station".into(),
-            kind: a.kind.name().into(),
-            phase: a.phase.name().into(),
-            severity: a.severity.name().into(),
-            reason: a.reason.clone(),
-        }));
+        let now = clock.now();
+        self.event(
+            EventRow {
+                run_id: self.run,
+                at_ms: self.rec.timeline.ms_at(now),
+                source: "station".into(),
+                kind: a.kind.name().into(),
+                phase: a.phase.name().into(),
+                severity: a.severity.name().into(),
+                reason: a.reason.clone(),
+            },
+            now,
+        );
         if self.recording_open {
-            self.rec.recorder.message(Topic::Alarm, self.ns(clock), &crate::views::AlarmJson::from(a));
+            let json = crate::views::AlarmJson::from(a);
+            self.rec.recorder.message(Topic::Alarm, self.rec.timeline.ns_at(now), &json);
         }
     }
 
     /// Something the core did on its own, for the event log.
     pub(super) fn notice(&mut self, kind: &str, text: &str, clock: Clock) {
-        let at_ms = self.at_ms(clock);
-        self.rec.store.record(Record::Event(EventRow {
-            run_id: self.run,
-            at_ms,
-            source: "station".into(),
-            kind: kind.into(),
-            phase: "info".into(),
-            severity: "info".into(),
-            reason: text.into(),
-        }));
+        let now = clock.now();
+        self.event(
+            EventRow {
+                run_id: self.run,
+                at_ms: self.rec.timeline.ms_at(now),
+                source: "station".into(),
+                kind: kind.into(),
+                phase: "info".into(),
+                severity: "info".into(),
+                reason: text.into(),
+            },
+            now,
+        );
     }
 
     /// A robot command ended: audited and recorded.

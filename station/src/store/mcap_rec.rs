@@ -36,11 +36,17 @@ pub enum Topic {
     RobotEvent,
     /// Raw link frames, as on the wire.
     RawFrames,
+    /// Every event of the event log (robot events, alarms, what the core did on its own), as
+    /// `foxglove.Log` lines: Foxglove's Log panel shows them without plugins.
+    Log,
 }
+
+/// How many topics there are (the length of the counters).
+const TOPICS: usize = Topic::ALL.len();
 
 impl Topic {
     /// Every topic, in the order of their counters.
-    pub const ALL: [Topic; 7] = [
+    pub const ALL: [Topic; 8] = [
         Topic::Telemetry,
         Topic::Winch,
         Topic::Control,
@@ -48,6 +54,7 @@ impl Topic {
         Topic::Command,
         Topic::RobotEvent,
         Topic::RawFrames,
+        Topic::Log,
     ];
 
     fn index(self) -> usize {
@@ -65,6 +72,7 @@ impl Topic {
             Topic::Command => "command",
             Topic::RobotEvent => "robot_event",
             Topic::RawFrames => "raw_frames",
+            Topic::Log => "log",
         }
     }
 
@@ -78,8 +86,116 @@ impl Topic {
             Topic::Command => "/station/command",
             Topic::RobotEvent => "/robot/event",
             Topic::RawFrames => "/link/frames",
+            Topic::Log => "/log",
         }
     }
+
+    /// The name of its schema: Foxglove's own for the log (its Log panel finds the channel
+    /// by it), the topic for the others.
+    fn schema_name(self) -> &'static str {
+        match self {
+            Topic::Log => "foxglove.Log",
+            other => other.name(),
+        }
+    }
+}
+
+/// One line of the `/log` channel: Foxglove's `foxglove.Log` message, in JSON.
+#[derive(Debug, Clone, Serialize)]
+pub struct FoxgloveLog {
+    /// When, as Foxglove's time: seconds and nanoseconds of the UNIX epoch.
+    pub timestamp: FoxgloveTime,
+    /// Foxglove's log level: 2 info, 3 warning, 4 error, 5 fatal (a critical event: the
+    /// robot stopped until an operator clears it).
+    pub level: u8,
+    /// `kind phase: reason`, in the event log's words.
+    pub message: String,
+    /// Who told it: `robot`, `station` or `winch`.
+    pub name: String,
+    /// Foxglove's source file and line: none here.
+    pub file: String,
+    /// (See `file`.)
+    pub line: u32,
+}
+
+/// Foxglove's time: seconds and nanoseconds.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct FoxgloveTime {
+    /// Seconds.
+    pub sec: u64,
+    /// Nanoseconds, 0–999 999 999.
+    pub nsec: u32,
+}
+
+impl FoxgloveLog {
+    /// An event log row as a log line at `log_time_ns` (UNIX ns). A cleared alarm is news,
+    /// not trouble: info.
+    pub fn event(
+        log_time_ns: u64,
+        source: &str,
+        kind: &str,
+        phase: &str,
+        severity: &str,
+        reason: &str,
+    ) -> Self {
+        let level = match (phase, severity) {
+            ("cleared", _) | (_, "info") => 2,
+            (_, "warning") => 3,
+            (_, "error") => 4,
+            (_, "critical") => 5,
+            _ => 0,
+        };
+        let message =
+            if phase == "info" { format!("{kind}: {reason}") } else { format!("{kind} {phase}: {reason}") };
+        FoxgloveLog {
+            timestamp: FoxgloveTime {
+                sec: log_time_ns / 1_000_000_000,
+                nsec: (log_time_ns % 1_000_000_000) as u32,
+            },
+            level,
+            message,
+            name: source.to_owned(),
+            file: String::new(),
+            line: 0,
+        }
+    }
+}
+
+/// The JSON Schema Foxglove publishes for `foxglove.Log` (its schemas repository), as Foxglove
+/// reads it natively.
+pub fn foxglove_log_schema() -> serde_json::Value {
+    serde_json::json!({
+        "title": "foxglove.Log",
+        "description": "A log message",
+        "type": "object",
+        "properties": {
+            "timestamp": {
+                "type": "object",
+                "title": "time",
+                "properties": {
+                    "sec": { "type": "integer", "minimum": 0 },
+                    "nsec": { "type": "integer", "minimum": 0, "maximum": 999_999_999 }
+                },
+                "description": "Timestamp of log message"
+            },
+            "level": {
+                "title": "foxglove.LogLevel",
+                "description": "Log level",
+                "oneOf": [
+                    { "title": "UNKNOWN", "const": 0 },
+                    { "title": "DEBUG", "const": 1 },
+                    { "title": "INFO", "const": 2 },
+                    { "title": "WARNING", "const": 3 },
+                    { "title": "ERROR", "const": 4 },
+                    { "title": "FATAL", "const": 5 }
+                ]
+            },
+            "message": { "type": "string", "description": "Log message" },
+            "name": { "type": "string", "description": "Process or node name" },
+            "file": { "type": "string", "description": "Filename" },
+            "line": { "type": "integer", "minimum": 0, "description": "Line number in the file" }
+        }
+    })
 }
 
 /// A JSON Schema for `T` with every subschema inlined (Foxglove needs no `$ref`s).
@@ -198,8 +314,8 @@ impl Default for RecorderConfig {
 /// writer (messages written, and lost to write errors).
 #[derive(Default)]
 struct Counters {
-    written: [AtomicU64; 7],
-    lost: [AtomicU64; 7],
+    written: [AtomicU64; TOPICS],
+    lost: [AtomicU64; TOPICS],
 }
 
 impl Counters {
@@ -213,7 +329,7 @@ impl Counters {
 
     /// The losses by topic now: read once where one file ends and the next begins, so that
     /// every loss is charged to exactly one file.
-    fn lost_now(&self) -> [u64; 7] {
+    fn lost_now(&self) -> [u64; TOPICS] {
         std::array::from_fn(|i| self.lost[i].load(Ordering::Relaxed))
     }
 
@@ -335,6 +451,7 @@ pub fn standard_schemas() -> Vec<(Topic, serde_json::Value)> {
         (Topic::Alarm, json_schema::<crate::views::AlarmJson>()),
         (Topic::Command, json_schema::<CommandRecord>()),
         (Topic::RobotEvent, json_schema::<RobotEventRecord>()),
+        (Topic::Log, foxglove_log_schema()),
     ]
 }
 
@@ -387,21 +504,21 @@ struct Open {
 /// What one file holds and what was lost in its time, for its `recorder` metadata record.
 #[derive(Default)]
 struct FileCounts {
-    written: [u64; 7],
-    lost_at_open: [u64; 7],
+    written: [u64; TOPICS],
+    lost_at_open: [u64; TOPICS],
 }
 
 impl FileCounts {
-    fn starting(lost_now: [u64; 7]) -> FileCounts {
-        FileCounts { written: [0; 7], lost_at_open: lost_now }
+    fn starting(lost_now: [u64; TOPICS]) -> FileCounts {
+        FileCounts { written: [0; TOPICS], lost_at_open: lost_now }
     }
 
-    fn lost(&self, lost_now: &[u64; 7]) -> [u64; 7] {
+    fn lost(&self, lost_now: &[u64; TOPICS]) -> [u64; TOPICS] {
         std::array::from_fn(|i| lost_now[i].saturating_sub(self.lost_at_open[i]))
     }
 
     /// The `recorder` metadata record: messages written and lost, in all and by topic.
-    fn metadata(&self, lost_now: &[u64; 7]) -> mcap::records::Metadata {
+    fn metadata(&self, lost_now: &[u64; TOPICS]) -> mcap::records::Metadata {
         let lost = self.lost(lost_now);
         let mut m = std::collections::BTreeMap::new();
         m.insert("messages".to_string(), self.written.iter().sum::<u64>().to_string());
@@ -427,7 +544,7 @@ fn create(
     let mut channels = HashMap::new();
     for (topic, schema) in schemas {
         let data = serde_json::to_vec(schema).expect("schema JSON");
-        let sid = w.add_schema(topic.name(), "jsonschema", &data)?;
+        let sid = w.add_schema(topic.schema_name(), "jsonschema", &data)?;
         let cid = w.add_channel(sid, topic.name(), "json", &Default::default())?;
         channels.insert(*topic, cid);
     }
@@ -441,7 +558,7 @@ fn create(
 }
 
 /// Finish a file: its `recorder` metadata (what it holds, what was lost), summary and footer.
-fn finish(o: &mut Open, lost_now: &[u64; 7]) -> mcap::McapResult<()> {
+fn finish(o: &mut Open, lost_now: &[u64; TOPICS]) -> mcap::McapResult<()> {
     o.writer.write_metadata(&o.file.metadata(lost_now))?;
     o.writer.finish()?;
     Ok(())
@@ -692,4 +809,26 @@ pub fn repair(path: &Path) -> Result<usize, String> {
     drop(w);
     std::fs::rename(&tmp, path).map_err(|e| e.to_string())?;
     Ok(kept)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_event_log_row_is_a_foxglove_log_line_at_its_level() {
+        let t = 1_797_000_000_123_456_789;
+        let raised = FoxgloveLog::event(t, "station", "over_tension", "raised", "critical", "tension 9100 N");
+        assert_eq!((raised.timestamp.sec, raised.timestamp.nsec), (1_797_000_000, 123_456_789));
+        assert_eq!(raised.level, 5);
+        assert_eq!(raised.message, "over_tension raised: tension 9100 N");
+        assert_eq!(raised.name, "station");
+        // A cleared alarm is news, not trouble; an info row has no phase in its line.
+        assert_eq!(FoxgloveLog::event(t, "station", "over_tension", "cleared", "critical", "ok").level, 2);
+        let info = FoxgloveLog::event(t, "robot", "firmware_started", "info", "info", "started");
+        assert_eq!((info.level, info.message.as_str()), (2, "firmware_started: started"));
+        assert_eq!(FoxgloveLog::event(t, "winch", "winch_fault", "raised", "warning", "x").level, 3);
+        assert_eq!(FoxgloveLog::event(t, "robot", "motor_fault", "info", "error", "x").level, 4);
+        // (Every line is validated against the schema in `tests/it/recording.rs`.)
+    }
 }
