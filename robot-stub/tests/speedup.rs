@@ -58,12 +58,14 @@ async fn the_physics_is_the_same_at_speedup_1_and_100() {
     assert!(slow > 0.15, "the robot moved: {slow}");
     // At 100× a command lands later in simulated time the longer the test's task waits for
     // the CPU (1 ms of wall is 0.1 s): the drive's length is as the commands were taken, and
-    // the physics is the same if the same drive ends at the same place. What is left is the
-    // acknowledgements' own delay and the 10 ms grid: 4 mm at this speed.
+    // the physics is the same if the same drive ends at the same place. What is left: the
+    // plant applies a command from its last step, up to one tick before the acknowledgement
+    // (a tick at 100× is at least 1 ms of wall, 0.1 s), for each of the two commands: at
+    // this speed, up to 8 mm either way (seen: under 1 mm beside two CPU burners).
     let v = f64::from(SPEED_M_S);
     let (rest1, rest100) = (slow - v * drove1, fast - v * drove100);
     assert!(
-        (rest1 - rest100).abs() < 0.004,
+        (rest1 - rest100).abs() < 0.01,
         "rest at {slow:.4} m at 1× after {drove1:.3} s, {fast:.4} m at 100× after {drove100:.3} s: \
          {rest1:.4} against {rest100:.4} m beyond the drive's length"
     );

@@ -45,10 +45,27 @@ async fn main() -> anyhow::Result<()> {
     }
     // The stop signals are taken before anything starts: a SIGTERM while the station starts
     // (a service stopped at once, a test that stops it as soon as MQTT tells its birth) would
-    // otherwise kill it with records open and the broker told "connection_lost".
+    // otherwise kill it with records open and the broker told "connection_lost". The first
+    // one stops the station cleanly (once it has started: a half-started station is not
+    // stopped halfway); a second one, for an operator who will not wait, exits at once.
     use tokio::signal::unix::{SignalKind, signal};
     let mut term = signal(SignalKind::terminate())?;
     let mut int = signal(SignalKind::interrupt())?;
+    let (asked, stop_asked) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(async move {
+        tokio::select! {
+            _ = int.recv() => {}
+            _ = term.recv() => {}
+        }
+        tracing::info!("shutting down");
+        let _ = asked.send(());
+        tokio::select! {
+            _ = int.recv() => {}
+            _ = term.recv() => {}
+        }
+        tracing::warn!("a second stop signal: exiting now, the records as they are");
+        std::process::exit(130);
+    });
     let shutdown = CancellationToken::new();
     let station = Station::start(config, shutdown.clone()).await?;
     // The one line scripts and tests read: where to point a browser.
@@ -59,12 +76,9 @@ async fn main() -> anyhow::Result<()> {
     }
     out.flush()?;
     tokio::spawn(async move {
-        tokio::select! {
-            _ = int.recv() => {}
-            _ = term.recv() => {}
+        if stop_asked.await.is_ok() {
+            shutdown.cancel();
         }
-        tracing::info!("shutting down");
-        shutdown.cancel();
     });
     station.join().await;
     Ok(())

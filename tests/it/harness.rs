@@ -126,6 +126,9 @@ pub async fn station_within(args: &[&str], data_dir: &std::path::Path, limit: Du
     if sim_token {
         let t = std::fs::read_to_string(data_dir.join("operator.token")).expect("the sim operator token");
         register_token(&url, t.trim());
+    } else {
+        // (Over whatever an earlier station on this port left: ports come round.)
+        register_token(&url, HARNESS_SECRET);
     }
     (p, url)
 }

@@ -294,6 +294,53 @@ async fn a_sigterm_while_the_station_starts_is_a_clean_stop() {
     assert!(log.iter().any(|l| l.contains("shutting down")), "{log:?}");
 }
 
+/// The first stop signal while the station starts waits for the start (a half-started
+/// station is not stopped halfway); a second one exits at once, for an operator who will not
+/// wait. Here the start hangs on a database server that takes the connection and never
+/// answers (the store gives up after 10 s: exit 1, not 130).
+#[tokio::test]
+async fn a_second_stop_signal_exits_at_once_even_while_the_station_starts() {
+    use tokio::io::AsyncBufReadExt;
+    let hole = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let db = format!("postgres://nobody:nothing@{}/none", hole.local_addr().unwrap());
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let mut child = tokio::process::Command::new(bin("station"))
+        .args(["--sim", "--http", "127.0.0.1:0", "--data-dir", data.to_str().unwrap(), "--database-url", &db])
+        .env("RUST_LOG", "info")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap();
+    let mut lines = tokio::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    let (_held, _) = tokio::time::timeout(Duration::from_secs(20), hole.accept())
+        .await
+        .expect("the starting station connects to its database within 20 s")
+        .unwrap();
+    let pid = child.id().expect("running").to_string();
+    let term =
+        || assert!(std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    term();
+    tokio::time::timeout(Duration::from_secs(5), async {
+        while let Some(l) = lines.next_line().await.unwrap() {
+            if l.contains("shutting down") {
+                return;
+            }
+        }
+        panic!("the station ended before it took the first signal");
+    })
+    .await
+    .expect("the first signal taken within 5 s");
+    assert!(child.try_wait().unwrap().is_none(), "the first signal waits for the start");
+    term();
+    let exit = tokio::time::timeout(Duration::from_secs(5), child.wait())
+        .await
+        .expect("the second signal ends the station within 5 s (the start would take 10)")
+        .unwrap();
+    assert_eq!(exit.code(), Some(130), "exit {exit}");
+}
+
 #[tokio::test]
 async fn the_sim_keeps_its_operator_token_across_restarts_so_a_bookmarked_console_still_logs_in() {
     let dir = tempfile::tempdir().unwrap();

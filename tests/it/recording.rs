@@ -111,32 +111,33 @@ async fn a_finished_runs_mcap_validates_every_message_against_its_channels_schem
     ] {
         assert!(counts.get(topic).copied().unwrap_or(0) > 0, "no {topic} messages: {counts:?}");
     }
-    // The file's log is the database's: every event of the run in the file's time is a line,
-    // with its kind, source and level, and no line is anything else.
+    // The file's log is the database's: every event of the run (a run's events are those
+    // while its file is open) is a line, with its time, level, text and source, and no line
+    // is anything else.
     let events: Vec<_> = store
         .events(0, i64::MAX, "info")
         .await
         .unwrap()
         .into_iter()
         .filter(|e| e.run_id == Some(RunId(1)))
-        .filter(|e| (first_ns / 1_000_000..=last_ns / 1_000_000).contains(&(e.at_ms as u64)))
         .collect();
+    for e in &events {
+        let in_file = (first_ns / 1_000_000..=last_ns / 1_000_000).contains(&(e.at_ms as u64));
+        assert!(in_file, "an event of the run outside its file's time: {e:?}");
+    }
     let level = |severity: &str, phase: &str| match (phase, severity) {
         ("cleared", _) | (_, "info") => 2,
         (_, "warning") => 3,
         (_, "error") => 4,
         _ => 5,
     };
-    let mut expected: Vec<_> = events
-        .iter()
-        .map(|e| (e.at_ms, level(&e.severity, &e.phase), e.kind.clone(), e.source.clone()))
-        .collect();
-    let mut seen: Vec<_> = log
-        .iter()
-        .map(|(ms, lvl, msg, name)| {
-            (*ms, *lvl, msg.split([' ', ':']).next().unwrap().to_owned(), name.clone())
-        })
-        .collect();
+    let text = |e: &station::store::EventRow| match e.phase.as_str() {
+        "info" => format!("{}: {}", e.kind, e.reason),
+        phase => format!("{} {phase}: {}", e.kind, e.reason),
+    };
+    let mut expected: Vec<_> =
+        events.iter().map(|e| (e.at_ms, level(&e.severity, &e.phase), text(e), e.source.clone())).collect();
+    let mut seen = log.clone();
     expected.sort();
     seen.sort();
     assert_eq!(seen, expected, "the file's log lines against the run's events: {log:?}");

@@ -46,7 +46,7 @@ pub struct RecorderJson {
     /// Messages lost since the station started: the writer behind, or a write that failed.
     pub lost_messages: u64,
     /// The losses by topic (`telemetry`, `raw_frames`, `winch`, `control`, `alarm`,
-    /// `command`, `robot_event`).
+    /// `command`, `robot_event`, `log`).
     pub lost_messages_by_topic: std::collections::BTreeMap<String, u64>,
 }
 

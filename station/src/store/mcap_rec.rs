@@ -194,7 +194,8 @@ pub fn foxglove_log_schema() -> serde_json::Value {
             "name": { "type": "string", "description": "Process or node name" },
             "file": { "type": "string", "description": "Filename" },
             "line": { "type": "integer", "minimum": 0, "description": "Line number in the file" }
-        }
+        },
+        "required": ["timestamp", "level", "message", "name", "file", "line"]
     })
 }
 
