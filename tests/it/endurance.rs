@@ -3,8 +3,9 @@
 //! allows, on the paced clock (`domain::clock`): the link must never drop, however loaded the
 //! machine. Two runs of one harness:
 //! - the 1500 m mission at `--speedup 100` (the highest speedup the README names), which the
-//!   test command runs in the background while the rest of the suite runs (`nice`d, so that
-//!   it is starved as a loaded machine would starve it);
+//!   test command runs in the background beside the fuzzers and schemathesis (`nice`d, so
+//!   that it is starved as a loaded machine would starve it; beside the workspace's tests it
+//!   was once starved past the paced clock's hold limit: BENCHMARKS.md);
 //! - the soak: a 25-hour mission (1500 m at 1 m/min) with 5 WebSocket clients, sampling the
 //!   station's memory and open file descriptors; flat is the assertion (tolerances below).
 //!   `SOAK_HOURS` shortens it (1 m/min for that long), `SOAK_SPEEDUP` (default 1000: as fast
@@ -117,7 +118,7 @@ async fn long_mission(
 }
 
 #[tokio::test]
-#[ignore = "the test command runs it in the background while the suite runs (scripts/test)"]
+#[ignore = "the test command runs it in the background beside the fuzzers and schemathesis (scripts/test)"]
 async fn a_1500_m_mission_at_the_highest_speedup_completes_without_a_link_drop() {
     // 18 000 s of mission; at 100x three minutes when the machine is idle, longer when it is
     // not: the clock waits, the link holds.
