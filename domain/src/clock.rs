@@ -11,6 +11,13 @@
 //! build at 100×) therefore slows the simulation instead of being seen as a dead robot; time
 //! lost while held is not made up afterwards. A keeper that owes nothing holds nothing, so a
 //! real silence (a cut tether in the simulator) still runs on and is still detected.
+//!
+//! A debt that is never paid holds the clock for [`Pace::HOLD_LIMIT`] of the time the process
+//! was seen running, not of wall time: a stretch in which no task read the clock (the process
+//! not scheduled at all, as beside a busy machine at a low priority) counts as at most
+//! [`Pace::STALL_GAP`], so a starved station is waited for however long it is starved, while a
+//! task that waits on clock time itself (the one cycle the limit is for) still costs at most
+//! the limit, since the loops that keep running read the clock many times a second.
 
 use protocol::Micros;
 use std::sync::Mutex;
@@ -43,14 +50,33 @@ struct PaceState {
     /// The last time handed out (the clock never goes back).
     last_s: f64,
     /// Per keeper slot: the clock time it holds the clock at (simulated seconds) and when it
-    /// said so (wall), `None` when it holds nothing.
-    owed: Vec<Option<(f64, Instant)>>,
+    /// said so (in `awake` time), `None` when it holds nothing.
+    owed: Vec<Option<(f64, Duration)>>,
     /// Slots free for reuse.
     free: Vec<usize>,
     /// Simulated seconds the clock was held back in total.
     held_s: f64,
-    /// Debts given up after [`Pace::HOLD_LIMIT`] of wall time.
+    /// Debts given up after [`Pace::HOLD_LIMIT`] of awake time.
     expired: u64,
+    /// When the clock was last read (wall).
+    seen: Instant,
+    /// Wall time the process was seen running: the gaps between reads of the clock, each
+    /// counted up to [`Pace::STALL_GAP`].
+    awake: Duration,
+    /// Wall time beyond that: the process not seen running.
+    stalled: Duration,
+}
+
+/// A paced clock's figures (see [`Clock::pace_stats`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PaceStats {
+    /// Simulated seconds the clock was held back by late keepers.
+    pub held_s: f64,
+    /// Debts given up after [`Pace::HOLD_LIMIT`].
+    pub expired: u64,
+    /// Wall seconds in which no task read the clock beyond [`Pace::STALL_GAP`] at a time: the
+    /// process not scheduled.
+    pub stalled_s: f64,
 }
 
 impl Pace {
@@ -60,19 +86,31 @@ impl Pace {
     /// (0.41 s) stay well under the link's timeout (1 s) and the robot's watchdog (1.5 s).
     pub const ALLOWANCE_S: f64 = 0.1;
 
-    /// A debt holds the clock for at most this much wall time: a keeper that cannot pay
-    /// because it waits on clock time itself (a paced line queue behind a full buffer) costs a
-    /// stall, never a deadlock. Counted in [`Clock::pace_stats`].
+    /// A debt holds the clock for at most this much awake time (wall time in which the
+    /// process was seen running): a keeper that cannot pay because it waits on clock time
+    /// itself (a paced line queue behind a full buffer) costs a stall, never a deadlock.
+    /// Counted in [`Clock::pace_stats`].
     pub const HOLD_LIMIT: Duration = Duration::from_secs(2);
+
+    /// The longest gap between two reads of the clock counted as awake time. A running
+    /// station reads it every few milliseconds (the simulator's tick every 10 ms of clock
+    /// time, so at most every 10 ms of wall time); a longer gap is the process not scheduled.
+    pub const STALL_GAP: Duration = Duration::from_millis(50);
 
     /// The time now, settled: when it would pass the cap, it stops there and runs on from
     /// there (`base` moves).
     fn settle(st: &mut PaceState, speedup: f64, wall: Instant) -> f64 {
+        let gap = wall.saturating_duration_since(st.seen);
+        let counted = gap.min(Pace::STALL_GAP);
+        st.awake += counted;
+        st.stalled += gap - counted;
+        st.seen = st.seen.max(wall);
+        let awake = st.awake;
         let mut cap = f64::INFINITY;
         let mut expired = false;
         for debt in st.owed.iter_mut() {
             match *debt {
-                Some((_, said)) if wall.saturating_duration_since(said) > Pace::HOLD_LIMIT => {
+                Some((_, said)) if awake.saturating_sub(said) > Pace::HOLD_LIMIT => {
                     *debt = None;
                     expired = true;
                 }
@@ -127,7 +165,8 @@ impl Keeper {
             // Settle under the old cap first: a release must not hand out the held time.
             let wall = Instant::now();
             Pace::settle(&mut st, self.clock.speedup, wall);
-            st.owed[self.slot] = until.map(|t| (t.as_secs_f64(), wall));
+            let said = st.awake;
+            st.owed[self.slot] = until.map(|t| (t.as_secs_f64(), said));
         }
     }
 
@@ -185,6 +224,9 @@ impl Clock {
             free: Vec::new(),
             held_s: 0.0,
             expired: 0,
+            seen: c.origin,
+            awake: Duration::ZERO,
+            stalled: Duration::ZERO,
         };
         c.pace = Some(Box::leak(Box::new(Pace { state: Mutex::new(state) })));
         c
@@ -215,15 +257,15 @@ impl Clock {
 
     /// Simulated seconds a paced clock was held back by its keepers so far (0 unpaced).
     pub fn held_s(&self) -> f64 {
-        self.pace_stats().0
+        self.pace_stats().held_s
     }
 
-    /// A paced clock's figures: simulated seconds held back, and debts given up after
-    /// [`Pace::HOLD_LIMIT`] (zeros unpaced).
-    pub fn pace_stats(&self) -> (f64, u64) {
-        self.pace.map_or((0.0, 0), |p| {
+    /// A paced clock's figures: simulated seconds held back, debts given up after
+    /// [`Pace::HOLD_LIMIT`], wall seconds the process was not seen running (zeros unpaced).
+    pub fn pace_stats(&self) -> PaceStats {
+        self.pace.map_or(PaceStats::default(), |p| {
             let st = p.state.lock().unwrap_or_else(|e| e.into_inner());
-            (st.held_s, st.expired)
+            PaceStats { held_s: st.held_s, expired: st.expired, stalled_s: st.stalled.as_secs_f64() }
         })
     }
 
@@ -346,18 +388,63 @@ mod tests {
         assert!(s(&c) >= 0.05 + Pace::ALLOWANCE_S + 1.0, "{}", s(&c));
     }
 
+    /// Advance the tokio clock by `span` in steps of `step`, reading `c` at each: a process
+    /// that runs.
+    async fn run_for(c: &Clock, span: Duration, step: Duration) {
+        let mut left = span;
+        while !left.is_zero() {
+            let d = step.min(left);
+            tokio::time::advance(d).await;
+            let _ = s(c);
+            left -= d;
+        }
+    }
+
     #[tokio::test(start_paused = true)]
     async fn a_debt_never_paid_holds_the_clock_for_the_hold_limit_only() {
         let c = Clock::paced(100.0);
         let k = c.keeper();
         k.owe(Some(Micros(0)));
-        tokio::time::advance(Pace::HOLD_LIMIT - Duration::from_millis(10)).await;
+        run_for(&c, Pace::HOLD_LIMIT - Duration::from_millis(10), Duration::from_millis(10)).await;
         assert!((s(&c) - Pace::ALLOWANCE_S).abs() < 1e-6, "{}", s(&c));
-        tokio::time::advance(Duration::from_millis(20)).await;
-        let _ = s(&c); // the debt expires here
+        run_for(&c, Duration::from_millis(20), Duration::from_millis(10)).await; // expires here
         tokio::time::advance(Duration::from_millis(10)).await;
         assert!((s(&c) - (Pace::ALLOWANCE_S + 1.0)).abs() < 1e-3, "{}", s(&c));
-        assert_eq!(c.pace_stats().1, 1);
+        let stats = c.pace_stats();
+        assert_eq!(stats.expired, 1);
+        assert_eq!(stats.stalled_s, 0.0, "{stats:?}");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_process_not_scheduled_keeps_its_debts_held_and_the_stall_is_counted() {
+        let c = Clock::paced(100.0);
+        let k = c.keeper();
+        k.owe(Some(Micros(0)));
+        // Ten seconds in which nobody reads the clock: the process was not scheduled. Its
+        // debt still holds (with wall time it would have expired after two seconds).
+        tokio::time::advance(Duration::from_secs(10)).await;
+        assert!((s(&c) - Pace::ALLOWANCE_S).abs() < 1e-6, "{}", s(&c));
+        let stats = c.pace_stats();
+        assert_eq!(stats.expired, 0, "{stats:?}");
+        assert!((stats.stalled_s - (10.0 - Pace::STALL_GAP.as_secs_f64())).abs() < 1e-6, "{stats:?}");
+        // Once it runs again, the rest of the limit is awake time: a debt never paid expires.
+        run_for(
+            &c,
+            Pace::HOLD_LIMIT - Pace::STALL_GAP - Duration::from_millis(10),
+            Duration::from_millis(10),
+        )
+        .await;
+        assert_eq!(c.pace_stats().expired, 0);
+        run_for(&c, Duration::from_millis(20), Duration::from_millis(10)).await;
+        assert_eq!(c.pace_stats().expired, 1);
+        // Paid in time after a stall, a debt is not counted as expired and time runs on.
+        k.owe(Some(c.now()));
+        tokio::time::advance(Duration::from_secs(5)).await;
+        let held_at = s(&c);
+        k.owe(None);
+        tokio::time::advance(Duration::from_millis(10)).await;
+        assert!((s(&c) - (held_at + 1.0)).abs() < 1e-3, "{} after {held_at}", s(&c));
+        assert_eq!(c.pace_stats().expired, 1);
     }
 
     #[tokio::test(start_paused = true)]

@@ -3,9 +3,8 @@
 //! allows, on the paced clock (`domain::clock`): the link must never drop, however loaded the
 //! machine. Two runs of one harness:
 //! - the 1500 m mission at `--speedup 100` (the highest speedup the README names), which the
-//!   test command runs in the background beside the fuzzers and schemathesis (`nice`d, so
-//!   that it is starved as a loaded machine would starve it; beside the workspace's tests it
-//!   was once starved past the paced clock's hold limit: BENCHMARKS.md);
+//!   test command runs in the background at the lowest priority beside the whole suite, so
+//!   that it is starved as a loaded machine would starve it (BENCHMARKS.md has the figures);
 //! - the soak: a 25-hour mission (1500 m at 1 m/min) with 5 WebSocket clients, sampling the
 //!   station's memory and open file descriptors; flat is the assertion (tolerances below).
 //!   `SOAK_HOURS` shortens it (1 m/min for that long), `SOAK_SPEEDUP` (default 1000: as fast
@@ -107,18 +106,20 @@ async fn long_mission(
     }
     let held = metric(&url, "station_clock_held_seconds_total").await;
     let expired = metric(&url, "station_clock_holds_expired_total").await;
+    let stalled = metric(&url, "station_clock_stalled_seconds_total").await;
     let wall = start.elapsed().as_secs_f64();
     let clock = last["station_time_s"].as_f64().unwrap();
     println!(
         "completed {to_m} m at {speed_m_min} m/min: {clock:.0} s of clock in {wall:.0} s wall ({:.0}x; \
-         the clock waited {held:.0} s for late tasks, {expired} waits given up)",
+         the clock waited {held:.0} s for late tasks, {expired} waits given up; the station was not \
+         scheduled for {stalled:.1} s of wall time)",
         clock / wall
     );
     (samples, last)
 }
 
 #[tokio::test]
-#[ignore = "the test command runs it in the background beside the fuzzers and schemathesis (scripts/test)"]
+#[ignore = "the test command runs it in the background beside the whole suite (scripts/test)"]
 async fn a_1500_m_mission_at_the_highest_speedup_completes_without_a_link_drop() {
     // 18 000 s of mission; at 100x three minutes when the machine is idle, longer when it is
     // not: the clock waits, the link holds.

@@ -118,20 +118,27 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
         &one(link.attempts as f64),
     );
     if st.clock.is_paced() {
-        let (held_s, expired) = st.clock.pace_stats();
+        let pace = st.clock.pace_stats();
         metric(
             &mut out,
             "station_clock_held_seconds_total",
             "counter",
             "simulated seconds the paced clock (--sim) waited for a late task",
-            &one(held_s),
+            &one(pace.held_s),
         );
         metric(
             &mut out,
             "station_clock_holds_expired_total",
             "counter",
-            "waits of the paced clock given up after its wall-time limit (2 s)",
-            &one(expired as f64),
+            "waits of the paced clock given up after its limit (2 s of wall time with the station running)",
+            &one(pace.expired as f64),
+        );
+        metric(
+            &mut out,
+            "station_clock_stalled_seconds_total",
+            "counter",
+            "wall seconds in which the station was not scheduled (no task read the clock for over 50 ms)",
+            &one(pace.stalled_s),
         );
         metric(
             &mut out,
