@@ -269,6 +269,16 @@ impl Clock {
         })
     }
 
+    /// Wall time in which the process was not seen running (see [`Pace::STALL_GAP`]), up to
+    /// now: the gap since the last read of the clock counts (zero unpaced).
+    pub fn stalled(&self) -> Duration {
+        self.pace.map_or(Duration::ZERO, |p| {
+            let mut st = p.state.lock().unwrap_or_else(|e| e.into_inner());
+            Pace::settle(&mut st, self.speedup, Instant::now());
+            st.stalled
+        })
+    }
+
     /// The wall clock (speedup 1).
     pub fn wall() -> Clock {
         Clock::new(1.0)

@@ -149,7 +149,7 @@ impl Station {
         let winch: Option<Box<dyn winch::WinchDriver>> = match &winch_addr {
             None => None,
             Some(a) => match winch::ModbusWinch::connect(a).await {
-                Ok(w) => Some(Box::new(w)),
+                Ok(w) => Some(Box::new(w.on_clock(clock))),
                 Err(e) => {
                     tracing::error!("winch drive at {a} not reachable: {e}; running without winch control");
                     None

@@ -70,7 +70,9 @@ pub use domain::winch::{decode_inputs, encode_setpoint};
 
 /// How long one Modbus request may take before the connection is dropped, wall time. A
 /// reply that comes later would answer the next request; dropping the connection (TCP) or
-/// reopening the port (RTU) makes sure it never does.
+/// reopening the port (RTU) makes sure it never does. On a paced clock (`--sim`) the time the
+/// station was not scheduled does not count ([`Clock::stalled`]): the drive was not late, the
+/// station was.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_millis(250);
 /// On a paced clock (`--sim`), the simulated time a Modbus transaction may take: a drive on a
 /// real bus answers in a few milliseconds.
@@ -90,6 +92,9 @@ pub struct ModbusWinch {
     retry: (std::time::Instant, Duration),
     /// Connections opened so far.
     connects: u64,
+    /// The station's clock: on a paced one, time the station was not scheduled is not held
+    /// against the drive.
+    clock: Clock,
 }
 
 fn modbus_err(e: impl fmt::Display) -> io::Error {
@@ -118,7 +123,14 @@ impl ModbusWinch {
             watchdog: 0,
             retry: (std::time::Instant::now(), Duration::ZERO),
             connects: 1,
+            clock: Clock::wall(),
         })
+    }
+
+    /// Time requests on the station's clock: on a paced clock (`--sim`), a request's timeout
+    /// leaves out the time the station was not scheduled.
+    pub fn on_clock(self, clock: Clock) -> ModbusWinch {
+        ModbusWinch { clock, ..self }
     }
 
     /// Connections opened so far (1 until a failure made it reconnect).
@@ -163,13 +175,34 @@ impl ModbusWinch {
         &mut self,
         f: impl for<'c> FnOnce(&'c mut tokio_modbus::client::Context) -> BoxFuture<'c, io::Result<T>>,
     ) -> io::Result<T> {
+        let clock = self.clock;
         let ctx = self.ctx().await?;
-        match tokio::time::timeout(REQUEST_TIMEOUT, f(ctx)).await {
-            Ok(Ok(v)) => Ok(v),
-            Ok(Err(e)) => Err(self.failed(e)),
-            Err(_) => Err(self.failed(io::Error::new(
+        let answer = {
+            let mut request = f(ctx);
+            let (asked, stalled_before) = (std::time::Instant::now(), clock.stalled());
+            let mut wait = REQUEST_TIMEOUT;
+            loop {
+                match tokio::time::timeout(wait, &mut request).await {
+                    Ok(answer) => break Some(answer),
+                    Err(_) => {
+                        // The wait, less the time the station was not scheduled (none on the
+                        // wall clock), up to a bound for a station that is never scheduled.
+                        let waited = asked.elapsed();
+                        let awake = waited.saturating_sub(clock.stalled().saturating_sub(stalled_before));
+                        if awake >= REQUEST_TIMEOUT || waited >= REQUEST_TIMEOUT * 40 {
+                            break None;
+                        }
+                        wait = (REQUEST_TIMEOUT - awake).max(Duration::from_millis(1));
+                    }
+                }
+            }
+        };
+        match answer {
+            Some(Ok(v)) => Ok(v),
+            Some(Err(e)) => Err(self.failed(e)),
+            None => Err(self.failed(io::Error::new(
                 io::ErrorKind::TimedOut,
-                format!("winch drive did not answer within {REQUEST_TIMEOUT:?}"),
+                format!("winch drive did not answer within {} ms", REQUEST_TIMEOUT.as_millis()),
             ))),
         }
     }
@@ -336,4 +369,110 @@ pub fn start(
         }
     };
     (WinchHandle { setpoint, readings, written: written_rx, stats, reset }, task)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::{Read, Write};
+    use std::net::{SocketAddr, TcpListener};
+
+    /// A Modbus TCP drive on its own thread (outside the runtime under test) that holds its
+    /// first reply back for `first_late`; every other reply goes at once. Input registers read
+    /// as zeros.
+    fn drive(first_late: Duration) -> SocketAddr {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        std::thread::spawn(move || {
+            let mut late = Some(first_late);
+            while let Ok((mut s, _)) = listener.accept() {
+                loop {
+                    let mut head = [0u8; 7];
+                    if s.read_exact(&mut head).is_err() {
+                        break;
+                    }
+                    let mut pdu = vec![0u8; usize::from(u16::from_be_bytes([head[4], head[5]])) - 1];
+                    if s.read_exact(&mut pdu).is_err() {
+                        break;
+                    }
+                    let reply_pdu = match pdu[0] {
+                        0x04 => {
+                            let n = u16::from_be_bytes([pdu[3], pdu[4]]);
+                            let mut r = vec![0x04, (2 * n) as u8];
+                            r.resize(2 + 2 * usize::from(n), 0);
+                            r
+                        }
+                        _ => pdu.clone(), // 0x06 and 0x10 echo (0x10: the first five bytes)
+                    };
+                    let reply_pdu = if pdu[0] == 0x10 { reply_pdu[..5].to_vec() } else { reply_pdu };
+                    let len = (reply_pdu.len() + 1) as u16;
+                    let mut reply = head[..4].to_vec();
+                    reply.extend_from_slice(&len.to_be_bytes());
+                    reply.push(head[6]);
+                    reply.extend_from_slice(&reply_pdu);
+                    if let Some(d) = late.take() {
+                        std::thread::sleep(d);
+                    }
+                    if s.write_all(&reply).is_err() {
+                        break;
+                    }
+                }
+            }
+        });
+        addr
+    }
+
+    /// The station's loops read the clock every few milliseconds while it is scheduled.
+    fn loops_reading(clock: Clock) -> tokio::task::JoinHandle<()> {
+        tokio::spawn(async move {
+            loop {
+                let _ = clock.now();
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+        })
+    }
+
+    /// One read with the runtime blocked for the first 450 ms of it (the station not
+    /// scheduled) and the drive answering after 600 ms.
+    async fn read_across_a_stall(clock: Clock) -> io::Result<WinchReading> {
+        let addr = drive(Duration::from_millis(600));
+        let mut w = ModbusWinch::connect(&WinchAddr::Tcp(addr)).await.unwrap().on_clock(clock);
+        let loops = loops_reading(clock);
+        tokio::task::yield_now().await;
+        // Runs as soon as the read waits for its answer, and holds the (one) thread.
+        tokio::spawn(async { std::thread::sleep(Duration::from_millis(450)) });
+        let r = w.read().await;
+        loops.abort();
+        r
+    }
+
+    #[tokio::test]
+    async fn on_a_paced_clock_the_time_the_station_was_not_scheduled_is_not_held_against_the_drive() {
+        let clock = Clock::paced(100.0);
+        let r = read_across_a_stall(clock).await;
+        assert!(r.is_ok(), "the drive answered 150 ms into the station's time: {r:?}");
+        assert!(clock.stalled() >= Duration::from_millis(300), "{:?}", clock.stalled());
+    }
+
+    #[tokio::test]
+    async fn on_the_wall_clock_a_reply_later_than_the_timeout_fails_the_request() {
+        let r = read_across_a_stall(Clock::wall()).await;
+        let e = r.expect_err("the drive answered after 600 ms of wall time");
+        assert_eq!(e.kind(), io::ErrorKind::TimedOut, "{e}");
+        assert!(e.to_string().contains("within 250 ms"), "{e}");
+    }
+
+    #[tokio::test]
+    async fn on_a_paced_clock_a_drive_late_while_the_station_runs_still_times_out() {
+        let clock = Clock::paced(100.0);
+        let addr = drive(Duration::from_secs(2));
+        let mut w = ModbusWinch::connect(&WinchAddr::Tcp(addr)).await.unwrap().on_clock(clock);
+        let loops = loops_reading(clock);
+        let asked = std::time::Instant::now();
+        let e = w.read().await.expect_err("the drive answers after 2 s");
+        loops.abort();
+        assert_eq!(e.kind(), io::ErrorKind::TimedOut, "{e}");
+        assert!(asked.elapsed() < Duration::from_secs(2), "waited {:?}", asked.elapsed());
+        assert_eq!(w.connects(), 1, "the connection is dropped, and opened again on the next request");
+    }
 }

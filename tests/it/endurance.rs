@@ -107,12 +107,13 @@ async fn long_mission(
     let held = metric(&url, "station_clock_held_seconds_total").await;
     let expired = metric(&url, "station_clock_holds_expired_total").await;
     let stalled = metric(&url, "station_clock_stalled_seconds_total").await;
+    let winch_errors = metric(&url, "station_winch_exchanges_total{kind=\"error\"}").await;
     let wall = start.elapsed().as_secs_f64();
     let clock = last["station_time_s"].as_f64().unwrap();
     println!(
         "completed {to_m} m at {speed_m_min} m/min: {clock:.0} s of clock in {wall:.0} s wall ({:.0}x; \
          the clock waited {held:.0} s for late tasks, {expired} waits given up; the station was not \
-         scheduled for {stalled:.1} s of wall time)",
+         scheduled for {stalled:.1} s of wall time; {winch_errors} failed Modbus exchanges)",
         clock / wall
     );
     (samples, last)
