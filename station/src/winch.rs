@@ -377,9 +377,9 @@ mod tests {
     use std::io::{Read, Write};
     use std::net::{SocketAddr, TcpListener};
 
-    /// A Modbus TCP drive on its own thread (outside the runtime under test) that holds its
-    /// first reply back for `first_late`; every other reply goes at once. Input registers read
-    /// as zeros.
+    /// A fake Modbus TCP drive (the simulator's drive, `robot_stub::winch`, answers at once
+    /// and runs on the runtime under test): on its own thread, it holds its first reply back
+    /// for `first_late`; every other reply goes at once. Input registers read as zeros.
     fn drive(first_late: Duration) -> SocketAddr {
         let listener = TcpListener::bind("127.0.0.1:0").unwrap();
         let addr = listener.local_addr().unwrap();
