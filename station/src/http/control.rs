@@ -455,12 +455,27 @@ async fn winch(
     .await
 }
 
+/// The schema of [`ClearFailsafes::failsafes`]: the robot's failsafe names, as the handler
+/// takes them ([`Failsafes::NAMES`]), at least one.
+fn failsafe_names_schema() -> utoipa::openapi::schema::Array {
+    use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, Type};
+    ArrayBuilder::new()
+        .items(
+            ObjectBuilder::new()
+                .schema_type(Type::String)
+                .enum_values(Some(Failsafes::NAMES.iter().map(|(_, n)| *n))),
+        )
+        .min_items(Some(1))
+        .description(Some("Failsafe names, as `/status` lists them (e.g. `emergency_stop`); at least one."))
+        .build()
+}
+
 /// Clear some of the robot's latched failsafes.
 #[derive(Deserialize, ToSchema, Debug, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClearFailsafes {
     /// Failsafe names, as `/status` lists them (e.g. `emergency_stop`); at least one.
-    #[schema(min_items = 1)]
+    #[schema(schema_with = failsafe_names_schema)]
     failsafes: Vec<String>,
     /// Why it is safe to go on (audited; 1–500 characters).
     #[schema(

@@ -364,6 +364,22 @@ mod tests {
     }
 
     #[test]
+    fn a_failsafe_clear_declares_the_names_the_handler_takes() {
+        let doc = serde_json::to_value(super::openapi()).unwrap();
+        let list = &doc["components"]["schemas"]["ClearFailsafes"]["properties"]["failsafes"];
+        let names: Vec<&str> = protocol::Failsafes::NAMES.iter().map(|(_, n)| *n).collect();
+        assert_eq!(list["items"]["enum"], serde_json::json!(names), "{list}");
+        assert_eq!(list["minItems"], 1, "{list}");
+        assert!(
+            doc["components"]["schemas"]["ClearFailsafes"]["required"]
+                .as_array()
+                .is_some_and(|r| r.contains(&serde_json::json!("failsafes"))),
+            "{}",
+            doc["components"]["schemas"]["ClearFailsafes"]
+        );
+    }
+
+    #[test]
     fn every_response_has_a_description_and_every_path_parameter_may_be_refused() {
         let doc = serde_json::to_value(super::openapi()).unwrap();
         for (path, item) in doc["paths"].as_object().unwrap() {
