@@ -636,3 +636,46 @@ async fn a_busy_port_or_bad_tokens_are_reported_before_the_robot_is_touched() {
         assert!(!stderr.contains("link up"), "{args:?}: the robot was touched first: {stderr}");
     }
 }
+
+/// A `--sim` station that the kernel does not schedule for 5 s (stopped with SIGSTOP, as a
+/// machine busy at a higher priority leaves it) keeps its link and its run: its paced clock
+/// waits for it (5 s is 500 s of clock at 100x, far beyond the link's 1 s timeout), and the
+/// stall is counted in `/metrics`.
+#[tokio::test]
+async fn a_sim_station_not_scheduled_for_five_seconds_keeps_its_link_and_counts_the_stall() {
+    let dir = tempfile::tempdir().unwrap();
+    let mission = dir.path().join("mission.json");
+    std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 500.0, "speed_m_min": 5}]"#).unwrap();
+    let (station, url) = station(
+        &["--sim", "--speedup", "100", "--mission", mission.to_str().unwrap()],
+        &dir.path().join("data"),
+    )
+    .await;
+    until(&url, Duration::from_secs(30), "the link up and the run under way", |s| {
+        link_state(s) == "up" && s["control"]["mission"]["state"] == "running"
+    })
+    .await;
+    let signal = |sig: &str| {
+        let pid = station.child.id().expect("running").to_string();
+        assert!(std::process::Command::new("kill").args([sig, &pid]).status().unwrap().success());
+    };
+    signal("-STOP");
+    // (The fault's length, not a wait for an event.)
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    signal("-CONT");
+    // Two wall seconds after it are 200 s of clock at 100x: a link that timed out, or a run
+    // paused for it, shows within them.
+    let resumed = std::time::Instant::now();
+    while resumed.elapsed() < Duration::from_secs(2) {
+        if let Some(s) = status(&url).await {
+            assert_eq!(s["link"]["sessions"], 1, "the link dropped: {}", s["link"]);
+            assert_eq!(s["link"]["attempts"], 1, "the link dropped: {}", s["link"]);
+            assert_eq!(s["control"]["mission"]["state"], "running", "{}", s["control"]);
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // No wait of the clock given up: the time stopped was not held against its keepers.
+    assert_eq!(metric(&url, "station_clock_holds_expired_total").await, 0.0, "waits given up");
+    let stalled = metric(&url, "station_clock_stalled_seconds_total").await;
+    assert!(stalled >= 4.5, "the stop counted as {stalled} s not scheduled");
+}
