@@ -13,11 +13,14 @@
 //! real silence (a cut tether in the simulator) still runs on and is still detected.
 //!
 //! A debt that is never paid holds the clock for [`Pace::HOLD_LIMIT`] of the time the process
-//! was seen running, not of wall time: a stretch in which no task read the clock (the process
-//! not scheduled at all, as beside a busy machine at a low priority) counts as at most
-//! [`Pace::STALL_GAP`], so a starved station is waited for however long it is starved, while a
-//! task that waits on clock time itself (the one cycle the limit is for) still costs at most
-//! the limit, since the loops that keep running read the clock many times a second.
+//! was seen running, not of wall time. [`Clock::pulse`] reads the clock every 5 ms of wall
+//! time while the process runs, whatever the speedup; a stretch in which no task read it (the
+//! process not scheduled, stopped, or its runtime blocked) counts as at most
+//! [`Pace::STALL_GAP`], so a station that is not seen running keeps its debts held for as long
+//! as that lasts, while a task that waits on clock time itself (the one cycle the limit is for)
+//! still costs at most the limit. What it does not see: a process scheduled in slices closer
+//! together than the gap but too short to do its work, or a task waiting on a slow disk while
+//! the others run, is seen running, and a debt it owes can still expire.
 
 use protocol::Micros;
 use std::sync::Mutex;
@@ -58,8 +61,8 @@ struct PaceState {
     held_s: f64,
     /// Debts given up after [`Pace::HOLD_LIMIT`] of awake time.
     expired: u64,
-    /// When the clock was last read (wall).
-    seen: Instant,
+    /// When the clock was last read (wall); `None` before its first read.
+    seen: Option<Instant>,
     /// Wall time the process was seen running: the gaps between reads of the clock, each
     /// counted up to [`Pace::STALL_GAP`].
     awake: Duration,
@@ -75,7 +78,7 @@ pub struct PaceStats {
     /// Debts given up after [`Pace::HOLD_LIMIT`].
     pub expired: u64,
     /// Wall seconds in which no task read the clock beyond [`Pace::STALL_GAP`] at a time: the
-    /// process not scheduled.
+    /// process not seen running.
     pub stalled_s: f64,
 }
 
@@ -93,18 +96,21 @@ impl Pace {
     pub const HOLD_LIMIT: Duration = Duration::from_secs(2);
 
     /// The longest gap between two reads of the clock counted as awake time. A running
-    /// station reads it every few milliseconds (the simulator's tick every 10 ms of clock
-    /// time, so at most every 10 ms of wall time); a longer gap is the process not scheduled.
+    /// process reads it at least every [`Pace::PULSE`] ([`Clock::pulse`]); a gap ten times as
+    /// long is the process not scheduled.
     pub const STALL_GAP: Duration = Duration::from_millis(50);
+
+    /// How often [`Clock::pulse`] reads a paced clock (wall time).
+    pub const PULSE: Duration = Duration::from_millis(5);
 
     /// The time now, settled: when it would pass the cap, it stops there and runs on from
     /// there (`base` moves).
     fn settle(st: &mut PaceState, speedup: f64, wall: Instant) -> f64 {
-        let gap = wall.saturating_duration_since(st.seen);
+        let gap = st.seen.map_or(Duration::ZERO, |seen| wall.saturating_duration_since(seen));
         let counted = gap.min(Pace::STALL_GAP);
         st.awake += counted;
         st.stalled += gap - counted;
-        st.seen = st.seen.max(wall);
+        st.seen = Some(st.seen.map_or(wall, |seen| seen.max(wall)));
         let awake = st.awake;
         let mut cap = f64::INFINITY;
         let mut expired = false;
@@ -224,7 +230,7 @@ impl Clock {
             free: Vec::new(),
             held_s: 0.0,
             expired: 0,
-            seen: c.origin,
+            seen: None,
             awake: Duration::ZERO,
             stalled: Duration::ZERO,
         };
@@ -277,6 +283,22 @@ impl Clock {
             Pace::settle(&mut st, self.speedup, Instant::now());
             st.stalled
         })
+    }
+
+    /// Read a paced clock every [`Pace::PULSE`] of wall time, forever: the evidence that the
+    /// process runs, whatever the speedup and whichever of its loops are waiting (see the
+    /// module's text). Spawn it beside the clock's keepers; on an unpaced clock it returns at
+    /// once.
+    pub async fn pulse(self) {
+        if self.pace.is_none() {
+            return;
+        }
+        let mut beat = tokio::time::interval(Pace::PULSE);
+        beat.set_missed_tick_behavior(MissedTickBehavior::Delay);
+        loop {
+            beat.tick().await;
+            let _ = self.now();
+        }
     }
 
     /// The wall clock (speedup 1).
@@ -455,6 +477,22 @@ mod tests {
         tokio::time::advance(Duration::from_millis(10)).await;
         assert!((s(&c) - (held_at + 1.0)).abs() < 1e-3, "{} after {held_at}", s(&c));
         assert_eq!(c.pace_stats().expired, 1);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn the_pulse_keeps_a_running_process_seen_at_any_speedup() {
+        // At 0.01x the simulator's 10 ms tick is a second of wall time: without the pulse a
+        // running process would be counted as not scheduled between two ticks.
+        let c = Clock::paced(0.01);
+        let pulse = tokio::spawn(c.pulse());
+        let k = c.keeper();
+        k.owe(Some(c.now()));
+        // (The paused clock auto-advances from one beat of the pulse to the next.)
+        tokio::time::sleep(Duration::from_secs(3)).await;
+        let stats = c.pace_stats();
+        assert_eq!(stats.stalled_s, 0.0, "{stats:?}");
+        assert_eq!(stats.expired, 1, "a debt never paid expires after 2 s of a running process: {stats:?}");
+        pulse.abort();
     }
 
     #[tokio::test(start_paused = true)]

@@ -66,6 +66,18 @@ impl Station {
         // finished) and then cancels `after`, on which the link, the winch and the simulator
         // stop: a clean shutdown is never seen as a link loss.
         let after = CancellationToken::new();
+        // On the paced clock, the evidence that the station runs (a stretch without it is time
+        // the station was not scheduled, which its clock's waits do not count against it).
+        tracker.spawn({
+            let (after, shutdown) = (after.clone(), shutdown.clone());
+            async move {
+                tokio::select! {
+                    _ = after.cancelled() => {}
+                    _ = shutdown.cancelled() => {}
+                    _ = clock.pulse() => {}
+                }
+            }
+        });
 
         let load = |p: &Option<std::path::PathBuf>| -> anyhow::Result<Profile> {
             Ok(match p {

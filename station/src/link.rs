@@ -471,6 +471,7 @@ impl Link {
         keeper.owe_next(WATCHDOG);
         let mut beats: u32 = 0;
         let mut next_ping = PingId(0);
+        let mut last_round_s = self.clock.now().as_secs_f64();
         loop {
             tokio::select! {
                 _ = self.shutdown.cancelled() => return Err(SessionEnd::Shutdown),
@@ -487,6 +488,16 @@ impl Link {
                 _ = watchdog.tick() => {
                     keeper.owe_next(WATCHDOG);
                     let now_s = self.clock.now().as_secs_f64();
+                    // A round long after the last one: the station itself was away (not
+                    // scheduled: a loaded machine), and frames it has not read yet are not the
+                    // robot's silence (the select may pick this round before a read that is
+                    // ready too). The silence is judged from the next round, 50 ms on.
+                    let away = now_s - last_round_s > self.cfg.timeout.as_secs_f64() / 2.0;
+                    last_round_s = now_s;
+                    if away {
+                        tracing::debug!("the link's watchdog ran late: silence judged next round");
+                        continue;
+                    }
                     let (resend, failed) = self.table.poll(now_s);
                     for (reply, result) in failed {
                         tracing::warn!("command without a final answer: {result}");

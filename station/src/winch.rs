@@ -71,8 +71,8 @@ pub use domain::winch::{decode_inputs, encode_setpoint};
 /// How long one Modbus request may take before the connection is dropped, wall time. A
 /// reply that comes later would answer the next request; dropping the connection (TCP) or
 /// reopening the port (RTU) makes sure it never does. On a paced clock (`--sim`) the time the
-/// station was not scheduled does not count ([`Clock::stalled`]): the drive was not late, the
-/// station was.
+/// station was not seen running does not count ([`Clock::stalled`]): the drive was not late,
+/// the station was; a request gives up after 40 times this in any case.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_millis(250);
 /// On a paced clock (`--sim`), the simulated time a Modbus transaction may take: a drive on a
 /// real bus answers in a few milliseconds.
@@ -179,7 +179,7 @@ impl ModbusWinch {
         let ctx = self.ctx().await?;
         let answer = {
             let mut request = f(ctx);
-            let (asked, stalled_before) = (std::time::Instant::now(), clock.stalled());
+            let (asked, stalled_before) = (tokio::time::Instant::now(), clock.stalled());
             let mut wait = REQUEST_TIMEOUT;
             loop {
                 match tokio::time::timeout(wait, &mut request).await {
@@ -422,17 +422,12 @@ mod tests {
         addr
     }
 
-    /// The station's loops read the clock every few milliseconds while it is scheduled.
+    /// The station's pulse (as `Station::start` spawns it).
     fn loops_reading(clock: Clock) -> tokio::task::JoinHandle<()> {
-        tokio::spawn(async move {
-            loop {
-                let _ = clock.now();
-                tokio::time::sleep(Duration::from_millis(5)).await;
-            }
-        })
+        tokio::spawn(clock.pulse())
     }
 
-    /// One read with the runtime blocked for the first 450 ms of it (the station not
+    /// One read with the runtime blocked for the first 500 ms of it (the station not
     /// scheduled) and the drive answering after 600 ms.
     async fn read_across_a_stall(clock: Clock) -> io::Result<WinchReading> {
         let addr = drive(Duration::from_millis(600));
@@ -440,7 +435,7 @@ mod tests {
         let loops = loops_reading(clock);
         tokio::task::yield_now().await;
         // Runs as soon as the read waits for its answer, and holds the (one) thread.
-        tokio::spawn(async { std::thread::sleep(Duration::from_millis(450)) });
+        tokio::spawn(async { std::thread::sleep(Duration::from_millis(500)) });
         let r = w.read().await;
         loops.abort();
         r

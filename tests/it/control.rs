@@ -326,3 +326,38 @@ fn the_winch_pays_out_as_the_robot_is_told_to_drive_at_a_start_and_at_a_resume()
     let v = speed(outs).expect("a winch speed with the resumed drive");
     assert!((v - told).abs() < 2e-4, "at the resume too the winch pays out at once, got {v}");
 }
+
+/// The drive's silence is judged in the time the station ran: a station that did not step for
+/// 1.9 s (its control task not scheduled) and then finds no reading yet does not raise
+/// `winch_link`; a drive silent for `winch_stale_s` of the station's running time does.
+#[test]
+fn the_drive_is_not_taken_for_dead_while_the_station_itself_was_away() {
+    let cfg = ControlConfig::default();
+    let stale_s = cfg.winch_stale_s;
+    let mut core = Core::new(cfg, Params::default(), Profile::level());
+    let reading =
+        Input::Winch(WinchReading { payout_m: 1.0, line_speed_m_s: 0.0, tension_n: 150.0, faults: 0 });
+    let raised = |outs: &[Output]| {
+        outs.iter().any(|o| {
+            matches!(o, Output::Alarm(a) if a.kind == AlarmKind::WinchLink && a.phase == station::control::AlarmPhase::Raised)
+        })
+    };
+    core.step(0.0, Input::LinkUp);
+    core.step(0.0, reading.clone());
+    core.step(0.1, Input::Tick);
+    // Away for 1.9 s, then ticks every 0.1 s with the reading still on its way.
+    let mut t = 2.0;
+    let outs = core.step(t, Input::Tick);
+    assert!(!raised(&outs), "raised on the first tick after the station was away: {outs:?}");
+    let mut first = None;
+    while t < 2.0 + 2.0 * stale_s {
+        t += 0.1;
+        if raised(&core.step(t, Input::Tick)) {
+            first = Some(t);
+            break;
+        }
+    }
+    let first = first.expect("a drive silent while the station runs raises winch_link");
+    // 0.1 s ran before the stop; the rest of the drive's silence is after it.
+    assert!(first > 2.0 + stale_s - 0.15 && first < 2.0 + stale_s + 0.15, "raised at {first:.2} s");
+}

@@ -659,6 +659,8 @@ async fn a_sim_station_not_scheduled_for_five_seconds_keeps_its_link_and_counts_
         let pid = station.child.id().expect("running").to_string();
         assert!(std::process::Command::new("kill").args([sig, &pid]).status().unwrap().success());
     };
+    let expired_before = metric(&url, "station_clock_holds_expired_total").await;
+    let stalled_before = metric(&url, "station_clock_stalled_seconds_total").await;
     signal("-STOP");
     // (The fault's length, not a wait for an event.)
     tokio::time::sleep(Duration::from_secs(5)).await;
@@ -674,8 +676,55 @@ async fn a_sim_station_not_scheduled_for_five_seconds_keeps_its_link_and_counts_
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    // No wait of the clock given up: the time stopped was not held against its keepers.
-    assert_eq!(metric(&url, "station_clock_holds_expired_total").await, 0.0, "waits given up");
-    let stalled = metric(&url, "station_clock_stalled_seconds_total").await;
+    // No wait of the clock given up across the stop: the time stopped was not held against
+    // its keepers.
+    let expired = metric(&url, "station_clock_holds_expired_total").await - expired_before;
+    assert_eq!(expired, 0.0, "waits given up across the stop");
+    let stalled = metric(&url, "station_clock_stalled_seconds_total").await - stalled_before;
     assert!(stalled >= 4.5, "the stop counted as {stalled} s not scheduled");
+}
+
+/// A station (`--link tcp`, the winch on Modbus) that the kernel stops for longer than its
+/// link's 1 s timeout (1.2 s with SIGSTOP, under the robot's own 1.5 s watchdog) finds the
+/// robot's frames and the drive's answers waiting when it runs again: the time it was away is
+/// not the robot's or the drive's silence, so the link stays up and no `winch_link` is raised.
+/// (Three stops: after one, the station may take the watchdog's round or the waiting frames
+/// first.)
+#[tokio::test]
+async fn a_station_stopped_past_its_link_timeout_keeps_its_link_and_its_winch() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut robot = Proc::spawn("robot-stub", &["--tcp", "127.0.0.1:0", "--modbus", "127.0.0.1:0"]);
+    let robot_addr = robot.line_after("TCP ").await;
+    let drive = robot.line_after("MODBUS ").await;
+    let (station, url) =
+        station(&["--link", &format!("tcp:{robot_addr}"), "--winch", &format!("tcp:{drive}")], dir.path())
+            .await;
+    until(&url, Duration::from_secs(10), "up with winch readings", |s| {
+        link_state(s) == "up" && s["winch"]["payout_m"].is_number()
+    })
+    .await;
+    let pid = station.child.id().expect("running").to_string();
+    let signal =
+        |sig: &str| assert!(std::process::Command::new("kill").args([sig, &pid]).status().unwrap().success());
+    for _ in 0..3 {
+        signal("-STOP");
+        // (The fault's length, not a wait for an event.)
+        tokio::time::sleep(Duration::from_millis(1200)).await;
+        signal("-CONT");
+        // A second after it: the station's judgement of both silences has run many times.
+        let resumed = std::time::Instant::now();
+        while resumed.elapsed() < Duration::from_secs(1) {
+            if let Some(s) = status(&url).await {
+                assert_eq!(s["link"]["sessions"], 1, "the link dropped: {}", s["link"]);
+                let alarms: Vec<&str> = s["control"]["alarms"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .filter_map(|a| a["kind"].as_str())
+                    .collect();
+                assert!(!alarms.contains(&"winch_link"), "winch_link raised: {}", s["control"]["alarms"]);
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
 }

@@ -376,7 +376,7 @@ impl Core {
         // Silence since the first step counts when a drive is configured but never answered.
         let since = self.last_winch_at_s.or(self.cfg.winch_expected.then_some(self.started_s).flatten());
         if let Some(at) = since
-            && now_s - at > self.cfg.winch_stale_s
+            && now_s - at - self.winch_away_s > self.cfg.winch_stale_s
             && !self.stopping
         {
             self.raise(

@@ -58,6 +58,9 @@ pub const ODOMETRY_JUMP_M: f64 = 0.5;
 /// not taken as new for this share of [`ControlConfig::winch_stale_s`] (0.5 s at 1×). Faults
 /// still latched after it raise `winch_fault` again.
 pub const WINCH_RESET_GRACE: f64 = 0.5;
+/// A gap between two steps of the core longer than this (the control task steps at least
+/// every 0.1 s) is time the station was away, not scheduled; see [`Core::step`].
+pub const AWAY_S: f64 = 0.5;
 
 pub use domain::winch::{
     Reading as WinchReading, Setpoint as WinchSetpoint, fault_names as winch_fault_names,
@@ -248,6 +251,9 @@ pub struct Core {
     last_winch: Option<WinchReading>,
     /// When the winch's latest reading came (station clock, s).
     last_winch_at_s: Option<f64>,
+    /// Seconds since the last winch reading in which the station did not step (see
+    /// [`AWAY_S`]): not counted as the drive's silence.
+    winch_away_s: f64,
     /// When the drive was last told to reset its latched faults (station clock, s).
     winch_reset_at_s: Option<f64>,
     /// Added to the robot's odometry for the chainage: what its restarts reset, m.
@@ -308,6 +314,7 @@ impl Core {
             winch_mode: WinchMode::Auto,
             last_winch: None,
             last_winch_at_s: None,
+            winch_away_s: 0.0,
             winch_reset_at_s: None,
             odometry_offset_m: 0.0,
             started_s: None,
@@ -433,6 +440,13 @@ impl Core {
 
     /// One step of the core at station time `now_s`.
     pub fn step(&mut self, now_s: f64, input: Input) -> Vec<Output> {
+        // Time in which the station did not step at all (its control task not scheduled: a
+        // loaded machine) is not the drive's silence: that clock stops while the station is
+        // away, so a reading on its way is not taken for a dead drive.
+        let away_s = now_s - self.now_s;
+        if self.started_s.is_some() && away_s > AWAY_S {
+            self.winch_away_s += away_s;
+        }
         self.now_s = self.now_s.max(now_s);
         self.started_s.get_or_insert(now_s);
         match input {
@@ -514,6 +528,7 @@ impl Core {
             Input::Winch(w) => {
                 self.last_winch = Some(w);
                 self.last_winch_at_s = Some(now_s);
+                self.winch_away_s = 0.0;
                 self.supervise_winch(now_s, &w, out);
             }
             Input::LinkUp => {

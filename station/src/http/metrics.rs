@@ -137,7 +137,7 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
             &mut out,
             "station_clock_stalled_seconds_total",
             "counter",
-            "wall seconds in which the station was not scheduled (no task read the clock for over 50 ms)",
+            "wall seconds in which the station was not seen running (no read of the clock for over 50 ms)",
             &one(pace.stalled_s),
         );
         metric(
