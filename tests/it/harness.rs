@@ -35,6 +35,20 @@ pub struct Proc {
 }
 
 impl Proc {
+    /// Stop the process for `span` (SIGSTOP, then SIGCONT): the kernel does not schedule it,
+    /// as a machine busy at a higher priority would leave it.
+    pub async fn stop_for(&self, span: Duration) {
+        let pid = self.child.id().expect("running").to_string();
+        let kill = |sig: &str| {
+            let sent = std::process::Command::new("kill").args([sig, &pid]).status().unwrap();
+            assert!(sent.success(), "kill {sig} {pid}");
+        };
+        kill("-STOP");
+        // (The fault's length, not a wait for an event.)
+        tokio::time::sleep(span).await;
+        kill("-CONT");
+    }
+
     /// Spawn `name` with `args`.
     pub fn spawn(name: &str, args: &[&str]) -> Proc {
         Proc::spawn_with(name, args, Stdio::inherit())
@@ -179,6 +193,18 @@ pub async fn eventually<T, E: std::fmt::Debug, Fut: std::future::Future<Output =
 
 /// Poll the status until `cond` holds (through [`eventually`]); panics with the last status
 /// after `limit`. Returns the status that satisfied it and the time it took.
+/// Read `/status` every 100 ms for `span` of wall time and `check` each document: a condition
+/// that must hold throughout, not one waited for.
+pub async fn throughout(url: &str, span: Duration, check: impl Fn(&Value)) {
+    let start = Instant::now();
+    while start.elapsed() < span {
+        if let Some(s) = status(url).await {
+            check(&s);
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
 pub async fn until(
     base: &str,
     limit: Duration,

@@ -655,27 +655,17 @@ async fn a_sim_station_not_scheduled_for_five_seconds_keeps_its_link_and_counts_
         link_state(s) == "up" && s["control"]["mission"]["state"] == "running"
     })
     .await;
-    let signal = |sig: &str| {
-        let pid = station.child.id().expect("running").to_string();
-        assert!(std::process::Command::new("kill").args([sig, &pid]).status().unwrap().success());
-    };
     let expired_before = metric(&url, "station_clock_holds_expired_total").await;
     let stalled_before = metric(&url, "station_clock_stalled_seconds_total").await;
-    signal("-STOP");
-    // (The fault's length, not a wait for an event.)
-    tokio::time::sleep(Duration::from_secs(5)).await;
-    signal("-CONT");
+    station.stop_for(Duration::from_secs(5)).await;
     // Two wall seconds after it are 200 s of clock at 100x: a link that timed out, or a run
     // paused for it, shows within them.
-    let resumed = std::time::Instant::now();
-    while resumed.elapsed() < Duration::from_secs(2) {
-        if let Some(s) = status(&url).await {
-            assert_eq!(s["link"]["sessions"], 1, "the link dropped: {}", s["link"]);
-            assert_eq!(s["link"]["attempts"], 1, "the link dropped: {}", s["link"]);
-            assert_eq!(s["control"]["mission"]["state"], "running", "{}", s["control"]);
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    throughout(&url, Duration::from_secs(2), |s| {
+        assert_eq!(s["link"]["sessions"], 1, "the link dropped: {}", s["link"]);
+        assert_eq!(s["link"]["attempts"], 1, "the link dropped: {}", s["link"]);
+        assert_eq!(s["control"]["mission"]["state"], "running", "{}", s["control"]);
+    })
+    .await;
     // No wait of the clock given up across the stop: the time stopped was not held against
     // its keepers.
     let expired = metric(&url, "station_clock_holds_expired_total").await - expired_before;
@@ -703,28 +693,19 @@ async fn a_station_stopped_past_its_link_timeout_keeps_its_link_and_its_winch() 
         link_state(s) == "up" && s["winch"]["payout_m"].is_number()
     })
     .await;
-    let pid = station.child.id().expect("running").to_string();
-    let signal =
-        |sig: &str| assert!(std::process::Command::new("kill").args([sig, &pid]).status().unwrap().success());
     for _ in 0..3 {
-        signal("-STOP");
-        // (The fault's length, not a wait for an event.)
-        tokio::time::sleep(Duration::from_millis(1200)).await;
-        signal("-CONT");
+        station.stop_for(Duration::from_millis(1200)).await;
         // A second after it: the station's judgement of both silences has run many times.
-        let resumed = std::time::Instant::now();
-        while resumed.elapsed() < Duration::from_secs(1) {
-            if let Some(s) = status(&url).await {
-                assert_eq!(s["link"]["sessions"], 1, "the link dropped: {}", s["link"]);
-                let alarms: Vec<&str> = s["control"]["alarms"]
-                    .as_array()
-                    .unwrap()
-                    .iter()
-                    .filter_map(|a| a["kind"].as_str())
-                    .collect();
-                assert!(!alarms.contains(&"winch_link"), "winch_link raised: {}", s["control"]["alarms"]);
-            }
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+        throughout(&url, Duration::from_secs(1), |s| {
+            assert_eq!(s["link"]["sessions"], 1, "the link dropped: {}", s["link"]);
+            let alarms: Vec<&str> = s["control"]["alarms"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter_map(|a| a["kind"].as_str())
+                .collect();
+            assert!(!alarms.contains(&"winch_link"), "winch_link raised: {}", s["control"]["alarms"]);
+        })
+        .await;
     }
 }
