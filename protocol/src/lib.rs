@@ -31,7 +31,7 @@ pub use units::*;
 
 /// The protocol version carried in the handshake. Bump it for any change that alters the
 /// meaning of existing bytes; the schema fingerprint catches changes a human forgot.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// Largest postcard-encoded envelope, in bytes (before CRC and COBS).
 pub const MAX_ENVELOPE_LEN: usize = 500;

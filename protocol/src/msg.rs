@@ -242,6 +242,8 @@ pub enum Field {
     ParamValue,
     /// `SetBend.curvature_per_m`.
     BendCurvature,
+    /// `SetBend.centre_rad` (v3).
+    BendCentreRad,
 }
 
 impl Field {
@@ -255,6 +257,7 @@ impl Field {
             Field::PreloadNormalForceN => "normal_force_n",
             Field::ParamValue => "value",
             Field::BendCurvature => "curvature_per_m",
+            Field::BendCentreRad => "centre_rad",
         }
     }
 }
@@ -295,6 +298,12 @@ pub enum Reject {
     },
     /// [5] The hardware cannot do it now (e.g. a failed motor).
     Unavailable,
+    /// [6] (v3) A motion command whose id is lower than the session's latest `Stop` or
+    /// `EmergencyStop`: a stale command that the stop overtook, never executed.
+    Superseded {
+        /// The id of the stop that overtook it.
+        by: CommandId,
+    },
 }
 
 /// The robot's operating mode.
@@ -585,6 +594,7 @@ impl Reject {
             Reject::UnknownParam { .. } => "unknown_param",
             Reject::ReadOnlyParam { .. } => "read_only_param",
             Reject::Unavailable => "unavailable",
+            Reject::Superseded { .. } => "superseded",
         }
     }
 
@@ -613,6 +623,9 @@ impl core::fmt::Display for Reject {
             Reject::UnknownParam { id } => write!(f, "the robot has no parameter {}", id.0),
             Reject::ReadOnlyParam { id } => write!(f, "parameter {} is read only", id.0),
             Reject::Unavailable => f.write_str("the robot cannot do it now (hardware unavailable)"),
+            Reject::Superseded { by } => {
+                write!(f, "a stale motion command: the stop with id {} came after it", by.0)
+            }
         }
     }
 }

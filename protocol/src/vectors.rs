@@ -5,7 +5,7 @@ use crate::msg::*;
 use crate::units::*;
 
 /// `(name, direction, envelope)` for every vector in WIRE.md.
-pub fn all() -> [(&'static str, Vector); 8] {
+pub fn all() -> [(&'static str, Vector); 10] {
     [
         ("hello", Vector::Down(Envelope { seq: Seq(0), msg: Downlink::Hello(Hello::ours()) })),
         (
@@ -61,6 +61,29 @@ pub fn all() -> [(&'static str, Vector); 8] {
                         min: -0.083_333_336,
                         max: 0.083_333_336,
                     }),
+                }),
+            }),
+        ),
+        (
+            "ack_superseded",
+            Vector::Up(Envelope {
+                seq: Seq(302),
+                msg: Uplink::Ack(Ack {
+                    id: CommandId(10),
+                    status: AckStatus::Rejected(Reject::Superseded { by: CommandId(12) }),
+                }),
+            }),
+        ),
+        (
+            "param",
+            Vector::Up(Envelope {
+                seq: Seq(303),
+                msg: Uplink::Param(ParamValue {
+                    id: ParamId(1),
+                    value: 25.0,
+                    min: 1.0,
+                    max: 100.0,
+                    writable: true,
                 }),
             }),
         ),

@@ -8,6 +8,49 @@ use protocol::params::{self, ParamInfo};
 use protocol::*;
 use std::collections::VecDeque;
 
+/// A deliberate breach of WIRE.md, for testing `station conformance` (each must be caught by
+/// the rule that names it). `--misbehave NAME` on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Misbehave {
+    /// A resent command id is executed again (and acked as if new).
+    DuplicateExec,
+    /// A `Stop` accepted while moving never gets its final `Done`.
+    NoFinalAck,
+    /// The link-loss watchdog latches after twice its time.
+    LateWatchdog,
+    /// The `HelloAck` carries a fingerprint other than the protocol's (and accepts).
+    LieFingerprint,
+    /// A `Drive` is executed while a failsafe is latched.
+    DriveInFailsafe,
+    /// A motion command with an id below the latest stop's is executed (no supersession).
+    NoSupersede,
+    /// `SetParam` is answered `Done` with no `Param`.
+    NoParamEcho,
+}
+
+impl Misbehave {
+    /// Every kind, with its command-line name.
+    pub const ALL: [(Misbehave, &'static str); 7] = [
+        (Misbehave::DuplicateExec, "duplicate-exec"),
+        (Misbehave::NoFinalAck, "no-final-ack"),
+        (Misbehave::LateWatchdog, "late-watchdog"),
+        (Misbehave::LieFingerprint, "lie-fingerprint"),
+        (Misbehave::DriveInFailsafe, "drive-in-failsafe"),
+        (Misbehave::NoSupersede, "no-supersede"),
+        (Misbehave::NoParamEcho, "no-param-echo"),
+    ];
+}
+
+impl std::str::FromStr for Misbehave {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Misbehave, String> {
+        Misbehave::ALL.iter().find(|(_, n)| *n == s).map(|(m, _)| *m).ok_or_else(|| {
+            let names: Vec<_> = Misbehave::ALL.iter().map(|(_, n)| *n).collect();
+            format!("unknown misbehaviour {s:?}; one of {}", names.join(", "))
+        })
+    }
+}
+
 /// Firmware limits and timings.
 #[derive(Debug, Clone)]
 pub struct FirmwareConfig {
@@ -31,6 +74,11 @@ pub struct FirmwareConfig {
     pub max_normal_force_n: f64,
     /// Wheel–wall adhesion μ.
     pub wheel_mu: f64,
+    /// The most telemetry the robot sends, Hz: a `SetParam` above it is applied as this and
+    /// the `Param` answer says so (none: no cap below the parameter's limit).
+    pub telemetry_rate_cap_hz: Option<f64>,
+    /// Deliberate breaches of WIRE.md (none in a correct robot).
+    pub misbehave: Vec<Misbehave>,
 }
 
 impl Default for FirmwareConfig {
@@ -46,6 +94,8 @@ impl Default for FirmwareConfig {
             max_compression_m: 0.060,
             max_normal_force_n: 5000.0,
             wheel_mu: 0.5,
+            telemetry_rate_cap_hz: None,
+            misbehave: Vec::new(),
         }
     }
 }
@@ -100,6 +150,9 @@ pub struct Firmware {
     seen: VecDeque<(CommandId, AckStatus)>,
     /// A `Stop` waiting for standstill to report `Done`.
     pending_stop: Option<CommandId>,
+    /// The session's latest `Stop` or `EmergencyStop` id: a motion command with a lower id is
+    /// stale and refused `Superseded` (WIRE.md, "Order and supersession").
+    last_stop: Option<CommandId>,
     /// How long the wheels have been turning without the robot moving, s.
     stalled_s: f64,
     /// `Boot` has been reported.
@@ -128,6 +181,7 @@ impl Firmware {
             next_heartbeat: Micros(0),
             seen: VecDeque::with_capacity(REMEMBERED_COMMANDS),
             pending_stop: None,
+            last_stop: None,
             stalled_s: 0.0,
             boot_reported: false,
             counters: FirmwareCounters::default(),
@@ -144,6 +198,10 @@ impl Firmware {
         self.failsafes
     }
 
+    fn misbehaves(&self, m: Misbehave) -> bool {
+        self.cfg.misbehave.contains(&m)
+    }
+
     /// An accepted handshake on the current link.
     pub fn handshaken(&self) -> bool {
         self.session
@@ -158,11 +216,17 @@ impl Firmware {
     pub fn on_frame(&mut self, now: Micros, env: Envelope<Downlink>, out: &mut Vec<Uplink>) {
         match env.msg {
             Downlink::Hello(hello) => {
-                let ack = HelloAck::answer(&hello);
+                let mut ack = HelloAck::answer(&hello);
+                if self.misbehaves(Misbehave::LieFingerprint) {
+                    ack.schema = Fingerprint(ack.schema.0 ^ 1);
+                }
                 if ack.accepted {
                     self.session = true;
                     self.seen.clear();
+                    // A stop still coming to a stand goes on, but its final ack belongs to the
+                    // ended session and is not sent in this one.
                     self.pending_stop = None;
+                    self.last_stop = None;
                     // A handshake is a sign of life: restart the watchdog from here.
                     self.last_station_heartbeat = Some(now);
                     self.next_telemetry = now;
@@ -194,13 +258,38 @@ impl Firmware {
     }
 
     fn on_command(&mut self, now: Micros, id: CommandId, command: Command, out: &mut Vec<Uplink>) {
-        if let Some(&(_, status)) = self.seen.iter().find(|(seen, _)| *seen == id) {
+        if let Some(&(_, status)) = self.seen.iter().find(|(seen, _)| *seen == id)
+            && !self.misbehaves(Misbehave::DuplicateExec)
+        {
             self.counters.duplicates += 1;
+            // A resent GetParam/SetParam repeats its Param (the value now) before the ack.
+            if let Command::GetParam { id: p } | Command::SetParam { id: p, .. } = command
+                && let Ok(v) = self.param(p)
+            {
+                out.push(Uplink::Param(v));
+            }
             out.push(Uplink::Ack(Ack { id, status }));
             self.event(now, Severity::Info, EventKind::DuplicateCommand { id }, out);
             return;
         }
-        let status = match self.execute(now, id, command, out) {
+        // Refusals in this order: superseded, out of range, failsafe (WIRE.md).
+        let starts_motion = match command {
+            Command::Drive { .. } => true,
+            Command::SetArm { rpm } => rpm != 0.0,
+            Command::SetJet { on, .. } => on,
+            _ => false,
+        };
+        let stale = self.last_stop.filter(|stop| starts_motion && id.0 < stop.0);
+        let result = match stale {
+            Some(by) if !self.misbehaves(Misbehave::NoSupersede) => Err(Reject::Superseded { by }),
+            _ => self.execute(now, id, command, out),
+        };
+        if matches!(command, Command::Stop | Command::EmergencyStop)
+            && self.last_stop.is_none_or(|s| id.0 > s.0)
+        {
+            self.last_stop = Some(id);
+        }
+        let status = match result {
             Ok(status) => {
                 self.counters.executed += 1;
                 status
@@ -244,9 +333,16 @@ impl Firmware {
         match command {
             Command::Drive { velocity_m_s } => {
                 let v = in_range(Field::VelocityMS, velocity_m_s, -cfg.max_speed_m_s, cfg.max_speed_m_s)?;
-                self.motion_allowed()?;
+                if !self.misbehaves(Misbehave::DriveInFailsafe) {
+                    self.motion_allowed()?;
+                }
                 self.plant.drive(v);
-                self.pending_stop = None;
+                // A stop still coming to a stand is overtaken by the newer drive: it ends now.
+                if let Some(stop) = self.pending_stop.take() {
+                    let status = AckStatus::Rejected(Reject::Superseded { by: id });
+                    self.remember(stop, status);
+                    out.push(Uplink::Ack(Ack { id: stop, status }));
+                }
                 self.set_mode(now, if v == 0.0 { Mode::Stopping } else { Mode::Driving }, out);
                 Ok(AckStatus::Done)
             }
@@ -345,7 +441,7 @@ impl Firmware {
                 )?;
                 if !centre_rad.is_finite() {
                     return Err(Reject::OutOfRange {
-                        field: Field::BendCurvature,
+                        field: Field::BendCentreRad,
                         value: centre_rad,
                         min: 0.0,
                         max: std::f32::consts::TAU,
@@ -367,12 +463,16 @@ impl Firmware {
                 let v = in_range(Field::ParamValue, value, f64::from(current.min), f64::from(current.max))?;
                 match id {
                     params::LINK_TIMEOUT_S => self.cfg.link_timeout_s = v,
-                    params::TELEMETRY_RATE_HZ => self.cfg.telemetry_rate_hz = v,
+                    params::TELEMETRY_RATE_HZ => {
+                        self.cfg.telemetry_rate_hz = self.cfg.telemetry_rate_cap_hz.map_or(v, |cap| v.min(cap))
+                    }
                     params::MAX_ACCEL_M_S2 => self.cfg.max_accel_m_s2 = v,
                     params::WHEEL_MU => self.cfg.wheel_mu = v,
                     _ => return Err(Reject::ReadOnlyParam { id }),
                 }
-                out.push(Uplink::Param(self.param(id)?));
+                if !self.misbehaves(Misbehave::NoParamEcho) {
+                    out.push(Uplink::Param(self.param(id)?));
+                }
                 Ok(AckStatus::Done)
             }
         }
@@ -424,7 +524,9 @@ impl Firmware {
 
         if let Some(last) = self.last_station_heartbeat {
             let silent = now.saturating_sub(last).as_secs_f64();
-            if silent > self.cfg.link_timeout_s && !self.failsafes.contains(Failsafes::LINK_LOSS) {
+            let timeout_s =
+                self.cfg.link_timeout_s * if self.misbehaves(Misbehave::LateWatchdog) { 2.0 } else { 1.0 };
+            if silent > timeout_s && !self.failsafes.contains(Failsafes::LINK_LOSS) {
                 self.raise(now, Failsafes::LINK_LOSS, out);
             }
         }
@@ -447,7 +549,9 @@ impl Firmware {
 
         if self.plant.velocity_m_s == 0.0 && self.plant.target_velocity_m_s == 0.0 {
             self.plant.brake = true;
-            if let Some(id) = self.pending_stop.take() {
+            if let Some(id) = self.pending_stop.take()
+                && !self.misbehaves(Misbehave::NoFinalAck)
+            {
                 self.remember(id, AckStatus::Done);
                 if self.session {
                     out.push(Uplink::Ack(Ack { id, status: AckStatus::Done }));
@@ -480,7 +584,7 @@ impl Firmware {
         let new = f.difference(self.failsafes);
         self.failsafes = self.failsafes.union(f);
         self.plant.halt();
-        self.pending_stop = None;
+        // A stop in progress ends `Done` once the robot stands (WIRE.md F2): on the next tick.
         self.set_mode(now, Mode::Failsafe, out);
         if !new.is_empty() {
             self.event(now, Severity::Critical, EventKind::FailsafeRaised { failsafes: new }, out);

@@ -92,6 +92,15 @@ struct Args {
     /// Fault: the leak sensor is wet.
     #[arg(long)]
     leak: bool,
+    /// The firmware applies at most this telemetry rate, Hz, whatever `SetParam` asks within
+    /// the limits (a robot that clamps to its line's budget; its `Param` answer says so).
+    #[arg(long)]
+    telemetry_cap_hz: Option<f64>,
+    /// Break a rule of WIRE.md on purpose, to test `station conformance`: duplicate-exec,
+    /// no-final-ack, late-watchdog, lie-fingerprint, drive-in-failsafe, no-supersede,
+    /// no-param-echo; repeatable.
+    #[arg(long)]
+    misbehave: Vec<robot_stub::firmware::Misbehave>,
 }
 
 impl Args {
@@ -173,6 +182,8 @@ async fn serve(args: Args) -> anyhow::Result<()> {
     let cfg = FirmwareConfig {
         telemetry_rate_hz: args.telemetry_hz,
         link_timeout_s: args.link_timeout_s,
+        telemetry_rate_cap_hz: args.telemetry_cap_hz,
+        misbehave: args.misbehave.clone(),
         ..Default::default()
     };
     let profile = match &args.profile {

@@ -4,8 +4,13 @@
 //! station, anything in tests).
 //!
 //! Invariant: a command ends exactly once — done, rejected with the robot's reason, failed
-//! after its tries, or failed because the link went down — and a resend reuses its id, so the
-//! robot executes it at most once.
+//! after its tries, superseded by a later stop, or failed because the link went down — and a
+//! resend reuses its id, so the robot executes it at most once.
+//!
+//! Invariant (WIRE.md v3, "Order and supersession"): ids strictly increase, and a `Stop` or
+//! `EmergencyStop` ends every motion command with a lower id still in the table as
+//! `superseded`: none is sent again after the stop. At most `max_tries` frames go out for an
+//! unanswered id, stops included; status queries of accepted commands are counted apart.
 
 use protocol::{Ack, AckStatus, Command, CommandFrame, CommandId, Reject};
 use serde::Serialize;
@@ -36,6 +41,13 @@ pub enum CommandResult {
     },
     /// The link went down before a final answer (not resent into a new session).
     LinkLost,
+    /// A later stop overtook it (it is never sent again), or the robot refused it as stale
+    /// (`Rejected(Superseded)`): nothing of it was executed after the stop.
+    Superseded {
+        /// The id of the command that overtook it.
+        #[serde(skip)]
+        by: CommandId,
+    },
 }
 
 impl CommandResult {
@@ -47,6 +59,7 @@ impl CommandResult {
             CommandResult::NoAnswer { .. } => "no_answer",
             CommandResult::Unfinished { .. } => "unfinished",
             CommandResult::LinkLost => "link_lost",
+            CommandResult::Superseded { .. } => "superseded",
         }
     }
 }
@@ -62,6 +75,9 @@ impl std::fmt::Display for CommandResult {
                 write!(f, "accepted but not finished within {after_s:.1} s")
             }
             CommandResult::LinkLost => f.write_str("the link went down before the robot answered"),
+            CommandResult::Superseded { by } => {
+                write!(f, "superseded by the later command {}: never executed after it", by.0)
+            }
         }
     }
 }
@@ -93,6 +109,17 @@ pub const FINISH_PRELOAD_S: f64 = 90.0;
 pub const FINISH_STOP_S: f64 = 30.0;
 /// [`finish_deadline_s`] of every other command.
 pub const FINISH_OTHER_S: f64 = 10.0;
+
+/// A command that sets something moving: `Drive` at any speed, `SetArm` with rpm ≠ 0, `SetJet`
+/// on. A stop supersedes these (WIRE.md v3).
+pub fn starts_motion(c: &Command) -> bool {
+    match c {
+        Command::Drive { .. } => true,
+        Command::SetArm { rpm } => *rpm != 0.0,
+        Command::SetJet { on, .. } => *on,
+        _ => false,
+    }
+}
 
 /// Timing and limits.
 #[derive(Debug, Clone, Copy)]
@@ -140,6 +167,8 @@ pub struct TableStats {
     pub unfinished: u64,
     /// Ended by a link loss.
     pub link_lost: u64,
+    /// Ended superseded by a later stop (here, or refused as stale by the robot).
+    pub superseded: u64,
 }
 
 struct Pending<T> {
@@ -219,13 +248,26 @@ impl<T> CommandTable<T> {
         self.pending.len()
     }
 
-    /// Register a command; returns the frame to send now.
-    pub fn submit(&mut self, now_s: f64, command: Command, token: T) -> CommandFrame {
+    /// Register a command; returns the frame to send now and, for a stop, the motion
+    /// commands it supersedes (ended here: none of them is sent again).
+    pub fn submit(&mut self, now_s: f64, command: Command, token: T) -> (CommandFrame, Vec<(T, CommandResult)>) {
         let id = CommandId(self.next);
-        self.next = self.next.wrapping_add(1).max(1);
+        // Ids strictly increase within a session; a table lives for the station's life, so
+        // they increase across sessions too (u32: 13 years at 10 commands a second).
+        self.next = self.next.saturating_add(1);
+        let mut superseded = Vec::new();
+        if matches!(command, Command::Stop | Command::EmergencyStop) {
+            let stale: Vec<CommandId> =
+                self.pending.iter().filter(|(_, p)| starts_motion(&p.command)).map(|(k, _)| *k).collect();
+            for k in stale {
+                let p = self.pending.remove(&k).expect("present");
+                self.stats.superseded += 1;
+                superseded.push((p.token, CommandResult::Superseded { by: id }));
+            }
+        }
         self.pending.insert(id, Pending { command, token, tries: 1, last_sent_s: now_s, accepted: None });
         self.stats.submitted += 1;
-        CommandFrame { id, command }
+        (CommandFrame { id, command }, superseded)
     }
 
     /// An ack arrived; returns the command's token and result if it is final.
@@ -246,6 +288,10 @@ impl<T> CommandTable<T> {
                 self.stats.done += 1;
                 CommandResult::Done
             }
+            AckStatus::Rejected(Reject::Superseded { by }) => {
+                self.stats.superseded += 1;
+                CommandResult::Superseded { by }
+            }
             AckStatus::Rejected(reason) => {
                 self.stats.rejected += 1;
                 CommandResult::Rejected { reason }
@@ -263,10 +309,9 @@ impl<T> CommandTable<T> {
         let floor_s = self.cfg.ack_timeout_s;
         let stop = |c: &Command| matches!(c, Command::Stop | Command::EmergencyStop);
         let resend_s = |c: &Command| if stop(c) { floor_s } else { ack_timeout_s };
+        // The same budget for every id (WIRE.md): a stop that ran out of it ends `no_answer`
+        // and the control core sends a new stop, with a new id.
         let max_tries = self.cfg.max_tries;
-        let tries_for = |c: &Command| {
-            if stop(c) { (f64::from(max_tries) * ack_timeout_s / floor_s).ceil() as u32 } else { max_tries }
-        };
         let mut resend = Vec::new();
         let mut expired = Vec::new();
         for (id, p) in self.pending.iter_mut() {
@@ -283,10 +328,9 @@ impl<T> CommandTable<T> {
                 }
                 Some(_) => {}
                 // A stop is resent at the short timeout whatever the round trip (a lost e-stop
-                // frame must not wait seconds; the robot knows a resent id), for as long as any
-                // other command would be.
+                // frame must not wait seconds; the robot knows a resent id).
                 None if now_s - p.last_sent_s >= resend_s(&p.command) => {
-                    if p.tries >= tries_for(&p.command) {
+                    if p.tries >= max_tries {
                         expired.push((*id, CommandResult::NoAnswer { tries: p.tries }));
                     } else {
                         p.tries += 1;
@@ -331,10 +375,10 @@ mod tests {
     #[test]
     fn a_command_ends_once_done_rejected_unanswered_or_lost() {
         let mut t = CommandTable::new(TableConfig { max_tries: 3, ..TableConfig::default() });
-        let a = t.submit(0.0, Command::Stop, "a").id;
-        let b = t.submit(0.0, Command::Stop, "b").id;
-        let c = t.submit(0.0, Command::Stop, "c").id;
-        let d = t.submit(0.0, Command::Stop, "d").id;
+        let a = t.submit(0.0, Command::Stop, "a").0.id;
+        let b = t.submit(0.0, Command::Stop, "b").0.id;
+        let c = t.submit(0.0, Command::Stop, "c").0.id;
+        let d = t.submit(0.0, Command::Stop, "d").0.id;
         // (Answers within 10 ms: a fast link, so the ack timeout stays at its floor.)
         assert_eq!(t.on_ack(0.01, &ack(a, AckStatus::Done)), Some(("a", CommandResult::Done)));
         assert_eq!(t.on_ack(0.02, &ack(a, AckStatus::Done)), None, "a late duplicate ack is ignored");
@@ -354,7 +398,7 @@ mod tests {
         assert!(r3.is_empty());
         assert_eq!(f3, [("c", CommandResult::NoAnswer { tries: 3 })]);
         assert_eq!(t.on_ack(1.0, &ack(d, AckStatus::Done)), Some(("d", CommandResult::Done)));
-        let e = t.submit(2.0, Command::Stop, "e");
+        let (e, _) = t.submit(2.0, Command::Stop, "e");
         assert!(e.id.0 > d.0, "ids keep increasing");
         assert_eq!(t.fail_all(), [("e", CommandResult::LinkLost)]);
         assert_eq!(t.in_flight(), 0);
@@ -385,7 +429,7 @@ mod tests {
     #[test]
     fn an_accepted_command_that_never_finishes_fails_after_its_deadline() {
         let mut t = CommandTable::new(TableConfig::default());
-        let a = t.submit(0.0, Command::Stop, ()).id;
+        let a = t.submit(0.0, Command::Stop, ()).0.id;
         t.on_ack(0.1, &ack(a, AckStatus::Accepted));
         // Asked about once a second, never failed before the stop's deadline.
         let (queries, ended) = poll_until(&mut t, 0.15, 0.1 + FINISH_STOP_S - 0.1);
@@ -402,7 +446,7 @@ mod tests {
     #[test]
     fn in_progress_extends_the_deadline_and_a_lost_done_is_recovered_by_a_status_query() {
         let mut t = CommandTable::new(TableConfig::default());
-        let a = t.submit(0.0, Command::SetArm { rpm: 20.0 }, "a").id;
+        let a = t.submit(0.0, Command::SetArm { rpm: 20.0 }, "a").0.id;
         t.on_ack(0.05, &ack(a, AckStatus::Accepted));
         // InProgress every 5 s for 60 s: six times the plain deadline, never failed.
         let mut now = 0.05;
@@ -435,13 +479,13 @@ mod tests {
         let rto = t.ack_timeout_s();
         assert!(rto > 1.4 && rto <= ACK_TIMEOUT_MAX_S, "{rto}");
         // A command over that link is not resent before its ack can be back, and ends done.
-        let a = t.submit(0.0, Command::SetArm { rpm: 20.0 }, ()).id;
+        let a = t.submit(0.0, Command::SetArm { rpm: 20.0 }, ()).0.id;
         let (resent, ended) = poll_until(&mut t, 0.05, 1.4);
         assert!(resent.is_empty() && ended.is_empty(), "{resent:?} {ended:?}");
         assert_eq!(t.on_ack(1.4, &ack(a, AckStatus::Done)), Some(((), CommandResult::Done)));
         assert_eq!(t.stats().resends, 0);
         // An e-stop is resent at the short timeout all the same, and given as long as others.
-        let e = t.submit(2.0, Command::EmergencyStop, ()).id;
+        let e = t.submit(2.0, Command::EmergencyStop, ()).0.id;
         let (resent, ended) = poll_until(&mut t, 2.05, 3.0);
         assert!(resent.len() >= 3 && resent.iter().all(|f| f.id == e) && ended.is_empty(), "{resent:?}");
         assert_eq!(t.on_ack(3.4, &ack(e, AckStatus::Done)), Some(((), CommandResult::Done)));
@@ -459,5 +503,57 @@ mod tests {
                 target: protocol::PreloadTarget::CompressionM(0.05)
             }) >= 60.0
         );
+    }
+
+    /// Issue 23, finding 1: a drive the robot had not answered was resent after an
+    /// acknowledged stop, and the robot (which had never seen its id) drove. A stop ends every
+    /// lower motion command at once, and none is sent again.
+    #[test]
+    fn a_stop_supersedes_every_lower_motion_command_and_nothing_of_them_is_sent_again() {
+        let mut t = CommandTable::new(TableConfig::default());
+        let drive = t.submit(0.0, Command::Drive { velocity_m_s: 0.0167 }, "drive").0.id;
+        let arm = t.submit(0.0, Command::SetArm { rpm: 20.0 }, "arm").0.id;
+        let arm_off = t.submit(0.0, Command::SetArm { rpm: 0.0 }, "arm_off").0.id;
+        let bend = t.submit(0.0, Command::SetBend { curvature_per_m: 0.0, centre_rad: 0.0 }, "bend").0.id;
+        let (stop, ended) = t.submit(0.1, Command::Stop, "stop");
+        assert!(stop.id.0 > drive.0 && stop.id.0 > arm.0, "ids strictly increase");
+        assert_eq!(
+            ended,
+            [("drive", CommandResult::Superseded { by: stop.id }), ("arm", CommandResult::Superseded { by: stop.id })]
+        );
+        assert_eq!(t.on_ack(0.15, &ack(stop.id, AckStatus::Done)), Some(("stop", CommandResult::Done)));
+        // Three seconds on: only what does not move anything is resent; never the drive.
+        let (resent, _) = poll_until(&mut t, 0.2, 3.0);
+        assert!(resent.iter().all(|f| f.id == arm_off || f.id == bend), "{resent:?}");
+        assert!(!resent.iter().any(|f| matches!(f.command, Command::Drive { .. })));
+        // A late ack of the superseded drive is no news.
+        assert_eq!(t.on_ack(3.1, &ack(drive, AckStatus::Done)), None);
+        assert_eq!(t.stats().superseded, 2);
+        // The robot's own refusal of a stale command is the same outcome.
+        let d2 = t.submit(4.0, Command::Drive { velocity_m_s: 0.01 }, "d2").0.id;
+        let refused = ack(d2, AckStatus::Rejected(Reject::Superseded { by: CommandId(d2.0 + 1) }));
+        assert_eq!(t.on_ack(4.01, &refused), Some(("d2", CommandResult::Superseded { by: CommandId(d2.0 + 1) })));
+    }
+
+    /// Issue 23, finding 2: one stop id went out in 12–13 frames after a late handshake (the
+    /// round trip had raised the ack timeout, and a stop's budget grew with it). Every id gets
+    /// at most `max_tries` frames, however slow the round trip.
+    #[test]
+    fn no_id_goes_out_in_more_than_max_tries_frames_however_slow_the_round_trip() {
+        let mut t = CommandTable::new(TableConfig::default());
+        // A handshake answered 0.8 s late, then nothing more from the robot.
+        t.observe_rtt(0.8);
+        assert!(t.ack_timeout_s() > 2.0);
+        let mut frames: std::collections::BTreeMap<CommandId, u32> = Default::default();
+        for c in [Command::Stop, Command::EmergencyStop, Command::SetArm { rpm: 0.0 }, Command::GetParam { id: protocol::ParamId(1) }] {
+            *frames.entry(t.submit(0.0, c, ()).0.id).or_default() += 1;
+        }
+        let (resent, ended) = poll_until(&mut t, 0.05, 30.0);
+        for f in &resent {
+            *frames.entry(f.id).or_default() += 1;
+        }
+        assert!(frames.values().all(|n| *n == MAX_TRIES), "frames per id: {frames:?}");
+        assert_eq!(ended.len(), 4);
+        assert!(ended.iter().all(|(_, r)| *r == CommandResult::NoAnswer { tries: MAX_TRIES }), "{ended:?}");
     }
 }

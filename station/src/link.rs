@@ -209,6 +209,8 @@ pub struct LinkHandle {
     pub telemetry: watch::Receiver<Option<TelemetrySample>>,
     /// The robot's parameters as last reported (`Param` answers), by wire id.
     pub params: watch::Receiver<std::collections::BTreeMap<u16, ParamValue>>,
+    /// The same, to drop a value that a command will bring afresh.
+    params_tx: std::sync::Arc<watch::Sender<std::collections::BTreeMap<u16, ParamValue>>>,
     /// Commands to the robot.
     commands: mpsc::Sender<CommandRequest>,
     /// Heartbeat requests from the control loop.
@@ -245,6 +247,13 @@ impl LinkHandle {
         rx
     }
 
+    /// Drop the cached value of a parameter (before a command that must bring a fresh one).
+    pub fn forget_param(&self, id: ParamId) {
+        self.params_tx.send_modify(|m| {
+            m.remove(&id.0);
+        });
+    }
+
     /// Subscribe to the robot's events.
     pub fn robot_events(&self) -> broadcast::Receiver<Event> {
         self.events.subscribe()
@@ -268,6 +277,7 @@ pub fn start(
         watch::channel(LinkStatus { transport: connector.describe(), ..Default::default() });
     let (telemetry_tx, telemetry) = watch::channel(None);
     let (params_tx, params) = watch::channel(Default::default());
+    let params_tx = std::sync::Arc::new(params_tx);
     let (commands, commands_rx) = mpsc::channel(64);
     let (beats, beats_rx) = mpsc::channel(4);
     let (events, _) = broadcast::channel(256);
@@ -279,7 +289,7 @@ pub fn start(
         clock,
         status: status_tx,
         telemetry: telemetry_tx,
-        params: params_tx,
+        params: params_tx.clone(),
         shutdown,
         commands_rx,
         beats_rx,
@@ -287,7 +297,7 @@ pub fn start(
         tap: tap_rx,
     }
     .run();
-    (LinkHandle { status, telemetry, params, commands, beats, events, tap: std::sync::Arc::new(tap) }, task)
+    (LinkHandle { status, telemetry, params, params_tx, commands, beats, events, tap: std::sync::Arc::new(tap) }, task)
 }
 
 struct Link {
@@ -296,7 +306,7 @@ struct Link {
     clock: Clock,
     status: watch::Sender<LinkStatus>,
     telemetry: watch::Sender<Option<TelemetrySample>>,
-    params: watch::Sender<std::collections::BTreeMap<u16, ParamValue>>,
+    params: std::sync::Arc<watch::Sender<std::collections::BTreeMap<u16, ParamValue>>>,
     shutdown: CancellationToken,
     /// Commands in flight, across sessions (ids keep increasing).
     table: CommandTable<oneshot::Sender<CommandResult>>,
@@ -432,8 +442,10 @@ impl Link {
                     None => return Err(SessionEnd::Lost("closed during handshake".into())),
                     Some(Err(e)) => return Err(SessionEnd::Lost(format!("read failed: {e}"))),
                     Some(Ok(Ok(Envelope { msg: Uplink::HelloAck(ack), .. }))) => {
-                        // The first round trip: the commands sent at once after the handshake
-                        // (the restored preload, …) already wait as long as the link needs.
+                        // The connection's first round trip, one of the estimator's three
+                        // sources (WIRE.md, "Resends"): the commands sent at once after the
+                        // handshake (the restored preload, …) already wait as long as the link
+                        // needs.
                         self.table.observe_rtt(clock.now().saturating_sub(hello_at).as_secs_f64());
                         break ack;
                     }
@@ -482,7 +494,11 @@ impl Link {
                     self.beat(framed, &mut beats, &mut next_ping).await?;
                 }
                 Some((command, reply)) = self.commands_rx.recv() => {
-                    let frame = self.table.submit(self.clock.now().as_secs_f64(), command, reply);
+                    let (frame, superseded) = self.table.submit(self.clock.now().as_secs_f64(), command, reply);
+                    for (reply, result) in superseded {
+                        tracing::info!("{result}");
+                        let _ = reply.send(result);
+                    }
                     self.send(framed, Downlink::Command(frame)).await?;
                 }
                 _ = watchdog.tick() => {

@@ -178,6 +178,14 @@ pub struct ControlJson {
     /// ahead (`null` before telemetry carries them).
     #[schema(value_type = Option<Object>)]
     pub power: Option<crate::control::PowerState>,
+    /// Motion by hand that stops unless its client renews it: `kind` (`drive`, `winch`),
+    /// `client`, `expires_in_s`, `hold_s`.
+    #[schema(value_type = Vec<Object>)]
+    pub hand_motion: Vec<crate::control::HandMotion>,
+    /// The latest motion by hand the station stopped because its client went away: `kind`
+    /// (`manual_drive_expired`, `manual_winch_expired`), `reason`, `at_s` (station clock).
+    #[schema(value_type = Option<Object>)]
+    pub hand_ended: Option<crate::control::HandEnded>,
 }
 
 /// An active alarm.
@@ -254,6 +262,8 @@ impl From<&Snapshot> for ControlJson {
                 WinchMode::Manual(v) => WinchModeJson::Manual(v),
             },
             power: s.power,
+            hand_motion: s.hand.clone(),
+            hand_ended: s.hand_ended.clone(),
             traction: s.traction.map(|t| TractionJson {
                 chainage_m: t.chainage_m,
                 available_n: t.available_n,

@@ -65,7 +65,7 @@ fn check(case: Case, expected: impl Fn(WinchSetpoint) -> bool, what: &str) {
     });
     // The mode is set with a drive answering and the robot stopped, as the core demands.
     outs.extend(core.step(0.0, reading.clone()));
-    outs.extend(core.step(0.0, Input::Operator(Operator::Winch(case.mode))));
+    outs.extend(core.step(0.0, Input::Operator(Operator::Winch { mode: case.mode, hold: None })));
     if case.returning {
         outs.extend(
             core.step(0.0, Input::Operator(Operator::StartMission(vec![Step::Return { speed_m_s: 0.08 }]))),

@@ -51,7 +51,7 @@ fn commands_since(h: &Lockstep, from_s: f64) -> Vec<(f64, Command)> {
 /// period of it, and stand still soon after.
 fn driving_by_hand_is_stopped_by(mut h: Lockstep, kind: AlarmKind, limit_s: f64) {
     let start_m = h.fw.plant.position_m;
-    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     let hit = h.run_until(limit_s, |h| raised(h, kind).is_some());
     let all: Vec<_> = h
         .log
@@ -103,7 +103,7 @@ fn low_margin_stops_a_robot_driven_by_hand_within_one_control_period() {
 #[test]
 fn an_emergency_stop_while_driving_by_hand_is_one_command_and_its_clear_clears_only_it() {
     let mut h = harness(Profile::level(), 50.0);
-    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     h.run_until(5.0, |_| false);
     assert!(h.fw.plant.velocity_m_s > 0.05, "driving");
     let t0 = h.now.as_secs_f64();
@@ -120,7 +120,7 @@ fn an_emergency_stop_while_driving_by_hand_is_one_command_and_its_clear_clears_o
     assert_eq!(kinds, [AlarmKind::EmergencyStop], "the robot's latch is the e-stop's, no second alarm");
 
     // Driving is refused while it holds, and nothing is sent.
-    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL });
+    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL, hold: None });
     let r = verdict.expect_err("refused while the e-stop holds");
     assert_eq!(r.code, "alarm_active");
     assert!(!outs.iter().any(|o| matches!(o, Output::Robot(Command::Drive { .. }))));
@@ -138,7 +138,7 @@ fn an_emergency_stop_while_driving_by_hand_is_one_command_and_its_clear_clears_o
         .collect();
     assert_eq!(clears, [Failsafes::EMERGENCY_STOP]);
     assert!(h.fw.failsafes().is_empty());
-    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     h.run_until(5.0, |_| false);
     assert!(h.fw.plant.velocity_m_s > 0.05, "driving again after the operator's clear and drive");
 }
@@ -150,7 +150,7 @@ fn a_reconnect_restores_the_operators_preload_arm_and_jet_but_never_motion() {
     operate(&mut h, Operator::Preload { frame: WheelFrame::Front, target: preload });
     operate(&mut h, Operator::Arm { rpm: 20.0 });
     operate(&mut h, Operator::Jet { on: true, pressure_pa: 1.0e7 });
-    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     h.run_until(5.0, |_| false);
     assert_eq!(h.fw.plant.arm_rpm, 20.0);
     // A cut long enough for the robot's own link-loss failsafe.
@@ -193,15 +193,15 @@ fn a_reconnect_restores_the_operators_preload_arm_and_jet_but_never_motion() {
 fn the_winch_cannot_be_locked_under_a_moving_robot_and_a_winch_fault_clear_resets_the_drive() {
     use station::control::{WinchMode, WinchReading};
     let mut h = harness(Profile::level(), 50.0);
-    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     h.run_until(5.0, |_| false);
-    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Winch(WinchMode::Lock));
+    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Winch { mode: WinchMode::Lock, hold: None });
     assert_eq!(verdict.expect_err("refused while moving").code, "robot_moving");
     assert!(!outs.iter().any(|o| matches!(o, Output::Winch(_))), "the winch is not touched: {outs:?}");
     operate(&mut h, Operator::Stop);
     h.run_until(10.0, |h| h.fw.plant.velocity_m_s == 0.0);
     h.run_until(1.0, |_| false);
-    operate(&mut h, Operator::Winch(WinchMode::Lock));
+    operate(&mut h, Operator::Winch { mode: WinchMode::Lock, hold: None });
 
     // A latched drive fault raises winch_fault; clearing it resets the drive's faults.
     let faulty = WinchReading { faults: robot_stub::winch::fault::WATCHDOG, ..h.winch_reading() };
@@ -218,7 +218,7 @@ fn the_winch_cannot_be_locked_under_a_moving_robot_and_a_winch_fault_clear_reset
 fn reversing_by_hand_stops_at_the_entrance_and_is_refused_there() {
     let mut h = harness(Profile::level(), 3.0);
     h.run_until(1.0, |_| false);
-    operate(&mut h, Operator::Drive { velocity_m_s: -FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: -FULL, hold: None });
     let stopped = h.run_until(120.0, |h| {
         h.log.iter().any(|(_, o)| matches!(o, Output::Notice { kind: "entrance_reached", .. }))
     });
@@ -227,10 +227,10 @@ fn reversing_by_hand_stops_at_the_entrance_and_is_refused_there() {
     assert_eq!(h.fw.plant.velocity_m_s, 0.0);
     let x = h.fw.plant.position_m;
     assert!(x > 0.2 && x <= 0.55, "stands at {x:.2} m, inside the pipe");
-    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: -FULL });
+    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: -FULL, hold: None });
     assert_eq!(verdict.expect_err("refused at the entrance").code, "at_entrance");
     assert!(!outs.iter().any(|o| matches!(o, Output::Robot(Command::Drive { .. }))));
-    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
 }
 
 /// Found trying the console: with `link_loss` latched and holding the robot, a new run was
@@ -271,22 +271,22 @@ fn a_new_run_is_refused_while_an_alarm_holds_the_robot_and_a_clear_never_starts_
 fn a_fixed_winch_speed_under_a_moving_robot_is_refused_and_without_a_drive_every_mode_is() {
     use station::control::{Input, WinchMode};
     let mut h = harness(Profile::level(), 50.0);
-    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     h.run_until(3.0, |_| false);
     for mode in [WinchMode::Manual(-2.0 / 60.0), WinchMode::Manual(0.1), WinchMode::Lock] {
-        let (verdict, _) = h.core.operate(h.now.as_secs_f64(), Operator::Winch(mode));
+        let (verdict, _) = h.core.operate(h.now.as_secs_f64(), Operator::Winch { mode: mode, hold: None });
         assert_eq!(verdict.expect_err("refused under a moving robot").code, "robot_moving", "{mode:?}");
     }
     assert_eq!(h.core.snapshot().winch_mode, WinchMode::Auto, "the winch still follows");
     operate(&mut h, Operator::Stop);
     h.run_until(5.0, |h| h.fw.plant.velocity_m_s == 0.0);
     h.run_until(1.0, |_| false);
-    operate(&mut h, Operator::Winch(WinchMode::Manual(0.1)));
+    operate(&mut h, Operator::Winch { mode: WinchMode::Manual(0.1), hold: None });
 
     let mut core = Core::new(ControlConfig::default(), Params::default(), Profile::level());
     core.step(0.0, Input::LinkUp);
     for mode in [WinchMode::Auto, WinchMode::Tension, WinchMode::Lock] {
-        let (verdict, _) = core.operate(0.1, Operator::Winch(mode));
+        let (verdict, _) = core.operate(0.1, Operator::Winch { mode: mode, hold: None });
         assert_eq!(verdict.expect_err("no drive to command").code, "no_winch", "{mode:?}");
     }
 }
@@ -298,7 +298,7 @@ fn a_fixed_winch_speed_under_a_moving_robot_is_refused_and_without_a_drive_every
 fn a_robot_restart_is_an_alarm_the_chainage_is_carried_over_and_motion_waits_for_the_operator() {
     let mut h = harness(Profile::level(), 50.0);
     h.fw.plant.odometry_m = 50.0;
-    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     h.run_until(20.0, |_| false);
     operate(&mut h, Operator::Stop);
     h.run_until(5.0, |h| h.fw.plant.velocity_m_s == 0.0);
@@ -320,13 +320,13 @@ fn a_robot_restart_is_an_alarm_the_chainage_is_carried_over_and_motion_waits_for
     let after = snap.traction.unwrap().chainage_m;
     assert!((after - before).abs() < 0.05, "chainage carried over: {before:.2} → {after:.2}");
     // Motion waits for the operator's confirmation.
-    let (verdict, _) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL });
+    let (verdict, _) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL, hold: None });
     assert_eq!(verdict.expect_err("held").code, "alarm_active");
     for (k, _, _) in h.core.snapshot().alarms {
         operate(&mut h, Operator::ClearAlarm(k, "chainage checked against the payout".into()));
     }
     h.run_until(2.0, |_| false);
-    operate(&mut h, Operator::Drive { velocity_m_s: FULL });
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     h.run_until(12.0, |_| false);
     let moved = h.core.snapshot().traction.unwrap().chainage_m;
     assert!(

@@ -17,6 +17,17 @@ pub enum Operator {
     Drive {
         /// m/s, positive into the pipe.
         velocity_m_s: f64,
+        /// Who drives by hand and how long the drive lasts unrenewed (`None`: until changed,
+        /// for the lockstep harness; the API always gives one).
+        hold: Option<Hold>,
+    },
+    /// The client renews its motion by hand (a console's button still held, another
+    /// `POST /robot/drive`): each of its hand motions lasts `hold_s` more.
+    Renew(Hold),
+    /// The client went away (its console's WebSocket closed): its motion by hand ends now.
+    EndHand {
+        /// The client (token name).
+        client: String,
     },
     /// Stop driving (pauses a running mission).
     Stop,
@@ -53,12 +64,27 @@ pub enum Operator {
     Abort,
     /// Clear an alarm (the operator's decision, with a reason).
     ClearAlarm(AlarmKind, String),
-    /// Winch mode.
-    Winch(WinchMode),
+    /// Winch mode; a hand-set line speed (`Manual`) lasts as long as its hold.
+    Winch {
+        /// The mode.
+        mode: WinchMode,
+        /// For `Manual`: who set it and how long it lasts unrenewed (`None`: until changed).
+        hold: Option<Hold>,
+    },
     /// Emergency stop.
     EmergencyStop,
     /// Plan with another pipeline profile (ignored while a mission is running or paused).
     Plan(Profile),
+}
+
+/// Motion by hand expires unless its client renews it (issue 23, item 7): a console closed
+/// with a drive button latched must not leave a 450 kg robot driving.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Hold {
+    /// The client: the token name that holds the lease.
+    pub client: String,
+    /// How long the motion lasts without a renewal, s (the API allows 0.1–10, default 1).
+    pub hold_s: f64,
 }
 
 /// Inputs of the core.

@@ -24,7 +24,7 @@ pub mod traction;
 use alarms::Active;
 pub use alarms::{Alarm, AlarmKind, AlarmPhase, Severity};
 pub use coordinator::WinchMode;
-pub use io::{Input, Operator, Output, Refusal};
+pub use io::{Hold, Input, Operator, Output, Refusal};
 
 use domain::model::Params;
 use domain::profile::Profile;
@@ -208,6 +208,42 @@ pub struct Snapshot {
     pub mission: Option<MissionProgress>,
     /// Power over the tether, from the latest telemetry.
     pub power: Option<PowerState>,
+    /// Motion by hand that lasts only while its client renews it.
+    pub hand: Vec<HandMotion>,
+    /// The latest motion by hand the core ended because its client went away.
+    pub hand_ended: Option<HandEnded>,
+}
+
+/// What is moving by hand, and until when without a renewal.
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
+pub struct HandMotion {
+    /// `drive` or `winch`.
+    pub kind: &'static str,
+    /// The client (token name) that must renew it.
+    pub client: String,
+    /// Seconds left before it is stopped.
+    pub expires_in_s: f64,
+    /// The hold it is renewed by, s.
+    pub hold_s: f64,
+}
+
+/// Motion by hand that the core ended, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
+pub struct HandEnded {
+    /// `manual_drive_expired` or `manual_winch_expired`.
+    pub kind: &'static str,
+    /// Plain words: what was stopped and why.
+    pub reason: String,
+    /// Station clock, s.
+    pub at_s: f64,
+}
+
+/// A hand motion's lease on the core's time.
+#[derive(Debug, Clone, PartialEq)]
+struct HandLease {
+    client: String,
+    hold_s: f64,
+    until_s: f64,
 }
 
 /// Power over the tether as the core sees it.
@@ -302,6 +338,12 @@ pub struct Core {
     reach: Option<(f64, Option<f64>)>,
     /// Power over the tether, from the latest telemetry.
     last_power: Option<PowerState>,
+    /// The hand drive's lease (none: no hand drive, or one without expiry).
+    hand_drive: Option<HandLease>,
+    /// The hand-set winch line speed's lease.
+    hand_winch: Option<HandLease>,
+    /// The latest hand motion ended for want of a renewal.
+    hand_ended: Option<HandEnded>,
 }
 
 impl Core {
@@ -343,6 +385,9 @@ impl Core {
             winch_locked_for_shutdown: false,
             reach: None,
             last_power: None,
+            hand_drive: None,
+            hand_winch: None,
+            hand_ended: None,
         }
     }
 
@@ -386,6 +431,18 @@ impl Core {
             winch_age_s: self.last_winch_at_s.map(|at| (self.now_s - at).max(0.0)),
             traction: self.last_traction,
             power: self.last_power,
+            hand: [("drive", &self.hand_drive), ("winch", &self.hand_winch)]
+                .into_iter()
+                .filter_map(|(kind, l)| {
+                    l.as_ref().map(|l| HandMotion {
+                        kind,
+                        client: l.client.clone(),
+                        expires_in_s: (l.until_s - self.now_s).max(0.0),
+                        hold_s: l.hold_s,
+                    })
+                })
+                .collect(),
+            hand_ended: self.hand_ended.clone(),
             alarms: self.alarms.iter().map(|(k, a)| (*k, a.severity, a.reason.clone())).collect(),
             blocking: self.blocking(),
             advice: self.advice(),
@@ -454,6 +511,7 @@ impl Core {
             other => {
                 let mut out = Vec::new();
                 self.input(now_s, other, &mut out);
+                self.expire_hand(now_s, None, &mut out);
                 self.repeat_alarms(now_s, &mut out);
                 self.act(now_s, &mut out);
                 out
@@ -467,6 +525,7 @@ impl Core {
     pub fn operate(&mut self, now_s: f64, op: Operator) -> (Result<(), Refusal>, Vec<Output>) {
         let mut out = Vec::new();
         let verdict = self.operator(now_s, op, &mut out);
+        self.expire_hand(now_s, None, &mut out);
         self.repeat_alarms(now_s, &mut out);
         self.act(now_s, &mut out);
         (verdict, out)
@@ -636,6 +695,9 @@ impl Core {
         }
 
         // Robot commands, only when they change.
+        if self.link_up && want.velocity_m_s == 0.0 {
+            self.send_velocity(now_s, 0.0, out);
+        }
         if self.link_up {
             let targets = self.preload_targets(x);
             for (i, frame) in [WheelFrame::Front, WheelFrame::Rear].into_iter().enumerate() {
@@ -665,18 +727,11 @@ impl Core {
                 out.push(Output::Robot(Command::SetBend { curvature_per_m: bend.0, centre_rad: bend.1 }));
                 self.sent_bend = Some(bend);
             }
-            if self.sent_velocity != Some(want.velocity_m_s) {
-                out.push(Output::Robot(if want.velocity_m_s == 0.0 {
-                    Command::Stop
-                } else {
-                    Command::Drive { velocity_m_s: want.velocity_m_s as f32 }
-                }));
-                self.sent_velocity = Some(want.velocity_m_s);
-                if want.velocity_m_s <= 0.0 {
-                    self.told_forward = None;
-                } else if self.told_forward.is_none_or(|(v, _)| v != want.velocity_m_s) {
-                    self.told_forward = Some((want.velocity_m_s, now_s));
-                }
+            // A stop goes before the arm and the jet, a drive after them: a stop supersedes
+            // the motion commands with lower ids (WIRE.md v3), so what the same step starts
+            // must come after it.
+            if want.velocity_m_s != 0.0 {
+                self.send_velocity(now_s, want.velocity_m_s, out);
             }
         } else {
             // A robot without a link stops on its own failsafe: the next drive starts it anew.
@@ -684,6 +739,59 @@ impl Core {
         }
 
         self.act_winch(want.winch_tension, out);
+    }
+
+    fn send_velocity(&mut self, now_s: f64, v: f64, out: &mut Vec<Output>) {
+        if self.sent_velocity != Some(v) {
+            out.push(Output::Robot(if v == 0.0 { Command::Stop } else { Command::Drive { velocity_m_s: v as f32 } }));
+            self.sent_velocity = Some(v);
+            if v <= 0.0 {
+                self.told_forward = None;
+            } else if self.told_forward.is_none_or(|(old, _)| old != v) {
+                self.told_forward = Some((v, now_s));
+            }
+        }
+    }
+
+    /// End motion by hand whose lease ran out (or, with `gone`, that client's at once): the
+    /// drive stops, a hand-set line speed becomes LOCK, and the notice says why.
+    pub(super) fn expire_hand(&mut self, now_s: f64, gone: Option<&str>, out: &mut Vec<Output>) {
+        // A lease outlives nothing it stood for.
+        if self.manual.velocity_m_s == 0.0 || self.mission_active() {
+            self.hand_drive = None;
+        }
+        if !matches!(self.winch_mode, WinchMode::Manual(_)) {
+            self.hand_winch = None;
+        }
+        let ends = |l: &Option<HandLease>| {
+            l.as_ref().is_some_and(|l| gone.map_or(now_s >= l.until_s, |c| c == l.client))
+        };
+        let why = |l: &HandLease| match gone {
+            Some(_) => format!("the console of {} closed its connection", l.client),
+            None => format!("{} did not renew it within {:.1} s", l.client, l.hold_s),
+        };
+        if ends(&self.hand_drive) {
+            let l = self.hand_drive.take().expect("checked");
+            let reason = format!(
+                "hand drive at {:.2} m/min stopped: {}",
+                self.manual.velocity_m_s * 60.0,
+                why(&l)
+            );
+            self.manual.velocity_m_s = 0.0;
+            out.push(Output::Notice { kind: "manual_drive_expired", text: reason.clone() });
+            self.hand_ended = Some(HandEnded { kind: "manual_drive_expired", reason, at_s: now_s });
+        }
+        if ends(&self.hand_winch) {
+            let l = self.hand_winch.take().expect("checked");
+            let speed = match self.winch_mode {
+                WinchMode::Manual(v) => v * 60.0,
+                _ => 0.0,
+            };
+            let reason = format!("hand-set line speed {speed:.2} m/min ended, winch locked: {}", why(&l));
+            self.winch_mode = WinchMode::Lock;
+            out.push(Output::Notice { kind: "manual_winch_expired", text: reason.clone() });
+            self.hand_ended = Some(HandEnded { kind: "manual_winch_expired", reason, at_s: now_s });
+        }
     }
 
     /// Preload targets (front, rear) for chainage `x`: the operator's while no mission runs,

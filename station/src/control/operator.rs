@@ -6,7 +6,7 @@ use super::alarms::{Alarm, AlarmKind, AlarmPhase, Severity};
 use super::io::{Operator, Output, Refusal};
 use super::mission::{Checkpoint, State};
 use super::traction::TractionMonitor;
-use super::{Core, ENTRANCE_M, MAX_SPEED_M_S, Manual, describe_preload, frame_index, names};
+use super::{Core, ENTRANCE_M, HandLease, MAX_SPEED_M_S, Manual, describe_preload, frame_index, names};
 use crate::commands::CommandResult;
 use protocol::{Command, Failsafes, Reject};
 
@@ -124,7 +124,7 @@ impl Core {
                 }
                 self.clear_on_robot(now_s, f, out);
             }
-            Operator::Winch(mode) => {
+            Operator::Winch { mode, hold } => {
                 // (Telemetry from before a link loss says nothing: the robot has stopped on its
                 // own failsafe, and the operator may need to brake or reel by hand.)
                 let moving = (self.link_up && self.last_telemetry.is_some_and(|t| t.speed_m_s.abs() > 0.005))
@@ -148,7 +148,30 @@ impl Core {
                     ));
                 }
                 self.winch_mode = mode;
+                self.hand_winch = match (mode, hold) {
+                    (WinchMode::Manual(v), Some(h)) if v != 0.0 => {
+                        Some(HandLease { until_s: now_s + h.hold_s, client: h.client, hold_s: h.hold_s })
+                    }
+                    _ => None,
+                };
             }
+            Operator::Renew(h) => {
+                let mut renewed = false;
+                for lease in [&mut self.hand_drive, &mut self.hand_winch].into_iter().flatten() {
+                    if lease.client == h.client {
+                        lease.hold_s = h.hold_s;
+                        lease.until_s = now_s + h.hold_s;
+                        renewed = true;
+                    }
+                }
+                if !renewed {
+                    return Err(Refusal::new(
+                        "no_hand_motion",
+                        format!("{} has no motion by hand to renew", h.client),
+                    ));
+                }
+            }
+            Operator::EndHand { client } => self.expire_hand(now_s, Some(&client), out),
             Operator::EmergencyStop => {
                 out.push(Output::Robot(Command::EmergencyStop));
                 self.estop_pending = true;
@@ -162,7 +185,7 @@ impl Core {
                     out,
                 );
             }
-            Operator::Drive { velocity_m_s } => {
+            Operator::Drive { velocity_m_s, hold } => {
                 by_hand("driving by hand")?;
                 let max = MAX_SPEED_M_S;
                 if !(velocity_m_s.is_finite() && velocity_m_s.abs() <= max + 1e-9) {
@@ -182,6 +205,12 @@ impl Core {
                     ));
                 }
                 self.manual.velocity_m_s = velocity_m_s;
+                self.hand_drive = match hold {
+                    Some(h) if velocity_m_s != 0.0 => {
+                        Some(HandLease { until_s: now_s + h.hold_s, client: h.client, hold_s: h.hold_s })
+                    }
+                    _ => None,
+                };
             }
             Operator::Stop => {
                 self.manual.velocity_m_s = 0.0;
@@ -274,10 +303,42 @@ impl Core {
         if result == CommandResult::Done {
             return;
         }
+        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
+        if let CommandResult::Superseded { .. } = result {
+            // A stop overtook it: the robot may have run it before the stop, never after. What
+            // it stood for by hand is dropped (the core never starts motion again on its own
+            // after a stop: a new operator command must ask); the state is sent again from
+            // what the core wants now, which for a hand motion is its off state.
+            match cmd {
+                Command::Drive { .. } => {
+                    if !running {
+                        self.manual.velocity_m_s = 0.0;
+                    }
+                    self.sent_velocity = None;
+                }
+                Command::SetArm { .. } => {
+                    if !running {
+                        self.manual.arm_rpm = 0.0;
+                    }
+                    self.sent_arm = None;
+                }
+                Command::SetJet { .. } => {
+                    if !running {
+                        self.manual.jet_pa = 0.0;
+                    }
+                    self.sent_jet = None;
+                }
+                _ => {}
+            }
+            return;
+        }
         let refused = matches!(result, CommandResult::Rejected { .. });
         match cmd {
             Command::Drive { velocity_m_s } => {
-                if refused && self.manual.velocity_m_s as f32 == velocity_m_s {
+                // A hand drive that failed in any way ends: its operator was told so, and the
+                // core does not drive again on its own (issue 23, finding 1). The robot's
+                // state is unknown, so a stop is sent. A mission's drive is sent again.
+                if (refused || !running) && self.manual.velocity_m_s as f32 == velocity_m_s {
                     self.manual.velocity_m_s = 0.0;
                 }
                 self.sent_velocity = None;

@@ -7,7 +7,7 @@ use super::auth::{Caller, LeaseHolder, Role};
 use super::error::{ApiJson, ApiPath};
 use super::{ApiError, AppState, ErrorBody, Outcome};
 use crate::commands::CommandResult;
-use crate::control::{AlarmKind, Operator, Refusal, WinchMode};
+use crate::control::{AlarmKind, Hold, Operator, Refusal, WinchMode};
 use crate::control_task::OpOutcome;
 use crate::store::{AuditRow, Record};
 use axum::Json;
@@ -110,6 +110,13 @@ fn robot_result(st: &AppState, command: Command, result: CommandResult) -> Resul
             code: reason.name().into(),
             reason: reason.to_string(),
             failsafes: reason.failsafes().names().collect(),
+        }),
+        // A later stop overtook it: nothing of it ran after the stop (409, as a refusal).
+        CommandResult::Superseded { .. } => Err(ApiError::RobotRefused {
+            command: name,
+            code: "superseded".into(),
+            reason: result.to_string(),
+            failsafes: Vec::new(),
         }),
         CommandResult::LinkLost if st.link.status.borrow().state != crate::link::LinkState::Up => {
             Err(ApiError::LinkDown)
@@ -236,6 +243,24 @@ pub struct Drive {
     /// m/min, positive into the pipe, |v| ≤ 5.
     #[schema(minimum = -5.0, maximum = 5.0)]
     velocity_m_min: f64,
+    /// How long the drive lasts unless renewed, s (default 1, 0.1–10): another
+    /// `POST /robot/drive`, or the WebSocket message `{"type": "hold"}`, renews it; without
+    /// one the robot is stopped (`manual_drive_expired` on `/status` and in the events).
+    #[schema(minimum = 0.1, maximum = 10.0)]
+    hold_s: Option<f64>,
+}
+
+/// The longest hold of a motion by hand, s.
+pub const HOLD_MAX_S: f64 = 10.0;
+/// The shortest, s.
+pub const HOLD_MIN_S: f64 = 0.1;
+/// The hold when none is given, s.
+pub const HOLD_DEFAULT_S: f64 = 1.0;
+
+/// The caller's hold: `hold_s` checked, or the default.
+pub(super) fn hold_of(who: &Caller, hold_s: Option<f64>) -> Result<Hold, ApiError> {
+    let hold_s = within("hold_s", hold_s.unwrap_or(HOLD_DEFAULT_S), HOLD_MIN_S, HOLD_MAX_S)?;
+    Ok(Hold { client: who.name.clone(), hold_s })
 }
 
 /// Drive at a signed speed (needs the lease; not while a mission runs).
@@ -251,7 +276,8 @@ async fn drive(
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         let v = within("velocity_m_min", b.velocity_m_min, -MAX_SPEED_M_MIN, MAX_SPEED_M_MIN)?;
-        through_core(&st, Operator::Drive { velocity_m_s: v / 60.0 }).await
+        let hold = hold_of(&who, b.hold_s)?;
+        through_core(&st, Operator::Drive { velocity_m_s: v / 60.0, hold: Some(hold) }).await
     })
     .await
 }
@@ -416,6 +442,10 @@ pub struct Winch {
     /// Line speed for `manual`, m/min, positive pays out (|v| ≤ 10).
     #[schema(minimum = -10.0, maximum = 10.0)]
     speed_m_min: Option<f64>,
+    /// For `manual`: how long the line speed lasts unless renewed, s (default 1, 0.1–10), as
+    /// `POST /robot/drive`'s; without a renewal the winch locks (`manual_winch_expired`).
+    #[schema(minimum = 0.1, maximum = 10.0)]
+    hold_s: Option<f64>,
 }
 
 /// Set the winch's mode and, in manual, its line speed (needs the lease).
@@ -450,7 +480,14 @@ async fn winch(
             (WinchModeName::Tension, None) => WinchMode::Tension,
             (WinchModeName::Lock, None) => WinchMode::Lock,
         };
-        through_core(&st, Operator::Winch(mode)).await
+        if b.hold_s.is_some() && !matches!(b.mode, WinchModeName::Manual) {
+            return Err(ApiError::BadValue {
+                field: "hold_s".into(),
+                expected: "no hold except in manual mode".into(),
+            });
+        }
+        let hold = hold_of(&who, b.hold_s)?;
+        through_core(&st, Operator::Winch { mode, hold: Some(hold) }).await
     })
     .await
 }

@@ -183,6 +183,7 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
         ("result=\"no_answer\"".to_owned(), c.no_answer as f64),
         ("result=\"unfinished\"".to_owned(), c.unfinished as f64),
         ("result=\"link_lost\"".to_owned(), c.link_lost as f64),
+        ("result=\"superseded\"".to_owned(), c.superseded as f64),
     ];
     metric(&mut out, "station_commands_total", "counter", "robot commands by final result", &cmds);
     metric(

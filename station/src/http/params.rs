@@ -46,8 +46,9 @@ fn to_json(info: &params::ParamInfo, v: &ParamValue) -> Param {
     }
 }
 
-/// Ask the robot for one parameter and read its answer.
+/// Ask the robot for one parameter and read its answer (the `Param` it sends before `Done`).
 async fn fetch(st: &AppState, info: &params::ParamInfo) -> Result<ParamValue, ApiError> {
+    st.link.forget_param(info.id);
     robot(st, Command::GetParam { id: info.id }).await?;
     st.link
         .params
@@ -114,9 +115,13 @@ async fn set(
             });
         }
         let v = super::control::within("value", b.value, f64::from(current.min), f64::from(current.max))?;
+        // The answer is the robot's value, never this request's: a robot may apply less than
+        // asked (its own clamping, WIRE.md v3 "Parameters"), and its `Param` may be lost. So
+        // the link's cached value is dropped, and read back from the robot after its `Done`.
+        st.link.forget_param(info.id);
         robot(&st, Command::SetParam { id: info.id, value: v as f32 }).await?;
-        let now = st.link.params.borrow().get(&info.id.0).copied().unwrap_or(current);
-        Ok(to_json(info, &now))
+        let applied = fetch(&st, info).await?;
+        Ok(to_json(info, &applied))
     })
     .await
 }

@@ -37,6 +37,10 @@ const BEARER_PROTOCOL: &str = "bearer.";
 /// sample came), `control` (the core's state, at most once per telemetry tick), `link` (link
 /// state, statistics and the telemetry's age, twice a second), `alarms` (as raised and
 /// cleared), `lease` (at connection and on change), `missed` (the client fell behind) (viewer).
+///
+/// A client sends `{"type": "hold", "hold_s": 1}` while its drive (or hand-set winch line
+/// speed) button is held: each renews that motion by hand for `hold_s` (default 1, 0.1–10;
+/// operator). When a socket that sent one closes, its client's motion by hand ends at once.
 #[utoipa::path(get, path = "/ws", tag = "status", params(WsQuery), security(()),
     responses((status = 101, description = "switching to the WebSocket protocol"),
         (status = 401, body = super::ErrorBody), (status = 422, body = super::ErrorBody)))]
@@ -53,7 +57,7 @@ async fn upgrade(
         let ws = ws.map_err(IntoResponse::into_response)?;
         Ok((ws, rate, protocol))
     });
-    let (ws, rate, protocol) = ws?;
+    let (ws, (rate, who), protocol) = ws?;
     let ws = match protocol {
         Some(p) => ws.protocols([p]),
         None => ws,
@@ -61,12 +65,16 @@ async fn upgrade(
     // The connection's place in the server's caps stays taken while the socket lives.
     Ok(ws.on_upgrade(move |socket| async move {
         let _slot = slot;
-        client(socket, st, rate).await
+        client(socket, st, rate, who).await
     }))
 }
 
 /// The caller's token (query or subprotocol) and the rate asked for.
-fn check(st: &AppState, q: &WsQuery, headers: &HeaderMap) -> Result<(f64, Option<String>), ApiError> {
+fn check(
+    st: &AppState,
+    q: &WsQuery,
+    headers: &HeaderMap,
+) -> Result<((f64, super::auth::Caller), Option<String>), ApiError> {
     let from_protocol = headers.get("sec-websocket-protocol").and_then(|v| v.to_str().ok()).and_then(|v| {
         v.split(',').map(str::trim).find_map(|p| p.strip_prefix(BEARER_PROTOCOL)).map(str::to_owned)
     });
@@ -78,10 +86,31 @@ fn check(st: &AppState, q: &WsQuery, headers: &HeaderMap) -> Result<(f64, Option
     if !(1.0..=50.0).contains(&rate) {
         return Err(ApiError::OutOfRange { field: "rate_hz".into(), value: rate, min: 1.0, max: 50.0 });
     }
-    Ok((rate, protocol))
+    Ok(((rate, who), protocol))
 }
 
-async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
+/// What a client may send.
+#[derive(Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+enum ClientMessage {
+    /// Renew the client's motion by hand.
+    Hold {
+        /// s, 0.1–10 (default 1).
+        hold_s: Option<f64>,
+    },
+}
+
+async fn client(socket: WebSocket, st: AppState, rate_hz: f64, who: super::auth::Caller) {
+    let mut held = false;
+    stream(socket, &st, rate_hz, &who, &mut held).await;
+    // The console went away (closed, crashed, its network gone): its motion by hand ends now,
+    // not when the hold runs out.
+    if held {
+        st.control.operator(crate::control::Operator::EndHand { client: who.name.clone() }).await;
+    }
+}
+
+async fn stream(mut socket: WebSocket, st: &AppState, rate_hz: f64, who: &super::auth::Caller, held: &mut bool) {
     let mut telemetry = st.link.telemetry.clone();
     let mut snapshot = st.control.snapshot.clone();
     let mut alarms = st.control.alarms.clone();
@@ -128,7 +157,8 @@ async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
                     let c = ControlJson::from(&s);
                     out.push(json!({ "type": "control", "link_up": c.link_up, "mission": c.mission,
                         "alarms": c.alarms, "blocking": c.blocking, "advice": c.advice, "traction": c.traction,
-                        "winch_mode": c.winch_mode, "power": c.power, "winch": WinchJson::from_snapshot(&s) }));
+                        "winch_mode": c.winch_mode, "power": c.power,
+                        "hand_motion": c.hand_motion, "hand_ended": c.hand_ended, "winch": WinchJson::from_snapshot(&s) }));
                 }
                 // The link's state and the sample's age twice a second (or every tick, if slower),
                 // so a client sees a stale link or stale telemetry without asking.
@@ -153,6 +183,21 @@ async fn client(mut socket: WebSocket, st: AppState, rate_hz: f64) {
             }
             incoming = socket.recv() => match incoming {
                 None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return,
+                Some(Ok(Message::Text(t))) => match serde_json::from_str::<ClientMessage>(&t) {
+                    Ok(ClientMessage::Hold { hold_s }) => {
+                        let hold = who
+                            .require(Role::Operator)
+                            .and_then(|()| super::control::hold_of(who, hold_s));
+                        match hold {
+                            Ok(h) => {
+                                *held = true;
+                                st.control.operator(crate::control::Operator::Renew(h)).await;
+                            }
+                            Err(e) => out.push(json!({ "type": "error", "error": e.to_string() })),
+                        }
+                    }
+                    Err(e) => out.push(json!({ "type": "error", "error": format!("unknown message: {e}") })),
+                },
                 Some(Ok(_)) => continue,
             },
         };
