@@ -8,6 +8,7 @@
 
 pub mod commands;
 pub mod config;
+pub mod conformance;
 pub mod control;
 pub mod control_task;
 pub mod http;

@@ -1,6 +1,7 @@
 //! `station`: parse the configuration (flags, environment, `--config` file), set up tracing,
 //! run until ctrl-c or SIGTERM. `station config check FILE` validates a file and exits;
-//! `station sync --to URL --archive DIR` copies finished runs to a fleet database.
+//! `station sync --to URL --archive DIR` copies finished runs to a fleet database;
+//! `station conformance --link LINK [--json]` checks a robot against WIRE.md.
 
 use station::config::LogFormat;
 use station::{Config, Station};
@@ -18,6 +19,9 @@ async fn main() -> anyhow::Result<()> {
             std::process::exit(1);
         }
         return Ok(());
+    }
+    if args.get(1).is_some_and(|a| a == "conformance") {
+        std::process::exit(conformance_command(&args[1..]).await);
     }
     if args.get(1).is_some_and(|a| a == "sync") {
         init_tracing(LogFormat::Text);
@@ -196,6 +200,43 @@ async fn sync_command(args: &[std::ffi::OsString]) -> i32 {
         Err(e) => {
             eprintln!("error: {e}");
             1
+        }
+    }
+}
+
+/// `station conformance`: a robot's firmware against WIRE.md's rules.
+#[derive(clap::Parser, Debug)]
+#[command(
+    name = "station conformance",
+    about = "Check a robot against protocol/WIRE.md: plays the station's side over the link, checks every rule a station can observe, prints a table (rule, section, result, evidence). Exit 0 only if no rule failed; 1 if one did; 2 if the link could not be opened. It drives the robot a few centimetres at up to 3 m/min and runs its arm briefly (jet off), and leaves it stopped."
+)]
+struct ConformanceArgs {
+    /// The robot: serial:PATH[@BAUD] or tcp:HOST:PORT.
+    #[arg(long)]
+    link: protocol::transport::LinkAddr,
+    /// Print the report as one JSON document on stdout instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+async fn conformance_command(args: &[std::ffi::OsString]) -> i32 {
+    use clap::Parser;
+    let a = match ConformanceArgs::try_parse_from(args) {
+        Ok(a) => a,
+        Err(e) => e.exit(),
+    };
+    match station::conformance::run(&a.link).await {
+        Ok(report) => {
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+            } else {
+                print!("{}", station::conformance::table(&report));
+            }
+            if report.failed == 0 { 0 } else { 1 }
+        }
+        Err(e) => {
+            eprintln!("error: cannot open {}: {e}", a.link);
+            2
         }
     }
 }

@@ -1,0 +1,1277 @@
+#!/usr/bin/env python3
+"""A robot-side implementation of the IPCR tether protocol, version 3.
+
+Written from protocol/WIRE.md alone (standard library only).  Rule ids in the comments
+(H1, Q2, C3, S1, F4, W4, O1, ...) name the WIRE.md rule each piece implements.
+
+    python3 robot.py --tcp 127.0.0.1:0         # listen; prints "TCP 127.0.0.1:NNNN" first
+    python3 robot.py --tcp 127.0.0.1:7000 --leak   # leak sensor wet from boot
+    python3 robot.py --self-test               # the test vectors of WIRE.md section 8
+
+While it runs, lines on standard input change the plant: `leak on`, `leak off`,
+`undervoltage on|off`, `overtemp on|off`, `motor on|off` (a motor fault).
+On exit (SIGINT/SIGTERM, or `quit` on stdin) it prints its counters on stderr.
+"""
+
+import argparse
+import collections
+import math
+import os
+import re
+import selectors
+import signal
+import socket
+import struct
+import sys
+import time
+import zlib
+
+# --------------------------------------------------------------------------------------
+# Constants (WIRE.md header, section 5 "Timers and limits")
+# --------------------------------------------------------------------------------------
+
+PROTOCOL_VERSION = 3
+SCHEMA_FINGERPRINT = 0xB495C6CEBF8D80DF  # v3; H1: the robot sends its own, never an echo
+
+FRAME_MAX_LEN = 512          # frame.max_len, delimiter included (section 1.4)
+FRAME_MAX_DATA = FRAME_MAX_LEN - 1  # COBS bytes before the 0x00
+ENVELOPE_MAX = 500           # frame.max_envelope
+HEARTBEAT_PERIOD = 0.200     # robot.heartbeat_period (W1)
+IN_PROGRESS_EVERY = 1.0      # C4: at most robot.in_progress_every (5 s); we send every 1 s
+REMEMBERED_IDS = 1024        # C5: at least robot.remembered_ids (64)
+TICK = 0.005                 # main loop period: well inside C3's 50 ms and W4's 100 ms
+
+# Failsafes bit set (section 6)
+LINK_LOSS, EMERGENCY_STOP, LEAK, OVER_TEMPERATURE, MOTOR_FAULT, UNDERVOLTAGE, STALL = (
+    1 << i for i in range(7))
+FAILSAFE_NAMES = ["link_loss", "emergency_stop", "leak", "over_temperature",
+                  "motor_fault", "undervoltage", "stall"]
+
+
+def f32(x):
+    """Round a Python float to the nearest binary32 (what goes on the wire)."""
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+# --------------------------------------------------------------------------------------
+# Section 3: postcard, driven by a schema written as data
+# --------------------------------------------------------------------------------------
+# Types: "u8" "bool" "u16" "u32" "u64" "f32", ("struct", fields), ("array", T, N),
+# ("enum", variants).  fields = ((name, type), ...); variants = ((name, fields), ...).
+# Values: a struct is a dict; an enum value is a tuple (variant_name, {fields}).
+
+U8, BOOL, U16, U32, U64, F32 = "u8", "bool", "u16", "u32", "u64", "f32"
+
+
+def Struct(*fields):
+    return ("struct", fields)
+
+
+def Array(t, n):
+    return ("array", t, n)
+
+
+def Enum(*variants):
+    return ("enum", variants)
+
+
+def Unit(*names):
+    return Enum(*[(n, ()) for n in names])
+
+
+def V(name, **fields):
+    """An enum value."""
+    return (name, fields)
+
+
+FAILSAFES = U16      # a u16 bit set, varint on the wire
+MICROS = U64
+MODE = Unit("Idle", "Driving", "Stopping", "Failsafe")
+SEVERITY = Unit("Info", "Warning", "Error", "Critical")
+WHEEL_FRAME = Unit("Front", "Rear")
+PRELOAD_TARGET = Enum(("CompressionM", (("value", F32),)),
+                      ("NormalForceN", (("value", F32),)))
+FIELD = Unit("velocity_m_s", "rpm", "pressure_pa", "compression_m", "normal_force_n",
+             "value", "curvature_per_m", "centre_rad")
+
+COMMAND = Enum(
+    ("Drive", (("velocity_m_s", F32),)),
+    ("Stop", ()),
+    ("EmergencyStop", ()),
+    ("ClearFailsafe", (("failsafes", FAILSAFES),)),
+    ("SetPreload", (("frame", WHEEL_FRAME), ("target", PRELOAD_TARGET))),
+    ("SetArm", (("rpm", F32),)),
+    ("SetJet", (("on", BOOL), ("pressure_pa", F32))),
+    ("GetParam", (("id", U16),)),
+    ("SetParam", (("id", U16), ("value", F32))),
+    ("SetBend", (("curvature_per_m", F32), ("centre_rad", F32))),
+)
+
+DOWNLINK = Enum(
+    ("Hello", (("version", U16), ("schema", U64))),        # H4: variant 0, frozen layout
+    ("Heartbeat", (("station_time", MICROS),)),
+    ("Ping", (("id", U32), ("station_time", MICROS))),
+    ("Command", (("id", U32), ("command", COMMAND))),
+)
+
+REJECT = Enum(
+    ("OutOfRange", (("field", FIELD), ("value", F32), ("min", F32), ("max", F32))),
+    ("FailsafeActive", (("failsafes", FAILSAFES),)),
+    ("CausePersists", (("failsafes", FAILSAFES),)),
+    ("UnknownParam", (("id", U16),)),
+    ("ReadOnlyParam", (("id", U16),)),
+    ("Unavailable", ()),
+    ("Superseded", (("by", U32),)),
+)
+ACK_STATUS = Enum(("Accepted", ()), ("InProgress", ()), ("Done", ()),
+                  ("Rejected", (("reason", REJECT),)))
+EVENT_KIND = Enum(
+    ("Boot", ()),
+    ("FailsafeRaised", (("failsafes", FAILSAFES),)),
+    ("FailsafeCleared", (("failsafes", FAILSAFES),)),
+    ("ModeChanged", (("from", MODE), ("to", MODE))),
+    ("DuplicateCommand", (("id", U32),)),
+    ("NotHandshaken", ()),
+)
+WHEEL_TELEMETRY = Struct(("speed_m_s", F32), ("torque_nm", F32), ("compression_m", F32),
+                         ("normal_force_n", F32))
+TELEMETRY_FIELDS = (
+    ("robot_time", MICROS), ("odometry_m", F32), ("speed_m_s", F32),
+    ("wheels", Array(WHEEL_TELEMETRY, 6)), ("roll_rad", F32), ("pitch_rad", F32),
+    ("arm_rpm", F32), ("jet_pressure_pa", F32), ("supply_voltage_v", F32),
+    ("supply_power_w", F32), ("cabin_temp_c", Array(F32, 2)), ("leak", BOOL),
+    ("mode", MODE), ("failsafes", FAILSAFES), ("slip", F32),
+)
+UPLINK = Enum(
+    ("HelloAck", (("version", U16), ("schema", U64), ("accepted", BOOL))),  # H4
+    ("Heartbeat", (("robot_time", MICROS), ("mode", MODE), ("failsafes", FAILSAFES))),
+    ("Pong", (("id", U32), ("station_time", MICROS), ("robot_time", MICROS))),
+    ("Ack", (("id", U32), ("status", ACK_STATUS))),
+    ("Telemetry", TELEMETRY_FIELDS),
+    ("Event", (("robot_time", MICROS), ("severity", SEVERITY), ("kind", EVENT_KIND))),
+    ("Param", (("id", U16), ("value", F32), ("min", F32), ("max", F32), ("writable", BOOL))),
+)
+DOWN_ENVELOPE = Struct(("seq", U32), ("msg", DOWNLINK))
+UP_ENVELOPE = Struct(("seq", U32), ("msg", UPLINK))
+
+VARINT_LIMITS = {U16: (3, 0xFFFF), U32: (5, 0xFFFFFFFF), U64: (10, 0xFFFFFFFFFFFFFFFF)}
+
+
+class DecodeError(Exception):
+    pass
+
+
+def encode(t, v, out):
+    """Append the postcard encoding of value v of type t to bytearray out (section 3)."""
+    if t == U8:
+        out.append(v)
+    elif t == BOOL:
+        out.append(1 if v else 0)
+    elif t in VARINT_LIMITS:                 # unsigned LEB128
+        if not 0 <= v <= VARINT_LIMITS[t][1]:
+            raise ValueError("%s out of range: %r" % (t, v))
+        while True:
+            b = v & 0x7F
+            v >>= 7
+            if v:
+                out.append(b | 0x80)
+            else:
+                out.append(b)
+                break
+    elif t == F32:                           # IEEE 754 binary32, little-endian
+        out += struct.pack("<f", v)
+    elif t[0] == "struct":
+        for name, ft in t[1]:
+            encode(ft, v[name], out)
+    elif t[0] == "array":
+        assert len(v) == t[2]
+        for item in v:
+            encode(t[1], item, out)
+    elif t[0] == "enum":                     # variant index as varint u32, then fields
+        name, fields = v
+        for index, (vname, vfields) in enumerate(t[1]):
+            if vname == name:
+                encode(U32, index, out)
+                for fname, ft in vfields:
+                    encode(ft, fields[fname], out)
+                return
+        raise ValueError("no variant %r" % name)
+    else:
+        raise TypeError(t)
+
+
+class Reader:
+    def __init__(self, data):
+        self.data, self.pos = data, 0
+
+    def byte(self):
+        if self.pos >= len(self.data):
+            raise DecodeError("unexpected end")
+        b = self.data[self.pos]
+        self.pos += 1
+        return b
+
+    def take(self, n):
+        if self.pos + n > len(self.data):
+            raise DecodeError("unexpected end")
+        b = self.data[self.pos:self.pos + n]
+        self.pos += n
+        return b
+
+
+def decode(t, r):
+    if t == U8:
+        return r.byte()
+    if t == BOOL:
+        b = r.byte()
+        if b > 1:                           # section 3: anything else is an error
+            raise DecodeError("bad bool %d" % b)
+        return b == 1
+    if t in VARINT_LIMITS:
+        max_bytes, max_val = VARINT_LIMITS[t]
+        v = shift = 0
+        for _ in range(max_bytes):
+            b = r.byte()
+            v |= (b & 0x7F) << shift
+            if not b & 0x80:
+                if v > max_val:
+                    raise DecodeError("%s overflow" % t)
+                return v
+            shift += 7
+        raise DecodeError("%s varint too long" % t)
+    if t == F32:
+        return struct.unpack("<f", r.take(4))[0]
+    if t[0] == "struct":
+        return {name: decode(ft, r) for name, ft in t[1]}
+    if t[0] == "array":
+        return [decode(t[1], r) for _ in range(t[2])]
+    if t[0] == "enum":
+        index = decode(U32, r)
+        if index >= len(t[1]):
+            raise DecodeError("bad variant index %d" % index)
+        name, vfields = t[1][index]
+        return (name, {fname: decode(ft, r) for fname, ft in vfields})
+    raise TypeError(t)
+
+
+# --------------------------------------------------------------------------------------
+# Section 2: CRC-32/ISO-HDLC and COBS; section 1: frames
+# --------------------------------------------------------------------------------------
+
+def crc32(data):
+    return zlib.crc32(data) & 0xFFFFFFFF     # zlib's CRC is CRC-32/ISO-HDLC
+
+
+def cobs_encode(data):
+    out = bytearray([0])
+    code_idx, code = 0, 1
+    for b in data:
+        if b == 0:
+            out[code_idx] = code
+            code_idx, code = len(out), 1
+            out.append(0)
+        else:
+            out.append(b)
+            code += 1
+            if code == 0xFF:                 # 254 data bytes, no implied zero
+                out[code_idx] = code
+                code_idx, code = len(out), 1
+                out.append(0)
+    out[code_idx] = code
+    return bytes(out)
+
+
+def cobs_decode(data):
+    out = bytearray()
+    i, n = 0, len(data)
+    while i < n:
+        code = data[i]
+        if code == 0:
+            raise DecodeError("zero in COBS data")
+        end = i + code
+        if end > n:
+            raise DecodeError("COBS block runs past the frame")
+        out += data[i + 1:end]
+        i = end
+        if code < 0xFF and i < n:            # implied zero, except at the very end
+            out.append(0)
+    return bytes(out)
+
+
+def encode_frame(envelope_type, seq, msg):
+    """Section 1: cobs(body || crc32_le(body)) || 0x00."""
+    body = bytearray()
+    encode(envelope_type, {"seq": seq, "msg": msg}, body)
+    if len(body) > ENVELOPE_MAX:
+        raise ValueError("envelope of %d bytes" % len(body))
+    frame = cobs_encode(bytes(body) + struct.pack("<I", crc32(body))) + b"\x00"
+    assert len(frame) <= FRAME_MAX_LEN
+    return frame
+
+
+class FrameError(Exception):
+    def __init__(self, kind, detail=""):
+        super().__init__("%s %s" % (kind, detail))
+        self.kind = kind
+
+
+def decode_frame(envelope_type, data):
+    """Decode the COBS bytes of one frame (without its 0x00). Raises FrameError(kind)."""
+    try:
+        raw = cobs_decode(data)
+    except DecodeError as e:
+        raise FrameError("framing", str(e))
+    if len(raw) < 6:                         # section 1: at least 6 bytes
+        raise FrameError("framing", "short frame")
+    body, crc = raw[:-4], struct.unpack("<I", raw[-4:])[0]
+    if crc32(body) != crc:
+        raise FrameError("crc")
+    r = Reader(body)
+    try:
+        env = decode(envelope_type, r)
+    except DecodeError as e:
+        raise FrameError("decode", str(e))
+    if r.pos != len(body):                   # must consume every byte
+        raise FrameError("decode", "trailing bytes")
+    return env
+
+
+class Deframer:
+    """Section 1: split at 0x00, skip empty frames, never buffer more than 512 bytes."""
+
+    def __init__(self, stats):
+        self.buf = bytearray()
+        self.discarding = False
+        self.stats = stats
+
+    def feed(self, data):
+        frames = []
+        for b in data:
+            if self.discarding:              # after an oversize frame: up to the next 0x00
+                if b == 0:
+                    self.discarding = False
+                continue
+            if b == 0:
+                if self.buf:                 # empty frames are skipped
+                    frames.append(bytes(self.buf))
+                    self.buf.clear()
+                continue
+            if len(self.buf) >= FRAME_MAX_DATA:   # a 512th byte that is not 0x00
+                self.stats["rx_oversize"] += 1
+                self.buf.clear()
+                self.discarding = True
+                continue
+            self.buf.append(b)
+        return frames
+
+
+# --------------------------------------------------------------------------------------
+# Parameters (section 6 table; P1-P3)
+# --------------------------------------------------------------------------------------
+
+class Param:
+    def __init__(self, pid, name, default, lo, hi, writable):
+        self.id, self.name, self.writable = pid, name, writable
+        self.value, self.min, self.max = f32(default), f32(lo), f32(hi)
+
+    def message(self):
+        return V("Param", id=self.id, value=self.value, min=self.min, max=self.max,
+                 writable=self.writable)
+
+
+MAX_SPEED = 5.0 / 60.0   # 5 m/min; f32 0.083333336 as in the ack_rejected vector
+PARAMS = [
+    Param(0, "link_timeout_s", 1.5, 0.2, 30, True),
+    Param(1, "telemetry_rate_hz", 50, 1, 100, True),
+    Param(2, "max_speed_m_s", MAX_SPEED, MAX_SPEED, MAX_SPEED, False),
+    Param(3, "max_accel_m_s2", 0.05, 0.005, 0.2, True),
+    Param(4, "max_jet_pressure_pa", 2e7, 2e7, 2e7, False),
+    Param(5, "wheel_mu", 0.5, 0.05, 1, True),
+]
+P_LINK_TIMEOUT, P_TELEMETRY_RATE, P_MAX_SPEED, P_MAX_ACCEL, P_MAX_JET, P_WHEEL_MU = range(6)
+
+# Command limits (section 6, "limits (firmware defaults)")
+PRELOAD_COMPRESSION_MAX = f32(0.060)
+PRELOAD_FORCE_MAX = f32(5000.0)
+ARM_RPM_MIN, ARM_RPM_MAX = f32(10.0), f32(30.0)
+BEND_CURVATURE_MAX = f32(0.5)           # radius >= 2.0 m
+TWO_PI = f32(2 * math.pi)
+
+# --------------------------------------------------------------------------------------
+# Plant constants (plausible numbers from MODEL.md)
+# --------------------------------------------------------------------------------------
+MASS_KG = 450.0
+WHEEL_RADIUS_M = 0.150
+PIPE_DIAMETER_M = 1.4
+COMPRESSION0_M = 0.031219                # Δx that gives 2288.4 N per wheel at d = 1.4 m
+SPRING_N_PER_M = 2288.40 / 0.031219
+RESISTANCE_N = 1500.0                    # rolling, tether drag, brushes (while moving)
+PRELOAD_RATE_M_S = 0.002                 # linkage actuator speed
+ARM_RATE_RPM_S = 10.0
+JET_RATE_PA_S = 5e6
+SUPPLY_V = 380.0
+
+
+def log(*a):
+    if VERBOSE:
+        print("[robot %.3f]" % time.monotonic(), *a, file=sys.stderr, flush=True)
+
+
+VERBOSE = False
+
+
+# --------------------------------------------------------------------------------------
+# One TCP connection = one link (5.1); its own sequence numbers (Q1, Q2) and queues (O1)
+# --------------------------------------------------------------------------------------
+
+class Link:
+    def __init__(self, sock, stats):
+        self.sock = sock
+        self.stats = stats
+        self.deframer = Deframer(stats)
+        self.tx_seq = 0                      # Q1: from 0 at the start of each connection
+        self.rx_expected = None              # Q2: first frame is in order, whatever its seq
+        self.answers = collections.deque()   # O1: answers ...
+        self.telemetry = collections.deque()  # ... go before any telemetry waiting
+        self.current = b""                   # a frame on the line is finished, never cut
+        self.not_handshaken_reported = False  # H2: at most once per link
+        self.closed = False
+
+    def note_rx_seq(self, seq):
+        """Q2: statistics only; a frame is never dropped for its seq."""
+        if self.rx_expected is not None:
+            n = (seq - self.rx_expected) % (1 << 32)
+            if 0 < n < (1 << 31):
+                self.stats["rx_lost"] += n
+            elif n >= (1 << 31):
+                self.stats["rx_seq_resets"] += 1
+        self.rx_expected = (seq + 1) % (1 << 32)
+
+    def send_answer(self, msg):
+        self.answers.append(msg)
+
+    def send_telemetry(self, msg):
+        # O1: a robot that cannot keep up drops telemetry, never answers. Keep only the
+        # newest waiting telemetry frame.
+        if self.telemetry:
+            self.stats["tx_telemetry_dropped"] += len(self.telemetry)
+            self.telemetry.clear()
+        self.telemetry.append(msg)
+
+    def pending(self):
+        return bool(self.current or self.answers or self.telemetry)
+
+    def flush(self):
+        while not self.closed:
+            if not self.current:
+                if self.answers:
+                    msg = self.answers.popleft()
+                elif self.telemetry:
+                    msg = self.telemetry.popleft()
+                else:
+                    return
+                # The seq is given when the frame goes on the line, so that seqs on the
+                # wire increase by one even though answers overtake telemetry (Q1).
+                self.current = memoryview(encode_frame(UP_ENVELOPE, self.tx_seq, msg))
+                self.tx_seq = (self.tx_seq + 1) & 0xFFFFFFFF
+                self.stats["tx_frames"] += 1
+            try:
+                n = self.sock.send(self.current)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.closed = True
+                return
+            self.current = self.current[n:]
+
+
+class Session:
+    """What an accepted Hello starts (H5): seen ids (C5) and the latest stop id (S1)."""
+    counter = 0
+
+    def __init__(self):
+        Session.counter += 1
+        self.number = Session.counter
+        self.seen = collections.OrderedDict()   # id -> Seen
+        self.stop_id = None                     # S1: highest Stop/EmergencyStop id
+
+
+class Seen:
+    def __init__(self, name, param_id=None):
+        self.name = name            # the command's variant
+        self.param_id = param_id    # GetParam/SetParam: which Param to repeat (C5, P3)
+        self.ack = None             # latest AckStatus sent
+
+
+def is_motion(cmd):
+    """S1: Drive at any speed, SetArm with rpm != 0, SetJet with on = true."""
+    name, f = cmd
+    return (name == "Drive" or (name == "SetArm" and f["rpm"] != 0)
+            or (name == "SetJet" and f["on"]))
+
+
+def bits_str(bits):
+    return "|".join(n for i, n in enumerate(FAILSAFE_NAMES) if bits & (1 << i)) or "0"
+
+
+# --------------------------------------------------------------------------------------
+# The robot: firmware behaviour and a simple plant
+# --------------------------------------------------------------------------------------
+
+class Robot:
+    def __init__(self, leak=False):
+        self.t0 = time.monotonic()
+        self.stats = collections.Counter()
+        self.link = None
+        self.session = None          # None: un-handshaken (H2)
+        self.boot_reported = False
+        # Watchdog (W2-W4)
+        self.watchdog_armed = False
+        self.last_feed = 0.0
+        # Failsafes and their causes (F1-F6)
+        self.failsafes = 0
+        self.causes = {LEAK: leak, UNDERVOLTAGE: False, OVER_TEMPERATURE: False,
+                       MOTOR_FAULT: False}
+        self.cause_since = {}
+        # Plant
+        self.speed = 0.0             # body speed, m/s
+        self.target = 0.0            # drive target, m/s
+        self.odometry = 0.0
+        self.brake = True
+        self.arm_target = 0.0
+        self.arm_rpm = 0.0
+        self.jet_on = False
+        self.jet_setpoint = 0.0
+        self.jet_pa = 0.0
+        self.preload_target = [COMPRESSION0_M, COMPRESSION0_M]   # front, rear compression
+        self.compression = [COMPRESSION0_M, COMPRESSION0_M]
+        self.bend = (0.0, 0.0)       # curvature 1/m, centre angle rad (SetBend)
+        self.roll = 0.0
+        self.pitch = 0.0
+        self.accel = 0.0
+        self.mode = "Idle"
+        self.pending_stops = []      # [(stop id, Session)] of Stops answered Accepted (C3)
+        self.last_tick = time.monotonic()
+        self.next_heartbeat = 0.0
+        self.next_telemetry = 0.0
+
+    # --- time -------------------------------------------------------------------------
+    def micros(self, now=None):
+        return int(((now if now is not None else time.monotonic()) - self.t0) * 1e6)
+
+    def param(self, pid):
+        return PARAMS[pid].value
+
+    # --- sending ----------------------------------------------------------------------
+    def answer(self, msg):
+        if self.link and not self.link.closed:
+            self.link.send_answer(msg)
+
+    def ack(self, cid, status, seen=None):
+        if seen is not None:
+            seen.ack = status
+        self.answer(V("Ack", id=cid, status=status))
+        self.stats["tx_ack_" + status[0]] += 1
+
+    def event(self, severity, kind):
+        # Events belong to a session; with no accepted handshake there is nobody to tell
+        # (the station reads the failsafes from the heartbeat once a session starts).
+        if self.session is not None:
+            self.answer(V("Event", robot_time=self.micros(), severity=(severity, {}),
+                          kind=kind))
+
+    # --- links (5.1) ------------------------------------------------------------------
+    def new_link(self, link):
+        """A new connection replaces the old one and is a new, un-handshaken link."""
+        self.drop_link()
+        self.link = link
+        self.session = None
+
+    def drop_link(self):
+        if self.link:
+            try:
+                self.link.sock.close()
+            except OSError:
+                pass
+        self.link = None
+        self.end_session()
+
+    def end_session(self):
+        # H5: a Stop still braking goes on physically; its acks belong to the ended
+        # session and are never sent in a new one.
+        self.session = None
+        self.pending_stops = []
+
+    # --- receiving ----------------------------------------------------------------------
+    def on_bytes(self, data):
+        for raw in self.link.deframer.feed(data):
+            try:
+                env = decode_frame(DOWN_ENVELOPE, raw)
+            except FrameError as e:          # a failed frame is counted, never acted on
+                self.stats["rx_" + e.kind] += 1
+                log("dropped frame:", e)
+                continue
+            self.stats["rx_frames"] += 1
+            self.link.note_rx_seq(env["seq"])
+            self.on_message(env["msg"])
+
+    def on_message(self, msg):
+        name, f = msg
+        now = time.monotonic()
+        if name == "Hello":
+            self.on_hello(f, now)
+            return
+        if self.session is None:
+            # H2: act on nothing before an accepted handshake; a Heartbeat does not feed
+            # the watchdog. MAY report NotHandshaken, once per link.
+            self.stats["rx_before_handshake"] += 1
+            if not self.link.not_handshaken_reported:
+                self.link.not_handshaken_reported = True
+                self.link.send_answer(V("Event", robot_time=self.micros(),
+                                        severity=("Warning", {}), kind=V("NotHandshaken")))
+            return
+        if name == "Heartbeat":
+            self.last_feed = now             # W2: only station heartbeats feed it
+        elif name == "Ping":
+            # W5: at once, same id and station_time
+            self.answer(V("Pong", id=f["id"], station_time=f["station_time"],
+                          robot_time=self.micros(now)))
+        elif name == "Command":
+            self.on_command(f["id"], f["command"])
+
+    def on_hello(self, f, now):
+        accepted = f["version"] == PROTOCOL_VERSION and f["schema"] == SCHEMA_FINGERPRINT
+        # H1: our own version and fingerprint, never an echo of the station's
+        self.link.send_answer(V("HelloAck", version=PROTOCOL_VERSION,
+                                schema=SCHEMA_FINGERPRINT, accepted=accepted))
+        log("Hello v%d %016x -> accepted=%s" % (f["version"], f["schema"], accepted))
+        if not accepted:
+            # H2: a refused Hello ends any session; W3: it neither arms nor feeds the
+            # watchdog
+            self.end_session()
+            self.stats["hello_refused"] += 1
+            return
+        # H5: an accepted Hello (re)starts the session: forget ids and the stop id,
+        # restart the watchdog timer; physical state and failsafes are kept.
+        self.end_session()
+        self.session = Session()
+        self.watchdog_armed = True           # W3: armed by the first accepted Hello
+        self.last_feed = now
+        self.next_heartbeat = now            # W1: heartbeats from the handshake on
+        self.next_telemetry = now
+        self.stats["sessions"] += 1
+        if not self.boot_reported:
+            self.boot_reported = True
+            self.event("Info", V("Boot"))
+
+    # --- commands (5.3-5.7) -------------------------------------------------------------
+    def on_command(self, cid, cmd):
+        s = self.session
+        name, f = cmd
+        if cid in s.seen:
+            # C5: a duplicate is not executed again; repeat the Param (P3) then the latest
+            # ack, and report DuplicateCommand.
+            seen = s.seen[cid]
+            s.seen.move_to_end(cid)
+            self.stats["duplicates"] += 1
+            if seen.param_id is not None and seen.ack == ("Done", {}):
+                self.answer(PARAMS[seen.param_id].message())
+            if seen.ack is not None:
+                self.answer(V("Ack", id=cid, status=seen.ack))
+            self.event("Info", V("DuplicateCommand", id=cid))
+            return
+
+        seen = Seen(name, f.get("id") if name in ("GetParam", "SetParam") else None)
+        s.seen[cid] = seen
+        while len(s.seen) > REMEMBERED_IDS:
+            s.seen.popitem(last=False)
+
+        reason = self.refusal(cid, cmd)      # C6
+        if reason is not None:
+            seen.param_id = None
+            self.stats["rejected"] += 1
+            log("cmd %d %s %r -> Rejected %r" % (cid, name, f, reason))
+            self.ack(cid, V("Rejected", reason=reason), seen)
+            return
+        self.stats["executed"] += 1
+        log("cmd %d %s %r" % (cid, name, f))
+        self.execute(cid, cmd, seen)
+
+    def refusal(self, cid, cmd):
+        """C6: the first of Superseded, UnknownParam, ReadOnlyParam, OutOfRange (first field
+        out of range, in field order), FailsafeActive."""
+        name, f = cmd
+        s = self.session
+        motion = is_motion(cmd)
+        # S1: a motion command older than the session's latest stop
+        if motion and s.stop_id is not None and cid < s.stop_id:
+            return V("Superseded", by=s.stop_id)
+        # P1, P2
+        if name in ("GetParam", "SetParam"):
+            if f["id"] >= len(PARAMS):
+                return V("UnknownParam", id=f["id"])
+            if name == "SetParam" and not PARAMS[f["id"]].writable:
+                return V("ReadOnlyParam", id=f["id"])
+        oor = self.out_of_range(cmd)
+        if oor is not None:
+            return oor
+        # F1: motion commands are refused while any failsafe is latched
+        if motion and self.failsafes:
+            return V("FailsafeActive", failsafes=self.failsafes)
+        return None
+
+    def out_of_range(self, cmd):
+        name, f = cmd
+
+        def check(field, value, lo, hi):
+            # "Any non-finite f32 in a command is out of range."
+            if not math.isfinite(value) or not lo <= value <= hi:
+                return V("OutOfRange", field=(field, {}), value=value, min=lo, max=hi)
+            return None
+
+        if name == "Drive":
+            vmax = self.param(P_MAX_SPEED)
+            return check("velocity_m_s", f["velocity_m_s"], -vmax, vmax)
+        if name == "SetPreload":
+            tname, tv = f["target"]
+            if tname == "CompressionM":
+                return check("compression_m", tv["value"], 0.0, PRELOAD_COMPRESSION_MAX)
+            return check("normal_force_n", tv["value"], 0.0, PRELOAD_FORCE_MAX)
+        if name == "SetArm":
+            if f["rpm"] == 0:
+                return None
+            # "0, or 10-30": we report the non-zero band as min/max
+            return check("rpm", f["rpm"], ARM_RPM_MIN, ARM_RPM_MAX)
+        if name == "SetJet":
+            # checked whether on or off: a wrong value is the sender's to fix (C6)
+            return check("pressure_pa", f["pressure_pa"], 0.0, self.param(P_MAX_JET))
+        if name == "SetParam":
+            p = PARAMS[f["id"]]
+            return check("value", f["value"], p.min, p.max)
+        if name == "SetBend":
+            r = check("curvature_per_m", f["curvature_per_m"], 0.0, BEND_CURVATURE_MAX)
+            if r is not None:
+                return r
+            if not math.isfinite(f["centre_rad"]):   # its only way out of range
+                return V("OutOfRange", field=("centre_rad", {}), value=f["centre_rad"],
+                         min=0.0, max=TWO_PI)
+        return None
+
+    def execute(self, cid, cmd, seen):
+        name, f = cmd
+        s = self.session
+        done = V("Done")
+        if name == "Drive":
+            # C7: a Stop still braking is overtaken by this Drive
+            self.overtake_stops(cid)
+            self.target = f["velocity_m_s"]
+            if self.target != 0:
+                self.brake = False
+            self.ack(cid, done, seen)        # C3: Done = target set; ramp not waited for
+        elif name == "Stop":
+            s.stop_id = cid if s.stop_id is None else max(s.stop_id, cid)   # S1
+            self.target = 0.0                # the arm and the jet keep running
+            if self.speed != 0:
+                # C3: moving -> Accepted at once, Done when standing (C4 InProgress)
+                self.ack(cid, V("Accepted"), seen)
+                self.pending_stops.append((cid, s, seen, time.monotonic()))
+            else:
+                self.brake = True
+                self.ack(cid, done, seen)    # standing: Done at once
+        elif name == "EmergencyStop":
+            s.stop_id = cid if s.stop_id is None else max(s.stop_id, cid)   # S1
+            # F3: latch and answer Done at once (the Done goes before FailsafeRaised)
+            self.ack(cid, done, seen)
+            self.latch(EMERGENCY_STOP)
+        elif name == "ClearFailsafe":
+            self.clear_failsafes(cid, f["failsafes"], seen)
+        elif name == "SetPreload":
+            # C3: MAY answer Done at once; telemetry shows the springs moving
+            tname, tv = f["target"]
+            c = tv["value"] if tname == "CompressionM" else tv["value"] / SPRING_N_PER_M
+            self.preload_target[0 if f["frame"][0] == "Front" else 1] = min(
+                c, PRELOAD_COMPRESSION_MAX)
+            self.ack(cid, done, seen)
+        elif name == "SetArm":
+            self.arm_target = f["rpm"]
+            self.ack(cid, done, seen)
+        elif name == "SetJet":
+            self.jet_on = f["on"]
+            self.jet_setpoint = f["pressure_pa"] if f["on"] else 0.0
+            self.ack(cid, done, seen)
+        elif name == "GetParam":
+            self.answer(PARAMS[f["id"]].message())   # P1: Param, then Done
+            self.ack(cid, done, seen)
+        elif name == "SetParam":
+            p = PARAMS[f["id"]]
+            p.value = f32(f["value"])        # P2: applied as asked (no clamping needed)
+            if p.id == P_TELEMETRY_RATE:
+                self.next_telemetry = time.monotonic()
+            self.answer(p.message())         # P2: the value as applied, then Done
+            self.ack(cid, done, seen)
+        elif name == "SetBend":
+            # Moves nothing; accepted in every mode (F1). Centre taken mod 2π.
+            self.bend = (f["curvature_per_m"], math.fmod(f["centre_rad"], 2 * math.pi)
+                         % (2 * math.pi))
+            self.ack(cid, done, seen)
+        self.update_mode()
+
+    def overtake_stops(self, by):
+        """C7: an accepted Stop replaced by a newer command ends Rejected(Superseded)."""
+        for sid, sess, seen, _ in self.pending_stops:
+            if sess is self.session and by > sid:
+                self.ack(sid, V("Rejected", reason=V("Superseded", by=by)), seen)
+        self.pending_stops = [p for p in self.pending_stops
+                              if p[1] is self.session and p[0] > by]
+
+    # --- failsafes (F1-F6) --------------------------------------------------------------
+    def latch(self, bits):
+        """F2: target zero, brake, jet and arm off, preload kept; FailsafeRaised (new bits)."""
+        new = bits & ~self.failsafes
+        if not new:
+            return
+        self.failsafes |= new
+        self.target = 0.0
+        self.arm_target = 0.0
+        self.jet_on = False
+        self.jet_setpoint = 0.0
+        log("failsafe latched:", bits_str(new))
+        self.event("Critical" if new & (EMERGENCY_STOP | LEAK) else "Error",
+                   V("FailsafeRaised", failsafes=new))
+        self.update_mode()
+
+    def cause_persists(self, bit):
+        # F4: link_loss, emergency_stop and stall have no persisting cause
+        return self.causes.get(bit, False)
+
+    def clear_failsafes(self, cid, named, seen):
+        latched = named & self.failsafes     # named bits not latched are ignored
+        persisting = 0
+        for i in range(16):
+            bit = 1 << i
+            if latched & bit and self.cause_persists(bit):
+                persisting |= bit
+        if persisting:
+            # F4: the whole command is refused and nothing is cleared
+            self.stats["rejected"] += 1
+            self.stats["executed"] -= 1
+            self.ack(cid, V("Rejected", reason=V("CausePersists", failsafes=persisting)), seen)
+            return
+        # F6: clearing resumes nothing. The watchdog is not fed by this (W2): with no
+        # station Heartbeat for link_timeout_s, link_loss latches again.
+        self.failsafes &= ~latched
+        self.ack(cid, V("Done"), seen)
+        if latched:
+            log("failsafe cleared:", bits_str(latched))
+            self.event("Info", V("FailsafeCleared", failsafes=latched))
+
+    # --- periodic work ------------------------------------------------------------------
+    def tick(self, now):
+        dt = max(0.0, now - self.last_tick)
+        self.last_tick = now
+
+        # W4: no station Heartbeat for link_timeout_s latches link_loss
+        if (self.watchdog_armed and not self.failsafes & LINK_LOSS
+                and now - self.last_feed > self.param(P_LINK_TIMEOUT)):
+            self.latch(LINK_LOSS)
+
+        # F5: the robot latches by itself within 1 s of a cause (we take 0.2 s)
+        for bit, present in self.causes.items():
+            if present:
+                since = self.cause_since.setdefault(bit, now)
+                if now - since >= 0.2 and not self.failsafes & bit:
+                    self.latch(bit)
+            else:
+                self.cause_since.pop(bit, None)
+
+        self.step_plant(dt)
+
+        # C3: a Stop in progress is Done when the robot stands (speed zero, brake on);
+        # C4: InProgress at least every robot.in_progress_every until then.
+        still = []
+        for sid, sess, seen, last in self.pending_stops:
+            if sess is not self.session:
+                continue                     # H5: acks of an ended session are not sent
+            if self.speed == 0 and self.brake:
+                self.ack(sid, V("Done"), seen)
+            elif now - last >= IN_PROGRESS_EVERY:
+                self.ack(sid, V("InProgress"), seen)
+                still.append((sid, sess, seen, now))
+            else:
+                still.append((sid, sess, seen, last))
+        self.pending_stops = still
+
+        self.update_mode()
+
+        if self.session is not None:
+            # W1: a Heartbeat every robot.heartbeat_period (an answer, O1)
+            if now >= self.next_heartbeat:
+                self.answer(V("Heartbeat", robot_time=self.micros(now), mode=(self.mode, {}),
+                              failsafes=self.failsafes))
+                self.next_heartbeat += HEARTBEAT_PERIOD
+                if self.next_heartbeat < now:
+                    self.next_heartbeat = now + HEARTBEAT_PERIOD
+            # Telemetry at the telemetry_rate_hz parameter
+            if now >= self.next_telemetry and self.link:
+                self.link.send_telemetry(self.telemetry(now))
+                period = 1.0 / self.param(P_TELEMETRY_RATE)
+                self.next_telemetry += period
+                if self.next_telemetry < now:
+                    self.next_telemetry = now + period
+
+    def step_plant(self, dt):
+        a = self.param(P_MAX_ACCEL)
+        old = self.speed
+        if self.target != self.speed:
+            self.brake = False
+            step = a * dt
+            if abs(self.target - self.speed) <= step:
+                self.speed = self.target
+            else:
+                self.speed += step if self.target > self.speed else -step
+        if self.speed == 0 and self.target == 0:
+            self.brake = True                # the brake is on at standstill
+        self.accel = (self.speed - old) / dt if dt > 0 else 0.0
+        self.odometry += 0.5 * (old + self.speed) * dt
+
+        def ramp(x, goal, rate):
+            step = rate * dt
+            return goal if abs(goal - x) <= step else x + (step if goal > x else -step)
+
+        self.arm_rpm = ramp(self.arm_rpm, self.arm_target, ARM_RATE_RPM_S)
+        self.jet_pa = ramp(self.jet_pa, self.jet_setpoint, JET_RATE_PA_S)
+        for i in range(2):
+            self.compression[i] = ramp(self.compression[i], self.preload_target[i],
+                                       PRELOAD_RATE_M_S)
+
+    def update_mode(self):
+        if self.failsafes:
+            mode = "Failsafe"
+        elif self.target == 0 and self.speed != 0:
+            mode = "Stopping"
+        elif self.target != 0 or self.speed != 0:
+            mode = "Driving"
+        else:
+            mode = "Idle"
+        if mode != self.mode:
+            old, self.mode = self.mode, mode
+            self.event("Info", V("ModeChanged", **{"from": (old, {}), "to": (mode, {})}))
+
+    def telemetry(self, now):
+        kappa, psi = self.bend
+        moving = self.speed != 0
+        force_total = (math.copysign(RESISTANCE_N, self.speed) if moving else 0.0) \
+            + MASS_KG * self.accel
+        wheels = []
+        weight_share = MASS_KG * 9.81 / 2    # per frame
+        for i in range(6):
+            phi = self.roll + (0.0, -2 * math.pi / 3, 2 * math.pi / 3)[i % 3]
+            # "Wheels in a bend": v·R_i/R = v·(1 − (d/2)·κ·cos(φ_i − ψ_b))
+            ratio = 1.0 - (PIPE_DIAMETER_M / 2) * kappa * math.cos(phi - psi)
+            c = self.compression[i // 3]
+            normal = SPRING_N_PER_M * c + weight_share * max(0.0, -math.cos(phi))
+            wheels.append({
+                "speed_m_s": self.speed * ratio,
+                "torque_nm": force_total * WHEEL_RADIUS_M / 6,
+                "compression_m": c,
+                "normal_force_n": normal,
+            })
+        power = 250.0 + abs(force_total * self.speed) / 0.8 + 40.0 * abs(self.arm_rpm) \
+            + self.jet_pa * 1e-4
+        return V("Telemetry",
+                 robot_time=self.micros(now),
+                 odometry_m=self.odometry,
+                 speed_m_s=self.speed,
+                 wheels=wheels,
+                 roll_rad=self.roll,
+                 pitch_rad=self.pitch,
+                 arm_rpm=self.arm_rpm,
+                 jet_pressure_pa=self.jet_pa,
+                 supply_voltage_v=SUPPLY_V,
+                 supply_power_w=power,
+                 cabin_temp_c=[31.5, 38.0],
+                 leak=bool(self.causes[LEAK]),
+                 mode=(self.mode, {}),
+                 failsafes=self.failsafes,
+                 slip=0.02 if moving else 0.0)
+
+    def stdin_command(self, line):
+        words = line.split()
+        if not words:
+            return True
+        if words[0] == "quit":
+            return False
+        bits = {"leak": LEAK, "undervoltage": UNDERVOLTAGE, "overtemp": OVER_TEMPERATURE,
+                "motor": MOTOR_FAULT}
+        if len(words) == 2 and words[0] in bits and words[1] in ("on", "off"):
+            self.causes[bits[words[0]]] = words[1] == "on"
+            print("OK %s %s" % tuple(words), flush=True)
+        else:
+            print("ERR unknown command: %s" % line.strip(), flush=True)
+        return True
+
+
+# --------------------------------------------------------------------------------------
+# Main loop: one thread, a selector over the listener, the connection and stdin
+# --------------------------------------------------------------------------------------
+
+def serve(host, port, leak):
+    robot = Robot(leak=leak)
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listener.bind((host, port))
+    listener.listen(4)
+    listener.setblocking(False)
+    h, p = listener.getsockname()
+    print("TCP %s:%d" % (h, p), flush=True)
+
+    sel = selectors.DefaultSelector()
+    sel.register(listener, selectors.EVENT_READ, "listen")
+    try:
+        sel.register(sys.stdin, selectors.EVENT_READ, "stdin")
+        stdin_on = True
+    except (ValueError, PermissionError, OSError):
+        stdin_on = False
+
+    running = [True]
+
+    def stop(*_):
+        running[0] = False
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+
+    registered = None   # socket registered for the current link
+    while running[0]:
+        link = robot.link
+        if link is not registered:
+            if registered is not None:
+                try:
+                    sel.unregister(registered_sock)
+                except (KeyError, ValueError):
+                    pass
+                registered = None
+            if link is not None:
+                registered_sock = link.sock
+                sel.register(link.sock, selectors.EVENT_READ, "link")
+                registered = link
+        if registered is not None:
+            want = selectors.EVENT_READ | (selectors.EVENT_WRITE if link.pending() else 0)
+            sel.modify(registered_sock, want, "link")
+        try:
+            events = sel.select(TICK)
+        except InterruptedError:
+            continue
+        for key, mask in events:
+            if key.data == "listen":
+                try:
+                    conn, addr = listener.accept()
+                except BlockingIOError:
+                    continue
+                conn.setblocking(False)
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                log("connection from", addr)
+                robot.stats["connections"] += 1
+                if registered is not None:
+                    sel.unregister(registered_sock)
+                    registered = None
+                robot.new_link(Link(conn, robot.stats))   # replaces the old one (5.1)
+            elif key.data == "stdin":
+                line = sys.stdin.readline()
+                if not line:
+                    sel.unregister(sys.stdin)
+                    stdin_on = False
+                elif not robot.stdin_command(line):
+                    running[0] = False
+            elif key.data == "link" and robot.link is registered and registered:
+                if mask & selectors.EVENT_READ:
+                    try:
+                        data = registered_sock.recv(65536)
+                    except (BlockingIOError, InterruptedError):
+                        data = None
+                    except OSError:
+                        data = b""
+                    if data == b"":
+                        log("connection closed")
+                        sel.unregister(registered_sock)
+                        registered = None
+                        robot.drop_link()
+                        continue
+                    if data:
+                        robot.on_bytes(data)
+                        robot.link.flush()   # answers go out at once (C3, W5, O1)
+        robot.tick(time.monotonic())
+        if robot.link:
+            robot.link.flush()
+            if robot.link.closed:
+                if registered is not None:
+                    sel.unregister(registered_sock)
+                    registered = None
+                robot.drop_link()
+    robot.drop_link()
+    s = robot.stats
+    print("STATS " + " ".join("%s=%d" % kv for kv in sorted(s.items())), file=sys.stderr,
+          flush=True)
+    print("COMMANDS executed %d rejected %d duplicates %d"
+          % (s["executed"], s["rejected"], s["duplicates"]), file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------------------
+# Self-test: WIRE.md section 8
+# --------------------------------------------------------------------------------------
+
+def _wheel(torque, force):
+    return {"speed_m_s": 0.05, "torque_nm": torque, "compression_m": 0.031219,
+            "normal_force_n": force}
+
+
+VECTORS = [
+    # (name, envelope type, seq, message, frame hex as printed in WIRE.md)
+    ("hello", DOWN_ENVELOPE, 0, V("Hello", version=3, schema=13012525289636200671),
+     "01 01 10 03 df 81 b6 fc eb d9 f1 ca b4 01 d1 a0 cf 57 00"),
+    ("hello_ack", UP_ENVELOPE, 0,
+     V("HelloAck", version=3, schema=13012525289636200671, accepted=True),
+     "01 01 11 03 df 81 b6 fc eb d9 f1 ca b4 01 01 f9 f2 86 54 00"),
+    ("station_heartbeat", DOWN_ENVELOPE, 1, V("Heartbeat", station_time=1500000),
+     "0a 01 01 e0 c6 5b dc 91 05 8b 00"),
+    ("drive", DOWN_ENVELOPE, 2, V("Command", id=7, command=V("Drive", velocity_m_s=0.05)),
+     "04 02 03 07 09 cd cc 4c 3d d6 e7 dc 13 00"),
+    ("set_bend", DOWN_ENVELOPE, 3,
+     V("Command", id=9, command=V("SetBend", curvature_per_m=0.5, centre_rad=1.5707964)),
+     "05 03 03 09 09 01 01 0a 3f db 0f c9 3f c7 f8 39 b0 00"),
+    ("ack_done", UP_ENVELOPE, 300, V("Ack", id=7, status=V("Done")),
+     "0a ac 02 03 07 02 b3 04 f5 7a 00"),
+    ("ack_rejected", UP_ENVELOPE, 301,
+     V("Ack", id=8, status=V("Rejected", reason=V(
+         "OutOfRange", field=V("velocity_m_s"), value=0.5, min=-0.083333336,
+         max=0.083333336))),
+     "06 ad 02 03 08 03 01 01 01 01 0e 3f ab aa aa bd ab aa aa 3d 31 ea 37 92 00"),
+    ("ack_superseded", UP_ENVELOPE, 302,
+     V("Ack", id=10, status=V("Rejected", reason=V("Superseded", by=12))),
+     "0c ae 02 03 0a 03 06 0c 06 19 87 b2 00"),
+    ("param", UP_ENVELOPE, 303,
+     V("Param", id=1, value=25.0, min=1.0, max=100.0, writable=True),
+     "05 af 02 06 01 01 03 c8 41 01 03 80 3f 01 08 c8 42 01 55 0f cb 9e 00"),
+    ("telemetry", UP_ENVELOPE, 1234,
+     V("Telemetry", robot_time=60000000, odometry_m=12.5, speed_m_s=0.05,
+       wheels=[_wheel(40.0, 2288.4), _wheel(41.0, 2188.4), _wheel(42.0, 2088.4),
+               _wheel(43.0, 1988.3999), _wheel(44.0, 1888.3999), _wheel(45.0, 1788.3999)],
+       roll_rad=0.01, pitch_rad=0.0, arm_rpm=20.0, jet_pressure_pa=15000000.0,
+       supply_voltage_v=380.0, supply_power_w=2500.0, cabin_temp_c=[31.5, 38.0],
+       leak=False, mode=V("Driving"), failsafes=0, slip=0.02),
+     "08 d2 09 04 80 8e ce 1c 01 0b 48 41 cd cc 4c 3d cd cc 4c 3d 01 0f 20 42 fd be ff 3c"
+     " 66 06 0f 45 cd cc 4c 3d 01 0f 24 42 fd be ff 3c 66 c6 08 45 cd cc 4c 3d 01 0f 28 42"
+     " fd be ff 3c 66 86 02 45 cd cc 4c 3d 01 0f 2c 42 fd be ff 3c cc 8c f8 44 cd cc 4c 3d"
+     " 01 0f 30 42 fd be ff 3c cc 0c ec 44 cd cc 4c 3d 01 0f 34 42 fd be ff 3c cc 8c df 44"
+     " 0a d7 23 3c 01 01 01 01 01 07 a0 41 c0 e1 64 4b 01 03 be 43 04 40 1c 45 01 03 fc 41"
+     " 01 03 18 42 02 01 09 0a d7 a3 3c 9f dd ce 9b 00"),
+]
+
+
+def normalize(t, v):
+    """Round every f32 of an expected value to binary32, as the decoder returns it."""
+    if t == F32:
+        return f32(v)
+    if isinstance(t, str):
+        return v
+    if t[0] == "struct":
+        return {n: normalize(ft, v[n]) for n, ft in t[1]}
+    if t[0] == "array":
+        return [normalize(t[1], x) for x in v]
+    name, fields = v
+    vfields = dict(t[1])[name]
+    return (name, {n: normalize(ft, fields[n]) for n, ft in vfields})
+
+
+def self_test():
+    failures = 0
+
+    def check(ok, what):
+        nonlocal failures
+        print("%s  %s" % ("ok  " if ok else "FAIL", what))
+        if not ok:
+            failures += 1
+
+    check(crc32(b"123456789") == 0xCBF43926, "CRC-32 check value 0xCBF43926")
+    check(bytes(_enc(U16, 300)) == b"\xac\x02", "varint 300 -> ac 02")
+    check(bytes(_enc(F32, 0.05)) == bytes.fromhex("cdcc4c3d"), "f32 0.05 -> cd cc 4c 3d")
+    check(13012525289636200671 == SCHEMA_FINGERPRINT, "fingerprint constant 0x%016x"
+          % SCHEMA_FINGERPRINT)
+
+    # If WIRE.md is where it is in the repository, make sure the copies above match it.
+    doc_frames = {}
+    wire = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "protocol",
+                        "WIRE.md")
+    if os.path.exists(wire):
+        text = open(wire, encoding="utf-8").read()
+        for m in re.finditer(r"```hex (\w+)\n(.*?)```", text, re.S):
+            doc_frames[m.group(1)] = bytes.fromhex("".join(m.group(2).split()))
+        check(set(doc_frames) == {v[0] for v in VECTORS},
+              "WIRE.md has exactly these vectors: %s" % ", ".join(sorted(doc_frames)))
+
+    for name, env_t, seq, msg, hexframe in VECTORS:
+        expected = bytes.fromhex(hexframe.replace(" ", ""))
+        if name in doc_frames:
+            check(doc_frames[name] == expected, "%s: embedded copy equals WIRE.md" % name)
+        frame = encode_frame(env_t, seq, msg)
+        check(frame == expected, "%s: encoder reproduces the %d-byte frame" %
+              (name, len(expected)))
+        if frame != expected:
+            print("     got      " + frame.hex(" "))
+            print("     expected " + expected.hex(" "))
+        # The decoder through the receiver's whole path: deframer, COBS, CRC, postcard.
+        stats = collections.Counter()
+        raw = Deframer(stats).feed(b"\x00" + expected)   # a leading lone 0x00 is skipped
+        env = decode_frame(env_t, raw[0]) if len(raw) == 1 else None
+        want = normalize(env_t, {"seq": seq, "msg": msg})
+        check(env == want, "%s: decoder reads it back (seq %d, %s)" % (name, seq, msg[0]))
+        # Any corruption is caught by the CRC or framing.
+        bad = bytearray(expected)
+        bad[len(bad) // 2] ^= 0x10
+        try:
+            decode_frame(env_t, Deframer(stats).feed(bytes(bad))[0])
+            caught = False
+        except (FrameError, IndexError):
+            caught = True
+        check(caught, "%s: a flipped bit is refused" % name)
+
+    # Section 1.4: a 512-byte frame is accepted, a 513-byte one dropped as oversize.
+    stats = collections.Counter()
+    d = Deframer(stats)
+    got = d.feed(b"\x01" * 511 + b"\x00")
+    check(len(got) == 1 and len(got[0]) == 511, "a frame of exactly 512 bytes is collected")
+    got = d.feed(b"\x01" * 512 + b"\x05\x00" + expected)
+    check(stats["rx_oversize"] == 1 and len(got) == 1 and got[0] == expected[:-1],
+          "a 513-byte frame is dropped up to the next 0x00, the next frame is read")
+    # COBS with blocks of 254 bytes round-trips
+    for n in (0, 1, 253, 254, 255, 508, 600):
+        data = bytes((i % 255) + 1 for i in range(n)) + b"\x00" + bytes([7] * n)
+        check(cobs_decode(cobs_encode(data)) == data, "COBS round trip, %d-byte runs" % n)
+    print("self-test: %s" % ("PASS" if failures == 0 else "%d FAILED" % failures))
+    return failures == 0
+
+
+def _enc(t, v):
+    out = bytearray()
+    encode(t, v, out)
+    return out
+
+
+def main():
+    global VERBOSE
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--tcp", metavar="HOST:PORT", help="listen here (port 0 picks one)")
+    ap.add_argument("--leak", action="store_true", help="the leak sensor is wet from boot")
+    ap.add_argument("--self-test", action="store_true", help="check WIRE.md's test vectors")
+    ap.add_argument("--verbose", "-v", action="store_true", help="log on stderr")
+    args = ap.parse_args()
+    VERBOSE = args.verbose
+    if args.self_test:
+        sys.exit(0 if self_test() else 1)
+    if not args.tcp:
+        ap.error("--tcp HOST:PORT is required (or --self-test)")
+    host, _, port = args.tcp.rpartition(":")
+    serve(host, int(port), args.leak)
+
+
+if __name__ == "__main__":
+    main()
