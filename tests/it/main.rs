@@ -4,6 +4,7 @@
 
 mod analyze;
 mod api;
+mod conformance;
 mod browser;
 mod control;
 mod endurance;

@@ -15,6 +15,7 @@ On exit (SIGINT/SIGTERM, or `quit` on stdin) it prints its counters on stderr.
 
 import argparse
 import collections
+import fcntl
 import math
 import os
 import re
@@ -40,6 +41,8 @@ HEARTBEAT_PERIOD = 0.200     # robot.heartbeat_period (W1)
 IN_PROGRESS_EVERY = 1.0      # C4: at most robot.in_progress_every (5 s); we send every 1 s
 REMEMBERED_IDS = 1024        # C5: at least robot.remembered_ids (64)
 TICK = 0.005                 # main loop period: well inside C3's 50 ms and W4's 100 ms
+SIOCOUTQNSD = 0x894B         # Linux: bytes in a TCP socket's send queue not yet sent
+TELEMETRY_OUTQ_MAX = 256     # O1: telemetry goes to the kernel only when its queue is ~empty
 
 # Failsafes bit set (section 6)
 LINK_LOSS, EMERGENCY_STOP, LEAK, OVER_TEMPERATURE, MOTOR_FAULT, UNDERVOLTAGE, STALL = (
@@ -459,14 +462,26 @@ class Link:
         self.telemetry.append(msg)
 
     def pending(self):
-        return bool(self.current or self.answers or self.telemetry)
+        """Wait for the socket to be writable only with part of a frame still to send; the
+        queues themselves are flushed on every tick of the main loop."""
+        return bool(self.current)
+
+    def kernel_queue(self):
+        """O1 over TCP: bytes waiting in the kernel's send queue cannot be overtaken, so
+        telemetry is handed over only when nothing (or almost nothing) waits there unsent;
+        answers always are. Elsewhere than Linux this reads 0 (no gating)."""
+        try:
+            return struct.unpack("i", fcntl.ioctl(self.sock.fileno(), SIOCOUTQNSD,
+                                                  b"\0\0\0\0"))[0]
+        except OSError:
+            return 0
 
     def flush(self):
         while not self.closed:
             if not self.current:
                 if self.answers:
                     msg = self.answers.popleft()
-                elif self.telemetry:
+                elif self.telemetry and self.kernel_queue() <= TELEMETRY_OUTQ_MAX:
                     msg = self.telemetry.popleft()
                 else:
                     return
@@ -550,7 +565,8 @@ class Robot:
         self.pitch = 0.0
         self.accel = 0.0
         self.mode = "Idle"
-        self.pending_stops = []      # [(stop id, Session)] of Stops answered Accepted (C3)
+        # C3: Stops answered Accepted, not yet final: [(id, Session, Seen, last ack time)]
+        self.pending_stops = []
         self.last_tick = time.monotonic()
         self.next_heartbeat = 0.0
         self.next_telemetry = 0.0
