@@ -148,8 +148,9 @@ pub struct Firmware {
     next_heartbeat: Micros,
     /// Recently seen command ids and their latest status.
     seen: VecDeque<(CommandId, AckStatus)>,
-    /// A `Stop` waiting for standstill to report `Done`.
-    pending_stop: Option<CommandId>,
+    /// `Stop`s waiting for standstill to report `Done` (a second stop while braking does not
+    /// overtake the first: both end `Done` at the stand).
+    pending_stop: Vec<CommandId>,
     /// The session's latest `Stop` or `EmergencyStop` id: a motion command with a lower id is
     /// stale and refused `Superseded` (WIRE.md, "Order and supersession").
     last_stop: Option<CommandId>,
@@ -180,7 +181,7 @@ impl Firmware {
             next_telemetry: Micros(0),
             next_heartbeat: Micros(0),
             seen: VecDeque::with_capacity(REMEMBERED_COMMANDS),
-            pending_stop: None,
+            pending_stop: Vec::new(),
             last_stop: None,
             stalled_s: 0.0,
             boot_reported: false,
@@ -225,7 +226,7 @@ impl Firmware {
                     self.seen.clear();
                     // A stop still coming to a stand goes on, but its final ack belongs to the
                     // ended session and is not sent in this one.
-                    self.pending_stop = None;
+                    self.pending_stop.clear();
                     self.last_stop = None;
                     // A handshake is a sign of life: restart the watchdog from here.
                     self.last_station_heartbeat = Some(now);
@@ -338,7 +339,7 @@ impl Firmware {
                 }
                 self.plant.drive(v);
                 // A stop still coming to a stand is overtaken by the newer drive: it ends now.
-                if let Some(stop) = self.pending_stop.take() {
+                for stop in std::mem::take(&mut self.pending_stop) {
                     let status = AckStatus::Rejected(Reject::Superseded { by: id });
                     self.remember(stop, status);
                     out.push(Uplink::Ack(Ack { id: stop, status }));
@@ -354,7 +355,7 @@ impl Firmware {
                     }
                     Ok(AckStatus::Done)
                 } else {
-                    self.pending_stop = Some(id);
+                    self.pending_stop.push(id);
                     if self.mode != Mode::Failsafe {
                         self.set_mode(now, Mode::Stopping, out);
                     }
@@ -423,12 +424,15 @@ impl Firmware {
                 self.plant.arm_rpm = r;
                 Ok(AckStatus::Done)
             }
-            Command::SetJet { on, pressure_pa } => {
+            // Turning the jet off never fails: its pressure is not read (WIRE.md section 6).
+            Command::SetJet { on: false, .. } => {
+                self.plant.jet_pressure_pa = 0.0;
+                Ok(AckStatus::Done)
+            }
+            Command::SetJet { on: true, pressure_pa } => {
                 let p = in_range(Field::JetPressurePa, pressure_pa, 0.0, cfg.max_jet_pressure_pa)?;
-                if on {
-                    self.motion_allowed()?;
-                }
-                self.plant.jet_pressure_pa = if on { p } else { 0.0 };
+                self.motion_allowed()?;
+                self.plant.jet_pressure_pa = p;
                 Ok(AckStatus::Done)
             }
             Command::SetBend { curvature_per_m, centre_rad } => {
@@ -549,9 +553,10 @@ impl Firmware {
 
         if self.plant.velocity_m_s == 0.0 && self.plant.target_velocity_m_s == 0.0 {
             self.plant.brake = true;
-            if let Some(id) = self.pending_stop.take()
-                && !self.misbehaves(Misbehave::NoFinalAck)
-            {
+            for id in std::mem::take(&mut self.pending_stop) {
+                if self.misbehaves(Misbehave::NoFinalAck) {
+                    continue;
+                }
                 self.remember(id, AckStatus::Done);
                 if self.session {
                     out.push(Uplink::Ack(Ack { id, status: AckStatus::Done }));

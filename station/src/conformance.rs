@@ -87,6 +87,7 @@ pub async fn run(link: &LinkAddr) -> std::io::Result<Report> {
         last_beat: None,
         checks: Vec::new(),
         link_timeout_s: 1.5,
+        held: Failsafes::NONE,
     };
     t.all().await;
     reader.abort();
@@ -133,6 +134,9 @@ struct Tester {
     checks: Vec<Check>,
     /// The robot's `link_timeout_s`, as it reports it.
     link_timeout_s: f64,
+    /// Failsafes the robot held after the tester's first clear (a cause that persists: a wet
+    /// leak sensor): the checks that need motion are not judged then.
+    held: Failsafes,
 }
 
 const BEAT: Duration = Duration::from_millis(200);
@@ -459,6 +463,20 @@ impl Tester {
         }
         let (id, _) = self.command(Command::ClearFailsafe { failsafes: Failsafes::ALL }).await;
         let _ = self.final_ack(id, Duration::from_secs(2)).await;
+        // A clear takes effect by the next heartbeat.
+        self.idle(Duration::from_millis(300)).await;
+        self.held = self.failsafes(Duration::from_secs(1)).await.unwrap_or(Failsafes::NONE);
+        true
+    }
+
+    /// The checks that need motion cannot be judged while the robot holds a failsafe (F1
+    /// refuses their first step): say so instead of failing the robot.
+    fn skip_if_held(&mut self, rule: &'static str, section: &'static str, name: &'static str) -> bool {
+        if self.held.is_empty() {
+            return false;
+        }
+        let names = self.held.names().collect::<Vec<_>>().join(", ");
+        self.check(rule, section, name, None, format!("not judged: the robot holds [{names}], which a clear did not clear (its cause persists)"));
         true
     }
 
@@ -660,6 +678,9 @@ impl Tester {
 
     /// C5: a resent id is not executed again; its latest ack is repeated.
     async fn duplicates(&mut self) {
+        if self.skip_if_held("C5", "5.3", "a resent id is not executed again, its ack repeated") {
+            return;
+        }
         let on = CommandFrame { id: self.new_id(), command: Command::SetArm { rpm: 20.0 } };
         self.send(Downlink::Command(on)).await;
         let first = self.final_ack(on.id, Duration::from_secs(1)).await.0;
@@ -699,6 +720,9 @@ impl Tester {
 
     /// S1: a motion command the robot never saw, with an id below the latest stop's.
     async fn supersession(&mut self) {
+        if self.skip_if_held("S1", "5.4", "a stale motion command is refused Superseded") {
+            return;
+        }
         // The drive's first frame is "lost": its id is taken before the stop's, and it is sent
         // only after the stop, as a resend would be.
         let stale = self.new_id();
@@ -735,6 +759,10 @@ impl Tester {
     /// C7 and C3: a Stop while moving goes Accepted … Done; a Stop overtaken by a Drive ends
     /// Rejected(Superseded).
     async fn overtaken_and_stop(&mut self) {
+        if self.skip_if_held("C7", "5.3", "a Stop overtaken by a newer Drive ends Superseded") {
+            self.skip_if_held("C3", "5.3", "a Stop while moving: Accepted at once, Done at a stand");
+            return;
+        }
         let (d1, _) = self.command(Command::Drive { velocity_m_s: 0.05 }).await;
         let d1_ack = self.final_ack(d1, Duration::from_secs(1)).await.0;
         // Moving: wait for telemetry that shows it.
@@ -805,19 +833,25 @@ impl Tester {
             }
         }
         let accepted_first = matches!(first, Some((_, AckStatus::Accepted)));
-        let ok = accepted_first && matches!(done_at, Some((_, AckStatus::Done)));
+        // Done means standing: the next telemetry after it shows no speed.
+        let after = match done_at {
+            Some(_) => self.telemetry(Duration::from_secs(1)).await.map(|t| t.speed_m_s.abs()),
+            None => None,
+        };
+        let ok = accepted_first && matches!(done_at, Some((_, AckStatus::Done))) && after.is_some_and(|v| v < 1e-3);
         self.check(
             "C3",
             "5.3",
             "a Stop while moving: Accepted at once, Done at a stand",
             Some(ok),
             format!(
-                "Stop id {}: first {} after {}; stood still after {}; final {}",
+                "Stop id {}: first {} after {}; final {}; speed in the next telemetry {}{}",
                 s2.0,
                 first.map_or("none".into(), |(_, s)| ack_text(&s)),
                 first.map_or("-".into(), |(at, _)| ms(at - s2_at)),
-                stood_at.map_or("never".into(), |at| ms(at - s2_at)),
-                done_at.map_or("none".into(), |(at, s)| format!("{} after {}", ack_text(&s), ms(at - s2_at)))
+                done_at.map_or("none".into(), |(at, s)| format!("{} after {}", ack_text(&s), ms(at - s2_at))),
+                after.map_or("-".into(), |v| format!("{v:.4} m/s")),
+                stood_at.map_or(String::new(), |at| format!("; telemetry showed a stand after {}", ms(at - s2_at)))
             ),
         );
         if done_at.is_none() {
