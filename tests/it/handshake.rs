@@ -71,24 +71,28 @@ async fn a_robot_of_another_version_is_refused_naming_both_versions() {
     st.join().await;
 }
 
-/// Issue 14, acceptance 5: a robot of protocol v1 (before `SetBend`), answering the v2 Hello
-/// as a v1 robot does (its own version and fingerprint, not accepted), is refused by the new
-/// station with both versions named; nothing is sent to it.
+/// Issue 14, acceptance 5, and issue 23 (v3): robots of older versions (v1 before `SetBend`,
+/// v2 before supersession), answering the v3 Hello as such robots do (their own version and
+/// fingerprint, not accepted), are refused by the new station with both versions named.
 #[tokio::test]
-async fn a_v1_robot_is_refused_by_the_v2_station_naming_both_versions() {
-    assert_eq!(PROTOCOL_VERSION, 2);
-    let v1 = Fingerprint(0xb891_658f_784a_c86a);
-    assert_ne!(SCHEMA_FINGERPRINT, v1, "v2 changed the schema");
-    let dir = tempfile::tempdir().unwrap();
-    let addr = fake_robot(vec![], Some(HelloAck { version: 1, schema: v1, accepted: false })).await;
-    let (st, url, stop) = station_against(addr, dir.path()).await;
-    let (s, _) = until(&url, Duration::from_secs(5), "refused", |s| link_state(s) == "refused").await;
-    let err = s["link"]["last_error"].as_str().unwrap();
-    assert!(err.contains(&format!("station speaks v2 (schema {SCHEMA_FINGERPRINT})")), "{err}");
-    assert!(err.contains("robot speaks v1 (schema 0xb891658f784ac86a)"), "{err}");
-    assert_eq!(s["link"]["sessions"], 0);
-    stop.cancel();
-    st.join().await;
+async fn v1_and_v2_robots_are_refused_by_the_v3_station_naming_both_versions() {
+    assert_eq!(PROTOCOL_VERSION, 3);
+    for (version, schema, hex) in [
+        (1, Fingerprint(0xb891_658f_784a_c86a), "0xb891658f784ac86a"),
+        (2, Fingerprint(0x0f84_ee36_d3d8_2d97), "0x0f84ee36d3d82d97"),
+    ] {
+        assert_ne!(SCHEMA_FINGERPRINT, schema, "v3 changed the schema");
+        let dir = tempfile::tempdir().unwrap();
+        let addr = fake_robot(vec![], Some(HelloAck { version, schema, accepted: false })).await;
+        let (st, url, stop) = station_against(addr, dir.path()).await;
+        let (s, _) = until(&url, Duration::from_secs(5), "refused", |s| link_state(s) == "refused").await;
+        let err = s["link"]["last_error"].as_str().unwrap();
+        assert!(err.contains(&format!("station speaks v3 (schema {SCHEMA_FINGERPRINT})")), "{err}");
+        assert!(err.contains(&format!("robot speaks v{version} (schema {hex})")), "{err}");
+        assert_eq!(s["link"]["sessions"], 0);
+        stop.cancel();
+        st.join().await;
+    }
 }
 
 #[tokio::test]

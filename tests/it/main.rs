@@ -5,6 +5,7 @@
 mod analyze;
 mod api;
 mod conformance;
+mod contract;
 mod browser;
 mod control;
 mod endurance;

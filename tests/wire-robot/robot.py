@@ -6,10 +6,13 @@ Written from protocol/WIRE.md alone (standard library only).  Rule ids in the co
 
     python3 robot.py --tcp 127.0.0.1:0         # listen; prints "TCP 127.0.0.1:NNNN" first
     python3 robot.py --tcp 127.0.0.1:7000 --leak   # leak sensor wet from boot
+    python3 robot.py --tcp 127.0.0.1:0 --telemetry-cap-hz 20   # clamps telemetry_rate_hz
     python3 robot.py --self-test               # the test vectors of WIRE.md section 8
 
-While it runs, lines on standard input change the plant: `leak on`, `leak off`,
-`undervoltage on|off`, `overtemp on|off`, `motor on|off` (a motor fault).
+While it runs, lines on standard input change the plant (F5 causes): `leak on|off`,
+`undervoltage on|off` (the input reads 300 V, below its 320 V minimum), `overtemp on|off`
+(the motor bay reads 95 °C, over its 85 °C limit), `motor on|off` (a motor fault),
+`snag on|off` (the body is held: the wheels spin, and after 2 s `stall` latches).
 On exit (SIGINT/SIGTERM, or `quit` on stdin) it prints its counters on stderr.
 """
 
@@ -266,9 +269,13 @@ def crc32(data):
 
 
 def cobs_encode(data):
+    """Section 2, standard COBS. When the data ends right after a 255 block the encoder
+    adds no trailing 01 block (the decoder accepts a frame with or without it)."""
     out = bytearray([0])
     code_idx, code = 0, 1
+    after_full_block = False                 # the open block was started by a 255 block
     for b in data:
+        after_full_block = False
         if b == 0:
             out[code_idx] = code
             code_idx, code = len(out), 1
@@ -280,7 +287,11 @@ def cobs_encode(data):
                 out[code_idx] = code
                 code_idx, code = len(out), 1
                 out.append(0)
-    out[code_idx] = code
+                after_full_block = True
+    if after_full_block and len(data) > 0:
+        del out[code_idx]                    # no trailing 01 block after a final 255 block
+    else:
+        out[code_idx] = code
     return bytes(out)
 
 
@@ -378,20 +389,31 @@ class Param:
         self.value, self.min, self.max = f32(default), f32(lo), f32(hi)
 
     def message(self):
+        """P1/P2/C5: the value now (as applied) and the robot's own limits."""
         return V("Param", id=self.id, value=self.value, min=self.min, max=self.max,
                  writable=self.writable)
 
 
-MAX_SPEED = 5.0 / 60.0   # 5 m/min; f32 0.083333336 as in the ack_rejected vector
-PARAMS = [
-    Param(0, "link_timeout_s", 1.5, 0.2, 30, True),
-    Param(1, "telemetry_rate_hz", 50, 1, 100, True),
-    Param(2, "max_speed_m_s", MAX_SPEED, MAX_SPEED, MAX_SPEED, False),
-    Param(3, "max_accel_m_s2", 0.05, 0.005, 0.2, True),
-    Param(4, "max_jet_pressure_pa", 2e7, 2e7, 2e7, False),
-    Param(5, "wheel_mu", 0.5, 0.05, 1, True),
+MAX_SPEED = 5.0 / 60.0   # 5 m/min: f32 0x3daaaaab = 0.083333336 (section 6, Drive)
+PARAM_TABLE = [          # section 6, "Parameters": id, name, default, min, max, writable
+    (0, "link_timeout_s", 1.5, 0.2, 30, True),
+    (1, "telemetry_rate_hz", 50, 1, 100, True),
+    (2, "max_speed_m_s", MAX_SPEED, MAX_SPEED, MAX_SPEED, False),
+    (3, "max_accel_m_s2", 0.05, 0.005, 0.2, True),
+    (4, "max_jet_pressure_pa", 2e7, 2e7, 2e7, False),
+    (5, "wheel_mu", 0.5, 0.05, 1, True),
 ]
 P_LINK_TIMEOUT, P_TELEMETRY_RATE, P_MAX_SPEED, P_MAX_ACCEL, P_MAX_JET, P_WHEEL_MU = range(6)
+
+
+def make_params(telemetry_cap_hz=None):
+    """The robot's parameters. With a telemetry cap (--telemetry-cap-hz) the limits stay
+    1-100 Hz but the rate applied is at most the cap, from boot on (P2 allows clamping)."""
+    params = [Param(*row) for row in PARAM_TABLE]
+    if telemetry_cap_hz is not None:
+        p = params[P_TELEMETRY_RATE]
+        p.value = f32(min(p.value, telemetry_cap_hz))
+    return params
 
 # Command limits (section 6, "limits (firmware defaults)")
 PRELOAD_COMPRESSION_MAX = f32(0.060)
@@ -412,7 +434,17 @@ RESISTANCE_N = 1500.0                    # rolling, tether drag, brushes (while 
 PRELOAD_RATE_M_S = 0.002                 # linkage actuator speed
 ARM_RATE_RPM_S = 10.0
 JET_RATE_PA_S = 5e6
-SUPPLY_V = 380.0
+SUPPLY_V = 380.0                         # the input with the tether healthy
+# F5: the robot's own limits (not on the wire)
+UNDERVOLTAGE_MIN_V = 320.0               # MODEL.md's default minimum input
+SAGGED_SUPPLY_V = 300.0                  # what `undervoltage on` makes the input read
+CABIN_TEMP_C = (31.5, 38.0)              # electronics, motor bay
+CABIN_TEMP_LIMIT_C = 85.0
+HOT_MOTOR_BAY_C = 95.0                   # what `overtemp on` makes the motor bay read
+STALL_AFTER_S = 2.0                      # F5: wheels turning without motion for 2 s
+CAUSE_LATCH_S = 0.2                      # F5: each within 1 s of its cause; we take 0.2 s
+# F2: a failsafe decelerates "as hard as the drive allows, at least max_accel_m_s2"
+DRIVE_MAX_DECEL_M_S2 = 0.2
 
 
 def log(*a):
@@ -437,7 +469,7 @@ class Link:
         self.answers = collections.deque()   # O1: answers ...
         self.telemetry = collections.deque()  # ... go before any telemetry waiting
         self.current = b""                   # a frame on the line is finished, never cut
-        self.not_handshaken_reported = False  # H2: at most once per link
+        self.first_non_hello_seen = False    # H2: NotHandshaken answers only the first
         self.closed = False
 
     def note_rx_seq(self, seq):
@@ -452,6 +484,11 @@ class Link:
 
     def send_answer(self, msg):
         self.answers.append(msg)
+
+    def drop_waiting_telemetry(self):
+        """H2/H5: telemetry of an ended session is never sent after it."""
+        self.stats["tx_telemetry_dropped"] += len(self.telemetry)
+        self.telemetry.clear()
 
     def send_telemetry(self, msg):
         # O1: a robot that cannot keep up drops telemetry, never answers. Keep only the
@@ -525,6 +562,19 @@ def is_motion(cmd):
             or (name == "SetJet" and f["on"]))
 
 
+# SetBend (section 6): wheel 1 at roll, wheel 2 at roll - 2π/3, wheel 3 at roll + 2π/3;
+# wheels 4-6 of the rear frame at the same angles. Angles clockwise from the top of the
+# pipe, looking toward increasing chainage.
+WHEEL_OFFSETS = (0.0, -2 * math.pi / 3, 2 * math.pi / 3)
+
+
+def wheel_speed_ratio(i, roll, curvature, centre, diameter):
+    """SetBend: wheel i (0-based) runs at v·R_i/R, R_i = R - (d/2)·cos(φ_i - ψ_b), i.e.
+    1 - (d/2)·κ·cos(φ_i - ψ_b); exactly 1 on a straight (κ = 0)."""
+    phi = roll + WHEEL_OFFSETS[i % 3]
+    return 1.0 - (diameter / 2) * curvature * math.cos(phi - centre)
+
+
 def bits_str(bits):
     return "|".join(n for i, n in enumerate(FAILSAFE_NAMES) if bits & (1 << i)) or "0"
 
@@ -534,22 +584,29 @@ def bits_str(bits):
 # --------------------------------------------------------------------------------------
 
 class Robot:
-    def __init__(self, leak=False):
+    def __init__(self, leak=False, telemetry_cap_hz=None):
         self.t0 = time.monotonic()
         self.stats = collections.Counter()
+        self.params = make_params(telemetry_cap_hz)
+        self.telemetry_cap_hz = telemetry_cap_hz
         self.link = None
         self.session = None          # None: un-handshaken (H2)
-        self.boot_reported = False
+        self.boot_reported = False   # section 6: Boot once per power-up
         # Watchdog (W2-W4)
         self.watchdog_armed = False
         self.last_feed = 0.0
-        # Failsafes and their causes (F1-F6)
+        # Failsafes (F1-F7) and the plant conditions behind their causes (F4, F5)
         self.failsafes = 0
-        self.causes = {LEAK: leak, UNDERVOLTAGE: False, OVER_TEMPERATURE: False,
-                       MOTOR_FAULT: False}
-        self.cause_since = {}
+        self.leak_wet = leak         # the leak sensor
+        self.supply_sagged = False   # `undervoltage on`: the input reads SAGGED_SUPPLY_V
+        self.motor_bay_hot = False   # `overtemp on`: the motor bay reads HOT_MOTOR_BAY_C
+        self.motor_fault = False     # `motor on`
+        self.snagged = False         # `snag on`: the body is held, the wheels can spin
+        self.cause_since = {}        # bit -> when its cause appeared (F5)
+        self.spinning_since = None   # F5 stall: wheels turning without motion since
         # Plant
-        self.speed = 0.0             # body speed, m/s
+        self.drive_speed = 0.0       # the wheels' speed (the drive), m/s
+        self.speed = 0.0             # body speed, m/s (the drive's, unless snagged)
         self.target = 0.0            # drive target, m/s
         self.odometry = 0.0
         self.brake = True
@@ -560,7 +617,7 @@ class Robot:
         self.jet_pa = 0.0
         self.preload_target = [COMPRESSION0_M, COMPRESSION0_M]   # front, rear compression
         self.compression = [COMPRESSION0_M, COMPRESSION0_M]
-        self.bend = (0.0, 0.0)       # curvature 1/m, centre angle rad (SetBend)
+        self.bend = (0.0, 0.0)       # curvature 1/m, centre angle rad in [0, 2π) (SetBend)
         self.roll = 0.0
         self.pitch = 0.0
         self.accel = 0.0
@@ -571,12 +628,36 @@ class Robot:
         self.next_heartbeat = 0.0
         self.next_telemetry = 0.0
 
-    # --- time -------------------------------------------------------------------------
+    # --- time and state -------------------------------------------------------------------
     def micros(self, now=None):
         return int(((now if now is not None else time.monotonic()) - self.t0) * 1e6)
 
     def param(self, pid):
-        return PARAMS[pid].value
+        return self.params[pid].value
+
+    def standing(self):
+        """C3: the robot stands when its body speed is zero and the brake is on."""
+        return self.speed == 0 and self.brake
+
+    def supply_voltage(self):
+        return SAGGED_SUPPLY_V if self.supply_sagged else SUPPLY_V
+
+    def cabin_temps(self):
+        return [CABIN_TEMP_C[0], HOT_MOTOR_BAY_C if self.motor_bay_hot else CABIN_TEMP_C[1]]
+
+    def causes(self):
+        """F4/F5: the failsafe bits whose cause is present now. link_loss, emergency_stop
+        and stall have no persisting cause (F4); stall is latched by its own detector."""
+        bits = 0
+        if self.leak_wet:
+            bits |= LEAK
+        if self.supply_voltage() < UNDERVOLTAGE_MIN_V:
+            bits |= UNDERVOLTAGE
+        if max(self.cabin_temps()) > CABIN_TEMP_LIMIT_C:
+            bits |= OVER_TEMPERATURE
+        if self.motor_fault:
+            bits |= MOTOR_FAULT
+        return bits
 
     # --- sending ----------------------------------------------------------------------
     def answer(self, msg):
@@ -585,13 +666,13 @@ class Robot:
 
     def ack(self, cid, status, seen=None):
         if seen is not None:
-            seen.ack = status
+            seen.ack = status        # C5: the latest ack, repeated for a duplicate
         self.answer(V("Ack", id=cid, status=status))
         self.stats["tx_ack_" + status[0]] += 1
 
     def event(self, severity, kind):
-        # Events belong to a session; with no accepted handshake there is nobody to tell
-        # (the station reads the failsafes from the heartbeat once a session starts).
+        # H2: events belong to a session. One that arises with none is not sent later;
+        # the next session reads the failsafes in the heartbeat and telemetry.
         if self.session is not None:
             self.answer(V("Event", robot_time=self.micros(), severity=(severity, {}),
                           kind=kind))
@@ -609,26 +690,28 @@ class Robot:
                 self.link.sock.close()
             except OSError:
                 pass
-        self.link = None
         self.end_session()
+        self.link = None
 
     def end_session(self):
         # H5: a Stop still braking goes on physically; its acks belong to the ended
-        # session and are never sent in a new one.
+        # session and are never sent in a new one. H2: nor is its telemetry.
         self.session = None
         self.pending_stops = []
+        if self.link:
+            self.link.drop_waiting_telemetry()
 
     # --- receiving ----------------------------------------------------------------------
     def on_bytes(self, data):
         for raw in self.link.deframer.feed(data):
             try:
                 env = decode_frame(DOWN_ENVELOPE, raw)
-            except FrameError as e:          # a failed frame is counted, never acted on
+            except FrameError as e:          # section 1: counted by kind, never acted on
                 self.stats["rx_" + e.kind] += 1
                 log("dropped frame:", e)
                 continue
             self.stats["rx_frames"] += 1
-            self.link.note_rx_seq(env["seq"])
+            self.link.note_rx_seq(env["seq"])   # Q2: statistics only
             self.on_message(env["msg"])
 
     def on_message(self, msg):
@@ -637,12 +720,14 @@ class Robot:
         if name == "Hello":
             self.on_hello(f, now)
             return
+        first_non_hello = not self.link.first_non_hello_seen
+        self.link.first_non_hello_seen = True
         if self.session is None:
-            # H2: act on nothing before an accepted handshake; a Heartbeat does not feed
-            # the watchdog. MAY report NotHandshaken, once per link.
+            # H2: act on nothing before an accepted handshake (no Ack, Pong, Param, no
+            # effect; a Heartbeat does not feed the watchdog). MAY send NotHandshaken, at
+            # most once per connection, in answer to its first frame that is not a Hello.
             self.stats["rx_before_handshake"] += 1
-            if not self.link.not_handshaken_reported:
-                self.link.not_handshaken_reported = True
+            if first_non_hello:
                 self.link.send_answer(V("Event", robot_time=self.micros(),
                                         severity=("Warning", {}), kind=V("NotHandshaken")))
             return
@@ -657,27 +742,29 @@ class Robot:
 
     def on_hello(self, f, now):
         accepted = f["version"] == PROTOCOL_VERSION and f["schema"] == SCHEMA_FINGERPRINT
+        if not accepted:
+            # H2: a refused Hello ends any session (again un-handshaken); W3: it neither
+            # arms nor feeds the watchdog.
+            self.end_session()
         # H1: our own version and fingerprint, never an echo of the station's
         self.link.send_answer(V("HelloAck", version=PROTOCOL_VERSION,
                                 schema=SCHEMA_FINGERPRINT, accepted=accepted))
         log("Hello v%d %016x -> accepted=%s" % (f["version"], f["schema"], accepted))
         if not accepted:
-            # H2: a refused Hello ends any session; W3: it neither arms nor feeds the
-            # watchdog
-            self.end_session()
             self.stats["hello_refused"] += 1
             return
-        # H5: an accepted Hello (re)starts the session: forget ids and the stop id,
-        # restart the watchdog timer; physical state and failsafes are kept.
+        # H5: an accepted Hello (re)starts the session: ids and the stop id are forgotten,
+        # the watchdog timer restarts; physical state and failsafes are kept. Q1: the
+        # connection's seq goes on counting.
         self.end_session()
         self.session = Session()
         self.watchdog_armed = True           # W3: armed by the first accepted Hello
-        self.last_feed = now
+        self.last_feed = now                 # W2/W3: an accepted Hello feeds it
         self.next_heartbeat = now            # W1: heartbeats from the handshake on
         self.next_telemetry = now
         self.stats["sessions"] += 1
-        if not self.boot_reported:
-            self.boot_reported = True
+        if not self.boot_reported:           # section 6: once per power-up, right after
+            self.boot_reported = True        # the first accepted HelloAck
             self.event("Info", V("Boot"))
 
     # --- commands (5.3-5.7) -------------------------------------------------------------
@@ -685,13 +772,14 @@ class Robot:
         s = self.session
         name, f = cmd
         if cid in s.seen:
-            # C5: a duplicate is not executed again; repeat the Param (P3) then the latest
-            # ack, and report DuplicateCommand.
+            # C5: a duplicate (a resend, or an R3 status query) is not executed again;
+            # P3: a Get/SetParam whose latest ack is Done repeats its Param (the value
+            # now) first; then the latest ack; and a DuplicateCommand event.
             seen = s.seen[cid]
             s.seen.move_to_end(cid)
             self.stats["duplicates"] += 1
             if seen.param_id is not None and seen.ack == ("Done", {}):
-                self.answer(PARAMS[seen.param_id].message())
+                self.answer(self.params[seen.param_id].message())
             if seen.ack is not None:
                 self.answer(V("Ack", id=cid, status=seen.ack))
             self.event("Info", V("DuplicateCommand", id=cid))
@@ -699,53 +787,60 @@ class Robot:
 
         seen = Seen(name, f.get("id") if name in ("GetParam", "SetParam") else None)
         s.seen[cid] = seen
-        while len(s.seen) > REMEMBERED_IDS:
+        while len(s.seen) > REMEMBERED_IDS:  # C5: at least robot.remembered_ids
             s.seen.popitem(last=False)
 
         reason = self.refusal(cid, cmd)      # C6
         if reason is not None:
-            seen.param_id = None
             self.stats["rejected"] += 1
             log("cmd %d %s %r -> Rejected %r" % (cid, name, f, reason))
-            self.ack(cid, V("Rejected", reason=reason), seen)
+            self.ack(cid, V("Rejected", reason=reason), seen)   # nothing executed
             return
         self.stats["executed"] += 1
         log("cmd %d %s %r" % (cid, name, f))
         self.execute(cid, cmd, seen)
 
     def refusal(self, cid, cmd):
-        """C6: the first of Superseded, UnknownParam, ReadOnlyParam, OutOfRange (first field
-        out of range, in field order), FailsafeActive."""
+        """C6: the first that applies of Superseded, UnknownParam, ReadOnlyParam,
+        OutOfRange (the first field out of range, in field order), FailsafeActive; and,
+        for ClearFailsafe (which has no other refusal), CausePersists (F4)."""
         name, f = cmd
         s = self.session
         motion = is_motion(cmd)
-        # S1: a motion command older than the session's latest stop
+        # S1: an unseen motion command older than the session's latest stop
         if motion and s.stop_id is not None and cid < s.stop_id:
             return V("Superseded", by=s.stop_id)
         # P1, P2
         if name in ("GetParam", "SetParam"):
-            if f["id"] >= len(PARAMS):
+            if f["id"] >= len(self.params):
                 return V("UnknownParam", id=f["id"])
-            if name == "SetParam" and not PARAMS[f["id"]].writable:
+            if name == "SetParam" and not self.params[f["id"]].writable:
                 return V("ReadOnlyParam", id=f["id"])
         oor = self.out_of_range(cmd)
         if oor is not None:
             return oor
-        # F1: motion commands are refused while any failsafe is latched
+        # F1: motion is refused while any failsafe is latched, naming every latched bit
         if motion and self.failsafes:
             return V("FailsafeActive", failsafes=self.failsafes)
+        # F4: if the cause of any named and latched bit persists, nothing is cleared
+        if name == "ClearFailsafe":
+            persisting = f["failsafes"] & self.failsafes & self.causes()
+            if persisting:
+                return V("CausePersists", failsafes=persisting)
         return None
 
     def out_of_range(self, cmd):
+        """Section 6 limits. Any non-finite f32 a command's check reads is out of range."""
         name, f = cmd
 
         def check(field, value, lo, hi):
-            # "Any non-finite f32 in a command is out of range."
             if not math.isfinite(value) or not lo <= value <= hi:
                 return V("OutOfRange", field=(field, {}), value=value, min=lo, max=hi)
             return None
 
         if name == "Drive":
+            # |v| <= f32 0x3daaaaab; both sides are exact f32 values, so the comparison in
+            # Python's doubles is the comparison in f32.
             vmax = self.param(P_MAX_SPEED)
             return check("velocity_m_s", f["velocity_m_s"], -vmax, vmax)
         if name == "SetPreload":
@@ -756,14 +851,15 @@ class Robot:
         if name == "SetArm":
             if f["rpm"] == 0:
                 return None
-            # "0, or 10-30": we report the non-zero band as min/max
+            # "0, or 10-30": an OutOfRange names min 10, max 30
             return check("rpm", f["rpm"], ARM_RPM_MIN, ARM_RPM_MAX)
         if name == "SetJet":
-            # checked whether on or off: a wrong value is the sender's to fix (C6)
+            if not f["on"]:
+                return None                  # with on = false the pressure is not read
             return check("pressure_pa", f["pressure_pa"], 0.0, self.param(P_MAX_JET))
         if name == "SetParam":
-            p = PARAMS[f["id"]]
-            return check("value", f["value"], p.min, p.max)
+            p = self.params[f["id"]]
+            return check("value", f["value"], p.min, p.max)   # P2: the robot's own limits
         if name == "SetBend":
             r = check("curvature_per_m", f["curvature_per_m"], 0.0, BEND_CURVATURE_MAX)
             if r is not None:
@@ -778,7 +874,8 @@ class Robot:
         s = self.session
         done = V("Done")
         if name == "Drive":
-            # C7: a Stop still braking is overtaken by this Drive
+            # C7: a Stop still braking is overtaken by this Drive (any speed): it ends
+            # Rejected(Superseded { by }) before the Drive's Done.
             self.overtake_stops(cid)
             self.target = f["velocity_m_s"]
             if self.target != 0:
@@ -786,21 +883,35 @@ class Robot:
             self.ack(cid, done, seen)        # C3: Done = target set; ramp not waited for
         elif name == "Stop":
             s.stop_id = cid if s.stop_id is None else max(s.stop_id, cid)   # S1
-            self.target = 0.0                # the arm and the jet keep running
-            if self.speed != 0:
-                # C3: moving -> Accepted at once, Done when standing (C4 InProgress)
+            # C3: "moving" is body speed or drive target not zero. A robot that is not
+            # moving by that test but not yet standing (wheels still spinning down with
+            # the body held) is treated as moving too: its Done waits for the stand.
+            moving = self.speed != 0 or self.target != 0 or not self.standing()
+            self.target = 0.0                # the arm and the jet keep running (C7)
+            if moving:
+                # Accepted at once, Done when standing (tick), InProgress meanwhile (C4).
+                # A second Stop while braking does not overtake the first: both end Done.
                 self.ack(cid, V("Accepted"), seen)
                 self.pending_stops.append((cid, s, seen, time.monotonic()))
             else:
-                self.brake = True
                 self.ack(cid, done, seen)    # standing: Done at once
         elif name == "EmergencyStop":
             s.stop_id = cid if s.stop_id is None else max(s.stop_id, cid)   # S1
-            # F3: latch and answer Done at once (the Done goes before FailsafeRaised)
+            self.latch(EMERGENCY_STOP)       # F3: the latch is set, then Done at once
             self.ack(cid, done, seen)
-            self.latch(EMERGENCY_STOP)
         elif name == "ClearFailsafe":
-            self.clear_failsafes(cid, f["failsafes"], seen)
+            # F4: clear the named bits that are latched (the rest are ignored); F7: name
+            # them in FailsafeCleared, no event if none was latched. F6: resumes nothing.
+            # W2: this does not feed the watchdog, so without heartbeats link_loss
+            # latches again at once.
+            cleared = f["failsafes"] & self.failsafes
+            self.failsafes &= ~cleared
+            if STALL & cleared:
+                self.spinning_since = None   # clearing a stall allows a new try
+            self.ack(cid, done, seen)
+            if cleared:
+                log("failsafe cleared:", bits_str(cleared))
+                self.event("Info", V("FailsafeCleared", failsafes=cleared))
         elif name == "SetPreload":
             # C3: MAY answer Done at once; telemetry shows the springs moving
             tname, tv = f["target"]
@@ -816,33 +927,36 @@ class Robot:
             self.jet_setpoint = f["pressure_pa"] if f["on"] else 0.0
             self.ack(cid, done, seen)
         elif name == "GetParam":
-            self.answer(PARAMS[f["id"]].message())   # P1: Param, then Done
+            self.answer(self.params[f["id"]].message())   # P1: Param, then Done
             self.ack(cid, done, seen)
         elif name == "SetParam":
-            p = PARAMS[f["id"]]
-            p.value = f32(f["value"])        # P2: applied as asked (no clamping needed)
+            p = self.params[f["id"]]
+            value = f32(f["value"])
+            if p.id == P_TELEMETRY_RATE and self.telemetry_cap_hz is not None:
+                value = f32(min(value, self.telemetry_cap_hz))   # P2: MAY apply less
+            p.value = value
             if p.id == P_TELEMETRY_RATE:
                 self.next_telemetry = time.monotonic()
             self.answer(p.message())         # P2: the value as applied, then Done
             self.ack(cid, done, seen)
         elif name == "SetBend":
-            # Moves nothing; accepted in every mode (F1). Centre taken mod 2π.
-            self.bend = (f["curvature_per_m"], math.fmod(f["centre_rad"], 2 * math.pi)
-                         % (2 * math.pi))
+            # Moves nothing; accepted in every mode, during a failsafe too (F1). The
+            # centre is taken mod 2π.
+            self.bend = (f["curvature_per_m"], f["centre_rad"] % (2 * math.pi))
             self.ack(cid, done, seen)
         self.update_mode()
 
     def overtake_stops(self, by):
-        """C7: an accepted Stop replaced by a newer command ends Rejected(Superseded)."""
+        """C7: a Stop still braking when a Drive is executed ends Rejected(Superseded)."""
         for sid, sess, seen, _ in self.pending_stops:
-            if sess is self.session and by > sid:
+            if sess is self.session:
                 self.ack(sid, V("Rejected", reason=V("Superseded", by=by)), seen)
-        self.pending_stops = [p for p in self.pending_stops
-                              if p[1] is self.session and p[0] > by]
+        self.pending_stops = []
 
-    # --- failsafes (F1-F6) --------------------------------------------------------------
+    # --- failsafes (F1-F7) --------------------------------------------------------------
     def latch(self, bits):
-        """F2: target zero, brake, jet and arm off, preload kept; FailsafeRaised (new bits)."""
+        """F2: target zero (decelerating as hard as the drive allows, brake at the stand),
+        jet and arm off, preload kept; FailsafeRaised with the new bits."""
         new = bits & ~self.failsafes
         if not new:
             return
@@ -852,63 +966,49 @@ class Robot:
         self.jet_on = False
         self.jet_setpoint = 0.0
         log("failsafe latched:", bits_str(new))
-        self.event("Critical" if new & (EMERGENCY_STOP | LEAK) else "Error",
-                   V("FailsafeRaised", failsafes=new))
+        self.event("Critical", V("FailsafeRaised", failsafes=new))
         self.update_mode()
-
-    def cause_persists(self, bit):
-        # F4: link_loss, emergency_stop and stall have no persisting cause
-        return self.causes.get(bit, False)
-
-    def clear_failsafes(self, cid, named, seen):
-        latched = named & self.failsafes     # named bits not latched are ignored
-        persisting = 0
-        for i in range(16):
-            bit = 1 << i
-            if latched & bit and self.cause_persists(bit):
-                persisting |= bit
-        if persisting:
-            # F4: the whole command is refused and nothing is cleared
-            self.stats["rejected"] += 1
-            self.stats["executed"] -= 1
-            self.ack(cid, V("Rejected", reason=V("CausePersists", failsafes=persisting)), seen)
-            return
-        # F6: clearing resumes nothing. The watchdog is not fed by this (W2): with no
-        # station Heartbeat for link_timeout_s, link_loss latches again.
-        self.failsafes &= ~latched
-        self.ack(cid, V("Done"), seen)
-        if latched:
-            log("failsafe cleared:", bits_str(latched))
-            self.event("Info", V("FailsafeCleared", failsafes=latched))
 
     # --- periodic work ------------------------------------------------------------------
     def tick(self, now):
         dt = max(0.0, now - self.last_tick)
         self.last_tick = now
 
-        # W4: no station Heartbeat for link_timeout_s latches link_loss
+        # W4: with the watchdog armed, no station Heartbeat for link_timeout_s latches
+        # link_loss (checked every TICK, well inside the 100 ms allowed)
         if (self.watchdog_armed and not self.failsafes & LINK_LOSS
                 and now - self.last_feed > self.param(P_LINK_TIMEOUT)):
             self.latch(LINK_LOSS)
 
-        # F5: the robot latches by itself within 1 s of a cause (we take 0.2 s)
-        for bit, present in self.causes.items():
-            if present:
+        # F5: the robot latches by itself, each within 1 s of its cause (also at boot,
+        # with no session: such events are not sent, H2)
+        causes = self.causes()
+        for bit in (LEAK, UNDERVOLTAGE, OVER_TEMPERATURE, MOTOR_FAULT):
+            if causes & bit:
                 since = self.cause_since.setdefault(bit, now)
-                if now - since >= 0.2 and not self.failsafes & bit:
+                if now - since >= CAUSE_LATCH_S and not self.failsafes & bit:
                     self.latch(bit)
             else:
                 self.cause_since.pop(bit, None)
 
         self.step_plant(dt)
 
-        # C3: a Stop in progress is Done when the robot stands (speed zero, brake on);
-        # C4: InProgress at least every robot.in_progress_every until then.
+        # F5 stall: the wheels turning without motion for 2 s
+        if self.drive_speed != 0 and self.speed == 0:
+            if self.spinning_since is None:
+                self.spinning_since = now
+            if now - self.spinning_since >= STALL_AFTER_S and not self.failsafes & STALL:
+                self.latch(STALL)
+        else:
+            self.spinning_since = None
+
+        # C3: a Stop in progress is Done when the robot stands (speed zero, brake on),
+        # also when a failsafe latched meanwhile (F2); C4: InProgress until then.
         still = []
         for sid, sess, seen, last in self.pending_stops:
             if sess is not self.session:
                 continue                     # H5: acks of an ended session are not sent
-            if self.speed == 0 and self.brake:
+            if self.standing():
                 self.ack(sid, V("Done"), seen)
             elif now - last >= IN_PROGRESS_EVERY:
                 self.ack(sid, V("InProgress"), seen)
@@ -927,7 +1027,7 @@ class Robot:
                 self.next_heartbeat += HEARTBEAT_PERIOD
                 if self.next_heartbeat < now:
                     self.next_heartbeat = now + HEARTBEAT_PERIOD
-            # Telemetry at the telemetry_rate_hz parameter
+            # Telemetry at the telemetry_rate_hz parameter as applied (P2)
             if now >= self.next_telemetry and self.link:
                 self.link.send_telemetry(self.telemetry(now))
                 period = 1.0 / self.param(P_TELEMETRY_RATE)
@@ -937,18 +1037,22 @@ class Robot:
 
     def step_plant(self, dt):
         a = self.param(P_MAX_ACCEL)
-        old = self.speed
-        if self.target != self.speed:
+        if self.failsafes:
+            a = max(a, DRIVE_MAX_DECEL_M_S2)   # F2: as hard as the drive allows
+        old_body = self.speed
+        old_drive = self.drive_speed
+        if self.target != self.drive_speed:
             self.brake = False
             step = a * dt
-            if abs(self.target - self.speed) <= step:
-                self.speed = self.target
+            if abs(self.target - self.drive_speed) <= step:
+                self.drive_speed = self.target
             else:
-                self.speed += step if self.target > self.speed else -step
-        if self.speed == 0 and self.target == 0:
-            self.brake = True                # the brake is on at standstill
-        self.accel = (self.speed - old) / dt if dt > 0 else 0.0
-        self.odometry += 0.5 * (old + self.speed) * dt
+                self.drive_speed += step if self.target > self.drive_speed else -step
+        self.speed = 0.0 if self.snagged else self.drive_speed
+        if self.drive_speed == 0 and self.target == 0:
+            self.brake = True                # the brake holds at the stand
+        self.accel = (self.speed - old_body) / dt if dt > 0 else 0.0
+        self.odometry += 0.5 * (old_drive + self.drive_speed) * dt   # wheel odometry
 
         def ramp(x, goal, rate):
             step = rate * dt
@@ -961,12 +1065,14 @@ class Robot:
                                        PRELOAD_RATE_M_S)
 
     def update_mode(self):
+        """Section 6, Mode: Failsafe (any bit latched, whatever the motion), Driving (a
+        drive target not zero), Stopping (target zero, still moving), Idle (standing)."""
         if self.failsafes:
             mode = "Failsafe"
-        elif self.target == 0 and self.speed != 0:
-            mode = "Stopping"
-        elif self.target != 0 or self.speed != 0:
+        elif self.target != 0:
             mode = "Driving"
+        elif not self.standing():
+            mode = "Stopping"
         else:
             mode = "Idle"
         if mode != self.mode:
@@ -976,24 +1082,28 @@ class Robot:
     def telemetry(self, now):
         kappa, psi = self.bend
         moving = self.speed != 0
-        force_total = (math.copysign(RESISTANCE_N, self.speed) if moving else 0.0) \
-            + MASS_KG * self.accel
+        force_total = (math.copysign(RESISTANCE_N, self.drive_speed)
+                       if self.drive_speed != 0 else 0.0) + MASS_KG * self.accel
         wheels = []
         weight_share = MASS_KG * 9.81 / 2    # per frame
         for i in range(6):
-            phi = self.roll + (0.0, -2 * math.pi / 3, 2 * math.pi / 3)[i % 3]
-            # "Wheels in a bend": v·R_i/R = v·(1 − (d/2)·κ·cos(φ_i − ψ_b))
-            ratio = 1.0 - (PIPE_DIAMETER_M / 2) * kappa * math.cos(phi - psi)
+            ratio = wheel_speed_ratio(i, self.roll, kappa, psi, PIPE_DIAMETER_M)
             c = self.compression[i // 3]
+            phi = self.roll + WHEEL_OFFSETS[i % 3]
             normal = SPRING_N_PER_M * c + weight_share * max(0.0, -math.cos(phi))
             wheels.append({
-                "speed_m_s": self.speed * ratio,
-                "torque_nm": force_total * WHEEL_RADIUS_M / 6,
+                "speed_m_s": self.drive_speed * ratio,   # SetBend: v·R_i/R, none scrubs
+                "torque_nm": 0.0 if (self.motor_fault and i == 0)
+                else force_total * WHEEL_RADIUS_M / 6,
                 "compression_m": c,
                 "normal_force_n": normal,
             })
-        power = 250.0 + abs(force_total * self.speed) / 0.8 + 40.0 * abs(self.arm_rpm) \
+        power = 250.0 + abs(force_total * self.drive_speed) / 0.8 + 40.0 * abs(self.arm_rpm) \
             + self.jet_pa * 1e-4
+        if self.drive_speed != 0 and not moving:
+            slip = 1.0                       # spinning in place
+        else:
+            slip = 0.02 if moving else 0.0
         return V("Telemetry",
                  robot_time=self.micros(now),
                  odometry_m=self.odometry,
@@ -1003,13 +1113,13 @@ class Robot:
                  pitch_rad=self.pitch,
                  arm_rpm=self.arm_rpm,
                  jet_pressure_pa=self.jet_pa,
-                 supply_voltage_v=SUPPLY_V,
+                 supply_voltage_v=self.supply_voltage(),
                  supply_power_w=power,
-                 cabin_temp_c=[31.5, 38.0],
-                 leak=bool(self.causes[LEAK]),
+                 cabin_temp_c=self.cabin_temps(),
+                 leak=self.leak_wet,
                  mode=(self.mode, {}),
                  failsafes=self.failsafes,
-                 slip=0.02 if moving else 0.0)
+                 slip=slip)
 
     def stdin_command(self, line):
         words = line.split()
@@ -1017,10 +1127,11 @@ class Robot:
             return True
         if words[0] == "quit":
             return False
-        bits = {"leak": LEAK, "undervoltage": UNDERVOLTAGE, "overtemp": OVER_TEMPERATURE,
-                "motor": MOTOR_FAULT}
-        if len(words) == 2 and words[0] in bits and words[1] in ("on", "off"):
-            self.causes[bits[words[0]]] = words[1] == "on"
+        conditions = {"leak": "leak_wet", "undervoltage": "supply_sagged",
+                      "overtemp": "motor_bay_hot", "motor": "motor_fault",
+                      "snag": "snagged"}
+        if len(words) == 2 and words[0] in conditions and words[1] in ("on", "off"):
+            setattr(self, conditions[words[0]], words[1] == "on")
             print("OK %s %s" % tuple(words), flush=True)
         else:
             print("ERR unknown command: %s" % line.strip(), flush=True)
@@ -1031,8 +1142,8 @@ class Robot:
 # Main loop: one thread, a selector over the listener, the connection and stdin
 # --------------------------------------------------------------------------------------
 
-def serve(host, port, leak):
-    robot = Robot(leak=leak)
+def serve(host, port, leak, telemetry_cap_hz=None):
+    robot = Robot(leak=leak, telemetry_cap_hz=telemetry_cap_hz)
     listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     listener.bind((host, port))
@@ -1258,10 +1369,39 @@ def self_test():
     got = d.feed(b"\x01" * 512 + b"\x05\x00" + expected)
     check(stats["rx_oversize"] == 1 and len(got) == 1 and got[0] == expected[:-1],
           "a 513-byte frame is dropped up to the next 0x00, the next frame is read")
-    # COBS with blocks of 254 bytes round-trips
+    # Section 2: COBS with blocks of 254 bytes round-trips; after a final 255 block the
+    # encoder adds no trailing 01 block, and the decoder accepts the frame either way.
     for n in (0, 1, 253, 254, 255, 508, 600):
-        data = bytes((i % 255) + 1 for i in range(n)) + b"\x00" + bytes([7] * n)
-        check(cobs_decode(cobs_encode(data)) == data, "COBS round trip, %d-byte runs" % n)
+        run = bytes((i % 255) + 1 for i in range(n))
+        for data in (run, run + b"\x00", run + b"\x00" + bytes([7] * n)):
+            enc = cobs_encode(data)
+            check(0 not in enc and cobs_decode(enc) == data,
+                  "COBS round trip, %d-byte run, %d bytes" % (n, len(data)))
+    run = bytes([7] * 254)
+    check(cobs_encode(run) == b"\xff" + run, "COBS: no trailing 01 block after a 255 block")
+    check(cobs_decode(b"\xff" + run + b"\x01") == run, "COBS: a trailing 01 block is accepted")
+    # Section 3: a longer varint MAY be accepted; one that overflows its type MUST not.
+    check(decode(U16, Reader(b"\x80\x00")) == 0, "varint: overlong 80 00 read as 0")
+    for t, data, what in ((U16, b"\xff\xff\x04", "u16 past 65535"),
+                          (U16, b"\x80\x80\x80\x00", "u16 in 4 bytes"),
+                          (U32, b"\xff\xff\xff\xff\x10", "u32 past 2^32-1"),
+                          (U32, b"\x80\x80\x80\x80\x80\x00", "u32 in 6 bytes"),
+                          (U64, b"\xff" * 9 + b"\x02", "u64 past 2^64-1")):
+        try:
+            decode(t, Reader(data))
+            refused = False
+        except DecodeError:
+            refused = True
+        check(refused, "varint: %s refused" % what)
+    check(decode(U64, Reader(b"\xff" * 9 + b"\x01")) == (1 << 64) - 1, "varint: u64 max read")
+    # Section 6, SetBend reference: d = 1.4 m, R = 2.1 m, roll 0, ψ_b = π/2.
+    ratios = [wheel_speed_ratio(i, 0.0, 1 / 2.1, math.pi / 2, 1.4) for i in range(3)]
+    check(all(abs(r - w) < 5e-5 for r, w in zip(ratios, (1.0, 1.2887, 0.7113))),
+          "SetBend wheel ratios %s (1, 1.2887, 0.7113)" % ", ".join("%.4f" % r for r in ratios))
+    # P2 with --telemetry-cap-hz 20: limits kept, value clamped from boot.
+    capped = make_params(20)[P_TELEMETRY_RATE]
+    check((capped.value, capped.min, capped.max) == (20.0, 1.0, 100.0),
+          "telemetry cap 20: telemetry_rate_hz 20 within 1-100")
     print("self-test: %s" % ("PASS" if failures == 0 else "%d FAILED" % failures))
     return failures == 0
 
@@ -1278,15 +1418,20 @@ def main():
     ap.add_argument("--tcp", metavar="HOST:PORT", help="listen here (port 0 picks one)")
     ap.add_argument("--leak", action="store_true", help="the leak sensor is wet from boot")
     ap.add_argument("--self-test", action="store_true", help="check WIRE.md's test vectors")
+    ap.add_argument("--telemetry-cap-hz", metavar="N", type=float,
+                    help="apply at most N Hz of telemetry whatever SetParam asks within "
+                    "the 1-100 Hz limits; the Param answer says the rate applied (P2)")
     ap.add_argument("--verbose", "-v", action="store_true", help="log on stderr")
     args = ap.parse_args()
+    if args.telemetry_cap_hz is not None and not 1 <= args.telemetry_cap_hz:
+        ap.error("--telemetry-cap-hz must be at least 1 (the parameter's minimum)")
     VERBOSE = args.verbose
     if args.self_test:
         sys.exit(0 if self_test() else 1)
     if not args.tcp:
         ap.error("--tcp HOST:PORT is required (or --self-test)")
     host, _, port = args.tcp.rpartition(":")
-    serve(host, int(port), args.leak)
+    serve(host, int(port), args.leak, args.telemetry_cap_hz)
 
 
 if __name__ == "__main__":
