@@ -602,7 +602,47 @@ document.addEventListener(
 
 const num$ = (id) => Number($(id).value);
 
-$("drive").addEventListener("click", (e) => act(e.target, () => api("/robot/drive", { method: "POST", body: { velocity_m_min: num$("drive-v") } })));
+// Hold to run: the robot drives only while the Drive button is held (pointer, or Space/Enter on
+// the focused button). The drive is sent with a hold of HOLD_S and renewed over the WebSocket
+// every HOLD_EVERY_MS; letting go, leaving the button, the window losing focus or the page
+// hiding sends a stop. A console that is closed or loses its connection renews nothing: the
+// station stops the robot within the hold, and at once when the WebSocket closes.
+const HOLD_S = 1;
+const HOLD_EVERY_MS = 250;
+let holding = null;
+function holdStart(e) {
+  const button = $("drive");
+  if (holding || button.disabled) return;
+  e.preventDefault();
+  button.classList.add("held");
+  const renew = () => {
+    if (st.socketOpen) st.socket.send(JSON.stringify({ type: "hold", hold_s: HOLD_S }));
+  };
+  holding = { timer: setInterval(renew, HOLD_EVERY_MS) };
+  api("/robot/drive", { method: "POST", body: { velocity_m_min: num$("drive-v"), hold_s: HOLD_S } }).catch((err) => {
+    toast(`Drive refused: ${err.message}`, true);
+    holdEnd(false);
+  });
+}
+function holdEnd(stop = true) {
+  if (!holding) return;
+  clearInterval(holding.timer);
+  holding = null;
+  $("drive").classList.remove("held");
+  if (stop) act($("stop"), () => api("/robot/stop", { method: "POST" }));
+}
+$("drive").addEventListener("pointerdown", holdStart);
+for (const ev of ["pointerup", "pointercancel", "pointerleave"]) $("drive").addEventListener(ev, () => holdEnd());
+$("drive").addEventListener("keydown", (e) => {
+  if ((e.key === " " || e.key === "Enter") && !e.repeat) holdStart(e);
+});
+$("drive").addEventListener("keyup", (e) => {
+  if (e.key === " " || e.key === "Enter") holdEnd();
+});
+window.addEventListener("blur", () => holdEnd());
+document.addEventListener("visibilitychange", () => {
+  if (document.hidden) holdEnd();
+});
 $("stop").addEventListener("click", (e) => act(e.target, () => api("/robot/stop", { method: "POST" })));
 $("preload").addEventListener("click", (e) =>
   act(e.target, () => api("/robot/preload", { method: "POST", body: { frame: $("preload-frame").value, compression_mm: num$("preload-mm") } })),

@@ -171,9 +171,36 @@ pub fn impair(line: BoxedStream, faults: FaultHandle, clock: Clock, stop: Cancel
     let (inner_r, inner_w) = tokio::io::split(inner);
     let (line_r, line_w) = tokio::io::split(line);
     let seed = 0x1234_5678;
-    tokio::spawn(direction(inner_r, line_w, faults.clone(), clock, stop.clone(), seed));
-    tokio::spawn(direction(line_r, inner_w, faults, clock, stop, seed ^ 0xffff));
+    // Robot to station: telemetry is bulk, everything else an answer that goes first (WIRE.md
+    // O1). Station to robot: one queue.
+    tokio::spawn(direction(inner_r, line_w, faults.clone(), clock, stop.clone(), seed, is_telemetry));
+    tokio::spawn(direction(line_r, inner_w, faults, clock, stop, seed ^ 0xffff, |_| false));
     Box::new(codec_side)
+}
+
+/// A robot's frame that is telemetry (a frame that does not decode is not).
+fn is_telemetry(frame: &[u8]) -> bool {
+    let mut copy = frame.to_vec();
+    if copy.last() == Some(&0) {
+        copy.pop();
+    }
+    matches!(
+        protocol::decode_frame::<protocol::Uplink>(&mut copy),
+        Ok(protocol::Envelope { msg: protocol::Uplink::Telemetry(_), .. })
+    )
+}
+
+/// Telemetry frames waiting for the line at most; older ones are dropped (a robot drops
+/// telemetry it cannot send, never answers).
+const BULK_QUEUE: usize = 4;
+
+/// The line's send queues while a baud rate is set: answers before bulk, each in order.
+#[derive(Default)]
+struct LineQueue {
+    answers: std::collections::VecDeque<Vec<u8>>,
+    bulk: std::collections::VecDeque<Vec<u8>>,
+    /// Bulk frames dropped for want of line.
+    dropped: u64,
 }
 
 /// One direction: split into frames at 0x00, then drop, corrupt, delay and pace them.
@@ -184,6 +211,7 @@ async fn direction<R, W>(
     clock: Clock,
     stop: CancellationToken,
     seed: u64,
+    bulk: fn(&[u8]) -> bool,
 ) where
     R: tokio::io::AsyncRead + Unpin + Send + 'static,
     W: tokio::io::AsyncWrite + Unpin + Send + 'static,
@@ -194,13 +222,61 @@ async fn direction<R, W>(
     let reader_queued = queued.clone();
     let reader_stop = stop.clone();
     let reader_faults = faults.clone();
+    // With a baud rate set, frames wait in two queues for the line: the scheduler puts one on
+    // the line at a time, an answer before any bulk frame waiting (a frame already on the line
+    // is finished first), and hands it on when its last bit is through.
+    let line = Arc::new(Mutex::new(LineQueue::default()));
+    let line_ready = Arc::new(tokio::sync::Notify::new());
+    let scheduler = {
+        let (line, line_ready, faults, stop, tx, queued) =
+            (line.clone(), line_ready.clone(), faults.clone(), stop.clone(), tx.clone(), queued.clone());
+        tokio::spawn(async move {
+            let keeper = clock.keeper();
+            // When the line is next free (simulated s); latency shifts frames without limiting
+            // throughput.
+            let mut line_free = 0.0f64;
+            loop {
+                let next = {
+                    let mut l = line.lock().unwrap_or_else(|e| e.into_inner());
+                    l.answers.pop_front().or_else(|| l.bulk.pop_front())
+                };
+                let Some(bytes) = next else {
+                    keeper.owe(None);
+                    tokio::select! {
+                        _ = stop.cancelled() => return,
+                        _ = line_ready.notified() => continue,
+                    }
+                };
+                let f = faults.get().link;
+                let now = clock.now().as_secs_f64();
+                let start = line_free.max(now);
+                line_free = start + f.baud.map_or(0.0, |b| bytes.len() as f64 * 10.0 / f64::from(b));
+                keeper.owe(Some(Micros::from_secs_f64(line_free)));
+                if line_free > now {
+                    tokio::select! {
+                        _ = stop.cancelled() => return,
+                        _ = clock.sleep(Duration::from_secs_f64(line_free - now)) => {}
+                    }
+                }
+                let send = line_free + f.latency.as_secs_f64();
+                {
+                    let mut q = queued.lock().unwrap_or_else(|e| e.into_inner());
+                    let due = Micros::from_secs_f64(send);
+                    if q.1.is_empty() {
+                        q.0.owe(Some(due));
+                    }
+                    q.1.push_back(due);
+                }
+                if tx.send((bytes, send)).await.is_err() {
+                    return;
+                }
+            }
+        })
+    };
     let reader = tokio::spawn(async move {
         let mut rng = fastrand::Rng::with_seed(seed);
         let mut buf = vec![0u8; 4096];
         let mut frame = Vec::with_capacity(512);
-        // When the line is next free (simulated s): frames queue behind each other at the
-        // baud rate; latency shifts them all without limiting throughput.
-        let mut line_free = 0.0f64;
         loop {
             let n = tokio::select! {
                 _ = reader_stop.cancelled() => return,
@@ -228,14 +304,23 @@ async fn direction<R, W>(
                         }
                     }
                 }
-                let send = match f.baud {
-                    Some(baud) => {
-                        let start = line_free.max(now);
-                        line_free = start + out.len() as f64 * 10.0 / f64::from(baud);
-                        line_free
+                if f.baud.is_some() {
+                    {
+                        let mut l = line.lock().unwrap_or_else(|e| e.into_inner());
+                        if bulk(&out) {
+                            l.bulk.push_back(out);
+                            if l.bulk.len() > BULK_QUEUE {
+                                l.bulk.pop_front();
+                                l.dropped += 1;
+                            }
+                        } else {
+                            l.answers.push_back(out);
+                        }
                     }
-                    None => now,
-                } + f.latency.as_secs_f64();
+                    line_ready.notify_one();
+                    continue;
+                }
+                let send = now + f.latency.as_secs_f64();
                 {
                     let mut q = reader_queued.lock().unwrap_or_else(|e| e.into_inner());
                     let due = Micros::from_secs_f64(send);
@@ -267,5 +352,6 @@ async fn direction<R, W>(
         q.0.owe(next);
     }
     reader.abort();
+    scheduler.abort();
     queued.lock().unwrap_or_else(|e| e.into_inner()).0.owe(None);
 }

@@ -5,8 +5,10 @@
 //! - command round trip (`POST /robot/stop` to the robot's `Done` and back) over loopback TCP
 //!   while ingesting at 50 Hz with 20 WebSocket clients (target p99 under 1 ms);
 //! - the same over a 115 200-baud pseudo-terminal (the robot-stub paces its line at the baud
-//!   rate), against the time the command's and its answer's bytes need on the wire (target
-//!   within 1.2x).
+//!   rate, answers ahead of queued telemetry as WIRE.md's O1 asks) with 50 Hz telemetry, and
+//!   over 57 600 baud with 25 Hz: the target is the line-free round trip (telemetry at 1 Hz)
+//!   plus the mean wait for the telemetry frame already on the line (occupancy × half a
+//!   frame), within 1.2x.
 //!
 //! `cargo build --release --workspace --bins && cargo bench -p e2e --bench operating`
 
@@ -79,6 +81,14 @@ async fn station_on(link: &str, winch: &str, dir: &std::path::Path) -> (Proc, St
     (p, url)
 }
 
+/// The bytes of a telemetry frame on the wire (the WIRE.md vector's).
+fn telemetry_frame_bytes() -> f64 {
+    use protocol::{Envelope, Seq, Uplink};
+    let mut buf = [0u8; 512];
+    let env = Envelope { seq: Seq(50_000), msg: Uplink::Telemetry(protocol::vectors::telemetry()) };
+    protocol::encode_frame(&env, &mut buf).unwrap() as f64
+}
+
 /// The bytes a stop and its `Done` need on the wire at `baud` (8N1), ms.
 fn wire_ms(baud: f64) -> f64 {
     use protocol::{Ack, AckStatus, Command, CommandFrame, CommandId, Downlink, Envelope, Seq, Uplink};
@@ -133,37 +143,58 @@ async fn main() {
     drop(st);
     drop(robot);
 
-    // A 115 200-baud pseudo-terminal, the robot's line paced at the baud rate: with the 50 Hz
-    // telemetry sharing the line (68 % of it), and with telemetry at 1 Hz (the line to itself).
-    let wire = wire_ms(115_200.0);
-    for hz in ["50", "1"] {
-        let mut robot = Proc::spawn(
-            "robot-stub",
-            &["--pty", "--baud", "115200", "--telemetry-hz", hz, "--modbus", "127.0.0.1:0"],
-        );
-        let pty = robot.line_after("PTY ").await;
-        let drive = robot.line_after("MODBUS ").await;
-        let (st, url) = station_on(
-            &format!("serial:{pty}@115200"),
-            &format!("tcp:{drive}"),
-            &dir.path().join(format!("pty-{hz}")),
-        )
-        .await;
-        let readers = ws_readers(&url, 20).await;
-        let rtt = stops(&url, N).await;
-        println!(
-            "POST /robot/stop over a 115 200-baud pty, {hz} Hz telemetry on the same line, 20 WebSocket clients, \
-             {N} sequential: p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms; the bytes need {wire:.2} ms \
-             on the wire (p50 {:.2}x, p99 {:.2}x of it)",
-            q(&rtt, 0.5),
-            q(&rtt, 0.9),
-            q(&rtt, 0.99),
-            rtt[rtt.len() - 1],
-            q(&rtt, 0.5) / wire,
-            q(&rtt, 0.99) / wire
-        );
-        drop(readers);
-        drop(st);
-        drop(robot);
+    // A pseudo-terminal paced at the baud rate: the line to itself (telemetry at 1 Hz) first,
+    // for the line-free round trip; then with the telemetry sharing it (115 200 baud at 50 Hz,
+    // 68 % of the line; 57 600 at 25 Hz, 68 % too). The robot sends answers ahead of queued
+    // telemetry (WIRE.md O1), so a stop's answer waits at most for the frame already on the
+    // line: on average occupancy × half a frame.
+    let frame_bytes = telemetry_frame_bytes();
+    for baud in [115_200.0f64, 57_600.0] {
+        let busy_hz = if baud > 100_000.0 { 50.0 } else { 25.0 };
+        let wire = wire_ms(baud);
+        let mut free_p50 = None;
+        for hz in [1.0f64, busy_hz] {
+            let (b, h) = (format!("{baud}"), format!("{hz}"));
+            let mut robot = Proc::spawn(
+                "robot-stub",
+                &["--pty", "--baud", &b, "--telemetry-hz", &h, "--modbus", "127.0.0.1:0"],
+            );
+            let pty = robot.line_after("PTY ").await;
+            let drive = robot.line_after("MODBUS ").await;
+            let (st, url) = station_on(
+                &format!("serial:{pty}@{baud}"),
+                &format!("tcp:{drive}"),
+                &dir.path().join(format!("pty-{baud}-{hz}")),
+            )
+            .await;
+            let readers = ws_readers(&url, 20).await;
+            let rtt = stops(&url, N).await;
+            let p50 = q(&rtt, 0.5);
+            let frame_ms = frame_bytes * 10.0 / baud * 1e3;
+            let occupancy = hz * frame_ms / 1e3;
+            let target = free_p50.map(|free: f64| 1.2 * (free + occupancy * frame_ms / 2.0));
+            println!(
+                "POST /robot/stop over a {baud} baud pty, {hz} Hz telemetry on the same line ({:.0} % of it, \
+                 {frame_ms:.2} ms a frame), 20 WebSocket clients, {N} sequential: p50 {p50:.2} ms, p90 {:.2} ms, \
+                 p99 {:.2} ms, max {:.2} ms; the bytes need {wire:.2} ms on the wire{}",
+                occupancy * 100.0,
+                q(&rtt, 0.9),
+                q(&rtt, 0.99),
+                rtt[rtt.len() - 1],
+                match target {
+                    None => " (the line-free round trip)".to_string(),
+                    Some(t) => format!(
+                        "; target 1.2 × ({:.2} line-free + {:.2} wait for the frame on the line) = {t:.2} ms: {}",
+                        free_p50.unwrap(),
+                        occupancy * frame_ms / 2.0,
+                        if p50 <= t { "met" } else { "NOT met" }
+                    ),
+                }
+            );
+            free_p50.get_or_insert(p50);
+            drop(readers);
+            drop(st);
+            drop(robot);
+        }
     }
 }

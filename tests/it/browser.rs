@@ -501,3 +501,60 @@ async fn the_console_shows_a_robot_failsafe_with_the_link_up_and_a_killed_simula
     .await;
     b.assert_no_console_errors().await;
 }
+
+/// Press (or release) the mouse's left button on the Drive button, through WebDriver.
+async fn press(b: &Browser, down: bool) {
+    use fantoccini::actions::{InputSource, MOUSE_BUTTON_LEFT, MouseActions, PointerAction};
+    let drive = b.client.find(Locator::Css("#drive")).await.unwrap();
+    let mouse = MouseActions::new("mouse".into())
+        .then(PointerAction::MoveToElement { element: drive, duration: None, x: 0.0, y: 0.0 })
+        .then(if down { PointerAction::Down { button: MOUSE_BUTTON_LEFT } } else { PointerAction::Up { button: MOUSE_BUTTON_LEFT } });
+    b.client.perform_actions(mouse).await.unwrap();
+}
+
+/// The robot's mode, as the status document's telemetry says it.
+fn robot_mode(s: &Value) -> &str {
+    s["telemetry"]["mode"].as_str().unwrap_or("")
+}
+
+/// Issue 23, item 7, as an operator meets it: the Drive button is hold-to-run. Held (a real
+/// pointer press through WebDriver) the robot drives, for longer than the drive's hold (the page
+/// renews it over its WebSocket); let go, it stops. Held again and the browser killed with the
+/// button down, the station stops the robot within the hold (at once: the WebSocket closed).
+#[tokio::test]
+async fn the_drive_button_drives_only_while_held_and_a_killed_browser_stops_the_robot() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_station, url) = station(&["--sim"], dir.path()).await;
+    let token = token_for(&url);
+    let mut b = Browser::start(1366, 768).await;
+    b.client.goto(&format!("{url}/#token={token}")).await.unwrap();
+    b.wait_text("#link-state", Duration::from_secs(20), "link up on the page", |t| t == "link up").await;
+    b.wait_text("#socket-state", Duration::from_secs(15), "the stream live", |t| t == "station live").await;
+    b.click("#lease-take").await;
+    b.wait_text("#lease", Duration::from_secs(15), "the lease ours", |t| t.contains("(you)")).await;
+    press(&b, true).await;
+    until(&url, Duration::from_secs(10), "driving while held", |s| robot_mode(s) == "driving").await;
+    // Three holds' worth of time: the page renews it.
+    let held = Instant::now();
+    while held.elapsed() < Duration::from_secs(3) {
+        let s = status(&url).await.expect("status");
+        assert_eq!(robot_mode(&s), "driving", "still held after {:?}", held.elapsed());
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    press(&b, false).await;
+    let (_, took) = until(&url, Duration::from_secs(5), "stopped when let go", |s| robot_mode(s) != "driving").await;
+    eprintln!("let go: stopped after {took:?}");
+    b.assert_no_console_errors().await;
+
+    // Held again, then the browser dies with the button down.
+    press(&b, true).await;
+    until(&url, Duration::from_secs(10), "driving while held again", |s| robot_mode(s) == "driving").await;
+    let killed = Instant::now();
+    drop(b);
+    let (s, _) =
+        until(&url, Duration::from_secs(5), "stopped after the browser died", |s| robot_mode(s) != "driving").await;
+    let took = killed.elapsed();
+    assert!(took < Duration::from_millis(1200), "the robot drove {took:?} after the browser was killed (hold 1 s)");
+    assert_eq!(s["control"]["hand_ended"]["kind"], "manual_drive_expired", "{}", s["control"]);
+    eprintln!("browser killed: stopped after {took:?}: {}", s["control"]["hand_ended"]["reason"]);
+}

@@ -110,3 +110,77 @@ async fn a_link_that_cannot_be_opened_is_exit_2_naming_it() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/nonexistent/robot-tty"), "{err}");
 }
+
+/// The robot written from WIRE.md alone (`tests/wire-robot/robot.py`, Python, by engineers who
+/// did not read the Rust): the tester passes it, and the station runs a mission with it and
+/// reads back a parameter it clamps. A second robot from the spec, so that the station does not
+/// agree with robot-stub by construction only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_robot_written_from_wire_md_alone_passes_and_runs_a_mission_with_the_station() {
+    use tokio::io::AsyncBufReadExt;
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("wire-robot/robot.py");
+    let mut robot = tokio::process::Command::new("python3")
+        .arg(&script)
+        .args(["--tcp", "127.0.0.1:0", "--telemetry-cap-hz", "20"])
+        .stdout(std::process::Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .expect("python3 runs the robot");
+    let mut lines = tokio::io::BufReader::new(robot.stdout.take().unwrap()).lines();
+    let addr = tokio::time::timeout(std::time::Duration::from_secs(10), async {
+        while let Some(l) = lines.next_line().await.unwrap() {
+            if let Some(a) = l.strip_prefix("TCP ") {
+                return a.trim().to_owned();
+            }
+        }
+        panic!("robot.py exited before saying its address");
+    })
+    .await
+    .expect("robot.py says its address");
+    tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
+    let (code, report) = conformance(format!("tcp:{addr}")).await;
+    assert_eq!(report["failed"], 0, "{}", failures(&report));
+    assert_eq!(code, 0);
+
+    let dir = tempfile::tempdir().unwrap();
+    let op = "wire-robot-operator-secret";
+    let tokens = format!("op:operator:{op},harness:viewer:{}", crate::harness::HARNESS_SECRET);
+    let (_station, url) =
+        crate::harness::station(&["--link", &format!("tcp:{addr}"), "--tokens", &tokens], dir.path()).await;
+    crate::harness::until(&url, std::time::Duration::from_secs(15), "link up", |s| {
+        crate::harness::link_state(s) == "up"
+    })
+    .await;
+    let c = reqwest::Client::new();
+    let call = |method: reqwest::Method, path: &str, body: Option<Value>| {
+        let mut r = c.request(method, format!("{url}/api/v1{path}")).bearer_auth(op);
+        if let Some(b) = body {
+            r = r.json(&b);
+        }
+        async move {
+            let resp = r.send().await.unwrap();
+            (resp.status().as_u16(), resp.json::<Value>().await.unwrap_or(Value::Null))
+        }
+    };
+    use reqwest::Method as M;
+    assert_eq!(call(M::POST, "/control/lease", Some(serde_json::json!({"reason": "wire robot"}))).await.0, 200);
+    let (s, put) =
+        call(M::PUT, "/robot/params/telemetry_rate_hz", Some(serde_json::json!({"value": 40.0}))).await;
+    assert_eq!((s, &put["value"]), (200, &serde_json::json!(20.0)), "the robot's clamped value: {put}");
+    let (s, m) = call(
+        M::POST,
+        "/missions",
+        Some(serde_json::json!({"name": "wire robot", "pipeline_id": 1,
+            "steps": [{"kind": "advance", "to_m": 3.0, "speed_m_min": 5.0}]})),
+    )
+    .await;
+    assert_eq!(s, 201, "{m}");
+    let (s, r) = call(M::POST, &format!("/missions/{}/start", m["id"]), None).await;
+    assert!(s == 200 || s == 201, "{s} {r}");
+    let (done, took) = crate::harness::until(&url, std::time::Duration::from_secs(90), "the mission completed", |s| {
+        s["control"]["mission"]["state"] == "completed"
+    })
+    .await;
+    assert!(done["telemetry"]["odometry_m"].as_f64().unwrap() >= 2.9, "{}", crate::harness::brief(&done));
+    eprintln!("the mission with robot.py completed in {took:?}");
+}

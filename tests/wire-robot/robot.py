@@ -1154,11 +1154,12 @@ def serve(host, port, leak, telemetry_cap_hz=None):
 
     sel = selectors.DefaultSelector()
     sel.register(listener, selectors.EVENT_READ, "listen")
+    stdin_fd = sys.stdin.fileno()
+    stdin_buf = b""                          # raw reads: several lines may come at once
     try:
-        sel.register(sys.stdin, selectors.EVENT_READ, "stdin")
-        stdin_on = True
+        sel.register(stdin_fd, selectors.EVENT_READ, "stdin")
     except (ValueError, PermissionError, OSError):
-        stdin_on = False
+        pass
 
     running = [True]
 
@@ -1203,12 +1204,14 @@ def serve(host, port, leak, telemetry_cap_hz=None):
                     registered = None
                 robot.new_link(Link(conn, robot.stats))   # replaces the old one (5.1)
             elif key.data == "stdin":
-                line = sys.stdin.readline()
-                if not line:
-                    sel.unregister(sys.stdin)
-                    stdin_on = False
-                elif not robot.stdin_command(line):
-                    running[0] = False
+                chunk = os.read(stdin_fd, 4096)
+                if not chunk:
+                    sel.unregister(stdin_fd)
+                stdin_buf += chunk
+                while b"\n" in stdin_buf:
+                    line, stdin_buf = stdin_buf.split(b"\n", 1)
+                    if not robot.stdin_command(line.decode(errors="replace")):
+                        running[0] = False
             elif key.data == "link" and robot.link is registered and registered:
                 if mask & selectors.EVENT_READ:
                     try:
