@@ -468,7 +468,8 @@ impl Firmware {
                 match id {
                     params::LINK_TIMEOUT_S => self.cfg.link_timeout_s = v,
                     params::TELEMETRY_RATE_HZ => {
-                        self.cfg.telemetry_rate_hz = self.cfg.telemetry_rate_cap_hz.map_or(v, |cap| v.min(cap))
+                        self.cfg.telemetry_rate_hz =
+                            self.cfg.telemetry_rate_cap_hz.map_or(v, |cap| v.min(cap))
                     }
                     params::MAX_ACCEL_M_S2 => self.cfg.max_accel_m_s2 = v,
                     params::WHEEL_MU => self.cfg.wheel_mu = v,

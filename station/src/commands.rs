@@ -250,7 +250,12 @@ impl<T> CommandTable<T> {
 
     /// Register a command; returns the frame to send now and, for a stop, the motion
     /// commands it supersedes (ended here: none of them is sent again).
-    pub fn submit(&mut self, now_s: f64, command: Command, token: T) -> (CommandFrame, Vec<(T, CommandResult)>) {
+    pub fn submit(
+        &mut self,
+        now_s: f64,
+        command: Command,
+        token: T,
+    ) -> (CommandFrame, Vec<(T, CommandResult)>) {
         let id = CommandId(self.next);
         // Ids strictly increase within a session; a table lives for the station's life, so
         // they increase across sessions too (u32: 13 years at 10 commands a second).
@@ -519,7 +524,10 @@ mod tests {
         assert!(stop.id.0 > drive.0 && stop.id.0 > arm.0, "ids strictly increase");
         assert_eq!(
             ended,
-            [("drive", CommandResult::Superseded { by: stop.id }), ("arm", CommandResult::Superseded { by: stop.id })]
+            [
+                ("drive", CommandResult::Superseded { by: stop.id }),
+                ("arm", CommandResult::Superseded { by: stop.id })
+            ]
         );
         assert_eq!(t.on_ack(0.15, &ack(stop.id, AckStatus::Done)), Some(("stop", CommandResult::Done)));
         // Three seconds on: only what does not move anything is resent; never the drive.
@@ -532,7 +540,10 @@ mod tests {
         // The robot's own refusal of a stale command is the same outcome.
         let d2 = t.submit(4.0, Command::Drive { velocity_m_s: 0.01 }, "d2").0.id;
         let refused = ack(d2, AckStatus::Rejected(Reject::Superseded { by: CommandId(d2.0 + 1) }));
-        assert_eq!(t.on_ack(4.01, &refused), Some(("d2", CommandResult::Superseded { by: CommandId(d2.0 + 1) })));
+        assert_eq!(
+            t.on_ack(4.01, &refused),
+            Some(("d2", CommandResult::Superseded { by: CommandId(d2.0 + 1) }))
+        );
     }
 
     /// Issue 23, finding 2: one stop id went out in 12–13 frames after a late handshake (the
@@ -545,7 +556,12 @@ mod tests {
         t.observe_rtt(0.8);
         assert!(t.ack_timeout_s() > 2.0);
         let mut frames: std::collections::BTreeMap<CommandId, u32> = Default::default();
-        for c in [Command::Stop, Command::EmergencyStop, Command::SetArm { rpm: 0.0 }, Command::GetParam { id: protocol::ParamId(1) }] {
+        for c in [
+            Command::Stop,
+            Command::EmergencyStop,
+            Command::SetArm { rpm: 0.0 },
+            Command::GetParam { id: protocol::ParamId(1) },
+        ] {
             *frames.entry(t.submit(0.0, c, ()).0.id).or_default() += 1;
         }
         let (resent, ended) = poll_until(&mut t, 0.05, 30.0);

@@ -112,7 +112,10 @@ pub fn table(r: &Report) -> String {
         r.link, r.protocol_version, r.schema, "rule", "section", "result", "what"
     );
     for c in &r.checks {
-        out.push_str(&format!("{:<7} {:<7} {:<6} {:<56} {}\n", c.rule, c.section, c.result, c.name, c.evidence));
+        out.push_str(&format!(
+            "{:<7} {:<7} {:<6} {:<56} {}\n",
+            c.rule, c.section, c.result, c.name, c.evidence
+        ));
     }
     out.push_str(&format!("\n{} passed, {} failed, {} skipped\n", r.passed, r.failed, r.skipped));
     out
@@ -162,7 +165,14 @@ impl Tester {
         Micros::from_secs_f64(self.t0.elapsed().as_secs_f64())
     }
 
-    fn check(&mut self, rule: &'static str, section: &'static str, name: &'static str, ok: Option<bool>, evidence: String) {
+    fn check(
+        &mut self,
+        rule: &'static str,
+        section: &'static str,
+        name: &'static str,
+        ok: Option<bool>,
+        evidence: String,
+    ) {
         let result = match ok {
             Some(true) => "pass",
             Some(false) => "fail",
@@ -203,7 +213,11 @@ impl Tester {
 
     /// Wait up to `within` for a message that `pred` picks, sending heartbeats meanwhile when
     /// beating; every message is logged.
-    async fn wait_for<T>(&mut self, within: Duration, mut pred: impl FnMut(&Uplink) -> Option<T>) -> Option<(Instant, T)> {
+    async fn wait_for<T>(
+        &mut self,
+        within: Duration,
+        mut pred: impl FnMut(&Uplink) -> Option<T>,
+    ) -> Option<(Instant, T)> {
         let deadline = Instant::now() + within;
         loop {
             if self.beating && self.last_beat.is_none_or(|b| b.elapsed() >= BEAT) {
@@ -353,14 +367,23 @@ impl Tester {
                     bad.version, a.version, a.schema, a.accepted
                 ),
             ),
-            None => self.check("H1", "4", "a mismatched Hello is refused", Some(false), "no HelloAck within 2 s".into()),
+            None => self.check(
+                "H1",
+                "4",
+                "a mismatched Hello is refused",
+                Some(false),
+                "no HelloAck within 2 s".into(),
+            ),
         }
         // Before a good handshake: a command, a ping and heartbeats are not acted on, and the
         // watchdog is not armed by them (W3, on a freshly booted robot).
         let from = self.log.len();
         let probe = self.new_id();
-        self.send(Downlink::Command(CommandFrame { id: probe, command: Command::GetParam { id: params::LINK_TIMEOUT_S } }))
-            .await;
+        self.send(Downlink::Command(CommandFrame {
+            id: probe,
+            command: Command::GetParam { id: params::LINK_TIMEOUT_S },
+        }))
+        .await;
         self.send(Downlink::Ping(Ping { id: PingId(1), station_time: self.now_micros() })).await;
         let now = self.now_micros();
         self.send(Downlink::Heartbeat(StationHeartbeat { station_time: now })).await;
@@ -396,7 +419,13 @@ impl Tester {
             })
             .await;
         let Some((at, ack)) = ack else {
-            self.check("H1", "4", "HelloAck with the v3 version and fingerprint", Some(false), "no HelloAck within 2 s".into());
+            self.check(
+                "H1",
+                "4",
+                "HelloAck with the v3 version and fingerprint",
+                Some(false),
+                "no HelloAck within 2 s".into(),
+            );
             return false;
         };
         let ok = ack.version == PROTOCOL_VERSION && ack.schema == SCHEMA_FINGERPRINT && ack.accepted;
@@ -459,7 +488,13 @@ impl Tester {
         // Start from a known state: standing, nothing latched that a clear can clear.
         let stop = self.stop_and_wait().await;
         if !matches!(stop, Some(AckStatus::Done)) {
-            self.check("C3", "5.3", "a Stop ends Done", Some(false), format!("the first Stop ended {stop:?}"));
+            self.check(
+                "C3",
+                "5.3",
+                "a Stop ends Done",
+                Some(false),
+                format!("the first Stop ended {stop:?}"),
+            );
         }
         let (id, _) = self.command(Command::ClearFailsafe { failsafes: Failsafes::ALL }).await;
         let _ = self.final_ack(id, Duration::from_secs(2)).await;
@@ -476,7 +511,15 @@ impl Tester {
             return false;
         }
         let names = self.held.names().collect::<Vec<_>>().join(", ");
-        self.check(rule, section, name, None, format!("not judged: the robot holds [{names}], which a clear did not clear (its cause persists)"));
+        self.check(
+            rule,
+            section,
+            name,
+            None,
+            format!(
+                "not judged: the robot holds [{names}], which a clear did not clear (its cause persists)"
+            ),
+        );
         true
     }
 
@@ -493,7 +536,12 @@ impl Tester {
         let (ok, ev) = match pong {
             Some((at, p)) => (
                 p.station_time == st,
-                format!("Pong id 77 after {}, station_time {} (sent {})", ms(at - sent), p.station_time.0, st.0),
+                format!(
+                    "Pong id 77 after {}, station_time {} (sent {})",
+                    ms(at - sent),
+                    p.station_time.0,
+                    st.0
+                ),
             ),
             None => (false, "no Pong within 500 ms".into()),
         };
@@ -539,7 +587,8 @@ impl Tester {
         }
         let (id, _) = self.command(Command::GetParam { id: ParamId(999) }).await;
         let unknown = self.final_ack(id, Duration::from_secs(1)).await.0;
-        let unknown_ok = matches!(unknown, Some(AckStatus::Rejected(Reject::UnknownParam { id: ParamId(999) })));
+        let unknown_ok =
+            matches!(unknown, Some(AckStatus::Rejected(Reject::UnknownParam { id: ParamId(999) })));
         if !unknown_ok {
             bad.push(format!("GetParam 999 answered {}", unknown.map_or("nothing".into(), |s| ack_text(&s))));
         }
@@ -548,7 +597,11 @@ impl Tester {
             "5.6",
             "GetParam answered Param then Done",
             Some(bad.is_empty()),
-            if bad.is_empty() { format!("{}; id 999 unknown_param", values.join(", ")) } else { bad.join("; ") },
+            if bad.is_empty() {
+                format!("{}; id 999 unknown_param", values.join(", "))
+            } else {
+                bad.join("; ")
+            },
         );
         if let Some(lt) = table.get(&params::LINK_TIMEOUT_S.0) {
             self.link_timeout_s = f64::from(lt.value);
@@ -559,11 +612,14 @@ impl Tester {
         let mut bad = Vec::new();
         let mut ev = Vec::new();
         if let Some(p) = table.get(&params::TELEMETRY_RATE_HZ.0).copied() {
-            let frame = CommandFrame { id: self.new_id(), command: Command::SetParam { id: p.id, value: p.value } };
+            let frame =
+                CommandFrame { id: self.new_id(), command: Command::SetParam { id: p.id, value: p.value } };
             self.send(Downlink::Command(frame)).await;
             let (echo, done) = self.param_then_ack(frame.id, p.id).await;
             match (echo, done) {
-                (Some(v), Some(AckStatus::Done)) => ev.push(format!("SetParam telemetry_rate_hz {} → Param {v}, Done", p.value)),
+                (Some(v), Some(AckStatus::Done)) => {
+                    ev.push(format!("SetParam telemetry_rate_hz {} → Param {v}, Done", p.value))
+                }
                 (e, d) => bad.push(format!(
                     "SetParam telemetry_rate_hz {}: Param {:?}, final {}",
                     p.value,
@@ -593,7 +649,10 @@ impl Tester {
                 Some(AckStatus::Rejected(Reject::OutOfRange { field: Field::ParamValue, .. })) => {
                     ev.push(format!("{over} out_of_range(value)"))
                 }
-                other => bad.push(format!("SetParam telemetry_rate_hz {over}: {}", other.map_or("none".into(), |s| ack_text(&s)))),
+                other => bad.push(format!(
+                    "SetParam telemetry_rate_hz {over}: {}",
+                    other.map_or("none".into(), |s| ack_text(&s))
+                )),
             }
         } else {
             bad.push("no telemetry_rate_hz to write".into());
@@ -604,7 +663,11 @@ impl Tester {
                 Some(AckStatus::Rejected(Reject::ReadOnlyParam { id: r })) if r == p.id => {
                     ev.push(format!("read-only {} read_only_param", p.id.0))
                 }
-                other => bad.push(format!("SetParam of read-only {}: {}", p.id.0, other.map_or("none".into(), |s| ack_text(&s)))),
+                other => bad.push(format!(
+                    "SetParam of read-only {}: {}",
+                    p.id.0,
+                    other.map_or("none".into(), |s| ack_text(&s))
+                )),
             }
         }
         self.check(
@@ -651,13 +714,16 @@ impl Tester {
         for (c, field) in cases {
             let (id, _) = self.command(c).await;
             match self.final_ack(id, Duration::from_secs(1)).await.0 {
-                Some(AckStatus::Rejected(Reject::OutOfRange { field: f, .. })) if f == field => ok.push(field.name()),
+                Some(AckStatus::Rejected(Reject::OutOfRange { field: f, .. })) if f == field => {
+                    ok.push(field.name())
+                }
                 other => bad.push(format!(
                     "{} expected out_of_range({}), got {}",
                     crate::control_task::command_name(&c),
                     field.name(),
                     other.map_or("nothing".into(), |s| match s {
-                        AckStatus::Rejected(Reject::OutOfRange { field: f, .. }) => format!("out_of_range({})", f.name()),
+                        AckStatus::Rejected(Reject::OutOfRange { field: f, .. }) =>
+                            format!("out_of_range({})", f.name()),
                         s => ack_text(&s),
                     })
                 )),
@@ -728,8 +794,11 @@ impl Tester {
         let stale = self.new_id();
         let (stop, _) = self.command(Command::Stop).await;
         let stop_ack = self.final_ack(stop, Duration::from_secs(5)).await.0;
-        self.send(Downlink::Command(CommandFrame { id: stale, command: Command::Drive { velocity_m_s: 0.0167 } }))
-            .await;
+        self.send(Downlink::Command(CommandFrame {
+            id: stale,
+            command: Command::Drive { velocity_m_s: 0.0167 },
+        }))
+        .await;
         let answer = self.final_ack(stale, Duration::from_secs(1)).await.0;
         let (v, _, _, _, n) = self.watch(Duration::from_millis(1000)).await;
         let superseded = matches!(answer, Some(AckStatus::Rejected(Reject::Superseded { by })) if by == stop);
@@ -748,7 +817,8 @@ impl Tester {
                 stop_ack.map_or("none".into(), |s| ack_text(&s)),
                 stale.0,
                 match answer {
-                    Some(AckStatus::Rejected(Reject::Superseded { by })) => format!("Rejected(superseded by {})", by.0),
+                    Some(AckStatus::Rejected(Reject::Superseded { by })) =>
+                        format!("Rejected(superseded by {})", by.0),
                     Some(s) => ack_text(&s),
                     None => "no answer".into(),
                 }
@@ -838,7 +908,9 @@ impl Tester {
             Some(_) => self.telemetry(Duration::from_secs(1)).await.map(|t| t.speed_m_s.abs()),
             None => None,
         };
-        let ok = accepted_first && matches!(done_at, Some((_, AckStatus::Done))) && after.is_some_and(|v| v < 1e-3);
+        let ok = accepted_first
+            && matches!(done_at, Some((_, AckStatus::Done)))
+            && after.is_some_and(|v| v < 1e-3);
         self.check(
             "C3",
             "5.3",
@@ -851,7 +923,10 @@ impl Tester {
                 first.map_or("-".into(), |(at, _)| ms(at - s2_at)),
                 done_at.map_or("none".into(), |(at, s)| format!("{} after {}", ack_text(&s), ms(at - s2_at))),
                 after.map_or("-".into(), |v| format!("{v:.4} m/s")),
-                stood_at.map_or(String::new(), |at| format!("; telemetry showed a stand after {}", ms(at - s2_at)))
+                stood_at.map_or(String::new(), |at| format!(
+                    "; telemetry showed a stand after {}",
+                    ms(at - s2_at)
+                ))
             ),
         );
         if done_at.is_none() {
@@ -865,7 +940,9 @@ impl Tester {
             "5.3",
             "a Stop at a stand: Done at once",
             Some(matches!(a, Some((_, AckStatus::Done)))),
-            a.map_or("no ack within 500 ms".into(), |(at, s)| format!("{} after {}", ack_text(&s), ms(at - s3_at))),
+            a.map_or("no ack within 500 ms".into(), |(at, s)| {
+                format!("{} after {}", ack_text(&s), ms(at - s3_at))
+            }),
         );
     }
 
@@ -947,11 +1024,18 @@ impl Tester {
             "C6",
             "5.3",
             "out of range wins over a failsafe",
-            Some(matches!(got, Some(AckStatus::Rejected(Reject::OutOfRange { field: Field::VelocityMS, .. })))),
-            format!("Drive 60 m/min during emergency_stop: {}", got.map_or("no answer".into(), |s| ack_text(&s))),
+            Some(matches!(
+                got,
+                Some(AckStatus::Rejected(Reject::OutOfRange { field: Field::VelocityMS, .. }))
+            )),
+            format!(
+                "Drive 60 m/min during emergency_stop: {}",
+                got.map_or("no answer".into(), |s| ack_text(&s))
+            ),
         );
         // F4: clear it (and a bit that is not latched, ignored).
-        let (c, _) = self.command(Command::ClearFailsafe { failsafes: Failsafes::EMERGENCY_STOP.union(Failsafes::STALL) })
+        let (c, _) = self
+            .command(Command::ClearFailsafe { failsafes: Failsafes::EMERGENCY_STOP.union(Failsafes::STALL) })
             .await;
         let cleared = self.final_ack(c, Duration::from_secs(1)).await.0;
         let mut after = None;
@@ -965,7 +1049,10 @@ impl Tester {
             "F4",
             "5.7",
             "ClearFailsafe clears the latched bits, ignores the rest",
-            Some(cleared == Some(AckStatus::Done) && after.is_some_and(|f| !f.contains(Failsafes::EMERGENCY_STOP))),
+            Some(
+                cleared == Some(AckStatus::Done)
+                    && after.is_some_and(|f| !f.contains(Failsafes::EMERGENCY_STOP)),
+            ),
             format!(
                 "ClearFailsafe [emergency_stop, stall]: {}; failsafes then [{}]",
                 cleared.map_or("no answer".into(), |s| ack_text(&s)),
@@ -988,13 +1075,22 @@ impl Tester {
             ));
         }
         let (v, _, _, _, _) = self.watch(Duration::from_millis(300)).await;
-        self.check("SetBend", "6", "SetBend is Done at once and moves nothing", Some(ok && v <= 1e-3), ev.join("; "));
+        self.check(
+            "SetBend",
+            "6",
+            "SetBend is Done at once and moves nothing",
+            Some(ok && v <= 1e-3),
+            ev.join("; "),
+        );
     }
 
     /// Section 1: a broken CRC and an oversize frame are ignored, and the robot reads on.
     async fn framing(&mut self) {
         let id = self.new_id();
-        let mut f = self.frame(Downlink::Command(CommandFrame { id, command: Command::GetParam { id: params::WHEEL_MU } }));
+        let mut f = self.frame(Downlink::Command(CommandFrame {
+            id,
+            command: Command::GetParam { id: params::WHEEL_MU },
+        }));
         // Flip a bit of the CRC (the byte before the delimiter is COBS data, never zero).
         let n = f.len();
         f[n - 2] ^= 0x01;
@@ -1004,7 +1100,10 @@ impl Tester {
         self.write_raw(&f).await;
         let broken = self.ack(id, Duration::from_millis(500)).await;
         // The same command intact: executed once, as new.
-        let good = self.frame(Downlink::Command(CommandFrame { id, command: Command::GetParam { id: params::WHEEL_MU } }));
+        let good = self.frame(Downlink::Command(CommandFrame {
+            id,
+            command: Command::GetParam { id: params::WHEEL_MU },
+        }));
         self.write_raw(&good).await;
         let after = self.final_ack(id, Duration::from_secs(1)).await.0;
         self.check(
@@ -1021,7 +1120,10 @@ impl Tester {
         );
         // 600 bytes with no delimiter, then one; empty frames; then a ping that must be answered.
         let id = self.new_id();
-        let big = self.frame(Downlink::Command(CommandFrame { id, command: Command::GetParam { id: params::WHEEL_MU } }));
+        let big = self.frame(Downlink::Command(CommandFrame {
+            id,
+            command: Command::GetParam { id: params::WHEEL_MU },
+        }));
         let mut junk = vec![0x11u8; 600];
         junk.extend_from_slice(&big[..big.len() - 1]); // the command inside the oversize frame
         junk.push(0);
@@ -1099,13 +1201,28 @@ impl Tester {
             Some(ok),
             format!(
                 "link_timeout_s {limit} s; pings every 200 ms, no heartbeats: link_loss {}",
-                latched_at.map_or(format!("not latched within {:.1} s", limit * 2.0 + 1.0), |d| format!("after {}", ms(d)))
+                latched_at.map_or(format!("not latched within {:.1} s", limit * 2.0 + 1.0), |d| format!(
+                    "after {}",
+                    ms(d)
+                ))
             ),
         );
         if latched_at.is_none() {
-            self.check("W2", "5.8", "only heartbeats feed the watchdog", Some(false), "pings kept it fed (or it never fires)".into());
+            self.check(
+                "W2",
+                "5.8",
+                "only heartbeats feed the watchdog",
+                Some(false),
+                "pings kept it fed (or it never fires)".into(),
+            );
         } else {
-            self.check("W2", "5.8", "only heartbeats feed the watchdog", Some(true), "latched while pings went on".into());
+            self.check(
+                "W2",
+                "5.8",
+                "only heartbeats feed the watchdog",
+                Some(true),
+                "latched while pings went on".into(),
+            );
         }
         // F4: link_loss has no cause once a command arrives.
         let (c, _) = self.command(Command::ClearFailsafe { failsafes: Failsafes::LINK_LOSS }).await;
@@ -1121,7 +1238,8 @@ impl Tester {
 
     /// H5: a new Hello restarts the session; seen ids are forgotten.
     async fn rehandshake(&mut self) {
-        let frame = CommandFrame { id: self.new_id(), command: Command::GetParam { id: params::MAX_ACCEL_M_S2 } };
+        let frame =
+            CommandFrame { id: self.new_id(), command: Command::GetParam { id: params::MAX_ACCEL_M_S2 } };
         self.send(Downlink::Command(frame)).await;
         let _ = self.final_ack(frame.id, Duration::from_secs(1)).await;
         let at = self.send(Downlink::Hello(Hello::ours())).await;
@@ -1134,9 +1252,9 @@ impl Tester {
         let from = self.log.len();
         self.send(Downlink::Command(frame)).await;
         let again = self.final_ack(frame.id, Duration::from_secs(1)).await.0;
-        let dup = self.log[from..]
-            .iter()
-            .any(|(_, e)| matches!(e.msg, Uplink::Event(Event { kind: EventKind::DuplicateCommand { .. }, .. })));
+        let dup = self.log[from..].iter().any(|(_, e)| {
+            matches!(e.msg, Uplink::Event(Event { kind: EventKind::DuplicateCommand { .. }, .. }))
+        });
         self.check(
             "H5",
             "4",
@@ -1144,7 +1262,11 @@ impl Tester {
             Some(ack.is_some_and(|(_, a)| a.accepted) && again == Some(AckStatus::Done) && !dup),
             format!(
                 "Hello on a running session: {}; id {} sent again: {}{}",
-                ack.map_or("no HelloAck".into(), |(t, a)| format!("accepted={} after {}", a.accepted, ms(t - at))),
+                ack.map_or("no HelloAck".into(), |(t, a)| format!(
+                    "accepted={} after {}",
+                    a.accepted,
+                    ms(t - at)
+                )),
                 frame.id.0,
                 again.map_or("no answer".into(), |s| ack_text(&s)),
                 if dup { ", reported as a duplicate" } else { ", as new" }
@@ -1155,7 +1277,9 @@ impl Tester {
     /// The tester leaves the robot stopped, arm and jet off.
     async fn leave_safe(&mut self) {
         let mut bad = Vec::new();
-        for c in [Command::Stop, Command::SetArm { rpm: 0.0 }, Command::SetJet { on: false, pressure_pa: 0.0 }] {
+        for c in
+            [Command::Stop, Command::SetArm { rpm: 0.0 }, Command::SetJet { on: false, pressure_pa: 0.0 }]
+        {
             let (id, _) = self.command(c).await;
             if self.final_ack(id, Duration::from_secs(10)).await.0 != Some(AckStatus::Done) {
                 bad.push(crate::control_task::command_name(&c));
@@ -1206,7 +1330,11 @@ impl Tester {
             "5.3",
             "every id's acks follow an allowed sequence",
             Some(bad.is_empty()),
-            if bad.is_empty() { format!("{} ids, {} acks", by_id.len(), by_id.values().map(Vec::len).sum::<usize>()) } else { bad.join("; ") },
+            if bad.is_empty() {
+                format!("{} ids, {} acks", by_id.len(), by_id.values().map(Vec::len).sum::<usize>())
+            } else {
+                bad.join("; ")
+            },
         );
         // W1: heartbeats at most 1.5 periods apart (while the tester was reading).
         let beats: Vec<Instant> =

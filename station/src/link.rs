@@ -297,7 +297,19 @@ pub fn start(
         tap: tap_rx,
     }
     .run();
-    (LinkHandle { status, telemetry, params, params_tx, commands, beats, events, tap: std::sync::Arc::new(tap) }, task)
+    (
+        LinkHandle {
+            status,
+            telemetry,
+            params,
+            params_tx,
+            commands,
+            beats,
+            events,
+            tap: std::sync::Arc::new(tap),
+        },
+        task,
+    )
 }
 
 struct Link {

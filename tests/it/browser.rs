@@ -508,7 +508,11 @@ async fn press(b: &Browser, down: bool) {
     let drive = b.client.find(Locator::Css("#drive")).await.unwrap();
     let mouse = MouseActions::new("mouse".into())
         .then(PointerAction::MoveToElement { element: drive, duration: None, x: 0.0, y: 0.0 })
-        .then(if down { PointerAction::Down { button: MOUSE_BUTTON_LEFT } } else { PointerAction::Up { button: MOUSE_BUTTON_LEFT } });
+        .then(if down {
+            PointerAction::Down { button: MOUSE_BUTTON_LEFT }
+        } else {
+            PointerAction::Up { button: MOUSE_BUTTON_LEFT }
+        });
     b.client.perform_actions(mouse).await.unwrap();
 }
 
@@ -542,7 +546,8 @@ async fn the_drive_button_drives_only_while_held_and_a_killed_browser_stops_the_
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
     press(&b, false).await;
-    let (_, took) = until(&url, Duration::from_secs(5), "stopped when let go", |s| robot_mode(s) != "driving").await;
+    let (_, took) =
+        until(&url, Duration::from_secs(5), "stopped when let go", |s| robot_mode(s) != "driving").await;
     eprintln!("let go: stopped after {took:?}");
     b.assert_no_console_errors().await;
 
@@ -552,9 +557,13 @@ async fn the_drive_button_drives_only_while_held_and_a_killed_browser_stops_the_
     let killed = Instant::now();
     drop(b);
     let (s, _) =
-        until(&url, Duration::from_secs(5), "stopped after the browser died", |s| robot_mode(s) != "driving").await;
+        until(&url, Duration::from_secs(5), "stopped after the browser died", |s| robot_mode(s) != "driving")
+            .await;
     let took = killed.elapsed();
-    assert!(took < Duration::from_millis(1200), "the robot drove {took:?} after the browser was killed (hold 1 s)");
+    assert!(
+        took < Duration::from_millis(1200),
+        "the robot drove {took:?} after the browser was killed (hold 1 s)"
+    );
     assert_eq!(s["control"]["hand_ended"]["kind"], "manual_drive_expired", "{}", s["control"]);
     eprintln!("browser killed: stopped after {took:?}: {}", s["control"]["hand_ended"]["reason"]);
 }

@@ -43,8 +43,8 @@ fn failures(report: &Value) -> String {
 
 /// Every rule the tester must judge on a freshly started robot-stub.
 const EXPECTED: [&str; 21] = [
-    "H1", "H2", "H5", "Q1", "W1", "W2", "W3", "W4", "W5", "P1", "P2", "P3", "C2", "C3", "C5", "C6", "C7", "S1",
-    "F1", "F3", "F4",
+    "H1", "H2", "H5", "Q1", "W1", "W2", "W3", "W4", "W5", "P1", "P2", "P3", "C2", "C3", "C5", "C6", "C7",
+    "S1", "F1", "F3", "F4",
 ];
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -53,10 +53,8 @@ async fn robot_stub_passes_over_tcp_and_over_a_pty_at_115200_baud() {
     let addr = tcp.line_after("TCP").await;
     let mut pty = Proc::spawn("robot-stub", &["--pty", "--baud", "115200"]);
     let path = pty.line_after("PTY").await;
-    let (over_tcp, over_pty) = tokio::join!(
-        conformance(format!("tcp:{addr}")),
-        conformance(format!("serial:{path}@115200"))
-    );
+    let (over_tcp, over_pty) =
+        tokio::join!(conformance(format!("tcp:{addr}")), conformance(format!("serial:{path}@115200")));
     for (name, (code, report)) in [("tcp", over_tcp), ("pty", over_pty)] {
         assert_eq!(report["failed"], 0, "{name}: {}", failures(&report));
         assert_eq!(code, 0, "{name}: exit code");
@@ -163,7 +161,10 @@ async fn the_robot_written_from_wire_md_alone_passes_and_runs_a_mission_with_the
         }
     };
     use reqwest::Method as M;
-    assert_eq!(call(M::POST, "/control/lease", Some(serde_json::json!({"reason": "wire robot"}))).await.0, 200);
+    assert_eq!(
+        call(M::POST, "/control/lease", Some(serde_json::json!({"reason": "wire robot"}))).await.0,
+        200
+    );
     let (s, put) =
         call(M::PUT, "/robot/params/telemetry_rate_hz", Some(serde_json::json!({"value": 40.0}))).await;
     assert_eq!((s, &put["value"]), (200, &serde_json::json!(20.0)), "the robot's clamped value: {put}");
@@ -177,10 +178,11 @@ async fn the_robot_written_from_wire_md_alone_passes_and_runs_a_mission_with_the
     assert_eq!(s, 201, "{m}");
     let (s, r) = call(M::POST, &format!("/missions/{}/start", m["id"]), None).await;
     assert!(s == 200 || s == 201, "{s} {r}");
-    let (done, took) = crate::harness::until(&url, std::time::Duration::from_secs(90), "the mission completed", |s| {
-        s["control"]["mission"]["state"] == "completed"
-    })
-    .await;
+    let (done, took) =
+        crate::harness::until(&url, std::time::Duration::from_secs(90), "the mission completed", |s| {
+            s["control"]["mission"]["state"] == "completed"
+        })
+        .await;
     assert!(done["telemetry"]["odometry_m"].as_f64().unwrap() >= 2.9, "{}", crate::harness::brief(&done));
     eprintln!("the mission with robot.py completed in {took:?}");
 }

@@ -192,22 +192,25 @@ async fn a_robot_that_went_deaf_and_came_back_never_drives_after_an_acknowledged
         assert_eq!(link_state(s), "up", "{}", brief(s));
     })
     .await;
-    let seen = seen.lock().unwrap();
+    let seen = std::mem::take(&mut *seen.lock().unwrap());
     let late: Vec<_> = seen
         .frames
         .iter()
-        .filter(|(t, c)| *t > stop_sent && matches!(c.command, Command::Drive { velocity_m_s } if velocity_m_s != 0.0))
+        .filter(|(t, c)| {
+            *t > stop_sent && matches!(c.command, Command::Drive { velocity_m_s } if velocity_m_s != 0.0)
+        })
         .collect();
     assert!(late.is_empty(), "drive frames sent after the stop: {late:?}");
     let driven: Vec<_> = seen
         .executed
         .iter()
-        .filter(|(t, c)| *t >= stop_sent && matches!(c, Command::Drive { velocity_m_s } if *velocity_m_s != 0.0))
+        .filter(|(t, c)| {
+            *t >= stop_sent && matches!(c, Command::Drive { velocity_m_s } if *velocity_m_s != 0.0)
+        })
         .collect();
     assert!(driven.is_empty(), "the robot drove after the stop: {driven:?}");
     let moving = seen.speed.iter().filter(|(t, v)| *t > stop_sent + 0.5 && v.abs() > 1e-6).count();
     assert_eq!(moving, 0, "ticks moving after the stop");
-    drop(seen);
     stop.cancel();
     st.join().await;
 }
@@ -227,10 +230,11 @@ async fn after_a_late_handshake_no_id_goes_out_in_more_than_max_tries_frames() {
         s["link"]["commands"]["no_answer"].as_u64().unwrap_or(0) >= 6
     })
     .await;
-    let per_id: BTreeMap<u32, usize> = seen.lock().unwrap().frames.iter().fold(BTreeMap::new(), |mut m, (_, c)| {
-        *m.entry(c.id.0).or_default() += 1;
-        m
-    });
+    let per_id: BTreeMap<u32, usize> =
+        seen.lock().unwrap().frames.iter().fold(BTreeMap::new(), |mut m, (_, c)| {
+            *m.entry(c.id.0).or_default() += 1;
+            m
+        });
     let max_tries = station::commands::MAX_TRIES as usize;
     assert!(per_id.len() >= 6, "{per_id:?}");
     assert!(per_id.values().all(|n| *n <= max_tries), "frames per id (at most {max_tries}): {per_id:?}");
@@ -248,13 +252,17 @@ async fn a_parameter_write_answers_the_value_the_robot_applied() {
     let (quiet, _) = robot(Quirks { deaf, hello_delay: Duration::ZERO, telemetry_cap_hz: Some(20.0) }).await;
     let mut stub = Proc::spawn("robot-stub", &["--tcp", "127.0.0.1:0", "--telemetry-cap-hz", "20"]);
     let stub_addr = stub.line_after("TCP").await;
-    for (name, addr) in [("a robot that clamps quietly", quiet.to_string()), ("robot-stub --telemetry-cap-hz 20", stub_addr)] {
+    for (name, addr) in
+        [("a robot that clamps quietly", quiet.to_string()), ("robot-stub --telemetry-cap-hz 20", stub_addr)]
+    {
         let dir = tempfile::tempdir().unwrap();
         let (st, url, stop) = station_on(format!("tcp:{addr}"), dir.path()).await;
         until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
         lease(&url).await;
         let rate = |v: &Value| {
-            v.as_array().unwrap().iter().find(|p| p["name"] == "telemetry_rate_hz").unwrap()["value"].as_f64().unwrap()
+            v.as_array().unwrap().iter().find(|p| p["name"] == "telemetry_rate_hz").unwrap()["value"]
+                .as_f64()
+                .unwrap()
         };
         let (code, before) = call(reqwest::Method::GET, &format!("{url}/api/v1/robot/params"), None).await;
         assert_eq!(code, 200);
@@ -303,14 +311,18 @@ async fn a_hand_drive_whose_client_goes_away_stops_within_its_hold() {
         lease(&url).await;
         let hold_s = 1.0;
         let sent = Instant::now();
-        let (code, body) = post(&url, "/robot/drive", json!({ "velocity_m_min": 1.0, "hold_s": hold_s })).await;
+        let (code, body) =
+            post(&url, "/robot/drive", json!({ "velocity_m_min": 1.0, "hold_s": hold_s })).await;
         assert_eq!(code, 200, "{name}: {body}");
         let (s, _) = until(&url, Duration::from_secs(3), "driving", |s| mode(s) == "driving").await;
         assert_eq!(s["control"]["hand_motion"][0]["kind"], "drive", "{name}: {}", s["control"]);
         // Nobody renews it: the client is gone.
         let (s, _) = until(&url, Duration::from_secs(5), "stopped", |s| mode(s) != "driving").await;
         let took = sent.elapsed().as_secs_f64();
-        assert!(took <= hold_s + 0.2 + 0.05, "{name}: stopped {took:.3} s after the drive was sent (hold {hold_s} s)");
+        assert!(
+            took <= hold_s + 0.2 + 0.05,
+            "{name}: stopped {took:.3} s after the drive was sent (hold {hold_s} s)"
+        );
         assert!(took >= hold_s - 0.05, "{name}: stopped early, after {took:.3} s");
         let ended = &s["control"]["hand_ended"];
         assert_eq!(ended["kind"], "manual_drive_expired", "{name}: {}", s["control"]);
@@ -377,7 +389,8 @@ async fn a_hand_set_winch_line_speed_nobody_renews_locks_the_winch() {
         .await;
     lease(&url).await;
     let sent = Instant::now();
-    let (code, body) = post(&url, "/winch", json!({ "mode": "manual", "speed_m_min": 2.0, "hold_s": 1.0 })).await;
+    let (code, body) =
+        post(&url, "/winch", json!({ "mode": "manual", "speed_m_min": 2.0, "hold_s": 1.0 })).await;
     assert_eq!(code, 200, "{body}");
     let (s, _) = until(&url, Duration::from_secs(5), "locked", |s| s["winch"]["mode"] == "lock").await;
     let took = sent.elapsed().as_secs_f64();

@@ -4,9 +4,9 @@
 
 mod analyze;
 mod api;
+mod browser;
 mod conformance;
 mod contract;
-mod browser;
 mod control;
 mod endurance;
 mod fault_matrix;

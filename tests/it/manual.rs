@@ -120,7 +120,8 @@ fn an_emergency_stop_while_driving_by_hand_is_one_command_and_its_clear_clears_o
     assert_eq!(kinds, [AlarmKind::EmergencyStop], "the robot's latch is the e-stop's, no second alarm");
 
     // Driving is refused while it holds, and nothing is sent.
-    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL, hold: None });
+    let (verdict, outs) =
+        h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL, hold: None });
     let r = verdict.expect_err("refused while the e-stop holds");
     assert_eq!(r.code, "alarm_active");
     assert!(!outs.iter().any(|o| matches!(o, Output::Robot(Command::Drive { .. }))));
@@ -195,7 +196,8 @@ fn the_winch_cannot_be_locked_under_a_moving_robot_and_a_winch_fault_clear_reset
     let mut h = harness(Profile::level(), 50.0);
     operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     h.run_until(5.0, |_| false);
-    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Winch { mode: WinchMode::Lock, hold: None });
+    let (verdict, outs) =
+        h.core.operate(h.now.as_secs_f64(), Operator::Winch { mode: WinchMode::Lock, hold: None });
     assert_eq!(verdict.expect_err("refused while moving").code, "robot_moving");
     assert!(!outs.iter().any(|o| matches!(o, Output::Winch(_))), "the winch is not touched: {outs:?}");
     operate(&mut h, Operator::Stop);
@@ -227,7 +229,8 @@ fn reversing_by_hand_stops_at_the_entrance_and_is_refused_there() {
     assert_eq!(h.fw.plant.velocity_m_s, 0.0);
     let x = h.fw.plant.position_m;
     assert!(x > 0.2 && x <= 0.55, "stands at {x:.2} m, inside the pipe");
-    let (verdict, outs) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: -FULL, hold: None });
+    let (verdict, outs) =
+        h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: -FULL, hold: None });
     assert_eq!(verdict.expect_err("refused at the entrance").code, "at_entrance");
     assert!(!outs.iter().any(|o| matches!(o, Output::Robot(Command::Drive { .. }))));
     operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
@@ -274,7 +277,7 @@ fn a_fixed_winch_speed_under_a_moving_robot_is_refused_and_without_a_drive_every
     operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
     h.run_until(3.0, |_| false);
     for mode in [WinchMode::Manual(-2.0 / 60.0), WinchMode::Manual(0.1), WinchMode::Lock] {
-        let (verdict, _) = h.core.operate(h.now.as_secs_f64(), Operator::Winch { mode: mode, hold: None });
+        let (verdict, _) = h.core.operate(h.now.as_secs_f64(), Operator::Winch { mode, hold: None });
         assert_eq!(verdict.expect_err("refused under a moving robot").code, "robot_moving", "{mode:?}");
     }
     assert_eq!(h.core.snapshot().winch_mode, WinchMode::Auto, "the winch still follows");
@@ -286,7 +289,7 @@ fn a_fixed_winch_speed_under_a_moving_robot_is_refused_and_without_a_drive_every
     let mut core = Core::new(ControlConfig::default(), Params::default(), Profile::level());
     core.step(0.0, Input::LinkUp);
     for mode in [WinchMode::Auto, WinchMode::Tension, WinchMode::Lock] {
-        let (verdict, _) = core.operate(0.1, Operator::Winch { mode: mode, hold: None });
+        let (verdict, _) = core.operate(0.1, Operator::Winch { mode, hold: None });
         assert_eq!(verdict.expect_err("no drive to command").code, "no_winch", "{mode:?}");
     }
 }
@@ -320,7 +323,8 @@ fn a_robot_restart_is_an_alarm_the_chainage_is_carried_over_and_motion_waits_for
     let after = snap.traction.unwrap().chainage_m;
     assert!((after - before).abs() < 0.05, "chainage carried over: {before:.2} → {after:.2}");
     // Motion waits for the operator's confirmation.
-    let (verdict, _) = h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL, hold: None });
+    let (verdict, _) =
+        h.core.operate(h.now.as_secs_f64(), Operator::Drive { velocity_m_s: FULL, hold: None });
     assert_eq!(verdict.expect_err("held").code, "alarm_active");
     for (k, _, _) in h.core.snapshot().alarms {
         operate(&mut h, Operator::ClearAlarm(k, "chainage checked against the payout".into()));

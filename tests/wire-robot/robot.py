@@ -2,7 +2,8 @@
 """A robot-side implementation of the IPCR tether protocol, version 3.
 
 Written from protocol/WIRE.md alone (standard library only).  Rule ids in the comments
-(H1, Q2, C3, S1, F4, W4, O1, ...) name the WIRE.md rule each piece implements.
+(H1, Q2, C3, S1, F4, W4, O1, ...) name the WIRE.md rule each piece implements. H3, S2 and
+R1-R5 are the station's rules; the robot relies on none of them beyond C1 and C5.
 
     python3 robot.py --tcp 127.0.0.1:0         # listen; prints "TCP 127.0.0.1:NNNN" first
     python3 robot.py --tcp 127.0.0.1:7000 --leak   # leak sensor wet from boot
@@ -415,6 +416,7 @@ def make_params(telemetry_cap_hz=None):
         p.value = f32(min(p.value, telemetry_cap_hz))
     return params
 
+
 # Command limits (section 6, "limits (firmware defaults)")
 PRELOAD_COMPRESSION_MAX = f32(0.060)
 PRELOAD_FORCE_MAX = f32(5000.0)
@@ -665,6 +667,9 @@ class Robot:
             self.link.send_answer(msg)
 
     def ack(self, cid, status, seen=None):
+        """C2: a command's acks are Done, or Rejected, or Accepted, InProgress..., then Done
+        or Rejected: execute() sends one final ack or an Accepted, and only the pending-Stop
+        bookkeeping (tick, overtake_stops) sends the rest."""
         if seen is not None:
             seen.ack = status        # C5: the latest ack, repeated for a duplicate
         self.answer(V("Ack", id=cid, status=status))
@@ -785,6 +790,8 @@ class Robot:
             self.event("Info", V("DuplicateCommand", id=cid))
             return
 
+        # C1: ids strictly increase within a session; the robot relies on that only to
+        # compare a motion command's id with the latest stop id (S1).
         seen = Seen(name, f.get("id") if name in ("GetParam", "SetParam") else None)
         s.seen[cid] = seen
         while len(s.seen) > REMEMBERED_IDS:  # C5: at least robot.remembered_ids
@@ -870,6 +877,8 @@ class Robot:
         return None
 
     def execute(self, cid, cmd, seen):
+        """Carry out a command refusal() let through. C8: the events it causes
+        (ModeChanged, FailsafeRaised, FailsafeCleared) may go before or after its ack."""
         name, f = cmd
         s = self.session
         done = V("Done")
@@ -1143,6 +1152,13 @@ class Robot:
 # --------------------------------------------------------------------------------------
 
 def serve(host, port, leak, telemetry_cap_hz=None):
+    running = [True]
+
+    def stop(*_):
+        running[0] = False
+    signal.signal(signal.SIGTERM, stop)      # before the port is announced
+    signal.signal(signal.SIGINT, stop)
+
     robot = Robot(leak=leak, telemetry_cap_hz=telemetry_cap_hz)
     listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -1160,13 +1176,6 @@ def serve(host, port, leak, telemetry_cap_hz=None):
         sel.register(stdin_fd, selectors.EVENT_READ, "stdin")
     except (ValueError, PermissionError, OSError):
         pass
-
-    running = [True]
-
-    def stop(*_):
-        running[0] = False
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
 
     registered = None   # socket registered for the current link
     while running[0]:

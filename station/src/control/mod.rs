@@ -743,7 +743,11 @@ impl Core {
 
     fn send_velocity(&mut self, now_s: f64, v: f64, out: &mut Vec<Output>) {
         if self.sent_velocity != Some(v) {
-            out.push(Output::Robot(if v == 0.0 { Command::Stop } else { Command::Drive { velocity_m_s: v as f32 } }));
+            out.push(Output::Robot(if v == 0.0 {
+                Command::Stop
+            } else {
+                Command::Drive { velocity_m_s: v as f32 }
+            }));
             self.sent_velocity = Some(v);
             if v <= 0.0 {
                 self.told_forward = None;
@@ -772,11 +776,8 @@ impl Core {
         };
         if ends(&self.hand_drive) {
             let l = self.hand_drive.take().expect("checked");
-            let reason = format!(
-                "hand drive at {:.2} m/min stopped: {}",
-                self.manual.velocity_m_s * 60.0,
-                why(&l)
-            );
+            let reason =
+                format!("hand drive at {:.2} m/min stopped: {}", self.manual.velocity_m_s * 60.0, why(&l));
             self.manual.velocity_m_s = 0.0;
             out.push(Output::Notice { kind: "manual_drive_expired", text: reason.clone() });
             self.hand_ended = Some(HandEnded { kind: "manual_drive_expired", reason, at_s: now_s });

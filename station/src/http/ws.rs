@@ -110,7 +110,13 @@ async fn client(socket: WebSocket, st: AppState, rate_hz: f64, who: super::auth:
     }
 }
 
-async fn stream(mut socket: WebSocket, st: &AppState, rate_hz: f64, who: &super::auth::Caller, held: &mut bool) {
+async fn stream(
+    mut socket: WebSocket,
+    st: &AppState,
+    rate_hz: f64,
+    who: &super::auth::Caller,
+    held: &mut bool,
+) {
     let mut telemetry = st.link.telemetry.clone();
     let mut snapshot = st.control.snapshot.clone();
     let mut alarms = st.control.alarms.clone();
@@ -202,7 +208,7 @@ async fn stream(mut socket: WebSocket, st: &AppState, rate_hz: f64, who: &super:
             },
         };
         for msg in out {
-            if send(&mut socket, &st, msg).await.is_err() {
+            if send(&mut socket, st, msg).await.is_err() {
                 return;
             }
         }
