@@ -577,7 +577,11 @@ impl core::fmt::Display for EventKind {
             }
             EventKind::ModeChanged { from, to } => write!(f, "mode {} → {}", from.name(), to.name()),
             EventKind::DuplicateCommand { id } => {
-                write!(f, "command {} was a resend and was not executed again", id.0)
+                write!(
+                    f,
+                    "command {} came again (a resend or a status query): answered with its latest ack, not executed again",
+                    id.0
+                )
             }
             EventKind::NotHandshaken => f.write_str("a frame arrived before the handshake and was ignored"),
         }

@@ -173,21 +173,51 @@ pub fn impair(line: BoxedStream, faults: FaultHandle, clock: Clock, stop: Cancel
     let seed = 0x1234_5678;
     // Robot to station: telemetry is bulk, everything else an answer that goes first (WIRE.md
     // O1). Station to robot: one queue.
-    tokio::spawn(direction(inner_r, line_w, faults.clone(), clock, stop.clone(), seed, is_telemetry));
-    tokio::spawn(direction(line_r, inner_w, faults, clock, stop, seed ^ 0xffff, |_| false));
+    tokio::spawn(direction(inner_r, line_w, faults.clone(), clock, stop.clone(), seed, true));
+    tokio::spawn(direction(line_r, inner_w, faults, clock, stop, seed ^ 0xffff, false));
     Box::new(codec_side)
 }
 
-/// A robot's frame that is telemetry (a frame that does not decode is not).
-fn is_telemetry(frame: &[u8]) -> bool {
+/// A robot's frame, decoded (a frame with its delimiter).
+fn uplink(frame: &[u8]) -> Option<protocol::Envelope<protocol::Uplink>> {
     let mut copy = frame.to_vec();
     if copy.last() == Some(&0) {
         copy.pop();
     }
-    matches!(
-        protocol::decode_frame::<protocol::Uplink>(&mut copy),
-        Ok(protocol::Envelope { msg: protocol::Uplink::Telemetry(_), .. })
-    )
+    protocol::decode_frame::<protocol::Uplink>(&mut copy).ok()
+}
+
+/// A robot's frame that is telemetry (a frame that does not decode is not).
+fn is_telemetry(frame: &[u8]) -> bool {
+    matches!(uplink(frame), Some(protocol::Envelope { msg: protocol::Uplink::Telemetry(_), .. }))
+}
+
+/// The robot's frame numbered `seq`: a firmware with two send queues numbers a frame when it
+/// puts it on the line, so answers that overtake telemetry and telemetry dropped for want of
+/// line leave no gap and no jump in the numbering (WIRE.md Q1).
+fn renumbered(frame: Vec<u8>, seq: u32) -> Vec<u8> {
+    let Some(mut env) = uplink(&frame) else { return frame };
+    env.seq = protocol::Seq(seq);
+    let mut buf = [0u8; protocol::MAX_FRAME_LEN];
+    match protocol::encode_frame(&env, &mut buf) {
+        Ok(n) => buf[..n].to_vec(),
+        Err(_) => frame,
+    }
+}
+
+/// What the tether does to a frame: lose it (`None`) or flip its bits.
+fn tether(mut frame: Vec<u8>, f: &LinkFaults, rng: &mut fastrand::Rng) -> Option<Vec<u8>> {
+    if rng.f64() < f.drop_rate {
+        return None;
+    }
+    if f.corrupt_rate > 0.0 {
+        for byte in frame.iter_mut() {
+            if rng.f64() < f.corrupt_rate {
+                *byte ^= 1 << rng.u8(0..8);
+            }
+        }
+    }
+    Some(frame)
 }
 
 /// Telemetry frames waiting for the line at most; older ones are dropped (a robot drops
@@ -211,7 +241,7 @@ async fn direction<R, W>(
     clock: Clock,
     stop: CancellationToken,
     seed: u64,
-    bulk: fn(&[u8]) -> bool,
+    robot_to_station: bool,
 ) where
     R: tokio::io::AsyncRead + Unpin + Send + 'static,
     W: tokio::io::AsyncWrite + Unpin + Send + 'static,
@@ -232,6 +262,9 @@ async fn direction<R, W>(
             (line.clone(), line_ready.clone(), faults.clone(), stop.clone(), tx.clone(), queued.clone());
         tokio::spawn(async move {
             let keeper = clock.keeper();
+            let mut rng = fastrand::Rng::with_seed(seed ^ 0x5eed);
+            // The robot's numbering as frames go on the line.
+            let mut seq = 0u32;
             // When the line is next free (simulated s); latency shifts frames without limiting
             // throughput.
             let mut line_free = 0.0f64;
@@ -248,6 +281,12 @@ async fn direction<R, W>(
                     }
                 };
                 let f = faults.get().link;
+                let bytes = if robot_to_station {
+                    seq = seq.wrapping_add(1);
+                    renumbered(bytes, seq - 1)
+                } else {
+                    bytes
+                };
                 let now = clock.now().as_secs_f64();
                 let start = line_free.max(now);
                 line_free = start + f.baud.map_or(0.0, |b| bytes.len() as f64 * 10.0 / f64::from(b));
@@ -259,6 +298,8 @@ async fn direction<R, W>(
                     }
                 }
                 let send = line_free + f.latency.as_secs_f64();
+                // The line's time is spent whether or not the tether delivers the frame.
+                let Some(bytes) = tether(bytes, &f, &mut rng) else { continue };
                 {
                     let mut q = queued.lock().unwrap_or_else(|e| e.into_inner());
                     let due = Micros::from_secs_f64(send);
@@ -293,21 +334,11 @@ async fn direction<R, W>(
                 if b != 0 {
                     continue;
                 }
-                let mut out = std::mem::take(&mut frame);
-                if rng.f64() < f.drop_rate {
-                    continue;
-                }
-                if f.corrupt_rate > 0.0 {
-                    for byte in out.iter_mut() {
-                        if rng.f64() < f.corrupt_rate {
-                            *byte ^= 1 << rng.u8(0..8);
-                        }
-                    }
-                }
+                let out = std::mem::take(&mut frame);
                 if f.baud.is_some() {
                     {
                         let mut l = line.lock().unwrap_or_else(|e| e.into_inner());
-                        if bulk(&out) {
+                        if robot_to_station && is_telemetry(&out) {
                             l.bulk.push_back(out);
                             if l.bulk.len() > BULK_QUEUE {
                                 l.bulk.pop_front();
@@ -320,6 +351,7 @@ async fn direction<R, W>(
                     line_ready.notify_one();
                     continue;
                 }
+                let Some(out) = tether(out, &f, &mut rng) else { continue };
                 let send = now + f.latency.as_secs_f64();
                 {
                     let mut q = reader_queued.lock().unwrap_or_else(|e| e.into_inner());

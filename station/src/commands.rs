@@ -332,17 +332,20 @@ impl<T> CommandTable<T> {
                     resend.push(CommandFrame { id: *id, command: p.command });
                 }
                 Some(_) => {}
+                // The last frame is given the whole ack timeout (the round trip) before the
+                // command ends unanswered: a stop's frames go out fast, its answer may be slow.
+                None if p.tries >= max_tries => {
+                    if now_s - p.last_sent_s >= ack_timeout_s {
+                        expired.push((*id, CommandResult::NoAnswer { tries: p.tries }));
+                    }
+                }
                 // A stop is resent at the short timeout whatever the round trip (a lost e-stop
                 // frame must not wait seconds; the robot knows a resent id).
                 None if now_s - p.last_sent_s >= resend_s(&p.command) => {
-                    if p.tries >= max_tries {
-                        expired.push((*id, CommandResult::NoAnswer { tries: p.tries }));
-                    } else {
-                        p.tries += 1;
-                        p.last_sent_s = now_s;
-                        self.stats.resends += 1;
-                        resend.push(CommandFrame { id: *id, command: p.command });
-                    }
+                    p.tries += 1;
+                    p.last_sent_s = now_s;
+                    self.stats.resends += 1;
+                    resend.push(CommandFrame { id: *id, command: p.command });
                 }
                 None => {}
             }

@@ -612,21 +612,37 @@ impl Tester {
         let mut bad = Vec::new();
         let mut ev = Vec::new();
         if let Some(p) = table.get(&params::TELEMETRY_RATE_HZ.0).copied() {
+            // A lower rate than now (a robot's clamp caps from above, so it must apply this
+            // one as asked), read back, then the old one again.
+            let lower = ((p.value + p.min) / 2.0).round().max(p.min);
             let frame =
-                CommandFrame { id: self.new_id(), command: Command::SetParam { id: p.id, value: p.value } };
+                CommandFrame { id: self.new_id(), command: Command::SetParam { id: p.id, value: lower } };
             self.send(Downlink::Command(frame)).await;
             let (echo, done) = self.param_then_ack(frame.id, p.id).await;
+            let (id, _) = self.command(Command::GetParam { id: p.id }).await;
+            let (read, _) = self.param_then_ack(id, p.id).await;
             match (echo, done) {
-                (Some(v), Some(AckStatus::Done)) => {
-                    ev.push(format!("SetParam telemetry_rate_hz {} → Param {v}, Done", p.value))
+                (Some(v), Some(AckStatus::Done)) if v == lower && read == Some(v) => {
+                    ev.push(format!("SetParam telemetry_rate_hz {lower} → Param {v}, Done; GetParam {v}"))
                 }
                 (e, d) => bad.push(format!(
-                    "SetParam telemetry_rate_hz {}: Param {:?}, final {}",
+                    "SetParam telemetry_rate_hz {lower} (from {}): Param {}, final {}; GetParam then {}",
                     p.value,
-                    e,
-                    d.map_or("none".into(), |s| ack_text(&s))
+                    e.map_or("missing".into(), |v| v.to_string()),
+                    d.map_or("none".into(), |s| ack_text(&s)),
+                    read.map_or("missing".into(), |v| v.to_string())
                 )),
             }
+            let restore =
+                CommandFrame { id: self.new_id(), command: Command::SetParam { id: p.id, value: p.value } };
+            self.send(Downlink::Command(restore)).await;
+            let (back, _) = self.param_then_ack(restore.id, p.id).await;
+            ev.push(format!(
+                "back to {} → Param {}",
+                p.value,
+                back.map_or("missing".into(), |v| v.to_string())
+            ));
+            let frame = restore;
             // P3: the same frame again: its Param is repeated before the ack, and it is a
             // duplicate.
             self.send(Downlink::Command(frame)).await;
@@ -831,6 +847,7 @@ impl Tester {
     async fn overtaken_and_stop(&mut self) {
         if self.skip_if_held("C7", "5.3", "a Stop overtaken by a newer Drive ends Superseded") {
             self.skip_if_held("C3", "5.3", "a Stop while moving: Accepted at once, Done at a stand");
+            self.stop_at_a_stand().await;
             return;
         }
         let (d1, _) = self.command(Command::Drive { velocity_m_s: 0.05 }).await;
@@ -932,7 +949,11 @@ impl Tester {
         if done_at.is_none() {
             self.stop_and_wait().await;
         }
-        // A Stop at a stand is Done at once.
+        self.stop_at_a_stand().await;
+    }
+
+    /// C3: a Stop at a stand is Done at once.
+    async fn stop_at_a_stand(&mut self) {
         let (s3, s3_at) = self.command(Command::Stop).await;
         let a = self.ack(s3, AT_ONCE * 2).await;
         self.check(

@@ -96,7 +96,9 @@ async fn roles_lease_validation_and_estop() {
     );
     assert_eq!(st.sim.as_ref().unwrap().borrow().counters.executed, executed, "nothing reached the robot");
     // The lease holder drives.
-    let (s, b) = call(M::POST, &api("/robot/drive"), Some(OP1), Some(json!({"velocity_m_min": 3.0}))).await;
+    let (s, b) =
+        call(M::POST, &api("/robot/drive"), Some(OP1), Some(json!({"velocity_m_min": 3.0, "hold_s": 10.0})))
+            .await;
     assert_eq!(s, StatusCode::OK, "{b}");
     let mut view = st.sim.clone().unwrap();
     tokio::time::timeout(Duration::from_secs(10), async {
@@ -378,7 +380,9 @@ async fn status_and_the_websocket_carry_the_winch_measured_and_commanded() {
         200
     );
     // Into the pipe first: the robot does not reverse out of the entrance.
-    let fwd = json!({"velocity_m_min": 5.0});
+    // (Held as a console holds its Drive button: a hand drive stops unless renewed.)
+    let _held = hold_by_hand(&url, OP1).await;
+    let fwd = json!({"velocity_m_min": 5.0, "hold_s": 2.0});
     let (s, b) =
         call(reqwest::Method::POST, &format!("{url}/api/v1/robot/drive"), Some(OP1), Some(fwd)).await;
     assert_eq!(s, 200, "{b}");
@@ -386,7 +390,7 @@ async fn status_and_the_websocket_carry_the_winch_measured_and_commanded() {
         s["telemetry"]["odometry_m"].as_f64() > Some(1.5)
     })
     .await;
-    let drive = json!({"velocity_m_min": -2.0});
+    let drive = json!({"velocity_m_min": -2.0, "hold_s": 2.0});
     let (s, b) =
         call(reqwest::Method::POST, &format!("{url}/api/v1/robot/drive"), Some(OP1), Some(drive)).await;
     assert_eq!(s, 200, "{b}");
@@ -453,10 +457,15 @@ async fn the_websocket_sends_at_the_rate_asked_and_its_first_sample_skips_nothin
         call(reqwest::Method::POST, &api("/control/lease"), Some(OP1), Some(json!({"reason": "ws"}))).await.0,
         200
     );
-    // Driving makes the core's state change every control period.
-    let (s, b) =
-        call(reqwest::Method::POST, &api("/robot/drive"), Some(OP1), Some(json!({"velocity_m_min": 2.0})))
-            .await;
+    // Driving makes the core's state change every control period (held as a console holds it).
+    let _held = hold_by_hand(&url, OP1).await;
+    let (s, b) = call(
+        reqwest::Method::POST,
+        &api("/robot/drive"),
+        Some(OP1),
+        Some(json!({"velocity_m_min": 2.0, "hold_s": 2.0})),
+    )
+    .await;
     assert_eq!(s, 200, "{b}");
     until(&url, Duration::from_secs(5), "moving", |s| s["telemetry"]["speed_m_min"].as_f64() > Some(0.5))
         .await;

@@ -217,7 +217,8 @@ async fn run_cell(cell: &Cell) -> Seen {
     // the robot, none given up on.
     let settled = |c: &Value| {
         let n = |k: &str| c[k].as_u64().unwrap_or(0);
-        n("submitted") == n("done") + n("rejected") + n("no_answer") + n("unfinished") + n("link_lost")
+        n("submitted")
+            == n("done") + n("rejected") + n("no_answer") + n("unfinished") + n("link_lost") + n("superseded")
     };
     let commands = eventually(Duration::from_secs(20), "every command with its final result", || async {
         let c = status(&url).await.map(|s| s["link"]["commands"].clone()).unwrap_or_default();

@@ -335,3 +335,39 @@ pub async fn ws_readers(url: &str, n: usize) -> Vec<tokio::task::JoinHandle<u64>
     }
     v
 }
+
+/// Renews `token`'s motion by hand as a console with its Drive button held does: the WebSocket
+/// message `{"type": "hold"}` every 200 ms, for as long as the returned task runs (abort it, or
+/// drop the guard, to let go). For tests that drive by hand for longer than a hold.
+pub struct Holding(tokio::task::JoinHandle<()>);
+
+impl Drop for Holding {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+/// Start holding (see [`Holding`]) on the station at `url` with `token`.
+pub async fn hold_by_hand(url: &str, token: &str) -> Holding {
+    use futures::SinkExt;
+    let addr = url.trim_start_matches("http://").to_owned();
+    let (mut ws, _) =
+        tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/ws?token={token}&rate_hz=1"))
+            .await
+            .expect("a WebSocket to hold with");
+    Holding(tokio::spawn(async move {
+        use futures::StreamExt;
+        let mut tick = tokio::time::interval(Duration::from_millis(200));
+        loop {
+            tokio::select! {
+                _ = tick.tick() => {
+                    let hold = tokio_tungstenite::tungstenite::Message::Text(r#"{"type":"hold","hold_s":2}"#.into());
+                    if ws.send(hold).await.is_err() {
+                        return;
+                    }
+                }
+                m = ws.next() => if m.is_none() { return },
+            }
+        }
+    }))
+}

@@ -439,7 +439,8 @@ async fn a_slow_but_working_tether_carries_every_command() {
     let mut answers = Vec::new();
     for (path, body) in [
         ("/control/lease", serde_json::json!({"reason": "slow tether"})),
-        ("/robot/drive", serde_json::json!({"velocity_m_min": 1.0})),
+        // (A hold longer than the round trip: the drive's hold counts from its request.)
+        ("/robot/drive", serde_json::json!({"velocity_m_min": 1.0, "hold_s": 10.0})),
         ("/robot/stop", serde_json::json!(null)),
         ("/robot/arm", serde_json::json!({"rpm": 20.0})),
         ("/robot/arm", serde_json::json!({"rpm": 0.0})),

@@ -113,7 +113,10 @@ async fn a_late_modbus_reply_is_never_used_the_winch_stays_controlled_and_the_li
 
     // Still controlled: driving by hand changes the AUTO payout speed, which is written.
     assert_eq!(post(&url, "/control/lease", serde_json::json!({"reason": "winch test"})).await, 200);
-    assert_eq!(post(&url, "/robot/drive", serde_json::json!({"velocity_m_min": 3.0})).await, 200);
+    assert_eq!(
+        post(&url, "/robot/drive", serde_json::json!({"velocity_m_min": 3.0, "hold_s": 10.0})).await,
+        200
+    );
     eventually(Duration::from_secs(5), "setpoints written after the late reply", || async {
         if seen.writes_after.load(SeqCst) > 0 { Ok(()) } else { Err(()) }
     })
