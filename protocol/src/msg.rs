@@ -633,3 +633,47 @@ impl core::fmt::Display for Reject {
         }
     }
 }
+
+/// What a command sets on the robot, for supersession (WIRE.md S3): a newer command of the
+/// same slot replaces an older one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Slot {
+    /// `Drive` and `Stop`.
+    Drive,
+    /// `SetArm`.
+    Arm,
+    /// `SetJet`.
+    Jet,
+    /// `SetPreload` of one frame.
+    Preload(WheelFrame),
+    /// `SetBend`.
+    Bend,
+    /// `SetParam` of one parameter.
+    Param(ParamId),
+}
+
+impl Command {
+    /// The command's slot; `None` for those that replace nothing (`EmergencyStop`,
+    /// `ClearFailsafe`, `GetParam`).
+    pub const fn slot(&self) -> Option<Slot> {
+        Some(match self {
+            Command::Drive { .. } | Command::Stop => Slot::Drive,
+            Command::SetArm { .. } => Slot::Arm,
+            Command::SetJet { .. } => Slot::Jet,
+            Command::SetPreload { frame, .. } => Slot::Preload(*frame),
+            Command::SetBend { .. } => Slot::Bend,
+            Command::SetParam { id, .. } => Slot::Param(*id),
+            Command::EmergencyStop | Command::ClearFailsafe { .. } | Command::GetParam { .. } => return None,
+        })
+    }
+
+    /// A motion command (WIRE.md S1): `Drive` at any speed, `SetArm` with rpm ≠ 0, `SetJet` on.
+    pub fn starts_motion(&self) -> bool {
+        match self {
+            Command::Drive { .. } => true,
+            Command::SetArm { rpm } => *rpm != 0.0,
+            Command::SetJet { on, .. } => *on,
+            _ => false,
+        }
+    }
+}

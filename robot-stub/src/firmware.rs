@@ -22,7 +22,7 @@ pub enum Misbehave {
     LieFingerprint,
     /// A `Drive` is executed while a failsafe is latched.
     DriveInFailsafe,
-    /// A motion command with an id below the latest stop's is executed (no supersession).
+    /// A stale command (below the latest stop, or below the latest of its slot) is executed.
     NoSupersede,
     /// `SetParam` is answered `Done` with no `Param`.
     NoParamEcho,
@@ -154,6 +154,9 @@ pub struct Firmware {
     /// The session's latest `Stop` or `EmergencyStop` id: a motion command with a lower id is
     /// stale and refused `Superseded` (WIRE.md, "Order and supersession").
     last_stop: Option<CommandId>,
+    /// The session's latest executed id of each slot: an unseen command of that slot with a
+    /// lower id is stale (WIRE.md S3).
+    last_of_slot: Vec<(Slot, CommandId)>,
     /// How long the wheels have been turning without the robot moving, s.
     stalled_s: f64,
     /// `Boot` has been reported.
@@ -183,6 +186,7 @@ impl Firmware {
             seen: VecDeque::with_capacity(REMEMBERED_COMMANDS),
             pending_stop: Vec::new(),
             last_stop: None,
+            last_of_slot: Vec::new(),
             stalled_s: 0.0,
             boot_reported: false,
             counters: FirmwareCounters::default(),
@@ -228,6 +232,7 @@ impl Firmware {
                     // ended session and is not sent in this one.
                     self.pending_stop.clear();
                     self.last_stop = None;
+                    self.last_of_slot.clear();
                     // A handshake is a sign of life: restart the watchdog from here.
                     self.last_station_heartbeat = Some(now);
                     self.next_telemetry = now;
@@ -273,18 +278,26 @@ impl Firmware {
             self.event(now, Severity::Info, EventKind::DuplicateCommand { id }, out);
             return;
         }
-        // Refusals in this order: superseded, out of range, failsafe (WIRE.md).
-        let starts_motion = match command {
-            Command::Drive { .. } => true,
-            Command::SetArm { rpm } => rpm != 0.0,
-            Command::SetJet { on, .. } => on,
-            _ => false,
-        };
-        let stale = self.last_stop.filter(|stop| starts_motion && id.0 < stop.0);
-        let result = match stale {
+        // Refusals in this order: superseded, out of range, failsafe (WIRE.md C6). Stale: a
+        // motion command below the latest stop (S1), or any command below the latest executed
+        // one of its slot (S3); a stop is never stale.
+        let is_stop = matches!(command, Command::Stop | Command::EmergencyStop);
+        let by_stop = self.last_stop.filter(|stop| command.starts_motion() && id.0 < stop.0);
+        let slot = command.slot();
+        let by_slot = slot
+            .and_then(|sl| self.last_of_slot.iter().find(|(s, _)| *s == sl).map(|(_, last)| *last))
+            .filter(|last| !is_stop && id.0 < last.0);
+        let result = match by_stop.or(by_slot) {
             Some(by) if !self.misbehaves(Misbehave::NoSupersede) => Err(Reject::Superseded { by }),
             _ => self.execute(now, id, command, out),
         };
+        if let (Some(sl), Ok(_)) = (slot, &result) {
+            match self.last_of_slot.iter_mut().find(|(s, _)| *s == sl) {
+                Some(entry) if id.0 > entry.1.0 => entry.1 = id,
+                Some(_) => {}
+                None => self.last_of_slot.push((sl, id)),
+            }
+        }
         if matches!(command, Command::Stop | Command::EmergencyStop)
             && self.last_stop.is_none_or(|s| id.0 > s.0)
         {

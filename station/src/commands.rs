@@ -41,12 +41,16 @@ pub enum CommandResult {
     },
     /// The link went down before a final answer (not resent into a new session).
     LinkLost,
-    /// A later stop overtook it (it is never sent again), or the robot refused it as stale
-    /// (`Rejected(Superseded)`): nothing of it was executed after the stop.
+    /// A later stop, or a later command of its slot, overtook it (it is never sent again), or
+    /// the robot refused it as stale (`Rejected(Superseded)`): nothing of it was executed after
+    /// the newer command.
     Superseded {
         /// The id of the command that overtook it.
         #[serde(skip)]
         by: CommandId,
+        /// That command was a stop (`Stop`, `EmergencyStop`), not a newer one of the same slot.
+        #[serde(skip)]
+        by_stop: bool,
     },
 }
 
@@ -75,7 +79,7 @@ impl std::fmt::Display for CommandResult {
                 write!(f, "accepted but not finished within {after_s:.1} s")
             }
             CommandResult::LinkLost => f.write_str("the link went down before the robot answered"),
-            CommandResult::Superseded { by } => {
+            CommandResult::Superseded { by, .. } => {
                 write!(f, "superseded by the later command {}: never executed after it", by.0)
             }
         }
@@ -110,15 +114,19 @@ pub const FINISH_STOP_S: f64 = 30.0;
 /// [`finish_deadline_s`] of every other command.
 pub const FINISH_OTHER_S: f64 = 10.0;
 
-/// A command that sets something moving: `Drive` at any speed, `SetArm` with rpm ≠ 0, `SetJet`
-/// on. A stop supersedes these (WIRE.md v3).
+/// Stop ids the table remembers (see [`CommandTable::on_ack`]).
+const REMEMBERED_STOPS: usize = 16;
+
+/// A command that sets something moving (WIRE.md S1): a stop supersedes these.
 pub fn starts_motion(c: &Command) -> bool {
-    match c {
-        Command::Drive { .. } => true,
-        Command::SetArm { rpm } => *rpm != 0.0,
-        Command::SetJet { on, .. } => *on,
-        _ => false,
-    }
+    c.starts_motion()
+}
+
+pub use protocol::Slot;
+
+/// The command's slot (WIRE.md S3).
+pub fn slot(c: &Command) -> Option<Slot> {
+    c.slot()
 }
 
 /// Timing and limits.
@@ -184,6 +192,8 @@ struct Pending<T> {
 pub struct CommandTable<T> {
     cfg: TableConfig,
     next: u32,
+    /// The latest stops' ids, to tell what a robot's `Superseded { by }` names.
+    stops: std::collections::VecDeque<CommandId>,
     pending: BTreeMap<CommandId, Pending<T>>,
     stats: TableStats,
     rtt: RttEstimator,
@@ -222,6 +232,7 @@ impl<T> CommandTable<T> {
         CommandTable {
             cfg,
             next: 1,
+            stops: Default::default(),
             pending: BTreeMap::new(),
             stats: TableStats::default(),
             rtt: Default::default(),
@@ -261,14 +272,30 @@ impl<T> CommandTable<T> {
         // they increase across sessions too (u32: 13 years at 10 commands a second).
         self.next = self.next.saturating_add(1);
         let mut superseded = Vec::new();
-        if matches!(command, Command::Stop | Command::EmergencyStop) {
+        // A stop supersedes every motion command (S1); any command an older one of its slot
+        // (S3). An e-stop is never superseded: nothing replaces it.
+        let is_stop = matches!(command, Command::Stop | Command::EmergencyStop);
+        let new_slot = slot(&command);
+        // (A stop never replaces a stop: both end done at the stand.)
+        let replaced = |old: &Command| {
+            let old_stop = matches!(old, Command::Stop | Command::EmergencyStop);
+            (is_stop && starts_motion(old))
+                || (new_slot.is_some() && slot(old) == new_slot && !(old_stop && is_stop))
+        };
+        {
             let stale: Vec<CommandId> =
-                self.pending.iter().filter(|(_, p)| starts_motion(&p.command)).map(|(k, _)| *k).collect();
+                self.pending.iter().filter(|(_, p)| replaced(&p.command)).map(|(k, _)| *k).collect();
             for k in stale {
                 let p = self.pending.remove(&k).expect("present");
                 self.stats.superseded += 1;
-                superseded.push((p.token, CommandResult::Superseded { by: id }));
+                superseded.push((p.token, CommandResult::Superseded { by: id, by_stop: is_stop }));
             }
+        }
+        if is_stop {
+            if self.stops.len() == REMEMBERED_STOPS {
+                self.stops.pop_front();
+            }
+            self.stops.push_back(id);
         }
         self.pending.insert(id, Pending { command, token, tries: 1, last_sent_s: now_s, accepted: None });
         self.stats.submitted += 1;
@@ -295,7 +322,7 @@ impl<T> CommandTable<T> {
             }
             AckStatus::Rejected(Reject::Superseded { by }) => {
                 self.stats.superseded += 1;
-                CommandResult::Superseded { by }
+                CommandResult::Superseded { by, by_stop: self.stops.contains(&by) }
             }
             AckStatus::Rejected(reason) => {
                 self.stats.rejected += 1;
@@ -521,31 +548,41 @@ mod tests {
         let mut t = CommandTable::new(TableConfig::default());
         let drive = t.submit(0.0, Command::Drive { velocity_m_s: 0.0167 }, "drive").0.id;
         let arm = t.submit(0.0, Command::SetArm { rpm: 20.0 }, "arm").0.id;
-        let arm_off = t.submit(0.0, Command::SetArm { rpm: 0.0 }, "arm_off").0.id;
+        let preload = t
+            .submit(
+                0.0,
+                Command::SetPreload {
+                    frame: protocol::WheelFrame::Front,
+                    target: protocol::PreloadTarget::CompressionM(0.03),
+                },
+                "preload",
+            )
+            .0
+            .id;
         let bend = t.submit(0.0, Command::SetBend { curvature_per_m: 0.0, centre_rad: 0.0 }, "bend").0.id;
         let (stop, ended) = t.submit(0.1, Command::Stop, "stop");
         assert!(stop.id.0 > drive.0 && stop.id.0 > arm.0, "ids strictly increase");
         assert_eq!(
             ended,
             [
-                ("drive", CommandResult::Superseded { by: stop.id }),
-                ("arm", CommandResult::Superseded { by: stop.id })
+                ("drive", CommandResult::Superseded { by: stop.id, by_stop: true }),
+                ("arm", CommandResult::Superseded { by: stop.id, by_stop: true })
             ]
         );
         assert_eq!(t.on_ack(0.15, &ack(stop.id, AckStatus::Done)), Some(("stop", CommandResult::Done)));
         // Three seconds on: only what does not move anything is resent; never the drive.
         let (resent, _) = poll_until(&mut t, 0.2, 3.0);
-        assert!(resent.iter().all(|f| f.id == arm_off || f.id == bend), "{resent:?}");
+        assert!(resent.iter().all(|f| f.id == preload || f.id == bend), "{resent:?}");
         assert!(!resent.iter().any(|f| matches!(f.command, Command::Drive { .. })));
         // A late ack of the superseded drive is no news.
         assert_eq!(t.on_ack(3.1, &ack(drive, AckStatus::Done)), None);
         assert_eq!(t.stats().superseded, 2);
         // The robot's own refusal of a stale command is the same outcome.
         let d2 = t.submit(4.0, Command::Drive { velocity_m_s: 0.01 }, "d2").0.id;
-        let refused = ack(d2, AckStatus::Rejected(Reject::Superseded { by: CommandId(d2.0 + 1) }));
+        let refused = ack(d2, AckStatus::Rejected(Reject::Superseded { by: stop.id }));
         assert_eq!(
             t.on_ack(4.01, &refused),
-            Some(("d2", CommandResult::Superseded { by: CommandId(d2.0 + 1) }))
+            Some(("d2", CommandResult::Superseded { by: stop.id, by_stop: true }))
         );
     }
 
@@ -574,5 +611,50 @@ mod tests {
         assert!(frames.values().all(|n| *n == MAX_TRIES), "frames per id: {frames:?}");
         assert_eq!(ended.len(), 4);
         assert!(ended.iter().all(|(_, r)| *r == CommandResult::NoAnswer { tries: MAX_TRIES }), "{ended:?}");
+    }
+
+    /// WIRE.md S3 (a helper's review of v3): `SetArm 20` whose frame was lost, then `SetArm 0`
+    /// done; the resend of the first would switch the arm on again. A newer command of the same
+    /// slot supersedes an older one, which is never sent again; an e-stop is never superseded.
+    #[test]
+    fn a_newer_command_of_the_same_slot_supersedes_an_older_one() {
+        let mut t = CommandTable::new(TableConfig::default());
+        let on = t.submit(0.0, Command::SetArm { rpm: 20.0 }, "on").0.id;
+        let front = t
+            .submit(
+                0.0,
+                Command::SetPreload {
+                    frame: protocol::WheelFrame::Front,
+                    target: protocol::PreloadTarget::CompressionM(0.03),
+                },
+                "front",
+            )
+            .0
+            .id;
+        let (off, ended) = t.submit(0.1, Command::SetArm { rpm: 0.0 }, "off");
+        assert_eq!(ended, [("on", CommandResult::Superseded { by: off.id, by_stop: false })]);
+        let (rear, ended) = t.submit(
+            0.1,
+            Command::SetPreload {
+                frame: protocol::WheelFrame::Rear,
+                target: protocol::PreloadTarget::CompressionM(0.03),
+            },
+            "rear",
+        );
+        assert!(ended.is_empty(), "another frame's preload is another slot: {ended:?}");
+        let estop = t.submit(0.1, Command::EmergencyStop, "estop").0.id;
+        let (_, ended) = t.submit(0.1, Command::Stop, "stop");
+        assert!(ended.is_empty(), "nothing in motion, and a stop never supersedes a stop: {ended:?}");
+        let (resent, _) = poll_until(&mut t, 0.2, 2.0);
+        assert!(resent.iter().all(|f| f.id != on), "{resent:?}");
+        assert!(
+            resent.iter().any(|f| f.id == estop)
+                && resent.iter().any(|f| f.id == front)
+                && resent.iter().any(|f| f.id == rear.id)
+        );
+        // The robot's refusal naming a newer arm command is not a stop's.
+        let a = t.submit(3.0, Command::SetArm { rpm: 25.0 }, "a").0.id;
+        let r = t.on_ack(3.01, &ack(a, AckStatus::Rejected(Reject::Superseded { by: CommandId(a.0 + 7) })));
+        assert_eq!(r, Some(("a", CommandResult::Superseded { by: CommandId(a.0 + 7), by_stop: false })));
     }
 }

@@ -334,6 +334,7 @@ impl Tester {
         self.out_of_range().await;
         self.duplicates().await;
         self.supersession().await;
+        self.slot_supersession().await;
         self.overtaken_and_stop().await;
         self.failsafe().await;
         self.bend().await;
@@ -758,46 +759,59 @@ impl Tester {
         );
     }
 
-    /// C5: a resent id is not executed again; its latest ack is repeated.
+    /// C5: a resent id is not executed again; its latest ack is repeated. The command whose
+    /// second execution would show: a `ClearFailsafe` resent after a newer e-stop must not
+    /// clear it (nor may a robot that executes duplicates hide behind S3: a clear has no slot).
     async fn duplicates(&mut self) {
-        if self.skip_if_held("C5", "5.3", "a resent id is not executed again, its ack repeated") {
-            return;
-        }
-        let on = CommandFrame { id: self.new_id(), command: Command::SetArm { rpm: 20.0 } };
-        self.send(Downlink::Command(on)).await;
-        let first = self.final_ack(on.id, Duration::from_secs(1)).await.0;
-        let (off, _) = self.command(Command::SetArm { rpm: 0.0 }).await;
-        let off_ack = self.final_ack(off, Duration::from_secs(1)).await.0;
-        // The arm has stopped; resend the first command's frame.
-        let (_, arm_before, _, _, _) = self.watch(Duration::from_millis(200)).await;
+        let (e1, _) = self.command(Command::EmergencyStop).await;
+        let e1_ack = self.final_ack(e1, Duration::from_secs(1)).await.0;
+        let clear = CommandFrame {
+            id: self.new_id(),
+            command: Command::ClearFailsafe { failsafes: Failsafes::EMERGENCY_STOP },
+        };
+        self.send(Downlink::Command(clear)).await;
+        let first = self.final_ack(clear.id, Duration::from_secs(1)).await.0;
+        let (e2, _) = self.command(Command::EmergencyStop).await;
+        let e2_ack = self.final_ack(e2, Duration::from_secs(1)).await.0;
+        let before = self.failsafes(Duration::from_secs(1)).await;
         let from = self.log.len();
-        self.send(Downlink::Command(on)).await;
-        let repeat = self.ack(on.id, AT_ONCE * 2).await.map(|(_, s)| s);
-        let (_, arm_after, _, _, n) = self.watch(Duration::from_millis(800)).await;
-        let event = self.log[from..]
-            .iter()
-            .any(|(_, e)| matches!(e.msg, Uplink::Event(Event { kind: EventKind::DuplicateCommand { id }, .. }) if id == on.id));
-        let ok = first == Some(AckStatus::Done)
-            && off_ack == Some(AckStatus::Done)
+        self.send(Downlink::Command(clear)).await;
+        let repeat = self.ack(clear.id, AT_ONCE * 2).await.map(|(_, s)| s);
+        self.idle(Duration::from_millis(600)).await;
+        let after = self.failsafes(Duration::from_secs(1)).await;
+        let event = self.log[from..].iter().any(
+            |(_, e)| matches!(e.msg, Uplink::Event(Event { kind: EventKind::DuplicateCommand { id }, .. }) if id == clear.id),
+        );
+        let latched = |f: Option<Failsafes>| f.is_some_and(|f| f.contains(Failsafes::EMERGENCY_STOP));
+        let ok = e1_ack == Some(AckStatus::Done)
+            && first == Some(AckStatus::Done)
+            && e2_ack == Some(AckStatus::Done)
+            && latched(before)
             && repeat == first
-            && arm_after < 1.0
-            && n > 0
+            && latched(after)
             && event;
+        let names =
+            |f: Option<Failsafes>| f.map_or("unknown".into(), |f| f.names().collect::<Vec<_>>().join(", "));
         self.check(
             "C5",
             "5.3",
             "a resent id is not executed again, its ack repeated",
             Some(ok),
             format!(
-                "SetArm 20 id {} {}, SetArm 0 {}, arm {arm_before:.0} rpm; resent id {}: ack {}, DuplicateCommand event {}, arm at most {arm_after:.0} rpm over {n} samples",
-                on.id.0,
+                "EmergencyStop {}, ClearFailsafe id {} {}, EmergencyStop again {} ([{}]); the clear resent: ack {}, DuplicateCommand event {}, failsafes then [{}]",
+                e1_ack.map_or("none".into(), |s| ack_text(&s)),
+                clear.id.0,
                 first.map_or("none".into(), |s| ack_text(&s)),
-                off_ack.map_or("none".into(), |s| ack_text(&s)),
-                on.id.0,
+                e2_ack.map_or("none".into(), |s| ack_text(&s)),
+                names(before),
                 repeat.map_or("none".into(), |s| ack_text(&s)),
-                if event { "seen" } else { "missing" }
+                if event { "seen" } else { "missing" },
+                names(after)
             ),
         );
+        let (c, _) = self.command(Command::ClearFailsafe { failsafes: Failsafes::EMERGENCY_STOP }).await;
+        let _ = self.final_ack(c, Duration::from_secs(1)).await;
+        self.idle(Duration::from_millis(300)).await;
     }
 
     /// S1: a motion command the robot never saw, with an id below the latest stop's.
@@ -831,6 +845,41 @@ impl Tester {
                 "Stop id {} {}, then Drive 1 m/min id {}: {}; speed at most {v:.4} m/s over {n} samples",
                 stop.0,
                 stop_ack.map_or("none".into(), |s| ack_text(&s)),
+                stale.0,
+                match answer {
+                    Some(AckStatus::Rejected(Reject::Superseded { by })) =>
+                        format!("Rejected(superseded by {})", by.0),
+                    Some(s) => ack_text(&s),
+                    None => "no answer".into(),
+                }
+            ),
+        );
+    }
+
+    /// S3: a command the robot never saw, below the latest executed one of its slot.
+    async fn slot_supersession(&mut self) {
+        // `SetArm 20`'s first frame is "lost"; `SetArm 0` is done; then the resend of the first.
+        let stale = self.new_id();
+        let (off, _) = self.command(Command::SetArm { rpm: 0.0 }).await;
+        let off_ack = self.final_ack(off, Duration::from_secs(1)).await.0;
+        self.send(Downlink::Command(CommandFrame { id: stale, command: Command::SetArm { rpm: 20.0 } }))
+            .await;
+        let answer = self.final_ack(stale, Duration::from_secs(1)).await.0;
+        let (_, arm, _, _, n) = self.watch(Duration::from_millis(800)).await;
+        if arm > 0.5 {
+            let (id, _) = self.command(Command::SetArm { rpm: 0.0 }).await;
+            let _ = self.final_ack(id, Duration::from_secs(1)).await;
+        }
+        let ok = matches!(answer, Some(AckStatus::Rejected(Reject::Superseded { by })) if by == off);
+        self.check(
+            "S3",
+            "5.4",
+            "an older command of a slot after a newer one is refused",
+            Some(ok && arm <= 0.5 && n > 0 && off_ack == Some(AckStatus::Done)),
+            format!(
+                "SetArm 0 id {} {}, then SetArm 20 id {}: {}; arm at most {arm:.0} rpm over {n} samples",
+                off.0,
+                off_ack.map_or("none".into(), |s| ack_text(&s)),
                 stale.0,
                 match answer {
                     Some(AckStatus::Rejected(Reject::Superseded { by })) =>

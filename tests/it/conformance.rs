@@ -68,14 +68,15 @@ async fn robot_stub_passes_over_tcp_and_over_a_pty_at_115200_baud() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn each_misbehaviour_is_caught_by_the_rule_that_names_it() {
-    let cases = [
-        ("duplicate-exec", "C5"),
-        ("no-final-ack", "C3"),
-        ("late-watchdog", "W4"),
-        ("lie-fingerprint", "H1"),
-        ("drive-in-failsafe", "F1"),
-        ("no-supersede", "S1"),
-        ("no-param-echo", "P2"),
+    // (`no-supersede` drops both supersession rules: a stop's, S1, and a slot's, S3.)
+    let cases: [(&str, &[&str]); 7] = [
+        ("duplicate-exec", &["C5"]),
+        ("no-final-ack", &["C3"]),
+        ("late-watchdog", &["W4"]),
+        ("lie-fingerprint", &["H1"]),
+        ("drive-in-failsafe", &["F1"]),
+        ("no-supersede", &["S1", "S3"]),
+        ("no-param-echo", &["P2"]),
     ];
     let mut robots = Vec::new();
     for (flag, _) in cases {
@@ -85,13 +86,14 @@ async fn each_misbehaviour_is_caught_by_the_rule_that_names_it() {
     }
     let reports =
         futures::future::join_all(robots.iter().map(|(_, addr)| conformance(format!("tcp:{addr}")))).await;
-    for ((flag, rule), (code, report)) in cases.iter().zip(reports) {
+    for ((flag, named), (code, report)) in cases.iter().zip(reports) {
         let failed = rules(&report, "fail");
         assert_eq!(code, 1, "--misbehave {flag}: exit code (failed: {failed:?})");
+        let expected: BTreeSet<String> = named.iter().map(|r| r.to_string()).collect();
         assert_eq!(
             failed,
-            BTreeSet::from([rule.to_string()]),
-            "--misbehave {flag} must fail {rule} and only it:\n{}",
+            expected,
+            "--misbehave {flag} must fail {named:?} and only those:\n{}",
             failures(&report)
         );
     }

@@ -304,18 +304,17 @@ impl Core {
             return;
         }
         let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
-        if let CommandResult::Superseded { .. } = result {
-            // A stop overtook it: the robot may have run it before the stop, never after. What
-            // it stood for by hand is dropped (the core never starts motion again on its own
-            // after a stop: a new operator command must ask); the state is sent again from
-            // what the core wants now, which for a hand motion is its off state.
+        if let CommandResult::Superseded { by_stop, .. } = result {
+            // A newer command of the same slot replaced it: what the core sent since is what
+            // it wants, nothing to do. A stop overtook it: the robot may have run it before the
+            // stop, never after. A drive is the stop's business; the arm or the jet it started
+            // by hand is dropped (the core never starts motion again on its own after a stop:
+            // a new operator command must ask) and its off state sent, since the robot may or
+            // may not have run it.
+            if !by_stop {
+                return;
+            }
             match cmd {
-                Command::Drive { .. } => {
-                    if !running {
-                        self.manual.velocity_m_s = 0.0;
-                    }
-                    self.sent_velocity = None;
-                }
                 Command::SetArm { .. } => {
                     if !running {
                         self.manual.arm_rpm = 0.0;
