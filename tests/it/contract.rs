@@ -310,20 +310,22 @@ async fn a_hand_drive_whose_client_goes_away_stops_within_its_hold() {
         until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
         lease(&url).await;
         let hold_s = 1.0;
-        let sent = Instant::now();
         let (code, body) =
             post(&url, "/robot/drive", json!({ "velocity_m_min": 1.0, "hold_s": hold_s })).await;
+        // The client's last act: it has its answer, and goes away.
+        let gone = Instant::now();
         assert_eq!(code, 200, "{name}: {body}");
         let (s, _) = until(&url, Duration::from_secs(3), "driving", |s| mode(s) == "driving").await;
         assert_eq!(s["control"]["hand_motion"][0]["kind"], "drive", "{name}: {}", s["control"]);
-        // Nobody renews it: the client is gone.
+        // Nobody renews it.
         let (s, _) = until(&url, Duration::from_secs(5), "stopped", |s| mode(s) != "driving").await;
-        let took = sent.elapsed().as_secs_f64();
+        let took = gone.elapsed().as_secs_f64();
+        eprintln!("{name}: the robot stopped {took:.3} s after its client went away (hold {hold_s} s)");
         assert!(
-            took <= hold_s + 0.2 + 0.05,
-            "{name}: stopped {took:.3} s after the drive was sent (hold {hold_s} s)"
+            took <= hold_s + 0.2,
+            "{name}: stopped {took:.3} s after its client went away (hold {hold_s} s)"
         );
-        assert!(took >= hold_s - 0.05, "{name}: stopped early, after {took:.3} s");
+        assert!(took >= hold_s - 0.1, "{name}: stopped early, after {took:.3} s");
         let ended = &s["control"]["hand_ended"];
         assert_eq!(ended["kind"], "manual_drive_expired", "{name}: {}", s["control"]);
         assert!(ended["reason"].as_str().unwrap().contains("did not renew it within 1.0 s"), "{ended}");

@@ -46,7 +46,8 @@ IN_PROGRESS_EVERY = 1.0      # C4: at most robot.in_progress_every (5 s); we sen
 REMEMBERED_IDS = 1024        # C5: at least robot.remembered_ids (64)
 TICK = 0.005                 # main loop period: well inside C3's 50 ms and W4's 100 ms
 SIOCOUTQNSD = 0x894B         # Linux: bytes in a TCP socket's send queue not yet sent
-TELEMETRY_OUTQ_MAX = 256     # O1: telemetry goes to the kernel only when its queue is ~empty
+TELEMETRY_OUTQ_MAX = 256     # O1: telemetry to the socket only with <= one frame (256 bytes)
+                             # of its send queue unsent
 
 # Failsafes bit set (section 6)
 LINK_LOSS, EMERGENCY_STOP, LEAK, OVER_TEMPERATURE, MOTOR_FAULT, UNDERVOLTAGE, STALL = (
@@ -168,6 +169,18 @@ class DecodeError(Exception):
     pass
 
 
+class F32Bits(float):
+    """A received f32 with its four bytes kept: C6's OutOfRange carries the value received
+    bit for bit (a NaN as it came; a signalling NaN would be quieted by a float round trip).
+    Arithmetic on it gives plain floats."""
+    __slots__ = ("raw",)
+
+    def __new__(cls, raw):
+        v = super().__new__(cls, struct.unpack("<f", raw)[0])
+        v.raw = bytes(raw)
+        return v
+
+
 def encode(t, v, out):
     """Append the postcard encoding of value v of type t to bytearray out (section 3)."""
     if t == U8:
@@ -186,7 +199,10 @@ def encode(t, v, out):
                 out.append(b)
                 break
     elif t == F32:                           # IEEE 754 binary32, little-endian
-        out += struct.pack("<f", v)
+        if isinstance(v, F32Bits):
+            out += v.raw                     # C6: a value received goes back bit for bit
+        else:
+            out += struct.pack("<f", v)
     elif t[0] == "struct":
         for name, ft in t[1]:
             encode(ft, v[name], out)
@@ -247,7 +263,7 @@ def decode(t, r):
             shift += 7
         raise DecodeError("%s varint too long" % t)
     if t == F32:
-        return struct.unpack("<f", r.take(4))[0]
+        return F32Bits(r.take(4))
     if t[0] == "struct":
         return {name: decode(ft, r) for name, ft in t[1]}
     if t[0] == "array":
@@ -447,6 +463,7 @@ STALL_AFTER_S = 2.0                      # F5: wheels turning without motion for
 CAUSE_LATCH_S = 0.2                      # F5: each within 1 s of its cause; we take 0.2 s
 # F2: a failsafe decelerates "as hard as the drive allows, at least max_accel_m_s2"
 DRIVE_MAX_DECEL_M_S2 = 0.2
+STANDING_SPEED_M_S = 0.001               # C3: below this the body stands (speed_m_s 0)
 
 
 def log(*a):
@@ -548,6 +565,7 @@ class Session:
         self.number = Session.counter
         self.seen = collections.OrderedDict()   # id -> Seen
         self.stop_id = None                     # S1: highest Stop/EmergencyStop id
+        self.slot_latest = {}                   # S3: slot -> id of its latest executed
 
 
 class Seen:
@@ -555,6 +573,24 @@ class Seen:
         self.name = name            # the command's variant
         self.param_id = param_id    # GetParam/SetParam: which Param to repeat (C5, P3)
         self.ack = None             # latest AckStatus sent
+
+
+def slot_of(cmd):
+    """S3: the slot a command sets; None for EmergencyStop, ClearFailsafe and GetParam."""
+    name, f = cmd
+    if name in ("Drive", "Stop"):
+        return "drive"
+    if name == "SetArm":
+        return "arm"
+    if name == "SetJet":
+        return "jet"
+    if name == "SetPreload":
+        return ("preload", f["frame"][0])    # one slot per WheelFrame
+    if name == "SetBend":
+        return "bend"
+    if name == "SetParam":
+        return ("param", f["id"])            # one slot per parameter id
+    return None
 
 
 def is_motion(cmd):
@@ -589,6 +625,8 @@ class Robot:
     def __init__(self, leak=False, telemetry_cap_hz=None):
         self.t0 = time.monotonic()
         self.stats = collections.Counter()
+        # P4: parameters live in Robot, so they persist across connections and sessions
+        # and return to their defaults only at power-up; ids 0-5 as in section 6's table.
         self.params = make_params(telemetry_cap_hz)
         self.telemetry_cap_hz = telemetry_cap_hz
         self.link = None
@@ -599,6 +637,7 @@ class Robot:
         self.last_feed = 0.0
         # Failsafes (F1-F7) and the plant conditions behind their causes (F4, F5)
         self.failsafes = 0
+        self.raised_this_cycle = 0   # F2: bits latched in this control cycle, not reported
         self.leak_wet = leak         # the leak sensor
         self.supply_sagged = False   # `undervoltage on`: the input reads SAGGED_SUPPLY_V
         self.motor_bay_hot = False   # `overtemp on`: the motor bay reads HOT_MOTOR_BAY_C
@@ -619,7 +658,12 @@ class Robot:
         self.jet_pa = 0.0
         self.preload_target = [COMPRESSION0_M, COMPRESSION0_M]   # front, rear compression
         self.compression = [COMPRESSION0_M, COMPRESSION0_M]
-        self.bend = (0.0, 0.0)       # curvature 1/m, centre angle rad in [0, 2π) (SetBend)
+        # SetBend (section 6): a straight (κ = 0) at power-up; the last SetBend is kept
+        # across sessions (it lives in Robot, not Session). Curvature 1/m, centre in [0, 2π).
+        self.bend = (0.0, 0.0)
+        # Section 6: roll is wheel 1's angle from the top, clockwise looking toward
+        # increasing chainage (0: wheel 1 at the top); pitch + when forward is uphill. The
+        # simulated pipe is level and the robot upright.
         self.roll = 0.0
         self.pitch = 0.0
         self.accel = 0.0
@@ -637,9 +681,14 @@ class Robot:
     def param(self, pid):
         return self.params[pid].value
 
+    def measured_speed(self):
+        """C3: a body speed below 0.001 m/s is reported as speed_m_s 0."""
+        return 0.0 if abs(self.speed) < STANDING_SPEED_M_S else self.speed
+
     def standing(self):
-        """C3: the robot stands when its body speed is zero and the brake is on."""
-        return self.speed == 0 and self.brake
+        """C3: standing is a measured body speed below 0.001 m/s, drive target zero and the
+        brake on; anything else (moving, a target set, the brake still off) is not."""
+        return self.measured_speed() == 0 and self.target == 0 and self.brake
 
     def supply_voltage(self):
         return SAGGED_SUPPLY_V if self.supply_sagged else SUPPLY_V
@@ -739,7 +788,8 @@ class Robot:
         if name == "Heartbeat":
             self.last_feed = now             # W2: only station heartbeats feed it
         elif name == "Ping":
-            # W5: at once, same id and station_time
+            # W5: at once, same id and station_time; robot_time taken when the Ping is
+            # handled (W6: monotonic µs since power-up, as in every message)
             self.answer(V("Pong", id=f["id"], station_time=f["station_time"],
                           robot_time=self.micros(now)))
         elif name == "Command":
@@ -787,6 +837,12 @@ class Robot:
                 self.answer(self.params[seen.param_id].message())
             if seen.ack is not None:
                 self.answer(V("Ack", id=cid, status=seen.ack))
+                if seen.ack[0] in ("Accepted", "InProgress"):
+                    # C4: the next InProgress is due within robot.in_progress_every of
+                    # this repeat too; we keep our own 1 s cadence, counted from it.
+                    self.pending_stops = [
+                        (sid, sess, sn, time.monotonic() if sn is seen else last)
+                        for sid, sess, sn, last in self.pending_stops]
             self.event("Info", V("DuplicateCommand", id=cid))
             return
 
@@ -797,7 +853,7 @@ class Robot:
         while len(s.seen) > REMEMBERED_IDS:  # C5: at least robot.remembered_ids
             s.seen.popitem(last=False)
 
-        reason = self.refusal(cid, cmd)      # C6
+        reason = self.refusal(cid, cmd)      # S1, S3, then C6 (5.4)
         if reason is not None:
             self.stats["rejected"] += 1
             log("cmd %d %s %r -> Rejected %r" % (cid, name, f, reason))
@@ -805,18 +861,30 @@ class Robot:
             return
         self.stats["executed"] += 1
         log("cmd %d %s %r" % (cid, name, f))
+        slot = slot_of(cmd)
+        if slot is not None:                 # S3: the latest executed command of its slot
+            s.slot_latest[slot] = max(cid, s.slot_latest.get(slot, cid))
         self.execute(cid, cmd, seen)
 
     def refusal(self, cid, cmd):
-        """C6: the first that applies of Superseded, UnknownParam, ReadOnlyParam,
-        OutOfRange (the first field out of range, in field order), FailsafeActive; and,
-        for ClearFailsafe (which has no other refusal), CausePersists (F4)."""
+        """The order of checks (5.4): a duplicate (C5, on_command), then S1, then S3, then
+        C6's refusals: UnknownParam, ReadOnlyParam, OutOfRange (the first field out of
+        range, in field order), FailsafeActive, Unavailable (never sent: nothing here is
+        unavailable). ClearFailsafe, which has none of these, can be CausePersists (F4)."""
         name, f = cmd
         s = self.session
         motion = is_motion(cmd)
-        # S1: an unseen motion command older than the session's latest stop
+        # S1: an unseen motion command older than the session's latest stop; `by` is the
+        # highest stop id of the session
         if motion and s.stop_id is not None and cid < s.stop_id:
             return V("Superseded", by=s.stop_id)
+        # S3: an unseen command older than the latest executed command of its slot is
+        # stale; a Stop or EmergencyStop never is (EmergencyStop has no slot)
+        slot = slot_of(cmd)
+        if slot is not None and name != "Stop":
+            latest = s.slot_latest.get(slot)
+            if latest is not None and cid < latest:
+                return V("Superseded", by=latest)
         # P1, P2
         if name in ("GetParam", "SetParam"):
             if f["id"] >= len(self.params):
@@ -892,12 +960,12 @@ class Robot:
             self.ack(cid, done, seen)        # C3: Done = target set; ramp not waited for
         elif name == "Stop":
             s.stop_id = cid if s.stop_id is None else max(s.stop_id, cid)   # S1
-            # C3: "moving" is body speed or drive target not zero. A robot that is not
-            # moving by that test but not yet standing (wheels still spinning down with
-            # the body held) is treated as moving too: its Done waits for the stand.
-            moving = self.speed != 0 or self.target != 0 or not self.standing()
+            # C3: not standing (moving, a target set, or the brake still off: wheels
+            # spinning down with the body held) is Accepted, then Done at the stand. The
+            # Stop decelerates at max_accel_m_s2 (step_plant).
+            standing = self.standing()
             self.target = 0.0                # the arm and the jet keep running (C7)
-            if moving:
+            if not standing:
                 # Accepted at once, Done when standing (tick), InProgress meanwhile (C4).
                 # A second Stop while braking does not overtake the first: both end Done.
                 self.ack(cid, V("Accepted"), seen)
@@ -975,8 +1043,16 @@ class Robot:
         self.jet_on = False
         self.jet_setpoint = 0.0
         log("failsafe latched:", bits_str(new))
-        self.event("Critical", V("FailsafeRaised", failsafes=new))
+        # F2: bits latched in the same control cycle (one pass of the main loop: the
+        # frames received, then tick) are reported in one FailsafeRaised, sent at the end
+        # of the cycle's tick (report_raised).
+        self.raised_this_cycle |= new
         self.update_mode()
+
+    def report_raised(self):
+        if self.raised_this_cycle:
+            self.event("Critical", V("FailsafeRaised", failsafes=self.raised_this_cycle))
+            self.raised_this_cycle = 0
 
     # --- periodic work ------------------------------------------------------------------
     def tick(self, now):
@@ -985,6 +1061,8 @@ class Robot:
 
         # W4: with the watchdog armed, no station Heartbeat for link_timeout_s latches
         # link_loss (checked every TICK, well inside the 100 ms allowed)
+        # P4: a link_timeout_s lowered below the silence already passed latches here, at
+        # the next check
         if (self.watchdog_armed and not self.failsafes & LINK_LOSS
                 and now - self.last_feed > self.param(P_LINK_TIMEOUT)):
             self.latch(LINK_LOSS)
@@ -1019,6 +1097,8 @@ class Robot:
                 continue                     # H5: acks of an ended session are not sent
             if self.standing():
                 self.ack(sid, V("Done"), seen)
+                if self.link:                # C3: no telemetry from before the stand
+                    self.link.drop_waiting_telemetry()   # goes out after this Done
             elif now - last >= IN_PROGRESS_EVERY:
                 self.ack(sid, V("InProgress"), seen)
                 still.append((sid, sess, seen, now))
@@ -1027,6 +1107,7 @@ class Robot:
         self.pending_stops = still
 
         self.update_mode()
+        self.report_raised()                 # F2: one FailsafeRaised for the cycle
 
         if self.session is not None:
             # W1: a Heartbeat every robot.heartbeat_period (an answer, O1)
@@ -1036,7 +1117,8 @@ class Robot:
                 self.next_heartbeat += HEARTBEAT_PERIOD
                 if self.next_heartbeat < now:
                     self.next_heartbeat = now + HEARTBEAT_PERIOD
-            # Telemetry at the telemetry_rate_hz parameter as applied (P2)
+            # W6: Telemetry at the telemetry_rate_hz parameter as applied (P2), from the
+            # accepted handshake on (fewer only when O1 drops frames)
             if now >= self.next_telemetry and self.link:
                 self.link.send_telemetry(self.telemetry(now))
                 period = 1.0 / self.param(P_TELEMETRY_RATE)
@@ -1061,7 +1143,9 @@ class Robot:
         if self.drive_speed == 0 and self.target == 0:
             self.brake = True                # the brake holds at the stand
         self.accel = (self.speed - old_body) / dt if dt > 0 else 0.0
-        self.odometry += 0.5 * (old_drive + self.drive_speed) * dt   # wheel odometry
+        # Section 6 odometry_m: the wheels' travel, signed (down reversing, on while they
+        # slip), from 0 at power-up
+        self.odometry += 0.5 * (old_drive + self.drive_speed) * dt
 
         def ramp(x, goal, rate):
             step = rate * dt
@@ -1116,7 +1200,7 @@ class Robot:
         return V("Telemetry",
                  robot_time=self.micros(now),
                  odometry_m=self.odometry,
-                 speed_m_s=self.speed,
+                 speed_m_s=self.measured_speed(),   # C3: below 0.001 m/s reads 0
                  wheels=wheels,
                  roll_rad=self.roll,
                  pitch_rad=self.pitch,
@@ -1205,13 +1289,15 @@ def serve(host, port, leak, telemetry_cap_hz=None):
                 except BlockingIOError:
                     continue
                 conn.setblocking(False)
-                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)   # 5.1: MUST
                 log("connection from", addr)
                 robot.stats["connections"] += 1
                 if registered is not None:
                     sel.unregister(registered_sock)
                     registered = None
-                robot.new_link(Link(conn, robot.stats))   # replaces the old one (5.1)
+                # 5.1: a new connection replaces the old one (ending its session: a robot
+                # has at most one session, across links) and needs a new Hello
+                robot.new_link(Link(conn, robot.stats))
             elif key.data == "stdin":
                 chunk = os.read(stdin_fd, 4096)
                 if not chunk:
@@ -1410,6 +1496,16 @@ def self_test():
     ratios = [wheel_speed_ratio(i, 0.0, 1 / 2.1, math.pi / 2, 1.4) for i in range(3)]
     check(all(abs(r - w) < 5e-5 for r, w in zip(ratios, (1.0, 1.2887, 0.7113))),
           "SetBend wheel ratios %s (1, 1.2887, 0.7113)" % ", ".join("%.4f" % r for r in ratios))
+    # C6: an OutOfRange carries the value received bit for bit, a signalling NaN too.
+    snan = bytes.fromhex("0100807f")
+    v = decode(F32, Reader(snan))
+    msg = V("Ack", id=1, status=V("Rejected", reason=V(
+        "OutOfRange", field=V("velocity_m_s"), value=v, min=-f32(MAX_SPEED),
+        max=f32(MAX_SPEED))))
+    body = bytearray()
+    encode(UP_ENVELOPE, {"seq": 0, "msg": msg}, body)
+    check(snan in bytes(body), "C6: a signalling NaN 7f800001 goes back bit for bit")
+    check(bytes(_enc(F32, TWO_PI)) == bytes.fromhex("db0fc940"), "C6: 2π as f32 0x40c90fdb")
     # P2 with --telemetry-cap-hz 20: limits kept, value clamped from boot.
     capped = make_params(20)[P_TELEMETRY_RATE]
     check((capped.value, capped.min, capped.max) == (20.0, 1.0, 100.0),
