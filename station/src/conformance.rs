@@ -499,6 +499,11 @@ impl Tester {
         }
         let (id, _) = self.command(Command::ClearFailsafe { failsafes: Failsafes::ALL }).await;
         let _ = self.final_ack(id, Duration::from_secs(2)).await;
+        // If a persisting cause refused that whole clear, the bits without a cause (F4) on
+        // their own.
+        let causeless = Failsafes::LINK_LOSS.union(Failsafes::EMERGENCY_STOP).union(Failsafes::STALL);
+        let (id, _) = self.command(Command::ClearFailsafe { failsafes: causeless }).await;
+        let _ = self.final_ack(id, Duration::from_secs(2)).await;
         // A clear takes effect by the next heartbeat.
         self.idle(Duration::from_millis(300)).await;
         self.held = self.failsafes(Duration::from_secs(1)).await.unwrap_or(Failsafes::NONE);
@@ -1229,6 +1234,13 @@ impl Tester {
     /// W2, W4: silence of heartbeats (pings go on) latches link_loss in its time.
     async fn watchdog(&mut self) {
         let limit = self.link_timeout_s;
+        let now_latched = self.failsafes(Duration::from_secs(1)).await;
+        if now_latched.is_some_and(|f| f.contains(Failsafes::LINK_LOSS)) {
+            let why = "not judged: link_loss was latched before the silence (a clear did not clear it)";
+            self.check("W4", "5.8", "no heartbeat for link_timeout_s latches link_loss", None, why.into());
+            self.check("W2", "5.8", "only heartbeats feed the watchdog", None, why.into());
+            return;
+        }
         self.beating = false;
         let now = self.now_micros();
         let last = self.send(Downlink::Heartbeat(StationHeartbeat { station_time: now })).await;
@@ -1257,8 +1269,11 @@ impl Tester {
                 break;
             }
         }
+        // Heartbeats again, the first at once, before the clear below (a clear does not feed
+        // the watchdog, W2: without a heartbeat first, link_loss would latch again at once).
         self.beating = true;
         self.last_beat = None;
+        self.idle(Duration::from_millis(50)).await;
         let ok = latched_at.is_some_and(|d| {
             let s = d.as_secs_f64();
             // W4 gives the robot 100 ms; the line and a busy host get 300 ms more.
@@ -1298,12 +1313,20 @@ impl Tester {
         // F4: link_loss has no cause once a command arrives.
         let (c, _) = self.command(Command::ClearFailsafe { failsafes: Failsafes::LINK_LOSS }).await;
         let cleared = self.final_ack(c, Duration::from_secs(1)).await.0;
+        self.idle(Duration::from_millis(300)).await;
+        let after = self.failsafes(Duration::from_secs(1)).await;
         self.check(
             "F4",
             "5.7",
             "link_loss clears once the station is back",
-            Some(cleared == Some(AckStatus::Done)),
-            format!("ClearFailsafe [link_loss]: {}", cleared.map_or("no answer".into(), |s| ack_text(&s))),
+            Some(
+                cleared == Some(AckStatus::Done) && after.is_some_and(|f| !f.contains(Failsafes::LINK_LOSS)),
+            ),
+            format!(
+                "heartbeats again, then ClearFailsafe [link_loss]: {}; failsafes then [{}]",
+                cleared.map_or("no answer".into(), |s| ack_text(&s)),
+                after.map_or("unknown".into(), |f| f.names().collect::<Vec<_>>().join(", "))
+            ),
         );
     }
 
