@@ -38,7 +38,9 @@ async fn cpu_percent(pid: u32) -> f64 {
     (cpu_s(pid) - c0) / t0.elapsed().as_secs_f64() * 100.0
 }
 
-/// `n` sequential stops after 100 warm-up; sorted round trips, ms.
+/// `n` sequential stops after 100 warm-up, each after a pause of 0–25 ms drawn at random (an
+/// operator's stop comes at any moment: back-to-back requests would lock to the telemetry's
+/// period and always meet its frame at the same phase); sorted round trips, ms.
 async fn stops(url: &str, n: usize) -> Vec<f64> {
     let c = reqwest::Client::new();
     let token = token_for(url);
@@ -51,7 +53,13 @@ async fn stops(url: &str, n: usize) -> Vec<f64> {
         .unwrap();
     assert!(r.status().is_success(), "lease: {}", r.status());
     let mut rtt = Vec::with_capacity(n);
+    let mut seed: u64 = 0x9e37_79b9_7f4a_7c15;
     for i in 0..n + 100 {
+        // xorshift64: a pause of 0–25 ms.
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        tokio::time::sleep(Duration::from_micros(seed % 25_000)).await;
         let t = Instant::now();
         let r = c.post(format!("{url}/api/v1/robot/stop")).bearer_auth(&token).send().await.unwrap();
         let ok = r.status().is_success();
