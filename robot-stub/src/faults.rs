@@ -227,8 +227,9 @@ const BULK_QUEUE: usize = 4;
 /// The line's send queues while a baud rate is set: answers before bulk, each in order.
 #[derive(Default)]
 struct LineQueue {
-    answers: std::collections::VecDeque<Vec<u8>>,
-    bulk: std::collections::VecDeque<Vec<u8>>,
+    /// Frames with the (simulated) time they were queued.
+    answers: std::collections::VecDeque<(Vec<u8>, f64)>,
+    bulk: std::collections::VecDeque<(Vec<u8>, f64)>,
     /// Bulk frames dropped for want of line.
     dropped: u64,
 }
@@ -273,7 +274,7 @@ async fn direction<R, W>(
                     let mut l = line.lock().unwrap_or_else(|e| e.into_inner());
                     l.answers.pop_front().or_else(|| l.bulk.pop_front())
                 };
-                let Some(bytes) = next else {
+                let Some((bytes, queued_s)) = next else {
                     keeper.owe(None);
                     tokio::select! {
                         _ = stop.cancelled() => return,
@@ -288,7 +289,9 @@ async fn direction<R, W>(
                     bytes
                 };
                 let now = clock.now().as_secs_f64();
-                let start = line_free.max(now);
+                // A frame that waited starts the moment the one before it ends, as on a UART,
+                // however late this task woke (timer resolution is not line time).
+                let start = line_free.max(queued_s.min(now));
                 line_free = start + f.baud.map_or(0.0, |b| bytes.len() as f64 * 10.0 / f64::from(b));
                 keeper.owe(Some(Micros::from_secs_f64(line_free)));
                 if line_free > now {
@@ -338,14 +341,15 @@ async fn direction<R, W>(
                 if f.baud.is_some() {
                     {
                         let mut l = line.lock().unwrap_or_else(|e| e.into_inner());
+                        let at = now;
                         if robot_to_station && is_telemetry(&out) {
-                            l.bulk.push_back(out);
+                            l.bulk.push_back((out, at));
                             if l.bulk.len() > BULK_QUEUE {
                                 l.bulk.pop_front();
                                 l.dropped += 1;
                             }
                         } else {
-                            l.answers.push_back(out);
+                            l.answers.push_back((out, at));
                         }
                     }
                     line_ready.notify_one();
