@@ -361,11 +361,10 @@ impl<T> CommandTable<T> {
                 Some(_) => {}
                 // The last frame is given the whole ack timeout (the round trip) before the
                 // command ends unanswered: a stop's frames go out fast, its answer may be slow.
-                None if p.tries >= max_tries => {
-                    if now_s - p.last_sent_s >= ack_timeout_s {
-                        expired.push((*id, CommandResult::NoAnswer { tries: p.tries }));
-                    }
+                None if p.tries >= max_tries && now_s - p.last_sent_s >= ack_timeout_s => {
+                    expired.push((*id, CommandResult::NoAnswer { tries: p.tries }))
                 }
+                None if p.tries >= max_tries => {}
                 // A stop is resent at the short timeout whatever the round trip (a lost e-stop
                 // frame must not wait seconds; the robot knows a resent id).
                 None if now_s - p.last_sent_s >= resend_s(&p.command) => {
