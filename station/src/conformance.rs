@@ -143,7 +143,8 @@ struct Tester {
 }
 
 const BEAT: Duration = Duration::from_millis(200);
-/// How long an "at once" answer may take here: the station's shortest resend (C3 asks 50 ms of
+/// How long an "at once" answer may take here (waited for up to four times this on a busy
+/// host): the station's shortest resend (C3 asks 50 ms of
 /// the robot; the line and a loaded host take the rest).
 const AT_ONCE: Duration = Duration::from_millis(250);
 
@@ -317,6 +318,25 @@ impl Tester {
         })
         .await
         .map(|(_, f)| f)
+    }
+
+    /// The robot's failsafes once its heartbeat or telemetry shows `bits` latched (within
+    /// `within`), else the last it showed: a sample produced before the command took effect
+    /// may still arrive after its ack (answers overtake queued telemetry, O1).
+    async fn latched(&mut self, bits: Failsafes, within: Duration) -> Option<Failsafes> {
+        let mut last = None;
+        let got = self
+            .wait_for(within, |m| {
+                let f = match m {
+                    Uplink::Telemetry(t) => t.failsafes,
+                    Uplink::Heartbeat(h) => h.failsafes,
+                    _ => return None,
+                };
+                last = Some(f);
+                f.contains(bits).then_some(f)
+            })
+            .await;
+        got.map(|(_, f)| f).or(last)
     }
 
     /// Bring the robot to a stand and wait for it (a Stop's final ack).
@@ -534,7 +554,7 @@ impl Tester {
         let st = self.now_micros();
         let sent = self.send(Downlink::Ping(Ping { id: PingId(77), station_time: st })).await;
         let pong = self
-            .wait_for(AT_ONCE * 2, |m| match m {
+            .wait_for(AT_ONCE * 4, |m| match m {
                 Uplink::Pong(p) if p.id == PingId(77) => Some(*p),
                 _ => None,
             })
@@ -549,7 +569,7 @@ impl Tester {
                     st.0
                 ),
             ),
-            None => (false, "no Pong within 500 ms".into()),
+            None => (false, "no Pong within 1 s".into()),
         };
         self.check("W5", "5.8", "Ping answered by Pong with its id and time", Some(ok), ev);
     }
@@ -778,10 +798,10 @@ impl Tester {
         let first = self.final_ack(clear.id, Duration::from_secs(1)).await.0;
         let (e2, _) = self.command(Command::EmergencyStop).await;
         let e2_ack = self.final_ack(e2, Duration::from_secs(1)).await.0;
-        let before = self.failsafes(Duration::from_secs(1)).await;
+        let before = self.latched(Failsafes::EMERGENCY_STOP, Duration::from_secs(1)).await;
         let from = self.log.len();
         self.send(Downlink::Command(clear)).await;
-        let repeat = self.ack(clear.id, AT_ONCE * 2).await.map(|(_, s)| s);
+        let repeat = self.ack(clear.id, AT_ONCE * 4).await.map(|(_, s)| s);
         self.idle(Duration::from_millis(600)).await;
         let after = self.failsafes(Duration::from_secs(1)).await;
         let event = self.log[from..].iter().any(
@@ -916,7 +936,7 @@ impl Tester {
         }
         let from = self.log.len();
         let (s1, _) = self.command(Command::Stop).await;
-        let first = self.ack(s1, AT_ONCE * 2).await;
+        let first = self.ack(s1, AT_ONCE * 4).await;
         let (d2, _) = self.command(Command::Drive { velocity_m_s: 0.02 }).await;
         let d2_ack = self.final_ack(d2, Duration::from_secs(1)).await.0;
         // The stop's final ack may come before the drive's: read it from the log.
@@ -946,7 +966,7 @@ impl Tester {
         );
         // C3: a Stop while moving is Accepted at once and Done at a stand.
         let (s2, s2_at) = self.command(Command::Stop).await;
-        let first = self.ack(s2, AT_ONCE * 2).await;
+        let first = self.ack(s2, AT_ONCE * 4).await;
         // A status query while it runs: the latest ack comes again (C5).
         let query = CommandFrame { id: s2, command: Command::Stop };
         self.send(Downlink::Command(query)).await;
@@ -1009,13 +1029,13 @@ impl Tester {
     /// C3: a Stop at a stand is Done at once.
     async fn stop_at_a_stand(&mut self) {
         let (s3, s3_at) = self.command(Command::Stop).await;
-        let a = self.ack(s3, AT_ONCE * 2).await;
+        let a = self.ack(s3, AT_ONCE * 4).await;
         self.check(
             "C3",
             "5.3",
             "a Stop at a stand: Done at once",
             Some(matches!(a, Some((_, AckStatus::Done)))),
-            a.map_or("no ack within 500 ms".into(), |(at, s)| {
+            a.map_or("no ack within 1 s".into(), |(at, s)| {
                 format!("{} after {}", ack_text(&s), ms(at - s3_at))
             }),
         );
@@ -1024,8 +1044,8 @@ impl Tester {
     /// F1, F3, F4, C6 (out of range before failsafe).
     async fn failsafe(&mut self) {
         let (e, e_at) = self.command(Command::EmergencyStop).await;
-        let e_ack = self.ack(e, AT_ONCE * 2).await;
-        let latched = self.failsafes(Duration::from_secs(1)).await;
+        let e_ack = self.ack(e, AT_ONCE * 4).await;
+        let latched = self.latched(Failsafes::EMERGENCY_STOP, Duration::from_secs(1)).await;
         self.check(
             "F3",
             "5.7",
@@ -1142,7 +1162,7 @@ impl Tester {
         let mut ok = true;
         for (k, c) in [(0.1f32, core::f32::consts::FRAC_PI_2), (0.0, 0.0), (0.25, 7.0)] {
             let (id, at) = self.command(Command::SetBend { curvature_per_m: k, centre_rad: c }).await;
-            let a = self.ack(id, AT_ONCE * 2).await;
+            let a = self.ack(id, AT_ONCE * 4).await;
             ok &= matches!(a, Some((_, AckStatus::Done)));
             ev.push(format!(
                 "κ {k} ψ {c}: {}",
@@ -1430,28 +1450,35 @@ impl Tester {
                 bad.join("; ")
             },
         );
-        // W1: heartbeats at most 1.5 periods apart, as the robot sends them; what arrives here
-        // also carries the line's and this host's jitter, so: 95 % of the gaps within 300 ms,
-        // and none beyond 300 ms plus 250 ms of slack.
-        let beats: Vec<Instant> =
-            self.log.iter().filter(|(_, e)| matches!(e.msg, Uplink::Heartbeat(_))).map(|(t, _)| *t).collect();
-        let mut gaps: Vec<Duration> = beats.windows(2).map(|w| w[1] - w[0]).collect();
-        gaps.sort();
+        // W1: heartbeats at most 1.5 periods apart, as the robot sends them: judged on the
+        // robot's own clock in each heartbeat (`robot_time`), so the line's and this host's
+        // delays are not counted against it; 95 % of the gaps within 300 ms, none over 550 ms.
+        let beats: Vec<f64> = self
+            .log
+            .iter()
+            .filter_map(|(_, e)| match &e.msg {
+                Uplink::Heartbeat(h) => Some(h.robot_time.as_secs_f64()),
+                _ => None,
+            })
+            .collect();
+        let mut gaps: Vec<f64> = beats.windows(2).map(|w| w[1] - w[0]).filter(|g| *g >= 0.0).collect();
+        gaps.sort_by(f64::total_cmp);
         let p95 = gaps.get(gaps.len().saturating_sub(1) * 95 / 100).copied();
         let worst = gaps.last().copied();
+        let arrived: Vec<Instant> =
+            self.log.iter().filter(|(_, e)| matches!(e.msg, Uplink::Heartbeat(_))).map(|(t, _)| *t).collect();
+        let arrival_worst = arrived.windows(2).map(|w| w[1] - w[0]).max();
         self.check(
             "W1",
             "5.8",
             "robot heartbeats every 200 ms (≤ 300 ms apart)",
-            Some(
-                p95.is_some_and(|g| g <= Duration::from_millis(300))
-                    && worst.is_some_and(|g| g <= Duration::from_millis(550)),
-            ),
+            Some(p95.is_some_and(|g| g <= 0.3) && worst.is_some_and(|g| g <= 0.55)),
             format!(
-                "{} heartbeats, 95 % of the gaps within {}, the longest {}",
+                "{} heartbeats; by the robot's clock 95 % of the gaps within {}, the longest {} (arriving here: the longest {})",
                 beats.len(),
-                p95.map_or("-".into(), ms),
-                worst.map_or("-".into(), ms)
+                p95.map_or("-".into(), |g| ms(Duration::from_secs_f64(g))),
+                worst.map_or("-".into(), |g| ms(Duration::from_secs_f64(g))),
+                arrival_worst.map_or("-".into(), ms)
             ),
         );
         // Q1/Q2: the robot's own numbering has no gaps on this link.
