@@ -157,6 +157,7 @@ fn ack_text(s: &AckStatus) -> String {
         AckStatus::Accepted => "Accepted".into(),
         AckStatus::InProgress => "InProgress".into(),
         AckStatus::Done => "Done".into(),
+        AckStatus::Rejected(Reject::Superseded { by }) => format!("Rejected(superseded by {})", by.0),
         AckStatus::Rejected(r) => format!("Rejected({})", r.name()),
     }
 }
@@ -871,12 +872,7 @@ impl Tester {
                 stop.0,
                 stop_ack.map_or("none".into(), |s| ack_text(&s)),
                 stale.0,
-                match answer {
-                    Some(AckStatus::Rejected(Reject::Superseded { by })) =>
-                        format!("Rejected(superseded by {})", by.0),
-                    Some(s) => ack_text(&s),
-                    None => "no answer".into(),
-                }
+                answer.map_or("no answer".into(), |s| ack_text(&s))
             ),
         );
     }
@@ -906,12 +902,7 @@ impl Tester {
                 off.0,
                 off_ack.map_or("none".into(), |s| ack_text(&s)),
                 stale.0,
-                match answer {
-                    Some(AckStatus::Rejected(Reject::Superseded { by })) =>
-                        format!("Rejected(superseded by {})", by.0),
-                    Some(s) => ack_text(&s),
-                    None => "no answer".into(),
-                }
+                answer.map_or("no answer".into(), |s| ack_text(&s))
             ),
         );
     }

@@ -127,9 +127,21 @@ async fn robot(q: Quirks) -> (std::net::SocketAddr, Arc<Mutex<Seen>>) {
 
 /// A station in-process against `link`, with an operator token.
 async fn station_on(link: String, dir: &std::path::Path) -> (Station, String, CancellationToken) {
+    station_with(Some(link), dir).await
+}
+
+/// A station in-process on the embedded simulator, with an operator token.
+async fn sim_station(dir: &std::path::Path) -> (Station, String, CancellationToken) {
+    station_with(None, dir).await
+}
+
+/// A station in-process against `link`, or on the embedded simulator (`None`).
+async fn station_with(link: Option<String>, dir: &std::path::Path) -> (Station, String, CancellationToken) {
     let mut cfg = test_config(dir.to_path_buf());
-    cfg.sim = false;
-    cfg.link = Some(link.parse().unwrap());
+    if let Some(link) = link {
+        cfg.sim = false;
+        cfg.link = Some(link.parse().unwrap());
+    }
     cfg.tokens = Some(format!("op:operator:{OP},harness:viewer:{HARNESS_SECRET}"));
     let stop = CancellationToken::new();
     let st = Station::start(cfg, stop.clone()).await.unwrap();
@@ -295,17 +307,7 @@ async fn a_hand_drive_whose_client_goes_away_stops_within_its_hold() {
     let addr = robot.line_after("TCP").await;
     for link in [Some(format!("tcp:{addr}")), None] {
         let dir = tempfile::tempdir().unwrap();
-        let (st, url, stop) = match &link {
-            Some(l) => station_on(l.clone(), dir.path()).await,
-            None => {
-                let mut cfg = test_config(dir.path().into());
-                cfg.tokens = Some(format!("op:operator:{OP},harness:viewer:{HARNESS_SECRET}"));
-                let stop = CancellationToken::new();
-                let st = Station::start(cfg, stop.clone()).await.unwrap();
-                let url = format!("http://{}", st.http_addr);
-                (st, url, stop)
-            }
-        };
+        let (st, url, stop) = station_with(link.clone(), dir.path()).await;
         let name = link.as_deref().unwrap_or("--sim");
         until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
         lease(&url).await;
@@ -339,11 +341,7 @@ async fn a_hand_drive_whose_client_goes_away_stops_within_its_hold() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_renewed_hand_drive_runs_on_and_ends_when_its_console_closes() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = test_config(dir.path().into());
-    cfg.tokens = Some(format!("op:operator:{OP},harness:viewer:{HARNESS_SECRET}"));
-    let stop = CancellationToken::new();
-    let st = Station::start(cfg, stop.clone()).await.unwrap();
-    let url = format!("http://{}", st.http_addr);
+    let (st, url, stop) = sim_station(dir.path()).await;
     until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
     lease(&url).await;
     let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/api/v1/ws?token={OP}", st.http_addr))
@@ -382,11 +380,7 @@ async fn a_renewed_hand_drive_runs_on_and_ends_when_its_console_closes() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_hand_set_winch_line_speed_nobody_renews_locks_the_winch() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = test_config(dir.path().into());
-    cfg.tokens = Some(format!("op:operator:{OP},harness:viewer:{HARNESS_SECRET}"));
-    let stop = CancellationToken::new();
-    let st = Station::start(cfg, stop.clone()).await.unwrap();
-    let url = format!("http://{}", st.http_addr);
+    let (st, url, stop) = sim_station(dir.path()).await;
     until(&url, Duration::from_secs(10), "winch read", |s| link_state(s) == "up" && !s["winch"].is_null())
         .await;
     lease(&url).await;
