@@ -14,6 +14,7 @@ pub mod control_task;
 pub mod http;
 pub mod ids;
 pub mod link;
+pub mod logging;
 pub mod mqtt;
 pub mod sim;
 pub mod store;
@@ -51,6 +52,59 @@ pub struct Station {
     pub planned_pipeline: ids::PipelineId,
     /// The operator token `--sim` made or kept (none when tokens are configured).
     pub sim_token: Option<String>,
+    /// Why the station stopped on its own, if it did.
+    vital: Vital,
+}
+
+/// The tasks the station cannot run without (the link, the winch, the control loop, the
+/// simulator, the HTTP server, the recorder's writer, MQTT): the first that ends while the
+/// station was not asked to stop (a panic, or a return) is named here and stops the station
+/// cleanly, as a SIGTERM would; [`Station::wait`] then answers the error, and `main` exits
+/// non-zero so that a supervisor (systemd) restarts it. Never a half-alive station.
+#[derive(Clone, Default)]
+pub struct Vital(std::sync::Arc<std::sync::Mutex<Option<String>>>);
+
+impl Vital {
+    /// Run `task` as a task of `tracker` that stops the station by `shutdown` if it ends before
+    /// `ends` (the token it is meant to end on) is cancelled.
+    pub fn spawn<F>(
+        &self,
+        tracker: &TaskTracker,
+        name: &'static str,
+        ends: &CancellationToken,
+        shutdown: &CancellationToken,
+        task: F,
+    ) where
+        F: std::future::Future<Output = ()> + Send + 'static,
+    {
+        let inner = tokio::spawn(task);
+        let (me, ends, stop) = (self.clone(), ends.clone(), shutdown.clone());
+        tracker.spawn(async move {
+            let why = match inner.await {
+                Ok(()) if ends.is_cancelled() => return,
+                Ok(()) => format!("the {name} task ended while the station ran"),
+                Err(e) => match e.try_into_panic() {
+                    Ok(p) => {
+                        let said = p
+                            .downcast_ref::<&str>()
+                            .map(|s| (*s).to_owned())
+                            .or_else(|| p.downcast_ref::<String>().cloned())
+                            .unwrap_or_else(|| "no message".into());
+                        format!("the {name} task failed: {said}")
+                    }
+                    Err(_) => format!("the {name} task was cancelled"),
+                },
+            };
+            tracing::error!("{why}: stopping the station (robot stopped, winch locked, records closed)");
+            me.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert(why);
+            stop.cancel();
+        });
+    }
+
+    /// The first vital task's end, if one ended on its own.
+    pub fn failure(&self) -> Option<String> {
+        self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone()
+    }
 }
 
 impl Station {
@@ -63,6 +117,7 @@ impl Station {
         // speedup slows down on a loaded machine instead of losing the link (domain::clock).
         let clock = if config.sim { Clock::paced(config.speedup) } else { Clock::new(config.speedup) };
         let tracker = TaskTracker::new();
+        let vital = Vital::default();
         // The control task stops first (robot stopped, winch held, run `stopped`, recording
         // finished) and then cancels `after`, on which the link, the winch and the simulator
         // stop: a clean shutdown is never seen as a link loss.
@@ -171,7 +226,7 @@ impl Station {
         };
         let winch = winch.map(|driver| {
             let (handle, task) = winch::start(driver, clock, control_task::PERIOD, after.clone());
-            tracker.spawn(task);
+            vital.spawn(&tracker, "winch", &after, &shutdown, task);
             handle
         });
         let heartbeat = Duration::from_millis(config.heartbeat_ms);
@@ -182,7 +237,7 @@ impl Station {
             ..Default::default()
         };
         let (link, link_task) = link::start(connector, link_cfg, clock, after.clone());
-        tracker.spawn(link_task);
+        vital.spawn(&tracker, "link", &after, &shutdown, link_task);
 
         // The drive's timeouts and reconnects are wall time: its silence is judged in wall time.
         let control_cfg = control::ControlConfig {
@@ -203,7 +258,7 @@ impl Station {
             shutdown.clone(),
             after.clone(),
         );
-        tracker.spawn(control_task);
+        vital.spawn(&tracker, "control", &shutdown, &shutdown, control_task);
         if let Some(steps) = boot_mission {
             // Started once the link is up (a start needs it, as a resume does).
             let (control, store, stop) = (control.clone(), store.clone(), shutdown.clone());
@@ -245,7 +300,7 @@ impl Station {
                 state_hz: config.mqtt_state_hz,
             };
             let (stats, task) = mqtt::start(cfg, link.clone(), control.clone(), timeline, shutdown.clone());
-            tracker.spawn(task);
+            vital.spawn(&tracker, "mqtt", &shutdown, &shutdown, task);
             stats
         });
         let http_metrics: std::sync::Arc<http::HttpMetrics> = Default::default();
@@ -274,7 +329,8 @@ impl Station {
         let router = app.clone();
         let stop = shutdown.clone();
         let conns = tracker.clone();
-        tracker.spawn(http::serve::serve(listener, app, conn_stats, stop, conns, limit_send_buffer));
+        let serve = http::serve::serve(listener, app, conn_stats, stop, conns, limit_send_buffer);
+        vital.spawn(&tracker, "http", &shutdown, &shutdown, serve);
         tracker.close();
         Ok(Station {
             http_addr,
@@ -286,6 +342,7 @@ impl Station {
             router,
             planned_pipeline,
             sim_token,
+            vital,
         })
     }
 
@@ -296,6 +353,22 @@ impl Station {
         let tracker = self.tracker.clone();
         drop(self);
         tracker.wait().await;
+    }
+
+    /// Wait until every task has stopped; an error names the vital task whose end stopped the
+    /// station on its own.
+    pub async fn wait(self) -> anyhow::Result<()> {
+        let vital = self.vital.clone();
+        self.join().await;
+        match vital.failure() {
+            None => Ok(()),
+            Some(why) => Err(anyhow::anyhow!("{why}")),
+        }
+    }
+
+    /// The vital task whose end is stopping the station, if one ended on its own.
+    pub fn failure(&self) -> Option<String> {
+        self.vital.failure()
     }
 }
 
@@ -335,7 +408,7 @@ fn make_operator_token(dir: &std::path::Path) -> anyhow::Result<String> {
     if let Ok(kept) = std::fs::read_to_string(&path) {
         let kept = kept.trim();
         if kept.len() == 48 && kept.bytes().all(|b| b.is_ascii_hexdigit()) {
-            println!("operator token (kept in {}): {kept}", path.display());
+            logging::say(&format!("operator token (kept in {}): {kept}", path.display()));
             return Ok(kept.to_owned());
         }
         tracing::warn!("{} is not a token of this station; making a new one", path.display());
@@ -346,7 +419,7 @@ fn make_operator_token(dir: &std::path::Path) -> anyhow::Result<String> {
     let _ = std::fs::remove_file(&path);
     let mut f = std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&path)?;
     writeln!(f, "{secret}")?;
-    println!("operator token (also in {}): {secret}", path.display());
+    logging::say(&format!("operator token (also in {}): {secret}", path.display()));
     Ok(secret)
 }
 
@@ -425,6 +498,56 @@ async fn open_records(
 /// Run the station until `shutdown` is cancelled.
 pub async fn run(config: Config, shutdown: CancellationToken) -> anyhow::Result<()> {
     let station = Station::start(config, shutdown).await?;
-    station.join().await;
-    Ok(())
+    station.wait().await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A connector whose first connect panics, as a bug in the link task would.
+    struct Panics;
+    impl link::Connector for Panics {
+        fn connect(
+            &self,
+        ) -> futures::future::BoxFuture<'_, std::io::Result<protocol::transport::BoxedStream>> {
+            Box::pin(async { panic!("a bug in the link") })
+        }
+        fn describe(&self) -> String {
+            "panics".into()
+        }
+    }
+
+    #[tokio::test]
+    async fn a_vital_task_that_dies_stops_the_station_and_is_named() {
+        let (tracker, vital, shutdown) = (TaskTracker::new(), Vital::default(), CancellationToken::new());
+        let after = CancellationToken::new();
+        let (link, task) = link::start(Box::new(Panics), Default::default(), Clock::new(1.0), after.clone());
+        vital.spawn(&tracker, "link", &after, &shutdown, task);
+        // A task meant to end on `shutdown` that does so is no failure.
+        let s2 = shutdown.clone();
+        vital.spawn(&tracker, "quiet", &shutdown, &shutdown, async move { s2.cancelled().await });
+        tokio::time::timeout(Duration::from_secs(5), shutdown.cancelled())
+            .await
+            .expect("the link's death stops the station");
+        tracker.close();
+        tokio::time::timeout(Duration::from_secs(5), tracker.wait()).await.unwrap();
+        let why = vital.failure().expect("named");
+        assert!(why.contains("the link task failed: a bug in the link"), "{why}");
+        // The link whose task is gone is not shown up (nor connecting).
+        let st = link.status.borrow().clone();
+        assert_eq!(st.state, link::LinkState::Down);
+        assert_eq!(st.last_error.as_deref(), Some("the link task failed"));
+    }
+
+    #[tokio::test]
+    async fn a_vital_task_that_ends_as_meant_is_no_failure() {
+        let (tracker, vital, shutdown) = (TaskTracker::new(), Vital::default(), CancellationToken::new());
+        let s2 = shutdown.clone();
+        vital.spawn(&tracker, "quiet", &shutdown, &shutdown, async move { s2.cancelled().await });
+        shutdown.cancel();
+        tracker.close();
+        tokio::time::timeout(Duration::from_secs(5), tracker.wait()).await.unwrap();
+        assert_eq!(vital.failure(), None);
+    }
 }

@@ -282,6 +282,7 @@ pub fn start(
     let (beats, beats_rx) = mpsc::channel(4);
     let (events, _) = broadcast::channel(256);
     let (tap, tap_rx) = watch::channel(None);
+    let gone = Gone { status: status_tx.clone(), clock };
     let task = Link {
         table: CommandTable::new(cfg.commands),
         connector,
@@ -297,6 +298,11 @@ pub fn start(
         tap: tap_rx,
     }
     .run();
+    // However the task ends (stopped, or a panic unwinding it), nobody reads `up` after it.
+    let task = async move {
+        let _gone = gone;
+        task.await
+    };
     (
         LinkHandle {
             status,
@@ -310,6 +316,31 @@ pub fn start(
         },
         task,
     )
+}
+
+/// Marks the link down when its task ends, whatever ended it: a link whose task is gone is
+/// never reported up.
+struct Gone {
+    status: watch::Sender<LinkStatus>,
+    clock: Clock,
+}
+
+impl Drop for Gone {
+    fn drop(&mut self) {
+        let now = self.clock.now().as_secs_f64();
+        self.status.send_modify(|s| {
+            if s.state != LinkState::Down {
+                s.state = LinkState::Down;
+                s.state_since_s = now;
+            }
+            s.last_error = Some(if std::thread::panicking() {
+                "the link task failed".into()
+            } else {
+                "the link task has stopped".into()
+            });
+            s.robot_mode = None;
+        });
+    }
 }
 
 struct Link {
@@ -435,6 +466,18 @@ impl Link {
         }
     }
 
+    /// The link's last word to a robot it leaves: a stop, not waited for. The control task has
+    /// stopped the robot already when the station stops as asked; when it did not (it died),
+    /// the robot stops now rather than when its watchdog runs out.
+    async fn last_word(&mut self, framed: &mut Stream) {
+        let (reply, _) = oneshot::channel();
+        let (frame, superseded) = self.table.submit(self.clock.now().as_secs_f64(), Command::Stop, reply);
+        for (reply, result) in superseded {
+            let _ = reply.send(result);
+        }
+        let _ = tokio::time::timeout(Duration::from_millis(200), framed.send(Downlink::Command(frame))).await;
+    }
+
     async fn session(
         &mut self,
         framed: &mut Stream,
@@ -498,7 +541,10 @@ impl Link {
         let mut last_round_s = self.clock.now().as_secs_f64();
         loop {
             tokio::select! {
-                _ = self.shutdown.cancelled() => return Err(SessionEnd::Shutdown),
+                _ = self.shutdown.cancelled() => {
+                    self.last_word(framed).await;
+                    return Err(SessionEnd::Shutdown);
+                }
                 _ = heartbeat.tick(), if !self.cfg.external_heartbeat => {
                     self.beat(framed, &mut beats, &mut next_ping).await?;
                 }

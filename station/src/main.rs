@@ -5,7 +5,6 @@
 
 use station::config::LogFormat;
 use station::{Config, Station};
-use std::io::{IsTerminal, Write};
 use tokio_util::sync::CancellationToken;
 
 #[tokio::main]
@@ -72,19 +71,22 @@ async fn main() -> anyhow::Result<()> {
     });
     let shutdown = CancellationToken::new();
     let station = Station::start(config, shutdown.clone()).await?;
-    // The one line scripts and tests read: where to point a browser.
-    let mut out = std::io::stdout();
-    writeln!(out, "station listening on http://{}/", station.http_addr)?;
+    // The one line scripts and tests read: where to point a browser (nobody reading it is
+    // nobody's loss).
+    station::logging::say(&format!("station listening on http://{}/", station.http_addr));
     if let Some(t) = &station.sim_token {
-        writeln!(out, "console: http://{}/#token={t}", station.http_addr)?;
+        station::logging::say(&format!("console: http://{}/#token={t}", station.http_addr));
     }
-    out.flush()?;
     tokio::spawn(async move {
         if stop_asked.await.is_ok() {
             shutdown.cancel();
         }
     });
-    station.join().await;
+    if let Err(e) = station.wait().await {
+        // A vital task died: the station stopped itself; a supervisor restarts it.
+        tracing::error!("station stopped: {e}");
+        std::process::exit(70);
+    }
     Ok(())
 }
 
@@ -113,15 +115,10 @@ fn config_command(args: &[std::ffi::OsString]) -> anyhow::Result<()> {
 }
 
 fn init_tracing(format: LogFormat) {
-    // (sqlx tells of every migration it finds applied at info.)
-    let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,sqlx=warn".into());
-    let log = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
-    match format {
-        // Colour codes only for a person at a terminal, never into a file or the journal.
-        LogFormat::Text => log.with_ansi(std::io::stderr().is_terminal()).init(),
-        LogFormat::Json => log.json().with_ansi(false).init(),
-    }
+    station::logging::init(match format {
+        LogFormat::Text => station::logging::Format::Text,
+        LogFormat::Json => station::logging::Format::Json,
+    });
 }
 
 /// `station sync`: copy the finished runs of a field station to the fleet.

@@ -287,8 +287,9 @@ pub struct WinchHandle {
 
 /// Start the winch task: it owns the driver, reads the drive every `period` of the station's
 /// clock (keeping the drive's watchdog alive) and writes setpoints, so the control loop never
-/// waits on Modbus. When `shutdown` is cancelled it writes the latest setpoint once more (the
-/// control task sets LOCK before it lets the rest stop) and ends.
+/// waits on Modbus. When `shutdown` is cancelled it writes LOCK (the
+/// control task sets LOCK before it lets the rest stop; LOCK is written whatever it last set,
+/// so a control task that died leaves the winch braked too) and ends.
 pub fn start(
     mut driver: Box<dyn WinchDriver>,
     clock: Clock,
@@ -360,12 +361,12 @@ pub fn start(
                 }
             }
         }
-        let last = *wanted.borrow();
-        if let Some(sp) = last
-            && last != written
-            && let Err(e) = driver.write(sp).await
+        // The station leaves the winch braked, whatever the control task last asked (it asks
+        // LOCK itself when it stops as asked; when it died, it asked nothing more).
+        if written != Some(WinchSetpoint::Lock)
+            && let Err(e) = driver.write(WinchSetpoint::Lock).await
         {
-            tracing::error!("shutting down: the winch setpoint {} was not written: {e}", sp.name());
+            tracing::error!("shutting down: the winch was not locked: {e}");
         }
     };
     (WinchHandle { setpoint, readings, written: written_rx, stats, reset }, task)

@@ -14,6 +14,7 @@ mod fleet;
 mod flood;
 mod full_disk;
 mod handshake;
+mod hardening;
 mod harness;
 mod link_commands;
 mod link_timers;

@@ -414,6 +414,13 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
             ("kind=\"refused_total\"".to_owned(), load(&c.refused_total)),
         ],
     );
+    metric(
+        &mut out,
+        "station_log_lines_lost_total",
+        "counter",
+        "log lines that could not be written (standard error closed or failing); the station goes on",
+        &one(crate::logging::lost_lines() as f64),
+    );
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], out).into_response())
 }
 
