@@ -108,6 +108,12 @@ function connect() {
         st.lease = m.lease;
         renderLease();
         break;
+      case "estop": {
+        const waiting = st.estopWaiters || [];
+        st.estopWaiters = [];
+        for (const w of waiting) w(m);
+        break;
+      }
       default:
         break;
     }
@@ -578,13 +584,31 @@ function confirmed(button, what) {
   return false;
 }
 
+// The e-stop on the open WebSocket: it needs no new connection (the station's may all be
+// taken); answered by an "estop" message.
+function estopOnSocket() {
+  const ws = st.socket;
+  if (!ws || ws.readyState !== WebSocket.OPEN) return Promise.reject(new Error("no live connection"));
+  return new Promise((resolve, reject) => {
+    const timer = setTimeout(() => reject(new Error("no answer on the live connection")), 3000);
+    (st.estopWaiters ||= []).push((m) => {
+      clearTimeout(timer);
+      if (m.error) reject(new Error(m.error));
+      else resolve(m);
+    });
+    ws.send(JSON.stringify({ type: "estop" }));
+  });
+}
+
 async function estop() {
   if ($("estop").disabled) return;
+  // Both paths at once; the first that carries it out answers.
   try {
-    const r = await api("/estop", { method: "POST" });
+    const r = await Promise.any([estopOnSocket(), api("/estop", { method: "POST" })]);
     toast(`EMERGENCY STOP: ${r.result}`, true);
   } catch (e) {
-    toast(`EMERGENCY STOP failed: ${e.message}. Use the hardware stop.`, true);
+    const why = (e.errors || [e]).map((x) => x.message).join("; ");
+    toast(`EMERGENCY STOP failed: ${why}. Use the hardware stop.`, true);
   }
   loadStatus().catch(() => {});
 }

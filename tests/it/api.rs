@@ -514,9 +514,11 @@ async fn the_websocket_sends_at_the_rate_asked_and_its_first_sample_skips_nothin
 }
 
 /// Found in review: an upgraded WebSocket left the server's connection counts, so one token
-/// could open sockets without bound (and take every descriptor, the e-stop's included).
+/// could open sockets without bound (and take every descriptor, the e-stop's included). Since
+/// issue 24 they count against their token's share (an address's would lock an operator
+/// behind the same proxy out).
 #[tokio::test]
-async fn websockets_count_against_the_per_address_connection_cap() {
+async fn websockets_count_against_their_tokens_share() {
     let (st, url, stop, _dir) = api_station().await;
     let addr = st.http_addr;
     let mut open = Vec::new();
@@ -537,8 +539,8 @@ async fn websockets_count_against_the_per_address_connection_cap() {
         }
     }
     eprintln!("80 WebSockets from one address: {} open, {refused} refused", open.len());
-    assert!(open.len() <= station::http::serve::PER_PEER, "{} open", open.len());
-    assert!(refused >= 80 - station::http::serve::PER_PEER, "{refused} refused");
+    assert_eq!(open.len(), station::http::serve::WS_PER_TOKEN, "{} open", open.len());
+    assert_eq!(refused, 80 - station::http::serve::WS_PER_TOKEN, "{refused} refused");
     // Closing them gives the places back.
     drop(open);
     eventually(Duration::from_secs(10), "a WebSocket accepted again", || async {

@@ -99,3 +99,248 @@ pub async fn call(base: &str, method: reqwest::Method, path: &str, token: &str) 
         .unwrap_or_else(|e| panic!("{path}: {e}"));
     (r.status().as_u16(), r.text().await.unwrap_or_default())
 }
+
+mod edge {
+    use super::*;
+    use station::Station;
+    use tokio_util::sync::CancellationToken;
+
+    const OP: &str = "edge-operator-secret-01";
+
+    fn viewer(i: usize) -> String {
+        format!("edge-viewer-secret-{i:03}")
+    }
+
+    /// A station with an operator token and 16 viewer tokens.
+    async fn edge_station() -> (Station, CancellationToken, tempfile::TempDir) {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = test_config(dir.path().into());
+        let mut tokens = format!("op:operator:{OP},harness:viewer:{HARNESS_SECRET}");
+        for i in 0..16 {
+            tokens.push_str(&format!(",v{i}:viewer:{}", viewer(i)));
+        }
+        cfg.tokens = Some(tokens);
+        let stop = CancellationToken::new();
+        let st = Station::start(cfg, stop.clone()).await.unwrap();
+        let url = format!("http://{}", st.http_addr);
+        until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+        (st, stop, dir)
+    }
+
+    type Ws = tokio_tungstenite::WebSocketStream<tokio::net::TcpStream>;
+
+    /// A WebSocket from `from` with `token`, or none if the station refused or closed it.
+    async fn ws_from(addr: std::net::SocketAddr, from: std::net::Ipv4Addr, token: &str) -> Option<Ws> {
+        let sock = tokio::net::TcpSocket::new_v4().ok()?;
+        sock.bind((from, 0).into()).ok()?;
+        let stream = sock.connect(addr).await.ok()?;
+        let url = format!("ws://{addr}/api/v1/ws?token={token}&rate_hz=1");
+        tokio::time::timeout(Duration::from_secs(5), tokio_tungstenite::client_async(url, stream))
+            .await
+            .ok()?
+            .ok()
+            .map(|(ws, _)| ws)
+    }
+
+    /// An operator's `POST /estop` from `from`: its status (0 when the connection failed) and
+    /// how long it took.
+    async fn estop_from(url: &str, from: &str) -> (u16, Duration) {
+        let c = reqwest::Client::builder()
+            .local_address(Some(from.parse().unwrap()))
+            .timeout(Duration::from_secs(5))
+            .build()
+            .unwrap();
+        let t = std::time::Instant::now();
+        let code = match c.post(format!("{url}/api/v1/estop")).bearer_auth(OP).send().await {
+            Ok(r) => r.status().as_u16(),
+            Err(e) => {
+                eprintln!("the e-stop's request failed: {e}");
+                0
+            }
+        };
+        (code, t.elapsed())
+    }
+
+    /// The e-stop on an open console WebSocket: the answer's text, within 1 s.
+    async fn estop_on(ws: &mut Ws) -> serde_json::Value {
+        use futures::{SinkExt, StreamExt};
+        ws.send(tokio_tungstenite::tungstenite::Message::Text(r#"{"type":"estop"}"#.into())).await.unwrap();
+        tokio::time::timeout(Duration::from_secs(1), async {
+            while let Some(Ok(m)) = ws.next().await {
+                if let tokio_tungstenite::tungstenite::Message::Text(t) = m {
+                    let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+                    if v["type"] == "estop" {
+                        return v;
+                    }
+                }
+            }
+            panic!("the console's socket closed before the e-stop's answer");
+        })
+        .await
+        .expect("the e-stop answered on the open socket within 1 s")
+    }
+
+    /// Finding 2, the first load: viewers' WebSockets from one address (every client is
+    /// 127.0.0.1 behind the same-host TLS proxy) took that address's 64 places, and an
+    /// operator's e-stop from it was reset. Here 4 viewer tokens ask 128 from 127.0.0.1.
+    #[tokio::test]
+    async fn viewer_websockets_from_the_operators_address_leave_the_estop_answered() {
+        let (st, stop, _dir) = edge_station().await;
+        let (addr, url) = (st.http_addr, format!("http://{}", st.http_addr));
+        let local = std::net::Ipv4Addr::LOCALHOST;
+        let mut console = ws_from(addr, local, OP).await.expect("the operator's console connects");
+        let mut open = Vec::new();
+        for i in 0..128 {
+            if let Some(ws) = ws_from(addr, local, &viewer(i % 4)).await {
+                open.push(ws);
+            }
+        }
+        eprintln!("128 viewer WebSockets asked from 127.0.0.1: {} open", open.len());
+        let (code, took) = estop_from(&url, "127.0.0.1").await;
+        assert_eq!(code, 200, "the operator's e-stop from the same address");
+        assert!(took < Duration::from_secs(1), "answered in {took:?}");
+        let on_ws = estop_on(&mut console).await;
+        assert_eq!(on_ws["result"], "done", "{on_ws}");
+        drop(open);
+        stop.cancel();
+        st.join().await;
+    }
+
+    /// Finding 2, the second load: 1023 viewer WebSockets from 16 addresses filled the
+    /// 1024-connection cap and a fresh e-stop connection was reset for everyone.
+    #[tokio::test]
+    async fn a_thousand_viewer_websockets_from_sixteen_addresses_leave_the_estop_answered() {
+        let (st, stop, _dir) = edge_station().await;
+        let (addr, url) = (st.http_addr, format!("http://{}", st.http_addr));
+        let mut console =
+            ws_from(addr, std::net::Ipv4Addr::LOCALHOST, OP).await.expect("the operator's console connects");
+        let mut open = Vec::new();
+        let mut refused = 0;
+        for i in 0..1023 {
+            let from = std::net::Ipv4Addr::new(127, 0, 0, 1 + (i % 16) as u8);
+            match ws_from(addr, from, &viewer(i % 16)).await {
+                Some(ws) => open.push(ws),
+                None => refused += 1,
+            }
+        }
+        eprintln!("1023 viewer WebSockets from 16 addresses: {} open, {refused} refused", open.len());
+        for from in ["127.0.0.1", "127.0.0.7", "127.0.0.99"] {
+            let (code, took) = estop_from(&url, from).await;
+            assert_eq!(code, 200, "the operator's e-stop from {from}");
+            assert!(took < Duration::from_secs(1), "answered from {from} in {took:?}");
+        }
+        let on_ws = estop_on(&mut console).await;
+        assert_eq!(on_ws["result"], "done", "{on_ws}");
+        // A viewer beyond its role's share is told why, in words.
+        let sock = tokio::net::TcpStream::connect(addr).await.unwrap();
+        let refusal = tokio_tungstenite::client_async(
+            format!("ws://{addr}/api/v1/ws?token={}&rate_hz=1", viewer(3)),
+            sock,
+        )
+        .await
+        .expect_err("no more viewer WebSockets");
+        match refusal {
+            tokio_tungstenite::tungstenite::Error::Http(r) => {
+                assert_eq!(r.status().as_u16(), 503);
+                let body: serde_json::Value =
+                    serde_json::from_slice(r.body().as_deref().unwrap_or_default()).unwrap();
+                assert_eq!(body["code"], "capacity", "{body}");
+            }
+            other => panic!("refused without an answer: {other}"),
+        }
+        drop(open);
+        stop.cancel();
+        st.join().await;
+    }
+
+    /// Finding 2: only request heads had a timeout; a body trickled a byte at a time kept its
+    /// connection for over 40 s. Now the body must arrive within 10 s: 408, named, closed.
+    #[tokio::test]
+    async fn a_trickled_body_is_cut_at_the_body_timeout_naming_it() {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let (st, stop, _dir) = edge_station().await;
+        let addr = st.http_addr;
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        let head = format!(
+            "POST /api/v1/control/lease HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {}\r\ncontent-type: application/json\r\ncontent-length: 200\r\n\r\n",
+            viewer(0)
+        );
+        s.write_all(head.as_bytes()).await.unwrap();
+        let t = std::time::Instant::now();
+        let (mut rx, tx) = s.into_split();
+        let trickle = tokio::spawn(async move {
+            let mut tx = tx;
+            for _ in 0..60 {
+                if tx.write_all(b" ").await.is_err() {
+                    return;
+                }
+                tokio::time::sleep(Duration::from_millis(500)).await;
+            }
+        });
+        let mut answer = Vec::new();
+        tokio::time::timeout(Duration::from_secs(20), rx.read_to_end(&mut answer))
+            .await
+            .expect("the connection closed within 20 s")
+            .ok();
+        let took = t.elapsed();
+        trickle.abort();
+        let text = String::from_utf8_lossy(&answer);
+        eprintln!("a trickled body cut after {took:?}: {}", text.lines().next().unwrap_or(""));
+        assert!(text.starts_with("HTTP/1.1 408"), "{text}");
+        assert!(text.contains("\"code\":\"body_timeout\"") && text.contains("within 10 s"), "{text}");
+        let limit = station::http::serve::BODY_READ_TIMEOUT;
+        assert!(took >= limit && took < limit + Duration::from_secs(5), "{took:?}");
+        stop.cancel();
+        st.join().await;
+    }
+
+    /// Finding 2: operators' e-stops are never refused for capacity. With every address's
+    /// places and the total taken by idle connections (16 addresses × 64), an operator's
+    /// e-stop is served on probation beyond the caps; a viewer there is told why.
+    #[tokio::test]
+    async fn with_every_place_taken_an_operators_estop_is_still_served() {
+        let (st, stop, _dir) = edge_station().await;
+        let (addr, url) = (st.http_addr, format!("http://{}", st.http_addr));
+        let mut idle = Vec::new();
+        for i in 0..(16 * station::http::serve::PER_PEER) {
+            let sock = tokio::net::TcpSocket::new_v4().unwrap();
+            sock.bind((std::net::Ipv4Addr::new(127, 0, 0, 1 + (i % 16) as u8), 0).into()).unwrap();
+            idle.push(sock.connect(addr).await.unwrap());
+        }
+        // The station has taken them all (its count of accepted connections says so).
+        eventually(Duration::from_secs(5), "the idle connections accepted", || async {
+            let m = reqwest::Client::builder()
+                .local_address(Some("127.0.0.200".parse().unwrap()))
+                .build()
+                .unwrap()
+                .get(format!("{url}/api/v1/metrics"))
+                .bearer_auth(OP)
+                .send()
+                .await
+                .map_err(|e| e.to_string())?
+                .text()
+                .await
+                .map_err(|e| e.to_string())?;
+            if m.contains("kind=\"overflow\"} 1") || m.contains("kind=\"refused_") { Ok(()) } else { Err(m) }
+        })
+        .await;
+        let (code, took) = estop_from(&url, "127.0.0.1").await;
+        assert_eq!(code, 200, "the operator's e-stop with every place taken");
+        assert!(took < Duration::from_secs(1), "{took:?}");
+        let r = reqwest::Client::builder()
+            .local_address(Some("127.0.0.1".parse().unwrap()))
+            .build()
+            .unwrap()
+            .get(format!("{url}/api/v1/status"))
+            .bearer_auth(viewer(0))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 503);
+        let body: serde_json::Value = r.json().await.unwrap();
+        assert_eq!(body["code"], "capacity", "{body}");
+        drop(idle);
+        stop.cancel();
+        st.join().await;
+    }
+}

@@ -113,6 +113,16 @@ pub enum ApiError {
         /// The limit, bytes.
         limit_bytes: usize,
     },
+    /// A request body that did not arrive in time after its head.
+    #[error("the request body did not arrive within {limit_s} s")]
+    BodyTimeout {
+        /// The limit, s.
+        limit_s: u64,
+    },
+    /// The station is at a connection limit this caller's request cannot pass (an operator's
+    /// request always passes).
+    #[error("{0}")]
+    Capacity(String),
 }
 
 /// The body of every error response.
@@ -156,6 +166,8 @@ impl IntoResponse for ApiError {
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::Robot(_) => StatusCode::BAD_GATEWAY,
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
+            ApiError::Capacity(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Storage(e) => {
                 tracing::error!("storage: {e}");
                 StatusCode::INSUFFICIENT_STORAGE
@@ -191,6 +203,15 @@ impl IntoResponse for ApiError {
                 body["field"] = json!("body");
                 body["max"] = json!(limit_bytes);
             }
+            ApiError::BodyTimeout { limit_s } => {
+                body["code"] = json!("body_timeout");
+                body["field"] = json!("body");
+                body["max"] = json!(limit_s);
+            }
+            ApiError::Capacity(why) => {
+                body["code"] = json!("capacity");
+                body["reason"] = json!(why);
+            }
             ApiError::Storage(why) => {
                 body["code"] = json!("storage");
                 body["reason"] = json!(why);
@@ -209,6 +230,11 @@ impl IntoResponse for ApiError {
         let mut r = (status, Json(body)).into_response();
         if let ApiError::TooMany { retry_after_s } = &self {
             r.headers_mut().insert(axum::http::header::RETRY_AFTER, (*retry_after_s).into());
+        }
+        if matches!(self, ApiError::BodyTimeout { .. } | ApiError::Capacity(_)) {
+            // The connection is not kept: its place goes to someone else.
+            r.headers_mut()
+                .insert(axum::http::header::CONNECTION, axum::http::HeaderValue::from_static("close"));
         }
         if status == StatusCode::UNAUTHORIZED {
             r.headers_mut()

@@ -407,11 +407,12 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
         &mut out,
         "station_http_connections_total",
         "counter",
-        "HTTP connections: accepted, or closed at once for the per-address or the total cap",
+        "HTTP connections: accepted, closed at once for the per-address or the total cap (the overflow full too), or taken beyond the caps on probation for an operator (overflow)",
         &[
             ("kind=\"accepted\"".to_owned(), load(&c.accepted)),
             ("kind=\"refused_peer\"".to_owned(), load(&c.refused_peer)),
             ("kind=\"refused_total\"".to_owned(), load(&c.refused_total)),
+            ("kind=\"overflow\"".to_owned(), load(&c.overflow)),
         ],
     );
     metric(

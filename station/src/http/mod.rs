@@ -305,6 +305,7 @@ pub fn app(state: AppState, limits: &HttpLimits) -> Router {
         .nest("/api/v1", api)
         .merge(site)
         .layer(axum::middleware::from_fn_with_state(state.http.clone(), metrics::count))
+        .layer(axum::middleware::from_fn_with_state(state.tokens.clone(), serve::gate))
         .layer(tower_http::limit::RequestBodyLimitLayer::new(limits.max_body_bytes))
         .layer(axum::middleware::map_response_with_state(limits.max_body_bytes, json_413));
     if !limits.cors_origins.is_empty() {

@@ -8,10 +8,20 @@
 //!   A request being answered is never cut (a preload may take a minute).
 //! - A write that makes no progress for [`WRITE_STALL_TIMEOUT`] (a client that stopped
 //!   reading, a WebSocket included) ends the connection.
+//! - A request body must arrive within [`BODY_READ_TIMEOUT`] of its head (408, connection
+//!   closed): a body trickled byte by byte does not keep its place.
 //! - At most [`PER_PEER`] connections per address (an IPv6 /64 counts as one) and a total
 //!   below the descriptor limit (raised to its hard limit at start, less [`RESERVED_FDS`] for
-//!   the database, the recordings and the links); beyond either the connection is closed at
-//!   once and counted. An upgraded WebSocket keeps its place until it ends.
+//!   the database, the recordings and the links).
+//! - An upgraded WebSocket leaves its address's count (behind the same-host TLS proxy every
+//!   client is 127.0.0.1) for its token's and its role's: at most [`WS_PER_TOKEN`] per token,
+//!   viewers' WebSockets at most 3/8 of the total and operators' at most 1/8, so viewers cannot
+//!   take the places an operator's request needs; beyond them the upgrade is answered 503
+//!   `capacity`.
+//! - Beyond the caps, [`OVERFLOW`] more connections are taken on probation: one request each,
+//!   its head within [`OVERFLOW_HEADER_TIMEOUT`], served only for an operator's token (others
+//!   get 503 `capacity`). An operator's e-stop is never refused for capacity while the
+//!   overflow has room; beyond it the connection is closed at once and counted.
 
 use axum::Router;
 use axum::extract::ConnectInfo;
@@ -35,6 +45,19 @@ pub const RESERVED_FDS: u64 = 64;
 pub const MAX_CONNECTIONS: usize = 1024;
 /// A write pending this long without progress ends the connection.
 pub const WRITE_STALL_TIMEOUT: Duration = Duration::from_secs(30);
+/// A request body must arrive within this of its head.
+pub const BODY_READ_TIMEOUT: Duration = Duration::from_secs(10);
+/// WebSockets per token at most.
+pub const WS_PER_TOKEN: usize = 32;
+/// Connections taken beyond the caps, for operators' requests only.
+pub const OVERFLOW: usize = 32;
+/// The request head of a connection taken beyond the caps must come within this.
+pub const OVERFLOW_HEADER_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// In a request's extensions: its connection was taken beyond the caps (only an operator's
+/// request is served on it).
+#[derive(Clone, Copy, Debug)]
+pub struct Overflow;
 
 /// The address a connection counts against: the IPv6 /64 (one host's addresses), or the IPv4.
 fn peer_key(ip: IpAddr) -> IpAddr {
@@ -47,10 +70,67 @@ fn peer_key(ip: IpAddr) -> IpAddr {
     }
 }
 
-/// A connection's place in the counts, shared with its upgraded WebSocket (in the request's
-/// extensions): it is given back when the last holder drops it.
+/// A connection's place in the counts, shared with its request handlers (in the request's
+/// extensions): given back when the last holder drops it. An upgraded WebSocket trades it
+/// for a [`WsSlot`] ([`ConnSlot::websocket`]).
 #[derive(Clone)]
-pub struct ConnSlot(#[allow(dead_code)] Arc<Slot>);
+pub struct ConnSlot(Arc<Slot>);
+
+/// A WebSocket's place in its token's and its role's counts, until dropped.
+pub struct WsSlot {
+    open: Arc<Mutex<Open>>,
+    token: String,
+    viewer: bool,
+}
+
+impl Drop for WsSlot {
+    fn drop(&mut self) {
+        let mut o = self.open.lock().expect("connection counts");
+        o.ws_total -= 1;
+        if self.viewer {
+            o.ws_viewers -= 1;
+        } else {
+            o.ws_operators -= 1;
+        }
+        if let Some(n) = o.ws_by_token.get_mut(&self.token) {
+            *n -= 1;
+            if *n == 0 {
+                o.ws_by_token.remove(&self.token);
+            }
+        }
+    }
+}
+
+impl ConnSlot {
+    /// A place for a WebSocket of `token` (its name) with `role`, or why there is none.
+    pub fn websocket(&self, token: &str, role: super::auth::Role) -> Result<WsSlot, String> {
+        let viewer = role < super::auth::Role::Operator;
+        let open = self.0.open.clone();
+        let mut o = open.lock().expect("connection counts");
+        let cap = o.cap;
+        let mine = o.ws_by_token.get(token).copied().unwrap_or(0);
+        if mine >= WS_PER_TOKEN {
+            return Err(format!("token {token} has {WS_PER_TOKEN} WebSockets open, the most one token may"));
+        }
+        let (have, most, who) = if viewer {
+            (o.ws_viewers, cap * 3 / 8, "viewers")
+        } else {
+            (o.ws_operators, cap / 8, "operators")
+        };
+        if have >= most {
+            return Err(format!("{who} have {most} WebSockets open, the most the station gives them"));
+        }
+        o.ws_total += 1;
+        if viewer {
+            o.ws_viewers += 1;
+        } else {
+            o.ws_operators += 1;
+        }
+        *o.ws_by_token.entry(token.to_owned()).or_insert(0) += 1;
+        drop(o);
+        Ok(WsSlot { open, token: token.to_owned(), viewer })
+    }
+}
 
 /// The stream, with writes that fail once stalled for [`WRITE_STALL_TIMEOUT`].
 struct StallTimeout {
@@ -141,23 +221,40 @@ pub struct ConnStats {
     pub refused_peer: AtomicU64,
     /// Connections closed at once: the total cap was reached.
     pub refused_total: AtomicU64,
+    /// Connections taken on probation beyond the caps (only an operator's request served).
+    pub overflow: AtomicU64,
 }
 
 #[derive(Default)]
 struct Open {
+    /// The cap on everything open.
+    cap: usize,
+    /// Connections not upgraded (requests, keep-alive), overflow excluded.
     total: usize,
     by_peer: HashMap<IpAddr, usize>,
+    /// Connections on probation beyond the caps.
+    overflow: usize,
+    /// Upgraded WebSockets.
+    ws_total: usize,
+    ws_viewers: usize,
+    ws_operators: usize,
+    ws_by_token: HashMap<String, usize>,
 }
 
 /// Holds a connection's place in the counts until dropped.
 pub struct Slot {
     open: Arc<Mutex<Open>>,
     peer: IpAddr,
+    overflow: bool,
 }
 
 impl Drop for Slot {
     fn drop(&mut self) {
         let mut o = self.open.lock().expect("connection counts");
+        if self.overflow {
+            o.overflow -= 1;
+            return;
+        }
         o.total -= 1;
         if let Some(n) = o.by_peer.get_mut(&self.peer) {
             *n -= 1;
@@ -178,9 +275,9 @@ pub async fn serve(
     on_accept: fn(&mut tokio::net::TcpStream),
 ) {
     let limit = raise_fd_limit();
-    let cap = (limit.saturating_sub(RESERVED_FDS) as usize).clamp(16, MAX_CONNECTIONS);
+    let cap = (limit.saturating_sub(RESERVED_FDS + OVERFLOW as u64) as usize).clamp(16, MAX_CONNECTIONS);
     tracing::debug!("HTTP: at most {cap} connections ({PER_PEER} per address); descriptor limit {limit}");
-    let open = Arc::new(Mutex::new(Open::default()));
+    let open = Arc::new(Mutex::new(Open { cap, ..Default::default() }));
     loop {
         let (mut stream, peer) = tokio::select! {
             _ = shutdown.cancelled() => break,
@@ -198,16 +295,28 @@ pub async fn serve(
         let slot = {
             let mut o = open.lock().expect("connection counts");
             let mine = o.by_peer.get(&key).copied().unwrap_or(0);
-            if mine >= PER_PEER {
-                stats.refused_peer.fetch_add(1, Ordering::Relaxed);
-                None
-            } else if o.total >= cap {
-                stats.refused_total.fetch_add(1, Ordering::Relaxed);
-                None
+            let full = if mine >= PER_PEER {
+                Some(&stats.refused_peer)
+            } else if o.total + o.ws_total >= cap {
+                Some(&stats.refused_total)
             } else {
-                o.total += 1;
-                *o.by_peer.entry(key).or_insert(0) += 1;
-                Some(ConnSlot(Arc::new(Slot { open: open.clone(), peer: key })))
+                None
+            };
+            match full {
+                None => {
+                    o.total += 1;
+                    *o.by_peer.entry(key).or_insert(0) += 1;
+                    Some(ConnSlot(Arc::new(Slot { open: open.clone(), peer: key, overflow: false })))
+                }
+                Some(_) if o.overflow < OVERFLOW => {
+                    o.overflow += 1;
+                    stats.overflow.fetch_add(1, Ordering::Relaxed);
+                    Some(ConnSlot(Arc::new(Slot { open: open.clone(), peer: key, overflow: true })))
+                }
+                Some(counter) => {
+                    counter.fetch_add(1, Ordering::Relaxed);
+                    None
+                }
             }
         };
         let Some(slot) = slot else {
@@ -217,10 +326,14 @@ pub async fn serve(
         stats.accepted.fetch_add(1, Ordering::Relaxed);
         on_accept(&mut stream);
         let held = slot.clone();
+        let probation = slot.0.overflow;
         let svc = tower::ServiceExt::map_request(app.clone(), move |mut req: axum::http::Request<_>| {
             req.extensions_mut().insert(ConnectInfo::<SocketAddr>(peer));
-            // A WebSocket takes it along when the connection is upgraded.
+            // A WebSocket trades it for its own when the connection is upgraded.
             req.extensions_mut().insert(held.clone());
+            if probation {
+                req.extensions_mut().insert(Overflow);
+            }
             req
         });
         let svc = hyper_util::service::TowerToHyperService::new(svc);
@@ -229,7 +342,8 @@ pub async fn serve(
             let _slot = slot;
             let conn = hyper::server::conn::http1::Builder::new()
                 .timer(hyper_util::rt::TokioTimer::new())
-                .header_read_timeout(HEADER_READ_TIMEOUT)
+                .header_read_timeout(if probation { OVERFLOW_HEADER_TIMEOUT } else { HEADER_READ_TIMEOUT })
+                .keep_alive(!probation)
                 .serve_connection(
                     hyper_util::rt::TokioIo::new(StallTimeout { inner: stream, stalled: None }),
                     svc,
@@ -248,5 +362,40 @@ pub async fn serve(
                 }
             }
         });
+    }
+}
+
+/// The layer in front of every route: a request on a connection taken beyond the caps passes
+/// only with an operator's token; a body must arrive within [`BODY_READ_TIMEOUT`] (it is read
+/// here, whole, within the body limit the layer outside sets).
+pub async fn gate(
+    axum::extract::State(tokens): axum::extract::State<Arc<super::auth::Tokens>>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    use axum::response::IntoResponse;
+    if req.extensions().get::<Overflow>().is_some() {
+        let role = req
+            .headers()
+            .get(axum::http::header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|h| h.strip_prefix("Bearer "))
+            .and_then(|t| tokens.check(t.trim()))
+            .map(|c| c.role);
+        if role.is_none_or(|r| r < super::auth::Role::Operator) {
+            return super::ApiError::Capacity(
+                "the station is at its connection limit: only an operator's request is served now".into(),
+            )
+            .into_response();
+        }
+    }
+    let (parts, body) = req.into_parts();
+    match tokio::time::timeout(BODY_READ_TIMEOUT, axum::body::to_bytes(body, usize::MAX)).await {
+        Ok(Ok(bytes)) => {
+            next.run(axum::extract::Request::from_parts(parts, axum::body::Body::from(bytes))).await
+        }
+        // Beyond the body limit (the layer outside words it) or a connection gone.
+        Ok(Err(_)) => axum::http::StatusCode::PAYLOAD_TOO_LARGE.into_response(),
+        Err(_) => super::ApiError::BodyTimeout { limit_s: BODY_READ_TIMEOUT.as_secs() }.into_response(),
     }
 }

@@ -41,9 +41,17 @@ const BEARER_PROTOCOL: &str = "bearer.";
 /// A client sends `{"type": "hold", "hold_s": 1}` while its drive (or hand-set winch line
 /// speed) button is held: each renews that motion by hand for `hold_s` (default 1, 0.1–10;
 /// operator). When a socket that sent one closes, its client's motion by hand ends at once.
+///
+/// `{"type": "estop"}` is the emergency stop on the open socket (operator), answered
+/// `{"type": "estop", "result": "done"}` or `{"type": "estop", "error": "…"}`: the console
+/// sends it beside `POST /estop`, so a stop needs no new connection.
+///
+/// A token has at most 32 WebSockets open; viewers' WebSockets and operators' have their own
+/// shares of the station's connections (503 `capacity` beyond them).
 #[utoipa::path(get, path = "/ws", tag = "status", params(WsQuery), security(()),
     responses((status = 101, description = "switching to the WebSocket protocol"),
-        (status = 401, body = super::ErrorBody), (status = 422, body = super::ErrorBody)))]
+        (status = 401, body = super::ErrorBody), (status = 422, body = super::ErrorBody),
+        (status = 503, body = super::ErrorBody)))]
 async fn upgrade(
     State(st): State<AppState>,
     super::error::ApiQuery(q): super::error::ApiQuery<WsQuery>,
@@ -58,13 +66,20 @@ async fn upgrade(
         Ok((ws, rate, protocol))
     });
     let (ws, (rate, who), protocol) = ws?;
+    // The socket's place is its token's and its role's, not its address's (every client is
+    // 127.0.0.1 behind a same-host proxy): viewers cannot take an operator's places.
+    let place = match slot {
+        Some(axum::Extension(s)) => {
+            Some(s.websocket(&who.name, who.role).map_err(|why| ApiError::Capacity(why).into_response())?)
+        }
+        None => None,
+    };
     let ws = match protocol {
         Some(p) => ws.protocols([p]),
         None => ws,
     };
-    // The connection's place in the server's caps stays taken while the socket lives.
     Ok(ws.on_upgrade(move |socket| async move {
-        let _slot = slot;
+        let _place = place;
         client(socket, st, rate, who).await
     }))
 }
@@ -98,6 +113,9 @@ enum ClientMessage {
         /// s, 0.1–10 (default 1).
         hold_s: Option<f64>,
     },
+    /// Emergency stop, as `POST /estop` (operator): on a socket already open, so it needs no
+    /// new connection when the station's connections are all taken.
+    Estop,
 }
 
 async fn client(socket: WebSocket, st: AppState, rate_hz: f64, who: super::auth::Caller) {
@@ -201,6 +219,21 @@ async fn stream(
                             }
                             Err(e) => out.push(json!({ "type": "error", "error": e.to_string() })),
                         }
+                    }
+                    Ok(ClientMessage::Estop) => {
+                        let r = match who.require(Role::Operator) {
+                            Ok(()) => super::control::through_core(st, crate::control::Operator::EmergencyStop).await,
+                            Err(e) => Err(e),
+                        };
+                        let outcome = match &r {
+                            Ok(_) => "accepted".to_owned(),
+                            Err(e) => format!("refused: {e}"),
+                        };
+                        super::control::audit(st, &who.name, "emergency_stop", "{\"via\":\"websocket\"}".into(), &outcome);
+                        out.push(match r {
+                            Ok(o) => json!({ "type": "estop", "result": o.result }),
+                            Err(e) => json!({ "type": "estop", "error": e.to_string() }),
+                        });
                     }
                     Err(e) => out.push(json!({ "type": "error", "error": format!("unknown message: {e}") })),
                 },
