@@ -344,3 +344,66 @@ mod edge {
         st.join().await;
     }
 }
+
+/// A JSON request with the operator's token.
+async fn json_call(
+    url: &str,
+    method: reqwest::Method,
+    path: &str,
+    token: &str,
+    body: serde_json::Value,
+) -> (u16, serde_json::Value) {
+    let r = reqwest::Client::new()
+        .request(method, format!("{url}/api/v1{path}"))
+        .bearer_auth(token)
+        .json(&body)
+        .timeout(Duration::from_secs(20))
+        .send()
+        .await
+        .unwrap();
+    (r.status().as_u16(), r.json().await.unwrap_or_default())
+}
+
+/// Finding 10: a mission that completes at once (an advance to where the robot already is)
+/// was answered 409 "the control task is not running", and the audit said refused, while the
+/// run was made and completed. The start answers what happened.
+#[tokio::test]
+async fn a_mission_that_completes_at_once_is_answered_as_started() {
+    use station::Station;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = test_config(dir.path().into());
+    const OP: &str = "at-once-operator-secret";
+    cfg.tokens = Some(format!("op:operator:{OP},harness:viewer:{HARNESS_SECRET}"));
+    let stop = tokio_util::sync::CancellationToken::new();
+    let st = Station::start(cfg, stop.clone()).await.unwrap();
+    let url = format!("http://{}", st.http_addr);
+    until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+    let m = serde_json::json!({"name": "here", "pipeline_id": st.planned_pipeline,
+        "steps": [{"kind": "advance", "to_m": 0.0, "speed_m_min": 5.0}]});
+    let (code, made) = json_call(&url, reqwest::Method::POST, "/missions", OP, m).await;
+    assert_eq!(code, 201, "{made}");
+    json_call(&url, reqwest::Method::POST, "/control/lease", OP, serde_json::json!({"reason": "test"})).await;
+    let (code, started) = json_call(
+        &url,
+        reqwest::Method::POST,
+        &format!("/missions/{}/start", made["id"]),
+        OP,
+        serde_json::json!(null),
+    )
+    .await;
+    assert_eq!(code, 200, "{started}");
+    let run = started["run_id"].as_i64().expect("a run id");
+    let (code, r) =
+        json_call(&url, reqwest::Method::GET, &format!("/runs/{run}"), OP, serde_json::json!(null)).await;
+    assert_eq!(code, 200, "{r}");
+    let audit = eventually(Duration::from_secs(5), "the start audited", || async {
+        let (_, a) = json_call(&url, reqwest::Method::GET, "/audit", OP, serde_json::json!(null)).await;
+        let found =
+            a.as_array().and_then(|rows| rows.iter().find(|r| r["action"] == "start_mission").cloned());
+        found.ok_or(a)
+    })
+    .await;
+    assert_eq!(audit["result"], "accepted", "{audit}");
+    stop.cancel();
+    st.join().await;
+}

@@ -45,6 +45,9 @@ pub struct ControlHandle {
     pub alarms: watch::Receiver<AlarmLog>,
     /// The run in progress (running or paused), if any.
     pub run: watch::Receiver<Option<RunId>>,
+    /// The last run started since the station started, kept after it ends (a mission that
+    /// completes at once starts and ends a run within one step).
+    pub started: watch::Receiver<Option<RunId>>,
     /// The loop's timing, for `/metrics`.
     pub stats: std::sync::Arc<LoopStats>,
     /// The winch link's counters (none without a winch).
@@ -153,7 +156,7 @@ impl ControlHandle {
         profile: domain::profile::Profile,
         wait: Duration,
     ) -> Result<RunId, OpOutcome> {
-        let mut run = self.run.clone();
+        let mut run = self.started.clone();
         run.mark_unchanged();
         let before = *run.borrow();
         let (tx, rx) = oneshot::channel();
@@ -216,6 +219,7 @@ pub fn start(
     let mut books = Books {
         rec,
         run,
+        last_started: None,
         recording_open: false,
         part: 0,
         last_summary_s: f64::NEG_INFINITY,
@@ -236,6 +240,7 @@ pub fn start(
         }
     }
     let (run_tx, run_rx) = watch::channel(books.run);
+    let (started_tx, started_rx) = watch::channel(None);
     let stats = std::sync::Arc::new(LoopStats::default());
     let loop_stats = stats.clone();
     let winch_stats = winch.as_ref().map(|w| w.stats.clone());
@@ -405,7 +410,7 @@ pub fn start(
                     if let Some(f) = io.carry_out(outs, &mut books, reply).await {
                         in_flight.push(f);
                     }
-                    publish(&core, &books, &snap_tx, &run_tx);
+                    publish(&core, &books, &snap_tx, &run_tx, &started_tx);
                     continue;
                 }
             };
@@ -422,7 +427,7 @@ pub fn start(
                     &ControlJson::from(&core.snapshot()),
                 );
             }
-            publish(&core, &books, &snap_tx, &run_tx);
+            publish(&core, &books, &snap_tx, &run_tx, &started_tx);
             if let Some((started, late)) = tick_started.take() {
                 loop_stats.tick(late, started.elapsed());
             }
@@ -461,7 +466,7 @@ pub fn start(
                     tracing::warn!("shutting down: the winch drive did not acknowledge LOCK");
                 }
             }
-            publish(&core, &books, &snap_tx, &run_tx);
+            publish(&core, &books, &snap_tx, &run_tx, &started_tx);
             if let Some(closing) = books.close_recording(clock) {
                 books.closing.push(closing);
             }
@@ -483,7 +488,7 @@ pub fn start(
             () = beating => {}
         }
     };
-    (ControlHandle { snapshot, ops, alarms, run: run_rx, stats, winch_stats }, task)
+    (ControlHandle { snapshot, ops, alarms, run: run_rx, started: started_rx, stats, winch_stats }, task)
 }
 
 fn publish(
@@ -491,9 +496,11 @@ fn publish(
     books: &Books,
     snap_tx: &watch::Sender<Snapshot>,
     run_tx: &watch::Sender<Option<RunId>>,
+    started_tx: &watch::Sender<Option<RunId>>,
 ) {
     snap_tx.send_replace(core.snapshot());
     run_tx.send_if_modified(|r| std::mem::replace(r, books.run) != books.run);
+    started_tx.send_if_modified(|r| std::mem::replace(r, books.last_started) != books.last_started);
 }
 
 /// The next winch reading, or never without a winch.

@@ -35,6 +35,8 @@ pub(super) struct Books {
     pub(super) rec: Recording,
     /// The run in progress (running or paused).
     pub(super) run: Option<RunId>,
+    /// The last run started by this station (kept after it ends).
+    pub(super) last_started: Option<RunId>,
     /// An MCAP file of the run is open.
     pub(super) recording_open: bool,
     /// The next part number of the run's recording (files rotate and resume in parts).
@@ -208,6 +210,7 @@ impl Books {
             let id = self.rec.next_run;
             self.rec.next_run = RunId(id.0 + 1);
             self.run = Some(id);
+            self.last_started = Some(id);
             self.part = 0;
             self.rec.store.record(Record::RunStarted {
                 id,
