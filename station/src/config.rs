@@ -89,8 +89,8 @@ pub struct Config {
     /// Sustained API requests per second per client (the emergency stop is never limited).
     #[arg(long, env = "STATION_HTTP_RATE", default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub http_rate: u32,
-    /// Telemetry rate of the embedded simulator, Hz.
-    #[arg(long, env = "STATION_SIM_TELEMETRY_HZ", default_value_t = 50.0)]
+    /// Telemetry rate of the embedded simulator, Hz (1–100, the robot's `telemetry_rate_hz`).
+    #[arg(long, env = "STATION_SIM_TELEMETRY_HZ", default_value_t = 50.0, value_parser = parse_telemetry_hz)]
     pub sim_telemetry_hz: f64,
     /// A run's recording goes on in a new file (`run-N.1.mcap`, …) beyond this size, bytes.
     #[arg(long, env = "STATION_RECORDING_ROTATE_BYTES", default_value_t = 256 * 1024 * 1024,
@@ -181,7 +181,20 @@ impl Config {
             cmd = with_file_defaults(cmd, &path)?;
         }
         let matches = cmd.try_get_matches_from(args)?;
-        Ok(Config::from_arg_matches(&matches)?)
+        let mut c = Config::from_arg_matches(&matches)?;
+        // A flag (or the environment) beats the file, for the robot too: `--link` given over a
+        // file's `sim = true` runs with the link, `--sim` over a file's `link` with the
+        // simulator (the file's values are the flags' defaults).
+        use clap::parser::ValueSource::{CommandLine, DefaultValue, EnvVariable};
+        let given = |id: &str| matches!(matches.value_source(id), Some(CommandLine | EnvVariable));
+        let from_file = |id: &str| matches!(matches.value_source(id), Some(DefaultValue));
+        if given("link") && from_file("sim") {
+            c.sim = false;
+        }
+        if given("sim") && c.sim && from_file("link") {
+            c.link = None;
+        }
+        Ok(c)
     }
 
     /// The keys a configuration file may hold.
@@ -234,16 +247,63 @@ fn with_file_defaults(mut cmd: clap::Command, path: &Path) -> Result<clap::Comma
                 _ => None,
             }
         };
+        // Types exact: what the flag takes, no more (`sim = [true, false]` is no boolean).
+        let want = kind_of(&key);
+        let fits = |v: &toml::Value| match want {
+            Kind::Bool => v.is_bool(),
+            Kind::Integer => v.is_integer(),
+            Kind::Number => v.is_integer() || v.is_float(),
+            Kind::Text | Kind::List => v.is_str(),
+        };
         let values: Vec<String> = match &value {
-            toml::Value::Array(items) => items
+            toml::Value::Array(items) if want == Kind::List => items
                 .iter()
-                .map(|v| scalar(v).ok_or_else(|| bad("a list of strings or numbers")))
+                .map(|v| scalar(v).filter(|_| fits(v)).ok_or_else(|| bad("a list of strings")))
                 .collect::<Result<_, _>>()?,
-            v => vec![scalar(v).ok_or_else(|| bad("a string, a number, a boolean or a list of them"))?],
+            v if fits(v) => vec![scalar(v).ok_or_else(|| bad(want.expected()))?],
+            _ => return Err(bad(want.expected())),
         };
         cmd = cmd.mut_arg(key.as_str(), |a| a.default_values(values));
     }
     Ok(cmd)
+}
+
+/// What a key of the file must hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Bool,
+    Integer,
+    Number,
+    Text,
+    List,
+}
+
+impl Kind {
+    fn expected(self) -> &'static str {
+        match self {
+            Kind::Bool => "expected true or false",
+            Kind::Integer => "expected a whole number",
+            Kind::Number => "expected a number",
+            Kind::Text => "expected a string",
+            Kind::List => "expected a list of strings (or one string)",
+        }
+    }
+}
+
+/// The kind of each key, from the flag it stands for.
+fn kind_of(key: &str) -> Kind {
+    match key {
+        "sim" => Kind::Bool,
+        "heartbeat_ms" | "link_timeout_ms" | "http_rate" | "recording_rotate_bytes" => Kind::Integer,
+        "speedup" | "sim_telemetry_hz" | "mqtt_state_hz" => Kind::Number,
+        "cors_origins" => Kind::List,
+        _ => Kind::Text,
+    }
+}
+
+fn parse_telemetry_hz(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("rate {s:?} is not a number"))?;
+    if (1.0..=100.0).contains(&v) { Ok(v) } else { Err(format!("must be within 1..=100 Hz, got {v}")) }
 }
 
 fn parse_station_id(s: &str) -> Result<String, String> {
@@ -450,5 +510,56 @@ mqtt_prefix = "utility"
         let c = load(&path, &[]).unwrap();
         assert_eq!(c.data_dir, PathBuf::from("/var/lib/station"));
         assert!(!c.sim && c.link.is_some());
+    }
+
+    /// Issue 24, finding 9: `sim_telemetry_hz` took NaN, −50, 0, inf and 1e9; arrays passed
+    /// for scalar keys (`sim = [true, false]` started the simulator); a number for a string.
+    #[test]
+    fn every_value_is_range_checked_and_its_type_exact() {
+        for v in ["nan", "-50", "0", "inf", "1e9", "100.5"] {
+            let flag = format!("--sim-telemetry-hz={v}");
+            let e = Config::load_from(["station", "--sim", flag.as_str()]).unwrap_err().to_string();
+            assert!(e.contains("--sim-telemetry-hz") && e.contains("1..=100"), "{v}: {e}");
+            let (_dir, path) = write(&format!("sim = true\nsim_telemetry_hz = {v}\n"));
+            let e = load(&path, &[]).unwrap_err().to_string();
+            assert!(e.contains("--sim-telemetry-hz") && e.contains("1..=100"), "file {v}: {e}");
+        }
+        let c = Config::load_from(["station", "--sim", "--sim-telemetry-hz", "100"]).unwrap();
+        assert_eq!(c.sim_telemetry_hz, 100.0);
+        for (text, key, says) in [
+            ("sim = [true, false]\n", "sim", "true or false"),
+            ("sim = \"yes\"\n", "sim", "true or false"),
+            ("sim = true\nspeedup = [2.0, 3.0]\n", "speedup", "a number"),
+            ("sim = true\nspeedup = \"fast\"\n", "speedup", "a number"),
+            ("sim = true\nheartbeat_ms = 150.5\n", "heartbeat_ms", "a whole number"),
+            ("sim = true\ndata_dir = 7\n", "data_dir", "a string"),
+            ("sim = true\ndata_dir = [\"a\", \"b\"]\n", "data_dir", "a string"),
+            ("sim = true\ncors_origins = [1, 2]\n", "cors_origins", "a list of strings"),
+        ] {
+            let (_dir, path) = write(text);
+            let e = load(&path, &[]).unwrap_err().to_string();
+            assert!(e.contains(&format!("key `{key}`")) && e.contains(says), "{text:?}: {e}");
+        }
+        // One string for a list is a list of one.
+        let (_dir, path) = write("sim = true\ncors_origins = \"https://scada.example\"\n");
+        assert_eq!(load(&path, &[]).unwrap().cors_origins, ["https://scada.example"]);
+    }
+
+    /// Issue 24, finding 9: `sim` and `link` in the file could not be overridden by flags,
+    /// though a flag beats the file.
+    #[test]
+    fn a_flag_beats_the_files_choice_of_robot() {
+        let (_dir, path) = write("sim = true\n");
+        let c = load(&path, &["--link", "tcp:10.0.0.2:7000"]).unwrap();
+        assert!(!c.sim, "--link over the file's sim");
+        assert_eq!(c.link, Some("tcp:10.0.0.2:7000".parse().unwrap()));
+        let (_dir, path) = write("link = \"tcp:10.0.0.2:7000\"\n");
+        let c = load(&path, &["--sim"]).unwrap();
+        assert!(c.sim && c.link.is_none(), "--sim over the file's link");
+        // Without a flag, the file's choice stands; both as flags is still refused at start.
+        let c = load(&path, &[]).unwrap();
+        assert!(!c.sim && c.link.is_some());
+        let c = Config::load_from(["station", "--sim", "--link", "tcp:10.0.0.2:7000"]).unwrap();
+        assert!(c.sim && c.link.is_some());
     }
 }

@@ -110,6 +110,42 @@ impl Vital {
 impl Station {
     /// Bind the HTTP listener and start every task. They stop when `shutdown` is cancelled.
     pub async fn start(config: Config, shutdown: CancellationToken) -> anyhow::Result<Station> {
+        // The whole configuration is checked before anything is made (the data directory, the
+        // database, the operator token): a bad one changes nothing on disk and prints no token.
+        if config.sim == config.link.is_some() {
+            anyhow::bail!("give exactly one of --sim or --link");
+        }
+        if config.sim_profile.is_some() && !config.sim {
+            anyhow::bail!("--sim-profile is the embedded simulator's: give it with --sim");
+        }
+        let load = |p: &Option<std::path::PathBuf>| -> anyhow::Result<Profile> {
+            Ok(match p {
+                Some(path) => Profile::load(path)?,
+                None => Profile::level(),
+            })
+        };
+        let planned = load(&config.profile)?;
+        let sim_truth = match &config.sim_profile {
+            Some(_) => load(&config.sim_profile)?,
+            None => planned.clone(),
+        };
+        let mission_steps = match &config.mission {
+            Some(path) => {
+                let text =
+                    std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+                // The API's vocabulary and the API's limits: nothing out of range reaches the robot.
+                let steps: Vec<http::ApiStep> =
+                    serde_json::from_str(&text).with_context(|| format!("--mission {}", path.display()))?;
+                let steps = http::validate_steps(&steps, planned.length_m())
+                    .map_err(|e| anyhow::anyhow!("--mission {}: {e}", path.display()))?;
+                Some(steps)
+            }
+            None => None,
+        };
+        let tokens = match &config.tokens_spec()? {
+            Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
+            None => http::auth::Tokens::default(),
+        };
         std::fs::create_dir_all(&config.data_dir)
             .with_context(|| format!("creating data directory {}", config.data_dir.display()))?;
         // The embedded simulator runs on a virtual clock that waits for whoever is late (the
@@ -135,26 +171,12 @@ impl Station {
             }
         });
 
-        let load = |p: &Option<std::path::PathBuf>| -> anyhow::Result<Profile> {
-            Ok(match p {
-                Some(path) => Profile::load(path)?,
-                None => Profile::level(),
-            })
-        };
-        let planned = load(&config.profile)?;
         // What can be wrong on the command line is found before the robot is touched: the
         // tokens, the HTTP port (a busy one fails here, not after the link's handshake).
         let listener = tokio::net::TcpListener::bind(config.http)
             .await
             .with_context(|| format!("binding HTTP on {}", config.http))?;
         let http_addr = listener.local_addr()?;
-        if config.sim_profile.is_some() && !config.sim {
-            anyhow::bail!("--sim-profile is the embedded simulator's: give it with --sim");
-        }
-        let tokens = match &config.tokens_spec()? {
-            Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
-            None => http::auth::Tokens::default(),
-        };
         let mut sim_token = None;
         let tokens = std::sync::Arc::new(if tokens.is_empty() && config.sim {
             let mut t = tokens;
@@ -175,17 +197,8 @@ impl Station {
         let epoch_ms = timeline.epoch_ms;
         let recorder = recording.recorder.clone();
         let planned_pipeline = seed_pipeline(&store, &planned, epoch_ms).await?;
-        let boot_mission = match (&config.mission, &recording.resumed) {
-            (Some(path), None) => {
-                let text =
-                    std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-                // The API's vocabulary and the API's limits: nothing out of range reaches the robot.
-                let steps: Vec<http::ApiStep> =
-                    serde_json::from_str(&text).with_context(|| format!("--mission {}", path.display()))?;
-                let steps = http::validate_steps(&steps, planned.length_m())
-                    .map_err(|e| anyhow::anyhow!("--mission {}: {e}", path.display()))?;
-                Some(steps)
-            }
+        let boot_mission = match (mission_steps, &recording.resumed) {
+            (Some(steps), None) => Some(steps),
             (Some(_), Some((id, _))) => {
                 tracing::warn!("not starting --mission: run {id} was interrupted and waits to be resumed");
                 None
@@ -196,10 +209,7 @@ impl Station {
             match (&config.link, config.sim) {
                 (Some(addr), false) => (Box::new(addr.clone()), None, None, config.winch.clone()),
                 (None, true) => {
-                    let truth = match &config.sim_profile {
-                        Some(_) => load(&config.sim_profile)?,
-                        None => planned.clone(),
-                    };
+                    let truth = sim_truth;
                     let fw = sim::FirmwareConfig {
                         telemetry_rate_hz: config.sim_telemetry_hz,
                         ..Default::default()

@@ -94,6 +94,13 @@ async fn main() -> anyhow::Result<()> {
 /// environment), every value parsed; prints what is wrong, naming the key.
 fn config_command(args: &[std::ffi::OsString]) -> anyhow::Result<()> {
     let usage = "usage: station config check FILE";
+    if args.iter().skip(2).any(|a| a == "--help" || a == "-h") {
+        station::logging::say(&format!(
+            "{usage}\n\nReads FILE as `station --config FILE` would (with the environment), checks every \
+             value with its flag's rule and prints `FILE: ok`, or what is wrong naming the key (exit 1)."
+        ));
+        return Ok(());
+    }
     match (args.get(2).and_then(|a| a.to_str()), args.get(3)) {
         (Some("check"), Some(file)) if args.len() == 4 => {
             let name = file.to_string_lossy();

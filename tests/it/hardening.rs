@@ -407,3 +407,32 @@ async fn a_mission_that_completes_at_once_is_answered_as_started() {
     stop.cancel();
     st.join().await;
 }
+
+/// Finding 9: the operator token was made and printed before a configuration error (a bad
+/// `--mission`); `station config check --help` took `--help` for a file name.
+#[tokio::test]
+async fn a_bad_configuration_makes_nothing_and_config_check_has_help() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let mission = dir.path().join("mission.json");
+    std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 9000.0, "speed_m_min": 5}]"#).unwrap();
+    let out = tokio::process::Command::new(bin("station"))
+        .args(["--sim", "--http", "127.0.0.1:0", "--data-dir", data.to_str().unwrap()])
+        .args(["--mission", mission.to_str().unwrap()])
+        .output()
+        .await
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(!out.status.success(), "refused: {stdout} {stderr}");
+    assert!(stderr.contains("steps[0].to_m"), "the error names the field: {stderr}");
+    assert!(!stdout.contains("operator token"), "no token printed: {stdout}");
+    assert!(!data.exists(), "nothing made: {:?}", std::fs::read_dir(&data).map(|d| d.count()));
+    let out = tokio::process::Command::new(bin("station"))
+        .args(["config", "check", "--help"])
+        .output()
+        .await
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{out:?}");
+    assert!(stdout.starts_with("usage: station config check FILE"), "{stdout}");
+}
