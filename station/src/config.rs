@@ -103,8 +103,8 @@ pub struct Config {
     /// there; default: SQLite in DATA_DIR/station.db. (Recordings stay in DATA_DIR.)
     #[arg(long, env = "STATION_DATABASE_URL", hide_env_values = true)]
     pub database_url: Option<String>,
-    /// This station's id: tags its rows in a fleet database and names its MQTT topics
-    /// (1–64 of a–z, 0–9, `-`, `_`).
+    /// This station's id: tags its rows in a fleet database and names its MQTT topics and its
+    /// archive directory (1–63 of a–z, 0–9 and `-`).
     #[arg(long, env = "STATION_ID", default_value = "station", value_parser = parse_station_id)]
     pub station_id: String,
     /// A SCADA's MQTT broker (mqtt://HOST:PORT): the station publishes its state, alarms and
@@ -307,9 +307,7 @@ fn parse_telemetry_hz(s: &str) -> Result<f64, String> {
 }
 
 fn parse_station_id(s: &str) -> Result<String, String> {
-    let ok = (1..=64).contains(&s.len())
-        && s.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
-    if ok { Ok(s.to_owned()) } else { Err(format!("station id {s:?}: 1 to 64 of a-z, 0-9, '-', '_'")) }
+    crate::ids::check_station_id(s).map(|()| s.to_owned())
 }
 
 fn parse_topic_level(s: &str) -> Result<String, String> {

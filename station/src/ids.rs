@@ -76,6 +76,20 @@ impl RunState {
     }
 }
 
+/// A station id's rule, wherever one is taken (the configuration and its flag, the database it
+/// opens, `station sync`, the fleet database): 1 to 63 of `a`–`z`, `0`–`9` and `-`. It names
+/// a directory of the archive and MQTT topics, so nothing else: no `/`, no `..`, no `_`.
+pub fn check_station_id(s: &str) -> Result<(), String> {
+    let ok = (1..=63).contains(&s.len())
+        && s.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        let shown: String = s.chars().take(80).flat_map(char::escape_default).collect();
+        Err(format!("station id \"{shown}\": 1 to 63 of a-z, 0-9 and '-'"))
+    }
+}
+
 /// Where a recording file stands, as stored in `recordings.state`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, sqlx::Type, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -87,6 +101,9 @@ pub enum RecordingState {
     Closed,
     /// Left open by a station that died, rewritten at the next start.
     Repaired,
+    /// Found unreadable by `station sync` (its summary or a CRC wrong, messages missing): in
+    /// the fleet database only, its copy in the archive named `….damaged`.
+    Damaged,
 }
 
 /// A text enum through sqlx's `Any` driver (the store runs on SQLite or PostgreSQL): the

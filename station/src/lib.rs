@@ -146,6 +146,13 @@ impl Station {
             Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
             None => http::auth::Tokens::default(),
         };
+        if config.database_url.is_some() && config.station_id == store::DEFAULT_STATION {
+            anyhow::bail!(
+                "--database-url: a shared database needs this station's own --station-id (station_id in its \
+                 configuration); the default `{}` is every packaged station's, and their runs would merge",
+                store::DEFAULT_STATION
+            );
+        }
         std::fs::create_dir_all(&config.data_dir)
             .with_context(|| format!("creating data directory {}", config.data_dir.display()))?;
         // The embedded simulator runs on a virtual clock that waits for whoever is late (the
@@ -192,7 +199,7 @@ impl Station {
         });
         // The records first: the link's handshake arms the robot's watchdog, and from then on
         // the control loop must be there to send heartbeats.
-        let recording = open_records(&config, clock, &tracker).await?;
+        let recording = open_records(&config, clock, &tracker, &shutdown).await?;
         let (store, timeline) = (recording.store.clone(), recording.timeline);
         let epoch_ms = timeline.epoch_ms;
         let recorder = recording.recorder.clone();
@@ -439,6 +446,7 @@ async fn open_records(
     config: &Config,
     clock: Clock,
     tracker: &TaskTracker,
+    shutdown: &CancellationToken,
 ) -> anyhow::Result<control_task::Recording> {
     let (store, writer) = match &config.database_url {
         None => {
@@ -455,6 +463,9 @@ async fn open_records(
     tracker.spawn(async move {
         let _ = writer.await;
     });
+    if config.database_url.is_some() {
+        hold_lease(&store, &config.data_dir, tracker, shutdown).await?;
+    }
     let timeline = ids::Timeline::starting_now(clock);
     let epoch_ms = timeline.epoch_ms;
     let interrupted = store.recover(epoch_ms).await?;
@@ -503,6 +514,50 @@ async fn open_records(
         next_run,
         resumed,
     })
+}
+
+/// A lease not renewed for this long is free for another station, ms.
+const LEASE_TTL_MS: i64 = 30_000;
+
+/// Take the lease on the station id in a shared database (refused, naming the holder, while
+/// another live station has it), renew it every 10 s, give it back at a clean stop. The
+/// holder is this host and data directory: the same station restarted takes it back at once.
+async fn hold_lease(
+    store: &store::Store,
+    data_dir: &std::path::Path,
+    tracker: &TaskTracker,
+    shutdown: &CancellationToken,
+) -> anyhow::Result<()> {
+    let now_ms = || {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64)
+    };
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map_or_else(|_| "?".into(), |h| h.trim().to_owned());
+    let dir = std::fs::canonicalize(data_dir).unwrap_or_else(|_| data_dir.to_owned());
+    let holder = format!("{host}:{}", dir.display());
+    store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await?;
+    tracing::info!("lease on station id {} taken ({holder})", store.station_id());
+    let (store, stop) = (store.clone(), shutdown.clone());
+    tracker.spawn(async move {
+        loop {
+            tokio::select! {
+                _ = stop.cancelled() => break,
+                _ = tokio::time::sleep(Duration::from_secs(10)) => {}
+            }
+            match store.renew_lease(&holder, now_ms()).await {
+                Ok(true) => {}
+                Ok(false) => tracing::error!(
+                    "the lease on station id {} was taken by another station while this one could not renew it",
+                    store.station_id()
+                ),
+                Err(e) => tracing::warn!("the lease on station id {} not renewed: {e}", store.station_id()),
+            }
+        }
+        if let Err(e) = store.release_lease(&holder).await {
+            tracing::warn!("the lease on station id {} not given back: {e}", store.station_id());
+        }
+    });
+    Ok(())
 }
 
 /// Run the station until `shutdown` is cancelled.

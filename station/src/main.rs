@@ -191,7 +191,7 @@ async fn sync_command(args: &[std::ffi::OsString]) -> i32 {
             Ok(report) => {
                 println!("synced station {id}: {report}");
                 // A run that cannot be copied is not done: a timer running this sees it.
-                Ok(if report.skipped.is_empty() { 0 } else { 1 })
+                Ok(if report.skipped.is_empty() && report.damaged.is_empty() { 0 } else { 1 })
             }
             Err(e) => {
                 eprintln!("error: sync stopped: {e}; run it again to go on");

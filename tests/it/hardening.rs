@@ -436,3 +436,262 @@ async fn a_bad_configuration_makes_nothing_and_config_check_has_help() {
     assert!(out.status.success(), "{out:?}");
     assert!(stdout.starts_with("usage: station config check FILE"), "{stdout}");
 }
+
+mod sync {
+    use super::*;
+
+    /// A fresh PostgreSQL database (the README's test command starts the server and gives its
+    /// URL in `STATION_TEST_POSTGRES_URL`).
+    pub async fn fleet_db(tag: &str) -> String {
+        let admin = std::env::var("STATION_TEST_POSTGRES_URL")
+            .expect("STATION_TEST_POSTGRES_URL (scripts/test sets it)");
+        let nanos =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
+        let name = format!("station_h24_{tag}_{}_{nanos}", std::process::id());
+        let mut c = <sqlx::PgConnection as sqlx::Connection>::connect(&admin).await.unwrap();
+        sqlx::raw_sql(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}"))).execute(&mut c).await.unwrap();
+        format!("{}/{name}", admin.rsplit_once('/').unwrap().0)
+    }
+
+    /// One mission run to completion by a real station in --sim, as `crew-9`.
+    async fn one_finished_run(data: &std::path::Path) {
+        let mission = data.parent().unwrap().join("mission.json");
+        std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 1.0, "speed_m_min": 5}]"#).unwrap();
+        let args =
+            ["--sim", "--speedup", "10", "--station-id", "crew-9", "--mission", mission.to_str().unwrap()];
+        let (mut p, url) = station(&args, data).await;
+        until(&url, Duration::from_secs(60), "the run completed", |s| {
+            s["control"]["mission"]["state"] == "completed"
+        })
+        .await;
+        let _ =
+            std::process::Command::new("kill").arg("-TERM").arg(p.child.id().unwrap().to_string()).status();
+        let exit =
+            tokio::time::timeout(Duration::from_secs(20), p.child.wait()).await.expect("stopped in 20 s");
+        assert!(exit.unwrap().success());
+    }
+
+    /// A copy of a data directory (the database and the recordings).
+    fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+        std::fs::create_dir_all(to.join("recordings")).unwrap();
+        for f in ["station.db", "station.db-wal", "station.db-shm"] {
+            if from.join(f).exists() {
+                std::fs::copy(from.join(f), to.join(f)).unwrap();
+            }
+        }
+        for e in std::fs::read_dir(from.join("recordings")).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), to.join("recordings").join(e.file_name())).unwrap();
+        }
+    }
+
+    /// `station sync`: its exit code and what it printed.
+    async fn run_sync(to: &str, archive: &std::path::Path, data: &std::path::Path) -> (i32, String) {
+        let out = tokio::process::Command::new(bin("station"))
+            .args([
+                "sync",
+                "--to",
+                to,
+                "--archive",
+                archive.to_str().unwrap(),
+                "--data-dir",
+                data.to_str().unwrap(),
+            ])
+            .output()
+            .await
+            .unwrap();
+        let text =
+            format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        (out.status.code().unwrap_or(-1), text)
+    }
+
+    async fn sql(data: &std::path::Path, q: &str) {
+        let url = format!("sqlite://{}?mode=rw", data.join("station.db").display());
+        let pool = sqlx::SqlitePool::connect(&url).await.unwrap();
+        sqlx::raw_sql(sqlx::AssertSqlSafe(q.to_owned())).execute(&pool).await.unwrap();
+        pool.close().await;
+    }
+
+    /// Every file under `dir`, recursively.
+    fn files(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+        let mut out = Vec::new();
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                let p = e.path();
+                if p.is_dir() { out.extend(files(&p)) } else { out.push(p) }
+            }
+        }
+        out
+    }
+
+    /// Findings 3 and 4: sync wrote outside the archive for a station id `../../escape_rel`,
+    /// archived a recording that is a symlink to /etc/passwd and a row naming /etc/shadow, and
+    /// archived bit-flipped, truncated and garbage MCAP files as good with exit 0. Now each is
+    /// refused or recorded `damaged`, named, and the sync exits 1.
+    #[tokio::test]
+    async fn sync_reads_only_the_recordings_folder_writes_only_the_archive_and_checks_every_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("good");
+        one_finished_run(&good).await;
+        let mcap = files(&good.join("recordings"))
+            .into_iter()
+            .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+            .expect("a recording");
+        let name = mcap.file_name().unwrap().to_owned();
+
+        // The good one, as a control: archived, exit 0.
+        let archive = dir.path().join("archive");
+        let (code, said) = run_sync(&fleet_db("good").await, &archive, &good).await;
+        assert_eq!(code, 0, "{said}");
+        assert!(archive.join("crew-9").join(&name).exists(), "{said}");
+
+        // A copy of the good data directory, its rows naming its own recordings folder.
+        let case = async |tag: &str| {
+            let d = dir.path().join(tag);
+            copy_dir(&good, &d);
+            sql(
+                &d,
+                &format!(
+                    "UPDATE recordings SET path = replace(path, '{}', '{}')",
+                    good.display(),
+                    d.display()
+                ),
+            )
+            .await;
+            d
+        };
+        // A station id that climbs out of the archive.
+        let escape = case("escape").await;
+        sql(&escape, "UPDATE runs SET station_id = '../../escape_rel'; UPDATE recordings SET station_id = '../../escape_rel'; \
+                      UPDATE events SET station_id = '../../escape_rel'; UPDATE telemetry_1hz SET station_id = '../../escape_rel'; \
+                      UPDATE audit SET station_id = '../../escape_rel'; UPDATE missions SET station_id = '../../escape_rel'; \
+                      UPDATE pipelines SET station_id = '../../escape_rel'").await;
+        let arch = dir.path().join("a-escape").join("archive");
+        let (code, said) = run_sync(&fleet_db("escape").await, &arch, &escape).await;
+        assert_ne!(code, 0, "{said}");
+        assert!(said.contains("1 to 63 of a-z, 0-9 and '-'"), "{said}");
+        let outside: Vec<_> = files(&dir.path().join("a-escape")).into_iter().collect();
+        assert!(outside.is_empty(), "nothing written: {outside:?}");
+        assert!(!dir.path().join("escape_rel").exists());
+
+        // A recording that is a symbolic link to /etc/passwd.
+        let link = case("link").await;
+        std::fs::remove_file(link.join("recordings").join(&name)).unwrap();
+        std::os::unix::fs::symlink("/etc/passwd", link.join("recordings").join(&name)).unwrap();
+        let arch = dir.path().join("a-link");
+        let (code, said) = run_sync(&fleet_db("link").await, &arch, &link).await;
+        assert_eq!(code, 1, "{said}");
+        assert!(said.contains("is a symbolic link; not archived"), "{said}");
+        assert!(files(&arch).is_empty(), "nothing archived: {:?}", files(&arch));
+
+        // A row that names /etc/shadow.
+        let shadow = case("shadow").await;
+        sql(&shadow, "UPDATE recordings SET path = '/etc/shadow'").await;
+        let arch = dir.path().join("a-shadow");
+        let (code, said) = run_sync(&fleet_db("shadow").await, &arch, &shadow).await;
+        assert_eq!(code, 1, "{said}");
+        assert!(said.contains("/etc/shadow is outside the recordings folder"), "{said}");
+        assert!(files(&arch).is_empty(), "nothing archived: {:?}", files(&arch));
+
+        // Damaged files: a flipped bit, a truncated file, 8 bytes of garbage.
+        let bytes = std::fs::read(&mcap).unwrap();
+        let mut flipped = bytes.clone();
+        let at = flipped.len() / 3;
+        flipped[at] ^= 0x10;
+        for (tag, damaged) in [
+            ("flip", flipped),
+            ("cut", bytes[..bytes.len() * 2 / 3].to_vec()),
+            ("junk", b"garbage!".to_vec()),
+        ] {
+            let d = case(tag).await;
+            std::fs::write(d.join("recordings").join(&name), &damaged).unwrap();
+            let arch = dir.path().join(format!("a-{tag}"));
+            let url = fleet_db(tag).await;
+            let (code, said) = run_sync(&url, &arch, &d).await;
+            assert_eq!(code, 1, "{tag}: {said}");
+            assert!(said.contains("damaged: run 1:"), "{tag}: {said}");
+            let mut kept = name.clone();
+            kept.push(".damaged");
+            assert!(!arch.join("crew-9").join(&name).exists(), "{tag}: not archived as good");
+            assert!(arch.join("crew-9").join(&kept).exists(), "{tag}: kept as damaged");
+            let pool = sqlx::PgPool::connect(&url).await.unwrap();
+            let state: String =
+                sqlx::query_scalar("SELECT state FROM recordings WHERE station_id = 'crew-9'")
+                    .fetch_one(&pool)
+                    .await
+                    .unwrap();
+            assert_eq!(state, "damaged", "{tag}");
+            pool.close().await;
+        }
+    }
+}
+
+mod fleet {
+    use super::*;
+    use station::Station;
+    use tokio_util::sync::CancellationToken;
+
+    fn config(data: &std::path::Path, db: &str, id: &str) -> station::Config {
+        let mut cfg = test_config(data.to_owned());
+        cfg.database_url = Some(db.to_owned());
+        cfg.station_id = id.to_owned();
+        cfg
+    }
+
+    /// Finding 5: two live stations with one id merged into one fleet database (the second's
+    /// run row dropped, its history rows in the other's run); the packaged default id was
+    /// taken with `--database-url`; a newer station's migration stopped every older one.
+    #[tokio::test]
+    async fn one_live_station_per_id_no_default_id_and_an_older_station_runs_on_a_newer_schema() {
+        let db = super::sync::fleet_db("lease").await;
+        let dir = tempfile::tempdir().unwrap();
+        // The default id on a shared database: refused before anything is made.
+        let e = Station::start(config(&dir.path().join("d0"), &db, "station"), CancellationToken::new())
+            .await
+            .err()
+            .expect("the default id refused")
+            .to_string();
+        assert!(e.contains("own --station-id") && e.contains("`station`"), "{e}");
+        assert!(!dir.path().join("d0").exists(), "nothing made");
+
+        // The first crew-7 takes the lease; a second, elsewhere, is refused naming it.
+        let stop_a = CancellationToken::new();
+        let a = Station::start(config(&dir.path().join("a"), &db, "crew-7"), stop_a.clone()).await.unwrap();
+        let e = Station::start(config(&dir.path().join("b"), &db, "crew-7"), CancellationToken::new())
+            .await
+            .err()
+            .expect("a second live crew-7 refused")
+            .to_string();
+        let a_dir = std::fs::canonicalize(dir.path().join("a")).unwrap();
+        assert!(e.contains("station id `crew-7` is in use by another live station"), "{e}");
+        assert!(e.contains(&a_dir.display().to_string()), "names the holder: {e}");
+        // Another id beside it is fine; once the first stops, its id is free.
+        let stop_c = CancellationToken::new();
+        let c = Station::start(config(&dir.path().join("c"), &db, "crew-8"), stop_c.clone()).await.unwrap();
+        stop_c.cancel();
+        c.join().await;
+        stop_a.cancel();
+        a.join().await;
+        let stop_b = CancellationToken::new();
+        let b = Station::start(config(&dir.path().join("b"), &db, "crew-7"), stop_b.clone()).await.unwrap();
+        stop_b.cancel();
+        b.join().await;
+
+        // A newer station migrated the database further: this one still starts.
+        let pool = sqlx::PgPool::connect(&db).await.unwrap();
+        sqlx::query(
+            "INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) \
+             VALUES (9999, 'from a newer station', true, '\\x00', 1)",
+        )
+        .execute(&pool)
+        .await
+        .unwrap();
+        pool.close().await;
+        let stop = CancellationToken::new();
+        let s = Station::start(config(&dir.path().join("a"), &db, "crew-7"), stop.clone())
+            .await
+            .expect("an older station on a newer schema starts");
+        stop.cancel();
+        s.join().await;
+    }
+}

@@ -15,6 +15,7 @@ const APPLIED: &[(&str, &str)] = &[
     ("0005_history_power_and_tools.sql", "8c86d4025fb608fcc2e9fea01c659dd408cf50d906d19744807c2b96aa31b066"),
     ("0006_recording_losses.sql", "19c523b1e10876ad55d07ecbbacc816bb3997b569bd4e1d147c9a5bbce43b390"),
     ("0007_station_id.sql", "9a01fd0fc5cfb3311a886ebd12948b505b758c6177dfd68126a483daa6e85b82"),
+    ("0008_damaged_and_leases.sql", "06541a0a3ed6daea773307d1e3c54f288250c8c58604bbaf2659b825dd25ad5c"),
 ];
 
 /// The same for PostgreSQL's migrations (migrations/postgres/, in step with the above).
@@ -26,6 +27,7 @@ const PG_APPLIED: &[(&str, &str)] = &[
     ("0005_history_power_and_tools.sql", "b105e24018e5783ce869e101988c709c6630bfd976084a948b475bd445907d5b"),
     ("0006_recording_losses.sql", "f097c1f6ebd836bed9b27ab92fd9e3052991931c114d70d6baf714377a36e18c"),
     ("0007_station_id.sql", "248b838b9d4ec0a4c3450d09d6e00963948bb2fd36d19030a83e7bcdd5ee2a51"),
+    ("0008_damaged_and_leases.sql", "33d6e7fbf3d351ae8d90e632814a95885fbcd25270cb99c336f2bf2584064075"),
 ];
 
 #[test]
@@ -74,7 +76,10 @@ async fn migrations_apply_to_an_empty_database_and_from_every_earlier_one() {
         let (s, _) = Store::open(&dir.path().join("fresh.db")).await.unwrap();
         tables(&s.pool).await
     };
-    assert_eq!(want, ["audit", "events", "missions", "pipelines", "recordings", "runs", "telemetry_1hz"]);
+    assert_eq!(
+        want,
+        ["audit", "events", "missions", "pipelines", "recordings", "runs", "station_leases", "telemetry_1hz"]
+    );
     for upto in 1..all {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(format!("at-{upto}.db"));

@@ -46,8 +46,8 @@ pub enum Backend {
 }
 
 /// The tables every station's rows are in, parents first.
-pub const TABLES: [&str; 7] =
-    ["pipelines", "missions", "runs", "events", "audit", "telemetry_1hz", "recordings"];
+pub const TABLES: [&str; 8] =
+    ["pipelines", "missions", "runs", "events", "audit", "telemetry_1hz", "recordings", "station_leases"];
 
 /// Store errors.
 #[derive(Debug, thiserror::Error)]
@@ -64,6 +64,22 @@ pub enum StoreError {
     /// Writes fail for now (the records are kept and written when they can be).
     #[error("the database cannot be written now: {0}")]
     Write(String),
+    /// Another live station holds the lease on this station id in a shared database.
+    #[error(
+        "station id `{station}` is in use by another live station ({holder}, renewed {age_s:.0} s ago): give this \
+         station its own --station-id, or stop the other"
+    )]
+    LeaseHeld {
+        /// The id.
+        station: String,
+        /// Who holds it (host and data directory).
+        holder: String,
+        /// Since its last renewal, s.
+        age_s: f64,
+    },
+    /// A station id that breaks the rule ([`crate::ids::check_station_id`]).
+    #[error("{0}")]
+    BadStationId(String),
     /// A station's file opened with another station's id.
     #[error(
         "{path} holds the records of station {}, not of --station-id `{given}`: give that id, or another data directory",
@@ -354,6 +370,7 @@ impl Store {
         url: &str,
         station_id: &str,
     ) -> Result<(Store, tokio::task::JoinHandle<()>), StoreError> {
+        crate::ids::check_station_id(station_id).map_err(StoreError::BadStationId)?;
         sqlx::any::install_default_drivers();
         let backend = if url.starts_with("sqlite:") {
             Backend::Sqlite
@@ -385,15 +402,91 @@ impl Store {
             })
             .connect(url)
             .await?;
-        match backend {
-            Backend::Sqlite => MIGRATOR.run(&pool).await?,
-            Backend::Postgres => PG_MIGRATOR.run(&pool).await?,
+        // A database a newer station migrated further is still this one's: migrations are
+        // additive (a column or a table more, a CHECK that allows more), so an older station
+        // runs against it, saying so, rather than refusing to start.
+        let (known, migrator) = match backend {
+            Backend::Sqlite => (
+                &MIGRATOR,
+                sqlx::migrate::Migrator { ignore_missing: true, ..sqlx::migrate!("../migrations") },
+            ),
+            Backend::Postgres => (
+                &PG_MIGRATOR,
+                sqlx::migrate::Migrator { ignore_missing: true, ..sqlx::migrate!("../migrations/postgres") },
+            ),
+        };
+        migrator.run(&pool).await?;
+        let ours = known.iter().map(|m| m.version).max().unwrap_or(0);
+        let theirs: Option<i64> =
+            sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations WHERE success")
+                .fetch_one(&pool)
+                .await
+                .unwrap_or(None);
+        if let Some(v) = theirs.filter(|v| *v > ours) {
+            tracing::warn!(
+                "the database's schema is at migration {v}, a newer station's; this station knows up to {ours} \
+                 and runs with it (migrations only add)"
+            );
         }
         let (writer, rx) = mpsc::channel(QUEUE);
         let health = writer::Health::default();
         let station: std::sync::Arc<str> = station_id.into();
         let task = tokio::spawn(writer::write_loop(pool.clone(), station.clone(), rx, health.clone()));
         Ok((Store { pool, backend, station_id: station, writer, health }, task))
+    }
+
+    /// Take the lease on this store's station id for `holder` (`now_ms`: UNIX ms of the wall
+    /// clock, which every station shares): granted when nobody holds it, when `holder` does
+    /// (the same station restarted), or when its holder has not renewed it for `ttl_ms`.
+    pub async fn take_lease(&self, holder: &str, now_ms: i64, ttl_ms: i64) -> Result<(), StoreError> {
+        let taken = sqlx::query(
+            "INSERT INTO station_leases (station_id, holder, taken_at_ms, renewed_at_ms) VALUES ($1, $2, $3, $3) \
+             ON CONFLICT (station_id) DO UPDATE SET holder = excluded.holder, taken_at_ms = excluded.taken_at_ms, \
+             renewed_at_ms = excluded.renewed_at_ms \
+             WHERE station_leases.holder = excluded.holder OR station_leases.renewed_at_ms < $4",
+        )
+        .bind(self.station_id())
+        .bind(holder)
+        .bind(now_ms)
+        .bind(now_ms - ttl_ms)
+        .execute(&self.pool)
+        .await?
+        .rows_affected();
+        if taken == 1 {
+            return Ok(());
+        }
+        let row = sqlx::query("SELECT holder, renewed_at_ms FROM station_leases WHERE station_id = $1")
+            .bind(self.station_id())
+            .fetch_one(&self.pool)
+            .await?;
+        let (other, at): (String, i64) = (row.get(0), row.get(1));
+        Err(StoreError::LeaseHeld {
+            station: self.station_id().into(),
+            holder: other,
+            age_s: (now_ms - at) as f64 / 1e3,
+        })
+    }
+
+    /// Renew the lease `holder` holds; false if it holds it no more (another took it).
+    pub async fn renew_lease(&self, holder: &str, now_ms: i64) -> Result<bool, StoreError> {
+        Ok(sqlx::query("UPDATE station_leases SET renewed_at_ms = $1 WHERE station_id = $2 AND holder = $3")
+            .bind(now_ms)
+            .bind(self.station_id())
+            .bind(holder)
+            .execute(&self.pool)
+            .await?
+            .rows_affected()
+            == 1)
+    }
+
+    /// Give the lease back (a clean stop).
+    pub async fn release_lease(&self, holder: &str) -> Result<(), StoreError> {
+        sqlx::query("DELETE FROM station_leases WHERE station_id = $1 AND holder = $2")
+            .bind(self.station_id())
+            .bind(holder)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
     }
 
     /// Whose rows this store reads and writes.

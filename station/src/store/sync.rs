@@ -31,8 +31,11 @@ pub struct SyncReport {
     pub bytes_copied: u64,
     /// Finished runs left for a later sync: a recording still being finished.
     pub runs_deferred: u64,
-    /// Runs that cannot be copied, and why (a recording file missing).
+    /// Runs that cannot be copied, and why (a recording file missing, a file refused: a
+    /// symbolic link, not a regular file, a path outside the recordings folder).
     pub skipped: Vec<String>,
+    /// Recordings found damaged (copied as `….damaged`, recorded `damaged`), and why.
+    pub damaged: Vec<String>,
 }
 
 impl std::fmt::Display for SyncReport {
@@ -52,6 +55,9 @@ impl std::fmt::Display for SyncReport {
         }
         for why in &self.skipped {
             write!(f, "; not copied: {why}")?;
+        }
+        for why in &self.damaged {
+            write!(f, "; damaged: {why}")?;
         }
         Ok(())
     }
@@ -109,6 +115,8 @@ async fn sync_runs(
     done: &mut SyncReport,
 ) -> Result<(), String> {
     let station = local.station_id().to_owned();
+    // The id names a directory of the archive: nothing but the rule's characters.
+    crate::ids::check_station_id(&station).map_err(|e| format!("the field database's runs: {e}"))?;
     if fleet.station_id() != station {
         return Err(format!("the fleet store is {}'s, the runs are {station}'s", fleet.station_id()));
     }
@@ -146,37 +154,49 @@ async fn sync_runs(
             done.runs_deferred += 1;
             continue;
         }
-        // Where the station keeps its recordings first (a stored path may be relative to the
-        // station's working directory), else the path as stored.
-        let sources: Vec<PathBuf> = recordings
-            .iter()
-            .map(|rec| {
-                let stored = PathBuf::from(&rec.path);
-                match stored.file_name() {
-                    Some(name) if recordings_dir.join(name).exists() => recordings_dir.join(name),
-                    _ => stored,
+        // Only regular files directly in the station's recordings folder are read (never a
+        // symbolic link, nor a path the database names elsewhere), each checked whole (its
+        // summary, its CRCs, its messages against the row) before it is copied.
+        let mut opened = Vec::new();
+        let mut refused = None;
+        for rec in &recordings {
+            match open_recording(recordings_dir, &rec.path) {
+                Ok(f) => opened.push(f),
+                Err(why) => {
+                    refused = Some(format!("run {}: its recording {why}", run.id));
+                    break;
                 }
-            })
-            .collect();
-        if let Some((rec, _)) = recordings.iter().zip(&sources).find(|(_, src)| !src.exists()) {
-            done.skipped.push(format!("run {}: its recording {} is missing", run.id, rec.path));
+            }
+        }
+        if let Some(why) = refused {
+            done.skipped.push(why);
             continue;
         }
         let mut archived = Vec::new();
-        for (rec, src) in recordings.iter().zip(&sources) {
+        for (rec, (src, file)) in recordings.iter().zip(opened) {
             let name = src.file_name().ok_or_else(|| format!("recording {} has no file name", rec.path))?;
-            let dest = dir.join(name);
-            let (copied, bytes) = archive_file(src, &dest)
+            let mut dest = dir.join(name);
+            let bytes = read_whole(file).await.map_err(|e| format!("reading {}: {e}", src.display()))?;
+            let verdict = verify(&bytes, rec.messages);
+            let mut state = rec.state;
+            if let Err(why) = &verdict {
+                let mut d = dest.into_os_string();
+                d.push(".damaged");
+                dest = PathBuf::from(d);
+                state = crate::ids::RecordingState::Damaged;
+                done.damaged.push(format!("run {}: {}: {why}", run.id, src.display()));
+            }
+            let (copied, n) = archive_bytes(bytes, &dest)
                 .await
                 .map_err(|e| format!("archiving {} to {}: {e}", src.display(), dest.display()))?;
             if copied {
                 done.files_copied += 1;
-                done.bytes_copied += bytes;
+                done.bytes_copied += n;
             } else {
                 done.files_present += 1;
             }
             on(Progress::FileArchived { run_id: run.id, path: &dest });
-            archived.push((rec, dest));
+            archived.push((rec, dest, state));
         }
         // The rows, all or none.
         let fleet_err = |e: sqlx::Error| format!("the fleet database: {e}");
@@ -264,7 +284,7 @@ async fn sync_runs(
             upsert_summary(&mut tx, &station, s).await.map_err(fleet_err)?;
         }
         rows += (events.len() + audit.len() + history.len()) as u64;
-        for (rec, dest) in &archived {
+        for (rec, dest, state) in &archived {
             sqlx::query(
                 "INSERT INTO recordings (station_id, id, run_id, path, started_at_ms, ended_at_ms, bytes, state, \
                  messages, lost_messages) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10) \
@@ -277,7 +297,7 @@ async fn sync_runs(
             .bind(rec.started_at_ms)
             .bind(rec.ended_at_ms)
             .bind(rec.bytes)
-            .bind(rec.state)
+            .bind(*state)
             .bind(rec.messages)
             .bind(rec.lost_messages)
             .execute(&mut *tx)
@@ -324,13 +344,89 @@ async fn id_rows<T: for<'r> sqlx::FromRow<'r, sqlx::any::AnyRow>>(
         .map_err(|e| format!("the field database: {e}"))
 }
 
-/// Copy `src` to `dest` whole (a `.part` file, synced, renamed); `(false, 0)` when `dest` is
-/// already there with the same size and contents.
-async fn archive_file(src: &Path, dest: &Path) -> std::io::Result<(bool, u64)> {
-    let (src, dest) = (src.to_owned(), dest.to_owned());
+/// A recording the database names, as sync may read it: the file of that name directly in
+/// `recordings_dir`, a regular file, opened without following a symbolic link. A stored path
+/// that names another folder (one that exists), or climbs with `..`, is refused, as is a link
+/// or anything but a regular file: the message names the file and why.
+fn open_recording(recordings_dir: &Path, stored: &str) -> Result<(PathBuf, std::fs::File), String> {
+    use std::os::unix::fs::OpenOptionsExt;
+    let path = Path::new(stored);
+    if path.components().any(|c| matches!(c, std::path::Component::ParentDir)) {
+        return Err(format!("{stored} climbs out of its folder (`..`); not archived"));
+    }
+    let name = path.file_name().ok_or_else(|| format!("{stored} has no file name; not archived"))?;
+    let dir = std::fs::canonicalize(recordings_dir)
+        .map_err(|e| format!("{stored}: the recordings folder {}: {e}", recordings_dir.display()))?;
+    if path.is_absolute()
+        && let Some(parent) = path.parent()
+        && let Ok(parent) = std::fs::canonicalize(parent)
+        && parent != dir
+    {
+        return Err(format!(
+            "{stored} is outside the recordings folder {}; not archived",
+            recordings_dir.display()
+        ));
+    }
+    let src = dir.join(name);
+    let file = match std::fs::OpenOptions::new().read(true).custom_flags(libc::O_NOFOLLOW).open(&src) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(format!("{stored} is missing")),
+        Err(e) if e.raw_os_error() == Some(libc::ELOOP) => {
+            return Err(format!("{} is a symbolic link; not archived", src.display()));
+        }
+        Err(e) => return Err(format!("{}: {e}", src.display())),
+    };
+    let meta = file.metadata().map_err(|e| format!("{}: {e}", src.display()))?;
+    if !meta.is_file() {
+        return Err(format!("{} is not a regular file; not archived", src.display()));
+    }
+    Ok((src, file))
+}
+
+async fn read_whole(mut file: std::fs::File) -> std::io::Result<Vec<u8>> {
     tokio::task::spawn_blocking(move || {
-        let len = std::fs::metadata(&src)?.len();
-        if std::fs::metadata(&dest).is_ok_and(|m| m.len() == len) && same_contents(&src, &dest)? {
+        let mut bytes = Vec::new();
+        std::io::Read::read_to_end(&mut file, &mut bytes)?;
+        Ok(bytes)
+    })
+    .await
+    .map_err(std::io::Error::other)?
+}
+
+/// A recording checked whole: its summary read, every chunk's CRC, every message decoded, and
+/// their count against the summary's and the row's (`expected`). Returns the count.
+pub fn verify(bytes: &[u8], expected: Option<i64>) -> Result<u64, String> {
+    let summary = mcap::Summary::read(bytes)
+        .map_err(|e| format!("its summary cannot be read ({e})"))?
+        .ok_or("it has no summary (never finished)")?;
+    let options = enumset::EnumSet::only(mcap::read::Options::ValidateChunkCrcs);
+    let mut n = 0u64;
+    for m in mcap::MessageStream::new_with_options(bytes, options)
+        .map_err(|e| format!("it cannot be read ({e})"))?
+    {
+        m.map_err(|e| format!("message {} cannot be read ({e})", n + 1))?;
+        n += 1;
+    }
+    if let Some(stats) = &summary.stats
+        && stats.message_count != n
+    {
+        return Err(format!("it holds {n} messages; its summary says {}", stats.message_count));
+    }
+    if let Some(e) = expected
+        && u64::try_from(e).ok() != Some(n)
+    {
+        return Err(format!("it holds {n} messages; the station recorded {e}"));
+    }
+    Ok(n)
+}
+
+/// Write `bytes` to `dest` whole (a `.part` file, synced, renamed); `(false, 0)` when `dest`
+/// is already there with the same contents.
+async fn archive_bytes(bytes: Vec<u8>, dest: &Path) -> std::io::Result<(bool, u64)> {
+    let dest = dest.to_owned();
+    tokio::task::spawn_blocking(move || {
+        let len = bytes.len() as u64;
+        if std::fs::metadata(&dest).is_ok_and(|m| m.len() == len) && same_contents(&bytes, &dest)? {
             return Ok((false, 0));
         }
         let parent = dest.parent().expect("an archive directory");
@@ -338,25 +434,22 @@ async fn archive_file(src: &Path, dest: &Path) -> std::io::Result<(bool, u64)> {
         let mut part = dest.clone().into_os_string();
         part.push(".part");
         let part = PathBuf::from(part);
-        let bytes = std::fs::copy(&src, &part)?;
-        let f = std::fs::OpenOptions::new().write(true).open(&part)?;
+        let mut f = std::fs::File::create(&part)?;
+        std::io::Write::write_all(&mut f, &bytes)?;
         f.sync_all()?;
         drop(f);
         std::fs::rename(&part, &dest)?;
         // The rename itself, on the directory.
         std::fs::File::open(parent)?.sync_all()?;
-        Ok((true, bytes))
+        Ok((true, len))
     })
     .await
     .map_err(std::io::Error::other)?
 }
 
-fn same_contents(a: &Path, b: &Path) -> std::io::Result<bool> {
+fn same_contents(a: &[u8], b: &Path) -> std::io::Result<bool> {
     use sha2::Digest;
-    let hash = |p: &Path| -> std::io::Result<Vec<u8>> {
-        let mut h = sha2::Sha256::new();
-        std::io::copy(&mut std::fs::File::open(p)?, &mut h)?;
-        Ok(h.finalize().to_vec())
-    };
-    Ok(hash(a)? == hash(b)?)
+    let mut h = sha2::Sha256::new();
+    std::io::copy(&mut std::fs::File::open(b)?, &mut h)?;
+    Ok(sha2::Sha256::digest(a).to_vec() == h.finalize().to_vec())
 }
