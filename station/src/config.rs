@@ -228,6 +228,7 @@ fn with_file_defaults(mut cmd: clap::Command, path: &Path) -> Result<clap::Comma
         std::fs::read_to_string(path).map_err(|error| ConfigError::Read { path: path.into(), error })?;
     let table: toml::Table =
         text.parse().map_err(|error| ConfigError::Toml { path: path.into(), error: Box::new(error) })?;
+    refuse_readable_secrets(path, &table)?;
     let known = Config::file_keys();
     for (key, value) in table {
         if !known.contains(&key) {
@@ -266,6 +267,51 @@ fn with_file_defaults(mut cmd: clap::Command, path: &Path) -> Result<clap::Comma
         cmd = cmd.mut_arg(key.as_str(), |a| a.default_values(values));
     }
     Ok(cmd)
+}
+
+/// Whether a file's mode lets every user read it.
+fn world_readable(path: &Path) -> bool {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::metadata(path).is_ok_and(|m| m.permissions().mode() & 0o004 != 0)
+}
+
+/// A URL with a password in it (`scheme://user:password@host…`).
+fn has_password(url: &str) -> bool {
+    url.split_once("://")
+        .and_then(|(_, rest)| rest.split(['/', '?']).next())
+        .and_then(|auth| auth.rsplit_once('@'))
+        .is_some_and(|(userinfo, _)| userinfo.contains(':'))
+}
+
+/// A configuration file that every user may read holds no secret: inline tokens, a password in
+/// `database_url` or `mqtt`. (The packaged file is a 0644 conffile: secrets go to the tokens
+/// credential, a 0600 file, or the environment.)
+fn refuse_readable_secrets(path: &Path, table: &toml::Table) -> Result<(), ConfigError> {
+    if !world_readable(path) {
+        return Ok(());
+    }
+    let secret = |key: &str| match table.get(key) {
+        Some(toml::Value::String(v)) if key == "tokens" => !v.trim().is_empty(),
+        Some(toml::Value::String(v)) => has_password(v),
+        _ => false,
+    };
+    for key in ["tokens", "database_url", "mqtt"] {
+        if secret(key) {
+            return Err(ConfigError::BadValue {
+                path: path.into(),
+                key: key.into(),
+                expected: format!(
+                    "holds a secret, and every user may read this file: {} (or chmod 600 the file)",
+                    if key == "tokens" {
+                        "put the tokens in tokens_file (mode 0600) or the service's `tokens` credential"
+                    } else {
+                        "give the password in the environment (STATION_DATABASE_URL, STATION_MQTT) or a file of mode 0600"
+                    }
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// What a key of the file must hold.
@@ -339,6 +385,12 @@ impl Config {
             (Some(_), Some(_)) => anyhow::bail!("give --tokens or --tokens-file, not both"),
             (Some(t), None) => Ok(Some(t.clone())),
             (None, Some(path)) => {
+                if world_readable(path) {
+                    anyhow::bail!(
+                        "--tokens-file {}: every user may read it; chmod 600 it (or give it as the service's `tokens` credential)",
+                        path.display()
+                    );
+                }
                 let text = std::fs::read_to_string(path)
                     .map_err(|e| anyhow::anyhow!("--tokens-file {}: {e}", path.display()))?;
                 let entries: Vec<&str> =
@@ -392,9 +444,11 @@ mqtt_prefix = "utility"
 "#;
 
     fn write(text: &str) -> (tempfile::TempDir, PathBuf) {
+        use std::os::unix::fs::PermissionsExt;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("station.toml");
         std::fs::write(&path, text).unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
         (dir, path)
     }
 
@@ -481,6 +535,8 @@ mqtt_prefix = "utility"
             "# the crew\nops:operator:0123456789abcdef0123\n\nview:viewer:fedcba9876543210fedc\n",
         )
         .unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&tokens, std::fs::Permissions::from_mode(0o600)).unwrap();
         let c = Config::load_from(["station", "--sim", "--tokens-file", tokens.to_str().unwrap()]).unwrap();
         assert_eq!(
             c.tokens_spec().unwrap().as_deref(),
@@ -559,5 +615,44 @@ mqtt_prefix = "utility"
         assert!(!c.sim && c.link.is_some());
         let c = Config::load_from(["station", "--sim", "--link", "tcp:10.0.0.2:7000"]).unwrap();
         assert!(c.sim && c.link.is_some());
+    }
+
+    /// Issue 24, finding 8: inline tokens and a password in `database_url` in a 0644 file
+    /// passed without a word; a bad token entry echoed its secret.
+    #[test]
+    fn secrets_in_a_file_everyone_reads_are_refused_and_never_echoed() {
+        use std::os::unix::fs::PermissionsExt;
+        for (text, key) in [
+            ("sim = true\ntokens = \"ops:operator:0123456789abcdef0123\"\n", "tokens"),
+            ("sim = true\ndatabase_url = \"postgres://fleet:hunter2secret@db/fleet\"\n", "database_url"),
+            ("sim = true\nmqtt = \"mqtt://scada:hunter2secret@broker:1883\"\n", "mqtt"),
+        ] {
+            let (_dir, path) = write(text);
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+            let e = load(&path, &[]).unwrap_err().to_string();
+            assert!(e.contains(&format!("key `{key}`")) && e.contains("every user may read"), "{e}");
+            assert!(!e.contains("hunter2secret") && !e.contains("0123456789abcdef0123"), "{e}");
+            // At 0600 it is the owner's business.
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+            assert!(load(&path, &[]).is_ok(), "{text}");
+        }
+        // A password-less URL is no secret.
+        let (_dir, path) = write("sim = true\ndatabase_url = \"postgres://station@fleet/fleet\"\n");
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+        assert!(load(&path, &[]).is_ok());
+        // A tokens file everyone reads.
+        let dir = tempfile::tempdir().unwrap();
+        let tokens = dir.path().join("tokens");
+        std::fs::write(&tokens, "ops:operator:0123456789abcdef0123\n").unwrap();
+        std::fs::set_permissions(&tokens, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let c = Config::load_from(["station", "--sim", "--tokens-file", tokens.to_str().unwrap()]).unwrap();
+        let e = c.tokens_spec().unwrap_err().to_string();
+        assert!(e.contains("every user may read it") && !e.contains("0123456789abcdef0123"), "{e}");
+        // Bad entries are named by place and name, never by their secret.
+        for spec in ["0123456789abcdef0123", "ops:0123456789abcdef0123:operator", "ops:0123456789abcdef0123"]
+        {
+            let Err(e) = crate::http::auth::Tokens::parse(spec) else { panic!("{spec} taken") };
+            assert!(!e.contains("0123456789abcdef0123") && e.contains("token entry 1"), "{spec}: {e}");
+        }
     }
 }

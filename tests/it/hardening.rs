@@ -695,3 +695,90 @@ mod fleet {
         s.join().await;
     }
 }
+
+mod packaging {
+    use super::*;
+
+    fn repo() -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_owned()
+    }
+
+    /// Finding 8: `systemd-analyze security` rated the packaged unit 8.0 EXPOSED. At most
+    /// 2.5 now (the serial devices allowed by DeviceAllow).
+    #[test]
+    fn the_packaged_unit_is_rated_at_most_2_5_by_systemd_analyze() {
+        let out = std::process::Command::new("systemd-analyze")
+            .args(["security", "--offline=true", "--no-pager"])
+            .arg(repo().join("packaging/station.service"))
+            .output()
+            .expect("systemd-analyze (Debian's systemd; the README's test command installs it)");
+        let text = String::from_utf8_lossy(&out.stdout);
+        let level: f64 = text
+            .lines()
+            .find_map(|l| l.split_once("Overall exposure level for station.service: "))
+            .and_then(|(_, rest)| rest.split_whitespace().next()?.parse().ok())
+            .unwrap_or_else(|| {
+                panic!("no exposure level in: {text} {}", String::from_utf8_lossy(&out.stderr))
+            });
+        eprintln!("systemd-analyze security --offline=true station.service: {level}");
+        assert!(level <= 2.5, "exposure {level}: {text}");
+        let unit = std::fs::read_to_string(repo().join("packaging/station.service")).unwrap();
+        for line in
+            ["DevicePolicy=closed", "DeviceAllow=char-ttyUSB rw", "LoadCredential=tokens:/etc/station/tokens"]
+        {
+            assert!(unit.lines().any(|l| l == line), "{line}");
+        }
+    }
+
+    /// Finding 8: the packaged instruction (/etc/station/tokens, 0600 root) could not be read
+    /// by the DynamicUser service, and there were no maintainer scripts. The postinst makes the
+    /// tokens credential; the unit hands it over; the packaged configuration passes `config
+    /// check` with it and holds no secret.
+    #[tokio::test]
+    async fn the_postinst_makes_the_tokens_credential_and_the_packaged_configuration_checks() {
+        use std::os::unix::fs::PermissionsExt;
+        let root = tempfile::tempdir().unwrap();
+        let postinst = repo().join("packaging/debian/postinst");
+        let run = || {
+            std::process::Command::new("sh")
+                .arg(&postinst)
+                .arg("configure")
+                .env("DPKG_ROOT", root.path())
+                .output()
+                .unwrap()
+        };
+        let first = run();
+        assert!(first.status.success(), "{first:?}");
+        let tokens = root.path().join("etc/station/tokens");
+        let mode = std::fs::metadata(&tokens).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{mode:o}");
+        let text = std::fs::read_to_string(&tokens).unwrap();
+        // Run again (an upgrade): the tokens are kept.
+        assert!(run().status.success());
+        assert_eq!(std::fs::read_to_string(&tokens).unwrap(), text);
+        for script in ["postinst", "prerm", "postrm"] {
+            let p = repo().join("packaging/debian").join(script);
+            assert!(std::fs::metadata(&p).unwrap().permissions().mode() & 0o111 != 0, "{script} executable");
+            let n = std::process::Command::new("sh").arg("-n").arg(&p).status().unwrap();
+            assert!(n.success(), "{script} parses");
+        }
+        // The packaged configuration, as the service runs it (the credential in the environment).
+        let conf = repo().join("packaging/station.toml");
+        let out = tokio::process::Command::new(bin("station"))
+            .args(["config", "check"])
+            .arg(&conf)
+            .env("STATION_TOKENS_FILE", &tokens)
+            .output()
+            .await
+            .unwrap();
+        let said = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && said.ends_with(": ok\n"),
+            "{said} {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let secret = text.lines().find_map(|l| l.strip_prefix("operator:operator:")).unwrap();
+        assert_eq!(secret.len(), 48);
+        assert!(!said.contains(secret));
+    }
+}

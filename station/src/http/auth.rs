@@ -62,12 +62,17 @@ impl Tokens {
     /// From `name:role:secret` entries separated by commas (e.g. `STATION_TOKENS`).
     pub fn parse(spec: &str) -> Result<Tokens, String> {
         let mut out = Vec::new();
-        for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        // A message never shows a secret: an entry is named by its place, or by its name once
+        // it has the shape of one.
+        for (n, item) in spec.split(',').map(str::trim).filter(|s| !s.is_empty()).enumerate() {
             let mut parts = item.splitn(3, ':');
             let (Some(name), Some(role), Some(secret)) = (parts.next(), parts.next(), parts.next()) else {
+                return Err(format!("token entry {}: expected name:role:secret", n + 1));
+            };
+            let Ok(role) = role.parse::<Role>() else {
                 return Err(format!(
-                    "token entry {:?}: expected name:role:secret",
-                    item.split(':').next().unwrap_or("")
+                    "token entry {} ({name:?}): the role is not one of viewer, operator, admin (expected name:role:secret)",
+                    n + 1
                 ));
             };
             if secret.len() < 16 {
@@ -82,7 +87,7 @@ impl Tokens {
             if out.iter().any(|e: &Entry| e.hash == h) {
                 return Err(format!("token {name:?}: its secret is another token's too"));
             }
-            out.push(Entry { name: name.to_owned(), role: role.parse()?, hash: h });
+            out.push(Entry { name: name.to_owned(), role, hash: h });
         }
         Ok(Tokens(out))
     }
