@@ -524,12 +524,11 @@ mod sync {
         out
     }
 
-    /// Findings 3 and 4: sync wrote outside the archive for a station id `../../escape_rel`,
-    /// archived a recording that is a symlink to /etc/passwd and a row naming /etc/shadow, and
-    /// archived bit-flipped, truncated and garbage MCAP files as good with exit 0. Now each is
-    /// refused or recorded `damaged`, named, and the sync exits 1.
+    /// Finding 3: sync wrote outside the archive for a station id `../../escape_rel`, and
+    /// archived a recording that is a symlink to /etc/passwd and a row naming /etc/shadow. Now
+    /// each is refused, named, and the sync exits non-zero.
     #[tokio::test]
-    async fn sync_reads_only_the_recordings_folder_writes_only_the_archive_and_checks_every_file() {
+    async fn sync_reads_only_the_recordings_folder_and_writes_only_the_archive() {
         let dir = tempfile::tempdir().unwrap();
         let good = dir.path().join("good");
         one_finished_run(&good).await;
@@ -592,7 +591,37 @@ mod sync {
         assert_eq!(code, 1, "{said}");
         assert!(said.contains("/etc/shadow is outside the recordings folder"), "{said}");
         assert!(files(&arch).is_empty(), "nothing archived: {:?}", files(&arch));
+    }
 
+    /// Finding 4: bit-flipped, truncated and 8-byte garbage MCAP files were archived as good
+    /// with exit 0, the fleet rows saying `closed`. Now each is checked before it is copied: kept
+    /// as `….damaged`, recorded `damaged`, named, exit 1.
+    #[tokio::test]
+    async fn sync_checks_every_file_before_it_copies_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("good");
+        one_finished_run(&good).await;
+        let mcap = files(&good.join("recordings"))
+            .into_iter()
+            .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+            .expect("a recording");
+        let name = mcap.file_name().unwrap().to_owned();
+
+        // A copy of the good data directory, its rows naming its own recordings folder.
+        let case = async |tag: &str| {
+            let d = dir.path().join(tag);
+            copy_dir(&good, &d);
+            sql(
+                &d,
+                &format!(
+                    "UPDATE recordings SET path = replace(path, '{}', '{}')",
+                    good.display(),
+                    d.display()
+                ),
+            )
+            .await;
+            d
+        };
         // Damaged files: a flipped bit, a truncated file, 8 bytes of garbage.
         let bytes = std::fs::read(&mcap).unwrap();
         let mut flipped = bytes.clone();
