@@ -107,10 +107,18 @@ pub struct Config {
     /// archive directory (1–63 of a–z, 0–9 and `-`).
     #[arg(long, env = "STATION_ID", default_value = "station", value_parser = parse_station_id)]
     pub station_id: String,
-    /// A SCADA's MQTT broker (mqtt://HOST:PORT): the station publishes its state, alarms and
-    /// events there, and accepts nothing from it (the bridge subscribes to nothing).
-    #[arg(long, env = "STATION_MQTT")]
+    /// A SCADA's MQTT broker (mqtt://[USER@]HOST:PORT, or mqtts:// for TLS): the station
+    /// publishes its state, alarms and events there, and accepts nothing from it (the bridge
+    /// subscribes to nothing). The password in --mqtt-password-file (or in the URL, never shown).
+    #[arg(long, env = "STATION_MQTT", hide_env_values = true)]
     pub mqtt: Option<crate::mqtt::MqttAddr>,
+    /// A file holding the MQTT user's password (its first line; mode 0600).
+    #[arg(long, env = "STATION_MQTT_PASSWORD_FILE")]
+    pub mqtt_password_file: Option<PathBuf>,
+    /// The CA certificates (PEM) an mqtts:// broker's certificate must chain to (default: the
+    /// system's roots).
+    #[arg(long, env = "STATION_MQTT_CA_FILE")]
+    pub mqtt_ca_file: Option<PathBuf>,
     /// `state` messages per second on MQTT (0.1–10).
     #[arg(long, env = "STATION_MQTT_STATE_HZ", default_value_t = 1.0, value_parser = parse_state_hz)]
     pub mqtt_state_hz: f64,
@@ -401,6 +409,49 @@ impl Config {
         }
     }
 
+    /// The MQTT password (`--mqtt-password-file`'s first line, else the URL's) and the TLS CA
+    /// (`--mqtt-ca-file`), checked: a password file every user may read is refused.
+    pub fn mqtt_secrets(&self) -> anyhow::Result<(Option<String>, Option<Vec<u8>>)> {
+        let Some(addr) = &self.mqtt else {
+            if self.mqtt_password_file.is_some() || self.mqtt_ca_file.is_some() {
+                anyhow::bail!("--mqtt-password-file and --mqtt-ca-file are for --mqtt: give the broker too");
+            }
+            return Ok((None, None));
+        };
+        let password = match &self.mqtt_password_file {
+            Some(path) => {
+                if world_readable(path) {
+                    anyhow::bail!(
+                        "--mqtt-password-file {}: every user may read it; chmod 600 it",
+                        path.display()
+                    );
+                }
+                if addr.username.is_none() {
+                    anyhow::bail!("--mqtt-password-file: give the user in --mqtt (mqtt://USER@HOST:PORT)");
+                }
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| anyhow::anyhow!("--mqtt-password-file {}: {e}", path.display()))?;
+                Some(text.lines().next().unwrap_or("").to_owned())
+            }
+            None => addr.password().map(str::to_owned),
+        };
+        let ca = match &self.mqtt_ca_file {
+            Some(_) if !addr.tls => {
+                anyhow::bail!("--mqtt-ca-file is for a TLS broker: give --mqtt mqtts://…")
+            }
+            Some(path) => {
+                let pem = std::fs::read(path)
+                    .map_err(|e| anyhow::anyhow!("--mqtt-ca-file {}: {e}", path.display()))?;
+                if !pem.windows(27).any(|w| w == b"-----BEGIN CERTIFICATE-----") {
+                    anyhow::bail!("--mqtt-ca-file {}: no PEM certificate in it", path.display());
+                }
+                Some(pem)
+            }
+            None => None,
+        };
+        Ok((password, ca))
+    }
+
     /// A configuration for tests: simulator, ephemeral HTTP port, the given data directory.
     pub fn sim_for_tests(data_dir: PathBuf) -> Config {
         Config::parse_from(
@@ -439,6 +490,8 @@ log_format = "json"
 station_id = "crew-7"
 database_url = "postgres://station@fleet.example/fleet"
 mqtt = "mqtt://scada.example:1884"
+mqtt_password_file = "/etc/station/mqtt-password"
+mqtt_ca_file = "/etc/station/scada-ca.pem"
 mqtt_state_hz = 2.0
 mqtt_prefix = "utility"
 "#;
@@ -489,6 +542,8 @@ mqtt_prefix = "utility"
         assert_eq!(c.database_url.as_deref(), Some("postgres://station@fleet.example/fleet"));
         assert_eq!(c.mqtt, Some("scada.example:1884".parse().unwrap()));
         assert_eq!(c.mqtt_state_hz, 2.0);
+        assert_eq!(c.mqtt_password_file, Some(PathBuf::from("/etc/station/mqtt-password")));
+        assert_eq!(c.mqtt_ca_file, Some(PathBuf::from("/etc/station/scada-ca.pem")));
         assert_eq!(c.mqtt_prefix, "utility");
         assert_eq!(c.config, Some(path));
     }

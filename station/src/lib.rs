@@ -146,6 +146,13 @@ impl Station {
             Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
             None => http::auth::Tokens::default(),
         };
+        let (mqtt_password, mqtt_ca) = config.mqtt_secrets()?;
+        if config.mqtt.as_ref().is_some_and(|a| a.tls) {
+            // rustls's process provider, once: ring (aws-lc-rs, which rustls prefers for its
+            // post-quantum key exchange, is a C and cmake build this project does without).
+            #[allow(deprecated)]
+            let _ = rustls::crypto::ring::default_provider().install_default();
+        }
         if config.database_url.is_some() && config.station_id == store::DEFAULT_STATION {
             anyhow::bail!(
                 "--database-url: a shared database needs this station's own --station-id (station_id in its \
@@ -315,6 +322,8 @@ impl Station {
                 station_id: config.station_id.clone(),
                 prefix: config.mqtt_prefix.clone(),
                 state_hz: config.mqtt_state_hz,
+                password: mqtt_password.clone(),
+                ca_pem: mqtt_ca.clone(),
             };
             let (stats, task) = mqtt::start(cfg, link.clone(), control.clone(), timeline, shutdown.clone());
             vital.spawn(&tracker, "mqtt", &shutdown, &shutdown, task);

@@ -33,38 +33,83 @@ use tokio_util::sync::CancellationToken;
 /// Messages queued for the broker at most (alarms and events while it is away).
 pub const QUEUE: usize = 256;
 
-/// A broker: `mqtt://HOST:PORT`, `HOST:PORT` or `HOST` (port 1883).
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// A broker: `mqtt://[USER[:PASSWORD]@]HOST[:PORT]` (port 1883), `mqtts://…` (TLS, port
+/// 8883), `HOST:PORT` or `HOST`. The password is never shown: not by `Display`, not by
+/// `Debug`, not in a log line (give it in a file, `--mqtt-password-file`, rather than here).
+#[derive(Clone, PartialEq, Eq)]
 pub struct MqttAddr {
     /// Host name or address.
     pub host: String,
     /// TCP port.
     pub port: u16,
+    /// TLS (`mqtts://`).
+    pub tls: bool,
+    /// The user name to connect as.
+    pub username: Option<String>,
+    /// The password from the URL.
+    password: Option<String>,
+}
+
+impl MqttAddr {
+    /// The password the URL gave.
+    pub fn password(&self) -> Option<&str> {
+        self.password.as_deref()
+    }
+}
+
+impl std::fmt::Debug for MqttAddr {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{self}{}", if self.password.is_some() { " (with a password)" } else { "" })
+    }
 }
 
 impl std::str::FromStr for MqttAddr {
     type Err = String;
     fn from_str(s: &str) -> Result<MqttAddr, String> {
-        let rest = s.strip_prefix("mqtt://").unwrap_or(s);
-        if rest.contains("://") {
-            return Err(format!("mqtt {s:?}: only plain mqtt:// brokers are supported"));
-        }
-        let (host, port) = match rest.rsplit_once(':') {
-            Some((h, p)) => {
-                (h, p.parse::<u16>().map_err(|_| format!("mqtt {s:?}: port {p:?} is not 1..=65535"))?)
-            }
-            None => (rest, 1883),
+        // (An error names the host part only: the rest may hold a password.)
+        let (tls, rest) = match s.split_once("://") {
+            None => (false, s),
+            Some(("mqtt", rest)) => (false, rest),
+            Some(("mqtts", rest)) => (true, rest),
+            Some((scheme, _)) => return Err(format!("mqtt: scheme {scheme}:// (give mqtt:// or mqtts://)")),
         };
-        if host.is_empty() || port == 0 {
-            return Err(format!("mqtt {s:?}: give mqtt://HOST:PORT"));
+        let (userinfo, hostport) = match rest.rsplit_once('@') {
+            Some((u, h)) => (Some(u), h),
+            None => (None, rest),
+        };
+        let (username, password) = match userinfo {
+            None => (None, None),
+            Some(u) => match u.split_once(':') {
+                Some((user, pass)) => (Some(user.to_owned()), Some(pass.to_owned())),
+                None => (Some(u.to_owned()), None),
+            },
+        };
+        if username.as_deref() == Some("") {
+            return Err(format!("mqtt broker {hostport}: an empty user name"));
         }
-        Ok(MqttAddr { host: host.to_owned(), port })
+        let default_port = if tls { 8883 } else { 1883 };
+        let (host, port) = match hostport.rsplit_once(':') {
+            Some((h, p)) => (
+                h,
+                p.parse::<u16>()
+                    .map_err(|_| format!("mqtt broker {hostport}: port {p:?} is not 1..=65535"))?,
+            ),
+            None => (hostport, default_port),
+        };
+        if host.is_empty() || port == 0 || host.contains('/') {
+            return Err(format!("mqtt broker {hostport:?}: give mqtt://HOST:PORT or mqtts://HOST:PORT"));
+        }
+        Ok(MqttAddr { host: host.to_owned(), port, tls, username, password })
     }
 }
 
 impl std::fmt::Display for MqttAddr {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "mqtt://{}:{}", self.host, self.port)
+        let scheme = if self.tls { "mqtts" } else { "mqtt" };
+        match &self.username {
+            Some(u) => write!(f, "{scheme}://{u}@{}:{}", self.host, self.port),
+            None => write!(f, "{scheme}://{}:{}", self.host, self.port),
+        }
     }
 }
 
@@ -79,6 +124,11 @@ pub struct MqttConfig {
     pub prefix: String,
     /// `state` messages per second.
     pub state_hz: f64,
+    /// The password (the URL's, or `--mqtt-password-file`'s).
+    pub password: Option<String>,
+    /// The CA certificates (PEM) a TLS broker's certificate must chain to; none: the
+    /// system's roots.
+    pub ca_pem: Option<Vec<u8>>,
 }
 
 impl MqttConfig {
@@ -101,6 +151,10 @@ pub struct MqttStats {
     pub dropped: AtomicU64,
     /// `state` messages not sent because the broker was away.
     pub state_skipped: AtomicU64,
+    /// Messages the broker sent beyond the size the bridge reads (the bridge subscribes to
+    /// nothing: a session another client poisoned under its client id), dropped with the
+    /// session, which starts clean.
+    pub oversized_dropped: AtomicU64,
 }
 
 /// Start the bridge; it stops (saying so on `status`) when `shutdown` is cancelled.
@@ -128,6 +182,16 @@ async fn run(
     let mut opts =
         MqttOptions::new(format!("ipcr-station-{}", cfg.station_id), &cfg.addr.host, cfg.addr.port);
     opts.set_keep_alive(Duration::from_secs(5));
+    if let Some(user) = &cfg.addr.username {
+        opts.set_credentials(user.clone(), cfg.password.clone().unwrap_or_default());
+    }
+    if cfg.addr.tls {
+        let tls = match &cfg.ca_pem {
+            Some(ca) => rumqttc::TlsConfiguration::Simple { ca: ca.clone(), alpn: None, client_auth: None },
+            None => rumqttc::TlsConfiguration::default(),
+        };
+        opts.set_transport(rumqttc::Transport::tls_with_config(tls));
+    }
     // A kept session: what was in flight when the connection broke is sent again after the
     // reconnect (a broker restarted without persistence loses it; the bridge cannot know).
     opts.set_clean_session(false);
@@ -173,6 +237,8 @@ async fn run(
                     return;
                 }
                 Ok(Event::Incoming(Packet::ConnAck(_))) => {
+                    // (A session started clean after a poisoned one is kept again from now.)
+                    events.mqtt_options.set_clean_session(false);
                     conn_stats.connected.store(true, Ordering::Relaxed);
                     conn_stats.connections.fetch_add(1, Ordering::Relaxed);
                     tracing::info!("MQTT: connected to {addr}");
@@ -187,6 +253,20 @@ async fn run(
                 Err(_) if conn_stop.is_cancelled() => {
                     conn_stats.connected.store(false, Ordering::Relaxed);
                     return;
+                }
+                Err(rumqttc::ConnectionError::MqttState(rumqttc::StateError::Deserialization(
+                    rumqttc::mqttbytes::Error::PayloadSizeLimitExceeded(n),
+                ))) => {
+                    // The bridge subscribes to nothing: a message queued for it is another
+                    // client's doing under this station's client id. Reconnecting into the same
+                    // session would read it again, for ever: it is dropped with the session.
+                    conn_stats.connected.store(false, Ordering::Relaxed);
+                    conn_stats.oversized_dropped.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(
+                        "MQTT: broker {addr} sent a queued message of {n} bytes to this station's session, which \
+                         subscribes to nothing (another client used its client id); dropping the session"
+                    );
+                    events.mqtt_options.set_clean_session(true);
                 }
                 Err(e) => {
                     conn_stats.connected.store(false, Ordering::Relaxed);
@@ -368,12 +448,29 @@ mod tests {
     #[test]
     fn a_broker_address_is_read_with_or_without_scheme_and_port() {
         let a: MqttAddr = "mqtt://scada.local:1884".parse().unwrap();
-        assert_eq!((a.host.as_str(), a.port), ("scada.local", 1884));
+        assert_eq!((a.host.as_str(), a.port, a.tls), ("scada.local", 1884, false));
         let a: MqttAddr = "10.0.0.9".parse().unwrap();
         assert_eq!((a.host.as_str(), a.port), ("10.0.0.9", 1883));
         assert_eq!(a.to_string(), "mqtt://10.0.0.9:1883");
-        assert!("mqtts://x:8883".parse::<MqttAddr>().unwrap_err().contains("plain mqtt://"));
+        let a: MqttAddr = "mqtts://x".parse().unwrap();
+        assert_eq!((a.port, a.tls), (8883, true));
+        assert!("ws://x:8883".parse::<MqttAddr>().unwrap_err().contains("mqtts://"));
         assert!("x:99999".parse::<MqttAddr>().unwrap_err().contains("port"));
         assert!(":1883".parse::<MqttAddr>().is_err());
+    }
+
+    /// Issue 24, finding 7: a user and password in the URL were taken into the host name, and
+    /// the password was logged.
+    #[test]
+    fn credentials_in_the_url_are_taken_apart_and_the_password_never_shown() {
+        let a: MqttAddr = "mqtt://scada:hunter2secret@broker.local:1884".parse().unwrap();
+        assert_eq!((a.host.as_str(), a.port), ("broker.local", 1884));
+        assert_eq!((a.username.as_deref(), a.password()), (Some("scada"), Some("hunter2secret")));
+        assert_eq!(a.to_string(), "mqtt://scada@broker.local:1884");
+        assert!(!format!("{a:?}").contains("hunter2secret"), "{a:?}");
+        let e = "mqtt://scada:hunter2secret@broker.local:99999".parse::<MqttAddr>().unwrap_err();
+        assert!(!e.contains("hunter2secret"), "{e}");
+        let a: MqttAddr = "mqtts://station@broker".parse().unwrap();
+        assert_eq!((a.username.as_deref(), a.password(), a.tls), (Some("station"), None, true));
     }
 }

@@ -21,6 +21,11 @@ struct Broker {
 
 impl Broker {
     async fn start() -> Broker {
+        Broker::start_with(|port, _| format!("listener {port} 127.0.0.1\nallow_anonymous true\n")).await
+    }
+
+    /// A broker whose listeners `listeners(port, dir)` gives (persistence and the log added).
+    async fn start_with(listeners: impl FnOnce(u16, &std::path::Path) -> String) -> Broker {
         let exe = ["/usr/sbin/mosquitto", "/usr/bin/mosquitto"]
             .into_iter()
             .find(|p| std::path::Path::new(p).exists())
@@ -32,10 +37,10 @@ impl Broker {
         std::fs::write(
             &conf,
             format!(
-                "listener {port} 127.0.0.1\nallow_anonymous true\n\
-                 persistence true\npersistence_location {}/\n\
+                "{}persistence true\npersistence_location {}/\n\
                  log_dest file {}\nlog_type all\nconnection_messages true\n\
                  # (run as root, it stays root: its own user could not write the log here)\nuser root\n",
+                listeners(port, dir.path()),
                 dir.path().display(),
                 log.display()
             ),
@@ -285,4 +290,158 @@ async fn an_alarm_raised_while_the_broker_is_away_arrives_when_it_is_back() {
     println!("mqtt: the alarm raised during the outage arrived after it: {alarm}");
     assert_eq!(crate::harness::metric(&url, "station_mqtt_dropped_total ").await, 0.0, "nothing lost");
     assert!(crate::harness::metric(&url, "station_mqtt_connections_total ").await >= 2.0, "connected again");
+}
+
+/// Issue 24, finding 7: another client that connected first with the station's client id
+/// (`ipcr-station-ID`, a kept session) and subscribed left a 2 MiB message queued for it:
+/// the station reconnected 14 times in 12 s and published nothing, for ever. Now the message
+/// is dropped with the session, counted, and the station goes on.
+#[tokio::test]
+async fn a_session_poisoned_with_an_oversized_message_is_dropped_and_the_station_publishes() {
+    let broker = Broker::start().await;
+    let id = "crew-poison";
+    // The poisoner: the station's client id, a kept session, a subscription.
+    let mut opts = MqttOptions::new(format!("ipcr-station-{id}"), "127.0.0.1", broker.port);
+    opts.set_clean_session(false);
+    let (client, mut events) = AsyncClient::new(opts, 8);
+    client.subscribe("poison/#", QoS::AtLeastOnce).await.unwrap();
+    tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            if let Ok(Event::Incoming(Packet::SubAck(_))) = events.poll().await {
+                return;
+            }
+        }
+    })
+    .await
+    .expect("SUBACK");
+    client.disconnect().await.unwrap();
+    let _ =
+        tokio::time::timeout(Duration::from_secs(2), async { while events.poll().await.is_ok() {} }).await;
+    // 2 MiB queued for that session.
+    let mut opts = MqttOptions::new("poisoner-publisher", "127.0.0.1", broker.port);
+    opts.set_max_packet_size(4 << 20, 4 << 20);
+    let (publisher, mut pe) = AsyncClient::new(opts, 8);
+    publisher.publish("poison/big", QoS::AtLeastOnce, false, vec![b'x'; 2 << 20]).await.unwrap();
+    tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            if let Ok(Event::Incoming(Packet::PubAck(_))) = pe.poll().await {
+                return;
+            }
+        }
+    })
+    .await
+    .expect("the 2 MiB message taken by the broker");
+
+    let mut rx = subscribe(broker.port, id, "scada-crew-poison").await;
+    let data = tempfile::tempdir().unwrap();
+    let mqtt = format!("mqtt://127.0.0.1:{}", broker.port);
+    let (_st, url) =
+        station(&["--sim", "--mqtt", &mqtt, "--station-id", id, "--mqtt-state-hz", "5"], data.path()).await;
+    // (The first connection, dropped on the message, leaves its last will; then the birth.)
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let (_, status) = next_on(&mut rx, &format!("ipcr/{id}/status"), left, |_, _| {}).await;
+        if status["online"] == true {
+            break;
+        }
+    }
+    next_on(&mut rx, &format!("ipcr/{id}/state"), Duration::from_secs(5), |_, _| {}).await;
+    let metrics = reqwest::Client::new()
+        .get(format!("{url}/api/v1/metrics"))
+        .bearer_auth(token_for(&url))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    let dropped = metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("station_mqtt_oversized_dropped_total "))
+        .and_then(|v| v.trim().parse::<f64>().ok());
+    assert_eq!(dropped, Some(1.0), "{}", broker.log_tail(20));
+}
+
+/// Issue 24, finding 7: no user, no password, no TLS. Now `mqtts://USER@HOST:PORT` with the
+/// password in a 0600 file and the broker's CA: the station publishes through Mosquitto's TLS
+/// listener, which takes only that user; the password is shown nowhere.
+#[tokio::test]
+async fn the_station_publishes_over_tls_as_its_user_and_never_shows_the_password() {
+    use std::os::unix::fs::PermissionsExt;
+    let certs = tempfile::tempdir().unwrap();
+    let c = certs.path();
+    let sh = |cmd: &str| {
+        let out = std::process::Command::new("sh").arg("-c").arg(cmd).current_dir(c).output().unwrap();
+        assert!(out.status.success(), "{cmd}: {}", String::from_utf8_lossy(&out.stderr));
+    };
+    sh(
+        "openssl req -x509 -newkey rsa:2048 -nodes -keyout ca.key -out ca.pem -days 2 -subj /CN=test-ca 2>/dev/null",
+    );
+    sh(
+        "openssl req -newkey rsa:2048 -nodes -keyout server.key -out server.csr -subj /CN=127.0.0.1 2>/dev/null",
+    );
+    sh("printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\nbasicConstraints=CA:FALSE\\n' > ext && \
+        openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 -extfile ext 2>/dev/null");
+    const PASSWORD: &str = "hunter2-tls-secret";
+    sh(&format!("mosquitto_passwd -b -c passwd crew-tls {PASSWORD}"));
+    std::fs::write(c.join("password"), format!("{PASSWORD}\n")).unwrap();
+    std::fs::set_permissions(c.join("password"), std::fs::Permissions::from_mode(0o600)).unwrap();
+    let tls_port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let dir = c.to_owned();
+    let broker = Broker::start_with(move |port, _| {
+        format!(
+            "per_listener_settings true\nlistener {port} 127.0.0.1\nallow_anonymous true\n\
+             listener {tls_port} 127.0.0.1\nallow_anonymous false\npassword_file {d}/passwd\n\
+             cafile {d}/ca.pem\ncertfile {d}/server.pem\nkeyfile {d}/server.key\n",
+            d = dir.display()
+        )
+    })
+    .await;
+    let id = "crew-tls";
+    let mut rx = subscribe(broker.port, id, "scada-crew-tls").await;
+    let data = tempfile::tempdir().unwrap();
+    let mqtt = format!("mqtts://crew-tls@127.0.0.1:{tls_port}");
+    let (pw, ca) = (c.join("password"), c.join("ca.pem"));
+    let args = [
+        "--sim",
+        "--mqtt",
+        &mqtt,
+        "--mqtt-password-file",
+        pw.to_str().unwrap(),
+        "--mqtt-ca-file",
+        ca.to_str().unwrap(),
+        "--station-id",
+        id,
+        "--mqtt-state-hz",
+        "5",
+    ];
+    let (_st, url) = station(&args, data.path()).await;
+    let (_, birth) = next_on(&mut rx, &format!("ipcr/{id}/status"), Duration::from_secs(15), |_, _| {}).await;
+    assert_eq!(birth["online"], true, "{birth}: {}", broker.log_tail(20));
+    next_on(&mut rx, &format!("ipcr/{id}/state"), Duration::from_secs(5), |_, _| {}).await;
+    let log = std::fs::read_to_string(&broker.log).unwrap();
+    assert!(
+        log.contains(&format!("as ipcr-station-{id}")) && log.contains("u'crew-tls'"),
+        "{}",
+        broker.log_tail(20)
+    );
+    // The password is in no answer and no help text.
+    let status = reqwest::Client::new()
+        .get(format!("{url}/api/v1/status"))
+        .bearer_auth(token_for(&url))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(!status.contains(PASSWORD));
+    let help = std::process::Command::new(crate::harness::bin("station"))
+        .arg("--help")
+        .env("STATION_MQTT", format!("mqtt://crew-tls:{PASSWORD}@127.0.0.1:1883"))
+        .output()
+        .unwrap();
+    let help = String::from_utf8_lossy(&help.stdout);
+    assert!(help.contains("--mqtt <MQTT>") && !help.contains(PASSWORD), "{help}");
 }

@@ -314,6 +314,13 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
             "MQTT state messages not sent while the broker was away (state is not queued)",
             &one(m.state_skipped.load(Relaxed) as f64),
         );
+        metric(
+            &mut out,
+            "station_mqtt_oversized_dropped_total",
+            "counter",
+            "messages the broker queued for the station's session beyond the size it reads (it subscribes to nothing: another client used its client id), dropped with the session",
+            &one(m.oversized_dropped.load(Relaxed) as f64),
+        );
     }
     if let Some(r) = &st.recorder {
         let h = r.health();
