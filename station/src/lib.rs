@@ -464,10 +464,12 @@ async fn open_records(
                 .await
                 .with_context(|| format!("opening the database {}", db.display()))?
         }
-        Some(url) => store::Store::connect(url, &config.station_id)
-            .await
-            // (The URL may hold a password: not in the message.)
-            .context("opening the database of --database-url")?,
+        Some(url) => {
+            store::Store::connect_spooled(url, &config.station_id, Some(&config.data_dir.join("spool.db")))
+                .await
+                // (The URL may hold a password: not in the message.)
+                .context("opening the database of --database-url")?
+        }
     };
     tracker.spawn(async move {
         let _ = writer.await;

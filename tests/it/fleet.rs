@@ -12,14 +12,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// A fresh PostgreSQL database of this test's: its URL, dropped with the guard.
-struct PgDb {
+pub(crate) struct PgDb {
     admin: String,
     name: String,
-    url: String,
+    pub(crate) url: String,
 }
 
 impl PgDb {
-    async fn new(tag: &str) -> PgDb {
+    pub(crate) async fn new(tag: &str) -> PgDb {
         let admin = std::env::var("STATION_TEST_POSTGRES_URL").expect(
             "STATION_TEST_POSTGRES_URL is not set: the README's test command (scripts/test) starts \
              PostgreSQL and sets it",
@@ -34,7 +34,7 @@ impl PgDb {
         PgDb { url: format!("{base}/{name}"), admin, name }
     }
 
-    async fn drop_now(self) {
+    pub(crate) async fn drop_now(self) {
         let mut c = <sqlx::PgConnection as sqlx::Connection>::connect(&self.admin).await.unwrap();
         let _ =
             sqlx::raw_sql(sqlx::AssertSqlSafe(format!("DROP DATABASE IF EXISTS {} WITH (FORCE)", self.name)))
@@ -225,14 +225,14 @@ async fn both_backends_have_the_same_migrations_and_schema() {
 
 /// A TCP relay to PostgreSQL that the test can cut: open connections die, new ones are
 /// closed at once (as a server gone away), until it is healed.
-struct Relay {
-    port: u16,
+pub(crate) struct Relay {
+    pub(crate) port: u16,
     cut: Arc<AtomicBool>,
     conns: Arc<std::sync::Mutex<Vec<tokio::task::AbortHandle>>>,
 }
 
 impl Relay {
-    async fn start(to: std::net::SocketAddr) -> Relay {
+    pub(crate) async fn start(to: std::net::SocketAddr) -> Relay {
         let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let port = l.local_addr().unwrap().port();
         let cut = Arc::new(AtomicBool::new(false));
@@ -255,11 +255,29 @@ impl Relay {
         Relay { port, cut, conns }
     }
 
-    fn cut(&self) {
+    pub(crate) fn cut(&self) {
         self.cut.store(true, Ordering::SeqCst);
         for c in self.conns.lock().unwrap().drain(..) {
             c.abort();
         }
+    }
+
+    /// New connections go through again.
+    pub(crate) fn heal(&self) {
+        self.cut.store(false, Ordering::SeqCst);
+    }
+
+    /// The URL `url` (of the server behind it) through the relay.
+    pub(crate) async fn relaying(url: &str) -> (Relay, String) {
+        let u: url::Url = url.parse().unwrap();
+        let addr = tokio::net::lookup_host((u.host_str().unwrap(), u.port().unwrap_or(5432)))
+            .await
+            .unwrap()
+            .next()
+            .unwrap();
+        let relay = Relay::start(addr).await;
+        let relayed = url.replace(&format!(":{}/", addr.port()), &format!(":{}/", relay.port));
+        (relay, relayed)
     }
 }
 

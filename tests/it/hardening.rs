@@ -811,3 +811,152 @@ mod packaging {
         assert!(!said.contains(secret));
     }
 }
+
+mod outage {
+    use super::*;
+    use crate::fleet::{PgDb, Relay};
+    use station::Station;
+    use tokio_util::sync::CancellationToken;
+
+    const OP: &str = "outage-operator-secret";
+
+    async fn start(data: &std::path::Path, db: &str) -> (Station, CancellationToken, String) {
+        let mut cfg = test_config(data.to_owned());
+        cfg.database_url = Some(db.to_owned());
+        cfg.station_id = "crew-spool".into();
+        cfg.speedup = 20.0;
+        cfg.tokens = Some(format!("op:operator:{OP},harness:viewer:{HARNESS_SECRET}"));
+        let stop = CancellationToken::new();
+        let st = Station::start(cfg, stop.clone()).await.unwrap();
+        let url = format!("http://{}", st.http_addr);
+        until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
+        (st, stop, url)
+    }
+
+    async fn count(pool: &sqlx::PgPool, sql: &str) -> i64 {
+        sqlx::query_scalar(sqlx::AssertSqlSafe(sql.to_owned())).fetch_one(pool).await.unwrap()
+    }
+
+    fn database_alarm(s: &serde_json::Value) -> bool {
+        s["control"]["alarms"].as_array().is_some_and(|a| a.iter().any(|x| x["kind"] == "database"))
+    }
+
+    /// Finding 6: stopping during a PostgreSQL outage lost `1 audit, 2 events, 1 recordings,
+    /// 1 runs, 496 telemetry_1hz` and left the run `running` there; the `database` alarm came
+    /// 10 s into the outage and stayed latched after recovery. Now what cannot be written is
+    /// spooled in DATA_DIR/spool.db and replayed in order; the alarm comes within seconds and
+    /// ends when everything is written.
+    #[tokio::test]
+    async fn records_wait_in_the_spool_through_an_outage_and_a_stop_and_the_alarm_ends() {
+        let pg = PgDb::new("outage").await;
+        let (relay, relayed) = Relay::relaying(&pg.url).await;
+        let direct = sqlx::PgPool::connect(&pg.url).await.unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+        let (st, stop, url) = start(&data, &relayed).await;
+        let pipeline = st.planned_pipeline;
+        let m = serde_json::json!({"name": "long", "pipeline_id": pipeline,
+            "steps": [{"kind": "advance", "to_m": 400.0, "speed_m_min": 5.0}]});
+        let (code, made) = super::json_call(&url, reqwest::Method::POST, "/missions", OP, m).await;
+        assert_eq!(code, 201, "{made}");
+        super::json_call(
+            &url,
+            reqwest::Method::POST,
+            "/control/lease",
+            OP,
+            serde_json::json!({"reason": "outage"}),
+        )
+        .await;
+        let (code, r) = super::json_call(
+            &url,
+            reqwest::Method::POST,
+            &format!("/missions/{}/start", made["id"]),
+            OP,
+            serde_json::json!(null),
+        )
+        .await;
+        assert_eq!(code, 200, "{r}");
+        eventually(Duration::from_secs(20), "history rows in PostgreSQL", || async {
+            let n = count(&direct, "SELECT COUNT(*) FROM telemetry_1hz").await;
+            if n >= 5 { Ok(n) } else { Err(n) }
+        })
+        .await;
+
+        // An outage while running: the alarm within seconds, its end when it is over.
+        relay.cut();
+        let cut_at = std::time::Instant::now();
+        until(&url, Duration::from_secs(8), "the database alarm", database_alarm).await;
+        let raised_after = cut_at.elapsed();
+        eprintln!("the database alarm came {raised_after:?} into the outage");
+        assert!(raised_after < Duration::from_secs(5), "{raised_after:?}");
+        until(&url, Duration::from_secs(10), "records in the spool", |s| {
+            s["store"]["spooled"].as_u64() > Some(0)
+        })
+        .await;
+        relay.heal();
+        let (s, _) = until(&url, Duration::from_secs(15), "the alarm over, the spool written", |s| {
+            !database_alarm(s) && s["store"]["spooled"] == 0 && s["store"]["error"].is_null()
+        })
+        .await;
+        assert!(
+            s["alarm_log"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|a| a["kind"] == "database" && a["phase"] == "cleared"),
+            "{}",
+            s["alarm_log"]
+        );
+
+        // An outage and a stop in it: nothing lost, the run's state written at the next start.
+        relay.cut();
+        until(&url, Duration::from_secs(10), "records spooled again", |s| {
+            s["store"]["spooled"].as_u64() > Some(0)
+        })
+        .await;
+        let (code, r) =
+            super::json_call(&url, reqwest::Method::POST, "/robot/stop", OP, serde_json::json!(null)).await;
+        assert_eq!(code, 200, "{r}");
+        stop.cancel();
+        st.join().await;
+        let spool =
+            sqlx::SqlitePool::connect(&format!("sqlite://{}?mode=ro", data.join("spool.db").display()))
+                .await
+                .unwrap();
+        let spooled: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM spool").fetch_one(&spool).await.unwrap();
+        let stop_rows: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM spool WHERE record LIKE '%\"record\":\"audit\"%' AND record LIKE '%\"action\":\"stop\"%'",
+        )
+        .fetch_one(&spool)
+        .await
+        .unwrap();
+        spool.close().await;
+        eprintln!("{spooled} records in the spool at the stop");
+        assert!(spooled > 0 && stop_rows >= 1, "{spooled} spooled, {stop_rows} stop audit rows");
+        let stops_before = count(&direct, "SELECT COUNT(*) FROM audit WHERE action = 'stop'").await;
+        assert_eq!(
+            count(&direct, "SELECT COUNT(*) FROM runs WHERE state = 'running'").await,
+            1,
+            "still running there"
+        );
+        let history_before = count(&direct, "SELECT COUNT(*) FROM telemetry_1hz").await;
+
+        relay.heal();
+        let (st, stop, url) = start(&data, &relayed).await;
+        until(&url, Duration::from_secs(20), "the spool written", |s| {
+            s["store"]["spooled"] == 0 && s["store"]["error"].is_null()
+        })
+        .await;
+        assert_eq!(count(&direct, "SELECT COUNT(*) FROM runs WHERE state = 'stopped'").await, 1);
+        assert_eq!(
+            count(&direct, "SELECT COUNT(*) FROM audit WHERE action = 'stop'").await,
+            stops_before + stop_rows
+        );
+        let history_after = count(&direct, "SELECT COUNT(*) FROM telemetry_1hz").await;
+        assert!(history_after > history_before, "{history_before} → {history_after}");
+        stop.cancel();
+        st.join().await;
+        direct.close().await;
+        pg.drop_now().await;
+    }
+}

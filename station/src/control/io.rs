@@ -110,6 +110,8 @@ pub enum Input {
     RecordsLost(String),
     /// The database cannot be written, or records were dropped: what waits, what was lost.
     StoreFault(String),
+    /// The database takes writes again (what waited is written): its alarm ends, saying why.
+    StoreRecovered(String),
 }
 
 /// Outputs of the core.

@@ -634,6 +634,16 @@ impl Core {
                 out,
             ),
             Input::StoreFault(why) => self.raise(now_s, AlarmKind::Database, Severity::Warning, why, out),
+            Input::StoreRecovered(why) => {
+                if let Some(a) = self.alarms.remove(&AlarmKind::Database) {
+                    out.push(Output::Alarm(Alarm {
+                        kind: AlarmKind::Database,
+                        severity: a.severity,
+                        reason: format!("cleared: {why}"),
+                        phase: AlarmPhase::Cleared,
+                    }));
+                }
+            }
             Input::RecordsLost(why) => self.raise(now_s, AlarmKind::Recorder, Severity::Warning, why, out),
             Input::CommandEnded(cmd, result) => self.command_ended(now_s, cmd, result, out),
         }

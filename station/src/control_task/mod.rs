@@ -295,8 +295,7 @@ pub fn start(
                             // raises its alarm again the next time it fails.
                             books.recorder_fault &= error.is_some();
                             books
-                                .store_fault()
-                                .map(Input::StoreFault)
+                                .store_news()
                                 .or_else(|| books.recorder_losses().map(Input::RecordsLost))
                                 .unwrap_or(Input::Tick)
                         }

@@ -64,24 +64,34 @@ pub(super) struct Books {
 }
 
 impl Books {
-    /// A new database trouble to raise: writes began to fail, or records were dropped.
-    pub(super) fn store_fault(&mut self) -> Option<String> {
+    /// News of the database: a trouble to raise (writes began to fail, or records were
+    /// dropped), or its end (writes succeed again, nothing waits).
+    pub(super) fn store_news(&mut self) -> Option<crate::control::Input> {
         use crate::store::StoreHealth;
         let h = self.rec.store.health();
         let (failing, lost_seen) = self.store_fault;
         let lost = h.lost_total();
-        self.store_fault = (h.error.is_some(), lost);
+        // Failing from the first failed write until everything that waited is written.
+        let written = h.error.is_none() && h.waiting_total() == 0 && h.spooled == 0;
+        self.store_fault = (h.error.is_some() || (failing && !written), lost);
+        if failing && written {
+            return Some(crate::control::Input::StoreRecovered(
+                "the database takes writes again; everything that waited is written".into(),
+            ));
+        }
         let newly = (h.error.is_some() && !failing) || lost > lost_seen;
         newly.then(|| match &h.error {
             Some(e) => format!(
-                "database writes fail: {e}; waiting to be written: {}; lost: {}",
+                "database writes fail: {e}; waiting to be written: {} in memory, {} in the spool; lost: {}",
                 StoreHealth::describe(&h.waiting),
+                h.spooled,
                 StoreHealth::describe(&h.lost)
             ),
             None => {
                 format!("records could not be written and were dropped: {}", StoreHealth::describe(&h.lost))
             }
         })
+        .map(crate::control::Input::StoreFault)
     }
 
     /// New recorder losses to raise: the count since the station started, by topic (the

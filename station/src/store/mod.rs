@@ -29,6 +29,7 @@ use sqlx::{Executor, FromRow, Row};
 use std::path::Path;
 use tokio::sync::{mpsc, oneshot};
 
+pub mod spool;
 pub mod sync;
 
 /// The embedded migrations (SQLite).
@@ -96,7 +97,8 @@ pub enum StoreError {
 }
 
 /// One thing to write.
-#[derive(Debug)]
+#[derive(Debug, Serialize, serde::Deserialize)]
+#[serde(tag = "record", rename_all = "snake_case")]
 pub enum Record {
     /// A run starts, with the id the control task gave it (see [`Store::next_run_id`]).
     RunStarted {
@@ -153,11 +155,27 @@ pub enum Record {
         lost_messages: Option<i64>,
     },
     /// Answer once everything before this is committed (or at once with why it cannot be).
+    #[serde(skip)]
     Flush(oneshot::Sender<Result<(), String>>),
 }
 
+impl Record {
+    /// The record as the spool keeps it (JSON); none for a flush.
+    pub(crate) fn to_spool(&self) -> Option<String> {
+        if matches!(self, Record::Flush(_)) {
+            return None;
+        }
+        serde_json::to_string(self).ok()
+    }
+
+    /// A record from the spool.
+    pub(crate) fn from_spool(text: &str) -> Option<Record> {
+        serde_json::from_str(text).ok()
+    }
+}
+
 /// An event row.
-#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct EventRow {
     /// Its run, if one was in progress.
     pub run_id: Option<RunId>,
@@ -176,7 +194,7 @@ pub struct EventRow {
 }
 
 /// An audit row: who did what, and what came of it.
-#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct AuditRow {
     /// When.
     pub at_ms: i64,
@@ -191,7 +209,7 @@ pub struct AuditRow {
 }
 
 /// One row of the 1 Hz summary.
-#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq, utoipa::ToSchema)]
 pub struct SummaryRow {
     /// The run.
     pub run_id: RunId,
@@ -370,6 +388,16 @@ impl Store {
         url: &str,
         station_id: &str,
     ) -> Result<(Store, tokio::task::JoinHandle<()>), StoreError> {
+        Store::connect_spooled(url, station_id, None).await
+    }
+
+    /// [`Store::connect`], with the records the database does not take kept in the spool
+    /// file `spool` (SQLite) and replayed in order ([`spool`]).
+    pub async fn connect_spooled(
+        url: &str,
+        station_id: &str,
+        spool: Option<&Path>,
+    ) -> Result<(Store, tokio::task::JoinHandle<()>), StoreError> {
         crate::ids::check_station_id(station_id).map_err(StoreError::BadStationId)?;
         sqlx::any::install_default_drivers();
         let backend = if url.starts_with("sqlite:") {
@@ -431,7 +459,11 @@ impl Store {
         let (writer, rx) = mpsc::channel(QUEUE);
         let health = writer::Health::default();
         let station: std::sync::Arc<str> = station_id.into();
-        let task = tokio::spawn(writer::write_loop(pool.clone(), station.clone(), rx, health.clone()));
+        let spool = match spool {
+            Some(path) => Some(spool::Spool::open(path).await?),
+            None => None,
+        };
+        let task = tokio::spawn(writer::write_loop(pool.clone(), station.clone(), rx, health.clone(), spool));
         Ok((Store { pool, backend, station_id: station, writer, health }, task))
     }
 

@@ -5,7 +5,14 @@
 //! that can never be written (a constraint it breaks) is written alone, and if it still
 //! fails, dropped and counted. What waits and what was lost is in [`StoreHealth`]: in
 //! `/metrics`, `/status` and the `database` alarm.
+//!
+//! With a shared database (PostgreSQL) the writer has a spool ([`super::spool`]): a batch the
+//! database does not take within [`SPOOLED_WRITE_TIMEOUT`] goes, with everything after it,
+//! into the local spool file, where it is as safe as written (a flush is answered); the spool
+//! is replayed in order, oldest first, every [`RETRY`] until the database takes it, and what
+//! waits in memory at a stop goes there too. Nothing is lost across a stop or a crash.
 
+use super::spool::Spool;
 use super::{Record, write_batch};
 use serde::Serialize;
 use sqlx::AnyPool;
@@ -18,6 +25,8 @@ use tokio::sync::{mpsc, oneshot};
 const BATCH: usize = 512;
 /// A failed batch is tried again this often.
 pub const RETRY: Duration = Duration::from_secs(1);
+/// A shared database that has not taken a batch within this is away: the batch is spooled.
+pub const SPOOLED_WRITE_TIMEOUT: Duration = Duration::from_secs(2);
 /// Records kept in memory while the database cannot be written; beyond it, new 1 Hz history
 /// rows and events are dropped and counted (runs, audit and recordings rows are always kept:
 /// there are few of them and they are the books).
@@ -34,6 +43,8 @@ pub struct StoreHealth {
     pub lost: BTreeMap<String, u64>,
     /// Failed write attempts since the start.
     pub write_failures: u64,
+    /// Records waiting in the spool file for the database (a shared database only).
+    pub spooled: u64,
 }
 
 impl StoreHealth {
@@ -108,6 +119,10 @@ fn said(e: &sqlx::Error) -> String {
 
 struct Writer {
     pool: AnyPool,
+    /// The spool, with a shared database.
+    spool: Option<Spool>,
+    /// Records in it.
+    spooled: u64,
     station: std::sync::Arc<str>,
     health: Health,
     waiting: VecDeque<Record>,
@@ -165,7 +180,10 @@ impl Writer {
     }
 
     fn failed(&mut self, e: &sqlx::Error) {
-        let why = said(e);
+        self.failed_for(said(e));
+    }
+
+    fn failed_for(&mut self, why: String) {
         let mut h = self.health.lock().unwrap();
         if h.error.is_none() {
             tracing::error!(
@@ -177,24 +195,173 @@ impl Writer {
         h.error = Some(why.clone());
         h.write_failures += 1;
         drop(h);
-        for (_, f) in self.flushes.drain(..) {
-            let _ = f.send(Err(why.clone()));
+        // (With a spool, a flush is answered once its records are spooled.)
+        if self.spool.is_none() {
+            for (_, f) in self.flushes.drain(..) {
+                let _ = f.send(Err(why.clone()));
+            }
         }
+    }
+
+    /// One batch into the database; with a spool, one that takes too long counts as failed
+    /// for a reason that passes (the database away).
+    async fn write(&self, batch: &[&Record]) -> Result<(), WriteError> {
+        let w = write_batch(&self.pool, &self.station, batch.to_vec());
+        if self.spool.is_none() {
+            return w.await.map_err(WriteError::Db);
+        }
+        match tokio::time::timeout(SPOOLED_WRITE_TIMEOUT, w).await {
+            Ok(r) => r.map_err(WriteError::Db),
+            Err(_) => Err(WriteError::Away(format!(
+                "the database did not answer within {} s",
+                SPOOLED_WRITE_TIMEOUT.as_secs()
+            ))),
+        }
+    }
+
+    /// Everything waiting in memory into the spool; false if the spool could not take it.
+    async fn spool_waiting(&mut self, spool: &Spool) -> bool {
+        if self.waiting.is_empty() {
+            return true;
+        }
+        let texts: Vec<String> = self.waiting.iter().filter_map(Record::to_spool).collect();
+        match spool.push(texts).await {
+            Ok(n) => {
+                let mut h = self.health.lock().unwrap();
+                for r in self.waiting.drain(..) {
+                    if let Some(w) = h.waiting.get_mut(r.table()) {
+                        *w = w.saturating_sub(1);
+                    }
+                }
+                h.waiting.retain(|_, n| *n > 0);
+                self.spooled += n as u64;
+                h.spooled = self.spooled;
+                drop(h);
+                // Spooled is kept: a flush waiting for these records is answered.
+                self.committed = self.accepted;
+                for (_, f) in self.flushes.drain(..) {
+                    let _ = f.send(Ok(()));
+                }
+                true
+            }
+            Err(e) => {
+                tracing::error!("the spool cannot be written: {}; the records wait in memory", said(&e));
+                false
+            }
+        }
+    }
+
+    /// The oldest spooled records into the database; false when it did not take them.
+    async fn replay(&mut self, spool: &Spool) -> bool {
+        let head = match spool.head(BATCH).await {
+            Ok(h) => h,
+            Err(e) => {
+                self.failed_for(format!("the spool cannot be read: {}", said(&e)));
+                return false;
+            }
+        };
+        let Some(last) = head.last().map(|(seq, _)| *seq) else {
+            self.spooled = 0;
+            return true;
+        };
+        let records: Vec<&Record> = head.iter().map(|(_, r)| r).collect();
+        let mut lost = Vec::new();
+        match self.write(&records).await {
+            Ok(()) => {}
+            Err(WriteError::Away(why)) => {
+                self.failed_for(why);
+                return false;
+            }
+            Err(WriteError::Db(e)) if passes(&e) => {
+                self.failed(&e);
+                return false;
+            }
+            Err(WriteError::Db(_)) => {
+                for r in &records {
+                    match self.write(std::slice::from_ref(r)).await {
+                        Ok(()) => {}
+                        Err(WriteError::Db(e1)) if !passes(&e1) => {
+                            tracing::error!(
+                                "a spooled {} record cannot be written and is dropped: {}",
+                                r.table(),
+                                said(&e1)
+                            );
+                            lost.push(r.table());
+                        }
+                        Err(WriteError::Db(e1)) => {
+                            self.failed(&e1);
+                            return false;
+                        }
+                        Err(WriteError::Away(why)) => {
+                            self.failed_for(why);
+                            return false;
+                        }
+                    }
+                }
+            }
+        }
+        if let Err(e) = spool.done_upto(last).await {
+            // Written, but still in the spool: written again next time (rows with ids are
+            // upserts; the rest would be doubled), said loudly.
+            tracing::error!("the spool could not forget records it wrote: {}", said(&e));
+            return false;
+        }
+        let n = head.len() as u64;
+        self.spooled = self.spooled.saturating_sub(n);
+        if self.spooled == 0 {
+            // (A count read afresh: the spool may hold records of an earlier run.)
+            self.spooled = spool.len().await.unwrap_or(0);
+        }
+        let mut h = self.health.lock().unwrap();
+        h.spooled = self.spooled;
+        for t in &lost {
+            *h.lost.entry((*t).into()).or_default() += 1;
+        }
+        if self.spooled == 0 {
+            tracing::info!("the database takes writes again: the spool is written");
+            h.error = None;
+        }
+        true
+    }
+
+    /// One step: the spool first while it holds records (newer records go behind them),
+    /// else the front of the queue; false when the database did not take it.
+    async fn step(&mut self) -> bool {
+        if let Some(spool) = self.spool.clone()
+            && self.spooled > 0
+        {
+            if !self.spool_waiting(&spool).await {
+                return false;
+            }
+            return self.replay(&spool).await;
+        }
+        if self.write_front().await {
+            return true;
+        }
+        if let Some(spool) = self.spool.clone() {
+            self.spool_waiting(&spool).await;
+        }
+        false
     }
 
     /// Write the front of the queue; false when it failed and is to be tried again.
     async fn write_front(&mut self) -> bool {
         let n = self.waiting.len().min(BATCH);
-        match write_batch(&self.pool, &self.station, self.waiting.range(..n)).await {
+        let front: Vec<&Record> = self.waiting.range(..n).collect();
+        match self.write(&front).await {
             Ok(()) => {
                 self.written(n, &[]);
                 true
             }
-            Err(e) if passes(&e) => {
+            Err(WriteError::Away(why)) => {
+                self.failed_for(why);
+                false
+            }
+            Err(WriteError::Db(e)) if passes(&e) => {
                 self.failed(&e);
                 false
             }
-            Err(e) => {
+            Err(WriteError::Db(e)) => {
                 // Something in the batch can never be written: each alone, the bad one dropped.
                 let mut lost = Vec::new();
                 for r in self.waiting.range(..n) {
@@ -219,14 +386,36 @@ impl Writer {
     }
 }
 
+/// Why a batch was not written.
+enum WriteError {
+    Db(sqlx::Error),
+    /// No answer in time from a shared database.
+    Away(String),
+}
+
 pub(crate) async fn write_loop(
     pool: AnyPool,
     station: std::sync::Arc<str>,
     mut rx: mpsc::Receiver<Record>,
     health: Health,
+    spool: Option<Spool>,
 ) {
+    let spooled = match &spool {
+        Some(s) => s.len().await.unwrap_or(0),
+        None => 0,
+    };
+    if spooled > 0 {
+        tracing::warn!(
+            "{spooled} records wait in the spool from an earlier outage of the database; replaying them"
+        );
+        let mut h = health.lock().unwrap();
+        h.spooled = spooled;
+        h.error = Some(format!("{spooled} records from an earlier outage wait in the spool"));
+    }
     let mut w = Writer {
         pool,
+        spool,
+        spooled,
         station,
         health,
         waiting: VecDeque::new(),
@@ -237,7 +426,7 @@ pub(crate) async fn write_loop(
     let mut open = true;
     let mut retry_at: Option<tokio::time::Instant> = None;
     while open || !w.waiting.is_empty() {
-        if w.waiting.is_empty() {
+        if w.waiting.is_empty() && w.spooled == 0 {
             match rx.recv().await {
                 Some(r) => w.accept(r),
                 None => break,
@@ -251,7 +440,8 @@ pub(crate) async fn write_loop(
                 Ok(Some(r)) => {
                     let flush = matches!(r, Record::Flush(_));
                     w.accept(r);
-                    if flush && retry_at.is_none() {
+                    // (With a spool, a flush is answered once its records are spooled, now.)
+                    if flush && (retry_at.is_none() || w.spool.is_some()) {
                         break;
                     }
                 }
@@ -259,11 +449,26 @@ pub(crate) async fn write_loop(
                 Err(_) => break,
             }
         }
-        if w.waiting.is_empty() {
+        if w.waiting.is_empty() && w.spooled == 0 {
             continue;
         }
-        if w.write_front().await {
+        if retry_at.is_some_and(|at| tokio::time::Instant::now() < at) {
+            // A flush broke the wait: its records go to the spool, the database is tried at
+            // the time set.
+            if let Some(spool) = w.spool.clone()
+                && !w.waiting.is_empty()
+            {
+                w.spool_waiting(&spool).await;
+            }
+            continue;
+        }
+        if w.step().await {
             retry_at = None;
+        } else if !open && w.spool.is_some() && w.waiting.is_empty() {
+            // Stopping with the database away: everything is in the spool, for the next start.
+            let h = w.health.lock().unwrap().clone();
+            tracing::warn!("the station stops with {} records in the spool for the database", h.spooled);
+            break;
         } else if !open {
             // Shutting down on a disk that stays full: say what is lost, once.
             let h = w.health.lock().unwrap().clone();
