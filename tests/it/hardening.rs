@@ -135,11 +135,18 @@ mod edge {
         sock.bind((from, 0).into()).ok()?;
         let stream = sock.connect(addr).await.ok()?;
         let url = format!("ws://{addr}/api/v1/ws?token={token}&rate_hz=1");
-        tokio::time::timeout(Duration::from_secs(5), tokio_tungstenite::client_async(url, stream))
-            .await
-            .ok()?
-            .ok()
-            .map(|(ws, _)| ws)
+        match tokio::time::timeout(Duration::from_secs(5), tokio_tungstenite::client_async(url, stream)).await
+        {
+            Ok(Ok((ws, _))) => Some(ws),
+            Ok(Err(e)) => {
+                eprintln!("a WebSocket refused: {e}");
+                None
+            }
+            Err(_) => {
+                eprintln!("a WebSocket not answered within 5 s");
+                None
+            }
+        }
     }
 
     /// An operator's `POST /estop` from `from`: its status (0 when the connection failed) and
@@ -294,9 +301,98 @@ mod edge {
         st.join().await;
     }
 
+    /// Sockets from `from` that connect, send nothing, and connect again as soon as they are
+    /// closed: `per` of them from each address, until the returned flag is set.
+    fn holders(
+        addr: std::net::SocketAddr,
+        from: &[std::net::Ipv4Addr],
+        per: usize,
+    ) -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+        use tokio::io::AsyncReadExt;
+        let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        for ip in from {
+            for _ in 0..per {
+                let (ip, done) = (*ip, done.clone());
+                tokio::spawn(async move {
+                    while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                        let Ok(sock) = tokio::net::TcpSocket::new_v4() else { return };
+                        if sock.bind((ip, 0).into()).is_err() {
+                            return;
+                        }
+                        match sock.connect(addr).await {
+                            Ok(mut s) => {
+                                let mut b = [0u8; 64];
+                                let _ = tokio::time::timeout(Duration::from_secs(30), s.read(&mut b)).await;
+                            }
+                            Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
+                        }
+                    }
+                });
+            }
+        }
+        done
+    }
+
+    /// Found by the attacker's probe of this issue: 110 sockets from 127.0.0.1 that hold a
+    /// place and come back when closed (96 held: the address's 64 and the overflow's 32) made
+    /// every operator's e-stop from 127.0.0.1 fail; 18 addresses × 66 did it for every address.
+    /// Now a newcomer takes the place of the oldest connection not serving an operator.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn sockets_that_hold_places_and_come_back_never_keep_an_operators_estop_out() {
+        let (st, stop, _dir) = edge_station().await;
+        let (addr, url) = (st.http_addr, format!("http://{}", st.http_addr));
+        let one = holders(addr, &[std::net::Ipv4Addr::LOCALHOST], 110);
+        let many: Vec<_> = (1..=18).map(|i| std::net::Ipv4Addr::new(127, 0, 1, i)).collect();
+        let spread = holders(addr, &many, 66);
+        // The places are taken (the station counts the connections it closed to make room).
+        eventually(Duration::from_secs(10), "the holders in place", || async {
+            let m = reqwest::Client::builder()
+                .local_address(Some("127.0.0.200".parse().unwrap()))
+                .timeout(Duration::from_secs(2))
+                .build()
+                .unwrap()
+                .get(format!("{url}/api/v1/metrics"))
+                .bearer_auth(OP)
+                .send()
+                .await
+                .map_err(|e| e.to_string())?
+                .text()
+                .await
+                .map_err(|e| e.to_string())?;
+            let evicted = m
+                .lines()
+                .find_map(|l| l.strip_prefix("station_http_connections_total{kind=\"evicted\"} "))
+                .and_then(|v| v.parse::<f64>().ok())
+                .unwrap_or(0.0);
+            if evicted >= 100.0 { Ok(()) } else { Err(format!("{evicted} evicted")) }
+        })
+        .await;
+        let mut took = Vec::new();
+        for from in [
+            "127.0.0.1",
+            "127.0.0.1",
+            "127.0.1.5",
+            "127.0.0.1",
+            "127.0.2.1",
+            "127.0.0.1",
+            "127.0.0.1",
+            "127.0.0.1",
+        ] {
+            let (code, t) = estop_from(&url, from).await;
+            assert_eq!(code, 200, "the operator's e-stop from {from} (after {took:?})");
+            assert!(t < Duration::from_secs(1), "from {from}: {t:?}");
+            took.push(t);
+        }
+        eprintln!("8 e-stops beside 110 holders on 127.0.0.1 and 18 × 66 elsewhere: {took:?}");
+        one.store(true, std::sync::atomic::Ordering::Relaxed);
+        spread.store(true, std::sync::atomic::Ordering::Relaxed);
+        stop.cancel();
+        st.join().await;
+    }
+
     /// Finding 2: operators' e-stops are never refused for capacity. With every address's
     /// places and the total taken by idle connections (16 addresses × 64), an operator's
-    /// e-stop is served on probation beyond the caps; a viewer there is told why.
+    /// e-stop is served: the oldest idle connection makes room for it.
     #[tokio::test]
     async fn with_every_place_taken_an_operators_estop_is_still_served() {
         let (st, stop, _dir) = edge_station().await;
@@ -336,9 +432,8 @@ mod edge {
             .send()
             .await
             .unwrap();
-        assert_eq!(r.status(), 503);
-        let body: serde_json::Value = r.json().await.unwrap();
-        assert_eq!(body["code"], "capacity", "{body}");
+        // A viewer is served too: an idle socket made room for it.
+        assert_eq!(r.status(), 200);
         drop(idle);
         stop.cancel();
         st.join().await;

@@ -554,20 +554,22 @@ async fn idle_and_trickling_sockets_are_closed_and_never_crowd_out_the_emergency
     assert_eq!(closed, 300);
     let trickled = trickle.await.unwrap();
     eprintln!("the trickling socket was closed after {trickled:?}");
+    // Cut at the header-read timeout at the latest; here sooner, as the oldest connection
+    // not serving an operator it made room for the idle ones (issue 24).
     assert!(
-        trickled > Duration::from_secs(8) && trickled < Duration::from_secs(15),
-        "a trickled header is cut at the header-read timeout: {trickled:?}"
+        trickled < Duration::from_secs(15),
+        "a trickled header is cut by the header-read timeout: {trickled:?}"
     );
     let m =
         other.get(format!("{url}/api/v1/metrics")).bearer_auth("idle-test-operator-1").send().await.unwrap();
     let text = m.text().await.unwrap();
-    let refused = text
-        .lines()
-        .find(|l| l.starts_with("station_http_connections_total{kind=\"refused_peer\"}"))
-        .unwrap();
-    eprintln!("{refused}");
-    let n: f64 = refused.rsplit(' ').next().unwrap().parse().unwrap();
-    assert!(n >= 200.0, "most of the 300 refused at once by the per-address cap: {refused}");
+    // Beyond the address's 64 places, each newcomer took the place of the oldest idle one
+    // (issue 24; before, it was refused at once, and an operator from that address with it).
+    let evicted =
+        text.lines().find(|l| l.starts_with("station_http_connections_total{kind=\"evicted\"}")).unwrap();
+    eprintln!("{evicted}");
+    let n: f64 = evicted.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(n >= 200.0, "most of the 300 made room by closing older idle ones: {evicted}");
 }
 
 /// Issue 11, finding 12 (in part): duplicate token names or secrets were accepted, and the

@@ -420,6 +420,7 @@ async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, Ap
             ("kind=\"refused_peer\"".to_owned(), load(&c.refused_peer)),
             ("kind=\"refused_total\"".to_owned(), load(&c.refused_total)),
             ("kind=\"overflow\"".to_owned(), load(&c.overflow)),
+            ("kind=\"evicted\"".to_owned(), load(&c.evicted)),
         ],
     );
     metric(

@@ -18,10 +18,15 @@
 //!   viewers' WebSockets at most 3/8 of the total and operators' at most 1/8, so viewers cannot
 //!   take the places an operator's request needs; beyond them the upgrade is answered 503
 //!   `capacity`.
-//! - Beyond the caps, [`OVERFLOW`] more connections are taken on probation: one request each,
-//!   its head within [`OVERFLOW_HEADER_TIMEOUT`], served only for an operator's token (others
-//!   get 503 `capacity`). An operator's e-stop is never refused for capacity while the
-//!   overflow has room; beyond it the connection is closed at once and counted.
+//! - At a cap, a newcomer takes the place of the oldest connection that is not serving an
+//!   operator's request (of its address, when the address is full; else anyone's): sockets
+//!   that only hold places, idle keep-alives and viewers' requests make room, so they cannot
+//!   keep an operator's e-stop out however they come back (`evicted` in `/metrics`).
+//! - When nothing can make room (every place serves an operator), [`OVERFLOW`] more
+//!   connections are taken on probation: one request each, its head within
+//!   [`OVERFLOW_HEADER_TIMEOUT`], served only for an operator's token (others get 503
+//!   `capacity`); beyond it the connection is closed at once and counted.
+//! - A request with a body and no valid token is answered 401 at once, its body not waited for.
 
 use axum::Router;
 use axum::extract::ConnectInfo;
@@ -102,6 +107,11 @@ impl Drop for WsSlot {
 }
 
 impl ConnSlot {
+    /// While `on`, the connection serves an operator's request and is never closed to make room.
+    pub fn protect(&self, on: bool) {
+        self.0.protected.store(on, std::sync::atomic::Ordering::Relaxed);
+    }
+
     /// A place for a WebSocket of `token` (its name) with `role`, or why there is none.
     pub fn websocket(&self, token: &str, role: super::auth::Role) -> Result<WsSlot, String> {
         let viewer = role < super::auth::Role::Operator;
@@ -223,10 +233,22 @@ pub struct ConnStats {
     pub refused_total: AtomicU64,
     /// Connections taken on probation beyond the caps (only an operator's request served).
     pub overflow: AtomicU64,
+    /// Connections closed to make room for a newcomer (idle, or serving a viewer).
+    pub evicted: AtomicU64,
+}
+
+/// A connection that may be closed to make room: its flags, shared with its [`Slot`].
+struct Candidate {
+    peer: IpAddr,
+    evict: CancellationToken,
+    protected: Arc<std::sync::atomic::AtomicBool>,
+    gone: Arc<std::sync::atomic::AtomicBool>,
 }
 
 #[derive(Default)]
 struct Open {
+    /// The connections not on probation, oldest first (those gone are passed over).
+    order: std::collections::VecDeque<Candidate>,
     /// The cap on everything open.
     cap: usize,
     /// Connections not upgraded (requests, keep-alive), overflow excluded.
@@ -241,15 +263,53 @@ struct Open {
     ws_by_token: HashMap<String, usize>,
 }
 
+impl Open {
+    /// Close the oldest connection that is not serving an operator's request (of `peer`, or
+    /// anyone's): a socket that holds a place without a request, or a viewer's, makes room for
+    /// a newcomer, who may be an operator with an e-stop. True if one was told to close.
+    fn evict(&mut self, peer: Option<IpAddr>) -> bool {
+        use std::sync::atomic::Ordering::Relaxed;
+        self.order.retain(|c| !c.gone.load(Relaxed) && !c.evict.is_cancelled());
+        let found =
+            self.order.iter().position(|c| !c.protected.load(Relaxed) && peer.is_none_or(|p| p == c.peer));
+        match found.and_then(|i| self.order.remove(i)) {
+            Some(c) => {
+                c.evict.cancel();
+                true
+            }
+            None => false,
+        }
+    }
+}
+
 /// Holds a connection's place in the counts until dropped.
 pub struct Slot {
     open: Arc<Mutex<Open>>,
     peer: IpAddr,
     overflow: bool,
+    /// Told to close to make room.
+    evict: CancellationToken,
+    /// Serving an operator's request: never closed to make room.
+    protected: Arc<std::sync::atomic::AtomicBool>,
+    gone: Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Slot {
+    fn new(open: &Arc<Mutex<Open>>, peer: IpAddr, overflow: bool) -> Slot {
+        Slot {
+            open: open.clone(),
+            peer,
+            overflow,
+            evict: CancellationToken::new(),
+            protected: Default::default(),
+            gone: Default::default(),
+        }
+    }
 }
 
 impl Drop for Slot {
     fn drop(&mut self) {
+        self.gone.store(true, std::sync::atomic::Ordering::Relaxed);
         let mut o = self.open.lock().expect("connection counts");
         if self.overflow {
             o.overflow -= 1;
@@ -302,21 +362,43 @@ pub async fn serve(
             } else {
                 None
             };
+            // Full: the oldest connection not serving an operator makes room (of this address
+            // when it is the address that is full), so sockets that only hold places cannot
+            // keep a newcomer out; the counts run one over until it has closed.
+            let room = match full {
+                None => true,
+                Some(_) if mine >= PER_PEER => o.evict(Some(key)),
+                Some(_) => o.evict(None),
+            };
+            if full.is_some() && room {
+                stats.evicted.fetch_add(1, Ordering::Relaxed);
+            }
             match full {
-                None => {
+                _ if room => {
                     o.total += 1;
                     *o.by_peer.entry(key).or_insert(0) += 1;
-                    Some(ConnSlot(Arc::new(Slot { open: open.clone(), peer: key, overflow: false })))
+                    let slot = Slot::new(&open, key, false);
+                    o.order.push_back(Candidate {
+                        peer: key,
+                        evict: slot.evict.clone(),
+                        protected: slot.protected.clone(),
+                        gone: slot.gone.clone(),
+                    });
+                    if o.order.len() > 2 * cap {
+                        o.order.retain(|c| !c.gone.load(Ordering::Relaxed));
+                    }
+                    Some(ConnSlot(Arc::new(slot)))
                 }
                 Some(_) if o.overflow < OVERFLOW => {
                     o.overflow += 1;
                     stats.overflow.fetch_add(1, Ordering::Relaxed);
-                    Some(ConnSlot(Arc::new(Slot { open: open.clone(), peer: key, overflow: true })))
+                    Some(ConnSlot(Arc::new(Slot::new(&open, key, true))))
                 }
                 Some(counter) => {
                     counter.fetch_add(1, Ordering::Relaxed);
                     None
                 }
+                None => unreachable!("room is true when nothing is full"),
             }
         };
         let Some(slot) = slot else {
@@ -338,6 +420,7 @@ pub async fn serve(
         });
         let svc = hyper_util::service::TowerToHyperService::new(svc);
         let stop = shutdown.clone();
+        let evicted = slot.0.evict.clone();
         tracker.spawn(async move {
             let _slot = slot;
             let conn = hyper::server::conn::http1::Builder::new()
@@ -360,6 +443,8 @@ pub async fn serve(
                     conn.as_mut().graceful_shutdown();
                     let _ = tokio::time::timeout(Duration::from_secs(5), conn).await;
                 }
+                // Closed to make room for a newcomer.
+                _ = evicted.cancelled() => {}
             }
         });
     }
@@ -374,28 +459,47 @@ pub async fn gate(
     next: axum::middleware::Next,
 ) -> axum::response::Response {
     use axum::response::IntoResponse;
-    if req.extensions().get::<Overflow>().is_some() {
-        let role = req
+    let role = req
+        .headers()
+        .get(axum::http::header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|h| h.strip_prefix("Bearer "))
+        .and_then(|t| tokens.check(t.trim()))
+        .map(|c| c.role);
+    let operator = role.is_some_and(|r| r >= super::auth::Role::Operator);
+    if req.extensions().get::<Overflow>().is_some() && !operator {
+        return super::ApiError::Capacity(
+            "the station is at its connection limit: only an operator's request is served now".into(),
+        )
+        .into_response();
+    }
+    // A body with no valid token is not waited for (every route that takes one needs a token).
+    let has_body = req.headers().contains_key(axum::http::header::TRANSFER_ENCODING)
+        || req
             .headers()
-            .get(axum::http::header::AUTHORIZATION)
+            .get(axum::http::header::CONTENT_LENGTH)
             .and_then(|v| v.to_str().ok())
-            .and_then(|h| h.strip_prefix("Bearer "))
-            .and_then(|t| tokens.check(t.trim()))
-            .map(|c| c.role);
-        if role.is_none_or(|r| r < super::auth::Role::Operator) {
-            return super::ApiError::Capacity(
-                "the station is at its connection limit: only an operator's request is served now".into(),
-            )
-            .into_response();
-        }
+            .is_some_and(|n| n.trim() != "0");
+    if has_body && role.is_none() {
+        let mut r = super::ApiError::Unauthorized.into_response();
+        r.headers_mut().insert(axum::http::header::CONNECTION, axum::http::HeaderValue::from_static("close"));
+        return r;
+    }
+    let slot = req.extensions().get::<ConnSlot>().cloned();
+    if operator && let Some(s) = &slot {
+        s.protect(true);
     }
     let (parts, body) = req.into_parts();
-    match tokio::time::timeout(BODY_READ_TIMEOUT, axum::body::to_bytes(body, usize::MAX)).await {
+    let r = match tokio::time::timeout(BODY_READ_TIMEOUT, axum::body::to_bytes(body, usize::MAX)).await {
         Ok(Ok(bytes)) => {
             next.run(axum::extract::Request::from_parts(parts, axum::body::Body::from(bytes))).await
         }
         // Beyond the body limit (the layer outside words it) or a connection gone.
         Ok(Err(_)) => axum::http::StatusCode::PAYLOAD_TOO_LARGE.into_response(),
         Err(_) => super::ApiError::BodyTimeout { limit_s: BODY_READ_TIMEOUT.as_secs() }.into_response(),
+    };
+    if let Some(s) = &slot {
+        s.protect(false);
     }
+    r
 }
