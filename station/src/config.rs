@@ -110,8 +110,9 @@ pub struct Config {
     /// A SCADA's MQTT broker (mqtt://[USER@]HOST:PORT, or mqtts:// for TLS): the station
     /// publishes its state, alarms and events there, and accepts nothing from it (the bridge
     /// subscribes to nothing). The password in --mqtt-password-file (or in the URL, never shown).
+    // (Text here, parsed by `mqtt_addr`: clap would echo a bad value, password and all.)
     #[arg(long, env = "STATION_MQTT", hide_env_values = true)]
-    pub mqtt: Option<crate::mqtt::MqttAddr>,
+    pub mqtt: Option<String>,
     /// A file holding the MQTT user's password (its first line; mode 0600).
     #[arg(long, env = "STATION_MQTT_PASSWORD_FILE")]
     pub mqtt_password_file: Option<PathBuf>,
@@ -277,10 +278,10 @@ fn with_file_defaults(mut cmd: clap::Command, path: &Path) -> Result<clap::Comma
     Ok(cmd)
 }
 
-/// Whether a file's mode lets every user read it.
+/// Whether a file's mode lets others than its owner read it (its group, or every user).
 fn world_readable(path: &Path) -> bool {
     use std::os::unix::fs::PermissionsExt;
-    std::fs::metadata(path).is_ok_and(|m| m.permissions().mode() & 0o004 != 0)
+    std::fs::metadata(path).is_ok_and(|m| m.permissions().mode() & 0o044 != 0)
 }
 
 /// A URL with a password in it (`scheme://user:password@host…`).
@@ -291,7 +292,7 @@ fn has_password(url: &str) -> bool {
         .is_some_and(|(userinfo, _)| userinfo.contains(':'))
 }
 
-/// A configuration file that every user may read holds no secret: inline tokens, a password in
+/// A configuration file that others than its owner may read holds no secret: inline tokens, a password in
 /// `database_url` or `mqtt`. (The packaged file is a 0644 conffile: secrets go to the tokens
 /// credential, a 0600 file, or the environment.)
 fn refuse_readable_secrets(path: &Path, table: &toml::Table) -> Result<(), ConfigError> {
@@ -309,7 +310,7 @@ fn refuse_readable_secrets(path: &Path, table: &toml::Table) -> Result<(), Confi
                 path: path.into(),
                 key: key.into(),
                 expected: format!(
-                    "holds a secret, and every user may read this file: {} (or chmod 600 the file)",
+                    "holds a secret, and others than its owner may read this file: {} (or chmod 600 the file)",
                     if key == "tokens" {
                         "put the tokens in tokens_file (mode 0600) or the service's `tokens` credential"
                     } else {
@@ -395,7 +396,7 @@ impl Config {
             (None, Some(path)) => {
                 if world_readable(path) {
                     anyhow::bail!(
-                        "--tokens-file {}: every user may read it; chmod 600 it (or give it as the service's `tokens` credential)",
+                        "--tokens-file {}: others than its owner may read it; chmod 600 it (or give it as the service's `tokens` credential)",
                         path.display()
                     );
                 }
@@ -409,10 +410,35 @@ impl Config {
         }
     }
 
+    /// `--database-url`'s scheme checked (only the scheme is named: the rest may hold a
+    /// password).
+    pub fn check_database_url(&self) -> anyhow::Result<()> {
+        match &self.database_url {
+            Some(u)
+                if !(u.starts_with("sqlite:")
+                    || u.starts_with("postgres://")
+                    || u.starts_with("postgresql://")) =>
+            {
+                let scheme = u.split_once(':').map_or("none", |(s, _)| s);
+                anyhow::bail!("--database-url: scheme `{scheme}`; give postgres://… (or sqlite://PATH)")
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// The broker of `--mqtt`, parsed; an error never shows the password.
+    pub fn mqtt_addr(&self) -> anyhow::Result<Option<crate::mqtt::MqttAddr>> {
+        match &self.mqtt {
+            None => Ok(None),
+            Some(text) => text.parse().map(Some).map_err(|e| anyhow::anyhow!("--mqtt: {e}")),
+        }
+    }
+
     /// The MQTT password (`--mqtt-password-file`'s first line, else the URL's) and the TLS CA
-    /// (`--mqtt-ca-file`), checked: a password file every user may read is refused.
+    /// (`--mqtt-ca-file`), checked: a password file others than its owner may read is refused.
     pub fn mqtt_secrets(&self) -> anyhow::Result<(Option<String>, Option<Vec<u8>>)> {
-        let Some(addr) = &self.mqtt else {
+        let addr = self.mqtt_addr()?;
+        let Some(addr) = &addr else {
             if self.mqtt_password_file.is_some() || self.mqtt_ca_file.is_some() {
                 anyhow::bail!("--mqtt-password-file and --mqtt-ca-file are for --mqtt: give the broker too");
             }
@@ -422,7 +448,7 @@ impl Config {
             Some(path) => {
                 if world_readable(path) {
                     anyhow::bail!(
-                        "--mqtt-password-file {}: every user may read it; chmod 600 it",
+                        "--mqtt-password-file {}: others than its owner may read it; chmod 600 it",
                         path.display()
                     );
                 }
@@ -540,7 +566,7 @@ mqtt_prefix = "utility"
         assert_eq!(c.log_format, LogFormat::Json);
         assert_eq!(c.station_id, "crew-7");
         assert_eq!(c.database_url.as_deref(), Some("postgres://station@fleet.example/fleet"));
-        assert_eq!(c.mqtt, Some("scada.example:1884".parse().unwrap()));
+        assert_eq!(c.mqtt_addr().unwrap(), Some("scada.example:1884".parse().unwrap()));
         assert_eq!(c.mqtt_state_hz, 2.0);
         assert_eq!(c.mqtt_password_file, Some(PathBuf::from("/etc/station/mqtt-password")));
         assert_eq!(c.mqtt_ca_file, Some(PathBuf::from("/etc/station/scada-ca.pem")));
@@ -685,8 +711,14 @@ mqtt_prefix = "utility"
             let (_dir, path) = write(text);
             std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
             let e = load(&path, &[]).unwrap_err().to_string();
-            assert!(e.contains(&format!("key `{key}`")) && e.contains("every user may read"), "{e}");
+            assert!(
+                e.contains(&format!("key `{key}`")) && e.contains("others than its owner may read"),
+                "{e}"
+            );
             assert!(!e.contains("hunter2secret") && !e.contains("0123456789abcdef0123"), "{e}");
+            // Its group may not read it either.
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o640)).unwrap();
+            assert!(load(&path, &[]).is_err(), "0640: {text}");
             // At 0600 it is the owner's business.
             std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
             assert!(load(&path, &[]).is_ok(), "{text}");
@@ -702,12 +734,28 @@ mqtt_prefix = "utility"
         std::fs::set_permissions(&tokens, std::fs::Permissions::from_mode(0o644)).unwrap();
         let c = Config::load_from(["station", "--sim", "--tokens-file", tokens.to_str().unwrap()]).unwrap();
         let e = c.tokens_spec().unwrap_err().to_string();
-        assert!(e.contains("every user may read it") && !e.contains("0123456789abcdef0123"), "{e}");
+        assert!(
+            e.contains("others than its owner may read it") && !e.contains("0123456789abcdef0123"),
+            "{e}"
+        );
         // Bad entries are named by place and name, never by their secret.
         for spec in ["0123456789abcdef0123", "ops:0123456789abcdef0123:operator", "ops:0123456789abcdef0123"]
         {
             let Err(e) = crate::http::auth::Tokens::parse(spec) else { panic!("{spec} taken") };
             assert!(!e.contains("0123456789abcdef0123") && e.contains("token entry 1"), "{spec}: {e}");
+        }
+    }
+
+    /// Found by the attacker's probe: a bad `--mqtt` value was echoed whole by clap, password
+    /// and all.
+    #[test]
+    fn a_bad_broker_address_never_echoes_its_password() {
+        for bad in
+            ["mqtt://u:MQSECRETPW@h:notaport", "ftp://u:MQSECRETPW@h:1883", "mqtt://u:MQSECRETPW@:1883"]
+        {
+            let c = Config::load_from(["station", "--sim", "--mqtt", bad]).unwrap();
+            let e = c.mqtt_addr().unwrap_err().to_string();
+            assert!(e.starts_with("--mqtt: ") && !e.contains("MQSECRETPW"), "{e}");
         }
     }
 }

@@ -146,8 +146,10 @@ impl Station {
             Some(spec) => http::auth::Tokens::parse(spec).map_err(|e| anyhow::anyhow!("--tokens: {e}"))?,
             None => http::auth::Tokens::default(),
         };
+        config.check_database_url()?;
+        let mqtt_addr = config.mqtt_addr()?;
         let (mqtt_password, mqtt_ca) = config.mqtt_secrets()?;
-        if config.mqtt.as_ref().is_some_and(|a| a.tls) {
+        if mqtt_addr.as_ref().is_some_and(|a| a.tls) {
             // rustls's process provider, once: ring (aws-lc-rs, which rustls prefers for its
             // post-quantum key exchange, is a C and cmake build this project does without).
             #[allow(deprecated)]
@@ -316,7 +318,7 @@ impl Station {
         }
 
         // The SCADA bridge: publishes, never listens.
-        let mqtt = config.mqtt.clone().map(|addr| {
+        let mqtt = mqtt_addr.map(|addr| {
             let cfg = mqtt::MqttConfig {
                 addr,
                 station_id: config.station_id.clone(),

@@ -111,6 +111,7 @@ fn config_command(args: &[std::ffi::OsString]) -> anyhow::Result<()> {
                 anyhow::bail!("{name}: give exactly one of `sim = true` and `link`");
             }
             c.mqtt_secrets().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+            c.check_database_url().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
             if let Some(spec) = c.tokens_spec()? {
                 station::http::auth::Tokens::parse(&spec)
                     .map_err(|e| anyhow::anyhow!("{name}: tokens: {e}"))?;

@@ -904,6 +904,23 @@ mod packaging {
         let secret = text.lines().find_map(|l| l.strip_prefix("operator:operator:")).unwrap();
         assert_eq!(secret.len(), 48);
         assert!(!said.contains(secret));
+        // Found by the attacker's probe: the token was printed (apt logs it), and a dangling
+        // link at the tokens' path was followed.
+        let printed =
+            format!("{}{}", String::from_utf8_lossy(&first.stdout), String::from_utf8_lossy(&first.stderr));
+        assert!(!printed.contains(secret), "{printed}");
+        let other = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(other.path().join("etc/station")).unwrap();
+        let target = other.path().join("elsewhere");
+        std::os::unix::fs::symlink(&target, other.path().join("etc/station/tokens")).unwrap();
+        let out = std::process::Command::new("sh")
+            .arg(&postinst)
+            .arg("configure")
+            .env("DPKG_ROOT", other.path())
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{out:?}");
+        assert!(!target.exists(), "the link was not followed");
     }
 }
 
