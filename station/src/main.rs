@@ -178,6 +178,9 @@ async fn sync_command(args: &[std::ffi::OsString]) -> i32 {
                 anyhow::bail!("{} holds the runs of several stations ({})", db.display(), many.join(", "))
             }
         };
+        // (The id names a folder of the archive: checked before anything is read or written.)
+        station::ids::check_station_id(&id)
+            .map_err(|e| anyhow::anyhow!("the runs in {}: {e}", db.display()))?;
         let local = local.reading(&id);
         let (fleet, _w) = station::store::Store::connect(&a.to, &id)
             .await

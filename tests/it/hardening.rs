@@ -678,6 +678,54 @@ mod sync {
         assert!(said.contains("is a symbolic link; not archived"), "{said}");
         assert!(files(&arch).is_empty(), "nothing archived: {:?}", files(&arch));
 
+        // Found by the attacker's probe: a hard link to a file the station did not write, a
+        // recordings folder that is a link to another, a `.part` in the archive planted as a
+        // link to a file elsewhere, the station's archive folder a link to another.
+        let secret = dir.path().join("secret.txt");
+        std::fs::write(&secret, "not a recording").unwrap();
+        let hard = case("hard").await;
+        std::fs::remove_file(hard.join("recordings").join(&name)).unwrap();
+        std::fs::hard_link(&secret, hard.join("recordings").join(&name)).unwrap();
+        let arch = dir.path().join("a-hard");
+        let (code, said) = run_sync(&fleet_db("hard").await, &arch, &hard).await;
+        assert_eq!(code, 1, "{said}");
+        assert!(said.contains("has other hard links; not archived"), "{said}");
+        assert!(files(&arch).is_empty(), "nothing archived: {:?}", files(&arch));
+
+        let linked = case("linked").await;
+        let real = dir.path().join("real-recordings");
+        std::fs::rename(linked.join("recordings"), &real).unwrap();
+        std::os::unix::fs::symlink(&real, linked.join("recordings")).unwrap();
+        let arch = dir.path().join("a-linked");
+        let (code, said) = run_sync(&fleet_db("linked").await, &arch, &linked).await;
+        assert_eq!(code, 1, "{said}");
+        assert!(said.contains("is a symbolic link; not archived"), "{said}");
+        assert!(files(&arch).is_empty(), "nothing archived: {:?}", files(&arch));
+
+        let planted = case("planted").await;
+        let arch = dir.path().join("a-planted");
+        std::fs::create_dir_all(arch.join("crew-9")).unwrap();
+        let victim = dir.path().join("victim");
+        std::fs::write(&victim, "keep me").unwrap();
+        let mut part = name.clone();
+        part.push(".part");
+        std::os::unix::fs::symlink(&victim, arch.join("crew-9").join(&part)).unwrap();
+        let (code, said) = run_sync(&fleet_db("planted").await, &arch, &planted).await;
+        assert_eq!(code, 0, "{said}");
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "keep me", "not written through the link");
+        assert!(arch.join("crew-9").join(&name).exists());
+
+        let elsewhere = dir.path().join("elsewhere");
+        std::fs::create_dir_all(&elsewhere).unwrap();
+        let arch = dir.path().join("a-redirected");
+        std::fs::create_dir_all(&arch).unwrap();
+        std::os::unix::fs::symlink(&elsewhere, arch.join("crew-9")).unwrap();
+        let redirected = case("redirected").await;
+        let (code, said) = run_sync(&fleet_db("redirected").await, &arch, &redirected).await;
+        assert_ne!(code, 0, "{said}");
+        assert!(said.contains("is a symbolic link; nothing written"), "{said}");
+        assert!(files(&elsewhere).is_empty(), "nothing written elsewhere: {:?}", files(&elsewhere));
+
         // A row that names /etc/shadow.
         let shadow = case("shadow").await;
         sql(&shadow, "UPDATE recordings SET path = '/etc/shadow'").await;
@@ -722,10 +770,36 @@ mod sync {
         let mut flipped = bytes.clone();
         let at = flipped.len() / 3;
         flipped[at] ^= 0x10;
+        // Found by the attacker's probe: the summary's chunk index wrong (its offset, its
+        // times), which reading the messages in order does not see. (The last chunk's index:
+        // the first chunk may hold no message.)
+        let chunk_index = {
+            let n = bytes.len();
+            let footer = &bytes[n - 8 - 29..n - 8];
+            let mut at = u64::from_le_bytes(footer[9..17].try_into().unwrap()) as usize;
+            let mut last = None;
+            while at < n - 8 - 29 {
+                let (op, len) =
+                    (bytes[at], u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize);
+                if op == 0x08 {
+                    last = Some(at + 9);
+                }
+                at += 9 + len;
+            }
+            last.expect("a chunk index")
+        };
+        let mut offset = bytes.clone();
+        let o = u64::from_le_bytes(offset[chunk_index + 16..chunk_index + 24].try_into().unwrap()) + 1;
+        offset[chunk_index + 16..chunk_index + 24].copy_from_slice(&o.to_le_bytes());
+        let mut times = bytes.clone();
+        let end = u64::from_le_bytes(times[chunk_index + 8..chunk_index + 16].try_into().unwrap());
+        times[chunk_index..chunk_index + 8].copy_from_slice(&(end + 1).to_le_bytes());
         for (tag, damaged) in [
             ("flip", flipped),
             ("cut", bytes[..bytes.len() * 2 / 3].to_vec()),
             ("junk", b"garbage!".to_vec()),
+            ("index", offset),
+            ("times", times),
         ] {
             let d = case(tag).await;
             std::fs::write(d.join("recordings").join(&name), &damaged).unwrap();

@@ -149,6 +149,18 @@ async fn sync_runs(
         }
         // The files first: a run's rows in the fleet database mean its files are archived.
         let recordings = local.recordings(run.id).await.map_err(db)?;
+        let others: i64 =
+            sqlx::query_scalar("SELECT COUNT(*) FROM recordings WHERE run_id = $1 AND station_id <> $2")
+                .bind(run.id)
+                .bind(&station)
+                .fetch_one(&local.pool)
+                .await
+                .map_err(|e| db(e.into()))?;
+        if others > 0 {
+            done.skipped
+                .push(format!("run {}: {others} of its recording rows are another station's", run.id));
+            continue;
+        }
         if recordings.iter().any(|r| r.state == crate::ids::RecordingState::Open) {
             // Its recording is being finished (the run has just ended): the next sync takes it.
             done.runs_deferred += 1;
@@ -355,6 +367,14 @@ fn open_recording(recordings_dir: &Path, stored: &str) -> Result<(PathBuf, std::
         return Err(format!("{stored} climbs out of its folder (`..`); not archived"));
     }
     let name = path.file_name().ok_or_else(|| format!("{stored} has no file name; not archived"))?;
+    // The recordings folder itself, not a link to another (which would make any file there
+    // the station's).
+    if std::fs::symlink_metadata(recordings_dir).is_ok_and(|m| m.file_type().is_symlink()) {
+        return Err(format!(
+            "{stored}: the recordings folder {} is a symbolic link; not archived",
+            recordings_dir.display()
+        ));
+    }
     let dir = std::fs::canonicalize(recordings_dir)
         .map_err(|e| format!("{stored}: the recordings folder {}: {e}", recordings_dir.display()))?;
     if path.is_absolute()
@@ -379,6 +399,10 @@ fn open_recording(recordings_dir: &Path, stored: &str) -> Result<(PathBuf, std::
     let meta = file.metadata().map_err(|e| format!("{}: {e}", src.display()))?;
     if !meta.is_file() {
         return Err(format!("{} is not a regular file; not archived", src.display()));
+    }
+    // A recording the station wrote has one name; another name is another file's.
+    if std::os::unix::fs::MetadataExt::nlink(&meta) > 1 {
+        return Err(format!("{} has other hard links; not archived", src.display()));
     }
     Ok((src, file))
 }
@@ -412,6 +436,39 @@ pub fn verify(bytes: &[u8], expected: Option<i64>) -> Result<u64, String> {
     {
         return Err(format!("it holds {n} messages; its summary says {}", stats.message_count));
     }
+    // The index as a reader that seeks uses it: each chunk where its index says, its messages
+    // within the chunk's times and as many as its message index lists; together, all of them.
+    let mut indexed = 0u64;
+    for (i, idx) in summary.chunk_indexes.iter().enumerate() {
+        let what = |e: mcap::McapError| format!("chunk {} (of its index) cannot be read ({e})", i + 1);
+        let mut in_chunk = 0u64;
+        for m in summary.stream_chunk(bytes, idx).map_err(what)? {
+            let m = m.map_err(what)?;
+            if m.log_time < idx.message_start_time || m.log_time > idx.message_end_time {
+                return Err(format!(
+                    "chunk {}: a message at {} ns outside its index's times",
+                    i + 1,
+                    m.log_time
+                ));
+            }
+            in_chunk += 1;
+        }
+        if !idx.message_index_offsets.is_empty() {
+            let listed: usize =
+                summary.read_message_indexes(bytes, idx).map_err(what)?.values().map(Vec::len).sum();
+            if listed as u64 != in_chunk {
+                return Err(format!(
+                    "chunk {}: its message index lists {listed} of its {in_chunk} messages",
+                    i + 1
+                ));
+            }
+        }
+        indexed += in_chunk;
+    }
+    if !summary.chunk_indexes.is_empty() && indexed != n {
+        return Err(format!("its chunk index reaches {indexed} of its {n} messages"));
+    }
+    check_data_crc(bytes)?;
     if let Some(e) = expected
         && u64::try_from(e).ok() != Some(n)
     {
@@ -420,21 +477,70 @@ pub fn verify(bytes: &[u8], expected: Option<i64>) -> Result<u64, String> {
     Ok(n)
 }
 
+/// The data section's CRC (in its DataEnd record, just before the summary) against the bytes,
+/// when the writer recorded one.
+fn check_data_crc(bytes: &[u8]) -> Result<(), String> {
+    // The footer: opcode, length, summary start, summary offset start, summary CRC; then magic.
+    const FOOTER: usize = 1 + 8 + 8 + 8 + 4;
+    let n = bytes.len();
+    if n < FOOTER + 8 {
+        return Err("it is too short for a footer".into());
+    }
+    let footer = &bytes[n - 8 - FOOTER..n - 8];
+    let summary_start = u64::from_le_bytes(footer[9..17].try_into().expect("8 bytes")) as usize;
+    if summary_start == 0 {
+        return Ok(());
+    }
+    // DataEnd: opcode 0x0F, length 4, the CRC.
+    let Some(at) = summary_start.checked_sub(1 + 8 + 4) else {
+        return Err("its footer's summary offset is wrong".into());
+    };
+    if bytes.get(at) != Some(&0x0F) {
+        return Err("its footer's summary offset does not follow the data's end".into());
+    }
+    let crc = u32::from_le_bytes(bytes[at + 9..at + 13].try_into().expect("4 bytes"));
+    if crc != 0 && crc32fast::hash(&bytes[..at]) != crc {
+        return Err("its data section's CRC does not match".into());
+    }
+    Ok(())
+}
+
 /// Write `bytes` to `dest` whole (a `.part` file, synced, renamed); `(false, 0)` when `dest`
 /// is already there with the same contents.
 async fn archive_bytes(bytes: Vec<u8>, dest: &Path) -> std::io::Result<(bool, u64)> {
     let dest = dest.to_owned();
     tokio::task::spawn_blocking(move || {
         let len = bytes.len() as u64;
-        if std::fs::metadata(&dest).is_ok_and(|m| m.len() == len) && same_contents(&bytes, &dest)? {
+        if std::fs::symlink_metadata(&dest).is_ok_and(|m| m.is_file() && m.len() == len)
+            && same_contents(&bytes, &dest)?
+        {
             return Ok((false, 0));
         }
+        use std::os::unix::fs::OpenOptionsExt;
         let parent = dest.parent().expect("an archive directory");
         std::fs::create_dir_all(parent)?;
+        // The station's folder in the archive is a folder, not a link to elsewhere.
+        if std::fs::symlink_metadata(parent)?.file_type().is_symlink() {
+            return Err(std::io::Error::other(format!(
+                "{} is a symbolic link; nothing written",
+                parent.display()
+            )));
+        }
         let mut part = dest.clone().into_os_string();
         part.push(".part");
         let part = PathBuf::from(part);
-        let mut f = std::fs::File::create(&part)?;
+        // A `.part` left behind (or a link planted there) is removed, not written through.
+        match std::fs::remove_file(&part) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
+        }
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .mode(0o640)
+            .custom_flags(libc::O_NOFOLLOW)
+            .open(&part)?;
         std::io::Write::write_all(&mut f, &bytes)?;
         f.sync_all()?;
         drop(f);
