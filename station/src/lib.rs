@@ -531,9 +531,11 @@ async fn open_records(
 
 /// A lease not renewed for this long is free for another station, ms.
 const LEASE_TTL_MS: i64 = 30_000;
+/// The lease is renewed this often.
+const LEASE_RENEW: Duration = Duration::from_secs(5);
 
 /// Take the lease on the station id in a shared database (refused, naming the holder, while
-/// another live station has it), renew it every 10 s, give it back at a clean stop. The
+/// another live station has it), renew it every 5 s, give it back at a clean stop. The
 /// holder is this host and data directory: the same station restarted takes it back at once.
 async fn hold_lease(
     store: &store::Store,
@@ -552,17 +554,40 @@ async fn hold_lease(
     tracing::info!("lease on station id {} taken ({holder})", store.station_id());
     let (store, stop) = (store.clone(), shutdown.clone());
     tracker.spawn(async move {
+        let mut lost = false;
         loop {
             tokio::select! {
                 _ = stop.cancelled() => break,
-                _ = tokio::time::sleep(Duration::from_secs(10)) => {}
+                _ = tokio::time::sleep(LEASE_RENEW) => {}
+            }
+            if lost {
+                // Taken back once the other has let it go (stopped, or not renewed for 30 s).
+                if store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await.is_ok() {
+                    tracing::info!("the lease on station id {} is this station's again", store.station_id());
+                    store.hold_writes(None);
+                    lost = false;
+                }
+                continue;
             }
             match store.renew_lease(&holder, now_ms()).await {
                 Ok(true) => {}
-                Ok(false) => tracing::error!(
-                    "the lease on station id {} was taken by another station while this one could not renew it",
-                    store.station_id()
-                ),
+                Ok(false) => {
+                    // This station was away past the lease (stopped, not scheduled) and another
+                    // with its id took it: their records must not merge. Ours wait in the spool.
+                    let other = match store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await {
+                        Err(store::StoreError::LeaseHeld { holder, .. }) => holder,
+                        Ok(()) => continue,
+                        Err(_) => "another station".into(),
+                    };
+                    let why = format!(
+                        "station id {} was taken by another live station ({other}) while this one was away: \
+                         this station's records wait in its spool; stop one of the two",
+                        store.station_id()
+                    );
+                    tracing::error!("{why}");
+                    store.hold_writes(Some(why));
+                    lost = true;
+                }
                 Err(e) => tracing::warn!("the lease on station id {} not renewed: {e}", store.station_id()),
             }
         }

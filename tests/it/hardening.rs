@@ -206,7 +206,12 @@ mod edge {
         let (code, took) = estop_from(&url, "127.0.0.1").await;
         assert_eq!(code, 200, "the operator's e-stop from the same address");
         assert!(took < Duration::from_secs(1), "answered in {took:?}");
+        let t = std::time::Instant::now();
         let on_ws = estop_on(&mut console).await;
+        eprintln!(
+            "beside them: POST /estop 200 in {took:?}, the console's WebSocket e-stop in {:?}",
+            t.elapsed()
+        );
         assert_eq!(on_ws["result"], "done", "{on_ws}");
         drop(open);
         stop.cancel();
@@ -235,8 +240,11 @@ mod edge {
             let (code, took) = estop_from(&url, from).await;
             assert_eq!(code, 200, "the operator's e-stop from {from}");
             assert!(took < Duration::from_secs(1), "answered from {from} in {took:?}");
+            eprintln!("beside them: POST /estop from {from}: 200 in {took:?}");
         }
+        let t = std::time::Instant::now();
         let on_ws = estop_on(&mut console).await;
+        eprintln!("beside them: the console's WebSocket e-stop in {:?}", t.elapsed());
         assert_eq!(on_ws["result"], "done", "{on_ws}");
         // A viewer beyond its role's share is told why, in words.
         let sock = tokio::net::TcpStream::connect(addr).await.unwrap();
@@ -874,6 +882,41 @@ mod fleet {
         let b = Station::start(config(&dir.path().join("b"), &db, "crew-7"), stop_b.clone()).await.unwrap();
         stop_b.cancel();
         b.join().await;
+
+        // Found by the attacker's probe: a station stopped (SIGSTOP) past its lease, whose id
+        // another then took, went on writing when it ran again. Now it holds its writes (they
+        // wait in its spool) and says so, until the lease is its own again.
+        let stop_d = CancellationToken::new();
+        let d = Station::start(config(&dir.path().join("d"), &db, "crew-10"), stop_d.clone()).await.unwrap();
+        let url = format!("http://{}", d.http_addr);
+        let pool = sqlx::PgPool::connect(&db).await.unwrap();
+        let now_ms =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_millis() as i64;
+        sqlx::query("UPDATE station_leases SET holder = 'other-truck:/var/lib/station', renewed_at_ms = $1 WHERE station_id = 'crew-10'")
+            .bind(now_ms + 60_000)
+            .execute(&pool)
+            .await
+            .unwrap();
+        let (s, _) = until(&url, Duration::from_secs(15), "writes held, the alarm up", |s| {
+            s["store"]["held"].as_str().is_some_and(|h| h.contains("other-truck:/var/lib/station"))
+                && s["control"]["alarms"]
+                    .as_array()
+                    .is_some_and(|a| a.iter().any(|x| x["kind"] == "database"))
+        })
+        .await;
+        eprintln!("held: {}", s["store"]["held"]);
+        sqlx::query("DELETE FROM station_leases WHERE station_id = 'crew-10'").execute(&pool).await.unwrap();
+        until(&url, Duration::from_secs(15), "the lease back, the spool written, the alarm over", |s| {
+            s["store"]["held"].is_null()
+                && s["store"]["spooled"] == 0
+                && !s["control"]["alarms"]
+                    .as_array()
+                    .is_some_and(|a| a.iter().any(|x| x["kind"] == "database"))
+        })
+        .await;
+        pool.close().await;
+        stop_d.cancel();
+        d.join().await;
 
         // A newer station migrated the database further: this one still starts.
         let pool = sqlx::PgPool::connect(&db).await.unwrap();

@@ -307,6 +307,8 @@ async fn a_second_stop_signal_exits_at_once_even_while_the_station_starts() {
     let data = dir.path().join("data");
     let mut child = tokio::process::Command::new(bin("station"))
         .args(["--sim", "--http", "127.0.0.1:0", "--data-dir", data.to_str().unwrap(), "--database-url", &db])
+        // (A shared database needs the station's own id: the default is refused before it is tried.)
+        .args(["--station-id", "crew-hole"])
         .env("RUST_LOG", "info")
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())

@@ -511,6 +511,19 @@ impl Store {
             == 1)
     }
 
+    /// Hold writes to the database (`Some(why)`: they wait in the spool) or let them go on.
+    pub fn hold_writes(&self, why: Option<String>) {
+        let mut h = self.health.lock().unwrap();
+        match &why {
+            // Said at once (the `database` alarm), whether or not a record waits.
+            Some(w) => h.error = Some(w.clone()),
+            // Nothing waits: writes are fine again (else the writer says so once it has written).
+            None if h.spooled == 0 && h.waiting_total() == 0 => h.error = None,
+            None => {}
+        }
+        h.held = why;
+    }
+
     /// Give the lease back (a clean stop).
     pub async fn release_lease(&self, holder: &str) -> Result<(), StoreError> {
         sqlx::query("DELETE FROM station_leases WHERE station_id = $1 AND holder = $2")

@@ -45,6 +45,9 @@ pub struct StoreHealth {
     pub write_failures: u64,
     /// Records waiting in the spool file for the database (a shared database only).
     pub spooled: u64,
+    /// Why writes to the shared database are held (another live station took this station's
+    /// id): what would be written waits in the spool.
+    pub held: Option<String>,
 }
 
 impl StoreHealth {
@@ -206,6 +209,11 @@ impl Writer {
     /// One batch into the database; with a spool, one that takes too long counts as failed
     /// for a reason that passes (the database away).
     async fn write(&self, batch: &[&Record]) -> Result<(), WriteError> {
+        if let Some(why) = self.health.lock().unwrap().held.clone()
+            && self.spool.is_some()
+        {
+            return Err(WriteError::Away(why));
+        }
         let w = write_batch(&self.pool, &self.station, batch.to_vec());
         if self.spool.is_none() {
             return w.await.map_err(WriteError::Db);
