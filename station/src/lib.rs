@@ -473,12 +473,30 @@ async fn open_records(
                 .context("opening the database of --database-url")?
         }
     };
+    let holder = match config.database_url {
+        Some(_) => {
+            let holder = hold_lease(&store, &config.data_dir, tracker, shutdown).await?;
+            // Then the spool of an earlier outage, before anything is read.
+            if !store.start_writing(Duration::from_secs(60)).await {
+                tracing::warn!(
+                    "the spool is not yet written to the database; starting with it still waiting"
+                );
+            }
+            Some(holder)
+        }
+        None => None,
+    };
+    // The lease is given back once the last record is written (the writer ends after the
+    // control task's final records), not before.
+    let (pool, id) = (store.pool.clone(), store.station_id().to_owned());
     tracker.spawn(async move {
         let _ = writer.await;
+        if let Some(h) = holder
+            && let Err(e) = store::release_lease_on(&pool, &id, &h).await
+        {
+            tracing::warn!("the lease on station id {id} not given back: {e}");
+        }
     });
-    if config.database_url.is_some() {
-        hold_lease(&store, &config.data_dir, tracker, shutdown).await?;
-    }
     let timeline = ids::Timeline::starting_now(clock);
     let epoch_ms = timeline.epoch_ms;
     let interrupted = store.recover(epoch_ms).await?;
@@ -535,14 +553,14 @@ const LEASE_TTL_MS: i64 = 30_000;
 const LEASE_RENEW: Duration = Duration::from_secs(5);
 
 /// Take the lease on the station id in a shared database (refused, naming the holder, while
-/// another live station has it), renew it every 5 s, give it back at a clean stop. The
+/// another live station has it), renew it every 5 s (given back once the writer ends). The
 /// holder is this host and data directory: the same station restarted takes it back at once.
 async fn hold_lease(
     store: &store::Store,
     data_dir: &std::path::Path,
     tracker: &TaskTracker,
     shutdown: &CancellationToken,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<String> {
     let now_ms = || {
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64)
     };
@@ -552,7 +570,8 @@ async fn hold_lease(
     let holder = format!("{host}:{}", dir.display());
     store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await?;
     tracing::info!("lease on station id {} taken ({holder})", store.station_id());
-    let (store, stop) = (store.clone(), shutdown.clone());
+    let (store, stop, mine) = (store.clone(), shutdown.clone(), holder.clone());
+    let holder = mine.clone();
     tracker.spawn(async move {
         let mut lost = false;
         loop {
@@ -591,11 +610,8 @@ async fn hold_lease(
                 Err(e) => tracing::warn!("the lease on station id {} not renewed: {e}", store.station_id()),
             }
         }
-        if let Err(e) = store.release_lease(&holder).await {
-            tracing::warn!("the lease on station id {} not given back: {e}", store.station_id());
-        }
     });
-    Ok(())
+    Ok(mine)
 }
 
 /// Run the station until `shutdown` is cancelled.

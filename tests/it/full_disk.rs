@@ -159,9 +159,17 @@ async fn a_full_disk_loses_no_record_and_no_operator_command_and_refuses_a_start
         "the alarm is in the run's events: {events}"
     );
 
+    // The alarm ends by itself once everything that waited is written (issue 24), saying so.
+    let (s, _) = until(&url, Duration::from_secs(20), "the database alarm over", |s| {
+        !s["control"]["alarms"].as_array().is_some_and(|a| a.iter().any(|x| x["kind"] == "database"))
+    })
+    .await;
+    assert!(
+        s["alarm_log"].as_array().unwrap().iter().any(|a| a["kind"] == "database" && a["phase"] == "cleared"),
+        "{}",
+        s["alarm_log"]
+    );
     // The next run starts and drives with its rows written (no foreign key left dangling).
-    let (s, b) = call(M::POST, &url, "/alarms/database/clear", Some(json!({"reason": "space freed"}))).await;
-    assert!(s == 200, "{b}");
     let (s, b) = call(M::POST, &url, &format!("/missions/{mission}/start"), None).await;
     assert_eq!(s, 200, "{b}");
     let run2 = b["run_id"].as_i64().unwrap();

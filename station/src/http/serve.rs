@@ -270,8 +270,21 @@ impl Open {
     fn evict(&mut self, peer: Option<IpAddr>) -> bool {
         use std::sync::atomic::Ordering::Relaxed;
         self.order.retain(|c| !c.gone.load(Relaxed) && !c.evict.is_cancelled());
-        let found =
-            self.order.iter().position(|c| !c.protected.load(Relaxed) && peer.is_none_or(|p| p == c.peer));
+        // At the total cap, the address that holds the most gives first: a flood does not
+        // cost the operator's tablet its keep-alive.
+        // (An address over its own places makes room from its own only.)
+        let evictable =
+            |c: &Candidate, p: Option<IpAddr>| !c.protected.load(Relaxed) && p.is_none_or(|p| p == c.peer);
+        let found = match peer {
+            Some(p) => self.order.iter().position(|c| evictable(c, Some(p))),
+            None => {
+                let heaviest = self.by_peer.iter().max_by_key(|(_, n)| **n).map(|(p, _)| *p);
+                self.order
+                    .iter()
+                    .position(|c| evictable(c, heaviest))
+                    .or_else(|| self.order.iter().position(|c| evictable(c, None)))
+            }
+        };
         match found.and_then(|i| self.order.remove(i)) {
             Some(c) => {
                 c.evict.cancel();

@@ -46,6 +46,17 @@ pub enum Backend {
     Postgres,
 }
 
+/// Give `station`'s lease back, if `holder` holds it (through a pool, after its store's
+/// writer has ended).
+pub async fn release_lease_on(pool: &AnyPool, station: &str, holder: &str) -> Result<(), StoreError> {
+    sqlx::query("DELETE FROM station_leases WHERE station_id = $1 AND holder = $2")
+        .bind(station)
+        .bind(holder)
+        .execute(pool)
+        .await?;
+    Ok(())
+}
+
 /// The tables every station's rows are in, parents first.
 pub const TABLES: [&str; 8] =
     ["pipelines", "missions", "runs", "events", "audit", "telemetry_1hz", "recordings", "station_leases"];
@@ -325,6 +336,8 @@ pub struct Store {
     station_id: std::sync::Arc<str>,
     writer: mpsc::Sender<Record>,
     health: writer::Health,
+    /// With a spool: the writer starts when this is sent ([`Store::start_writing`]).
+    go: std::sync::Arc<std::sync::Mutex<Option<oneshot::Sender<()>>>>,
 }
 
 /// Records queued for the writer at most.
@@ -459,12 +472,18 @@ impl Store {
         let (writer, rx) = mpsc::channel(QUEUE);
         let health = writer::Health::default();
         let station: std::sync::Arc<str> = station_id.into();
-        let spool = match spool {
-            Some(path) => Some(spool::Spool::open(path).await?),
-            None => None,
+        let (spool, go) = match spool {
+            Some(path) => {
+                let s = spool::Spool::open(path).await?;
+                let n = s.len().await?;
+                let (go, ready) = oneshot::channel();
+                (Some((s, n, ready)), Some(go))
+            }
+            None => (None, None),
         };
         let task = tokio::spawn(writer::write_loop(pool.clone(), station.clone(), rx, health.clone(), spool));
-        Ok((Store { pool, backend, station_id: station, writer, health }, task))
+        let go = std::sync::Arc::new(std::sync::Mutex::new(go));
+        Ok((Store { pool, backend, station_id: station, writer, health, go }, task))
     }
 
     /// Take the lease on this store's station id for `holder` (`now_ms`: UNIX ms of the wall
@@ -511,6 +530,23 @@ impl Store {
             == 1)
     }
 
+    /// Let a spooled store's writer begin (its lease taken); then wait, up to `limit`, until
+    /// the spool of an earlier outage is written, so that what is read next (interrupted runs,
+    /// the next run's id) is the whole story. False if the spool still holds records.
+    pub async fn start_writing(&self, limit: std::time::Duration) -> bool {
+        if let Some(go) = self.go.lock().unwrap().take() {
+            let _ = go.send(());
+        }
+        let deadline = tokio::time::Instant::now() + limit;
+        while self.health().spooled > 0 {
+            if tokio::time::Instant::now() >= deadline {
+                return false;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+        true
+    }
+
     /// Hold writes to the database (`Some(why)`: they wait in the spool) or let them go on.
     pub fn hold_writes(&self, why: Option<String>) {
         let mut h = self.health.lock().unwrap();
@@ -526,12 +562,7 @@ impl Store {
 
     /// Give the lease back (a clean stop).
     pub async fn release_lease(&self, holder: &str) -> Result<(), StoreError> {
-        sqlx::query("DELETE FROM station_leases WHERE station_id = $1 AND holder = $2")
-            .bind(self.station_id())
-            .bind(holder)
-            .execute(&self.pool)
-            .await?;
-        Ok(())
+        release_lease_on(&self.pool, self.station_id(), holder).await
     }
 
     /// Whose rows this store reads and writes.

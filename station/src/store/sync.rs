@@ -189,7 +189,9 @@ async fn sync_runs(
             let name = src.file_name().ok_or_else(|| format!("recording {} has no file name", rec.path))?;
             let mut dest = dir.join(name);
             let bytes = read_whole(file).await.map_err(|e| format!("reading {}: {e}", src.display()))?;
-            let verdict = verify(&bytes, rec.messages);
+            // (A reader that panics on a hostile file is a damaged file, not a dead sync.)
+            let verdict = std::panic::catch_unwind(|| verify(&bytes, rec.messages))
+                .unwrap_or_else(|_| Err("it cannot be read (the reader failed on it)".into()));
             let mut state = rec.state;
             if let Err(why) = &verdict {
                 let mut d = dest.into_os_string();
@@ -417,20 +419,39 @@ async fn read_whole(mut file: std::fs::File) -> std::io::Result<Vec<u8>> {
     .map_err(std::io::Error::other)?
 }
 
+/// A chunk unpacks to at most this many times its packed size (zstd on telemetry does some
+/// 10) ...
+const MAX_CHUNK_RATIO: u64 = 1000;
+/// ... and at most this (the recorder's chunks are a few MiB).
+const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
 /// A recording checked whole: its summary read, every chunk's CRC, every message decoded, and
 /// their count against the summary's and the row's (`expected`). Returns the count.
 pub fn verify(bytes: &[u8], expected: Option<i64>) -> Result<u64, String> {
+    // First the records as they lie, nothing unpacked: a chunk that claims more than it can
+    // hold (a flipped bit in its header) would have the reader ask for terabytes, which ends
+    // the process rather than failing.
+    for (i, r) in
+        mcap::read::LinearReader::new(bytes).map_err(|e| format!("it cannot be read ({e})"))?.enumerate()
+    {
+        if let mcap::records::Record::Chunk { header, data } =
+            r.map_err(|e| format!("record {} cannot be read ({e})", i + 1))?
+        {
+            let most = (data.len() as u64).saturating_mul(MAX_CHUNK_RATIO).clamp(1 << 20, MAX_CHUNK_BYTES);
+            if header.compressed_size != data.len() as u64 || header.uncompressed_size > most {
+                return Err(format!(
+                    "record {}: a chunk of {} bytes that says it unpacks to {} (at most {most})",
+                    i + 1,
+                    data.len(),
+                    header.uncompressed_size
+                ));
+            }
+        }
+    }
     let summary = mcap::Summary::read(bytes)
         .map_err(|e| format!("its summary cannot be read ({e})"))?
         .ok_or("it has no summary (never finished)")?;
-    let options = enumset::EnumSet::only(mcap::read::Options::ValidateChunkCrcs);
-    let mut n = 0u64;
-    for m in mcap::MessageStream::new_with_options(bytes, options)
-        .map_err(|e| format!("it cannot be read ({e})"))?
-    {
-        m.map_err(|e| format!("message {} cannot be read ({e})", n + 1))?;
-        n += 1;
-    }
+    let n = count_messages(bytes)?;
     if let Some(stats) = &summary.stats
         && stats.message_count != n
     {
@@ -439,8 +460,14 @@ pub fn verify(bytes: &[u8], expected: Option<i64>) -> Result<u64, String> {
     // The index as a reader that seeks uses it: each chunk where its index says, its messages
     // within the chunk's times and as many as its message index lists; together, all of them.
     let mut indexed = 0u64;
+    let within = |at: u64, len: u64| at.checked_add(len).is_some_and(|end| end <= bytes.len() as u64);
     for (i, idx) in summary.chunk_indexes.iter().enumerate() {
         let what = |e: mcap::McapError| format!("chunk {} (of its index) cannot be read ({e})", i + 1);
+        if !within(idx.chunk_start_offset, idx.chunk_length)
+            || idx.message_index_offsets.values().any(|o| !within(*o, idx.message_index_length))
+        {
+            return Err(format!("chunk {}: its index points outside the file", i + 1));
+        }
         let mut in_chunk = 0u64;
         for m in summary.stream_chunk(bytes, idx).map_err(what)? {
             let m = m.map_err(what)?;
@@ -477,6 +504,40 @@ pub fn verify(bytes: &[u8], expected: Option<i64>) -> Result<u64, String> {
     Ok(n)
 }
 
+/// Every record read in order, chunks unpacked, with every CRC the file carries checked (each
+/// chunk's, the data section's, the summary's) and no record longer than the file allowed (a
+/// garbled length would otherwise have the reader ask for terabytes); the messages counted.
+fn count_messages(bytes: &[u8]) -> Result<u64, String> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let opts = LinearReaderOptions::default()
+        .with_validate_chunk_crcs(true)
+        .with_validate_data_section_crc(true)
+        .with_validate_summary_section_crc(true)
+        .with_record_length_limit(bytes.len().max(16 << 20));
+    let mut reader = LinearReader::new_with_options(opts);
+    let (mut fed, mut n, mut records) = (0usize, 0u64, 0u64);
+    while let Some(event) = reader.next_event() {
+        let need = match event.map_err(|e| format!("record {} cannot be read ({e})", records + 1))? {
+            LinearReadEvent::ReadRequest(need) => need,
+            LinearReadEvent::Record { opcode, .. } => {
+                records += 1;
+                if opcode == mcap::records::op::MESSAGE {
+                    n += 1;
+                }
+                continue;
+            }
+        };
+        let take = need.min(bytes.len() - fed);
+        if take == 0 {
+            return Err(format!("it ends inside record {}", records + 1));
+        }
+        reader.insert(take).copy_from_slice(&bytes[fed..fed + take]);
+        reader.notify_read(take);
+        fed += take;
+    }
+    Ok(n)
+}
+
 /// The data section's CRC (in its DataEnd record, just before the summary) against the bytes,
 /// when the writer recorded one.
 fn check_data_crc(bytes: &[u8]) -> Result<(), String> {
@@ -498,7 +559,10 @@ fn check_data_crc(bytes: &[u8]) -> Result<(), String> {
     if bytes.get(at) != Some(&0x0F) {
         return Err("its footer's summary offset does not follow the data's end".into());
     }
-    let crc = u32::from_le_bytes(bytes[at + 9..at + 13].try_into().expect("4 bytes"));
+    let Some(data_end) = bytes.get(at..at + 13) else {
+        return Err("its footer's summary offset is wrong".into());
+    };
+    let crc = u32::from_le_bytes(data_end[9..13].try_into().expect("4 bytes"));
     if crc != 0 && crc32fast::hash(&bytes[..at]) != crc {
         return Err("its data section's CRC does not match".into());
     }
@@ -558,4 +622,63 @@ fn same_contents(a: &[u8], b: &Path) -> std::io::Result<bool> {
     let mut h = sha2::Sha256::new();
     std::io::copy(&mut std::fs::File::open(b)?, &mut h)?;
     Ok(sha2::Sha256::digest(a).to_vec() == h.finalize().to_vec())
+}
+
+#[cfg(test)]
+mod tests {
+    /// A small finished recording: two channels, messages over several chunks.
+    fn recording() -> (Vec<u8>, u64) {
+        let mut out = std::io::Cursor::new(Vec::new());
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(512))
+            .create(&mut out)
+            .unwrap();
+        let schema = w.add_schema("t", "jsonschema", br#"{"type":"object"}"#).unwrap();
+        let a = w.add_channel(schema, "/a", "json", &Default::default()).unwrap();
+        let b = w.add_channel(schema, "/b", "json", &Default::default()).unwrap();
+        let mut n = 0;
+        for i in 0..60u64 {
+            for ch in [a, b] {
+                let header = mcap::records::MessageHeader {
+                    channel_id: ch,
+                    sequence: i as u32,
+                    log_time: i * 1000,
+                    publish_time: i * 1000,
+                };
+                w.write_to_known_channel(&header, format!("{{\"i\":{i}}}").as_bytes()).unwrap();
+                n += 1;
+            }
+        }
+        w.finish().unwrap();
+        drop(w);
+        (out.into_inner(), n)
+    }
+
+    #[test]
+    fn a_whole_recording_passes_and_its_count_is_checked() {
+        let (bytes, n) = recording();
+        assert_eq!(super::verify(&bytes, Some(n as i64)), Ok(n));
+        assert!(super::verify(&bytes, Some(n as i64 - 1)).unwrap_err().contains("the station recorded"));
+    }
+
+    /// Found in the suite: a flipped bit in a chunk's header made the reader ask for 2^48
+    /// bytes, which ends the process (no panic to catch). Every single flipped byte of a
+    /// recording is an answer here, never an abort, and most are refused.
+    #[test]
+    fn every_flipped_byte_is_an_answer_never_an_abort() {
+        let (bytes, n) = recording();
+        let mut refused = 0;
+        for at in 0..bytes.len() {
+            let mut b = bytes.clone();
+            b[at] ^= 0xff;
+            let r = std::panic::catch_unwind(|| super::verify(&b, Some(n as i64)));
+            match r {
+                Ok(Err(_)) | Err(_) => refused += 1,
+                Ok(Ok(_)) => {}
+            }
+        }
+        eprintln!("{refused} of {} flipped bytes refused", bytes.len());
+        assert!(refused * 10 >= bytes.len() * 9, "{refused} of {}", bytes.len());
+    }
 }

@@ -25,7 +25,8 @@ use tokio::sync::{mpsc, oneshot};
 const BATCH: usize = 512;
 /// A failed batch is tried again this often.
 pub const RETRY: Duration = Duration::from_secs(1);
-/// A shared database that has not taken a batch within this is away: the batch is spooled.
+/// A shared database that has not taken a batch within this (and 25 ms a record) is away:
+/// the batch is spooled.
 pub const SPOOLED_WRITE_TIMEOUT: Duration = Duration::from_secs(2);
 /// Records kept in memory while the database cannot be written; beyond it, new 1 Hz history
 /// rows and events are dropped and counted (runs, audit and recordings rows are always kept:
@@ -140,9 +141,12 @@ impl Writer {
         if let Record::Flush(done) = r {
             if self.accepted == self.committed {
                 let _ = done.send(Ok(()));
-            } else if let Some(e) = self.health.lock().unwrap().error.clone() {
+            } else if let Some(e) = self.health.lock().unwrap().error.clone()
+                && self.spool.is_none()
+            {
                 // Nobody waits on a disk that is full: the caller hears why at once (its
-                // records stay queued and are written when space returns).
+                // records stay queued and are written when space returns). With a spool the
+                // flush is answered once its records are spooled.
                 let _ = done.send(Err(e));
             } else {
                 self.flushes.push((self.accepted, done));
@@ -218,7 +222,9 @@ impl Writer {
         if self.spool.is_none() {
             return w.await.map_err(WriteError::Db);
         }
-        match tokio::time::timeout(SPOOLED_WRITE_TIMEOUT, w).await {
+        // (A round trip per record: a batch's share of time grows with it.)
+        let limit = SPOOLED_WRITE_TIMEOUT + Duration::from_millis(25) * batch.len() as u32;
+        match tokio::time::timeout(limit, w).await {
             Ok(r) => r.map_err(WriteError::Db),
             Err(_) => Err(WriteError::Away(format!(
                 "the database did not answer within {} s",
@@ -230,6 +236,11 @@ impl Writer {
     /// Everything waiting in memory into the spool; false if the spool could not take it.
     async fn spool_waiting(&mut self, spool: &Spool) -> bool {
         if self.waiting.is_empty() {
+            // Everything accepted is written or spooled: a flush waiting is answered.
+            self.committed = self.accepted;
+            for (_, f) in self.flushes.drain(..) {
+                let _ = f.send(Ok(()));
+            }
             return true;
         }
         let texts: Vec<String> = self.waiting.iter().filter_map(Record::to_spool).collect();
@@ -270,6 +281,9 @@ impl Writer {
         };
         let Some(last) = head.last().map(|(seq, _)| *seq) else {
             self.spooled = 0;
+            let mut h = self.health.lock().unwrap();
+            h.spooled = 0;
+            h.error = None;
             return true;
         };
         let records: Vec<&Record> = head.iter().map(|(_, r)| r).collect();
@@ -285,9 +299,9 @@ impl Writer {
                 return false;
             }
             Err(WriteError::Db(_)) => {
-                for r in &records {
-                    match self.write(std::slice::from_ref(r)).await {
-                        Ok(()) => {}
+                for (k, r) in records.iter().enumerate() {
+                    let stop = match self.write(std::slice::from_ref(r)).await {
+                        Ok(()) => None,
                         Err(WriteError::Db(e1)) if !passes(&e1) => {
                             tracing::error!(
                                 "a spooled {} record cannot be written and is dropped: {}",
@@ -295,15 +309,19 @@ impl Writer {
                                 said(&e1)
                             );
                             lost.push(r.table());
+                            None
                         }
-                        Err(WriteError::Db(e1)) => {
-                            self.failed(&e1);
-                            return false;
+                        Err(WriteError::Db(e1)) => Some(said(&e1)),
+                        Err(WriteError::Away(why)) => Some(why),
+                    };
+                    if let Some(why) = stop {
+                        // Those before it are written: out of the spool, so never twice.
+                        if k > 0 && spool.done_upto(head[k - 1].0).await.is_ok() {
+                            self.spooled = self.spooled.saturating_sub(k as u64);
+                            self.health.lock().unwrap().spooled = self.spooled;
                         }
-                        Err(WriteError::Away(why)) => {
-                            self.failed_for(why);
-                            return false;
-                        }
+                        self.failed_for(why);
+                        return false;
                     }
                 }
             }
@@ -338,9 +356,8 @@ impl Writer {
         if let Some(spool) = self.spool.clone()
             && self.spooled > 0
         {
-            if !self.spool_waiting(&spool).await {
-                return false;
-            }
+            // (The spool first even if the newer records could not join it: replaying frees it.)
+            self.spool_waiting(&spool).await;
             return self.replay(&spool).await;
         }
         if self.write_front().await {
@@ -372,19 +389,36 @@ impl Writer {
             Err(WriteError::Db(e)) => {
                 // Something in the batch can never be written: each alone, the bad one dropped.
                 let mut lost = Vec::new();
-                for r in self.waiting.range(..n) {
-                    if let Err(e1) = write_batch(&self.pool, &self.station, std::iter::once(r)).await {
-                        if passes(&e1) {
-                            self.failed(&e1);
-                            return false;
+                let batch: Vec<&Record> = self.waiting.range(..n).collect();
+                let mut failure = None;
+                let mut done = 0;
+                for r in batch {
+                    match self.write(std::slice::from_ref(&r)).await {
+                        Ok(()) => {}
+                        Err(WriteError::Db(e1)) if !passes(&e1) => {
+                            tracing::error!(
+                                "a {} record cannot be written and is dropped: {}",
+                                r.table(),
+                                said(&e1)
+                            );
+                            lost.push(r.table());
                         }
-                        tracing::error!(
-                            "a {} record cannot be written and is dropped: {}",
-                            r.table(),
-                            said(&e1)
-                        );
-                        lost.push(r.table());
+                        Err(WriteError::Db(e1)) => {
+                            failure = Some(said(&e1));
+                            break;
+                        }
+                        Err(WriteError::Away(why)) => {
+                            failure = Some(why);
+                            break;
+                        }
                     }
+                    done += 1;
+                }
+                if let Some(why) = failure {
+                    // Those before it are written (or dropped): never written twice.
+                    self.written(done, &lost);
+                    self.failed_for(why);
+                    return false;
                 }
                 let _ = e;
                 self.written(n, &lost);
@@ -406,11 +440,19 @@ pub(crate) async fn write_loop(
     station: std::sync::Arc<str>,
     mut rx: mpsc::Receiver<Record>,
     health: Health,
-    spool: Option<Spool>,
+    spool: Option<(Spool, u64, oneshot::Receiver<()>)>,
 ) {
-    let spooled = match &spool {
-        Some(s) => s.len().await.unwrap_or(0),
-        None => 0,
+    // With a spool, nothing is written before the station says so (its lease on the id is
+    // taken: records under a contested id must not reach the shared database).
+    let (spool, spooled) = match spool {
+        Some((s, n, go)) => {
+            // Never told (the lease refused, the start failed): nothing is written.
+            if go.await.is_err() {
+                return;
+            }
+            (Some(s), n)
+        }
+        None => (None, 0),
     };
     if spooled > 0 {
         tracing::warn!(
@@ -463,10 +505,11 @@ pub(crate) async fn write_loop(
         if retry_at.is_some_and(|at| tokio::time::Instant::now() < at) {
             // A flush broke the wait: its records go to the spool, the database is tried at
             // the time set.
-            if let Some(spool) = w.spool.clone()
-                && !w.waiting.is_empty()
-            {
+            if let Some(spool) = w.spool.clone() {
                 w.spool_waiting(&spool).await;
+            }
+            if !open && let Some(at) = retry_at {
+                tokio::time::sleep_until(at).await;
             }
             continue;
         }
