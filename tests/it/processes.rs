@@ -562,8 +562,16 @@ async fn idle_and_trickling_sockets_are_closed_and_never_crowd_out_the_emergency
         trickled < Duration::from_secs(15),
         "a trickled header is cut by the header-read timeout: {trickled:?}"
     );
+    // (A fresh connection: the station closes a keep-alive idle for 10 s, and a pooled one
+    // reused at that moment fails in the client.)
+    let fresh = reqwest::Client::builder()
+        .local_address(Some("127.0.0.2".parse().unwrap()))
+        .pool_max_idle_per_host(0)
+        .timeout(Duration::from_secs(2))
+        .build()
+        .unwrap();
     let m =
-        other.get(format!("{url}/api/v1/metrics")).bearer_auth("idle-test-operator-1").send().await.unwrap();
+        fresh.get(format!("{url}/api/v1/metrics")).bearer_auth("idle-test-operator-1").send().await.unwrap();
     let text = m.text().await.unwrap();
     // Beyond the address's 64 places, each newcomer took the place of the oldest idle one
     // (issue 24; before, it was refused at once, and an operator from that address with it).
