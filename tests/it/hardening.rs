@@ -574,6 +574,34 @@ mod sync {
         assert!(exit.unwrap().success());
     }
 
+    /// A data directory with one finished run (in a temporary directory): the directory, the
+    /// data directory, its recording and the recording's file name.
+    async fn finished_data() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf, std::ffi::OsString)
+    {
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("good");
+        one_finished_run(&good).await;
+        let mcap = files(&good.join("recordings"))
+            .into_iter()
+            .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+            .expect("a recording");
+        let name = mcap.file_name().unwrap().to_owned();
+        (dir, good, mcap, name)
+    }
+
+    /// A copy of the data directory `good` in `dir/tag`, its rows naming its own recordings
+    /// folder.
+    async fn copy_case(dir: &std::path::Path, good: &std::path::Path, tag: &str) -> std::path::PathBuf {
+        let d = dir.join(tag);
+        copy_dir(good, &d);
+        sql(
+            &d,
+            &format!("UPDATE recordings SET path = replace(path, '{}', '{}')", good.display(), d.display()),
+        )
+        .await;
+        d
+    }
+
     /// A copy of a data directory (the database and the recordings).
     fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
         std::fs::create_dir_all(to.join("recordings")).unwrap();
@@ -632,14 +660,7 @@ mod sync {
     /// each is refused, named, and the sync exits non-zero.
     #[tokio::test]
     async fn sync_reads_only_the_recordings_folder_and_writes_only_the_archive() {
-        let dir = tempfile::tempdir().unwrap();
-        let good = dir.path().join("good");
-        one_finished_run(&good).await;
-        let mcap = files(&good.join("recordings"))
-            .into_iter()
-            .find(|p| p.extension().is_some_and(|e| e == "mcap"))
-            .expect("a recording");
-        let name = mcap.file_name().unwrap().to_owned();
+        let (dir, good, _, name) = finished_data().await;
 
         // The good one, as a control: archived, exit 0.
         let archive = dir.path().join("archive");
@@ -647,21 +668,7 @@ mod sync {
         assert_eq!(code, 0, "{said}");
         assert!(archive.join("crew-9").join(&name).exists(), "{said}");
 
-        // A copy of the good data directory, its rows naming its own recordings folder.
-        let case = async |tag: &str| {
-            let d = dir.path().join(tag);
-            copy_dir(&good, &d);
-            sql(
-                &d,
-                &format!(
-                    "UPDATE recordings SET path = replace(path, '{}', '{}')",
-                    good.display(),
-                    d.display()
-                ),
-            )
-            .await;
-            d
-        };
+        let case = async |tag: &str| copy_case(dir.path(), &good, tag).await;
         // A station id that climbs out of the archive.
         let escape = case("escape").await;
         sql(&escape, "UPDATE runs SET station_id = '../../escape_rel'; UPDATE recordings SET station_id = '../../escape_rel'; \
@@ -749,30 +756,9 @@ mod sync {
     /// as `….damaged`, recorded `damaged`, named, exit 1.
     #[tokio::test]
     async fn sync_checks_every_file_before_it_copies_it() {
-        let dir = tempfile::tempdir().unwrap();
-        let good = dir.path().join("good");
-        one_finished_run(&good).await;
-        let mcap = files(&good.join("recordings"))
-            .into_iter()
-            .find(|p| p.extension().is_some_and(|e| e == "mcap"))
-            .expect("a recording");
-        let name = mcap.file_name().unwrap().to_owned();
+        let (dir, good, mcap, name) = finished_data().await;
 
-        // A copy of the good data directory, its rows naming its own recordings folder.
-        let case = async |tag: &str| {
-            let d = dir.path().join(tag);
-            copy_dir(&good, &d);
-            sql(
-                &d,
-                &format!(
-                    "UPDATE recordings SET path = replace(path, '{}', '{}')",
-                    good.display(),
-                    d.display()
-                ),
-            )
-            .await;
-            d
-        };
+        let case = async |tag: &str| copy_case(dir.path(), &good, tag).await;
         // Damaged files: a flipped bit, a truncated file, 8 bytes of garbage.
         let bytes = std::fs::read(&mcap).unwrap();
         let mut flipped = bytes.clone();

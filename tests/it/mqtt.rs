@@ -292,6 +292,21 @@ async fn an_alarm_raised_while_the_broker_is_away_arrives_when_it_is_back() {
     assert!(crate::harness::metric(&url, "station_mqtt_connections_total ").await >= 2.0, "connected again");
 }
 
+/// Poll `events` until a packet `is` comes in, within 10 s (`what` names it if not).
+async fn until_packet(events: &mut rumqttc::EventLoop, what: &str, is: impl Fn(&Packet) -> bool) {
+    tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            if let Ok(Event::Incoming(p)) = events.poll().await
+                && is(&p)
+            {
+                return;
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("no {what} within 10 s"));
+}
+
 /// Issue 24, finding 7: another client that connected first with the station's client id
 /// (`ipcr-station-ID`, a kept session) and subscribed left a 2 MiB message queued for it:
 /// the station reconnected 14 times in 12 s and published nothing, for ever. Now the message
@@ -305,15 +320,7 @@ async fn a_session_poisoned_with_an_oversized_message_is_dropped_and_the_station
     opts.set_clean_session(false);
     let (client, mut events) = AsyncClient::new(opts, 8);
     client.subscribe("poison/#", QoS::AtLeastOnce).await.unwrap();
-    tokio::time::timeout(Duration::from_secs(10), async {
-        loop {
-            if let Ok(Event::Incoming(Packet::SubAck(_))) = events.poll().await {
-                return;
-            }
-        }
-    })
-    .await
-    .expect("SUBACK");
+    until_packet(&mut events, "SUBACK", |p| matches!(p, Packet::SubAck(_))).await;
     client.disconnect().await.unwrap();
     let _ =
         tokio::time::timeout(Duration::from_secs(2), async { while events.poll().await.is_ok() {} }).await;
@@ -322,15 +329,7 @@ async fn a_session_poisoned_with_an_oversized_message_is_dropped_and_the_station
     opts.set_max_packet_size(4 << 20, 4 << 20);
     let (publisher, mut pe) = AsyncClient::new(opts, 8);
     publisher.publish("poison/big", QoS::AtLeastOnce, false, vec![b'x'; 2 << 20]).await.unwrap();
-    tokio::time::timeout(Duration::from_secs(10), async {
-        loop {
-            if let Ok(Event::Incoming(Packet::PubAck(_))) = pe.poll().await {
-                return;
-            }
-        }
-    })
-    .await
-    .expect("the 2 MiB message taken by the broker");
+    until_packet(&mut pe, "the 2 MiB message taken by the broker", |p| matches!(p, Packet::PubAck(_))).await;
 
     let mut rx = subscribe(broker.port, id, "scada-crew-poison").await;
     let data = tempfile::tempdir().unwrap();
