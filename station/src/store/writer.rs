@@ -233,6 +233,25 @@ impl Writer {
         }
     }
 
+    /// `records` one at a time, those that can never be written dropped (their tables
+    /// returned): how many were done (written or dropped) before one failed for a reason that
+    /// passes, and that reason.
+    async fn write_each(&self, records: &[&Record]) -> (usize, Vec<&'static str>, Option<String>) {
+        let mut lost = Vec::new();
+        for (k, r) in records.iter().enumerate() {
+            match self.write(std::slice::from_ref(r)).await {
+                Ok(()) => {}
+                Err(WriteError::Db(e)) if !passes(&e) => {
+                    tracing::error!("a {} record cannot be written and is dropped: {}", r.table(), said(&e));
+                    lost.push(r.table());
+                }
+                Err(WriteError::Db(e)) => return (k, lost, Some(said(&e))),
+                Err(WriteError::Away(why)) => return (k, lost, Some(why)),
+            }
+        }
+        (records.len(), lost, None)
+    }
+
     /// Everything waiting in memory into the spool; false if the spool could not take it.
     async fn spool_waiting(&mut self, spool: &Spool) -> bool {
         if self.waiting.is_empty() {
@@ -299,30 +318,16 @@ impl Writer {
                 return false;
             }
             Err(WriteError::Db(_)) => {
-                for (k, r) in records.iter().enumerate() {
-                    let stop = match self.write(std::slice::from_ref(r)).await {
-                        Ok(()) => None,
-                        Err(WriteError::Db(e1)) if !passes(&e1) => {
-                            tracing::error!(
-                                "a spooled {} record cannot be written and is dropped: {}",
-                                r.table(),
-                                said(&e1)
-                            );
-                            lost.push(r.table());
-                            None
-                        }
-                        Err(WriteError::Db(e1)) => Some(said(&e1)),
-                        Err(WriteError::Away(why)) => Some(why),
-                    };
-                    if let Some(why) = stop {
-                        // Those before it are written: out of the spool, so never twice.
-                        if k > 0 && spool.done_upto(head[k - 1].0).await.is_ok() {
-                            self.spooled = self.spooled.saturating_sub(k as u64);
-                            self.health.lock().unwrap().spooled = self.spooled;
-                        }
-                        self.failed_for(why);
-                        return false;
+                let (k, dropped, failure) = self.write_each(&records).await;
+                lost = dropped;
+                if let Some(why) = failure {
+                    // Those before it are written: out of the spool, so never twice.
+                    if k > 0 && spool.done_upto(head[k - 1].0).await.is_ok() {
+                        self.spooled = self.spooled.saturating_sub(k as u64);
+                        self.health.lock().unwrap().spooled = self.spooled;
                     }
+                    self.failed_for(why);
+                    return false;
                 }
             }
         }
@@ -388,32 +393,8 @@ impl Writer {
             }
             Err(WriteError::Db(e)) => {
                 // Something in the batch can never be written: each alone, the bad one dropped.
-                let mut lost = Vec::new();
                 let batch: Vec<&Record> = self.waiting.range(..n).collect();
-                let mut failure = None;
-                let mut done = 0;
-                for r in batch {
-                    match self.write(std::slice::from_ref(&r)).await {
-                        Ok(()) => {}
-                        Err(WriteError::Db(e1)) if !passes(&e1) => {
-                            tracing::error!(
-                                "a {} record cannot be written and is dropped: {}",
-                                r.table(),
-                                said(&e1)
-                            );
-                            lost.push(r.table());
-                        }
-                        Err(WriteError::Db(e1)) => {
-                            failure = Some(said(&e1));
-                            break;
-                        }
-                        Err(WriteError::Away(why)) => {
-                            failure = Some(why);
-                            break;
-                        }
-                    }
-                    done += 1;
-                }
+                let (done, lost, failure) = self.write_each(&batch).await;
                 if let Some(why) = failure {
                     // Those before it are written (or dropped): never written twice.
                     self.written(done, &lost);
