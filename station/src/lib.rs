@@ -16,6 +16,7 @@ pub mod ids;
 pub mod link;
 pub mod logging;
 pub mod mqtt;
+mod opening;
 pub mod sim;
 pub mod store;
 pub mod views;
@@ -48,8 +49,9 @@ pub struct Station {
     tracker: TaskTracker,
     /// The HTTP application (the same state as the listener's), for in-process requests.
     pub router: axum::Router,
-    /// The stored pipeline of the planned profile.
-    pub planned_pipeline: ids::PipelineId,
+    /// The stored pipeline of the planned profile (none when the shared database was
+    /// unreachable at the start: it is stored once the database answers).
+    pub planned_pipeline: Option<ids::PipelineId>,
     /// The operator token `--sim` made or kept (none when tokens are configured).
     pub sim_token: Option<String>,
     /// Why the station stopped on its own, if it did.
@@ -208,11 +210,10 @@ impl Station {
         });
         // The records first: the link's handshake arms the robot's watchdog, and from then on
         // the control loop must be there to send heartbeats.
-        let recording = open_records(&config, clock, &tracker, &shutdown).await?;
+        let (recording, planned_pipeline) =
+            opening::open_records(&config, &planned, clock, &tracker, &shutdown).await?;
         let (store, timeline) = (recording.store.clone(), recording.timeline);
-        let epoch_ms = timeline.epoch_ms;
         let recorder = recording.recorder.clone();
-        let planned_pipeline = seed_pipeline(&store, &planned, epoch_ms).await?;
         let boot_mission = match (mission_steps, &recording.resumed) {
             (Some(steps), None) => Some(steps),
             (Some(_), Some((id, _))) => {
@@ -400,22 +401,6 @@ impl Station {
     }
 }
 
-/// The planned profile as a stored pipeline (found by name and content, else stored), so
-/// missions can be made on it at once; returns its id.
-async fn seed_pipeline(
-    store: &store::Store,
-    planned: &Profile,
-    epoch_ms: i64,
-) -> anyhow::Result<ids::PipelineId> {
-    let text = toml::to_string(planned)?;
-    let found =
-        store.pipelines().await?.into_iter().find(|p| p.name == planned.name && p.profile_toml == text);
-    Ok(match found {
-        Some(p) => p.id,
-        None => store.create_pipeline(&planned.name, &text, epoch_ms).await?,
-    })
-}
-
 /// A modest kernel send buffer per HTTP connection (64 KiB): a WebSocket client that stops
 /// reading then backs up into its own task within a second, where it is noticed and told,
 /// instead of megabytes silently queueing in the kernel.
@@ -449,169 +434,6 @@ fn make_operator_token(dir: &std::path::Path) -> anyhow::Result<String> {
     writeln!(f, "{secret}")?;
     logging::say(&format!("operator token (also in {}): {secret}", path.display()));
     Ok(secret)
-}
-
-/// Open the database (migrating it), mark runs a dead station left as interrupted, repair
-/// their unfinished recordings, and start the recorder.
-async fn open_records(
-    config: &Config,
-    clock: Clock,
-    tracker: &TaskTracker,
-    shutdown: &CancellationToken,
-) -> anyhow::Result<control_task::Recording> {
-    let (store, writer) = match &config.database_url {
-        None => {
-            let db = config.data_dir.join("station.db");
-            store::Store::open_sqlite(&db, &config.station_id)
-                .await
-                .with_context(|| format!("opening the database {}", db.display()))?
-        }
-        Some(url) => {
-            store::Store::connect_spooled(url, &config.station_id, Some(&config.data_dir.join("spool.db")))
-                .await
-                // (The URL may hold a password: not in the message.)
-                .context("opening the database of --database-url")?
-        }
-    };
-    let holder = match config.database_url {
-        Some(_) => {
-            let holder = hold_lease(&store, &config.data_dir, tracker, shutdown).await?;
-            // Then the spool of an earlier outage, before anything is read.
-            if !store.start_writing(Duration::from_secs(60)).await {
-                tracing::warn!(
-                    "the spool is not yet written to the database; starting with it still waiting"
-                );
-            }
-            Some(holder)
-        }
-        None => None,
-    };
-    // The lease is given back once the last record is written (the writer ends after the
-    // control task's final records), not before.
-    let (pool, id) = (store.pool.clone(), store.station_id().to_owned());
-    tracker.spawn(async move {
-        let _ = writer.await;
-        if let Some(h) = holder
-            && let Err(e) = store::release_lease_on(&pool, &id, &h).await
-        {
-            tracing::warn!("the lease on station id {id} not given back: {e}");
-        }
-    });
-    let timeline = ids::Timeline::starting_now(clock);
-    let epoch_ms = timeline.epoch_ms;
-    let interrupted = store.recover(epoch_ms).await?;
-    for r in &interrupted {
-        if r.state == ids::RunState::Stopped {
-            tracing::info!("run {} was stopped with the station; its mission comes back paused", r.id);
-        } else {
-            tracing::warn!("run {} was left unfinished by a station that died; marked interrupted", r.id);
-        }
-    }
-    for rec in store.open_recordings().await? {
-        let path = std::path::PathBuf::from(&rec.path);
-        let p2 = path.clone();
-        match tokio::task::spawn_blocking(move || store::mcap_rec::repair(&p2)).await? {
-            Ok(n) => {
-                let bytes = std::fs::metadata(&path).map(|m| m.len() as i64).unwrap_or(0);
-                tracing::info!("repaired {} ({n} messages)", path.display());
-                store.record(store::Record::RecordingClosed {
-                    path: rec.path.clone(),
-                    at_ms: epoch_ms,
-                    bytes,
-                    state: ids::RecordingState::Repaired,
-                    // What the file kept; what the crash cost is not known.
-                    messages: Some(n as i64),
-                    lost_messages: None,
-                });
-            }
-            Err(e) => tracing::error!("cannot repair {}: {e}", path.display()),
-        }
-    }
-    let resumed = interrupted.iter().find_map(|r| {
-        let cp: control::mission::Checkpoint = serde_json::from_str(r.checkpoint_json.as_deref()?).ok()?;
-        Some((r.id, cp))
-    });
-    let next_run = store.next_run_id().await?;
-    let dir = config.data_dir.join("recordings");
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(control_task::Recording {
-        store,
-        recorder: store::mcap_rec::Recorder::start(store::mcap_rec::RecorderConfig {
-            rotate_bytes: config.recording_rotate_bytes,
-            ..Default::default()
-        }),
-        dir,
-        timeline,
-        next_run,
-        resumed,
-    })
-}
-
-/// A lease not renewed for this long is free for another station, ms.
-const LEASE_TTL_MS: i64 = 30_000;
-/// The lease is renewed this often.
-const LEASE_RENEW: Duration = Duration::from_secs(5);
-
-/// Take the lease on the station id in a shared database (refused, naming the holder, while
-/// another live station has it), renew it every 5 s (given back once the writer ends). The
-/// holder is this host and data directory: the same station restarted takes it back at once.
-async fn hold_lease(
-    store: &store::Store,
-    data_dir: &std::path::Path,
-    tracker: &TaskTracker,
-    shutdown: &CancellationToken,
-) -> anyhow::Result<String> {
-    let now_ms = || {
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64)
-    };
-    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map_or_else(|_| "?".into(), |h| h.trim().to_owned());
-    let dir = std::fs::canonicalize(data_dir).unwrap_or_else(|_| data_dir.to_owned());
-    let holder = format!("{host}:{}", dir.display());
-    store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await?;
-    tracing::info!("lease on station id {} taken ({holder})", store.station_id());
-    let (store, stop, mine) = (store.clone(), shutdown.clone(), holder.clone());
-    let holder = mine.clone();
-    tracker.spawn(async move {
-        let mut lost = false;
-        loop {
-            tokio::select! {
-                _ = stop.cancelled() => break,
-                _ = tokio::time::sleep(LEASE_RENEW) => {}
-            }
-            if lost {
-                // Taken back once the other has let it go (stopped, or not renewed for 30 s).
-                if store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await.is_ok() {
-                    tracing::info!("the lease on station id {} is this station's again", store.station_id());
-                    store.hold_writes(None);
-                    lost = false;
-                }
-                continue;
-            }
-            match store.renew_lease(&holder, now_ms()).await {
-                Ok(true) => {}
-                Ok(false) => {
-                    // This station was away past the lease (stopped, not scheduled) and another
-                    // with its id took it: their records must not merge. Ours wait in the spool.
-                    let other = match store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await {
-                        Err(store::StoreError::LeaseHeld { holder, .. }) => holder,
-                        Ok(()) => continue,
-                        Err(_) => "another station".into(),
-                    };
-                    let why = format!(
-                        "station id {} was taken by another live station ({other}) while this one was away: \
-                         this station's records wait in its spool; stop one of the two",
-                        store.station_id()
-                    );
-                    tracing::error!("{why}");
-                    store.hold_writes(Some(why));
-                    lost = true;
-                }
-                Err(e) => tracing::warn!("the lease on station id {} not renewed: {e}", store.station_id()),
-            }
-        }
-    });
-    Ok(mine)
 }
 
 /// Run the station until `shutdown` is cancelled.

@@ -170,7 +170,7 @@ async fn missions_runs_logs_and_the_calculator() {
     use reqwest::Method as M;
     let (st, url, stop, _dir) = api_station().await;
     let api = |p: &str| format!("{url}/api/v1{p}");
-    let pipeline = st.planned_pipeline;
+    let pipeline = st.planned_pipeline.expect("the planned pipeline stored");
     let mission = |steps: Value| json!({"name": "t", "pipeline_id": pipeline, "steps": steps});
     // The planned profile is a stored pipeline; a bad pipeline is refused naming the section.
     let (s, b) = call(M::GET, &api(&format!("/pipelines/{pipeline}")), Some(VIEWER), None).await;
@@ -600,7 +600,7 @@ async fn a_dry_run_predicts_the_mission_and_a_stalling_one_is_refused_at_start_u
     assert_eq!(b["sections"][2]["tether_mu"], 0.3);
 
     // The planned (level) pipeline: a short mission completes in the dry run.
-    let pipeline = st.planned_pipeline;
+    let pipeline = st.planned_pipeline.expect("the planned pipeline stored");
     let (s, m) = call(
         M::POST,
         &api("/missions"),

@@ -481,7 +481,7 @@ async fn a_mission_that_completes_at_once_is_answered_as_started() {
     let st = Station::start(cfg, stop.clone()).await.unwrap();
     let url = format!("http://{}", st.http_addr);
     until(&url, Duration::from_secs(10), "link up", |s| link_state(s) == "up").await;
-    let m = serde_json::json!({"name": "here", "pipeline_id": st.planned_pipeline,
+    let m = serde_json::json!({"name": "here", "pipeline_id": st.planned_pipeline.expect("the planned pipeline stored"),
         "steps": [{"kind": "advance", "to_m": 0.0, "speed_m_min": 5.0}]});
     let (code, made) = json_call(&url, reqwest::Method::POST, "/missions", OP, m).await;
     assert_eq!(code, 201, "{made}");
@@ -1069,7 +1069,7 @@ mod outage {
         let dir = tempfile::tempdir().unwrap();
         let data = dir.path().join("data");
         let (st, stop, url) = start(&data, &relayed).await;
-        let pipeline = st.planned_pipeline;
+        let pipeline = st.planned_pipeline.expect("the planned pipeline stored");
         let m = serde_json::json!({"name": "long", "pipeline_id": pipeline,
             "steps": [{"kind": "advance", "to_m": 400.0, "speed_m_min": 5.0}]});
         let (code, made) = super::json_call(&url, reqwest::Method::POST, "/missions", OP, m).await;
@@ -1169,6 +1169,124 @@ mod outage {
         );
         let history_after = count(&direct, "SELECT COUNT(*) FROM telemetry_1hz").await;
         assert!(history_after > history_before, "{history_before} → {history_after}");
+        stop.cancel();
+        st.join().await;
+        direct.close().await;
+        pg.drop_now().await;
+    }
+
+    /// Finding 6, the rest: with PostgreSQL down at the start the station exited after 10 s
+    /// (under systemd it looped, and could not bring the robot home). Now it starts on its
+    /// spool, the `database` alarm up at once, drives by hand, numbers its next run from its
+    /// data directory; once the database answers it takes the lease, writes the spool in order
+    /// (the run a dead station left is marked interrupted), stores the planned pipeline, and
+    /// the alarm ends.
+    #[tokio::test]
+    async fn the_station_starts_and_drives_without_its_database_and_writes_once_it_answers() {
+        let pg = PgDb::new("offline").await;
+        let (relay, relayed) = Relay::relaying(&pg.url).await;
+        let direct = sqlx::PgPool::connect(&pg.url).await.unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+
+        // A first start with the database: run 1 is started, and stopped with the station.
+        let (st, stop, url) = start(&data, &relayed).await;
+        let pipeline = st.planned_pipeline.expect("the planned pipeline stored");
+        let m = serde_json::json!({"name": "long", "pipeline_id": pipeline,
+            "steps": [{"kind": "advance", "to_m": 400.0, "speed_m_min": 5.0}]});
+        let (code, made) = super::json_call(&url, reqwest::Method::POST, "/missions", OP, m.clone()).await;
+        assert_eq!(code, 201, "{made}");
+        let lease = serde_json::json!({"reason": "offline"});
+        super::json_call(&url, reqwest::Method::POST, "/control/lease", OP, lease.clone()).await;
+        let path = format!("/missions/{}/start", made["id"]);
+        let (code, r) =
+            super::json_call(&url, reqwest::Method::POST, &path, OP, serde_json::json!(null)).await;
+        assert_eq!((code, r["run_id"].as_i64()), (200, Some(1)), "{r}");
+        eventually(Duration::from_secs(20), "run 1 in PostgreSQL", || async {
+            let n = count(&direct, "SELECT COUNT(*) FROM runs").await;
+            if n == 1 { Ok(n) } else { Err(n) }
+        })
+        .await;
+        stop.cancel();
+        st.join().await;
+        // As a station that died in run 1 would have left it.
+        sqlx::query("UPDATE runs SET state = 'running'").execute(&direct).await.unwrap();
+
+        // The database away at the start.
+        relay.cut();
+        let t0 = std::time::Instant::now();
+        let (st, stop, url) = start(&data, &relayed).await;
+        eprintln!("started and the link up {:?} after the start, the database away", t0.elapsed());
+        assert_eq!(st.planned_pipeline, None);
+        let s = status(&url).await.unwrap();
+        assert!(database_alarm(&s), "the alarm at once: {}", s["control"]["alarms"]);
+        assert!(s["store"]["held"].as_str().is_some_and(|h| h.contains("unreachable")), "{}", s["store"]);
+        // It drives by hand, and stops.
+        let (code, r) = super::json_call(&url, reqwest::Method::POST, "/control/lease", OP, lease).await;
+        assert_eq!(code, 200, "{r}");
+        let drive = serde_json::json!({"velocity_m_min": 3.0, "hold_s": 10.0});
+        let (code, r) = super::json_call(&url, reqwest::Method::POST, "/robot/drive", OP, drive).await;
+        assert_eq!(code, 200, "{r}");
+        let mut view = st.sim.clone().unwrap();
+        tokio::time::timeout(Duration::from_secs(10), async {
+            while view.borrow_and_update().velocity_m_s < 0.04 {
+                view.changed().await.unwrap();
+            }
+        })
+        .await
+        .expect("the robot drives without the database");
+        let (code, r) =
+            super::json_call(&url, reqwest::Method::POST, "/robot/stop", OP, serde_json::json!(null)).await;
+        assert_eq!(code, 200, "{r}");
+        until(&url, Duration::from_secs(10), "records in the spool", |s| {
+            s["store"]["spooled"].as_u64() > Some(0)
+        })
+        .await;
+        assert_eq!(count(&direct, "SELECT COUNT(*) FROM audit WHERE action = 'drive' AND who = 'op'").await, 0);
+
+        // The database back.
+        relay.heal();
+        let (s, waited) = until(&url, Duration::from_secs(30), "the alarm over, the spool written", |s| {
+            !database_alarm(s) && s["store"]["spooled"] == 0 && s["store"]["held"].is_null()
+        })
+        .await;
+        eprintln!("the spool written {waited:?} after the database came back");
+        assert!(
+            s["alarm_log"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|a| a["kind"] == "database" && a["phase"] == "cleared"),
+            "{}",
+            s["alarm_log"]
+        );
+        assert_eq!(
+            count(&direct, "SELECT COUNT(*) FROM runs WHERE id = 1 AND state = 'interrupted'").await,
+            1
+        );
+        assert_eq!(
+            count(&direct, "SELECT COUNT(*) FROM audit WHERE action = 'drive' AND who = 'op'").await,
+            1
+        );
+        let holder: String =
+            sqlx::query_scalar("SELECT holder FROM station_leases WHERE station_id = 'crew-spool'")
+                .fetch_one(&direct)
+                .await
+                .unwrap();
+        assert!(holder.ends_with("/data"), "{holder}");
+        // The planned pipeline stored, and the next run is run 2.
+        let pipelines = eventually(Duration::from_secs(10), "the planned pipeline stored", || async {
+            let n = count(&direct, "SELECT COUNT(*) FROM pipelines").await;
+            if n >= 1 { Ok(n) } else { Err(n) }
+        })
+        .await;
+        assert_eq!(pipelines, 1, "found by name and content, not stored twice");
+        let (code, made) = super::json_call(&url, reqwest::Method::POST, "/missions", OP, m).await;
+        assert_eq!(code, 201, "{made}");
+        let path = format!("/missions/{}/start", made["id"]);
+        let (code, r) =
+            super::json_call(&url, reqwest::Method::POST, &path, OP, serde_json::json!(null)).await;
+        assert_eq!((code, r["run_id"].as_i64()), (200, Some(2)), "{r}");
         stop.cancel();
         st.join().await;
         direct.close().await;

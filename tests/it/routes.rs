@@ -309,7 +309,7 @@ async fn station_for_matrix() -> (Station, CancellationToken, tempfile::TempDir)
 
 async fn matrix(via: Via, st: &Station) {
     let mut ctx: HashMap<&str, String> = HashMap::new();
-    ctx.insert("pipeline", st.planned_pipeline.to_string());
+    ctx.insert("pipeline", st.planned_pipeline.expect("the planned pipeline stored").to_string());
     ctx.insert("viewer", VIEWER.to_owned());
     // op1 holds the lease throughout (taking it again is the route's success case).
     let take = json!({"reason": "route matrix"});

@@ -29,6 +29,7 @@ use sqlx::{Executor, FromRow, Row};
 use std::path::Path;
 use tokio::sync::{mpsc, oneshot};
 
+pub mod last_run;
 pub mod spool;
 pub mod sync;
 
@@ -134,6 +135,15 @@ pub enum Record {
         at_ms: i64,
         /// Whether the run has ended.
         ended: bool,
+    },
+    /// Runs before `below` left running or paused (by a station that died) are interrupted:
+    /// [`Store::recover`]'s marking, written in order with the records before it when the
+    /// station started without its database.
+    RunsInterrupted {
+        /// The first run of the station that writes this.
+        below: RunId,
+        /// When.
+        at_ms: i64,
     },
     /// An alarm or a robot event.
     Event(EventRow),
@@ -338,6 +348,46 @@ pub struct Store {
     health: writer::Health,
     /// With a spool: the writer starts when this is sent ([`Store::start_writing`]).
     go: std::sync::Arc<std::sync::Mutex<Option<oneshot::Sender<()>>>>,
+    /// The database has answered and is migrated (false for a shared database that was
+    /// unreachable at the start, until [`Store::reach`] succeeds).
+    reached: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+/// How long the start waits for a shared database before starting without it (on its spool).
+pub const START_PROBE: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Whether a failure to reach a database is the server away (the network, a refused or reset
+/// connection, no answer), not something said by the server or wrong in the URL.
+fn unreachable(e: &sqlx::Error) -> bool {
+    !matches!(e, sqlx::Error::Database(_) | sqlx::Error::Configuration(_))
+}
+
+/// Apply the migrations. A database a newer station migrated further is still this one's:
+/// migrations are additive (a column or a table more, a CHECK that allows more), so an older
+/// station runs against it, saying so, rather than refusing to start.
+async fn migrate(pool: &AnyPool, backend: Backend) -> Result<(), StoreError> {
+    let (known, migrator) = match backend {
+        Backend::Sqlite => {
+            (&MIGRATOR, sqlx::migrate::Migrator { ignore_missing: true, ..sqlx::migrate!("../migrations") })
+        }
+        Backend::Postgres => (
+            &PG_MIGRATOR,
+            sqlx::migrate::Migrator { ignore_missing: true, ..sqlx::migrate!("../migrations/postgres") },
+        ),
+    };
+    migrator.run(pool).await?;
+    let ours = known.iter().map(|m| m.version).max().unwrap_or(0);
+    let theirs: Option<i64> = sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations WHERE success")
+        .fetch_one(pool)
+        .await
+        .unwrap_or(None);
+    if let Some(v) = theirs.filter(|v| *v > ours) {
+        tracing::warn!(
+            "the database's schema is at migration {v}, a newer station's; this station knows up to {ours} \
+             and runs with it (migrations only add)"
+        );
+    }
+    Ok(())
 }
 
 /// Records queued for the writer at most.
@@ -441,33 +491,28 @@ impl Store {
                     Ok(())
                 })
             })
-            .connect(url)
-            .await?;
-        // A database a newer station migrated further is still this one's: migrations are
-        // additive (a column or a table more, a CHECK that allows more), so an older station
-        // runs against it, saying so, rather than refusing to start.
-        let (known, migrator) = match backend {
-            Backend::Sqlite => (
-                &MIGRATOR,
-                sqlx::migrate::Migrator { ignore_missing: true, ..sqlx::migrate!("../migrations") },
-            ),
-            Backend::Postgres => (
-                &PG_MIGRATOR,
-                sqlx::migrate::Migrator { ignore_missing: true, ..sqlx::migrate!("../migrations/postgres") },
-            ),
+            .connect_lazy(url)?;
+        // A shared database that does not answer at the start is waited for by the spool: the
+        // station starts and drives without it ([`Store::reach`] later). Without a spool, an
+        // error.
+        let reached = match tokio::time::timeout(START_PROBE, pool.acquire()).await {
+            Ok(Ok(_)) => true,
+            Ok(Err(e)) if spool.is_none() || !unreachable(&e) => return Err(e.into()),
+            Ok(Err(e)) => {
+                tracing::error!("the database of --database-url is unreachable: {}", writer::said(&e));
+                false
+            }
+            Err(_) if spool.is_none() => return Err(sqlx::Error::PoolTimedOut.into()),
+            Err(_) => {
+                tracing::error!(
+                    "the database of --database-url did not answer within {} s",
+                    START_PROBE.as_secs()
+                );
+                false
+            }
         };
-        migrator.run(&pool).await?;
-        let ours = known.iter().map(|m| m.version).max().unwrap_or(0);
-        let theirs: Option<i64> =
-            sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations WHERE success")
-                .fetch_one(&pool)
-                .await
-                .unwrap_or(None);
-        if let Some(v) = theirs.filter(|v| *v > ours) {
-            tracing::warn!(
-                "the database's schema is at migration {v}, a newer station's; this station knows up to {ours} \
-                 and runs with it (migrations only add)"
-            );
+        if reached {
+            migrate(&pool, backend).await?;
         }
         let (writer, rx) = mpsc::channel(QUEUE);
         let health = writer::Health::default();
@@ -483,7 +528,26 @@ impl Store {
         };
         let task = tokio::spawn(writer::write_loop(pool.clone(), station.clone(), rx, health.clone(), spool));
         let go = std::sync::Arc::new(std::sync::Mutex::new(go));
-        Ok((Store { pool, backend, station_id: station, writer, health, go }, task))
+        let reached = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(reached));
+        Ok((Store { pool, backend, station_id: station, writer, health, go, reached }, task))
+    }
+
+    /// Whether the database has answered (and is migrated) since the start.
+    pub fn reached(&self) -> bool {
+        self.reached.load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    /// A shared database unreachable at the start: try it now, and migrate it if it answers.
+    pub async fn reach(&self) -> Result<(), StoreError> {
+        if self.reached() {
+            return Ok(());
+        }
+        match tokio::time::timeout(START_PROBE, migrate(&self.pool, self.backend)).await {
+            Ok(r) => r?,
+            Err(_) => return Err(sqlx::Error::PoolTimedOut.into()),
+        }
+        self.reached.store(true, std::sync::atomic::Ordering::SeqCst);
+        Ok(())
     }
 
     /// Take the lease on this store's station id for `holder` (`now_ms`: UNIX ms of the wall
@@ -910,6 +974,17 @@ pub(crate) async fn write_batch<'a>(
                 .bind(at_ms)
                 .bind(ended)
                 .bind(station)
+                .execute(&mut *tx)
+                .await?;
+            }
+            Record::RunsInterrupted { below, at_ms } => {
+                sqlx::query(
+                    "UPDATE runs SET state = 'interrupted', updated_at_ms = $1 \
+                     WHERE station_id = $2 AND state IN ('running', 'paused') AND id < $3",
+                )
+                .bind(at_ms)
+                .bind(station)
+                .bind(below)
                 .execute(&mut *tx)
                 .await?;
             }

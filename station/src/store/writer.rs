@@ -77,7 +77,7 @@ impl Record {
     /// The table the record goes to.
     pub fn table(&self) -> &'static str {
         match self {
-            Record::RunStarted { .. } | Record::RunState { .. } => "runs",
+            Record::RunStarted { .. } | Record::RunState { .. } | Record::RunsInterrupted { .. } => "runs",
             Record::Event(_) => "events",
             Record::Audit(_) => "audit",
             Record::Summary(_) => "telemetry_1hz",
@@ -111,7 +111,7 @@ fn passes(e: &sqlx::Error) -> bool {
 }
 
 /// One line for an error: the database's message, with its code.
-fn said(e: &sqlx::Error) -> String {
+pub(crate) fn said(e: &sqlx::Error) -> String {
     match e {
         sqlx::Error::Database(d) => match d.code() {
             Some(c) => format!("{} (code {c})", d.message()),

@@ -1,0 +1,326 @@
+//! The records at the start: the database opened (with a shared one, the lease on the station
+//! id taken and kept), the runs a dead station left marked interrupted, their recordings
+//! repaired, the next run's id, the recorder started.
+//!
+//! A shared database that does not answer at the start does not stop the station: it starts
+//! and drives on its spool (DATA_DIR/spool.db), its writes held and the `database` alarm
+//! raised at once, the next run numbered from what the data directory knows
+//! ([`store::last_run`]); the lease is taken, and the spool written in order, once the
+//! database answers.
+
+use crate::{Config, control, control_task, ids, store};
+use anyhow::Context;
+use domain::clock::Clock;
+use domain::profile::Profile;
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// A lease not renewed for this long is free for another station, ms.
+const LEASE_TTL_MS: i64 = 30_000;
+/// The lease is renewed (or, while it is not this station's, tried) this often.
+const LEASE_RENEW: Duration = Duration::from_secs(5);
+
+fn now_ms() -> i64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as i64)
+}
+
+/// Open the records (see the module's text). `planned` is the planned profile, stored as a
+/// pipeline once the database takes writes (at once when it answers at the start).
+pub(crate) async fn open_records(
+    config: &Config,
+    planned: &Profile,
+    clock: Clock,
+    tracker: &TaskTracker,
+    shutdown: &CancellationToken,
+) -> anyhow::Result<(control_task::Recording, Option<ids::PipelineId>)> {
+    let spool_path = config.data_dir.join("spool.db");
+    let (store, writer) = match &config.database_url {
+        None => {
+            let db = config.data_dir.join("station.db");
+            store::Store::open_sqlite(&db, &config.station_id)
+                .await
+                .with_context(|| format!("opening the database {}", db.display()))?
+        }
+        Some(url) => {
+            store::Store::connect_spooled(url, &config.station_id, Some(&spool_path))
+                .await
+                // (The URL may hold a password: not in the message.)
+                .context("opening the database of --database-url")?
+        }
+    };
+    let timeline = ids::Timeline::starting_now(clock);
+    let epoch_ms = timeline.epoch_ms;
+    let offline = config.database_url.is_some() && !store.reached();
+    // Without the database, the next run's id from the data directory (the runs of this
+    // station are numbered by it alone while it holds the lease).
+    let known = store::last_run::last(&config.data_dir);
+    let offline_next = offline.then(|| known.map_or(ids::RunId(1), |r| ids::RunId(r.0 + 1)));
+    if offline && known.is_none() {
+        anyhow::bail!(
+            "--database-url: the database is unreachable, and data directory {} has no record of station \
+             {}'s runs (a first start, or another directory): a station starts without its shared database \
+             only where it has run with it",
+            config.data_dir.display(),
+            config.station_id
+        );
+    }
+    let holder = match config.database_url {
+        None => None,
+        Some(_) => {
+            let holder = lease_holder(&config.data_dir);
+            if let Some(below) = offline_next {
+                store.hold_writes(Some(format!(
+                    "the database of --database-url has been unreachable since the start: records wait in \
+                     the spool {} and are written when it answers",
+                    spool_path.display()
+                )));
+                // Recovery's marking, in order after what an earlier start spooled.
+                store.record(store::Record::RunsInterrupted { below, at_ms: epoch_ms });
+                store.start_writing(Duration::ZERO).await;
+            } else {
+                store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await?;
+                tracing::info!("lease on station id {} taken ({holder})", store.station_id());
+                // Then the spool of an earlier outage, before anything is read.
+                if !store.start_writing(Duration::from_secs(60)).await {
+                    tracing::warn!(
+                        "the spool is not yet written to the database; starting with it still waiting"
+                    );
+                }
+            }
+            let pending = offline.then(|| Pending {
+                first_run: offline_next,
+                refused: false,
+                planned: planned.clone(),
+                epoch_ms,
+            });
+            keep_lease(&store, holder.clone(), pending, tracker, shutdown);
+            Some(holder)
+        }
+    };
+    // The lease is given back once the last record is written (the writer ends after the
+    // control task's final records), not before.
+    let (pool, id) = (store.pool.clone(), store.station_id().to_owned());
+    tracker.spawn(async move {
+        let _ = writer.await;
+        if let Some(h) = holder
+            && let Err(e) = store::release_lease_on(&pool, &id, &h).await
+        {
+            tracing::warn!("the lease on station id {id} not given back: {e}");
+        }
+    });
+    let dir = config.data_dir.join("recordings");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let (next_run, resumed, pipeline) = match offline_next {
+        Some(next) => {
+            tracing::warn!(
+                "starting without the database: the next run is run {next}; runs left unfinished are marked \
+                 interrupted, their recordings repaired and a stopped run offered for resuming at the next \
+                 start that reaches it"
+            );
+            (next, None, None)
+        }
+        None => {
+            let resumed = recover(&store, epoch_ms).await?;
+            let next = store.next_run_id().await?;
+            store::last_run::note(&config.data_dir, ids::RunId(next.0 - 1));
+            (next, resumed, Some(seed_pipeline(&store, planned, epoch_ms).await?))
+        }
+    };
+    let recording = control_task::Recording {
+        store,
+        recorder: store::mcap_rec::Recorder::start(store::mcap_rec::RecorderConfig {
+            rotate_bytes: config.recording_rotate_bytes,
+            ..Default::default()
+        }),
+        dir,
+        timeline,
+        next_run,
+        resumed,
+    };
+    Ok((recording, pipeline))
+}
+
+/// Mark the runs a dead station left as interrupted and repair their recordings; the run to
+/// resume, with its checkpoint, if there is one.
+async fn recover(
+    store: &store::Store,
+    epoch_ms: i64,
+) -> anyhow::Result<Option<(ids::RunId, control::mission::Checkpoint)>> {
+    let interrupted = store.recover(epoch_ms).await?;
+    for r in &interrupted {
+        if r.state == ids::RunState::Stopped {
+            tracing::info!("run {} was stopped with the station; its mission comes back paused", r.id);
+        } else {
+            tracing::warn!("run {} was left unfinished by a station that died; marked interrupted", r.id);
+        }
+    }
+    for rec in store.open_recordings().await? {
+        let path = std::path::PathBuf::from(&rec.path);
+        let p2 = path.clone();
+        match tokio::task::spawn_blocking(move || store::mcap_rec::repair(&p2)).await? {
+            Ok(n) => {
+                let bytes = std::fs::metadata(&path).map(|m| m.len() as i64).unwrap_or(0);
+                tracing::info!("repaired {} ({n} messages)", path.display());
+                store.record(store::Record::RecordingClosed {
+                    path: rec.path.clone(),
+                    at_ms: epoch_ms,
+                    bytes,
+                    state: ids::RecordingState::Repaired,
+                    // What the file kept; what the crash cost is not known.
+                    messages: Some(n as i64),
+                    lost_messages: None,
+                });
+            }
+            Err(e) => tracing::error!("cannot repair {}: {e}", path.display()),
+        }
+    }
+    Ok(interrupted.iter().find_map(|r| {
+        let cp: control::mission::Checkpoint = serde_json::from_str(r.checkpoint_json.as_deref()?).ok()?;
+        Some((r.id, cp))
+    }))
+}
+
+/// The planned profile as a stored pipeline (found by name and content, else stored), so
+/// missions can be made on it at once; returns its id.
+async fn seed_pipeline(
+    store: &store::Store,
+    planned: &Profile,
+    epoch_ms: i64,
+) -> anyhow::Result<ids::PipelineId> {
+    let text = toml::to_string(planned)?;
+    let found =
+        store.pipelines().await?.into_iter().find(|p| p.name == planned.name && p.profile_toml == text);
+    Ok(match found {
+        Some(p) => p.id,
+        None => store.create_pipeline(&planned.name, &text, epoch_ms).await?,
+    })
+}
+
+/// The lease's holder: this host and data directory (the same station restarted takes it
+/// back at once).
+fn lease_holder(data_dir: &std::path::Path) -> String {
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map_or_else(|_| "?".into(), |h| h.trim().to_owned());
+    let dir = std::fs::canonicalize(data_dir).unwrap_or_else(|_| data_dir.to_owned());
+    format!("{host}:{}", dir.display())
+}
+
+/// What a station that started without its database does once it answers.
+struct Pending {
+    /// The first run it numbered alone: the database must not know it.
+    first_run: Option<ids::RunId>,
+    /// The database knows runs this station numbered alone: never written.
+    refused: bool,
+    planned: Profile,
+    epoch_ms: i64,
+}
+
+/// Keep the lease on the station id in a shared database: renewed every 5 s (given back once
+/// the writer ends). While it is not this station's (the database unreachable since the start,
+/// `pending`; or taken by another live station with this id while this one was away) the
+/// writes are held (they wait in the spool, the `database` alarm says why) and it is tried
+/// every 5 s; once taken, the writes go on.
+fn keep_lease(
+    store: &store::Store,
+    holder: String,
+    mut pending: Option<Pending>,
+    tracker: &TaskTracker,
+    shutdown: &CancellationToken,
+) {
+    let (store, stop) = (store.clone(), shutdown.clone());
+    tracker.spawn(async move {
+        let mut lost = pending.is_some();
+        loop {
+            tokio::select! {
+                _ = stop.cancelled() => break,
+                _ = tokio::time::sleep(LEASE_RENEW) => {}
+            }
+            if lost {
+                if pending.is_some() && !reached(&store, &mut pending).await {
+                    continue;
+                }
+                // Taken once the other has let it go (stopped, or not renewed for 30 s).
+                match store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await {
+                    Ok(()) => {
+                        tracing::info!("the lease on station id {} is this station's", store.station_id());
+                        store.hold_writes(None);
+                        lost = false;
+                        if let Some(p) = pending.take() {
+                            match seed_pipeline(&store, &p.planned, p.epoch_ms).await {
+                                Ok(id) => tracing::info!("the planned profile is stored as pipeline {id}"),
+                                Err(e) => tracing::warn!("the planned profile is not stored: {e}"),
+                            }
+                        }
+                    }
+                    Err(store::StoreError::LeaseHeld { holder: other, .. }) => {
+                        store.hold_writes(Some(taken_by(&store, &other)));
+                    }
+                    Err(e) => tracing::debug!("the lease not taken: {e}"),
+                }
+                continue;
+            }
+            match store.renew_lease(&holder, now_ms()).await {
+                Ok(true) => {}
+                Ok(false) => {
+                    // This station was away past the lease (stopped, not scheduled) and another
+                    // with its id took it: their records must not merge. Ours wait in the spool.
+                    let other = match store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await {
+                        Err(store::StoreError::LeaseHeld { holder, .. }) => holder,
+                        Ok(()) => continue,
+                        Err(_) => "another station".into(),
+                    };
+                    let why = taken_by(&store, &other);
+                    tracing::error!("{why}");
+                    store.hold_writes(Some(why));
+                    lost = true;
+                }
+                Err(e) => tracing::warn!("the lease on station id {} not renewed: {e}", store.station_id()),
+            }
+        }
+    });
+}
+
+fn taken_by(store: &store::Store, other: &str) -> String {
+    format!(
+        "station id {} is held by another live station ({other}): this station's records wait in its spool; \
+         stop one of the two",
+        store.station_id()
+    )
+}
+
+/// The database, unreachable since the start, tried: true once it answers, is migrated, and
+/// knows none of the runs this station numbered alone (else the writes stay held, saying so:
+/// the spool would merge into another's runs).
+async fn reached(store: &store::Store, pending: &mut Option<Pending>) -> bool {
+    if pending.as_ref().is_some_and(|p| p.refused) {
+        return false;
+    }
+    if let Err(e) = store.reach().await {
+        tracing::debug!("the database is still unreachable: {e}");
+        return false;
+    }
+    let Some(p) = pending.as_mut() else { return true };
+    let Some(first) = p.first_run else { return true };
+    match store.next_run_id().await {
+        Ok(next) if next.0 > first.0 => {
+            let why = format!(
+                "the database already holds station {}'s runs up to run {} while this station, started \
+                 without it, numbered its runs from run {first} (its data directory is older than the \
+                 database): its records stay in the spool, not merged into those runs",
+                store.station_id(),
+                next.0 - 1
+            );
+            tracing::error!("{why}");
+            store.hold_writes(Some(why));
+            // Never written: this station stays held until it is restarted.
+            p.refused = true;
+            false
+        }
+        Ok(_) => {
+            p.first_run = None;
+            true
+        }
+        Err(_) => false,
+    }
+}
