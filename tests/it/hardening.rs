@@ -1242,7 +1242,10 @@ mod outage {
             s["store"]["spooled"].as_u64() > Some(0)
         })
         .await;
-        assert_eq!(count(&direct, "SELECT COUNT(*) FROM audit WHERE action = 'drive' AND who = 'op'").await, 0);
+        assert_eq!(
+            count(&direct, "SELECT COUNT(*) FROM audit WHERE action = 'drive' AND who = 'op'").await,
+            0
+        );
 
         // The database back.
         relay.heal();
