@@ -3,7 +3,8 @@
 //! A frame on the wire is `COBS(postcard(Envelope) ‖ CRC32-LE) ‖ 0x00`; `WIRE.md` beside this
 //! crate specifies it byte by byte. The core (message types, framing, the deframer) is
 //! `no_std` and allocation-free so robot firmware can use the same crate; the `std` feature
-//! adds the tokio codec and the transports (serial, TCP, in-memory).
+//! takes the standard library, and the `tokio` feature adds the tokio codec and the transports
+//! (serial, TCP, in-memory).
 //!
 //! Architecture invariant: this crate knows nothing of HTTP, JSON, the control loop or the
 //! robot's physics. It holds wire types and framing only.
@@ -19,9 +20,9 @@ pub mod params;
 pub mod units;
 pub mod vectors;
 
-#[cfg(feature = "std")]
+#[cfg(feature = "tokio")]
 pub mod codec;
-#[cfg(feature = "std")]
+#[cfg(feature = "tokio")]
 pub mod transport;
 
 pub use frame::{Deframer, WireError, decode_frame, encode_frame};

@@ -167,7 +167,7 @@ const PIPE: usize = 16 * 1024;
 pub fn impair(line: BoxedStream, faults: FaultHandle, clock: Clock, stop: CancellationToken) -> BoxedStream {
     // On a paced clock (the station's `--sim`) the bytes in this pipe, and the frames queued
     // between the two halves of each direction, hold the clock until they are passed on.
-    let (codec_side, inner) = domain::paced_pipe::pair(clock, PIPE);
+    let (codec_side, inner) = clock::paced_pipe::pair(clock, PIPE);
     let (inner_r, inner_w) = tokio::io::split(inner);
     let (line_r, line_w) = tokio::io::split(line);
     let seed = 0x1234_5678;

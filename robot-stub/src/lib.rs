@@ -1,7 +1,8 @@
 //! `robot-stub`: the plant simulator that stands in for the robot, its tether and its winch.
 //!
-//! - [`model`], [`profile`], [`clock`]: from the `domain` crate (the statics of MODEL.md, the
-//!   pipeline profiles, the injected clock), which the station shares.
+//! - [`model`], [`profile`]: from the `domain` crate (the statics of MODEL.md, the pipeline
+//!   profiles), and [`clock`] from the `clock` crate (the injected clock), which the station
+//!   shares.
 //! - [`plant`]: the robot's body (pure, stepped with an explicit time step).
 //! - [`firmware`]: the robot's firmware, sans-IO: protocol handling, limits, failsafes.
 //! - [`server`]: the one task that owns the firmware and serves a byte stream.
@@ -17,5 +18,7 @@ pub mod plant;
 pub mod server;
 pub mod winch;
 
-/// The statics, profiles and clock live in the domain crate, shared with the station.
-pub use domain::{clock, model, power, profile};
+/// The statics and profiles live in the domain crate, the clock in the clock crate, both
+/// shared with the station.
+pub use ::clock;
+pub use domain::{model, power, profile};

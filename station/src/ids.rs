@@ -2,7 +2,7 @@
 //! records' UNIX milliseconds. An id is its own type (a run id cannot be passed where a
 //! mission id is meant); a state is an enum stored and served as its snake_case word.
 
-use domain::clock::Clock;
+use clock::Clock;
 use protocol::Micros;
 use serde::{Deserialize, Serialize};
 

@@ -6,10 +6,12 @@
 //! - [`http`]: the REST API and the dashboard.
 #![warn(missing_docs)]
 
-pub mod commands;
 pub mod config;
 pub mod conformance;
-pub mod control;
+/// The control core and the command table: the `control` crate (sans-IO), under the paths
+/// the station has always used.
+pub use ::control;
+pub use ::control::commands;
 pub mod control_task;
 pub mod http;
 pub mod ids;
@@ -25,7 +27,7 @@ pub mod winch;
 pub use config::Config;
 
 use anyhow::Context;
-use domain::clock::Clock;
+use clock::Clock;
 use domain::model::Params;
 use domain::profile::Profile;
 use std::net::SocketAddr;
@@ -168,7 +170,7 @@ impl Station {
             .with_context(|| format!("creating data directory {}", config.data_dir.display()))?;
         // The embedded simulator runs on a virtual clock that waits for whoever is late (the
         // robot's tick, the link, the control loop, the winch, bytes in the pipe), so that any
-        // speedup slows down on a loaded machine instead of losing the link (domain::clock).
+        // speedup slows down on a loaded machine instead of losing the link (the clock crate).
         let clock = if config.sim { Clock::paced(config.speedup) } else { Clock::new(config.speedup) };
         let tracker = TaskTracker::new();
         let vital = Vital::default();

@@ -8,7 +8,7 @@
 use crate::commands::{CommandResult, CommandTable, TableConfig, TableStats};
 use crate::ids::Timeline;
 use crate::store::mcap_rec::{Recorder, Topic};
-use domain::clock::Clock;
+use clock::Clock;
 use futures::future::BoxFuture;
 use futures::{SinkExt, StreamExt};
 use protocol::codec::{LinkCounters, StationCodec};

@@ -10,7 +10,7 @@
 
 use crate::{Config, control, control_task, ids, store};
 use anyhow::Context;
-use domain::clock::Clock;
+use clock::Clock;
 use domain::profile::Profile;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;

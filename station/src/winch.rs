@@ -2,7 +2,7 @@
 //! RTU (tokio-modbus), behind [`WinchDriver`] so the control loop never sees Modbus.
 
 use crate::control::{WinchReading, WinchSetpoint};
-use domain::clock::Clock;
+use clock::Clock;
 use domain::winch::{holding, input};
 use futures::future::BoxFuture;
 use protocol::transport;

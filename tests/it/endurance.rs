@@ -1,6 +1,6 @@
 //! Issue 15: time that keeps up. The whole station (`--sim`: link, control, winch over Modbus,
 //! recorder, API, WebSocket clients) driven through a long mission as fast as the machine
-//! allows, on the paced clock (`domain::clock`): the link must never drop, however loaded the
+//! allows, on the paced clock (the `clock` crate): the link must never drop, however loaded the
 //! machine. Two runs of one harness:
 //! - the 1500 m mission at `--speedup 100` (the highest speedup the README names), which the
 //!   test command runs in the background at the lowest priority beside the whole suite, so

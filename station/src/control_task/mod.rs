@@ -21,7 +21,7 @@ use crate::link::{LinkHandle, LinkState};
 use crate::store::mcap_rec::Topic;
 use crate::store::{Record, SummaryRow};
 use crate::views::ControlJson;
-use domain::clock::Clock;
+use clock::Clock;
 use futures::StreamExt;
 use futures::future::BoxFuture;
 use futures::stream::FuturesUnordered;

@@ -9,7 +9,7 @@ use crate::control::mission::{Checkpoint, State};
 use crate::ids::{MissionId, RecordingState, RunId, RunState, Timeline};
 use crate::store::mcap_rec::{CommandRecord, FoxgloveLog, Recorder, RobotEventRecord, Rotated, Topic};
 use crate::store::{AuditRow, EventRow, Record, Store};
-use domain::clock::Clock;
+use clock::Clock;
 use protocol::{Command, Micros};
 use std::path::PathBuf;
 

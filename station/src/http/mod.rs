@@ -26,7 +26,7 @@ pub use missions::{ApiStep, validate as validate_steps};
 
 use crate::link::LinkHandle;
 use axum::Router;
-use domain::clock::Clock;
+use clock::Clock;
 use serde::Serialize;
 use std::sync::Arc;
 use utoipa::OpenApi;

@@ -10,7 +10,7 @@ pub mod dryrun;
 pub mod lockstep;
 
 use crate::link::Connector;
-use domain::clock::Clock;
+use clock::Clock;
 use futures::future::BoxFuture;
 use protocol::transport::BoxedStream;
 use robot_stub::firmware::Firmware;
@@ -38,7 +38,7 @@ pub struct SimConnector {
 impl Connector for SimConnector {
     fn connect(&self) -> BoxFuture<'_, io::Result<BoxedStream>> {
         Box::pin(async move {
-            let (station_end, robot_end) = domain::paced_pipe::pair(self.clock, PIPE_BUFFER);
+            let (station_end, robot_end) = clock::paced_pipe::pair(self.clock, PIPE_BUFFER);
             self.links
                 .send(Box::new(robot_end))
                 .await

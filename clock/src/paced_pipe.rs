@@ -1,10 +1,10 @@
 //! An in-memory byte pipe (a `tokio::io::duplex`) that tells a paced clock
-//! ([`crate::clock`]) about the bytes in it: bytes written and not yet read hold the clock at
-//! their write time plus [`crate::clock::Pace::ALLOWANCE_S`], so that a reader that is late
+//! ([`crate`]) about the bytes in it: bytes written and not yet read hold the clock at
+//! their write time plus [`crate::Pace::ALLOWANCE_S`], so that a reader that is late
 //! (a starved task) is waited for rather than seen as silence. A dropped end releases what was
 //! sent to it. On an unpaced clock it is a plain duplex.
 
-use crate::clock::{Clock, Keeper};
+use crate::{Clock, Keeper};
 use protocol::Micros;
 use std::collections::VecDeque;
 use std::io;
@@ -143,7 +143,7 @@ mod tests {
         a.write_all(b"frame\0").await.unwrap();
         tokio::time::advance(Duration::from_secs(1)).await;
         let held = clock.now().as_secs_f64();
-        assert!((held - crate::clock::Pace::ALLOWANCE_S).abs() < 0.01, "held at the allowance: {held}");
+        assert!((held - crate::Pace::ALLOWANCE_S).abs() < 0.01, "held at the allowance: {held}");
         let mut buf = [0u8; 16];
         let n = b.read(&mut buf).await.unwrap();
         assert_eq!(&buf[..n], b"frame\0");

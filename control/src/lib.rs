@@ -15,6 +15,7 @@
 //! and in the lockstep harness against the plant.
 
 pub mod alarms;
+pub mod commands;
 pub mod coordinator;
 pub mod io;
 pub mod mission;
@@ -769,7 +770,7 @@ impl Core {
 
     /// End motion by hand whose lease ran out (or, with `gone`, that client's at once): the
     /// drive stops, a hand-set line speed becomes LOCK, and the notice says why.
-    pub(super) fn expire_hand(&mut self, now_s: f64, gone: Option<&str>, out: &mut Vec<Output>) {
+    pub(crate) fn expire_hand(&mut self, now_s: f64, gone: Option<&str>, out: &mut Vec<Output>) {
         // A lease outlives nothing it stood for.
         if self.manual.velocity_m_s == 0.0 || self.mission_active() {
             self.hand_drive = None;

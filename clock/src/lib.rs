@@ -22,6 +22,8 @@
 //! together than the gap but too short to do its work, or a task waiting on a slow disk while
 //! the others run, is seen running, and a debt it owes can still expire.
 
+pub mod paced_pipe;
+
 use protocol::Micros;
 use std::sync::Mutex;
 use std::time::Duration;
