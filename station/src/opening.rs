@@ -54,7 +54,8 @@ pub(crate) async fn open_records(
     let offline = config.database_url.is_some() && !store.reached();
     // Without the database, the next run's id from the data directory (the runs of this
     // station are numbered by it alone while it holds the lease).
-    let known = store::last_run::last(&config.data_dir);
+    // (What the data directory and the spool know of this station's runs.)
+    let known = store::last_run::last(&config.data_dir).max(store.spool_last_run());
     let offline_next = offline.then(|| known.map_or(ids::RunId(1), |r| ids::RunId(r.0 + 1)));
     if offline && known.is_none() {
         anyhow::bail!(
@@ -65,11 +66,13 @@ pub(crate) async fn open_records(
             config.station_id
         );
     }
+    let taken = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let holder = match config.database_url {
         None => None,
         Some(_) => {
             let holder = lease_holder(&config.data_dir);
             if let Some(below) = offline_next {
+                store::last_run::note_alone(&config.data_dir, below);
                 store.hold_writes(Some(format!(
                     "the database of --database-url has been unreachable since the start: records wait in \
                      the spool {} and are written when it answers",
@@ -80,21 +83,23 @@ pub(crate) async fn open_records(
                 store.start_writing(Duration::ZERO).await;
             } else {
                 store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await?;
+                taken.store(true, std::sync::atomic::Ordering::SeqCst);
                 tracing::info!("lease on station id {} taken ({holder})", store.station_id());
-                // Then the spool of an earlier outage, before anything is read.
-                if !store.start_writing(Duration::from_secs(60)).await {
+                if let Some(why) = alone_runs_known(&store, &config.data_dir).await? {
+                    tracing::error!("{why}");
+                    store.hold_writes(Some(why));
+                    store.start_writing(Duration::ZERO).await;
+                } else if !store.start_writing(Duration::from_secs(60)).await {
+                    // (The spool of an earlier outage is written before anything is read.)
                     tracing::warn!(
                         "the spool is not yet written to the database; starting with it still waiting"
                     );
                 }
             }
-            let pending = offline.then(|| Pending {
-                first_run: offline_next,
-                refused: false,
-                planned: planned.clone(),
-                epoch_ms,
-            });
-            keep_lease(&store, holder.clone(), pending, tracker, shutdown);
+            let pending = offline.then(|| Pending { planned: planned.clone(), epoch_ms });
+            let lease =
+                Lease { holder: holder.clone(), taken: taken.clone(), data_dir: config.data_dir.clone() };
+            keep_lease(&store, lease, pending, tracker, shutdown);
             Some(holder)
         }
     };
@@ -104,6 +109,7 @@ pub(crate) async fn open_records(
     tracker.spawn(async move {
         let _ = writer.await;
         if let Some(h) = holder
+            && taken.load(std::sync::atomic::Ordering::SeqCst)
             && let Err(e) = store::release_lease_on(&pool, &id, &h).await
         {
             tracing::warn!("the lease on station id {id} not given back: {e}");
@@ -114,15 +120,16 @@ pub(crate) async fn open_records(
     let (next_run, resumed, pipeline) = match offline_next {
         Some(next) => {
             tracing::warn!(
-                "starting without the database: the next run is run {next}; runs left unfinished are marked \
-                 interrupted, their recordings repaired and a stopped run offered for resuming at the next \
-                 start that reaches it"
+                "starting without the database: the next run is run {next}; the runs a dead station left \
+                 are marked interrupted once the database takes the spool; their recordings are repaired, \
+                 and a stopped run offered for resuming, at the next start that reaches it"
             );
             (next, None, None)
         }
         None => {
             let resumed = recover(&store, epoch_ms).await?;
-            let next = store.next_run_id().await?;
+            // (The database may not yet hold runs still in the spool.)
+            let next = store.next_run_id().await?.max(known.map_or(ids::RunId(1), |r| ids::RunId(r.0 + 1)));
             store::last_run::note(&config.data_dir, ids::RunId(next.0 - 1));
             (next, resumed, Some(seed_pipeline(&store, planned, epoch_ms).await?))
         }
@@ -208,27 +215,33 @@ fn lease_holder(data_dir: &std::path::Path) -> String {
 
 /// What a station that started without its database does once it answers.
 struct Pending {
-    /// The first run it numbered alone: the database must not know it.
-    first_run: Option<ids::RunId>,
-    /// The database knows runs this station numbered alone: never written.
-    refused: bool,
     planned: Profile,
     epoch_ms: i64,
+}
+
+/// The lease this station keeps.
+struct Lease {
+    holder: String,
+    /// Taken at least once (given back at the end only then).
+    taken: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    data_dir: std::path::PathBuf,
 }
 
 /// Keep the lease on the station id in a shared database: renewed every 5 s (given back once
 /// the writer ends). While it is not this station's (the database unreachable since the start,
 /// `pending`; or taken by another live station with this id while this one was away) the
 /// writes are held (they wait in the spool, the `database` alarm says why) and it is tried
-/// every 5 s; once taken, the writes go on.
+/// every 5 s; once taken, the writes go on, unless the database holds runs this station
+/// numbered alone ([`alone_runs_known`]): then they stay held.
 fn keep_lease(
     store: &store::Store,
-    holder: String,
+    lease: Lease,
     mut pending: Option<Pending>,
     tracker: &TaskTracker,
     shutdown: &CancellationToken,
 ) {
     let (store, stop) = (store.clone(), shutdown.clone());
+    let Lease { holder, taken, data_dir } = lease;
     tracker.spawn(async move {
         let mut lost = pending.is_some();
         loop {
@@ -237,26 +250,44 @@ fn keep_lease(
                 _ = tokio::time::sleep(LEASE_RENEW) => {}
             }
             if lost {
-                if pending.is_some() && !reached(&store, &mut pending).await {
+                if let Err(e) = store.reach().await {
+                    tracing::debug!("the database is still unreachable: {e}");
                     continue;
                 }
                 // Taken once the other has let it go (stopped, or not renewed for 30 s).
                 match store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await {
-                    Ok(()) => {
-                        tracing::info!("the lease on station id {} is this station's", store.station_id());
-                        store.hold_writes(None);
-                        lost = false;
-                        if let Some(p) = pending.take() {
-                            match seed_pipeline(&store, &p.planned, p.epoch_ms).await {
-                                Ok(id) => tracing::info!("the planned profile is stored as pipeline {id}"),
-                                Err(e) => tracing::warn!("the planned profile is not stored: {e}"),
-                            }
-                        }
-                    }
+                    Ok(()) => taken.store(true, std::sync::atomic::Ordering::SeqCst),
                     Err(store::StoreError::LeaseHeld { holder: other, .. }) => {
                         store.hold_writes(Some(taken_by(&store, &other)));
+                        continue;
                     }
-                    Err(e) => tracing::debug!("the lease not taken: {e}"),
+                    Err(e) => {
+                        tracing::debug!("the lease not taken: {e}");
+                        continue;
+                    }
+                }
+                match alone_runs_known(&store, &data_dir).await {
+                    Err(e) => {
+                        tracing::debug!("the runs numbered alone not checked: {e}");
+                        continue;
+                    }
+                    Ok(Some(why)) => {
+                        // Held for good (and at every start, while the note is kept).
+                        tracing::error!("{why}");
+                        store.hold_writes(Some(why));
+                        (lost, pending) = (false, None);
+                        continue;
+                    }
+                    Ok(None) => {}
+                }
+                tracing::info!("the lease on station id {} is this station's", store.station_id());
+                store.hold_writes(None);
+                lost = false;
+                if let Some(p) = pending.take() {
+                    match seed_pipeline(&store, &p.planned, p.epoch_ms).await {
+                        Ok(id) => tracing::info!("the planned profile is stored as pipeline {id}"),
+                        Err(e) => tracing::warn!("the planned profile is not stored: {e}"),
+                    }
                 }
                 continue;
             }
@@ -289,38 +320,28 @@ fn taken_by(store: &store::Store, other: &str) -> String {
     )
 }
 
-/// The database, unreachable since the start, tried: true once it answers, is migrated, and
-/// knows none of the runs this station numbered alone (else the writes stay held, saying so:
-/// the spool would merge into another's runs).
-async fn reached(store: &store::Store, pending: &mut Option<Pending>) -> bool {
-    if pending.as_ref().is_some_and(|p| p.refused) {
-        return false;
+/// With the lease taken: whether the database already holds runs this station numbered
+/// without it (`DATA_DIR/first_run_alone`; its data directory older than the database). Then
+/// the reason its writes stay held (the spool would merge into those runs); else the note is
+/// cleared and the spool may be written.
+async fn alone_runs_known(
+    store: &store::Store,
+    data_dir: &std::path::Path,
+) -> Result<Option<String>, store::StoreError> {
+    let Some(first) = store::last_run::alone(data_dir) else { return Ok(None) };
+    let next = store.next_run_id().await?;
+    if next.0 > first.0 {
+        return Ok(Some(format!(
+            "the database already holds station {}'s runs up to run {} while this station, started without \
+             it, numbered its runs from run {first} (its data directory is older than the database): its \
+             records stay in the spool {}, not merged into those runs (move it and {} aside to start \
+             afresh)",
+            store.station_id(),
+            next.0 - 1,
+            data_dir.join("spool.db").display(),
+            data_dir.join("first_run_alone").display()
+        )));
     }
-    if let Err(e) = store.reach().await {
-        tracing::debug!("the database is still unreachable: {e}");
-        return false;
-    }
-    let Some(p) = pending.as_mut() else { return true };
-    let Some(first) = p.first_run else { return true };
-    match store.next_run_id().await {
-        Ok(next) if next.0 > first.0 => {
-            let why = format!(
-                "the database already holds station {}'s runs up to run {} while this station, started \
-                 without it, numbered its runs from run {first} (its data directory is older than the \
-                 database): its records stay in the spool, not merged into those runs",
-                store.station_id(),
-                next.0 - 1
-            );
-            tracing::error!("{why}");
-            store.hold_writes(Some(why));
-            // Never written: this station stays held until it is restarted.
-            p.refused = true;
-            false
-        }
-        Ok(_) => {
-            p.first_run = None;
-            true
-        }
-        Err(_) => false,
-    }
+    store::last_run::clear_alone(data_dir);
+    Ok(None)
 }

@@ -1036,7 +1036,17 @@ mod outage {
     const OP: &str = "outage-operator-secret";
 
     async fn start(data: &std::path::Path, db: &str) -> (Station, CancellationToken, String) {
+        start_on(data, db, None).await
+    }
+
+    /// [`start`], with a mission started at boot (`--mission`).
+    async fn start_on(
+        data: &std::path::Path,
+        db: &str,
+        mission: Option<&std::path::Path>,
+    ) -> (Station, CancellationToken, String) {
         let mut cfg = test_config(data.to_owned());
+        cfg.mission = mission.map(std::path::Path::to_owned);
         cfg.database_url = Some(db.to_owned());
         cfg.station_id = "crew-spool".into();
         cfg.speedup = 20.0;
@@ -1175,6 +1185,110 @@ mod outage {
         pg.drop_now().await;
     }
 
+    /// Finding 6, a database host that takes connections and never answers (a dead server
+    /// behind a live address): the start waits 5 s for it, not forever, and the station runs on
+    /// its spool; its stop does not wait for that server either (no lease was taken to give
+    /// back).
+    #[tokio::test]
+    async fn a_database_that_never_answers_neither_holds_the_start_nor_the_stop() {
+        let silent = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let port = silent.local_addr().unwrap().port();
+        let held = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let keep = held.clone();
+        let accept = tokio::spawn(async move {
+            while let Ok((c, _)) = silent.accept().await {
+                keep.lock().unwrap().push(c);
+            }
+        });
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+        std::fs::create_dir_all(&data).unwrap();
+        // A station that has run with its database before (its data directory says so).
+        std::fs::write(data.join("last_run_id"), "4\n").unwrap();
+        let t0 = std::time::Instant::now();
+        let url = format!("postgres://u:p@127.0.0.1:{port}/fleet");
+        let (st, stop, base) = start(&data, &url).await;
+        let started = t0.elapsed();
+        eprintln!("started, the link up, {started:?} after the start");
+        assert!(started < Duration::from_secs(15), "{started:?}");
+        let s = status(&base).await.unwrap();
+        assert!(database_alarm(&s), "{}", s["control"]["alarms"]);
+        assert!(!held.lock().unwrap().is_empty(), "the station did try the silent server");
+        let t1 = std::time::Instant::now();
+        stop.cancel();
+        tokio::time::timeout(Duration::from_secs(20), st.join()).await.expect("stopped within 20 s");
+        eprintln!("stopped {:?} after the stop", t1.elapsed());
+        let spool =
+            sqlx::SqlitePool::connect(&format!("sqlite://{}?mode=ro", data.join("spool.db").display()))
+                .await
+                .unwrap();
+        let marks: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM spool WHERE json_extract(record, '$.record') = 'runs_interrupted' \
+             AND json_extract(record, '$.below') = 5",
+        )
+        .fetch_one(&spool)
+        .await
+        .unwrap();
+        assert_eq!(marks, 1, "recovery's marking waits in the spool, below run 5");
+        spool.close().await;
+        accept.abort();
+    }
+
+    /// Finding 6, a data directory older than its database: a station started without the
+    /// database numbers its runs from what its directory knows; if the database, once it
+    /// answers, already holds those runs, the spool is not merged into them: the writes stay
+    /// held, saying why, at this start and the next.
+    #[tokio::test]
+    async fn a_spool_whose_runs_the_database_already_holds_is_never_merged() {
+        let pg = PgDb::new("older").await;
+        let (relay, relayed) = Relay::relaying(&pg.url).await;
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+        std::fs::create_dir_all(&data).unwrap();
+        std::fs::write(data.join("last_run_id"), "0\n").unwrap();
+        relay.cut();
+        let (st, stop, url) = start(&data, &relayed).await;
+        let (code, r) = super::json_call(
+            &url,
+            reqwest::Method::POST,
+            "/control/lease",
+            OP,
+            serde_json::json!({"reason": "spooled"}),
+        )
+        .await;
+        assert_eq!(code, 200, "{r}");
+        stop.cancel();
+        st.join().await;
+        assert_eq!(std::fs::read_to_string(data.join("first_run_alone")).unwrap().trim(), "1");
+        // Meanwhile the database got this station's run 1 (from a newer copy of the truck).
+        let (other, _) = station::store::Store::connect(&pg.url, "crew-spool").await.unwrap();
+        sqlx::query(
+            "INSERT INTO runs (station_id, id, state, started_at_ms, updated_at_ms) \
+             VALUES ('crew-spool', 1, 'completed', 0, 0)",
+        )
+        .execute(&other.pool)
+        .await
+        .unwrap();
+        relay.heal();
+        for attempt in ["at once", "at the next start"] {
+            let (st, stop, url) = start(&data, &relayed).await;
+            let (s, _) = until(&url, Duration::from_secs(20), "writes held, naming why", |s| {
+                s["store"]["held"].as_str().is_some_and(|h| h.contains("already holds"))
+            })
+            .await;
+            eprintln!("{attempt}: {}", s["store"]["held"]);
+            assert!(database_alarm(&s));
+            assert!(s["store"]["spooled"].as_u64() > Some(0), "{}", s["store"]);
+            stop.cancel();
+            st.join().await;
+        }
+        let audit: i64 =
+            sqlx::query_scalar("SELECT COUNT(*) FROM audit").fetch_one(&other.pool).await.unwrap();
+        assert_eq!(audit, 0, "nothing of the spool merged");
+        other.pool.close().await;
+        pg.drop_now().await;
+    }
+
     /// Finding 6, the rest: with PostgreSQL down at the start the station exited after 10 s
     /// (under systemd it looped, and could not bring the robot home). Now it starts on its
     /// spool, the `database` alarm up at once, drives by hand, numbers its next run from its
@@ -1212,18 +1326,34 @@ mod outage {
         // As a station that died in run 1 would have left it.
         sqlx::query("UPDATE runs SET state = 'running'").execute(&direct).await.unwrap();
 
-        // The database away at the start.
+        // The database away at the start; a mission given at boot (`--mission`).
         relay.cut();
+        let mission = dir.path().join("mission.json");
+        std::fs::write(&mission, r#"[{"kind": "advance", "to_m": 400, "speed_m_min": 5}]"#).unwrap();
         let t0 = std::time::Instant::now();
-        let (st, stop, url) = start(&data, &relayed).await;
+        let (st, stop, url) = start_on(&data, &relayed, Some(&mission)).await;
         eprintln!("started and the link up {:?} after the start, the database away", t0.elapsed());
         assert_eq!(st.planned_pipeline, None);
         let s = status(&url).await.unwrap();
         assert!(database_alarm(&s), "the alarm at once: {}", s["control"]["alarms"]);
         assert!(s["store"]["held"].as_str().is_some_and(|h| h.contains("unreachable")), "{}", s["store"]);
-        // It drives by hand, and stops.
+        // The run is numbered from the data directory: run 2.
+        let mut run = st.control.run.clone();
+        tokio::time::timeout(Duration::from_secs(20), run.wait_for(|r| r.is_some())).await.unwrap().unwrap();
+        assert_eq!(*run.borrow(), Some(station::ids::RunId(2)));
+        // What needs the database says so at once.
+        let t = std::time::Instant::now();
+        let (code, r) =
+            super::json_call(&url, reqwest::Method::GET, "/runs", OP, serde_json::json!(null)).await;
+        assert_eq!((code, r["code"].as_str()), (503, Some("database_unreachable")), "{r}");
+        assert!(t.elapsed() < Duration::from_secs(2), "{:?}", t.elapsed());
+        // The operator aborts the mission, drives by hand, and stops the robot.
         let (code, r) = super::json_call(&url, reqwest::Method::POST, "/control/lease", OP, lease).await;
         assert_eq!(code, 200, "{r}");
+        let (code, r) =
+            super::json_call(&url, reqwest::Method::POST, "/runs/2/abort", OP, serde_json::json!(null)).await;
+        assert_eq!(code, 200, "{r}");
+        tokio::time::timeout(Duration::from_secs(20), run.wait_for(|r| r.is_none())).await.unwrap().unwrap();
         let drive = serde_json::json!({"velocity_m_min": 3.0, "hold_s": 10.0});
         let (code, r) = super::json_call(&url, reqwest::Method::POST, "/robot/drive", OP, drive).await;
         assert_eq!(code, 200, "{r}");
@@ -1234,7 +1364,7 @@ mod outage {
             }
         })
         .await
-        .expect("the robot drives without the database");
+        .expect("the robot driven by hand without the database");
         let (code, r) =
             super::json_call(&url, reqwest::Method::POST, "/robot/stop", OP, serde_json::json!(null)).await;
         assert_eq!(code, 200, "{r}");
@@ -1268,6 +1398,11 @@ mod outage {
             1
         );
         assert_eq!(
+            count(&direct, "SELECT COUNT(*) FROM runs WHERE id = 2 AND state = 'aborted'").await,
+            1,
+            "the run made without the database, in order, not marked interrupted"
+        );
+        assert_eq!(
             count(&direct, "SELECT COUNT(*) FROM audit WHERE action = 'drive' AND who = 'op'").await,
             1
         );
@@ -1277,7 +1412,7 @@ mod outage {
                 .await
                 .unwrap();
         assert!(holder.ends_with("/data"), "{holder}");
-        // The planned pipeline stored, and the next run is run 2.
+        // The planned pipeline stored, and the next run is run 3.
         let pipelines = eventually(Duration::from_secs(10), "the planned pipeline stored", || async {
             let n = count(&direct, "SELECT COUNT(*) FROM pipelines").await;
             if n >= 1 { Ok(n) } else { Err(n) }
@@ -1289,7 +1424,7 @@ mod outage {
         let path = format!("/missions/{}/start", made["id"]);
         let (code, r) =
             super::json_call(&url, reqwest::Method::POST, &path, OP, serde_json::json!(null)).await;
-        assert_eq!((code, r["run_id"].as_i64()), (200, Some(2)), "{r}");
+        assert_eq!((code, r["run_id"].as_i64()), (200, Some(3)), "{r}");
         stop.cancel();
         st.join().await;
         direct.close().await;

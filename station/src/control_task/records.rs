@@ -219,9 +219,10 @@ impl Books {
         if self.run.is_none() && running {
             let id = self.rec.next_run;
             self.rec.next_run = RunId(id.0 + 1);
-            if let Some(data_dir) = self.rec.dir.parent() {
-                // (For a start without the shared database: it numbers the next run from this.)
-                crate::store::last_run::note(data_dir, id);
+            if let Some(data_dir) = self.rec.dir.parent().map(std::path::Path::to_owned) {
+                // (For a start without the shared database: it numbers the next run from this.
+                // A synced write: off the control loop.)
+                tokio::task::spawn_blocking(move || crate::store::last_run::note(&data_dir, id));
             }
             self.run = Some(id);
             self.last_started = Some(id);

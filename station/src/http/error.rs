@@ -123,6 +123,10 @@ pub enum ApiError {
     /// request always passes).
     #[error("{0}")]
     Capacity(String),
+    /// The shared database has not answered since the station started: what needs it (the
+    /// stored missions, pipelines and records) waits (503, `database_unreachable`).
+    #[error("{0}")]
+    DatabaseAway(String),
 }
 
 /// The body of every error response.
@@ -167,7 +171,7 @@ impl IntoResponse for ApiError {
             ApiError::Robot(_) => StatusCode::BAD_GATEWAY,
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
-            ApiError::Capacity(_) => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Capacity(_) | ApiError::DatabaseAway(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Storage(e) => {
                 tracing::error!("storage: {e}");
                 StatusCode::INSUFFICIENT_STORAGE
@@ -210,6 +214,10 @@ impl IntoResponse for ApiError {
             }
             ApiError::Capacity(why) => {
                 body["code"] = json!("capacity");
+                body["reason"] = json!(why);
+            }
+            ApiError::DatabaseAway(why) => {
+                body["code"] = json!("database_unreachable");
                 body["reason"] = json!(why);
             }
             ApiError::Storage(why) => {

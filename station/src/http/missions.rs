@@ -6,7 +6,7 @@
 use super::auth::{Caller, Role};
 use super::control::{MAX_SPEED_M_MIN, audited, within};
 use super::error::{ApiJson, ApiPath};
-use super::{ApiError, AppState, ErrorBody, internal, store};
+use super::{ApiError, AppState, ErrorBody, internal, store, store_for_writes};
 use crate::control::mission::Step;
 use crate::ids::{MissionId, PipelineId, RunId};
 use crate::sim::dryrun::DryRun;
@@ -256,7 +256,7 @@ async fn create_pipeline(
         let profile = validate_pipeline(&b)?;
         let text = toml::to_string(&profile).map_err(internal)?;
         let at = now_ms(&st);
-        let id = store(&st)?.create_pipeline(&b.name, &text, at).await.map_err(internal)?;
+        let id = store_for_writes(&st)?.create_pipeline(&b.name, &text, at).await.map_err(internal)?;
         Ok(pipeline_json(id, at, &profile))
     })
     .await?;
@@ -431,7 +431,7 @@ async fn create_mission(
         audited(&st, &who, "create_mission", format!("{} on pipeline {}", b.name, b.pipeline_id), async {
             who.require(Role::Operator)?;
             super::control::text("name", &b.name, "a name", super::control::NAME_MAX_CHARS)?;
-            let db = store(&st)?;
+            let db = store_for_writes(&st)?;
             let Some(p) = db.pipeline(b.pipeline_id).await.map_err(internal)? else {
                 return Err(ApiError::BadValue {
                     field: "pipeline_id".into(),
@@ -597,7 +597,8 @@ async fn start(
         if let Some(run) = *st.control.run.borrow() {
             return Err(ApiError::Busy(format!("run {run} is in progress; abort it or let it finish")));
         }
-        if let Some(e) = db.health().error {
+        // (With a spool, a record that cannot be written now is kept there: the run may start.)
+        if let Some(e) = db.health().error.filter(|_| !db.spooling()) {
             return Err(ApiError::Storage(format!(
                 "the database cannot be written ({e}); no run was started: free space on the station's disk"
             )));

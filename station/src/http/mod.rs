@@ -105,7 +105,27 @@ impl Outcome {
 
 /// The store, for handlers that read or write it.
 fn store(st: &AppState) -> Result<&crate::store::Store, ApiError> {
-    st.store.as_ref().ok_or_else(|| ApiError::Internal("no store".into()))
+    let db = st.store.as_ref().ok_or_else(|| ApiError::Internal("no store".into()))?;
+    if !db.reached() {
+        // (Answered at once, not after the pool's 10 s for each request.)
+        return Err(ApiError::DatabaseAway(
+            "the shared database has not answered since the station started: stored missions, pipelines and \
+             records wait for it (the robot is driven by hand meanwhile, and every record waits in the spool)"
+                .into(),
+        ));
+    }
+    Ok(db)
+}
+
+/// The store, for a handler that writes to it directly (not through the writer): refused
+/// while its writes are held (another live station has this station's id), so nothing lands
+/// under a contested id.
+fn store_for_writes(st: &AppState) -> Result<&crate::store::Store, ApiError> {
+    let db = store(st)?;
+    if let Some(why) = db.health().held {
+        return Err(ApiError::DatabaseAway(why));
+    }
+    Ok(db)
 }
 
 /// An error the caller cannot act on: logged, answered with 500.

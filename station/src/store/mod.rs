@@ -351,6 +351,10 @@ pub struct Store {
     /// The database has answered and is migrated (false for a shared database that was
     /// unreachable at the start, until [`Store::reach`] succeeds).
     reached: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    /// What cannot be written waits in a spool file (a shared database's station).
+    spooling: bool,
+    /// The highest run id the spool held at the start.
+    spool_last_run: Option<RunId>,
 }
 
 /// How long the start waits for a shared database before starting without it (on its spool).
@@ -495,14 +499,20 @@ impl Store {
         // A shared database that does not answer at the start is waited for by the spool: the
         // station starts and drives without it ([`Store::reach`] later). Without a spool, an
         // error.
-        let reached = match tokio::time::timeout(START_PROBE, pool.acquire()).await {
+        let probe = async {
+            match spool {
+                // (Without a spool, the pool's own 10 s: a busy SQLite file is waited for.)
+                None => Ok(pool.acquire().await),
+                Some(_) => tokio::time::timeout(START_PROBE, pool.acquire()).await,
+            }
+        };
+        let reached = match probe.await {
             Ok(Ok(_)) => true,
             Ok(Err(e)) if spool.is_none() || !unreachable(&e) => return Err(e.into()),
             Ok(Err(e)) => {
                 tracing::error!("the database of --database-url is unreachable: {}", writer::said(&e));
                 false
             }
-            Err(_) if spool.is_none() => return Err(sqlx::Error::PoolTimedOut.into()),
             Err(_) => {
                 tracing::error!(
                     "the database of --database-url did not answer within {} s",
@@ -517,19 +527,32 @@ impl Store {
         let (writer, rx) = mpsc::channel(QUEUE);
         let health = writer::Health::default();
         let station: std::sync::Arc<str> = station_id.into();
-        let (spool, go) = match spool {
+        let spooling = spool.is_some();
+        let (spool, go, spool_last_run) = match spool {
             Some(path) => {
                 let s = spool::Spool::open(path).await?;
                 let n = s.len().await?;
+                let last = s.last_run_started().await?;
                 let (go, ready) = oneshot::channel();
-                (Some((s, n, ready)), Some(go))
+                (Some((s, n, ready)), Some(go), last)
             }
-            None => (None, None),
+            None => (None, None, None),
         };
         let task = tokio::spawn(writer::write_loop(pool.clone(), station.clone(), rx, health.clone(), spool));
         let go = std::sync::Arc::new(std::sync::Mutex::new(go));
         let reached = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(reached));
-        Ok((Store { pool, backend, station_id: station, writer, health, go, reached }, task))
+        let store = Store {
+            pool,
+            backend,
+            station_id: station,
+            writer,
+            health,
+            go,
+            reached,
+            spooling,
+            spool_last_run,
+        };
+        Ok((store, task))
     }
 
     /// Whether the database has answered (and is migrated) since the start.
@@ -537,17 +560,30 @@ impl Store {
         self.reached.load(std::sync::atomic::Ordering::SeqCst)
     }
 
-    /// A shared database unreachable at the start: try it now, and migrate it if it answers.
+    /// A shared database unreachable at the start: try it now (within [`START_PROBE`]), and
+    /// migrate it if it answers (for as long as the migrations take).
     pub async fn reach(&self) -> Result<(), StoreError> {
         if self.reached() {
             return Ok(());
         }
-        match tokio::time::timeout(START_PROBE, migrate(&self.pool, self.backend)).await {
-            Ok(r) => r?,
+        match tokio::time::timeout(START_PROBE, self.pool.acquire()).await {
+            Ok(r) => drop(r?),
             Err(_) => return Err(sqlx::Error::PoolTimedOut.into()),
         }
+        migrate(&self.pool, self.backend).await?;
         self.reached.store(true, std::sync::atomic::Ordering::SeqCst);
         Ok(())
+    }
+
+    /// Whether what cannot be written waits in a spool file (then a record is as safe as
+    /// written whether or not the database takes writes now).
+    pub fn spooling(&self) -> bool {
+        self.spooling
+    }
+
+    /// The highest run id the spool held at the start.
+    pub fn spool_last_run(&self) -> Option<RunId> {
+        self.spool_last_run
     }
 
     /// Take the lease on this store's station id for `holder` (`now_ms`: UNIX ms of the wall

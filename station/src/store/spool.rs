@@ -32,6 +32,18 @@ impl Spool {
         Ok(Spool { pool })
     }
 
+    /// The highest run id a spooled `run_started` record gives (what the spool knows of the
+    /// station's runs, for a start without the database).
+    pub async fn last_run_started(&self) -> Result<Option<crate::ids::RunId>, sqlx::Error> {
+        let id: Option<i64> = sqlx::query_scalar(
+            "SELECT MAX(CAST(json_extract(record, '$.id') AS INTEGER)) FROM spool \
+             WHERE json_extract(record, '$.record') = 'run_started'",
+        )
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(id.map(crate::ids::RunId))
+    }
+
     /// Whether the spool holds nothing.
     pub async fn is_empty(&self) -> Result<bool, sqlx::Error> {
         Ok(self.len().await? == 0)
