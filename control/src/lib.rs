@@ -14,18 +14,23 @@
 //! Invariant: no I/O and no clock; `now` is an argument. The same core runs in the station
 //! and in the lockstep harness against the plant.
 
+mod act;
 pub mod alarms;
 pub mod commands;
+mod config;
 pub mod coordinator;
 pub mod io;
 pub mod mission;
 mod operator;
+mod snapshot;
 pub mod traction;
 
 use alarms::Active;
 pub use alarms::{Alarm, AlarmKind, AlarmPhase, Severity};
+pub use config::ControlConfig;
 pub use coordinator::WinchMode;
 pub use io::{Hold, Input, Operator, Output, Refusal};
+pub use snapshot::{HandEnded, HandMotion, MissionProgress, PowerState, Snapshot};
 
 use domain::model::Params;
 use domain::profile::Profile;
@@ -78,204 +83,12 @@ struct Manual {
     preload: [Option<PreloadTarget>; 2],
 }
 
-/// Thresholds and gains.
-#[derive(Debug, Clone)]
-pub struct ControlConfig {
-    /// Back-tension AUTO holds at the winch, N.
-    pub back_tension_n: f64,
-    /// Tension at which AUTO stops the robot, N (hose rating 4000).
-    pub over_tension_n: f64,
-    /// Slack estimate (payout − chainage) that raises an alarm, m.
-    pub slack_alarm_m: f64,
-    /// Slip ratio that counts as slipping.
-    pub slip_ratio: f64,
-    /// Slipping this long raises the alarm, s.
-    pub slip_s: f64,
-    /// Margin below which the robot is slowed, N.
-    pub slow_margin_n: f64,
-    /// Margin below which the robot is stopped, N.
-    pub stop_margin_n: f64,
-    /// Speed factor while the margin is low.
-    pub slow_factor: f64,
-    /// Effort above the model for this long means a snag, s.
-    pub snag_s: f64,
-    /// Active alarms are repeated this often, s.
-    pub repeat_s: f64,
-    /// After a link loss the winch holds the back-tension this long, then brakes, s: the
-    /// robot stops by its own failsafe (1.5 s of silence, then its deceleration) and a brake
-    /// under a robot still moving near the entrance, where the tether is short and stiff, is
-    /// an over-tension.
-    pub link_loss_tension_s: f64,
-    /// The robot's own top speed, m/s: during that hold, a line paying out faster, or further
-    /// than this speed allows since the loss, is a robot sliding away (a brown-out on a
-    /// downhill), not one coasting to its stop, and the winch brakes at once.
-    pub robot_speed_max_m_s: f64,
-    /// Time constant of the AUTO tension trim, s.
-    pub auto_tau_s: f64,
-    /// Tether axial stiffness EA, N (for the AUTO trim gain).
-    pub tether_ea_n: f64,
-    /// Tether from drum to entrance, m.
-    pub surface_run_m: f64,
-    /// Winch line speed limit, m/s.
-    pub line_speed_max_m_s: f64,
-    /// Preload the core sets ahead of a narrowing step, m.
-    pub step_preload_m: f64,
-    /// Preload elsewhere, m.
-    pub cruise_preload_m: f64,
-    /// Start raising the preload this far before a narrowing step (and keep it this far
-    /// past), m.
-    pub step_lead_m: f64,
-    /// A winch drive silent this long raises `winch_link`, s of the station's clock (the
-    /// station scales it with `--speedup`: the drive's timeouts are wall time). Half of it is
-    /// the grace after a fault reset (readings from before the reset are not new faults).
-    pub winch_stale_s: f64,
-    /// A winch drive is configured: silence from the start counts too (a drive that never
-    /// answers raises `winch_link`, so nothing moves with the payout unmanaged).
-    pub winch_expected: bool,
-    /// The surface supply and the tether's conductors, as the station knows them.
-    pub power: domain::power::PowerParams,
-    /// `low_voltage` (a warning) when the robot's input is, or is predicted to be within
-    /// [`ControlConfig::power_lookahead_m`], this close to its minimum, V.
-    pub voltage_warn_margin_v: f64,
-    /// `voltage_limit` (motion stopped) when it is, or would be within
-    /// [`ControlConfig::power_stop_lookahead_s`] of driving at the present speed, this close, V.
-    pub voltage_stop_margin_v: f64,
-    /// How far ahead the warning looks, m.
-    pub power_lookahead_m: f64,
-    /// How far ahead (in time at the present speed) the stop looks, s.
-    pub power_stop_lookahead_s: f64,
-    /// Tell the robot the pipe's curvature where it is (`SetBend`, from the planned profile).
-    /// Off only to show what a robot that is not told does in a bend: it scrubs.
-    pub tell_bends: bool,
-}
-
-impl Default for ControlConfig {
-    fn default() -> Self {
-        ControlConfig {
-            back_tension_n: 150.0,
-            over_tension_n: 3500.0,
-            slack_alarm_m: 4.0,
-            slip_ratio: 0.3,
-            slip_s: 1.5,
-            slow_margin_n: 800.0,
-            stop_margin_n: 250.0,
-            slow_factor: 0.5,
-            snag_s: 1.0,
-            repeat_s: 10.0,
-            link_loss_tension_s: 3.0,
-            robot_speed_max_m_s: 5.0 / 60.0,
-            auto_tau_s: 2.0,
-            tether_ea_n: 2.0e6,
-            surface_run_m: 20.0,
-            line_speed_max_m_s: 10.0 / 60.0,
-            step_preload_m: 0.056,
-            cruise_preload_m: 0.031_219,
-            step_lead_m: 25.0,
-            winch_stale_s: 1.0,
-            winch_expected: false,
-            power: domain::power::PowerParams::default(),
-            voltage_warn_margin_v: 15.0,
-            voltage_stop_margin_v: 5.0,
-            power_lookahead_m: 50.0,
-            power_stop_lookahead_s: 20.0,
-            tell_bends: true,
-        }
-    }
-}
-
-/// A snapshot of the core, for the API and tests.
-#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
-pub struct Snapshot {
-    /// Link up.
-    pub link_up: bool,
-    /// Winch mode the operator chose.
-    pub winch_mode: WinchMode,
-    /// Winch mode actually commanded (TENSION while reversing or on slack, LOCK on link
-    /// loss, …); `None` before the first setpoint.
-    pub winch_commanded: Option<WinchSetpoint>,
-    /// The winch drive's latest reading.
-    pub winch: Option<WinchReading>,
-    /// How old that reading is, s (station clock).
-    pub winch_age_s: Option<f64>,
-    /// Latest traction assessment.
-    pub traction: Option<TractionState>,
-    /// Active alarms: kind, severity, reason.
-    pub alarms: Vec<(AlarmKind, Severity, String)>,
-    /// The critical alarm that holds the robot (a mission cannot resume until it is cleared).
-    pub blocking: Option<AlarmKind>,
-    /// What the operator could do about a shrinking margin.
-    pub advice: Vec<String>,
-    /// Mission state.
-    pub mission: Option<MissionProgress>,
-    /// Power over the tether, from the latest telemetry.
-    pub power: Option<PowerState>,
-    /// Motion by hand that lasts only while its client renews it.
-    pub hand: Vec<HandMotion>,
-    /// The latest motion by hand the core ended because its client went away.
-    pub hand_ended: Option<HandEnded>,
-}
-
-/// What is moving by hand, and until when without a renewal.
-#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
-pub struct HandMotion {
-    /// `drive` or `winch`.
-    pub kind: &'static str,
-    /// The client (token name) that must renew it.
-    pub client: String,
-    /// Seconds left before it is stopped.
-    pub expires_in_s: f64,
-    /// The hold it is renewed by, s.
-    pub hold_s: f64,
-}
-
-/// Motion by hand that the core ended, and why.
-#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
-pub struct HandEnded {
-    /// `manual_drive_expired` or `manual_winch_expired`.
-    pub kind: &'static str,
-    /// Plain words: what was stopped and why.
-    pub reason: String,
-    /// Station clock, s.
-    pub at_s: f64,
-}
-
 /// A hand motion's lease on the core's time.
 #[derive(Debug, Clone, PartialEq)]
 struct HandLease {
     client: String,
     hold_s: f64,
     until_s: f64,
-}
-
-/// Power over the tether as the core sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
-pub struct PowerState {
-    /// The robot's input, V (measured).
-    pub supply_voltage_v: f64,
-    /// Its draw, W (measured).
-    pub supply_power_w: f64,
-    /// The lowest input it works at, V.
-    pub min_input_v: f64,
-    /// More it could draw at this payout before its input falls to the minimum, W.
-    pub power_headroom_w: f64,
-    /// The input predicted [`ControlConfig::power_lookahead_m`] ahead at the present draw
-    /// (scaled with the load there), V (`None`: the tether could not carry it).
-    pub predicted_voltage_v: Option<f64>,
-}
-
-/// Mission progress.
-#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
-pub struct MissionProgress {
-    /// Run state.
-    pub state: State,
-    /// Step in progress (0-based) and the number of steps.
-    pub step: usize,
-    /// Number of steps.
-    pub steps: usize,
-    /// Estimated time to completion, s.
-    pub eta_s: f64,
-    /// Why paused.
-    pub reason: Option<String>,
 }
 
 /// The control core.
@@ -664,163 +477,6 @@ impl Core {
         if let Some(m) = &self.mission {
             out.push(Output::Checkpoint(m.clone()));
         }
-    }
-
-    /// Decide the robot's and the winch's commands from the mission and the alarms.
-    fn act(&mut self, now_s: f64, out: &mut Vec<Output>) {
-        let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
-        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
-        let mut want = match &mut self.mission {
-            // Nothing is decided before the robot's position is known.
-            Some(m) if running && self.last_traction.is_some() => {
-                let (w, changed) = m.advance(x, now_s);
-                if changed {
-                    out.push(Output::Checkpoint(m.clone()));
-                }
-                w
-            }
-            Some(_) if running => Want::STOP,
-            // No mission running: what the operator set by hand (reversing holds tension and
-            // stops at the entrance).
-            _ if self.manual.velocity_m_s < 0.0 && x <= ENTRANCE_M => {
-                self.manual.velocity_m_s = 0.0;
-                out.push(Output::Notice {
-                    kind: "entrance_reached",
-                    text: format!("reversing by hand stopped at the entrance ({x:.2} m)"),
-                });
-                Want { arm_rpm: self.manual.arm_rpm, jet_pa: self.manual.jet_pa, ..Want::STOP }
-            }
-            _ => Want {
-                velocity_m_s: self.manual.velocity_m_s,
-                arm_rpm: self.manual.arm_rpm,
-                jet_pa: self.manual.jet_pa,
-                winch_tension: self.manual.velocity_m_s < 0.0,
-            },
-        };
-        if self.blocking().is_some() || !self.link_up || self.stopping {
-            want = Want::STOP;
-        }
-        if want.velocity_m_s > 0.0 && self.last_traction.is_some_and(|t| t.margin_n < self.cfg.slow_margin_n)
-        {
-            want.velocity_m_s *= self.cfg.slow_factor;
-        }
-
-        // Robot commands, only when they change.
-        if self.link_up && want.velocity_m_s == 0.0 {
-            self.send_velocity(now_s, 0.0, out);
-        }
-        if self.link_up {
-            let targets = self.preload_targets(x);
-            for (i, frame) in [WheelFrame::Front, WheelFrame::Rear].into_iter().enumerate() {
-                if self.sent_preload[i] != Some(targets[i]) {
-                    out.push(Output::Robot(Command::SetPreload { frame, target: targets[i] }));
-                    self.sent_preload[i] = Some(targets[i]);
-                }
-            }
-            if self.sent_jet != Some(want.jet_pa) {
-                out.push(Output::Robot(Command::SetJet {
-                    on: want.jet_pa > 0.0,
-                    pressure_pa: want.jet_pa as f32,
-                }));
-                self.sent_jet = Some(want.jet_pa);
-            }
-            if self.sent_arm != Some(want.arm_rpm) {
-                out.push(Output::Robot(Command::SetArm { rpm: want.arm_rpm as f32 }));
-                self.sent_arm = Some(want.arm_rpm);
-            }
-            // The pipe's curvature where the robot is, from the planned profile: the firmware
-            // drives each wheel at its path's speed (MODEL.md, "Wheels in a bend").
-            let bend = match self.traction.profile().placed_at(x).section.bend_of() {
-                Some((_, r, plane)) => ((1.0 / r) as f32, plane.centre_angle_rad() as f32),
-                None => (0.0, 0.0),
-            };
-            if self.cfg.tell_bends && self.sent_bend != Some(bend) {
-                out.push(Output::Robot(Command::SetBend { curvature_per_m: bend.0, centre_rad: bend.1 }));
-                self.sent_bend = Some(bend);
-            }
-            // A stop goes before the arm and the jet, a drive after them: a stop supersedes
-            // the motion commands with lower ids (WIRE.md v3), so what the same step starts
-            // must come after it.
-            if want.velocity_m_s != 0.0 {
-                self.send_velocity(now_s, want.velocity_m_s, out);
-            }
-        } else {
-            // A robot without a link stops on its own failsafe: the next drive starts it anew.
-            self.told_forward = None;
-        }
-
-        self.act_winch(want.winch_tension, out);
-    }
-
-    fn send_velocity(&mut self, now_s: f64, v: f64, out: &mut Vec<Output>) {
-        if self.sent_velocity != Some(v) {
-            out.push(Output::Robot(if v == 0.0 {
-                Command::Stop
-            } else {
-                Command::Drive { velocity_m_s: v as f32 }
-            }));
-            self.sent_velocity = Some(v);
-            if v <= 0.0 {
-                self.told_forward = None;
-            } else if self.told_forward.is_none_or(|(old, _)| old != v) {
-                self.told_forward = Some((v, now_s));
-            }
-        }
-    }
-
-    /// End motion by hand whose lease ran out (or, with `gone`, that client's at once): the
-    /// drive stops, a hand-set line speed becomes LOCK, and the notice says why.
-    pub(crate) fn expire_hand(&mut self, now_s: f64, gone: Option<&str>, out: &mut Vec<Output>) {
-        // A lease outlives nothing it stood for.
-        if self.manual.velocity_m_s == 0.0 || self.mission_active() {
-            self.hand_drive = None;
-        }
-        if !matches!(self.winch_mode, WinchMode::Manual(_)) {
-            self.hand_winch = None;
-        }
-        let ends = |l: &Option<HandLease>| {
-            l.as_ref().is_some_and(|l| gone.map_or(now_s >= l.until_s, |c| c == l.client))
-        };
-        let why = |l: &HandLease| match gone {
-            Some(_) => format!("the console of {} closed its connection", l.client),
-            None => format!("{} did not renew it within {:.1} s", l.client, l.hold_s),
-        };
-        if ends(&self.hand_drive) {
-            let l = self.hand_drive.take().expect("checked");
-            let reason =
-                format!("hand drive at {:.2} m/min stopped: {}", self.manual.velocity_m_s * 60.0, why(&l));
-            self.manual.velocity_m_s = 0.0;
-            out.push(Output::Notice { kind: "manual_drive_expired", text: reason.clone() });
-            self.hand_ended = Some(HandEnded { kind: "manual_drive_expired", reason, at_s: now_s });
-        }
-        if ends(&self.hand_winch) {
-            let l = self.hand_winch.take().expect("checked");
-            let speed = match self.winch_mode {
-                WinchMode::Manual(v) => v * 60.0,
-                _ => 0.0,
-            };
-            let reason = format!("hand-set line speed {speed:.2} m/min ended, winch locked: {}", why(&l));
-            self.winch_mode = WinchMode::Lock;
-            out.push(Output::Notice { kind: "manual_winch_expired", text: reason.clone() });
-            self.hand_ended = Some(HandEnded { kind: "manual_winch_expired", reason, at_s: now_s });
-        }
-    }
-
-    /// Preload targets (front, rear) for chainage `x`: the operator's while no mission runs,
-    /// else the policy's.
-    fn preload_targets(&self, x: f64) -> [PreloadTarget; 2] {
-        let policy = PreloadTarget::CompressionM(self.preload_for(x) as f32);
-        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
-        if running { [policy; 2] } else { self.manual.preload.map(|p| p.unwrap_or(policy)) }
-    }
-
-    /// Preload for chainage `x`: raised near a narrowing step of the planned profile (Eq. 40
-    /// needs it), the cruise value elsewhere.
-    fn preload_for(&self, x: f64) -> f64 {
-        let lead = self.cfg.step_lead_m;
-        let near_step =
-            self.traction.steps().iter().any(|s| x > s.chainage_m - lead && x < s.chainage_m + lead);
-        if near_step { self.cfg.step_preload_m } else { self.cfg.cruise_preload_m }
     }
 }
 

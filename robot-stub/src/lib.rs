@@ -8,7 +8,7 @@
 //! - [`server`]: the one task that owns the firmware and serves a byte stream.
 //!
 //! Architecture invariant: nothing here knows about the station; the only way in or out is
-//! the tether protocol (and, later, the winch's Modbus registers).
+//! the tether protocol and the winch's Modbus registers.
 #![warn(missing_docs)]
 
 pub mod analyze;

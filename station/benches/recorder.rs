@@ -6,7 +6,7 @@
 //! 2. SQLite: 1 Hz summary rows (and events) through the batching writer; rows/s committed.
 //! 3. The operating point: 50 Hz telemetry for 60 s of (simulated) time, bytes per hour.
 
-use station::store::mcap_rec::{Recorder, RecorderConfig};
+use station::recorder::{Recorder, RecorderConfig};
 use station::store::{EventRow, Record, Store, SummaryRow};
 use std::time::Instant;
 

@@ -1,8 +1,8 @@
 //! `station`: parse the configuration (flags, environment, `--config` file), set up tracing,
-//! run until ctrl-c or SIGTERM. `station config check FILE` validates a file and exits;
-//! `station sync --to URL --archive DIR` copies finished runs to a fleet database;
-//! `station conformance --link LINK [--json]` checks a robot against WIRE.md.
+//! run until ctrl-c or SIGTERM; or run one of the subcommands `station --help` lists
+//! ([`station::cli::Command`]): `config check FILE`, `sync`, `conformance`.
 
+use station::cli::{Command, ConfigCommand, ConformanceArgs, SyncArgs};
 use station::config::LogFormat;
 use station::{Config, Station};
 use tokio_util::sync::CancellationToken;
@@ -10,23 +10,6 @@ use tokio_util::sync::CancellationToken;
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
-    if args.get(1).is_some_and(|a| a == "config") {
-        if let Err(e) = config_command(&args) {
-            // (clap's own messages start with "error:" already.)
-            let text = e.to_string();
-            eprintln!("{}", if text.starts_with("error:") { text } else { format!("error: {text}") });
-            std::process::exit(1);
-        }
-        return Ok(());
-    }
-    if args.get(1).is_some_and(|a| a == "conformance") {
-        std::process::exit(conformance_command(&args[1..]).await);
-    }
-    if args.get(1).is_some_and(|a| a == "sync") {
-        init_tracing(LogFormat::Text);
-        let code = sync_command(&args[1..]).await;
-        std::process::exit(code);
-    }
     let config = match Config::load_from(&args) {
         Ok(c) => c,
         Err(station::config::ConfigError::Args(e)) => e.exit(),
@@ -35,6 +18,21 @@ async fn main() -> anyhow::Result<()> {
             std::process::exit(2);
         }
     };
+    match config.command.clone() {
+        None => {}
+        Some(Command::Config(ConfigCommand::Check { file })) => {
+            if let Err(e) = config_check(&file) {
+                eprintln!("error: {e}");
+                std::process::exit(1);
+            }
+            return Ok(());
+        }
+        Some(Command::Sync(a)) => {
+            init_tracing(LogFormat::Text);
+            std::process::exit(sync_command(a).await);
+        }
+        Some(Command::Conformance(a)) => std::process::exit(conformance_command(a).await),
+    }
     init_tracing(config.log_format);
     // Records and the token are the operator's business only: files 0600, directories 0700.
     // SAFETY: umask only sets the process's file-creation mask.
@@ -91,36 +89,22 @@ async fn main() -> anyhow::Result<()> {
 }
 
 /// `station config check FILE`: the file read as `--config FILE` would read it (with the
-/// environment), every value parsed; prints what is wrong, naming the key.
-fn config_command(args: &[std::ffi::OsString]) -> anyhow::Result<()> {
-    let usage = "usage: station config check FILE";
-    if args.iter().skip(2).any(|a| a == "--help" || a == "-h") {
-        station::logging::say(&format!(
-            "{usage}\n\nReads FILE as `station --config FILE` would (with the environment), checks every \
-             value with its flag's rule and prints `FILE: ok`, or what is wrong naming the key (exit 1)."
-        ));
-        return Ok(());
+/// environment), every value parsed; what is wrong names the key.
+fn config_check(file: &std::path::Path) -> anyhow::Result<()> {
+    let name = file.display();
+    let parse: [std::ffi::OsString; 3] = ["station".into(), "--config".into(), file.into()];
+    let c = Config::load_from(parse).map_err(|e| anyhow::anyhow!("{e}"))?;
+    // A file for the embedded simulator or for a robot, not both.
+    if c.sim == c.link.is_some() {
+        anyhow::bail!("{name}: give exactly one of `sim = true` and `link`");
     }
-    match (args.get(2).and_then(|a| a.to_str()), args.get(3)) {
-        (Some("check"), Some(file)) if args.len() == 4 => {
-            let name = file.to_string_lossy();
-            let parse: [std::ffi::OsString; 3] = ["station".into(), "--config".into(), file.clone()];
-            let c = Config::load_from(parse).map_err(|e| anyhow::anyhow!("{e}"))?;
-            // A file for the embedded simulator or for a robot, not both.
-            if c.sim == c.link.is_some() {
-                anyhow::bail!("{name}: give exactly one of `sim = true` and `link`");
-            }
-            c.mqtt_secrets().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-            c.check_database_url().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-            if let Some(spec) = c.tokens_spec()? {
-                station::http::auth::Tokens::parse(&spec)
-                    .map_err(|e| anyhow::anyhow!("{name}: tokens: {e}"))?;
-            }
-            println!("{name}: ok");
-            Ok(())
-        }
-        _ => anyhow::bail!("{usage}"),
+    c.mqtt_secrets().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+    c.check_database_url().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+    if let Some(spec) = c.tokens_spec()? {
+        station::http::auth::Tokens::parse(&spec).map_err(|e| anyhow::anyhow!("{name}: tokens: {e}"))?;
     }
+    println!("{name}: ok");
+    Ok(())
 }
 
 fn init_tracing(format: LogFormat) {
@@ -130,31 +114,10 @@ fn init_tracing(format: LogFormat) {
     });
 }
 
-/// `station sync`: copy the finished runs of a field station to the fleet.
-#[derive(clap::Parser)]
-#[command(name = "station sync")]
-struct SyncArgs {
-    /// The fleet database: postgres://USER@HOST/DB (the password in STATION_FLEET_URL or
-    /// ~/.pgpass rather than on the command line, where `ps` shows it).
-    #[arg(long, env = "STATION_FLEET_URL", hide_env_values = true)]
-    to: String,
-    /// The archive for the recordings (a mounted share): files go into ARCHIVE/STATION_ID/.
-    #[arg(long, env = "STATION_ARCHIVE")]
-    archive: std::path::PathBuf,
-    /// The field station's data directory (its station.db and recordings).
-    #[arg(long, env = "STATION_DATA_DIR", default_value = "data")]
-    data_dir: std::path::PathBuf,
-}
-
 /// Copies the finished runs (completed or aborted) and their recordings; the station's id is
 /// the one its rows carry. Exit 0 when everything is copied, 1 when a sync stopped (run it
 /// again to go on), 2 for bad arguments.
-async fn sync_command(args: &[std::ffi::OsString]) -> i32 {
-    use clap::Parser;
-    let a = match SyncArgs::try_parse_from(args) {
-        Ok(a) => a,
-        Err(e) => e.exit(),
-    };
+async fn sync_command(a: SyncArgs) -> i32 {
     if !(a.to.starts_with("postgres://") || a.to.starts_with("postgresql://")) {
         eprintln!("error: --to: give the fleet database as postgres://…");
         return 2;
@@ -214,26 +177,7 @@ async fn sync_command(args: &[std::ffi::OsString]) -> i32 {
 }
 
 /// `station conformance`: a robot's firmware against WIRE.md's rules.
-#[derive(clap::Parser, Debug)]
-#[command(
-    name = "station conformance",
-    about = "Check a robot against protocol/WIRE.md: plays the station's side over the link, checks every rule a station can observe, prints a table (rule, section, result, evidence). Exit 0 only if no rule failed; 1 if one did; 2 if the link could not be opened. It drives the robot a few centimetres at up to 3 m/min and runs its arm briefly (jet off), and leaves it stopped."
-)]
-struct ConformanceArgs {
-    /// The robot: serial:PATH[@BAUD] or tcp:HOST:PORT.
-    #[arg(long)]
-    link: protocol::transport::LinkAddr,
-    /// Print the report as one JSON document on stdout instead of the table.
-    #[arg(long)]
-    json: bool,
-}
-
-async fn conformance_command(args: &[std::ffi::OsString]) -> i32 {
-    use clap::Parser;
-    let a = match ConformanceArgs::try_parse_from(args) {
-        Ok(a) => a,
-        Err(e) => e.exit(),
-    };
+async fn conformance_command(a: ConformanceArgs) -> i32 {
     match station::conformance::run(&a.link).await {
         Ok(report) => {
             if a.json {

@@ -8,7 +8,7 @@
 //! ([`store::last_run`]); the lease is taken, and the spool written in order, once the
 //! database answers.
 
-use crate::{Config, control, control_task, ids, store};
+use crate::{Config, control, control_task, ids, recorder, store};
 use anyhow::Context;
 use clock::Clock;
 use domain::profile::Profile;
@@ -128,15 +128,19 @@ pub(crate) async fn open_records(
         }
         None => {
             let resumed = recover(&store, epoch_ms).await?;
-            // (The database may not yet hold runs still in the spool.)
-            let next = store.next_run_id().await?.max(known.map_or(ids::RunId(1), |r| ids::RunId(r.0 + 1)));
+            // (A shared database may not yet hold runs still in the spool; the station's own
+            // file is the whole truth.)
+            let mut next = store.next_run_id().await?;
+            if config.database_url.is_some() {
+                next = next.max(known.map_or(ids::RunId(1), |r| ids::RunId(r.0 + 1)));
+            }
             store::last_run::note(&config.data_dir, ids::RunId(next.0 - 1));
             (next, resumed, Some(seed_pipeline(&store, planned, epoch_ms).await?))
         }
     };
     let recording = control_task::Recording {
         store,
-        recorder: store::mcap_rec::Recorder::start(store::mcap_rec::RecorderConfig {
+        recorder: recorder::Recorder::start(recorder::RecorderConfig {
             rotate_bytes: config.recording_rotate_bytes,
             ..Default::default()
         }),
@@ -165,7 +169,7 @@ async fn recover(
     for rec in store.open_recordings().await? {
         let path = std::path::PathBuf::from(&rec.path);
         let p2 = path.clone();
-        match tokio::task::spawn_blocking(move || store::mcap_rec::repair(&p2)).await? {
+        match tokio::task::spawn_blocking(move || recorder::repair(&p2)).await? {
             Ok(n) => {
                 let bytes = std::fs::metadata(&path).map(|m| m.len() as i64).unwrap_or(0);
                 tracing::info!("repaired {} ({n} messages)", path.display());

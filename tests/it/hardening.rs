@@ -537,7 +537,18 @@ async fn a_bad_configuration_makes_nothing_and_config_check_has_help() {
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{out:?}");
-    assert!(stdout.starts_with("usage: station config check FILE"), "{stdout}");
+    assert!(stdout.contains("Usage: station config check <FILE>"), "{stdout}");
+    assert!(stdout.contains("naming the key"), "says what it does: {stdout}");
+    // Issue 25: the subcommands are in `station --help` (clap's), not dispatched by hand.
+    let out = tokio::process::Command::new(bin("station")).arg("--help").output().await.unwrap();
+    let help = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{out:?}");
+    for sub in ["config", "sync", "conformance"] {
+        assert!(help.lines().any(|l| l.trim_start().starts_with(sub)), "`{sub}` in --help: {help}");
+    }
+    let out = tokio::process::Command::new(bin("station")).args(["config", "check"]).output().await.unwrap();
+    assert_eq!(out.status.code(), Some(2), "a missing FILE is a usage error: {out:?}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("<FILE>"), "{out:?}");
 }
 
 mod sync {

@@ -9,6 +9,7 @@
 
 mod alarm_log;
 mod records;
+mod task;
 
 pub use alarm_log::AlarmLog;
 use records::Books;
@@ -18,7 +19,7 @@ use crate::commands::CommandResult;
 use crate::control::{Core, Input, Operator, Output, Refusal, Snapshot, WinchReading, WinchSetpoint};
 use crate::ids::{MissionId, RunId};
 use crate::link::{LinkHandle, LinkState};
-use crate::store::mcap_rec::Topic;
+use crate::recorder::Topic;
 use crate::store::{Record, SummaryRow};
 use crate::views::ControlJson;
 use clock::Clock;
@@ -215,24 +216,8 @@ pub fn start(
     }
     let (snap_tx, snapshot) = watch::channel(core.snapshot());
     let (alarms_tx, alarms) = watch::channel(AlarmLog::default());
-    let (ops, mut ops_rx) = mpsc::channel(32);
-    let mut books = Books {
-        rec,
-        run,
-        last_started: None,
-        recording_open: false,
-        part: 0,
-        last_summary_s: f64::NEG_INFINITY,
-        last_control_s: f64::NEG_INFINITY,
-        recorder_fault: false,
-        store_fault: (false, 0),
-        pending_mission: None,
-        stopping: false,
-        closing: Vec::new(),
-        link: link.clone(),
-        recorder_lost_seen: 0,
-        repeated_at: std::collections::HashMap::new(),
-    };
+    let (ops, ops_rx) = mpsc::channel(32);
+    let mut books = Books::new(rec, run, link.clone());
     if let Some(id) = books.run {
         // A run resumed after a restart keeps its earlier files: it goes on in the next part.
         while books.part_path(id, books.part).exists() {
@@ -242,264 +227,32 @@ pub fn start(
     let (run_tx, run_rx) = watch::channel(books.run);
     let (started_tx, started_rx) = watch::channel(None);
     let stats = std::sync::Arc::new(LoopStats::default());
-    let loop_stats = stats.clone();
     let winch_stats = winch.as_ref().map(|w| w.stats.clone());
+    let (setpoint, readings, written, reset) = match winch {
+        Some(w) => (Some(w.setpoint), Some(w.readings), Some(w.written), Some(w.reset)),
+        None => (None, None, None, None),
+    };
+    let control = task::ControlTask {
+        core,
+        books,
+        link,
+        clock,
+        setpoint,
+        reset,
+        published: task::Published { snapshot: snap_tx, run: run_tx, started: started_tx, alarms: alarms_tx },
+        stats: stats.clone(),
+        in_flight: FuturesUnordered::new(),
+        was_up: false,
+        last_tick_s: f64::INFINITY,
+        tick_started: None,
+    };
+    let waits = task::Waits { ops: ops_rx, readings, written, heartbeat: timing.heartbeat, shutdown };
     let task = async move {
         // Whatever happens here, the link and the rest stop after this task.
         let _after = after.drop_guard();
-        let mut telemetry = link.telemetry.clone();
-        let mut status = link.status.clone();
-        let mut robot_events = link.robot_events();
-        let (setpoint, mut readings, mut winch_written, winch_reset) = match winch {
-            Some(w) => (Some(w.setpoint), Some(w.readings), Some(w.written), Some(w.reset)),
-            None => (None, None, None, None),
-        };
-        let mut in_flight: FuturesUnordered<InFlight> = FuturesUnordered::new();
-        let mut was_up = false;
-        let mut tick = clock.interval(PERIOD);
-        // On a paced clock (`--sim`), time waits for the control loop's next period.
-        let keeper = clock.keeper();
-        keeper.owe_next(PERIOD);
-        let mut beat = clock.interval(timing.heartbeat);
-        let mut last_tick_s = f64::INFINITY;
-        let mut tick_started = None;
-        let mut io = Io {
-            link: &link,
-            setpoint: setpoint.as_ref(),
-            reset: winch_reset.as_ref(),
-            alarms: &alarms_tx,
-            clock,
-        };
-        loop {
-            let input = tokio::select! {
-                _ = shutdown.cancelled() => break,
-                _ = beat.tick() => {
-                    link.heartbeat();
-                    continue;
-                }
-                _ = tick.tick() => {
-                    keeper.owe_next(PERIOD);
-                    let started = std::time::Instant::now();
-                    let now_s = clock.now().as_secs_f64();
-                    // Late: more than one and a half periods since the last tick began.
-                    let late = now_s - last_tick_s > PERIOD.as_secs_f64() * 1.5;
-                    last_tick_s = now_s;
-                    tick_started = Some((started, late));
-                    match books.rec.recorder.error() {
-                        Some(e) if !books.recorder_fault => {
-                            books.recorder_fault = true;
-                            Input::RecorderFault(e)
-                        }
-                        error => {
-                            // A recorder that writes again (a new file after space returned)
-                            // raises its alarm again the next time it fails.
-                            books.recorder_fault &= error.is_some();
-                            books
-                                .store_news()
-                                .or_else(|| books.recorder_losses().map(Input::RecordsLost))
-                                .unwrap_or(Input::Tick)
-                        }
-                    }
-                }
-                Some(r) = next_reading(&mut readings) => {
-                    if books.recording_open {
-                        books.rec.recorder.message(Topic::Winch, books.ns(clock), &r);
-                    }
-                    Input::Winch(r)
-                }
-                Some((ended, reply)) = in_flight.next(), if !in_flight.is_empty() => {
-                    let outcome = ended
-                        .iter()
-                        .find(|(_, r)| *r != CommandResult::Done)
-                        .map_or(OpOutcome::Done, |(c, r)| OpOutcome::Robot { command: *c, result: *r });
-                    if let Some(reply) = reply {
-                        let _ = reply.send(outcome);
-                    }
-                    for (cmd, result) in ended {
-                        books.command_ended(&cmd, &result, clock);
-                        if result != CommandResult::Done {
-                            tracing::warn!("{}: {result}", command_name(&cmd));
-                        }
-                        let outs = core.step(clock.now().as_secs_f64(), Input::CommandEnded(cmd, result));
-                        if let Some(f) = io.carry_out(outs, &mut books, None).await {
-                            in_flight.push(f);
-                        }
-                    }
-                    continue;
-                }
-                Ok(()) = telemetry.changed() => match *telemetry.borrow_and_update() {
-                    Some(s) => {
-                        let now_s = clock.now().as_secs_f64();
-                        if let Some(run_id) = books.run
-                            && now_s - books.last_summary_s >= 1.0
-                        {
-                            books.last_summary_s = now_s;
-                            let snap = core.snapshot();
-                            let t = &s.telemetry;
-                            let tr = snap.traction;
-                            books.rec.store.record(Record::Summary(SummaryRow {
-                                run_id,
-                                // The same instant as the one-second check above.
-                                at_ms: books.rec.timeline.ms_at_secs(now_s),
-                                // The core's chainage (odometry carried over robot restarts).
-                                chainage_m: tr.map_or(f64::from(t.odometry_m), |x| x.chainage_m),
-                                speed_m_min: f64::from(t.speed_m_s) * 60.0,
-                                tension_n: snap.winch.map(|w| w.tension_n),
-                                payout_m: snap.winch.map(|w| w.payout_m),
-                                traction_n: tr.map(|x| x.available_n),
-                                load_n: tr.map(|x| x.load_n),
-                                margin_n: tr.map(|x| x.margin_n),
-                                slip_ratio: f64::from(t.slip),
-                                pitch_deg: f64::from(t.pitch_rad).to_degrees(),
-                                roll_deg: f64::from(t.roll_rad).to_degrees(),
-                                supply_voltage_v: Some(f64::from(t.supply_voltage_v)),
-                                supply_power_w: Some(f64::from(t.supply_power_w)),
-                                arm_rpm: Some(f64::from(t.arm_rpm)),
-                                jet_pressure_bar: Some(f64::from(t.jet_pressure_pa) / 1e5),
-                            }));
-                        }
-                        Input::Telemetry(s.telemetry)
-                    }
-                    None => continue,
-                },
-                Ok(()) = status.changed() => {
-                    let up = status.borrow_and_update().state == LinkState::Up;
-                    if up == was_up {
-                        continue;
-                    }
-                    was_up = up;
-                    if up { Input::LinkUp } else { Input::LinkDown }
-                }
-                ev = robot_events.recv() => {
-                    if let Ok(e) = ev {
-                        books.robot_event(&e, clock);
-                    }
-                    continue;
-                }
-                Some(req) = ops_rx.recv() => {
-                    let (op, reply) = match req {
-                        Request::Op(op, reply) => (op, reply),
-                        Request::Start { mission_id, steps, profile, reply } => {
-                            let now_s = clock.now().as_secs_f64();
-                            let (planned, outs) = core.operate(now_s, Operator::Plan(profile));
-                            if let Some(f) = io.carry_out(outs, &mut books, None).await {
-                                in_flight.push(f);
-                            }
-                            if let Err(r) = planned {
-                                let _ = reply.send(OpOutcome::Refused(r));
-                                continue;
-                            }
-                            books.pending_mission = Some(mission_id);
-                            (Operator::StartMission(steps), Some(reply))
-                        }
-                    };
-                    let (verdict, outs) = core.operate(clock.now().as_secs_f64(), op);
-                    let reply = match verdict {
-                        Ok(()) => reply,
-                        Err(r) => {
-                            books.pending_mission = None;
-                            if let Some(reply) = reply {
-                                let _ = reply.send(OpOutcome::Refused(r));
-                            }
-                            None
-                        }
-                    };
-                    // The reply waits for the robot commands the command led to; with none
-                    // it is done at once.
-                    if let Some(f) = io.carry_out(outs, &mut books, reply).await {
-                        in_flight.push(f);
-                    }
-                    publish(&core, &books, &snap_tx, &run_tx, &started_tx);
-                    continue;
-                }
-            };
-            let outs = core.step(clock.now().as_secs_f64(), input);
-            if let Some(f) = io.carry_out(outs, &mut books, None).await {
-                in_flight.push(f);
-            }
-            let now_s = clock.now().as_secs_f64();
-            if books.recording_open && now_s - books.last_control_s >= 1.0 {
-                books.last_control_s = now_s;
-                books.rec.recorder.message(
-                    Topic::Control,
-                    books.ns(clock),
-                    &ControlJson::from(&core.snapshot()),
-                );
-            }
-            publish(&core, &books, &snap_tx, &run_tx, &started_tx);
-            if let Some((started, late)) = tick_started.take() {
-                loop_stats.tick(late, started.elapsed());
-            }
-        }
-        // The loop is over: the clock no longer waits for it (the robot needs clock time to
-        // come to a stand below).
-        keeper.owe(None);
-        // Shutting down, the link still up: stop the robot, hold the winch, pause the
-        // mission (recorded as `stopped`), then finish the recording. Heartbeats go on
-        // meanwhile, so the robot sees an orderly stop rather than a lost link.
-        books.stopping = true;
-        let (_, outs) = core.operate(clock.now().as_secs_f64(), Operator::Shutdown);
-        if let Some(f) = io.carry_out(outs, &mut books, None).await {
-            in_flight.push(f);
-        }
-        let sequence = async {
-            let drain = async {
-                while let Some((ended, _)) = in_flight.next().await {
-                    for (cmd, result) in ended {
-                        books.command_ended(&cmd, &result, clock);
-                    }
-                }
-            };
-            if tokio::time::timeout(SHUTDOWN_WAIT, drain).await.is_err() {
-                tracing::warn!("shutting down: the robot did not confirm its stop within {SHUTDOWN_WAIT:?}");
-            }
-            // The robot stands (or did not say so in time): now brake the winch.
-            let outs = core.lock_winch_for_shutdown(clock.now().as_secs_f64());
-            let _ = io.carry_out(outs, &mut books, None).await;
-            // The winch held: wait for the drive to acknowledge LOCK, and a period to act on it.
-            if let Some(w) = winch_written.as_mut() {
-                let locked = async { w.wait_for(|sp| *sp == Some(WinchSetpoint::Lock)).await.is_ok() };
-                if tokio::time::timeout(SHUTDOWN_WAIT, locked).await == Ok(true) {
-                    clock.sleep(PERIOD).await;
-                } else {
-                    tracing::warn!("shutting down: the winch drive did not acknowledge LOCK");
-                }
-            }
-            publish(&core, &books, &snap_tx, &run_tx, &started_tx);
-            if let Some(closing) = books.close_recording(clock) {
-                books.closing.push(closing);
-            }
-            for closing in std::mem::take(&mut books.closing) {
-                let _ = closing.await;
-            }
-            if let Err(e) = books.rec.store.flush().await {
-                tracing::error!("shutting down: the last records were not written: {e}");
-            }
-        };
-        let beating = async {
-            loop {
-                beat.tick().await;
-                link.heartbeat();
-            }
-        };
-        tokio::select! {
-            () = sequence => {}
-            () = beating => {}
-        }
+        control.run(waits).await;
     };
     (ControlHandle { snapshot, ops, alarms, run: run_rx, started: started_rx, stats, winch_stats }, task)
-}
-
-fn publish(
-    core: &Core,
-    books: &Books,
-    snap_tx: &watch::Sender<Snapshot>,
-    run_tx: &watch::Sender<Option<RunId>>,
-    started_tx: &watch::Sender<Option<RunId>>,
-) {
-    snap_tx.send_replace(core.snapshot());
-    run_tx.send_if_modified(|r| std::mem::replace(r, books.run) != books.run);
-    started_tx.send_if_modified(|r| std::mem::replace(r, books.last_started) != books.last_started);
 }
 
 /// The next winch reading, or never without a winch.

@@ -7,7 +7,7 @@ use crate::commands::CommandResult;
 use crate::control::Alarm;
 use crate::control::mission::{Checkpoint, State};
 use crate::ids::{MissionId, RecordingState, RunId, RunState, Timeline};
-use crate::store::mcap_rec::{CommandRecord, FoxgloveLog, Recorder, RobotEventRecord, Rotated, Topic};
+use crate::recorder::{CommandRecord, FoxgloveLog, Recorder, RobotEventRecord, Rotated, Topic};
 use crate::store::{AuditRow, EventRow, Record, Store};
 use clock::Clock;
 use protocol::{Command, Micros};
@@ -64,6 +64,27 @@ pub(super) struct Books {
 }
 
 impl Books {
+    /// The books of a station that starts, `run` carried over from before a restart.
+    pub(super) fn new(rec: Recording, run: Option<RunId>, link: crate::link::LinkHandle) -> Books {
+        Books {
+            rec,
+            run,
+            last_started: None,
+            recording_open: false,
+            part: 0,
+            last_summary_s: f64::NEG_INFINITY,
+            last_control_s: f64::NEG_INFINITY,
+            recorder_fault: false,
+            store_fault: (false, 0),
+            pending_mission: None,
+            stopping: false,
+            closing: Vec::new(),
+            link,
+            recorder_lost_seen: 0,
+            repeated_at: std::collections::HashMap::new(),
+        }
+    }
+
     /// News of the database: a trouble to raise (writes began to fail, or records were
     /// dropped), or its end (writes succeed again, nothing waits).
     pub(super) fn store_news(&mut self) -> Option<crate::control::Input> {

@@ -284,7 +284,72 @@ fn field_of(text: &str) -> (String, String) {
         }
         _ => String::new(),
     };
-    (if field.is_empty() { "body".into() } else { field }, text)
+    // What follows the field's path, in plain words.
+    let said = match text.split_once(": ") {
+        Some((path, rest)) if !path.contains(' ') => rest,
+        _ => text.as_str(),
+    };
+    (if field.is_empty() { "body".into() } else { field }, plain(said))
+}
+
+/// serde's words for what is wrong, as the rest of a sentence "FIELD: expected …": what is
+/// allowed and what came, without Rust's type names, the field again or where in the text.
+fn plain(said: &str) -> String {
+    let said = said.split(" at line ").next().unwrap_or(said).trim();
+    let quoted = |t: &str| -> Vec<String> { t.split('`').skip(1).step_by(2).map(str::to_owned).collect() };
+    if let Some(r) = said.strip_prefix("unknown field ") {
+        let names = quoted(r);
+        return match names.get(1..).filter(|a| !a.is_empty()) {
+            Some(allowed) => format!("no such field (the fields here: {})", allowed.join(", ")),
+            None => "no such field here".into(),
+        };
+    }
+    if said.starts_with("missing field ") {
+        return "a value (it is required)".into();
+    }
+    if let Some(r) = said.strip_prefix("unknown variant ") {
+        let names = quoted(r);
+        let got = names.first().cloned().unwrap_or_default();
+        return format!("one of {} (not {got})", names.get(1..).unwrap_or_default().join(", "));
+    }
+    let typed = said.strip_prefix("invalid type: ").or_else(|| said.strip_prefix("invalid value: "));
+    if let Some((got, want)) = typed.and_then(|r| r.split_once(", expected ")) {
+        return format!("{}, not {}", kind_words(want), got_words(got));
+    }
+    said.to_owned()
+}
+
+/// A type as serde names it (Rust's), in words.
+fn kind_words(rust: &str) -> String {
+    let t = rust.trim();
+    match t {
+        "f64" | "f32" | "a number" => "a number".into(),
+        "u8" | "u16" | "u32" | "u64" | "usize" => "a whole number ≥ 0".into(),
+        "i8" | "i16" | "i32" | "i64" | "isize" => "a whole number".into(),
+        "a boolean" | "bool" => "true or false".into(),
+        "a string" | "a borrowed string" => "text".into(),
+        "a sequence" => "a list".into(),
+        _ if t.starts_with("struct ") || t == "a map" => "an object".into(),
+        _ if t.contains("enum ") => "an object of one of the kinds the API lists".into(),
+        _ => t.replace('`', ""),
+    }
+}
+
+/// What came, as serde names it (`string "x"`, `integer `5``, `null`), in words.
+fn got_words(got: &str) -> String {
+    let got = got.trim().replace('`', "");
+    for (serde, words) in
+        [("string ", "the text "), ("integer ", ""), ("floating point ", ""), ("boolean ", "")]
+    {
+        if let Some(v) = got.strip_prefix(serde) {
+            return format!("{words}{v}");
+        }
+    }
+    match got.as_str() {
+        "sequence" => "a list".into(),
+        "map" => "an object".into(),
+        other => other.into(),
+    }
 }
 
 impl<S: Send + Sync, T: serde::de::DeserializeOwned> axum::extract::FromRequest<S> for ApiJson<T> {
@@ -324,9 +389,11 @@ impl<S: Send + Sync, T: serde::de::DeserializeOwned> axum::extract::FromRequestP
             Err(e) => {
                 let text = e.body_text();
                 let text = text.split_once("query string: ").map_or(text.as_str(), |(_, r)| r).to_owned();
-                let field = text.split_once(": ").map_or("query".to_owned(), |(f, _)| f.to_owned());
-                let field = if field.contains(' ') { "query".to_owned() } else { field };
-                Err(ApiError::BadValue { field, expected: text })
+                let (field, said) = match text.split_once(": ") {
+                    Some((f, rest)) if !f.contains(' ') => (f.to_owned(), rest.to_owned()),
+                    _ => ("query".to_owned(), text.clone()),
+                };
+                Err(ApiError::BadValue { field, expected: plain(&said) })
             }
         }
     }
@@ -339,7 +406,21 @@ impl<S: Send + Sync, T: serde::de::DeserializeOwned + Send> axum::extract::FromR
     async fn from_request_parts(parts: &mut axum::http::request::Parts, state: &S) -> Result<Self, ApiError> {
         match axum::extract::Path::<T>::from_request_parts(parts, state).await {
             Ok(axum::extract::Path(v)) => Ok(ApiPath(v)),
-            Err(e) => Err(ApiError::BadValue { field: "path".into(), expected: e.body_text() }),
+            Err(e) => {
+                // axum's "Invalid URL: Cannot parse `abc` to a `i64`", in words.
+                let text = e.body_text();
+                let expected = match text.split_once("Cannot parse `") {
+                    Some((_, r)) => {
+                        let mut parts = r.split('`');
+                        let got = parts.next().unwrap_or_default();
+                        let kind = parts.nth(1).unwrap_or_default();
+                        let got = if got.is_empty() { "nothing".to_owned() } else { format!("\"{got}\"") };
+                        format!("{} in the path, not {got}", kind_words(kind))
+                    }
+                    None => plain(&text),
+                };
+                Err(ApiError::BadValue { field: "path".into(), expected })
+            }
         }
     }
 }
@@ -375,6 +456,47 @@ mod tests {
         ];
         for (text, field) in cases {
             assert_eq!(field_of(text).0, field, "{text}");
+        }
+    }
+
+    /// Issue 25: serde's wording (Rust's types, the field said twice, backticks) stays out of
+    /// the 422s: one sentence naming the field, what is allowed and what came.
+    #[test]
+    fn serde_messages_are_said_in_plain_words() {
+        let prefix = "Failed to deserialize the JSON body into the target type: ";
+        let cases = [
+            (
+                "steps[0].speed_m_min: invalid type: string \"x\", expected f64 at line 1 column 9",
+                "steps[0].speed_m_min: expected a number, not the text \"x\"",
+            ),
+            (
+                "missing field `velocity_m_min` at line 1 column 2",
+                "velocity_m_min: expected a value (it is required)",
+            ),
+            (
+                "sections[1].deposit: unknown field `deposit`, expected one of `length_m`, `diameter_mm` at line 1 column 9",
+                "sections[1].deposit: expected no such field (the fields here: length_m, diameter_mm)",
+            ),
+            (
+                "steps[0]: unknown variant `fly`, expected one of `advance`, `clean` at line 1 column 20",
+                "steps[0]: expected one of advance, clean (not fly)",
+            ),
+            (
+                "hold_s: invalid type: boolean `true`, expected f64 at line 1 column 3",
+                "hold_s: expected a number, not true",
+            ),
+            (
+                "count: invalid value: integer `-1`, expected u32 at line 1 column 3",
+                "count: expected a whole number ≥ 0, not -1",
+            ),
+        ];
+        for (text, said) in cases {
+            let (field, expected) = field_of(&format!("{prefix}{text}"));
+            let e = super::ApiError::BadValue { field, expected };
+            assert_eq!(e.to_string(), said, "{text}");
+            for rust in ["f64", "u32", "`", "at line"] {
+                assert!(!e.to_string().contains(rust), "{rust} in {e}");
+            }
         }
     }
 }

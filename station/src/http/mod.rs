@@ -3,18 +3,22 @@
 //! declaration; [`api`] merges them under `/api/v1`, [`app`] adds the dashboard and the
 //! layers (request size and rate limits, HTTP metrics, CORS when configured).
 //!
-//! Invariant: handlers read state through handles and never touch the transport; JSON types
-//! live here and are converted from wire types explicitly, with units in the field names.
+//! Invariant: handlers read state through handles and never touch the transport; the request
+//! and response bodies are typed here (the JSON views of wire and core types are in
+//! [`crate::views`]), with units in the field names.
 //! The emergency stop is outside the rate limit: it must never be refused for being busy.
 
 pub mod auth;
 mod control;
 mod dashboard;
 mod error;
+mod handlers;
 mod health;
 mod metrics;
 mod missions;
 mod params;
+mod pipelines;
+mod robot;
 mod runs;
 pub mod serve;
 pub mod status;
@@ -55,7 +59,7 @@ pub struct AppState {
     /// Request counters for `/metrics`.
     pub http: Arc<HttpMetrics>,
     /// Where the recorder's health is read (for `/metrics`).
-    pub recorder: Option<crate::store::mcap_rec::Recorder>,
+    pub recorder: Option<crate::recorder::Recorder>,
     /// The robot's parameters and the control core's configuration, for dry runs.
     pub planning: Arc<Planning>,
     /// The SCADA bridge's counters (for `/metrics`), when it runs.
@@ -188,7 +192,9 @@ fn api_parts() -> (OpenApiRouter<AppState>, OpenApiRouter<AppState>) {
     let limited = OpenApiRouter::new()
         .merge(status::router())
         .merge(control::router())
+        .merge(robot::router())
         .merge(missions::router())
+        .merge(pipelines::router())
         .merge(runs::router())
         .merge(params::router())
         .merge(metrics::router())
@@ -375,9 +381,9 @@ mod tests {
             assert_eq!(s["minLength"], 1, "{at}");
             let max = s["maxLength"].as_u64().unwrap() as usize;
             let expected = if at.ends_with("/name") {
-                super::control::NAME_MAX_CHARS
+                super::handlers::NAME_MAX_CHARS
             } else {
-                super::control::REASON_MAX_CHARS
+                super::handlers::REASON_MAX_CHARS
             };
             assert_eq!(max, expected, "{at}");
             assert_eq!(s["pattern"], TEXT_PATTERN, "{at}");

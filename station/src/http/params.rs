@@ -3,8 +3,8 @@
 //! A write is checked against the limits the robot last reported before it is sent.
 
 use super::auth::{Caller, Role};
-use super::control::{audited, robot};
 use super::error::{ApiJson, ApiPath};
+use super::handlers::{audited, robot};
 use super::{ApiError, AppState, ErrorBody};
 use axum::Json;
 use axum::extract::State;
@@ -114,7 +114,7 @@ async fn set(
                 expected: format!("{name} is read only"),
             });
         }
-        let v = super::control::within("value", b.value, f64::from(current.min), f64::from(current.max))?;
+        let v = super::handlers::within("value", b.value, f64::from(current.min), f64::from(current.max))?;
         // The answer is the robot's value, never this request's: a robot may apply less than
         // asked (its own clamping, WIRE.md v3 "Parameters"), and its `Param` may be lost. So
         // the link's cached value is dropped, and read back from the robot after its `Done`.

@@ -2,8 +2,8 @@
 //! recording; the event and audit logs; the traction calculator of `robot-stub analyze`.
 
 use super::auth::{Caller, Role};
-use super::control::within;
 use super::error::{ApiPath, ApiQuery};
+use super::handlers::within;
 use super::{ApiError, AppState, ErrorBody, Outcome, internal, store};
 use crate::control::Operator;
 use crate::ids::{RecordingId, RunId};
@@ -54,12 +54,12 @@ impl RunAction {
 
 async fn run_op(st: AppState, who: Caller, id: RunId, action: RunAction) -> Result<Json<Outcome>, ApiError> {
     let detail = serde_json::json!({ "run_id": id }).to_string();
-    super::control::audited(&st, &who, action.name(), detail, async {
+    super::handlers::audited(&st, &who, action.name(), detail, async {
         who.require(Role::Operator)?;
         st.lease.require(&who)?;
         current(&st, id)?;
         // The control core decides (not running, not paused, an alarm that holds the robot).
-        super::control::through_core(&st, action.operator()).await?;
+        super::handlers::through_core(&st, action.operator()).await?;
         Ok(Outcome { result: action.name().into() })
     })
     .await

@@ -222,14 +222,14 @@ async fn stream(
                     }
                     Ok(ClientMessage::Estop) => {
                         let r = match who.require(Role::Operator) {
-                            Ok(()) => super::control::through_core(st, crate::control::Operator::EmergencyStop).await,
+                            Ok(()) => super::handlers::through_core(st, crate::control::Operator::EmergencyStop).await,
                             Err(e) => Err(e),
                         };
                         let outcome = match &r {
                             Ok(_) => "accepted".to_owned(),
                             Err(e) => format!("refused: {e}"),
                         };
-                        super::control::audit(st, &who.name, "emergency_stop", "{\"via\":\"websocket\"}".into(), &outcome);
+                        super::handlers::audit(st, &who.name, "emergency_stop", "{\"via\":\"websocket\"}".into(), &outcome);
                         out.push(match r {
                             Ok(o) => json!({ "type": "estop", "result": o.result }),
                             Err(e) => json!({ "type": "estop", "error": e.to_string() }),

@@ -12,11 +12,11 @@
 //! is replayed in order, oldest first, every [`RETRY`] until the database takes it, and what
 //! waits in memory at a stop goes there too. Nothing is lost across a stop or a crash.
 
+pub use super::health::StoreHealth;
 use super::spool::Spool;
 use super::{Record, write_batch};
-use serde::Serialize;
 use sqlx::AnyPool;
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
@@ -33,64 +33,8 @@ pub const SPOOLED_WRITE_TIMEOUT: Duration = Duration::from_secs(2);
 /// there are few of them and they are the books).
 pub const WAITING_MAX: usize = 200_000;
 
-/// The writer's state as the operator sees it.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, utoipa::ToSchema, schemars::JsonSchema)]
-pub struct StoreHealth {
-    /// Why the last write failed, while writes fail (`null` once a batch commits again).
-    pub error: Option<String>,
-    /// Records waiting to be written, by table.
-    pub waiting: BTreeMap<String, u64>,
-    /// Records that could not be written and were dropped, by table, since the start.
-    pub lost: BTreeMap<String, u64>,
-    /// Failed write attempts since the start.
-    pub write_failures: u64,
-    /// Records waiting in the spool file for the database (a shared database only).
-    pub spooled: u64,
-    /// Why writes to the shared database are held (another live station took this station's
-    /// id): what would be written waits in the spool.
-    pub held: Option<String>,
-}
-
-impl StoreHealth {
-    /// Records waiting, all tables.
-    pub fn waiting_total(&self) -> u64 {
-        self.waiting.values().sum()
-    }
-
-    /// Records lost, all tables.
-    pub fn lost_total(&self) -> u64 {
-        self.lost.values().sum()
-    }
-
-    /// "3 audit, 12 events" (or "none").
-    pub fn describe(counts: &BTreeMap<String, u64>) -> String {
-        let parts: Vec<String> =
-            counts.iter().filter(|(_, n)| **n > 0).map(|(t, n)| format!("{n} {t}")).collect();
-        if parts.is_empty() { "none".into() } else { parts.join(", ") }
-    }
-}
-
 /// Shared between the writer and its readers.
 pub(crate) type Health = Arc<Mutex<StoreHealth>>;
-
-impl Record {
-    /// The table the record goes to.
-    pub fn table(&self) -> &'static str {
-        match self {
-            Record::RunStarted { .. } | Record::RunState { .. } | Record::RunsInterrupted { .. } => "runs",
-            Record::Event(_) => "events",
-            Record::Audit(_) => "audit",
-            Record::Summary(_) => "telemetry_1hz",
-            Record::RecordingOpened { .. } | Record::RecordingClosed { .. } => "recordings",
-            Record::Flush(_) => "",
-        }
-    }
-
-    /// Dropped first when memory runs out while the disk is full.
-    fn expendable(&self) -> bool {
-        matches!(self, Record::Summary(_) | Record::Event(_))
-    }
-}
 
 /// Whether a failed write may succeed later (the disk fills and empties, a lock passes); a
 /// constraint or a type that does not fit will fail whenever it is tried.

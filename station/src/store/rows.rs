@@ -1,0 +1,249 @@
+//! The store's rows: what is written ([`Record`]) and what is read (one struct per table).
+
+use super::*;
+
+/// One thing to write.
+#[derive(Debug, Serialize, serde::Deserialize)]
+#[serde(tag = "record", rename_all = "snake_case")]
+pub enum Record {
+    /// A run starts, with the id the control task gave it (see [`Store::next_run_id`]).
+    RunStarted {
+        /// The run's id.
+        id: RunId,
+        /// The stored mission it runs; `None` for an ad-hoc one (a mission row is made).
+        mission_id: Option<MissionId>,
+        /// The mission's steps, as JSON.
+        steps_json: String,
+        /// When.
+        at_ms: i64,
+    },
+    /// A run's state and checkpoint.
+    RunState {
+        /// Which run.
+        run_id: RunId,
+        /// Its state.
+        state: RunState,
+        /// The executor's checkpoint.
+        checkpoint_json: String,
+        /// When.
+        at_ms: i64,
+        /// Whether the run has ended.
+        ended: bool,
+    },
+    /// Runs before `below` left running or paused (by a station that died) are interrupted:
+    /// [`Store::recover`]'s marking, written in order with the records before it when the
+    /// station started without its database.
+    RunsInterrupted {
+        /// The first run of the station that writes this.
+        below: RunId,
+        /// When.
+        at_ms: i64,
+    },
+    /// An alarm or a robot event.
+    Event(EventRow),
+    /// A command and its outcome.
+    Audit(AuditRow),
+    /// One second of telemetry, summarised.
+    Summary(SummaryRow),
+    /// A recording file was opened.
+    RecordingOpened {
+        /// Its run.
+        run_id: RunId,
+        /// Its path.
+        path: String,
+        /// When.
+        at_ms: i64,
+    },
+    /// A recording file was closed or repaired.
+    RecordingClosed {
+        /// Its path.
+        path: String,
+        /// When.
+        at_ms: i64,
+        /// Its size.
+        bytes: i64,
+        /// `closed` or `repaired`.
+        state: RecordingState,
+        /// Messages the file holds.
+        messages: Option<i64>,
+        /// Messages lost in its time (unknown for a repaired file).
+        lost_messages: Option<i64>,
+    },
+    /// Answer once everything before this is committed (or at once with why it cannot be).
+    #[serde(skip)]
+    Flush(oneshot::Sender<Result<(), String>>),
+}
+
+impl Record {
+    /// The record as the spool keeps it (JSON); none for a flush.
+    pub(crate) fn to_spool(&self) -> Option<String> {
+        if matches!(self, Record::Flush(_)) {
+            return None;
+        }
+        serde_json::to_string(self).ok()
+    }
+
+    /// A record from the spool.
+    pub(crate) fn from_spool(text: &str) -> Option<Record> {
+        serde_json::from_str(text).ok()
+    }
+}
+
+/// An event row.
+#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq, utoipa::ToSchema)]
+pub struct EventRow {
+    /// Its run, if one was in progress.
+    pub run_id: Option<RunId>,
+    /// When.
+    pub at_ms: i64,
+    /// `station`, `robot` or `winch`.
+    pub source: String,
+    /// Kind of event.
+    pub kind: String,
+    /// `raised`, `repeated`, `cleared` or `info`.
+    pub phase: String,
+    /// `info`, `warning`, `error` or `critical`.
+    pub severity: String,
+    /// Why, with the numbers.
+    pub reason: String,
+}
+
+/// An audit row: who did what, and what came of it.
+#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq, utoipa::ToSchema)]
+pub struct AuditRow {
+    /// When.
+    pub at_ms: i64,
+    /// Who (token name; `control` for the control loop itself).
+    pub who: String,
+    /// What.
+    pub action: String,
+    /// Its parameters.
+    pub detail: String,
+    /// How it ended.
+    pub result: String,
+}
+
+/// One row of the 1 Hz summary.
+#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq, utoipa::ToSchema)]
+pub struct SummaryRow {
+    /// The run.
+    pub run_id: RunId,
+    /// When.
+    pub at_ms: i64,
+    /// Chainage, m.
+    pub chainage_m: f64,
+    /// Speed, m/min.
+    pub speed_m_min: f64,
+    /// Winch tension, N.
+    pub tension_n: Option<f64>,
+    /// Payout, m.
+    pub payout_m: Option<f64>,
+    /// Traction available, N.
+    pub traction_n: Option<f64>,
+    /// Modelled load, N.
+    pub load_n: Option<f64>,
+    /// Margin, N.
+    pub margin_n: Option<f64>,
+    /// Slip, 0–1.
+    pub slip_ratio: f64,
+    /// Pitch, degrees.
+    pub pitch_deg: f64,
+    /// Roll, degrees.
+    pub roll_deg: f64,
+    /// The robot's supply voltage, V (`null` in rows older than migration 0005).
+    pub supply_voltage_v: Option<f64>,
+    /// The robot's power draw, W.
+    pub supply_power_w: Option<f64>,
+    /// Cleaning arm, rpm.
+    pub arm_rpm: Option<f64>,
+    /// Jet pressure, bar.
+    pub jet_pressure_bar: Option<f64>,
+}
+
+/// A run as listed.
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
+pub struct RunRow {
+    /// Id.
+    pub id: RunId,
+    /// The mission it runs.
+    pub mission_id: Option<MissionId>,
+    /// State.
+    pub state: RunState,
+    /// Started.
+    pub started_at_ms: i64,
+    /// Ended.
+    pub ended_at_ms: Option<i64>,
+    /// The executor's checkpoint.
+    pub checkpoint_json: Option<String>,
+}
+
+/// A stored pipeline.
+#[derive(Debug, Clone, FromRow, PartialEq)]
+pub struct PipelineRow {
+    /// Id.
+    pub id: PipelineId,
+    /// Name.
+    pub name: String,
+    /// Its profile, in the TOML of `robot-stub --profile`.
+    pub profile_toml: String,
+    /// Created.
+    pub created_at_ms: i64,
+}
+
+/// A stored mission.
+#[derive(Debug, Clone, FromRow, PartialEq)]
+pub struct MissionRow {
+    /// Id.
+    pub id: MissionId,
+    /// Name.
+    pub name: String,
+    /// Its pipeline (none for an ad-hoc mission).
+    pub pipeline_id: Option<PipelineId>,
+    /// Its steps, as the API spells them.
+    pub steps_json: String,
+    /// Created.
+    pub created_at_ms: i64,
+}
+
+/// A recording as listed.
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
+pub struct RecordingRow {
+    /// Id.
+    pub id: RecordingId,
+    /// Its run.
+    pub run_id: RunId,
+    /// File.
+    pub path: String,
+    /// Opened.
+    pub started_at_ms: i64,
+    /// Closed.
+    pub ended_at_ms: Option<i64>,
+    /// Size.
+    pub bytes: Option<i64>,
+    /// Its state.
+    pub state: RecordingState,
+    /// Messages the file holds (set when it is closed or repaired).
+    pub messages: Option<i64>,
+    /// Messages lost in its time: the recorder's queue full or a write that failed (set when
+    /// it is closed; unknown for a file repaired after a crash).
+    pub lost_messages: Option<i64>,
+}
+
+impl Record {
+    /// The table the record goes to.
+    pub fn table(&self) -> &'static str {
+        match self {
+            Record::RunStarted { .. } | Record::RunState { .. } | Record::RunsInterrupted { .. } => "runs",
+            Record::Event(_) => "events",
+            Record::Audit(_) => "audit",
+            Record::Summary(_) => "telemetry_1hz",
+            Record::RecordingOpened { .. } | Record::RecordingClosed { .. } => "recordings",
+            Record::Flush(_) => "",
+        }
+    }
+
+    /// Dropped first when memory runs out while the disk is full.
+    pub(super) fn expendable(&self) -> bool {
+        matches!(self, Record::Summary(_) | Record::Event(_))
+    }
+}
