@@ -347,79 +347,14 @@ impl Core {
 
     fn input(&mut self, now_s: f64, input: Input, out: &mut Vec<Output>) {
         match input {
-            Input::Telemetry(t) => {
-                // A restarted robot starts its clock and its odometry again: the chainage is
-                // carried over from before (a restart does not move it) and held for the
-                // operator to confirm.
-                if let Some(prev) = self.last_telemetry {
-                    let back_s = prev.robot_time.as_secs_f64() - t.robot_time.as_secs_f64();
-                    let jump_m = f64::from(t.odometry_m) - f64::from(prev.odometry_m);
-                    let dt = (t.robot_time.as_secs_f64() - prev.robot_time.as_secs_f64()).abs().max(0.02);
-                    let impossible = jump_m.abs() > ODOMETRY_JUMP_M.max(2.0 * MAX_SPEED_M_S * dt);
-                    if back_s > 1.0 || impossible {
-                        let before = f64::from(prev.odometry_m) + self.odometry_offset_m;
-                        self.odometry_offset_m = before - f64::from(t.odometry_m);
-                        let payout = self
-                            .last_winch
-                            .map_or(String::new(), |w| format!(", winch payout {:.2} m", w.payout_m));
-                        self.raise(
-                            now_s,
-                            AlarmKind::RobotRestart,
-                            Severity::Critical,
-                            format!(
-                                "the robot restarted (its clock {:.1} s → {:.1} s, odometry {:.2} m → {:.2} m): chainage carried over at {before:.2} m{payout}; confirm it before motion",
-                                prev.robot_time.as_secs_f64(),
-                                t.robot_time.as_secs_f64(),
-                                prev.odometry_m,
-                                t.odometry_m
-                            ),
-                            out,
-                        );
-                    }
-                }
-                self.last_telemetry = Some(t);
-                // The chainage the station works with: the robot's odometry plus the offset
-                // carried over its restarts.
-                let mut t = t;
-                t.odometry_m = (f64::from(t.odometry_m) + self.odometry_offset_m) as f32;
-                let t_w = self.last_winch.map_or(self.cfg.back_tension_n, |w| w.tension_n);
-                let mut st = self.traction.assess(&t, t_w);
-                // The reach scan walks the profile ahead: every few seconds is plenty.
-                let reach = match self.reach {
-                    Some((at, r)) if now_s - at < REACH_EVERY_S => r,
-                    _ => {
-                        let r = self.traction.reach_from(st.chainage_m, st.compression_m, t_w);
-                        self.reach = Some((now_s, r));
-                        r
-                    }
-                };
-                st.reach_m = reach;
-                self.last_traction = Some(st);
-                self.supervise(now_s, &t, &st, out);
-                self.supervise_winch_link(now_s, out);
-            }
+            Input::Telemetry(t) => self.telemetry(now_s, t, out),
             Input::Winch(w) => {
                 self.last_winch = Some(w);
                 self.last_winch_at_s = Some(now_s);
                 self.winch_away_s = 0.0;
                 self.supervise_winch(now_s, &w, out);
             }
-            Input::LinkUp => {
-                self.link_up = true;
-                self.link_down_at_s = None;
-                self.link_down_payout_m = None;
-                // A new session: nothing sent before counts, so `act` sends the whole state
-                // again. Motion never resumes by itself (a link loss is a critical alarm).
-                self.sent_velocity = None;
-                self.sent_arm = None;
-                self.sent_jet = None;
-                self.sent_preload = [None, None];
-                self.sent_bend = None;
-                if self.estop_pending {
-                    out.push(Output::Robot(Command::EmergencyStop));
-                }
-                out.push(Output::Notice { kind: "state_restored", text: self.restore_text() });
-            }
+            Input::LinkUp => self.link_is_up(out),
             Input::LinkDown => {
                 self.link_up = false;
                 if self.link_down_at_s.is_none() {
@@ -440,13 +375,10 @@ impl Core {
                 let _ = self.operator(now_s, op, out);
             }
             Input::Tick => self.supervise_winch_link(now_s, out),
-            Input::RecorderFault(why) => self.raise(
-                now_s,
-                AlarmKind::Recorder,
-                Severity::Warning,
-                format!("recording failed: {why}"),
-                out,
-            ),
+            Input::RecorderFault(why) => {
+                let why = format!("recording failed: {why}");
+                self.raise(now_s, AlarmKind::Recorder, Severity::Warning, why, out)
+            }
             Input::StoreFault(why) => self.raise(now_s, AlarmKind::Database, Severity::Warning, why, out),
             Input::StoreRecovered(why) => {
                 if let Some(a) = self.alarms.remove(&AlarmKind::Database) {
@@ -461,6 +393,74 @@ impl Core {
             Input::RecordsLost(why) => self.raise(now_s, AlarmKind::Recorder, Severity::Warning, why, out),
             Input::CommandEnded(cmd, result) => self.command_ended(now_s, cmd, result, out),
         }
+    }
+
+    /// A telemetry sample: the odometry carried over a robot restart, the traction assessed
+    /// (the reach scanned every few seconds), the supervisor run.
+    fn telemetry(&mut self, now_s: f64, t: Telemetry, out: &mut Vec<Output>) {
+        if let Some(prev) = self.last_telemetry {
+            self.check_restart(now_s, &prev, &t, out);
+        }
+        self.last_telemetry = Some(t);
+        // The chainage the station works with: the robot's odometry plus the offset carried
+        // over its restarts.
+        let mut t = t;
+        t.odometry_m = (f64::from(t.odometry_m) + self.odometry_offset_m) as f32;
+        let t_w = self.last_winch.map_or(self.cfg.back_tension_n, |w| w.tension_n);
+        let mut st = self.traction.assess(&t, t_w);
+        // The reach scan walks the profile ahead: every few seconds is plenty.
+        let reach = match self.reach {
+            Some((at, r)) if now_s - at < REACH_EVERY_S => r,
+            _ => {
+                let r = self.traction.reach_from(st.chainage_m, st.compression_m, t_w);
+                self.reach = Some((now_s, r));
+                r
+            }
+        };
+        st.reach_m = reach;
+        self.last_traction = Some(st);
+        self.supervise(now_s, &t, &st, out);
+        self.supervise_winch_link(now_s, out);
+    }
+
+    /// A restarted robot starts its clock and its odometry again: the chainage is carried over
+    /// from before (a restart does not move it) and held for the operator to confirm.
+    fn check_restart(&mut self, now_s: f64, prev: &Telemetry, t: &Telemetry, out: &mut Vec<Output>) {
+        let back_s = prev.robot_time.as_secs_f64() - t.robot_time.as_secs_f64();
+        let jump_m = f64::from(t.odometry_m) - f64::from(prev.odometry_m);
+        let dt = (t.robot_time.as_secs_f64() - prev.robot_time.as_secs_f64()).abs().max(0.02);
+        let impossible = jump_m.abs() > ODOMETRY_JUMP_M.max(2.0 * MAX_SPEED_M_S * dt);
+        if !(back_s > 1.0 || impossible) {
+            return;
+        }
+        let before = f64::from(prev.odometry_m) + self.odometry_offset_m;
+        self.odometry_offset_m = before - f64::from(t.odometry_m);
+        let payout = self.last_winch.map_or(String::new(), |w| format!(", winch payout {:.2} m", w.payout_m));
+        let why = format!(
+            "the robot restarted (its clock {:.1} s → {:.1} s, odometry {:.2} m → {:.2} m): chainage carried over at {before:.2} m{payout}; confirm it before motion",
+            prev.robot_time.as_secs_f64(),
+            t.robot_time.as_secs_f64(),
+            prev.odometry_m,
+            t.odometry_m
+        );
+        self.raise(now_s, AlarmKind::RobotRestart, Severity::Critical, why, out);
+    }
+
+    /// A new session: nothing sent before counts, so `act` sends the whole state again. Motion
+    /// never resumes by itself (a link loss is a critical alarm).
+    fn link_is_up(&mut self, out: &mut Vec<Output>) {
+        self.link_up = true;
+        self.link_down_at_s = None;
+        self.link_down_payout_m = None;
+        self.sent_velocity = None;
+        self.sent_arm = None;
+        self.sent_jet = None;
+        self.sent_preload = [None, None];
+        self.sent_bend = None;
+        if self.estop_pending {
+            out.push(Output::Robot(Command::EmergencyStop));
+        }
+        out.push(Output::Notice { kind: "state_restored", text: self.restore_text() });
     }
 
     fn pause(&mut self, reason: String, out: &mut Vec<Output>) {

@@ -17,240 +17,299 @@ impl Core {
         op: Operator,
         out: &mut Vec<Output>,
     ) -> Result<(), Refusal> {
-        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
-        let by_hand = |what: &str| -> Result<(), Refusal> {
-            if running {
-                Err(Refusal::new("mission_running", format!("a mission is running; pause it before {what}")))
-            } else {
-                Ok(())
-            }
-        };
         match op {
-            Operator::Plan(profile) => {
-                if self.mission_active() {
-                    return Err(Refusal::new("mission_active", "a run is in progress; the plan stays"));
-                }
-                self.traction = TractionMonitor::new(self.traction.params.clone(), profile);
-            }
-            Operator::StartMission(steps) => {
-                if self.mission_active() {
-                    return Err(Refusal::new("mission_active", "a run is in progress (running or paused)"));
-                }
-                if self.stopping {
-                    return Err(Refusal::new("stopping", "the station is shutting down"));
-                }
-                // A new run sets the robot moving: what refuses a resume refuses a start (a
-                // latched alarm, no link), or clearing the alarm would drive off unasked.
-                self.may_move()?;
-                // The mission takes over from anything set by hand.
-                self.manual = Manual::default();
-                self.mission = Some(Checkpoint::start(steps));
-                self.checkpoint(out);
-            }
-            Operator::Pause => {
-                if !running {
-                    return Err(Refusal::new("not_running", "no mission is running"));
-                }
-                self.pause("paused by the operator".into(), out);
-            }
-            Operator::Resume => {
-                if !self.mission.as_ref().is_some_and(|m| m.state == State::Paused) {
-                    return Err(Refusal::new("not_paused", "no mission is paused"));
-                }
-                self.may_move()?;
-                if let Some(m) = &mut self.mission {
-                    m.state = State::Running;
-                    m.reason = None;
-                }
-                self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
-                self.checkpoint(out);
-            }
-            Operator::Abort => {
-                if !self.mission_active() {
-                    return Err(Refusal::new("no_mission", "no mission is running or paused"));
-                }
-                if let Some(m) = &mut self.mission {
-                    m.state = State::Aborted;
-                    m.reason = Some("aborted by the operator".into());
-                }
-                self.checkpoint(out);
-            }
-            Operator::ClearAlarm(kind, why) => {
-                if !self.alarms.contains_key(&kind) {
-                    return Err(Refusal::new("not_active", format!("no {} alarm is active", kind.name())));
-                }
-                if kind == AlarmKind::LinkLoss && !self.link_up {
-                    return Err(Refusal::new("link_down", "the link is still down"));
-                }
-                if kind == AlarmKind::WinchLink
-                    && self
-                        .last_winch_at_s
-                        .is_none_or(|at| self.now_s.max(now_s) - at > self.cfg.winch_stale_s / 2.0)
-                {
-                    return Err(Refusal::new(
-                        "cause_persists",
-                        "the winch drive is still not answering; it must read again before the alarm is cleared",
-                    ));
-                }
-                let a = self.alarms.remove(&kind).expect("checked");
-                out.push(Output::Alarm(Alarm {
-                    kind,
-                    severity: a.severity,
-                    reason: format!("cleared: {why}"),
-                    phase: AlarmPhase::Cleared,
-                }));
-                match kind {
-                    AlarmKind::Slip => self.slipping_since = None,
-                    AlarmKind::Snag => self.snag_since = None,
-                    // The drive's latched faults are reset through its command register.
-                    AlarmKind::WinchFault => {
-                        out.push(Output::WinchResetFaults);
-                        self.winch_reset_at_s = Some(now_s);
-                    }
-                    _ => {}
-                }
-                // The failsafe the alarm names is cleared on the robot, and only that one.
-                let bits = self.failsafes_of(kind);
-                if kind == AlarmKind::RobotFailsafe {
-                    self.robot_alarm_bits = Failsafes::NONE;
-                }
-                if !bits.is_empty() && self.link_up {
-                    self.clear_on_robot(now_s, bits, out);
-                }
-            }
+            Operator::Plan(profile) => self.plan(profile),
+            Operator::StartMission(steps) => self.start_mission(steps, out),
+            Operator::Pause => self.pause_by_operator(out),
+            Operator::Resume => self.resume(out),
+            Operator::Abort => self.abort(out),
+            Operator::ClearAlarm(kind, why) => self.clear_alarm(now_s, kind, &why, out),
             Operator::ClearFailsafes(f) => {
                 if !self.link_up {
                     return Err(Refusal::new("link_down", "no link to the robot"));
                 }
                 self.clear_on_robot(now_s, f, out);
+                Ok(())
             }
-            Operator::Winch { mode, hold } => {
-                // (Telemetry from before a link loss says nothing: the robot has stopped on its
-                // own failsafe, and the operator may need to brake or reel by hand.)
-                let moving = (self.link_up && self.last_telemetry.is_some_and(|t| t.speed_m_s.abs() > 0.005))
-                    || self.manual.velocity_m_s != 0.0
-                    || running;
-                if self.last_winch.is_none() {
-                    return Err(Refusal::new(
-                        "no_winch",
-                        "no readings from a winch drive (none configured, or it does not answer)",
-                    ));
-                }
-                // A brake or a fixed line speed under a moving robot pulls the tether against
-                // it or leaves it slack: both are set with the robot stopped.
-                if matches!(mode, WinchMode::Lock | WinchMode::Manual(_)) && moving {
-                    return Err(Refusal::new(
-                        "robot_moving",
-                        format!(
-                            "the robot is moving: stop it before the winch goes to {} (the tether would be pulled or left slack)",
-                            mode.name()
-                        ),
-                    ));
-                }
-                self.winch_mode = mode;
-                self.hand_winch = match (mode, hold) {
-                    (WinchMode::Manual(v), Some(h)) if v != 0.0 => {
-                        Some(HandLease { until_s: now_s + h.hold_s, client: h.client, hold_s: h.hold_s })
-                    }
-                    _ => None,
-                };
+            Operator::Winch { mode, hold } => self.set_winch(now_s, mode, hold),
+            Operator::Renew(h) => self.renew(now_s, h),
+            Operator::EndHand { client } => {
+                self.expire_hand(now_s, Some(&client), out);
+                Ok(())
             }
-            Operator::Renew(h) => {
-                let mut renewed = false;
-                for lease in [&mut self.hand_drive, &mut self.hand_winch].into_iter().flatten() {
-                    if lease.client == h.client {
-                        lease.hold_s = h.hold_s;
-                        lease.until_s = now_s + h.hold_s;
-                        renewed = true;
-                    }
-                }
-                if !renewed {
-                    return Err(Refusal::new(
-                        "no_hand_motion",
-                        format!("{} has no motion by hand to renew", h.client),
-                    ));
-                }
-            }
-            Operator::EndHand { client } => self.expire_hand(now_s, Some(&client), out),
             Operator::EmergencyStop => {
-                out.push(Output::Robot(Command::EmergencyStop));
-                self.estop_pending = true;
-                self.sent_velocity = Some(0.0);
-                self.manual.velocity_m_s = 0.0;
-                self.raise(
-                    now_s,
-                    AlarmKind::EmergencyStop,
-                    Severity::Critical,
-                    "emergency stop by an operator".into(),
-                    out,
-                );
+                self.emergency_stop(now_s, out);
+                Ok(())
             }
-            Operator::Drive { velocity_m_s, hold } => {
-                by_hand("driving by hand")?;
-                let max = MAX_SPEED_M_S;
-                if !(velocity_m_s.is_finite() && velocity_m_s.abs() <= max + 1e-9) {
-                    return Err(Refusal::new(
-                        "out_of_range",
-                        format!("velocity {velocity_m_s} m/s is outside ±{max:.4} m/s"),
-                    ));
-                }
-                if velocity_m_s != 0.0 {
-                    self.may_move()?;
-                }
-                let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
-                if velocity_m_s < 0.0 && x <= ENTRANCE_M {
-                    return Err(Refusal::new(
-                        "at_entrance",
-                        format!("the robot is at the entrance ({x:.2} m): it cannot reverse further"),
-                    ));
-                }
-                self.manual.velocity_m_s = velocity_m_s;
-                self.hand_drive = match hold {
-                    Some(h) if velocity_m_s != 0.0 => {
-                        Some(HandLease { until_s: now_s + h.hold_s, client: h.client, hold_s: h.hold_s })
-                    }
-                    _ => None,
-                };
-            }
+            Operator::Drive { velocity_m_s, hold } => self.drive(now_s, velocity_m_s, hold),
             Operator::Stop => {
                 self.manual.velocity_m_s = 0.0;
-                if running {
+                if self.running() {
                     self.pause("stopped by the operator".into(), out);
                 }
                 // Sent even if the core believes the robot stands: the operator asked.
                 self.sent_velocity = None;
+                Ok(())
             }
             Operator::Preload { frame, target } => {
-                by_hand("setting the preload")?;
+                self.by_hand("setting the preload")?;
                 self.manual.preload[frame_index(frame)] = Some(target);
+                Ok(())
             }
             Operator::Arm { rpm } => {
-                by_hand("running the arm")?;
+                self.by_hand("running the arm")?;
                 if rpm > 0.0 {
                     self.not_held()?;
                 }
                 self.manual.arm_rpm = rpm;
+                Ok(())
             }
             Operator::Jet { on, pressure_pa } => {
-                by_hand("opening the jet")?;
+                self.by_hand("opening the jet")?;
                 if on {
                     self.not_held()?;
                 }
                 self.manual.jet_pa = if on { pressure_pa.max(0.0) } else { 0.0 };
+                Ok(())
             }
             Operator::Shutdown => {
-                self.stopping = true;
-                self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
-                if let Some(m) = &mut self.mission
-                    && matches!(m.state, State::Running | State::Paused)
-                {
-                    m.state = State::Paused;
-                    m.reason = Some("the station was stopped".into());
-                    self.checkpoint(out);
-                }
+                self.shutdown(out);
+                Ok(())
             }
         }
+    }
+
+    /// A mission is running (not paused).
+    fn running(&self) -> bool {
+        self.mission.as_ref().is_some_and(|m| m.state == State::Running)
+    }
+
+    /// What is set by hand waits while a mission runs.
+    fn by_hand(&self, what: &str) -> Result<(), Refusal> {
+        if self.running() {
+            Err(Refusal::new("mission_running", format!("a mission is running; pause it before {what}")))
+        } else {
+            Ok(())
+        }
+    }
+
+    fn plan(&mut self, profile: domain::profile::Profile) -> Result<(), Refusal> {
+        if self.mission_active() {
+            return Err(Refusal::new("mission_active", "a run is in progress; the plan stays"));
+        }
+        self.traction = TractionMonitor::new(self.traction.params.clone(), profile);
         Ok(())
+    }
+
+    fn start_mission(
+        &mut self,
+        steps: Vec<super::mission::Step>,
+        out: &mut Vec<Output>,
+    ) -> Result<(), Refusal> {
+        if self.mission_active() {
+            return Err(Refusal::new("mission_active", "a run is in progress (running or paused)"));
+        }
+        if self.stopping {
+            return Err(Refusal::new("stopping", "the station is shutting down"));
+        }
+        // A new run sets the robot moving: what refuses a resume refuses a start (a latched
+        // alarm, no link), or clearing the alarm would drive off unasked.
+        self.may_move()?;
+        // The mission takes over from anything set by hand.
+        self.manual = Manual::default();
+        self.mission = Some(Checkpoint::start(steps));
+        self.checkpoint(out);
+        Ok(())
+    }
+
+    fn pause_by_operator(&mut self, out: &mut Vec<Output>) -> Result<(), Refusal> {
+        if !self.running() {
+            return Err(Refusal::new("not_running", "no mission is running"));
+        }
+        self.pause("paused by the operator".into(), out);
+        Ok(())
+    }
+
+    fn resume(&mut self, out: &mut Vec<Output>) -> Result<(), Refusal> {
+        if !self.mission.as_ref().is_some_and(|m| m.state == State::Paused) {
+            return Err(Refusal::new("not_paused", "no mission is paused"));
+        }
+        self.may_move()?;
+        if let Some(m) = &mut self.mission {
+            m.state = State::Running;
+            m.reason = None;
+        }
+        self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
+        self.checkpoint(out);
+        Ok(())
+    }
+
+    fn abort(&mut self, out: &mut Vec<Output>) -> Result<(), Refusal> {
+        if !self.mission_active() {
+            return Err(Refusal::new("no_mission", "no mission is running or paused"));
+        }
+        if let Some(m) = &mut self.mission {
+            m.state = State::Aborted;
+            m.reason = Some("aborted by the operator".into());
+        }
+        self.checkpoint(out);
+        Ok(())
+    }
+
+    /// An operator clears an alarm, saying why: refused while its cause is known to persist;
+    /// the robot's failsafe it names is cleared on the robot too, and only that one.
+    fn clear_alarm(
+        &mut self,
+        now_s: f64,
+        kind: AlarmKind,
+        why: &str,
+        out: &mut Vec<Output>,
+    ) -> Result<(), Refusal> {
+        if !self.alarms.contains_key(&kind) {
+            return Err(Refusal::new("not_active", format!("no {} alarm is active", kind.name())));
+        }
+        if kind == AlarmKind::LinkLoss && !self.link_up {
+            return Err(Refusal::new("link_down", "the link is still down"));
+        }
+        if kind == AlarmKind::WinchLink
+            && self.last_winch_at_s.is_none_or(|at| self.now_s.max(now_s) - at > self.cfg.winch_stale_s / 2.0)
+        {
+            return Err(Refusal::new(
+                "cause_persists",
+                "the winch drive is still not answering; it must read again before the alarm is cleared",
+            ));
+        }
+        let a = self.alarms.remove(&kind).expect("checked");
+        out.push(Output::Alarm(Alarm {
+            kind,
+            severity: a.severity,
+            reason: format!("cleared: {why}"),
+            phase: AlarmPhase::Cleared,
+        }));
+        match kind {
+            AlarmKind::Slip => self.slipping_since = None,
+            AlarmKind::Snag => self.snag_since = None,
+            // The drive's latched faults are reset through its command register.
+            AlarmKind::WinchFault => {
+                out.push(Output::WinchResetFaults);
+                self.winch_reset_at_s = Some(now_s);
+            }
+            _ => {}
+        }
+        let bits = self.failsafes_of(kind);
+        if kind == AlarmKind::RobotFailsafe {
+            self.robot_alarm_bits = Failsafes::NONE;
+        }
+        if !bits.is_empty() && self.link_up {
+            self.clear_on_robot(now_s, bits, out);
+        }
+        Ok(())
+    }
+
+    fn set_winch(&mut self, now_s: f64, mode: WinchMode, hold: Option<super::Hold>) -> Result<(), Refusal> {
+        // (Telemetry from before a link loss says nothing: the robot has stopped on its own
+        // failsafe, and the operator may need to brake or reel by hand.)
+        let moving = (self.link_up && self.last_telemetry.is_some_and(|t| t.speed_m_s.abs() > 0.005))
+            || self.manual.velocity_m_s != 0.0
+            || self.running();
+        if self.last_winch.is_none() {
+            return Err(Refusal::new(
+                "no_winch",
+                "no readings from a winch drive (none configured, or it does not answer)",
+            ));
+        }
+        // A brake or a fixed line speed under a moving robot pulls the tether against it or
+        // leaves it slack: both are set with the robot stopped.
+        if matches!(mode, WinchMode::Lock | WinchMode::Manual(_)) && moving {
+            return Err(Refusal::new(
+                "robot_moving",
+                format!(
+                    "the robot is moving: stop it before the winch goes to {} (the tether would be pulled or left slack)",
+                    mode.name()
+                ),
+            ));
+        }
+        self.winch_mode = mode;
+        self.hand_winch = match (mode, hold) {
+            (WinchMode::Manual(v), Some(h)) if v != 0.0 => {
+                Some(HandLease { until_s: now_s + h.hold_s, client: h.client, hold_s: h.hold_s })
+            }
+            _ => None,
+        };
+        Ok(())
+    }
+
+    fn renew(&mut self, now_s: f64, h: super::Hold) -> Result<(), Refusal> {
+        let mut renewed = false;
+        for lease in [&mut self.hand_drive, &mut self.hand_winch].into_iter().flatten() {
+            if lease.client == h.client {
+                lease.hold_s = h.hold_s;
+                lease.until_s = now_s + h.hold_s;
+                renewed = true;
+            }
+        }
+        if !renewed {
+            return Err(Refusal::new(
+                "no_hand_motion",
+                format!("{} has no motion by hand to renew", h.client),
+            ));
+        }
+        Ok(())
+    }
+
+    fn emergency_stop(&mut self, now_s: f64, out: &mut Vec<Output>) {
+        out.push(Output::Robot(Command::EmergencyStop));
+        self.estop_pending = true;
+        self.sent_velocity = Some(0.0);
+        self.manual.velocity_m_s = 0.0;
+        self.raise(
+            now_s,
+            AlarmKind::EmergencyStop,
+            Severity::Critical,
+            "emergency stop by an operator".into(),
+            out,
+        );
+    }
+
+    fn drive(&mut self, now_s: f64, velocity_m_s: f64, hold: Option<super::Hold>) -> Result<(), Refusal> {
+        self.by_hand("driving by hand")?;
+        let max = MAX_SPEED_M_S;
+        if !(velocity_m_s.is_finite() && velocity_m_s.abs() <= max + 1e-9) {
+            return Err(Refusal::new(
+                "out_of_range",
+                format!("velocity {velocity_m_s} m/s is outside ±{max:.4} m/s"),
+            ));
+        }
+        if velocity_m_s != 0.0 {
+            self.may_move()?;
+        }
+        let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
+        if velocity_m_s < 0.0 && x <= ENTRANCE_M {
+            return Err(Refusal::new(
+                "at_entrance",
+                format!("the robot is at the entrance ({x:.2} m): it cannot reverse further"),
+            ));
+        }
+        self.manual.velocity_m_s = velocity_m_s;
+        self.hand_drive = match hold {
+            Some(h) if velocity_m_s != 0.0 => {
+                Some(HandLease { until_s: now_s + h.hold_s, client: h.client, hold_s: h.hold_s })
+            }
+            _ => None,
+        };
+        Ok(())
+    }
+
+    fn shutdown(&mut self, out: &mut Vec<Output>) {
+        self.stopping = true;
+        self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
+        if let Some(m) = &mut self.mission
+            && matches!(m.state, State::Running | State::Paused)
+        {
+            m.state = State::Paused;
+            m.reason = Some("the station was stopped".into());
+            self.checkpoint(out);
+        }
     }
 
     /// A robot command ended. A failed one leaves the robot's state unknown: it is sent again
@@ -262,40 +321,14 @@ impl Core {
         result: CommandResult,
         out: &mut Vec<Output>,
     ) {
-        if let CommandResult::Rejected { reason } = result {
-            match reason {
-                Reject::FailsafeActive { failsafes } => self.robot_failsafes_seen(now_s, failsafes, out),
-                Reject::CausePersists { failsafes } => {
-                    // Still latched: the alarm that stands for it comes back, saying why.
-                    self.clearing.0 = self.clearing.0.difference(failsafes);
-                    self.robot_failsafes = self.robot_failsafes.union(failsafes);
-                    let mut rest = failsafes;
-                    for kind in [AlarmKind::LinkLoss, AlarmKind::EmergencyStop, AlarmKind::Leak] {
-                        let bits = self.failsafes_of(kind);
-                        if failsafes.contains(bits) {
-                            rest = rest.difference(bits);
-                            self.raise(
-                                now_s,
-                                kind,
-                                Severity::Critical,
-                                format!("{} is still latched on the robot: its cause persists", names(bits)),
-                                out,
-                            );
-                        }
-                    }
-                    if !rest.is_empty() {
-                        self.robot_alarm_bits = self.robot_alarm_bits.union(rest);
-                        self.raise(
-                            now_s,
-                            AlarmKind::RobotFailsafe,
-                            Severity::Critical,
-                            format!("robot failsafe: {} (its cause persists)", names(rest)),
-                            out,
-                        );
-                    }
-                }
-                _ => {}
+        match result {
+            CommandResult::Rejected { reason: Reject::FailsafeActive { failsafes } } => {
+                self.robot_failsafes_seen(now_s, failsafes, out)
             }
+            CommandResult::Rejected { reason: Reject::CausePersists { failsafes } } => {
+                self.cause_persists(now_s, failsafes, out)
+            }
+            _ => {}
         }
         if cmd == Command::EmergencyStop && result == CommandResult::Done {
             self.estop_pending = false;
@@ -303,35 +336,65 @@ impl Core {
         if result == CommandResult::Done {
             return;
         }
-        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
         if let CommandResult::Superseded { by_stop, .. } = result {
-            // A newer command of the same slot replaced it: what the core sent since is what
-            // it wants, nothing to do. A stop overtook it: the robot may have run it before the
-            // stop, never after. A drive is the stop's business; the arm or the jet it started
-            // by hand is dropped (the core never starts motion again on its own after a stop:
-            // a new operator command must ask) and its off state sent, since the robot may or
-            // may not have run it.
-            if !by_stop {
-                return;
+            if by_stop {
+                self.overtaken_by_stop(cmd);
             }
-            match cmd {
-                Command::SetArm { .. } => {
-                    if !running {
-                        self.manual.arm_rpm = 0.0;
-                    }
-                    self.sent_arm = None;
-                }
-                Command::SetJet { .. } => {
-                    if !running {
-                        self.manual.jet_pa = 0.0;
-                    }
-                    self.sent_jet = None;
-                }
-                _ => {}
-            }
+            // (Else a newer command of the same slot replaced it: what the core sent since is
+            // what it wants, nothing to do.)
             return;
         }
-        let refused = matches!(result, CommandResult::Rejected { .. });
+        self.failed(cmd, matches!(result, CommandResult::Rejected { .. }));
+    }
+
+    /// A robot failsafe still latched after a clear: the alarm that stands for it comes back,
+    /// saying why.
+    fn cause_persists(&mut self, now_s: f64, failsafes: Failsafes, out: &mut Vec<Output>) {
+        self.clearing.0 = self.clearing.0.difference(failsafes);
+        self.robot_failsafes = self.robot_failsafes.union(failsafes);
+        let mut rest = failsafes;
+        for kind in [AlarmKind::LinkLoss, AlarmKind::EmergencyStop, AlarmKind::Leak] {
+            let bits = self.failsafes_of(kind);
+            if failsafes.contains(bits) {
+                rest = rest.difference(bits);
+                let why = format!("{} is still latched on the robot: its cause persists", names(bits));
+                self.raise(now_s, kind, Severity::Critical, why, out);
+            }
+        }
+        if !rest.is_empty() {
+            self.robot_alarm_bits = self.robot_alarm_bits.union(rest);
+            let why = format!("robot failsafe: {} (its cause persists)", names(rest));
+            self.raise(now_s, AlarmKind::RobotFailsafe, Severity::Critical, why, out);
+        }
+    }
+
+    /// A stop overtook `cmd`: the robot may have run it before the stop, never after. A drive
+    /// is the stop's business; the arm or the jet it started by hand is dropped (the core never
+    /// starts motion again on its own after a stop: a new operator command must ask) and its
+    /// off state sent, since the robot may or may not have run it.
+    fn overtaken_by_stop(&mut self, cmd: Command) {
+        let running = self.running();
+        match cmd {
+            Command::SetArm { .. } => {
+                if !running {
+                    self.manual.arm_rpm = 0.0;
+                }
+                self.sent_arm = None;
+            }
+            Command::SetJet { .. } => {
+                if !running {
+                    self.manual.jet_pa = 0.0;
+                }
+                self.sent_jet = None;
+            }
+            _ => {}
+        }
+    }
+
+    /// `cmd` failed (`refused` by the robot, or no final answer): the robot's state is unknown,
+    /// so what the core wants is sent again; an operator's setting the robot refused is dropped.
+    fn failed(&mut self, cmd: Command, refused: bool) {
+        let running = self.running();
         match cmd {
             Command::Drive { velocity_m_s } => {
                 // A hand drive that failed in any way ends: its operator was told so, and the

@@ -44,29 +44,7 @@ async fn main() -> anyhow::Result<()> {
         println!();
         return Ok(());
     }
-    // The stop signals are taken before anything starts: a SIGTERM while the station starts
-    // (a service stopped at once, a test that stops it as soon as MQTT tells its birth) would
-    // otherwise kill it with records open and the broker told "connection_lost". The first
-    // one stops the station cleanly (once it has started: a half-started station is not
-    // stopped halfway); a second one, for an operator who will not wait, exits at once.
-    use tokio::signal::unix::{SignalKind, signal};
-    let mut term = signal(SignalKind::terminate())?;
-    let mut int = signal(SignalKind::interrupt())?;
-    let (asked, stop_asked) = tokio::sync::oneshot::channel::<()>();
-    tokio::spawn(async move {
-        tokio::select! {
-            _ = int.recv() => {}
-            _ = term.recv() => {}
-        }
-        tracing::info!("shutting down");
-        let _ = asked.send(());
-        tokio::select! {
-            _ = int.recv() => {}
-            _ = term.recv() => {}
-        }
-        tracing::warn!("a second stop signal: exiting now, the records as they are");
-        std::process::exit(130);
-    });
+    let stop_asked = stop_signals()?;
     let shutdown = CancellationToken::new();
     let station = Station::start(config, shutdown.clone()).await?;
     // The one line scripts and tests read: where to point a browser (nobody reading it is
@@ -86,6 +64,33 @@ async fn main() -> anyhow::Result<()> {
         std::process::exit(70);
     }
     Ok(())
+}
+
+/// The stop signals, taken before anything starts: a SIGTERM while the station starts (a
+/// service stopped at once, a test that stops it as soon as MQTT tells its birth) would
+/// otherwise kill it with records open and the broker told "connection_lost". The first one
+/// stops the station cleanly (once it has started: a half-started station is not stopped
+/// halfway); a second one, for an operator who will not wait, exits at once.
+fn stop_signals() -> std::io::Result<tokio::sync::oneshot::Receiver<()>> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut term = signal(SignalKind::terminate())?;
+    let mut int = signal(SignalKind::interrupt())?;
+    let (asked, stop_asked) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(async move {
+        tokio::select! {
+            _ = int.recv() => {}
+            _ = term.recv() => {}
+        }
+        tracing::info!("shutting down");
+        let _ = asked.send(());
+        tokio::select! {
+            _ = int.recv() => {}
+            _ = term.recv() => {}
+        }
+        tracing::warn!("a second stop signal: exiting now, the records as they are");
+        std::process::exit(130);
+    });
+    Ok(stop_asked)
 }
 
 /// `station config check FILE`: the file read as `--config FILE` would read it (with the

@@ -34,28 +34,14 @@ pub(crate) async fn open_records(
     tracker: &TaskTracker,
     shutdown: &CancellationToken,
 ) -> anyhow::Result<(control_task::Recording, Option<ids::PipelineId>)> {
-    let spool_path = config.data_dir.join("spool.db");
-    let (store, writer) = match &config.database_url {
-        None => {
-            let db = config.data_dir.join("station.db");
-            store::Store::open_sqlite(&db, &config.station_id)
-                .await
-                .with_context(|| format!("opening the database {}", db.display()))?
-        }
-        Some(url) => {
-            store::Store::connect_spooled(url, &config.station_id, Some(&spool_path))
-                .await
-                // (The URL may hold a password: not in the message.)
-                .context("opening the database of --database-url")?
-        }
-    };
+    let (store, writer) = open_store(config).await?;
     let timeline = ids::Timeline::starting_now(clock);
     let epoch_ms = timeline.epoch_ms;
     let offline = config.database_url.is_some() && !store.reached();
-    // Without the database, the next run's id from the data directory (the runs of this
-    // station are numbered by it alone while it holds the lease).
     // (What the data directory and the spool know of this station's runs.)
     let known = store::last_run::last(&config.data_dir).max(store.spool_last_run());
+    // Without the database, the next run's id from the data directory (the runs of this
+    // station are numbered by it alone while it holds the lease).
     let offline_next = offline.then(|| known.map_or(ids::RunId(1), |r| ids::RunId(r.0 + 1)));
     if offline && known.is_none() {
         anyhow::bail!(
@@ -70,35 +56,17 @@ pub(crate) async fn open_records(
     let holder = match config.database_url {
         None => None,
         Some(_) => {
-            let holder = lease_holder(&config.data_dir);
-            if let Some(below) = offline_next {
-                store::last_run::note_alone(&config.data_dir, below);
-                store.hold_writes(Some(format!(
-                    "the database of --database-url has been unreachable since the start: records wait in \
-                     the spool {} and are written when it answers",
-                    spool_path.display()
-                )));
-                // Recovery's marking, in order after what an earlier start spooled.
-                store.record(store::Record::RunsInterrupted { below, at_ms: epoch_ms });
-                store.start_writing(Duration::ZERO).await;
-            } else {
-                store.take_lease(&holder, now_ms(), LEASE_TTL_MS).await?;
-                taken.store(true, std::sync::atomic::Ordering::SeqCst);
-                tracing::info!("lease on station id {} taken ({holder})", store.station_id());
-                if let Some(why) = alone_runs_known(&store, &config.data_dir).await? {
-                    tracing::error!("{why}");
-                    store.hold_writes(Some(why));
-                    store.start_writing(Duration::ZERO).await;
-                } else if !store.start_writing(Duration::from_secs(60)).await {
-                    // (The spool of an earlier outage is written before anything is read.)
-                    tracing::warn!(
-                        "the spool is not yet written to the database; starting with it still waiting"
-                    );
-                }
+            let lease = Lease {
+                holder: lease_holder(&config.data_dir),
+                taken: taken.clone(),
+                data_dir: config.data_dir.clone(),
+            };
+            let holder = lease.holder.clone();
+            match offline_next {
+                Some(below) => start_on_the_spool(&store, &config.data_dir, below, epoch_ms).await,
+                None => take_the_lease(&store, &lease).await?,
             }
             let pending = offline.then(|| Pending { planned: planned.clone(), epoch_ms });
-            let lease =
-                Lease { holder: holder.clone(), taken: taken.clone(), data_dir: config.data_dir.clone() };
             keep_lease(&store, lease, pending, tracker, shutdown);
             Some(holder)
         }
@@ -138,18 +106,65 @@ pub(crate) async fn open_records(
             (next, resumed, Some(seed_pipeline(&store, planned, epoch_ms).await?))
         }
     };
-    let recording = control_task::Recording {
-        store,
-        recorder: recorder::Recorder::start(recorder::RecorderConfig {
-            rotate_bytes: config.recording_rotate_bytes,
-            ..Default::default()
-        }),
-        dir,
-        timeline,
-        next_run,
-        resumed,
-    };
-    Ok((recording, pipeline))
+    let recorder = recorder::Recorder::start(recorder::RecorderConfig {
+        rotate_bytes: config.recording_rotate_bytes,
+        ..Default::default()
+    });
+    Ok((control_task::Recording { store, recorder, dir, timeline, next_run, resumed }, pipeline))
+}
+
+/// The station's own SQLite file, or the shared database of `--database-url` with its spool.
+async fn open_store(config: &Config) -> anyhow::Result<(store::Store, tokio::task::JoinHandle<()>)> {
+    Ok(match &config.database_url {
+        None => {
+            let db = config.data_dir.join("station.db");
+            store::Store::open_sqlite(&db, &config.station_id)
+                .await
+                .with_context(|| format!("opening the database {}", db.display()))?
+        }
+        Some(url) => {
+            store::Store::connect_spooled(url, &config.station_id, Some(&config.data_dir.join("spool.db")))
+                .await
+                // (The URL may hold a password: not in the message.)
+                .context("opening the database of --database-url")?
+        }
+    })
+}
+
+/// The shared database unreachable at the start: the writes held (they go to the spool, the
+/// alarm says so at once), the runs numbered from `below` noted as numbered alone, and
+/// recovery's marking spooled in order after what an earlier start spooled.
+async fn start_on_the_spool(
+    store: &store::Store,
+    data_dir: &std::path::Path,
+    below: ids::RunId,
+    epoch_ms: i64,
+) {
+    store::last_run::note_alone(data_dir, below);
+    store.hold_writes(Some(format!(
+        "the database of --database-url has been unreachable since the start: records wait in the spool {} and \
+         are written when it answers",
+        data_dir.join("spool.db").display()
+    )));
+    store.record(store::Record::RunsInterrupted { below, at_ms: epoch_ms });
+    store.start_writing(Duration::ZERO).await;
+}
+
+/// The shared database answers at the start: the lease taken (refused, naming the holder,
+/// while another live station has the id), then the spool of an earlier outage written
+/// before anything is read, unless the database holds runs this station numbered alone.
+async fn take_the_lease(store: &store::Store, lease: &Lease) -> anyhow::Result<()> {
+    store.take_lease(&lease.holder, now_ms(), LEASE_TTL_MS).await?;
+    lease.taken.store(true, std::sync::atomic::Ordering::SeqCst);
+    tracing::info!("lease on station id {} taken ({})", store.station_id(), lease.holder);
+    if let Some(why) = alone_runs_known(store, &lease.data_dir).await? {
+        tracing::error!("{why}");
+        store.hold_writes(Some(why));
+        store.start_writing(Duration::ZERO).await;
+    } else if !store.start_writing(Duration::from_secs(60)).await {
+        tracing::warn!("the spool is not yet written to the database; starting with it still waiting");
+    }
+    Ok(())
 }
 
 /// Mark the runs a dead station left as interrupted and repair their recordings; the run to

@@ -153,9 +153,10 @@ pub struct ErrorBody {
     pub failsafes: Option<Vec<String>>,
 }
 
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let status = match &self {
+impl ApiError {
+    /// The HTTP status of each error.
+    fn status(&self) -> StatusCode {
+        match self {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::Forbidden { .. } => StatusCode::FORBIDDEN,
             ApiError::NoLease
@@ -180,9 +181,14 @@ impl IntoResponse for ApiError {
                 tracing::error!("internal error: {e}");
                 StatusCode::INTERNAL_SERVER_ERROR
             }
-        };
+        }
+    }
+
+    /// The error's JSON body: `error` (the sentence), and what names its cause (`field`,
+    /// limits, `code` and `reason`).
+    fn body(&self) -> serde_json::Value {
         let mut body = json!({ "error": self.to_string() });
-        match &self {
+        match self {
             ApiError::OutOfRange { field, value, min, max } => {
                 body["field"] = json!(field);
                 body["value"] = json!(value);
@@ -235,6 +241,14 @@ impl IntoResponse for ApiError {
             }
             _ => {}
         }
+        body
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let status = self.status();
+        let body = self.body();
         let mut r = (status, Json(body)).into_response();
         if let ApiError::TooMany { retry_after_s } = &self {
             r.headers_mut().insert(axum::http::header::RETRY_AFTER, (*retry_after_s).into());
@@ -426,77 +440,4 @@ impl<S: Send + Sync, T: serde::de::DeserializeOwned + Send> axum::extract::FromR
 }
 
 #[cfg(test)]
-mod tests {
-    use super::field_of;
-
-    #[test]
-    fn serde_messages_name_their_field() {
-        let cases = [
-            (
-                "Failed to deserialize the JSON body into the target type: steps[0].speed_m_min: invalid type: string \"x\", expected f64 at line 1 column 9",
-                "steps[0].speed_m_min",
-            ),
-            (
-                "Failed to deserialize the JSON body into the target type: missing field `velocity_m_min` at line 1 column 2",
-                "velocity_m_min",
-            ),
-            (
-                "Failed to deserialize the JSON body into the target type: steps[1]: missing field `to_m` at line 1 column 2",
-                "steps[1].to_m",
-            ),
-            ("Failed to deserialize the JSON body into the target type: expected value at line 1", "body"),
-            (
-                "Failed to deserialize the JSON body into the target type: x: unknown field `x`, expected `reason` at line 1 column 4",
-                "x",
-            ),
-            (
-                "Failed to deserialize the JSON body into the target type: steps[0].x: unknown field `x`, expected `to_m` at line 1 column 4",
-                "steps[0].x",
-            ),
-        ];
-        for (text, field) in cases {
-            assert_eq!(field_of(text).0, field, "{text}");
-        }
-    }
-
-    /// Issue 25: serde's wording (Rust's types, the field said twice, backticks) stays out of
-    /// the 422s: one sentence naming the field, what is allowed and what came.
-    #[test]
-    fn serde_messages_are_said_in_plain_words() {
-        let prefix = "Failed to deserialize the JSON body into the target type: ";
-        let cases = [
-            (
-                "steps[0].speed_m_min: invalid type: string \"x\", expected f64 at line 1 column 9",
-                "steps[0].speed_m_min: expected a number, not the text \"x\"",
-            ),
-            (
-                "missing field `velocity_m_min` at line 1 column 2",
-                "velocity_m_min: expected a value (it is required)",
-            ),
-            (
-                "sections[1].deposit: unknown field `deposit`, expected one of `length_m`, `diameter_mm` at line 1 column 9",
-                "sections[1].deposit: expected no such field (the fields here: length_m, diameter_mm)",
-            ),
-            (
-                "steps[0]: unknown variant `fly`, expected one of `advance`, `clean` at line 1 column 20",
-                "steps[0]: expected one of advance, clean (not fly)",
-            ),
-            (
-                "hold_s: invalid type: boolean `true`, expected f64 at line 1 column 3",
-                "hold_s: expected a number, not true",
-            ),
-            (
-                "count: invalid value: integer `-1`, expected u32 at line 1 column 3",
-                "count: expected a whole number ≥ 0, not -1",
-            ),
-        ];
-        for (text, said) in cases {
-            let (field, expected) = field_of(&format!("{prefix}{text}"));
-            let e = super::ApiError::BadValue { field, expected };
-            assert_eq!(e.to_string(), said, "{text}");
-            for rust in ["f64", "u32", "`", "at line"] {
-                assert!(!e.to_string().contains(rust), "{rust} in {e}");
-            }
-        }
-    }
-}
+mod tests;

@@ -289,102 +289,109 @@ pub async fn serve(
                 }
             },
         };
-        let key = peer_key(peer.ip());
-        let slot = {
-            let mut o = open.lock().expect("connection counts");
-            let mine = o.by_peer.get(&key).copied().unwrap_or(0);
-            let full = if mine >= PER_PEER {
-                Some(&stats.refused_peer)
-            } else if o.total + o.ws_total >= cap {
-                Some(&stats.refused_total)
-            } else {
-                None
-            };
-            // Full: the oldest connection not serving an operator makes room (of this address
-            // when it is the address that is full), so sockets that only hold places cannot
-            // keep a newcomer out; the counts run one over until it has closed.
-            let room = match full {
-                None => true,
-                Some(_) if mine >= PER_PEER => o.evict(Some(key)),
-                Some(_) => o.evict(None),
-            };
-            if full.is_some() && room {
-                stats.evicted.fetch_add(1, Ordering::Relaxed);
-            }
-            match full {
-                _ if room => {
-                    o.total += 1;
-                    *o.by_peer.entry(key).or_insert(0) += 1;
-                    let slot = Slot::new(&open, key, false);
-                    o.order.push_back(Candidate {
-                        peer: key,
-                        evict: slot.evict.clone(),
-                        protected: slot.protected.clone(),
-                        gone: slot.gone.clone(),
-                    });
-                    if o.order.len() > 2 * cap {
-                        o.order.retain(|c| !c.gone.load(Ordering::Relaxed));
-                    }
-                    Some(ConnSlot(Arc::new(slot)))
-                }
-                Some(_) if o.overflow < OVERFLOW => {
-                    o.overflow += 1;
-                    stats.overflow.fetch_add(1, Ordering::Relaxed);
-                    Some(ConnSlot(Arc::new(Slot::new(&open, key, true))))
-                }
-                Some(counter) => {
-                    counter.fetch_add(1, Ordering::Relaxed);
-                    None
-                }
-                None => unreachable!("room is true when nothing is full"),
-            }
-        };
-        let Some(slot) = slot else {
+        let Some(slot) = admit(&open, peer_key(peer.ip()), &stats, cap) else {
             drop(stream);
             continue;
         };
         stats.accepted.fetch_add(1, Ordering::Relaxed);
         on_accept(&mut stream);
-        let held = slot.clone();
-        let probation = slot.0.overflow;
-        let svc = tower::ServiceExt::map_request(app.clone(), move |mut req: axum::http::Request<_>| {
-            req.extensions_mut().insert(ConnectInfo::<SocketAddr>(peer));
-            // A WebSocket trades it for its own when the connection is upgraded.
-            req.extensions_mut().insert(held.clone());
-            if probation {
-                req.extensions_mut().insert(Overflow);
+        tracker.spawn(connection(stream, peer, slot, app.clone(), shutdown.clone()));
+    }
+}
+
+/// A place for a connection from `key`, or none (counted). Full: the oldest connection not
+/// serving an operator makes room (of this address when it is the address that is full), so
+/// sockets that only hold places cannot keep a newcomer out; the counts run one over until it
+/// has closed. When nothing can make room, a place on probation in the overflow.
+fn admit(open: &Arc<Mutex<Open>>, key: IpAddr, stats: &ConnStats, cap: usize) -> Option<ConnSlot> {
+    let mut o = open.lock().expect("connection counts");
+    let mine = o.by_peer.get(&key).copied().unwrap_or(0);
+    let full = if mine >= PER_PEER {
+        Some(&stats.refused_peer)
+    } else if o.total + o.ws_total >= cap {
+        Some(&stats.refused_total)
+    } else {
+        None
+    };
+    let room = match full {
+        None => true,
+        Some(_) if mine >= PER_PEER => o.evict(Some(key)),
+        Some(_) => o.evict(None),
+    };
+    if full.is_some() && room {
+        stats.evicted.fetch_add(1, Ordering::Relaxed);
+    }
+    match full {
+        _ if room => {
+            o.total += 1;
+            *o.by_peer.entry(key).or_insert(0) += 1;
+            let slot = Slot::new(open, key, false);
+            o.order.push_back(Candidate {
+                peer: key,
+                evict: slot.evict.clone(),
+                protected: slot.protected.clone(),
+                gone: slot.gone.clone(),
+            });
+            if o.order.len() > 2 * cap {
+                o.order.retain(|c| !c.gone.load(Ordering::Relaxed));
             }
-            req
-        });
-        let svc = hyper_util::service::TowerToHyperService::new(svc);
-        let stop = shutdown.clone();
-        let evicted = slot.0.evict.clone();
-        tracker.spawn(async move {
-            let _slot = slot;
-            let conn = hyper::server::conn::http1::Builder::new()
-                .timer(hyper_util::rt::TokioTimer::new())
-                .header_read_timeout(if probation { OVERFLOW_HEADER_TIMEOUT } else { HEADER_READ_TIMEOUT })
-                .keep_alive(!probation)
-                .serve_connection(
-                    hyper_util::rt::TokioIo::new(StallTimeout { inner: stream, stalled: None }),
-                    svc,
-                )
-                .with_upgrades();
-            tokio::pin!(conn);
-            tokio::select! {
-                r = conn.as_mut() => {
-                    if let Err(e) = r {
-                        tracing::debug!("HTTP connection from {peer}: {e}");
-                    }
-                }
-                _ = stop.cancelled() => {
-                    conn.as_mut().graceful_shutdown();
-                    let _ = tokio::time::timeout(Duration::from_secs(5), conn).await;
-                }
-                // Closed to make room for a newcomer.
-                _ = evicted.cancelled() => {}
+            Some(ConnSlot(Arc::new(slot)))
+        }
+        Some(_) if o.overflow < OVERFLOW => {
+            o.overflow += 1;
+            stats.overflow.fetch_add(1, Ordering::Relaxed);
+            Some(ConnSlot(Arc::new(Slot::new(open, key, true))))
+        }
+        Some(counter) => {
+            counter.fetch_add(1, Ordering::Relaxed);
+            None
+        }
+        None => unreachable!("room is true when nothing is full"),
+    }
+}
+
+/// One connection, served until it ends, the station stops (gracefully, 5 s at most) or it is
+/// closed to make room for a newcomer.
+async fn connection(
+    stream: tokio::net::TcpStream,
+    peer: SocketAddr,
+    slot: ConnSlot,
+    app: Router,
+    stop: CancellationToken,
+) {
+    let held = slot.clone();
+    let probation = slot.0.overflow;
+    let svc = tower::ServiceExt::map_request(app, move |mut req: axum::http::Request<_>| {
+        req.extensions_mut().insert(ConnectInfo::<SocketAddr>(peer));
+        // A WebSocket trades it for its own when the connection is upgraded.
+        req.extensions_mut().insert(held.clone());
+        if probation {
+            req.extensions_mut().insert(Overflow);
+        }
+        req
+    });
+    let svc = hyper_util::service::TowerToHyperService::new(svc);
+    let evicted = slot.0.evict.clone();
+    let _slot = slot;
+    let conn = hyper::server::conn::http1::Builder::new()
+        .timer(hyper_util::rt::TokioTimer::new())
+        .header_read_timeout(if probation { OVERFLOW_HEADER_TIMEOUT } else { HEADER_READ_TIMEOUT })
+        .keep_alive(!probation)
+        .serve_connection(hyper_util::rt::TokioIo::new(StallTimeout { inner: stream, stalled: None }), svc)
+        .with_upgrades();
+    tokio::pin!(conn);
+    tokio::select! {
+        r = conn.as_mut() => {
+            if let Err(e) = r {
+                tracing::debug!("HTTP connection from {peer}: {e}");
             }
-        });
+        }
+        _ = stop.cancelled() => {
+            conn.as_mut().graceful_shutdown();
+            let _ = tokio::time::timeout(Duration::from_secs(5), conn).await;
+        }
+        // Closed to make room for a newcomer.
+        _ = evicted.cancelled() => {}
     }
 }
 

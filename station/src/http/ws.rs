@@ -141,13 +141,15 @@ async fn stream(
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    // The sample already there is the first one sent, with nothing skipped before it.
-    let mut last_count = telemetry.borrow_and_update().map_or(0, |s| s.count.saturating_sub(1));
-    let mut last_tick = tokio::time::Instant::now();
-    let mut last_link: Option<tokio::time::Instant> = None;
-    // `None` first, so the lease is told at once, whoever holds it.
-    let mut lease: Option<Option<super::auth::LeaseHolder>> = None;
-    let mut alarms_seen = alarms.borrow_and_update().total;
+    let mut feed = Feed {
+        period,
+        // The sample already there is the first one sent, with nothing skipped before it.
+        last_count: telemetry.borrow_and_update().map_or(0, |s| s.count.saturating_sub(1)),
+        last_tick: tokio::time::Instant::now(),
+        last_link: None,
+        lease: None,
+        alarms_seen: alarms.borrow_and_update().total,
+    };
     snapshot.mark_changed();
     loop {
         let mut out = Vec::new();
@@ -156,50 +158,11 @@ async fn stream(
                 let _ = socket.send(Message::Close(None)).await;
                 return;
             }
-            _ = tick.tick() => {
-                let now = tokio::time::Instant::now();
-                let late = now.duration_since(last_tick);
-                last_tick = now;
-                if late > period * 3 {
-                    let missed = (late.as_secs_f64() / period.as_secs_f64()) as u64 - 1;
-                    out.push(json!({ "type": "missed", "ticks": missed }));
-                }
-                let l = st.lease.get();
-                if lease.as_ref() != Some(&l) {
-                    out.push(json!({ "type": "lease", "lease": l }));
-                    lease = Some(l);
-                }
-                let sample = *telemetry.borrow_and_update();
-                if let Some(s) = sample.filter(|s| s.count > last_count) {
-                    let skipped = s.count - last_count - 1;
-                    last_count = s.count;
-                    out.push(json!({ "type": "telemetry", "skipped": skipped, "telemetry": TelemetryJson::from(&s.telemetry) }));
-                }
-                // The core's state at most once a tick, however often it changes.
-                if snapshot.has_changed().unwrap_or(false) {
-                    let s = snapshot.borrow_and_update().clone();
-                    let c = ControlJson::from(&s);
-                    out.push(json!({ "type": "control", "link_up": c.link_up, "mission": c.mission,
-                        "alarms": c.alarms, "blocking": c.blocking, "advice": c.advice, "traction": c.traction,
-                        "winch_mode": c.winch_mode, "power": c.power,
-                        "hand_motion": c.hand_motion, "hand_ended": c.hand_ended, "winch": WinchJson::from_snapshot(&s) }));
-                }
-                // The link's state and the sample's age twice a second (or every tick, if slower),
-                // so a client sees a stale link or stale telemetry without asking.
-                // (A tick's jitter must not halve the rate at 2 Hz.)
-                if last_link.is_none_or(|t| now.duration_since(t) + Duration::from_millis(25) >= LINK_EVERY) {
-                    last_link = Some(now);
-                    let clock_now = st.clock.now();
-                    let link = st.link.status.borrow().clone();
-                    out.push(json!({ "type": "link", "station_time_s": clock_now.as_secs_f64(),
-                        "telemetry_age_ms": sample.map(|s| clock_now.saturating_sub(s.received).as_secs_f64() * 1e3),
-                        "link": link }));
-                }
-            }
+            _ = tick.tick() => feed.tick(st, &mut telemetry, &mut snapshot, &mut out),
             Ok(()) = alarms.changed() => {
                 let log = alarms.borrow_and_update();
-                let new: Vec<_> = log.since(alarms_seen).iter().map(crate::views::AlarmJson::from).collect();
-                alarms_seen = log.total;
+                let new: Vec<_> = log.since(feed.alarms_seen).iter().map(crate::views::AlarmJson::from).collect();
+                feed.alarms_seen = log.total;
                 drop(log);
                 if !new.is_empty() {
                     out.push(json!({ "type": "alarms", "alarms": new }));
@@ -207,44 +170,116 @@ async fn stream(
             }
             incoming = socket.recv() => match incoming {
                 None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return,
-                Some(Ok(Message::Text(t))) => match serde_json::from_str::<ClientMessage>(&t) {
-                    Ok(ClientMessage::Hold { hold_s }) => {
-                        let hold = who
-                            .require(Role::Operator)
-                            .and_then(|()| super::control::hold_of(who, hold_s));
-                        match hold {
-                            Ok(h) => {
-                                *held = true;
-                                st.control.operator(crate::control::Operator::Renew(h)).await;
-                            }
-                            Err(e) => out.push(json!({ "type": "error", "error": e.to_string() })),
-                        }
-                    }
-                    Ok(ClientMessage::Estop) => {
-                        let r = match who.require(Role::Operator) {
-                            Ok(()) => super::handlers::through_core(st, crate::control::Operator::EmergencyStop).await,
-                            Err(e) => Err(e),
-                        };
-                        let outcome = match &r {
-                            Ok(_) => "accepted".to_owned(),
-                            Err(e) => format!("refused: {e}"),
-                        };
-                        super::handlers::audit(st, &who.name, "emergency_stop", "{\"via\":\"websocket\"}".into(), &outcome);
-                        out.push(match r {
-                            Ok(o) => json!({ "type": "estop", "result": o.result }),
-                            Err(e) => json!({ "type": "estop", "error": e.to_string() }),
-                        });
-                    }
-                    Err(e) => out.push(json!({ "type": "error", "error": format!("unknown message: {e}") })),
-                },
+                Some(Ok(Message::Text(t))) => out.push(answer(st, who, held, &t).await),
                 Some(Ok(_)) => continue,
             },
         };
-        for msg in out {
+        for msg in out.into_iter().filter(|m| !m.is_null()) {
             if send(&mut socket, st, msg).await.is_err() {
                 return;
             }
         }
+    }
+}
+
+/// What one client has been sent.
+struct Feed {
+    period: Duration,
+    last_count: u64,
+    last_tick: tokio::time::Instant,
+    last_link: Option<tokio::time::Instant>,
+    /// `None` first, so the lease is told at once, whoever holds it.
+    lease: Option<Option<super::auth::LeaseHolder>>,
+    alarms_seen: u64,
+}
+
+impl Feed {
+    /// A tick: ticks missed, the lease if it changed, a new telemetry sample, the core's state
+    /// (at most once a tick, however often it changes), and the link's state and the sample's
+    /// age twice a second.
+    fn tick(
+        &mut self,
+        st: &AppState,
+        telemetry: &mut tokio::sync::watch::Receiver<Option<crate::link::TelemetrySample>>,
+        snapshot: &mut tokio::sync::watch::Receiver<crate::control::Snapshot>,
+        out: &mut Vec<serde_json::Value>,
+    ) {
+        let now = tokio::time::Instant::now();
+        let late = now.duration_since(self.last_tick);
+        self.last_tick = now;
+        if late > self.period * 3 {
+            let missed = (late.as_secs_f64() / self.period.as_secs_f64()) as u64 - 1;
+            out.push(json!({ "type": "missed", "ticks": missed }));
+        }
+        let l = st.lease.get();
+        if self.lease.as_ref() != Some(&l) {
+            out.push(json!({ "type": "lease", "lease": l }));
+            self.lease = Some(l);
+        }
+        let sample = *telemetry.borrow_and_update();
+        if let Some(s) = sample.filter(|s| s.count > self.last_count) {
+            let skipped = s.count - self.last_count - 1;
+            self.last_count = s.count;
+            out.push(json!({ "type": "telemetry", "skipped": skipped, "telemetry": TelemetryJson::from(&s.telemetry) }));
+        }
+        if snapshot.has_changed().unwrap_or(false) {
+            let s = snapshot.borrow_and_update().clone();
+            let c = ControlJson::from(&s);
+            out.push(json!({ "type": "control", "link_up": c.link_up, "mission": c.mission,
+                "alarms": c.alarms, "blocking": c.blocking, "advice": c.advice, "traction": c.traction,
+                "winch_mode": c.winch_mode, "power": c.power,
+                "hand_motion": c.hand_motion, "hand_ended": c.hand_ended, "winch": WinchJson::from_snapshot(&s) }));
+        }
+        // So a client sees a stale link or stale telemetry without asking. (A tick's jitter
+        // must not halve the rate at 2 Hz.)
+        if self.last_link.is_none_or(|t| now.duration_since(t) + Duration::from_millis(25) >= LINK_EVERY) {
+            self.last_link = Some(now);
+            let clock_now = st.clock.now();
+            let link = st.link.status.borrow().clone();
+            out.push(json!({ "type": "link", "station_time_s": clock_now.as_secs_f64(),
+                "telemetry_age_ms": sample.map(|s| clock_now.saturating_sub(s.received).as_secs_f64() * 1e3),
+                "link": link }));
+        }
+    }
+}
+
+/// The answer to a client's message (`null`: none): a hold renews this client's motion by
+/// hand; an e-stop goes through the control core, audited.
+async fn answer(st: &AppState, who: &super::auth::Caller, held: &mut bool, text: &str) -> serde_json::Value {
+    match serde_json::from_str::<ClientMessage>(text) {
+        Ok(ClientMessage::Hold { hold_s }) => {
+            let hold = who.require(Role::Operator).and_then(|()| super::control::hold_of(who, hold_s));
+            match hold {
+                Ok(h) => {
+                    *held = true;
+                    st.control.operator(crate::control::Operator::Renew(h)).await;
+                    serde_json::Value::Null
+                }
+                Err(e) => json!({ "type": "error", "error": e.to_string() }),
+            }
+        }
+        Ok(ClientMessage::Estop) => {
+            let r = match who.require(Role::Operator) {
+                Ok(()) => super::handlers::through_core(st, crate::control::Operator::EmergencyStop).await,
+                Err(e) => Err(e),
+            };
+            let outcome = match &r {
+                Ok(_) => "accepted".to_owned(),
+                Err(e) => format!("refused: {e}"),
+            };
+            super::handlers::audit(
+                st,
+                &who.name,
+                "emergency_stop",
+                "{\"via\":\"websocket\"}".into(),
+                &outcome,
+            );
+            match r {
+                Ok(o) => json!({ "type": "estop", "result": o.result }),
+                Err(e) => json!({ "type": "estop", "error": e.to_string() }),
+            }
+        }
+        Err(e) => json!({ "type": "error", "error": format!("unknown message: {e}") }),
     }
 }
 

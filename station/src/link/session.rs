@@ -4,6 +4,9 @@
 
 use super::*;
 
+/// How often the session's watchdog looks at the commands and the robot's silence.
+const WATCHDOG: Duration = Duration::from_millis(50);
+
 pub(super) struct Link {
     pub(super) connector: Box<dyn Connector>,
     pub(super) cfg: LinkConfig,
@@ -144,36 +147,7 @@ impl Link {
         framed: &mut Stream,
         backoff: &mut Duration,
     ) -> Result<Infallible, SessionEnd> {
-        let clock = self.clock;
-        let hello_at = clock.now();
-        self.send(framed, Downlink::Hello(Hello::ours())).await?;
-        let deadline = clock.sleep(self.cfg.handshake_timeout);
-        tokio::pin!(deadline);
-        let ack = loop {
-            tokio::select! {
-                _ = self.shutdown.cancelled() => return Err(SessionEnd::Shutdown),
-                _ = &mut deadline => return Err(SessionEnd::Lost(format!(
-                    "no handshake reply within {:.1} s", self.cfg.handshake_timeout.as_secs_f64()))),
-                frame = framed.next() => match frame {
-                    None => return Err(SessionEnd::Lost("closed during handshake".into())),
-                    Some(Err(e)) => return Err(SessionEnd::Lost(format!("read failed: {e}"))),
-                    Some(Ok(Ok(Envelope { msg: Uplink::HelloAck(ack), .. }))) => {
-                        // The connection's first round trip, one of the estimator's three
-                        // sources (WIRE.md, "Resends"): the commands sent at once after the
-                        // handshake (the restored preload, …) already wait as long as the link
-                        // needs.
-                        self.table.observe_rtt(clock.now().saturating_sub(hello_at).as_secs_f64());
-                        break ack;
-                    }
-                    // Anything else before the handshake is ignored (counted by the codec).
-                    Some(Ok(_)) => {}
-                },
-            }
-        };
-        self.status
-            .send_modify(|s| s.peer = Some(PeerInfo { protocol_version: ack.version, schema: ack.schema }));
-        check_hello_ack(&ack)?;
-
+        let ack = self.handshake(framed).await?;
         *backoff = self.cfg.backoff_min;
         let mut last_rx = self.clock.now();
         self.status.send_modify(|s| {
@@ -192,7 +166,6 @@ impl Link {
         );
 
         let mut heartbeat = self.clock.interval(self.cfg.heartbeat);
-        const WATCHDOG: Duration = Duration::from_millis(50);
         let mut watchdog = self.clock.interval(WATCHDOG);
         // On a paced clock (`--sim`), time waits for this loop's next watchdog round.
         let keeper = self.clock.keeper();
@@ -222,30 +195,7 @@ impl Link {
                 }
                 _ = watchdog.tick() => {
                     keeper.owe_next(WATCHDOG);
-                    let now_s = self.clock.now().as_secs_f64();
-                    // A round long after the last one: the station itself was away (not
-                    // scheduled: a loaded machine), and frames it has not read yet are not the
-                    // robot's silence (the select may pick this round before a read that is
-                    // ready too). The silence is judged from the next round, 50 ms on.
-                    let away = now_s - last_round_s > self.cfg.timeout.as_secs_f64() / 2.0;
-                    last_round_s = now_s;
-                    if away {
-                        tracing::debug!("the link's watchdog ran late: silence judged next round");
-                        continue;
-                    }
-                    let (resend, failed) = self.table.poll(now_s);
-                    for (reply, result) in failed {
-                        tracing::warn!("command without a final answer: {result}");
-                        let _ = reply.send(result);
-                    }
-                    for frame in resend {
-                        self.send(framed, Downlink::Command(frame)).await?;
-                    }
-                    let silent = self.clock.now().saturating_sub(last_rx);
-                    if silent.as_secs_f64() > self.cfg.timeout.as_secs_f64() {
-                        return Err(SessionEnd::Lost(format!(
-                            "no frames from the robot for {:.2} s", silent.as_secs_f64())));
-                    }
+                    self.watchdog(framed, &mut last_round_s, last_rx).await?;
                 }
                 frame = framed.next() => match frame {
                     None => return Err(SessionEnd::Lost("closed by the robot".into())),
@@ -259,6 +209,76 @@ impl Link {
                 },
             }
         }
+    }
+
+    /// Hello, and the robot's HelloAck within the handshake timeout (anything else before it
+    /// is ignored, counted by the codec); refused if the robot is not compatible.
+    async fn handshake(&mut self, framed: &mut Stream) -> Result<HelloAck, SessionEnd> {
+        let clock = self.clock;
+        let hello_at = clock.now();
+        self.send(framed, Downlink::Hello(Hello::ours())).await?;
+        let deadline = clock.sleep(self.cfg.handshake_timeout);
+        tokio::pin!(deadline);
+        let ack = loop {
+            tokio::select! {
+                _ = self.shutdown.cancelled() => return Err(SessionEnd::Shutdown),
+                _ = &mut deadline => return Err(SessionEnd::Lost(format!(
+                    "no handshake reply within {:.1} s", self.cfg.handshake_timeout.as_secs_f64()))),
+                frame = framed.next() => match frame {
+                    None => return Err(SessionEnd::Lost("closed during handshake".into())),
+                    Some(Err(e)) => return Err(SessionEnd::Lost(format!("read failed: {e}"))),
+                    Some(Ok(Ok(Envelope { msg: Uplink::HelloAck(ack), .. }))) => {
+                        // The connection's first round trip, one of the estimator's three
+                        // sources (WIRE.md, "Resends"): the commands sent at once after the
+                        // handshake (the restored preload, …) already wait as long as the link
+                        // needs.
+                        self.table.observe_rtt(clock.now().saturating_sub(hello_at).as_secs_f64());
+                        break ack;
+                    }
+                    Some(Ok(_)) => {}
+                },
+            }
+        };
+        self.status
+            .send_modify(|s| s.peer = Some(PeerInfo { protocol_version: ack.version, schema: ack.schema }));
+        check_hello_ack(&ack)?;
+        Ok(ack)
+    }
+
+    /// A watchdog round: commands resent or failed, and the robot's silence judged.
+    async fn watchdog(
+        &mut self,
+        framed: &mut Stream,
+        last_round_s: &mut f64,
+        last_rx: Micros,
+    ) -> Result<(), SessionEnd> {
+        let now_s = self.clock.now().as_secs_f64();
+        // A round long after the last one: the station itself was away (not scheduled: a loaded
+        // machine), and frames it has not read yet are not the robot's silence (the select may
+        // pick this round before a read that is ready too). The silence is judged from the next
+        // round, 50 ms on.
+        let away = now_s - *last_round_s > self.cfg.timeout.as_secs_f64() / 2.0;
+        *last_round_s = now_s;
+        if away {
+            tracing::debug!("the link's watchdog ran late: silence judged next round");
+            return Ok(());
+        }
+        let (resend, failed) = self.table.poll(now_s);
+        for (reply, result) in failed {
+            tracing::warn!("command without a final answer: {result}");
+            let _ = reply.send(result);
+        }
+        for frame in resend {
+            self.send(framed, Downlink::Command(frame)).await?;
+        }
+        let silent = self.clock.now().saturating_sub(last_rx);
+        if silent.as_secs_f64() > self.cfg.timeout.as_secs_f64() {
+            return Err(SessionEnd::Lost(format!(
+                "no frames from the robot for {:.2} s",
+                silent.as_secs_f64()
+            )));
+        }
+        Ok(())
     }
 
     /// Send a heartbeat (and every few, a ping), and publish the counters.

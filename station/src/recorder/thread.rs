@@ -101,28 +101,9 @@ pub(super) fn writer_thread(
     queued: Arc<AtomicUsize>,
     cfg: RecorderConfig,
 ) {
-    let mut open: Option<Open> = None;
-    // A recording was opened and not closed: a message with no file to go to is lost.
-    let mut expecting = false;
-    let fail = |e: &dyn std::fmt::Display| {
-        let mut h = error.lock().expect("recorder error");
-        if h.is_none() {
-            tracing::error!("MCAP recording failed: {e}");
-            *h = Some(e.to_string());
-        }
-    };
-    // mcap's errors hide their cause (the OS's "No space left on device") in `source()`.
-    let chain = |e: &mcap::McapError| {
-        let mut text = e.to_string();
-        let mut cause = std::error::Error::source(e);
-        while let Some(c) = cause {
-            text = format!("{text}: {c}");
-            cause = c.source();
-        }
-        text
-    };
+    let mut t = Thread { open: None, expecting: false, error, counters, cfg };
     loop {
-        let job = match rx.recv_timeout(cfg.flush_every) {
+        let job = match rx.recv_timeout(t.cfg.flush_every) {
             Ok(j) => {
                 if matches!(j, Job::Message { .. } | Job::Telemetry { .. }) {
                     queued.fetch_sub(1, Ordering::Relaxed);
@@ -132,149 +113,183 @@ pub(super) fn writer_thread(
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         };
-        let message = match job {
-            Some(Job::Message { topic, log_time_ns, data }) => Some((topic, log_time_ns, data)),
-            Some(Job::Telemetry { log_time_ns, sample }) => Some((
-                Topic::Telemetry,
-                log_time_ns,
-                serde_json::to_vec(&crate::views::TelemetryJson::from(&*sample)).expect("JSON"),
-            )),
-            Some(Job::Open { path, schemas, on_rotate }) => {
-                let lost_now = counters.lost_now();
-                if let Some(mut o) = open.take() {
-                    let _ = finish(&mut o, &lost_now);
-                }
-                expecting = true;
-                *error.lock().expect("recorder error") = None;
-                match create(&path, &schemas) {
-                    Ok((writer, channels)) => {
-                        open = Some(Open {
-                            writer,
-                            channels,
-                            schemas,
-                            current: path.clone(),
-                            path,
-                            on_rotate,
-                            part: 0,
-                            seq: 0,
-                            bytes: 0,
-                            last_flush: Instant::now(),
-                            file: FileCounts::starting(lost_now),
-                        })
-                    }
-                    Err(e) => fail(&chain(&e)),
-                }
-                None
+        match job {
+            Some(Job::Message { topic, log_time_ns, data }) => t.write(topic, log_time_ns, &data),
+            Some(Job::Telemetry { log_time_ns, sample }) => {
+                let data = serde_json::to_vec(&crate::views::TelemetryJson::from(&*sample)).expect("JSON");
+                t.write(Topic::Telemetry, log_time_ns, &data);
             }
-            Some(Job::Close { done }) => {
-                expecting = false;
-                let result = match open.take() {
-                    Some(mut o) => {
-                        let lost_now = counters.lost_now();
-                        let lost = o.file.lost(&lost_now).iter().sum();
-                        let messages = o.file.written.iter().sum();
-                        let r = finish(&mut o, &lost_now).map_err(|e| chain(&e));
-                        drop(o.writer);
-                        r.and_then(|()| {
-                            std::fs::metadata(&o.current).map(|m| m.len()).map_err(|e| e.to_string())
-                        })
-                        .map(|bytes| Closed {
-                            path: o.current.clone(),
-                            bytes,
-                            messages,
-                            lost_messages: lost,
-                        })
-                    }
-                    None => Ok(Closed { path: PathBuf::new(), bytes: 0, messages: 0, lost_messages: 0 }),
-                };
-                if let Err(e) = &result {
-                    fail(e);
-                }
-                if let Some(d) = done {
-                    let _ = d.send(result);
-                }
-                None
-            }
-            None => None,
-        };
-        if let Some((topic, log_time_ns, data)) = message {
-            match open.as_mut() {
-                // Between recordings (a frame tapped as the run closed): nobody's record.
-                None if !expecting => {}
-                // The file could not be opened, or was lost at a rotation.
-                None => counters.lose(topic),
-                Some(o) => {
-                    let header = mcap::records::MessageHeader {
-                        channel_id: o.channels[&topic],
-                        sequence: o.seq,
-                        log_time: log_time_ns,
-                        publish_time: log_time_ns,
-                    };
-                    o.seq = o.seq.wrapping_add(1);
-                    o.bytes += data.len() as u64 + 32;
-                    match o.writer.write_to_known_channel(&header, &data) {
-                        Ok(()) => {
-                            o.file.written[topic.index()] += 1;
-                            counters.written[topic.index()].fetch_add(1, Ordering::Relaxed);
-                        }
-                        Err(e) => {
-                            counters.lose(topic);
-                            fail(&chain(&e));
-                        }
-                    }
-                    if o.bytes > cfg.rotate_bytes {
-                        // Rotate: finish this file, continue in the next part, and say so.
-                        let messages = o.file.written.iter().sum();
-                        let lost_now = counters.lost_now();
-                        let lost_messages = o.file.lost(&lost_now).iter().sum();
-                        let clean = match finish(o, &lost_now) {
-                            Ok(()) => true,
-                            Err(e) => {
-                                fail(&chain(&e));
-                                false
-                            }
-                        };
-                        o.part += 1;
-                        let next = part_path(&o.path, o.part);
-                        match create(&next, &o.schemas) {
-                            Ok((w, c)) => {
-                                o.writer = w;
-                                o.channels = c;
-                                o.bytes = 0;
-                                o.file = FileCounts::starting(lost_now);
-                                let finished = std::mem::replace(&mut o.current, next.clone());
-                                if let Some(tell) = &o.on_rotate {
-                                    let bytes = std::fs::metadata(&finished).map_or(0, |m| m.len());
-                                    tell(Rotated {
-                                        finished,
-                                        bytes,
-                                        clean,
-                                        next,
-                                        at_ns: log_time_ns,
-                                        messages,
-                                        lost_messages,
-                                    });
-                                }
-                            }
-                            Err(e) => {
-                                fail(&chain(&e));
-                                open = None;
-                            }
-                        }
-                    }
-                }
-            }
+            Some(Job::Open { path, schemas, on_rotate }) => t.open_file(path, schemas, on_rotate),
+            Some(Job::Close { done }) => t.close(done),
+            None => {}
         }
-        if let Some(o) = open.as_mut()
-            && o.last_flush.elapsed() >= cfg.flush_every
+        if let Some(o) = t.open.as_mut()
+            && o.last_flush.elapsed() >= t.cfg.flush_every
         {
             o.last_flush = Instant::now();
             if let Err(e) = o.writer.flush() {
-                fail(&chain(&e));
+                t.fail(&chain(&e));
             }
         }
     }
-    if let Some(mut o) = open.take() {
-        let _ = finish(&mut o, &counters.lost_now());
+    if let Some(mut o) = t.open.take() {
+        let _ = finish(&mut o, &t.counters.lost_now());
+    }
+}
+
+/// mcap's errors hide their cause (the OS's "No space left on device") in `source()`.
+fn chain(e: &mcap::McapError) -> String {
+    let mut text = e.to_string();
+    let mut cause = std::error::Error::source(e);
+    while let Some(c) = cause {
+        text = format!("{text}: {c}");
+        cause = c.source();
+    }
+    text
+}
+
+/// The writer thread's state.
+struct Thread {
+    open: Option<Open>,
+    /// A recording was opened and not closed: a message with no file to go to is lost.
+    expecting: bool,
+    error: Arc<Mutex<Option<String>>>,
+    counters: Arc<Counters>,
+    cfg: RecorderConfig,
+}
+
+impl Thread {
+    /// The first failure is latched (for the control loop's alarm) and logged once.
+    fn fail(&self, e: &dyn std::fmt::Display) {
+        let mut h = self.error.lock().expect("recorder error");
+        if h.is_none() {
+            tracing::error!("MCAP recording failed: {e}");
+            *h = Some(e.to_string());
+        }
+    }
+
+    fn open_file(
+        &mut self,
+        path: PathBuf,
+        schemas: Vec<(Topic, serde_json::Value)>,
+        on_rotate: Option<OnRotate>,
+    ) {
+        let lost_now = self.counters.lost_now();
+        if let Some(mut o) = self.open.take() {
+            let _ = finish(&mut o, &lost_now);
+        }
+        self.expecting = true;
+        *self.error.lock().expect("recorder error") = None;
+        match create(&path, &schemas) {
+            Ok((writer, channels)) => {
+                self.open = Some(Open {
+                    writer,
+                    channels,
+                    schemas,
+                    current: path.clone(),
+                    path,
+                    on_rotate,
+                    part: 0,
+                    seq: 0,
+                    bytes: 0,
+                    last_flush: Instant::now(),
+                    file: FileCounts::starting(lost_now),
+                })
+            }
+            Err(e) => self.fail(&chain(&e)),
+        }
+    }
+
+    fn close(&mut self, done: Option<std::sync::mpsc::Sender<Result<Closed, String>>>) {
+        self.expecting = false;
+        let result = match self.open.take() {
+            Some(mut o) => {
+                let lost_now = self.counters.lost_now();
+                let lost = o.file.lost(&lost_now).iter().sum();
+                let messages = o.file.written.iter().sum();
+                let r = finish(&mut o, &lost_now).map_err(|e| chain(&e));
+                drop(o.writer);
+                r.and_then(|()| std::fs::metadata(&o.current).map(|m| m.len()).map_err(|e| e.to_string()))
+                    .map(|bytes| Closed { path: o.current.clone(), bytes, messages, lost_messages: lost })
+            }
+            None => Ok(Closed { path: PathBuf::new(), bytes: 0, messages: 0, lost_messages: 0 }),
+        };
+        if let Err(e) = &result {
+            self.fail(e);
+        }
+        if let Some(d) = done {
+            let _ = d.send(result);
+        }
+    }
+
+    fn write(&mut self, topic: Topic, log_time_ns: u64, data: &[u8]) {
+        let Some(o) = self.open.as_mut() else {
+            // Between recordings (a frame tapped as the run closed): nobody's record. Else the
+            // file could not be opened, or was lost at a rotation.
+            if self.expecting {
+                self.counters.lose(topic);
+            }
+            return;
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id: o.channels[&topic],
+            sequence: o.seq,
+            log_time: log_time_ns,
+            publish_time: log_time_ns,
+        };
+        o.seq = o.seq.wrapping_add(1);
+        o.bytes += data.len() as u64 + 32;
+        let written = o.writer.write_to_known_channel(&header, data);
+        let rotate = o.bytes > self.cfg.rotate_bytes;
+        match written {
+            Ok(()) => {
+                o.file.written[topic.index()] += 1;
+                self.counters.written[topic.index()].fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => {
+                self.counters.lose(topic);
+                self.fail(&chain(&e));
+            }
+        }
+        if rotate {
+            self.rotate(log_time_ns);
+        }
+    }
+
+    /// Finish this file, continue in the next part, and say so.
+    fn rotate(&mut self, at_ns: u64) {
+        let Some(o) = self.open.as_mut() else { return };
+        let messages = o.file.written.iter().sum();
+        let lost_now = self.counters.lost_now();
+        let lost_messages = o.file.lost(&lost_now).iter().sum();
+        let finished_ok = finish(o, &lost_now);
+        o.part += 1;
+        let next = part_path(&o.path, o.part);
+        let created = create(&next, &o.schemas);
+        let clean = match finished_ok {
+            Ok(()) => true,
+            Err(e) => {
+                self.fail(&chain(&e));
+                false
+            }
+        };
+        let o = self.open.as_mut().expect("open");
+        match created {
+            Ok((w, c)) => {
+                o.writer = w;
+                o.channels = c;
+                o.bytes = 0;
+                o.file = FileCounts::starting(lost_now);
+                let finished = std::mem::replace(&mut o.current, next.clone());
+                if let Some(tell) = &o.on_rotate {
+                    let bytes = std::fs::metadata(&finished).map_or(0, |m| m.len());
+                    tell(Rotated { finished, bytes, clean, next, at_ns, messages, lost_messages });
+                }
+            }
+            Err(e) => {
+                self.fail(&chain(&e));
+                self.open = None;
+            }
+        }
     }
 }

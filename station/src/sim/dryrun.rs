@@ -160,6 +160,76 @@ pub fn dry_run(
     dry_run_from(steps, profile, params, cfg, tether, stepping, 0.0)
 }
 
+impl DryRun {
+    /// Before the first step: nothing seen yet.
+    fn starting() -> DryRun {
+        DryRun {
+            outcome: "completes",
+            cause: None,
+            stopped_at_m: None,
+            duration_s: 0.0,
+            steps: Vec::new(),
+            least_margin_n: f64::INFINITY,
+            least_margin_at_m: 0.0,
+            stall_chainage_m: None,
+            max_tether_tension_n: 0.0,
+            max_tether_tension_at_m: 0.0,
+            max_winch_tension_n: 0.0,
+            min_voltage_v: f64::INFINITY,
+            min_voltage_at_m: 0.0,
+            energy_kwh: 0.0,
+            distance_m: 0.0,
+            alarms: Vec::new(),
+            series: Vec::new(),
+            long_steps: 0,
+        }
+    }
+
+    /// The least margin (while moving), the greatest tether and winch tensions, the lowest
+    /// voltage, and where.
+    fn extremes(&mut self, traction: Option<crate::control::traction::TractionState>, p: &Plant) {
+        let x = p.position_m;
+        if let Some(t) = traction
+            && p.velocity_m_s.abs() > 0.005
+            && t.margin_n < self.least_margin_n
+        {
+            self.least_margin_n = t.margin_n;
+            self.least_margin_at_m = t.chainage_m;
+        }
+        if p.tail_load_n > self.max_tether_tension_n {
+            self.max_tether_tension_n = p.tail_load_n;
+            self.max_tether_tension_at_m = x;
+        }
+        self.max_winch_tension_n = self.max_winch_tension_n.max(p.winch.tension_n);
+        let v = p.supply_voltage_v();
+        if v < self.min_voltage_v {
+            self.min_voltage_v = v;
+            self.min_voltage_at_m = x;
+        }
+    }
+
+    /// A point of the series. Across a long step the stretch was steady: its points lie on the
+    /// line between.
+    fn push_point(&mut self, point: SeriesPoint) {
+        let r = self;
+        if let Some(prev) = r.series.last().cloned() {
+            let gap = point.chainage_m - prev.chainage_m;
+            let n = (gap.abs() / SERIES_EVERY_M).floor() as usize;
+            for i in 1..n {
+                let f = i as f64 / n as f64;
+                let lerp = |a: f64, b: f64| a + (b - a) * f;
+                r.series.push(SeriesPoint {
+                    chainage_m: lerp(prev.chainage_m, point.chainage_m),
+                    margin_n: lerp(prev.margin_n, point.margin_n),
+                    tether_tension_n: lerp(prev.tether_tension_n, point.tether_tension_n),
+                    voltage_v: lerp(prev.voltage_v, point.voltage_v),
+                });
+            }
+        }
+        r.series.push(point);
+    }
+}
+
 /// [`dry_run`] with the robot at `from_m` when the mission starts (the tether paid out to it).
 pub fn dry_run_from(
     steps: &[Step],
@@ -178,26 +248,7 @@ pub fn dry_run_from(
     let mut h = Lockstep::new(core, Firmware::with_plant(FirmwareConfig::default(), plant));
     h.feed(Input::Operator(Operator::StartMission(steps.to_vec())));
     let events = events_of(profile, steps, cfg.step_lead_m);
-    let mut r = DryRun {
-        outcome: "completes",
-        cause: None,
-        stopped_at_m: None,
-        duration_s: 0.0,
-        steps: Vec::new(),
-        least_margin_n: f64::INFINITY,
-        least_margin_at_m: 0.0,
-        stall_chainage_m: None,
-        max_tether_tension_n: 0.0,
-        max_tether_tension_at_m: 0.0,
-        max_winch_tension_n: 0.0,
-        min_voltage_v: f64::INFINITY,
-        min_voltage_at_m: 0.0,
-        energy_kwh: 0.0,
-        distance_m: 0.0,
-        alarms: Vec::new(),
-        series: Vec::new(),
-        long_steps: 0,
-    };
+    let mut r = DryRun::starting();
     let mut step = 0usize;
     let mut last_x = h.fw.plant.position_m;
     let mut last_series_x = f64::NEG_INFINITY;
@@ -229,24 +280,8 @@ pub fn dry_run_from(
         r.distance_m += (x - last_x).abs();
         last_x = x;
         max_reach_x = max_reach_x.max(x);
-        let moving = p.velocity_m_s.abs() > 0.005;
-        if let Some(t) = h.core.traction()
-            && moving
-            && t.margin_n < r.least_margin_n
-        {
-            r.least_margin_n = t.margin_n;
-            r.least_margin_at_m = t.chainage_m;
-        }
-        if p.tail_load_n > r.max_tether_tension_n {
-            r.max_tether_tension_n = p.tail_load_n;
-            r.max_tether_tension_at_m = x;
-        }
-        r.max_winch_tension_n = r.max_winch_tension_n.max(p.winch.tension_n);
+        r.extremes(h.core.traction(), p);
         let v = p.supply_voltage_v();
-        if v < r.min_voltage_v {
-            r.min_voltage_v = v;
-            r.min_voltage_at_m = x;
-        }
         if (x - last_series_x).abs() >= SERIES_EVERY_M
             && let Some(t) = h.core.traction()
         {
@@ -257,22 +292,7 @@ pub fn dry_run_from(
                 tether_tension_n: p.tail_load_n,
                 voltage_v: v,
             };
-            // Across a long step the stretch was steady: its points lie on the line between.
-            if let Some(prev) = r.series.last().cloned() {
-                let gap = point.chainage_m - prev.chainage_m;
-                let n = (gap.abs() / SERIES_EVERY_M).floor() as usize;
-                for i in 1..n {
-                    let f = i as f64 / n as f64;
-                    let lerp = |a: f64, b: f64| a + (b - a) * f;
-                    r.series.push(SeriesPoint {
-                        chainage_m: lerp(prev.chainage_m, point.chainage_m),
-                        margin_n: lerp(prev.margin_n, point.margin_n),
-                        tether_tension_n: lerp(prev.tether_tension_n, point.tether_tension_n),
-                        voltage_v: lerp(prev.voltage_v, point.voltage_v),
-                    });
-                }
-            }
-            r.series.push(point);
+            r.push_point(point);
         }
         for (at, o) in &h.log[logged..] {
             if let Output::Alarm(a) = o

@@ -145,6 +145,31 @@ fn unreachable(e: &sqlx::Error) -> bool {
     !matches!(e, sqlx::Error::Database(_) | sqlx::Error::Configuration(_))
 }
 
+/// Whether the database answers at the start: an error without a spool (the pool's own 10 s:
+/// a busy SQLite file is waited for); with one, false when the server is away or silent
+/// beyond [`START_PROBE`].
+async fn probe(pool: &AnyPool, spooled: bool) -> Result<bool, StoreError> {
+    if !spooled {
+        pool.acquire().await?;
+        return Ok(true);
+    }
+    match tokio::time::timeout(START_PROBE, pool.acquire()).await {
+        Ok(Ok(_)) => Ok(true),
+        Ok(Err(e)) if !unreachable(&e) => Err(e.into()),
+        Ok(Err(e)) => {
+            tracing::error!("the database of --database-url is unreachable: {}", writer::said(&e));
+            Ok(false)
+        }
+        Err(_) => {
+            tracing::error!(
+                "the database of --database-url did not answer within {} s",
+                START_PROBE.as_secs()
+            );
+            Ok(false)
+        }
+    }
+}
+
 /// Apply the migrations. A database a newer station migrated further is still this one's:
 /// migrations are additive (a column or a table more, a CHECK that allows more), so an older
 /// station runs against it, saying so, rather than refusing to start.
@@ -278,28 +303,7 @@ impl Store {
         // A shared database that does not answer at the start is waited for by the spool: the
         // station starts and drives without it ([`Store::reach`] later). Without a spool, an
         // error.
-        let probe = async {
-            match spool {
-                // (Without a spool, the pool's own 10 s: a busy SQLite file is waited for.)
-                None => Ok(pool.acquire().await),
-                Some(_) => tokio::time::timeout(START_PROBE, pool.acquire()).await,
-            }
-        };
-        let reached = match probe.await {
-            Ok(Ok(_)) => true,
-            Ok(Err(e)) if spool.is_none() || !unreachable(&e) => return Err(e.into()),
-            Ok(Err(e)) => {
-                tracing::error!("the database of --database-url is unreachable: {}", writer::said(&e));
-                false
-            }
-            Err(_) => {
-                tracing::error!(
-                    "the database of --database-url did not answer within {} s",
-                    START_PROBE.as_secs()
-                );
-                false
-            }
-        };
+        let reached = probe(&pool, spool.is_some()).await?;
         if reached {
             migrate(&pool, backend).await?;
         }

@@ -407,23 +407,7 @@ pub(crate) async fn write_loop(
                 None => break,
             }
         }
-        // Gather what else is waiting, up to a batch, within 50 ms; while failing, keep
-        // taking records (so the channel never fills) until the next try.
-        let deadline = retry_at.unwrap_or_else(|| tokio::time::Instant::now() + Duration::from_millis(50));
-        while open && (retry_at.is_some() || w.waiting.len() < BATCH) {
-            match tokio::time::timeout_at(deadline, rx.recv()).await {
-                Ok(Some(r)) => {
-                    let flush = matches!(r, Record::Flush(_));
-                    w.accept(r);
-                    // (With a spool, a flush is answered once its records are spooled, now.)
-                    if flush && (retry_at.is_none() || w.spool.is_some()) {
-                        break;
-                    }
-                }
-                Ok(None) => open = false,
-                Err(_) => break,
-            }
-        }
+        w.gather(&mut rx, &mut open, retry_at).await;
         if w.waiting.is_empty() && w.spooled == 0 {
             continue;
         }
@@ -440,21 +424,52 @@ pub(crate) async fn write_loop(
         }
         if w.step().await {
             retry_at = None;
-        } else if !open && w.spool.is_some() && w.waiting.is_empty() {
-            // Stopping with the database away: everything is in the spool, for the next start.
-            let h = w.health.lock().unwrap().clone();
-            tracing::warn!("the station stops with {} records in the spool for the database", h.spooled);
-            break;
         } else if !open {
-            // Shutting down on a disk that stays full: say what is lost, once.
-            let h = w.health.lock().unwrap().clone();
+            w.stopping_unwritten();
+            break;
+        } else {
+            retry_at = Some(tokio::time::Instant::now() + RETRY);
+        }
+    }
+}
+
+impl Writer {
+    /// Gather what else is waiting, up to a batch, within 50 ms; while failing (`retry_at`),
+    /// keep taking records (so the channel never fills) until the next try.
+    async fn gather(
+        &mut self,
+        rx: &mut mpsc::Receiver<Record>,
+        open: &mut bool,
+        retry_at: Option<tokio::time::Instant>,
+    ) {
+        let deadline = retry_at.unwrap_or_else(|| tokio::time::Instant::now() + Duration::from_millis(50));
+        while *open && (retry_at.is_some() || self.waiting.len() < BATCH) {
+            match tokio::time::timeout_at(deadline, rx.recv()).await {
+                Ok(Some(r)) => {
+                    let flush = matches!(r, Record::Flush(_));
+                    self.accept(r);
+                    // (With a spool, a flush is answered once its records are spooled, now.)
+                    if flush && (retry_at.is_none() || self.spool.is_some()) {
+                        break;
+                    }
+                }
+                Ok(None) => *open = false,
+                Err(_) => break,
+            }
+        }
+    }
+
+    /// Stopping with records the database did not take: with a spool they are in it, for the
+    /// next start; without one (a disk that stays full) what is lost is said, once.
+    fn stopping_unwritten(&self) {
+        let h = self.health.lock().unwrap().clone();
+        if self.spool.is_some() && self.waiting.is_empty() {
+            tracing::warn!("the station stops with {} records in the spool for the database", h.spooled);
+        } else {
             tracing::error!(
                 "the station stops with records it could not write (disk full?): {}",
                 StoreHealth::describe(&h.waiting)
             );
-            break;
-        } else {
-            retry_at = Some(tokio::time::Instant::now() + RETRY);
         }
     }
 }

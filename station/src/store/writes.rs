@@ -13,29 +13,7 @@ pub(crate) async fn write_batch<'a>(
     for r in batch {
         match r {
             Record::RunStarted { id, mission_id, steps_json, at_ms } => {
-                let mission: MissionId = match mission_id {
-                    Some(m) => *m,
-                    None => sqlx::query(
-                        "INSERT INTO missions (station_id, name, steps_json, created_at_ms) \
-                         VALUES ($1, 'ad hoc', $2, $3) RETURNING id",
-                    )
-                    .bind(station)
-                    .bind(steps_json)
-                    .bind(at_ms)
-                    .fetch_one(&mut *tx)
-                    .await?
-                    .get(0),
-                };
-                sqlx::query(
-                    "INSERT INTO runs (station_id, id, mission_id, state, started_at_ms, updated_at_ms) \
-                     VALUES ($1, $2, $3, 'running', $4, $4)",
-                )
-                .bind(station)
-                .bind(id)
-                .bind(mission)
-                .bind(at_ms)
-                .execute(&mut *tx)
-                .await?;
+                insert_run(&mut tx, station, *id, *mission_id, steps_json, *at_ms).await?
             }
             Record::RunState { run_id, state, checkpoint_json, at_ms, ended } => {
                 sqlx::query(
@@ -99,6 +77,41 @@ pub(crate) async fn write_batch<'a>(
 }
 
 type Tx<'c> = sqlx::Transaction<'c, sqlx::Any>;
+
+/// A run's row (and, for an ad-hoc mission, its mission's).
+async fn insert_run(
+    tx: &mut Tx<'_>,
+    station: &str,
+    id: RunId,
+    mission_id: Option<MissionId>,
+    steps_json: &str,
+    at_ms: i64,
+) -> Result<(), sqlx::Error> {
+    let mission: MissionId = match mission_id {
+        Some(m) => m,
+        None => sqlx::query(
+            "INSERT INTO missions (station_id, name, steps_json, created_at_ms) \
+             VALUES ($1, 'ad hoc', $2, $3) RETURNING id",
+        )
+        .bind(station)
+        .bind(steps_json)
+        .bind(at_ms)
+        .fetch_one(&mut **tx)
+        .await?
+        .get(0),
+    };
+    sqlx::query(
+        "INSERT INTO runs (station_id, id, mission_id, state, started_at_ms, updated_at_ms) \
+         VALUES ($1, $2, $3, 'running', $4, $4)",
+    )
+    .bind(station)
+    .bind(id)
+    .bind(mission)
+    .bind(at_ms)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
 
 /// An event row (with its id when copied from another database, which keeps it).
 pub(crate) async fn insert_event(

@@ -9,6 +9,7 @@
 //! database and whole files or `.part` files in the archive; the next sync goes on from there
 //! (a file already archived whole is not copied again).
 
+mod copy;
 mod files;
 mod verify;
 
@@ -121,22 +122,11 @@ async fn sync_runs(
     done: &mut SyncReport,
 ) -> Result<(), String> {
     let station = local.station_id().to_owned();
-    // The id names a directory of the archive: nothing but the rule's characters.
-    crate::ids::check_station_id(&station).map_err(|e| format!("the field database's runs: {e}"))?;
-    if fleet.station_id() != station {
-        return Err(format!("the fleet store is {}'s, the runs are {station}'s", fleet.station_id()));
-    }
-    if station == super::DEFAULT_STATION {
-        return Err(format!(
-            "the runs carry the default station id `{station}`, which every station without one shares: give this \
-             station its own --station-id (station_id in its configuration) and start it once, then sync"
-        ));
-    }
+    check_station(&station, fleet)?;
     // The fleet database keeps where the files are: a path that means the same from anywhere.
     let archive =
         &std::path::absolute(archive).map_err(|e| format!("the archive {}: {e}", archive.display()))?;
-    let db = |e: StoreError| format!("the field database: {e}");
-    let mut runs = local.runs().await.map_err(db)?;
+    let mut runs = local.runs().await.map_err(field_db)?;
     runs.retain(|r| matches!(r.state, RunState::Completed | RunState::Aborted) && r.ended_at_ms.is_some());
     runs.sort_by_key(|r| r.id);
     let dir = archive.join(&station);
@@ -154,195 +144,111 @@ async fn sync_runs(
             continue;
         }
         // The files first: a run's rows in the fleet database mean its files are archived.
-        let recordings = local.recordings(run.id).await.map_err(db)?;
-        let others: i64 =
-            sqlx::query_scalar("SELECT COUNT(*) FROM recordings WHERE run_id = $1 AND station_id <> $2")
-                .bind(run.id)
-                .bind(&station)
-                .fetch_one(&local.pool)
-                .await
-                .map_err(|e| db(e.into()))?;
-        if others > 0 {
-            done.skipped
-                .push(format!("run {}: {others} of its recording rows are another station's", run.id));
+        let Some(archived) = archive_run(local, &run, recordings_dir, &dir, on, done).await? else {
             continue;
-        }
-        if recordings.iter().any(|r| r.state == crate::ids::RecordingState::Open) {
-            // Its recording is being finished (the run has just ended): the next sync takes it.
-            done.runs_deferred += 1;
-            continue;
-        }
-        // Only regular files directly in the station's recordings folder are read (never a
-        // symbolic link, nor a path the database names elsewhere), each checked whole (its
-        // summary, its CRCs, its messages against the row) before it is copied.
-        let mut opened = Vec::new();
-        let mut refused = None;
-        for rec in &recordings {
-            match open_recording(recordings_dir, &rec.path) {
-                Ok(f) => opened.push(f),
-                Err(why) => {
-                    refused = Some(format!("run {}: its recording {why}", run.id));
-                    break;
-                }
-            }
-        }
-        if let Some(why) = refused {
-            done.skipped.push(why);
-            continue;
-        }
-        let mut archived = Vec::new();
-        for (rec, (src, file)) in recordings.iter().zip(opened) {
-            let name = src.file_name().ok_or_else(|| format!("recording {} has no file name", rec.path))?;
-            let mut dest = dir.join(name);
-            let bytes = read_whole(file).await.map_err(|e| format!("reading {}: {e}", src.display()))?;
-            // (A reader that panics on a hostile file is a damaged file, not a dead sync.)
-            let verdict = std::panic::catch_unwind(|| verify(&bytes, rec.messages))
-                .unwrap_or_else(|_| Err("it cannot be read (the reader failed on it)".into()));
-            let mut state = rec.state;
-            if let Err(why) = &verdict {
-                let mut d = dest.into_os_string();
-                d.push(".damaged");
-                dest = PathBuf::from(d);
-                state = crate::ids::RecordingState::Damaged;
-                done.damaged.push(format!("run {}: {}: {why}", run.id, src.display()));
-            }
-            let (copied, n) = archive_bytes(bytes, &dest)
-                .await
-                .map_err(|e| format!("archiving {} to {}: {e}", src.display(), dest.display()))?;
-            if copied {
-                done.files_copied += 1;
-                done.bytes_copied += n;
-            } else {
-                done.files_present += 1;
-            }
-            on(Progress::FileArchived { run_id: run.id, path: &dest });
-            archived.push((rec, dest, state));
-        }
-        // The rows, all or none.
-        let fleet_err = |e: sqlx::Error| format!("the fleet database: {e}");
-        let mut rows = 0u64;
-        let mission = match run.mission_id {
-            Some(m) => local.mission(m).await.map_err(db)?,
-            None => None,
         };
-        let pipeline = match mission.as_ref().and_then(|m| m.pipeline_id) {
-            Some(p) => local.pipeline(p).await.map_err(db)?,
-            None => None,
-        };
-        let events = id_rows::<EventRow>(
-            local,
-            "SELECT id, run_id, at_ms, source, kind, phase, severity, reason FROM events \
-             WHERE station_id = $1 AND run_id = $2 ORDER BY id",
-            run.id.0,
-            None,
-        )
-        .await?;
-        // The commands given while it ran (the audit log has no run: by time).
-        let audit = id_rows::<AuditRow>(
-            local,
-            "SELECT id, at_ms, who, action, detail, result FROM audit \
-             WHERE station_id = $1 AND at_ms >= $2 AND at_ms <= $3 ORDER BY id",
-            run.started_at_ms,
-            run.ended_at_ms,
-        )
-        .await?;
-        let history = local.history(run.id).await.map_err(db)?;
-        let mut tx = fleet.pool.begin().await.map_err(fleet_err)?;
-        if let Some(p) = &pipeline {
-            sqlx::query(
-                "INSERT INTO pipelines (station_id, id, name, profile_toml, created_at_ms) VALUES ($1, $2, $3, $4, $5) \
-                 ON CONFLICT (station_id, id) DO NOTHING",
-            )
-            .bind(&station)
-            .bind(p.id)
-            .bind(&p.name)
-            .bind(&p.profile_toml)
-            .bind(p.created_at_ms)
-            .execute(&mut *tx)
-            .await
-            .map_err(fleet_err)?;
-            rows += 1;
-        }
-        if let Some(m) = &mission {
-            sqlx::query(
-                "INSERT INTO missions (station_id, id, name, pipeline_id, steps_json, created_at_ms) \
-                 VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT (station_id, id) DO NOTHING",
-            )
-            .bind(&station)
-            .bind(m.id)
-            .bind(&m.name)
-            .bind(m.pipeline_id)
-            .bind(&m.steps_json)
-            .bind(m.created_at_ms)
-            .execute(&mut *tx)
-            .await
-            .map_err(fleet_err)?;
-            rows += 1;
-        }
-        sqlx::query(
-            "INSERT INTO runs (station_id, id, mission_id, state, started_at_ms, ended_at_ms, updated_at_ms, checkpoint_json) \
-             VALUES ($1, $2, $3, $4, $5, $6, $6, $7)",
-        )
-        .bind(&station)
-        .bind(run.id)
-        .bind(mission.as_ref().map(|m| m.id))
-        .bind(run.state)
-        .bind(run.started_at_ms)
-        .bind(run.ended_at_ms)
-        .bind(&run.checkpoint_json)
-        .execute(&mut *tx)
-        .await
-        .map_err(fleet_err)?;
-        rows += 1;
-        for (id, e) in &events {
-            insert_event(&mut tx, &station, Some(*id), e).await.map_err(fleet_err)?;
-        }
-        for (id, a) in &audit {
-            insert_audit(&mut tx, &station, Some(*id), a).await.map_err(fleet_err)?;
-        }
-        for s in &history {
-            upsert_summary(&mut tx, &station, s).await.map_err(fleet_err)?;
-        }
-        rows += (events.len() + audit.len() + history.len()) as u64;
-        for (rec, dest, state) in &archived {
-            sqlx::query(
-                "INSERT INTO recordings (station_id, id, run_id, path, started_at_ms, ended_at_ms, bytes, state, \
-                 messages, lost_messages) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10) \
-                 ON CONFLICT (station_id, id) DO NOTHING",
-            )
-            .bind(&station)
-            .bind(rec.id)
-            .bind(rec.run_id)
-            .bind(dest.to_string_lossy().into_owned())
-            .bind(rec.started_at_ms)
-            .bind(rec.ended_at_ms)
-            .bind(rec.bytes)
-            .bind(*state)
-            .bind(rec.messages)
-            .bind(rec.lost_messages)
-            .execute(&mut *tx)
-            .await
-            .map_err(fleet_err)?;
-            rows += 1;
-        }
-        if fleet.backend == Backend::Postgres {
-            // Ids were copied: a row the fleet database makes itself must not take one.
-            for t in ["pipelines", "missions", "events", "audit", "recordings"] {
-                // (`t` is one of the names above.)
-                sqlx::query(sqlx::AssertSqlSafe(format!(
-                    "SELECT setval(pg_get_serial_sequence('{t}', 'id'), GREATEST((SELECT MAX(id) FROM {t}), 1))"
-                )))
-                .execute(&mut *tx)
-                .await
-                .map_err(fleet_err)?;
-            }
-        }
-        tx.commit().await.map_err(fleet_err)?;
+        let rows = copy::run_rows(local, fleet, &run, &archived).await?;
         done.runs_copied += 1;
         done.rows_copied += rows;
         on(Progress::RunCopied { run_id: run.id });
     }
     Ok(())
+}
+
+fn field_db(e: StoreError) -> String {
+    format!("the field database: {e}")
+}
+
+/// The runs' station id names a directory of the archive (nothing but the rule's characters)
+/// and is the fleet store's; the default id, which every station without one shares, is
+/// refused.
+fn check_station(station: &str, fleet: &Store) -> Result<(), String> {
+    crate::ids::check_station_id(station).map_err(|e| format!("the field database's runs: {e}"))?;
+    if fleet.station_id() != station {
+        return Err(format!("the fleet store is {}'s, the runs are {station}'s", fleet.station_id()));
+    }
+    if station == super::DEFAULT_STATION {
+        return Err(format!(
+            "the runs carry the default station id `{station}`, which every station without one shares: give this \
+             station its own --station-id (station_id in its configuration) and start it once, then sync"
+        ));
+    }
+    Ok(())
+}
+
+/// A recording as archived: its row, where it went, and its state there (`damaged` if it
+/// failed its check).
+pub(super) type Archived = (super::RecordingRow, PathBuf, crate::ids::RecordingState);
+
+/// A run's recordings into the archive, each checked first: none (the run passed over for
+/// now, said in `done`) when one is another station's, still open, or not a file sync reads.
+async fn archive_run(
+    local: &Store,
+    run: &super::RunRow,
+    recordings_dir: &Path,
+    dir: &Path,
+    on: &mut (dyn FnMut(Progress<'_>) + Send),
+    done: &mut SyncReport,
+) -> Result<Option<Vec<Archived>>, String> {
+    let recordings = local.recordings(run.id).await.map_err(field_db)?;
+    let others: i64 =
+        sqlx::query_scalar("SELECT COUNT(*) FROM recordings WHERE run_id = $1 AND station_id <> $2")
+            .bind(run.id)
+            .bind(local.station_id())
+            .fetch_one(&local.pool)
+            .await
+            .map_err(|e| field_db(e.into()))?;
+    if others > 0 {
+        done.skipped.push(format!("run {}: {others} of its recording rows are another station's", run.id));
+        return Ok(None);
+    }
+    if recordings.iter().any(|r| r.state == crate::ids::RecordingState::Open) {
+        // Its recording is being finished (the run has just ended): the next sync takes it.
+        done.runs_deferred += 1;
+        return Ok(None);
+    }
+    // Only regular files directly in the station's recordings folder are read (never a
+    // symbolic link, nor a path the database names elsewhere), each checked whole (its
+    // summary, its CRCs, its messages against the row) before it is copied.
+    let mut opened = Vec::new();
+    for rec in &recordings {
+        match open_recording(recordings_dir, &rec.path) {
+            Ok(f) => opened.push(f),
+            Err(why) => {
+                done.skipped.push(format!("run {}: its recording {why}", run.id));
+                return Ok(None);
+            }
+        }
+    }
+    let mut archived = Vec::new();
+    for (rec, (src, file)) in recordings.into_iter().zip(opened) {
+        let name = src.file_name().ok_or_else(|| format!("recording {} has no file name", rec.path))?;
+        let mut dest = dir.join(name);
+        let bytes = read_whole(file).await.map_err(|e| format!("reading {}: {e}", src.display()))?;
+        // (A reader that panics on a hostile file is a damaged file, not a dead sync.)
+        let verdict = std::panic::catch_unwind(|| verify(&bytes, rec.messages))
+            .unwrap_or_else(|_| Err("it cannot be read (the reader failed on it)".into()));
+        let mut state = rec.state;
+        if let Err(why) = &verdict {
+            let mut d = dest.into_os_string();
+            d.push(".damaged");
+            dest = PathBuf::from(d);
+            state = crate::ids::RecordingState::Damaged;
+            done.damaged.push(format!("run {}: {}: {why}", run.id, src.display()));
+        }
+        let (copied, n) = archive_bytes(bytes, &dest)
+            .await
+            .map_err(|e| format!("archiving {} to {}: {e}", src.display(), dest.display()))?;
+        if copied {
+            done.files_copied += 1;
+            done.bytes_copied += n;
+        } else {
+            done.files_present += 1;
+        }
+        on(Progress::FileArchived { run_id: run.id, path: &dest });
+        archived.push((rec, dest, state));
+    }
+    Ok(Some(archived))
 }
 
 /// Rows with their ids, for copies that keep them (a row copied twice is one row).
