@@ -7,34 +7,7 @@ impl Core {
     /// Decide the robot's and the winch's commands from the mission and the alarms.
     pub(crate) fn act(&mut self, now_s: f64, out: &mut Vec<Output>) {
         let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
-        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
-        let mut want = match &mut self.mission {
-            // Nothing is decided before the robot's position is known.
-            Some(m) if running && self.last_traction.is_some() => {
-                let (w, changed) = m.advance(x, now_s);
-                if changed {
-                    out.push(Output::Checkpoint(m.clone()));
-                }
-                w
-            }
-            Some(_) if running => Want::STOP,
-            // No mission running: what the operator set by hand (reversing holds tension and
-            // stops at the entrance).
-            _ if self.manual.velocity_m_s < 0.0 && x <= ENTRANCE_M => {
-                self.manual.velocity_m_s = 0.0;
-                out.push(Output::Notice {
-                    kind: "entrance_reached",
-                    text: format!("reversing by hand stopped at the entrance ({x:.2} m)"),
-                });
-                Want { arm_rpm: self.manual.arm_rpm, jet_pa: self.manual.jet_pa, ..Want::STOP }
-            }
-            _ => Want {
-                velocity_m_s: self.manual.velocity_m_s,
-                arm_rpm: self.manual.arm_rpm,
-                jet_pa: self.manual.jet_pa,
-                winch_tension: self.manual.velocity_m_s < 0.0,
-            },
-        };
+        let mut want = self.want(now_s, x, out);
         if self.blocking().is_some() || !self.link_up || self.stopping {
             want = Want::STOP;
         }
@@ -55,27 +28,7 @@ impl Core {
                     self.sent_preload[i] = Some(targets[i]);
                 }
             }
-            if self.sent_jet != Some(want.jet_pa) {
-                out.push(Output::Robot(Command::SetJet {
-                    on: want.jet_pa > 0.0,
-                    pressure_pa: want.jet_pa as f32,
-                }));
-                self.sent_jet = Some(want.jet_pa);
-            }
-            if self.sent_arm != Some(want.arm_rpm) {
-                out.push(Output::Robot(Command::SetArm { rpm: want.arm_rpm as f32 }));
-                self.sent_arm = Some(want.arm_rpm);
-            }
-            // The pipe's curvature where the robot is, from the planned profile: the firmware
-            // drives each wheel at its path's speed (MODEL.md, "Wheels in a bend").
-            let bend = match self.traction.profile().placed_at(x).section.bend_of() {
-                Some((_, r, plane)) => ((1.0 / r) as f32, plane.centre_angle_rad() as f32),
-                None => (0.0, 0.0),
-            };
-            if self.cfg.tell_bends && self.sent_bend != Some(bend) {
-                out.push(Output::Robot(Command::SetBend { curvature_per_m: bend.0, centre_rad: bend.1 }));
-                self.sent_bend = Some(bend);
-            }
+            self.send_settings(x, &want, out);
             // A stop goes before the arm and the jet, a drive after them: a stop supersedes
             // the motion commands with lower ids (WIRE.md v3), so what the same step starts
             // must come after it.
@@ -159,5 +112,64 @@ impl Core {
         let near_step =
             self.traction.steps().iter().any(|s| x > s.chainage_m - lead && x < s.chainage_m + lead);
         if near_step { self.cfg.step_preload_m } else { self.cfg.cruise_preload_m }
+    }
+
+    /// What the mission wants now (it advances, and says so at a new step), or, with none
+    /// running, what the operator set by hand (reversing holds tension and stops at the
+    /// entrance). Nothing is decided before the robot's position is known.
+    fn want(&mut self, now_s: f64, x: f64, out: &mut Vec<Output>) -> Want {
+        let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
+        match &mut self.mission {
+            // Nothing is decided before the robot's position is known.
+            Some(m) if running && self.last_traction.is_some() => {
+                let (w, changed) = m.advance(x, now_s);
+                if changed {
+                    out.push(Output::Checkpoint(m.clone()));
+                }
+                w
+            }
+            Some(_) if running => Want::STOP,
+            // No mission running: what the operator set by hand (reversing holds tension and
+            // stops at the entrance).
+            _ if self.manual.velocity_m_s < 0.0 && x <= ENTRANCE_M => {
+                self.manual.velocity_m_s = 0.0;
+                out.push(Output::Notice {
+                    kind: "entrance_reached",
+                    text: format!("reversing by hand stopped at the entrance ({x:.2} m)"),
+                });
+                Want { arm_rpm: self.manual.arm_rpm, jet_pa: self.manual.jet_pa, ..Want::STOP }
+            }
+            _ => Want {
+                velocity_m_s: self.manual.velocity_m_s,
+                arm_rpm: self.manual.arm_rpm,
+                jet_pa: self.manual.jet_pa,
+                winch_tension: self.manual.velocity_m_s < 0.0,
+            },
+        }
+    }
+
+    /// The jet, the arm and the bend, each sent only when it changes.
+    fn send_settings(&mut self, x: f64, want: &Want, out: &mut Vec<Output>) {
+        if self.sent_jet != Some(want.jet_pa) {
+            out.push(Output::Robot(Command::SetJet {
+                on: want.jet_pa > 0.0,
+                pressure_pa: want.jet_pa as f32,
+            }));
+            self.sent_jet = Some(want.jet_pa);
+        }
+        if self.sent_arm != Some(want.arm_rpm) {
+            out.push(Output::Robot(Command::SetArm { rpm: want.arm_rpm as f32 }));
+            self.sent_arm = Some(want.arm_rpm);
+        }
+        // The pipe's curvature where the robot is, from the planned profile: the firmware
+        // drives each wheel at its path's speed (MODEL.md, "Wheels in a bend").
+        let bend = match self.traction.profile().placed_at(x).section.bend_of() {
+            Some((_, r, plane)) => ((1.0 / r) as f32, plane.centre_angle_rad() as f32),
+            None => (0.0, 0.0),
+        };
+        if self.cfg.tell_bends && self.sent_bend != Some(bend) {
+            out.push(Output::Robot(Command::SetBend { curvature_per_m: bend.0, centre_rad: bend.1 }));
+            self.sent_bend = Some(bend);
+        }
     }
 }

@@ -85,7 +85,7 @@ impl Default for ControlConfig {
             snag_s: 1.0,
             repeat_s: 10.0,
             link_loss_tension_s: 3.0,
-            robot_speed_max_m_s: 5.0 / 60.0,
+            robot_speed_max_m_s: domain::limits::MAX_SPEED_M_S,
             auto_tau_s: 2.0,
             tether_ea_n: 2.0e6,
             surface_run_m: 20.0,

@@ -44,8 +44,8 @@ use traction::{TractionMonitor, TractionState};
 /// ends at the same place).
 pub const ENTRANCE_M: f64 = 0.5;
 
-/// The robot's speed limit, m/s (5 m/min).
-pub const MAX_SPEED_M_S: f64 = 5.0 / 60.0;
+/// The robot's top speed, m/s (`domain::limits`).
+pub use domain::limits::MAX_SPEED_M_S;
 
 /// How often the predicted reach is recomputed, s.
 pub const REACH_EVERY_S: f64 = 5.0;

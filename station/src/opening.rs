@@ -40,18 +40,7 @@ pub(crate) async fn open_records(
     let offline = config.database_url.is_some() && !store.reached();
     // (What the data directory and the spool know of this station's runs.)
     let known = store::last_run::last(&config.data_dir).max(store.spool_last_run());
-    // Without the database, the next run's id from the data directory (the runs of this
-    // station are numbered by it alone while it holds the lease).
-    let offline_next = offline.then(|| known.map_or(ids::RunId(1), |r| ids::RunId(r.0 + 1)));
-    if offline && known.is_none() {
-        anyhow::bail!(
-            "--database-url: the database is unreachable, and data directory {} has no record of station \
-             {}'s runs (a first start, or another directory): a station starts without its shared database \
-             only where it has run with it",
-            config.data_dir.display(),
-            config.station_id
-        );
-    }
+    let offline_next = if offline { Some(numbered_alone(config, known)?) } else { None };
     let taken = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let holder = match config.database_url {
         None => None,
@@ -111,6 +100,22 @@ pub(crate) async fn open_records(
         ..Default::default()
     });
     Ok((control_task::Recording { store, recorder, dir, timeline, next_run, resumed }, pipeline))
+}
+
+/// Without the database, the next run's id from what the data directory knows (the runs of
+/// this station are numbered by it alone while it holds the lease); a directory that knows
+/// nothing (a first start, or another directory) is refused.
+fn numbered_alone(config: &Config, known: Option<ids::RunId>) -> anyhow::Result<ids::RunId> {
+    match known {
+        Some(r) => Ok(ids::RunId(r.0 + 1)),
+        None => anyhow::bail!(
+            "--database-url: the database is unreachable, and data directory {} has no record of station \
+             {}'s runs (a first start, or another directory): a station starts without its shared database \
+             only where it has run with it",
+            config.data_dir.display(),
+            config.station_id
+        ),
+    }
 }
 
 /// The station's own SQLite file, or the shared database of `--database-url` with its spool.

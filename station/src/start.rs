@@ -91,6 +91,36 @@ struct Tasks {
     after: CancellationToken,
 }
 
+impl Tasks {
+    /// The station's clock (paced in `--sim`), tracker and tokens. The embedded simulator runs
+    /// on a virtual clock that waits for whoever is late (the robot's tick, the link, the
+    /// control loop, the winch, bytes in the pipe), so that any speedup slows down on a loaded
+    /// machine instead of losing the link (the clock crate).
+    fn new(config: &Config, shutdown: &CancellationToken) -> Tasks {
+        let clock = if config.sim { Clock::paced(config.speedup) } else { Clock::new(config.speedup) };
+        let t = Tasks {
+            clock,
+            tracker: TaskTracker::new(),
+            vital: Vital::default(),
+            shutdown: shutdown.clone(),
+            after: CancellationToken::new(),
+        };
+        // On the paced clock, the evidence that the station runs (a stretch without it is time
+        // the station was not scheduled, which its clock's waits do not count against it).
+        t.tracker.spawn({
+            let (after, shutdown) = (t.after.clone(), shutdown.clone());
+            async move {
+                tokio::select! {
+                    _ = after.cancelled() => {}
+                    _ = shutdown.cancelled() => {}
+                    _ = clock.pulse() => {}
+                }
+            }
+        });
+        t
+    }
+}
+
 /// The robot's side: the embedded simulator (with its winch drive) or the link's address.
 struct Robot {
     connector: Box<dyn link::Connector>,
@@ -154,6 +184,33 @@ fn tokens_for(
     Ok((tokens, None))
 }
 
+/// A `--mission` to start at boot, unless a run was interrupted and waits to be resumed.
+fn boot_steps(
+    steps: Option<Vec<control::mission::Step>>,
+    recording: &control_task::Recording,
+) -> Option<Vec<control::mission::Step>> {
+    match (steps, &recording.resumed) {
+        (Some(_), Some((id, _))) => {
+            tracing::warn!("not starting --mission: run {id} was interrupted and waits to be resumed");
+            None
+        }
+        (steps, _) => steps,
+    }
+}
+
+/// The MQTT bridge, as a vital task; its counters.
+fn mqtt_task(
+    cfg: mqtt::MqttConfig,
+    link: &link::LinkHandle,
+    control: &control_task::ControlHandle,
+    timeline: ids::Timeline,
+    t: &Tasks,
+) -> std::sync::Arc<mqtt::MqttStats> {
+    let (stats, task) = mqtt::start(cfg, link.clone(), control.clone(), timeline, t.shutdown.clone());
+    t.vital.spawn(&t.tracker, "mqtt", &t.shutdown, &t.shutdown, task);
+    stats
+}
+
 /// A mission given at boot, started once the link is up (a start needs it, as a resume does)
 /// and audited as the boot's.
 fn boot_mission(
@@ -193,6 +250,23 @@ fn boot_mission(
     });
 }
 
+/// The control core, and what the dry runs plan with (the same configuration). The drive's
+/// timeouts and reconnects are wall time: its silence is judged in wall time.
+fn core_of(
+    config: &Config,
+    winch_expected: bool,
+    planned: Profile,
+) -> (std::sync::Arc<http::Planning>, control::Core) {
+    let control_cfg = control::ControlConfig {
+        winch_stale_s: control::ControlConfig::default().winch_stale_s * config.speedup.max(1.0),
+        winch_expected,
+        ..Default::default()
+    };
+    let planning =
+        std::sync::Arc::new(http::Planning { params: Params::default(), control: control_cfg.clone() });
+    (planning, control::Core::new(control_cfg, Params::default(), planned))
+}
+
 /// The HTTP server (the API and the console) on `listener`, as a vital task; its router.
 fn serve_http(
     config: &Config,
@@ -226,29 +300,8 @@ impl Station {
         let checked = check(&config)?;
         std::fs::create_dir_all(&config.data_dir)
             .with_context(|| format!("creating data directory {}", config.data_dir.display()))?;
-        // The embedded simulator runs on a virtual clock that waits for whoever is late (the
-        // robot's tick, the link, the control loop, the winch, bytes in the pipe), so that any
-        // speedup slows down on a loaded machine instead of losing the link (the clock crate).
-        let clock = if config.sim { Clock::paced(config.speedup) } else { Clock::new(config.speedup) };
-        let t = Tasks {
-            clock,
-            tracker: TaskTracker::new(),
-            vital: Vital::default(),
-            shutdown: shutdown.clone(),
-            after: CancellationToken::new(),
-        };
-        // On the paced clock, the evidence that the station runs (a stretch without it is time
-        // the station was not scheduled, which its clock's waits do not count against it).
-        t.tracker.spawn({
-            let (after, shutdown) = (t.after.clone(), shutdown.clone());
-            async move {
-                tokio::select! {
-                    _ = after.cancelled() => {}
-                    _ = shutdown.cancelled() => {}
-                    _ = clock.pulse() => {}
-                }
-            }
-        });
+        let t = Tasks::new(&config, &shutdown);
+        let clock = t.clock;
         // What can be wrong on the command line is found before the robot is touched: the
         // HTTP port (a busy one fails here, not after the link's handshake).
         let listener = tokio::net::TcpListener::bind(config.http)
@@ -262,13 +315,7 @@ impl Station {
             opening::open_records(&config, &checked.planned, clock, &t.tracker, &shutdown).await?;
         let (store, timeline, recorder) =
             (recording.store.clone(), recording.timeline, recording.recorder.clone());
-        let boot = match (checked.mission, &recording.resumed) {
-            (Some(_), Some((id, _))) => {
-                tracing::warn!("not starting --mission: run {id} was interrupted and waits to be resumed");
-                None
-            }
-            (steps, _) => steps,
-        };
+        let boot = boot_steps(checked.mission, &recording);
         let robot = robot(&config, checked.sim_truth, &t).await?;
         let winch = winch_task(robot.winch_addr.as_ref(), &t).await;
         let heartbeat = Duration::from_millis(config.heartbeat_ms);
@@ -280,15 +327,7 @@ impl Station {
         };
         let (link, link_task) = link::start(robot.connector, link_cfg, clock, t.after.clone());
         t.vital.spawn(&t.tracker, "link", &t.after, &shutdown, link_task);
-        // The drive's timeouts and reconnects are wall time: its silence is judged in wall time.
-        let control_cfg = control::ControlConfig {
-            winch_stale_s: control::ControlConfig::default().winch_stale_s * config.speedup.max(1.0),
-            winch_expected: robot.winch_addr.is_some(),
-            ..Default::default()
-        };
-        let planning =
-            std::sync::Arc::new(http::Planning { params: Params::default(), control: control_cfg.clone() });
-        let core = control::Core::new(control_cfg, Params::default(), checked.planned);
+        let (planning, core) = core_of(&config, robot.winch_addr.is_some(), checked.planned);
         let timing = control_task::ControlTiming { heartbeat };
         let (control, control_task) = control_task::start(
             core,
@@ -305,11 +344,7 @@ impl Station {
             boot_mission(steps, &control, &store, timeline, &t);
         }
         // The SCADA bridge: publishes, never listens.
-        let mqtt = checked.mqtt.map(|cfg| {
-            let (stats, task) = mqtt::start(cfg, link.clone(), control.clone(), timeline, shutdown.clone());
-            t.vital.spawn(&t.tracker, "mqtt", &shutdown, &shutdown, task);
-            stats
-        });
+        let mqtt = checked.mqtt.map(|cfg| mqtt_task(cfg, &link, &control, timeline, &t));
         let http_metrics: std::sync::Arc<http::HttpMetrics> = Default::default();
         let conn_stats = http_metrics.connections.clone();
         let state = http::AppState {

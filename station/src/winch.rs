@@ -339,27 +339,7 @@ pub fn start(
                 Err(e) => Err(e),
             };
             keeper.owe_next(period);
-            match result {
-                Ok(r) => {
-                    counters.reads.fetch_add(1, Relaxed);
-                    if failing {
-                        tracing::info!("winch drive answering again");
-                        failing = false;
-                    }
-                    // The control loop takes every reading; if it is behind, the newest wins.
-                    let _ = readings_tx.try_send(r);
-                }
-                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
-                Err(e) if !failing => {
-                    counters.errors.fetch_add(1, Relaxed);
-                    tracing::warn!("winch drive: {e}");
-                    failing = true;
-                }
-                Err(e) => {
-                    counters.errors.fetch_add(1, Relaxed);
-                    tracing::debug!("winch drive: {e}");
-                }
-            }
+            failing = passed_on(result, &counters, failing, &readings_tx);
         }
         // The station leaves the winch braked, whatever the control task last asked (it asks
         // LOCK itself when it stops as asked; when it died, it asked nothing more).
@@ -370,6 +350,38 @@ pub fn start(
         }
     };
     (WinchHandle { setpoint, readings, written: written_rx, stats, reset }, task)
+}
+
+/// A reading passed to the control loop (it takes every one; if it is behind, the newest
+/// wins), or a failure counted and said once until the drive answers again; whether the drive
+/// is failing now.
+fn passed_on(
+    result: io::Result<WinchReading>,
+    counters: &WinchStats,
+    failing: bool,
+    readings: &mpsc::Sender<WinchReading>,
+) -> bool {
+    use std::sync::atomic::Ordering::Relaxed;
+    match result {
+        Ok(r) => {
+            counters.reads.fetch_add(1, Relaxed);
+            if failing {
+                tracing::info!("winch drive answering again");
+            }
+            let _ = readings.try_send(r);
+            false
+        }
+        Err(e) if e.kind() == io::ErrorKind::WouldBlock => failing,
+        Err(e) => {
+            counters.errors.fetch_add(1, Relaxed);
+            if failing {
+                tracing::debug!("winch drive: {e}");
+            } else {
+                tracing::warn!("winch drive: {e}");
+            }
+            true
+        }
+    }
 }
 
 #[cfg(test)]

@@ -5,7 +5,18 @@ use super::*;
 impl Tester {
     /// H1, H2, W3, Q1.
     pub(super) async fn handshake(&mut self) -> bool {
-        // A Hello of another version first: refused, and nothing acted on before a good one.
+        let first_seq = self.mismatched_hello().await;
+        self.nothing_before_the_handshake().await;
+        if !self.our_hello(first_seq).await {
+            return false;
+        }
+        self.armed_by_the_first_hello().await;
+        self.settle_to_a_known_state().await;
+        true
+    }
+
+    /// H1: a Hello of another version first: refused. The robot's first frame's seq, for Q1.
+    async fn mismatched_hello(&mut self) -> Option<u32> {
         let bad = Hello { version: PROTOCOL_VERSION + 100, schema: Fingerprint(0x0123_4567_89ab_cdef) };
         self.send(Downlink::Hello(bad)).await;
         let refused = self
@@ -34,8 +45,12 @@ impl Tester {
                 "no HelloAck within 2 s".into(),
             ),
         }
-        // Before a good handshake: a command, a ping and heartbeats are not acted on, and the
-        // watchdog is not armed by them (W3, on a freshly booted robot).
+        first_seq
+    }
+
+    /// H2: before a good handshake, a command, a ping and heartbeats are not acted on, and the
+    /// watchdog is not armed by them (W3, on a freshly booted robot).
+    async fn nothing_before_the_handshake(&mut self) {
         let from = self.log.len();
         let probe = self.new_id();
         self.send(Downlink::Command(CommandFrame {
@@ -68,6 +83,11 @@ impl Tester {
                 format!("answered before a handshake: {}", answered.join(", "))
             },
         );
+    }
+
+    /// H1 and Q1: our Hello is accepted with our version and fingerprint, and the robot's seq
+    /// started at 0; false if not accepted.
+    async fn our_hello(&mut self, first_seq: Option<u32>) -> bool {
         let hello_at = self.send(Downlink::Hello(Hello::ours())).await;
         self.beating = true;
         self.last_beat = None;
@@ -110,11 +130,12 @@ impl Tester {
             first_seq.map(|s| s == 0),
             first_seq.map_or("no frame".into(), |s| format!("first frame seq {s}")),
         );
-        if !ack.accepted {
-            return false;
-        }
-        // A freshly booted robot says Boot after its first accepted handshake; its watchdog
-        // was not armed during the silence above, so it holds no link_loss.
+        ack.accepted
+    }
+
+    /// W3: a freshly booted robot says Boot after its first accepted handshake; its watchdog
+    /// was not armed during the silence before, so it holds no link_loss.
+    async fn armed_by_the_first_hello(&mut self) {
         let boot = self
             .wait_for(Duration::from_millis(500), |m| match m {
                 Uplink::Event(Event { kind: EventKind::Boot, .. }) => Some(()),
@@ -144,7 +165,10 @@ impl Tester {
                 "not judged: the robot was not freshly booted (no Boot event)".into(),
             );
         }
-        // Start from a known state: standing, nothing latched that a clear can clear.
+    }
+
+    /// Start from a known state: standing, nothing latched that a clear can clear.
+    async fn settle_to_a_known_state(&mut self) {
         let stop = self.stop_and_wait().await;
         if !matches!(stop, Some(AckStatus::Done)) {
             self.check(
@@ -165,7 +189,6 @@ impl Tester {
         // A clear takes effect by the next heartbeat.
         self.idle(Duration::from_millis(300)).await;
         self.held = self.failsafes(Duration::from_secs(1)).await.unwrap_or(Failsafes::NONE);
-        true
     }
 
     /// The checks that need motion cannot be judged while the robot holds a failsafe (F1
@@ -219,6 +242,12 @@ impl Tester {
 
     /// P1, P2, P3, C5 for parameters.
     pub(super) async fn params(&mut self) {
+        let table = self.read_params().await;
+        self.write_params(&table).await;
+    }
+
+    /// P1: every parameter read (Param, then Done), an unknown id refused; the table read.
+    async fn read_params(&mut self) -> std::collections::BTreeMap<u16, ParamValue> {
         let mut bad = Vec::new();
         let mut values = Vec::new();
         let mut table = std::collections::BTreeMap::new();
@@ -275,9 +304,12 @@ impl Tester {
         if let Some(lt) = table.get(&params::LINK_TIMEOUT_S.0) {
             self.link_timeout_s = f64::from(lt.value);
         }
+        table
+    }
 
-        // P2: a write of the current value comes back as applied; out of range and read only
-        // are refused by name.
+    /// P2: a write of the current value comes back as applied; out of range and read only
+    /// are refused by name.
+    async fn write_params(&mut self, table: &std::collections::BTreeMap<u16, ParamValue>) {
         let mut bad = Vec::new();
         let mut ev = Vec::new();
         if let Some(p) = table.get(&params::TELEMETRY_RATE_HZ.0).copied() {

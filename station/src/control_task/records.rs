@@ -285,6 +285,20 @@ impl Books {
 
     /// One row of the event log: into the database, and into the recording (when one is
     /// open) as a `foxglove.Log` line at the same time, so the file's log is the run's.
+    /// One of the station's own events (an alarm's phase, a notice) at `now`, in the run.
+    fn station_event(&mut self, now: Micros, kind: &str, phase: &str, severity: &str, reason: &str) {
+        let row = EventRow {
+            run_id: self.run,
+            at_ms: self.rec.timeline.ms_at(now),
+            source: "station".into(),
+            kind: kind.into(),
+            phase: phase.into(),
+            severity: severity.into(),
+            reason: reason.into(),
+        };
+        self.event(row, now);
+    }
+
     fn event(&mut self, row: EventRow, now: Micros) {
         if self.recording_open {
             let line = FoxgloveLog::event(
@@ -328,18 +342,7 @@ impl Books {
 
     pub(super) fn alarm(&mut self, a: &Alarm, clock: Clock) {
         let now = clock.now();
-        self.event(
-            EventRow {
-                run_id: self.run,
-                at_ms: self.rec.timeline.ms_at(now),
-                source: "station".into(),
-                kind: a.kind.name().into(),
-                phase: a.phase.name().into(),
-                severity: a.severity.name().into(),
-                reason: a.reason.clone(),
-            },
-            now,
-        );
+        self.station_event(now, a.kind.name(), a.phase.name(), a.severity.name(), &a.reason);
         if self.recording_open {
             let json = crate::views::AlarmJson::from(a);
             self.rec.recorder.message(Topic::Alarm, self.rec.timeline.ns_at(now), &json);
@@ -348,19 +351,7 @@ impl Books {
 
     /// Something the core did on its own, for the event log.
     pub(super) fn notice(&mut self, kind: &str, text: &str, clock: Clock) {
-        let now = clock.now();
-        self.event(
-            EventRow {
-                run_id: self.run,
-                at_ms: self.rec.timeline.ms_at(now),
-                source: "station".into(),
-                kind: kind.into(),
-                phase: "info".into(),
-                severity: "info".into(),
-                reason: text.into(),
-            },
-            now,
-        );
+        self.station_event(clock.now(), kind, "info", "info", text);
     }
 
     /// A robot command ended: audited and recorded.

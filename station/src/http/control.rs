@@ -4,6 +4,9 @@
 //! the audit log with the token's name; bad input is refused with 422 and nothing reaches the
 //! robot.
 
+/// The robot's limits, as the API checks them (one definition: `domain::limits`).
+pub use domain::limits::{ARM_RPM, COMPRESSION_MM, JET_BAR, MAX_SPEED_M_MIN, NORMAL_FORCE_N};
+
 use super::auth::{Caller, LeaseHolder, Role};
 use super::error::ApiJson;
 use super::handlers::{REASON_MAX_CHARS, audited, json_detail, text, through_core, within};
@@ -16,16 +19,6 @@ use utoipa::ToSchema;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-/// Speed limit of the robot, m/min.
-pub const MAX_SPEED_M_MIN: f64 = 5.0;
-/// Cleaning arm speed range, rpm (0 is off).
-pub const ARM_RPM: (f64, f64) = (10.0, 30.0);
-/// Jet pressure range, bar.
-pub const JET_BAR: (f64, f64) = (0.0, 200.0);
-/// Preload spring compression range, mm.
-pub const COMPRESSION_MM: (f64, f64) = (0.0, 60.0);
-/// Preload mean wall force range, N.
-pub const NORMAL_FORCE_N: (f64, f64) = (0.0, 5000.0);
 /// Manual winch line speed limit, m/min (paying out is positive).
 pub const WINCH_SPEED_M_MIN: f64 = 10.0;
 

@@ -208,6 +208,74 @@ impl DryRun {
         }
     }
 
+    /// The mission ended (not running) at `now_s`, at `x`: how, and why if it did not complete.
+    fn ended(
+        &mut self,
+        m: &crate::control::mission::Checkpoint,
+        blocking: Option<AlarmKind>,
+        now_s: f64,
+        x: f64,
+    ) {
+        self.duration_s = now_s;
+        if m.state != State::Completed {
+            self.outcome = match blocking {
+                Some(AlarmKind::LowMargin | AlarmKind::Slip) => "stalls",
+                Some(AlarmKind::VoltageLimit) => "browns_out",
+                _ => "stops",
+            };
+            self.cause = m.reason.clone();
+            self.stopped_at_m = Some(x);
+        }
+    }
+
+    /// The alarms the core raised in `log`, at `x`.
+    fn alarms_raised(&mut self, log: &[(f64, Output)], x: f64) {
+        for (at, o) in log {
+            if let Output::Alarm(a) = o
+                && a.phase == AlarmPhase::Raised
+            {
+                self.alarms.push(DryRunAlarm {
+                    at_s: *at,
+                    at_m: x,
+                    kind: a.kind.name(),
+                    severity: a.severity.name(),
+                    reason: a.reason.clone(),
+                });
+            }
+        }
+    }
+
+    /// The run is over: where the model's stall is on the mission's way, the energy, and no
+    /// infinity left for an extreme never seen.
+    fn finish(
+        &mut self,
+        steps: &[Step],
+        profile: &Profile,
+        params: &Params,
+        cfg: &ControlConfig,
+        max_reach_x: f64,
+        energy_j: f64,
+    ) {
+        let r = self;
+        // Where the model's traction would run out on the way the mission goes (whether or not
+        // the core stops the robot before it).
+        let monitor = crate::control::traction::TractionMonitor::new(params.clone(), profile.clone());
+        let farthest = steps.iter().fold(0.0f64, |far, s| match *s {
+            Step::Advance { to_m, .. } | Step::Clean { to_m, .. } => far.max(to_m),
+            _ => far,
+        });
+        r.stall_chainage_m = monitor
+            .reach_from(0.0, cfg.cruise_preload_m, cfg.back_tension_n)
+            .filter(|&s| s <= farthest.max(max_reach_x));
+        r.energy_kwh = energy_j / 3.6e6;
+        if !r.least_margin_n.is_finite() {
+            r.least_margin_n = 0.0;
+        }
+        if !r.min_voltage_v.is_finite() {
+            r.min_voltage_v = 0.0;
+        }
+    }
+
     /// A point of the series. Across a long step the stretch was steady: its points lie on the
     /// line between.
     fn push_point(&mut self, point: SeriesPoint) {
@@ -294,19 +362,7 @@ pub fn dry_run_from(
             };
             r.push_point(point);
         }
-        for (at, o) in &h.log[logged..] {
-            if let Output::Alarm(a) = o
-                && a.phase == AlarmPhase::Raised
-            {
-                r.alarms.push(DryRunAlarm {
-                    at_s: *at,
-                    at_m: x,
-                    kind: a.kind.name(),
-                    severity: a.severity.name(),
-                    reason: a.reason.clone(),
-                });
-            }
-        }
+        r.alarms_raised(&h.log[logged..], x);
         logged = h.log.len();
         let Some(m) = h.core.mission() else { break };
         while step < m.step.min(m.steps.len()) {
@@ -314,17 +370,7 @@ pub fn dry_run_from(
             step += 1;
         }
         if m.state != State::Running {
-            r.duration_s = now_s;
-            if m.state != State::Completed {
-                let blocking = h.core.snapshot().blocking;
-                r.outcome = match blocking {
-                    Some(AlarmKind::LowMargin | AlarmKind::Slip) => "stalls",
-                    Some(AlarmKind::VoltageLimit) => "browns_out",
-                    _ => "stops",
-                };
-                r.cause = m.reason.clone();
-                r.stopped_at_m = Some(x);
-            }
+            r.ended(m, h.core.snapshot().blocking, now_s, x);
             break;
         }
         if now_s > LIMIT_S {
@@ -334,23 +380,7 @@ pub fn dry_run_from(
             break;
         }
     }
-    // Where the model's traction would run out on the way the mission goes (whether or not
-    // the core stops the robot before it).
-    let monitor = crate::control::traction::TractionMonitor::new(params.clone(), profile.clone());
-    let farthest = steps.iter().fold(0.0f64, |far, s| match *s {
-        Step::Advance { to_m, .. } | Step::Clean { to_m, .. } => far.max(to_m),
-        _ => far,
-    });
-    r.stall_chainage_m = monitor
-        .reach_from(0.0, cfg.cruise_preload_m, cfg.back_tension_n)
-        .filter(|&s| s <= farthest.max(max_reach_x));
-    r.energy_kwh = energy_j / 3.6e6;
-    if !r.least_margin_n.is_finite() {
-        r.least_margin_n = 0.0;
-    }
-    if !r.min_voltage_v.is_finite() {
-        r.min_voltage_v = 0.0;
-    }
+    r.finish(steps, profile, params, cfg, max_reach_x, energy_j);
     r
 }
 
