@@ -198,7 +198,7 @@ fn state_message(
             "sessions": link_status.sessions,
         },
         "robot": sample.as_ref().map(|s| TelemetryJson::from(&s.telemetry)),
-        "telemetry_age_ms": sample.map(|s| now.saturating_sub(s.received).as_secs_f64() * 1e3),
+        "telemetry_age_ms": crate::views::telemetry_age_ms(now, sample.as_ref()),
         "winch": WinchJson::from_snapshot(&snap),
         "traction": c.traction,
         "run": { "run_id": run_id, "mission": c.mission },

@@ -264,16 +264,17 @@ impl From<&Snapshot> for ControlJson {
             power: s.power,
             hand_motion: s.hand.clone(),
             hand_ended: s.hand_ended.clone(),
+            // (At their resolution: millimetres, tenths of a newton.)
             traction: s.traction.map(|t| TractionJson {
-                chainage_m: t.chainage_m,
-                available_n: t.available_n,
-                load_n: t.load_n,
-                tether_load_n: t.tether_load_n,
-                margin_n: t.margin_n,
-                reach_m: t.reach_m,
-                effort_n: t.effort_n,
-                effort_excess_n: t.effort_excess_n,
-                compression_m: t.compression_m,
+                chainage_m: at(t.chainage_m, 1e-3),
+                available_n: at(t.available_n, 0.1),
+                load_n: at(t.load_n, 0.1),
+                tether_load_n: at(t.tether_load_n, 0.1),
+                margin_n: at(t.margin_n, 0.1),
+                reach_m: t.reach_m.map(|r| at(r, 1e-3)),
+                effort_n: at(t.effort_n, 0.1),
+                effort_excess_n: at(t.effort_excess_n, 0.1),
+                compression_m: at(t.compression_m, 1e-6),
             }),
             alarms: s
                 .alarms
@@ -318,5 +319,36 @@ impl From<&crate::control::Alarm> for AlarmJson {
             reason: a.reason.clone(),
             phase: a.phase.name(),
         }
+    }
+}
+
+/// `x` at the resolution `step` (0.1, 1e-3): JSON carries `42.3`, not `42.303999999999675`.
+pub fn at(x: f64, step: f64) -> f64 {
+    if !x.is_finite() {
+        return x;
+    }
+    // (Divided by a whole number at the end: `423.0 / 10.0` is the double nearest 42.3, while
+    // `423.0 * 0.1` is 42.300000000000004.)
+    let per_unit = (1.0 / step).round();
+    (x * per_unit).round() / per_unit
+}
+
+/// How old the latest telemetry sample is at `now`, ms (to 0.1 ms): the one reckoning for
+/// `/status`, the WebSocket and MQTT.
+pub fn telemetry_age_ms(now: protocol::Micros, sample: Option<&crate::link::TelemetrySample>) -> Option<f64> {
+    sample.map(|s| at(now.saturating_sub(s.received).as_secs_f64() * 1e3, 0.1))
+}
+
+#[cfg(test)]
+mod tests {
+    /// Issue 25: numbers in JSON at their resolution.
+    #[test]
+    fn numbers_are_served_at_their_resolution() {
+        let json = |x: f64| serde_json::to_string(&x).unwrap();
+        assert_eq!(json(super::at(42.303999999999675, 0.1)), "42.3");
+        assert_eq!(json(super::at(0.060000000000000005, 1e-3)), "0.06");
+        assert_eq!(json(super::at(10127.412170410156, 0.1)), "10127.4");
+        assert_eq!(json(super::at(-1.23456, 1e-3)), "-1.235");
+        assert!(super::at(f64::NAN, 0.1).is_nan());
     }
 }

@@ -99,7 +99,7 @@ async fn release_lease(State(st): State<AppState>, who: Caller) -> Result<Json<O
 /// Emergency stop: any operator, lease or not. Latches until cleared.
 #[utoipa::path(post, path = "/estop", tag = "control",
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody),
-        (status = 403, body = ErrorBody), (status = 502, body = ErrorBody), (status = 503, body = ErrorBody)))]
+        (status = 403, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn estop(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "emergency_stop", String::new(), async {
         who.require(Role::Operator)?;
@@ -139,7 +139,7 @@ pub(super) fn hold_of(who: &Caller, hold_s: Option<f64>) -> Result<Hold, ApiErro
 /// Drive at a signed speed (needs the lease; not while a mission runs).
 #[utoipa::path(post, path = "/robot/drive", tag = "robot", request_body = Drive,
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn drive(
     State(st): State<AppState>,
     who: Caller,
@@ -158,7 +158,7 @@ async fn drive(
 /// Controlled stop (needs the lease).
 #[utoipa::path(post, path = "/robot/stop", tag = "robot",
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 502, body = ErrorBody)))]
+        (status = 409, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn stop(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "stop", String::new(), async {
         who.require(Role::Operator)?;

@@ -150,7 +150,7 @@ fn mission_json(r: &crate::store::MissionRow) -> Result<Mission, ApiError> {
 /// Store a mission (operator), validated against the robot's limits and its pipeline.
 #[utoipa::path(post, path = "/missions", tag = "missions", request_body = NewMission,
     responses((status = 201, body = Mission), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 422, body = ErrorBody)))]
+        (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn create_mission(
     State(st): State<AppState>,
     who: Caller,
@@ -185,7 +185,7 @@ async fn create_mission(
 
 /// Every stored mission.
 #[utoipa::path(get, path = "/missions", tag = "missions",
-    responses((status = 200, body = Vec<Mission>), (status = 401, body = ErrorBody)))]
+    responses((status = 200, body = Vec<Mission>), (status = 401, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn list_missions(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Mission>>, ApiError> {
     who.require(Role::Viewer)?;
     store(&st)?
@@ -200,7 +200,7 @@ async fn list_missions(State(st): State<AppState>, who: Caller) -> Result<Json<V
 
 /// One mission.
 #[utoipa::path(get, path = "/missions/{id}", tag = "missions", params(("id" = i64, Path)),
-    responses((status = 200, body = Mission), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+    responses((status = 200, body = Mission), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn get_mission(
     State(st): State<AppState>,
     who: Caller,
@@ -279,7 +279,7 @@ async fn dry_run_of(st: &AppState, profile: Profile, steps: Vec<Step>) -> Result
 /// tension, lowest robot voltage, energy, the alarms it would raise, series over chainage.
 #[utoipa::path(post, path = "/missions/{id}/dry-run", tag = "missions", params(("id" = i64, Path)),
     responses((status = 200, body = DryRun), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
-        (status = 422, body = ErrorBody)))]
+        (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn dry_run(
     State(st): State<AppState>,
     who: Caller,

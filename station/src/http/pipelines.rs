@@ -241,7 +241,7 @@ pub(super) fn parse_profile(row: &crate::store::PipelineRow) -> Result<Profile, 
 /// Store a pipeline (operator).
 #[utoipa::path(post, path = "/pipelines", tag = "missions", request_body = NewPipeline,
     responses((status = 201, body = Pipeline), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 422, body = ErrorBody)))]
+        (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn create_pipeline(
     State(st): State<AppState>,
     who: Caller,
@@ -261,7 +261,7 @@ async fn create_pipeline(
 
 /// Every stored pipeline.
 #[utoipa::path(get, path = "/pipelines", tag = "missions",
-    responses((status = 200, body = Vec<Pipeline>), (status = 401, body = ErrorBody)))]
+    responses((status = 200, body = Vec<Pipeline>), (status = 401, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn list_pipelines(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Pipeline>>, ApiError> {
     who.require(Role::Viewer)?;
     let rows = store(&st)?.pipelines().await.map_err(internal)?;
@@ -273,7 +273,7 @@ async fn list_pipelines(State(st): State<AppState>, who: Caller) -> Result<Json<
 
 /// One pipeline.
 #[utoipa::path(get, path = "/pipelines/{id}", tag = "missions", params(("id" = i64, Path)),
-    responses((status = 200, body = Pipeline), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+    responses((status = 200, body = Pipeline), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn get_pipeline(
     State(st): State<AppState>,
     who: Caller,

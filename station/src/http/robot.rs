@@ -43,7 +43,7 @@ pub struct Preload {
 /// Set a frame's preload target (needs the lease; not while a mission runs).
 #[utoipa::path(post, path = "/robot/preload", tag = "robot", request_body = Preload,
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn preload(
     State(st): State<AppState>,
     who: Caller,
@@ -89,7 +89,7 @@ pub struct Arm {
 /// Run or stop the cleaning arm (needs the lease; not while a mission runs).
 #[utoipa::path(post, path = "/robot/arm", tag = "robot", request_body = Arm,
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn arm(
     State(st): State<AppState>,
     who: Caller,
@@ -119,7 +119,7 @@ pub struct Jet {
 /// Open or close the water jet (needs the lease; not while a mission runs).
 #[utoipa::path(post, path = "/robot/jet", tag = "robot", request_body = Jet,
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn jet(
     State(st): State<AppState>,
     who: Caller,
@@ -172,7 +172,7 @@ pub struct Winch {
 /// Set the winch's mode and, in manual, its line speed (needs the lease).
 #[utoipa::path(post, path = "/winch", tag = "winch", request_body = Winch,
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn winch(
     State(st): State<AppState>,
     who: Caller,
@@ -247,7 +247,7 @@ pub struct ClearFailsafes {
 /// Clear latched failsafes on the robot (needs the lease). One whose cause persists stays.
 #[utoipa::path(post, path = "/robot/failsafes/clear", tag = "robot", request_body = ClearFailsafes,
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 502, body = ErrorBody)))]
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn clear_failsafes(
     State(st): State<AppState>,
     who: Caller,
@@ -296,7 +296,7 @@ pub struct ClearAlarm {
 #[utoipa::path(post, path = "/alarms/{kind}/clear", tag = "control", request_body = ClearAlarm,
     params(("kind" = String, Path, description = "alarm kind, as /status lists it (e.g. emergency_stop)")),
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
+        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn clear_alarm(
     State(st): State<AppState>,
     who: Caller,

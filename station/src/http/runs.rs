@@ -103,7 +103,7 @@ async fn abort(
 
 /// Every run, newest first.
 #[utoipa::path(get, path = "/runs", tag = "runs",
-    responses((status = 200, body = Vec<RunRow>), (status = 401, body = ErrorBody)))]
+    responses((status = 200, body = Vec<RunRow>), (status = 401, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn runs(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<RunRow>>, ApiError> {
     who.require(Role::Viewer)?;
     Ok(Json(store(&st)?.runs().await.map_err(internal)?))
@@ -121,7 +121,7 @@ pub struct RunDetail {
 
 /// One run: its stored state and, while in progress, its progress and ETA.
 #[utoipa::path(get, path = "/runs/{id}", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, body = RunDetail), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+    responses((status = 200, body = RunDetail), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn run(
     State(st): State<AppState>,
     who: Caller,
@@ -140,7 +140,7 @@ async fn run(
 
 /// A run's 1 Hz summary (chainage, speed, traction, load, margin, slip, attitude).
 #[utoipa::path(get, path = "/runs/{id}/history", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, body = Vec<SummaryRow>), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+    responses((status = 200, body = Vec<SummaryRow>), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn history(
     State(st): State<AppState>,
     who: Caller,
@@ -154,7 +154,7 @@ async fn history(
 
 /// A run's MCAP recordings.
 #[utoipa::path(get, path = "/runs/{id}/recordings", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, body = Vec<RecordingRow>), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+    responses((status = 200, body = Vec<RecordingRow>), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn recordings(
     State(st): State<AppState>,
     who: Caller,
@@ -169,7 +169,7 @@ async fn recordings(
 /// Download one MCAP recording (streamed). A file still open reads up to its last flush.
 #[utoipa::path(get, path = "/recordings/{id}", tag = "runs", params(("id" = i64, Path)),
     responses((status = 200, description = "the MCAP file", content_type = "application/octet-stream"),
-        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn download(
     State(st): State<AppState>,
     who: Caller,
@@ -232,7 +232,7 @@ fn range(from: Option<i64>, to: Option<i64>) -> Result<(i64, i64), ApiError> {
 
 /// Alarms and robot events, oldest first.
 #[utoipa::path(get, path = "/events", tag = "logs", params(EventQuery),
-    responses((status = 200, body = Vec<EventRow>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody)))]
+    responses((status = 200, body = Vec<EventRow>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn events(
     State(st): State<AppState>,
     who: Caller,
@@ -263,7 +263,7 @@ pub struct AuditQuery {
 
 /// Every command, accepted or refused, with the token's name.
 #[utoipa::path(get, path = "/audit", tag = "logs", params(AuditQuery),
-    responses((status = 200, body = Vec<AuditRow>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody)))]
+    responses((status = 200, body = Vec<AuditRow>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn audit(
     State(st): State<AppState>,
     who: Caller,

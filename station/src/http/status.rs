@@ -68,7 +68,7 @@ async fn status(
         station_time_s: now.as_secs_f64(),
         link,
         telemetry: sample.as_ref().map(|s| TelemetryJson::from(&s.telemetry)),
-        telemetry_age_ms: sample.map(|s| now.saturating_sub(s.received).as_secs_f64() * 1e3),
+        telemetry_age_ms: crate::views::telemetry_age_ms(now, sample.as_ref()),
         winch: WinchJson::from_snapshot(&snap),
         control: ControlJson::from(&snap),
         alarm_log: st.control.alarms.borrow().recent.iter().map(crate::views::AlarmJson::from).collect(),

@@ -237,7 +237,7 @@ impl Feed {
             let clock_now = st.clock.now();
             let link = st.link.status.borrow().clone();
             out.push(json!({ "type": "link", "station_time_s": clock_now.as_secs_f64(),
-                "telemetry_age_ms": sample.map(|s| clock_now.saturating_sub(s.received).as_secs_f64() * 1e3),
+                "telemetry_age_ms": crate::views::telemetry_age_ms(clock_now, sample.as_ref()),
                 "link": link }));
         }
     }

@@ -323,7 +323,8 @@ impl Link {
                 self.table.observe_rtt(rtt);
                 let offset = p.robot_time.as_secs_f64() - (p.station_time.as_secs_f64() + rtt / 2.0);
                 self.status.send_modify(|s| {
-                    s.rtt_ms = Some(rtt * 1e3);
+                    // (To the microsecond: `0.06`, not `0.060000000000000005`.)
+                    s.rtt_ms = Some(crate::views::at(rtt * 1e3, 1e-3));
                     s.clock_offset_ms = Some(offset * 1e3);
                 });
             }
