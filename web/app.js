@@ -1,3 +1,4 @@
+// @ts-check
 // The operators' console. State comes live over the WebSocket (`/api/v1/ws`, token as the
 // subprotocol `bearer.<token>`); every button is one REST call that goes through the station's
 // control core, and a refusal is shown with the server's own reason. Nothing here decides
@@ -132,7 +133,7 @@ function connect() {
         connect();
       } catch (e) {
         if (e.status === 401) showLogin("The station no longer knows this token.");
-        else setTimeout(() => ws.onclose(), 0);
+        else setTimeout(() => ws.onclose?.(new CloseEvent("close")), 0);
       }
     }, wait);
   };
@@ -183,7 +184,9 @@ function chainage() {
 function drawWheels(t) {
   const parts = [];
   const v = t.speed_m_min;
-  [["front", 100, 0], ["rear", 300, 3]].forEach(([label, cx, first]) => {
+  /** @type {[string, number, number][]} */
+  const frames = [["front", 100, 0], ["rear", 300, 3]];
+  frames.forEach(([label, cx, first]) => {
     parts.push(`<circle class="pipe" cx="${cx}" cy="100" r="78"/><text class="frame" x="${cx}" y="104">${label}</text>`);
     [0, -120, 120].forEach((off, i) => {
       const w = t.wheels[first + i];
@@ -312,7 +315,7 @@ function renderLink() {
   const up = l.state === "up";
   badge.textContent = up ? "link up" : `LINK DOWN (${l.state})`;
   badge.className = `badge ${up ? "good" : "bad"}`;
-  badge.dataset.up = up;
+  badge.dataset.up = String(up);
   $("transport").textContent = l.transport;
   $("link-since").textContent = `${l.state} for ${hms((st.link.station_time_s ?? 0) - l.state_since_s)}`;
   $("rtt").textContent = num(l.rtt_ms, 2);
@@ -440,14 +443,14 @@ function renderRecovery() {
 }
 
 function refreshRecoveryButtons() {
-  const buttons = [...document.querySelectorAll(".recovery-step")];
+  const buttons = /** @type {HTMLButtonElement[]} */ ([...document.querySelectorAll(".recovery-step")]);
   buttons.forEach((b, i) => {
     b.disabled = i !== 0 || !canCommand(b.dataset.action === "lease" ? "operator" : "lease");
   });
 }
 
 $("recovery-steps").addEventListener("click", async (e) => {
-  const b = e.target.closest("button.recovery-step");
+  const b = /** @type {HTMLElement | null} */ (/** @type {HTMLElement} */ (e.target).closest("button.recovery-step"));
   if (!b) return;
   const action = b.dataset.action;
   const reason = $("recovery-reason").value.trim();
@@ -498,7 +501,7 @@ function refreshControls() {
   const m = st.control?.mission;
   const active = m && (m.state === "running" || m.state === "paused");
   const up = linkUp();
-  for (const b of document.querySelectorAll("button.needs-lease, button.needs-operator")) {
+  for (const b of /** @type {NodeListOf<HTMLButtonElement>} */ (document.querySelectorAll("button.needs-lease, button.needs-operator"))) {
     const need = b.classList.contains("needs-lease") ? "lease" : "operator";
     let ok = canCommand(need);
     let why = !st.me || st.me.role === "viewer" ? "a viewer cannot command" : !st.socketOpen ? "no connection to the station" : need === "lease" && !ok ? "take the control lease first" : "";
@@ -528,7 +531,7 @@ function refreshControls() {
   sel("lease-release", mine || (st.lease && st.me?.role === "admin"), st.lease ? `held by ${st.lease.holder}` : "nobody holds the lease");
   $("estop").disabled = !st.me || st.me.role === "viewer";
   $("estop").title = $("estop").disabled ? "a viewer cannot stop the robot" : "Emergency stop (Esc)";
-  for (const i of document.querySelectorAll("#console input, #console select")) {
+  for (const i of /** @type {NodeListOf<HTMLInputElement>} */ (document.querySelectorAll("#console input, #console select"))) {
     if (i.classList.contains("sev") || i.name === "plot-x") continue;
     i.disabled = !st.me || st.me.role === "viewer";
   }
@@ -538,13 +541,15 @@ function refreshControls() {
 
 // ---------- acting ----------
 
+/** @type {ReturnType<typeof setTimeout> | undefined} */
+let toastTimer;
 function toast(text, bad = false) {
   const t = $("toast");
   t.textContent = text;
   t.className = `toast ${bad ? "bad" : "good"}`;
   t.hidden = false;
-  clearTimeout(toast.timer);
-  toast.timer = setTimeout(() => (t.hidden = true), bad ? 10000 : 3000);
+  clearTimeout(toastTimer);
+  toastTimer = setTimeout(() => (t.hidden = true), bad ? 10000 : 3000);
 }
 
 // Run one command from a button: the button is busy meanwhile, the server's answer is shown.
@@ -716,7 +721,7 @@ async function loadRuns() {
   const fresh = run && run.id !== st.run?.id;
   st.run = run ?? null;
   st.runMission = run ? (st.missions.find((m) => m.id === run.mission_id) ?? (await api(`/missions/${run.mission_id}`).catch(() => null))) : null;
-  $("report-link").href = run ? `/report.html?run=${run.id}` : latest ? `/report.html?run=${latest.id}` : "/report.html";
+  /** @type {HTMLAnchorElement} */ (/** @type {unknown} */ ($("report-link"))).href = run ? `/report.html?run=${run.id}` : latest ? `/report.html?run=${latest.id}` : "/report.html";
   if (fresh) await loadHistory(run.id);
   renderMission();
 }
@@ -799,6 +804,7 @@ $("new-mission").addEventListener("submit", (e) => {
   e.preventDefault();
   act(e.submitter, async () => {
     const speed = num$("nm-speed");
+    /** @type {Record<string, string | number>[]} */
     const steps = [{ kind: "clean", from_m: num$("nm-from"), to_m: num$("nm-to"), speed_m_min: speed, arm_rpm: num$("nm-rpm"), jet_pressure_bar: num$("nm-bar") }];
     if ($("nm-return").checked) steps.push({ kind: "return", speed_m_min: speed });
     const m = await api("/missions", { method: "POST", body: { name: $("nm-name").value.trim(), pipeline_id: Number($("pipeline").value), steps } });
@@ -833,7 +839,8 @@ function sample() {
   redrawPlots();
 }
 
-const overChainage = () => document.querySelector('input[name="plot-x"]:checked').value === "chainage";
+const overChainage = () =>
+  /** @type {HTMLInputElement | null} */ (document.querySelector('input[name="plot-x"]:checked'))?.value === "chainage";
 
 function makePlots() {
   const box = $("plots");
@@ -879,7 +886,7 @@ function redrawPlots() {
     cols = [st.series.speed, st.series.tension, st.series.margin];
   }
   st.plots.forEach((p, i) => p.setData([xs, cols[i]]));
-  $("plots").dataset.points = xs.length;
+  $("plots").dataset.points = String(xs.length);
 }
 
 for (const r of document.querySelectorAll('input[name="plot-x"]')) r.addEventListener("change", makePlots);
@@ -891,8 +898,10 @@ window.addEventListener("resize", () => {
 
 // ---------- events ----------
 
+/** @type {ReturnType<typeof setTimeout> | undefined} */
+let eventsTimer;
 async function pollEvents() {
-  clearTimeout(pollEvents.timer);
+  clearTimeout(eventsTimer);
   try {
     const rows = await api(`/events?from_ms=${st.lastEventMs + 1}&severity=info`);
     for (const r of rows) {
@@ -904,13 +913,14 @@ async function pollEvents() {
   } catch {
     // the socket's state says what is wrong; try again
   }
-  pollEvents.timer = setTimeout(pollEvents, 2000);
+  eventsTimer = setTimeout(pollEvents, 2000);
 }
 
 const SHAPE = { info: "·", warning: "▲", error: "◆", critical: "■" };
 
 function renderEvents() {
-  const show = new Set([...document.querySelectorAll("input.sev:checked")].map((i) => i.value));
+  const checked = /** @type {NodeListOf<HTMLInputElement>} */ (document.querySelectorAll("input.sev:checked"));
+  const show = new Set([...checked].map((i) => i.value));
   $("events").innerHTML = st.events
     .filter((e) => show.has(e.severity))
     .slice(-200)

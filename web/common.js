@@ -1,7 +1,14 @@
+// @ts-check
 // What the console (app.js) and the run report (report.js) share: the token, API calls,
 // formatting in the units an operator uses, and the pipeline strip.
 
-export const $ = (id) => document.getElementById(id);
+/**
+ * The page's element with this id (the pages' ids are fixed: each one exists, and is an
+ * input, a select, a button or a plain element, read through the fields they share).
+ * @param {string} id
+ * @returns {HTMLInputElement}
+ */
+export const $ = (id) => /** @type {HTMLInputElement} */ (document.getElementById(id));
 
 // The token: from the address (`#token=…`, then taken out of the address bar so it is not
 // shown over a shoulder), else this tab's session.
@@ -38,8 +45,14 @@ function describe(status, body) {
   return s;
 }
 
-// Call `/api/v1{path}`; resolves with the parsed JSON, rejects with an ApiError.
+/**
+ * Call `/api/v1{path}`; resolves with the parsed JSON, rejects with an ApiError.
+ * @param {string} path
+ * @param {{ method?: string, body?: unknown }} [options]
+ * @returns {Promise<any>}
+ */
 export async function api(path, { method = "GET", body } = {}) {
+  /** @type {Record<string, string>} */
   const headers = { Authorization: `Bearer ${localStorage.getItem("token") ?? ""}` };
   if (body !== undefined) headers["content-type"] = "application/json";
   const r = await fetch(`/api/v1${path}`, {

@@ -1,3 +1,4 @@
+// @ts-check
 // A run's report: what was done, where, by whom, from the station's records (the run, its
 // mission and pipeline, the 1 Hz history, events, audit, recordings). Printable to A4.
 import { $, api, token, num, kN, hms, clock, dateTime, esc, pipelineStrip, cleanedStretches } from "./common.js";

@@ -134,6 +134,12 @@ impl Tester {
             self.stop_at_a_stand().await;
             return;
         }
+        self.stop_overtaken_by_a_drive().await;
+        self.stop_while_moving().await;
+    }
+
+    /// C7: moving, a Stop overtaken by a newer Drive ends Superseded, and the Drive runs.
+    async fn stop_overtaken_by_a_drive(&mut self) {
         let (d1, _) = self.command(Command::Drive { velocity_m_s: 0.05 }).await;
         let d1_ack = self.final_ack(d1, Duration::from_secs(1)).await.0;
         // Moving: wait for telemetry that shows it.
@@ -174,7 +180,11 @@ impl Tester {
                 s1_end.map_or("no final ack".into(), |s| ack_text(&s))
             ),
         );
-        // C3: a Stop while moving is Accepted at once and Done at a stand.
+    }
+
+    /// C3 (and C5): a Stop while moving is Accepted at once and Done at a stand; a status
+    /// query while it runs answers the latest ack again.
+    async fn stop_while_moving(&mut self) {
         let (s2, s2_at) = self.command(Command::Stop).await;
         let first = self.ack(s2, AT_ONCE * 4).await;
         // A status query while it runs: the latest ack comes again (C5).
@@ -204,9 +214,10 @@ impl Tester {
             }
         }
         let accepted_first = matches!(first, Some((_, AckStatus::Accepted)));
-        // Done means standing: the next telemetry after it shows no speed.
+        // Done means standing: a sample the robot took after it shows no speed (the next one to
+        // arrive may be older, O1).
         let after = match done_at {
-            Some(_) => self.telemetry(Duration::from_secs(1)).await.map(|t| t.speed_m_s.abs()),
+            Some(_) => self.telemetry_taken_after(Duration::from_secs(2)).await.map(|t| t.speed_m_s.abs()),
             None => None,
         };
         let ok = accepted_first
@@ -218,7 +229,7 @@ impl Tester {
             "a Stop while moving: Accepted at once, Done at a stand",
             Some(ok),
             format!(
-                "Stop id {}: first {} after {}; final {}; speed in the next telemetry {}{}",
+                "Stop id {}: first {} after {}; final {}; speed in a sample taken after it {}{}",
                 s2.0,
                 first.map_or("none".into(), |(_, s)| ack_text(&s)),
                 first.map_or("-".into(), |(at, _)| ms(at - s2_at)),

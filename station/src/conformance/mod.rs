@@ -13,6 +13,7 @@
 //! a timeout, never a bare sleep.
 
 mod commands;
+mod run;
 mod safety;
 mod session;
 
@@ -290,6 +291,27 @@ impl Tester {
     async fn telemetry(&mut self, within: Duration) -> Option<Telemetry> {
         self.wait_for(within, |m| match m {
             Uplink::Telemetry(t) => Some(*t),
+            _ => None,
+        })
+        .await
+        .map(|(_, t)| t)
+    }
+
+    /// A telemetry sample the robot took after now: answers go before telemetry (WIRE.md O1),
+    /// so the next sample to arrive may be one taken before an answer just read. Judged by the
+    /// robot's clock: a sample at or after the robot time of the next heartbeat (an answer,
+    /// sent after what was read before it).
+    async fn telemetry_taken_after(&mut self, within: Duration) -> Option<Telemetry> {
+        let deadline = Instant::now() + within;
+        let (_, since) = self
+            .wait_for(within, |m| match m {
+                Uplink::Heartbeat(h) => Some(h.robot_time),
+                _ => None,
+            })
+            .await?;
+        let left = deadline.saturating_duration_since(Instant::now());
+        self.wait_for(left, |m| match m {
+            Uplink::Telemetry(t) if t.robot_time >= since => Some(*t),
             _ => None,
         })
         .await

@@ -6,6 +6,14 @@ use super::*;
 impl Tester {
     /// F1, F3, F4, C6 (out of range before failsafe).
     pub(super) async fn failsafe(&mut self) {
+        self.emergency_stop_latches().await;
+        self.motion_refused_during_a_failsafe().await;
+        self.out_of_range_wins().await;
+        self.clear_clears_the_latched().await;
+    }
+
+    /// F3: EmergencyStop latches emergency_stop, Done at once.
+    async fn emergency_stop_latches(&mut self) {
         let (e, e_at) = self.command(Command::EmergencyStop).await;
         let e_ack = self.ack(e, AT_ONCE * 4).await;
         let latched = self.latched(Failsafes::EMERGENCY_STOP, Duration::from_secs(1)).await;
@@ -23,6 +31,10 @@ impl Tester {
                 latched.map_or("unknown".into(), |f| f.names().collect::<Vec<_>>().join(", "))
             ),
         );
+    }
+
+    /// F1: during a failsafe motion is refused, the rest accepted, and nothing moves.
+    async fn motion_refused_during_a_failsafe(&mut self) {
         let refused_cmds = [
             Command::Drive { velocity_m_s: 0.0167 },
             Command::SetArm { rpm: 20.0 },
@@ -75,7 +87,10 @@ impl Tester {
                 bad.join("; ")
             },
         );
-        // C6: out of range wins over the failsafe.
+    }
+
+    /// C6: out of range wins over the failsafe.
+    async fn out_of_range_wins(&mut self) {
         let (id, _) = self.command(Command::Drive { velocity_m_s: 1.0 }).await;
         let got = self.final_ack(id, Duration::from_secs(1)).await.0;
         self.check(
@@ -91,7 +106,10 @@ impl Tester {
                 got.map_or("no answer".into(), |s| ack_text(&s))
             ),
         );
-        // F4: clear it (and a bit that is not latched, ignored).
+    }
+
+    /// F4: a clear clears the latched bits (and a bit that is not latched is ignored).
+    async fn clear_clears_the_latched(&mut self) {
         let (c, _) = self
             .command(Command::ClearFailsafe { failsafes: Failsafes::EMERGENCY_STOP.union(Failsafes::STALL) })
             .await;
@@ -224,34 +242,7 @@ impl Tester {
             self.check("W2", "5.8", "only heartbeats feed the watchdog", None, why.into());
             return;
         }
-        self.beating = false;
-        let now = self.now_micros();
-        let last = self.send(Downlink::Heartbeat(StationHeartbeat { station_time: now })).await;
-        // Pings every 200 ms meanwhile: they must not feed the watchdog (W2).
-        let mut latched_at = None;
-        let deadline = last + Duration::from_secs_f64(limit * 2.0 + 1.0);
-        let mut pid = 200;
-        while Instant::now() < deadline {
-            pid += 1;
-            let st = self.now_micros();
-            self.send(Downlink::Ping(Ping { id: PingId(pid), station_time: st })).await;
-            let got = self
-                .wait_for(Duration::from_millis(200), |m| match m {
-                    Uplink::Heartbeat(h) if h.failsafes.contains(Failsafes::LINK_LOSS) => Some(()),
-                    Uplink::Telemetry(t) if t.failsafes.contains(Failsafes::LINK_LOSS) => Some(()),
-                    Uplink::Event(Event { kind: EventKind::FailsafeRaised { failsafes }, .. })
-                        if failsafes.contains(Failsafes::LINK_LOSS) =>
-                    {
-                        Some(())
-                    }
-                    _ => None,
-                })
-                .await;
-            if let Some((at, ())) = got {
-                latched_at = Some(at - last);
-                break;
-            }
-        }
+        let latched_at = self.silence_until_link_loss(limit).await;
         // Heartbeats again, the first at once, before the clear below (a clear does not feed
         // the watchdog, W2: without a heartbeat first, link_loss would latch again at once).
         self.beating = true;
@@ -293,7 +284,45 @@ impl Tester {
                 "latched while pings went on".into(),
             );
         }
-        // F4: link_loss has no cause once a command arrives.
+        self.link_loss_clears().await;
+    }
+
+    /// No heartbeats, pings every 200 ms meanwhile (they must not feed the watchdog, W2),
+    /// until link_loss latches or twice the timeout and a second have passed: how long after
+    /// the last heartbeat link_loss latched.
+    async fn silence_until_link_loss(&mut self, limit: f64) -> Option<Duration> {
+        self.beating = false;
+        let now = self.now_micros();
+        let last = self.send(Downlink::Heartbeat(StationHeartbeat { station_time: now })).await;
+        let mut latched_at = None;
+        let deadline = last + Duration::from_secs_f64(limit * 2.0 + 1.0);
+        let mut pid = 200;
+        while Instant::now() < deadline {
+            pid += 1;
+            let st = self.now_micros();
+            self.send(Downlink::Ping(Ping { id: PingId(pid), station_time: st })).await;
+            let got = self
+                .wait_for(Duration::from_millis(200), |m| match m {
+                    Uplink::Heartbeat(h) if h.failsafes.contains(Failsafes::LINK_LOSS) => Some(()),
+                    Uplink::Telemetry(t) if t.failsafes.contains(Failsafes::LINK_LOSS) => Some(()),
+                    Uplink::Event(Event { kind: EventKind::FailsafeRaised { failsafes }, .. })
+                        if failsafes.contains(Failsafes::LINK_LOSS) =>
+                    {
+                        Some(())
+                    }
+                    _ => None,
+                })
+                .await;
+            if let Some((at, ())) = got {
+                latched_at = Some(at - last);
+                break;
+            }
+        }
+        latched_at
+    }
+
+    /// F4: link_loss has no cause once a command arrives.
+    async fn link_loss_clears(&mut self) {
         let (c, _) = self.command(Command::ClearFailsafe { failsafes: Failsafes::LINK_LOSS }).await;
         let cleared = self.final_ack(c, Duration::from_secs(1)).await.0;
         self.idle(Duration::from_millis(300)).await;
@@ -374,92 +403,5 @@ impl Tester {
                 format!("not done: [{}]; last telemetry {t:?}", bad.join(", ")),
             );
         }
-    }
-
-    /// C2, W1, Q2 over the whole run.
-    pub(super) fn whole_run(&mut self) {
-        use std::collections::BTreeMap;
-        // C2: every id's acks follow one of the allowed sequences (a resend's repeated ack
-        // repeats the latest one, so a repeated Done or Accepted is allowed).
-        let mut by_id: BTreeMap<u32, Vec<AckStatus>> = BTreeMap::new();
-        for (_, e) in &self.log {
-            if let Uplink::Ack(a) = &e.msg {
-                by_id.entry(a.id.0).or_default().push(a.status);
-            }
-        }
-        let mut bad = Vec::new();
-        for (id, acks) in &by_id {
-            let mut finished: Option<AckStatus> = None;
-            for s in acks {
-                match (finished, s) {
-                    (Some(f), s) if *s != f => {
-                        bad.push(format!("id {id}: {} after the final {}", ack_text(s), ack_text(&f)));
-                        break;
-                    }
-                    (Some(_), _) => {}
-                    (None, s) if s.is_final() => finished = Some(*s),
-                    (None, _) => {}
-                }
-            }
-        }
-        self.check(
-            "C2",
-            "5.3",
-            "every id's acks follow an allowed sequence",
-            Some(bad.is_empty()),
-            if bad.is_empty() {
-                format!("{} ids, {} acks", by_id.len(), by_id.values().map(Vec::len).sum::<usize>())
-            } else {
-                bad.join("; ")
-            },
-        );
-        // W1: heartbeats at most 1.5 periods apart, as the robot sends them: judged on the
-        // robot's own clock in each heartbeat (`robot_time`), so the line's and this host's
-        // delays are not counted against it; 95 % of the gaps within 300 ms, none over 550 ms.
-        let beats: Vec<f64> = self
-            .log
-            .iter()
-            .filter_map(|(_, e)| match &e.msg {
-                Uplink::Heartbeat(h) => Some(h.robot_time.as_secs_f64()),
-                _ => None,
-            })
-            .collect();
-        let mut gaps: Vec<f64> = beats.windows(2).map(|w| w[1] - w[0]).filter(|g| *g >= 0.0).collect();
-        gaps.sort_by(f64::total_cmp);
-        let p95 = gaps.get(gaps.len().saturating_sub(1) * 95 / 100).copied();
-        let worst = gaps.last().copied();
-        let arrived: Vec<Instant> =
-            self.log.iter().filter(|(_, e)| matches!(e.msg, Uplink::Heartbeat(_))).map(|(t, _)| *t).collect();
-        let arrival_worst = arrived.windows(2).map(|w| w[1] - w[0]).max();
-        self.check(
-            "W1",
-            "5.8",
-            "robot heartbeats every 200 ms (≤ 300 ms apart)",
-            Some(p95.is_some_and(|g| g <= 0.3) && worst.is_some_and(|g| g <= 0.55)),
-            format!(
-                "{} heartbeats; by the robot's clock 95 % of the gaps within {}, the longest {} (arriving here: the longest {})",
-                beats.len(),
-                p95.map_or("-".into(), |g| ms(Duration::from_secs_f64(g))),
-                worst.map_or("-".into(), |g| ms(Duration::from_secs_f64(g))),
-                arrival_worst.map_or("-".into(), ms)
-            ),
-        );
-        // Q1/Q2: the robot's own numbering has no gaps on this link.
-        let mut gaps = 0u64;
-        let mut resets = 0u64;
-        for w in self.log.windows(2) {
-            let n = w[1].1.seq.0.wrapping_sub(w[0].1.seq.0.wrapping_add(1));
-            if n == 0 {
-                continue;
-            }
-            if n < 1 << 31 { gaps += u64::from(n) } else { resets += 1 }
-        }
-        self.check(
-            "Q1",
-            "5.2",
-            "the robot's seq counts +1 per frame",
-            Some(gaps == 0 && resets == 0),
-            format!("{} frames, {gaps} missing, {resets} jumps back", self.log.len()),
-        );
     }
 }

@@ -375,16 +375,9 @@ impl Tester {
             bad.push("no telemetry_rate_hz to write".into());
         }
         if let Some(p) = table.values().find(|p| !p.writable).copied() {
-            let (id, _) = self.command(Command::SetParam { id: p.id, value: p.value }).await;
-            match self.final_ack(id, Duration::from_secs(1)).await.0 {
-                Some(AckStatus::Rejected(Reject::ReadOnlyParam { id: r })) if r == p.id => {
-                    ev.push(format!("read-only {} read_only_param", p.id.0))
-                }
-                other => bad.push(format!(
-                    "SetParam of read-only {}: {}",
-                    p.id.0,
-                    other.map_or("none".into(), |s| ack_text(&s))
-                )),
+            match self.read_only_refused(p).await {
+                Ok(said) => ev.push(said),
+                Err(said) => bad.push(said),
             }
         }
         self.check(
@@ -394,6 +387,22 @@ impl Tester {
             Some(bad.is_empty()),
             if bad.is_empty() { ev.join("; ") } else { bad.join("; ") },
         );
+    }
+
+    /// A write of a read-only parameter is refused by name: what was seen, as evidence (`Err`
+    /// if not refused so).
+    async fn read_only_refused(&mut self, p: ParamValue) -> Result<String, String> {
+        let (id, _) = self.command(Command::SetParam { id: p.id, value: p.value }).await;
+        match self.final_ack(id, Duration::from_secs(1)).await.0 {
+            Some(AckStatus::Rejected(Reject::ReadOnlyParam { id: r })) if r == p.id => {
+                Ok(format!("read-only {} read_only_param", p.id.0))
+            }
+            other => Err(format!(
+                "SetParam of read-only {}: {}",
+                p.id.0,
+                other.map_or("none".into(), |s| ack_text(&s))
+            )),
+        }
     }
 
     /// A `Param` for `param` and the final ack for `id`: the value, if it came before the ack.
