@@ -298,8 +298,9 @@ impl Station {
     /// Bind the HTTP listener and start every task. They stop when `shutdown` is cancelled.
     pub async fn start(config: Config, shutdown: CancellationToken) -> anyhow::Result<Station> {
         let checked = check(&config)?;
-        std::fs::create_dir_all(&config.data_dir)
-            .with_context(|| format!("creating data directory {}", config.data_dir.display()))?;
+        let data = &config.data_dir;
+        std::fs::create_dir_all(data)
+            .with_context(|| format!("creating data directory {}", data.display()))?;
         let t = Tasks::new(&config, &shutdown);
         let clock = t.clock;
         // What can be wrong on the command line is found before the robot is touched: the

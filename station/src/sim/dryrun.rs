@@ -298,6 +298,25 @@ impl DryRun {
     }
 }
 
+/// The core and the plant in lockstep, the robot at `from_m`, the mission started.
+fn started(
+    steps: &[Step],
+    profile: &Profile,
+    params: &Params,
+    cfg: &ControlConfig,
+    tether: &TetherParams,
+    from_m: f64,
+) -> Lockstep {
+    let core = Core::new(cfg.clone(), params.clone(), profile.clone());
+    let mut plant = Plant::new(params.clone(), tether.clone(), profile.clone());
+    if from_m > 0.0 {
+        plant.place_at(from_m.min(profile.length_m()));
+    }
+    let mut h = Lockstep::new(core, Firmware::with_plant(FirmwareConfig::default(), plant));
+    h.feed(Input::Operator(Operator::StartMission(steps.to_vec())));
+    h
+}
+
 /// [`dry_run`] with the robot at `from_m` when the mission starts (the tether paid out to it).
 pub fn dry_run_from(
     steps: &[Step],
@@ -308,13 +327,7 @@ pub fn dry_run_from(
     stepping: Stepping,
     from_m: f64,
 ) -> DryRun {
-    let core = Core::new(cfg.clone(), params.clone(), profile.clone());
-    let mut plant = Plant::new(params.clone(), tether.clone(), profile.clone());
-    if from_m > 0.0 {
-        plant.place_at(from_m.min(profile.length_m()));
-    }
-    let mut h = Lockstep::new(core, Firmware::with_plant(FirmwareConfig::default(), plant));
-    h.feed(Input::Operator(Operator::StartMission(steps.to_vec())));
+    let mut h = started(steps, profile, params, cfg, tether, from_m);
     let events = events_of(profile, steps, cfg.step_lead_m);
     let mut r = DryRun::starting();
     let mut step = 0usize;
