@@ -250,6 +250,25 @@ fn boot_mission(
     });
 }
 
+/// The link task (heartbeats on the control loop's request), as a vital task stopped after
+/// the control task; its handle.
+fn link_task(
+    config: &Config,
+    connector: Box<dyn link::Connector>,
+    heartbeat: Duration,
+    t: &Tasks,
+) -> link::LinkHandle {
+    let cfg = link::LinkConfig {
+        heartbeat,
+        timeout: Duration::from_millis(config.link_timeout_ms),
+        external_heartbeat: true,
+        ..Default::default()
+    };
+    let (link, task) = link::start(connector, cfg, t.clock, t.after.clone());
+    t.vital.spawn(&t.tracker, "link", &t.after, &t.shutdown, task);
+    link
+}
+
 /// The control core, and what the dry runs plan with (the same configuration). The drive's
 /// timeouts and reconnects are wall time: its silence is judged in wall time.
 fn core_of(
@@ -320,14 +339,7 @@ impl Station {
         let robot = robot(&config, checked.sim_truth, &t).await?;
         let winch = winch_task(robot.winch_addr.as_ref(), &t).await;
         let heartbeat = Duration::from_millis(config.heartbeat_ms);
-        let link_cfg = link::LinkConfig {
-            heartbeat,
-            timeout: Duration::from_millis(config.link_timeout_ms),
-            external_heartbeat: true,
-            ..Default::default()
-        };
-        let (link, link_task) = link::start(robot.connector, link_cfg, clock, t.after.clone());
-        t.vital.spawn(&t.tracker, "link", &t.after, &shutdown, link_task);
+        let link = link_task(&config, robot.connector, heartbeat, &t);
         let (planning, core) = core_of(&config, robot.winch_addr.is_some(), checked.planned);
         let timing = control_task::ControlTiming { heartbeat };
         let (control, control_task) = control_task::start(
