@@ -21,14 +21,20 @@
 //! - At a cap, a newcomer takes the place of the oldest connection that is not serving an
 //!   operator's request (of its address, when the address is full; else anyone's): sockets
 //!   that only hold places, idle keep-alives and viewers' requests make room, so they cannot
-//!   keep an operator's e-stop out however they come back (`evicted` in `/metrics`).
+//!   keep an operator's e-stop out however they come back (`evicted` in `/metrics`). Silent
+//!   connections go first: one that has sent nothing, not even bytes still in the kernel's
+//!   buffer, makes room before one that has spoken, so a newcomer whose request is on its way
+//!   is not closed however fast silent sockets come back.
 //! - When nothing can make room (every place serves an operator), [`OVERFLOW`] more
 //!   connections are taken on probation: one request each, its head within
 //!   [`OVERFLOW_HEADER_TIMEOUT`], served only for an operator's token (others get 503
 //!   `capacity`); beyond it the connection is closed at once and counted.
 //! - A request with a body and no valid token is answered 401 at once, its body not waited for.
 
+mod room;
 mod stall;
+
+use room::{Candidate, Open};
 
 use stall::StallTimeout;
 pub use stall::raise_fd_limit;
@@ -162,64 +168,6 @@ pub struct ConnStats {
     pub evicted: AtomicU64,
 }
 
-/// A connection that may be closed to make room: its flags, shared with its [`Slot`].
-struct Candidate {
-    peer: IpAddr,
-    evict: CancellationToken,
-    protected: Arc<std::sync::atomic::AtomicBool>,
-    gone: Arc<std::sync::atomic::AtomicBool>,
-}
-
-#[derive(Default)]
-struct Open {
-    /// The connections not on probation, oldest first (those gone are passed over).
-    order: std::collections::VecDeque<Candidate>,
-    /// The cap on everything open.
-    cap: usize,
-    /// Connections not upgraded (requests, keep-alive), overflow excluded.
-    total: usize,
-    by_peer: HashMap<IpAddr, usize>,
-    /// Connections on probation beyond the caps.
-    overflow: usize,
-    /// Upgraded WebSockets.
-    ws_total: usize,
-    ws_viewers: usize,
-    ws_operators: usize,
-    ws_by_token: HashMap<String, usize>,
-}
-
-impl Open {
-    /// Close the oldest connection that is not serving an operator's request (of `peer`, or
-    /// anyone's): a socket that holds a place without a request, or a viewer's, makes room for
-    /// a newcomer, who may be an operator with an e-stop. True if one was told to close.
-    fn evict(&mut self, peer: Option<IpAddr>) -> bool {
-        use std::sync::atomic::Ordering::Relaxed;
-        self.order.retain(|c| !c.gone.load(Relaxed) && !c.evict.is_cancelled());
-        // At the total cap, the address that holds the most gives first: a flood does not
-        // cost the operator's tablet its keep-alive.
-        // (An address over its own places makes room from its own only.)
-        let evictable =
-            |c: &Candidate, p: Option<IpAddr>| !c.protected.load(Relaxed) && p.is_none_or(|p| p == c.peer);
-        let found = match peer {
-            Some(p) => self.order.iter().position(|c| evictable(c, Some(p))),
-            None => {
-                let heaviest = self.by_peer.iter().max_by_key(|(_, n)| **n).map(|(p, _)| *p);
-                self.order
-                    .iter()
-                    .position(|c| evictable(c, heaviest))
-                    .or_else(|| self.order.iter().position(|c| evictable(c, None)))
-            }
-        };
-        match found.and_then(|i| self.order.remove(i)) {
-            Some(c) => {
-                c.evict.cancel();
-                true
-            }
-            None => false,
-        }
-    }
-}
-
 /// Holds a connection's place in the counts until dropped.
 pub struct Slot {
     open: Arc<Mutex<Open>>,
@@ -230,6 +178,8 @@ pub struct Slot {
     /// Serving an operator's request: never closed to make room.
     protected: Arc<std::sync::atomic::AtomicBool>,
     gone: Arc<std::sync::atomic::AtomicBool>,
+    /// Has sent a byte the server has read.
+    spoke: Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl Slot {
@@ -241,7 +191,19 @@ impl Slot {
             evict: CancellationToken::new(),
             protected: Default::default(),
             gone: Default::default(),
+            spoke: Default::default(),
         }
+    }
+}
+
+/// Dropped before the connection's socket closes: marks it gone under the counts' lock, so an
+/// eviction that holds the lock never peeks at a closed (or reused) descriptor.
+struct Closing(Arc<Slot>);
+
+impl Drop for Closing {
+    fn drop(&mut self) {
+        let _o = self.0.open.lock().expect("connection counts");
+        self.0.gone.store(true, Ordering::Relaxed);
     }
 }
 
@@ -289,7 +251,8 @@ pub async fn serve(
                 }
             },
         };
-        let Some(slot) = admit(&open, peer_key(peer.ip()), &stats, cap) else {
+        let fd = std::os::fd::AsRawFd::as_raw_fd(&stream);
+        let Some(slot) = admit(&open, peer_key(peer.ip()), fd, &stats, cap) else {
             drop(stream);
             continue;
         };
@@ -303,7 +266,13 @@ pub async fn serve(
 /// serving an operator makes room (of this address when it is the address that is full), so
 /// sockets that only hold places cannot keep a newcomer out; the counts run one over until it
 /// has closed. When nothing can make room, a place on probation in the overflow.
-fn admit(open: &Arc<Mutex<Open>>, key: IpAddr, stats: &ConnStats, cap: usize) -> Option<ConnSlot> {
+fn admit(
+    open: &Arc<Mutex<Open>>,
+    key: IpAddr,
+    fd: std::os::fd::RawFd,
+    stats: &ConnStats,
+    cap: usize,
+) -> Option<ConnSlot> {
     let mut o = open.lock().expect("connection counts");
     let mine = o.by_peer.get(&key).copied().unwrap_or(0);
     let full = if mine >= PER_PEER {
@@ -331,6 +300,8 @@ fn admit(open: &Arc<Mutex<Open>>, key: IpAddr, stats: &ConnStats, cap: usize) ->
                 evict: slot.evict.clone(),
                 protected: slot.protected.clone(),
                 gone: slot.gone.clone(),
+                spoke: slot.spoke.clone(),
+                fd,
             });
             if o.order.len() > 2 * cap {
                 o.order.retain(|c| !c.gone.load(Ordering::Relaxed));
@@ -372,14 +343,21 @@ async fn connection(
     });
     let svc = hyper_util::service::TowerToHyperService::new(svc);
     let evicted = slot.0.evict.clone();
+    let spoke = slot.0.spoke.clone();
+    let closing = Closing(slot.0.clone());
     let _slot = slot;
     let conn = hyper::server::conn::http1::Builder::new()
         .timer(hyper_util::rt::TokioTimer::new())
         .header_read_timeout(if probation { OVERFLOW_HEADER_TIMEOUT } else { HEADER_READ_TIMEOUT })
         .keep_alive(!probation)
-        .serve_connection(hyper_util::rt::TokioIo::new(StallTimeout { inner: stream, stalled: None }), svc)
+        .serve_connection(
+            hyper_util::rt::TokioIo::new(StallTimeout { inner: stream, stalled: None, spoke }),
+            svc,
+        )
         .with_upgrades();
     tokio::pin!(conn);
+    // Declared after the connection: dropped, and the place marked gone, before its socket closes.
+    let _closing = closing;
     tokio::select! {
         r = conn.as_mut() => {
             if let Err(e) = r {
@@ -448,3 +426,6 @@ pub async fn gate(
     }
     r
 }
+
+#[cfg(test)]
+mod tests;

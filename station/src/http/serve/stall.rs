@@ -6,6 +6,8 @@ use super::*;
 pub(super) struct StallTimeout {
     pub(super) inner: tokio::net::TcpStream,
     pub(super) stalled: Option<std::pin::Pin<Box<tokio::time::Sleep>>>,
+    /// Set at the first byte read.
+    pub(super) spoke: Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl StallTimeout {
@@ -30,7 +32,12 @@ impl tokio::io::AsyncRead for StallTimeout {
         cx: &mut std::task::Context<'_>,
         buf: &mut tokio::io::ReadBuf<'_>,
     ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.inner).poll_read(cx, buf)
+        let before = buf.filled().len();
+        let r = std::pin::Pin::new(&mut self.inner).poll_read(cx, buf);
+        if buf.filled().len() > before {
+            self.spoke.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+        r
     }
 }
 
