@@ -26,7 +26,11 @@ const st = {
   run: null, // the run in progress (row), if any
   runMission: null, // its mission
   events: [],
+  /** @type {Set<string>} */
+  eventKeys: new Set(),
   lastEventMs: 0,
+  stationMs: 0, // the station's clock (UNIX ms) in its latest message
+  stationMsAt: 0, // and when that message came (performance.now())
   plots: [],
   series: { t: [], speed: [], tension: [], margin: [] },
   byChainage: new Map(),
@@ -72,7 +76,6 @@ async function boot() {
   await Promise.allSettled([loadPipelines(), loadStatus()]);
   await loadRuns();
   connect();
-  pollEvents();
   refreshControls();
 }
 
@@ -87,23 +90,28 @@ function connect() {
     st.socketOpen = true;
     st.retries = 0;
     refreshStale();
+    // What the log holds that this page has not seen (the station was away, or the page
+    // just opened); from now on events come on the socket.
+    catchUpEvents();
   };
   ws.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
     switch (m.type) {
       case "telemetry":
+        heard(m.received_at_ms);
         onTelemetry(m.telemetry);
         break;
       case "control":
         onControl(m);
         break;
       case "link":
+        heard(m.at_ms);
         st.link = m;
         st.linkAt = performance.now();
         renderLink();
         break;
-      case "alarms":
-        pollEvents();
+      case "events":
+        addEvents(m.events);
         break;
       case "lease":
         st.lease = m.lease;
@@ -174,6 +182,17 @@ function onTelemetry(t) {
   drawWheels(t);
   renderRobotBadge();
   sample();
+}
+
+/** The station's clock at `ms` (UNIX ms), heard now. @param {number} ms */
+function heard(ms) {
+  st.stationMs = ms;
+  st.stationMsAt = performance.now();
+}
+
+/** The station's clock now, UNIX s: its latest word, and the time passed here since. */
+function stationNow() {
+  return st.stationMs ? (st.stationMs + performance.now() - st.stationMsAt) / 1000 : Date.now() / 1000;
 }
 
 function chainage() {
@@ -832,9 +851,9 @@ function sample() {
   if (now - st.lastPlotAt < 1000) return;
   st.lastPlotAt = now;
   if (document.body.classList.contains("stale-data")) {
-    push(Date.now() / 1000, null, null, null, null); // a gap, not the last values drawn on
+    push(stationNow(), null, null, null, null); // a gap, not the last values drawn on
   } else {
-    push(Date.now() / 1000, chainage(), st.telemetry?.speed_m_min ?? null, st.control?.winch?.tension_n ?? null, st.control?.traction?.margin_n ?? null);
+    push(stationNow(), chainage(), st.telemetry?.speed_m_min ?? null, st.control?.winch?.tension_n ?? null, st.control?.traction?.margin_n ?? null);
   }
   redrawPlots();
 }
@@ -898,22 +917,33 @@ window.addEventListener("resize", () => {
 
 // ---------- events ----------
 
-/** @type {ReturnType<typeof setTimeout> | undefined} */
-let eventsTimer;
-async function pollEvents() {
-  clearTimeout(eventsTimer);
-  try {
-    const rows = await api(`/events?from_ms=${st.lastEventMs + 1}&severity=info`);
-    for (const r of rows) {
-      st.events.push(r);
-      st.lastEventMs = Math.max(st.lastEventMs, r.at_ms);
-    }
-    if (st.events.length > 500) st.events.splice(0, st.events.length - 500);
-    if (rows.length) renderEvents();
-  } catch {
-    // the socket's state says what is wrong; try again
+/** @param {{at_ms: number, source: string, kind: string, phase: string, reason: string}} e */
+const eventKey = (e) => `${e.at_ms}|${e.source}|${e.kind}|${e.phase}|${e.reason}`;
+
+/** Events from the socket or the log, each kept once, in time order, the latest 500. @param {any[]} rows */
+function addEvents(rows) {
+  let added = false;
+  for (const r of rows) {
+    const k = eventKey(r);
+    if (st.eventKeys.has(k)) continue;
+    st.eventKeys.add(k);
+    st.events.push(r);
+    st.lastEventMs = Math.max(st.lastEventMs, r.at_ms);
+    added = true;
   }
-  eventsTimer = setTimeout(pollEvents, 2000);
+  if (!added) return;
+  st.events.sort((a, b) => a.at_ms - b.at_ms);
+  for (const gone of st.events.splice(0, Math.max(0, st.events.length - 500))) st.eventKeys.delete(eventKey(gone));
+  renderEvents();
+}
+
+/** The log's events since the latest this page holds (one request, at each connection). */
+async function catchUpEvents() {
+  try {
+    addEvents(await api(`/events?from_ms=${st.lastEventMs}&severity=info`));
+  } catch {
+    // without a database the socket's events are all there is
+  }
 }
 
 const SHAPE = { info: "·", warning: "▲", error: "◆", critical: "■" };

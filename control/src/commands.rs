@@ -158,7 +158,7 @@ impl Default for TableConfig {
 }
 
 /// Counters.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct TableStats {
     /// Commands submitted.
     pub submitted: u64,

@@ -3,7 +3,7 @@
 use super::*;
 
 /// A snapshot of the core, for the API and tests.
-#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone)]
 pub struct Snapshot {
     /// Link up.
     pub link_up: bool,
@@ -35,7 +35,7 @@ pub struct Snapshot {
 }
 
 /// What is moving by hand, and until when without a renewal.
-#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct HandMotion {
     /// `drive` or `winch`.
     pub kind: &'static str,
@@ -48,7 +48,7 @@ pub struct HandMotion {
 }
 
 /// Motion by hand that the core ended, and why.
-#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct HandEnded {
     /// `manual_drive_expired` or `manual_winch_expired`.
     pub kind: &'static str,
@@ -59,7 +59,7 @@ pub struct HandEnded {
 }
 
 /// Power over the tether as the core sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PowerState {
     /// The robot's input, V (measured).
     pub supply_voltage_v: f64,

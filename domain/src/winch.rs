@@ -61,7 +61,7 @@ pub const MAX_SPEED_SET: i16 = 1667;
 pub const MAX_TENSION_SET: u16 = 4000;
 
 /// A reading of the winch drive (from its Modbus registers).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Reading {
     /// Payout, m.
     pub payout_m: f64,

@@ -13,7 +13,7 @@ use std::io;
 use tokio_util::codec::{Decoder, Encoder};
 
 /// Counters of one codec (one link session).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LinkCounters {
     /// Frames decoded successfully.
     pub frames_rx: u64,

@@ -23,8 +23,8 @@ mod bridge;
 
 use crate::control_task::ControlHandle;
 use crate::ids::Timeline;
-use crate::link::{LinkHandle, LinkState};
-use crate::views::{ActiveAlarmJson, AlarmJson, ControlJson, TelemetryJson, WinchJson};
+use crate::link::LinkHandle;
+use crate::views::{AlarmJson, LinkStateJson, StationState};
 use bridge::run;
 use rumqttc::{AsyncClient, Event, LastWill, MqttOptions, Packet, QoS};
 use serde_json::json;
@@ -181,29 +181,26 @@ fn state_message(
     timeline: &Timeline,
     seq: u64,
 ) -> serde_json::Value {
-    let link_status = link.status.borrow().clone();
-    let sample = *link.telemetry.borrow();
-    let snap = control.snapshot.borrow().clone();
+    // The station's one state document, cut down to what a SCADA reads.
+    let s = StationState::gather(timeline.clock.now(), link, control);
     let run_id = *control.run.borrow();
-    let now = timeline.clock.now();
-    let c = ControlJson::from(&snap);
     json!({
         "station_id": cfg.station_id,
         "seq": seq,
         "at_ms": timeline.now_ms(),
         "link": {
-            "state": link_status.state,
-            "up": link_status.state == LinkState::Up,
-            "rtt_ms": link_status.rtt_ms,
-            "sessions": link_status.sessions,
+            "state": s.link.state,
+            "up": s.link.state == LinkStateJson::Up,
+            "rtt_ms": s.link.rtt_ms,
+            "sessions": s.link.sessions,
         },
-        "robot": sample.as_ref().map(|s| TelemetryJson::from(&s.telemetry)),
-        "telemetry_age_ms": crate::views::telemetry_age_ms(now, sample.as_ref()),
-        "winch": WinchJson::from_snapshot(&snap),
-        "traction": c.traction,
-        "run": { "run_id": run_id, "mission": c.mission },
-        "alarms": c.alarms.iter().collect::<Vec<&ActiveAlarmJson>>(),
-        "power": c.power,
+        "robot": s.telemetry,
+        "telemetry_age_ms": s.telemetry_age_ms,
+        "winch": s.winch,
+        "traction": s.control.traction,
+        "run": { "run_id": run_id, "mission": s.control.mission },
+        "alarms": s.control.alarms,
+        "power": s.control.power,
     })
 }
 

@@ -680,3 +680,94 @@ async fn a_dry_run_predicts_the_mission_and_a_stalling_one_is_refused_at_start_u
     stop.cancel();
     st.join().await;
 }
+
+/// Issue 25: events come on the WebSocket as they are logged (the page polled `/events` every
+/// 2 s), the latest of them at connection; the messages are the OpenAPI document's
+/// `WsMessage`, a schema per kind, and telemetry carries the station's clock for the plots.
+#[tokio::test]
+async fn events_arrive_on_the_websocket_as_they_are_logged_and_every_message_is_in_the_document() {
+    let (st, url, stop, _dir) = api_station().await;
+    let api = |p: &str| format!("{url}/api/v1{p}");
+    let mut ws = ws_connect(st.http_addr, &format!("token={VIEWER}&rate_hz=5"), None).await;
+    let mut seen: Vec<Value> = Vec::new();
+    async fn next(ws: &mut tokio_tungstenite::WebSocketStream<tokio::net::TcpStream>) -> Value {
+        use futures::StreamExt;
+        serde_json::from_str(ws.next().await.unwrap().unwrap().to_text().unwrap()).unwrap()
+    }
+    // At connection: the lease, then the events logged so far (the link's coming up).
+    let backlog = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let m = next(&mut ws).await;
+            seen.push(m.clone());
+            if m["type"] == "events" {
+                return m;
+            }
+        }
+    })
+    .await
+    .expect("the latest events at connection");
+    assert_eq!(seen[0]["type"], "lease", "{}", seen[0]);
+    assert!(backlog["events"].as_array().is_some_and(|e| !e.is_empty()), "{backlog}");
+    // An e-stop is logged; its event comes on the socket, no request needed.
+    let (s, b) = call(reqwest::Method::POST, &api("/estop"), Some(OP1), None).await;
+    assert_eq!(s, 200, "{b}");
+    let pushed = tokio::time::timeout(Duration::from_secs(3), async {
+        loop {
+            let m = next(&mut ws).await;
+            seen.push(m.clone());
+            if m["type"] == "events"
+                && m["events"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .any(|e| e["kind"] == "emergency_stop" && e["phase"] == "raised")
+            {
+                return m;
+            }
+        }
+    })
+    .await
+    .expect("the e-stop's event on the socket within 3 s");
+    eprintln!("pushed: {pushed}");
+    // The same event reaches the log (written in batches, so after the socket), as the socket
+    // gave it.
+    let e =
+        pushed["events"].as_array().unwrap().iter().find(|e| e["kind"] == "emergency_stop").unwrap().clone();
+    tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let (_, logged) =
+                call(reqwest::Method::GET, &api("/events?severity=critical"), Some(VIEWER), None).await;
+            if logged.as_array().is_some_and(|l| l.contains(&e)) {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("{e} not in the log within 5 s"));
+    // Telemetry on the station's clock, the link's message too.
+    let t = seen.iter().find(|m| m["type"] == "telemetry").expect("telemetry");
+    let l = seen.iter().find(|m| m["type"] == "link").expect("link");
+    let (rx, at) = (t["received_at_ms"].as_i64().unwrap(), l["at_ms"].as_i64().unwrap());
+    assert!((rx - at).abs() < 5_000, "telemetry at {rx}, the link's now {at}");
+    // Every kind seen has its schema in the document, with `type` naming it.
+    let (_, doc) = call(reqwest::Method::GET, &format!("{url}/api/v1/openapi.json"), None, None).await;
+    let kinds: Vec<String> = doc["components"]["schemas"]["WsMessage"]["oneOf"]
+        .as_array()
+        .expect("WsMessage is a oneOf")
+        .iter()
+        .flat_map(|v| {
+            let parts = v.get("allOf").and_then(|a| a.as_array()).cloned().unwrap_or_else(|| vec![v.clone()]);
+            parts.into_iter().filter_map(|p| p["properties"]["type"]["enum"][0].as_str().map(str::to_owned))
+        })
+        .collect();
+    for kind in ["telemetry", "control", "link", "alarms", "events", "lease", "missed", "estop", "error"] {
+        assert!(kinds.iter().any(|k| k == kind), "no schema for `{kind}` in {kinds:?}");
+    }
+    for m in &seen {
+        assert!(kinds.iter().any(|k| m["type"] == k.as_str()), "a message of no kind in the document: {m}");
+    }
+    drop(ws);
+    stop.cancel();
+    st.join().await;
+}

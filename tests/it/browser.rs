@@ -310,6 +310,15 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     .await;
     assert!(b.shown("#banner").await, "the alarm banner is shown");
     assert!(b.shown("#recovery").await, "the recovery steps are shown");
+    // The e-stop's event is in the page's log, pushed on the socket (the page no longer polls).
+    b.wait_text("#events", Duration::from_secs(5), "the e-stop in the event log", |t| {
+        t.contains("emergency_stop (raised)")
+    })
+    .await;
+    let polls = b
+        .js("return performance.getEntriesByType('resource').filter((e) => e.name.includes('/api/v1/events')).length", json!(null))
+        .await;
+    assert!(polls.as_u64() <= Some(2), "the log asked for once per connection, not polled: {polls} requests");
 
     // The recovery steps, in order, bring it back.
     b.fill("#recovery-reason", "the browser test pressed the stop; nothing in the pipe").await;

@@ -11,7 +11,7 @@ mod alarm_log;
 mod records;
 mod task;
 
-pub use alarm_log::AlarmLog;
+pub use alarm_log::{AlarmLog, EventLog, Recent};
 use records::Books;
 pub use records::Recording;
 
@@ -44,6 +44,8 @@ pub struct ControlHandle {
     ops: mpsc::Sender<Request>,
     /// Recent alarm events (newest last, bounded), with how many there have been.
     pub alarms: watch::Receiver<AlarmLog>,
+    /// The latest events of the log, as they are stored.
+    pub events: watch::Receiver<EventLog>,
     /// The run in progress (running or paused), if any.
     pub run: watch::Receiver<Option<RunId>>,
     /// The last run started since the station started, kept after it ends (a mission that
@@ -216,8 +218,9 @@ pub fn start(
     }
     let (snap_tx, snapshot) = watch::channel(core.snapshot());
     let (alarms_tx, alarms) = watch::channel(AlarmLog::default());
+    let (events_tx, events) = watch::channel(EventLog::default());
     let (ops, ops_rx) = mpsc::channel(32);
-    let mut books = Books::new(rec, run, link.clone());
+    let mut books = Books::new(rec, run, link.clone(), events_tx);
     if let Some(id) = books.run {
         // A run resumed after a restart keeps its earlier files: it goes on in the next part.
         while books.part_path(id, books.part).exists() {
@@ -252,7 +255,10 @@ pub fn start(
         let _after = after.drop_guard();
         control.run(waits).await;
     };
-    (ControlHandle { snapshot, ops, alarms, run: run_rx, started: started_rx, stats, winch_stats }, task)
+    (
+        ControlHandle { snapshot, ops, alarms, events, run: run_rx, started: started_rx, stats, winch_stats },
+        task,
+    )
 }
 
 /// The next winch reading, or never without a winch.

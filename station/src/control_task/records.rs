@@ -57,6 +57,8 @@ pub(super) struct Books {
     pub(super) closing: Vec<tokio::task::JoinHandle<()>>,
     /// The link, told where to hand its frames and samples while a file is open.
     pub(super) link: crate::link::LinkHandle,
+    /// The latest events, published as they are stored (the WebSocket's `events`).
+    pub(super) events: tokio::sync::watch::Sender<super::EventLog>,
     /// The recorder's losses already raised as an alarm.
     pub(super) recorder_lost_seen: u64,
     /// When each alarm was last said (wall clock): a repeat comes at most every 10 s of it.
@@ -65,9 +67,15 @@ pub(super) struct Books {
 
 impl Books {
     /// The books of a station that starts, `run` carried over from before a restart.
-    pub(super) fn new(rec: Recording, run: Option<RunId>, link: crate::link::LinkHandle) -> Books {
+    pub(super) fn new(
+        rec: Recording,
+        run: Option<RunId>,
+        link: crate::link::LinkHandle,
+        events: tokio::sync::watch::Sender<super::EventLog>,
+    ) -> Books {
         Books {
             rec,
+            events,
             run,
             last_started: None,
             recording_open: false,
@@ -311,6 +319,7 @@ impl Books {
             );
             self.rec.recorder.message(Topic::Log, self.rec.timeline.ns_at(now), &line);
         }
+        self.events.send_modify(|log| log.push(row.clone()));
         self.rec.store.record(Record::Event(row));
     }
 

@@ -154,7 +154,7 @@ impl ControlTask {
     fn winch_reading(&mut self, r: WinchReading) -> Input {
         if self.books.recording_open {
             let ns = self.books.ns(self.clock);
-            self.books.rec.recorder.message(Topic::Winch, ns, &r);
+            self.books.rec.recorder.message(Topic::Winch, ns, &crate::recorder::WinchRecord::from(&r));
         }
         Input::Winch(r)
     }

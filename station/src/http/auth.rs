@@ -151,6 +151,16 @@ pub struct LeaseHolder {
     pub since_s: f64,
 }
 
+impl From<&LeaseHolder> for crate::views::LeaseJson {
+    fn from(l: &LeaseHolder) -> Self {
+        crate::views::LeaseJson {
+            holder: l.holder.clone(),
+            reason: l.reason.clone(),
+            since_s: crate::views::at(l.since_s, 1e-3),
+        }
+    }
+}
+
 /// The control lease.
 #[derive(Clone, Default)]
 pub struct Lease(Arc<Mutex<Option<LeaseHolder>>>);

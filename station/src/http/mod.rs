@@ -171,6 +171,8 @@ fn internal(e: impl std::fmt::Display) -> ApiError {
     ),
     modifiers(&Bearer),
     security(("bearer" = [])),
+    // The WebSocket's messages (`GET /ws`), a schema per kind.
+    components(schemas(crate::views::WsMessage)),
 )]
 struct Doc;
 

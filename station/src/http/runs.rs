@@ -7,7 +7,8 @@ use super::handlers::within;
 use super::{ApiError, AppState, ErrorBody, Outcome, internal, store};
 use crate::control::Operator;
 use crate::ids::{RecordingId, RunId};
-use crate::store::{AuditRow, EventRow, RecordingRow, RunRow, SummaryRow};
+use crate::store::{AuditRow, RecordingRow, RunRow, SummaryRow};
+use crate::views::EventJson;
 use axum::Json;
 use axum::extract::State;
 use axum::response::{IntoResponse, Response};
@@ -232,12 +233,12 @@ fn range(from: Option<i64>, to: Option<i64>) -> Result<(i64, i64), ApiError> {
 
 /// Alarms and robot events, oldest first.
 #[utoipa::path(get, path = "/events", tag = "logs", params(EventQuery),
-    responses((status = 200, body = Vec<EventRow>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
+    responses((status = 200, body = Vec<EventJson>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn events(
     State(st): State<AppState>,
     who: Caller,
     ApiQuery(q): ApiQuery<EventQuery>,
-) -> Result<Json<Vec<EventRow>>, ApiError> {
+) -> Result<Json<Vec<EventJson>>, ApiError> {
     who.require(Role::Viewer)?;
     let sev = q.severity.unwrap_or_else(|| "info".into());
     if !["info", "warning", "error", "critical"].contains(&sev.as_str()) {
@@ -247,7 +248,8 @@ async fn events(
         });
     }
     let (from, to) = range(q.from_ms, q.to_ms)?;
-    Ok(Json(store(&st)?.events(from, to, &sev).await.map_err(internal)?))
+    let rows = store(&st)?.events(from, to, &sev).await.map_err(internal)?;
+    Ok(Json(rows.iter().map(EventJson::from).collect()))
 }
 
 /// A time range (UNIX ms).

@@ -9,13 +9,12 @@
 
 use super::auth::Role;
 use super::{ApiError, AppState};
-use crate::views::{ControlJson, TelemetryJson, WinchJson};
+use crate::views::{AlarmJson, ControlMessage, EventJson, LeaseJson, StationState, WsMessage};
 use axum::extract::State;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::http::HeaderMap;
 use axum::response::Response;
 use serde::Deserialize;
-use serde_json::json;
 use std::time::Duration;
 use utoipa_axum::{router::OpenApiRouter, routes};
 
@@ -33,10 +32,12 @@ struct WsQuery {
 /// The subprotocol prefix carrying a token.
 const BEARER_PROTOCOL: &str = "bearer.";
 
-/// The live stream: JSON text messages with a `type`: `telemetry` (at `rate_hz`, when a new
-/// sample came), `control` (the core's state, at most once per telemetry tick), `link` (link
-/// state, statistics and the telemetry's age, twice a second), `alarms` (as raised and
-/// cleared), `lease` (at connection and on change), `missed` (the client fell behind) (viewer).
+/// The live stream: JSON text messages with a `type` ([`WsMessage`], a schema per kind in
+/// `components`): `telemetry` (at `rate_hz`, when a new sample came), `control` (the core's
+/// state, at most once per telemetry tick), `link` (link state, statistics and the
+/// telemetry's age, twice a second), `alarms` (as raised and cleared), `events` (the log's
+/// events as they happen; the latest 100 at connection), `lease` (at connection and on
+/// change), `missed` (the client fell behind) (viewer).
 ///
 /// A client sends `{"type": "hold", "hold_s": 1}` while its drive (or hand-set winch line
 /// speed) button is held: each renews that motion by hand for `hold_s` (default 1, 0.1–10;
@@ -138,6 +139,7 @@ async fn stream(
     let mut telemetry = st.link.telemetry.clone();
     let mut snapshot = st.control.snapshot.clone();
     let mut alarms = st.control.alarms.clone();
+    let mut events = st.control.events.clone();
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -149,7 +151,15 @@ async fn stream(
         last_link: None,
         lease: None,
         alarms_seen: alarms.borrow_and_update().total,
+        events_seen: 0,
+        backlog: None,
     };
+    {
+        // The latest events go with the first tick, after the lease.
+        let log = events.borrow_and_update();
+        feed.backlog = Some(log.recent.iter().map(EventJson::from).collect());
+        feed.events_seen = log.total;
+    }
     snapshot.mark_changed();
     loop {
         let mut out = Vec::new();
@@ -161,11 +171,20 @@ async fn stream(
             _ = tick.tick() => feed.tick(st, &mut telemetry, &mut snapshot, &mut out),
             Ok(()) = alarms.changed() => {
                 let log = alarms.borrow_and_update();
-                let new: Vec<_> = log.since(feed.alarms_seen).iter().map(crate::views::AlarmJson::from).collect();
+                let new: Vec<_> = log.since(feed.alarms_seen).map(AlarmJson::from).collect();
                 feed.alarms_seen = log.total;
                 drop(log);
                 if !new.is_empty() {
-                    out.push(json!({ "type": "alarms", "alarms": new }));
+                    out.push(Some(WsMessage::Alarms { alarms: new }));
+                }
+            }
+            Ok(()) = events.changed() => {
+                let log = events.borrow_and_update();
+                let new: Vec<_> = log.since(feed.events_seen).map(EventJson::from).collect();
+                feed.events_seen = log.total;
+                drop(log);
+                if !new.is_empty() {
+                    out.push(Some(WsMessage::Events { events: new }));
                 }
             }
             incoming = socket.recv() => match incoming {
@@ -174,7 +193,7 @@ async fn stream(
                 Some(Ok(_)) => continue,
             },
         };
-        for msg in out.into_iter().filter(|m| !m.is_null()) {
+        for msg in out.into_iter().flatten() {
             if send(&mut socket, st, msg).await.is_err() {
                 return;
             }
@@ -191,6 +210,9 @@ struct Feed {
     /// `None` first, so the lease is told at once, whoever holds it.
     lease: Option<Option<super::auth::LeaseHolder>>,
     alarms_seen: u64,
+    events_seen: u64,
+    /// The latest events at connection, until the first tick sends them.
+    backlog: Option<Vec<EventJson>>,
 }
 
 impl Feed {
@@ -202,50 +224,61 @@ impl Feed {
         st: &AppState,
         telemetry: &mut tokio::sync::watch::Receiver<Option<crate::link::TelemetrySample>>,
         snapshot: &mut tokio::sync::watch::Receiver<crate::control::Snapshot>,
-        out: &mut Vec<serde_json::Value>,
+        out: &mut Vec<Option<WsMessage>>,
     ) {
         let now = tokio::time::Instant::now();
         let late = now.duration_since(self.last_tick);
         self.last_tick = now;
         if late > self.period * 3 {
             let missed = (late.as_secs_f64() / self.period.as_secs_f64()) as u64 - 1;
-            out.push(json!({ "type": "missed", "ticks": missed }));
+            out.push(Some(WsMessage::Missed { ticks: missed }));
         }
         let l = st.lease.get();
         if self.lease.as_ref() != Some(&l) {
-            out.push(json!({ "type": "lease", "lease": l }));
+            out.push(Some(WsMessage::Lease { lease: l.as_ref().map(LeaseJson::from) }));
             self.lease = Some(l);
         }
+        if let Some(events) = self.backlog.take().filter(|e| !e.is_empty()) {
+            out.push(Some(WsMessage::Events { events }));
+        }
         let sample = *telemetry.borrow_and_update();
-        if let Some(s) = sample.filter(|s| s.count > self.last_count) {
-            let skipped = s.count - self.last_count - 1;
-            self.last_count = s.count;
-            out.push(json!({ "type": "telemetry", "skipped": skipped, "telemetry": TelemetryJson::from(&s.telemetry) }));
-        }
-        if snapshot.has_changed().unwrap_or(false) {
-            let s = snapshot.borrow_and_update().clone();
-            let c = ControlJson::from(&s);
-            out.push(json!({ "type": "control", "link_up": c.link_up, "mission": c.mission,
-                "alarms": c.alarms, "blocking": c.blocking, "advice": c.advice, "traction": c.traction,
-                "winch_mode": c.winch_mode, "power": c.power,
-                "hand_motion": c.hand_motion, "hand_ended": c.hand_ended, "winch": WinchJson::from_snapshot(&s) }));
-        }
+        let fresh = sample.filter(|s| s.count > self.last_count);
+        let changed = snapshot.has_changed().unwrap_or(false);
         // So a client sees a stale link or stale telemetry without asking. (A tick's jitter
         // must not halve the rate at 2 Hz.)
-        if self.last_link.is_none_or(|t| now.duration_since(t) + Duration::from_millis(25) >= LINK_EVERY) {
+        let link_due =
+            self.last_link.is_none_or(|t| now.duration_since(t) + Duration::from_millis(25) >= LINK_EVERY);
+        if fresh.is_none() && !changed && !link_due {
+            return;
+        }
+        // The one document, cut into the messages due.
+        let snap = snapshot.borrow_and_update().clone();
+        let clock_now = st.clock.now();
+        let state = StationState::of(clock_now, &st.link.status.borrow().clone(), sample.as_ref(), &snap);
+        if let (Some(s), Some(telemetry)) = (fresh, state.telemetry) {
+            let skipped = s.count - self.last_count - 1;
+            self.last_count = s.count;
+            let received_at_ms = st.timeline.ms_at(s.received);
+            out.push(Some(WsMessage::Telemetry { skipped, received_at_ms, telemetry }));
+        }
+        if changed {
+            out.push(Some(WsMessage::Control(ControlMessage { control: state.control, winch: state.winch })));
+        }
+        if link_due {
             self.last_link = Some(now);
-            let clock_now = st.clock.now();
-            let link = st.link.status.borrow().clone();
-            out.push(json!({ "type": "link", "station_time_s": clock_now.as_secs_f64(),
-                "telemetry_age_ms": crate::views::telemetry_age_ms(clock_now, sample.as_ref()),
-                "link": link }));
+            out.push(Some(WsMessage::Link {
+                station_time_s: state.station_time_s,
+                at_ms: st.timeline.ms_at(clock_now),
+                telemetry_age_ms: state.telemetry_age_ms,
+                link: state.link,
+            }));
         }
     }
 }
 
 /// The answer to a client's message (`null`: none): a hold renews this client's motion by
 /// hand; an e-stop goes through the control core, audited.
-async fn answer(st: &AppState, who: &super::auth::Caller, held: &mut bool, text: &str) -> serde_json::Value {
+async fn answer(st: &AppState, who: &super::auth::Caller, held: &mut bool, text: &str) -> Option<WsMessage> {
     match serde_json::from_str::<ClientMessage>(text) {
         Ok(ClientMessage::Hold { hold_s }) => {
             let hold = who.require(Role::Operator).and_then(|()| super::control::hold_of(who, hold_s));
@@ -253,9 +286,9 @@ async fn answer(st: &AppState, who: &super::auth::Caller, held: &mut bool, text:
                 Ok(h) => {
                     *held = true;
                     st.control.operator(crate::control::Operator::Renew(h)).await;
-                    serde_json::Value::Null
+                    None
                 }
-                Err(e) => json!({ "type": "error", "error": e.to_string() }),
+                Err(e) => Some(WsMessage::Error { error: e.to_string() }),
             }
         }
         Ok(ClientMessage::Estop) => {
@@ -274,12 +307,12 @@ async fn answer(st: &AppState, who: &super::auth::Caller, held: &mut bool, text:
                 "{\"via\":\"websocket\"}".into(),
                 &outcome,
             );
-            match r {
-                Ok(o) => json!({ "type": "estop", "result": o.result }),
-                Err(e) => json!({ "type": "estop", "error": e.to_string() }),
-            }
+            Some(match r {
+                Ok(o) => WsMessage::Estop { result: Some(o.result.to_string()), error: None },
+                Err(e) => WsMessage::Estop { result: None, error: Some(e.to_string()) },
+            })
         }
-        Err(e) => json!({ "type": "error", "error": format!("unknown message: {e}") }),
+        Err(e) => Some(WsMessage::Error { error: format!("unknown message: {e}") }),
     }
 }
 
@@ -287,9 +320,10 @@ async fn answer(st: &AppState, who: &super::auth::Caller, held: &mut bool, text:
 const LINK_EVERY: Duration = Duration::from_millis(500);
 
 /// Send one message; a send blocked by a client that does not read ends at shutdown.
-async fn send(socket: &mut WebSocket, st: &AppState, v: serde_json::Value) -> Result<(), ()> {
+async fn send(socket: &mut WebSocket, st: &AppState, m: WsMessage) -> Result<(), ()> {
+    let text = serde_json::to_string(&m).expect("a WebSocket message serialises");
     tokio::select! {
-        r = socket.send(Message::Text(v.to_string().into())) => r.map_err(|_| ()),
+        r = socket.send(Message::Text(text.into())) => r.map_err(|_| ()),
         _ = st.shutdown.cancelled() => Err(()),
     }
 }

@@ -18,7 +18,6 @@ use futures::{SinkExt, StreamExt};
 use protocol::codec::{LinkCounters, StationCodec};
 use protocol::transport::{self, BoxedStream, LinkAddr};
 use protocol::*;
-use serde::Serialize;
 use std::convert::Infallible;
 use std::io;
 use std::time::Duration;
@@ -95,8 +94,7 @@ impl Default for LinkConfig {
 }
 
 /// Where the link stands.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum LinkState {
     /// Opening the transport or waiting for the handshake.
     #[default]
@@ -110,29 +108,16 @@ pub enum LinkState {
 }
 
 /// The robot's protocol identity, from its `HelloAck`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PeerInfo {
     /// Its protocol version.
     pub protocol_version: u16,
-    /// Its schema fingerprint, hex.
-    #[serde(serialize_with = "hex_fingerprint")]
+    /// Its schema fingerprint.
     pub schema: Fingerprint,
 }
 
-fn mode_name<S: serde::Serializer>(m: &Option<Mode>, s: S) -> Result<S::Ok, S::Error> {
-    m.map(Mode::name).serialize(s)
-}
-
-fn failsafe_names<S: serde::Serializer>(f: &Option<Failsafes>, s: S) -> Result<S::Ok, S::Error> {
-    f.map(|f| f.names().collect::<Vec<_>>()).serialize(s)
-}
-
-fn hex_fingerprint<S: serde::Serializer>(f: &Fingerprint, s: S) -> Result<S::Ok, S::Error> {
-    s.collect_str(f)
-}
-
-/// Everything the link publishes about itself.
-#[derive(Debug, Clone, Serialize, Default)]
+/// Everything the link publishes about itself (served as [`crate::views::LinkJson`]).
+#[derive(Debug, Clone, Default)]
 pub struct LinkStatus {
     /// Current state.
     pub state: LinkState,
@@ -153,7 +138,6 @@ pub struct LinkStatus {
     /// Counters summed over all sessions, the current one included.
     pub total: LinkCounters,
     /// Counters of the sessions that have ended.
-    #[serde(skip)]
     closed: LinkCounters,
     /// Latest round-trip time, ms.
     pub rtt_ms: Option<f64>,
@@ -162,12 +146,10 @@ pub struct LinkStatus {
     /// Station clock (s) of the last good frame.
     pub last_rx_s: Option<f64>,
     /// Robot mode from its latest heartbeat.
-    #[serde(serialize_with = "mode_name")]
     pub robot_mode: Option<Mode>,
     /// The command table's counters.
     pub commands: TableStats,
     /// Robot failsafes from its latest heartbeat, by name.
-    #[serde(serialize_with = "failsafe_names")]
     pub robot_failsafes: Option<Failsafes>,
 }
 

@@ -58,7 +58,7 @@ pub(super) async fn run(
             }
             Ok(()) = alarms.changed() => {
                 let log = alarms.borrow_and_update();
-                let new: Vec<AlarmJson> = log.since(alarms_seen).iter().map(AlarmJson::from).collect();
+                let new: Vec<AlarmJson> = log.since(alarms_seen).map(AlarmJson::from).collect();
                 alarms_seen = log.total;
                 drop(log);
                 let at_ms = timeline.now_ms();

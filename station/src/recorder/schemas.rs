@@ -113,13 +113,38 @@ pub fn json_schema<T: JsonSchema>() -> serde_json::Value {
 pub fn standard_schemas() -> Vec<(Topic, serde_json::Value)> {
     vec![
         (Topic::Telemetry, json_schema::<crate::views::TelemetryJson>()),
-        (Topic::Winch, json_schema::<crate::control::WinchReading>()),
+        (Topic::Winch, json_schema::<WinchRecord>()),
         (Topic::Control, json_schema::<crate::views::ControlJson>()),
         (Topic::Alarm, json_schema::<crate::views::AlarmJson>()),
         (Topic::Command, json_schema::<CommandRecord>()),
         (Topic::RobotEvent, json_schema::<RobotEventRecord>()),
         (Topic::Log, foxglove_log_schema()),
     ]
+}
+
+/// A reading of the winch drive as recorded (the API's units: m/min).
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct WinchRecord {
+    /// Tether paid out at the drum, m.
+    pub payout_m: f64,
+    /// Line speed, m/min, positive paying out.
+    pub line_speed_m_min: f64,
+    /// Load cell, N.
+    pub tension_n: f64,
+    /// The drive's latched faults, by name (`over_tension`, `slack`, `watchdog`).
+    pub faults: Vec<&'static str>,
+}
+
+impl From<&crate::control::WinchReading> for WinchRecord {
+    fn from(r: &crate::control::WinchReading) -> Self {
+        use crate::views::at;
+        WinchRecord {
+            payout_m: at(r.payout_m, 1e-4),
+            line_speed_m_min: at(r.line_speed_m_s * 60.0, 1e-4),
+            tension_n: at(r.tension_n, 0.01),
+            faults: crate::winch::fault_names(r.faults),
+        }
+    }
 }
 
 /// A command as recorded.

@@ -1,11 +1,11 @@
 //! The writer's state as the operator sees it (in `/metrics`, `/status` and the `database`
 //! alarm).
 
-use serde::Serialize;
 use std::collections::BTreeMap;
 
 /// The writer's state as the operator sees it.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, utoipa::ToSchema, schemars::JsonSchema)]
+/// (Served as [`crate::views::StoreHealthJson`].)
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct StoreHealth {
     /// Why the last write failed, while writes fail (`null` once a batch commits again).
     pub error: Option<String>,
@@ -38,5 +38,18 @@ impl StoreHealth {
         let parts: Vec<String> =
             counts.iter().filter(|(_, n)| **n > 0).map(|(t, n)| format!("{n} {t}")).collect();
         if parts.is_empty() { "none".into() } else { parts.join(", ") }
+    }
+}
+
+impl From<StoreHealth> for crate::views::StoreHealthJson {
+    fn from(h: StoreHealth) -> Self {
+        crate::views::StoreHealthJson {
+            error: h.error,
+            waiting: h.waiting,
+            lost: h.lost,
+            write_failures: h.write_failures,
+            spooled: h.spooled,
+            held: h.held,
+        }
     }
 }

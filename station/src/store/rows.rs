@@ -89,8 +89,8 @@ impl Record {
     }
 }
 
-/// An event row.
-#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq, utoipa::ToSchema)]
+/// An event row (served as [`crate::views::EventJson`]).
+#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq)]
 pub struct EventRow {
     /// Its run, if one was in progress.
     pub run_id: Option<RunId>,
@@ -245,5 +245,19 @@ impl Record {
     /// Dropped first when memory runs out while the disk is full.
     pub(super) fn expendable(&self) -> bool {
         matches!(self, Record::Summary(_) | Record::Event(_))
+    }
+}
+
+impl From<&EventRow> for crate::views::EventJson {
+    fn from(e: &EventRow) -> Self {
+        crate::views::EventJson {
+            run_id: e.run_id,
+            at_ms: e.at_ms,
+            source: e.source.clone(),
+            kind: e.kind.clone(),
+            phase: e.phase.clone(),
+            severity: e.severity.clone(),
+            reason: e.reason.clone(),
+        }
     }
 }

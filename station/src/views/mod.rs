@@ -5,6 +5,16 @@
 //! Architecture invariant: this layer sits below both `http/` and the store; it imports the
 //! core's and the wire's types and nothing of HTTP.
 
+mod link;
+mod power;
+mod state;
+mod ws;
+
+pub use link::{LinkJson, LinkStateJson};
+pub use power::{HandEndedJson, HandMotionJson, PowerJson};
+pub use state::{EventJson, LeaseJson, RecorderJson, StationState, StoreHealthJson};
+pub use ws::{ControlMessage, WsMessage};
+
 use crate::control::{AlarmKind, Snapshot, WinchMode, WinchSetpoint};
 use protocol::{Telemetry, WheelTelemetry};
 use serde::Serialize;
@@ -42,22 +52,22 @@ impl WinchJson {
     pub fn from_snapshot(s: &crate::control::Snapshot) -> Option<WinchJson> {
         let w = s.winch?;
         Some(WinchJson {
-            payout_m: w.payout_m,
-            line_speed_m_min: w.line_speed_m_s * 60.0,
-            tension_n: w.tension_n,
-            slack_m: s.traction.map(|t| w.payout_m - t.chainage_m),
+            payout_m: at(w.payout_m, 1e-3),
+            line_speed_m_min: at(w.line_speed_m_s * 60.0, 1e-3),
+            tension_n: at(w.tension_n, 0.1),
+            slack_m: s.traction.map(|t| at(w.payout_m - t.chainage_m, 1e-3)),
             faults: crate::winch::fault_names(w.faults),
             mode: s.winch_mode.name(),
             commanded: s.winch_commanded.map(|c| c.name()),
             commanded_speed_m_min: match s.winch_commanded {
-                Some(WinchSetpoint::Speed(v)) => Some(v * 60.0),
+                Some(WinchSetpoint::Speed(v)) => Some(at(v * 60.0, 1e-3)),
                 _ => None,
             },
             commanded_tension_n: match s.winch_commanded {
                 Some(WinchSetpoint::Tension(t)) => Some(t),
                 _ => None,
             },
-            age_ms: s.winch_age_s.map(|a| a * 1e3),
+            age_ms: s.winch_age_s.map(|a| at(a * 1e3, 0.1)),
         })
     }
 }
@@ -174,18 +184,12 @@ pub struct ControlJson {
     pub advice: Vec<String>,
     /// The mission in progress, if any.
     pub mission: Option<MissionJson>,
-    /// Power over the tether: the robot's input and draw, the headroom, the input predicted
-    /// ahead (`null` before telemetry carries them).
-    #[schema(value_type = Option<Object>)]
-    pub power: Option<crate::control::PowerState>,
-    /// Motion by hand that stops unless its client renews it: `kind` (`drive`, `winch`),
-    /// `client`, `expires_in_s`, `hold_s`.
-    #[schema(value_type = Vec<Object>)]
-    pub hand_motion: Vec<crate::control::HandMotion>,
-    /// The latest motion by hand the station stopped because its client went away: `kind`
-    /// (`manual_drive_expired`, `manual_winch_expired`), `reason`, `at_s` (station clock).
-    #[schema(value_type = Option<Object>)]
-    pub hand_ended: Option<crate::control::HandEnded>,
+    /// Power over the tether (`null` before telemetry carries it).
+    pub power: Option<PowerJson>,
+    /// Motion by hand that stops unless its client renews it.
+    pub hand_motion: Vec<HandMotionJson>,
+    /// The latest motion by hand the station stopped because its client went away.
+    pub hand_ended: Option<HandEndedJson>,
 }
 
 /// An active alarm.
@@ -261,9 +265,9 @@ impl From<&Snapshot> for ControlJson {
                 WinchMode::Lock => WinchModeJson::Lock,
                 WinchMode::Manual(v) => WinchModeJson::Manual(v),
             },
-            power: s.power,
-            hand_motion: s.hand.clone(),
-            hand_ended: s.hand_ended.clone(),
+            power: s.power.as_ref().map(PowerJson::from),
+            hand_motion: s.hand.iter().map(HandMotionJson::from).collect(),
+            hand_ended: s.hand_ended.as_ref().map(HandEndedJson::from),
             // (At their resolution: millimetres, tenths of a newton.)
             traction: s.traction.map(|t| TractionJson {
                 chainage_m: at(t.chainage_m, 1e-3),
@@ -291,7 +295,7 @@ impl From<&Snapshot> for ControlJson {
                 state: m.state.name(),
                 step: m.step,
                 steps: m.steps,
-                eta_s: m.eta_s,
+                eta_s: at(m.eta_s, 0.1),
                 reason: m.reason.clone(),
             }),
         }
@@ -331,12 +335,6 @@ pub fn at(x: f64, step: f64) -> f64 {
     // `423.0 * 0.1` is 42.300000000000004.)
     let per_unit = (1.0 / step).round();
     (x * per_unit).round() / per_unit
-}
-
-/// How old the latest telemetry sample is at `now`, ms (to 0.1 ms): the one reckoning for
-/// `/status`, the WebSocket and MQTT.
-pub fn telemetry_age_ms(now: protocol::Micros, sample: Option<&crate::link::TelemetrySample>) -> Option<f64> {
-    sample.map(|s| at(now.saturating_sub(s.received).as_secs_f64() * 1e3, 0.1))
 }
 
 #[cfg(test)]
