@@ -771,3 +771,65 @@ async fn events_arrive_on_the_websocket_as_they_are_logged_and_every_message_is_
     stop.cancel();
     st.join().await;
 }
+
+/// Issue 25: `/metrics` is OpenMetrics written by `prometheus-client`, read here by another
+/// implementation (the Python `prometheus_client`'s OpenMetrics parser, Debian's package),
+/// which refuses a malformed exposition; the metric names are those of before.
+#[tokio::test]
+async fn the_metrics_are_openmetrics_another_parser_reads() {
+    let (st, url, stop, _dir) = api_station().await;
+    // (The round trip is there once the first ping came back.)
+    let (ct, text) = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let r = reqwest::Client::new()
+                .get(format!("{url}/api/v1/metrics"))
+                .bearer_auth(VIEWER)
+                .send()
+                .await
+                .unwrap();
+            assert_eq!(r.status(), 200);
+            let ct = r.headers()[reqwest::header::CONTENT_TYPE].to_str().unwrap().to_owned();
+            let text = r.text().await.unwrap();
+            if text.contains("station_link_rtt_seconds ") {
+                return (ct, text);
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    })
+    .await
+    .expect("a round trip in the metrics within 10 s");
+    assert!(ct.starts_with("application/openmetrics-text; version=1.0.0"), "{ct}");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("metrics.txt");
+    std::fs::write(&file, &text).unwrap();
+    let script = "import json, sys\n\
+        from prometheus_client.openmetrics.parser import text_string_to_metric_families as parse\n\
+        fams = list(parse(open(sys.argv[1]).read()))\n\
+        print(json.dumps({f.name: [f.type, f.unit, [s.name for s in f.samples]] for f in fams}))";
+    let out = std::process::Command::new("/usr/bin/python3")
+        .args(["-c", script, file.to_str().unwrap()])
+        .output()
+        .expect("Debian's python3 (scripts/test installs python3-prometheus-client)");
+    assert!(
+        out.status.success(),
+        "the parser refused the exposition: {}\n{text}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let fams: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for (name, kind, sample) in [
+        ("station_link_up", "gauge", "station_link_up"),
+        ("station_link_frames", "counter", "station_link_frames_total"),
+        ("station_link_rtt_seconds", "gauge", "station_link_rtt_seconds"),
+        ("station_http_connections", "counter", "station_http_connections_total"),
+        ("station_http_request_seconds", "counter", "station_http_request_seconds_total"),
+        ("station_log_lines_lost", "counter", "station_log_lines_lost_total"),
+        ("station_store_waiting_records", "gauge", "station_store_waiting_records"),
+    ] {
+        let f = &fams[name];
+        assert_eq!(f[0], kind, "{name}: {f}");
+        assert!(f[2].as_array().unwrap().iter().any(|s| s == sample), "{name}: {f}");
+    }
+    assert_eq!(fams["station_link_rtt_seconds"][1], "seconds");
+    stop.cancel();
+    st.join().await;
+}

@@ -1,5 +1,8 @@
-//! `GET /api/v1/metrics`: Prometheus text exposition (format 0.0.4) of the link, the control
-//! loop, the recorder and the HTTP side; and the request counter and client key behind it.
+//! `GET /api/v1/metrics`: OpenMetrics text of the link, the control loop, the recorder and the
+//! HTTP side, written by the `prometheus-client` crate (types, help, units, label escaping and
+//! the `_total` of counters are the library's); and the request counter and client key behind
+//! it. The figures are read at each scrape from the station's channels and counters (a
+//! [`Collector`]), so nothing here keeps a second copy of them.
 
 use super::auth::{Caller, Role};
 use super::{ApiError, AppState};
@@ -7,8 +10,14 @@ use axum::extract::{MatchedPath, Request, State};
 use axum::http::header;
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
+use prometheus_client::collector::Collector;
+use prometheus_client::encoding::{DescriptorEncoder, EncodeCounterValue, EncodeMetric};
+use prometheus_client::metrics::MetricType;
+use prometheus_client::metrics::counter::ConstCounter;
+use prometheus_client::metrics::gauge::ConstGauge;
+use prometheus_client::registry::{Registry, Unit};
 use std::collections::BTreeMap;
-use std::fmt::Write;
+use std::fmt::Result as Written;
 use std::sync::{Arc, Mutex};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -66,364 +75,394 @@ impl tower_governor::key_extractor::KeyExtractor for ClientKey {
     }
 }
 
-fn metric(out: &mut String, name: &str, kind: &str, help: &str, samples: &[(String, f64)]) {
-    let _ = writeln!(out, "# HELP {name} {help}");
-    let _ = writeln!(out, "# TYPE {name} {kind}");
-    for (labels, v) in samples {
-        if labels.is_empty() {
-            let _ = writeln!(out, "{name} {v}");
-        } else {
-            let _ = writeln!(out, "{name}{{{labels}}} {v}");
-        }
+/// A gauge: `name` (its unit appended by the library when given).
+fn gauge(e: &mut DescriptorEncoder, name: &str, help: &str, unit: Option<Unit>, v: f64) -> Written {
+    ConstGauge::new(v).encode(e.encode_descriptor(name, help, unit.as_ref(), MetricType::Gauge)?)
+}
+
+/// A counter: `name` without `_total` (the library appends it, after the unit).
+fn counter<N: EncodeCounterValue>(
+    e: &mut DescriptorEncoder,
+    name: &str,
+    help: &str,
+    unit: Option<Unit>,
+    v: N,
+) -> Written
+where
+    ConstCounter<N>: EncodeMetric,
+{
+    ConstCounter::new(v).encode(e.encode_descriptor(name, help, unit.as_ref(), MetricType::Counter)?)
+}
+
+/// A counter with one label, a sample per value.
+fn counters(
+    e: &mut DescriptorEncoder,
+    name: &str,
+    help: &str,
+    label: &str,
+    samples: &[(&str, u64)],
+) -> Written {
+    let mut m = e.encode_descriptor(name, help, None, MetricType::Counter)?;
+    for (value, n) in samples {
+        ConstCounter::new(*n).encode(m.encode_family(&[(label, *value)])?)?;
+    }
+    Ok(())
+}
+
+/// A gauge with one label, a sample per value.
+fn gauges(
+    e: &mut DescriptorEncoder,
+    name: &str,
+    help: &str,
+    label: &str,
+    samples: &[(&str, u64)],
+) -> Written {
+    let mut m = e.encode_descriptor(name, help, None, MetricType::Gauge)?;
+    for (value, n) in samples {
+        ConstGauge::new(*n as f64).encode(m.encode_family(&[(label, *value)])?)?;
+    }
+    Ok(())
+}
+
+fn flag(b: bool) -> f64 {
+    f64::from(u8::from(b))
+}
+
+/// One scrape: the station's figures as they are now.
+struct Scrape(AppState);
+
+impl std::fmt::Debug for Scrape {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Scrape")
     }
 }
 
-fn one(v: f64) -> Vec<(String, f64)> {
-    vec![(String::new(), v)]
-}
-
-/// Prometheus label values escape `\`, `"` and newlines.
-fn esc(s: &str) -> String {
-    s.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")
+impl Collector for Scrape {
+    fn encode(&self, mut e: DescriptorEncoder) -> Written {
+        let st = &self.0;
+        let link = st.link.status.borrow().clone();
+        link_metrics(&mut e, st, &link)?;
+        frame_metrics(&mut e, &link)?;
+        control_metrics(&mut e, st)?;
+        winch_and_mqtt_metrics(&mut e, st)?;
+        records_metrics(&mut e, st)?;
+        http_metrics(&mut e, st)
+    }
 }
 
 /// The station's metrics (viewer token).
 #[utoipa::path(get, path = "/metrics", tag = "meta",
-    responses((status = 200, description = "Prometheus text format", content_type = "text/plain"),
+    responses((status = 200, description = "OpenMetrics text", content_type = "application/openmetrics-text"),
         (status = 401, body = super::ErrorBody)))]
 async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, ApiError> {
     who.require(Role::Viewer)?;
-    let mut out = String::with_capacity(8 * 1024);
-    let link = st.link.status.borrow().clone();
-    link_metrics(&mut out, &st, &link);
-    frame_metrics(&mut out, &link);
-    control_metrics(&mut out, &st);
-    winch_and_mqtt_metrics(&mut out, &st);
-    records_metrics(&mut out, &st);
-    http_metrics(&mut out, &st);
-    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], out).into_response())
+    let mut registry = Registry::default();
+    registry.register_collector(Box::new(Scrape(st)));
+    let mut out = String::with_capacity(12 * 1024);
+    prometheus_client::encoding::text::encode(&mut out, &registry)
+        .map_err(|_| ApiError::Internal("the metrics could not be written".into()))?;
+    Ok(([(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")], out)
+        .into_response())
 }
 
 /// The link: up, sessions, attempts; the paced clock in `--sim`.
-fn link_metrics(out: &mut String, st: &AppState, link: &crate::link::LinkStatus) {
+fn link_metrics(e: &mut DescriptorEncoder, st: &AppState, link: &crate::link::LinkStatus) -> Written {
     let up = link.state == crate::link::LinkState::Up;
-    metric(
-        out,
-        "station_link_up",
-        "gauge",
-        "1 while the link to the robot is up",
-        &one(f64::from(u8::from(up))),
-    );
-    metric(out, "station_link_sessions_total", "counter", "accepted handshakes", &one(link.sessions as f64));
-    metric(out, "station_link_attempts_total", "counter", "connection attempts", &one(link.attempts as f64));
+    gauge(e, "station_link_up", "1 while the link to the robot is up", None, flag(up))?;
+    counter(e, "station_link_sessions", "accepted handshakes", None, link.sessions)?;
+    counter(e, "station_link_attempts", "connection attempts", None, link.attempts)?;
     if st.clock.is_paced() {
         let pace = st.clock.pace_stats();
-        metric(
-            out,
-            "station_clock_held_seconds_total",
-            "counter",
+        counter(
+            e,
+            "station_clock_held",
             "simulated seconds the paced clock (--sim) waited for a late task",
-            &one(pace.held_s),
-        );
-        metric(
-            out,
-            "station_clock_holds_expired_total",
-            "counter",
+            Some(Unit::Seconds),
+            pace.held_s,
+        )?;
+        counter(
+            e,
+            "station_clock_holds_expired",
             "waits of the paced clock given up after its limit (2 s of wall time with the station running)",
-            &one(pace.expired as f64),
-        );
-        metric(
-            out,
-            "station_clock_stalled_seconds_total",
-            "counter",
+            None,
+            pace.expired,
+        )?;
+        counter(
+            e,
+            "station_clock_stalled",
             "wall seconds in which the station was not seen running (no read of the clock for over 50 ms)",
-            &one(pace.stalled_s),
-        );
-        metric(
-            out,
-            "station_clock_seconds",
-            "gauge",
+            Some(Unit::Seconds),
+            pace.stalled_s,
+        )?;
+        gauge(
+            e,
+            "station_clock",
             "simulated seconds since the station started",
-            &one(st.clock.now().as_secs_f64()),
-        );
+            Some(Unit::Seconds),
+            st.clock.now().as_secs_f64(),
+        )?;
     }
+    Ok(())
 }
 
 /// Frames and bytes on the tether, their errors and losses, the round trip, the commands.
-fn frame_metrics(out: &mut String, link: &crate::link::LinkStatus) {
+fn frame_metrics(e: &mut DescriptorEncoder, link: &crate::link::LinkStatus) -> Written {
     let t = &link.total;
-    let frames = vec![
-        ("direction=\"rx\"".to_owned(), t.frames_rx as f64),
-        ("direction=\"tx\"".to_owned(), t.frames_tx as f64),
+    counters(
+        e,
+        "station_link_frames",
+        "good frames",
+        "direction",
+        &[("rx", t.frames_rx), ("tx", t.frames_tx)],
+    )?;
+    counters(
+        e,
+        "station_link_bytes",
+        "bytes on the tether",
+        "direction",
+        &[("rx", t.bytes_rx), ("tx", t.bytes_tx)],
+    )?;
+    let errors = [
+        ("crc", t.crc_errors),
+        ("framing", t.framing_errors),
+        ("decode", t.decode_errors),
+        ("oversize", t.oversize),
     ];
-    metric(out, "station_link_frames_total", "counter", "good frames", &frames);
-    let bytes = vec![
-        ("direction=\"rx\"".to_owned(), t.bytes_rx as f64),
-        ("direction=\"tx\"".to_owned(), t.bytes_tx as f64),
-    ];
-    metric(out, "station_link_bytes_total", "counter", "bytes on the tether", &bytes);
-    let errors = vec![
-        ("kind=\"crc\"".to_owned(), t.crc_errors as f64),
-        ("kind=\"framing\"".to_owned(), t.framing_errors as f64),
-        ("kind=\"decode\"".to_owned(), t.decode_errors as f64),
-        ("kind=\"oversize\"".to_owned(), t.oversize as f64),
-    ];
-    metric(out, "station_link_frame_errors_total", "counter", "frames rejected, by cause", &errors);
-    metric(
-        out,
-        "station_link_frames_lost_total",
-        "counter",
-        "frames missing by sequence number",
-        &one(t.frames_lost as f64),
-    );
+    counters(e, "station_link_frame_errors", "frames rejected, by cause", "kind", &errors)?;
+    counter(e, "station_link_frames_lost", "frames missing by sequence number", None, t.frames_lost)?;
     if let Some(rtt) = link.rtt_ms {
-        metric(out, "station_link_rtt_seconds", "gauge", "latest ping round trip", &one(rtt / 1e3));
+        gauge(e, "station_link_rtt", "latest ping round trip", Some(Unit::Seconds), rtt / 1e3)?;
     }
     let c = &link.commands;
-    let cmds = vec![
-        ("result=\"done\"".to_owned(), c.done as f64),
-        ("result=\"rejected\"".to_owned(), c.rejected as f64),
-        ("result=\"no_answer\"".to_owned(), c.no_answer as f64),
-        ("result=\"unfinished\"".to_owned(), c.unfinished as f64),
-        ("result=\"link_lost\"".to_owned(), c.link_lost as f64),
-        ("result=\"superseded\"".to_owned(), c.superseded as f64),
+    let results = [
+        ("done", c.done),
+        ("rejected", c.rejected),
+        ("no_answer", c.no_answer),
+        ("unfinished", c.unfinished),
+        ("link_lost", c.link_lost),
+        ("superseded", c.superseded),
     ];
-    metric(out, "station_commands_total", "counter", "robot commands by final result", &cmds);
-    metric(
-        out,
-        "station_command_resends_total",
-        "counter",
-        "command frames sent again",
-        &one(c.resends as f64),
-    );
+    counters(e, "station_commands", "robot commands by final result", "result", &results)?;
+    counter(e, "station_command_resends", "command frames sent again", None, c.resends)
 }
 
 /// The control loop's timing and the core: alarms, traction, the winch as the core sees it.
-fn control_metrics(out: &mut String, st: &AppState) {
+fn control_metrics(e: &mut DescriptorEncoder, st: &AppState) -> Written {
     let l = st.control.stats.snapshot();
-    metric(out, "station_control_ticks_total", "counter", "control periods run", &one(l.ticks as f64));
-    metric(
-        out,
-        "station_control_overruns_total",
-        "counter",
+    counter(e, "station_control_ticks", "control periods run", None, l.ticks)?;
+    counter(
+        e,
+        "station_control_overruns",
         "control periods that started more than half a period late",
-        &one(l.overruns as f64),
-    );
-    metric(
-        out,
+        None,
+        l.overruns,
+    )?;
+    gauge(
+        e,
         "station_control_step_seconds_max",
-        "gauge",
         "longest control step (core and its outputs)",
-        &one(l.max_step_us as f64 / 1e6),
-    );
-    metric(
-        out,
-        "station_control_step_seconds_last",
-        "gauge",
-        "latest control step",
-        &one(l.last_step_us as f64 / 1e6),
-    );
+        None,
+        l.max_step_us as f64 / 1e6,
+    )?;
+    gauge(e, "station_control_step_seconds_last", "latest control step", None, l.last_step_us as f64 / 1e6)?;
     let snap = st.control.snapshot.borrow().clone();
-    metric(out, "station_alarms_active", "gauge", "active station alarms", &one(snap.alarms.len() as f64));
+    gauge(e, "station_alarms_active", "active station alarms", None, snap.alarms.len() as f64)?;
+    let newtons = || Some(Unit::Other("newtons".into()));
     if let Some(tr) = snap.traction {
-        metric(out, "station_traction_margin_newtons", "gauge", "traction minus load", &one(tr.margin_n));
-        metric(out, "station_robot_chainage_meters", "gauge", "robot chainage", &one(tr.chainage_m));
+        gauge(e, "station_traction_margin", "traction minus load", newtons(), tr.margin_n)?;
+        gauge(e, "station_robot_chainage", "robot chainage", Some(Unit::Meters), tr.chainage_m)?;
     }
     if let Some(w) = snap.winch {
-        metric(out, "station_winch_payout_meters", "gauge", "tether paid out", &one(w.payout_m));
-        metric(out, "station_winch_tension_newtons", "gauge", "winch load cell", &one(w.tension_n));
-        metric(
-            out,
-            "station_winch_line_speed_meters_per_second",
-            "gauge",
+        gauge(e, "station_winch_payout", "tether paid out", Some(Unit::Meters), w.payout_m)?;
+        gauge(e, "station_winch_tension", "winch load cell", newtons(), w.tension_n)?;
+        let per_second = Some(Unit::Other("meters_per_second".into()));
+        gauge(
+            e,
+            "station_winch_line_speed",
             "winch line speed, positive paying out",
-            &one(w.line_speed_m_s),
-        );
-        metric(out, "station_winch_faults", "gauge", "winch drive fault bits", &one(f64::from(w.faults)));
+            per_second,
+            w.line_speed_m_s,
+        )?;
+        gauge(e, "station_winch_faults", "winch drive fault bits", None, f64::from(w.faults))?;
         if let Some(t) = snap.traction {
-            metric(
-                out,
-                "station_winch_slack_meters",
-                "gauge",
+            gauge(
+                e,
+                "station_winch_slack",
                 "payout beyond the robot's chainage",
-                &one(w.payout_m - t.chainage_m),
-            );
+                Some(Unit::Meters),
+                w.payout_m - t.chainage_m,
+            )?;
         }
     }
+    Ok(())
 }
 
 /// The winch link's counters and the MQTT bridge's.
-fn winch_and_mqtt_metrics(out: &mut String, st: &AppState) {
+fn winch_and_mqtt_metrics(e: &mut DescriptorEncoder, st: &AppState) -> Written {
+    use std::sync::atomic::Ordering::Relaxed;
     if let Some(ws) = &st.control.winch_stats {
-        use std::sync::atomic::Ordering::Relaxed;
         let counts = [
-            ("kind=\"read\"".to_owned(), ws.reads.load(Relaxed) as f64),
-            ("kind=\"write\"".to_owned(), ws.writes.load(Relaxed) as f64),
-            ("kind=\"error\"".to_owned(), ws.errors.load(Relaxed) as f64),
+            ("read", ws.reads.load(Relaxed)),
+            ("write", ws.writes.load(Relaxed)),
+            ("error", ws.errors.load(Relaxed)),
         ];
-        metric(
-            out,
-            "station_winch_exchanges_total",
-            "counter",
-            "Modbus exchanges with the winch drive",
-            &counts,
-        );
+        counters(e, "station_winch_exchanges", "Modbus exchanges with the winch drive", "kind", &counts)?;
     }
     if let Some(m) = &st.mqtt {
-        use std::sync::atomic::Ordering::Relaxed;
-        metric(
-            out,
+        gauge(
+            e,
             "station_mqtt_connected",
-            "gauge",
             "1 while the SCADA's MQTT broker is connected",
-            &one(f64::from(u8::from(m.connected.load(Relaxed)))),
-        );
-        metric(
-            out,
-            "station_mqtt_connections_total",
-            "counter",
+            None,
+            flag(m.connected.load(Relaxed)),
+        )?;
+        counter(
+            e,
+            "station_mqtt_connections",
             "connections the MQTT broker accepted",
-            &one(m.connections.load(Relaxed) as f64),
-        );
-        metric(
-            out,
-            "station_mqtt_published_total",
-            "counter",
+            None,
+            m.connections.load(Relaxed),
+        )?;
+        counter(
+            e,
+            "station_mqtt_published",
             "MQTT messages handed to the broker's queue",
-            &one(m.published.load(Relaxed) as f64),
-        );
-        metric(
-            out,
-            "station_mqtt_dropped_total",
-            "counter",
+            None,
+            m.published.load(Relaxed),
+        )?;
+        counter(
+            e,
+            "station_mqtt_dropped",
             "MQTT alarm, event and state messages lost: the queue full while the broker was away",
-            &one(m.dropped.load(Relaxed) as f64),
-        );
-        metric(
-            out,
-            "station_mqtt_state_skipped_total",
-            "counter",
+            None,
+            m.dropped.load(Relaxed),
+        )?;
+        counter(
+            e,
+            "station_mqtt_state_skipped",
             "MQTT state messages not sent while the broker was away (state is not queued)",
-            &one(m.state_skipped.load(Relaxed) as f64),
-        );
-        metric(
-            out,
-            "station_mqtt_oversized_dropped_total",
-            "counter",
+            None,
+            m.state_skipped.load(Relaxed),
+        )?;
+        counter(
+            e,
+            "station_mqtt_oversized_dropped",
             "messages the broker queued for the station's session beyond the size it reads (it subscribes to nothing: another client used its client id), dropped with the session",
-            &one(m.oversized_dropped.load(Relaxed) as f64),
-        );
+            None,
+            m.oversized_dropped.load(Relaxed),
+        )?;
     }
+    Ok(())
 }
 
 /// The recorder and the store.
-fn records_metrics(out: &mut String, st: &AppState) {
+fn records_metrics(e: &mut DescriptorEncoder, st: &AppState) -> Written {
     if let Some(r) = &st.recorder {
         let h = r.health();
-        metric(
-            out,
-            "station_recorder_messages_total",
-            "counter",
-            "MCAP messages written",
-            &one(h.written as f64),
-        );
-        let lost: Vec<(String, f64)> =
-            h.lost_by_topic.iter().map(|(t, n)| (format!("topic=\"{t}\""), *n as f64)).collect();
-        metric(
-            out,
-            "station_recorder_lost_messages_total",
-            "counter",
+        counter(e, "station_recorder_messages", "MCAP messages written", None, h.written)?;
+        counters(
+            e,
+            "station_recorder_lost_messages",
             "MCAP messages lost, by topic: queued beyond the bound (writer behind) or not written (write failed)",
-            &lost,
-        );
-        metric(
-            out,
+            "topic",
+            &h.lost_by_topic,
+        )?;
+        gauge(
+            e,
             "station_recorder_failed",
-            "gauge",
             "1 while the recorder cannot write",
-            &one(f64::from(u8::from(h.error.is_some()))),
-        );
+            None,
+            flag(h.error.is_some()),
+        )?;
     }
     if let Some(db) = &st.store {
         let h = db.health();
-        let by_table = |m: &std::collections::BTreeMap<String, u64>| -> Vec<(String, f64)> {
+        let by_table = |m: &BTreeMap<String, u64>| -> Vec<(&'static str, u64)> {
             ["runs", "events", "audit", "telemetry_1hz", "recordings"]
                 .iter()
-                .map(|t| (format!("table=\"{t}\""), m.get(*t).copied().unwrap_or(0) as f64))
+                .map(|t| (*t, m.get(*t).copied().unwrap_or(0)))
                 .collect()
         };
-        metric(
-            out,
+        gauges(
+            e,
             "station_store_waiting_records",
-            "gauge",
             "Records waiting to be written to the database (it cannot be written now)",
+            "table",
             &by_table(&h.waiting),
-        );
-        metric(
-            out,
-            "station_store_lost_records_total",
-            "counter",
+        )?;
+        counters(
+            e,
+            "station_store_lost_records",
             "Records that could not be written to the database and were dropped",
+            "table",
             &by_table(&h.lost),
-        );
-        metric(
-            out,
-            "station_store_write_failures_total",
-            "counter",
+        )?;
+        counter(
+            e,
+            "station_store_write_failures",
             "Failed database write attempts (each retried)",
-            &one(h.write_failures as f64),
-        );
-        metric(
-            out,
+            None,
+            h.write_failures,
+        )?;
+        gauge(
+            e,
             "station_store_failed",
-            "gauge",
             "1 while the database cannot be written",
-            &one(f64::from(u8::from(h.error.is_some()))),
-        );
+            None,
+            flag(h.error.is_some()),
+        )?;
     }
+    Ok(())
 }
 
 /// HTTP requests by route, connections, and lost log lines.
-fn http_metrics(out: &mut String, st: &AppState) {
+fn http_metrics(e: &mut DescriptorEncoder, st: &AppState) -> Written {
     let by = st.http.by_route.lock().expect("metrics").clone();
-    let reqs: Vec<_> = by
-        .iter()
-        .map(|((r, m, s), (n, _))| (format!("route=\"{}\",method=\"{m}\",status=\"{s}\"", esc(r)), *n as f64))
+    let labels: Vec<_> = by
+        .keys()
+        .map(|(r, m, s)| [("route", r.clone()), ("method", m.clone()), ("status", s.to_string())])
         .collect();
-    metric(out, "station_http_requests_total", "counter", "HTTP requests by route, method and status", &reqs);
-    let secs: Vec<_> = by
-        .iter()
-        .map(|((r, m, s), (_, t))| (format!("route=\"{}\",method=\"{m}\",status=\"{s}\"", esc(r)), *t))
-        .collect();
-    metric(
-        out,
-        "station_http_request_seconds_total",
-        "counter",
+    let mut m = e.encode_descriptor(
+        "station_http_requests",
+        "HTTP requests by route, method and status",
+        None,
+        MetricType::Counter,
+    )?;
+    for (l, (n, _)) in labels.iter().zip(by.values()) {
+        ConstCounter::new(*n).encode(m.encode_family(l)?)?;
+    }
+    let mut m = e.encode_descriptor(
+        "station_http_request",
         "time spent answering, by route, method and status",
-        &secs,
-    );
+        Some(&Unit::Seconds),
+        MetricType::Counter,
+    )?;
+    for (l, (_, secs)) in labels.iter().zip(by.values()) {
+        ConstCounter::new(*secs).encode(m.encode_family(l)?)?;
+    }
     let c = &st.http.connections;
-    let load = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed) as f64;
-    metric(
-        out,
-        "station_http_connections_total",
-        "counter",
-        "HTTP connections: accepted, closed at once for the per-address or the total cap (the overflow full too), or taken beyond the caps on probation for an operator (overflow)",
-        &[
-            ("kind=\"accepted\"".to_owned(), load(&c.accepted)),
-            ("kind=\"refused_peer\"".to_owned(), load(&c.refused_peer)),
-            ("kind=\"refused_total\"".to_owned(), load(&c.refused_total)),
-            ("kind=\"overflow\"".to_owned(), load(&c.overflow)),
-            ("kind=\"evicted\"".to_owned(), load(&c.evicted)),
-        ],
-    );
-    metric(
-        out,
-        "station_log_lines_lost_total",
-        "counter",
+    let load = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+    let kinds = [
+        ("accepted", load(&c.accepted)),
+        ("refused_peer", load(&c.refused_peer)),
+        ("refused_total", load(&c.refused_total)),
+        ("overflow", load(&c.overflow)),
+        ("evicted", load(&c.evicted)),
+    ];
+    counters(
+        e,
+        "station_http_connections",
+        "HTTP connections: accepted, closed at once for the per-address or the total cap (the overflow full too), taken beyond the caps on probation for an operator (overflow), or closed to make room (evicted)",
+        "kind",
+        &kinds,
+    )?;
+    counter(
+        e,
+        "station_log_lines_lost",
         "log lines that could not be written (standard error closed or failing); the station goes on",
-        &one(crate::logging::lost_lines() as f64),
-    );
+        None,
+        crate::logging::lost_lines(),
+    )
 }
 
 pub(super) fn router() -> OpenApiRouter<AppState> {
