@@ -5,8 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 /// One step of a mission.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Step {
     /// Drive to a chainage.
     Advance {
@@ -67,7 +66,7 @@ impl State {
 }
 
 /// The mission's whole state: enough to resume after a restart.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Checkpoint {
     /// The steps.
     pub steps: Vec<Step>,

@@ -207,7 +207,9 @@ async fn recover(
         }
     }
     Ok(interrupted.iter().find_map(|r| {
-        let cp: control::mission::Checkpoint = serde_json::from_str(r.checkpoint_json.as_deref()?).ok()?;
+        let cp = store::stored::checkpoint_from_json(r.checkpoint_json.as_deref()?)
+            .map_err(|e| tracing::error!("run {}: its checkpoint cannot be read: {e}", r.id))
+            .ok()?;
         Some((r.id, cp))
     }))
 }

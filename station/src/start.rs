@@ -235,7 +235,7 @@ fn boot_mission(
         if !up {
             return;
         }
-        let detail = serde_json::to_string(&steps).unwrap_or_default();
+        let detail = store::stored::steps_json(&steps);
         let outcome = control.command(control::Operator::StartMission(steps)).await;
         store.record(store::Record::Audit(store::AuditRow {
             at_ms: timeline.now_ms(),

@@ -245,6 +245,23 @@ async fn missions_runs_logs_and_the_calculator() {
         .await;
     assert_eq!(call(M::POST, &api("/runs/1/abort"), Some(OP1), None).await.0, StatusCode::OK);
     until(&url, Duration::from_secs(5), "aborted", |s| s["control"]["mission"]["state"] == "aborted").await;
+    // The run's checkpoint is a typed object (was `checkpoint_json`, a string of the core's
+    // JSON in m/s), and the stored mission reads back in the API's units as it was posted.
+    let aborted = eventually(Duration::from_secs(5), "the abort in the run's checkpoint", || async {
+        let (_, r) = call(M::GET, &api("/runs"), Some(VIEWER), None).await;
+        if r[0]["checkpoint"]["state"] == "aborted" { Ok(r[0].clone()) } else { Err(r) }
+    })
+    .await;
+    assert!(aborted.get("checkpoint_json").is_none(), "{aborted}");
+    let cp = &aborted["checkpoint"];
+    assert_eq!((cp["step"].as_u64(), cp["steps"].as_u64()), (Some(0), Some(1)), "{aborted}");
+    assert!(cp["reason"].as_str().is_some_and(|r| !r.is_empty()), "{aborted}");
+    let (_, listed) = call(M::GET, &api("/missions"), Some(VIEWER), None).await;
+    assert_eq!(
+        listed[0]["steps"],
+        json!([{"kind": "advance", "to_m": 30.0, "speed_m_min": 5.0}]),
+        "{listed}"
+    );
     // Logs.
     let (s, b) = call(M::GET, &api("/events?severity=bogus"), Some(VIEWER), None).await;
     assert_eq!((s, b["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("severity")));

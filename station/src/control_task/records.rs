@@ -259,7 +259,7 @@ impl Books {
             self.rec.store.record(Record::RunStarted {
                 id,
                 mission_id: self.pending_mission.take(),
-                steps_json: serde_json::to_string(&cp.steps).unwrap_or_default(),
+                steps_json: crate::store::stored::steps_json(&cp.steps),
                 at_ms,
             });
         }
@@ -278,7 +278,7 @@ impl Books {
         self.rec.store.record(Record::RunState {
             run_id: run,
             state,
-            checkpoint_json: serde_json::to_string(cp).unwrap_or_default(),
+            checkpoint_json: crate::store::stored::checkpoint_json(cp),
             at_ms,
             ended,
         });

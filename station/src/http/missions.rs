@@ -137,12 +137,36 @@ pub struct Mission {
     pub created_at_ms: i64,
 }
 
+/// A stored mission's steps (in any shape ever stored).
+fn stored_steps(r: &crate::store::MissionRow) -> Result<Vec<Step>, ApiError> {
+    crate::store::stored::steps_from_json(&r.steps_json)
+        .map_err(|e| ApiError::Internal(format!("mission {}: {e}", r.id)))
+}
+
+/// A core step in the API's units (m/min, bar), at their resolution.
+fn api_step(s: &Step) -> ApiStep {
+    use crate::views::at;
+    let per_min = |v: f64| at(v * 60.0, 1e-6);
+    match *s {
+        Step::Advance { to_m, speed_m_s } => ApiStep::Advance { to_m, speed_m_min: per_min(speed_m_s) },
+        Step::Clean { from_m, to_m, speed_m_s, arm_rpm, jet_pa } => ApiStep::Clean {
+            from_m,
+            to_m,
+            speed_m_min: per_min(speed_m_s),
+            arm_rpm,
+            jet_pressure_bar: at(jet_pa / 1e5, 1e-6),
+        },
+        Step::Hold { secs } => ApiStep::Hold { secs },
+        Step::Return { speed_m_s } => ApiStep::Return { speed_m_min: per_min(speed_m_s) },
+    }
+}
+
 fn mission_json(r: &crate::store::MissionRow) -> Result<Mission, ApiError> {
     Ok(Mission {
         id: r.id,
         name: r.name.clone(),
         pipeline_id: r.pipeline_id.unwrap_or(PipelineId(0)),
-        steps: serde_json::from_str(&r.steps_json).map_err(internal)?,
+        steps: stored_steps(r)?.iter().map(api_step).collect(),
         created_at_ms: r.created_at_ms,
     })
 }
@@ -167,9 +191,9 @@ async fn create_mission(
                     expected: "the id of a stored pipeline".into(),
                 });
             };
-            validate(&b.steps, parse_profile(&p)?.length_m())?;
+            let steps = validate(&b.steps, parse_profile(&p)?.length_m())?;
             let at = now_ms(&st);
-            let json = serde_json::to_string(&b.steps).map_err(internal)?;
+            let json = crate::store::stored::steps_json(&steps);
             let id = db.create_mission(&b.name, b.pipeline_id, &json, at).await.map_err(internal)?;
             Ok(Mission {
                 id,
@@ -250,8 +274,9 @@ async fn mission_plan(st: &AppState, id: MissionId) -> Result<(Profile, Vec<Step
         .map_err(internal)?
         .ok_or_else(|| ApiError::Internal(format!("mission {id} has no pipeline")))?;
     let profile = parse_profile(&pipeline)?;
-    let steps: Vec<ApiStep> = serde_json::from_str(&m.steps_json).map_err(internal)?;
-    let steps = validate(&steps, profile.length_m())?;
+    // Checked again against the pipeline: limits may have narrowed since it was stored.
+    let api: Vec<ApiStep> = stored_steps(&m)?.iter().map(api_step).collect();
+    let steps = validate(&api, profile.length_m())?;
     Ok((profile, steps))
 }
 

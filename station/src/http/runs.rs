@@ -7,8 +7,8 @@ use super::handlers::within;
 use super::{ApiError, AppState, ErrorBody, Outcome, internal, store};
 use crate::control::Operator;
 use crate::ids::{RecordingId, RunId};
-use crate::store::{AuditRow, RecordingRow, RunRow, SummaryRow};
-use crate::views::EventJson;
+use crate::store::{AuditRow, RecordingRow, SummaryRow};
+use crate::views::{EventJson, MissionJson, RunJson};
 use axum::Json;
 use axum::extract::State;
 use axum::response::{IntoResponse, Response};
@@ -104,20 +104,19 @@ async fn abort(
 
 /// Every run, newest first.
 #[utoipa::path(get, path = "/runs", tag = "runs",
-    responses((status = 200, body = Vec<RunRow>), (status = 401, body = ErrorBody), (status = 503, body = ErrorBody)))]
-async fn runs(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<RunRow>>, ApiError> {
+    responses((status = 200, body = Vec<RunJson>), (status = 401, body = ErrorBody), (status = 503, body = ErrorBody)))]
+async fn runs(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<RunJson>>, ApiError> {
     who.require(Role::Viewer)?;
-    Ok(Json(store(&st)?.runs().await.map_err(internal)?))
+    Ok(Json(store(&st)?.runs().await.map_err(internal)?.iter().map(RunJson::from).collect()))
 }
 
 /// A run, with its live progress while it is the one in progress.
 #[derive(Serialize, ToSchema)]
 pub struct RunDetail {
     /// The stored run.
-    run: RunRow,
+    run: RunJson,
     /// Step, state, ETA (only for the run in progress).
-    #[schema(value_type = Option<Object>)]
-    progress: Option<crate::control::MissionProgress>,
+    progress: Option<MissionJson>,
 }
 
 /// One run: its stored state and, while in progress, its progress and ETA.
@@ -135,8 +134,9 @@ async fn run(
         .map_err(internal)?
         .ok_or(ApiError::NotFound { what: format!("run {id}") })?;
     let live = *st.control.run.borrow() == Some(id);
-    let progress = if live { st.control.snapshot.borrow().mission.clone() } else { None };
-    Ok(Json(RunDetail { run: r, progress }))
+    let progress =
+        if live { st.control.snapshot.borrow().mission.as_ref().map(MissionJson::from) } else { None };
+    Ok(Json(RunDetail { run: RunJson::from(&r), progress }))
 }
 
 /// A run's 1 Hz summary (chainage, speed, traction, load, margin, slip, attitude).

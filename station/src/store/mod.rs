@@ -33,6 +33,7 @@ pub mod last_run;
 mod reads;
 mod rows;
 pub mod spool;
+pub mod stored;
 pub mod sync;
 mod writes;
 

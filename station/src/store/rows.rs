@@ -160,8 +160,8 @@ pub struct SummaryRow {
     pub jet_pressure_bar: Option<f64>,
 }
 
-/// A run as listed.
-#[derive(Debug, Clone, Serialize, FromRow, PartialEq, utoipa::ToSchema)]
+/// A run as listed (served as [`crate::views::RunJson`]; its serde is for comparing stores).
+#[derive(Debug, Clone, Serialize, FromRow, PartialEq)]
 pub struct RunRow {
     /// Id.
     pub id: RunId,
@@ -258,6 +258,21 @@ impl From<&EventRow> for crate::views::EventJson {
             phase: e.phase.clone(),
             severity: e.severity.clone(),
             reason: e.reason.clone(),
+        }
+    }
+}
+
+impl From<&RunRow> for crate::views::RunJson {
+    fn from(r: &RunRow) -> Self {
+        let checkpoint =
+            r.checkpoint_json.as_deref().and_then(|j| super::stored::checkpoint_from_json(j).ok());
+        crate::views::RunJson {
+            id: r.id,
+            mission_id: r.mission_id,
+            state: r.state,
+            started_at_ms: r.started_at_ms,
+            ended_at_ms: r.ended_at_ms,
+            checkpoint: checkpoint.as_ref().map(crate::views::CheckpointJson::from),
         }
     }
 }

@@ -12,7 +12,7 @@ mod ws;
 
 pub use link::{LinkJson, LinkStateJson};
 pub use power::{HandEndedJson, HandMotionJson, PowerJson};
-pub use state::{EventJson, LeaseJson, RecorderJson, StationState, StoreHealthJson};
+pub use state::{CheckpointJson, EventJson, LeaseJson, RecorderJson, RunJson, StationState, StoreHealthJson};
 pub use ws::{ControlMessage, WsMessage};
 
 use crate::control::{AlarmKind, Snapshot, WinchMode, WinchSetpoint};
@@ -291,13 +291,19 @@ impl From<&Snapshot> for ControlJson {
                 .collect(),
             blocking: s.blocking.map(AlarmKind::name),
             advice: s.advice.clone(),
-            mission: s.mission.as_ref().map(|m| MissionJson {
-                state: m.state.name(),
-                step: m.step,
-                steps: m.steps,
-                eta_s: at(m.eta_s, 0.1),
-                reason: m.reason.clone(),
-            }),
+            mission: s.mission.as_ref().map(MissionJson::from),
+        }
+    }
+}
+
+impl From<&crate::control::MissionProgress> for MissionJson {
+    fn from(m: &crate::control::MissionProgress) -> Self {
+        MissionJson {
+            state: m.state.name(),
+            step: m.step,
+            steps: m.steps,
+            eta_s: at(m.eta_s, 0.1),
+            reason: m.reason.clone(),
         }
     }
 }

@@ -114,6 +114,50 @@ pub struct LeaseJson {
     pub since_s: f64,
 }
 
+/// A run as the API serves it.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct RunJson {
+    /// Id.
+    pub id: RunId,
+    /// The mission it runs.
+    pub mission_id: Option<crate::ids::MissionId>,
+    /// State.
+    pub state: crate::ids::RunState,
+    /// Started, UNIX ms.
+    pub started_at_ms: i64,
+    /// Ended, UNIX ms.
+    pub ended_at_ms: Option<i64>,
+    /// Where its mission stood at its last checkpoint (`null`: none, or none readable).
+    pub checkpoint: Option<CheckpointJson>,
+}
+
+/// Where a run's mission stood when it was last stored.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct CheckpointJson {
+    /// The step then in progress, 0-based.
+    pub step: usize,
+    /// The mission's steps.
+    pub steps: usize,
+    /// `running`, `paused`, `aborted` or `completed`.
+    pub state: &'static str,
+    /// Within a clean step: the approach to its start was done.
+    pub cleaning: bool,
+    /// Why it was paused or ended.
+    pub reason: Option<String>,
+}
+
+impl From<&crate::control::mission::Checkpoint> for CheckpointJson {
+    fn from(c: &crate::control::mission::Checkpoint) -> Self {
+        CheckpointJson {
+            step: c.step,
+            steps: c.steps.len(),
+            state: c.state.name(),
+            cleaning: c.cleaning,
+            reason: c.reason.clone(),
+        }
+    }
+}
+
 /// One event of the log: an alarm's phase, a robot's event, a notice.
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct EventJson {
