@@ -94,7 +94,28 @@ where
     ConstCounter::new(v).encode(e.encode_descriptor(name, help, unit.as_ref(), MetricType::Counter)?)
 }
 
-/// A counter with one label, a sample per value.
+/// A family with one label, a sample per value: counters, or gauges (`kind`).
+fn family(
+    e: &mut DescriptorEncoder,
+    kind: MetricType,
+    name: &str,
+    help: &str,
+    label: &str,
+    samples: &[(&str, u64)],
+) -> Written {
+    let mut m = e.encode_descriptor(name, help, None, kind)?;
+    for (value, n) in samples {
+        let labels = [(label, *value)];
+        let at = m.encode_family(&labels)?;
+        match kind {
+            MetricType::Gauge => ConstGauge::new(*n as f64).encode(at)?,
+            _ => ConstCounter::new(*n).encode(at)?,
+        }
+    }
+    Ok(())
+}
+
+/// A counter with one label.
 fn counters(
     e: &mut DescriptorEncoder,
     name: &str,
@@ -102,26 +123,7 @@ fn counters(
     label: &str,
     samples: &[(&str, u64)],
 ) -> Written {
-    let mut m = e.encode_descriptor(name, help, None, MetricType::Counter)?;
-    for (value, n) in samples {
-        ConstCounter::new(*n).encode(m.encode_family(&[(label, *value)])?)?;
-    }
-    Ok(())
-}
-
-/// A gauge with one label, a sample per value.
-fn gauges(
-    e: &mut DescriptorEncoder,
-    name: &str,
-    help: &str,
-    label: &str,
-    samples: &[(&str, u64)],
-) -> Written {
-    let mut m = e.encode_descriptor(name, help, None, MetricType::Gauge)?;
-    for (value, n) in samples {
-        ConstGauge::new(*n as f64).encode(m.encode_family(&[(label, *value)])?)?;
-    }
-    Ok(())
+    family(e, MetricType::Counter, name, help, label, samples)
 }
 
 fn flag(b: bool) -> f64 {
@@ -383,8 +385,9 @@ fn records_metrics(e: &mut DescriptorEncoder, st: &AppState) -> Written {
                 .map(|t| (*t, m.get(*t).copied().unwrap_or(0)))
                 .collect()
         };
-        gauges(
+        family(
             e,
+            MetricType::Gauge,
             "station_store_waiting_records",
             "Records waiting to be written to the database (it cannot be written now)",
             "table",
