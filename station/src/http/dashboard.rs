@@ -23,7 +23,32 @@ macro_rules! static_file {
 }
 
 static_file!(index, "/", "text/html", "index.html", "The console.");
-static_file!(app_js, "/app.js", "text/javascript", "app.js", "The console's script.");
+static_file!(app_js, "/app.js", "text/javascript", "app.js", "The console's script (its entry module).");
+static_file!(
+    state_js,
+    "/state.js",
+    "text/javascript",
+    "state.js",
+    "The console's state, shared by its modules."
+);
+static_file!(
+    socket_js,
+    "/socket.js",
+    "text/javascript",
+    "socket.js",
+    "The console's live stream (the WebSocket)."
+);
+static_file!(view_js, "/view.js", "text/javascript", "view.js", "The console's view of the station.");
+static_file!(controls_js, "/controls.js", "text/javascript", "controls.js", "The console's controls.");
+static_file!(
+    missions_js,
+    "/missions.js",
+    "text/javascript",
+    "missions.js",
+    "The console's missions and runs."
+);
+static_file!(plots_js, "/plots.js", "text/javascript", "plots.js", "The console's plots.");
+static_file!(events_js, "/events.js", "text/javascript", "events.js", "The console's event log.");
 static_file!(
     common_js,
     "/common.js",
@@ -66,6 +91,13 @@ pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(index))
         .routes(routes!(app_js))
+        .routes(routes!(state_js))
+        .routes(routes!(socket_js))
+        .routes(routes!(view_js))
+        .routes(routes!(controls_js))
+        .routes(routes!(missions_js))
+        .routes(routes!(plots_js))
+        .routes(routes!(events_js))
         .routes(routes!(common_js))
         .routes(routes!(style_css))
         .routes(routes!(report_html))

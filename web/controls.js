@@ -1,0 +1,226 @@
+// @ts-check
+// What an operator may press and what it does: the lease, the enabled controls, toasts,
+// the e-stop (REST and the open socket), hold-to-run drive, the robot's settings.
+import { $, api } from "./common.js";
+import { loadStatus } from "./socket.js";
+import { st } from "./state.js";
+import { chainage, linkUp, refreshRecoveryButtons, renderRecovery, robotFailsafes } from "./view.js";
+
+// ---------- the lease ----------
+
+export function renderLease() {
+  const l = st.lease;
+  $("lease").textContent = l ? `${l.holder}${l.holder === st.me?.name ? " (you)" : ""}: “${l.reason}”` : "Nobody holds the lease.";
+  renderRecovery();
+  refreshControls();
+}
+
+$("lease-take").addEventListener("click", (e) =>
+  act(e.target, async () => {
+    st.lease = await api("/control/lease", { method: "POST", body: { reason: $("lease-reason").value.trim() } });
+    renderLease();
+  }),
+);
+$("lease-release").addEventListener("click", (e) =>
+  act(e.target, async () => {
+    await api("/control/lease", { method: "DELETE" });
+    st.lease = null;
+    renderLease();
+  }),
+);
+
+// ---------- what may be pressed ----------
+
+export function canCommand(need) {
+  if (!st.me || st.me.role === "viewer" || !st.socketOpen) return false;
+  if (need === "operator") return true;
+  return st.lease?.holder === st.me.name;
+}
+
+export function refreshControls() {
+  const m = st.control?.mission;
+  const active = m && (m.state === "running" || m.state === "paused");
+  const up = linkUp();
+  for (const b of /** @type {NodeListOf<HTMLButtonElement>} */ (document.querySelectorAll("button.needs-lease, button.needs-operator"))) {
+    const need = b.classList.contains("needs-lease") ? "lease" : "operator";
+    let ok = canCommand(need);
+    let why = !st.me || st.me.role === "viewer" ? "a viewer cannot command" : !st.socketOpen ? "no connection to the station" : need === "lease" && !ok ? "take the control lease first" : "";
+    if (ok && b.classList.contains("needs-link") && !up) {
+      ok = false;
+      why = "the robot link is down";
+    }
+    b.disabled = !ok;
+    b.title = why;
+  }
+  const sel = (id, cond, why) => {
+    const b = $(id);
+    if (!b.disabled && !cond) {
+      b.disabled = true;
+      b.title = why;
+    }
+  };
+  const held = st.control?.blocking ? `the ${st.control.blocking} alarm holds the robot: clear it first (Recovery)` : robotFailsafes().length ? "the robot has a failsafe latched: clear it first (Recovery)" : "";
+  sel("start", !active && $("mission").value && up && !held, active ? "a run is in progress" : !up ? "the robot link is down" : held || "choose a mission");
+  sel("pause", m?.state === "running", "no run is running");
+  sel("resume", m?.state === "paused" && !held, held || "no run is paused");
+  sel("abort", active, "no run in progress");
+  sel("return", up && !held && (chainage() ?? 0) > 0.5, held || (up ? "the robot is at the entrance" : "the robot link is down"));
+  for (const id of ["drive", "preload", "arm-set", "jet-on"]) sel(id, !held, held);
+  const mine = st.lease?.holder === st.me?.name;
+  sel("lease-take", !mine, "you hold the lease");
+  sel("lease-release", mine || (st.lease && st.me?.role === "admin"), st.lease ? `held by ${st.lease.holder}` : "nobody holds the lease");
+  $("estop").disabled = !st.me || st.me.role === "viewer";
+  $("estop").title = $("estop").disabled ? "a viewer cannot stop the robot" : "Emergency stop (Esc)";
+  for (const i of /** @type {NodeListOf<HTMLInputElement>} */ (document.querySelectorAll("#console input, #console select"))) {
+    if (i.classList.contains("sev") || i.name === "plot-x") continue;
+    i.disabled = !st.me || st.me.role === "viewer";
+  }
+  $("recovery-reason").disabled = !st.me || st.me.role === "viewer";
+  refreshRecoveryButtons();
+}
+
+// ---------- acting ----------
+
+/** @type {ReturnType<typeof setTimeout> | undefined} */
+export let toastTimer;
+export function toast(text, bad = false) {
+  const t = $("toast");
+  t.textContent = text;
+  t.className = `toast ${bad ? "bad" : "good"}`;
+  t.hidden = false;
+  clearTimeout(toastTimer);
+  toastTimer = setTimeout(() => (t.hidden = true), bad ? 10000 : 3000);
+}
+
+// Run one command from a button: the button is busy meanwhile, the server's answer is shown.
+export async function act(button, call, done = "done") {
+  const was = button?.textContent;
+  if (button) button.disabled = true;
+  try {
+    const r = (await call()) ?? {};
+    const said = r.result && r.result.toLowerCase() !== (was ?? "").toLowerCase() ? r.result : done;
+    toast(`${was ?? "command"}: ${said}`);
+    return r;
+  } catch (e) {
+    toast(`${was ?? "command"} refused: ${e.message}`, true);
+    return undefined;
+  } finally {
+    if (button) button.disabled = false;
+    refreshControls();
+  }
+}
+
+// A second press within 4 s confirms a step that cannot be undone.
+export function confirmed(button, what) {
+  if (button.dataset.armed === "1") {
+    delete button.dataset.armed;
+    button.textContent = button.dataset.label;
+    return true;
+  }
+  button.dataset.label = button.textContent;
+  button.dataset.armed = "1";
+  button.textContent = `Confirm ${what}?`;
+  setTimeout(() => {
+    if (button.dataset.armed === "1") {
+      delete button.dataset.armed;
+      button.textContent = button.dataset.label;
+    }
+  }, 4000);
+  return false;
+}
+
+// The e-stop on the open WebSocket: it needs no new connection (the station's may all be
+// taken); answered by an "estop" message.
+export function estopOnSocket() {
+  const ws = st.socket;
+  if (!ws || ws.readyState !== WebSocket.OPEN) return Promise.reject(new Error("no live connection"));
+  return new Promise((resolve, reject) => {
+    const timer = setTimeout(() => reject(new Error("no answer on the live connection")), 3000);
+    (st.estopWaiters ||= []).push((m) => {
+      clearTimeout(timer);
+      if (m.error) reject(new Error(m.error));
+      else resolve(m);
+    });
+    ws.send(JSON.stringify({ type: "estop" }));
+  });
+}
+
+export async function estop() {
+  if ($("estop").disabled) return;
+  // Both paths at once; the first that carries it out answers.
+  try {
+    const r = await Promise.any([estopOnSocket(), api("/estop", { method: "POST" })]);
+    toast(`EMERGENCY STOP: ${r.result}`, true);
+  } catch (e) {
+    const why = (e.errors || [e]).map((x) => x.message).join("; ");
+    toast(`EMERGENCY STOP failed: ${why}. Use the hardware stop.`, true);
+  }
+  loadStatus().catch(() => {});
+}
+$("estop").addEventListener("click", estop);
+document.addEventListener(
+  "keydown",
+  (e) => {
+    if (e.key === "Escape") {
+      e.preventDefault();
+      estop();
+    }
+  },
+  true,
+);
+
+export const num$ = (id) => Number($(id).value);
+
+// Hold to run: the robot drives only while the Drive button is held (pointer, or Space/Enter on
+// the focused button). The drive is sent with a hold of HOLD_S and renewed over the WebSocket
+// every HOLD_EVERY_MS; letting go, leaving the button, the window losing focus or the page
+// hiding sends a stop. A console that is closed or loses its connection renews nothing: the
+// station stops the robot within the hold, and at once when the WebSocket closes.
+export const HOLD_S = 1;
+export const HOLD_EVERY_MS = 250;
+export let holding = null;
+export function holdStart(e) {
+  const button = $("drive");
+  if (holding || button.disabled) return;
+  e.preventDefault();
+  button.classList.add("held");
+  const renew = () => {
+    if (st.socketOpen) st.socket.send(JSON.stringify({ type: "hold", hold_s: HOLD_S }));
+  };
+  holding = { timer: setInterval(renew, HOLD_EVERY_MS) };
+  api("/robot/drive", { method: "POST", body: { velocity_m_min: num$("drive-v"), hold_s: HOLD_S } }).catch((err) => {
+    toast(`Drive refused: ${err.message}`, true);
+    holdEnd(false);
+  });
+}
+export function holdEnd(stop = true) {
+  if (!holding) return;
+  clearInterval(holding.timer);
+  holding = null;
+  $("drive").classList.remove("held");
+  if (stop) act($("stop"), () => api("/robot/stop", { method: "POST" }));
+}
+$("drive").addEventListener("pointerdown", holdStart);
+for (const ev of ["pointerup", "pointercancel", "pointerleave"]) $("drive").addEventListener(ev, () => holdEnd());
+$("drive").addEventListener("keydown", (e) => {
+  if ((e.key === " " || e.key === "Enter") && !e.repeat) holdStart(e);
+});
+$("drive").addEventListener("keyup", (e) => {
+  if (e.key === " " || e.key === "Enter") holdEnd();
+});
+window.addEventListener("blur", () => holdEnd());
+document.addEventListener("visibilitychange", () => {
+  if (document.hidden) holdEnd();
+});
+$("stop").addEventListener("click", (e) => act(e.target, () => api("/robot/stop", { method: "POST" })));
+$("preload").addEventListener("click", (e) =>
+  act(e.target, () => api("/robot/preload", { method: "POST", body: { frame: $("preload-frame").value, compression_mm: num$("preload-mm") } })),
+);
+$("arm-set").addEventListener("click", (e) => act(e.target, () => api("/robot/arm", { method: "POST", body: { rpm: num$("arm-rpm") } })));
+$("jet-on").addEventListener("click", (e) => act(e.target, () => api("/robot/jet", { method: "POST", body: { on: true, pressure_bar: num$("jet-bar") } })));
+$("jet-off").addEventListener("click", (e) => act(e.target, () => api("/robot/jet", { method: "POST", body: { on: false } })));
+$("winch-set").addEventListener("click", (e) => {
+  const mode = $("winch-select").value;
+  const body = mode === "manual" ? { mode, speed_m_min: num$("winch-speed") } : { mode };
+  act(e.target, () => api("/winch", { method: "POST", body }));
+});
