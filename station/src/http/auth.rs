@@ -140,9 +140,81 @@ impl FromRequestParts<AppState> for Caller {
     }
 }
 
-/// Who holds the control lease.
-#[derive(Debug, Clone, Serialize, PartialEq, utoipa::ToSchema)]
-pub struct LeaseHolder {
+/// A caller with the operator role, as a handler's argument: what the route needs is in its
+/// signature. The check is made in [`super::handlers::audited`], not as a rejection, so a
+/// refused command is audited like an accepted one (action, detail, the refusal's words).
+pub struct Operator(pub Caller);
+
+/// An operator who holds the control lease (motion and settings), checked as [`Operator`].
+pub struct LeaseHolder(pub Caller);
+
+/// What a handler's caller must be; checked by [`super::handlers::audited`].
+pub trait Needs {
+    /// The caller.
+    fn caller(&self) -> &Caller;
+    /// Refused unless the caller is what the route needs, now.
+    fn check(&self, st: &AppState) -> Result<(), ApiError>;
+}
+
+impl Needs for Caller {
+    fn caller(&self) -> &Caller {
+        self
+    }
+    fn check(&self, _: &AppState) -> Result<(), ApiError> {
+        Ok(())
+    }
+}
+
+impl Needs for Operator {
+    fn caller(&self) -> &Caller {
+        &self.0
+    }
+    fn check(&self, _: &AppState) -> Result<(), ApiError> {
+        self.0.require(Role::Operator)
+    }
+}
+
+impl Needs for LeaseHolder {
+    fn caller(&self) -> &Caller {
+        &self.0
+    }
+    fn check(&self, st: &AppState) -> Result<(), ApiError> {
+        self.0.require(Role::Operator)?;
+        st.lease.require(&self.0)
+    }
+}
+
+impl std::ops::Deref for Operator {
+    type Target = Caller;
+    fn deref(&self) -> &Caller {
+        &self.0
+    }
+}
+
+impl std::ops::Deref for LeaseHolder {
+    type Target = Caller;
+    fn deref(&self) -> &Caller {
+        &self.0
+    }
+}
+
+impl FromRequestParts<AppState> for Operator {
+    type Rejection = ApiError;
+    async fn from_request_parts(parts: &mut Parts, st: &AppState) -> Result<Self, ApiError> {
+        Caller::from_request_parts(parts, st).await.map(Operator)
+    }
+}
+
+impl FromRequestParts<AppState> for LeaseHolder {
+    type Rejection = ApiError;
+    async fn from_request_parts(parts: &mut Parts, st: &AppState) -> Result<Self, ApiError> {
+        Caller::from_request_parts(parts, st).await.map(LeaseHolder)
+    }
+}
+
+/// Who holds the control lease (served as [`crate::views::LeaseJson`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LeaseGrant {
     /// Token name.
     pub holder: String,
     /// Why they took it.
@@ -151,8 +223,8 @@ pub struct LeaseHolder {
     pub since_s: f64,
 }
 
-impl From<&LeaseHolder> for crate::views::LeaseJson {
-    fn from(l: &LeaseHolder) -> Self {
+impl From<&LeaseGrant> for crate::views::LeaseJson {
+    fn from(l: &LeaseGrant) -> Self {
         crate::views::LeaseJson {
             holder: l.holder.clone(),
             reason: l.reason.clone(),
@@ -163,11 +235,11 @@ impl From<&LeaseHolder> for crate::views::LeaseJson {
 
 /// The control lease.
 #[derive(Clone, Default)]
-pub struct Lease(Arc<Mutex<Option<LeaseHolder>>>);
+pub struct Lease(Arc<Mutex<Option<LeaseGrant>>>);
 
 impl Lease {
     /// The holder.
-    pub fn get(&self) -> Option<LeaseHolder> {
+    pub fn get(&self) -> Option<LeaseGrant> {
         self.0.lock().expect("lease").clone()
     }
 
@@ -178,14 +250,14 @@ impl Lease {
         reason: String,
         now_s: f64,
         break_it: bool,
-    ) -> Result<LeaseHolder, ApiError> {
+    ) -> Result<LeaseGrant, ApiError> {
         let mut l = self.0.lock().expect("lease");
         match &*l {
             Some(h) if h.holder != who.name && !(break_it && who.role == Role::Admin) => {
                 Err(ApiError::LeaseHeld { holder: h.holder.clone() })
             }
             _ => {
-                let h = LeaseHolder { holder: who.name.clone(), reason, since_s: now_s };
+                let h = LeaseGrant { holder: who.name.clone(), reason, since_s: now_s };
                 *l = Some(h.clone());
                 Ok(h)
             }

@@ -7,11 +7,12 @@
 /// The robot's limits, as the API checks them (one definition: `domain::limits`).
 pub use domain::limits::{ARM_RPM, COMPRESSION_MM, JET_BAR, MAX_SPEED_M_MIN, NORMAL_FORCE_N};
 
-use super::auth::{Caller, LeaseHolder, Role};
+use super::auth::{Caller, Role};
 use super::error::ApiJson;
 use super::handlers::{REASON_MAX_CHARS, audited, json_detail, text, through_core, within};
 use super::{ApiError, AppState, ErrorBody, Outcome};
 use crate::control::{Hold, Operator};
+use crate::views::LeaseJson;
 use axum::Json;
 use axum::extract::State;
 use serde::{Deserialize, Serialize};
@@ -57,28 +58,27 @@ async fn me(who: Caller) -> Result<Json<Me>, ApiError> {
 
 /// Who holds the control lease (`null`: nobody).
 #[utoipa::path(get, path = "/control/lease", tag = "control",
-    responses((status = 200, body = Option<LeaseHolder>), (status = 401, body = ErrorBody)))]
-async fn get_lease(State(st): State<AppState>, who: Caller) -> Result<Json<Option<LeaseHolder>>, ApiError> {
+    responses((status = 200, body = Option<LeaseJson>), (status = 401, body = ErrorBody)))]
+async fn get_lease(State(st): State<AppState>, who: Caller) -> Result<Json<Option<LeaseJson>>, ApiError> {
     who.require(Role::Viewer)?;
-    Ok(Json(st.lease.get()))
+    Ok(Json(st.lease.get().as_ref().map(LeaseJson::from)))
 }
 
 /// Take the control lease (an admin may break another's).
 #[utoipa::path(post, path = "/control/lease", tag = "control", request_body = TakeLease,
-    responses((status = 200, body = LeaseHolder), (status = 401, body = ErrorBody),
+    responses((status = 200, body = LeaseJson), (status = 401, body = ErrorBody),
         (status = 403, body = ErrorBody), (status = 409, description = "held by another", body = ErrorBody),
         (status = 422, body = ErrorBody)))]
 async fn take_lease(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::Operator,
     ApiJson(b): ApiJson<TakeLease>,
-) -> Result<Json<LeaseHolder>, ApiError> {
+) -> Result<Json<LeaseJson>, ApiError> {
     let now = st.clock.now().as_secs_f64();
     audited(&st, &who, "take_lease", b.reason.clone(), async {
-        who.require(Role::Operator)?;
         text("reason", &b.reason, "a reason", REASON_MAX_CHARS)?;
         let h = st.lease.take(&who, b.reason.clone(), now, b.break_it)?;
-        Ok(h)
+        Ok(LeaseJson::from(&h))
     })
     .await
 }
@@ -87,9 +87,11 @@ async fn take_lease(
 #[utoipa::path(delete, path = "/control/lease", tag = "control",
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody),
         (status = 403, body = ErrorBody), (status = 409, body = ErrorBody)))]
-async fn release_lease(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, ApiError> {
+async fn release_lease(
+    State(st): State<AppState>,
+    who: super::auth::Operator,
+) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "release_lease", String::new(), async {
-        who.require(Role::Operator)?;
         st.lease.release(&who)?;
         Ok(Outcome::new("released"))
     })
@@ -100,9 +102,8 @@ async fn release_lease(State(st): State<AppState>, who: Caller) -> Result<Json<O
 #[utoipa::path(post, path = "/estop", tag = "control",
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody),
         (status = 403, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
-async fn estop(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, ApiError> {
+async fn estop(State(st): State<AppState>, who: super::auth::Operator) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "emergency_stop", String::new(), async {
-        who.require(Role::Operator)?;
         // One EmergencyStop, through the core, which holds everything until it is cleared.
         through_core(&st, Operator::EmergencyStop).await
     })
@@ -142,12 +143,10 @@ pub(super) fn hold_of(who: &Caller, hold_s: Option<f64>) -> Result<Hold, ApiErro
         (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn drive(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Drive>,
 ) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "drive", json_detail(&b), async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         let v = within("velocity_m_min", b.velocity_m_min, -MAX_SPEED_M_MIN, MAX_SPEED_M_MIN)?;
         let hold = hold_of(&who, b.hold_s)?;
         through_core(&st, Operator::Drive { velocity_m_s: v / 60.0, hold: Some(hold) }).await
@@ -159,13 +158,8 @@ async fn drive(
 #[utoipa::path(post, path = "/robot/stop", tag = "robot",
     responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
         (status = 409, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
-async fn stop(State(st): State<AppState>, who: Caller) -> Result<Json<Outcome>, ApiError> {
-    audited(&st, &who, "stop", String::new(), async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
-        through_core(&st, Operator::Stop).await
-    })
-    .await
+async fn stop(State(st): State<AppState>, who: super::auth::LeaseHolder) -> Result<Json<Outcome>, ApiError> {
+    audited(&st, &who, "stop", String::new(), async { through_core(&st, Operator::Stop).await }).await
 }
 
 /// The control routes.

@@ -2,7 +2,6 @@
 //! checks of typed fields (a range, a name or reason), and the two doors to the robot (a
 //! parameter command straight to the link; everything that moves through the control core).
 
-use super::auth::Caller;
 use super::{ApiError, AppState, Outcome};
 use crate::commands::CommandResult;
 use crate::control::{Operator, Refusal};
@@ -27,12 +26,17 @@ pub(super) fn audit(st: &AppState, who: &str, action: &str, detail: String, resu
 /// Run `f` (its checks and its command) and audit the outcome, accepted or refused.
 pub(super) async fn audited<T: serde::Serialize>(
     st: &AppState,
-    who: &Caller,
+    needs: &impl super::auth::Needs,
     action: &str,
     detail: String,
     f: impl std::future::Future<Output = Result<T, ApiError>>,
 ) -> Result<Json<T>, ApiError> {
-    let r = f.await;
+    let who = needs.caller();
+    // What the route needs ([`super::auth::Operator`], [`super::auth::LeaseHolder`]) first.
+    let r = match needs.check(st) {
+        Ok(()) => f.await,
+        Err(e) => Err(e),
+    };
     let outcome = match &r {
         Ok(_) => "accepted".to_string(),
         Err(e) => format!("refused: {e}"),

@@ -177,12 +177,11 @@ fn mission_json(r: &crate::store::MissionRow) -> Result<Mission, ApiError> {
         (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn create_mission(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::Operator,
     ApiJson(b): ApiJson<NewMission>,
 ) -> Result<(axum::http::StatusCode, Json<Mission>), ApiError> {
     let r =
         audited(&st, &who, "create_mission", format!("{} on pipeline {}", b.name, b.pipeline_id), async {
-            who.require(Role::Operator)?;
             super::handlers::text("name", &b.name, "a name", super::handlers::NAME_MAX_CHARS)?;
             let db = store_for_writes(&st)?;
             let Some(p) = db.pipeline(b.pipeline_id).await.map_err(internal)? else {
@@ -324,7 +323,7 @@ async fn dry_run(
         (status = 503, body = ErrorBody), (status = 507, body = ErrorBody)))]
 async fn start(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiPath(id): ApiPath<MissionId>,
     body: axum::body::Bytes,
 ) -> Result<Json<Started>, ApiError> {
@@ -341,8 +340,6 @@ async fn start(
     };
     let detail = serde_json::json!({ "mission_id": id, "override_reason": b.override_reason }).to_string();
     audited(&st, &who, "start_mission", detail, async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         if let Some(r) = &b.override_reason {
             super::handlers::text("override_reason", r, "a reason", super::handlers::REASON_MAX_CHARS)?;
         }

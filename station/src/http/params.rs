@@ -94,13 +94,11 @@ pub struct SetParam {
         (status = 502, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn set(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiPath(name): ApiPath<String>,
     ApiJson(b): ApiJson<SetParam>,
 ) -> Result<Json<Param>, ApiError> {
     audited(&st, &who, "set_param", format!("{name} = {}", b.value), async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         let info =
             params::by_name(&name).ok_or(ApiError::NotFound { what: format!("parameter {name:?}") })?;
         let cached = st.link.params.borrow().get(&info.id.0).copied();

@@ -244,11 +244,10 @@ pub(super) fn parse_profile(row: &crate::store::PipelineRow) -> Result<Profile, 
         (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
 async fn create_pipeline(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::Operator,
     ApiJson(b): ApiJson<NewPipeline>,
 ) -> Result<(axum::http::StatusCode, Json<Pipeline>), ApiError> {
     let r = audited(&st, &who, "create_pipeline", b.name.clone(), async {
-        who.require(Role::Operator)?;
         let profile = validate_pipeline(&b)?;
         let text = toml::to_string(&profile).map_err(internal)?;
         let at = now_ms(&st);

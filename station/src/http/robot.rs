@@ -2,7 +2,6 @@
 //! the robot's failsafes and the station's alarms. Each needs the lease (clears say why), is
 //! audited, and is refused with 422 naming the field before anything reaches the robot.
 
-use super::auth::{Caller, Role};
 use super::control::{ARM_RPM, COMPRESSION_MM, JET_BAR, NORMAL_FORCE_N, WINCH_SPEED_M_MIN, hold_of};
 use super::error::{ApiJson, ApiPath};
 use super::handlers::{REASON_MAX_CHARS, audited, json_detail, text, through_core, within};
@@ -46,12 +45,10 @@ pub struct Preload {
         (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn preload(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Preload>,
 ) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "set_preload", json_detail(&b), async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         let target = match (b.compression_mm, b.normal_force_n) {
             (Some(c), None) => PreloadTarget::CompressionM(
                 (within("compression_mm", c, COMPRESSION_MM.0, COMPRESSION_MM.1)? * 1e-3) as f32,
@@ -92,12 +89,10 @@ pub struct Arm {
         (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn arm(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Arm>,
 ) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "set_arm", json_detail(&b), async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         let rpm = if b.rpm == 0.0 { 0.0 } else { within("rpm", b.rpm, ARM_RPM.0, ARM_RPM.1)? };
         through_core(&st, Operator::Arm { rpm }).await
     })
@@ -122,12 +117,10 @@ pub struct Jet {
         (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn jet(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Jet>,
 ) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "set_jet", json_detail(&b), async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         let bar = within("pressure_bar", b.pressure_bar, JET_BAR.0, JET_BAR.1)?;
         if b.on && bar <= 0.0 {
             return Err(ApiError::BadValue {
@@ -175,12 +168,10 @@ pub struct Winch {
         (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn winch(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Winch>,
 ) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "winch_mode", json_detail(&b), async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         let mode = match (b.mode, b.speed_m_min) {
             (WinchModeName::Manual, Some(v)) => {
                 WinchMode::Manual(within("speed_m_min", v, -WINCH_SPEED_M_MIN, WINCH_SPEED_M_MIN)? / 60.0)
@@ -250,12 +241,10 @@ pub struct ClearFailsafes {
         (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn clear_failsafes(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<ClearFailsafes>,
 ) -> Result<Json<Outcome>, ApiError> {
     audited(&st, &who, "clear_failsafe", json_detail(&b), async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         text("reason", &b.reason, "a reason", REASON_MAX_CHARS)?;
         let mut set = Failsafes::NONE;
         for (i, name) in b.failsafes.iter().enumerate() {
@@ -299,14 +288,12 @@ pub struct ClearAlarm {
         (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
 async fn clear_alarm(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiPath(kind): ApiPath<String>,
     ApiJson(b): ApiJson<ClearAlarm>,
 ) -> Result<Json<Outcome>, ApiError> {
     let detail = serde_json::json!({ "kind": kind, "reason": b.reason }).to_string();
     audited(&st, &who, "clear_alarm", detail, async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         let k: AlarmKind = serde_json::from_value(serde_json::Value::String(kind.clone()))
             .map_err(|_| ApiError::NotFound { what: format!("alarm kind '{kind}'") })?;
         text("reason", &b.reason, "a reason", REASON_MAX_CHARS)?;

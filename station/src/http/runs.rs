@@ -53,11 +53,14 @@ impl RunAction {
     }
 }
 
-async fn run_op(st: AppState, who: Caller, id: RunId, action: RunAction) -> Result<Json<Outcome>, ApiError> {
+async fn run_op(
+    st: AppState,
+    who: super::auth::LeaseHolder,
+    id: RunId,
+    action: RunAction,
+) -> Result<Json<Outcome>, ApiError> {
     let detail = serde_json::json!({ "run_id": id }).to_string();
     super::handlers::audited(&st, &who, action.name(), detail, async {
-        who.require(Role::Operator)?;
-        st.lease.require(&who)?;
         current(&st, id)?;
         // The control core decides (not running, not paused, an alarm that holds the robot).
         super::handlers::through_core(&st, action.operator()).await?;
@@ -72,7 +75,7 @@ async fn run_op(st: AppState, who: Caller, id: RunId, action: RunAction) -> Resu
         (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn pause(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Outcome>, ApiError> {
     run_op(st, who, id, RunAction::Pause).await
@@ -84,7 +87,7 @@ async fn pause(
         (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn resume(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Outcome>, ApiError> {
     run_op(st, who, id, RunAction::Resume).await
@@ -96,7 +99,7 @@ async fn resume(
         (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn abort(
     State(st): State<AppState>,
-    who: Caller,
+    who: super::auth::LeaseHolder,
     ApiPath(id): ApiPath<RunId>,
 ) -> Result<Json<Outcome>, ApiError> {
     run_op(st, who, id, RunAction::Abort).await

@@ -208,7 +208,7 @@ struct Feed {
     last_tick: tokio::time::Instant,
     last_link: Option<tokio::time::Instant>,
     /// `None` first, so the lease is told at once, whoever holds it.
-    lease: Option<Option<super::auth::LeaseHolder>>,
+    lease: Option<Option<super::auth::LeaseGrant>>,
     alarms_seen: u64,
     events_seen: u64,
     /// The latest events at connection, until the first tick sends them.

@@ -5,11 +5,13 @@
 //! Architecture invariant: this layer sits below both `http/` and the store; it imports the
 //! core's and the wire's types and nothing of HTTP.
 
+mod command;
 mod link;
 mod power;
 mod state;
 mod ws;
 
+pub use command::{command_args, command_name};
 pub use link::{LinkJson, LinkStateJson};
 pub use power::{HandEndedJson, HandMotionJson, PowerJson};
 pub use state::{CheckpointJson, EventJson, LeaseJson, RecorderJson, RunJson, StationState, StoreHealthJson};
