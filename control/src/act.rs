@@ -3,6 +3,41 @@
 
 use super::*;
 
+/// What the robot and the winch were last told, so only changes are sent.
+#[derive(Debug, Default)]
+pub(crate) struct Sent {
+    /// Robot velocity, m/s.
+    pub(crate) velocity: Option<f64>,
+    /// Arm speed, rpm.
+    pub(crate) arm: Option<f64>,
+    /// Jet pressure, Pa.
+    pub(crate) jet: Option<f64>,
+    /// Preload targets, front and rear.
+    pub(crate) preload: [Option<PreloadTarget>; 2],
+    /// The winch setpoint.
+    pub(crate) winch: Option<WinchSetpoint>,
+    /// The bend (curvature 1/m, centre rad).
+    pub(crate) bend: Option<(f32, f32)>,
+}
+
+impl Sent {
+    /// The robot forgets nothing it was told, but a new session must be told it all again
+    /// (a reconnect, a restart): everything but the winch's setpoint.
+    pub(crate) fn forget_robot(&mut self) {
+        *self = Sent { winch: self.winch, ..Sent::default() };
+    }
+}
+
+/// Whether `v` is news for `slot` (what was last sent), taking it if so: each command is sent
+/// only when what it says changes.
+pub(crate) fn changed<T: PartialEq + Copy>(slot: &mut Option<T>, v: T) -> bool {
+    let news = *slot != Some(v);
+    if news {
+        *slot = Some(v);
+    }
+    news
+}
+
 impl Core {
     /// Decide the robot's and the winch's commands from the mission and the alarms.
     pub(crate) fn act(&mut self, now_s: f64, out: &mut Vec<Output>) {
@@ -23,9 +58,8 @@ impl Core {
         if self.link_up {
             let targets = self.preload_targets(x);
             for (i, frame) in [WheelFrame::Front, WheelFrame::Rear].into_iter().enumerate() {
-                if self.sent_preload[i] != Some(targets[i]) {
+                if changed(&mut self.sent.preload[i], targets[i]) {
                     out.push(Output::Robot(Command::SetPreload { frame, target: targets[i] }));
-                    self.sent_preload[i] = Some(targets[i]);
                 }
             }
             self.send_settings(x, &want, out);
@@ -37,24 +71,23 @@ impl Core {
             }
         } else {
             // A robot without a link stops on its own failsafe: the next drive starts it anew.
-            self.told_forward = None;
+            self.winch.told_forward = None;
         }
 
         self.act_winch(want.winch_tension, out);
     }
 
     pub(crate) fn send_velocity(&mut self, now_s: f64, v: f64, out: &mut Vec<Output>) {
-        if self.sent_velocity != Some(v) {
+        if changed(&mut self.sent.velocity, v) {
             out.push(Output::Robot(if v == 0.0 {
                 Command::Stop
             } else {
                 Command::Drive { velocity_m_s: v as f32 }
             }));
-            self.sent_velocity = Some(v);
             if v <= 0.0 {
-                self.told_forward = None;
-            } else if self.told_forward.is_none_or(|(old, _)| old != v) {
-                self.told_forward = Some((v, now_s));
+                self.winch.told_forward = None;
+            } else if self.winch.told_forward.is_none_or(|(old, _)| old != v) {
+                self.winch.told_forward = Some((v, now_s));
             }
         }
     }
@@ -63,11 +96,11 @@ impl Core {
     /// drive stops, a hand-set line speed becomes LOCK, and the notice says why.
     pub(crate) fn expire_hand(&mut self, now_s: f64, gone: Option<&str>, out: &mut Vec<Output>) {
         // A lease outlives nothing it stood for.
-        if self.manual.velocity_m_s == 0.0 || self.mission_active() {
-            self.hand_drive = None;
+        if self.hand.set.velocity_m_s == 0.0 || self.mission_active() {
+            self.hand.drive = None;
         }
-        if !matches!(self.winch_mode, WinchMode::Manual(_)) {
-            self.hand_winch = None;
+        if !matches!(self.winch.mode, WinchMode::Manual(_)) {
+            self.hand.winch = None;
         }
         let ends = |l: &Option<HandLease>| {
             l.as_ref().is_some_and(|l| gone.map_or(now_s >= l.until_s, |c| c == l.client))
@@ -76,24 +109,24 @@ impl Core {
             Some(_) => format!("the console of {} closed its connection", l.client),
             None => format!("{} did not renew it within {:.1} s", l.client, l.hold_s),
         };
-        if ends(&self.hand_drive) {
-            let l = self.hand_drive.take().expect("checked");
+        if ends(&self.hand.drive) {
+            let l = self.hand.drive.take().expect("checked");
             let reason =
-                format!("hand drive at {:.2} m/min stopped: {}", self.manual.velocity_m_s * 60.0, why(&l));
-            self.manual.velocity_m_s = 0.0;
+                format!("hand drive at {:.2} m/min stopped: {}", self.hand.set.velocity_m_s * 60.0, why(&l));
+            self.hand.set.velocity_m_s = 0.0;
             out.push(Output::Notice { kind: "manual_drive_expired", text: reason.clone() });
-            self.hand_ended = Some(HandEnded { kind: "manual_drive_expired", reason, at_s: now_s });
+            self.hand.ended = Some(HandEnded { kind: "manual_drive_expired", reason, at_s: now_s });
         }
-        if ends(&self.hand_winch) {
-            let l = self.hand_winch.take().expect("checked");
-            let speed = match self.winch_mode {
+        if ends(&self.hand.winch) {
+            let l = self.hand.winch.take().expect("checked");
+            let speed = match self.winch.mode {
                 WinchMode::Manual(v) => v * 60.0,
                 _ => 0.0,
             };
             let reason = format!("hand-set line speed {speed:.2} m/min ended, winch locked: {}", why(&l));
-            self.winch_mode = WinchMode::Lock;
+            self.winch.mode = WinchMode::Lock;
             out.push(Output::Notice { kind: "manual_winch_expired", text: reason.clone() });
-            self.hand_ended = Some(HandEnded { kind: "manual_winch_expired", reason, at_s: now_s });
+            self.hand.ended = Some(HandEnded { kind: "manual_winch_expired", reason, at_s: now_s });
         }
     }
 
@@ -102,7 +135,7 @@ impl Core {
     pub(crate) fn preload_targets(&self, x: f64) -> [PreloadTarget; 2] {
         let policy = PreloadTarget::CompressionM(self.preload_for(x) as f32);
         let running = self.mission.as_ref().is_some_and(|m| m.state == State::Running);
-        if running { [policy; 2] } else { self.manual.preload.map(|p| p.unwrap_or(policy)) }
+        if running { [policy; 2] } else { self.hand.set.preload.map(|p| p.unwrap_or(policy)) }
     }
 
     /// Preload for chainage `x`: raised near a narrowing step of the planned profile (Eq. 40
@@ -131,35 +164,33 @@ impl Core {
             Some(_) if running => Want::STOP,
             // No mission running: what the operator set by hand (reversing holds tension and
             // stops at the entrance).
-            _ if self.manual.velocity_m_s < 0.0 && x <= ENTRANCE_M => {
-                self.manual.velocity_m_s = 0.0;
+            _ if self.hand.set.velocity_m_s < 0.0 && x <= ENTRANCE_M => {
+                self.hand.set.velocity_m_s = 0.0;
                 out.push(Output::Notice {
                     kind: "entrance_reached",
                     text: format!("reversing by hand stopped at the entrance ({x:.2} m)"),
                 });
-                Want { arm_rpm: self.manual.arm_rpm, jet_pa: self.manual.jet_pa, ..Want::STOP }
+                Want { arm_rpm: self.hand.set.arm_rpm, jet_pa: self.hand.set.jet_pa, ..Want::STOP }
             }
             _ => Want {
-                velocity_m_s: self.manual.velocity_m_s,
-                arm_rpm: self.manual.arm_rpm,
-                jet_pa: self.manual.jet_pa,
-                winch_tension: self.manual.velocity_m_s < 0.0,
+                velocity_m_s: self.hand.set.velocity_m_s,
+                arm_rpm: self.hand.set.arm_rpm,
+                jet_pa: self.hand.set.jet_pa,
+                winch_tension: self.hand.set.velocity_m_s < 0.0,
             },
         }
     }
 
     /// The jet, the arm and the bend, each sent only when it changes.
     fn send_settings(&mut self, x: f64, want: &Want, out: &mut Vec<Output>) {
-        if self.sent_jet != Some(want.jet_pa) {
+        if changed(&mut self.sent.jet, want.jet_pa) {
             out.push(Output::Robot(Command::SetJet {
                 on: want.jet_pa > 0.0,
                 pressure_pa: want.jet_pa as f32,
             }));
-            self.sent_jet = Some(want.jet_pa);
         }
-        if self.sent_arm != Some(want.arm_rpm) {
+        if changed(&mut self.sent.arm, want.arm_rpm) {
             out.push(Output::Robot(Command::SetArm { rpm: want.arm_rpm as f32 }));
-            self.sent_arm = Some(want.arm_rpm);
         }
         // The pipe's curvature where the robot is, from the planned profile: the firmware
         // drives each wheel at its path's speed (MODEL.md, "Wheels in a bend").
@@ -167,9 +198,8 @@ impl Core {
             Some((_, r, plane)) => ((1.0 / r) as f32, plane.centre_angle_rad() as f32),
             None => (0.0, 0.0),
         };
-        if self.cfg.tell_bends && self.sent_bend != Some(bend) {
+        if self.cfg.tell_bends && changed(&mut self.sent.bend, bend) {
             out.push(Output::Robot(Command::SetBend { curvature_per_m: bend.0, centre_rad: bend.1 }));
-            self.sent_bend = Some(bend);
         }
     }
 }

@@ -7,6 +7,40 @@ use super::traction::{self, TractionState};
 use super::{CLEAR_GRACE_S, Core, PowerState, WinchReading, names, winch_fault_names};
 use protocol::{Command, Failsafes, Telemetry};
 use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// The safety supervisor's state: the active alarms, what is timed, the robot's failsafes.
+#[derive(Debug)]
+pub(crate) struct Supervision {
+    /// The active alarms.
+    pub(crate) active: BTreeMap<AlarmKind, Active>,
+    /// When slipping started (station clock, s).
+    pub(crate) slipping_since: Option<f64>,
+    /// When excess effort started (station clock, s).
+    pub(crate) snag_since: Option<f64>,
+    /// The robot's failsafes in the last telemetry.
+    pub(crate) robot_failsafes: Failsafes,
+    /// The robot's failsafes the `RobotFailsafe` alarm stands for (those no other alarm names).
+    pub(crate) robot_alarm_bits: Failsafes,
+    /// Failsafes being cleared, and until when telemetry showing them is not news.
+    pub(crate) clearing: (Failsafes, f64),
+    /// An emergency stop not yet confirmed done by the robot (sent again on reconnect).
+    pub(crate) estop_pending: bool,
+}
+
+impl Default for Supervision {
+    fn default() -> Self {
+        Supervision {
+            active: BTreeMap::new(),
+            slipping_since: None,
+            snag_since: None,
+            robot_failsafes: Failsafes::NONE,
+            robot_alarm_bits: Failsafes::NONE,
+            clearing: (Failsafes::NONE, f64::NEG_INFINITY),
+            estop_pending: false,
+        }
+    }
+}
 
 /// Kinds of alarm the supervisor raises.
 #[derive(
@@ -152,8 +186,8 @@ impl Core {
     /// Send `ClearFailsafe` for `bits`; telemetry still showing them is not news for a moment.
     pub(super) fn clear_on_robot(&mut self, now_s: f64, bits: Failsafes, out: &mut Vec<Output>) {
         out.push(Output::Robot(Command::ClearFailsafe { failsafes: bits }));
-        self.clearing = (self.clearing.0.union(bits), now_s + CLEAR_GRACE_S);
-        self.robot_failsafes = self.robot_failsafes.difference(bits);
+        self.alarms.clearing = (self.alarms.clearing.0.union(bits), now_s + CLEAR_GRACE_S);
+        self.alarms.robot_failsafes = self.alarms.robot_failsafes.difference(bits);
     }
 
     /// The robot failsafes an alarm stands for.
@@ -162,7 +196,7 @@ impl Core {
             AlarmKind::LinkLoss => Failsafes::LINK_LOSS,
             AlarmKind::EmergencyStop => Failsafes::EMERGENCY_STOP,
             AlarmKind::Leak => Failsafes::LEAK,
-            AlarmKind::RobotFailsafe => self.robot_alarm_bits,
+            AlarmKind::RobotFailsafe => self.alarms.robot_alarm_bits,
             _ => Failsafes::NONE,
         }
     }
@@ -170,33 +204,33 @@ impl Core {
     /// The robot reports latched failsafes (telemetry, or a refusal naming them): those that
     /// are new and that no active alarm already stands for raise `RobotFailsafe`.
     pub(super) fn robot_failsafes_seen(&mut self, now_s: f64, latched: Failsafes, out: &mut Vec<Output>) {
-        if now_s > self.clearing.1 {
-            self.clearing.0 = Failsafes::NONE;
+        if now_s > self.alarms.clearing.1 {
+            self.alarms.clearing.0 = Failsafes::NONE;
         }
-        let latched_news = latched.difference(self.clearing.0);
-        let new = latched_news.difference(self.robot_failsafes);
-        self.robot_failsafes = latched_news;
+        let latched_news = latched.difference(self.alarms.clearing.0);
+        let new = latched_news.difference(self.alarms.robot_failsafes);
+        self.alarms.robot_failsafes = latched_news;
         let mut covered = Failsafes::NONE;
-        for k in self.alarms.keys() {
+        for k in self.alarms.active.keys() {
             covered = covered.union(self.failsafes_of(*k));
         }
         let uncovered = new.difference(covered);
         if uncovered.is_empty() {
             return;
         }
-        self.robot_alarm_bits = self.robot_alarm_bits.union(uncovered);
+        self.alarms.robot_alarm_bits = self.alarms.robot_alarm_bits.union(uncovered);
         self.raise(
             now_s,
             AlarmKind::RobotFailsafe,
             Severity::Critical,
-            format!("robot failsafe: {}", names(self.robot_alarm_bits)),
+            format!("robot failsafe: {}", names(self.alarms.robot_alarm_bits)),
             out,
         );
     }
 
     /// A critical alarm that blocks motion, if any.
     pub(super) fn blocking(&self) -> Option<AlarmKind> {
-        self.alarms.iter().find(|(_, a)| a.severity == Severity::Critical).map(|(k, _)| *k)
+        self.alarms.active.iter().find(|(_, a)| a.severity == Severity::Critical).map(|(k, _)| *k)
     }
 
     pub(super) fn raise(
@@ -207,25 +241,25 @@ impl Core {
         reason: String,
         out: &mut Vec<Output>,
     ) {
-        if self.alarms.contains_key(&kind) {
+        if self.alarms.active.contains_key(&kind) {
             return;
         }
         out.push(Output::Alarm(Alarm { kind, severity, reason: reason.clone(), phase: AlarmPhase::Raised }));
-        self.alarms.insert(kind, Active { severity, reason: reason.clone(), last_said_s: now_s });
+        self.alarms.active.insert(kind, Active { severity, reason: reason.clone(), last_said_s: now_s });
         if severity == Severity::Critical {
             self.pause(format!("{}: {reason}", kind.name()), out);
             // Driving by hand ends as a mission does; arm and jet survive only a link loss
             // (restored once it is cleared).
-            self.manual.velocity_m_s = 0.0;
+            self.hand.set.velocity_m_s = 0.0;
             if kind != AlarmKind::LinkLoss {
-                self.manual.arm_rpm = 0.0;
-                self.manual.jet_pa = 0.0;
+                self.hand.set.arm_rpm = 0.0;
+                self.hand.set.jet_pa = 0.0;
             }
         }
     }
 
     pub(super) fn repeat_alarms(&mut self, now_s: f64, out: &mut Vec<Output>) {
-        for (kind, a) in self.alarms.iter_mut() {
+        for (kind, a) in self.alarms.active.iter_mut() {
             if now_s - a.last_said_s >= self.cfg.repeat_s {
                 a.last_said_s = now_s;
                 out.push(Output::Alarm(Alarm {
@@ -246,7 +280,7 @@ impl Core {
         self.robot_failsafes_seen(now_s, t.failsafes, out);
         let moving = t.speed_m_s.abs() > 0.005 || t.wheels.iter().any(|w| w.speed_m_s.abs() > 0.005);
         if f64::from(t.slip) > c.slip_ratio && moving {
-            let since = *self.slipping_since.get_or_insert(now_s);
+            let since = *self.alarms.slipping_since.get_or_insert(now_s);
             if now_s - since >= c.slip_s {
                 self.raise(
                     now_s,
@@ -257,7 +291,7 @@ impl Core {
                 );
             }
         } else {
-            self.slipping_since = None;
+            self.alarms.slipping_since = None;
         }
         // Margin: warn and slow, then stop, before the robot stalls.
         if moving && st.margin_n < c.stop_margin_n {
@@ -274,9 +308,9 @@ impl Core {
         }
         self.supervise_power(now_s, t, st, moving, out);
         // Snag: effort far above the model while the winch tension is normal.
-        let tension_normal = self.last_winch.is_none_or(|w| w.tension_n < c.over_tension_n);
+        let tension_normal = self.winch.last.is_none_or(|w| w.tension_n < c.over_tension_n);
         if moving && st.effort_excess_n > traction::SNAG_EXCESS_N && tension_normal {
-            let since = *self.snag_since.get_or_insert(now_s);
+            let since = *self.alarms.snag_since.get_or_insert(now_s);
             if now_s - since >= c.snag_s {
                 self.raise(
                     now_s,
@@ -290,7 +324,7 @@ impl Core {
                 );
             }
         } else {
-            self.snag_since = None;
+            self.alarms.snag_since = None;
         }
     }
 
@@ -312,9 +346,9 @@ impl Core {
             self.last_power = None;
             return;
         }
-        let payout = self.last_winch.map_or(st.chainage_m, |w| w.payout_m);
+        let payout = self.winch.last.map_or(st.chainage_m, |w| w.payout_m);
         let speed = f64::from(t.speed_m_s);
-        let t_w = self.last_winch.map_or(c.back_tension_n, |w| w.tension_n);
+        let t_w = self.winch.last.map_or(c.back_tension_n, |w| w.tension_n);
         let profile = self.traction.profile();
         let params = &self.traction.params;
         let x = st.chainage_m;
@@ -374,9 +408,9 @@ impl Core {
     /// answering again.
     pub(super) fn supervise_winch_link(&mut self, now_s: f64, out: &mut Vec<Output>) {
         // Silence since the first step counts when a drive is configured but never answered.
-        let since = self.last_winch_at_s.or(self.cfg.winch_expected.then_some(self.started_s).flatten());
+        let since = self.winch.last_at_s.or(self.cfg.winch_expected.then_some(self.started_s).flatten());
         if let Some(at) = since
-            && now_s - at - self.winch_away_s > self.cfg.winch_stale_s
+            && now_s - at - self.winch.away_s > self.cfg.winch_stale_s
             && !self.stopping
         {
             self.raise(
@@ -413,7 +447,7 @@ impl Core {
             }
         }
         let grace_s = super::WINCH_RESET_GRACE * self.cfg.winch_stale_s;
-        let resetting = self.winch_reset_at_s.is_some_and(|at| now_s - at < grace_s);
+        let resetting = self.winch.reset_at_s.is_some_and(|at| now_s - at < grace_s);
         if w.faults != 0 && !resetting {
             self.raise(
                 now_s,

@@ -4,8 +4,41 @@
 
 use super::alarms::AlarmKind;
 use super::io::Output;
-use super::{Core, WinchSetpoint};
+use super::{Core, WinchReading, WinchSetpoint};
 use serde::Serialize;
+
+/// The winch as the coordinator sees it: the operator's mode, the drive's readings and resets, the forward speed the payout follows.
+#[derive(Debug)]
+pub(crate) struct WinchSide {
+    /// The mode the operator chose.
+    pub(crate) mode: WinchMode,
+    /// The drive's latest reading.
+    pub(crate) last: Option<WinchReading>,
+    /// When it came (station clock, s).
+    pub(crate) last_at_s: Option<f64>,
+    /// Seconds since it in which the station did not step (see [`crate::AWAY_S`]): not counted as the drive's silence.
+    pub(crate) away_s: f64,
+    /// When the drive was last told to reset its latched faults (station clock, s).
+    pub(crate) reset_at_s: Option<f64>,
+    /// A forward speed the robot was told, and when: while it comes up to it the winch pays out at that speed (see `auto_speed`).
+    pub(crate) told_forward: Option<(f64, f64)>,
+    /// Shutting down and the robot's stop confirmed: the winch brakes.
+    pub(crate) locked_for_shutdown: bool,
+}
+
+impl Default for WinchSide {
+    fn default() -> Self {
+        WinchSide {
+            mode: WinchMode::Auto,
+            last: None,
+            last_at_s: None,
+            away_s: 0.0,
+            reset_at_s: None,
+            told_forward: None,
+            locked_for_shutdown: false,
+        }
+    }
+}
 
 /// How the coordinator runs the winch.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
@@ -50,13 +83,13 @@ impl Core {
     /// reversing or on slack or over-tension;
     /// else the operator's mode.
     pub(super) fn act_winch(&mut self, reversing: bool, out: &mut Vec<Output>) {
-        let over = self.alarms.contains_key(&AlarmKind::OverTension);
+        let over = self.alarms.active.contains_key(&AlarmKind::OverTension);
         // `follow`: reversing or slack, the winch hauls in at the robot's speed plus the trims
         // (the drive's own tension loop waited for the tension to fall, which a slack tether
         // never shows: the slack grew at the robot's speed until the alarm).
         let (mode, follow) = if self.stopping {
             // Hold the tether taut while the robot stops; brake once it is confirmed standing.
-            (if self.winch_locked_for_shutdown { WinchMode::Lock } else { WinchMode::Tension }, false)
+            (if self.winch.locked_for_shutdown { WinchMode::Lock } else { WinchMode::Tension }, false)
         } else if over {
             // The drive itself holds the tension: it pays out above it.
             (WinchMode::Tension, false)
@@ -67,17 +100,17 @@ impl Core {
             let v_max = self.cfg.robot_speed_max_m_s;
             let stopping = self.link_down_at_s.is_some_and(|at| {
                 let since = self.now_s - at;
-                let runaway = self.last_winch.is_some_and(|w| {
+                let runaway = self.winch.last.is_some_and(|w| {
                     w.line_speed_m_s > 1.2 * v_max
                         || self.link_down_payout_m.is_some_and(|p0| w.payout_m - p0 > v_max * since + 0.1)
                 });
                 since < self.cfg.link_loss_tension_s && !runaway
             });
             (if stopping { WinchMode::Tension } else { WinchMode::Lock }, false)
-        } else if reversing || self.alarms.contains_key(&AlarmKind::Slack) {
+        } else if reversing || self.alarms.active.contains_key(&AlarmKind::Slack) {
             (WinchMode::Tension, true)
         } else {
-            (self.winch_mode, false)
+            (self.winch.mode, false)
         };
         let sp = match mode {
             WinchMode::Lock => WinchSetpoint::Lock,
@@ -89,9 +122,8 @@ impl Core {
             }
             WinchMode::Auto => self.auto_speed(true),
         };
-        if self.sent_winch != Some(sp) {
+        if super::act::changed(&mut self.sent.winch, sp) {
             out.push(Output::Winch(sp));
-            self.sent_winch = Some(sp);
         }
     }
 
@@ -102,7 +134,7 @@ impl Core {
     /// the tension is below the target, by the slack the payout shows beyond the robot's
     /// chainage (a slack tether's tension says nothing of how much is slack).
     pub(super) fn auto_speed(&self, feed_forward: bool) -> WinchSetpoint {
-        let (Some(t), Some(w)) = (self.last_telemetry, self.last_winch) else {
+        let (Some(t), Some(w)) = (self.last_telemetry, self.winch.last) else {
             return WinchSetpoint::Tension(self.cfg.back_tension_n);
         };
         let k = self.cfg.tether_ea_n / (w.payout_m.max(0.0) + self.cfg.surface_run_m);
@@ -118,7 +150,7 @@ impl Core {
         // While the robot comes up to a forward speed it was told, that speed (never while it
         // slows or reverses: there a late winch means slack, an early one tension).
         let measured = f64::from(t.speed_m_s);
-        let robot = match self.told_forward {
+        let robot = match self.winch.told_forward {
             Some((told, at)) if feed_forward && self.now_s - at < FEEDFORWARD_S && told > measured => told,
             _ => measured,
         };

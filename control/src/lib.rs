@@ -25,11 +25,14 @@ mod operator;
 mod snapshot;
 pub mod traction;
 
-use alarms::Active;
+use act::Sent;
+use alarms::Supervision;
 pub use alarms::{Alarm, AlarmKind, AlarmPhase, Severity};
 pub use config::ControlConfig;
 pub use coordinator::WinchMode;
+use coordinator::WinchSide;
 pub use io::{Hold, Input, Operator, Output, Refusal};
+use operator::Hand;
 pub use snapshot::{HandEnded, HandMotion, MissionProgress, PowerState, Snapshot};
 
 use domain::model::Params;
@@ -37,7 +40,6 @@ use domain::profile::Profile;
 use mission::{Checkpoint, State, Want};
 use protocol::{Command, Failsafes, PreloadTarget, Telemetry, WheelFrame};
 use serde::Serialize;
-use std::collections::BTreeMap;
 use traction::{TractionMonitor, TractionState};
 
 /// Reversing by hand stops here, m of chainage: the robot stays in the pipe (a Return step
@@ -97,15 +99,6 @@ pub struct Core {
     cfg: ControlConfig,
     traction: TractionMonitor,
     link_up: bool,
-    winch_mode: WinchMode,
-    last_winch: Option<WinchReading>,
-    /// When the winch's latest reading came (station clock, s).
-    last_winch_at_s: Option<f64>,
-    /// Seconds since the last winch reading in which the station did not step (see
-    /// [`AWAY_S`]): not counted as the drive's silence.
-    winch_away_s: f64,
-    /// When the drive was last told to reset its latched faults (station clock, s).
-    winch_reset_at_s: Option<f64>,
     /// Added to the robot's odometry for the chainage: what its restarts reset, m.
     odometry_offset_m: f64,
     /// The first time the core was stepped, s.
@@ -118,46 +111,21 @@ pub struct Core {
     link_down_payout_m: Option<f64>,
     last_telemetry: Option<Telemetry>,
     last_traction: Option<TractionState>,
-    alarms: BTreeMap<AlarmKind, Active>,
     mission: Option<Checkpoint>,
-    /// A forward speed the robot was told, and when: while it comes up to it the winch
-    /// pays out at that speed (see `auto_speed`).
-    told_forward: Option<(f64, f64)>,
-    /// What was last sent, to send only changes.
-    sent_velocity: Option<f64>,
-    sent_arm: Option<f64>,
-    sent_jet: Option<f64>,
-    sent_preload: [Option<PreloadTarget>; 2],
-    sent_winch: Option<WinchSetpoint>,
-    /// The bend last told to the robot (curvature 1/m, centre rad).
-    sent_bend: Option<(f32, f32)>,
-    /// When slipping / excess effort started.
-    slipping_since: Option<f64>,
-    snag_since: Option<f64>,
-    /// The robot's failsafes in the last telemetry.
-    robot_failsafes: Failsafes,
-    /// The robot's failsafes the `RobotFailsafe` alarm stands for (those no other alarm names).
-    robot_alarm_bits: Failsafes,
-    /// Failsafes being cleared, and until when telemetry showing them is not news.
-    clearing: (Failsafes, f64),
-    /// What the operator set by hand.
-    manual: Manual,
-    /// An emergency stop not yet confirmed done by the robot (sent again on reconnect).
-    estop_pending: bool,
     /// The station is shutting down.
     stopping: bool,
-    /// Shutting down and the robot's stop confirmed: the winch brakes.
-    winch_locked_for_shutdown: bool,
     /// The last reach scan: when (s) and its result.
     reach: Option<(f64, Option<f64>)>,
     /// Power over the tether, from the latest telemetry.
     last_power: Option<PowerState>,
-    /// The hand drive's lease (none: no hand drive, or one without expiry).
-    hand_drive: Option<HandLease>,
-    /// The hand-set winch line speed's lease.
-    hand_winch: Option<HandLease>,
-    /// The latest hand motion ended for want of a renewal.
-    hand_ended: Option<HandEnded>,
+    /// What the robot and the winch were last told (`act.rs`).
+    sent: Sent,
+    /// The winch coordinator's state (`coordinator.rs`).
+    winch: WinchSide,
+    /// What the operator set by hand, and its leases (`operator.rs`).
+    hand: Hand,
+    /// The safety supervisor's state (`alarms.rs`).
+    alarms: Supervision,
 }
 
 impl Core {
@@ -167,11 +135,6 @@ impl Core {
             cfg,
             traction: TractionMonitor::new(params, planned),
             link_up: false,
-            winch_mode: WinchMode::Auto,
-            last_winch: None,
-            last_winch_at_s: None,
-            winch_away_s: 0.0,
-            winch_reset_at_s: None,
             odometry_offset_m: 0.0,
             started_s: None,
             now_s: 0.0,
@@ -179,29 +142,14 @@ impl Core {
             link_down_payout_m: None,
             last_telemetry: None,
             last_traction: None,
-            alarms: BTreeMap::new(),
             mission: None,
-            told_forward: None,
-            sent_velocity: None,
-            sent_arm: None,
-            sent_jet: None,
-            sent_preload: [None, None],
-            sent_winch: None,
-            sent_bend: None,
-            slipping_since: None,
-            snag_since: None,
-            robot_failsafes: Failsafes::NONE,
-            robot_alarm_bits: Failsafes::NONE,
-            clearing: (Failsafes::NONE, f64::NEG_INFINITY),
-            manual: Manual::default(),
-            estop_pending: false,
             stopping: false,
-            winch_locked_for_shutdown: false,
             reach: None,
             last_power: None,
-            hand_drive: None,
-            hand_winch: None,
-            hand_ended: None,
+            sent: Sent::default(),
+            winch: WinchSide::default(),
+            hand: Hand::default(),
+            alarms: Supervision::default(),
         }
     }
 
@@ -226,7 +174,7 @@ impl Core {
 
     /// No alarm is active.
     pub fn alarms_quiet(&self) -> bool {
-        self.alarms.is_empty()
+        self.alarms.active.is_empty()
     }
 
     /// The traction monitor (same equations as `robot-stub analyze`).
@@ -239,13 +187,13 @@ impl Core {
         let x = self.last_traction.map_or(0.0, |t| t.chainage_m);
         Snapshot {
             link_up: self.link_up,
-            winch_mode: self.winch_mode,
-            winch_commanded: self.sent_winch,
-            winch: self.last_winch,
-            winch_age_s: self.last_winch_at_s.map(|at| (self.now_s - at).max(0.0)),
+            winch_mode: self.winch.mode,
+            winch_commanded: self.sent.winch,
+            winch: self.winch.last,
+            winch_age_s: self.winch.last_at_s.map(|at| (self.now_s - at).max(0.0)),
             traction: self.last_traction,
             power: self.last_power,
-            hand: [("drive", &self.hand_drive), ("winch", &self.hand_winch)]
+            hand: [("drive", &self.hand.drive), ("winch", &self.hand.winch)]
                 .into_iter()
                 .filter_map(|(kind, l)| {
                     l.as_ref().map(|l| HandMotion {
@@ -256,8 +204,8 @@ impl Core {
                     })
                 })
                 .collect(),
-            hand_ended: self.hand_ended.clone(),
-            alarms: self.alarms.iter().map(|(k, a)| (*k, a.severity, a.reason.clone())).collect(),
+            hand_ended: self.hand.ended.clone(),
+            alarms: self.alarms.active.iter().map(|(k, a)| (*k, a.severity, a.reason.clone())).collect(),
             blocking: self.blocking(),
             advice: self.advice(),
             mission: self.mission.as_ref().map(|m| MissionProgress {
@@ -298,7 +246,7 @@ impl Core {
 
     /// Shutting down, the robot's stop confirmed (or given up on): brake the winch.
     pub fn lock_winch_for_shutdown(&mut self, now_s: f64) -> Vec<Output> {
-        self.winch_locked_for_shutdown = true;
+        self.winch.locked_for_shutdown = true;
         let mut out = Vec::new();
         self.act(now_s, &mut out);
         out
@@ -316,7 +264,7 @@ impl Core {
         // away, so a reading on its way is not taken for a dead drive.
         let away_s = now_s - self.now_s;
         if self.started_s.is_some() && away_s > AWAY_S {
-            self.winch_away_s += away_s;
+            self.winch.away_s += away_s;
         }
         self.now_s = self.now_s.max(now_s);
         self.started_s.get_or_insert(now_s);
@@ -349,9 +297,9 @@ impl Core {
         match input {
             Input::Telemetry(t) => self.telemetry(now_s, t, out),
             Input::Winch(w) => {
-                self.last_winch = Some(w);
-                self.last_winch_at_s = Some(now_s);
-                self.winch_away_s = 0.0;
+                self.winch.last = Some(w);
+                self.winch.last_at_s = Some(now_s);
+                self.winch.away_s = 0.0;
                 self.supervise_winch(now_s, &w, out);
             }
             Input::LinkUp => self.link_is_up(out),
@@ -359,7 +307,7 @@ impl Core {
                 self.link_up = false;
                 if self.link_down_at_s.is_none() {
                     self.link_down_at_s = Some(now_s);
-                    self.link_down_payout_m = self.last_winch.map(|w| w.payout_m);
+                    self.link_down_payout_m = self.winch.last.map(|w| w.payout_m);
                 }
                 if !self.stopping {
                     self.raise(
@@ -381,7 +329,7 @@ impl Core {
             }
             Input::StoreFault(why) => self.raise(now_s, AlarmKind::Database, Severity::Warning, why, out),
             Input::StoreRecovered(why) => {
-                if let Some(a) = self.alarms.remove(&AlarmKind::Database) {
+                if let Some(a) = self.alarms.active.remove(&AlarmKind::Database) {
                     out.push(Output::Alarm(Alarm {
                         kind: AlarmKind::Database,
                         severity: a.severity,
@@ -406,7 +354,7 @@ impl Core {
         // over its restarts.
         let mut t = t;
         t.odometry_m = (f64::from(t.odometry_m) + self.odometry_offset_m) as f32;
-        let t_w = self.last_winch.map_or(self.cfg.back_tension_n, |w| w.tension_n);
+        let t_w = self.winch.last.map_or(self.cfg.back_tension_n, |w| w.tension_n);
         let mut st = self.traction.assess(&t, t_w);
         // The reach scan walks the profile ahead: every few seconds is plenty.
         let reach = match self.reach {
@@ -435,7 +383,7 @@ impl Core {
         }
         let before = f64::from(prev.odometry_m) + self.odometry_offset_m;
         self.odometry_offset_m = before - f64::from(t.odometry_m);
-        let payout = self.last_winch.map_or(String::new(), |w| format!(", winch payout {:.2} m", w.payout_m));
+        let payout = self.winch.last.map_or(String::new(), |w| format!(", winch payout {:.2} m", w.payout_m));
         let why = format!(
             "the robot restarted (its clock {:.1} s → {:.1} s, odometry {:.2} m → {:.2} m): chainage carried over at {before:.2} m{payout}; confirm it before motion",
             prev.robot_time.as_secs_f64(),
@@ -452,12 +400,8 @@ impl Core {
         self.link_up = true;
         self.link_down_at_s = None;
         self.link_down_payout_m = None;
-        self.sent_velocity = None;
-        self.sent_arm = None;
-        self.sent_jet = None;
-        self.sent_preload = [None, None];
-        self.sent_bend = None;
-        if self.estop_pending {
+        self.sent.forget_robot();
+        if self.alarms.estop_pending {
             out.push(Output::Robot(Command::EmergencyStop));
         }
         out.push(Output::Notice { kind: "state_restored", text: self.restore_text() });

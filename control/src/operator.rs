@@ -6,9 +6,24 @@ use super::alarms::{Alarm, AlarmKind, AlarmPhase, Severity};
 use super::io::{Operator, Output, Refusal};
 use super::mission::{Checkpoint, State};
 use super::traction::TractionMonitor;
-use super::{Core, ENTRANCE_M, HandLease, MAX_SPEED_M_S, Manual, describe_preload, frame_index, names};
+use super::{
+    Core, ENTRANCE_M, HandEnded, HandLease, MAX_SPEED_M_S, Manual, describe_preload, frame_index, names,
+};
 use crate::commands::CommandResult;
 use protocol::{Command, Failsafes, Reject};
+
+/// What the operator set by hand, and the leases of motion by hand.
+#[derive(Debug, Default)]
+pub(crate) struct Hand {
+    /// What the operator set by hand.
+    pub(crate) set: Manual,
+    /// The hand drive's lease (none: no hand drive, or one without expiry).
+    pub(crate) drive: Option<HandLease>,
+    /// The hand-set winch line speed's lease.
+    pub(crate) winch: Option<HandLease>,
+    /// The latest hand motion ended for want of a renewal.
+    pub(crate) ended: Option<HandEnded>,
+}
 
 impl Core {
     pub(super) fn operator(
@@ -43,17 +58,17 @@ impl Core {
             }
             Operator::Drive { velocity_m_s, hold } => self.drive(now_s, velocity_m_s, hold),
             Operator::Stop => {
-                self.manual.velocity_m_s = 0.0;
+                self.hand.set.velocity_m_s = 0.0;
                 if self.running() {
                     self.pause("stopped by the operator".into(), out);
                 }
                 // Sent even if the core believes the robot stands: the operator asked.
-                self.sent_velocity = None;
+                self.sent.velocity = None;
                 Ok(())
             }
             Operator::Preload { frame, target } => {
                 self.by_hand("setting the preload")?;
-                self.manual.preload[frame_index(frame)] = Some(target);
+                self.hand.set.preload[frame_index(frame)] = Some(target);
                 Ok(())
             }
             Operator::Arm { rpm } => {
@@ -61,7 +76,7 @@ impl Core {
                 if rpm > 0.0 {
                     self.not_held()?;
                 }
-                self.manual.arm_rpm = rpm;
+                self.hand.set.arm_rpm = rpm;
                 Ok(())
             }
             Operator::Jet { on, pressure_pa } => {
@@ -69,7 +84,7 @@ impl Core {
                 if on {
                     self.not_held()?;
                 }
-                self.manual.jet_pa = if on { pressure_pa.max(0.0) } else { 0.0 };
+                self.hand.set.jet_pa = if on { pressure_pa.max(0.0) } else { 0.0 };
                 Ok(())
             }
             Operator::Shutdown => {
@@ -116,7 +131,7 @@ impl Core {
         // alarm, no link), or clearing the alarm would drive off unasked.
         self.may_move()?;
         // The mission takes over from anything set by hand.
-        self.manual = Manual::default();
+        self.hand.set = Manual::default();
         self.mission = Some(Checkpoint::start(steps));
         self.checkpoint(out);
         Ok(())
@@ -139,7 +154,7 @@ impl Core {
             m.state = State::Running;
             m.reason = None;
         }
-        self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
+        self.hand.set = Manual { preload: self.hand.set.preload, ..Manual::default() };
         self.checkpoint(out);
         Ok(())
     }
@@ -165,21 +180,21 @@ impl Core {
         why: &str,
         out: &mut Vec<Output>,
     ) -> Result<(), Refusal> {
-        if !self.alarms.contains_key(&kind) {
+        if !self.alarms.active.contains_key(&kind) {
             return Err(Refusal::new("not_active", format!("no {} alarm is active", kind.name())));
         }
         if kind == AlarmKind::LinkLoss && !self.link_up {
             return Err(Refusal::new("link_down", "the link is still down"));
         }
         if kind == AlarmKind::WinchLink
-            && self.last_winch_at_s.is_none_or(|at| self.now_s.max(now_s) - at > self.cfg.winch_stale_s / 2.0)
+            && self.winch.last_at_s.is_none_or(|at| self.now_s.max(now_s) - at > self.cfg.winch_stale_s / 2.0)
         {
             return Err(Refusal::new(
                 "cause_persists",
                 "the winch drive is still not answering; it must read again before the alarm is cleared",
             ));
         }
-        let a = self.alarms.remove(&kind).expect("checked");
+        let a = self.alarms.active.remove(&kind).expect("checked");
         out.push(Output::Alarm(Alarm {
             kind,
             severity: a.severity,
@@ -187,18 +202,18 @@ impl Core {
             phase: AlarmPhase::Cleared,
         }));
         match kind {
-            AlarmKind::Slip => self.slipping_since = None,
-            AlarmKind::Snag => self.snag_since = None,
+            AlarmKind::Slip => self.alarms.slipping_since = None,
+            AlarmKind::Snag => self.alarms.snag_since = None,
             // The drive's latched faults are reset through its command register.
             AlarmKind::WinchFault => {
                 out.push(Output::WinchResetFaults);
-                self.winch_reset_at_s = Some(now_s);
+                self.winch.reset_at_s = Some(now_s);
             }
             _ => {}
         }
         let bits = self.failsafes_of(kind);
         if kind == AlarmKind::RobotFailsafe {
-            self.robot_alarm_bits = Failsafes::NONE;
+            self.alarms.robot_alarm_bits = Failsafes::NONE;
         }
         if !bits.is_empty() && self.link_up {
             self.clear_on_robot(now_s, bits, out);
@@ -210,9 +225,9 @@ impl Core {
         // (Telemetry from before a link loss says nothing: the robot has stopped on its own
         // failsafe, and the operator may need to brake or reel by hand.)
         let moving = (self.link_up && self.last_telemetry.is_some_and(|t| t.speed_m_s.abs() > 0.005))
-            || self.manual.velocity_m_s != 0.0
+            || self.hand.set.velocity_m_s != 0.0
             || self.running();
-        if self.last_winch.is_none() {
+        if self.winch.last.is_none() {
             return Err(Refusal::new(
                 "no_winch",
                 "no readings from a winch drive (none configured, or it does not answer)",
@@ -229,8 +244,8 @@ impl Core {
                 ),
             ));
         }
-        self.winch_mode = mode;
-        self.hand_winch = match (mode, hold) {
+        self.winch.mode = mode;
+        self.hand.winch = match (mode, hold) {
             (WinchMode::Manual(v), Some(h)) if v != 0.0 => {
                 Some(HandLease { until_s: now_s + h.hold_s, client: h.client, hold_s: h.hold_s })
             }
@@ -241,7 +256,7 @@ impl Core {
 
     fn renew(&mut self, now_s: f64, h: super::Hold) -> Result<(), Refusal> {
         let mut renewed = false;
-        for lease in [&mut self.hand_drive, &mut self.hand_winch].into_iter().flatten() {
+        for lease in [&mut self.hand.drive, &mut self.hand.winch].into_iter().flatten() {
             if lease.client == h.client {
                 lease.hold_s = h.hold_s;
                 lease.until_s = now_s + h.hold_s;
@@ -259,9 +274,9 @@ impl Core {
 
     fn emergency_stop(&mut self, now_s: f64, out: &mut Vec<Output>) {
         out.push(Output::Robot(Command::EmergencyStop));
-        self.estop_pending = true;
-        self.sent_velocity = Some(0.0);
-        self.manual.velocity_m_s = 0.0;
+        self.alarms.estop_pending = true;
+        self.sent.velocity = Some(0.0);
+        self.hand.set.velocity_m_s = 0.0;
         self.raise(
             now_s,
             AlarmKind::EmergencyStop,
@@ -290,8 +305,8 @@ impl Core {
                 format!("the robot is at the entrance ({x:.2} m): it cannot reverse further"),
             ));
         }
-        self.manual.velocity_m_s = velocity_m_s;
-        self.hand_drive = match hold {
+        self.hand.set.velocity_m_s = velocity_m_s;
+        self.hand.drive = match hold {
             Some(h) if velocity_m_s != 0.0 => {
                 Some(HandLease { until_s: now_s + h.hold_s, client: h.client, hold_s: h.hold_s })
             }
@@ -302,7 +317,7 @@ impl Core {
 
     fn shutdown(&mut self, out: &mut Vec<Output>) {
         self.stopping = true;
-        self.manual = Manual { preload: self.manual.preload, ..Manual::default() };
+        self.hand.set = Manual { preload: self.hand.set.preload, ..Manual::default() };
         if let Some(m) = &mut self.mission
             && matches!(m.state, State::Running | State::Paused)
         {
@@ -331,7 +346,7 @@ impl Core {
             _ => {}
         }
         if cmd == Command::EmergencyStop && result == CommandResult::Done {
-            self.estop_pending = false;
+            self.alarms.estop_pending = false;
         }
         if result == CommandResult::Done {
             return;
@@ -350,8 +365,8 @@ impl Core {
     /// A robot failsafe still latched after a clear: the alarm that stands for it comes back,
     /// saying why.
     fn cause_persists(&mut self, now_s: f64, failsafes: Failsafes, out: &mut Vec<Output>) {
-        self.clearing.0 = self.clearing.0.difference(failsafes);
-        self.robot_failsafes = self.robot_failsafes.union(failsafes);
+        self.alarms.clearing.0 = self.alarms.clearing.0.difference(failsafes);
+        self.alarms.robot_failsafes = self.alarms.robot_failsafes.union(failsafes);
         let mut rest = failsafes;
         for kind in [AlarmKind::LinkLoss, AlarmKind::EmergencyStop, AlarmKind::Leak] {
             let bits = self.failsafes_of(kind);
@@ -362,7 +377,7 @@ impl Core {
             }
         }
         if !rest.is_empty() {
-            self.robot_alarm_bits = self.robot_alarm_bits.union(rest);
+            self.alarms.robot_alarm_bits = self.alarms.robot_alarm_bits.union(rest);
             let why = format!("robot failsafe: {} (its cause persists)", names(rest));
             self.raise(now_s, AlarmKind::RobotFailsafe, Severity::Critical, why, out);
         }
@@ -377,15 +392,15 @@ impl Core {
         match cmd {
             Command::SetArm { .. } => {
                 if !running {
-                    self.manual.arm_rpm = 0.0;
+                    self.hand.set.arm_rpm = 0.0;
                 }
-                self.sent_arm = None;
+                self.sent.arm = None;
             }
             Command::SetJet { .. } => {
                 if !running {
-                    self.manual.jet_pa = 0.0;
+                    self.hand.set.jet_pa = 0.0;
                 }
-                self.sent_jet = None;
+                self.sent.jet = None;
             }
             _ => {}
         }
@@ -400,35 +415,35 @@ impl Core {
                 // A hand drive that failed in any way ends: its operator was told so, and the
                 // core does not drive again on its own (issue 23, finding 1). The robot's
                 // state is unknown, so a stop is sent. A mission's drive is sent again.
-                if (refused || !running) && self.manual.velocity_m_s as f32 == velocity_m_s {
-                    self.manual.velocity_m_s = 0.0;
+                if (refused || !running) && self.hand.set.velocity_m_s as f32 == velocity_m_s {
+                    self.hand.set.velocity_m_s = 0.0;
                 }
-                self.sent_velocity = None;
+                self.sent.velocity = None;
             }
-            Command::Stop => self.sent_velocity = None,
+            Command::Stop => self.sent.velocity = None,
             Command::SetArm { rpm } => {
-                if refused && self.manual.arm_rpm as f32 == rpm {
-                    self.manual.arm_rpm = 0.0;
+                if refused && self.hand.set.arm_rpm as f32 == rpm {
+                    self.hand.set.arm_rpm = 0.0;
                 }
-                self.sent_arm = None;
+                self.sent.arm = None;
             }
             Command::SetJet { pressure_pa, .. } => {
-                if refused && self.manual.jet_pa as f32 == pressure_pa {
-                    self.manual.jet_pa = 0.0;
+                if refused && self.hand.set.jet_pa as f32 == pressure_pa {
+                    self.hand.set.jet_pa = 0.0;
                 }
-                self.sent_jet = None;
+                self.sent.jet = None;
             }
             Command::SetPreload { frame, target } => {
                 let i = frame_index(frame);
-                if refused && self.manual.preload[i] == Some(target) {
-                    self.manual.preload[i] = None;
+                if refused && self.hand.set.preload[i] == Some(target) {
+                    self.hand.set.preload[i] = None;
                 }
-                self.sent_preload[i] = None;
+                self.sent.preload[i] = None;
             }
-            Command::SetBend { .. } => self.sent_bend = None,
+            Command::SetBend { .. } => self.sent.bend = None,
             Command::ClearFailsafe { failsafes } if !refused => {
                 // Not known to have been cleared: take the latched bits as news again.
-                self.clearing.0 = self.clearing.0.difference(failsafes);
+                self.alarms.clearing.0 = self.alarms.clearing.0.difference(failsafes);
             }
             _ => {}
         }
@@ -443,7 +458,7 @@ impl Core {
             describe_preload(front),
             describe_preload(rear)
         );
-        let m = self.manual;
+        let m = self.hand.set;
         if m.arm_rpm > 0.0 || m.jet_pa > 0.0 {
             text.push_str(&format!(
                 "; arm {:.0} rpm and jet {:.0} bar come back once no critical alarm holds the robot",
@@ -451,7 +466,7 @@ impl Core {
                 m.jet_pa / 1e5
             ));
         }
-        if self.estop_pending {
+        if self.alarms.estop_pending {
             text.push_str("; the emergency stop is sent again");
         }
         text
