@@ -152,12 +152,15 @@ export async function estop() {
     const r = await Promise.any([estopOnSocket(), api("/estop", { method: "POST" })]);
     toast(`EMERGENCY STOP: ${r.result}`, true);
   } catch (e) {
+    // It stays until the operator dismisses it: a stop that did not happen must not vanish.
     const why = (e.errors || [e]).map((x) => x.message).join("; ");
-    toast(`EMERGENCY STOP failed: ${why}. Use the hardware stop.`, true);
+    $("estop-failed-text").textContent = `EMERGENCY STOP failed at ${new Date().toLocaleTimeString()}: ${why}. Use the hardware stop.`;
+    $("estop-failed").hidden = false;
   }
   loadStatus().catch(() => {});
 }
 $("estop").addEventListener("click", estop);
+$("estop-failed-dismiss").addEventListener("click", () => ($("estop-failed").hidden = true));
 document.addEventListener(
   "keydown",
   (e) => {

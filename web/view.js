@@ -226,7 +226,24 @@ export function linkUp() {
 }
 
 export const socketStale = () => performance.now() - st.linkAt > STALE_SOCKET_MS;
-export const telemetryStale = () => !st.telemetryAt || performance.now() - st.telemetryAt > STALE_TELEMETRY_MS || (st.link?.telemetry_age_ms ?? 0) > STALE_TELEMETRY_MS;
+export const telemetryStale = () => !st.telemetryAt || performance.now() - st.telemetryAt > STALE_TELEMETRY_MS || (telemetryAgeMs() ?? 0) > STALE_TELEMETRY_MS;
+/** The station cannot be heard: its socket closed, or silent. */
+export const stationAway = () => !!st.me && (!st.socketOpen || socketStale());
+/** The latest telemetry's age now, ms: as the station last said it, counted on from then. */
+export function telemetryAgeMs() {
+  const said = st.link?.telemetry_age_ms;
+  return said === null || said === undefined ? null : said + (performance.now() - st.linkAt);
+}
+
+/** With the station away nothing it said can be trusted as now: every chip says unknown. */
+function showUnknown() {
+  for (const [id, word] of [["link-state", "link: unknown (no word from the station)"], ["run-state", "run: unknown"], ["robot-state", "robot: unknown"]]) {
+    const b = $(id);
+    b.textContent = word;
+    b.className = "badge quiet";
+    b.dataset.up = "unknown";
+  }
+}
 
 export function refreshStale() {
   const notes = [];
@@ -238,8 +255,9 @@ export function refreshStale() {
     document.body.classList.remove("stale-data");
     return;
   }
+  const since = st.linkAt ? ` for ${num((performance.now() - st.linkAt) / 1000, 1)} s` : "";
   if (!st.socketOpen) {
-    notes.push("No connection to the station: reconnecting. Values shown are from before.");
+    notes.push(`No connection to the station${since}: reconnecting. Values shown are from before.`);
     sock.textContent = "station: reconnecting";
     sock.className = "badge bad";
   } else if (socketStale()) {
@@ -251,7 +269,10 @@ export function refreshStale() {
     sock.className = "badge good";
   }
   if (st.link && st.link.link.state !== "up") notes.push("The robot link is down: robot values are its last ones.");
-  else if (st.telemetry && telemetryStale()) notes.push(`Telemetry is stale (${num((st.link?.telemetry_age_ms ?? 0) / 1000, 1)} s old).`);
+  else if (st.telemetry && telemetryStale()) notes.push(`Telemetry is stale (${num((telemetryAgeMs() ?? 0) / 1000, 1)} s old).`);
+  const age = telemetryAgeMs();
+  $("age").textContent = age === null ? "—" : num(age / 1000, 1);
+  if (stationAway()) showUnknown();
   const stale = notes.length > 0;
   $("stale").hidden = !stale;
   $("stale").textContent = notes.join(" ");

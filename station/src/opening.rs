@@ -84,6 +84,7 @@ pub(crate) async fn open_records(
             (next, None, None)
         }
         None => {
+            note_time_away(&store, epoch_ms).await?;
             let resumed = recover(&store, epoch_ms).await?;
             // (A shared database may not yet hold runs still in the spool; the station's own
             // file is the whole truth.)
@@ -174,6 +175,33 @@ async fn take_the_lease(store: &store::Store, lease: &Lease) -> anyhow::Result<(
 
 /// Mark the runs a dead station left as interrupted and repair their recordings; the run to
 /// resume, with its checkpoint, if there is one.
+/// The event log says when the station was not running: from its last record before this
+/// start to this start (a killed station's last 1 Hz summary is at most a second before it died).
+async fn note_time_away(store: &store::Store, epoch_ms: i64) -> anyhow::Result<()> {
+    let Some(last) = store.last_heard_ms().await? else { return Ok(()) };
+    let away_s = (epoch_ms - last) as f64 / 1e3;
+    let at = |ms: i64| {
+        let t = std::time::UNIX_EPOCH + std::time::Duration::from_millis(ms.max(0) as u64);
+        humantime::format_rfc3339_seconds(t).to_string()
+    };
+    let reason = format!(
+        "the station was not running from {} to {} ({away_s:.1} s): nothing was recorded meanwhile",
+        at(last),
+        at(epoch_ms)
+    );
+    tracing::warn!("{reason}");
+    store.record(store::Record::Event(store::EventRow {
+        run_id: None,
+        at_ms: epoch_ms,
+        source: "station".into(),
+        kind: "station_restarted".into(),
+        phase: "info".into(),
+        severity: "warning".into(),
+        reason,
+    }));
+    Ok(())
+}
+
 async fn recover(
     store: &store::Store,
     epoch_ms: i64,

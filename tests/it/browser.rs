@@ -411,7 +411,7 @@ async fn a_viewer_sees_every_control_disabled_and_an_unknown_token_is_asked_agai
     let enabled = b
         .js(
             "return [...document.querySelectorAll('button, input, select')]
-                .filter(e => !e.disabled && !e.closest('#login'))
+                .filter(e => !e.disabled && !e.closest('#login') && !e.closest('#estop-failed'))
                 .filter(e => !e.classList.contains('sev') && e.name !== 'plot-x' && e.id !== 'logout')
                 .map(e => e.id || e.outerHTML.slice(0, 80));",
             json!(null),
@@ -575,4 +575,85 @@ async fn the_drive_button_drives_only_while_held_and_a_killed_browser_stops_the_
     );
     assert_eq!(s["control"]["hand_ended"]["kind"], "manual_drive_expired", "{}", s["control"]);
     eprintln!("browser killed: stopped after {took:?}: {}", s["control"]["hand_ended"]["reason"]);
+}
+
+/// Issue 26, finding 2 (found by an operator's trial): after `kill -9` the chips stayed green,
+/// the telemetry's age stayed at 0.0 s and a failed e-stop's message vanished after 7 s. Now,
+/// with the station gone, every chip says unknown within 2 s, the ages count up, a failed
+/// e-stop stays until dismissed; started again, the page comes back by itself and the event
+/// log says how long the station was not running.
+#[tokio::test]
+async fn a_killed_station_is_shown_unknown_and_its_return_is_in_the_event_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let secret = "browser-dead-station-secret-1";
+    let tokens = format!("op:operator:{secret}");
+    let data = dir.path().to_str().unwrap().to_owned();
+    let start = |http: String| {
+        let args = ["--sim", "--speedup", "3", "--tokens", &tokens, "--http", &http, "--data-dir", &data];
+        Proc::spawn("station", &args)
+    };
+    let mut first = start("127.0.0.1:0".into());
+    let url = first.line_after("station listening on ").await.trim_end_matches('/').to_owned();
+    register_token(&url, secret);
+    until(&url, Duration::from_secs(15), "up", |s| link_state(s) == "up").await;
+    let b = Browser::start(1366, 768).await;
+    b.client.goto(&format!("{url}/#token={secret}")).await.unwrap();
+    b.wait_text("#link-state", Duration::from_secs(15), "link up", |t| t == "link up").await;
+    b.wait_text("#socket-state", Duration::from_secs(10), "the stream live", |t| t == "station live").await;
+    // Some history in the books: the station's last record before it dies.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+
+    first.child.start_kill().unwrap();
+    let killed = Instant::now();
+    let chips = "return ['#link-state', '#run-state', '#robot-state'].map((c) => { const e = document.querySelector(c); return [e.textContent, e.className]; })";
+    let seen = eventually(Duration::from_secs(2), "every chip unknown within 2 s of the kill", || async {
+        let v = b.js(chips, json!(null)).await;
+        let all = v.as_array().unwrap().iter().all(|c| {
+            c[0].as_str().is_some_and(|t| t.contains("unknown"))
+                && c[1].as_str().is_some_and(|k| k.contains("quiet"))
+        });
+        if all { Ok(v) } else { Err(v) }
+    })
+    .await;
+    eprintln!("{:?} after the kill: {seen}", killed.elapsed());
+    b.screenshot("console-station-down-1366x768.png").await;
+    // The ages count up from the last message.
+    let ages =
+        "return [document.querySelector('#age').textContent, document.querySelector('#stale').textContent]";
+    let a1 = b.js(ages, json!(null)).await;
+    let later = eventually(Duration::from_secs(5), "the telemetry's age counting up", || async {
+        let a2 = b.js(ages, json!(null)).await;
+        if f(a2[0].as_str().unwrap()) > f(a1[0].as_str().unwrap()) + 1.0 { Ok(a2) } else { Err(a2) }
+    })
+    .await;
+    assert!(later[1].as_str().is_some_and(|t| t.contains("No connection to the station for")), "{later}");
+    // A failed e-stop stays until the operator dismisses it (the toast it was went after 10 s).
+    b.click("#estop").await;
+    b.wait_text("#estop-failed-text", Duration::from_secs(5), "the failed e-stop said", |t| {
+        t.contains("EMERGENCY STOP failed") && t.contains("hardware stop")
+    })
+    .await;
+    let shown_at = Instant::now();
+    b.screenshot("console-estop-failed-1366x768.png").await;
+    // (Nothing to wait for but time: it must still be there after the toast's 10 s.)
+    tokio::time::sleep(Duration::from_secs(11)).await;
+    assert!(b.shown("#estop-failed").await, "the failed e-stop still shown after {:?}", shown_at.elapsed());
+    b.click("#estop-failed-dismiss").await;
+    assert!(!b.shown("#estop-failed").await, "dismissed");
+
+    // Started again on its address: the page comes back by itself, and the log says when the
+    // station was not running.
+    let port = url.rsplit(':').next().unwrap().to_owned();
+    let mut second = start(format!("127.0.0.1:{port}"));
+    second.line_after("station listening on ").await;
+    b.wait_text("#socket-state", Duration::from_secs(20), "the stream live again", |t| t == "station live")
+        .await;
+    b.wait_text("#link-state", Duration::from_secs(20), "link up again", |t| t == "link up").await;
+    let logged = b
+        .wait_text("#events", Duration::from_secs(10), "the time away in the event log", |t| {
+            t.contains("station_restarted") && t.contains("the station was not running from")
+        })
+        .await;
+    eprintln!("event log: {}", logged.lines().find(|l| l.contains("station_restarted")).unwrap_or(""));
+    drop(second);
 }

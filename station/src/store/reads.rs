@@ -17,6 +17,18 @@ impl Store {
         ))
     }
 
+    /// When this station last recorded anything (an event, an audit row, a 1 Hz summary),
+    /// UNIX ms: at start, the end of its time away.
+    pub async fn last_heard_ms(&self) -> Result<Option<i64>, StoreError> {
+        Ok(sqlx::query(
+            "SELECT MAX(m) FROM (SELECT MAX(at_ms) AS m FROM events WHERE station_id = $1              UNION ALL SELECT MAX(at_ms) AS m FROM audit WHERE station_id = $1              UNION ALL SELECT MAX(at_ms) AS m FROM telemetry_1hz WHERE station_id = $1) AS heard",
+        )
+        .bind(self.station_id())
+        .fetch_one(&self.pool)
+        .await?
+        .try_get::<Option<i64>, _>(0)?)
+    }
+
     /// At start: runs left running or paused by a station that died are marked
     /// `interrupted`; returns them and the runs a station stopped cleanly (`stopped`), newest
     /// first, for the operator to resume.
