@@ -6,7 +6,6 @@ use super::io::Output;
 use super::traction::{self, TractionState};
 use super::{CLEAR_GRACE_S, Core, PowerState, WinchReading, names, winch_fault_names};
 use protocol::{Command, Failsafes, Telemetry};
-use serde::Serialize;
 use std::collections::BTreeMap;
 
 /// The safety supervisor's state: the active alarms, what is timed, the robot's failsafes.
@@ -43,19 +42,8 @@ impl Default for Supervision {
 }
 
 /// Kinds of alarm the supervisor raises.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    PartialOrd,
-    Ord,
-    Hash,
-    Serialize,
-    serde::Deserialize,
-    schemars::JsonSchema,
-)]
+/// (Read from the API's path as its snake_case name.)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AlarmKind {
     /// No link to the robot.
@@ -95,8 +83,7 @@ pub enum AlarmKind {
 }
 
 /// Alarm severity.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, schemars::JsonSchema)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Severity {
     /// Needs attention; motion continues (slowed).
     Warning,
@@ -105,7 +92,7 @@ pub enum Severity {
 }
 
 /// An alarm event.
-#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Alarm {
     /// Which.
     pub kind: AlarmKind,
@@ -118,8 +105,7 @@ pub struct Alarm {
 }
 
 /// The life of an alarm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, schemars::JsonSchema)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AlarmPhase {
     /// First raised.
     Raised,

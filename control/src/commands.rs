@@ -14,19 +14,16 @@
 //! unanswered id, stops included; status queries of accepted commands are counted apart.
 
 use protocol::{Ack, AckStatus, Command, CommandFrame, CommandId, Reject};
-use serde::Serialize;
 use std::collections::BTreeMap;
 
 /// How a command ended.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-#[serde(tag = "result", rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CommandResult {
     /// The robot reports it done.
     Done,
     /// The robot refused it; nothing was executed.
     Rejected {
         /// The robot's reason.
-        #[serde(skip)]
         reason: Reject,
     },
     /// No final answer after every try.
@@ -47,10 +44,8 @@ pub enum CommandResult {
     /// the newer command.
     Superseded {
         /// The id of the command that overtook it.
-        #[serde(skip)]
         by: CommandId,
         /// That command was a stop (`Stop`, `EmergencyStop`), not a newer one of the same slot.
-        #[serde(skip)]
         by_stop: bool,
     },
 }

@@ -5,7 +5,6 @@
 use super::alarms::AlarmKind;
 use super::io::Output;
 use super::{Core, WinchReading, WinchSetpoint};
-use serde::Serialize;
 
 /// The winch as the coordinator sees it: the operator's mode, the drive's readings and resets, the forward speed the payout follows.
 #[derive(Debug)]
@@ -41,8 +40,7 @@ impl Default for WinchSide {
 }
 
 /// How the coordinator runs the winch.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum WinchMode {
     /// Payout follows the robot, trimmed to hold the target back-tension.
     Auto,

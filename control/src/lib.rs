@@ -39,7 +39,6 @@ use domain::model::Params;
 use domain::profile::Profile;
 use mission::{Checkpoint, State, Want};
 use protocol::{Command, Failsafes, PreloadTarget, Telemetry, WheelFrame};
-use serde::Serialize;
 use traction::{TractionMonitor, TractionState};
 
 /// Reversing by hand stops here, m of chainage: the robot stays in the pipe (a Return step

@@ -2,8 +2,6 @@
 //! robot and the winch should do next; the core applies safety on top. Its state is a plain,
 //! serialisable [`Checkpoint`], emitted after every change so a restarted station resumes.
 
-use serde::{Deserialize, Serialize};
-
 /// One step of a mission.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Step {
@@ -40,8 +38,7 @@ pub enum Step {
 }
 
 /// Where the mission stands.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum State {
     /// Executing.
     Running,

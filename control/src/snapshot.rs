@@ -75,7 +75,7 @@ pub struct PowerState {
 }
 
 /// Mission progress.
-#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone)]
 pub struct MissionProgress {
     /// Run state.
     pub state: State,

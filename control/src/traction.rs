@@ -6,13 +6,12 @@
 use domain::model::Params;
 use domain::profile::Profile;
 use protocol::Telemetry;
-use serde::Serialize;
 
 /// Measured drive effort this far above the model, while moving, means a snag.
 pub const SNAG_EXCESS_N: f64 = 1500.0;
 
 /// What the monitor concludes from one telemetry sample.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TractionState {
     /// Robot chainage used (odometry), m.
     pub chainage_m: f64,

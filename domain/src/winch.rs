@@ -2,7 +2,6 @@
 //! and a [`Reading`] or a [`Setpoint`]: one definition for the station's Modbus driver and the
 //! simulated drive.
 
-use serde::Serialize;
 
 /// Holding registers (read/write): setpoints.
 pub mod holding {
@@ -74,8 +73,7 @@ pub struct Reading {
 }
 
 /// What the winch drive is told.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Setpoint {
     /// Brake.
     Lock,

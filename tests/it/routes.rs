@@ -296,7 +296,7 @@ async fn settle(st: &Station, what: &str, cond: impl Fn(&Station) -> bool) {
 /// The run's state as the API spells it.
 fn run_state(st: &Station) -> Option<String> {
     let m = st.control.snapshot.borrow().mission.clone()?;
-    serde_json::to_value(m.state).ok()?.as_str().map(str::to_owned)
+    Some(m.state.name().to_owned())
 }
 
 async fn station_for_matrix() -> (Station, CancellationToken, tempfile::TempDir) {
