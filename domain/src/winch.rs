@@ -2,7 +2,6 @@
 //! and a [`Reading`] or a [`Setpoint`]: one definition for the station's Modbus driver and the
 //! simulated drive.
 
-
 /// Holding registers (read/write): setpoints.
 pub mod holding {
     /// 0 LOCK (brake), 1 SPEED, 2 TENSION.
