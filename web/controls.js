@@ -216,14 +216,22 @@ document.addEventListener("visibilitychange", () => {
   if (document.hidden) holdEnd();
 });
 $("stop").addEventListener("click", (e) => act(e.target, () => api("/robot/stop", { method: "POST" })));
-$("preload").addEventListener("click", (e) =>
-  act(e.target, () => api("/robot/preload", { method: "POST", body: { frame: $("preload-frame").value, compression_mm: num$("preload-mm") } })),
-);
+// A preload, the jet and the winch's mode change what the robot presses, sprays or pulls: each
+// asks for a second press that says what will happen (Esc still stops everything).
+$("preload").addEventListener("click", (e) => {
+  const frame = $("preload-frame").value;
+  if (!confirmed(e.target, `${frame} preload to ${num$("preload-mm")} mm`)) return;
+  act(e.target, () => api("/robot/preload", { method: "POST", body: { frame, compression_mm: num$("preload-mm") } }));
+});
 $("arm-set").addEventListener("click", (e) => act(e.target, () => api("/robot/arm", { method: "POST", body: { rpm: num$("arm-rpm") } })));
-$("jet-on").addEventListener("click", (e) => act(e.target, () => api("/robot/jet", { method: "POST", body: { on: true, pressure_bar: num$("jet-bar") } })));
+$("jet-on").addEventListener("click", (e) => {
+  if (!confirmed(e.target, `jet on at ${num$("jet-bar")} bar`)) return;
+  act(e.target, () => api("/robot/jet", { method: "POST", body: { on: true, pressure_bar: num$("jet-bar") } }));
+});
 $("jet-off").addEventListener("click", (e) => act(e.target, () => api("/robot/jet", { method: "POST", body: { on: false } })));
 $("winch-set").addEventListener("click", (e) => {
   const mode = $("winch-select").value;
   const body = mode === "manual" ? { mode, speed_m_min: num$("winch-speed") } : { mode };
+  if (!confirmed(e.target, `winch ${mode}${mode === "manual" ? ` at ${num$("winch-speed")} m/min` : ""}`)) return;
   act(e.target, () => api("/winch", { method: "POST", body }));
 });

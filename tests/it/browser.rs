@@ -470,6 +470,10 @@ async fn the_console_shows_a_robot_failsafe_with_the_link_up_and_a_killed_simula
     // A refused action shows the server's reason: a manual winch speed beyond its limit.
     b.js("document.querySelector('#winch-select').value = 'manual'", json!(null)).await;
     b.fill("#winch-speed", "50").await;
+    // A winch mode asks first, saying what will happen (issue 26, finding 1).
+    b.click("#winch-set").await;
+    let asked = b.text("#winch-set").await.unwrap_or_default();
+    assert_eq!(asked, "Confirm winch manual at 50 m/min?");
     b.click("#winch-set").await;
     let said =
         b.wait_text("#toast", Duration::from_secs(5), "the refusal shown", |t| t.contains("refused")).await;
@@ -545,6 +549,15 @@ async fn the_drive_button_drives_only_while_held_and_a_killed_browser_stops_the_
     b.wait_text("#socket-state", Duration::from_secs(15), "the stream live", |t| t == "station live").await;
     b.click("#lease-take").await;
     b.wait_text("#lease", Duration::from_secs(15), "the lease ours", |t| t.contains("(you)")).await;
+    // Jet on asks first, saying what will happen; only the second press opens it (issue 26,
+    // finding 1: one press of a button opened the jet).
+    b.click("#jet-on").await;
+    assert_eq!(b.text("#jet-on").await.as_deref(), Some("Confirm jet on at 150 bar?"));
+    let jet = |s: &Value| s["telemetry"]["jet_pressure_bar"].as_f64().unwrap_or(f64::NAN);
+    b.click("#jet-on").await;
+    until(&url, Duration::from_secs(10), "the jet on after the second press", |s| jet(s) > 100.0).await;
+    b.click("#jet-off").await;
+    until(&url, Duration::from_secs(10), "the jet off", |s| jet(s) < 1.0).await;
     press(&b, true).await;
     until(&url, Duration::from_secs(10), "driving while held", |s| robot_mode(s) == "driving").await;
     // Three holds' worth of time: the page renews it.
