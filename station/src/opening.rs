@@ -175,8 +175,9 @@ async fn take_the_lease(store: &store::Store, lease: &Lease) -> anyhow::Result<(
 
 /// Mark the runs a dead station left as interrupted and repair their recordings; the run to
 /// resume, with its checkpoint, if there is one.
-/// The event log says when the station was not running: from its last record before this
-/// start to this start (a killed station's last 1 Hz summary is at most a second before it died).
+/// The event log says how long the station may have been away: from its last record before
+/// this start (an event, an audit row, a run's 1 Hz summary; outside a run the last record can
+/// be well before the station died, so this is the most it was away) to this start.
 async fn note_time_away(store: &store::Store, epoch_ms: i64) -> anyhow::Result<()> {
     let Some(last) = store.last_heard_ms().await? else { return Ok(()) };
     let away_s = (epoch_ms - last) as f64 / 1e3;
@@ -185,9 +186,10 @@ async fn note_time_away(store: &store::Store, epoch_ms: i64) -> anyhow::Result<(
         humantime::format_rfc3339_seconds(t).to_string()
     };
     let reason = format!(
-        "the station was not running from {} to {} ({away_s:.1} s): nothing was recorded meanwhile",
-        at(last),
-        at(epoch_ms)
+        "the station started at {}; its last record before was at {} ({away_s:.1} s earlier): it was \
+         not running for at most that long, and nothing was recorded meanwhile",
+        at(epoch_ms),
+        at(last)
     );
     tracing::warn!("{reason}");
     store.record(store::Record::Event(store::EventRow {

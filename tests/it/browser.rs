@@ -664,7 +664,7 @@ async fn a_killed_station_is_shown_unknown_and_its_return_is_in_the_event_log() 
     b.wait_text("#link-state", Duration::from_secs(20), "link up again", |t| t == "link up").await;
     let logged = b
         .wait_text("#events", Duration::from_secs(10), "the time away in the event log", |t| {
-            t.contains("station_restarted") && t.contains("the station was not running from")
+            t.contains("station_restarted") && t.contains("its last record before was at")
         })
         .await;
     eprintln!("event log: {}", logged.lines().find(|l| l.contains("station_restarted")).unwrap_or(""));
