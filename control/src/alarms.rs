@@ -194,13 +194,14 @@ impl Core {
             self.alarms.clearing.0 = Failsafes::NONE;
         }
         let latched_news = latched.difference(self.alarms.clearing.0);
-        let new = latched_news.difference(self.alarms.robot_failsafes);
         self.alarms.robot_failsafes = latched_news;
         let mut covered = Failsafes::NONE;
         for k in self.alarms.active.keys() {
             covered = covered.union(self.failsafes_of(*k));
         }
-        let uncovered = new.difference(covered);
+        // Every latched failsafe that no alarm stands for, new or not: one whose alarm was
+        // cleared while the robot could not be told is still held, and is an alarm again.
+        let uncovered = latched_news.difference(covered);
         if uncovered.is_empty() {
             return;
         }

@@ -186,6 +186,19 @@ impl Core {
         if kind == AlarmKind::LinkLoss && !self.link_up {
             return Err(Refusal::new("link_down", "the link is still down"));
         }
+        // An alarm that stands for a failsafe latched on the robot is cleared there too: not
+        // while the robot cannot be told, or the station would show clear what the robot holds.
+        let bits = self.failsafes_of(kind);
+        if !bits.is_empty() && !self.link_up {
+            return Err(Refusal::new(
+                "link_down",
+                format!(
+                    "the link is down: the robot holds its failsafe ({}) until it is told to clear it; clear the {} alarm once the link is up",
+                    names(bits),
+                    kind.name()
+                ),
+            ));
+        }
         if kind == AlarmKind::WinchLink
             && self.winch.last_at_s.is_none_or(|at| self.now_s.max(now_s) - at > self.cfg.winch_stale_s / 2.0)
         {
@@ -211,11 +224,10 @@ impl Core {
             }
             _ => {}
         }
-        let bits = self.failsafes_of(kind);
         if kind == AlarmKind::RobotFailsafe {
             self.alarms.robot_alarm_bits = Failsafes::NONE;
         }
-        if !bits.is_empty() && self.link_up {
+        if !bits.is_empty() {
             self.clear_on_robot(now_s, bits, out);
         }
         Ok(())
@@ -472,15 +484,30 @@ impl Core {
         text
     }
 
-    /// No critical alarm holds the robot.
+    /// No critical alarm holds the robot, and the robot reports no failsafe latched that no
+    /// clear is under way for (its own word counts, whatever the station's alarms say).
     fn not_held(&self) -> Result<(), Refusal> {
-        match self.blocking() {
-            Some(k) => Err(Refusal::new(
+        if let Some(k) = self.blocking() {
+            return Err(Refusal::new(
                 "alarm_active",
-                format!("the {} alarm holds the robot; clear it first", k.name()),
-            )),
-            None => Ok(()),
+                format!(
+                    "the {} alarm holds the robot; clear it first (POST /api/v1/alarms/{}/clear)",
+                    k.name(),
+                    k.name()
+                ),
+            ));
         }
+        let latched = self.alarms.robot_failsafes;
+        if self.link_up && !latched.is_empty() {
+            return Err(Refusal::new(
+                "robot_failsafe",
+                format!(
+                    "the robot holds its failsafe ({}) latched; clear it first (POST /api/v1/robot/failsafes/clear)",
+                    names(latched)
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// The robot may be set moving: nothing holds it and the link is up.

@@ -145,6 +145,46 @@ fn an_emergency_stop_while_driving_by_hand_is_one_command_and_its_clear_clears_o
 }
 
 #[test]
+fn an_alarm_for_a_robot_failsafe_is_not_cleared_while_the_link_is_down_and_motion_waits_for_the_robots_clear()
+{
+    let mut h = harness(Profile::level(), 50.0);
+    operate(&mut h, Operator::EmergencyStop);
+    h.run_until(2.0, |_| false);
+    assert_eq!(h.fw.failsafes(), Failsafes::EMERGENCY_STOP);
+    h.set_link(false);
+    h.run_until(1.0, |_| false);
+    // The robot cannot be told: the station's alarm stays, naming why, and nothing is sent.
+    let now = h.now.as_secs_f64();
+    let (verdict, outs) =
+        h.core.operate(now, Operator::ClearAlarm(AlarmKind::EmergencyStop, "checked".into()));
+    let r = verdict.expect_err("an e-stop's alarm is not cleared while the robot cannot be told");
+    assert_eq!(r.code, "link_down");
+    assert!(r.reason.contains("emergency_stop") && r.reason.contains("link is up"), "{}", r.reason);
+    assert!(outs.iter().all(|o| !matches!(o, Output::Robot(_))), "{outs:?}");
+    let kinds: Vec<_> = h.core.snapshot().alarms.iter().map(|(k, _, _)| *k).collect();
+    assert!(kinds.contains(&AlarmKind::EmergencyStop), "{kinds:?}");
+
+    h.set_link(true);
+    h.run_until(2.0, |_| false);
+    assert!(h.fw.failsafes().contains(Failsafes::EMERGENCY_STOP), "the robot still holds it");
+    let now = h.now.as_secs_f64();
+    let (verdict, _) = h.core.operate(now, Operator::Drive { velocity_m_s: FULL, hold: None });
+    let r = verdict.expect_err("no motion while the e-stop holds");
+    assert_eq!(r.code, "alarm_active");
+    assert!(r.reason.contains("POST /api/v1/alarms/"), "the refusal says how to clear: {}", r.reason);
+    for kind in [AlarmKind::LinkLoss, AlarmKind::EmergencyStop] {
+        if h.core.snapshot().alarms.iter().any(|(k, _, _)| *k == kind) {
+            operate(&mut h, Operator::ClearAlarm(kind, "checked".into()));
+        }
+    }
+    h.run_until(1.0, |_| false);
+    assert!(h.fw.failsafes().is_empty(), "cleared on the robot: {:?}", h.fw.failsafes());
+    operate(&mut h, Operator::Drive { velocity_m_s: FULL, hold: None });
+    h.run_until(5.0, |_| false);
+    assert!(h.fw.plant.velocity_m_s > 0.05, "driving once the robot's failsafe is cleared");
+}
+
+#[test]
 fn a_reconnect_restores_the_operators_preload_arm_and_jet_but_never_motion() {
     let mut h = harness(Profile::level(), 50.0);
     let preload = PreloadTarget::CompressionM(0.045);
