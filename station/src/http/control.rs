@@ -7,13 +7,15 @@
 /// The robot's limits, as the API checks them (one definition: `domain::limits`).
 pub use domain::limits::{ARM_RPM, COMPRESSION_MM, JET_BAR, MAX_SPEED_M_MIN, NORMAL_FORCE_N};
 
+use super::answer::{
+    BODY, CONFLICT, FORBIDDEN, Fails, LEASE, OPERATOR, ROBOT, Reply, SERVED, UNAUTHORIZED, VIEWER,
+};
 use super::auth::{Caller, Role};
 use super::error::ApiJson;
 use super::handlers::{REASON_MAX_CHARS, audited, json_detail, text, through_core, within};
-use super::{ApiError, AppState, ErrorBody, Outcome};
+use super::{ApiError, AppState, Outcome};
 use crate::control::{Hold, Operator};
 use crate::views::LeaseJson;
-use axum::Json;
 use axum::extract::State;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -49,31 +51,29 @@ pub struct Me {
 }
 
 /// The caller's name and role, so a client can enable what the role allows (viewer).
-#[utoipa::path(get, path = "/me", tag = "control",
-    responses((status = 200, body = Me), (status = 401, body = ErrorBody)))]
-async fn me(who: Caller) -> Result<Json<Me>, ApiError> {
+#[utoipa::path(get, path = "/me", tag = "control")]
+async fn me(who: Caller) -> Result<Reply<Me>, Fails<VIEWER>> {
     who.require(Role::Viewer)?;
-    Ok(Json(Me { name: who.name.clone(), role: who.role.name() }))
+    Ok(Reply(Me { name: who.name.clone(), role: who.role.name() }))
 }
 
 /// Who holds the control lease (`null`: nobody).
-#[utoipa::path(get, path = "/control/lease", tag = "control",
-    responses((status = 200, body = Option<LeaseJson>), (status = 401, body = ErrorBody)))]
-async fn get_lease(State(st): State<AppState>, who: Caller) -> Result<Json<Option<LeaseJson>>, ApiError> {
+#[utoipa::path(get, path = "/control/lease", tag = "control")]
+async fn get_lease(
+    State(st): State<AppState>,
+    who: Caller,
+) -> Result<Reply<Option<LeaseJson>>, Fails<VIEWER>> {
     who.require(Role::Viewer)?;
-    Ok(Json(st.lease.get().as_ref().map(LeaseJson::from)))
+    Ok(Reply(st.lease.get().as_ref().map(LeaseJson::from)))
 }
 
 /// Take the control lease (an admin may break another's).
-#[utoipa::path(post, path = "/control/lease", tag = "control", request_body = TakeLease,
-    responses((status = 200, body = LeaseJson), (status = 401, body = ErrorBody),
-        (status = 403, body = ErrorBody), (status = 409, description = "held by another", body = ErrorBody),
-        (status = 422, body = ErrorBody)))]
+#[utoipa::path(post, path = "/control/lease", tag = "control", request_body = TakeLease)]
 async fn take_lease(
     State(st): State<AppState>,
     who: super::auth::Operator,
     ApiJson(b): ApiJson<TakeLease>,
-) -> Result<Json<LeaseJson>, ApiError> {
+) -> Result<Reply<LeaseJson>, Fails<{ OPERATOR | CONFLICT | BODY }>> {
     let now = st.clock.now().as_secs_f64();
     audited(&st, &who, "take_lease", b.reason.clone(), async {
         text("reason", &b.reason, "a reason", REASON_MAX_CHARS)?;
@@ -84,13 +84,11 @@ async fn take_lease(
 }
 
 /// Give the control lease back (the holder, or an admin).
-#[utoipa::path(delete, path = "/control/lease", tag = "control",
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody),
-        (status = 403, body = ErrorBody), (status = 409, body = ErrorBody)))]
+#[utoipa::path(delete, path = "/control/lease", tag = "control")]
 async fn release_lease(
     State(st): State<AppState>,
     who: super::auth::Operator,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ OPERATOR | CONFLICT }>> {
     audited(&st, &who, "release_lease", String::new(), async {
         st.lease.release(&who)?;
         Ok(Outcome::new("released"))
@@ -99,10 +97,11 @@ async fn release_lease(
 }
 
 /// Emergency stop: any operator, lease or not. Latches until cleared.
-#[utoipa::path(post, path = "/estop", tag = "control",
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody),
-        (status = 403, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
-async fn estop(State(st): State<AppState>, who: super::auth::Operator) -> Result<Json<Outcome>, ApiError> {
+#[utoipa::path(post, path = "/estop", tag = "control")]
+async fn estop(
+    State(st): State<AppState>,
+    who: super::auth::Operator,
+) -> Result<Reply<Outcome>, Fails<{ SERVED | UNAUTHORIZED | FORBIDDEN | ROBOT }>> {
     audited(&st, &who, "emergency_stop", String::new(), async {
         // One EmergencyStop, through the core, which holds everything until it is cleared.
         through_core(&st, Operator::EmergencyStop).await
@@ -138,14 +137,12 @@ pub(super) fn hold_of(who: &Caller, hold_s: Option<f64>) -> Result<Hold, ApiErro
 }
 
 /// Drive at a signed speed (needs the lease; not while a mission runs).
-#[utoipa::path(post, path = "/robot/drive", tag = "robot", request_body = Drive,
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
+#[utoipa::path(post, path = "/robot/drive", tag = "robot", request_body = Drive)]
 async fn drive(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Drive>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | BODY | ROBOT }>> {
     audited(&st, &who, "drive", json_detail(&b), async {
         let v = within("velocity_m_min", b.velocity_m_min, -MAX_SPEED_M_MIN, MAX_SPEED_M_MIN)?;
         let hold = hold_of(&who, b.hold_s)?;
@@ -155,10 +152,11 @@ async fn drive(
 }
 
 /// Controlled stop (needs the lease).
-#[utoipa::path(post, path = "/robot/stop", tag = "robot",
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
-async fn stop(State(st): State<AppState>, who: super::auth::LeaseHolder) -> Result<Json<Outcome>, ApiError> {
+#[utoipa::path(post, path = "/robot/stop", tag = "robot")]
+async fn stop(
+    State(st): State<AppState>,
+    who: super::auth::LeaseHolder,
+) -> Result<Reply<Outcome>, Fails<{ LEASE | ROBOT }>> {
     audited(&st, &who, "stop", String::new(), async { through_core(&st, Operator::Stop).await }).await
 }
 

@@ -144,9 +144,10 @@ pub struct ErrorBody {
     pub max: Option<f64>,
     /// Who holds the lease (409).
     pub holder: Option<String>,
-    /// snake_case code of a refusal (409): the control core's (`mission_running`,
-    /// `alarm_active`, …) or the robot's (`failsafe_active`, `cause_persists`, …).
-    pub code: Option<String>,
+    /// snake_case code of every error (`unauthorized`, `out_of_range`, `link_down`, …); a
+    /// refusal's (409) is the control core's (`mission_running`, `alarm_active`, …) or the
+    /// robot's (`failsafe_active`, `cause_persists`, …).
+    pub code: String,
     /// Why it was refused, in plain words (409).
     pub reason: Option<String>,
     /// The robot's failsafes that a refusal names (409).
@@ -155,7 +156,7 @@ pub struct ErrorBody {
 
 impl ApiError {
     /// The HTTP status of each error.
-    fn status(&self) -> StatusCode {
+    pub(super) fn status(&self) -> StatusCode {
         match self {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::Forbidden { .. } => StatusCode::FORBIDDEN,
@@ -186,8 +187,8 @@ impl ApiError {
 
     /// The error's JSON body: `error` (the sentence), and what names its cause (`field`,
     /// limits, `code` and `reason`).
-    fn body(&self) -> serde_json::Value {
-        let mut body = json!({ "error": self.to_string() });
+    pub(super) fn body(&self) -> serde_json::Value {
+        let mut body = json!({ "error": self.to_string(), "code": self.code() });
         match self {
             ApiError::OutOfRange { field, value, min, max } => {
                 body["field"] = json!(field);
@@ -197,51 +198,57 @@ impl ApiError {
             }
             ApiError::LeaseHeld { holder } => {
                 body["holder"] = json!(holder);
-                body["code"] = json!("lease_held");
                 body["reason"] = json!(self.to_string());
             }
-            ApiError::NoLease => {
-                body["code"] = json!("no_lease");
-                body["reason"] = json!(self.to_string());
-            }
-            ApiError::Busy(why) => {
-                body["code"] = json!("busy");
-                body["reason"] = json!(why);
-            }
+            ApiError::NoLease => body["reason"] = json!(self.to_string()),
             ApiError::BadValue { field, .. } => body["field"] = json!(field),
             ApiError::TooLarge { limit_bytes } => {
                 body["field"] = json!("body");
                 body["max"] = json!(limit_bytes);
             }
             ApiError::BodyTimeout { limit_s } => {
-                body["code"] = json!("body_timeout");
                 body["field"] = json!("body");
                 body["max"] = json!(limit_s);
             }
-            ApiError::Capacity(why) => {
-                body["code"] = json!("capacity");
-                body["reason"] = json!(why);
-            }
-            ApiError::DatabaseAway(why) => {
-                body["code"] = json!("database_unreachable");
-                body["reason"] = json!(why);
-            }
-            ApiError::Storage(why) => {
-                body["code"] = json!("storage");
-                body["reason"] = json!(why);
-            }
-            ApiError::Refused { code, reason } => {
-                body["code"] = json!(code);
-                body["reason"] = json!(reason);
-            }
-            ApiError::RobotRefused { code, reason, failsafes, .. } => {
-                body["code"] = json!(code);
+            ApiError::Busy(why)
+            | ApiError::Capacity(why)
+            | ApiError::DatabaseAway(why)
+            | ApiError::Storage(why)
+            | ApiError::Refused { reason: why, .. } => body["reason"] = json!(why),
+            ApiError::RobotRefused { reason, failsafes, .. } => {
                 body["reason"] = json!(reason);
                 body["failsafes"] = json!(failsafes);
             }
             _ => {}
         }
         body
+    }
+}
+
+impl ApiError {
+    /// Every error's snake_case code (a refusal's is the core's or the robot's own).
+    fn code(&self) -> &str {
+        match self {
+            ApiError::Unauthorized => "unauthorized",
+            ApiError::Forbidden { .. } => "forbidden",
+            ApiError::NoLease => "no_lease",
+            ApiError::LeaseHeld { .. } => "lease_held",
+            ApiError::OutOfRange { .. } => "out_of_range",
+            ApiError::BadValue { .. } => "bad_value",
+            ApiError::Busy(_) => "busy",
+            ApiError::LinkDown => "link_down",
+            ApiError::TooMany { .. } => "too_many_requests",
+            ApiError::NotFound { .. } => "not_found",
+            ApiError::Refused { code, .. } | ApiError::RobotRefused { code, .. } => code,
+            ApiError::NoAnswer { .. } => "no_answer",
+            ApiError::Robot(_) => "robot_error",
+            ApiError::Storage(_) => "storage",
+            ApiError::Internal(_) => "internal",
+            ApiError::TooLarge { .. } => "too_large",
+            ApiError::BodyTimeout { .. } => "body_timeout",
+            ApiError::Capacity(_) => "capacity",
+            ApiError::DatabaseAway(_) => "database_unreachable",
+        }
     }
 }
 

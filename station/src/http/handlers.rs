@@ -2,12 +2,12 @@
 //! checks of typed fields (a range, a name or reason), and the two doors to the robot (a
 //! parameter command straight to the link; everything that moves through the control core).
 
+use super::answer::Reply;
 use super::{ApiError, AppState, Outcome};
 use crate::commands::CommandResult;
 use crate::control::{Operator, Refusal};
 use crate::control_task::OpOutcome;
 use crate::store::{AuditRow, Record};
-use axum::Json;
 use protocol::Command;
 
 pub(super) fn audit(st: &AppState, who: &str, action: &str, detail: String, result: &str) {
@@ -23,14 +23,15 @@ pub(super) fn audit(st: &AppState, who: &str, action: &str, detail: String, resu
     }
 }
 
-/// Run `f` (its checks and its command) and audit the outcome, accepted or refused.
-pub(super) async fn audited<T: serde::Serialize>(
+/// Run `f` (its checks and its command) and audit the outcome, accepted or refused; the
+/// answer in the route's own types ([`super::answer`]).
+pub(super) async fn audited<T: serde::Serialize, E: From<ApiError>>(
     st: &AppState,
     needs: &impl super::auth::Needs,
     action: &str,
     detail: String,
     f: impl std::future::Future<Output = Result<T, ApiError>>,
-) -> Result<Json<T>, ApiError> {
+) -> Result<Reply<T>, E> {
     let who = needs.caller();
     // What the route needs ([`super::auth::Operator`], [`super::auth::LeaseHolder`]) first.
     let r = match needs.check(st) {
@@ -42,7 +43,7 @@ pub(super) async fn audited<T: serde::Serialize>(
         Err(e) => format!("refused: {e}"),
     };
     audit(st, &who.name, action, detail, &outcome);
-    r.map(Json)
+    r.map(Reply).map_err(E::from)
 }
 
 /// A value within `min..=max`, or 422 naming the field.

@@ -1,13 +1,12 @@
 //! `GET /api/v1/health`: unauthenticated liveness for load balancers and scripts.
 
 use super::AppState;
-use axum::Json;
 use serde::Serialize;
 use utoipa_axum::{router::OpenApiRouter, routes};
 
 /// Liveness.
 #[derive(Serialize, utoipa::ToSchema)]
-struct Health {
+pub struct Health {
     /// `ok`.
     status: &'static str,
     /// The station's version.
@@ -17,9 +16,9 @@ struct Health {
 }
 
 /// Liveness (no token).
-#[utoipa::path(get, path = "/health", tag = "meta", security(()), responses((status = 200, body = Health)))]
-async fn health() -> Json<Health> {
-    Json(Health {
+#[utoipa::path(get, path = "/health", tag = "meta", security(()))]
+async fn health() -> super::answer::Reply<Health> {
+    super::answer::Reply(Health {
         status: "ok",
         version: env!("CARGO_PKG_VERSION"),
         protocol_version: protocol::PROTOCOL_VERSION,

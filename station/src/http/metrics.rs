@@ -4,6 +4,7 @@
 //! it. The figures are read at each scrape from the station's channels and counters (a
 //! [`Collector`]), so nothing here keeps a second copy of them.
 
+use super::answer::{Fails, INTERNAL, OpenMetrics, VIEWER};
 use super::auth::{Caller, Role};
 use super::{ApiError, AppState};
 use axum::extract::{MatchedPath, Request, State};
@@ -153,18 +154,21 @@ impl Collector for Scrape {
 }
 
 /// The station's metrics (viewer token).
-#[utoipa::path(get, path = "/metrics", tag = "meta",
-    responses((status = 200, description = "OpenMetrics text", content_type = "application/openmetrics-text"),
-        (status = 401, body = super::ErrorBody)))]
-async fn metrics(State(st): State<AppState>, who: Caller) -> Result<Response, ApiError> {
+#[utoipa::path(get, path = "/metrics", tag = "meta")]
+async fn metrics(
+    State(st): State<AppState>,
+    who: Caller,
+) -> Result<OpenMetrics, Fails<{ VIEWER | INTERNAL }>> {
     who.require(Role::Viewer)?;
     let mut registry = Registry::default();
     registry.register_collector(Box::new(Scrape(st)));
     let mut out = String::with_capacity(12 * 1024);
     prometheus_client::encoding::text::encode(&mut out, &registry)
         .map_err(|_| ApiError::Internal("the metrics could not be written".into()))?;
-    Ok(([(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")], out)
-        .into_response())
+    Ok(OpenMetrics(
+        ([(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")], out)
+            .into_response(),
+    ))
 }
 
 /// The link: up, sessions, attempts; the paced clock in `--sim`.

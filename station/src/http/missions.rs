@@ -3,16 +3,16 @@
 //! 10–30 rpm, jet pressure, chainages inside the pipeline. A refused request stores nothing
 //! and sends nothing.
 
+use super::answer::{BODY, Created, Fails, INPUT, LEASE, NOT_FOUND, OPERATOR, ROBOT, Reply, STORE, VIEWER};
 use super::auth::{Caller, Role};
 use super::control::MAX_SPEED_M_MIN;
 use super::error::{ApiJson, ApiPath};
 use super::handlers::{audited, within};
 use super::pipelines::{now_ms, parse_profile};
-use super::{ApiError, AppState, ErrorBody, internal, store, store_for_writes};
+use super::{ApiError, AppState, internal, store, store_for_writes};
 use crate::control::mission::Step;
 use crate::ids::{MissionId, PipelineId, RunId};
 use crate::sim::dryrun::DryRun;
-use axum::Json;
 use axum::extract::State;
 use domain::profile::Profile;
 use serde::{Deserialize, Serialize};
@@ -172,16 +172,18 @@ fn mission_json(r: &crate::store::MissionRow) -> Result<Mission, ApiError> {
 }
 
 /// Store a mission (operator), validated against the robot's limits and its pipeline.
-#[utoipa::path(post, path = "/missions", tag = "missions", request_body = NewMission,
-    responses((status = 201, body = Mission), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(post, path = "/missions", tag = "missions", request_body = NewMission)]
 async fn create_mission(
     State(st): State<AppState>,
     who: super::auth::Operator,
     ApiJson(b): ApiJson<NewMission>,
-) -> Result<(axum::http::StatusCode, Json<Mission>), ApiError> {
-    let r =
-        audited(&st, &who, "create_mission", format!("{} on pipeline {}", b.name, b.pipeline_id), async {
+) -> Result<Created<Mission>, Fails<{ OPERATOR | BODY | STORE }>> {
+    let r: Reply<Mission> = audited::<_, ApiError>(
+        &st,
+        &who,
+        "create_mission",
+        format!("{} on pipeline {}", b.name, b.pipeline_id),
+        async {
             super::handlers::text("name", &b.name, "a name", super::handlers::NAME_MAX_CHARS)?;
             let db = store_for_writes(&st)?;
             let Some(p) = db.pipeline(b.pipeline_id).await.map_err(internal)? else {
@@ -201,15 +203,18 @@ async fn create_mission(
                 steps: b.steps.clone(),
                 created_at_ms: at,
             })
-        })
-        .await?;
-    Ok((axum::http::StatusCode::CREATED, r))
+        },
+    )
+    .await?;
+    Ok(Created(r.0))
 }
 
 /// Every stored mission.
-#[utoipa::path(get, path = "/missions", tag = "missions",
-    responses((status = 200, body = Vec<Mission>), (status = 401, body = ErrorBody), (status = 503, body = ErrorBody)))]
-async fn list_missions(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Mission>>, ApiError> {
+#[utoipa::path(get, path = "/missions", tag = "missions")]
+async fn list_missions(
+    State(st): State<AppState>,
+    who: Caller,
+) -> Result<Reply<Vec<Mission>>, Fails<{ VIEWER | STORE }>> {
     who.require(Role::Viewer)?;
     store(&st)?
         .missions()
@@ -218,22 +223,22 @@ async fn list_missions(State(st): State<AppState>, who: Caller) -> Result<Json<V
         .iter()
         .map(mission_json)
         .collect::<Result<_, _>>()
-        .map(Json)
+        .map(Reply)
+        .map_err(Fails::from)
 }
 
 /// One mission.
-#[utoipa::path(get, path = "/missions/{id}", tag = "missions", params(("id" = i64, Path)),
-    responses((status = 200, body = Mission), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(get, path = "/missions/{id}", tag = "missions", params(("id" = i64, Path)))]
 async fn get_mission(
     State(st): State<AppState>,
     who: Caller,
     ApiPath(id): ApiPath<MissionId>,
-) -> Result<Json<Mission>, ApiError> {
+) -> Result<Reply<Mission>, Fails<{ VIEWER | INPUT | NOT_FOUND | STORE }>> {
     who.require(Role::Viewer)?;
     let r = store(&st)?.mission(id).await.map_err(internal)?;
     match r {
-        Some(r) if r.pipeline_id.is_some() => Ok(Json(mission_json(&r)?)),
-        _ => Err(ApiError::NotFound { what: format!("mission {id}") }),
+        Some(r) if r.pipeline_id.is_some() => Ok(Reply(mission_json(&r)?)),
+        _ => Err(ApiError::NotFound { what: format!("mission {id}") }.into()),
     }
 }
 
@@ -301,32 +306,27 @@ async fn dry_run_of(st: &AppState, profile: Profile, steps: Vec<Step>) -> Result
 /// mission's pipeline profile, before anything moves (viewer). Predicted duration and step
 /// ends, least traction margin and where, the stall the model predicts, highest tether
 /// tension, lowest robot voltage, energy, the alarms it would raise, series over chainage.
-#[utoipa::path(post, path = "/missions/{id}/dry-run", tag = "missions", params(("id" = i64, Path)),
-    responses((status = 200, body = DryRun), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
-        (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(post, path = "/missions/{id}/dry-run", tag = "missions", params(("id" = i64, Path)))]
 async fn dry_run(
     State(st): State<AppState>,
     who: Caller,
     ApiPath(id): ApiPath<MissionId>,
-) -> Result<Json<DryRun>, ApiError> {
+) -> Result<Reply<DryRun>, Fails<{ VIEWER | INPUT | NOT_FOUND | STORE }>> {
     who.require(Role::Viewer)?;
     let (profile, steps) = mission_plan(&st, id).await?;
-    Ok(Json(dry_run_of(&st, profile, steps).await?))
+    Ok(Reply(dry_run_of(&st, profile, steps).await?))
 }
 
 /// Start a stored mission (needs the lease; refused while another run is in progress, and
 /// when its dry run stalls or browns out unless `override_reason` says why to go on).
 #[utoipa::path(post, path = "/missions/{id}/start", tag = "missions", params(("id" = i64, Path)),
-    request_body(content = Option<StartMission>, description = "optional: an override of the dry run's refusal"),
-    responses((status = 200, body = Started), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody),
-        (status = 503, body = ErrorBody), (status = 507, body = ErrorBody)))]
+    request_body(content = Option<StartMission>, description = "optional: an override of the dry run's refusal"))]
 async fn start(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiPath(id): ApiPath<MissionId>,
     body: axum::body::Bytes,
-) -> Result<Json<Started>, ApiError> {
+) -> Result<Reply<Started>, Fails<{ LEASE | INPUT | BODY | NOT_FOUND | STORE | ROBOT }>> {
     // An empty body (or `null`) is no override; a body is the API's JSON, checked like any other.
     let b: StartMission = if body.iter().all(u8::is_ascii_whitespace) {
         StartMission::default()

@@ -8,6 +8,7 @@
 //! [`crate::views`]), with units in the field names.
 //! The emergency stop is outside the rate limit: it must never be refused for being busy.
 
+mod answer;
 pub mod auth;
 mod control;
 mod dashboard;
@@ -213,16 +214,20 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
         .nest("/api/v1", limited.merge(unlimited))
         .merge(dashboard::router())
         .into_openapi();
+    // The schemas the routes' answers refer to (gathered as their responses were built).
+    let components = doc.components.get_or_insert_with(Default::default);
+    for (name, schema) in answer::referred_schemas() {
+        components.schemas.entry(name).or_insert(schema);
+    }
     describe_responses(&mut doc);
     doc
 }
 
 /// Every response gets its description (OpenAPI requires one): a status means the same on
-/// every route, so it is said once, here, unless the route said more.
+/// every route, so it is said once ([`answer::meaning`]), unless the route said more.
 fn describe_responses(doc: &mut utoipa::openapi::OpenApi) {
     use utoipa::openapi::RefOr;
-    for (path, item) in doc.paths.paths.iter_mut() {
-        let has_id = path.contains('{');
+    for item in doc.paths.paths.values_mut() {
         let ops = [
             &mut item.get,
             &mut item.put,
@@ -234,61 +239,23 @@ fn describe_responses(doc: &mut utoipa::openapi::OpenApi) {
             &mut item.trace,
         ];
         for op in ops.into_iter().flatten() {
-            // A path parameter that does not parse (an id beyond i64, a word) is 422, as a
-            // bad field is.
-            if has_id && !op.responses.responses.contains_key("422") {
-                let body = utoipa::openapi::ContentBuilder::new()
-                    .schema(Some(utoipa::openapi::Ref::from_schema_name("ErrorBody")))
-                    .build();
-                op.responses.responses.insert(
-                    "422".into(),
-                    RefOr::T(
-                        utoipa::openapi::ResponseBuilder::new().content("application/json", body).build(),
-                    ),
-                );
-            }
             for (status, r) in op.responses.responses.iter_mut() {
                 if let RefOr::T(r) = r
                     && r.description.is_empty()
                 {
-                    r.description = status_meaning(status).into();
+                    r.description = status.parse().map_or("see the body", answer::meaning).into();
                 }
             }
         }
     }
 }
 
-/// What a status means from this API (the error body's `error` says it in words; `field`,
-/// `min`, `max`, `code` and `reason` where they apply).
-fn status_meaning(status: &str) -> &'static str {
-    match status {
-        "200" => "done",
-        "201" => "created",
-        "401" => "no token, or one the station does not know",
-        "403" => "the token's role may not do this",
-        "404" => "no such thing",
-        "409" => {
-            "refused in the present state: the lease is someone else's or not taken (`code: lease_held`, `no_lease`), the control core or the robot refused (`code` and `reason`), or busy"
-        }
-        "413" => "the body is larger than the limit (`field: body`, `max` in bytes)",
-        "422" => {
-            "a field out of its limits or of the wrong kind, named with its limits (`field`, `min`, `max`)"
-        }
-        "429" => "too many requests from this client; `Retry-After` says when",
-        "502" => "the robot did not carry it out",
-        "503" => "the link to the robot is down; nothing was sent",
-        "504" => "the robot did not answer",
-        "507" => "the records cannot be written (a full disk): nothing was started (`code: storage`)",
-        _ => "see the body",
-    }
-}
-
 /// This document (OpenAPI 3.1).
-#[utoipa::path(get, path = "/openapi.json", tag = "meta", security(()),
-    responses((status = 200, description = "the OpenAPI document", content_type = "application/json")))]
-async fn openapi_json() -> axum::Json<utoipa::openapi::OpenApi> {
+#[utoipa::path(get, path = "/openapi.json", tag = "meta", security(()))]
+async fn openapi_json() -> answer::Document {
+    use axum::response::IntoResponse;
     static DOC: std::sync::OnceLock<utoipa::openapi::OpenApi> = std::sync::OnceLock::new();
-    axum::Json(DOC.get_or_init(openapi).clone())
+    answer::Document(axum::Json(DOC.get_or_init(openapi).clone()).into_response())
 }
 
 /// The whole HTTP application.

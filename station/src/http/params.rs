@@ -2,11 +2,11 @@
 //! with `Param` (value and limits) before its `Done`, and the link keeps the latest of each.
 //! A write is checked against the limits the robot last reported before it is sent.
 
+use super::answer::{BAD_GATEWAY, BODY, Fails, INPUT, LEASE, NOT_FOUND, ROBOT, Reply, VIEWER};
 use super::auth::{Caller, Role};
 use super::error::{ApiJson, ApiPath};
 use super::handlers::{audited, robot};
-use super::{ApiError, AppState, ErrorBody};
-use axum::Json;
+use super::{ApiError, AppState};
 use axum::extract::State;
 use protocol::{Command, ParamValue, params};
 use serde::{Deserialize, Serialize};
@@ -61,10 +61,11 @@ async fn fetch(st: &AppState, info: &params::ParamInfo) -> Result<ParamValue, Ap
 /// Every parameter: each read from the robot once per link session, then served from what
 /// the robot last said (its answers to `GetParam` and `SetParam`), so a viewer's reload sends
 /// the robot nothing.
-#[utoipa::path(get, path = "/robot/params", tag = "robot",
-    responses((status = 200, body = Vec<Param>), (status = 401, body = ErrorBody),
-        (status = 502, body = ErrorBody), (status = 503, body = ErrorBody)))]
-async fn list(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Param>>, ApiError> {
+#[utoipa::path(get, path = "/robot/params", tag = "robot")]
+async fn list(
+    State(st): State<AppState>,
+    who: Caller,
+) -> Result<Reply<Vec<Param>>, Fails<{ VIEWER | ROBOT | BAD_GATEWAY }>> {
     who.require(Role::Viewer)?;
     let mut out = Vec::with_capacity(params::PARAMS.len());
     for info in params::PARAMS {
@@ -75,7 +76,7 @@ async fn list(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Param>
         };
         out.push(to_json(info, &v));
     }
-    Ok(Json(out))
+    Ok(Reply(out))
 }
 
 /// A parameter's new value.
@@ -88,16 +89,13 @@ pub struct SetParam {
 
 /// Write a parameter (needs the lease): checked against the robot's limits, then sent.
 #[utoipa::path(put, path = "/robot/params/{name}", tag = "robot", request_body = SetParam,
-    params(("name" = String, Path, description = "parameter name, as GET /robot/params lists it")),
-    responses((status = 200, body = Param), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody),
-        (status = 502, body = ErrorBody), (status = 503, body = ErrorBody)))]
+    params(("name" = String, Path, description = "parameter name, as GET /robot/params lists it")))]
 async fn set(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiPath(name): ApiPath<String>,
     ApiJson(b): ApiJson<SetParam>,
-) -> Result<Json<Param>, ApiError> {
+) -> Result<Reply<Param>, Fails<{ LEASE | BODY | INPUT | NOT_FOUND | ROBOT | BAD_GATEWAY }>> {
     audited(&st, &who, "set_param", format!("{name} = {}", b.value), async {
         let info =
             params::by_name(&name).ok_or(ApiError::NotFound { what: format!("parameter {name:?}") })?;

@@ -2,12 +2,12 @@
 //! validated before they are stored (diameters 1.2–1.4 m, slopes, bends, the tether's
 //! reach), with their diameter steps and bends placed.
 
+use super::answer::{BODY, Created, Fails, INPUT, NOT_FOUND, OPERATOR, Reply, STORE, VIEWER};
 use super::auth::{Caller, Role};
 use super::error::{ApiJson, ApiPath};
 use super::handlers::audited;
-use super::{ApiError, AppState, ErrorBody, internal, store, store_for_writes};
+use super::{ApiError, AppState, internal, store, store_for_writes};
 use crate::ids::PipelineId;
-use axum::Json;
 use axum::extract::State;
 use domain::profile::{Profile, ProfileError, Section};
 use serde::{Deserialize, Serialize};
@@ -239,15 +239,13 @@ pub(super) fn parse_profile(row: &crate::store::PipelineRow) -> Result<Profile, 
 }
 
 /// Store a pipeline (operator).
-#[utoipa::path(post, path = "/pipelines", tag = "missions", request_body = NewPipeline,
-    responses((status = 201, body = Pipeline), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(post, path = "/pipelines", tag = "missions", request_body = NewPipeline)]
 async fn create_pipeline(
     State(st): State<AppState>,
     who: super::auth::Operator,
     ApiJson(b): ApiJson<NewPipeline>,
-) -> Result<(axum::http::StatusCode, Json<Pipeline>), ApiError> {
-    let r = audited(&st, &who, "create_pipeline", b.name.clone(), async {
+) -> Result<Created<Pipeline>, Fails<{ OPERATOR | BODY | STORE }>> {
+    let r: Reply<Pipeline> = audited::<_, ApiError>(&st, &who, "create_pipeline", b.name.clone(), async {
         let profile = validate_pipeline(&b)?;
         let text = toml::to_string(&profile).map_err(internal)?;
         let at = now_ms(&st);
@@ -255,36 +253,37 @@ async fn create_pipeline(
         Ok(pipeline_json(id, at, &profile))
     })
     .await?;
-    Ok((axum::http::StatusCode::CREATED, r))
+    Ok(Created(r.0))
 }
 
 /// Every stored pipeline.
-#[utoipa::path(get, path = "/pipelines", tag = "missions",
-    responses((status = 200, body = Vec<Pipeline>), (status = 401, body = ErrorBody), (status = 503, body = ErrorBody)))]
-async fn list_pipelines(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<Pipeline>>, ApiError> {
+#[utoipa::path(get, path = "/pipelines", tag = "missions")]
+async fn list_pipelines(
+    State(st): State<AppState>,
+    who: Caller,
+) -> Result<Reply<Vec<Pipeline>>, Fails<{ VIEWER | STORE }>> {
     who.require(Role::Viewer)?;
     let rows = store(&st)?.pipelines().await.map_err(internal)?;
     rows.iter()
         .map(|r| Ok(pipeline_json(r.id, r.created_at_ms, &parse_profile(r)?)))
         .collect::<Result<_, _>>()
-        .map(Json)
+        .map(Reply)
 }
 
 /// One pipeline.
-#[utoipa::path(get, path = "/pipelines/{id}", tag = "missions", params(("id" = i64, Path)),
-    responses((status = 200, body = Pipeline), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(get, path = "/pipelines/{id}", tag = "missions", params(("id" = i64, Path)))]
 async fn get_pipeline(
     State(st): State<AppState>,
     who: Caller,
     ApiPath(id): ApiPath<PipelineId>,
-) -> Result<Json<Pipeline>, ApiError> {
+) -> Result<Reply<Pipeline>, Fails<{ VIEWER | INPUT | NOT_FOUND | STORE }>> {
     who.require(Role::Viewer)?;
     let r = store(&st)?
         .pipeline(id)
         .await
         .map_err(internal)?
         .ok_or(ApiError::NotFound { what: format!("pipeline {id}") })?;
-    Ok(Json(pipeline_json(r.id, r.created_at_ms, &parse_profile(&r)?)))
+    Ok(Reply(pipeline_json(r.id, r.created_at_ms, &parse_profile(&r)?)))
 }
 
 pub(super) fn router() -> OpenApiRouter<AppState> {

@@ -2,12 +2,12 @@
 //! the robot's failsafes and the station's alarms. Each needs the lease (clears say why), is
 //! audited, and is refused with 422 naming the field before anything reaches the robot.
 
+use super::answer::{BODY, Fails, INPUT, LEASE, NOT_FOUND, ROBOT, Reply};
 use super::control::{ARM_RPM, COMPRESSION_MM, JET_BAR, NORMAL_FORCE_N, WINCH_SPEED_M_MIN, hold_of};
 use super::error::{ApiJson, ApiPath};
 use super::handlers::{REASON_MAX_CHARS, audited, json_detail, text, through_core, within};
-use super::{ApiError, AppState, ErrorBody, Outcome};
+use super::{ApiError, AppState, Outcome};
 use crate::control::{AlarmKind, Operator, WinchMode};
-use axum::Json;
 use axum::extract::State;
 use protocol::{Failsafes, PreloadTarget, WheelFrame};
 use serde::{Deserialize, Serialize};
@@ -40,14 +40,12 @@ pub struct Preload {
 }
 
 /// Set a frame's preload target (needs the lease; not while a mission runs).
-#[utoipa::path(post, path = "/robot/preload", tag = "robot", request_body = Preload,
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
+#[utoipa::path(post, path = "/robot/preload", tag = "robot", request_body = Preload)]
 async fn preload(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Preload>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | BODY | ROBOT }>> {
     audited(&st, &who, "set_preload", json_detail(&b), async {
         let target = match (b.compression_mm, b.normal_force_n) {
             (Some(c), None) => PreloadTarget::CompressionM(
@@ -84,14 +82,12 @@ pub struct Arm {
 }
 
 /// Run or stop the cleaning arm (needs the lease; not while a mission runs).
-#[utoipa::path(post, path = "/robot/arm", tag = "robot", request_body = Arm,
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
+#[utoipa::path(post, path = "/robot/arm", tag = "robot", request_body = Arm)]
 async fn arm(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Arm>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | BODY | ROBOT }>> {
     audited(&st, &who, "set_arm", json_detail(&b), async {
         let rpm = if b.rpm == 0.0 { 0.0 } else { within("rpm", b.rpm, ARM_RPM.0, ARM_RPM.1)? };
         through_core(&st, Operator::Arm { rpm }).await
@@ -112,14 +108,12 @@ pub struct Jet {
 }
 
 /// Open or close the water jet (needs the lease; not while a mission runs).
-#[utoipa::path(post, path = "/robot/jet", tag = "robot", request_body = Jet,
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
+#[utoipa::path(post, path = "/robot/jet", tag = "robot", request_body = Jet)]
 async fn jet(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Jet>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | BODY | ROBOT }>> {
     audited(&st, &who, "set_jet", json_detail(&b), async {
         let bar = within("pressure_bar", b.pressure_bar, JET_BAR.0, JET_BAR.1)?;
         if b.on && bar <= 0.0 {
@@ -163,14 +157,12 @@ pub struct Winch {
 }
 
 /// Set the winch's mode and, in manual, its line speed (needs the lease).
-#[utoipa::path(post, path = "/winch", tag = "winch", request_body = Winch,
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
+#[utoipa::path(post, path = "/winch", tag = "winch", request_body = Winch)]
 async fn winch(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<Winch>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | BODY | ROBOT }>> {
     audited(&st, &who, "winch_mode", json_detail(&b), async {
         let mode = match (b.mode, b.speed_m_min) {
             (WinchModeName::Manual, Some(v)) => {
@@ -236,14 +228,12 @@ pub struct ClearFailsafes {
 }
 
 /// Clear latched failsafes on the robot (needs the lease). One whose cause persists stays.
-#[utoipa::path(post, path = "/robot/failsafes/clear", tag = "robot", request_body = ClearFailsafes,
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
+#[utoipa::path(post, path = "/robot/failsafes/clear", tag = "robot", request_body = ClearFailsafes)]
 async fn clear_failsafes(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiJson(b): ApiJson<ClearFailsafes>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | BODY | ROBOT }>> {
     audited(&st, &who, "clear_failsafe", json_detail(&b), async {
         text("reason", &b.reason, "a reason", REASON_MAX_CHARS)?;
         let mut set = Failsafes::NONE;
@@ -283,15 +273,13 @@ pub struct ClearAlarm {
 
 /// Clear one of the station's alarms by kind (needs the lease): the operator's decision.
 #[utoipa::path(post, path = "/alarms/{kind}/clear", tag = "control", request_body = ClearAlarm,
-    params(("kind" = String, Path, description = "alarm kind, as /status lists it (e.g. emergency_stop)")),
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody), (status = 504, body = ErrorBody)))]
+    params(("kind" = String, Path, description = "alarm kind, as /status lists it (e.g. emergency_stop)")))]
 async fn clear_alarm(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiPath(kind): ApiPath<String>,
     ApiJson(b): ApiJson<ClearAlarm>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | BODY | INPUT | NOT_FOUND | ROBOT }>> {
     let detail = serde_json::json!({ "kind": kind, "reason": b.reason }).to_string();
     audited(&st, &who, "clear_alarm", detail, async {
         let k: AlarmKind = serde_json::from_value(serde_json::Value::String(kind.clone()))

@@ -1,17 +1,17 @@
 //! Runs: pause, resume, abort; list runs, their 1 Hz history and recordings, and download a
 //! recording; the event and audit logs; the traction calculator of `robot-stub analyze`.
 
+use super::answer::{Download, Fails, INPUT, INTERNAL, LEASE, NOT_FOUND, ROBOT, Reply, STORE, VIEWER};
 use super::auth::{Caller, Role};
 use super::error::{ApiPath, ApiQuery};
 use super::handlers::within;
-use super::{ApiError, AppState, ErrorBody, Outcome, internal, store};
+use super::{ApiError, AppState, Outcome, internal, store};
 use crate::control::Operator;
 use crate::ids::{RecordingId, RunId};
 use crate::store::{AuditRow, RecordingRow, SummaryRow};
 use crate::views::{EventJson, MissionJson, RunJson};
-use axum::Json;
 use axum::extract::State;
-use axum::response::{IntoResponse, Response};
+use axum::response::IntoResponse;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
@@ -58,7 +58,7 @@ async fn run_op(
     who: super::auth::LeaseHolder,
     id: RunId,
     action: RunAction,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | INPUT | ROBOT }>> {
     let detail = serde_json::json!({ "run_id": id }).to_string();
     super::handlers::audited(&st, &who, action.name(), detail, async {
         current(&st, id)?;
@@ -70,47 +70,43 @@ async fn run_op(
 }
 
 /// Pause the run in progress (the robot stops; needs the lease).
-#[utoipa::path(post, path = "/runs/{id}/pause", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
+#[utoipa::path(post, path = "/runs/{id}/pause", tag = "runs", params(("id" = i64, Path)))]
 async fn pause(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiPath(id): ApiPath<RunId>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | INPUT | ROBOT }>> {
     run_op(st, who, id, RunAction::Pause).await
 }
 
 /// Resume a paused run (needs the lease; refused by the control core while an alarm blocks it).
-#[utoipa::path(post, path = "/runs/{id}/resume", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
+#[utoipa::path(post, path = "/runs/{id}/resume", tag = "runs", params(("id" = i64, Path)))]
 async fn resume(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiPath(id): ApiPath<RunId>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | INPUT | ROBOT }>> {
     run_op(st, who, id, RunAction::Resume).await
 }
 
 /// Abort the run in progress: stop and hold (needs the lease).
-#[utoipa::path(post, path = "/runs/{id}/abort", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, body = Outcome), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
-        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
+#[utoipa::path(post, path = "/runs/{id}/abort", tag = "runs", params(("id" = i64, Path)))]
 async fn abort(
     State(st): State<AppState>,
     who: super::auth::LeaseHolder,
     ApiPath(id): ApiPath<RunId>,
-) -> Result<Json<Outcome>, ApiError> {
+) -> Result<Reply<Outcome>, Fails<{ LEASE | INPUT | ROBOT }>> {
     run_op(st, who, id, RunAction::Abort).await
 }
 
 /// Every run, newest first.
-#[utoipa::path(get, path = "/runs", tag = "runs",
-    responses((status = 200, body = Vec<RunJson>), (status = 401, body = ErrorBody), (status = 503, body = ErrorBody)))]
-async fn runs(State(st): State<AppState>, who: Caller) -> Result<Json<Vec<RunJson>>, ApiError> {
+#[utoipa::path(get, path = "/runs", tag = "runs")]
+async fn runs(
+    State(st): State<AppState>,
+    who: Caller,
+) -> Result<Reply<Vec<RunJson>>, Fails<{ VIEWER | STORE }>> {
     who.require(Role::Viewer)?;
-    Ok(Json(store(&st)?.runs().await.map_err(internal)?.iter().map(RunJson::from).collect()))
+    Ok(Reply(store(&st)?.runs().await.map_err(internal)?.iter().map(RunJson::from).collect()))
 }
 
 /// A run, with its live progress while it is the one in progress.
@@ -123,13 +119,12 @@ pub struct RunDetail {
 }
 
 /// One run: its stored state and, while in progress, its progress and ETA.
-#[utoipa::path(get, path = "/runs/{id}", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, body = RunDetail), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(get, path = "/runs/{id}", tag = "runs", params(("id" = i64, Path)))]
 async fn run(
     State(st): State<AppState>,
     who: Caller,
     ApiPath(id): ApiPath<RunId>,
-) -> Result<Json<RunDetail>, ApiError> {
+) -> Result<Reply<RunDetail>, Fails<{ VIEWER | INPUT | NOT_FOUND | STORE }>> {
     who.require(Role::Viewer)?;
     let r = store(&st)?
         .run(id)
@@ -139,46 +134,42 @@ async fn run(
     let live = *st.control.run.borrow() == Some(id);
     let progress =
         if live { st.control.snapshot.borrow().mission.as_ref().map(MissionJson::from) } else { None };
-    Ok(Json(RunDetail { run: RunJson::from(&r), progress }))
+    Ok(Reply(RunDetail { run: RunJson::from(&r), progress }))
 }
 
 /// A run's 1 Hz summary (chainage, speed, traction, load, margin, slip, attitude).
-#[utoipa::path(get, path = "/runs/{id}/history", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, body = Vec<SummaryRow>), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(get, path = "/runs/{id}/history", tag = "runs", params(("id" = i64, Path)))]
 async fn history(
     State(st): State<AppState>,
     who: Caller,
     ApiPath(id): ApiPath<RunId>,
-) -> Result<Json<Vec<SummaryRow>>, ApiError> {
+) -> Result<Reply<Vec<SummaryRow>>, Fails<{ VIEWER | INPUT | NOT_FOUND | STORE }>> {
     who.require(Role::Viewer)?;
     let db = store(&st)?;
     db.run(id).await.map_err(internal)?.ok_or(ApiError::NotFound { what: format!("run {id}") })?;
-    Ok(Json(db.history(id).await.map_err(internal)?))
+    Ok(Reply(db.history(id).await.map_err(internal)?))
 }
 
 /// A run's MCAP recordings.
-#[utoipa::path(get, path = "/runs/{id}/recordings", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, body = Vec<RecordingRow>), (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(get, path = "/runs/{id}/recordings", tag = "runs", params(("id" = i64, Path)))]
 async fn recordings(
     State(st): State<AppState>,
     who: Caller,
     ApiPath(id): ApiPath<RunId>,
-) -> Result<Json<Vec<RecordingRow>>, ApiError> {
+) -> Result<Reply<Vec<RecordingRow>>, Fails<{ VIEWER | INPUT | NOT_FOUND | STORE }>> {
     who.require(Role::Viewer)?;
     let db = store(&st)?;
     db.run(id).await.map_err(internal)?.ok_or(ApiError::NotFound { what: format!("run {id}") })?;
-    Ok(Json(db.recordings(id).await.map_err(internal)?))
+    Ok(Reply(db.recordings(id).await.map_err(internal)?))
 }
 
 /// Download one MCAP recording (streamed). A file still open reads up to its last flush.
-#[utoipa::path(get, path = "/recordings/{id}", tag = "runs", params(("id" = i64, Path)),
-    responses((status = 200, description = "the MCAP file", content_type = "application/octet-stream"),
-        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(get, path = "/recordings/{id}", tag = "runs", params(("id" = i64, Path)))]
 async fn download(
     State(st): State<AppState>,
     who: Caller,
     ApiPath(id): ApiPath<RecordingId>,
-) -> Result<Response, ApiError> {
+) -> Result<Download, Fails<{ VIEWER | INPUT | NOT_FOUND | STORE }>> {
     who.require(Role::Viewer)?;
     let r = store(&st)?
         .recording(id)
@@ -196,15 +187,17 @@ async fn download(
         .unwrap_or("recording.mcap")
         .to_owned();
     let body = axum::body::Body::from_stream(tokio_util::io::ReaderStream::new(file));
-    Ok((
-        [
-            (axum::http::header::CONTENT_TYPE, "application/octet-stream".to_owned()),
-            (axum::http::header::CONTENT_LENGTH, len.to_string()),
-            (axum::http::header::CONTENT_DISPOSITION, format!("attachment; filename=\"{name}\"")),
-        ],
-        body,
-    )
-        .into_response())
+    Ok(Download(
+        (
+            [
+                (axum::http::header::CONTENT_TYPE, "application/octet-stream".to_owned()),
+                (axum::http::header::CONTENT_LENGTH, len.to_string()),
+                (axum::http::header::CONTENT_DISPOSITION, format!("attachment; filename=\"{name}\"")),
+            ],
+            body,
+        )
+            .into_response(),
+    ))
 }
 
 /// A time range (UNIX ms) and a lowest severity.
@@ -235,24 +228,24 @@ fn range(from: Option<i64>, to: Option<i64>) -> Result<(i64, i64), ApiError> {
 }
 
 /// Alarms and robot events, oldest first.
-#[utoipa::path(get, path = "/events", tag = "logs", params(EventQuery),
-    responses((status = 200, body = Vec<EventJson>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(get, path = "/events", tag = "logs", params(EventQuery))]
 async fn events(
     State(st): State<AppState>,
     who: Caller,
     ApiQuery(q): ApiQuery<EventQuery>,
-) -> Result<Json<Vec<EventJson>>, ApiError> {
+) -> Result<Reply<Vec<EventJson>>, Fails<{ VIEWER | INPUT | STORE }>> {
     who.require(Role::Viewer)?;
     let sev = q.severity.unwrap_or_else(|| "info".into());
     if !["info", "warning", "error", "critical"].contains(&sev.as_str()) {
         return Err(ApiError::BadValue {
             field: "severity".into(),
             expected: "info, warning, error or critical".into(),
-        });
+        }
+        .into());
     }
     let (from, to) = range(q.from_ms, q.to_ms)?;
     let rows = store(&st)?.events(from, to, &sev).await.map_err(internal)?;
-    Ok(Json(rows.iter().map(EventJson::from).collect()))
+    Ok(Reply(rows.iter().map(EventJson::from).collect()))
 }
 
 /// A time range (UNIX ms).
@@ -267,16 +260,15 @@ pub struct AuditQuery {
 }
 
 /// Every command, accepted or refused, with the token's name.
-#[utoipa::path(get, path = "/audit", tag = "logs", params(AuditQuery),
-    responses((status = 200, body = Vec<AuditRow>), (status = 401, body = ErrorBody), (status = 422, body = ErrorBody), (status = 503, body = ErrorBody)))]
+#[utoipa::path(get, path = "/audit", tag = "logs", params(AuditQuery))]
 async fn audit(
     State(st): State<AppState>,
     who: Caller,
     ApiQuery(q): ApiQuery<AuditQuery>,
-) -> Result<Json<Vec<AuditRow>>, ApiError> {
+) -> Result<Reply<Vec<AuditRow>>, Fails<{ VIEWER | INPUT | STORE }>> {
     who.require(Role::Viewer)?;
     let (from, to) = range(q.from_ms, q.to_ms)?;
-    Ok(Json(store(&st)?.audit(from, to).await.map_err(internal)?))
+    Ok(Reply(store(&st)?.audit(from, to).await.map_err(internal)?))
 }
 
 /// The inputs of `robot-stub analyze`, in its units.
@@ -308,13 +300,11 @@ pub struct AnalysisQuery {
 }
 
 /// The traction and tether calculator: same inputs and keys as `robot-stub analyze --json`.
-#[utoipa::path(get, path = "/analysis", tag = "logs", params(AnalysisQuery),
-    responses((status = 200, description = "the analysis, keys as robot-stub analyze --json", body = Object),
-        (status = 401, body = ErrorBody), (status = 422, body = ErrorBody)))]
+#[utoipa::path(get, path = "/analysis", tag = "logs", params(AnalysisQuery))]
 async fn analysis(
     who: Caller,
     ApiQuery(q): ApiQuery<AnalysisQuery>,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Reply<serde_json::Value>, Fails<{ VIEWER | INPUT | INTERNAL }>> {
     who.require(Role::Viewer)?;
     let mut p = domain::model::Params::default();
     if let Some(mu) = q.mu {
@@ -333,7 +323,7 @@ async fn analysis(
     let a = p
         .analyze(&inputs)
         .map_err(|e| ApiError::BadValue { field: "geometry".into(), expected: e.to_string() })?;
-    Ok(Json(serde_json::to_value(a).map_err(internal)?))
+    Ok(Reply(serde_json::to_value(a).map_err(internal)?))
 }
 
 /// The run, log and analysis routes.

@@ -3,8 +3,9 @@
 //! health of the database and the recorder.
 
 use super::AppState;
+use super::answer::{Fails, Reply, VIEWER};
 use crate::views::{AlarmJson, LeaseJson, RecorderJson, StationState, StoreHealthJson};
-use axum::{Json, extract::State};
+use axum::extract::State;
 use serde::Serialize;
 use utoipa_axum::{router::OpenApiRouter, routes};
 
@@ -27,14 +28,13 @@ pub struct StatusJson {
 }
 
 /// Link, robot telemetry, winch, traction, alarms and failsafes, mission progress (viewer).
-#[utoipa::path(get, path = "/status", tag = "status",
-    responses((status = 200, body = StatusJson), (status = 401, body = super::ErrorBody)))]
+#[utoipa::path(get, path = "/status", tag = "status")]
 async fn status(
     State(st): State<AppState>,
     who: super::auth::Caller,
-) -> Result<Json<StatusJson>, super::ApiError> {
+) -> Result<Reply<StatusJson>, Fails<VIEWER>> {
     who.require(super::auth::Role::Viewer)?;
-    Ok(Json(StatusJson {
+    Ok(Reply(StatusJson {
         state: StationState::gather(st.clock.now(), &st.link, &st.control),
         alarm_log: st.control.alarms.borrow().recent.iter().map(AlarmJson::from).collect(),
         lease: st.lease.get().as_ref().map(LeaseJson::from),

@@ -7,13 +7,13 @@
 //! not read only delays itself. When it falls behind, it is told how many ticks it missed;
 //! nobody else, and never the control loop, waits for it.
 
+use super::answer::{Fails, INPUT, Upgrade, VIEWER};
 use super::auth::Role;
 use super::{ApiError, AppState};
 use crate::views::{AlarmJson, ControlMessage, EventJson, LeaseJson, StationState, WsMessage};
 use axum::extract::State;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::http::HeaderMap;
-use axum::response::Response;
 use serde::Deserialize;
 use std::time::Duration;
 use utoipa_axum::{router::OpenApiRouter, routes};
@@ -49,40 +49,34 @@ const BEARER_PROTOCOL: &str = "bearer.";
 ///
 /// A token has at most 32 WebSockets open; viewers' WebSockets and operators' have their own
 /// shares of the station's connections (503 `capacity` beyond them).
-#[utoipa::path(get, path = "/ws", tag = "status", params(WsQuery), security(()),
-    responses((status = 101, description = "switching to the WebSocket protocol"),
-        (status = 401, body = super::ErrorBody), (status = 422, body = super::ErrorBody),
-        (status = 503, body = super::ErrorBody)))]
+#[utoipa::path(get, path = "/ws", tag = "status", params(WsQuery), security(()))]
 async fn upgrade(
     State(st): State<AppState>,
     super::error::ApiQuery(q): super::error::ApiQuery<WsQuery>,
     headers: HeaderMap,
     slot: Option<axum::Extension<super::serve::ConnSlot>>,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
-) -> Result<Response, axum::response::Response> {
-    use axum::response::IntoResponse;
+) -> Result<Upgrade, Fails<{ VIEWER | INPUT }>> {
     // The token and the query first, so a plain GET learns what is wrong with it.
-    let ws = check(&st, &q, &headers).map_err(IntoResponse::into_response).and_then(|(rate, protocol)| {
-        let ws = ws.map_err(IntoResponse::into_response)?;
-        Ok((ws, rate, protocol))
-    });
-    let (ws, (rate, who), protocol) = ws?;
+    let ((rate, who), protocol) = check(&st, &q, &headers)?;
+    let ws = ws.map_err(|e| ApiError::BadValue {
+        field: "upgrade".into(),
+        expected: format!("a WebSocket upgrade (GET with Connection: upgrade and Upgrade: websocket): {e}"),
+    })?;
     // The socket's place is its token's and its role's, not its address's (every client is
     // 127.0.0.1 behind a same-host proxy): viewers cannot take an operator's places.
     let place = match slot {
-        Some(axum::Extension(s)) => {
-            Some(s.websocket(&who.name, who.role).map_err(|why| ApiError::Capacity(why).into_response())?)
-        }
+        Some(axum::Extension(s)) => Some(s.websocket(&who.name, who.role).map_err(ApiError::Capacity)?),
         None => None,
     };
     let ws = match protocol {
         Some(p) => ws.protocols([p]),
         None => ws,
     };
-    Ok(ws.on_upgrade(move |socket| async move {
+    Ok(Upgrade(ws.on_upgrade(move |socket| async move {
         let _place = place;
         client(socket, st, rate, who).await
-    }))
+    })))
 }
 
 /// The caller's token (query or subprotocol) and the rate asked for.
