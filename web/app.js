@@ -3,7 +3,8 @@
 // subprotocol `bearer.<token>`); every button is one REST call that goes through the station's
 // control core, and a refusal is shown with the server's own reason. Nothing here decides
 // what is safe: the page only disables what cannot work and says why.
-// Modules: state.js, socket.js, view.js, controls.js, missions.js, plots.js, events.js.
+// Modules: state.js, socket.js, view.js, controls.js, missions.js, plots.js, events.js,
+// observations.js, mission_form.js, alarm_sound.js.
 import { $, api, token, setToken } from "./common.js";
 import { refreshControls } from "./controls.js";
 import { loadPipelines, loadRuns } from "./missions.js";
@@ -11,6 +12,9 @@ import { makePlots } from "./plots.js";
 import { connect, loadStatus } from "./socket.js";
 import { st } from "./state.js";
 import { refreshStale } from "./view.js";
+import { refreshObservationForm } from "./observations.js";
+import "./mission_form.js";
+import { refreshAlarmSound } from "./alarm_sound.js";
 
 // ---------- login, role ----------
 
@@ -58,6 +62,8 @@ export async function boot() {
 setInterval(() => {
   refreshStale();
   refreshControls();
+  refreshObservationForm();
+  refreshAlarmSound();
 }, 250);
 makePlots();
 boot();

@@ -114,12 +114,16 @@ function elevations(sections) {
 // The pipeline as a horizontal strip (SVG): chainage axis, elevation profile, diameter by
 // section, diameter steps, bends when the profile has them, the stretches cleaned, the
 // robot's position and the predicted reach. `marks` = { robot_m, reach_m, cleaned: [[from, to]],
-// planned: [[from, to]] }.
+// planned: [[from, to]], observations, view: [from_m, to_m] (the stretch shown; default the
+// whole main), window: [from_m, to_m] (drawn as a frame: the minimap's) }.
 export function pipelineStrip(svg, pipeline, marks = {}) {
   const W = 1000;
   const H = 130;
   const L = pipeline?.length_m || 1;
-  const X = (m) => 10 + (Math.min(Math.max(m, 0), L) / L) * (W - 20);
+  const [va, vb] = marks.view ?? [0, L];
+  const X = (m) => 10 + ((Math.min(Math.max(m, va - (vb - va)), vb + (vb - va)) - va) / (vb - va)) * (W - 20);
+  svg.dataset.viewFrom = String(va);
+  svg.dataset.viewTo = String(vb);
   const parts = [];
   // Diameter band: thicker where the bore is wider.
   let x0 = 0;
@@ -143,6 +147,11 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
   for (const [from, to] of marks.cleaned ?? []) {
     parts.push(`<rect class="cleaned" x="${X(from)}" y="95" width="${Math.max(1, X(to) - X(from))}" height="9"><title>cleaned ${num(from, 1)}–${num(to, 1)} m</title></rect>`);
   }
+  for (const o of marks.observations ?? []) {
+    const ox = X(o.chainage_m);
+    const said = `${o.code.replaceAll("_", " ")} at ${num(o.chainage_m, 1)} m${o.note ? `: ${o.note}` : ""} (${o.who})`;
+    parts.push(`<path class="observation" data-code="${esc(o.code)}" d="M${ox - 5},54 L${ox + 5},54 L${ox},62 Z"><title>${esc(said)}</title></path>`);
+  }
   for (const d of pipeline?.diameter_steps ?? []) {
     parts.push(`<line class="step" x1="${X(d.chainage_m)}" x2="${X(d.chainage_m)}" y1="64" y2="96"><title>diameter step ${num(d.height_mm, 0)} mm at ${num(d.chainage_m, 0)} m</title></line>`);
   }
@@ -153,10 +162,15 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
   const zmax = Math.max(...zs);
   const Z = (z) => (zmax - zmin < 0.01 ? 30 : 44 - ((z - zmin) / (zmax - zmin)) * 30);
   parts.push(`<polyline class="elevation" points="${el.map((p) => `${X(p.x)},${Z(p.z)}`).join(" ")}"><title>elevation ${num(zmin, 1)} to ${num(zmax, 1)} m</title></polyline>`);
-  // Chainage axis.
-  const tick = L > 1000 ? 250 : L > 400 ? 100 : L > 100 ? 50 : 10;
-  for (let m = 0; m <= L + 1e-9; m += tick) {
+  // Chainage axis, its ticks for the stretch shown.
+  const span = vb - va;
+  const tick = span > 1000 ? 250 : span > 400 ? 100 : span > 100 ? 50 : span > 40 ? 10 : span > 15 ? 5 : 1;
+  for (let m = Math.ceil(va / tick) * tick; m <= vb + 1e-9; m += tick) {
     parts.push(`<line class="tick" x1="${X(m)}" x2="${X(m)}" y1="108" y2="113"/><text class="tick" x="${X(m)}" y="125">${m} m</text>`);
+  }
+  if (marks.window) {
+    const [wa, wb] = marks.window;
+    parts.push(`<rect class="window" x="${X(wa)}" y="2" width="${Math.max(2, X(wb) - X(wa))}" height="${H - 4}"><title>shown above: ${num(wa, 0)}–${num(wb, 0)} m</title></rect>`);
   }
   if (marks.reach_m !== null && marks.reach_m !== undefined) {
     const rx = X(marks.reach_m);
@@ -169,7 +183,9 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
     parts.push(`<path class="robot" d="M${rx - 7},70 L${rx + 7},80 L${rx - 7},90 Z"/><text class="robot" x="${tx}" y="62">${num(marks.robot_m, 1)} m</text>`);
   }
   svg.setAttribute("viewBox", `0 0 ${W} ${H}`);
-  svg.innerHTML = parts.join("");
+  // What lies outside the stretch shown is cut at its ends.
+  const clip = `clip-${svg.id || "strip"}`;
+  svg.innerHTML = `<defs><clipPath id="${clip}"><rect x="4" y="0" width="${W - 8}" height="${H}"/></clipPath></defs><g clip-path="url(#${clip})">${parts.join("")}</g>`;
 }
 
 // The stretches a mission's clean steps cover, and how much of them is done, given the step

@@ -60,6 +60,7 @@ export function refreshControls() {
     }
   };
   const held = st.control?.blocking ? `the ${st.control.blocking} alarm holds the robot: clear it first (Recovery)` : robotFailsafes().length ? "the robot has a failsafe latched: clear it first (Recovery)" : "";
+  sel("dry-run", $("mission").value, "create or choose a mission first");
   sel("start", !active && $("mission").value && up && !held, active ? "a run is in progress" : !up ? "the robot link is down" : held || "choose a mission");
   sel("pause", m?.state === "running", "no run is running");
   sel("resume", m?.state === "paused" && !held, held || "no run is paused");
@@ -72,34 +73,55 @@ export function refreshControls() {
   $("estop").disabled = !st.me || st.me.role === "viewer";
   $("estop").title = $("estop").disabled ? "a viewer cannot stop the robot" : "Emergency stop (Esc)";
   for (const i of /** @type {NodeListOf<HTMLInputElement>} */ (document.querySelectorAll("#console input, #console select"))) {
-    if (i.classList.contains("sev") || i.name === "plot-x") continue;
+    if (i.classList.contains("sev") || i.classList.contains("local") || i.name === "plot-x") continue;
     i.disabled = !st.me || st.me.role === "viewer";
   }
   $("recovery-reason").disabled = !st.me || st.me.role === "viewer";
+  // A viewer cannot store a mission: the form is not shown to one.
+  $("new-mission-box").hidden = !st.me || st.me.role === "viewer";
   refreshRecoveryButtons();
+  showReasons();
+}
+
+// Why a control is disabled, on a line under its row (a tablet has no hover).
+function showReasons() {
+  for (const row of /** @type {NodeListOf<HTMLElement>} */ (document.querySelectorAll("#console .row"))) {
+    if (row.querySelector(":scope > .why:not(.auto)")) continue;
+    const why = [...new Set([.../** @type {NodeListOf<HTMLButtonElement>} */ (row.querySelectorAll("button:disabled"))].map((b) => b.title).filter(Boolean))];
+    let line = row.querySelector(":scope > .why.auto");
+    if (!line) {
+      line = document.createElement("span");
+      line.className = "why auto";
+      row.appendChild(line);
+    }
+    line.textContent = why.join("; ");
+  }
 }
 
 // ---------- acting ----------
 
 /** @type {ReturnType<typeof setTimeout> | undefined} */
 export let toastTimer;
+// What was done, for a few seconds; a refusal stays until it is read (a click on it).
 export function toast(text, bad = false) {
   const t = $("toast");
-  t.textContent = text;
+  t.textContent = bad ? `${text} (click to close)` : text;
   t.className = `toast ${bad ? "bad" : "good"}`;
   t.hidden = false;
   clearTimeout(toastTimer);
-  toastTimer = setTimeout(() => (t.hidden = true), bad ? 10000 : 3000);
+  if (!bad) toastTimer = setTimeout(() => (t.hidden = true), 4000);
 }
+$("toast").addEventListener("click", () => ($("toast").hidden = true));
 
-// Run one command from a button: the button is busy meanwhile, the server's answer is shown.
-export async function act(button, call, done = "done") {
-  const was = button?.textContent;
+// Run one command from a button: the button is busy meanwhile; `said` is what was done, in
+// words ("Jet on at 150 bar"), or the server's answer is shown.
+export async function act(button, call, said) {
+  const was = button?.dataset.label ?? button?.textContent;
   if (button) button.disabled = true;
   try {
     const r = (await call()) ?? {};
-    const said = r.result && r.result.toLowerCase() !== (was ?? "").toLowerCase() ? r.result : done;
-    toast(`${was ?? "command"}: ${said}`);
+    const answer = r.result && r.result !== "done" && r.result.toLowerCase() !== (was ?? "").toLowerCase() ? r.result : "done";
+    toast(said ?? `${was ?? "command"}: ${answer}`);
     return r;
   } catch (e) {
     toast(`${was ?? "command"} refused: ${e.message}`, true);
@@ -215,23 +237,25 @@ window.addEventListener("blur", () => holdEnd());
 document.addEventListener("visibilitychange", () => {
   if (document.hidden) holdEnd();
 });
-$("stop").addEventListener("click", (e) => act(e.target, () => api("/robot/stop", { method: "POST" })));
+$("stop").addEventListener("click", (e) => act(e.target, () => api("/robot/stop", { method: "POST" }), "Robot stopped"));
 // A preload, the jet and the winch's mode change what the robot presses, sprays or pulls: each
 // asks for a second press that says what will happen (Esc still stops everything).
 $("preload").addEventListener("click", (e) => {
   const frame = $("preload-frame").value;
   if (!confirmed(e.target, `${frame} preload to ${num$("preload-mm")} mm`)) return;
-  act(e.target, () => api("/robot/preload", { method: "POST", body: { frame, compression_mm: num$("preload-mm") } }));
+  act(e.target, () => api("/robot/preload", { method: "POST", body: { frame, compression_mm: num$("preload-mm") } }), `Preload ${frame} set to ${num$("preload-mm")} mm`);
 });
-$("arm-set").addEventListener("click", (e) => act(e.target, () => api("/robot/arm", { method: "POST", body: { rpm: num$("arm-rpm") } })));
+$("arm-set").addEventListener("click", (e) =>
+  act(e.target, () => api("/robot/arm", { method: "POST", body: { rpm: num$("arm-rpm") } }), num$("arm-rpm") ? `Arm at ${num$("arm-rpm")} rpm` : "Arm stopped"),
+);
 $("jet-on").addEventListener("click", (e) => {
   if (!confirmed(e.target, `jet on at ${num$("jet-bar")} bar`)) return;
-  act(e.target, () => api("/robot/jet", { method: "POST", body: { on: true, pressure_bar: num$("jet-bar") } }));
+  act(e.target, () => api("/robot/jet", { method: "POST", body: { on: true, pressure_bar: num$("jet-bar") } }), `Jet on at ${num$("jet-bar")} bar`);
 });
-$("jet-off").addEventListener("click", (e) => act(e.target, () => api("/robot/jet", { method: "POST", body: { on: false } })));
+$("jet-off").addEventListener("click", (e) => act(e.target, () => api("/robot/jet", { method: "POST", body: { on: false } }), "Jet off"));
 $("winch-set").addEventListener("click", (e) => {
   const mode = $("winch-select").value;
   const body = mode === "manual" ? { mode, speed_m_min: num$("winch-speed") } : { mode };
   if (!confirmed(e.target, `winch ${mode}${mode === "manual" ? ` at ${num$("winch-speed")} m/min` : ""}`)) return;
-  act(e.target, () => api("/winch", { method: "POST", body }));
+  act(e.target, () => api("/winch", { method: "POST", body }), `Winch ${mode}${mode === "manual" ? ` at ${num$("winch-speed")} m/min` : ""}`);
 });

@@ -1,6 +1,7 @@
 // @ts-check
 // The event log: events from the socket, one catch-up from `/events` per connection.
 import { $, api, clock, esc } from "./common.js";
+import { loadObservations } from "./observations.js";
 import { st } from "./state.js";
 
 // ---------- events ----------
@@ -11,6 +12,7 @@ export const eventKey = (e) => `${e.at_ms}|${e.source}|${e.kind}|${e.phase}|${e.
 /** Events from the socket or the log, each kept once, in time order, the latest 500. @param {any[]} rows */
 export function addEvents(rows) {
   let added = false;
+  let observed = false;
   for (const r of rows) {
     const k = eventKey(r);
     if (st.eventKeys.has(k)) continue;
@@ -18,8 +20,11 @@ export function addEvents(rows) {
     st.events.push(r);
     st.lastEventMs = Math.max(st.lastEventMs, r.at_ms);
     added = true;
+    observed ||= r.kind === "observation" && r.run_id === st.run?.id;
   }
   if (!added) return;
+  // (Another console's observation: the strip shows it too.)
+  if (observed) loadObservations();
   st.events.sort((a, b) => a.at_ms - b.at_ms);
   for (const gone of st.events.splice(0, Math.max(0, st.events.length - 500))) st.eventKeys.delete(eventKey(gone));
   renderEvents();

@@ -1,8 +1,9 @@
 // @ts-check
 // Pipelines, missions and runs: the lists, a run's history, the dry run, start, pause,
-// resume, abort, return, and the new-mission form.
+// resume, abort, return (the new-mission form is mission_form.js).
 import { $, api, ApiError, num, kN, hms, esc } from "./common.js";
-import { act, confirmed, num$, refreshControls } from "./controls.js";
+import { act, confirmed, refreshControls } from "./controls.js";
+import { loadObservations } from "./observations.js";
 import { push, redrawPlots } from "./plots.js";
 import { st } from "./state.js";
 import { describeStep, drawStrip, renderMission } from "./view.js";
@@ -44,7 +45,8 @@ export async function loadRuns() {
   st.run = run ?? null;
   st.runMission = run ? (st.missions.find((m) => m.id === run.mission_id) ?? (await api(`/missions/${run.mission_id}`).catch(() => null))) : null;
   /** @type {HTMLAnchorElement} */ (/** @type {unknown} */ ($("report-link"))).href = run ? `/report.html?run=${run.id}` : latest ? `/report.html?run=${latest.id}` : "/report.html";
-  if (fresh) await loadHistory(run.id);
+  if (fresh) await Promise.all([loadHistory(run.id), loadObservations()]);
+  if (!run) st.observations = [];
   renderMission();
 }
 
@@ -121,18 +123,3 @@ $("return").addEventListener("click", (e) => {
     return { result: `run ${r.run_id}: returning` };
   });
 });
-
-$("new-mission").addEventListener("submit", (e) => {
-  e.preventDefault();
-  act(e.submitter, async () => {
-    const speed = num$("nm-speed");
-    /** @type {Record<string, string | number>[]} */
-    const steps = [{ kind: "clean", from_m: num$("nm-from"), to_m: num$("nm-to"), speed_m_min: speed, arm_rpm: num$("nm-rpm"), jet_pressure_bar: num$("nm-bar") }];
-    if ($("nm-return").checked) steps.push({ kind: "return", speed_m_min: speed });
-    const m = await api("/missions", { method: "POST", body: { name: $("nm-name").value.trim(), pipeline_id: Number($("pipeline").value), steps } });
-    await loadMissions(m.id);
-    return { result: `mission ${m.id} created` };
-  });
-});
-
-// ---------- plots ----------

@@ -15,39 +15,55 @@ function chainageAt(history, ms) {
   return c;
 }
 
-// Stretches where the arm turned and the jet was on, from the history.
-function cleaned(history) {
-  const out = [];
-  let open = null;
-  for (const h of history) {
-    const on = (h.arm_rpm ?? 0) > 1 && (h.jet_pressure_bar ?? 0) > 1;
-    if (on && !open) open = [h.chainage_m, h.chainage_m];
-    if (on) {
-      open[0] = Math.min(open[0], h.chainage_m);
-      open[1] = Math.max(open[1], h.chainage_m);
-    }
-    if (!on && open) {
-      out.push(open);
-      open = null;
-    }
+// An operator's action in words (the audit keeps the request's JSON).
+export function actionWords(a) {
+  let d = {};
+  try {
+    d = a.detail ? JSON.parse(a.detail) : {};
+  } catch {
+    d = { text: a.detail };
   }
-  if (open) out.push(open);
-  return out;
+  const v = (x, unit, digits = 1) => (x === undefined || x === null ? "" : `${num(x, digits)} ${unit}`);
+  const said = {
+    take_lease: () => `took the control lease${a.detail ? `: “${a.detail}”` : ""}`,
+    release_lease: () => "gave the control lease back",
+    emergency_stop: () => "EMERGENCY STOP",
+    drive: () => (d.velocity_m_min ? `drove by hand at ${v(d.velocity_m_min, "m/min")}` : "stopped driving by hand"),
+    stop: () => "stopped the robot",
+    set_preload: () => `set the ${d.frame ?? ""} preload to ${d.compression_mm !== undefined ? v(d.compression_mm, "mm") : v(d.normal_force_n, "N", 0)}`,
+    set_arm: () => (d.rpm ? `ran the arm at ${v(d.rpm, "rpm", 0)}` : "stopped the arm"),
+    set_jet: () => (d.on ? `opened the jet at ${v(d.pressure_bar, "bar", 0)}` : "closed the jet"),
+    winch_mode: () => `set the winch to ${d.mode ?? "?"}${d.speed_m_min !== undefined ? ` at ${v(d.speed_m_min, "m/min")}` : ""}`,
+    clear_failsafe: () => `cleared the robot's ${(d.failsafes ?? []).join(", ").replaceAll("_", " ")}${d.reason ? `: “${d.reason}”` : ""}`,
+    clear_alarm: () => `cleared the ${String(d.kind ?? "").replaceAll("_", " ")} alarm${d.reason ? `: “${d.reason}”` : ""}`,
+    start_mission: () => `started mission ${d.mission_id ?? ""}${d.override_reason ? ` despite the dry run: “${d.override_reason}”` : ""}`,
+    pause: () => "paused the run",
+    resume: () => "resumed the run",
+    abort: () => "aborted the run",
+    add_observation: () => `noted ${String(d.observation?.code ?? "").replaceAll("_", " ")}`,
+    set_param: () => `set ${a.detail}`,
+    create_mission: () => `created mission ${a.detail}`,
+    create_pipeline: () => `stored pipeline ${a.detail}`,
+  }[a.action];
+  return said ? said() : `${a.action.replaceAll("_", " ")} ${a.detail}`;
 }
 
 async function show(runId) {
   const d = await api(`/runs/${runId}`);
   const run = d.run;
-  const [mission, history, recordings] = await Promise.all([
+  const [mission, history, recordings, passes, observations] = await Promise.all([
     run.mission_id ? api(`/missions/${run.mission_id}`).catch(() => null) : null,
     api(`/runs/${runId}/history`),
     api(`/runs/${runId}/recordings`).catch(() => []),
+    api(`/runs/${runId}/passes`).catch(() => []),
+    api(`/runs/${runId}/observations`).catch(() => []),
   ]);
   const pipeline = mission ? await api(`/pipelines/${mission.pipeline_id}`).catch(() => null) : null;
   const to = run.ended_at_ms ?? Date.now();
+  // The run's actions include those just after its end (an abort answered as it ended).
   const [events, audit] = await Promise.all([
-    api(`/events?from_ms=${run.started_at_ms}&to_ms=${to}&severity=info`).catch(() => []),
-    api(`/audit?from_ms=${run.started_at_ms}&to_ms=${to}`).catch(() => []),
+    api(`/events?from_ms=${run.started_at_ms}&to_ms=${to + 1}&severity=info`).catch(() => []),
+    api(`/audit?from_ms=${run.started_at_ms}&to_ms=${to + 10_000}`).catch(() => []),
   ]);
   $("title").textContent = `Run ${run.id}${mission ? `: ${mission.name}` : ""}`;
   document.title = `IPCR run ${run.id} report`;
@@ -69,7 +85,7 @@ async function show(runId) {
   const tensions = history.map((h) => h.tension_n).filter((t) => t !== null && t !== undefined);
   const volts = history.map((h) => h.supply_voltage_v).filter((v) => v !== null && v !== undefined);
   const moving = history.filter((h) => Math.abs(h.speed_m_min) > 0.05).length;
-  const clean = cleaned(history);
+  const clean = passes.map((p) => [Math.min(p.from_m, p.to_m), Math.max(p.from_m, p.to_m)]);
   const cleanedM = clean.reduce((s, [a, b]) => s + (b - a), 0);
   // Raised, not their 10 s repeats or their clears.
   const alarms = events.filter((e) => (e.severity === "critical" || e.severity === "warning") && e.phase === "raised");
@@ -95,7 +111,7 @@ async function show(runId) {
   if (pipeline) {
     $("pipe-name").textContent = `${pipeline.name}, ${num(pipeline.length_m, 0)} m`;
     const planned = cleanedStretches(mission?.steps, 0, null, false).planned;
-    pipelineStrip($("strip"), pipeline, { robot_m: far, cleaned: clean, planned });
+    pipelineStrip($("strip"), pipeline, { robot_m: far, cleaned: clean, planned, observations });
   }
 
   const box = $("plots");
@@ -113,8 +129,9 @@ async function show(runId) {
     box.appendChild(div);
     new uPlot(
       {
-        width: Math.min(300, Math.max(240, box.clientWidth / 3 - 12)),
-        height: 160,
+        // Three in a row, on a screen and on A4.
+        width: Math.max(180, Math.min(300, Math.floor(box.clientWidth / 3) - 16)),
+        height: 150,
         scales: { x: { time: false } },
         series: [{ label: "chainage m" }, { label, stroke, width: 1.5, spanGaps: true, points: { show: false } }],
         axes: [{ values: (u, v) => v.map((m) => `${m} m`) }, {}],
@@ -124,12 +141,22 @@ async function show(runId) {
     );
   });
 
-  $("report-events").innerHTML = events
+  $("report-passes").innerHTML = passes
+    .map((p) => `<tr><td>${num(p.from_m, 1)}</td><td>${num(p.to_m, 1)}</td><td>${esc(p.direction.replace("_", " "))}</td><td>${num(p.speed_m_min, 2)}</td><td>${num(p.arm_rpm, 0)}</td><td>${num(p.jet_bar, 0)}</td><td>${clock(p.started_at_ms)}</td></tr>`)
+    .join("") || `<tr><td colspan="7">none: the arm and the jet were not on together</td></tr>`;
+  $("report-observations").innerHTML = observations
+    .map((o) => `<tr><td>${num(o.chainage_m, 1)}</td><td>${esc(o.code.replaceAll("_", " "))}</td><td>${esc(o.note)}</td><td>${esc(o.who)}</td><td>${clock(o.at_ms)}</td></tr>`)
+    .join("") || `<tr><td colspan="5">none</td></tr>`;
+  // By chainage, as the heading says (in time order where the chainage is the same).
+  const at = (e) => chainageAt(history, e.at_ms) ?? 0;
+  const byChainage = events.map((e) => [at(e), e]).sort((a, b) => a[0] - b[0] || a[1].at_ms - b[1].at_ms);
+  $("report-events").innerHTML = byChainage
+    .map(([, e]) => e)
     .map((e) => `<tr><td>${clock(e.at_ms)}</td><td>${num(chainageAt(history, e.at_ms), 1)}</td><td>${SHAPE[e.severity] ?? ""} ${esc(e.severity)}</td><td>${esc(e.kind)}${e.phase && e.phase !== "info" ? ` (${esc(e.phase)})` : ""}</td><td>${esc(e.reason)}</td></tr>`)
     .join("") || `<tr><td colspan="5">none</td></tr>`;
   $("report-audit").innerHTML = audit
     .filter((a) => a.who !== "control")
-    .map((a) => `<tr><td>${clock(a.at_ms)}</td><td>${num(chainageAt(history, a.at_ms), 1)}</td><td>${esc(a.who)}</td><td>${esc(a.action)} ${esc(a.detail)}</td><td>${esc(a.result)}</td></tr>`)
+    .map((a) => `<tr><td>${clock(a.at_ms)}</td><td>${num(chainageAt(history, a.at_ms), 1)}</td><td>${esc(a.who)}</td><td>${esc(actionWords(a))}</td><td>${esc(a.result)}</td></tr>`)
     .join("") || `<tr><td colspan="5">none</td></tr>`;
   $("recordings").innerHTML = recordings
     .map((r) => `<li>${esc(r.path.split("/").pop())}: ${esc(r.state)}${r.bytes ? `, ${num(r.bytes / 1e6, 1)} MB` : ""}${r.messages != null ? `, ${r.messages} messages` : ""}${r.lost_messages != null ? `, ${r.lost_messages} lost` : r.state === "repaired" ? ", losses unknown (repaired after a crash)" : ""} (recording ${r.id}, <code>GET /api/v1/recordings/${r.id}</code>)</li>`)
@@ -161,4 +188,19 @@ $("runs").addEventListener("change", () => {
   show(Number($("runs").value)).catch((e) => ($("error").textContent = e.message));
 });
 $("print").addEventListener("click", () => window.print());
+// The CSV needs the token, which a plain link cannot send: fetched, then saved.
+$("csv").addEventListener("click", async () => {
+  const id = $("runs").value;
+  try {
+    const r = await fetch(`/api/v1/runs/${id}/report.csv`, { headers: { Authorization: `Bearer ${token()}` } });
+    if (!r.ok) throw new Error(`${r.status}: ${(await r.json().catch(() => ({}))).error ?? r.statusText}`);
+    const a = document.createElement("a");
+    a.href = URL.createObjectURL(await r.blob());
+    a.download = `run-${id}-report.csv`;
+    a.click();
+    URL.revokeObjectURL(a.href);
+  } catch (e) {
+    $("error").textContent = `The CSV: ${e.message}`;
+  }
+});
 main();

@@ -22,6 +22,8 @@ export const st = {
   run: null, // the run in progress (row), if any
   runMission: null, // its mission
   events: [],
+  /** @type {any[]} */
+  observations: [], // the run's, by chainage
   /** @type {Set<string>} */
   eventKeys: new Set(),
   lastEventMs: 0,

@@ -7,6 +7,7 @@ import { loadRuns } from "./missions.js";
 import { sample } from "./plots.js";
 import { loadStatus } from "./socket.js";
 import { STALE_SOCKET_MS, STALE_TELEMETRY_MS, st } from "./state.js";
+import { viewOf, wireStrip } from "./strip.js";
 
 // ---------- telemetry ----------
 
@@ -144,7 +145,7 @@ export function renderMission() {
     const step = st.runMission?.steps?.[m.step];
     const what = step ? describeStep(step) : "";
     const live = m.state === "running" || m.state === "paused";
-    $("progress").innerHTML = `${esc(name)}step ${m.step + 1} of ${m.steps}${what ? ` (${esc(what)})` : ""}, ${esc(m.state)}${m.reason ? `: <b>${esc(m.reason)}</b>` : ""}.${live ? ` ETA ${hms(m.eta_s)}` : ""}`;
+    $("progress").innerHTML = `${esc(name)}step ${Math.min(m.step + 1, m.steps)} of ${m.steps}${what ? ` (${esc(what)})` : ""}, ${esc(m.state)}${m.reason ? `: <b>${esc(m.reason)}</b>` : ""}.${live ? ` ETA ${hms(m.eta_s)}` : ""}`;
     const done = m.state === "completed" ? 1 : m.steps ? m.step / m.steps : 0;
     $("progress-bar").style.width = `${Math.round(done * 100)}%`;
   }
@@ -172,8 +173,13 @@ export function drawStrip() {
   $("pipe-name").textContent = `${pipeline.name}, ${num(pipeline.length_m, 0)} m`;
   const m = st.control?.mission;
   const stretches = cleanedStretches(st.runMission?.steps, m?.step ?? 0, chainage(), m?.state === "completed");
-  pipelineStrip($("strip"), pipeline, { robot_m: chainage(), reach_m: st.control?.traction?.reach_m ?? null, ...stretches });
+  const v = viewOf(pipeline.length_m, chainage());
+  pipelineStrip($("strip"), pipeline, { robot_m: chainage(), reach_m: st.control?.traction?.reach_m ?? null, observations: st.observations, view: v, ...stretches });
+  pipelineStrip($("minimap"), pipeline, { robot_m: chainage(), ...stretches, window: v[1] - v[0] < pipeline.length_m ? v : undefined });
 }
+
+const stripPipeline = () => st.pipelines.find((p) => p.id === (st.runMission?.pipeline_id ?? Number($("pipeline").value))) ?? st.pipelines[0];
+wireStrip(drawStrip, () => stripPipeline()?.length_m ?? 1, chainage);
 
 // ---------- link, staleness, alarms ----------
 
@@ -315,7 +321,8 @@ export function renderRecovery() {
   const order = ["emergency_stop", "leak", "robot_failsafe", "link_loss", "winch_fault", "winch_link"];
   const rank = (k) => (order.includes(k) ? order.indexOf(k) : order.length);
   for (const a of [...alarms].sort((x, y) => rank(x.kind) - rank(y.kind))) {
-    steps.push({ text: `Station alarm ${a.kind} (${a.severity}): ${a.reason}.`, action: `alarm:${a.kind}`, label: `Clear alarm ${a.kind}` });
+    const words = a.kind.replaceAll("_", " ");
+    steps.push({ text: `Station alarm ${words} (${a.severity}): ${a.reason}.`, action: `alarm:${a.kind}`, label: `Clear the ${words} alarm` });
   }
   if (paused) steps.push({ text: `Run paused${m.reason ? `: ${m.reason}` : ""}.`, action: "resume", label: "Resume the run" });
   const box = $("recovery");

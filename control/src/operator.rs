@@ -492,7 +492,7 @@ impl Core {
                 "alarm_active",
                 format!(
                     "the {} alarm holds the robot; clear it first (POST /api/v1/alarms/{}/clear)",
-                    k.name(),
+                    k.name().replace('_', " "),
                     k.name()
                 ),
             ));
@@ -503,7 +503,7 @@ impl Core {
                 "robot_failsafe",
                 format!(
                     "the robot holds its failsafe ({}) latched; clear it first (POST /api/v1/robot/failsafes/clear)",
-                    names(latched)
+                    names(latched).replace('_', " ")
                 ),
             ));
         }

@@ -373,6 +373,7 @@ impl Station {
             recorder: Some(recorder),
             planning,
             mqtt,
+            http_addr,
         };
         let router = serve_http(&config, listener, state, conn_stats, &t);
         t.tracker.close();

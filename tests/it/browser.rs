@@ -142,8 +142,12 @@ impl Browser {
             .unwrap_or(false)
     }
 
-    /// Click `css` as a user would (WebDriver's click: visible, enabled, on top).
+    /// Click `css` as a user would (WebDriver's click: visible, enabled, on top), scrolled to
+    /// the middle of the window first, as a user scrolls to it (WebDriver's own scrolling puts
+    /// it at the top, under the sticky top bar).
     async fn click(&self, css: &str) {
+        self.js("document.querySelector(arguments[0])?.scrollIntoView({ block: 'center' })", json!(css))
+            .await;
         let e = self.client.find(Locator::Css(css)).await.unwrap_or_else(|e| panic!("{css}: {e}"));
         e.click().await.unwrap_or_else(|e| panic!("clicking {css}: {e}"));
     }
@@ -202,6 +206,11 @@ impl Drop for Browser {
     }
 }
 
+/// The field `field` of step `n` (from 1) of the new-mission form.
+fn step_field(n: usize, field: &str) -> String {
+    format!("#nm-steps li:nth-child({n}) input[data-field={field}]")
+}
+
 fn f(s: &str) -> f64 {
     s.trim().parse().unwrap_or(f64::NAN)
 }
@@ -228,9 +237,10 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     b.wait_text("#lease", Duration::from_secs(15), "the lease ours", |t| t.contains("(you)")).await;
     b.click("#new-mission-box summary").await;
     b.fill("#nm-name", "browser test").await;
-    b.fill("#nm-from", "0").await;
-    b.fill("#nm-to", "40").await;
-    b.fill("#nm-speed", "5").await;
+    // The form starts with a clean from 0 m and a return.
+    b.fill(&step_field(1, "to_m"), "40").await;
+    b.fill(&step_field(1, "speed_m_min"), "5").await;
+    b.fill(&step_field(2, "speed_m_min"), "5").await;
     b.click("#new-mission button[type=submit]").await;
     eventually(Duration::from_secs(15), "the new mission chosen", || async {
         let v = b.js("return document.querySelector('#mission').value", json!(null)).await;
@@ -373,7 +383,7 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     assert!(summary.contains("Farthest") && summary.contains("aborted"), "{summary}");
     let audit = b.text("#report-audit").await.unwrap();
     assert!(
-        audit.contains("emergency_stop") && audit.contains("clear_failsafe"),
+        audit.contains("EMERGENCY STOP") && audit.contains("cleared the robot's emergency stop"),
         "operator actions listed: {audit}"
     );
     // The recording with what it holds and what it lost (its row is written when the file is
@@ -411,8 +421,10 @@ async fn a_viewer_sees_every_control_disabled_and_an_unknown_token_is_asked_agai
     let enabled = b
         .js(
             "return [...document.querySelectorAll('button, input, select')]
-                .filter(e => !e.disabled && !e.closest('#login') && !e.closest('#estop-failed'))
-                .filter(e => !e.classList.contains('sev') && e.name !== 'plot-x' && e.id !== 'logout')
+                .filter(e => !e.disabled && !e.closest('#login') && !e.closest('#estop-failed') && !e.closest('[hidden]'))
+                // (What changes only this page's view: filters, the plots' axis, the strip's
+                // zoom, the alarm sound's mute.)
+                .filter(e => !e.classList.contains('sev') && !e.classList.contains('local') && e.name !== 'plot-x' && e.id !== 'logout')
                 .map(e => e.id || e.outerHTML.slice(0, 80));",
             json!(null),
         )
@@ -670,3 +682,6 @@ async fn a_killed_station_is_shown_unknown_and_its_return_is_in_the_event_log() 
     eprintln!("event log: {}", logged.lines().find(|l| l.contains("station_restarted")).unwrap_or(""));
     drop(second);
 }
+
+/// The console for a whole shift (issue 26): observations, the report, the mission form.
+mod shift;

@@ -73,6 +73,10 @@ fn table() -> Vec<Route> {
         r("GET", "/missions.js", "/missions.js", Nothing),
         r("GET", "/plots.js", "/plots.js", Nothing),
         r("GET", "/events.js", "/events.js", Nothing),
+        r("GET", "/observations.js", "/observations.js", Nothing),
+        r("GET", "/mission_form.js", "/mission_form.js", Nothing),
+        r("GET", "/alarm_sound.js", "/alarm_sound.js", Nothing),
+        r("GET", "/strip.js", "/strip.js", Nothing),
         r("GET", "/style.css", "/style.css", Nothing),
         r("GET", "/common.js", "/common.js", Nothing),
         r("GET", "/report.html", "/report.html", Nothing),
@@ -150,6 +154,33 @@ fn table() -> Vec<Route> {
             None,
             "path",
         ),
+        r("POST", "/api/v1/runs/{id}/observations", "/api/v1/runs/{run}/observations", Operator)
+            .body(json!({"code": "joint", "chainage_m": 1.0, "note": "route matrix"}))
+            .bad(
+                "/api/v1/runs/{run}/observations",
+                Some(json!({"code": "joint", "chainage_m": -1.0})),
+                "chainage_m",
+            ),
+        r("GET", "/api/v1/runs/{id}/observations", "/api/v1/runs/{run}/observations", Viewer).bad(
+            "/api/v1/runs/abc/observations",
+            None,
+            "path",
+        ),
+        r("GET", "/api/v1/runs/{id}/passes", "/api/v1/runs/{run}/passes", Viewer).bad(
+            "/api/v1/runs/abc/passes",
+            None,
+            "path",
+        ),
+        r("GET", "/api/v1/runs/{id}/report.csv", "/api/v1/runs/{run}/report.csv", Viewer).bad(
+            "/api/v1/runs/abc/report.csv",
+            None,
+            "path",
+        ),
+        r("GET", "/api/v1/runs/{id}/report.pdf", "/api/v1/runs/{run}/report.pdf", Viewer).bad(
+            "/api/v1/runs/abc/report.pdf",
+            None,
+            "path",
+        ),
         r("GET", "/api/v1/recordings/{id}", "/api/v1/recordings/{recording}", Viewer).bad(
             "/api/v1/recordings/abc",
             None,
@@ -195,6 +226,7 @@ fn table() -> Vec<Route> {
                 Some(json!({"failsafes": ["BOGUS"], "reason": "x"})),
                 "failsafes[0]",
             ),
+        r("POST", "/api/v1/alarms/{kind}/acknowledge", "/api/v1/alarms/emergency_stop/acknowledge", Viewer),
         r("POST", "/api/v1/alarms/{kind}/clear", "/api/v1/alarms/emergency_stop/clear", Lease)
             .body(json!({"reason": "route matrix"}))
             .bad("/api/v1/alarms/emergency_stop/clear", Some(json!({"reason": ""})), "reason"),

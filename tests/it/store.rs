@@ -16,6 +16,7 @@ const APPLIED: &[(&str, &str)] = &[
     ("0006_recording_losses.sql", "19c523b1e10876ad55d07ecbbacc816bb3997b569bd4e1d147c9a5bbce43b390"),
     ("0007_station_id.sql", "9a01fd0fc5cfb3311a886ebd12948b505b758c6177dfd68126a483daa6e85b82"),
     ("0008_damaged_and_leases.sql", "06541a0a3ed6daea773307d1e3c54f288250c8c58604bbaf2659b825dd25ad5c"),
+    ("0009_observations.sql", "6a9080d6e24cecca71becb2a3094be326f689771649bc535edea1bd21da5de74"),
 ];
 
 /// The same for PostgreSQL's migrations (migrations/postgres/, in step with the above).
@@ -28,6 +29,7 @@ const PG_APPLIED: &[(&str, &str)] = &[
     ("0006_recording_losses.sql", "f097c1f6ebd836bed9b27ab92fd9e3052991931c114d70d6baf714377a36e18c"),
     ("0007_station_id.sql", "248b838b9d4ec0a4c3450d09d6e00963948bb2fd36d19030a83e7bcdd5ee2a51"),
     ("0008_damaged_and_leases.sql", "33d6e7fbf3d351ae8d90e632814a95885fbcd25270cb99c336f2bf2584064075"),
+    ("0009_observations.sql", "09b3d4c9ecbfd70053f3bc0c491e8f568c93dac586f390065e635e3931e404e2"),
 ];
 
 #[test]
@@ -78,7 +80,17 @@ async fn migrations_apply_to_an_empty_database_and_from_every_earlier_one() {
     };
     assert_eq!(
         want,
-        ["audit", "events", "missions", "pipelines", "recordings", "runs", "station_leases", "telemetry_1hz"]
+        [
+            "audit",
+            "events",
+            "missions",
+            "observations",
+            "pipelines",
+            "recordings",
+            "runs",
+            "station_leases",
+            "telemetry_1hz"
+        ]
     );
     for upto in 1..all {
         let dir = tempfile::tempdir().unwrap();

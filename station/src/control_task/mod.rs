@@ -113,6 +113,9 @@ enum Request {
         profile: domain::profile::Profile,
         reply: oneshot::Sender<OpOutcome>,
     },
+    /// An operator's observation: stored, in the event log and, in the run in progress, in
+    /// its recording's `/observations`; answered once queued.
+    Observe(crate::store::ObservationRow, oneshot::Sender<()>),
 }
 
 /// How an operator's command ended.
@@ -148,6 +151,13 @@ impl ControlHandle {
     /// Give the core an operator's command without waiting for its outcome.
     pub async fn operator(&self, op: Operator) {
         let _ = self.ops.send(Request::Op(op, None)).await;
+    }
+
+    /// Record an operator's observation (the store, the event log, the run's recording);
+    /// `false` if the control task is gone.
+    pub async fn observe(&self, row: crate::store::ObservationRow) -> bool {
+        let (tx, rx) = oneshot::channel();
+        self.ops.send(Request::Observe(row, tx)).await.is_ok() && rx.await.is_ok()
     }
 
     /// Start a stored mission; returns the new run's id once the control task has opened it

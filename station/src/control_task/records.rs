@@ -323,6 +323,30 @@ impl Books {
         self.rec.store.record(Record::Event(row));
     }
 
+    /// An operator's observation: stored; in the event log in words; in the recording's
+    /// `/observations` when it is the run in progress's.
+    pub(super) fn observation(&mut self, o: crate::store::ObservationRow, now: Micros) {
+        let Some(json) = crate::views::ObservationJson::of(&o) else { return };
+        if self.recording_open && self.run == Some(o.run_id) {
+            self.rec.recorder.message(Topic::Observation, self.rec.timeline.ns_at(now), &json);
+        }
+        let mut reason = format!("{} at {:.1} m", json.code.words(), o.chainage_m);
+        if !o.note.is_empty() {
+            reason.push_str(&format!(": {}", o.note));
+        }
+        let row = EventRow {
+            run_id: Some(o.run_id),
+            at_ms: o.at_ms,
+            source: "station".into(),
+            kind: "observation".into(),
+            phase: "info".into(),
+            severity: "info".into(),
+            reason: format!("{reason} ({})", o.who),
+        };
+        self.rec.store.record(Record::Observation(o));
+        self.event(row, now);
+    }
+
     pub(super) fn robot_event(&mut self, e: &protocol::Event, clock: Clock) {
         let severity = e.severity.name();
         let now = clock.now();

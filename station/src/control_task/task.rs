@@ -222,6 +222,11 @@ impl ControlTask {
     async fn request(&mut self, req: Request) {
         let (op, reply) = match req {
             Request::Op(op, reply) => (op, reply),
+            Request::Observe(row, done) => {
+                self.books.observation(row, self.clock.now());
+                let _ = done.send(());
+                return;
+            }
             Request::Start { mission_id, steps, profile, reply } => {
                 let now_s = self.clock.now().as_secs_f64();
                 let (planned, outs) = self.core.operate(now_s, Operator::Plan(profile));

@@ -95,7 +95,7 @@ const STATUSES: [(u32, u16, &str); 13] = [
     (
         UNAVAILABLE,
         503,
-        "not there now, nothing was done: the link to the robot (`code: link_down`), the shared database (`database_unreachable`) or a connection place (`capacity`)",
+        "not there now, nothing was done: the link to the robot (`code: link_down`), the shared database (`database_unreachable`), a connection place (`capacity`) or a program this needs (`not_installed`)",
     ),
     (
         GATEWAY_TIMEOUT,
@@ -152,6 +152,8 @@ components!(
     crate::views::LeaseJson,
     crate::views::RunJson,
     crate::views::EventJson,
+    crate::views::ObservationJson,
+    crate::views::report::PassJson,
     crate::sim::dryrun::DryRun,
     crate::store::AuditRow,
     crate::store::SummaryRow,
@@ -298,6 +300,10 @@ raw! {
     Download => "200", "the file's bytes (MCAP), as an attachment", Some("application/octet-stream");
     /// 200: OpenMetrics text.
     OpenMetrics => "200", "OpenMetrics text", Some("application/openmetrics-text");
+    /// 200: CSV text, as an attachment.
+    CsvFile => "200", "CSV (a header row, then one row each)", Some("text/csv");
+    /// 200: a PDF, as an attachment.
+    PdfFile => "200", "the report as PDF (A4)", Some("application/pdf");
     /// 200: the OpenAPI document.
     Document => "200", "the OpenAPI document (3.1)", Some("application/json");
 }

@@ -50,9 +50,10 @@ struct Entry {
     hash: [u8; 32],
 }
 
-/// The configured tokens. Only hashes are kept.
+/// The configured tokens. Only hashes are kept. Beside them, short-lived viewer tokens the
+/// station gives its own report printer ([`Tokens::grant_viewer`]).
 #[derive(Default)]
-pub struct Tokens(Vec<Entry>);
+pub struct Tokens(Vec<Entry>, std::sync::Mutex<Vec<(Entry, std::time::Instant)>>);
 
 fn hash(secret: &str) -> [u8; 32] {
     Sha256::digest(secret.as_bytes()).into()
@@ -89,7 +90,7 @@ impl Tokens {
             }
             out.push(Entry { name: name.to_owned(), role, hash: h });
         }
-        Ok(Tokens(out))
+        Ok(Tokens(out, Default::default()))
     }
 
     /// Add one token.
@@ -111,7 +112,27 @@ impl Tokens {
                 found = Some(Caller { name: e.name.clone(), role: e.role });
             }
         }
+        let mut granted = self.1.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        granted.retain(|(_, until)| *until > std::time::Instant::now());
+        for (e, _) in granted.iter() {
+            if bool::from(e.hash.ct_eq(&h)) {
+                found = Some(Caller { name: e.name.clone(), role: e.role });
+            }
+        }
         found
+    }
+
+    /// A viewer token for `name` that works for `ttl` (the report printer's: it reads what a
+    /// viewer may, and is gone after).
+    pub fn grant_viewer(&self, name: &str, ttl: std::time::Duration) -> Result<String, ApiError> {
+        let mut bytes = [0u8; 24];
+        getrandom::fill(&mut bytes)
+            .map_err(|e| ApiError::Internal(format!("no randomness for a token: {e}")))?;
+        let secret: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+        let e = Entry { name: name.into(), role: Role::Viewer, hash: hash(&secret) };
+        let mut granted = self.1.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        granted.push((e, std::time::Instant::now() + ttl));
+        Ok(secret)
     }
 }
 

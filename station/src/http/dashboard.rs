@@ -49,6 +49,28 @@ static_file!(
 );
 static_file!(plots_js, "/plots.js", "text/javascript", "plots.js", "The console's plots.");
 static_file!(events_js, "/events.js", "text/javascript", "events.js", "The console's event log.");
+static_file!(strip_js, "/strip.js", "text/javascript", "strip.js", "The console's strip zoom.");
+static_file!(
+    alarm_sound_js,
+    "/alarm_sound.js",
+    "text/javascript",
+    "alarm_sound.js",
+    "The console's alarm sound."
+);
+static_file!(
+    mission_form_js,
+    "/mission_form.js",
+    "text/javascript",
+    "mission_form.js",
+    "The console's new-mission form."
+);
+static_file!(
+    observations_js,
+    "/observations.js",
+    "text/javascript",
+    "observations.js",
+    "The console's observations by chainage."
+);
 static_file!(
     common_js,
     "/common.js",
@@ -98,6 +120,10 @@ pub fn router() -> OpenApiRouter<AppState> {
         .routes(routes!(missions_js))
         .routes(routes!(plots_js))
         .routes(routes!(events_js))
+        .routes(routes!(observations_js))
+        .routes(routes!(mission_form_js))
+        .routes(routes!(alarm_sound_js))
+        .routes(routes!(strip_js))
         .routes(routes!(common_js))
         .routes(routes!(style_css))
         .routes(routes!(report_html))

@@ -127,6 +127,9 @@ pub enum ApiError {
     /// stored missions, pipelines and records) waits (503, `database_unreachable`).
     #[error("{0}")]
     DatabaseAway(String),
+    /// A program the station needs for this is not installed (Chromium for the PDF report).
+    #[error("{0}")]
+    NotInstalled(String),
 }
 
 /// The body of every error response.
@@ -173,7 +176,9 @@ impl ApiError {
             ApiError::Robot(_) => StatusCode::BAD_GATEWAY,
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
-            ApiError::Capacity(_) | ApiError::DatabaseAway(_) => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Capacity(_) | ApiError::DatabaseAway(_) | ApiError::NotInstalled(_) => {
+                StatusCode::SERVICE_UNAVAILABLE
+            }
             ApiError::Storage(e) => {
                 tracing::error!("storage: {e}");
                 StatusCode::INSUFFICIENT_STORAGE
@@ -248,6 +253,7 @@ impl ApiError {
             ApiError::BodyTimeout { .. } => "body_timeout",
             ApiError::Capacity(_) => "capacity",
             ApiError::DatabaseAway(_) => "database_unreachable",
+            ApiError::NotInstalled(_) => "not_installed",
         }
     }
 }

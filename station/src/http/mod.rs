@@ -17,8 +17,11 @@ mod handlers;
 mod health;
 mod metrics;
 mod missions;
+mod observations;
 mod params;
 mod pipelines;
+mod report;
+mod report_pdf;
 mod robot;
 mod runs;
 pub mod serve;
@@ -65,6 +68,8 @@ pub struct AppState {
     pub planning: Arc<Planning>,
     /// The SCADA bridge's counters (for `/metrics`), when it runs.
     pub mqtt: Option<Arc<crate::mqtt::MqttStats>>,
+    /// Where this station's HTTP listens (its report printer opens the report page there).
+    pub http_addr: std::net::SocketAddr,
 }
 
 /// What a dry run plans with: the robot's parameters and the station's control configuration.
@@ -199,6 +204,9 @@ fn api_parts() -> (OpenApiRouter<AppState>, OpenApiRouter<AppState>) {
         .merge(missions::router())
         .merge(pipelines::router())
         .merge(runs::router())
+        .merge(observations::router())
+        .merge(report::router())
+        .merge(report_pdf::router())
         .merge(params::router())
         .merge(metrics::router())
         .merge(ws::router())

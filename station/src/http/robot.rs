@@ -2,7 +2,7 @@
 //! the robot's failsafes and the station's alarms. Each needs the lease (clears say why), is
 //! audited, and is refused with 422 naming the field before anything reaches the robot.
 
-use super::answer::{BODY, Fails, INPUT, LEASE, NOT_FOUND, ROBOT, Reply};
+use super::answer::{BODY, Fails, INPUT, LEASE, NOT_FOUND, ROBOT, Reply, VIEWER};
 use super::control::{ARM_RPM, COMPRESSION_MM, JET_BAR, NORMAL_FORCE_N, WINCH_SPEED_M_MIN, hold_of};
 use super::error::{ApiJson, ApiPath};
 use super::handlers::{REASON_MAX_CHARS, audited, json_detail, text, through_core, within};
@@ -294,6 +294,28 @@ async fn clear_alarm(
     .await
 }
 
+/// Acknowledge a station alarm heard on a console (any token): its sound stops there; the
+/// alarm stands until it is cleared. Audited with who heard it.
+#[utoipa::path(post, path = "/alarms/{kind}/acknowledge", tag = "control",
+    params(("kind" = String, Path, description = "alarm kind, as /status lists it (e.g. slip)")))]
+async fn acknowledge_alarm(
+    State(st): State<AppState>,
+    who: super::auth::Caller,
+    ApiPath(kind): ApiPath<String>,
+) -> Result<Reply<Outcome>, Fails<{ VIEWER | INPUT | NOT_FOUND }>> {
+    let detail = serde_json::json!({ "kind": kind }).to_string();
+    audited(&st, &who, "acknowledge_alarm", detail, async {
+        let k: AlarmKind = serde_json::from_value(serde_json::Value::String(kind.clone()))
+            .map_err(|_| ApiError::NotFound { what: format!("alarm kind '{kind}'") })?;
+        let active = st.control.snapshot.borrow().alarms.iter().any(|(a, _, _)| *a == k);
+        if !active {
+            return Err(ApiError::NotFound { what: format!("active alarm {kind}") });
+        }
+        Ok(Outcome::new("acknowledged"))
+    })
+    .await
+}
+
 /// The robot's and the winch's routes besides drive and stop.
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
@@ -303,4 +325,5 @@ pub fn router() -> OpenApiRouter<AppState> {
         .routes(routes!(winch))
         .routes(routes!(clear_failsafes))
         .routes(routes!(clear_alarm))
+        .routes(routes!(acknowledge_alarm))
 }

@@ -47,6 +47,8 @@ pub enum Topic {
     /// Every event of the event log (robot events, alarms, what the core did on its own), as
     /// `foxglove.Log` lines: Foxglove's Log panel shows them without plugins.
     Log,
+    /// An operator's observations by chainage.
+    Observation,
 }
 
 /// How many topics there are (the length of the counters).
@@ -54,7 +56,7 @@ const TOPICS: usize = Topic::ALL.len();
 
 impl Topic {
     /// Every topic, in the order of their counters.
-    pub const ALL: [Topic; 8] = [
+    pub const ALL: [Topic; 9] = [
         Topic::Telemetry,
         Topic::Winch,
         Topic::Control,
@@ -63,6 +65,7 @@ impl Topic {
         Topic::RobotEvent,
         Topic::RawFrames,
         Topic::Log,
+        Topic::Observation,
     ];
 
     fn index(self) -> usize {
@@ -81,6 +84,7 @@ impl Topic {
             Topic::RobotEvent => "robot_event",
             Topic::RawFrames => "raw_frames",
             Topic::Log => "log",
+            Topic::Observation => "observation",
         }
     }
 
@@ -95,6 +99,7 @@ impl Topic {
             Topic::RobotEvent => "/robot/event",
             Topic::RawFrames => "/link/frames",
             Topic::Log => "/log",
+            Topic::Observation => "/observations",
         }
     }
 

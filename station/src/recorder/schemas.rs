@@ -119,6 +119,7 @@ pub fn standard_schemas() -> Vec<(Topic, serde_json::Value)> {
         (Topic::Command, json_schema::<CommandRecord>()),
         (Topic::RobotEvent, json_schema::<RobotEventRecord>()),
         (Topic::Log, foxglove_log_schema()),
+        (Topic::Observation, json_schema::<crate::views::ObservationJson>()),
     ]
 }
 

@@ -38,7 +38,7 @@ pub mod sync;
 mod writes;
 
 pub use rows::*;
-pub(crate) use writes::{insert_audit, insert_event, upsert_summary, write_batch};
+pub(crate) use writes::{insert_audit, insert_event, insert_observation, upsert_summary, write_batch};
 
 /// The embedded migrations (SQLite).
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations");
@@ -66,8 +66,17 @@ pub async fn release_lease_on(pool: &AnyPool, station: &str, holder: &str) -> Re
 }
 
 /// The tables every station's rows are in, parents first.
-pub const TABLES: [&str; 8] =
-    ["pipelines", "missions", "runs", "events", "audit", "telemetry_1hz", "recordings", "station_leases"];
+pub const TABLES: [&str; 9] = [
+    "pipelines",
+    "missions",
+    "runs",
+    "events",
+    "audit",
+    "telemetry_1hz",
+    "recordings",
+    "observations",
+    "station_leases",
+];
 
 /// Store errors.
 #[derive(Debug, thiserror::Error)]

@@ -257,6 +257,18 @@ impl Store {
         .await?)
     }
 
+    /// A run's observations, by chainage.
+    pub async fn observations(&self, run_id: RunId) -> Result<Vec<ObservationRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT run_id, at_ms, chainage_m, code, note, who FROM observations \
+             WHERE station_id = $2 AND run_id = $1 ORDER BY chainage_m, at_ms, id",
+        )
+        .bind(run_id)
+        .bind(self.station_id())
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
     /// A run's 1 Hz history.
     pub async fn history(&self, run_id: RunId) -> Result<Vec<SummaryRow>, StoreError> {
         Ok(sqlx::query_as("SELECT * FROM telemetry_1hz WHERE station_id = $2 AND run_id = $1 ORDER BY at_ms")

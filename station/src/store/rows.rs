@@ -43,6 +43,8 @@ pub enum Record {
     Event(EventRow),
     /// A command and its outcome.
     Audit(AuditRow),
+    /// An operator's observation in the main.
+    Observation(ObservationRow),
     /// One second of telemetry, summarised.
     Summary(SummaryRow),
     /// A recording file was opened.
@@ -106,6 +108,23 @@ pub struct EventRow {
     pub severity: String,
     /// Why, with the numbers.
     pub reason: String,
+}
+
+/// An observation by chainage (served as [`crate::views::ObservationJson`]).
+#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq)]
+pub struct ObservationRow {
+    /// Its run.
+    pub run_id: RunId,
+    /// When it was made.
+    pub at_ms: i64,
+    /// Where in the main, m from the entrance.
+    pub chainage_m: f64,
+    /// What was seen: a [`crate::views::ObservationCode`]'s snake_case name.
+    pub code: String,
+    /// The operator's words (may be empty).
+    pub note: String,
+    /// Who made it (the token's name).
+    pub who: String,
 }
 
 /// An audit row: who did what, and what came of it.
@@ -236,6 +255,7 @@ impl Record {
             Record::RunStarted { .. } | Record::RunState { .. } | Record::RunsInterrupted { .. } => "runs",
             Record::Event(_) => "events",
             Record::Audit(_) => "audit",
+            Record::Observation(_) => "observations",
             Record::Summary(_) => "telemetry_1hz",
             Record::RecordingOpened { .. } | Record::RecordingClosed { .. } => "recordings",
             Record::Flush(_) => "",

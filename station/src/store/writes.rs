@@ -42,6 +42,7 @@ pub(crate) async fn write_batch<'a>(
             }
             Record::Event(e) => insert_event(&mut tx, station, None, e).await?,
             Record::Audit(a) => insert_audit(&mut tx, station, None, a).await?,
+            Record::Observation(o) => insert_observation(&mut tx, station, None, o).await?,
             Record::Summary(s) => upsert_summary(&mut tx, station, s).await?,
             Record::RecordingOpened { run_id, path, at_ms } => {
                 sqlx::query(
@@ -169,6 +170,38 @@ pub(crate) async fn insert_audit(
         .bind(&a.action)
         .bind(&a.detail)
         .bind(&a.result);
+    match id {
+        None => q.execute(&mut **tx).await?,
+        Some(id) => q.bind(id).execute(&mut **tx).await?,
+    };
+    Ok(())
+}
+
+/// An observation row (with its id when copied, which keeps it).
+pub(crate) async fn insert_observation(
+    tx: &mut Tx<'_>,
+    station: &str,
+    id: Option<i64>,
+    o: &ObservationRow,
+) -> Result<(), sqlx::Error> {
+    let sql = match id {
+        None => {
+            "INSERT INTO observations (station_id, run_id, at_ms, chainage_m, code, note, who) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7)"
+        }
+        Some(_) => {
+            "INSERT INTO observations (station_id, run_id, at_ms, chainage_m, code, note, who, id) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8) ON CONFLICT (station_id, id) DO NOTHING"
+        }
+    };
+    let q = sqlx::query(sql)
+        .bind(station)
+        .bind(o.run_id)
+        .bind(o.at_ms)
+        .bind(o.chainage_m)
+        .bind(&o.code)
+        .bind(&o.note)
+        .bind(&o.who);
     match id {
         None => q.execute(&mut **tx).await?,
         Some(id) => q.bind(id).execute(&mut **tx).await?,

@@ -7,12 +7,15 @@
 
 mod command;
 mod link;
+mod observation;
 mod power;
+pub mod report;
 mod state;
 mod ws;
 
 pub use command::{command_args, command_name};
 pub use link::{LinkJson, LinkStateJson};
+pub use observation::{ObservationCode, ObservationJson};
 pub use power::{HandEndedJson, HandMotionJson, PowerJson};
 pub use state::{CheckpointJson, EventJson, LeaseJson, RecorderJson, RunJson, StationState, StoreHealthJson};
 pub use ws::{ControlMessage, WsMessage};

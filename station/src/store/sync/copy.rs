@@ -1,6 +1,6 @@
 //! A run's rows into the fleet database, all or none, with the ids they had: its pipeline and
-//! mission, the run, its events, the commands given while it ran, its history, its archived
-//! recordings.
+//! mission, the run, its events, the commands given while it ran, its history, its
+//! observations, its archived recordings.
 
 use super::*;
 
@@ -44,6 +44,14 @@ pub(super) async fn run_rows(
     )
     .await?;
     let history = local.history(run.id).await.map_err(field_db)?;
+    let observations = id_rows::<ObservationRow>(
+        local,
+        "SELECT id, run_id, at_ms, chainage_m, code, note, who FROM observations \
+         WHERE station_id = $1 AND run_id = $2 ORDER BY id",
+        run.id.0,
+        None,
+    )
+    .await?;
     let mut tx = fleet.pool.begin().await.map_err(fleet_err)?;
     let mut rows = parents(&mut tx, station, pipeline.as_ref(), mission.as_ref()).await?;
     sqlx::query(
@@ -70,7 +78,10 @@ pub(super) async fn run_rows(
     for s in &history {
         upsert_summary(&mut tx, station, s).await.map_err(fleet_err)?;
     }
-    rows += (events.len() + audit.len() + history.len()) as u64;
+    for (id, o) in &observations {
+        insert_observation(&mut tx, station, Some(*id), o).await.map_err(fleet_err)?;
+    }
+    rows += (events.len() + audit.len() + history.len() + observations.len()) as u64;
     rows += recordings(&mut tx, station, archived).await?;
     if fleet.backend == Backend::Postgres {
         sequences_past_copied_ids(&mut tx).await?;
@@ -148,7 +159,7 @@ async fn recordings(tx: &mut Tx<'_>, station: &str, archived: &[Archived]) -> Re
 
 /// Ids were copied: a row the fleet database makes itself must not take one.
 async fn sequences_past_copied_ids(tx: &mut Tx<'_>) -> Result<(), String> {
-    for t in ["pipelines", "missions", "events", "audit", "recordings"] {
+    for t in ["pipelines", "missions", "events", "audit", "recordings", "observations"] {
         // (`t` is one of the names above.)
         sqlx::query(sqlx::AssertSqlSafe(format!(
             "SELECT setval(pg_get_serial_sequence('{t}', 'id'), GREATEST((SELECT MAX(id) FROM {t}), 1))"

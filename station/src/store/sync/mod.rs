@@ -15,7 +15,10 @@ mod verify;
 
 pub use verify::verify;
 
-use super::{AuditRow, Backend, EventRow, Store, StoreError, insert_audit, insert_event, upsert_summary};
+use super::{
+    AuditRow, Backend, EventRow, ObservationRow, Store, StoreError, insert_audit, insert_event,
+    insert_observation, upsert_summary,
+};
 use crate::ids::{RunId, RunState};
 use files::{archive_bytes, open_recording, read_whole};
 use sqlx::Row;

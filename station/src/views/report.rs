@@ -1,0 +1,194 @@
+//! A run's report as data: its cleaning passes from the 1 Hz history (the report page, its
+//! CSV and the API give the same ones), and the CSV of passes and observations.
+
+use super::ObservationJson;
+use crate::store::SummaryRow;
+use serde::Serialize;
+
+/// A stretch the robot cleaned in one direction: the arm turning and the jet open, from one
+/// chainage to another.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct PassJson {
+    /// Where it began, m.
+    pub from_m: f64,
+    /// Where it ended, m.
+    pub to_m: f64,
+    /// `out` (into the main) or `back` (towards the entrance); `in_place` for a clean that did
+    /// not move.
+    pub direction: &'static str,
+    /// Mean speed along the main while cleaning, m/min.
+    pub speed_m_min: f64,
+    /// Mean arm speed, rpm.
+    pub arm_rpm: f64,
+    /// Mean jet pressure, bar.
+    pub jet_bar: f64,
+    /// When it began, UNIX ms.
+    pub started_at_ms: i64,
+    /// When it ended, UNIX ms.
+    pub ended_at_ms: i64,
+}
+
+/// The arm is turning and the jet open in this second (the thresholds the console uses).
+fn cleaning(h: &SummaryRow) -> bool {
+    h.arm_rpm.unwrap_or(0.0) > 1.0 && h.jet_pressure_bar.unwrap_or(0.0) > 1.0
+}
+
+/// The direction of a move of `dx` m (a centimetre either way is standing).
+fn direction(dx: f64) -> &'static str {
+    if dx > 0.01 {
+        "out"
+    } else if dx < -0.01 {
+        "back"
+    } else {
+        "in_place"
+    }
+}
+
+/// The passes of a run, in time order: a pass ends where cleaning stops or the robot turns.
+pub fn passes(history: &[SummaryRow]) -> Vec<PassJson> {
+    let mut out = Vec::new();
+    let mut open: Vec<&SummaryRow> = Vec::new();
+    let close = |open: &mut Vec<&SummaryRow>, out: &mut Vec<PassJson>| {
+        if open.len() >= 2 {
+            out.push(pass_of(open));
+        }
+        open.clear();
+    };
+    for h in history {
+        if !cleaning(h) {
+            close(&mut open, &mut out);
+            continue;
+        }
+        if let [.., a, b] = open.as_slice() {
+            let (was, now) = (direction(b.chainage_m - a.chainage_m), direction(h.chainage_m - b.chainage_m));
+            if was != "in_place" && now != "in_place" && was != now {
+                // The robot turned: the pass so far ends here, the next begins from here.
+                let last = *b;
+                close(&mut open, &mut out);
+                open.push(last);
+            }
+        }
+        open.push(h);
+    }
+    close(&mut open, &mut out);
+    out
+}
+
+fn pass_of(rows: &[&SummaryRow]) -> PassJson {
+    let (first, last) = (rows[0], rows[rows.len() - 1]);
+    let n = rows.len() as f64;
+    let mean = |f: fn(&SummaryRow) -> f64| rows.iter().map(|h| f(h)).sum::<f64>() / n;
+    let round = |x: f64, d: f64| (x * d).round() / d;
+    PassJson {
+        from_m: round(first.chainage_m, 100.0),
+        to_m: round(last.chainage_m, 100.0),
+        direction: direction(last.chainage_m - first.chainage_m),
+        speed_m_min: round(mean(|h| h.speed_m_min.abs()), 100.0),
+        arm_rpm: round(mean(|h| h.arm_rpm.unwrap_or(0.0)), 10.0),
+        jet_bar: round(mean(|h| h.jet_pressure_bar.unwrap_or(0.0)), 10.0),
+        started_at_ms: first.at_ms,
+        ended_at_ms: last.at_ms,
+    }
+}
+
+/// One CSV of a run's passes and observations (a `section` column tells them apart), as a
+/// utility's spreadsheet takes it: a header row, then one row each, times as UNIX ms.
+pub fn csv(passes: &[PassJson], observations: &[ObservationJson]) -> Result<String, csv::Error> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record([
+        "section",
+        "from_m",
+        "to_m",
+        "direction",
+        "speed_m_min",
+        "arm_rpm",
+        "jet_bar",
+        "at_ms",
+        "code",
+        "note",
+        "who",
+    ])?;
+    for p in passes {
+        w.write_record([
+            "pass".to_string(),
+            p.from_m.to_string(),
+            p.to_m.to_string(),
+            p.direction.into(),
+            p.speed_m_min.to_string(),
+            p.arm_rpm.to_string(),
+            p.jet_bar.to_string(),
+            p.started_at_ms.to_string(),
+            String::new(),
+            String::new(),
+            String::new(),
+        ])?;
+    }
+    for o in observations {
+        w.write_record([
+            "observation".to_string(),
+            o.chainage_m.to_string(),
+            String::new(),
+            String::new(),
+            String::new(),
+            String::new(),
+            String::new(),
+            o.at_ms.to_string(),
+            o.code.name().into(),
+            o.note.clone(),
+            o.who.clone(),
+        ])?;
+    }
+    let bytes = w.into_inner().map_err(|e| e.into_error())?;
+    Ok(String::from_utf8(bytes).expect("the CSV of UTF-8 fields is UTF-8"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ids::RunId;
+
+    fn row(t: i64, x: f64, rpm: f64, bar: f64) -> SummaryRow {
+        SummaryRow {
+            run_id: RunId(1),
+            at_ms: t * 1000,
+            chainage_m: x,
+            speed_m_min: 3.0,
+            tension_n: None,
+            payout_m: None,
+            traction_n: None,
+            load_n: None,
+            margin_n: None,
+            slip_ratio: 0.0,
+            pitch_deg: 0.0,
+            roll_deg: 0.0,
+            supply_voltage_v: None,
+            supply_power_w: None,
+            arm_rpm: Some(rpm),
+            jet_pressure_bar: Some(bar),
+        }
+    }
+
+    #[test]
+    fn a_pass_ends_where_cleaning_stops_or_the_robot_turns() {
+        let mut h = Vec::new();
+        // Transit to 10 m, clean out to 20 m, turn, clean back to 15 m, stop cleaning.
+        for t in 0..=10 {
+            h.push(row(t, t as f64, 0.0, 0.0));
+        }
+        for t in 11..=20 {
+            h.push(row(t, t as f64, 20.0, 150.0));
+        }
+        for t in 21..=25 {
+            h.push(row(t, 40.0 - t as f64, 20.0, 150.0));
+        }
+        h.push(row(26, 14.0, 0.0, 0.0));
+        let p = passes(&h);
+        assert_eq!(p.len(), 2, "{p:?}");
+        assert_eq!((p[0].from_m, p[0].to_m, p[0].direction), (11.0, 20.0, "out"));
+        assert_eq!((p[1].from_m, p[1].to_m, p[1].direction), (20.0, 15.0, "back"));
+        assert_eq!((p[0].arm_rpm, p[0].jet_bar, p[0].speed_m_min), (20.0, 150.0, 3.0));
+        let text = csv(&p, &[]).unwrap();
+        assert_eq!(text.lines().count(), 3, "{text}");
+        assert!(text.lines().nth(1).unwrap().starts_with("pass,11,20,out,3,20,150,11000"), "{text}");
+    }
+}
