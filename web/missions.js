@@ -56,6 +56,8 @@ export async function loadHistory(runId) {
   const s = st.series;
   for (const k of Object.keys(s)) s[k].length = 0;
   st.byChainage.clear();
+  st.byChainageBack.clear();
+  st.plotDir = "out";
   for (const r of rows) push(r.at_ms / 1000, r.chainage_m, r.speed_m_min, r.tension_n, r.margin_n);
   redrawPlots();
 }

@@ -12,7 +12,12 @@ export function push(t, x, speed, tension, margin) {
   s.margin.push(margin === null || margin === undefined ? null : margin / 1000);
   if (s.t.length > PLOT_POINTS) for (const k of Object.keys(s)) s[k].shift();
   if (speed !== null && x !== null && x !== undefined) {
-    st.byChainage.set(Math.round(x / BIN_M), [speed, tension === null || tension === undefined ? null : tension / 1000, margin === null || margin === undefined ? null : margin / 1000]);
+    // Out and back are separate series over chainage (one would zigzag over the other); a
+    // robot standing keeps the direction it last moved in.
+    if (speed > 0.05) st.plotDir = "out";
+    else if (speed < -0.05) st.plotDir = "back";
+    const map = st.plotDir === "back" ? st.byChainageBack : st.byChainage;
+    map.set(Math.round(x / BIN_M), [speed, tension === null || tension === undefined ? null : tension / 1000, margin === null || margin === undefined ? null : margin / 1000]);
   }
 }
 
@@ -53,9 +58,11 @@ export function makePlots() {
           { stroke: "#aaa", grid: { stroke: "#333" } },
         ],
         legend: { show: true },
-        series: [{ label: byX ? "chainage m" : "time" }, { label, stroke, width: 2, spanGaps: false }],
+        series: byX
+          ? [{ label: "chainage m" }, { label: `${label}, out`, stroke, width: 2, spanGaps: false }, { label: `${label}, back`, stroke: "#e8e", width: 2, dash: [6, 4], spanGaps: false }]
+          : [{ label: "time" }, { label, stroke, width: 2, spanGaps: false }],
       },
-      [[], []],
+      byX ? [[], [], []] : [[], []],
       div,
     );
   });
@@ -67,14 +74,15 @@ export function redrawPlots() {
   let xs;
   let cols;
   if (overChainage()) {
-    const keys = [...st.byChainage.keys()].sort((a, b) => a - b);
+    const keys = [...new Set([...st.byChainage.keys(), ...st.byChainageBack.keys()])].sort((a, b) => a - b);
     xs = keys.map((k) => k * BIN_M);
-    cols = [0, 1, 2].map((i) => keys.map((k) => st.byChainage.get(k)[i]));
+    const col = (map, i) => keys.map((k) => map.get(k)?.[i] ?? null);
+    st.plots.forEach((p, i) => p.setData([xs, col(st.byChainage, i), col(st.byChainageBack, i)]));
   } else {
     xs = st.series.t;
     cols = [st.series.speed, st.series.tension, st.series.margin];
+    st.plots.forEach((p, i) => p.setData([xs, cols[i]]));
   }
-  st.plots.forEach((p, i) => p.setData([xs, cols[i]]));
   $("plots").dataset.points = String(xs.length);
 }
 

@@ -118,7 +118,10 @@ async function show(runId) {
   box.innerHTML = "";
   const xs = history.map((h) => h.chainage_m);
   const order = xs.map((_, i) => i).sort((a, b) => xs[a] - xs[b]);
-  const col = (f) => order.map((i) => f(history[i]));
+  // Out and back are separate series over chainage (standing keeps the last direction).
+  let dir = "out";
+  const dirs = history.map((h) => (dir = h.speed_m_min > 0.05 ? "out" : h.speed_m_min < -0.05 ? "back" : dir));
+  const col = (f, want) => order.map((i) => (want === undefined || dirs[i] === want ? f(history[i]) : null));
   const x = col((h) => h.chainage_m);
   [
     ["speed m/min", "#39f", (h) => h.speed_m_min],
@@ -133,10 +136,14 @@ async function show(runId) {
         width: Math.max(180, Math.min(300, Math.floor(box.clientWidth / 3) - 16)),
         height: 150,
         scales: { x: { time: false } },
-        series: [{ label: "chainage m" }, { label, stroke, width: 1.5, spanGaps: true, points: { show: false } }],
+        series: [
+          { label: "chainage m" },
+          { label: `${label} out`, stroke, width: 1.5, spanGaps: true, points: { show: false } },
+          { label: `${label} back`, stroke: "#a3a", dash: [5, 3], width: 1.5, spanGaps: true, points: { show: false } },
+        ],
         axes: [{ values: (u, v) => v.map((m) => `${m} m`) }, {}],
       },
-      [x, col(f)],
+      [x, col(f, "out"), col(f, "back")],
       div,
     );
   });

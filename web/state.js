@@ -31,7 +31,9 @@ export const st = {
   stationMsAt: 0, // and when that message came (performance.now())
   plots: [],
   series: { t: [], speed: [], tension: [], margin: [] },
-  byChainage: new Map(),
+  byChainage: new Map(), // out (into the main), by chainage bin
+  byChainageBack: new Map(), // back (towards the entrance)
+  plotDir: "out",
   lastPlotAt: 0,
   marginTrend: [],
 };

@@ -15,6 +15,7 @@ export function onTelemetry(t) {
   st.telemetry = t;
   st.telemetryAt = performance.now();
   $("chainage").textContent = num(chainage(), 2);
+  $("top-chainage").textContent = num(chainage(), 1);
   $("speed").textContent = num(t.speed_m_min, 2);
   $("mode").textContent = t.mode;
   $("robot-time").textContent = num(t.robot_time_s, 2);
@@ -88,7 +89,10 @@ export function onControl(c) {
   $("margin").className = `big ${tr && tr.margin_n < 1000 ? "bad-text" : tr && tr.margin_n < 2500 ? "warn-text" : ""}`;
   $("available").textContent = kN(tr?.available_n);
   $("load").textContent = kN(tr?.load_n);
-  $("excess").textContent = kN(tr?.effort_excess_n);
+  // Within half a kilonewton the drive pulls what the model says; beyond, by how much.
+  const ex = tr?.effort_excess_n;
+  $("excess").textContent = ex === undefined || ex === null ? "—" : Math.abs(ex) < 500 ? "as modelled (within 0.5 kN)" : `${kN(Math.abs(ex))} kN ${ex > 0 ? "above" : "below"} the model`;
+  $("excess").className = ex > 1000 ? "warn-text" : "";
   $("reach").textContent = tr?.reach_m === null || tr?.reach_m === undefined ? "the whole pipeline" : `margin gone at ${num(tr.reach_m, 0)} m`;
   $("tether-model").textContent = kN(tr?.tether_load_n);
   $("advice").innerHTML = (c.advice ?? []).map((a) => `<li>${esc(a)}</li>`).join("");
@@ -105,6 +109,7 @@ export function onControl(c) {
     $("margin-trend").textContent = st.marginTrend.length < 20 ? "" : Math.abs(d) < 50 ? "steady" : d < 0 ? `▼ ${kN(-d)} kN in the last minute` : `▲ ${kN(d)} kN`;
   }
   $("payout").textContent = num(w?.payout_m, 2);
+  $("top-payout").textContent = num(w?.payout_m, 1);
   $("slack").textContent = num(w?.slack_m, 2);
   $("line-speed").textContent = num(w?.line_speed_m_min, 2);
   $("tension").textContent = kN(w?.tension_n);
@@ -139,7 +144,8 @@ export function renderMission() {
   } else {
     const id = st.run ? `run ${st.run.id} ` : "";
     const word = { running: "RUNNING", paused: "PAUSED", aborted: "aborted", completed: "completed", stopped: "stopped" }[m.state] ?? m.state;
-    badge.textContent = `${id}${word}${m.state === "running" || m.state === "paused" ? ` · step ${m.step + 1}/${m.steps}` : ""}`;
+    const going = m.state === "running" || m.state === "paused";
+    badge.textContent = `${id}${word}${going ? ` · step ${m.step + 1}/${m.steps} · ETA ${hms(m.eta_s)}` : ""}`;
     badge.className = `badge ${m.state === "paused" ? "warn" : m.state === "running" ? "good" : "quiet"}`;
     const name = st.runMission ? `“${st.runMission.name}”: ` : "";
     const step = st.runMission?.steps?.[m.step];

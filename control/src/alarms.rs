@@ -344,6 +344,8 @@ impl Core {
             let p = p_now + more.max(0.0) * speed.abs() / pw.drive_efficiency;
             pw.robot_v(p, pw.loop_ohm(payout + ahead_m))
         };
+        let traction_n = self.last_traction.map_or(0.0, |t| t.available_n.max(0.0));
+        let robot_most_w = pw.draw_w(traction_n, crate::MAX_SPEED_M_S, domain::limits::ARM_RPM.1);
         let advancing = speed > 0.005;
         let warn_at = if advancing { predict(c.power_lookahead_m) } else { Some(v) };
         let stop_ahead_m = speed.max(0.0) * c.power_stop_lookahead_s;
@@ -352,7 +354,9 @@ impl Core {
             supply_voltage_v: v,
             supply_power_w: p_now,
             min_input_v: pw.min_input_v,
-            power_headroom_w: pw.headroom_w(payout) - p_now,
+            // What the tether could carry, but no more than this robot can draw here: its
+            // drive at full speed against all the traction it has, and its arm at full speed.
+            power_headroom_w: pw.headroom_w(payout).min(robot_most_w) - p_now,
             predicted_voltage_v: warn_at,
         });
         let said = |u: Option<f64>| {

@@ -6,7 +6,7 @@ use super::auth::{Caller, Role};
 use super::error::ApiPath;
 use super::{ApiError, AppState, internal, store};
 use crate::ids::RunId;
-use crate::views::report::{PassJson, csv, passes};
+use crate::views::report::{PassJson, Second, csv, passes};
 use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
@@ -16,7 +16,18 @@ use utoipa_axum::routes;
 async fn run_passes(st: &AppState, id: RunId) -> Result<Vec<PassJson>, ApiError> {
     let db = store(st)?;
     db.run(id).await.map_err(internal)?.ok_or(ApiError::NotFound { what: format!("run {id}") })?;
-    Ok(passes(&db.history(id).await.map_err(internal)?))
+    let history = db.history(id).await.map_err(internal)?;
+    let seconds: Vec<Second> = history
+        .iter()
+        .map(|h| Second {
+            at_ms: h.at_ms,
+            chainage_m: h.chainage_m,
+            speed_m_min: h.speed_m_min,
+            arm_rpm: h.arm_rpm,
+            jet_pressure_bar: h.jet_pressure_bar,
+        })
+        .collect();
+    Ok(passes(&seconds))
 }
 
 /// A run's cleaning passes: where the arm turned and the jet was open, one per direction,

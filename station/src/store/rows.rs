@@ -268,6 +268,20 @@ impl Record {
     }
 }
 
+impl crate::views::ObservationJson {
+    /// A stored row, or none for a code this station does not know (a newer station's).
+    pub fn of(r: &ObservationRow) -> Option<crate::views::ObservationJson> {
+        Some(crate::views::ObservationJson {
+            run_id: r.run_id,
+            at_ms: r.at_ms,
+            chainage_m: r.chainage_m,
+            code: crate::views::ObservationCode::from_name(&r.code)?,
+            note: r.note.clone(),
+            who: r.who.clone(),
+        })
+    }
+}
+
 impl From<&EventRow> for crate::views::EventJson {
     fn from(e: &EventRow) -> Self {
         crate::views::EventJson {

@@ -1,7 +1,6 @@
 //! Observations by chainage, as the API, the MCAP's `/observations` and the report give them.
 
 use crate::ids::RunId;
-use crate::store::ObservationRow;
 use serde::{Deserialize, Serialize};
 
 /// What an operator saw in a water main: the short list of codes a crawler control unit
@@ -92,18 +91,4 @@ pub struct ObservationJson {
     pub note: String,
     /// Who made it (the token's name).
     pub who: String,
-}
-
-impl ObservationJson {
-    /// A stored row, or none for a code this station does not know (a newer station's).
-    pub fn of(r: &ObservationRow) -> Option<ObservationJson> {
-        Some(ObservationJson {
-            run_id: r.run_id,
-            at_ms: r.at_ms,
-            chainage_m: r.chainage_m,
-            code: ObservationCode::from_name(&r.code)?,
-            note: r.note.clone(),
-            who: r.who.clone(),
-        })
-    }
 }

@@ -2,8 +2,22 @@
 //! CSV and the API give the same ones), and the CSV of passes and observations.
 
 use super::ObservationJson;
-use crate::store::SummaryRow;
 use serde::Serialize;
+
+/// One second of a run as the passes are found from it (the 1 Hz history's columns).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Second {
+    /// When, UNIX ms.
+    pub at_ms: i64,
+    /// Chainage, m.
+    pub chainage_m: f64,
+    /// Speed, m/min.
+    pub speed_m_min: f64,
+    /// Arm speed, rpm (none: not recorded).
+    pub arm_rpm: Option<f64>,
+    /// Jet pressure, bar (none: not recorded).
+    pub jet_pressure_bar: Option<f64>,
+}
 
 /// A stretch the robot cleaned in one direction: the arm turning and the jet open, from one
 /// chainage to another.
@@ -29,7 +43,7 @@ pub struct PassJson {
 }
 
 /// The arm is turning and the jet open in this second (the thresholds the console uses).
-fn cleaning(h: &SummaryRow) -> bool {
+fn cleaning(h: &Second) -> bool {
     h.arm_rpm.unwrap_or(0.0) > 1.0 && h.jet_pressure_bar.unwrap_or(0.0) > 1.0
 }
 
@@ -45,10 +59,10 @@ fn direction(dx: f64) -> &'static str {
 }
 
 /// The passes of a run, in time order: a pass ends where cleaning stops or the robot turns.
-pub fn passes(history: &[SummaryRow]) -> Vec<PassJson> {
+pub fn passes(history: &[Second]) -> Vec<PassJson> {
     let mut out = Vec::new();
-    let mut open: Vec<&SummaryRow> = Vec::new();
-    let close = |open: &mut Vec<&SummaryRow>, out: &mut Vec<PassJson>| {
+    let mut open: Vec<&Second> = Vec::new();
+    let close = |open: &mut Vec<&Second>, out: &mut Vec<PassJson>| {
         if open.len() >= 2 {
             out.push(pass_of(open));
         }
@@ -74,10 +88,10 @@ pub fn passes(history: &[SummaryRow]) -> Vec<PassJson> {
     out
 }
 
-fn pass_of(rows: &[&SummaryRow]) -> PassJson {
+fn pass_of(rows: &[&Second]) -> PassJson {
     let (first, last) = (rows[0], rows[rows.len() - 1]);
     let n = rows.len() as f64;
-    let mean = |f: fn(&SummaryRow) -> f64| rows.iter().map(|h| f(h)).sum::<f64>() / n;
+    let mean = |f: fn(&Second) -> f64| rows.iter().map(|h| f(h)).sum::<f64>() / n;
     let round = |x: f64, d: f64| (x * d).round() / d;
     PassJson {
         from_m: round(first.chainage_m, 100.0),
@@ -145,24 +159,12 @@ pub fn csv(passes: &[PassJson], observations: &[ObservationJson]) -> Result<Stri
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ids::RunId;
 
-    fn row(t: i64, x: f64, rpm: f64, bar: f64) -> SummaryRow {
-        SummaryRow {
-            run_id: RunId(1),
+    fn row(t: i64, x: f64, rpm: f64, bar: f64) -> Second {
+        Second {
             at_ms: t * 1000,
             chainage_m: x,
             speed_m_min: 3.0,
-            tension_n: None,
-            payout_m: None,
-            traction_n: None,
-            load_n: None,
-            margin_n: None,
-            slip_ratio: 0.0,
-            pitch_deg: 0.0,
-            roll_deg: 0.0,
-            supply_voltage_v: None,
-            supply_power_w: None,
             arm_rpm: Some(rpm),
             jet_pressure_bar: Some(bar),
         }
