@@ -7,7 +7,7 @@
 // observations.js, mission_form.js, alarm_sound.js.
 import { $, api, token, setToken } from "./common.js";
 import { refreshControls } from "./controls.js";
-import { loadPipelines, loadRuns } from "./missions.js";
+import { loadJob, loadPipelines, loadRuns } from "./missions.js";
 import { makePlots } from "./plots.js";
 import { connect, loadStatus } from "./socket.js";
 import { st } from "./state.js";
@@ -51,7 +51,7 @@ export async function boot() {
   $("login").hidden = true;
   $("console").classList.remove("locked");
   $("who").textContent = `${st.me.name} · ${st.me.role}`;
-  await Promise.allSettled([loadPipelines(), loadStatus()]);
+  await Promise.allSettled([loadPipelines(), loadStatus(), loadJob()]);
   await loadRuns();
   connect();
   refreshControls();

@@ -125,3 +125,24 @@ $("return").addEventListener("click", (e) => {
     return { result: `run ${r.run_id}: returning` };
   });
 });
+
+// ---------- the job ----------
+
+// The station's current job, entered once per job: every run started after carries it.
+export async function loadJob() {
+  const job = await api("/job").catch(() => null);
+  for (const i of /** @type {NodeListOf<HTMLInputElement>} */ (document.querySelectorAll("#job-form [data-job]"))) i.value = job?.[i.dataset.job ?? ""] ?? "";
+  $("job-said").textContent = job ? [job.reference, job.client, job.asset_id].filter(Boolean).join(" · ") || "set" : "none set";
+}
+$("job-form").addEventListener("submit", (e) => {
+  e.preventDefault();
+  /** @type {Record<string, string>} */
+  const body = {};
+  for (const i of /** @type {NodeListOf<HTMLInputElement>} */ (document.querySelectorAll("#job-form [data-job]"))) {
+    if (i.value.trim()) body[i.dataset.job ?? ""] = i.value.trim();
+  }
+  act(/** @type {SubmitEvent} */ (e).submitter, async () => {
+    await api("/job", { method: "PUT", body });
+    await loadJob();
+  }, "Job set: the runs started from now on carry it");
+});

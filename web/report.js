@@ -90,6 +90,21 @@ async function show(runId) {
   // Raised, not their 10 s repeats or their clears.
   const alarms = events.filter((e) => (e.severity === "critical" || e.severity === "warning") && e.phase === "raised");
   const row = (k, v) => `<dt>${esc(k)}</dt><dd>${v}</dd>`;
+  // The job it was started under; the asset's diameter from its pipeline, the date from the run.
+  const job = d.job ?? {};
+  const bores = [...new Set((pipeline?.sections ?? []).map((s) => s.diameter_mm))].map((x) => num(x, 0));
+  $("job").innerHTML = [
+    row("Reference", esc(job.reference ?? "—")),
+    row("Client", esc(job.client ?? "—")),
+    row("Asset", esc(job.asset_id ?? "—")),
+    row("From", esc(job.from_access ?? "—")),
+    row("To", esc(job.to_access ?? "—")),
+    row("Direction", esc(job.direction ?? "—")),
+    row("Diameter", bores.length ? `${bores.join(", ")} mm` : "—"),
+    row("Material", esc(job.material ?? "—")),
+    row("Operator", esc(job.operator_name ?? "—")),
+    row("Date", dateTime(run.started_at_ms)),
+  ].join("");
   $("summary").innerHTML = [
     row("State", esc(run.state)),
     row("Pipeline", esc(pipeline?.name ?? "—")),

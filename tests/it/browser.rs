@@ -172,6 +172,23 @@ impl Browser {
         .await;
     }
 
+    /// The page's top at the three sizes an operator uses (a laptop, a control room's screen,
+    /// a tablet upright): `console-{what}-{w}x{h}.png`; back at 1366×768 after.
+    async fn screenshots_at_three_sizes(&self, what: &str) {
+        for (w, h) in [(1366, 768), (1920, 1080), (800, 1200)] {
+            self.viewport(w, h).await;
+            self.js("window.scrollTo(0, 0)", json!(null)).await;
+            // (A frame for the layout at the new size; nothing to wait on but the paint.)
+            self.js(
+                "return new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))",
+                json!(null),
+            )
+            .await;
+            self.screenshot(&format!("console-{what}-{w}x{h}.png")).await;
+        }
+        self.viewport(1366, 768).await;
+    }
+
     async fn screenshot(&self, name: &str) -> PathBuf {
         let png = self.client.screenshot().await.expect("a screenshot");
         let path = screenshots().join(name);
@@ -303,7 +320,7 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     .await;
     b.js("window.scrollTo(0, 0)", json!(null)).await;
     b.screenshot("console-800x1200.png").await;
-    b.viewport(1366, 768).await;
+    b.screenshots_at_three_sizes("run").await;
 
     // The e-stop button stops the simulated robot (asserted through the API).
     b.click("#estop").await;
@@ -320,6 +337,7 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     .await;
     assert!(b.shown("#banner").await, "the alarm banner is shown");
     assert!(b.shown("#recovery").await, "the recovery steps are shown");
+    b.screenshots_at_three_sizes("estop").await;
     // The e-stop's event is in the page's log, pushed on the socket (the page no longer polls).
     b.wait_text("#events", Duration::from_secs(5), "the e-stop in the event log", |t| {
         t.contains("emergency_stop (raised)")
@@ -641,7 +659,7 @@ async fn a_killed_station_is_shown_unknown_and_its_return_is_in_the_event_log() 
     })
     .await;
     eprintln!("{:?} after the kill: {seen}", killed.elapsed());
-    b.screenshot("console-station-down-1366x768.png").await;
+    b.screenshots_at_three_sizes("station-down").await;
     // The ages count up from the last message.
     let ages =
         "return [document.querySelector('#age').textContent, document.querySelector('#stale').textContent]";

@@ -113,6 +113,10 @@ fn table() -> Vec<Route> {
                 Some(json!({"name": "wide", "sections": [{"length_m": 50.0, "diameter_mm": 1500.0}]})),
                 "sections[0].diameter_mm",
             ),
+        r("PUT", "/api/v1/job", "/api/v1/job", Operator)
+            .body(json!({"client": "route matrix", "asset_id": "WM-17"}))
+            .bad("/api/v1/job", Some(json!({"client": ""})), "client"),
+        r("GET", "/api/v1/job", "/api/v1/job", Viewer),
         r("GET", "/api/v1/pipelines", "/api/v1/pipelines", Viewer),
         r("GET", "/api/v1/pipelines/{id}", "/api/v1/pipelines/{pipeline}", Viewer).bad(
             "/api/v1/pipelines/abc",

@@ -17,6 +17,7 @@ const APPLIED: &[(&str, &str)] = &[
     ("0007_station_id.sql", "9a01fd0fc5cfb3311a886ebd12948b505b758c6177dfd68126a483daa6e85b82"),
     ("0008_damaged_and_leases.sql", "06541a0a3ed6daea773307d1e3c54f288250c8c58604bbaf2659b825dd25ad5c"),
     ("0009_observations.sql", "6a9080d6e24cecca71becb2a3094be326f689771649bc535edea1bd21da5de74"),
+    ("0010_jobs.sql", "7a57feacdb892b952e48aa77e49baee6ba3a449bcbdadd1b6cd3b492dfaf11d5"),
 ];
 
 /// The same for PostgreSQL's migrations (migrations/postgres/, in step with the above).
@@ -30,6 +31,7 @@ const PG_APPLIED: &[(&str, &str)] = &[
     ("0007_station_id.sql", "248b838b9d4ec0a4c3450d09d6e00963948bb2fd36d19030a83e7bcdd5ee2a51"),
     ("0008_damaged_and_leases.sql", "33d6e7fbf3d351ae8d90e632814a95885fbcd25270cb99c336f2bf2584064075"),
     ("0009_observations.sql", "09b3d4c9ecbfd70053f3bc0c491e8f568c93dac586f390065e635e3931e404e2"),
+    ("0010_jobs.sql", "3c21c1234b8c62224b0fa361f7ec45ae440f80cc9bb181015dc7a623843dc6e5"),
 ];
 
 #[test]
@@ -83,6 +85,7 @@ async fn migrations_apply_to_an_empty_database_and_from_every_earlier_one() {
         [
             "audit",
             "events",
+            "jobs",
             "missions",
             "observations",
             "pipelines",

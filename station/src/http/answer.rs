@@ -153,6 +153,7 @@ components!(
     crate::views::RunJson,
     crate::views::EventJson,
     crate::views::ObservationJson,
+    crate::views::JobJson,
     crate::views::report::PassJson,
     crate::sim::dryrun::DryRun,
     crate::store::AuditRow,

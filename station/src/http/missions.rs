@@ -381,6 +381,10 @@ async fn start(
         // The run is in the database before its id is handed out; a run whose row cannot be
         // written does not drive (its records wait in memory and are written when space
         // returns, its abort with them).
+        // The run carries the station's current job (written with the run's row).
+        if let Some(job) = db.current_job().await.map_err(internal)? {
+            db.record(crate::store::Record::RunJob { run_id, job_json: job });
+        }
         if let Err(e) = db.flush().await {
             st.control.operator(crate::control::Operator::Abort).await;
             return Err(ApiError::Storage(format!(

@@ -15,6 +15,7 @@ mod dashboard;
 mod error;
 mod handlers;
 mod health;
+mod job;
 mod metrics;
 mod missions;
 mod observations;
@@ -207,6 +208,7 @@ fn api_parts() -> (OpenApiRouter<AppState>, OpenApiRouter<AppState>) {
         .merge(observations::router())
         .merge(report::router())
         .merge(report_pdf::router())
+        .merge(job::router())
         .merge(params::router())
         .merge(metrics::router())
         .merge(ws::router())

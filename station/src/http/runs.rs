@@ -116,6 +116,8 @@ pub struct RunDetail {
     run: RunJson,
     /// Step, state, ETA (only for the run in progress).
     progress: Option<MissionJson>,
+    /// The job it was started under (`null`: none).
+    job: Option<crate::views::JobJson>,
 }
 
 /// One run: its stored state and, while in progress, its progress and ETA.
@@ -134,7 +136,8 @@ async fn run(
     let live = *st.control.run.borrow() == Some(id);
     let progress =
         if live { st.control.snapshot.borrow().mission.as_ref().map(MissionJson::from) } else { None };
-    Ok(Reply(RunDetail { run: RunJson::from(&r), progress }))
+    let job = super::job::job_of(store(&st)?.run_job(id).await.map_err(internal)?);
+    Ok(Reply(RunDetail { run: RunJson::from(&r), progress, job }))
 }
 
 /// A run's 1 Hz summary (chainage, speed, traction, load, margin, slip, attitude).

@@ -66,10 +66,11 @@ pub async fn release_lease_on(pool: &AnyPool, station: &str, holder: &str) -> Re
 }
 
 /// The tables every station's rows are in, parents first.
-pub const TABLES: [&str; 9] = [
+pub const TABLES: [&str; 10] = [
     "pipelines",
     "missions",
     "runs",
+    "jobs",
     "events",
     "audit",
     "telemetry_1hz",

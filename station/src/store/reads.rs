@@ -257,6 +257,25 @@ impl Store {
         .await?)
     }
 
+    /// The station's current job (JSON), if one was set.
+    pub async fn current_job(&self) -> Result<Option<String>, StoreError> {
+        Ok(sqlx::query_scalar("SELECT job_json FROM jobs WHERE station_id = $1 ORDER BY id DESC LIMIT 1")
+            .bind(self.station_id())
+            .fetch_optional(&self.pool)
+            .await?)
+    }
+
+    /// The job a run carries (JSON), if it was started under one.
+    pub async fn run_job(&self, run_id: RunId) -> Result<Option<String>, StoreError> {
+        let j: Option<Option<String>> =
+            sqlx::query_scalar("SELECT job_json FROM runs WHERE station_id = $1 AND id = $2")
+                .bind(self.station_id())
+                .bind(run_id)
+                .fetch_optional(&self.pool)
+                .await?;
+        Ok(j.flatten())
+    }
+
     /// A run's observations, by chainage.
     pub async fn observations(&self, run_id: RunId) -> Result<Vec<ObservationRow>, StoreError> {
         Ok(sqlx::query_as(

@@ -45,6 +45,20 @@ pub enum Record {
     Audit(AuditRow),
     /// An operator's observation in the main.
     Observation(ObservationRow),
+    /// The station's current job, as set by an operator (JSON of [`crate::views::JobJson`]).
+    JobSet {
+        /// When.
+        at_ms: i64,
+        /// The job.
+        job_json: String,
+    },
+    /// A run carries the job it was started under.
+    RunJob {
+        /// The run.
+        run_id: RunId,
+        /// The job.
+        job_json: String,
+    },
     /// One second of telemetry, summarised.
     Summary(SummaryRow),
     /// A recording file was opened.
@@ -256,6 +270,8 @@ impl Record {
             Record::Event(_) => "events",
             Record::Audit(_) => "audit",
             Record::Observation(_) => "observations",
+            Record::JobSet { .. } => "jobs",
+            Record::RunJob { .. } => "runs",
             Record::Summary(_) => "telemetry_1hz",
             Record::RecordingOpened { .. } | Record::RecordingClosed { .. } => "recordings",
             Record::Flush(_) => "",

@@ -6,6 +6,7 @@
 //! core's and the wire's types and nothing of HTTP.
 
 mod command;
+mod job;
 mod link;
 mod observation;
 mod power;
@@ -14,6 +15,7 @@ mod state;
 mod ws;
 
 pub use command::{command_args, command_name};
+pub use job::JobJson;
 pub use link::{LinkJson, LinkStateJson};
 pub use observation::{ObservationCode, ObservationJson};
 pub use power::{HandEndedJson, HandMotionJson, PowerJson};

@@ -43,7 +43,21 @@ async fn observations_added_on_the_page_are_on_the_strip_in_the_report_its_csv_a
     b.wait_text("#socket-state", Duration::from_secs(15), "the stream live", |t| t == "station live").await;
     // No run: the form says why it cannot add one, on the page (not only on hover).
     b.wait_text("#obs-why", Duration::from_secs(5), "why no observation yet", |t| t.contains("no run")).await;
+    // The job, entered once on the page: the run started next carries it.
+    b.click("#job-box summary").await;
+    b.fill("#job-form [data-job=client]", "Waterworks North").await;
+    b.fill("#job-form [data-job=asset_id]", "WM-1400-017").await;
+    b.fill("#job-form [data-job=from_access]", "MH 12").await;
+    b.click("#job-form button[type=submit]").await;
+    b.wait_text("#job-said", Duration::from_secs(10), "the job set", |t| t.contains("Waterworks North"))
+        .await;
     start_a_clean(&b, &url, "40").await;
+    let run: Value = eventually(Duration::from_secs(10), "the run carries the job", || async {
+        let v: Value = get(&url, &token, "/runs/1").await.json().await.unwrap();
+        if v["job"]["asset_id"] == "WM-1400-017" { Ok(v) } else { Err(v) }
+    })
+    .await;
+    assert_eq!(run["job"]["client"], "Waterworks North", "{run}");
 
     // One at the robot (the chainage left empty), one at a chainage typed in.
     b.js("document.querySelector('#obs-code').value = 'joint'", json!(null)).await;
@@ -129,6 +143,11 @@ async fn observations_added_on_the_page_are_on_the_strip_in_the_report_its_csv_a
         })
         .await;
     assert!(table.contains("12.5") && table.contains("tuberculation heavy"), "{table}");
+    let job = b.text("#job").await.unwrap();
+    assert!(
+        job.contains("Waterworks North") && job.contains("WM-1400-017") && job.contains("MH 12"),
+        "{job}"
+    );
     let passes =
         b.wait_text("#report-passes", Duration::from_secs(5), "the report's passes", |t| !t.is_empty()).await;
     eprintln!("report passes: {passes}");
@@ -306,7 +325,10 @@ async fn the_mission_form_builds_checks_and_dry_runs_a_four_step_mission_and_loa
     let name = b.js("return document.querySelector('#nm-name').value", json!(null)).await;
     assert_eq!(name, json!("four steps (copy)"));
 
-    // An alarm is heard until acknowledged here; muting never silences the e-stop.
+    // An alarm is heard until acknowledged here; muting never silences the e-stop. (Nothing
+    // sounds before it: the acknowledge bar is not on screen.)
+    let bar = "return getComputedStyle(document.querySelector('#alarm-sound')).display";
+    assert_eq!(b.js(bar, json!(null)).await, json!("none"), "no alarm, no acknowledge bar");
     b.click("#mute-alarms").await;
     b.click("#estop").await;
     let sounding = "return document.body.dataset.sounding";

@@ -69,6 +69,15 @@ pub(super) async fn run_rows(
     .await
     .map_err(fleet_err)?;
     rows += 1;
+    if let Some(job) = local.run_job(run.id).await.map_err(field_db)? {
+        sqlx::query("UPDATE runs SET job_json = $1 WHERE station_id = $2 AND id = $3")
+            .bind(job)
+            .bind(station)
+            .bind(run.id)
+            .execute(&mut *tx)
+            .await
+            .map_err(fleet_err)?;
+    }
     for (id, e) in &events {
         insert_event(&mut tx, station, Some(*id), e).await.map_err(fleet_err)?;
     }
