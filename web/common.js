@@ -150,7 +150,9 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
   for (const o of marks.observations ?? []) {
     const ox = X(o.chainage_m);
     const said = `${o.code.replaceAll("_", " ")} at ${num(o.chainage_m, 1)} m${o.note ? `: ${o.note}` : ""} (${o.who})`;
-    parts.push(`<path class="observation" data-code="${esc(o.code)}" d="M${ox - 5},54 L${ox + 5},54 L${ox},62 Z"><title>${esc(said)}</title></path>`);
+    parts.push(`<path class="observation" data-code="${esc(o.code)}" d="M${ox - 5},40 L${ox + 5},40 L${ox},48 Z"><title>${esc(said)}</title></path>`);
+    // Zoomed in, each says what it is without a hover (a tablet has none).
+    if (vb - va <= 200) parts.push(`<text class="observation" x="${ox}" y="36">${esc(o.code.replaceAll("_", " "))}</text>`);
   }
   for (const d of pipeline?.diameter_steps ?? []) {
     parts.push(`<line class="step" x1="${X(d.chainage_m)}" x2="${X(d.chainage_m)}" y1="64" y2="96"><title>diameter step ${num(d.height_mm, 0)} mm at ${num(d.chainage_m, 0)} m</title></line>`);

@@ -118,6 +118,8 @@ $("toast").addEventListener("click", () => ($("toast").hidden = true));
 export async function act(button, call, said) {
   const was = button?.dataset.label ?? button?.textContent;
   if (button) button.disabled = true;
+  // Something slow (a start, a dry run) says at once that it is under way.
+  const slow = setTimeout(() => toast(`${was ?? "command"}: under way…`), 300);
   try {
     const r = (await call()) ?? {};
     const answer = r.result && r.result !== "done" && r.result.toLowerCase() !== (was ?? "").toLowerCase() ? r.result : "done";
@@ -127,6 +129,7 @@ export async function act(button, call, said) {
     toast(`${was ?? "command"} refused: ${e.message}`, true);
     return undefined;
   } finally {
+    clearTimeout(slow);
     if (button) button.disabled = false;
     refreshControls();
   }
@@ -175,7 +178,8 @@ export async function estop() {
     toast(`EMERGENCY STOP: ${r.result}`, true);
   } catch (e) {
     // It stays until the operator dismisses it: a stop that did not happen must not vanish.
-    const why = (e.errors || [e]).map((x) => x.message).join("; ");
+    // (A browser says "Failed to fetch" for a station that does not answer.)
+    const why = (e.errors || [e]).map((x) => (x instanceof TypeError ? "the station did not answer" : x.message)).join("; ");
     $("estop-failed-text").textContent = `EMERGENCY STOP failed at ${new Date().toLocaleTimeString()}: ${why}. Use the hardware stop.`;
     $("estop-failed").hidden = false;
   }

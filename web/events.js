@@ -50,7 +50,7 @@ export function renderEvents() {
     .reverse()
     .map(
       (e) =>
-        `<tr class="sev-${esc(e.severity)}"><td>${clock(e.at_ms)}</td><td>${SHAPE[e.severity] ?? ""} ${esc(e.severity)}</td><td>${esc(e.source)}</td><td>${esc(e.kind)}${e.phase && e.phase !== "info" ? ` (${esc(e.phase)})` : ""}</td><td>${esc(e.reason)}</td></tr>`,
+        `<tr class="sev-${esc(e.severity)}"><td>${clock(e.at_ms)}</td><td>${SHAPE[e.severity] ?? ""} ${esc(e.severity)}</td><td>${esc(e.source)}</td><td>${esc(e.kind)}${e.phase && e.phase !== "info" ? ` (${esc(e.phase === "repeated" ? "still active" : e.phase)})` : ""}</td><td>${esc(e.reason)}</td></tr>`,
     )
     .join("");
 }

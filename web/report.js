@@ -62,7 +62,7 @@ async function show(runId) {
   const to = run.ended_at_ms ?? Date.now();
   // The run's actions include those just after its end (an abort answered as it ended).
   const [events, audit] = await Promise.all([
-    api(`/events?from_ms=${run.started_at_ms}&to_ms=${to + 1}&severity=info`).catch(() => []),
+    api(`/events?run_id=${run.id}&severity=info`).catch(() => []),
     api(`/audit?from_ms=${run.started_at_ms}&to_ms=${to + 10_000}`).catch(() => []),
   ]);
   $("title").textContent = `Run ${run.id}${mission ? `: ${mission.name}` : ""}`;

@@ -224,7 +224,7 @@ export function renderRobotBadge() {
   const fs = robotFailsafes();
   const badge = $("robot-state");
   if (fs.length) {
-    badge.textContent = `ROBOT FAILSAFE: ${fs.join(", ")}`;
+    badge.textContent = `ROBOT FAILSAFE: ${fs.join(", ").replaceAll("_", " ")}`;
     badge.className = "badge bad";
   } else {
     const stale = st.link?.link?.state !== "up" || telemetryStale();
@@ -320,7 +320,8 @@ export function renderRecovery() {
     steps.push({ text: st.lease ? `The lease is held by ${st.lease.holder}: they clear and resume.` : "Take the control lease.", action: st.lease ? null : "lease" });
   }
   if (fs.length) {
-    steps.push({ text: `The robot latched ${fs.join(", ")}. Find and remove the cause, then clear it on the robot.`, action: "failsafes", label: `Clear the robot's ${fs.join(", ")}` });
+    const said = fs.join(", ").replaceAll("_", " ");
+    steps.push({ text: `The robot latched ${said}. Find and remove the cause, then clear it on the robot.`, action: "failsafes", label: `Clear the robot's ${said}` });
   }
   // The drive first (its reset, its link), the tether's state last (its tension must have
   // come down, which the winch does once its drive answers).
@@ -365,6 +366,6 @@ $("recovery-steps").addEventListener("click", async (e) => {
   if (action === "lease") await act(b, () => api("/control/lease", { method: "POST", body: { reason: $("lease-reason").value.trim() || "recovery" } }));
   else if (action === "failsafes") await act(b, () => api("/robot/failsafes/clear", { method: "POST", body: { failsafes: robotFailsafes(), reason } }));
   else if (action.startsWith("alarm:")) await act(b, () => api(`/alarms/${action.slice(6)}/clear`, { method: "POST", body: { reason } }));
-  else if (action === "resume" && st.run) await act(b, () => api(`/runs/${st.run.id}/resume`, { method: "POST" }));
+  else if (action === "resume" && st.run) await act(b, () => api(`/runs/${st.run.id}/resume`, { method: "POST" }), "Run resumed");
   await loadStatus().catch(() => {});
 });

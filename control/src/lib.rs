@@ -19,6 +19,7 @@ pub mod alarms;
 pub mod commands;
 mod config;
 pub mod coordinator;
+mod ended;
 pub mod io;
 pub mod mission;
 mod operator;

@@ -99,6 +99,10 @@ impl Want {
 
 /// Robot this close to a target counts as there, m.
 const AT_M: f64 = 0.05;
+/// A robot within a clean step this far before its stretch is not cleaning it (it was moved
+/// back, or came back from a restart elsewhere): it approaches again with the jet off, m. (Well
+/// beyond the jitter of odometry at the stretch's start, so the jet does not flicker there.)
+const BEFORE_STRETCH_M: f64 = 0.5;
 
 impl Checkpoint {
     /// A new mission, running from its first step.
@@ -143,6 +147,12 @@ impl Checkpoint {
                         Some(Want { velocity_m_s: speed_m_s, ..Want::STOP })
                     } else if x >= to_m - AT_M {
                         None
+                    } else if x < from_m - BEFORE_STRETCH_M {
+                        // Before its stretch (a run restored after a restart, a robot moved
+                        // back): the jet stays off until the robot is at its start again.
+                        self.cleaning = false;
+                        changed = true;
+                        continue;
                     } else {
                         Some(Want { velocity_m_s: speed_m_s, arm_rpm, jet_pa, winch_tension: false })
                     }

@@ -35,7 +35,7 @@ pub(crate) async fn open_records(
     shutdown: &CancellationToken,
 ) -> anyhow::Result<(control_task::Recording, Option<ids::PipelineId>)> {
     let (store, writer) = open_store(config).await?;
-    let timeline = ids::Timeline::starting_now(clock);
+    let (timeline, ahead_ms) = timeline_after_the_records(&store, clock).await;
     let epoch_ms = timeline.epoch_ms;
     let offline = config.database_url.is_some() && !store.reached();
     // (What the data directory and the spool know of this station's runs.)
@@ -84,7 +84,7 @@ pub(crate) async fn open_records(
             (next, None, None)
         }
         None => {
-            note_time_away(&store, epoch_ms).await?;
+            note_time_away(&store, epoch_ms, ahead_ms.is_some()).await?;
             let resumed = recover(&store, epoch_ms).await?;
             // (A shared database may not yet hold runs still in the spool; the station's own
             // file is the whole truth.)
@@ -173,24 +173,55 @@ async fn take_the_lease(store: &store::Store, lease: &Lease) -> anyhow::Result<(
     Ok(())
 }
 
+/// The records' time never goes back across a restart: a sped-up simulation's clock ran ahead
+/// of the wall clock (or the wall clock was stepped back), so this start's records begin just
+/// after the last ones, and a run's start stays before its end. The last record's time when
+/// it was ahead.
+async fn timeline_after_the_records(store: &store::Store, clock: Clock) -> (ids::Timeline, Option<i64>) {
+    let mut timeline = ids::Timeline::starting_now(clock);
+    let ahead_ms = match store.reached() {
+        true => store.last_heard_ms().await.ok().flatten().filter(|last| *last >= timeline.epoch_ms),
+        false => None,
+    };
+    if let Some(last) = ahead_ms {
+        tracing::warn!(
+            "the records end {:.1} s after the wall clock's now (a sped-up clock, or one stepped back): \
+             this start's records continue from just after them",
+            (last - timeline.epoch_ms) as f64 / 1e3
+        );
+        timeline.epoch_ms = last + 1000;
+    }
+    (timeline, ahead_ms)
+}
+
 /// Mark the runs a dead station left as interrupted and repair their recordings; the run to
 /// resume, with its checkpoint, if there is one.
 /// The event log says how long the station may have been away: from its last record before
 /// this start (an event, an audit row, a run's 1 Hz summary; outside a run the last record can
 /// be well before the station died, so this is the most it was away) to this start.
-async fn note_time_away(store: &store::Store, epoch_ms: i64) -> anyhow::Result<()> {
+async fn note_time_away(store: &store::Store, epoch_ms: i64, ahead: bool) -> anyhow::Result<()> {
     let Some(last) = store.last_heard_ms().await? else { return Ok(()) };
     let away_s = (epoch_ms - last) as f64 / 1e3;
     let at = |ms: i64| {
         let t = std::time::UNIX_EPOCH + std::time::Duration::from_millis(ms.max(0) as u64);
         humantime::format_rfc3339_seconds(t).to_string()
     };
-    let reason = format!(
-        "the station started at {}; its last record before was at {} ({away_s:.1} s earlier): it was \
-         not running for at most that long, and nothing was recorded meanwhile",
-        at(epoch_ms),
-        at(last)
-    );
+    let reason = if ahead {
+        format!(
+            "the station started again; its last record before was at {} on the records' clock, which ran \
+             ahead of the wall clock (a sped-up simulation, or a clock stepped back): this start's records \
+             continue from {}, and how long it was not running is not known",
+            at(last),
+            at(epoch_ms)
+        )
+    } else {
+        format!(
+            "the station started at {}; its last record before was at {} ({away_s:.1} s earlier): it was \
+             not running for at most that long, and nothing was recorded meanwhile",
+            at(epoch_ms),
+            at(last)
+        )
+    };
     tracing::warn!("{reason}");
     store.record(store::Record::Event(store::EventRow {
         run_id: None,

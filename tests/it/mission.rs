@@ -483,3 +483,40 @@ fn told_the_curvature_the_robot_passes_the_bends_clean_and_withheld_it_scrubs() 
     );
     assert_ne!(withheld.core.mission().unwrap().state, State::Completed);
 }
+
+#[test]
+fn a_clean_step_restored_with_its_robot_before_the_stretch_approaches_it_with_the_jet_off() {
+    // A run paused mid-clean (20–30 m) at about 25 m.
+    let mut h = harness(Profile::level(), Profile::level(), 0.0);
+    h.feed(Input::Operator(Operator::StartMission(vec![Step::Clean {
+        from_m: 20.0,
+        to_m: 30.0,
+        speed_m_s: FULL,
+        arm_rpm: 20.0,
+        jet_pa: 1.5e7,
+    }])));
+    assert!(h.run_until(600.0, |h| h.fw.plant.position_m > 25.0), "cleaning the stretch");
+    assert!(h.fw.plant.jet_pressure_pa > 1e6, "the jet on within the stretch");
+    let cp = h.core.mission().cloned().expect("a checkpoint");
+    assert!(cp.cleaning, "the checkpoint is within the clean");
+
+    // The station restarts beside a robot that is not where the run paused (a simulator
+    // started afresh, a robot whose odometry began again): it is at the entrance.
+    let mut h = harness(Profile::level(), Profile::level(), 0.0);
+    h.run_until(2.0, |_| false);
+    h.core.restore(cp);
+    let now = h.now.as_secs_f64();
+    let (verdict, outs) = h.core.operate(now, Operator::Resume);
+    verdict.expect("resumed");
+    h.carry_out(outs);
+    let mut jet_before_m: Option<f64> = None;
+    let done = h.run_until(900.0, |h| {
+        if h.fw.plant.position_m < 20.0 - 0.5 && h.fw.plant.jet_pressure_pa > 1e5 && jet_before_m.is_none() {
+            jet_before_m = Some(h.fw.plant.position_m);
+        }
+        h.core.mission().is_some_and(|m| m.state == State::Completed)
+    });
+    assert_eq!(jet_before_m, None, "the jet came on before the stretch, at {jet_before_m:?} m");
+    assert!(done, "the mission completes: {:?}", alarms(&h));
+    assert!(h.fw.plant.position_m >= 29.5, "the stretch cleaned to its end: {} m", h.fw.plant.position_m);
+}

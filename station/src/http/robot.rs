@@ -271,6 +271,16 @@ pub struct ClearAlarm {
     reason: String,
 }
 
+/// The active alarm of a kind named in a path (404 for a kind unknown or not active).
+fn active_alarm(st: &AppState, kind: &str) -> Result<AlarmKind, ApiError> {
+    let k: AlarmKind = serde_json::from_value(serde_json::Value::String(kind.into()))
+        .map_err(|_| ApiError::NotFound { what: format!("alarm kind '{kind}'") })?;
+    if !st.control.snapshot.borrow().alarms.iter().any(|(a, _, _)| *a == k) {
+        return Err(ApiError::NotFound { what: format!("active alarm {kind}") });
+    }
+    Ok(k)
+}
+
 /// Clear one of the station's alarms by kind (needs the lease): the operator's decision.
 #[utoipa::path(post, path = "/alarms/{kind}/clear", tag = "control", request_body = ClearAlarm,
     params(("kind" = String, Path, description = "alarm kind, as /status lists it (e.g. emergency_stop)")))]
@@ -282,13 +292,8 @@ async fn clear_alarm(
 ) -> Result<Reply<Outcome>, Fails<{ LEASE | BODY | INPUT | NOT_FOUND | ROBOT }>> {
     let detail = serde_json::json!({ "kind": kind, "reason": b.reason }).to_string();
     audited(&st, &who, "clear_alarm", detail, async {
-        let k: AlarmKind = serde_json::from_value(serde_json::Value::String(kind.clone()))
-            .map_err(|_| ApiError::NotFound { what: format!("alarm kind '{kind}'") })?;
         text("reason", &b.reason, "a reason", REASON_MAX_CHARS)?;
-        let active = st.control.snapshot.borrow().alarms.iter().any(|(a, _, _)| *a == k);
-        if !active {
-            return Err(ApiError::NotFound { what: format!("active alarm {kind}") });
-        }
+        let k = active_alarm(&st, &kind)?;
         through_core(&st, Operator::ClearAlarm(k, b.reason.clone())).await
     })
     .await
@@ -305,12 +310,7 @@ async fn acknowledge_alarm(
 ) -> Result<Reply<Outcome>, Fails<{ VIEWER | INPUT | NOT_FOUND }>> {
     let detail = serde_json::json!({ "kind": kind }).to_string();
     audited(&st, &who, "acknowledge_alarm", detail, async {
-        let k: AlarmKind = serde_json::from_value(serde_json::Value::String(kind.clone()))
-            .map_err(|_| ApiError::NotFound { what: format!("alarm kind '{kind}'") })?;
-        let active = st.control.snapshot.borrow().alarms.iter().any(|(a, _, _)| *a == k);
-        if !active {
-            return Err(ApiError::NotFound { what: format!("active alarm {kind}") });
-        }
+        active_alarm(&st, &kind)?;
         Ok(Outcome::new("acknowledged"))
     })
     .await

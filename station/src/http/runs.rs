@@ -215,6 +215,8 @@ pub struct EventQuery {
     /// Lowest severity: info (default), warning, error or critical.
     #[param(pattern = "^(info|warning|error|critical)$")]
     severity: Option<String>,
+    /// Only this run's events (those logged while it was in progress).
+    run_id: Option<i64>,
 }
 
 fn range(from: Option<i64>, to: Option<i64>) -> Result<(i64, i64), ApiError> {
@@ -247,7 +249,19 @@ async fn events(
         .into());
     }
     let (from, to) = range(q.from_ms, q.to_ms)?;
-    let rows = store(&st)?.events(from, to, &sev).await.map_err(internal)?;
+    let levels = ["info", "warning", "error", "critical"];
+    let least = levels.iter().position(|l| *l == sev).unwrap_or(0);
+    let rows = match q.run_id {
+        Some(run) => store(&st)?
+            .run_events(RunId(run))
+            .await
+            .map_err(internal)?
+            .into_iter()
+            .filter(|e| e.at_ms >= from && e.at_ms < to)
+            .filter(|e| levels.iter().position(|l| *l == e.severity).unwrap_or(0) >= least)
+            .collect(),
+        None => store(&st)?.events(from, to, &sev).await.map_err(internal)?,
+    };
     Ok(Reply(rows.iter().map(EventJson::from).collect()))
 }
 

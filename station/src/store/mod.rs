@@ -65,20 +65,6 @@ pub async fn release_lease_on(pool: &AnyPool, station: &str, holder: &str) -> Re
     Ok(())
 }
 
-/// The tables every station's rows are in, parents first.
-pub const TABLES: [&str; 10] = [
-    "pipelines",
-    "missions",
-    "runs",
-    "jobs",
-    "events",
-    "audit",
-    "telemetry_1hz",
-    "recordings",
-    "observations",
-    "station_leases",
-];
-
 /// Store errors.
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {

@@ -2,6 +2,20 @@
 
 use super::*;
 
+/// The tables every station's rows are in, parents first.
+pub const TABLES: [&str; 10] = [
+    "pipelines",
+    "missions",
+    "runs",
+    "jobs",
+    "events",
+    "audit",
+    "telemetry_1hz",
+    "recordings",
+    "observations",
+    "station_leases",
+];
+
 /// One thing to write.
 #[derive(Debug, Serialize, serde::Deserialize)]
 #[serde(tag = "record", rename_all = "snake_case")]

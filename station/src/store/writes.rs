@@ -43,22 +43,7 @@ pub(crate) async fn write_batch<'a>(
             Record::Event(e) => insert_event(&mut tx, station, None, e).await?,
             Record::Audit(a) => insert_audit(&mut tx, station, None, a).await?,
             Record::Observation(o) => insert_observation(&mut tx, station, None, o).await?,
-            Record::JobSet { at_ms, job_json } => {
-                sqlx::query("INSERT INTO jobs (station_id, set_at_ms, job_json) VALUES ($1, $2, $3)")
-                    .bind(station)
-                    .bind(at_ms)
-                    .bind(job_json)
-                    .execute(&mut *tx)
-                    .await?;
-            }
-            Record::RunJob { run_id, job_json } => {
-                sqlx::query("UPDATE runs SET job_json = $1 WHERE station_id = $2 AND id = $3")
-                    .bind(job_json)
-                    .bind(station)
-                    .bind(run_id)
-                    .execute(&mut *tx)
-                    .await?;
-            }
+            Record::JobSet { .. } | Record::RunJob { .. } => job_rows(&mut tx, station, r).await?,
             Record::Summary(s) => upsert_summary(&mut tx, station, s).await?,
             Record::RecordingOpened { run_id, path, at_ms } => {
                 sqlx::query(
@@ -94,6 +79,30 @@ pub(crate) async fn write_batch<'a>(
 }
 
 type Tx<'c> = sqlx::Transaction<'c, sqlx::Any>;
+
+/// The station's current job, or the job a run carries.
+async fn job_rows(tx: &mut Tx<'_>, station: &str, r: &Record) -> Result<(), sqlx::Error> {
+    match r {
+        Record::JobSet { at_ms, job_json } => {
+            sqlx::query("INSERT INTO jobs (station_id, set_at_ms, job_json) VALUES ($1, $2, $3)")
+                .bind(station)
+                .bind(at_ms)
+                .bind(job_json)
+                .execute(&mut **tx)
+                .await?;
+        }
+        Record::RunJob { run_id, job_json } => {
+            sqlx::query("UPDATE runs SET job_json = $1 WHERE station_id = $2 AND id = $3")
+                .bind(job_json)
+                .bind(station)
+                .bind(run_id)
+                .execute(&mut **tx)
+                .await?;
+        }
+        _ => {}
+    }
+    Ok(())
+}
 
 /// A run's row (and, for an ad-hoc mission, its mission's).
 async fn insert_run(

@@ -73,6 +73,14 @@ pub fn passes(history: &[Second]) -> Vec<PassJson> {
             close(&mut open, &mut out);
             continue;
         }
+        // A change of setting (another clean step's arm speed or pressure) begins a new pass.
+        if let Some(last) = open.last() {
+            let rpm = (h.arm_rpm.unwrap_or(0.0) - last.arm_rpm.unwrap_or(0.0)).abs();
+            let bar = (h.jet_pressure_bar.unwrap_or(0.0) - last.jet_pressure_bar.unwrap_or(0.0)).abs();
+            if rpm > 1.0 || bar > 5.0 {
+                close(&mut open, &mut out);
+            }
+        }
         if let [.., a, b] = open.as_slice() {
             let (was, now) = (direction(b.chainage_m - a.chainage_m), direction(h.chainage_m - b.chainage_m));
             if was != "in_place" && now != "in_place" && was != now {
@@ -105,6 +113,12 @@ fn pass_of(rows: &[&Second]) -> PassJson {
     }
 }
 
+/// UNIX ms as a spreadsheet reads it (RFC 3339, UTC, to the second).
+fn utc(ms: i64) -> String {
+    let t = std::time::UNIX_EPOCH + std::time::Duration::from_millis(ms.max(0) as u64);
+    humantime::format_rfc3339_seconds(t).to_string()
+}
+
 /// One CSV of a run's passes and observations (a `section` column tells them apart), as a
 /// utility's spreadsheet takes it: a header row, then one row each, times as UNIX ms.
 pub fn csv(passes: &[PassJson], observations: &[ObservationJson]) -> Result<String, csv::Error> {
@@ -118,6 +132,7 @@ pub fn csv(passes: &[PassJson], observations: &[ObservationJson]) -> Result<Stri
         "arm_rpm",
         "jet_bar",
         "at_ms",
+        "at_utc",
         "code",
         "note",
         "who",
@@ -132,6 +147,7 @@ pub fn csv(passes: &[PassJson], observations: &[ObservationJson]) -> Result<Stri
             p.arm_rpm.to_string(),
             p.jet_bar.to_string(),
             p.started_at_ms.to_string(),
+            utc(p.started_at_ms),
             String::new(),
             String::new(),
             String::new(),
@@ -147,6 +163,7 @@ pub fn csv(passes: &[PassJson], observations: &[ObservationJson]) -> Result<Stri
             String::new(),
             String::new(),
             o.at_ms.to_string(),
+            utc(o.at_ms),
             o.code.name().into(),
             o.note.clone(),
             o.who.clone(),
@@ -186,11 +203,24 @@ mod tests {
         h.push(row(26, 14.0, 0.0, 0.0));
         let p = passes(&h);
         assert_eq!(p.len(), 2, "{p:?}");
+        // A second clean at other settings is a pass of its own, not an average of both.
+        let mut two: Vec<Second> = (0..=10).map(|t| row(t, t as f64, 20.0, 150.0)).collect();
+        two.extend((11..=20).map(|t| row(t, t as f64, 25.0, 180.0)));
+        let q = passes(&two);
+        assert_eq!(q.len(), 2, "{q:?}");
+        assert_eq!(
+            (q[0].arm_rpm, q[0].jet_bar, q[1].arm_rpm, q[1].jet_bar),
+            (20.0, 150.0, 25.0, 180.0),
+            "{q:?}"
+        );
         assert_eq!((p[0].from_m, p[0].to_m, p[0].direction), (11.0, 20.0, "out"));
         assert_eq!((p[1].from_m, p[1].to_m, p[1].direction), (20.0, 15.0, "back"));
         assert_eq!((p[0].arm_rpm, p[0].jet_bar, p[0].speed_m_min), (20.0, 150.0, 3.0));
         let text = csv(&p, &[]).unwrap();
         assert_eq!(text.lines().count(), 3, "{text}");
-        assert!(text.lines().nth(1).unwrap().starts_with("pass,11,20,out,3,20,150,11000"), "{text}");
+        assert!(
+            text.lines().nth(1).unwrap().starts_with("pass,11,20,out,3,20,150,11000,1970-01-01T00:00:11Z"),
+            "{text}"
+        );
     }
 }

@@ -79,7 +79,7 @@ async fn observations_added_on_the_page_are_on_the_strip_in_the_report_its_csv_a
     eventually(Duration::from_secs(10), "both on the strip", || async {
         let v = b
             .js(
-                "return [...document.querySelectorAll('#strip .observation')].map((e) => e.dataset.code)",
+                "return [...document.querySelectorAll('#strip path.observation')].map((e) => e.dataset.code)",
                 json!(null),
             )
             .await;
@@ -157,7 +157,9 @@ async fn observations_added_on_the_page_are_on_the_strip_in_the_report_its_csv_a
     assert!(csv.headers()["content-type"].to_str().unwrap().starts_with("text/csv"));
     let csv = csv.text().await.unwrap();
     assert!(
-        csv.starts_with("section,from_m,to_m,direction,speed_m_min,arm_rpm,jet_bar,at_ms,code,note,who"),
+        csv.starts_with(
+            "section,from_m,to_m,direction,speed_m_min,arm_rpm,jet_bar,at_ms,at_utc,code,note,who"
+        ),
         "{csv}"
     );
     let rows: Vec<&str> = csv.lines().filter(|l| l.starts_with("observation,")).collect();

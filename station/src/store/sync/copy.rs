@@ -44,14 +44,6 @@ pub(super) async fn run_rows(
     )
     .await?;
     let history = local.history(run.id).await.map_err(field_db)?;
-    let observations = id_rows::<ObservationRow>(
-        local,
-        "SELECT id, run_id, at_ms, chainage_m, code, note, who FROM observations \
-         WHERE station_id = $1 AND run_id = $2 ORDER BY id",
-        run.id.0,
-        None,
-    )
-    .await?;
     let mut tx = fleet.pool.begin().await.map_err(fleet_err)?;
     let mut rows = parents(&mut tx, station, pipeline.as_ref(), mission.as_ref()).await?;
     sqlx::query(
@@ -68,16 +60,7 @@ pub(super) async fn run_rows(
     .execute(&mut *tx)
     .await
     .map_err(fleet_err)?;
-    rows += 1;
-    if let Some(job) = local.run_job(run.id).await.map_err(field_db)? {
-        sqlx::query("UPDATE runs SET job_json = $1 WHERE station_id = $2 AND id = $3")
-            .bind(job)
-            .bind(station)
-            .bind(run.id)
-            .execute(&mut *tx)
-            .await
-            .map_err(fleet_err)?;
-    }
+    rows += 1 + job_and_observations(local, &mut tx, run.id).await?;
     for (id, e) in &events {
         insert_event(&mut tx, station, Some(*id), e).await.map_err(fleet_err)?;
     }
@@ -87,16 +70,39 @@ pub(super) async fn run_rows(
     for s in &history {
         upsert_summary(&mut tx, station, s).await.map_err(fleet_err)?;
     }
-    for (id, o) in &observations {
-        insert_observation(&mut tx, station, Some(*id), o).await.map_err(fleet_err)?;
-    }
-    rows += (events.len() + audit.len() + history.len() + observations.len()) as u64;
+    rows += (events.len() + audit.len() + history.len()) as u64;
     rows += recordings(&mut tx, station, archived).await?;
     if fleet.backend == Backend::Postgres {
         sequences_past_copied_ids(&mut tx).await?;
     }
     tx.commit().await.map_err(fleet_err)?;
     Ok(rows)
+}
+
+/// The job the run carries and its observations, with their ids; how many observations.
+async fn job_and_observations(local: &Store, tx: &mut Tx<'_>, run: RunId) -> Result<u64, String> {
+    let station = local.station_id();
+    if let Some(job) = local.run_job(run).await.map_err(field_db)? {
+        sqlx::query("UPDATE runs SET job_json = $1 WHERE station_id = $2 AND id = $3")
+            .bind(job)
+            .bind(station)
+            .bind(run)
+            .execute(&mut **tx)
+            .await
+            .map_err(fleet_err)?;
+    }
+    let observations = id_rows::<ObservationRow>(
+        local,
+        "SELECT id, run_id, at_ms, chainage_m, code, note, who FROM observations \
+         WHERE station_id = $1 AND run_id = $2 ORDER BY id",
+        run.0,
+        None,
+    )
+    .await?;
+    for (id, o) in &observations {
+        insert_observation(tx, station, Some(*id), o).await.map_err(fleet_err)?;
+    }
+    Ok(observations.len() as u64)
 }
 
 /// The run's pipeline and mission, kept if already there.
