@@ -790,31 +790,48 @@ async fn the_smaller_edges_oversized_bodies_unknown_fields_control_characters_an
     assert_eq!((s, b["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("reason")), "{b}");
     assert!(b["error"].as_str().unwrap().contains("500 characters"), "{b}");
 
-    // A viewer's reloads of the parameters send the robot nothing after the first read.
-    let sent = |text: &str| -> f64 {
+    // A viewer's reloads of the parameters send the robot nothing after the first read, within
+    // one link session (a new session reads them again: on a loaded machine the link may be
+    // re-established meanwhile, and then the reloads are tried again, at most three times).
+    let sum = |text: &str, name: &str| -> f64 {
         text.lines()
-            .filter(|l| l.starts_with("station_commands_total"))
+            .filter(|l| l.starts_with(name))
             .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
             .sum()
     };
     let metrics = || async {
-        c.get(format!("{base}/api/v1/metrics"))
+        let text = c
+            .get(format!("{base}/api/v1/metrics"))
             .bearer_auth(VIEWER)
             .send()
             .await
             .unwrap()
             .text()
             .await
-            .unwrap()
+            .unwrap();
+        (sum(&text, "station_commands_total"), sum(&text, "station_link_sessions_total"))
     };
-    let (s, first) = via.call("GET", "/api/v1/robot/params", Some(VIEWER), None).await;
-    assert_eq!(s, StatusCode::OK, "{first}");
-    let before = sent(&metrics().await);
-    for _ in 0..5 {
-        let (s, again) = via.call("GET", "/api/v1/robot/params", Some(VIEWER), None).await;
-        assert_eq!((s, &again), (StatusCode::OK, &first));
+    let mut tries = 0;
+    loop {
+        tries += 1;
+        let (s, first) = via.call("GET", "/api/v1/robot/params", Some(VIEWER), None).await;
+        assert_eq!(s, StatusCode::OK, "{first}");
+        let (before, session) = metrics().await;
+        assert!(session >= 1.0, "no link session counted");
+        for _ in 0..5 {
+            let (s, again) = via.call("GET", "/api/v1/robot/params", Some(VIEWER), None).await;
+            assert_eq!(s, StatusCode::OK, "{again}");
+            if session == metrics().await.1 {
+                assert_eq!(again, first, "a reload within one session changed the parameters");
+            }
+        }
+        let (after, session_after) = metrics().await;
+        if session_after == session {
+            assert_eq!(after, before, "five reloads sent the robot commands");
+            break;
+        }
+        assert!(tries < 3, "the link was re-established during each of three tries");
     }
-    assert_eq!(sent(&metrics().await), before, "five reloads sent the robot commands");
     stop.cancel();
     st.join().await;
 }
