@@ -94,6 +94,9 @@ export const clock = (ms) => (ms ? new Date(ms).toLocaleTimeString([], { hour12:
 export const dateTime = (ms) => (ms ? new Date(ms).toLocaleString([], { hour12: false }) : dash);
 
 // Text that is safe inside HTML.
+/** A snake_case kind in words, as an operator reads it: `emergency_stop` → "emergency stop". */
+export const words = (kind) => String(kind ?? "").replaceAll("_", " ");
+
 export function esc(s) {
   return String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
 }
@@ -117,7 +120,9 @@ function elevations(sections) {
 // planned: [[from, to]], observations, view: [from_m, to_m] (the stretch shown; default the
 // whole main), window: [from_m, to_m] (drawn as a frame: the minimap's) }.
 export function pipelineStrip(svg, pipeline, marks = {}) {
-  const W = 1000;
+  // As wide as it is shown (one unit a pixel), so a wide screen's strip is not letterboxed.
+  const W = Math.max(400, Math.round(svg.clientWidth || 1000));
+  svg.dataset.w = String(W);
   const H = 130;
   const L = pipeline?.length_m || 1;
   const [va, vb] = marks.view ?? [0, L];

@@ -1,7 +1,7 @@
 // @ts-check
 // What an operator may press and what it does: the lease, the enabled controls, toasts,
 // the e-stop (REST and the open socket), hold-to-run drive, the robot's settings.
-import { $, api } from "./common.js";
+import { $, api, esc } from "./common.js";
 import { loadStatus } from "./socket.js";
 import { st } from "./state.js";
 import { chainage, linkUp, refreshRecoveryButtons, renderRecovery, robotFailsafes } from "./view.js";
@@ -135,23 +135,42 @@ export async function act(button, call, said) {
   }
 }
 
-// A second press within 4 s confirms a step that cannot be undone.
-export function confirmed(button, what) {
-  if (button.dataset.armed === "1") {
-    delete button.dataset.armed;
-    button.textContent = button.dataset.label;
-    return true;
-  }
-  button.dataset.label = button.textContent;
-  button.dataset.armed = "1";
-  button.textContent = `Confirm ${what}?`;
-  setTimeout(() => {
-    if (button.dataset.armed === "1") {
-      delete button.dataset.armed;
-      button.textContent = button.dataset.label;
+// A step that cannot be undone (abort, return, jet on, a preload, the winch's mode) asks to be
+// confirmed by sliding a slider to its end, which says what will happen: a double click cannot
+// do it (QGroundControl's slide-to-confirm). The keyboard's End key slides it too. The slider
+// goes on Cancel, Esc (which also stops everything), another confirmation, or after 10 s.
+/** @type {{ box: HTMLElement, timer: number } | null} */
+let asking = null;
+export function closeConfirm() {
+  if (!asking) return;
+  clearTimeout(asking.timer);
+  asking.box.remove();
+  asking = null;
+}
+/** @param {EventTarget | null} target the button pressed @param {string} what @param {() => void} then */
+export function confirmThen(target, what, then) {
+  const button = /** @type {HTMLElement} */ (target);
+  closeConfirm();
+  const box = document.createElement("div");
+  box.className = "slide-confirm";
+  box.dataset.for = button.id;
+  box.setAttribute("role", "group");
+  box.innerHTML = `<label>Slide to confirm: <b>${esc(what)}</b> <input type="range" min="0" max="100" step="1" value="0"></label> <button type="button">Cancel</button>`;
+  (button.closest(".row") ?? button).after(box);
+  const slider = /** @type {HTMLInputElement} */ (box.querySelector("input"));
+  slider.setAttribute("aria-label", `slide to the end to confirm ${what}`);
+  // Let go before the end and it springs back.
+  slider.addEventListener("change", () => {
+    if (Number(slider.value) < 100) {
+      slider.value = "0";
+      return;
     }
-  }, 4000);
-  return false;
+    closeConfirm();
+    then();
+  });
+  /** @type {HTMLButtonElement} */ (box.querySelector("button")).addEventListener("click", closeConfirm);
+  asking = { box, timer: window.setTimeout(closeConfirm, 10000) };
+  slider.focus();
 }
 
 // The e-stop on the open WebSocket: it needs no new connection (the station's may all be
@@ -192,6 +211,7 @@ document.addEventListener(
   (e) => {
     if (e.key === "Escape") {
       e.preventDefault();
+      closeConfirm();
       estop();
     }
   },
@@ -246,20 +266,24 @@ $("stop").addEventListener("click", (e) => act(e.target, () => api("/robot/stop"
 // asks for a second press that says what will happen (Esc still stops everything).
 $("preload").addEventListener("click", (e) => {
   const frame = $("preload-frame").value;
-  if (!confirmed(e.target, `${frame} preload to ${num$("preload-mm")} mm`)) return;
-  act(e.target, () => api("/robot/preload", { method: "POST", body: { frame, compression_mm: num$("preload-mm") } }), `Preload ${frame} set to ${num$("preload-mm")} mm`);
+  const mm = num$("preload-mm");
+  confirmThen(e.target, `${frame} preload to ${mm} mm`, () =>
+    act(e.target, () => api("/robot/preload", { method: "POST", body: { frame, compression_mm: mm } }), `Preload ${frame} set to ${mm} mm`),
+  );
 });
 $("arm-set").addEventListener("click", (e) =>
   act(e.target, () => api("/robot/arm", { method: "POST", body: { rpm: num$("arm-rpm") } }), num$("arm-rpm") ? `Arm at ${num$("arm-rpm")} rpm` : "Arm stopped"),
 );
 $("jet-on").addEventListener("click", (e) => {
-  if (!confirmed(e.target, `jet on at ${num$("jet-bar")} bar`)) return;
-  act(e.target, () => api("/robot/jet", { method: "POST", body: { on: true, pressure_bar: num$("jet-bar") } }), `Jet on at ${num$("jet-bar")} bar`);
+  const bar = num$("jet-bar");
+  confirmThen(e.target, `jet on at ${bar} bar`, () =>
+    act(e.target, () => api("/robot/jet", { method: "POST", body: { on: true, pressure_bar: bar } }), `Jet on at ${bar} bar`),
+  );
 });
 $("jet-off").addEventListener("click", (e) => act(e.target, () => api("/robot/jet", { method: "POST", body: { on: false } }), "Jet off"));
 $("winch-set").addEventListener("click", (e) => {
   const mode = $("winch-select").value;
   const body = mode === "manual" ? { mode, speed_m_min: num$("winch-speed") } : { mode };
-  if (!confirmed(e.target, `winch ${mode}${mode === "manual" ? ` at ${num$("winch-speed")} m/min` : ""}`)) return;
-  act(e.target, () => api("/winch", { method: "POST", body }), `Winch ${mode}${mode === "manual" ? ` at ${num$("winch-speed")} m/min` : ""}`);
+  const what = `winch ${mode}${mode === "manual" ? ` at ${num$("winch-speed")} m/min` : ""}`;
+  confirmThen(e.target, what, () => act(e.target, () => api("/winch", { method: "POST", body }), what[0].toUpperCase() + what.slice(1)));
 });

@@ -1,6 +1,6 @@
 // @ts-check
 // The event log: events from the socket, one catch-up from `/events` per connection.
-import { $, api, clock, esc } from "./common.js";
+import { $, api, clock, esc, words } from "./common.js";
 import { loadObservations } from "./observations.js";
 import { st } from "./state.js";
 
@@ -50,7 +50,7 @@ export function renderEvents() {
     .reverse()
     .map(
       (e) =>
-        `<tr class="sev-${esc(e.severity)}"><td>${clock(e.at_ms)}</td><td>${SHAPE[e.severity] ?? ""} ${esc(e.severity)}</td><td>${esc(e.source)}</td><td>${esc(e.kind)}${e.phase && e.phase !== "info" ? ` (${esc(e.phase === "repeated" ? "still active" : e.phase)})` : ""}</td><td>${esc(e.reason)}</td></tr>`,
+        `<tr class="sev-${esc(e.severity)}"><td>${clock(e.at_ms)}</td><td>${SHAPE[e.severity] ?? ""} ${esc(e.severity)}</td><td>${esc(words(e.source))}</td><td>${esc(words(e.kind))}${e.phase && e.phase !== "info" ? ` (${esc(e.phase === "repeated" ? "still active" : e.phase)})` : ""}</td><td>${esc(e.reason)}</td></tr>`,
     )
     .join("");
 }

@@ -2,7 +2,7 @@
 // Pipelines, missions and runs: the lists, a run's history, the dry run, start, pause,
 // resume, abort, return (the new-mission form is mission_form.js).
 import { $, api, ApiError, num, kN, hms, esc } from "./common.js";
-import { act, confirmed, refreshControls } from "./controls.js";
+import { act, confirmThen, refreshControls } from "./controls.js";
 import { loadObservations } from "./observations.js";
 import { push, redrawPlots } from "./plots.js";
 import { st } from "./state.js";
@@ -108,11 +108,13 @@ $("start").addEventListener("click", (e) =>
 );
 $("pause").addEventListener("click", (e) => st.run && act(e.target, () => api(`/runs/${st.run.id}/pause`, { method: "POST" })));
 $("resume").addEventListener("click", (e) => st.run && act(e.target, () => api(`/runs/${st.run.id}/resume`, { method: "POST" })));
-$("abort").addEventListener("click", (e) => st.run && confirmed(e.target, "abort") && act(e.target, () => api(`/runs/${st.run.id}/abort`, { method: "POST" })));
+$("abort").addEventListener("click", (e) => {
+  const run = st.run;
+  if (run) confirmThen(e.target, `abort run ${run.id}`, () => act(e.target, () => api(`/runs/${run.id}/abort`, { method: "POST" })));
+});
 // Return: end the run in progress, then a one-step mission that reverses to the entrance.
 $("return").addEventListener("click", (e) => {
-  if (!confirmed(e.target, "return")) return;
-  act(e.target, async () => {
+  confirmThen(e.target, "return to the entrance", () => act(e.target, async () => {
     const m = st.control?.mission;
     if (st.run && m && (m.state === "running" || m.state === "paused")) await api(`/runs/${st.run.id}/abort`, { method: "POST" });
     const pipeline_id = st.runMission?.pipeline_id ?? Number($("pipeline").value);
@@ -123,7 +125,7 @@ $("return").addEventListener("click", (e) => {
     await loadMissions();
     await loadRuns();
     return { result: `run ${r.run_id}: returning` };
-  });
+  }));
 });
 
 // ---------- the job ----------

@@ -39,7 +39,10 @@ export const overChainage = () =>
 export function makePlots() {
   const box = $("plots");
   box.innerHTML = "";
-  const width = Math.max(280, box.clientWidth / (box.clientWidth > 900 ? 3 : 1) - 16);
+  // Three in a row on a wide box, filling it (the gap is 0.5 rem); one per row on a narrow one.
+  const gap = 8;
+  const width = Math.max(260, Math.floor(box.clientWidth > 900 ? (box.clientWidth - 2 * gap) / 3 : box.clientWidth));
+  box.dataset.width = String(box.clientWidth);
   const byX = overChainage();
   st.plots = [
     ["speed m/min", "#6cf"],
@@ -87,8 +90,10 @@ export function redrawPlots() {
 }
 
 for (const r of document.querySelectorAll('input[name="plot-x"]')) r.addEventListener("change", makePlots);
+// Made again when the box's width changes (a window resized, a tablet turned), once it settles.
 export let resizeTimer;
-window.addEventListener("resize", () => {
+new ResizeObserver(() => {
+  if ($("plots").dataset.width === String($("plots").clientWidth)) return;
   clearTimeout(resizeTimer);
-  resizeTimer = setTimeout(makePlots, 200);
-});
+  resizeTimer = setTimeout(makePlots, 150);
+}).observe($("plots"));

@@ -1,7 +1,7 @@
 // @ts-check
 // A run's report: what was done, where, by whom, from the station's records (the run, its
 // mission and pipeline, the 1 Hz history, events, audit, recordings). Printable to A4.
-import { $, api, token, num, kN, hms, clock, dateTime, esc, pipelineStrip, cleanedStretches } from "./common.js";
+import { $, api, token, num, kN, hms, clock, dateTime, esc, pipelineStrip, cleanedStretches, words } from "./common.js";
 
 const SHAPE = { info: "·", warning: "▲", error: "◆", critical: "■" };
 
@@ -174,7 +174,7 @@ async function show(runId) {
   const byChainage = events.map((e) => [at(e), e]).sort((a, b) => a[0] - b[0] || a[1].at_ms - b[1].at_ms);
   $("report-events").innerHTML = byChainage
     .map(([, e]) => e)
-    .map((e) => `<tr><td>${clock(e.at_ms)}</td><td>${num(chainageAt(history, e.at_ms), 1)}</td><td>${SHAPE[e.severity] ?? ""} ${esc(e.severity)}</td><td>${esc(e.kind)}${e.phase && e.phase !== "info" ? ` (${esc(e.phase)})` : ""}</td><td>${esc(e.reason)}</td></tr>`)
+    .map((e) => `<tr><td>${clock(e.at_ms)}</td><td>${num(chainageAt(history, e.at_ms), 1)}</td><td>${SHAPE[e.severity] ?? ""} ${esc(e.severity)}</td><td>${esc(words(e.kind))}${e.phase && e.phase !== "info" ? ` (${esc(e.phase === "repeated" ? "still active" : words(e.phase))})` : ""}</td><td>${esc(e.reason)}</td></tr>`)
     .join("") || `<tr><td colspan="5">none</td></tr>`;
   $("report-audit").innerHTML = audit
     .filter((a) => a.who !== "control")

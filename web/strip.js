@@ -54,8 +54,9 @@ export function wireStrip(redraw, length, robot) {
   const at = (clientX) => {
     const r = strip.getBoundingClientRect();
     const [a, b] = viewOf(length(), robot());
-    const u = ((clientX - r.left) / r.width) * 1000;
-    return a + ((u - 10) / 980) * (b - a);
+    const w = Number(strip.dataset.w) || 1000;
+    const u = ((clientX - r.left) / r.width) * w;
+    return a + ((u - 10) / (w - 20)) * (b - a);
   };
   strip.addEventListener("wheel", (e) => {
     e.preventDefault();
@@ -84,7 +85,8 @@ export function wireStrip(redraw, length, robot) {
     }
     if (view.span_m === null) return;
     const [a, b] = viewOf(length(), robot());
-    const dm = ((e.clientX - was) / strip.getBoundingClientRect().width) * (b - a) * (1000 / 980);
+    const w = Number(strip.dataset.w) || 1000;
+    const dm = ((e.clientX - was) / strip.getBoundingClientRect().width) * (b - a) * (w / (w - 20));
     view.center_m = (a + b) / 2 - dm;
     said(length());
     redraw();

@@ -1,7 +1,7 @@
 // @ts-check
 // What the station says, on screen: telemetry, the control core (traction, winch, alarms,
 // mission), the link and its staleness, the alarm banner and the ordered recovery steps.
-import { $, api, num, kN, hms, clock, esc, pipelineStrip, cleanedStretches } from "./common.js";
+import { $, api, num, kN, hms, clock, esc, pipelineStrip, cleanedStretches, words } from "./common.js";
 import { act, canCommand, refreshControls, toast } from "./controls.js";
 import { loadRuns } from "./missions.js";
 import { sample } from "./plots.js";
@@ -19,7 +19,7 @@ export function onTelemetry(t) {
   $("speed").textContent = num(t.speed_m_min, 2);
   $("mode").textContent = t.mode;
   $("robot-time").textContent = num(t.robot_time_s, 2);
-  $("failsafes").textContent = t.failsafes.length ? t.failsafes.join(", ") : "none";
+  $("failsafes").textContent = t.failsafes.length ? t.failsafes.map(words).join(", ") : "none";
   $("failsafes").className = t.failsafes.length ? "bad-text" : "";
   $("pitch").textContent = num(t.pitch_deg, 1);
   $("roll").textContent = num(t.roll_deg, 1);
@@ -111,6 +111,11 @@ export function onControl(c) {
   $("payout").textContent = num(w?.payout_m, 2);
   $("top-payout").textContent = num(w?.payout_m, 1);
   $("slack").textContent = num(w?.slack_m, 2);
+  // The slack alarm is latched: said beside the figure, so that a figure taken back below the
+  // limit and an alarm still standing do not contradict each other.
+  const slackAlarm = (c.alarms ?? []).find((a) => a.kind === "slack");
+  $("slack-alarm").textContent = slackAlarm ? ` · the alarm stands (${slackAlarm.reason}): clear it once it is taken back` : "";
+  $("slack").closest("dd")?.classList.toggle("bad-text", !!slackAlarm);
   $("line-speed").textContent = num(w?.line_speed_m_min, 2);
   $("tension").textContent = kN(w?.tension_n);
   $("winch-mode").textContent = w?.mode ?? modeName(c.winch_mode);

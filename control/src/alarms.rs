@@ -234,7 +234,7 @@ impl Core {
         out.push(Output::Alarm(Alarm { kind, severity, reason: reason.clone(), phase: AlarmPhase::Raised }));
         self.alarms.active.insert(kind, Active { severity, reason: reason.clone(), last_said_s: now_s });
         if severity == Severity::Critical {
-            self.pause(format!("{}: {reason}", kind.name()), out);
+            self.pause(format!("{} alarm: {reason}", kind.name().replace('_', " ")), out);
             // Driving by hand ends as a mission does; arm and jet survive only a link loss
             // (restored once it is cleared).
             self.hand.set.velocity_m_s = 0.0;

@@ -152,6 +152,21 @@ impl Browser {
         e.click().await.unwrap_or_else(|e| panic!("clicking {css}: {e}"));
     }
 
+    /// Confirm what pressing `button` asked, as an operator does: the slider that says what
+    /// will happen is slid to its end (the End key on it, as a keyboard user slides it).
+    /// Returns what the slider said.
+    async fn slide_to_confirm(&self, button: &str) -> String {
+        let css = format!(".slide-confirm[data-for='{}']", button.trim_start_matches('#'));
+        let said = self
+            .wait_text(&css, Duration::from_secs(3), "a slider to confirm", |t| {
+                t.contains("Slide to confirm")
+            })
+            .await;
+        let slider = self.client.find(Locator::Css(&format!("{css} input[type=range]"))).await.unwrap();
+        slider.send_keys(&char::from(fantoccini::key::Key::End).to_string()).await.unwrap();
+        said
+    }
+
     /// Type `value` into the field `css`, replacing what was there.
     async fn fill(&self, css: &str, value: &str) {
         let e = self.client.find(Locator::Css(css)).await.unwrap_or_else(|e| panic!("{css}: {e}"));
@@ -178,12 +193,41 @@ impl Browser {
         for (w, h) in [(1366, 768), (1920, 1080), (800, 1200)] {
             self.viewport(w, h).await;
             self.js("window.scrollTo(0, 0)", json!(null)).await;
-            // (A frame for the layout at the new size; nothing to wait on but the paint.)
+            // The plots made again for the new width, then a frame for the paint.
+            eventually(Duration::from_secs(5), "the plots at the new width", || async {
+                let v = self
+                    .js(
+                        "const p = document.querySelector('#plots'); \
+                         return !p || p.offsetParent === null || p.dataset.width === String(p.clientWidth)",
+                        json!(null),
+                    )
+                    .await;
+                if v == json!(true) { Ok(()) } else { Err(v) }
+            })
+            .await;
             self.js(
                 "return new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))",
                 json!(null),
             )
             .await;
+            // Every row of cards is full: no empty column at any size (issue 26, finding 3).
+            let rows = self
+                .js(
+                    "const main = document.querySelector('main#console'); \
+                     if (!main || main.offsetParent === null) return []; \
+                     const edge = main.getBoundingClientRect().right - parseFloat(getComputedStyle(main).paddingRight); \
+                     const rows = new Map(); \
+                     for (const s of main.children) { if (s.offsetParent === null) continue; \
+                       const r = s.getBoundingClientRect(); const top = Math.round(r.top); \
+                       rows.set(top, Math.max(rows.get(top) ?? 0, r.right)); } \
+                     return [...rows.values()].map((right) => Math.round(edge - right));",
+                    json!(null),
+                )
+                .await;
+            assert!(
+                rows.as_array().unwrap().iter().all(|gap| gap.as_f64().is_some_and(|g| g.abs() <= 2.0)),
+                "a row of cards at {w}x{h} leaves an empty column (px short of the edge, by row): {rows}"
+            );
             self.screenshot(&format!("console-{what}-{w}x{h}.png")).await;
         }
         self.viewport(1366, 768).await;
@@ -340,7 +384,7 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     b.screenshots_at_three_sizes("estop").await;
     // The e-stop's event is in the page's log, pushed on the socket (the page no longer polls).
     b.wait_text("#events", Duration::from_secs(5), "the e-stop in the event log", |t| {
-        t.contains("emergency_stop (raised)")
+        t.contains("emergency stop (raised)")
     })
     .await;
     let polls = b
@@ -385,10 +429,9 @@ async fn the_console_runs_a_mission_stops_it_on_the_e_stop_and_walks_the_operato
     })
     .await;
 
-    // Abort (a second press confirms), then the run's report.
+    // Abort (confirmed on its slider), then the run's report.
     b.click("#abort").await;
-    b.wait_text("#abort", Duration::from_secs(3), "asked to confirm", |t| t.contains("Confirm")).await;
-    b.click("#abort").await;
+    assert!(b.slide_to_confirm("#abort").await.contains("abort run 1"));
     b.wait_text("#run-state", Duration::from_secs(15), "the run aborted", |t| t.contains("aborted")).await;
     b.viewport(1100, 1500).await;
     b.client.goto(&format!("{url}/report.html?run=1")).await.unwrap();
@@ -502,9 +545,8 @@ async fn the_console_shows_a_robot_failsafe_with_the_link_up_and_a_killed_simula
     b.fill("#winch-speed", "50").await;
     // A winch mode asks first, saying what will happen (issue 26, finding 1).
     b.click("#winch-set").await;
-    let asked = b.text("#winch-set").await.unwrap_or_default();
-    assert_eq!(asked, "Confirm winch manual at 50 m/min?");
-    b.click("#winch-set").await;
+    let asked = b.slide_to_confirm("#winch-set").await;
+    assert!(asked.contains("Slide to confirm: winch manual at 50 m/min"), "{asked}");
     let said =
         b.wait_text("#toast", Duration::from_secs(5), "the refusal shown", |t| t.contains("refused")).await;
     eprintln!("refusal shown: {said}");
@@ -559,6 +601,20 @@ async fn press(b: &Browser, down: bool) {
     b.client.perform_actions(mouse).await.unwrap();
 }
 
+/// Drag the slider `css` with a real pointer from its start by `part` of its width (1.0 to its
+/// end), then let go.
+async fn drag(b: &Browser, css: &str, part: f64) {
+    use fantoccini::actions::{InputSource, MOUSE_BUTTON_LEFT, MouseActions, PointerAction};
+    let e = b.client.find(Locator::Css(css)).await.unwrap();
+    let (_, _, w, _) = e.rectangle().await.unwrap();
+    let mouse = MouseActions::new("mouse".into())
+        .then(PointerAction::MoveToElement { element: e, duration: None, x: -w / 2.0 + 2.0, y: 0.0 })
+        .then(PointerAction::Down { button: MOUSE_BUTTON_LEFT })
+        .then(PointerAction::MoveBy { duration: Some(Duration::from_millis(200)), x: w * part + 4.0, y: 0.0 })
+        .then(PointerAction::Up { button: MOUSE_BUTTON_LEFT });
+    b.client.perform_actions(mouse).await.unwrap();
+}
+
 /// The robot's mode, as the status document's telemetry says it.
 fn robot_mode(s: &Value) -> &str {
     s["telemetry"]["mode"].as_str().unwrap_or("")
@@ -579,13 +635,27 @@ async fn the_drive_button_drives_only_while_held_and_a_killed_browser_stops_the_
     b.wait_text("#socket-state", Duration::from_secs(15), "the stream live", |t| t == "station live").await;
     b.click("#lease-take").await;
     b.wait_text("#lease", Duration::from_secs(15), "the lease ours", |t| t.contains("(you)")).await;
-    // Jet on asks first, saying what will happen; only the second press opens it (issue 26,
-    // finding 1: one press of a button opened the jet).
-    b.click("#jet-on").await;
-    assert_eq!(b.text("#jet-on").await.as_deref(), Some("Confirm jet on at 150 bar?"));
+    // Jet on asks first, saying what will happen, on a slider to slide to its end (issue 26,
+    // finding 1: one press of a button opened the jet). Pressing again, a double click, a
+    // slider let go halfway, Cancel and Esc open nothing.
     let jet = |s: &Value| s["telemetry"]["jet_pressure_bar"].as_f64().unwrap_or(f64::NAN);
     b.click("#jet-on").await;
-    until(&url, Duration::from_secs(10), "the jet on after the second press", |s| jet(s) > 100.0).await;
+    b.click("#jet-on").await;
+    b.click("#jet-on").await;
+    let slider = ".slide-confirm[data-for='jet-on'] input";
+    let value = || async { b.js("return document.querySelector(arguments[0])?.value", json!(slider)).await };
+    assert_eq!(b.js("return document.querySelectorAll('.slide-confirm').length", json!(null)).await, 1);
+    drag(&b, slider, 0.4).await;
+    assert_eq!(value().await, "0", "let go before the end, the slider springs back");
+    b.click(".slide-confirm[data-for='jet-on'] button").await;
+    assert!(!b.shown(".slide-confirm").await, "Cancel takes the slider away");
+    let s = status(&url).await.unwrap();
+    assert!(jet(&s) < 1.0, "nothing but the slider's end opens the jet: {}", s["telemetry"]);
+    b.click("#jet-on").await;
+    let asked = b.text(".slide-confirm[data-for='jet-on']").await.unwrap_or_default();
+    assert!(asked.contains("jet on at 150 bar"), "{asked}");
+    drag(&b, slider, 1.0).await;
+    until(&url, Duration::from_secs(10), "the jet on once slid", |s| jet(s) > 100.0).await;
     b.click("#jet-off").await;
     until(&url, Duration::from_secs(10), "the jet off", |s| jet(s) < 1.0).await;
     press(&b, true).await;
@@ -694,12 +764,13 @@ async fn a_killed_station_is_shown_unknown_and_its_return_is_in_the_event_log() 
     b.wait_text("#link-state", Duration::from_secs(20), "link up again", |t| t == "link up").await;
     let logged = b
         .wait_text("#events", Duration::from_secs(10), "the time away in the event log", |t| {
-            t.contains("station_restarted") && t.contains("its last record before was at")
+            t.contains("station restarted") && t.contains("its last record before was at")
         })
         .await;
-    eprintln!("event log: {}", logged.lines().find(|l| l.contains("station_restarted")).unwrap_or(""));
+    eprintln!("event log: {}", logged.lines().find(|l| l.contains("station restarted")).unwrap_or(""));
     drop(second);
 }
 
 /// The console for a whole shift (issue 26): observations, the report, the mission form.
+mod print;
 mod shift;

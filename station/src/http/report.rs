@@ -52,7 +52,8 @@ async fn report_csv(
     who.require(Role::Viewer)?;
     let p = run_passes(&st, id).await?;
     let o = super::observations::observations(&st, id).await?;
-    let text = csv(&p, &o).map_err(internal)?;
+    let job = super::job::job_of(store(&st)?.run_job(id).await.map_err(internal)?);
+    let text = csv(id.0, job.as_ref(), &p, &o).map_err(internal)?;
     Ok(CsvFile(
         (
             [

@@ -2,6 +2,7 @@
 //! CSV and the API give the same ones), and the CSV of passes and observations.
 
 use super::ObservationJson;
+use super::job::JobJson;
 use serde::Serialize;
 
 /// One second of a run as the passes are found from it (the 1 Hz history's columns).
@@ -120,8 +121,17 @@ fn utc(ms: i64) -> String {
 }
 
 /// One CSV of a run's passes and observations (a `section` column tells them apart), as a
-/// utility's spreadsheet takes it: a header row, then one row each, times as UNIX ms.
-pub fn csv(passes: &[PassJson], observations: &[ObservationJson]) -> Result<String, csv::Error> {
+/// utility's spreadsheet takes it: a header row, then one row each, times as UNIX ms and UTC;
+/// every row names its run and job (reference, client, asset), so the CSVs of many runs can be
+/// put in one sheet and filtered by asset.
+pub fn csv(
+    run_id: i64,
+    job: Option<&JobJson>,
+    passes: &[PassJson],
+    observations: &[ObservationJson],
+) -> Result<String, csv::Error> {
+    let of = |f: fn(&JobJson) -> &Option<String>| job.and_then(|j| f(j).clone()).unwrap_or_default();
+    let tail = [run_id.to_string(), of(|j| &j.reference), of(|j| &j.client), of(|j| &j.asset_id)];
     let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record([
         "section",
@@ -136,38 +146,50 @@ pub fn csv(passes: &[PassJson], observations: &[ObservationJson]) -> Result<Stri
         "code",
         "note",
         "who",
+        "run_id",
+        "job_reference",
+        "client",
+        "asset_id",
     ])?;
     for p in passes {
-        w.write_record([
-            "pass".to_string(),
-            p.from_m.to_string(),
-            p.to_m.to_string(),
-            p.direction.into(),
-            p.speed_m_min.to_string(),
-            p.arm_rpm.to_string(),
-            p.jet_bar.to_string(),
-            p.started_at_ms.to_string(),
-            utc(p.started_at_ms),
-            String::new(),
-            String::new(),
-            String::new(),
-        ])?;
+        w.write_record(
+            [
+                "pass".to_string(),
+                p.from_m.to_string(),
+                p.to_m.to_string(),
+                p.direction.into(),
+                p.speed_m_min.to_string(),
+                p.arm_rpm.to_string(),
+                p.jet_bar.to_string(),
+                p.started_at_ms.to_string(),
+                utc(p.started_at_ms),
+                String::new(),
+                String::new(),
+                String::new(),
+            ]
+            .iter()
+            .chain(&tail),
+        )?;
     }
     for o in observations {
-        w.write_record([
-            "observation".to_string(),
-            o.chainage_m.to_string(),
-            String::new(),
-            String::new(),
-            String::new(),
-            String::new(),
-            String::new(),
-            o.at_ms.to_string(),
-            utc(o.at_ms),
-            o.code.name().into(),
-            o.note.clone(),
-            o.who.clone(),
-        ])?;
+        w.write_record(
+            [
+                "observation".to_string(),
+                o.chainage_m.to_string(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                o.at_ms.to_string(),
+                utc(o.at_ms),
+                o.code.name().into(),
+                o.note.clone(),
+                o.who.clone(),
+            ]
+            .iter()
+            .chain(&tail),
+        )?;
     }
     let bytes = w.into_inner().map_err(|e| e.into_error())?;
     Ok(String::from_utf8(bytes).expect("the CSV of UTF-8 fields is UTF-8"))
@@ -216,10 +238,12 @@ mod tests {
         assert_eq!((p[0].from_m, p[0].to_m, p[0].direction), (11.0, 20.0, "out"));
         assert_eq!((p[1].from_m, p[1].to_m, p[1].direction), (20.0, 15.0, "back"));
         assert_eq!((p[0].arm_rpm, p[0].jet_bar, p[0].speed_m_min), (20.0, 150.0, 3.0));
-        let text = csv(&p, &[]).unwrap();
+        let job = JobJson { asset_id: Some("WM-1".into()), ..JobJson::default() };
+        let text = csv(7, Some(&job), &p, &[]).unwrap();
         assert_eq!(text.lines().count(), 3, "{text}");
         assert!(
-            text.lines().nth(1).unwrap().starts_with("pass,11,20,out,3,20,150,11000,1970-01-01T00:00:11Z"),
+            text.lines().nth(1).unwrap().starts_with("pass,11,20,out,3,20,150,11000,1970-01-01T00:00:11Z")
+                && text.lines().nth(1).unwrap().ends_with(",7,,,WM-1"),
             "{text}"
         );
     }

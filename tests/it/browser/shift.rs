@@ -129,7 +129,7 @@ async fn observations_added_on_the_page_are_on_the_strip_in_the_report_its_csv_a
 
     // Abort; the run ends and its recording closes.
     b.click("#abort").await;
-    b.click("#abort").await;
+    b.slide_to_confirm("#abort").await;
     until(&url, Duration::from_secs(15), "the run aborted", |s| {
         s["control"]["mission"]["state"] == "aborted"
     })
@@ -158,12 +158,16 @@ async fn observations_added_on_the_page_are_on_the_strip_in_the_report_its_csv_a
     let csv = csv.text().await.unwrap();
     assert!(
         csv.starts_with(
-            "section,from_m,to_m,direction,speed_m_min,arm_rpm,jet_bar,at_ms,at_utc,code,note,who"
+            "section,from_m,to_m,direction,speed_m_min,arm_rpm,jet_bar,at_ms,at_utc,code,note,who,run_id,job_reference,client,asset_id\n"
         ),
         "{csv}"
     );
     let rows: Vec<&str> = csv.lines().filter(|l| l.starts_with("observation,")).collect();
     assert_eq!(rows.len(), 2, "{csv}");
+    assert!(
+        csv.lines().skip(1).all(|l| l.ends_with(",1,,Waterworks North,WM-1400-017")),
+        "every row names its run and job: {csv}"
+    );
     assert!(
         rows.iter().any(|r| r.starts_with("observation,12.5,")
             && r.contains("tuberculation_heavy,\"heavy nodules, 40 mm\"")),
@@ -179,29 +183,14 @@ async fn observations_added_on_the_page_are_on_the_strip_in_the_report_its_csv_a
     let pdf = get(&url, &token, "/runs/1/report.pdf").await;
     assert_eq!(pdf.status(), 200, "the PDF report");
     assert_eq!(pdf.headers()["content-type"], "application/pdf");
-    let pdf = pdf.bytes().await.unwrap();
-    assert!(pdf.starts_with(b"%PDF"), "a PDF");
-    let path = super::screenshots().join("report-run.pdf");
-    std::fs::write(&path, &pdf).unwrap();
-    let info = std::process::Command::new("pdfinfo").arg(&path).output().expect("pdfinfo (poppler-utils)");
-    let info = String::from_utf8_lossy(&info.stdout).into_owned();
-    let pages: u32 = info.lines().find_map(|l| l.strip_prefix("Pages:")).unwrap().trim().parse().unwrap();
-    assert!((1..=2).contains(&pages), "the report is at most two pages: {info}");
-    assert!(info.lines().any(|l| l.starts_with("Page size:") && l.contains("(A4)")), "A4: {info}");
-    let text = std::process::Command::new("pdftotext").arg(&path).arg("-").output().expect("pdftotext");
-    let text = String::from_utf8_lossy(&text.stdout).into_owned();
+    let printed = super::print::check_pdf(&pdf.bytes().await.unwrap(), "report-page");
     assert!(
-        text.contains("heavy nodules") && text.contains("Cleaning passes") && text.contains("Sign-off"),
-        "{text}"
+        printed.text.contains("heavy nodules")
+            && printed.text.contains("Cleaning passes")
+            && printed.text.contains("Sign-off"),
+        "{}",
+        printed.text
     );
-    let png = std::process::Command::new("pdftoppm")
-        .args(["-png", "-r", "70"])
-        .arg(&path)
-        .arg(super::screenshots().join("report-page"))
-        .status()
-        .expect("pdftoppm");
-    assert!(png.success());
-    eprintln!("report PDF: {pages} pages, {} bytes", pdf.len());
 
     // The run's recording has them on `/observations`.
     let recs: Value = eventually(Duration::from_secs(15), "the recording closed", || async {
