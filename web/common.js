@@ -136,6 +136,10 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
     const h = 14 + ((s.diameter_mm - 1200) / 200) * 16;
     parts.push(`<rect class="bore" x="${X(x0)}" y="${80 - h / 2}" width="${X(x0 + s.length_m) - X(x0)}" height="${h}">
       <title>${esc(`${num(x0, 0)}–${num(x0 + s.length_m, 0)} m: ⌀ ${num(s.diameter_mm, 0)} mm, slope ${num(s.slope_deg ?? 0, 1)}°`)}</title></rect>`);
+    if (s.deposit === "tubercles") {
+      parts.push(`<rect class="tubercles" x="${X(x0)}" y="${80 + h / 2 - 4}" width="${Math.max(1, X(x0 + s.length_m) - X(x0))}" height="4">
+        <title>${esc(`${num(x0, 0)}–${num(x0 + s.length_m, 0)} m: tubercles (tuberculated cast iron)`)}</title></rect>`);
+    }
     if (s.tether_mu !== undefined && s.tether_mu !== null && s.tether_mu > 0.1) {
       parts.push(`<rect class="dirty" x="${X(x0)}" y="66" width="${Math.max(1, X(x0 + s.length_m) - X(x0))}" height="4">
         <title>${esc(`${num(x0, 0)}–${num(x0 + s.length_m, 0)} m: dirty wall, tether friction ${num(s.tether_mu, 2)}`)}</title></rect>`);
@@ -149,8 +153,20 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
   for (const [from, to] of marks.planned ?? []) {
     parts.push(`<rect class="planned" x="${X(from)}" y="97" width="${Math.max(1, X(to) - X(from))}" height="5"><title>to clean ${num(from, 0)}–${num(to, 0)} m</title></rect>`);
   }
-  for (const [from, to] of marks.cleaned ?? []) {
-    parts.push(`<rect class="cleaned" x="${X(from)}" y="95" width="${Math.max(1, X(to) - X(from))}" height="9"><title>cleaned ${num(from, 1)}–${num(to, 1)} m</title></rect>`);
+  // Coverage by metre, from the station (cleaned, partly, skipped; by shape as well as colour:
+  // a full bar, a bar as high as the share cleaned, an empty dashed box), else what was swept.
+  if (marks.coverage) {
+    for (const c of coverageRuns(marks.coverage)) {
+      const x = X(c.from_m);
+      const w = Math.max(1, X(c.to_m) - x);
+      const said = `${num(c.from_m, 0)}–${num(c.to_m, 0)} m: ${c.kind === "skipped" ? "skipped" : c.kind === "cleaned" ? "cleaned" : `partly cleaned, ${num(c.fraction * 100, 0)} %`}${c.planned ? "" : " (not planned)"}`;
+      const h = c.kind === "partly" ? Math.max(2, 9 * c.fraction) : 9;
+      parts.push(`<rect class="cov-${c.kind}" data-kind="${c.kind}" x="${x}" y="${104 - h}" width="${w}" height="${h}"><title>${esc(said)}</title></rect>`);
+    }
+  } else {
+    for (const [from, to] of marks.cleaned ?? []) {
+      parts.push(`<rect class="cleaned" x="${X(from)}" y="95" width="${Math.max(1, X(to) - X(from))}" height="9"><title>swept ${num(from, 1)}–${num(to, 1)} m</title></rect>`);
+    }
   }
   for (const o of marks.observations ?? []) {
     const ox = X(o.chainage_m);
@@ -193,6 +209,20 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
   // What lies outside the stretch shown is cut at its ends.
   const clip = `clip-${svg.id || "strip"}`;
   svg.innerHTML = `<defs><clipPath id="${clip}"><rect x="4" y="0" width="${W - 8}" height="${H}"/></clipPath></defs><g clip-path="url(#${clip})">${parts.join("")}</g>`;
+}
+
+/** Bins of a run's coverage joined into runs of one kind (and one tenth cleaned, if partly). */
+export function coverageRuns(bins) {
+  const out = [];
+  for (const b of bins) {
+    const kind = b.cleaned_fraction >= 0.95 ? "cleaned" : b.cleaned_fraction < 0.05 ? (b.planned ? "skipped" : null) : "partly";
+    if (!kind) continue;
+    const fraction = Math.round(b.cleaned_fraction * 10) / 10;
+    const last = out[out.length - 1];
+    if (last && last.kind === kind && last.to_m === b.from_m && last.planned === b.planned && (kind !== "partly" || last.fraction === fraction)) last.to_m = b.to_m;
+    else out.push({ kind, from_m: b.from_m, to_m: b.to_m, planned: b.planned, fraction });
+  }
+  return out;
 }
 
 // The stretches a mission's clean steps cover, and how much of them is done, given the step

@@ -93,7 +93,7 @@ export function renderSteps() {
       (s, i) => `<li data-kind="${s.kind}" data-index="${i}"><b>${i + 1}. ${s.kind}</b>
       ${FIELDS[s.kind].map(([field, label, unit]) => `<label>${label} ${unit} <input data-field="${field}" type="number" step="any" value="${esc(String(s[field]))}"></label>`).join("")}
       <span class="step-buttons"><button type="button" data-move="-1" title="move up" ${i === 0 ? "disabled" : ""}>↑</button><button type="button" data-move="1" title="move down" ${i === steps.length - 1 ? "disabled" : ""}>↓</button><button type="button" data-remove title="remove" ${steps.length === 1 ? "disabled" : ""}>✕</button></span>
-      <span class="why limits">${esc(limitsText(s))}</span><span class="why bad-text problems"></span></li>`,
+      <span class="why limits">${esc(limitsText(s))}</span><span class="why bad-text problems"></span>${s.kind === "clean" ? `<span class="why coverage"></span>` : ""}</li>`,
     )
     .join("");
   check();
@@ -115,7 +115,29 @@ function check() {
     }
   }
   $("nm-check").textContent = ok ? `${steps.length} step${steps.length === 1 ? "" : "s"}` : "fix the steps marked before creating the mission";
+  if (ok) predictSoon();
   return ok;
+}
+
+// What each clean step would clean on the chosen pipeline (the station's closed form), and
+// the speed or pressure that would clean all of it: asked as the operator types, once they pause.
+let predictTimer = 0;
+function predictSoon() {
+  clearTimeout(predictTimer);
+  predictTimer = window.setTimeout(async () => {
+    const id = Number($("pipeline").value);
+    if (!id) return;
+    const asked = JSON.stringify(steps);
+    const plan = await api(`/pipelines/${id}/coverage`, { method: "POST", body: { steps } }).catch(() => null);
+    if (!plan || asked !== JSON.stringify(steps)) return;
+    for (const li of /** @type {NodeListOf<HTMLElement>} */ (document.querySelectorAll("#nm-steps li"))) {
+      const out = li.querySelector(".coverage");
+      if (!out) continue;
+      const p = plan.steps.find((x) => x.step === Number(li.dataset.index));
+      out.textContent = p ? `${p.said} (cleans all at ≤ ${num(p.v_full_m_min, 2)} m/min for this arm speed)` : "";
+      out.classList.toggle("warn-text", !!p && p.coverage_fraction < 0.995);
+    }
+  }, 300);
 }
 
 $("nm-steps").addEventListener("input", (e) => {

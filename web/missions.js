@@ -75,7 +75,10 @@ export function dryRunText(d) {
   return (
     `Dry run: ${verdict} in ${hms(d.duration_s)}; least margin ${kN(d.least_margin_n)} kN at ${num(d.least_margin_at_m, 0)} m${stall}; ` +
     `tension at most ${kN(d.max_tether_tension_n)} kN; lowest input ${num(d.min_voltage_v, 0)} V; ${num(d.energy_kwh, 2)} kWh` +
-    (d.cause ? `. ${d.cause}` : "")
+    (d.cause ? `. ${d.cause}` : "") +
+    (d.coverage?.steps?.length
+      ? `. Cleaning: ${num(d.coverage.predicted_cleaned_m, 1)} of ${num(d.coverage.planned_clean_m, 1)} m planned; ${d.coverage.steps.map((c) => c.said).join("; ")}`
+      : "")
   );
 }
 $("dry-run").addEventListener("click", (e) =>

@@ -48,15 +48,42 @@ export function actionWords(a) {
   return said ? said() : `${a.action.replaceAll("_", " ")} ${a.detail}`;
 }
 
+/** The coverage of the planned length, its gaps with their causes, and the re-clean button. */
+function showCoverage(runId, c) {
+  const share = c && c.planned_m > 0 ? c.cleaned_m / c.planned_m : null;
+  $("coverage-said").textContent = c
+    ? `${share === null ? "nothing planned" : `${num(share * 100, 0)} % of the planned ${num(c.planned_m, 1)} m cleaned (${num(c.cleaned_m, 1)} m)`}; ${c.gaps.length ? `${c.gaps.length} gap${c.gaps.length === 1 ? "" : "s"}` : "no gaps"}`
+    : "not known (a run without a mission)";
+  $("report-gaps").innerHTML =
+    (c?.gaps ?? []).map((g) => `<tr data-cause="${esc(g.cause)}"><td>${num(g.from_m, 1)}</td><td>${num(g.to_m, 1)}</td><td>${num(g.cleaned_fraction * 100, 0)} %</td><td>${esc(g.why)}</td></tr>`).join("") ||
+    `<tr><td colspan="4">none: every planned metre is at least 95 % cleaned</td></tr>`;
+  $("reclean").hidden = !c?.gaps.length;
+  $("reclean").dataset.run = String(runId);
+}
+
+$("reclean").addEventListener("click", async () => {
+  const b = $("reclean");
+  b.disabled = true;
+  try {
+    const r = await api(`/runs/${b.dataset.run}/reclean`, { method: "POST" });
+    $("reclean-said").textContent = `Mission ${r.mission_id} made: ${r.gaps} clean step${r.gaps === 1 ? "" : "s"} over the gaps; start it from the console.`;
+  } catch (e) {
+    $("reclean-said").textContent = `The re-clean: ${e.message}`;
+  } finally {
+    b.disabled = false;
+  }
+});
+
 async function show(runId) {
   const d = await api(`/runs/${runId}`);
   const run = d.run;
-  const [mission, history, recordings, passes, observations] = await Promise.all([
+  const [mission, history, recordings, passes, observations, coverage] = await Promise.all([
     run.mission_id ? api(`/missions/${run.mission_id}`).catch(() => null) : null,
     api(`/runs/${runId}/history`),
     api(`/runs/${runId}/recordings`).catch(() => []),
     api(`/runs/${runId}/passes`).catch(() => []),
     api(`/runs/${runId}/observations`).catch(() => []),
+    api(`/runs/${runId}/coverage`).catch(() => null),
   ]);
   const pipeline = mission ? await api(`/pipelines/${mission.pipeline_id}`).catch(() => null) : null;
   const to = run.ended_at_ms ?? Date.now();
@@ -114,7 +141,7 @@ async function show(runId) {
     row("Moving", hms(moving)),
     row("Farthest", `${num(far, 1)} m`),
     row("Travelled", `${num(travelled, 1)} m`),
-    row("Cleaned", `${num(cleanedM, 1)} m`),
+    row("Cleaned", coverage ? `${num(coverage.cleaned_m, 1)} m of ${num(coverage.planned_m, 1)} m planned` : `${num(cleanedM, 1)} m swept`),
     row("Least margin", least ? `${kN(least.margin_n)} kN at ${num(least.chainage_m, 1)} m` : "—"),
     row("Highest tension", tensions.length ? `${kN(Math.max(...tensions))} kN` : "—"),
     row("Lowest supply", volts.length ? `${num(Math.min(...volts), 0)} V` : "—"),
@@ -126,7 +153,7 @@ async function show(runId) {
   if (pipeline) {
     $("pipe-name").textContent = `${pipeline.name}, ${num(pipeline.length_m, 0)} m`;
     const planned = cleanedStretches(mission?.steps, 0, null, false).planned;
-    pipelineStrip($("strip"), pipeline, { robot_m: far, cleaned: clean, planned, observations });
+    pipelineStrip($("strip"), pipeline, { robot_m: far, cleaned: clean, planned, observations, coverage: coverage?.bins });
   }
 
   const box = $("plots");
@@ -166,6 +193,7 @@ async function show(runId) {
   $("report-passes").innerHTML = passes
     .map((p) => `<tr><td>${num(p.from_m, 1)}</td><td>${num(p.to_m, 1)}</td><td>${esc(p.direction.replace("_", " "))}</td><td>${num(p.speed_m_min, 2)}</td><td>${num(p.arm_rpm, 0)}</td><td>${num(p.jet_bar, 0)}</td><td>${clock(p.started_at_ms)}</td></tr>`)
     .join("") || `<tr><td colspan="7">none: the arm and the jet were not on together</td></tr>`;
+  showCoverage(run.id, coverage);
   $("report-observations").innerHTML = observations
     .map((o) => `<tr><td>${num(o.chainage_m, 1)}</td><td>${esc(o.code.replaceAll("_", " "))}</td><td>${esc(o.note)}</td><td>${esc(o.who)}</td><td>${clock(o.at_ms)}</td></tr>`)
     .join("") || `<tr><td colspan="5">none</td></tr>`;

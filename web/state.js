@@ -36,4 +36,6 @@ export const st = {
   plotDir: "out",
   lastPlotAt: 0,
   marginTrend: [],
+  /** @type {any} */
+  coverage: null, // the run's coverage from the station ({run_id, bins, gaps, …})
 };

@@ -185,9 +185,28 @@ export function drawStrip() {
   const m = st.control?.mission;
   const stretches = cleanedStretches(st.runMission?.steps, m?.step ?? 0, chainage(), m?.state === "completed");
   const v = viewOf(pipeline.length_m, chainage());
-  pipelineStrip($("strip"), pipeline, { robot_m: chainage(), reach_m: st.control?.traction?.reach_m ?? null, observations: st.observations, view: v, ...stretches });
-  pipelineStrip($("minimap"), pipeline, { robot_m: chainage(), ...stretches, window: v[1] - v[0] < pipeline.length_m ? v : undefined });
+  // What the station says was cleaned (by metre, from the jet's sweeps), for the run shown.
+  const coverage = st.coverage && st.run && st.coverage.run_id === st.run.id ? st.coverage.bins : undefined;
+  pipelineStrip($("strip"), pipeline, { robot_m: chainage(), reach_m: st.control?.traction?.reach_m ?? null, observations: st.observations, view: v, ...stretches, coverage });
+  pipelineStrip($("minimap"), pipeline, { robot_m: chainage(), ...stretches, coverage, window: v[1] - v[0] < pipeline.length_m ? v : undefined });
+  $("coverage-said").textContent = coverage
+    ? `coverage: ${num(st.coverage.cleaned_m, 1)} of ${num(st.coverage.planned_m, 1)} m planned cleaned${st.coverage.gaps.length ? `; ${st.coverage.gaps.length} gap${st.coverage.gaps.length === 1 ? "" : "s"}: ${st.coverage.gaps.slice(0, 3).map((g) => `${num(g.from_m, 0)}–${num(g.to_m, 0)} m ${g.why}`).join("; ")}` : ""}`
+    : "";
 }
+
+// The run's coverage, from the station, every 5 s while there is a run (and at once when it
+// changes).
+export async function loadCoverage() {
+  const id = st.run?.id;
+  if (!id) {
+    st.coverage = null;
+    return;
+  }
+  const c = await api(`/runs/${id}/coverage`).catch(() => null);
+  if (c) st.coverage = { run_id: id, ...c };
+  drawStrip();
+}
+setInterval(() => loadCoverage().catch(() => {}), 5000);
 
 const stripPipeline = () => st.pipelines.find((p) => p.id === (st.runMission?.pipeline_id ?? Number($("pipeline").value))) ?? st.pipelines[0];
 wireStrip(drawStrip, () => stripPipeline()?.length_m ?? 1, chainage);

@@ -71,6 +71,9 @@ pub struct Checkpoint {
     pub step: usize,
     /// Within a clean step: the approach to `from_m` is done.
     pub cleaning: bool,
+    /// Within a clean step's approach: going back to `from_m` from beyond it (not stored: a
+    /// restored run beyond the stretch finds it so again).
+    pub backing: bool,
     /// Within a hold: when it started (station clock, s).
     pub hold_started_s: Option<f64>,
     /// Run state.
@@ -103,14 +106,35 @@ const AT_M: f64 = 0.05;
 /// back, or came back from a restart elsewhere): it approaches again with the jet off, m. (Well
 /// beyond the jitter of odometry at the stretch's start, so the jet does not flicker there.)
 const BEFORE_STRETCH_M: f64 = 0.5;
+/// A clean step keeps the arm and the jet on until the robot is this far past its end, m (unless
+/// a clean step goes on from there): the jet's ring of wall reaches a few centimetres either side
+/// of the robot (MODEL.md: a 60 mm footprint), so the wall just before the end gets all its sweeps.
+pub const RING_PAST_M: f64 = 0.05;
+/// The least speed of a clean step's approach from beyond its start, m/s (3 m/min, the
+/// console's return: the jet is off, the clean's own speed may be much slower).
+const BACK_M_S: f64 = 3.0 / 60.0;
+/// A robot this close past a clean step's start, coming forward (the step before ended there,
+/// [`RING_PAST_M`] beyond it), starts cleaning where it is, m.
+const START_PAST_M: f64 = 0.15;
 
 impl Checkpoint {
+    /// How far past its end the clean step in progress ends, m: [`RING_PAST_M`], so that the
+    /// jet's ring passes over the end; but a clean step that goes on from its end is begun a
+    /// little before it instead (its settings then sweep the wall at the boundary).
+    fn end_past_m(&self, to_m: f64) -> f64 {
+        match self.steps.get(self.step + 1) {
+            Some(Step::Clean { from_m, .. }) if (from_m - to_m).abs() <= AT_M => -AT_M,
+            _ => RING_PAST_M,
+        }
+    }
+
     /// A new mission, running from its first step.
     pub fn start(steps: Vec<Step>) -> Checkpoint {
         Checkpoint {
             steps,
             step: 0,
             cleaning: false,
+            backing: false,
             hold_started_s: None,
             state: State::Running,
             reason: None,
@@ -139,13 +163,25 @@ impl Checkpoint {
                 }
                 Step::Clean { from_m, to_m, speed_m_s, arm_rpm, jet_pa } => {
                     if !self.cleaning {
-                        if (x - from_m).abs() <= AT_M || x > from_m {
+                        let past = if self.backing { AT_M } else { START_PAST_M };
+                        if (x - from_m).abs() <= AT_M || (x > from_m && x - from_m <= past) {
                             self.cleaning = true;
+                            self.backing = false;
                             changed = true;
                             continue;
                         }
-                        Some(Want { velocity_m_s: speed_m_s, ..Want::STOP })
-                    } else if x >= to_m - AT_M {
+                        self.backing = x > from_m;
+                        if self.backing {
+                            // Beyond its start (a mission started past its stretch, a re-clean
+                            // of gaps behind the robot): back to its start with the jet off and
+                            // the winch hauling in, then the whole stretch is cleaned. (It was
+                            // skipped: the mission completed and cleaned nothing.)
+                            let back = speed_m_s.abs().max(BACK_M_S);
+                            Some(Want { velocity_m_s: -back, winch_tension: true, ..Want::STOP })
+                        } else {
+                            Some(Want { velocity_m_s: speed_m_s, ..Want::STOP })
+                        }
+                    } else if x >= to_m + self.end_past_m(to_m) {
                         None
                     } else if x < from_m - BEFORE_STRETCH_M {
                         // Before its stretch (a run restored after a restart, a robot moved
@@ -177,6 +213,7 @@ impl Checkpoint {
                 None => {
                     self.step += 1;
                     self.cleaning = false;
+                    self.backing = false;
                     self.hold_started_s = None;
                     changed = true;
                 }

@@ -8,6 +8,7 @@
 //! `model` and `profile` form no cycle (`profile` uses `model`, not the other way round).
 #![warn(missing_docs)]
 
+pub mod coverage;
 pub mod limits;
 pub mod model;
 pub mod power;

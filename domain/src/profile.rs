@@ -16,6 +16,7 @@
 //! bend_plane = "right"  # left, right (horizontal), crest, sag (vertical)
 //! diameter_mm = 1400.0
 //! tether_mu = 0.3       # optional: tuberculated cast iron (default: the robot's mu1)
+//! deposit = "tubercles" # optional: sediment (default) or tubercles, for the cleaning coverage
 //! ```
 //!
 //! A vertical bend changes the slope along it (a crest by −bend_deg, a sag by +bend_deg); the
@@ -55,6 +56,9 @@ pub struct Section {
     /// The tether's friction coefficient on this section's wall (default: the robot's `mu1`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tether_mu: Option<f64>,
+    /// What is on its wall to clean off (default: sediment; MODEL.md, "Cleaning coverage").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deposit: Option<crate::coverage::Deposit>,
 }
 
 /// The plane of a bend.

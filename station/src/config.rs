@@ -129,6 +129,9 @@ pub struct Config {
     /// The first level of the MQTT topics (`PREFIX/STATION_ID/state`, …).
     #[arg(long, env = "STATION_MQTT_PREFIX", default_value = "ipcr", value_parser = parse_topic_level)]
     pub mqtt_prefix: String,
+    /// The jet head and the deposits (cleaning coverage).
+    #[command(flatten)]
+    pub jet: jet::JetArgs,
 }
 
 /// A configuration that cannot be used: the file, a key in it, or the flags.
@@ -354,6 +357,8 @@ fn kind_of(key: &str) -> Kind {
         "sim" => Kind::Bool,
         "heartbeat_ms" | "link_timeout_ms" | "http_rate" | "recording_rotate_bytes" => Kind::Integer,
         "speedup" | "sim_telemetry_hz" | "mqtt_state_hz" => Kind::Number,
+        k if jet::INTEGER_KEYS.contains(&k) => Kind::Integer,
+        k if jet::NUMBER_KEYS.contains(&k) => Kind::Number,
         "cors_origins" => Kind::List,
         _ => Kind::Text,
     }
@@ -483,14 +488,11 @@ impl Config {
 
     /// A configuration for tests: simulator, ephemeral HTTP port, the given data directory.
     pub fn sim_for_tests(data_dir: PathBuf) -> Config {
-        Config::parse_from(
-            ["station", "--sim", "--http", "127.0.0.1:0", "--data-dir"]
-                .iter()
-                .copied()
-                .chain([data_dir.to_str().expect("utf-8 path")]),
-        )
+        let dir = data_dir.to_str().expect("utf-8 path");
+        Config::parse_from(["station", "--sim", "--http", "127.0.0.1:0", "--data-dir", dir])
     }
 }
 
+pub mod jet;
 #[cfg(test)]
 mod tests;

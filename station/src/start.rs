@@ -53,6 +53,7 @@ fn check(config: &Config) -> anyhow::Result<Checked> {
         None => http::auth::Tokens::default(),
     };
     config.check_database_url()?;
+    config.jet.head().map_err(|e| anyhow::anyhow!("--{}", e.to_string().replace('_', "-")))?;
     let (password, ca_pem) = config.mqtt_secrets()?;
     let mqtt = config.mqtt_addr()?.map(|addr| mqtt::MqttConfig {
         addr,
@@ -281,8 +282,9 @@ fn core_of(
         winch_expected,
         ..Default::default()
     };
+    let jet = config.jet.head().unwrap_or_default(); // checked at the start
     let planning =
-        std::sync::Arc::new(http::Planning { params: Params::default(), control: control_cfg.clone() });
+        std::sync::Arc::new(http::Planning { params: Params::default(), control: control_cfg.clone(), jet });
     (planning, control::Core::new(control_cfg, Params::default(), planned))
 }
 

@@ -772,5 +772,6 @@ async fn a_killed_station_is_shown_unknown_and_its_return_is_in_the_event_log() 
 }
 
 /// The console for a whole shift (issue 26): observations, the report, the mission form.
+mod coverage;
 mod print;
 mod shift;

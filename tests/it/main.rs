@@ -8,6 +8,7 @@ mod browser;
 mod conformance;
 mod contract;
 mod control;
+mod coverage;
 mod endurance;
 mod fault_matrix;
 mod fleet;

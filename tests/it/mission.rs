@@ -520,3 +520,38 @@ fn a_clean_step_restored_with_its_robot_before_the_stretch_approaches_it_with_th
     assert!(done, "the mission completes: {:?}", alarms(&h));
     assert!(h.fw.plant.position_m >= 29.5, "the stretch cleaned to its end: {} m", h.fw.plant.position_m);
 }
+
+/// A mission started with the robot beyond its clean step's stretch (a second mission over a
+/// stretch already passed, a re-clean of gaps behind the robot) goes back to the stretch's
+/// start with the jet off, then cleans all of it forward. (It completed at once and cleaned
+/// nothing: the robot was "past" every step.)
+#[test]
+fn a_clean_step_behind_the_robot_is_gone_back_to_and_cleaned_whole() {
+    let mut h = harness(Profile::level(), Profile::level(), 40.0);
+    h.feed(Input::Operator(Operator::StartMission(vec![Step::Clean {
+        from_m: 20.0,
+        to_m: 30.0,
+        speed_m_s: FULL,
+        arm_rpm: 20.0,
+        jet_pa: 1.5e7,
+    }])));
+    let (mut least_m, mut jet_behind_m, mut jet_from_m) = (f64::INFINITY, None::<f64>, None::<f64>);
+    let done = h.run_until(1200.0, |h| {
+        let x = h.fw.plant.position_m;
+        least_m = least_m.min(x);
+        let jet = h.fw.plant.jet_pressure_pa > 1e5;
+        if jet && jet_from_m.is_none() {
+            jet_from_m = Some(x);
+        }
+        if jet && x > 30.5 && jet_behind_m.is_none() {
+            jet_behind_m = Some(x);
+        }
+        h.core.mission().is_some_and(|m| m.state == State::Completed)
+    });
+    assert!(done, "the mission completes: {:?}", alarms(&h));
+    assert!(least_m < 20.2, "it went back to the stretch's start: least {least_m:.2} m");
+    assert_eq!(jet_behind_m, None, "the jet was on beyond the stretch, at {jet_behind_m:?} m");
+    let from = jet_from_m.expect("the jet came on");
+    assert!((from - 20.0).abs() < 0.3, "the jet came on at the stretch's start: {from:.2} m");
+    assert!(h.fw.plant.position_m >= 29.5, "the stretch cleaned to its end: {} m", h.fw.plant.position_m);
+}

@@ -124,13 +124,23 @@ fn table() -> Vec<Route> {
             "path",
         ),
         r("POST", "/api/v1/missions", "/api/v1/missions", Operator)
-            .body(json!({"name": "hold", "pipeline_id": "{pipeline}", "steps": [{"kind": "hold", "secs": 3600.0}]}))
+            // A clean too fast for its arm (a gap to re-clean), then a long hold.
+            .body(json!({"name": "hold", "pipeline_id": "{pipeline}", "steps": [
+                {"kind": "clean", "from_m": 0.0, "to_m": 1.0, "speed_m_min": 5.0, "arm_rpm": 10.0, "jet_pressure_bar": 150.0},
+                {"kind": "hold", "secs": 3600.0}]}))
             .bad(
                 "/api/v1/missions",
                 Some(json!({"name": "fast", "pipeline_id": "{pipeline}", "steps": [{"kind": "advance", "to_m": 10.0, "speed_m_min": 7.0}]})),
                 "steps[0].speed_m_min",
             ),
         r("GET", "/api/v1/missions", "/api/v1/missions", Viewer),
+        r("POST", "/api/v1/pipelines/{id}/coverage", "/api/v1/pipelines/{pipeline}/coverage", Viewer)
+            .body(json!({"steps": [{"kind": "clean", "from_m": 0.0, "to_m": 10.0, "speed_m_min": 3.0, "arm_rpm": 20.0, "jet_pressure_bar": 150.0}]}))
+            .bad(
+                "/api/v1/pipelines/{pipeline}/coverage",
+                Some(json!({"steps": [{"kind": "clean", "from_m": 0.0, "to_m": 10.0, "speed_m_min": 3.0, "arm_rpm": 40.0, "jet_pressure_bar": 150.0}]})),
+                "steps[0].arm_rpm",
+            ),
         r("GET", "/api/v1/missions/{id}", "/api/v1/missions/{mission}", Viewer).bad(
             "/api/v1/missions/abc",
             None,
@@ -175,6 +185,11 @@ fn table() -> Vec<Route> {
             None,
             "path",
         ),
+        r("GET", "/api/v1/runs/{id}/coverage", "/api/v1/runs/{run}/coverage", Viewer).bad(
+            "/api/v1/runs/abc/coverage",
+            None,
+            "path",
+        ),
         r("GET", "/api/v1/runs/{id}/report.csv", "/api/v1/runs/{run}/report.csv", Viewer).bad(
             "/api/v1/runs/abc/report.csv",
             None,
@@ -202,6 +217,11 @@ fn table() -> Vec<Route> {
         ),
         r("POST", "/api/v1/runs/{id}/abort", "/api/v1/runs/{run}/abort", Lease).bad(
             "/api/v1/runs/abc/abort",
+            None,
+            "path",
+        ),
+        r("POST", "/api/v1/runs/{id}/reclean", "/api/v1/runs/{run}/reclean", Operator).bad(
+            "/api/v1/runs/abc/reclean",
             None,
             "path",
         ),

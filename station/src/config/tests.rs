@@ -29,6 +29,14 @@ mqtt_password_file = "/etc/station/mqtt-password"
 mqtt_ca_file = "/etc/station/scada-ca.pem"
 mqtt_state_hz = 2.0
 mqtt_prefix = "utility"
+jet_nozzles = 3
+jet_arm_radius_m = 0.45
+jet_footprint_m = 0.05
+jet_s0_m = 0.12
+sediment_p_req_bar = 25.0
+sediment_k_req = 2
+tubercles_p_req_bar = 95.0
+tubercles_k_req = 3
 "#;
 
 fn write(text: &str) -> (tempfile::TempDir, PathBuf) {
@@ -80,6 +88,10 @@ fn every_value_in_the_file_is_what_the_station_runs_with() {
     assert_eq!(c.mqtt_password_file, Some(PathBuf::from("/etc/station/mqtt-password")));
     assert_eq!(c.mqtt_ca_file, Some(PathBuf::from("/etc/station/scada-ca.pem")));
     assert_eq!(c.mqtt_prefix, "utility");
+    let head = c.jet.head().unwrap();
+    assert_eq!((head.nozzles, head.arm_radius_m, head.footprint_m, head.s0_m), (3, 0.45, 0.05, 0.12));
+    assert_eq!((head.sediment.p_req_bar, head.sediment.k_req), (25.0, 2));
+    assert_eq!((head.tubercles.p_req_bar, head.tubercles.k_req), (95.0, 3));
     assert_eq!(c.config, Some(path));
 }
 

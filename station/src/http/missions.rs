@@ -138,13 +138,13 @@ pub struct Mission {
 }
 
 /// A stored mission's steps (in any shape ever stored).
-fn stored_steps(r: &crate::store::MissionRow) -> Result<Vec<Step>, ApiError> {
+pub(super) fn stored_steps(r: &crate::store::MissionRow) -> Result<Vec<Step>, ApiError> {
     crate::store::stored::steps_from_json(&r.steps_json)
         .map_err(|e| ApiError::Internal(format!("mission {}: {e}", r.id)))
 }
 
 /// A core step in the API's units (m/min, bar), at their resolution.
-fn api_step(s: &Step) -> ApiStep {
+pub(super) fn api_step(s: &Step) -> ApiStep {
     use crate::views::at;
     let per_min = |v: f64| at(v * 60.0, 1e-6);
     match *s {
@@ -290,13 +290,15 @@ async fn dry_run_of(st: &AppState, profile: Profile, steps: Vec<Step>) -> Result
     let planning = st.planning.clone();
     let from_m = st.control.snapshot.borrow().traction.map_or(0.0, |t| t.chainage_m.max(0.0));
     tokio::task::spawn_blocking(move || {
-        crate::sim::dryrun::dry_run_as_configured(
+        let mut run = crate::sim::dryrun::dry_run_as_configured(
             &steps,
             &profile,
             &planning.params,
             &planning.control,
             from_m,
-        )
+        );
+        run.coverage = crate::sim::coverage_plan::plan(&steps, &profile, &planning.jet);
+        run
     })
     .await
     .map_err(internal)

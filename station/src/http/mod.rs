@@ -11,6 +11,7 @@
 mod answer;
 pub mod auth;
 mod control;
+mod coverage;
 mod dashboard;
 mod error;
 mod handlers;
@@ -80,6 +81,8 @@ pub struct Planning {
     pub params: domain::model::Params,
     /// The control core's thresholds, gains and the tether's conductors.
     pub control: crate::control::ControlConfig,
+    /// The jet head and what each deposit needs (the cleaning coverage).
+    pub jet: domain::coverage::JetHead,
 }
 
 /// Limits of the HTTP side.
@@ -207,6 +210,7 @@ fn api_parts() -> (OpenApiRouter<AppState>, OpenApiRouter<AppState>) {
         .merge(runs::router())
         .merge(observations::router())
         .merge(report::router())
+        .merge(coverage::router())
         .merge(report_pdf::router())
         .merge(job::router())
         .merge(params::router())

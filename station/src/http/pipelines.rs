@@ -52,6 +52,11 @@ pub struct ApiSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 0.0, maximum = 1.0)]
     pub tether_mu: Option<f64>,
+    /// What is on its wall to clean off: `sediment` (the default) or `tubercles` (MODEL.md,
+    /// "Cleaning coverage": what pressure at the wall and how many sweeps clean it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(pattern = "^(sediment|tubercles)$")]
+    pub deposit: Option<String>,
 }
 
 /// A bend of a stored pipeline, placed.
@@ -128,6 +133,7 @@ fn pipeline_json(id: PipelineId, created_at_ms: i64, p: &Profile) -> Pipeline {
                 bend_radius_m: s.bend_radius_m,
                 bend_plane: s.bend_plane.map(|b| b.name().to_owned()),
                 tether_mu: s.tether_mu,
+                deposit: s.deposit.map(|d| d.name().to_owned()),
             })
             .collect(),
         length_m: p.length_m(),
@@ -205,6 +211,13 @@ pub fn validate_pipeline(b: &NewPipeline) -> Result<Profile, ApiError> {
                 })?)
             }
         };
+        let deposit = match &s.deposit {
+            None => None,
+            Some(name) => Some(domain::coverage::Deposit::parse(name).ok_or_else(|| ApiError::BadValue {
+                field: format!("sections[{i}].deposit"),
+                expected: "sediment or tubercles".into(),
+            })?),
+        };
         sections.push(Section {
             // A bend's length is R·φ: the one the request echoes back is not checked twice.
             length_m: if s.bend_deg.is_some() { 0.0 } else { s.length_m },
@@ -214,6 +227,7 @@ pub fn validate_pipeline(b: &NewPipeline) -> Result<Profile, ApiError> {
             bend_radius_m: s.bend_radius_m,
             bend_plane,
             tether_mu: s.tether_mu,
+            deposit,
         });
     }
     let profile = Profile { name: b.name.clone(), sections };

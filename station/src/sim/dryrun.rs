@@ -124,6 +124,8 @@ pub struct DryRun {
     pub series: Vec<SeriesPoint>,
     /// Long steps taken (0 in the fine run).
     pub long_steps: usize,
+    /// What its clean steps will clean (MODEL.md's closed form), each said in words.
+    pub coverage: super::coverage_plan::CoveragePlan,
 }
 
 /// Dry-run `steps` with the tether as the station knows it (its stiffness, surface run and
@@ -182,6 +184,7 @@ impl DryRun {
             alarms: Vec::new(),
             series: Vec::new(),
             long_steps: 0,
+            coverage: Default::default(),
         }
     }
 

@@ -6,6 +6,7 @@
 //! encoded frames over an in-memory byte pipe — the same codec and link code as a real
 //! tether — and both sides run on one shared [`Clock`].
 
+pub mod coverage_plan;
 pub mod dryrun;
 pub mod lockstep;
 

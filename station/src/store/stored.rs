@@ -165,6 +165,7 @@ pub fn checkpoint_from_json(json: &str) -> Result<Checkpoint, String> {
         steps: s.steps.into_iter().map(Step::from).collect(),
         step: s.step,
         cleaning: s.cleaning,
+        backing: false,
         hold_started_s: s.hold_started_s,
         state: match s.state {
             StoredState::Running => State::Running,
@@ -221,6 +222,7 @@ mod tests {
             steps: vec![Step::Hold { secs: 3.0 }],
             step: 0,
             cleaning: false,
+            backing: false,
             hold_started_s: Some(1.5),
             state: State::Paused,
             reason: Some("operator pause".into()),

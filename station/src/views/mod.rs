@@ -6,6 +6,7 @@
 //! core's and the wire's types and nothing of HTTP.
 
 mod command;
+pub mod coverage;
 mod job;
 mod link;
 mod observation;

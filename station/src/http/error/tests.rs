@@ -45,8 +45,8 @@ fn serde_messages_are_said_in_plain_words() {
             "velocity_m_min: expected a value (it is required)",
         ),
         (
-            "sections[1].deposit: unknown field `deposit`, expected one of `length_m`, `diameter_mm` at line 1 column 9",
-            "sections[1].deposit: expected no such field (the fields here: length_m, diameter_mm)",
+            "sections[1].colour: unknown field `colour`, expected one of `length_m`, `diameter_mm` at line 1 column 9",
+            "sections[1].colour: expected no such field (the fields here: length_m, diameter_mm)",
         ),
         (
             "steps[0]: unknown variant `fly`, expected one of `advance`, `clean` at line 1 column 20",
