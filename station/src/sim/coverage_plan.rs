@@ -67,6 +67,11 @@ pub fn plan(steps: &[Step], profile: &Profile, head: &JetHead) -> CoveragePlan {
                 needed = Some(needed.map_or(need, |n| n.max(need)));
             }
         }
+        if !v_full.is_finite() {
+            // A step of no length: what its start's wall would need.
+            let at = wall.iter().find(|s| s.to_m > a).or(wall.last());
+            v_full = at.map_or(0.0, |s| head.v_full_m_s(arm_rpm, s.deposit));
+        }
         let len = b - a;
         let fraction = if len > 0.0 { cleaned / len } else { 0.0 };
         let v_full_m_min = crate::views::at(v_full * 60.0, 1e-3);
