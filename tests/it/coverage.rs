@@ -31,19 +31,19 @@ impl Api {
 /// A clean step: (from, to, m/min, rpm, bar).
 type Clean = (f64, f64, f64, f64, f64);
 
-/// Post a 60 m pipeline of `diameter_mm`, sediment to 30 m and tubercles beyond; run the
+/// Post a 40 m pipeline of `diameter_mm`, sediment to 20 m and tubercles beyond; run the
 /// cleans on it to the end; its run's coverage.
 async fn run_cleans(api: &Api, diameter_mm: f64, cleans: &[Clean]) -> Value {
     use reqwest::Method;
     let sections = json!([
-        {"length_m": 30.0, "diameter_mm": diameter_mm},
-        {"length_m": 30.0, "diameter_mm": diameter_mm, "deposit": "tubercles"},
+        {"length_m": 20.0, "diameter_mm": diameter_mm},
+        {"length_m": 20.0, "diameter_mm": diameter_mm, "deposit": "tubercles"},
     ]);
     let p = api
         .call(
             Method::POST,
             "/pipelines",
-            Some(json!({"name": format!("{diameter_mm} mm, tubercles from 30 m"), "sections": sections})),
+            Some(json!({"name": format!("{diameter_mm} mm, tubercles from 20 m"), "sections": sections})),
         )
         .await;
     assert_eq!(p["sections"][1]["deposit"], "tubercles", "the deposit is stored and served: {p}");
@@ -87,29 +87,29 @@ fn measured(c: &Value, from: f64, to: f64) -> f64 {
 #[tokio::test]
 async fn coverage_by_metre_matches_the_closed_form_and_the_gaps_are_the_partial_stretches() {
     let dir = tempfile::tempdir().unwrap();
-    let (_station, url) = station(&["--sim", "--speedup", "50"], dir.path()).await;
+    let (_station, url) = station(&["--sim", "--speedup", "100"], dir.path()).await;
     let api = Api { token: token_for(&url), url, c: reqwest::Client::new() };
     api.call(reqwest::Method::POST, "/control/lease", Some(json!({"reason": "coverage"}))).await;
     let head = JetHead::default();
     let expect = |d_mm: f64, &(from, _, v, rpm, bar): &Clean| {
-        let deposit = if from >= 30.0 { Deposit::Tubercles } else { Deposit::Sediment };
+        let deposit = if from >= 20.0 { Deposit::Tubercles } else { Deposit::Sediment };
         head.steady_fraction(v / 60.0, rpm, bar, d_mm / 1000.0, deposit)
     };
     // A 1.2 m main: sediment all cleaned at 2 m/min, 80 % at 3 m/min (20 rpm); tubercles all
     // cleaned at 1.5 m/min, 20 % at 3 m/min (30 rpm).
     let small: [Clean; 4] = [
-        (0.0, 15.0, 2.0, 20.0, 150.0),
-        (15.0, 30.0, 3.0, 20.0, 150.0),
-        (30.0, 45.0, 1.5, 30.0, 150.0),
-        (45.0, 60.0, 3.0, 30.0, 150.0),
+        (0.0, 10.0, 2.0, 20.0, 150.0),
+        (10.0, 20.0, 3.0, 20.0, 150.0),
+        (20.0, 30.0, 1.5, 30.0, 150.0),
+        (30.0, 40.0, 3.0, 30.0, 150.0),
     ];
     // A 1.4 m main: tubercles at 150 bar get 75 bar at the wall (none cleaned), at 200 bar
     // 100 bar (all at 1.5 m/min, 30 rpm).
-    let large: [Clean; 2] = [(30.0, 45.0, 1.0, 30.0, 150.0), (45.0, 60.0, 1.5, 30.0, 200.0)];
+    let large: [Clean; 2] = [(20.0, 30.0, 1.0, 30.0, 150.0), (30.0, 40.0, 1.5, 30.0, 200.0)];
     let mut last_run = None;
     for (d_mm, cleans, gaps) in [
-        (1200.0, &small[..], vec![(15.0, 30.0, "too_fast"), (45.0, 60.0, "too_fast")]),
-        (1400.0, &large[..], vec![(30.0, 45.0, "pressure_too_low")]),
+        (1200.0, &small[..], vec![(10.0, 20.0, "too_fast"), (30.0, 40.0, "too_fast")]),
+        (1400.0, &large[..], vec![(20.0, 30.0, "pressure_too_low")]),
     ] {
         let c = run_cleans(&api, d_mm, cleans).await;
         for clean in cleans {
@@ -146,7 +146,7 @@ async fn coverage_by_metre_matches_the_closed_form_and_the_gaps_are_the_partial_
         last_run = c["run_id"].as_i64();
     }
 
-    // The re-clean of the 1.4 m run (the robot at 60 m, beyond its gap): a mission over the
+    // The re-clean of the 1.4 m run (the robot at 40 m, beyond its gap): a mission over the
     // gap at settings that clean it; its run shows the gap cleaned.
     use reqwest::Method;
     let run = last_run.unwrap();
@@ -154,14 +154,14 @@ async fn coverage_by_metre_matches_the_closed_form_and_the_gaps_are_the_partial_
     let mission = api.call(Method::GET, &format!("/missions/{}", re["mission_id"]), None).await;
     eprintln!("the re-clean: {}", mission["steps"]);
     let clean = mission["steps"].as_array().unwrap().iter().find(|s| s["kind"] == "clean").unwrap().clone();
-    assert_eq!((clean["from_m"].as_f64(), clean["to_m"].as_f64()), (Some(30.0), Some(45.0)), "{mission}");
+    assert_eq!((clean["from_m"].as_f64(), clean["to_m"].as_f64()), (Some(20.0), Some(30.0)), "{mission}");
     assert_eq!(clean["jet_pressure_bar"], 200.0, "{mission}");
     let r = api.call(Method::POST, &format!("/missions/{}/start", re["mission_id"]), None).await;
     let again = r["run_id"].as_i64().unwrap();
     let c = eventually(Duration::from_secs(240), "the re-clean's run cleaned the gap", || async {
         let c = api.call(Method::GET, &format!("/runs/{again}/coverage"), None).await;
-        if c["planned_m"] == 15.0
-            && c["cleaned_m"].as_f64() > Some(14.9)
+        if c["planned_m"] == 10.0
+            && c["cleaned_m"].as_f64() > Some(9.9)
             && c["gaps"].as_array().is_some_and(|g| g.is_empty())
         {
             Ok(c)

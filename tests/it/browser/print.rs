@@ -82,7 +82,6 @@ pub(super) fn check_pdf(pdf: &[u8], name: &str) -> Printed {
 /// commands do, run to its end on the simulator, and its report printed by the station.
 #[tokio::test]
 async fn the_readme_missions_report_prints_to_at_most_two_full_a4_pages() {
-    let _turn = super::ONE_BROWSER.lock().await;
     let dir = tempfile::tempdir().unwrap();
     let (_station, url) = station(&["--sim", "--speedup", "50"], dir.path()).await;
     let token = token_for(&url);
@@ -131,6 +130,8 @@ async fn the_readme_missions_report_prints_to_at_most_two_full_a4_pages() {
         s["control"]["mission"]["state"] == "completed"
     })
     .await;
+    // The station's Chromium prints it: one browser at a time in the suite.
+    let _turn = super::ONE_BROWSER.lock().await;
     let pdf = c.get(format!("{url}/api/v1/runs/{run}/report.pdf")).bearer_auth(&token).send().await.unwrap();
     assert_eq!(pdf.status(), 200, "the PDF report");
     let printed = check_pdf(&pdf.bytes().await.unwrap(), "report-readme-mission");
