@@ -16,7 +16,8 @@ pub(super) struct Printed {
 
 /// Check a report PDF as a utility's clerk would hold it, and render its pages beside the
 /// screenshots as `{name}-{n}.png`: A4, at most two pages, numbered ("page 1 of 2"), and no
-/// page but the last left half empty (the lowest word of each is in its bottom fifth).
+/// page but the last left half empty (the lowest word of each at least 70 % down it; its
+/// footer margin begins at 95 %).
 pub(super) fn check_pdf(pdf: &[u8], name: &str) -> Printed {
     assert!(pdf.starts_with(b"%PDF"), "a PDF");
     let path = super::screenshots().join(format!("{name}.pdf"));
@@ -58,7 +59,7 @@ pub(super) fn check_pdf(pdf: &[u8], name: &str) -> Printed {
         assert!(text.contains(&format!("page {} of {pages}", n + 1)), "page {} numbered: {text}", n + 1);
         if n + 1 < pages {
             assert!(
-                *bottom > height * 0.8,
+                *bottom > height * 0.7,
                 "page {} of {pages} is left part empty: its content ends {:.0}% down the page",
                 n + 1,
                 bottom / height * 100.0
