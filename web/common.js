@@ -189,7 +189,9 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
   const span = vb - va;
   const tick = span > 1000 ? 250 : span > 400 ? 100 : span > 100 ? 50 : span > 40 ? 10 : span > 15 ? 5 : 1;
   for (let m = Math.ceil(va / tick) * tick; m <= vb + 1e-9; m += tick) {
-    parts.push(`<line class="tick" x1="${X(m)}" x2="${X(m)}" y1="108" y2="113"/><text class="tick" x="${X(m)}" y="125">${m} m</text>`);
+    // The labels at the strip's ends are kept inside it.
+    const anchor = X(m) < 30 ? ` style="text-anchor: start"` : X(m) > W - 30 ? ` style="text-anchor: end"` : "";
+    parts.push(`<line class="tick" x1="${X(m)}" x2="${X(m)}" y1="108" y2="113"/><text class="tick" x="${X(m)}" y="125"${anchor}>${m} m</text>`);
   }
   if (marks.window) {
     const [wa, wb] = marks.window;
@@ -215,7 +217,8 @@ export function pipelineStrip(svg, pipeline, marks = {}) {
 export function coverageRuns(bins) {
   const out = [];
   for (const b of bins) {
-    const kind = b.cleaned_fraction >= 0.95 ? "cleaned" : b.cleaned_fraction < 0.05 ? (b.planned ? "skipped" : null) : "partly";
+    // Ahead of the robot (or beyond where its run ended) a planned metre is still to clean.
+    const kind = b.cleaned_fraction >= 0.95 ? "cleaned" : b.cleaned_fraction < 0.05 ? (b.planned && b.reached !== false ? "skipped" : null) : "partly";
     if (!kind) continue;
     const fraction = Math.round(b.cleaned_fraction * 10) / 10;
     const last = out[out.length - 1];

@@ -1,7 +1,7 @@
 // @ts-check
 // What an operator may press and what it does: the lease, the enabled controls, toasts,
 // the e-stop (REST and the open socket), hold-to-run drive, the robot's settings.
-import { $, api, esc } from "./common.js";
+import { $, api, esc, words } from "./common.js";
 import { loadStatus } from "./socket.js";
 import { st } from "./state.js";
 import { chainage, linkUp, refreshRecoveryButtons, renderRecovery, robotFailsafes } from "./view.js";
@@ -59,7 +59,7 @@ export function refreshControls() {
       b.title = why;
     }
   };
-  const held = st.control?.blocking ? `the ${st.control.blocking} alarm holds the robot: clear it first (Recovery)` : robotFailsafes().length ? "the robot has a failsafe latched: clear it first (Recovery)" : "";
+  const held = st.control?.blocking ? `the ${words(st.control.blocking)} alarm holds the robot: clear it first (Recovery)` : robotFailsafes().length ? "the robot has a failsafe latched: clear it first (Recovery)" : "";
   sel("dry-run", $("mission").value, "create or choose a mission first");
   sel("start", !active && $("mission").value && up && !held, active ? "a run is in progress" : !up ? "the robot link is down" : held || "choose a mission");
   sel("pause", m?.state === "running", "no run is running");
@@ -155,21 +155,35 @@ export function confirmThen(target, what, then) {
   box.className = "slide-confirm";
   box.dataset.for = button.id;
   box.setAttribute("role", "group");
-  box.innerHTML = `<label>Slide to confirm: <b>${esc(what)}</b> <input type="range" min="0" max="100" step="1" value="0"></label> <button type="button">Cancel</button>`;
+  box.innerHTML = `<label>Slide to confirm: <b>${esc(what)}</b> <input type="range" min="0" max="100" step="5" value="0"></label> <button type="button">Cancel</button> <span class="why">drag the handle to the end (or the arrow keys, End); closes in 20 s; Esc is the emergency stop</span>`;
   (button.closest(".row") ?? button).after(box);
   const slider = /** @type {HTMLInputElement} */ (box.querySelector("input"));
   slider.setAttribute("aria-label", `slide to the end to confirm ${what}`);
-  // Let go before the end and it springs back.
+  // Only a drag from the handle moves it: a click on the track does not jump it to the end.
+  let dragging = false;
+  slider.addEventListener("pointerdown", (e) => {
+    const r = slider.getBoundingClientRect();
+    dragging = (e.clientX - r.left) / r.width <= 0.15;
+    if (!dragging) e.preventDefault();
+  });
+  // Let go before the end and it springs back (the keyboard's steps stay).
   slider.addEventListener("change", () => {
     if (Number(slider.value) < 100) {
-      slider.value = "0";
+      if (dragging) slider.value = "0";
+      dragging = false;
       return;
     }
     closeConfirm();
     then();
   });
   /** @type {HTMLButtonElement} */ (box.querySelector("button")).addEventListener("click", closeConfirm);
-  asking = { box, timer: window.setTimeout(closeConfirm, 10000) };
+  asking = {
+    box,
+    timer: window.setTimeout(() => {
+      closeConfirm();
+      toast(`Not confirmed in 20 s: ${what} was not done (press the button again)`);
+    }, 20000),
+  };
   slider.focus();
 }
 

@@ -114,7 +114,7 @@ function check() {
       input.classList.toggle("bad", !(Number.isFinite(v) && v >= lo && v <= hi));
     }
   }
-  $("nm-check").textContent = ok ? `${steps.length} step${steps.length === 1 ? "" : "s"}` : "fix the steps marked before creating the mission";
+  $("nm-check").textContent = ok ? `${steps.length} step${steps.length === 1 ? "" : "s"}${predicted ? `; ${predicted}` : ""}` : "fix the steps marked before creating the mission";
   if (ok) predictSoon();
   return ok;
 }
@@ -122,19 +122,30 @@ function check() {
 // What each clean step would clean on the chosen pipeline (the station's closed form), and
 // the speed or pressure that would clean all of it: asked as the operator types, once they pause.
 let predictTimer = 0;
+/** The whole mission's predicted cleaning, in words ("" before it is known). */
+let predicted = "";
 function predictSoon() {
   clearTimeout(predictTimer);
   predictTimer = window.setTimeout(async () => {
     const id = Number($("pipeline").value);
     if (!id) return;
     const asked = JSON.stringify(steps);
-    const plan = await api(`/pipelines/${id}/coverage`, { method: "POST", body: { steps } }).catch(() => null);
+    // The clean steps alone (what they clean does not depend on the others), each checked above.
+    /** @type {[Record<string, any>, number][]} */
+    const cleans = [];
+    steps.forEach((x, i) => x.kind === "clean" && cleans.push([x, i]));
+    // Checked again as they are now (the operator may have typed on): nothing invalid is sent.
+    if (!cleans.length || cleans.some(([x]) => problems(x).length)) return;
+    const plan = await api(`/pipelines/${id}/coverage`, { method: "POST", body: { steps: cleans.map(([x]) => x) } }).catch(() => null);
     if (!plan || asked !== JSON.stringify(steps)) return;
+    predicted = plan.steps.length ? `it would clean ${num(plan.predicted_cleaned_m, 1)} of the ${num(plan.planned_clean_m, 1)} m its clean steps cover` : "";
+    const total = $("nm-check").textContent ?? "";
+    if (!total.startsWith("fix")) $("nm-check").textContent = `${steps.length} step${steps.length === 1 ? "" : "s"}${predicted ? `; ${predicted}` : ""}`;
     for (const li of /** @type {NodeListOf<HTMLElement>} */ (document.querySelectorAll("#nm-steps li"))) {
       const out = li.querySelector(".coverage");
       if (!out) continue;
-      const p = plan.steps.find((x) => x.step === Number(li.dataset.index));
-      out.textContent = p ? `${p.said} (cleans all at ≤ ${num(p.v_full_m_min, 2)} m/min for this arm speed)` : "";
+      const p = plan.steps.find((x) => cleans[x.step]?.[1] === Number(li.dataset.index));
+      out.textContent = p ? p.said : "";
       out.classList.toggle("warn-text", !!p && p.coverage_fraction < 0.995);
     }
   }, 300);

@@ -209,7 +209,7 @@ async function show(runId) {
     .map((a) => `<tr><td>${clock(a.at_ms)}</td><td>${num(chainageAt(history, a.at_ms), 1)}</td><td>${esc(a.who)}</td><td>${esc(actionWords(a))}</td><td>${esc(a.result)}</td></tr>`)
     .join("") || `<tr><td colspan="5">none</td></tr>`;
   $("recordings").innerHTML = recordings
-    .map((r) => `<li>${esc(r.path.split("/").pop())}: ${esc(r.state)}${r.bytes ? `, ${num(r.bytes / 1e6, 1)} MB` : ""}${r.messages != null ? `, ${r.messages} messages` : ""}${r.lost_messages != null ? `, ${r.lost_messages} lost` : r.state === "repaired" ? ", losses unknown (repaired after a crash)" : ""} (recording ${r.id}, <code>GET /api/v1/recordings/${r.id}</code>)</li>`)
+    .map((r) => `<li>${esc(r.path.split("/").pop())}: ${esc(r.state)}${r.bytes ? `, ${num(r.bytes / 1e6, 1)} MB` : ""}${r.messages != null ? `, ${r.messages} messages` : ""}${r.lost_messages != null ? `, ${r.lost_messages} lost` : r.state === "repaired" ? ", losses unknown (repaired after a crash)" : ""} (recording ${r.id}<span class="noprint">, <code>GET /api/v1/recordings/${r.id}</code></span>)</li>`)
     .join("") || "<li>none</li>";
   document.body.dataset.ready = "true";
 }

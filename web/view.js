@@ -187,6 +187,15 @@ export function drawStrip() {
   const v = viewOf(pipeline.length_m, chainage());
   // What the station says was cleaned (by metre, from the jet's sweeps), for the run shown.
   const coverage = st.coverage && st.run && st.coverage.run_id === st.run.id ? st.coverage.bins : undefined;
+  if (st.run && !coverage) {
+    // Until the station's coverage of this run is in, nothing is drawn as cleaned (what the
+    // steps alone suggest was shown green for a moment after a reload).
+    stretches.cleaned = [];
+    if (coverageAsked !== st.run.id) {
+      coverageAsked = st.run.id;
+      loadCoverage().catch(() => {});
+    }
+  }
   pipelineStrip($("strip"), pipeline, { robot_m: chainage(), reach_m: st.control?.traction?.reach_m ?? null, observations: st.observations, view: v, ...stretches, coverage });
   pipelineStrip($("minimap"), pipeline, { robot_m: chainage(), ...stretches, coverage, window: v[1] - v[0] < pipeline.length_m ? v : undefined });
   $("coverage-said").textContent = coverage
@@ -196,6 +205,8 @@ export function drawStrip() {
 
 // The run's coverage, from the station, every 5 s while there is a run (and at once when it
 // changes).
+/** @type {number | null} */
+let coverageAsked = null;
 export async function loadCoverage() {
   const id = st.run?.id;
   if (!id) {

@@ -252,7 +252,12 @@ impl BinStat {
 /// Why a stretch of wall is not cleaned, in figures.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Cause {
-    /// No sweep passed over it: the arm did not turn there (or the robot did not go there).
+    /// The robot has not been there (yet, in a run in progress).
+    NotReached {
+        /// The farthest it went, m (0 before it moved).
+        farthest_m: f64,
+    },
+    /// No sweep passed over it: the arm did not turn there.
     NotSwept,
     /// The arm turned over it with the jet off.
     JetOff,
@@ -264,6 +269,11 @@ pub enum Cause {
         need_bar: f64,
         /// The jet pressure that would reach it, bar.
         jet_needed_bar: f64,
+    },
+    /// Swept at the speed and pressure it needs, but the clean ended (or turned) within it.
+    Ended {
+        /// The farthest the robot went, m.
+        farthest_m: f64,
     },
     /// Swept at the pressure it needs, but too few times: the robot went too fast for the arm.
     TooFast {
@@ -280,7 +290,9 @@ impl Cause {
     /// snake_case kind.
     pub fn kind(&self) -> &'static str {
         match self {
+            Cause::NotReached { .. } => "not_reached",
             Cause::NotSwept => "not_swept",
+            Cause::Ended { .. } => "ended",
             Cause::JetOff => "jet_off",
             Cause::PressureTooLow { .. } => "pressure_too_low",
             Cause::TooFast { .. } => "too_fast",
@@ -290,15 +302,22 @@ impl Cause {
     /// In words, with the figures and what would clean it.
     pub fn words(&self, deposit: Deposit, diameter_m: f64) -> String {
         let d = deposit.name();
+        let is = if deposit == Deposit::Tubercles { "are" } else { "is" };
         match *self {
+            Cause::NotReached { farthest_m } => {
+                format!("not reached: the robot has gone no farther than {farthest_m:.1} m")
+            }
             Cause::NotSwept => "not swept: the arm did not turn over it".into(),
+            Cause::Ended { farthest_m } => {
+                format!("the clean ended within it (the robot went no farther than {farthest_m:.1} m)")
+            }
             Cause::JetOff => "jet off: the arm turned over it with the jet off".into(),
             Cause::PressureTooLow { wall_bar, need_bar, jet_needed_bar } => format!(
                 "pressure too low for {d} at {:.0} mm: {wall_bar:.0} bar at the wall, it needs {need_bar:.0} bar (a jet of {jet_needed_bar:.0} bar)",
                 diameter_m * 1000.0
             ),
             Cause::TooFast { speed_m_min, arm_rpm, v_full_m_min } => format!(
-                "too fast for the arm: {speed_m_min:.2} m/min at {arm_rpm:.0} rpm; {d} is cleaned at {v_full_m_min:.2} m/min or slower"
+                "too fast for the arm: {speed_m_min:.2} m/min at {arm_rpm:.0} rpm; {d} {is} cleaned at {v_full_m_min:.2} m/min or slower"
             ),
         }
     }
@@ -333,6 +352,8 @@ pub struct CoverageMap {
     /// Fraction of a sweep the arm has turned since the last one.
     phase: f64,
     last: Option<Sample>,
+    /// The farthest chainage fed, m (none before the first sample).
+    farthest_m: Option<f64>,
 }
 
 impl CoverageMap {
@@ -357,7 +378,19 @@ impl CoverageMap {
             changed: vec![false; bins],
             phase: 0.0,
             last: None,
+            farthest_m: None,
         })
+    }
+
+    /// The farthest the robot went, m (none before the first sample).
+    pub fn farthest_m(&self) -> Option<f64> {
+        self.farthest_m
+    }
+
+    /// Whether the robot reached the bin `bin` (of [`BIN_M`]): its start is before the
+    /// farthest chainage fed.
+    pub fn reached(&self, bin: usize) -> bool {
+        self.farthest_m.is_some_and(|f| (bin as f64) * BIN_M < f)
     }
 
     /// The cell width, m.
@@ -385,6 +418,9 @@ impl CoverageMap {
     /// instant (its chainage taken as linear between the samples), with the arm's speed and the
     /// jet's pressure of the earlier sample.
     pub fn feed(&mut self, s: Sample) {
+        if s.chainage_m.is_finite() {
+            self.farthest_m = Some(self.farthest_m.map_or(s.chainage_m, |f| f.max(s.chainage_m)));
+        }
         let Some(prev) = self.last.replace(s) else { return };
         let dt = s.t_s - prev.t_s;
         if !(dt > 0.0 && dt <= MAX_GAP_S && s.chainage_m.is_finite()) {
@@ -477,7 +513,10 @@ impl CoverageMap {
         let mid = (from_bin + to_bin) as f64 / 2.0 * BIN_M;
         let span = *self.span_at(mid);
         let need = self.head.need(span.deposit);
-        if sum.sweeps == 0 {
+        let farthest_m = self.farthest_m.unwrap_or(0.0);
+        if sum.sweeps == 0 && !self.reached(from_bin) {
+            Cause::NotReached { farthest_m }
+        } else if sum.sweeps == 0 {
             Cause::NotSwept
         } else if sum.jet_sweeps * 2 < sum.sweeps {
             Cause::JetOff
@@ -490,11 +529,13 @@ impl CoverageMap {
         } else {
             let n = f64::from(sum.jet_sweeps);
             let rpm = f64::from(sum.rpm_sum) / n;
-            Cause::TooFast {
-                speed_m_min: f64::from(sum.speed_sum_m_s) / n * 60.0,
-                arm_rpm: rpm,
-                v_full_m_min: self.head.v_full_m_s(rpm, span.deposit) * 60.0,
+            let speed = f64::from(sum.speed_sum_m_s) / n;
+            let v_full = self.head.v_full_m_s(rpm, span.deposit);
+            // Not faster than cleans it: the clean stopped or turned within the stretch.
+            if speed <= v_full * 1.01 {
+                return Cause::Ended { farthest_m };
             }
+            Cause::TooFast { speed_m_min: speed * 60.0, arm_rpm: rpm, v_full_m_min: v_full * 60.0 }
         }
     }
 

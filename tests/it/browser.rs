@@ -647,6 +647,19 @@ async fn the_drive_button_drives_only_while_held_and_a_killed_browser_stops_the_
     assert_eq!(b.js("return document.querySelectorAll('.slide-confirm').length", json!(null)).await, 1);
     drag(&b, slider, 0.4).await;
     assert_eq!(value().await, "0", "let go before the end, the slider springs back");
+    // A click on the track's end does not jump the handle there (the helper's finding: one
+    // click confirmed): only a drag from the handle moves it.
+    {
+        use fantoccini::actions::{InputSource, MOUSE_BUTTON_LEFT, MouseActions, PointerAction};
+        let e = b.client.find(Locator::Css(slider)).await.unwrap();
+        let (_, _, w, _) = e.rectangle().await.unwrap();
+        let click = MouseActions::new("mouse".into())
+            .then(PointerAction::MoveToElement { element: e, duration: None, x: w / 2.0 - 3.0, y: 0.0 })
+            .then(PointerAction::Down { button: MOUSE_BUTTON_LEFT })
+            .then(PointerAction::Up { button: MOUSE_BUTTON_LEFT });
+        b.client.perform_actions(click).await.unwrap();
+    }
+    assert_eq!(value().await, "0", "a click on the track's end moves nothing");
     b.click(".slide-confirm[data-for='jet-on'] button").await;
     assert!(!b.shown(".slide-confirm").await, "Cancel takes the slider away");
     let s = status(&url).await.unwrap();

@@ -136,14 +136,32 @@ fn the_causes_of_a_gap_are_said_with_their_figures() {
     advance(&mut low, 0.0, 30.0, 1.0, 30.0, 150.0, 0.0);
     let cause = low.cause(5, 25);
     assert_eq!(cause.kind(), "pressure_too_low");
+    let mut fast_tub = CoverageMap::new(h, wall(40.0, 1.2, Deposit::Tubercles), 0.01).unwrap();
+    advance(&mut fast_tub, 0.0, 30.0, 3.0, 30.0, 150.0, 0.0);
+    assert!(
+        fast_tub
+            .cause(5, 25)
+            .words(Deposit::Tubercles, 1.2)
+            .ends_with("tubercles are cleaned at 1.80 m/min or slower")
+    );
     assert_eq!(
         cause.words(Deposit::Tubercles, 1.4),
         "pressure too low for tubercles at 1400 mm: 75 bar at the wall, it needs 90 bar (a jet of 180 bar)"
     );
     assert_eq!(
         CoverageMap::new(h, wall(40.0, 1.2, Deposit::Sediment), 0.01).unwrap().cause(0, 3),
-        Cause::NotSwept
+        Cause::NotReached { farthest_m: 0.0 }
     );
+    // Beyond where the robot went: not reached; within it at a speed that cleans: ended there.
+    assert_eq!(map.cause(32, 35), Cause::NotReached { farthest_m: map.farthest_m().unwrap() });
+    let mut stopped = CoverageMap::new(h, wall(40.0, 1.2, Deposit::Sediment), 0.01).unwrap();
+    advance(&mut stopped, 0.0, 10.5, 2.0, 20.0, 150.0, 0.0);
+    assert_eq!(stopped.cause(10, 11).kind(), "ended", "{:?}", stopped.cause(10, 11));
+    assert!(stopped.cause(10, 11).words(Deposit::Sediment, 1.2).contains("no farther than 10.5 m"));
+    // The arm turning with the jet off over a stretch it reached: not swept by the jet.
+    let mut arm_off = CoverageMap::new(h, wall(40.0, 1.2, Deposit::Sediment), 0.01).unwrap();
+    advance(&mut arm_off, 0.0, 10.0, 2.0, 0.0, 150.0, 0.0);
+    assert_eq!(arm_off.cause(2, 8), Cause::NotSwept);
 }
 
 #[test]

@@ -21,10 +21,13 @@ pub struct CoverageBin {
     pub cleaned_fraction: f64,
     /// Whether the mission plans to clean it.
     pub planned: bool,
+    /// Whether the robot has been there (false ahead of it in a run in progress, and beyond
+    /// where a run ended).
+    pub reached: bool,
 }
 
 /// A planned stretch left (partly) uncleaned: its metres each under 0.95 cleaned, within one
-/// section of wall (one deposit, one diameter).
+/// section of wall (one deposit, one diameter), either all reached by the robot or none.
 #[derive(Debug, Serialize, ToSchema, PartialEq)]
 pub struct CoverageGap {
     /// From, m.
@@ -33,7 +36,8 @@ pub struct CoverageGap {
     pub to_m: f64,
     /// Share of its wall cleaned, 0–1.
     pub cleaned_fraction: f64,
-    /// What left it: `not_swept`, `jet_off`, `pressure_too_low` or `too_fast`.
+    /// What left it: `not_reached`, `not_swept`, `jet_off`, `pressure_too_low`, `too_fast` or
+    /// `ended` (the clean stopped within it).
     pub cause: &'static str,
     /// The same in words, with the figures and what would clean it.
     pub why: String,
@@ -103,6 +107,7 @@ pub fn coverage(map: &CoverageMap, planned: &[(f64, f64)]) -> CoverageJson {
                 to_m: b,
                 cleaned_fraction: at(fraction, 1e-3),
                 planned: true,
+                reached: map.reached(k),
             });
             runs.push((k, parts, fraction));
         } else if map.stat(k).sweeps > 0 {
@@ -111,6 +116,7 @@ pub fn coverage(map: &CoverageMap, planned: &[(f64, f64)]) -> CoverageJson {
                 to_m: b,
                 cleaned_fraction: at(map.fraction(a, b), 1e-3),
                 planned: false,
+                reached: true,
             });
         }
     }
@@ -128,6 +134,7 @@ pub fn coverage(map: &CoverageMap, planned: &[(f64, f64)]) -> CoverageJson {
             && runs[j + 1].0 == runs[j].0 + 1
             && runs[j + 1].2 < GAP_BELOW
             && section(&runs[j + 1]) == section(&runs[i])
+            && map.reached(runs[j + 1].0) == map.reached(runs[i].0)
         {
             j += 1;
         }

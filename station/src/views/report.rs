@@ -59,7 +59,8 @@ fn direction(dx: f64) -> &'static str {
     }
 }
 
-/// The passes of a run, in time order: a pass ends where cleaning stops or the robot turns.
+/// The passes of a run, in time order: a pass ends where cleaning stops, the robot turns, or
+/// the arm's speed, the pressure or a steady speed changes.
 pub fn passes(history: &[Second]) -> Vec<PassJson> {
     let mut out = Vec::new();
     let mut open: Vec<&Second> = Vec::new();
@@ -79,6 +80,15 @@ pub fn passes(history: &[Second]) -> Vec<PassJson> {
             let rpm = (h.arm_rpm.unwrap_or(0.0) - last.arm_rpm.unwrap_or(0.0)).abs();
             let bar = (h.jet_pressure_bar.unwrap_or(0.0) - last.jet_pressure_bar.unwrap_or(0.0)).abs();
             if rpm > 1.0 || bar > 5.0 {
+                close(&mut open, &mut out);
+            }
+        }
+        // So does a change of speed from a steady one (the next clean step's): not the
+        // acceleration from a standstill, whose seconds are not steady.
+        if let [.., a, b] = open.as_slice() {
+            let steady = (a.speed_m_min - b.speed_m_min).abs() <= 0.1;
+            let jump = (h.speed_m_min - b.speed_m_min).abs() > (0.1 * b.speed_m_min.abs()).max(0.25);
+            if steady && jump && b.speed_m_min.abs() > 0.05 {
                 close(&mut open, &mut out);
             }
         }
@@ -235,6 +245,25 @@ mod tests {
             (20.0, 150.0, 25.0, 180.0),
             "{q:?}"
         );
+        // A second clean at another speed (2 then 3 m/min, the same arm and jet) too.
+        let mut speeds: Vec<Second> =
+            (0..=10).map(|t| Second { speed_m_min: 2.0, ..row(t, t as f64 * 0.033, 20.0, 150.0) }).collect();
+        speeds.push(Second { speed_m_min: 2.6, ..row(11, 0.36, 20.0, 150.0) });
+        speeds.extend(
+            (12..=20)
+                .map(|t| Second { speed_m_min: 3.0, ..row(t, 0.36 + (t - 11) as f64 * 0.05, 20.0, 150.0) }),
+        );
+        let r = passes(&speeds);
+        assert_eq!(r.len(), 2, "{r:?}");
+        assert_eq!((r[0].speed_m_min, r[1].speed_m_min > 2.9), (2.0, true), "{r:?}");
+        // Not the acceleration from a standstill.
+        let mut start: Vec<Second> = [0.3, 1.4, 2.0]
+            .iter()
+            .enumerate()
+            .map(|(t, &v)| Second { speed_m_min: v, ..row(t as i64, t as f64 * 0.03, 20.0, 150.0) })
+            .collect();
+        start.extend((3..=10).map(|t| Second { speed_m_min: 2.0, ..row(t, t as f64 * 0.033, 20.0, 150.0) }));
+        assert_eq!(passes(&start).len(), 1, "{:?}", passes(&start));
         assert_eq!((p[0].from_m, p[0].to_m, p[0].direction), (11.0, 20.0, "out"));
         assert_eq!((p[1].from_m, p[1].to_m, p[1].direction), (20.0, 15.0, "back"));
         assert_eq!((p[0].arm_rpm, p[0].jet_bar, p[0].speed_m_min), (20.0, 150.0, 3.0));

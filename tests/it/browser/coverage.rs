@@ -86,6 +86,7 @@ async fn the_strip_shows_coverage_by_metre_and_the_report_its_gaps_and_makes_the
         legend.contains("partly cleaned") && legend.contains("skipped") && legend.contains("tubercles"),
         "{legend}"
     );
+    b.js("document.querySelector('#strip').scrollIntoView({ block: 'center' })", json!(null)).await;
     b.screenshot("console-coverage-1366x768.png").await;
     eventually(Duration::from_secs(90), "the run completed", || async {
         let v = call(&url, &token, Method::GET, &format!("/runs/{run}"), None).await;
