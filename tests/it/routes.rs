@@ -813,6 +813,9 @@ async fn the_smaller_edges_oversized_bodies_unknown_fields_control_characters_an
     // A viewer's reloads of the parameters send the robot nothing after the first read, within
     // one link session (a new session reads them again: on a loaded machine the link may be
     // re-established meanwhile, and then the reloads are tried again, at most three times).
+    // The link publishes its command counters with each heartbeat it sends, so each count is
+    // read once a heartbeat has been sent after what it counts (CI saw the first read's six
+    // commands counted only after the reloads).
     let sum = |text: &str, name: &str| -> f64 {
         text.lines()
             .filter(|l| l.starts_with(name))
@@ -829,14 +832,28 @@ async fn the_smaller_edges_oversized_bodies_unknown_fields_control_characters_an
             .text()
             .await
             .unwrap();
-        (sum(&text, "station_commands_total"), sum(&text, "station_link_sessions_total"))
+        let tx = text
+            .lines()
+            .filter(|l| l.starts_with("station_link_frames_total") && l.contains("\"tx\""))
+            .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+            .sum::<f64>();
+        (sum(&text, "station_commands_total"), sum(&text, "station_link_sessions_total"), tx)
+    };
+    // The counts as published after a heartbeat sent from now on.
+    let settled = || async {
+        let (_, _, tx) = metrics().await;
+        eventually(Duration::from_secs(10), "a heartbeat published the link's counters", || async {
+            let m = metrics().await;
+            if m.2 > tx { Ok(m) } else { Err(m) }
+        })
+        .await
     };
     let mut tries = 0;
     loop {
         tries += 1;
         let (s, first) = via.call("GET", "/api/v1/robot/params", Some(VIEWER), None).await;
         assert_eq!(s, StatusCode::OK, "{first}");
-        let (before, session) = metrics().await;
+        let (before, session, _) = settled().await;
         assert!(session >= 1.0, "no link session counted");
         for _ in 0..5 {
             let (s, again) = via.call("GET", "/api/v1/robot/params", Some(VIEWER), None).await;
@@ -845,7 +862,7 @@ async fn the_smaller_edges_oversized_bodies_unknown_fields_control_characters_an
                 assert_eq!(again, first, "a reload within one session changed the parameters");
             }
         }
-        let (after, session_after) = metrics().await;
+        let (after, session_after, _) = settled().await;
         if session_after == session {
             assert_eq!(after, before, "five reloads sent the robot commands");
             break;
