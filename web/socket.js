@@ -6,7 +6,7 @@ import { showLogin } from "./app.js";
 import { estop, renderLease } from "./controls.js";
 import { addEvents, catchUpEvents } from "./events.js";
 import { RATE_HZ, st } from "./state.js";
-import { heard, onControl, onTelemetry, refreshStale, renderLink } from "./view.js";
+import { heard, onControl, onCoverage, onTelemetry, refreshStale, renderLink } from "./view.js";
 
 // ---------- the live stream ----------
 
@@ -41,6 +41,9 @@ export function connect() {
         break;
       case "events":
         addEvents(m.events);
+        break;
+      case "coverage":
+        onCoverage(m);
         break;
       case "lease":
         st.lease = m.lease;

@@ -219,6 +219,26 @@ export async function loadCoverage() {
 }
 setInterval(() => loadCoverage().catch(() => {}), 5000);
 
+/**
+ * The run's metres whose coverage changed (the WebSocket's `coverage`, once a second): merged
+ * into what the station said, drawn at once; the gaps come with the next read.
+ * @param {{run_id: number, planned_m: number, cleaned_m: number, bins: {from_m: number, to_m: number, cleaned_fraction: number, planned: boolean, reached: boolean}[]}} m
+ */
+export function onCoverage(m) {
+  const c = st.coverage;
+  if (!c || c.run_id !== m.run_id) {
+    if (st.run?.id === m.run_id) loadCoverage().catch(() => {});
+    return;
+  }
+  /** @type {Map<number, any>} */
+  const byFrom = new Map(c.bins.map((/** @type {any} */ b) => [b.from_m, b]));
+  for (const b of m.bins) byFrom.set(b.from_m, b);
+  c.bins = [...byFrom.values()].sort((a, b) => a.from_m - b.from_m);
+  c.planned_m = m.planned_m;
+  c.cleaned_m = m.cleaned_m;
+  drawStrip();
+}
+
 const stripPipeline = () => st.pipelines.find((p) => p.id === (st.runMission?.pipeline_id ?? Number($("pipeline").value))) ?? st.pipelines[0];
 wireStrip(drawStrip, () => stripPipeline()?.length_m ?? 1, chainage);
 

@@ -569,6 +569,18 @@ impl CoverageMap {
         true
     }
 
+    /// The robot went as far as `farthest_m` (a persisted map put back: its reach with it).
+    pub fn reach(&mut self, farthest_m: f64) {
+        if farthest_m.is_finite() {
+            self.farthest_m = Some(self.farthest_m.map_or(farthest_m, |f| f.max(farthest_m)));
+        }
+    }
+
+    /// The number of bins (of [`BIN_M`]).
+    pub fn bins(&self) -> usize {
+        self.stats.len()
+    }
+
     /// Bytes it holds (cells, stats, the wall).
     pub fn memory_bytes(&self) -> usize {
         std::mem::size_of::<CoverageMap>()

@@ -100,7 +100,32 @@ pub(crate) async fn open_records(
         rotate_bytes: config.recording_rotate_bytes,
         ..Default::default()
     });
-    Ok((control_task::Recording { store, recorder, dir, timeline, next_run, resumed }, pipeline))
+    let carried = carried(&store, resumed.as_ref().map(|r| r.0)).await;
+    let jet = config.jet.head().unwrap_or_default(); // checked at the start
+    Ok((
+        control_task::Recording { store, recorder, dir, timeline, next_run, resumed, carried, jet },
+        pipeline,
+    ))
+}
+
+/// What a run to resume brings with it: its pipeline's profile, the coverage it stored. What
+/// cannot be read is said, and the run resumes without it.
+async fn carried(store: &store::Store, id: Option<ids::RunId>) -> control_task::Carried {
+    let Some(id) = id else { return control_task::Carried::default() };
+    let profile = async {
+        let mission = store.run(id).await.ok()??.mission_id?;
+        let pipeline = store.mission(mission).await.ok()??.pipeline_id?;
+        let text = store.pipeline(pipeline).await.ok()??.profile_toml;
+        toml::from_str::<Profile>(&text)
+            .map_err(|e| tracing::error!("run {id}: its pipeline's profile cannot be read: {e}"))
+            .ok()
+    };
+    let profile = profile.await;
+    let coverage = store.coverage_rows(id).await.unwrap_or_else(|e| {
+        tracing::error!("run {id}: its coverage cannot be read ({e}); it goes on from nothing");
+        Vec::new()
+    });
+    control_task::Carried { profile, coverage }
 }
 
 /// Without the database, the next run's id from what the data directory knows (the runs of

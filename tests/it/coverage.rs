@@ -181,3 +181,158 @@ async fn coverage_by_metre_matches_the_closed_form_and_the_gaps_are_the_partial_
     );
     api.call(Method::POST, &format!("/runs/{again}/abort"), None).await;
 }
+
+/// The `coverage` messages of the station's WebSocket, each with when it came.
+type Said = std::sync::Arc<std::sync::Mutex<Vec<(std::time::Instant, Value)>>>;
+
+/// Listen to `url`'s WebSocket for `coverage` messages (until the station goes away).
+async fn listen(url: &str) -> Said {
+    use futures::StreamExt;
+    let said: Said = Default::default();
+    let addr = url.trim_start_matches("http://");
+    let (mut ws, _) =
+        tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/ws?token={}", token_for(url)))
+            .await
+            .expect("a WebSocket client");
+    let out = said.clone();
+    tokio::spawn(async move {
+        while let Some(Ok(m)) = ws.next().await {
+            let Ok(text) = m.into_text() else { continue };
+            let Ok(v) = serde_json::from_str::<Value>(&text) else { continue };
+            if v["type"] == "coverage" {
+                out.lock().unwrap().push((std::time::Instant::now(), v));
+            }
+        }
+    });
+    said
+}
+
+#[tokio::test]
+async fn the_live_coverage_reaches_the_websocket_and_the_recording_and_a_kill_loses_at_most_its_last_second()
+{
+    use reqwest::Method;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let (mut first, url) = station(&["--sim", "--speedup", "20"], &data).await;
+    let api = Api { token: token_for(&url), url: url.clone(), c: reqwest::Client::new() };
+    api.call(Method::POST, "/control/lease", Some(json!({"reason": "coverage"}))).await;
+    let p = api
+        .call(
+            Method::POST,
+            "/pipelines",
+            Some(
+                json!({"name": "60 m of sediment", "sections": [{"length_m": 60.0, "diameter_mm": 1200.0}]}),
+            ),
+        )
+        .await;
+    // Sediment at 3 m/min and 30 rpm: all of it (v_full 3.6 m/min).
+    let step = json!({"kind": "clean", "from_m": 0.0, "to_m": 50.0, "speed_m_min": 3.0, "arm_rpm": 30.0, "jet_pressure_bar": 150.0});
+    let m = api
+        .call(
+            Method::POST,
+            "/missions",
+            Some(json!({"name": "live", "pipeline_id": p["id"], "steps": [step]})),
+        )
+        .await;
+    let said = listen(&url).await;
+    let r = api.call(Method::POST, &format!("/missions/{}/start", m["id"]), None).await;
+    let run = r["run_id"].as_i64().unwrap();
+
+    // The WebSocket says the run's metres as they are cleaned, once a second.
+    eventually(Duration::from_secs(120), "the WebSocket said 8 m cleaned", || async {
+        let s = said.lock().unwrap();
+        match s.last() {
+            Some((_, v)) if v["cleaned_m"].as_f64() >= Some(8.0) => Ok(()),
+            last => Err(last.map(|l| l.1.clone())),
+        }
+    })
+    .await;
+    let killed_at = std::time::Instant::now();
+    first.kill().await;
+    let said: Vec<(std::time::Instant, Value)> = said.lock().unwrap().clone();
+    assert!(said.len() >= 5, "a message a second: {}", said.len());
+    assert!(said.iter().all(|(_, v)| v["run_id"] == run), "{:?}", said.last());
+    let cleaned: Vec<f64> = said.iter().map(|(_, v)| v["cleaned_m"].as_f64().unwrap()).collect();
+    assert!(cleaned.windows(2).all(|w| w[1] >= w[0]), "cleaned_m only grows: {cleaned:?}");
+    assert_eq!(said[0].1["planned_m"], 50.0, "{}", said[0].1);
+    // The metres said cleaned more than a second before the kill.
+    let mut kept = std::collections::BTreeMap::new();
+    for (at, v) in &said {
+        for b in v["bins"].as_array().unwrap() {
+            let from = b["from_m"].as_f64().unwrap() as i64;
+            if killed_at.duration_since(*at) > Duration::from_secs(1) {
+                kept.insert(from, b["cleaned_fraction"].as_f64().unwrap());
+            }
+        }
+    }
+    let cleaned_before: Vec<i64> = kept.iter().filter(|(_, f)| **f >= 0.95).map(|(k, _)| *k).collect();
+    assert!(cleaned_before.len() >= 5, "metres said cleaned before the kill: {kept:?}");
+
+    // A restart keeps them: the run's coverage is what was stored once a second.
+    let (_second, url) = station(&["--sim", "--speedup", "20"], &data).await;
+    let api = Api { token: token_for(&url), url: url.clone(), c: reqwest::Client::new() };
+    let after = api.call(Method::GET, &format!("/runs/{run}/coverage"), None).await;
+    let fraction = |c: &Value, from: i64| {
+        c["bins"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|b| b["from_m"] == from as f64)
+            .and_then(|b| b["cleaned_fraction"].as_f64())
+    };
+    for k in &cleaned_before {
+        assert!(fraction(&after, *k) >= Some(0.95), "metre {k} lost by the kill: {after}");
+    }
+    eprintln!(
+        "said cleaned before the kill: {} m ({} metres more than 1 s before it); after the restart: {} m",
+        cleaned.last().unwrap(),
+        cleaned_before.len(),
+        after["cleaned_m"]
+    );
+
+    // The recording's `/coverage` (repaired at the restart) reads back with its schema.
+    let db = station::store::Store::open(&data.join("station.db")).await.unwrap().0;
+    let recs = eventually(Duration::from_secs(10), "the repair recorded", || async {
+        let recs = db.recordings(station::ids::RunId(run)).await.unwrap();
+        if recs.iter().all(|r| r.state != station::ids::RecordingState::Open) { Ok(recs) } else { Err(recs) }
+    })
+    .await;
+    let bytes = std::fs::read(&recs[0].path).unwrap();
+    let mut in_file = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.expect("every message reads back");
+        if m.channel.topic == "/coverage" {
+            let schema = m.channel.schema.as_ref().expect("a schema");
+            assert_eq!(
+                (schema.encoding.as_str(), m.channel.message_encoding.as_str()),
+                ("jsonschema", "json")
+            );
+            let v: Value = serde_json::from_slice(&m.data).unwrap();
+            assert_eq!(v["run_id"], run, "{v}");
+            in_file.push(v["cleaned_m"].as_f64().unwrap());
+        }
+    }
+    assert!(in_file.len() >= 3 && in_file.last() > Some(&4.0), "/coverage in the recording: {in_file:?}");
+
+    // Resumed, the run goes on from what it stored: the metres cleaned stay cleaned.
+    let said = listen(&url).await;
+    api.call(Method::POST, "/control/lease", Some(json!({"reason": "coverage"}))).await;
+    api.call(Method::POST, &format!("/runs/{run}/resume"), None).await;
+    eventually(Duration::from_secs(60), "the resumed run's coverage said", || async {
+        let n = said.lock().unwrap().iter().filter(|(_, v)| v["run_id"] == run).count();
+        if n >= 2 { Ok(()) } else { Err(n) }
+    })
+    .await;
+    let resumed = said.lock().unwrap().last().unwrap().1.clone();
+    assert!(
+        resumed["cleaned_m"].as_f64() >= after["cleaned_m"].as_f64().map(|c| c - 0.01),
+        "the resumed run's cleaned length {} went back from {}",
+        resumed["cleaned_m"],
+        after["cleaned_m"]
+    );
+    let c = api.call(Method::GET, &format!("/runs/{run}/coverage"), None).await;
+    for k in &cleaned_before {
+        assert!(fraction(&c, *k) >= Some(0.95), "metre {k} lost across the resume: {c}");
+    }
+    api.call(Method::POST, &format!("/runs/{run}/abort"), None).await;
+}

@@ -8,12 +8,14 @@
 //! channels without blocking; a full disk becomes an alarm, not a stalled control loop.
 
 mod alarm_log;
+mod coverage;
 mod records;
 mod task;
 
 pub use alarm_log::{AlarmLog, EventLog, Recent};
+pub use coverage::CoverageFeed;
 use records::Books;
-pub use records::Recording;
+pub use records::{Carried, Recording};
 
 use crate::commands::CommandResult;
 use crate::control::{Core, Input, Operator, Output, Refusal, Snapshot, WinchReading, WinchSetpoint};
@@ -46,6 +48,8 @@ pub struct ControlHandle {
     pub alarms: watch::Receiver<AlarmLog>,
     /// The latest events of the log, as they are stored.
     pub events: watch::Receiver<EventLog>,
+    /// The run's coverage as it changes, once a second.
+    pub coverage: watch::Receiver<CoverageFeed>,
     /// The run in progress (running or paused), if any.
     pub run: watch::Receiver<Option<RunId>>,
     /// The last run started since the station started, kept after it ends (a mission that
@@ -223,14 +227,19 @@ pub fn start(
     let mut run = None;
     if let Some((id, cp)) = rec.resumed.take() {
         tracing::info!("run {id} did not finish; its mission is back, paused (step {})", cp.step);
+        // Planned on its own pipeline, as when it started.
+        if let Some(profile) = rec.carried.profile.clone() {
+            let _ = core.operate(0.0, Operator::Plan(profile));
+        }
         core.restore(cp);
         run = Some(id);
     }
     let (snap_tx, snapshot) = watch::channel(core.snapshot());
     let (alarms_tx, alarms) = watch::channel(AlarmLog::default());
     let (events_tx, events) = watch::channel(EventLog::default());
+    let (coverage_tx, coverage) = watch::channel(CoverageFeed::default());
     let (ops, ops_rx) = mpsc::channel(32);
-    let mut books = Books::new(rec, run, link.clone(), events_tx);
+    let mut books = Books::new(rec, run, link.clone(), events_tx, coverage_tx);
     if let Some(id) = books.run {
         // A run resumed after a restart keeps its earlier files: it goes on in the next part.
         while books.part_path(id, books.part).exists() {
@@ -266,7 +275,17 @@ pub fn start(
         control.run(waits).await;
     };
     (
-        ControlHandle { snapshot, ops, alarms, events, run: run_rx, started: started_rx, stats, winch_stats },
+        ControlHandle {
+            snapshot,
+            ops,
+            alarms,
+            events,
+            coverage,
+            run: run_rx,
+            started: started_rx,
+            stats,
+            winch_stats,
+        },
         task,
     )
 }

@@ -27,6 +27,19 @@ pub struct Recording {
     pub next_run: RunId,
     /// A run carried over from before a restart (interrupted), with its checkpoint.
     pub resumed: Option<(RunId, Checkpoint)>,
+    /// What that run brings with it: its pipeline's profile and the coverage it stored.
+    pub carried: Carried,
+    /// The jet head the runs' coverage is mapped with.
+    pub jet: domain::coverage::JetHead,
+}
+
+/// What a run carried over from before a restart brings with it.
+#[derive(Debug, Default)]
+pub struct Carried {
+    /// Its pipeline's profile (none: its mission has no pipeline, or it cannot be read).
+    pub profile: Option<domain::profile::Profile>,
+    /// Its coverage map's rows, as the earlier station stored them.
+    pub coverage: Vec<crate::store::CoverageRow>,
 }
 
 /// The run in progress and where its records go.
@@ -63,6 +76,10 @@ pub(super) struct Books {
     pub(super) recorder_lost_seen: u64,
     /// When each alarm was last said (wall clock): a repeat comes at most every 10 s of it.
     pub(super) repeated_at: std::collections::HashMap<crate::control::AlarmKind, std::time::Instant>,
+    /// The run's coverage map (none outside a run).
+    pub(super) coverage: Option<super::coverage::Live>,
+    /// Its changes, published (the WebSocket's `coverage`).
+    pub(super) coverage_news: tokio::sync::watch::Sender<super::coverage::CoverageFeed>,
 }
 
 impl Books {
@@ -72,8 +89,11 @@ impl Books {
         run: Option<RunId>,
         link: crate::link::LinkHandle,
         events: tokio::sync::watch::Sender<super::EventLog>,
+        coverage_news: tokio::sync::watch::Sender<super::coverage::CoverageFeed>,
     ) -> Books {
         Books {
+            coverage: None,
+            coverage_news,
             rec,
             events,
             run,
@@ -283,12 +303,30 @@ impl Books {
             ended,
         });
         if ended {
+            // The map's last changes, in the run's rows and its recording before it closes.
+            self.coverage_changes(clock);
+            self.coverage = None;
             self.closing.retain(|h| !h.is_finished());
             if let Some(h) = self.close_recording(clock) {
                 self.closing.push(h);
             }
             self.run = None;
         }
+    }
+
+    /// The coverage map's changes since they were last handed on: into the store, the
+    /// recording's `/coverage` and the WebSocket's feed.
+    pub(super) fn coverage_changes(&mut self, clock: Clock) {
+        let (at_ms, ns) = (self.at_ms(clock), self.ns(clock));
+        let Some(live) = self.coverage.as_mut() else { return };
+        let Some((rows, news)) = live.take(at_ms) else { return };
+        for r in rows {
+            self.rec.store.record(Record::Coverage(r));
+        }
+        if self.recording_open {
+            self.rec.recorder.message(Topic::Coverage, ns, &news);
+        }
+        self.coverage_news.send_modify(|f| f.push(news));
     }
 
     /// One row of the event log: into the database, and into the recording (when one is

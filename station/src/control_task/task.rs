@@ -257,8 +257,15 @@ impl ControlTask {
     /// One step of the core with `input`, its outputs carried out, the control state recorded
     /// once a second and published.
     async fn step(&mut self, input: Input) {
+        let sample = match &input {
+            Input::Telemetry(t) => Some(*t),
+            _ => None,
+        };
         let outs = self.core.step(self.clock.now().as_secs_f64(), input);
         self.carry_out(outs, None).await;
+        if let Some(t) = sample {
+            self.feed_coverage(&t);
+        }
         let now_s = self.clock.now().as_secs_f64();
         if self.books.recording_open && now_s - self.books.last_control_s >= 1.0 {
             self.books.last_control_s = now_s;
@@ -268,6 +275,38 @@ impl ControlTask {
         self.publish();
         if let Some((started, late)) = self.tick_started.take() {
             self.stats.tick(late, started.elapsed());
+        }
+    }
+
+    /// A telemetry sample into the run's coverage map (made at the run's first sample, on the
+    /// pipeline the core planned with, from what an earlier station stored of it); its changes
+    /// handed on once a second.
+    fn feed_coverage(&mut self, t: &protocol::Telemetry) {
+        let Some(run) = self.books.run else { return };
+        if self.books.coverage.as_ref().is_none_or(|l| l.run != run) {
+            let Some(m) = self.core.mission() else { return };
+            let earlier: Vec<_> = std::mem::take(&mut self.books.rec.carried.coverage)
+                .into_iter()
+                .filter(|r| r.run_id == run)
+                .collect();
+            let segment = self.books.at_ms(self.clock);
+            let profile = self.core.traction_monitor().profile();
+            self.books.coverage =
+                coverage::Live::new(run, segment, self.books.rec.jet, profile, &m.steps, &earlier);
+        }
+        let now_s = self.clock.now().as_secs_f64();
+        let Some(live) = self.books.coverage.as_mut() else { return };
+        // The core's chainage (odometry carried over robot restarts), at the robot's instant.
+        let chainage_m = self.core.traction().map_or(f64::from(t.odometry_m), |x| x.chainage_m);
+        live.feed(
+            t.robot_time.as_secs_f64(),
+            chainage_m,
+            f64::from(t.arm_rpm),
+            f64::from(t.jet_pressure_pa) / 1e5,
+        );
+        if now_s - live.last_s >= coverage::EVERY_S {
+            live.last_s = now_s;
+            self.books.coverage_changes(self.clock);
         }
     }
 

@@ -1,8 +1,8 @@
 //! A run's cleaning coverage (`GET /runs/{id}/coverage`; MODEL.md, "Cleaning coverage"): the
-//! jet head's sweeps over the wall of the run's pipeline, from the run's stored one-second
-//! history (chainage, arm speed, jet pressure), against what its mission plans to clean. The
-//! history is what a restart keeps (a `kill -9` loses at most its last second), so the
-//! coverage of a run in progress, resumed or finished is the same computation.
+//! jet head's sweeps over the wall of the run's pipeline, as the control task fed its map from
+//! every telemetry sample and stored it by metre once a second (what a restart keeps: a
+//! `kill -9` loses at most its last second), against what its mission plans to clean. A run
+//! recorded before that map existed is swept again from its one-second history.
 
 use super::answer::{BODY, CONFLICT, Created, Fails, INPUT, NOT_FOUND, OPERATOR, Reply, STORE, VIEWER};
 use super::auth::{Caller, Role};
@@ -12,7 +12,7 @@ use super::{ApiError, AppState, internal, store};
 use crate::control::mission::Step;
 use crate::ids::{MissionId, PipelineId, RunId};
 use crate::sim::coverage_plan::{CoveragePlan, reclean as reclean_steps};
-use crate::views::coverage::{CoverageJson, coverage};
+use crate::views::coverage::{CELL_M, CoverageJson, coverage, planned};
 use axum::extract::State;
 use domain::coverage::{CoverageMap, Sample, wall_of};
 use domain::profile::Profile;
@@ -20,20 +20,6 @@ use serde::Serialize;
 use utoipa::ToSchema;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
-
-/// Cells of the map, m (MODEL.md: at most 10 mm).
-pub const CELL_M: f64 = 0.01;
-
-/// The stretches a mission's clean steps plan to clean.
-pub fn planned(steps: &[Step]) -> Vec<(f64, f64)> {
-    steps
-        .iter()
-        .filter_map(|s| match *s {
-            Step::Clean { from_m, to_m, .. } => Some((from_m.min(to_m), from_m.max(to_m))),
-            _ => None,
-        })
-        .collect()
-}
 
 /// A run's coverage map, its planned stretches and its pipeline.
 struct RunMap {
@@ -57,13 +43,19 @@ async fn run_map(st: &AppState, id: RunId) -> Result<RunMap, ApiError> {
     let profile = super::pipelines::parse_profile(&pipeline)?;
     let steps = super::missions::stored_steps(&mission)?;
     let mut map = CoverageMap::new(st.planning.jet, wall_of(&profile), CELL_M).map_err(internal)?;
-    for h in db.history(id).await.map_err(internal)? {
-        map.feed(Sample {
-            t_s: h.at_ms as f64 / 1e3,
-            chainage_m: h.chainage_m,
-            arm_rpm: h.arm_rpm.unwrap_or(0.0),
-            jet_bar: h.jet_pressure_bar.unwrap_or(0.0),
-        });
+    let rows = db.coverage_rows(id).await.map_err(internal)?;
+    if rows.is_empty() {
+        // A run recorded before the control task fed its map: from its one-second history.
+        for h in db.history(id).await.map_err(internal)? {
+            map.feed(Sample {
+                t_s: h.at_ms as f64 / 1e3,
+                chainage_m: h.chainage_m,
+                arm_rpm: h.arm_rpm.unwrap_or(0.0),
+                jet_bar: h.jet_pressure_bar.unwrap_or(0.0),
+            });
+        }
+    } else {
+        crate::store::CoverageRow::restore(&mut map, &rows);
     }
     Ok(RunMap { map, planned: planned(&steps), pipeline: pipeline_id, profile })
 }

@@ -36,8 +36,9 @@ const BEARER_PROTOCOL: &str = "bearer.";
 /// `components`): `telemetry` (at `rate_hz`, when a new sample came), `control` (the core's
 /// state, at most once per telemetry tick), `link` (link state, statistics and the
 /// telemetry's age, twice a second), `alarms` (as raised and cleared), `events` (the log's
-/// events as they happen; the latest 100 at connection), `lease` (at connection and on
-/// change), `missed` (the client fell behind) (viewer).
+/// events as they happen; the latest 100 at connection), `coverage` (the run's metres whose
+/// cleaned share changed, once a second), `lease` (at connection and on change), `missed`
+/// (the client fell behind) (viewer).
 ///
 /// A client sends `{"type": "hold", "hold_s": 1}` while its drive (or hand-set winch line
 /// speed) button is held: each renews that motion by hand for `hold_s` (default 1, 0.1–10;
@@ -134,6 +135,8 @@ async fn stream(
     let mut snapshot = st.control.snapshot.clone();
     let mut alarms = st.control.alarms.clone();
     let mut events = st.control.events.clone();
+    let mut coverage = st.control.coverage.clone();
+    let mut coverage_seen = coverage.borrow_and_update().total;
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -180,6 +183,11 @@ async fn stream(
                 if !new.is_empty() {
                     out.push(Some(WsMessage::Events { events: new }));
                 }
+            }
+            Ok(()) = coverage.changed() => {
+                let feed = coverage.borrow_and_update();
+                out.extend(feed.since(coverage_seen).cloned().map(|n| Some(WsMessage::Coverage(n))));
+                coverage_seen = feed.total;
             }
             incoming = socket.recv() => match incoming {
                 None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return,

@@ -49,6 +49,8 @@ pub enum Topic {
     Log,
     /// An operator's observations by chainage.
     Observation,
+    /// The run's cleaning coverage as it changes, once a second.
+    Coverage,
 }
 
 /// How many topics there are (the length of the counters).
@@ -56,7 +58,7 @@ const TOPICS: usize = Topic::ALL.len();
 
 impl Topic {
     /// Every topic, in the order of their counters.
-    pub const ALL: [Topic; 9] = [
+    pub const ALL: [Topic; 10] = [
         Topic::Telemetry,
         Topic::Winch,
         Topic::Control,
@@ -66,6 +68,7 @@ impl Topic {
         Topic::RawFrames,
         Topic::Log,
         Topic::Observation,
+        Topic::Coverage,
     ];
 
     fn index(self) -> usize {
@@ -85,6 +88,7 @@ impl Topic {
             Topic::RawFrames => "raw_frames",
             Topic::Log => "log",
             Topic::Observation => "observation",
+            Topic::Coverage => "coverage",
         }
     }
 
@@ -100,6 +104,7 @@ impl Topic {
             Topic::RawFrames => "/link/frames",
             Topic::Log => "/log",
             Topic::Observation => "/observations",
+            Topic::Coverage => "/coverage",
         }
     }
 

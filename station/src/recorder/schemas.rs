@@ -120,6 +120,7 @@ pub fn standard_schemas() -> Vec<(Topic, serde_json::Value)> {
         (Topic::RobotEvent, json_schema::<RobotEventRecord>()),
         (Topic::Log, foxglove_log_schema()),
         (Topic::Observation, json_schema::<crate::views::ObservationJson>()),
+        (Topic::Coverage, json_schema::<crate::views::coverage::CoverageNews>()),
     ]
 }
 

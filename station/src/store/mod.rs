@@ -38,7 +38,9 @@ pub mod sync;
 mod writes;
 
 pub use rows::*;
-pub(crate) use writes::{insert_audit, insert_event, insert_observation, upsert_summary, write_batch};
+pub(crate) use writes::{
+    insert_audit, insert_event, insert_observation, upsert_coverage, upsert_summary, write_batch,
+};
 
 /// The embedded migrations (SQLite).
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations");

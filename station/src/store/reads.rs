@@ -288,6 +288,18 @@ impl Store {
         .await?)
     }
 
+    /// A run's coverage map, by metre, for each map that fed it.
+    pub async fn coverage_rows(&self, run_id: RunId) -> Result<Vec<CoverageRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT run_id, segment, bin, cells, sweeps, jet_sweeps, strong_sweeps, wall_sum_bar, speed_sum_m_s, \
+             rpm_sum, farthest_m, at_ms FROM run_coverage WHERE station_id = $2 AND run_id = $1 ORDER BY segment, bin",
+        )
+        .bind(run_id)
+        .bind(self.station_id())
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
     /// A run's 1 Hz history.
     pub async fn history(&self, run_id: RunId) -> Result<Vec<SummaryRow>, StoreError> {
         Ok(sqlx::query_as("SELECT * FROM telemetry_1hz WHERE station_id = $2 AND run_id = $1 ORDER BY at_ms")

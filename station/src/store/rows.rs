@@ -3,7 +3,7 @@
 use super::*;
 
 /// The tables every station's rows are in, parents first.
-pub const TABLES: [&str; 10] = [
+pub const TABLES: [&str; 11] = [
     "pipelines",
     "missions",
     "runs",
@@ -13,6 +13,7 @@ pub const TABLES: [&str; 10] = [
     "telemetry_1hz",
     "recordings",
     "observations",
+    "run_coverage",
     "station_leases",
 ];
 
@@ -75,6 +76,8 @@ pub enum Record {
     },
     /// One second of telemetry, summarised.
     Summary(SummaryRow),
+    /// A metre of a run's coverage map, as it stands (written again while it changes).
+    Coverage(CoverageRow),
     /// A recording file was opened.
     RecordingOpened {
         /// Its run.
@@ -153,6 +156,92 @@ pub struct ObservationRow {
     pub note: String,
     /// Who made it (the token's name).
     pub who: String,
+}
+
+/// A metre of wall in a run's coverage map (MODEL.md, "Cleaning coverage"): its cells' effective
+/// sweeps and what its sweeps were like, as one map fed them (`segment`).
+#[derive(Debug, Clone, Serialize, serde::Deserialize, FromRow, PartialEq)]
+pub struct CoverageRow {
+    /// Its run.
+    pub run_id: RunId,
+    /// The map that fed it: the station clock's ms when it began (a restart into the run
+    /// begins another; a run's segments add up).
+    pub segment: i64,
+    /// Which metre (bin of 1 m from the entrance).
+    pub bin: i64,
+    /// Effective sweeps per cell, one byte each.
+    pub cells: Vec<u8>,
+    /// Sweeps centred in the bin.
+    pub sweeps: i64,
+    /// Of those, with the jet on.
+    pub jet_sweeps: i64,
+    /// Of those, strong enough for the deposit.
+    pub strong_sweeps: i64,
+    /// Sum of the pressure at the wall over the jet's sweeps, bar.
+    pub wall_sum_bar: f64,
+    /// Sum of the robot's speed over the jet's sweeps, m/s.
+    pub speed_sum_m_s: f64,
+    /// Sum of the arm's speed over the jet's sweeps, rpm.
+    pub rpm_sum: f64,
+    /// The farthest the robot had gone in this map, m.
+    pub farthest_m: f64,
+    /// When it was written.
+    pub at_ms: i64,
+}
+
+impl CoverageRow {
+    /// A map's bin as a row.
+    pub fn of(run_id: RunId, segment: i64, p: &domain::coverage::Piece, farthest_m: f64, at_ms: i64) -> Self {
+        CoverageRow {
+            run_id,
+            segment,
+            bin: p.bin as i64,
+            cells: p.cells.clone(),
+            sweeps: i64::from(p.stat.sweeps),
+            jet_sweeps: i64::from(p.stat.jet_sweeps),
+            strong_sweeps: i64::from(p.stat.strong_sweeps),
+            wall_sum_bar: f64::from(p.stat.wall_sum_bar),
+            speed_sum_m_s: f64::from(p.stat.speed_sum_m_s),
+            rpm_sum: f64::from(p.stat.rpm_sum),
+            farthest_m,
+            at_ms,
+        }
+    }
+
+    /// Put a run's stored rows back into `map`: each metre as its latest map left it (a map
+    /// fed after a restart began from what the earlier ones stored), the robot's reach with it.
+    pub fn restore(map: &mut domain::coverage::CoverageMap, rows: &[CoverageRow]) {
+        let mut latest: std::collections::BTreeMap<i64, &CoverageRow> = Default::default();
+        for r in rows {
+            let e = latest.entry(r.bin).or_insert(r);
+            if r.segment > e.segment {
+                *e = r;
+            }
+        }
+        for r in latest.values() {
+            map.add_piece(&r.piece());
+        }
+        if let Some(f) = rows.iter().map(|r| r.farthest_m).reduce(f64::max) {
+            map.reach(f);
+        }
+    }
+
+    /// The row as a map's bin.
+    pub fn piece(&self) -> domain::coverage::Piece {
+        let n = |v: i64| u32::try_from(v.max(0)).unwrap_or(u32::MAX);
+        domain::coverage::Piece {
+            bin: self.bin.max(0) as usize,
+            cells: self.cells.clone(),
+            stat: domain::coverage::BinStat {
+                sweeps: n(self.sweeps),
+                jet_sweeps: n(self.jet_sweeps),
+                strong_sweeps: n(self.strong_sweeps),
+                wall_sum_bar: self.wall_sum_bar as f32,
+                speed_sum_m_s: self.speed_sum_m_s as f32,
+                rpm_sum: self.rpm_sum as f32,
+            },
+        }
+    }
 }
 
 /// An audit row: who did what, and what came of it.
@@ -287,6 +376,7 @@ impl Record {
             Record::JobSet { .. } => "jobs",
             Record::RunJob { .. } => "runs",
             Record::Summary(_) => "telemetry_1hz",
+            Record::Coverage(_) => "run_coverage",
             Record::RecordingOpened { .. } | Record::RecordingClosed { .. } => "recordings",
             Record::Flush(_) => "",
         }

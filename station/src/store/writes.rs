@@ -45,6 +45,7 @@ pub(crate) async fn write_batch<'a>(
             Record::Observation(o) => insert_observation(&mut tx, station, None, o).await?,
             Record::JobSet { .. } | Record::RunJob { .. } => job_rows(&mut tx, station, r).await?,
             Record::Summary(s) => upsert_summary(&mut tx, station, s).await?,
+            Record::Coverage(c) => upsert_coverage(&mut tx, station, c).await?,
             Record::RecordingOpened { run_id, path, at_ms } => {
                 sqlx::query(
                     "INSERT INTO recordings (station_id, run_id, path, started_at_ms, state) \
@@ -231,6 +232,39 @@ pub(crate) async fn insert_observation(
         None => q.execute(&mut **tx).await?,
         Some(id) => q.bind(id).execute(&mut **tx).await?,
     };
+    Ok(())
+}
+
+/// A metre of a run's coverage (written again, it replaces what it was).
+pub(crate) async fn upsert_coverage(
+    tx: &mut Tx<'_>,
+    station: &str,
+    c: &CoverageRow,
+) -> Result<(), sqlx::Error> {
+    sqlx::query(
+        "INSERT INTO run_coverage (station_id, run_id, segment, bin, cells, sweeps, jet_sweeps, strong_sweeps, \
+         wall_sum_bar, speed_sum_m_s, rpm_sum, farthest_m, at_ms) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13) \
+         ON CONFLICT (station_id, run_id, segment, bin) DO UPDATE SET cells = excluded.cells, \
+         sweeps = excluded.sweeps, jet_sweeps = excluded.jet_sweeps, strong_sweeps = excluded.strong_sweeps, \
+         wall_sum_bar = excluded.wall_sum_bar, speed_sum_m_s = excluded.speed_sum_m_s, \
+         rpm_sum = excluded.rpm_sum, farthest_m = excluded.farthest_m, at_ms = excluded.at_ms",
+    )
+    .bind(station)
+    .bind(c.run_id)
+    .bind(c.segment)
+    .bind(c.bin)
+    .bind(c.cells.clone())
+    .bind(c.sweeps)
+    .bind(c.jet_sweeps)
+    .bind(c.strong_sweeps)
+    .bind(c.wall_sum_bar)
+    .bind(c.speed_sum_m_s)
+    .bind(c.rpm_sum)
+    .bind(c.farthest_m)
+    .bind(c.at_ms)
+    .execute(&mut **tx)
+    .await?;
     Ok(())
 }
 

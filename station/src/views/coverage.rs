@@ -7,11 +7,26 @@ use domain::coverage::{BIN_M, CoverageMap};
 use serde::Serialize;
 use utoipa::ToSchema;
 
+/// Cells of the map, m (MODEL.md: at most 10 mm).
+pub const CELL_M: f64 = 0.01;
+
+/// The stretches a mission's clean steps plan to clean.
+pub fn planned(steps: &[crate::control::mission::Step]) -> Vec<(f64, f64)> {
+    use crate::control::mission::Step;
+    steps
+        .iter()
+        .filter_map(|s| match *s {
+            Step::Clean { from_m, to_m, .. } => Some((from_m.min(to_m), from_m.max(to_m))),
+            _ => None,
+        })
+        .collect()
+}
+
 /// A bin's share under which a planned stretch is a gap.
 pub const GAP_BELOW: f64 = 0.95;
 
 /// One metre of wall.
-#[derive(Debug, Serialize, ToSchema, PartialEq)]
+#[derive(Debug, Clone, Serialize, ToSchema, schemars::JsonSchema, PartialEq)]
 pub struct CoverageBin {
     /// From, m.
     pub from_m: f64,
@@ -62,6 +77,26 @@ pub struct CoverageJson {
     pub gaps: Vec<CoverageGap>,
 }
 
+/// The coverage of the run in progress as it changes, once a second: the WebSocket's
+/// `coverage` message and the recording's `/coverage` channel (plot `cleaned_m`, or a metre's
+/// `cleaned_fraction`, in Foxglove).
+#[derive(Debug, Clone, Serialize, ToSchema, schemars::JsonSchema, PartialEq)]
+pub struct CoverageNews {
+    /// The run.
+    #[schemars(with = "i64")]
+    pub run_id: crate::ids::RunId,
+    /// The robot's chainage, m.
+    pub chainage_m: f64,
+    /// The farthest it has gone in the run, m.
+    pub farthest_m: f64,
+    /// Length the mission plans to clean, m.
+    pub planned_m: f64,
+    /// Of it, cleaned so far, m.
+    pub cleaned_m: f64,
+    /// The metres whose coverage changed since the last message.
+    pub bins: Vec<CoverageBin>,
+}
+
 /// The part of `[a, b)` that `planned` (stretches, any order) covers, as stretches.
 fn planned_in(planned: &[(f64, f64)], a: f64, b: f64) -> Vec<(f64, f64)> {
     let mut out: Vec<(f64, f64)> =
@@ -85,40 +120,56 @@ fn cleaned_of(map: &CoverageMap, parts: &[(f64, f64)]) -> f64 {
 /// A planned bin: its index, its planned parts, its cleaned share.
 type PlannedBin = (usize, Vec<(f64, f64)>, f64);
 
+/// A metre as [`bin_of`] gives it: the bin, its planned parts, its planned length and the
+/// cleaned length of those, m.
+pub type BinOf = (CoverageBin, Vec<(f64, f64)>, f64, f64);
+
+/// Metre `k` of `map` against the `planned` stretches (none if it is neither planned nor
+/// swept).
+pub fn bin_of(map: &CoverageMap, planned: &[(f64, f64)], k: usize) -> Option<BinOf> {
+    let length = map.length_m();
+    let (a, b) = (k as f64 * BIN_M, ((k + 1) as f64 * BIN_M).min(length));
+    let parts = planned_in(planned, a, b);
+    let planned_len: f64 = parts.iter().map(|(x, y)| y - x).sum();
+    if planned_len > 0.0 {
+        let cleaned = cleaned_of(map, &parts);
+        let bin = CoverageBin {
+            from_m: a,
+            to_m: b,
+            cleaned_fraction: at(cleaned / planned_len, 1e-3),
+            planned: true,
+            reached: map.reached(k),
+        };
+        Some((bin, parts, planned_len, cleaned))
+    } else if map.stat(k).sweeps > 0 {
+        let bin = CoverageBin {
+            from_m: a,
+            to_m: b,
+            cleaned_fraction: at(map.fraction(a, b), 1e-3),
+            planned: false,
+            reached: true,
+        };
+        Some((bin, parts, 0.0, 0.0))
+    } else {
+        None
+    }
+}
+
 /// The coverage of `map` against the `planned` stretches (the mission's clean steps).
 pub fn coverage(map: &CoverageMap, planned: &[(f64, f64)]) -> CoverageJson {
-    let length = map.length_m();
-    let n = (length / BIN_M).ceil() as usize;
+    let n = map.bins();
     let mut bins = Vec::new();
     // Planned bins, with their planned parts, in order: the gaps are runs of them.
     let mut runs: Vec<PlannedBin> = Vec::new();
     let (mut planned_m, mut cleaned_m) = (0.0, 0.0);
     for k in 0..n {
-        let (a, b) = (k as f64 * BIN_M, ((k + 1) as f64 * BIN_M).min(length));
-        let parts = planned_in(planned, a, b);
-        let planned_len: f64 = parts.iter().map(|(x, y)| y - x).sum();
+        let Some((bin, parts, planned_len, cleaned)) = bin_of(map, planned, k) else { continue };
         if planned_len > 0.0 {
-            let cleaned = cleaned_of(map, &parts);
-            let fraction = cleaned / planned_len;
             planned_m += planned_len;
             cleaned_m += cleaned;
-            bins.push(CoverageBin {
-                from_m: a,
-                to_m: b,
-                cleaned_fraction: at(fraction, 1e-3),
-                planned: true,
-                reached: map.reached(k),
-            });
-            runs.push((k, parts, fraction));
-        } else if map.stat(k).sweeps > 0 {
-            bins.push(CoverageBin {
-                from_m: a,
-                to_m: b,
-                cleaned_fraction: at(map.fraction(a, b), 1e-3),
-                planned: false,
-                reached: true,
-            });
+            runs.push((k, parts, cleaned / planned_len));
         }
+        bins.push(bin);
     }
     let mut gaps = Vec::new();
     let mut i = 0;

@@ -42,6 +42,9 @@ pub enum WsMessage {
         /// The new events.
         events: Vec<EventJson>,
     },
+    /// The coverage of the run in progress, once a second while it changes: the metres whose
+    /// share changed (`GET /runs/{id}/coverage` has all of them, and the gaps).
+    Coverage(super::coverage::CoverageNews),
     /// Who holds the control lease: at connection and on every change.
     Lease {
         /// The holder (`null`: nobody).

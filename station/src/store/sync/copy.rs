@@ -1,6 +1,6 @@
 //! A run's rows into the fleet database, all or none, with the ids they had: its pipeline and
-//! mission, the run, its events, the commands given while it ran, its history, its
-//! observations, its archived recordings.
+//! mission, the run, its events, the commands given while it ran, its history, its coverage,
+//! its observations, its archived recordings.
 
 use super::*;
 
@@ -70,7 +70,11 @@ pub(super) async fn run_rows(
     for s in &history {
         upsert_summary(&mut tx, station, s).await.map_err(fleet_err)?;
     }
-    rows += (events.len() + audit.len() + history.len()) as u64;
+    let coverage = local.coverage_rows(run.id).await.map_err(field_db)?;
+    for c in &coverage {
+        upsert_coverage(&mut tx, station, c).await.map_err(fleet_err)?;
+    }
+    rows += (events.len() + audit.len() + history.len() + coverage.len()) as u64;
     rows += recordings(&mut tx, station, archived).await?;
     if fleet.backend == Backend::Postgres {
         sequences_past_copied_ids(&mut tx).await?;

@@ -17,7 +17,7 @@ pub use verify::verify;
 
 use super::{
     AuditRow, Backend, EventRow, ObservationRow, Store, StoreError, insert_audit, insert_event,
-    insert_observation, upsert_summary,
+    insert_observation, upsert_coverage, upsert_summary,
 };
 use crate::ids::{RunId, RunState};
 use files::{archive_bytes, open_recording, read_whole};
