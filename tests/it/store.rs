@@ -92,6 +92,7 @@ async fn migrations_apply_to_an_empty_database_and_from_every_earlier_one() {
             "observations",
             "pipelines",
             "recordings",
+            "run_coverage",
             "runs",
             "station_leases",
             "telemetry_1hz"
