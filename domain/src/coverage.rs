@@ -231,8 +231,12 @@ pub struct BinStat {
     /// Sum of the impact pressure at the wall over the jet's sweeps, bar (its mean: /
     /// `jet_sweeps`).
     pub wall_sum_bar: f32,
-    /// Sum of the robot's speed over the jet's sweeps, m/s (its mean: / `jet_sweeps`).
-    pub speed_sum_m_s: f32,
+    /// The robot's travel (signed) from each jet sweep to the next one centred in the bin, m,
+    /// and the time it took, s: their ratio is its speed there, in which the samples' noise
+    /// does not add up.
+    pub travel_m: f32,
+    /// (See `travel_m`.)
+    pub travel_s: f32,
     /// Sum of the arm's speed over the jet's sweeps, rpm.
     pub rpm_sum: f32,
 }
@@ -244,7 +248,8 @@ impl BinStat {
         self.jet_sweeps += o.jet_sweeps;
         self.strong_sweeps += o.strong_sweeps;
         self.wall_sum_bar += o.wall_sum_bar;
-        self.speed_sum_m_s += o.speed_sum_m_s;
+        self.travel_m += o.travel_m;
+        self.travel_s += o.travel_s;
         self.rpm_sum += o.rpm_sum;
     }
 }
@@ -275,6 +280,18 @@ pub enum Cause {
         /// The farthest the robot went, m.
         farthest_m: f64,
     },
+    /// Swept at the speed and pressure it needs, but not all of it: the clean was broken off
+    /// over it (a stop, a lost link, a restart) and went on beyond it.
+    Interrupted {
+        /// The farthest the robot went, m.
+        farthest_m: f64,
+    },
+    /// Being cleaned: the robot is at it (a run in progress; said by whoever knows the run
+    /// goes on).
+    Underway {
+        /// Where the robot is, m.
+        at_m: f64,
+    },
     /// Swept at the pressure it needs, but too few times: the robot went too fast for the arm.
     TooFast {
         /// Its mean speed there, m/min.
@@ -293,6 +310,8 @@ impl Cause {
             Cause::NotReached { .. } => "not_reached",
             Cause::NotSwept => "not_swept",
             Cause::Ended { .. } => "ended",
+            Cause::Interrupted { .. } => "interrupted",
+            Cause::Underway { .. } => "underway",
             Cause::JetOff => "jet_off",
             Cause::PressureTooLow { .. } => "pressure_too_low",
             Cause::TooFast { .. } => "too_fast",
@@ -311,6 +330,10 @@ impl Cause {
             Cause::Ended { farthest_m } => {
                 format!("the clean ended within it (the robot went no farther than {farthest_m:.1} m)")
             }
+            Cause::Interrupted { farthest_m } => format!(
+                "interrupted: swept at a speed and pressure that clean it, but the clean was broken off over it (a stop, a lost link or a restart) and went on, to {farthest_m:.1} m"
+            ),
+            Cause::Underway { at_m } => format!("being cleaned: the run goes on, the robot at {at_m:.1} m"),
             Cause::JetOff => "jet off: the arm turned over it with the jet off".into(),
             Cause::PressureTooLow { wall_bar, need_bar, jet_needed_bar } => format!(
                 "pressure too low for {d} at {:.0} mm: {wall_bar:.0} bar at the wall, it needs {need_bar:.0} bar (a jet of {jet_needed_bar:.0} bar)",
@@ -352,6 +375,8 @@ pub struct CoverageMap {
     /// Fraction of a sweep the arm has turned since the last one.
     phase: f64,
     last: Option<Sample>,
+    /// The last jet sweep's instant and place (none after a gap in the samples).
+    last_jet: Option<(f64, f64)>,
     /// The farthest chainage fed, m (none before the first sample).
     farthest_m: Option<f64>,
 }
@@ -378,6 +403,7 @@ impl CoverageMap {
             changed: vec![false; bins],
             phase: 0.0,
             last: None,
+            last_jet: None,
             farthest_m: None,
         })
     }
@@ -425,25 +451,25 @@ impl CoverageMap {
         let dt = s.t_s - prev.t_s;
         if !(dt > 0.0 && dt <= MAX_GAP_S && s.chainage_m.is_finite()) {
             self.phase = 0.0;
+            self.last_jet = None;
             return;
         }
         let total = f64::from(self.head.nozzles) * prev.arm_rpm.max(0.0) / 60.0 * dt;
         if total <= 0.0 {
             return;
         }
-        let v = (s.chainage_m - prev.chainage_m) / dt;
         // The k-th sweep in this interval is `1 − phase + k` sweeps after the earlier sample.
         let mut u = 1.0 - self.phase;
         while u <= total {
             let x = prev.chainage_m + (s.chainage_m - prev.chainage_m) * (u / total);
-            self.sweep(x, v, prev.arm_rpm, prev.jet_bar);
+            self.sweep(prev.t_s + dt * (u / total), x, prev.arm_rpm, prev.jet_bar);
             u += 1.0;
         }
         self.phase = (total - (u - 1.0)).clamp(0.0, 1.0);
     }
 
     /// One sweep of the ring `[x − w/2, x + w/2)`: every cell whose centre lies in it.
-    fn sweep(&mut self, x: f64, v_m_s: f64, rpm: f64, jet_bar: f64) {
+    fn sweep(&mut self, t_s: f64, x: f64, rpm: f64, jet_bar: f64) {
         let (a, b) = (x - self.head.footprint_m / 2.0, x + self.head.footprint_m / 2.0);
         let first = ((a / self.cell_m - 0.5).ceil().max(0.0)) as usize;
         let end = ((b / self.cell_m - 0.5).ceil().max(0.0) as usize).min(self.cells.len());
@@ -468,9 +494,13 @@ impl CoverageMap {
             st.jet_sweeps += 1;
             st.strong_sweeps += u32::from(strong);
             st.wall_sum_bar += wall as f32;
-            st.speed_sum_m_s += v_m_s.abs() as f32;
+            if let Some((t0, x0)) = self.last_jet {
+                st.travel_m += (x - x0) as f32;
+                st.travel_s += (t_s - t0) as f32;
+            }
             st.rpm_sum += rpm as f32;
         }
+        self.last_jet = (jet_bar > 0.0).then_some((t_s, x));
         self.changed[bin] = true;
         // A ring across a bin's edge changes the next bin's cells too.
         if let Some(c) = self.changed.get_mut(((b / BIN_M).floor().max(0.0)) as usize) {
@@ -529,10 +559,14 @@ impl CoverageMap {
         } else {
             let n = f64::from(sum.jet_sweeps);
             let rpm = f64::from(sum.rpm_sum) / n;
-            let speed = f64::from(sum.speed_sum_m_s) / n;
+            let speed = if sum.travel_s > 0.0 { f64::from((sum.travel_m / sum.travel_s).abs()) } else { 0.0 };
             let v_full = self.head.v_full_m_s(rpm, span.deposit);
-            // Not faster than cleans it: the clean stopped or turned within the stretch.
+            // Not faster than cleans it: the clean stopped or turned within the stretch, or was
+            // broken off over it and went on beyond.
             if speed <= v_full * 1.01 {
+                if farthest_m > to_bin as f64 * BIN_M + BIN_M {
+                    return Cause::Interrupted { farthest_m };
+                }
                 return Cause::Ended { farthest_m };
             }
             Cause::TooFast { speed_m_min: speed * 60.0, arm_rpm: rpm, v_full_m_min: v_full * 60.0 }

@@ -132,6 +132,9 @@ pub struct Config {
     /// The jet head and the deposits (cleaning coverage).
     #[command(flatten)]
     pub jet: jet::JetArgs,
+    /// Live in Foxglove.
+    #[command(flatten)]
+    pub live: parse::LiveArgs,
 }
 
 /// A configuration that cannot be used: the file, a key in it, or the flags.
@@ -364,37 +367,6 @@ fn kind_of(key: &str) -> Kind {
     }
 }
 
-fn parse_telemetry_hz(s: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|_| format!("rate {s:?} is not a number"))?;
-    if (1.0..=100.0).contains(&v) { Ok(v) } else { Err(format!("must be within 1..=100 Hz, got {v}")) }
-}
-
-fn parse_station_id(s: &str) -> Result<String, String> {
-    crate::ids::check_station_id(s).map(|()| s.to_owned())
-}
-
-fn parse_topic_level(s: &str) -> Result<String, String> {
-    if s.is_empty() || s.len() > 64 || s.contains(['/', '+', '#', '\0']) {
-        Err(format!("topic prefix {s:?}: 1 to 64 characters, none of '/', '+', '#'"))
-    } else {
-        Ok(s.to_owned())
-    }
-}
-
-fn parse_state_hz(s: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|_| format!("rate {s:?} is not a number"))?;
-    if (0.1..=10.0).contains(&v) { Ok(v) } else { Err(format!("must be within 0.1..=10 Hz, got {v}")) }
-}
-
-fn parse_speedup(s: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|_| format!("speedup {s:?} is not a number"))?;
-    if (0.01..=10_000.0).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!("speedup must be within 0.01..=10000, got {v}"))
-    }
-}
-
 impl Config {
     /// The tokens spec: `--tokens`, else the contents of `--tokens-file`.
     pub fn tokens_spec(&self) -> anyhow::Result<Option<String>> {
@@ -494,5 +466,7 @@ impl Config {
 }
 
 pub mod jet;
+pub mod parse;
+use parse::{parse_speedup, parse_state_hz, parse_station_id, parse_telemetry_hz, parse_topic_level};
 #[cfg(test)]
 mod tests;

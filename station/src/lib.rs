@@ -18,6 +18,7 @@ pub mod control_task;
 pub mod http;
 pub mod ids;
 pub mod link;
+pub mod live;
 pub mod logging;
 pub mod mqtt;
 mod opening;

@@ -96,16 +96,34 @@ pub(crate) async fn open_records(
             (next, resumed, Some(seed_pipeline(&store, planned, epoch_ms).await?))
         }
     };
-    let recorder = recorder::Recorder::start(recorder::RecorderConfig {
-        rotate_bytes: config.recording_rotate_bytes,
-        ..Default::default()
-    });
+    Ok((recording(config, store, dir, timeline, next_run, resumed).await, pipeline))
+}
+
+/// The records' handles for the control task: the recorder started, a run to resume with
+/// what it carries.
+async fn recording(
+    config: &Config,
+    store: store::Store,
+    dir: std::path::PathBuf,
+    timeline: ids::Timeline,
+    next_run: ids::RunId,
+    resumed: Option<(ids::RunId, control::mission::Checkpoint)>,
+) -> control_task::Recording {
     let carried = carried(&store, resumed.as_ref().map(|r| r.0)).await;
-    let jet = config.jet.head().unwrap_or_default(); // checked at the start
-    Ok((
-        control_task::Recording { store, recorder, dir, timeline, next_run, resumed, carried, jet },
-        pipeline,
-    ))
+    control_task::Recording {
+        store,
+        recorder: recorder::Recorder::start(recorder::RecorderConfig {
+            rotate_bytes: config.recording_rotate_bytes,
+            ..Default::default()
+        }),
+        dir,
+        timeline,
+        next_run,
+        resumed,
+        carried,
+        jet: config.jet.head().unwrap_or_default(), // checked at the start
+        live: None,
+    }
 }
 
 /// What a run to resume brings with it: its pipeline's profile, the coverage it stored. What

@@ -199,6 +199,33 @@ fn boot_steps(
     }
 }
 
+/// The Foxglove live server of `--foxglove`, bound now (a busy port fails the start, before
+/// the robot is touched), its hub and its connections vital tasks.
+async fn live_server(config: &Config, t: &Tasks) -> anyhow::Result<Option<live::Live>> {
+    let Some(addr) = config.live.foxglove else { return Ok(None) };
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .with_context(|| format!("--foxglove: binding {addr} for the Foxglove live server"))?;
+    let bound = listener.local_addr()?;
+    let (live, hub) = live::start(t.shutdown.clone());
+    t.vital.spawn(&t.tracker, "foxglove hub", &t.shutdown, &t.shutdown, hub);
+    let session =
+        format!("{}", std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis());
+    let router = live::router(live.clone(), &config.station_id, session, t.shutdown.clone());
+    let serve = http::serve::serve(
+        listener,
+        router,
+        Default::default(),
+        t.shutdown.clone(),
+        t.tracker.clone(),
+        limit_send_buffer,
+    );
+    t.vital.spawn(&t.tracker, "foxglove", &t.shutdown, &t.shutdown, serve);
+    // (Read by the tests and by a user: where to point the Foxglove app.)
+    println!("Foxglove live at ws://{bound} (Foxglove app: Open connection, Foxglove WebSocket)");
+    Ok(Some(live))
+}
+
 /// The MQTT bridge, as a vital task; its counters.
 fn mqtt_task(
     cfg: mqtt::MqttConfig,
@@ -330,11 +357,13 @@ impl Station {
             .await
             .with_context(|| format!("binding HTTP on {}", config.http))?;
         let http_addr = listener.local_addr()?;
+        let live = live_server(&config, &t).await?;
         let (tokens, sim_token) = tokens_for(&config, checked.tokens)?;
         // The records first: the link's handshake arms the robot's watchdog, and from then on
         // the control loop must be there to send heartbeats.
-        let (recording, planned_pipeline) =
+        let (mut recording, planned_pipeline) =
             opening::open_records(&config, &checked.planned, clock, &t.tracker, &shutdown).await?;
+        recording.live = live.clone();
         let (store, timeline, recorder) =
             (recording.store.clone(), recording.timeline, recording.recorder.clone());
         let boot = boot_steps(checked.mission, &recording);
@@ -376,6 +405,7 @@ impl Station {
             planning,
             mqtt,
             http_addr,
+            live: live.map(|l| l.stats),
         };
         let router = serve_http(&config, listener, state, conn_stats, &t);
         t.tracker.close();

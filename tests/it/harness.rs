@@ -32,6 +32,8 @@ pub struct Proc {
     /// The process.
     pub child: Child,
     lines: tokio::io::Lines<BufReader<ChildStdout>>,
+    /// The lines read so far.
+    pub seen: Vec<String>,
 }
 
 impl Proc {
@@ -71,7 +73,7 @@ impl Proc {
             .spawn()
             .unwrap_or_else(|e| panic!("spawning {name}: {e}"));
         let lines = BufReader::new(child.stdout.take().expect("piped stdout")).lines();
-        Proc { child, lines }
+        Proc { child, lines, seen: Vec::new() }
     }
 
     /// Wait (up to 10 s) for a stdout line starting with `prefix`; returns the rest of it.
@@ -83,6 +85,7 @@ impl Proc {
     pub async fn line_after_within(&mut self, prefix: &str, limit: Duration) -> String {
         let read = async {
             while let Some(line) = self.lines.next_line().await.expect("reading stdout") {
+                self.seen.push(line.clone());
                 if let Some(rest) = line.strip_prefix(prefix) {
                     return rest.trim().to_owned();
                 }

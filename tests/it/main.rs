@@ -13,6 +13,7 @@ mod endurance;
 mod fault_matrix;
 mod fleet;
 mod flood;
+mod foxglove;
 mod full_disk;
 mod handshake;
 mod hardening;

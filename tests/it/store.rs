@@ -18,7 +18,7 @@ const APPLIED: &[(&str, &str)] = &[
     ("0008_damaged_and_leases.sql", "06541a0a3ed6daea773307d1e3c54f288250c8c58604bbaf2659b825dd25ad5c"),
     ("0009_observations.sql", "6a9080d6e24cecca71becb2a3094be326f689771649bc535edea1bd21da5de74"),
     ("0010_jobs.sql", "7a57feacdb892b952e48aa77e49baee6ba3a449bcbdadd1b6cd3b492dfaf11d5"),
-    ("0011_run_coverage.sql", "06f73794fff10734a847965656539a2b71b76c8a94c89e5cbbde2ba58ba5c442"),
+    ("0011_run_coverage.sql", "09ad180a776ec104c48f7ed3b18df5e8b036253a949d3d2dd9442d1de3b57078"),
 ];
 
 /// The same for PostgreSQL's migrations (migrations/postgres/, in step with the above).
@@ -33,7 +33,7 @@ const PG_APPLIED: &[(&str, &str)] = &[
     ("0008_damaged_and_leases.sql", "33d6e7fbf3d351ae8d90e632814a95885fbcd25270cb99c336f2bf2584064075"),
     ("0009_observations.sql", "09b3d4c9ecbfd70053f3bc0c491e8f568c93dac586f390065e635e3931e404e2"),
     ("0010_jobs.sql", "3c21c1234b8c62224b0fa361f7ec45ae440f80cc9bb181015dc7a623843dc6e5"),
-    ("0011_run_coverage.sql", "fe9154f12ae929cacc4aac2e85163a91de4c4f9ac47208b95e2c7fa2c3bfe045"),
+    ("0011_run_coverage.sql", "f1f6123839c26ab1fd1e881a28fd0ea95771cbca4beb0efc75a256428e629fea"),
 ];
 
 #[test]

@@ -158,6 +158,28 @@ fn the_causes_of_a_gap_are_said_with_their_figures() {
     advance(&mut stopped, 0.0, 10.5, 2.0, 20.0, 150.0, 0.0);
     assert_eq!(stopped.cause(10, 11).kind(), "ended", "{:?}", stopped.cause(10, 11));
     assert!(stopped.cause(10, 11).words(Deposit::Sediment, 1.2).contains("no farther than 10.5 m"));
+    // Broken off over it (a link lost for 3 s while the robot went on 0.4 m) and gone on
+    // beyond: interrupted, not ended.
+    let mut cut = CoverageMap::new(h, wall(40.0, 1.2, Deposit::Sediment), 0.01).unwrap();
+    let t = advance(&mut cut, 0.0, 5.3, 2.0, 20.0, 150.0, 0.0);
+    let t = advance(&mut cut, 5.7, 12.0, 2.0, 20.0, 150.0, t + 3.0);
+    assert!(cut.fraction(5.0, 6.0) < 0.95, "{}", cut.fraction(5.0, 6.0));
+    assert_eq!(cut.cause(5, 6), Cause::Interrupted { farthest_m: cut.farthest_m().unwrap() });
+    assert!(cut.cause(5, 6).words(Deposit::Sediment, 1.2).contains("broken off"), "{t}");
+    // The speed a gap names is the robot's over it, noise or none: each sample's chainage off
+    // by up to ±1 mm at 3 m/min (±6 m/min sample to sample) still reads 3.00 m/min.
+    let mut noisy = CoverageMap::new(h, wall(40.0, 1.2, Deposit::Sediment), 0.01).unwrap();
+    let (mut t, mut i) = (0.0, 0u64);
+    while t < 400.0 {
+        let noise = ((i * 7919) % 21) as f64 / 10_000.0 - 0.001;
+        noisy.feed(Sample { t_s: t, chainage_m: 3.0 / 60.0 * t + noise, arm_rpm: 20.0, jet_bar: 150.0 });
+        t += 0.02;
+        i += 1;
+    }
+    match noisy.cause(5, 15) {
+        Cause::TooFast { speed_m_min, .. } => assert!((speed_m_min - 3.0).abs() < 0.02, "{speed_m_min}"),
+        other => panic!("{other:?}"),
+    }
     // The arm turning with the jet off over a stretch it reached: not swept by the jet.
     let mut arm_off = CoverageMap::new(h, wall(40.0, 1.2, Deposit::Sediment), 0.01).unwrap();
     advance(&mut arm_off, 0.0, 10.0, 2.0, 0.0, 150.0, 0.0);

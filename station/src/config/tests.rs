@@ -29,6 +29,7 @@ mqtt_password_file = "/etc/station/mqtt-password"
 mqtt_ca_file = "/etc/station/scada-ca.pem"
 mqtt_state_hz = 2.0
 mqtt_prefix = "utility"
+foxglove = "8766"
 jet_nozzles = 3
 jet_arm_radius_m = 0.45
 jet_footprint_m = 0.05
@@ -88,6 +89,7 @@ fn every_value_in_the_file_is_what_the_station_runs_with() {
     assert_eq!(c.mqtt_password_file, Some(PathBuf::from("/etc/station/mqtt-password")));
     assert_eq!(c.mqtt_ca_file, Some(PathBuf::from("/etc/station/scada-ca.pem")));
     assert_eq!(c.mqtt_prefix, "utility");
+    assert_eq!(c.live.foxglove, Some("127.0.0.1:8766".parse().unwrap()), "a port alone is on loopback");
     let head = c.jet.head().unwrap();
     assert_eq!((head.nozzles, head.arm_radius_m, head.footprint_m, head.s0_m), (3, 0.45, 0.05, 0.12));
     assert_eq!((head.sediment.p_req_bar, head.sediment.k_req), (25.0, 2));

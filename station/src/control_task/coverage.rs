@@ -8,7 +8,7 @@ use crate::control::mission::Step;
 use crate::ids::RunId;
 use crate::store::CoverageRow;
 use crate::views::coverage::{CELL_M, CoverageNews, bin_of, planned};
-use domain::coverage::{CoverageMap, JetHead, Sample, wall_of};
+use domain::coverage::{BIN_M, CoverageMap, JetHead, Sample, wall_of};
 use domain::profile::Profile;
 
 /// How often the changed metres are handed on, s of the station's clock.
@@ -28,6 +28,10 @@ pub(super) struct Live {
     planned: Vec<(f64, f64)>,
     /// Per metre: its planned length and the cleaned length of that, as last handed on, m.
     told: Vec<(f64, f64)>,
+    /// Per metre: its share and reach as last sent (none: never sent).
+    shown: Vec<Option<(f64, bool)>>,
+    /// The robot's reach as last handed on, m.
+    told_farthest_m: f64,
     planned_m: f64,
     cleaned_m: f64,
     chainage_m: f64,
@@ -61,11 +65,14 @@ impl Live {
         let cleaned_m = told.iter().map(|t| t.1).sum();
         // Restored metres are this map's from the start: written again as they change.
         map.take_changed();
+        let told_farthest_m = map.farthest_m().unwrap_or(0.0);
         Some(Live {
             run,
             segment,
             map,
             planned,
+            shown: vec![None; told.len()],
+            told_farthest_m,
             told,
             planned_m,
             cleaned_m,
@@ -80,22 +87,30 @@ impl Live {
         self.map.feed(Sample { t_s, chainage_m, arm_rpm, jet_bar });
     }
 
-    /// The metres changed since last asked, as rows to store and as the news; none if none
-    /// changed.
-    pub(super) fn take(&mut self, at_ms: i64) -> Option<(Vec<CoverageRow>, CoverageNews)> {
+    /// The metres changed since last asked: the rows to store (those whose sweeps changed),
+    /// and the news, every time (the metres whose share or reach changed; none if none did).
+    pub(super) fn take(&mut self, at_ms: i64) -> (Vec<CoverageRow>, CoverageNews) {
         let changed = self.map.take_changed();
-        if changed.is_empty() {
-            return None;
-        }
         let farthest_m = self.map.farthest_m().unwrap_or(0.0);
-        let mut rows = Vec::with_capacity(changed.len());
-        let mut bins = Vec::with_capacity(changed.len());
-        for k in changed {
-            rows.push(CoverageRow::of(self.run, self.segment, &self.map.piece(k), farthest_m, at_ms));
-            if let Some((bin, _, p, c)) = bin_of(&self.map, &self.planned, k) {
-                let (p0, c0) = std::mem::replace(&mut self.told[k], (p, c));
-                self.planned_m += p - p0;
-                self.cleaned_m += c - c0;
+        let rows: Vec<CoverageRow> = changed
+            .iter()
+            .map(|&k| CoverageRow::of(self.run, self.segment, &self.map.piece(k), farthest_m, at_ms))
+            .collect();
+        // Besides the metres swept, those the robot passed since the last time (their reach).
+        let passed = ((self.told_farthest_m / BIN_M).floor().max(0.0) as usize).saturating_sub(1)
+            ..((farthest_m / BIN_M).floor().max(0.0) as usize + 1).min(self.map.bins());
+        let mut candidates: std::collections::BTreeSet<usize> = changed.into_iter().collect();
+        candidates.extend(passed);
+        self.told_farthest_m = farthest_m;
+        let mut bins = Vec::new();
+        for k in candidates {
+            let Some((bin, _, p, c)) = bin_of(&self.map, &self.planned, k) else { continue };
+            let (p0, c0) = std::mem::replace(&mut self.told[k], (p, c));
+            self.planned_m += p - p0;
+            self.cleaned_m += c - c0;
+            let shown = Some((bin.cleaned_fraction, bin.reached));
+            if self.shown[k] != shown {
+                self.shown[k] = shown;
                 bins.push(bin);
             }
         }
@@ -107,6 +122,6 @@ impl Live {
             cleaned_m: crate::views::at(self.cleaned_m, 1e-3),
             bins,
         };
-        Some((rows, news))
+        (rows, news)
     }
 }

@@ -240,6 +240,8 @@ pub fn start(
     let (coverage_tx, coverage) = watch::channel(CoverageFeed::default());
     let (ops, ops_rx) = mpsc::channel(32);
     let mut books = Books::new(rec, run, link.clone(), events_tx, coverage_tx);
+    // The live server sees the link from the start, run or no run.
+    books.set_tap();
     if let Some(id) = books.run {
         // A run resumed after a restart keeps its earlier files: it goes on in the next part.
         while books.part_path(id, books.part).exists() {

@@ -31,6 +31,9 @@ pub struct Recording {
     pub carried: Carried,
     /// The jet head the runs' coverage is mapped with.
     pub jet: domain::coverage::JetHead,
+    /// The Foxglove live server, handed every channel's messages as the recorder is, run or
+    /// no run (none without `--foxglove`).
+    pub live: Option<crate::live::Live>,
 }
 
 /// What a run carried over from before a restart brings with it.
@@ -204,10 +207,7 @@ impl Books {
         );
         self.recording_open = true;
         // After the open (the same queue): every frame and sample from here on is this file's.
-        self.link.set_tap(Some(crate::link::Tap {
-            recorder: self.rec.recorder.clone(),
-            timeline: self.rec.timeline,
-        }));
+        self.set_tap();
         let at_ms = self.at_ms(clock);
         self.rec.store.record(Record::RecordingOpened {
             run_id: run,
@@ -216,13 +216,49 @@ impl Books {
         });
     }
 
+    /// Where the link hands its frames and samples: the recorder while a file is open, the
+    /// live server always (with `--foxglove`).
+    pub(super) fn set_tap(&self) {
+        let recorder = self.recording_open.then(|| self.rec.recorder.clone());
+        let live = self.rec.live.clone();
+        let tap = (recorder.is_some() || live.is_some()).then(|| crate::link::Tap {
+            recorder,
+            live,
+            timeline: self.rec.timeline,
+        });
+        self.link.set_tap(tap);
+    }
+
+    /// One message of a channel of the recording, at `ns`: to the open file and to the live
+    /// server's clients that subscribe to it, encoded once for both (not at all for neither).
+    pub(super) fn publish<T: serde::Serialize>(&self, topic: Topic, ns: u64, value: &T) {
+        let live = self.rec.live.as_ref().filter(|l| l.wants(topic));
+        if !self.recording_open && live.is_none() {
+            return;
+        }
+        let data = serde_json::to_vec(value).expect("JSON");
+        match (live, self.recording_open) {
+            (Some(l), true) => {
+                l.bytes(topic, ns, data.clone());
+                self.rec.recorder.raw(topic, ns, data);
+            }
+            (Some(l), false) => l.bytes(topic, ns, data),
+            (None, _) => self.rec.recorder.raw(topic, ns, data),
+        }
+    }
+
+    /// Whether a message of `topic` goes anywhere now (see [`Books::publish`]).
+    pub(super) fn publishing(&self, topic: Topic) -> bool {
+        self.recording_open || self.rec.live.as_ref().is_some_and(|l| l.wants(topic))
+    }
+
     /// Finish the open recording (its summary and footer written) on a blocking thread.
     pub(super) fn close_recording(&mut self, clock: Clock) -> Option<tokio::task::JoinHandle<()>> {
         if !std::mem::take(&mut self.recording_open) {
             return None;
         }
         // Before the close (the same queue), so nothing tapped after it is taken for lost.
-        self.link.set_tap(None);
+        self.set_tap();
         // The finish is queued here, before the next run's open can be: only the wait for it
         // goes to the blocking thread.
         let closed = self.rec.recorder.close();
@@ -315,22 +351,21 @@ impl Books {
     }
 
     /// The coverage map's changes since they were last handed on: into the store, the
-    /// recording's `/coverage` and the WebSocket's feed.
+    /// recording's `/coverage` and the WebSocket's feed (a message each time, changes or none).
     pub(super) fn coverage_changes(&mut self, clock: Clock) {
         let (at_ms, ns) = (self.at_ms(clock), self.ns(clock));
         let Some(live) = self.coverage.as_mut() else { return };
-        let Some((rows, news)) = live.take(at_ms) else { return };
+        let (rows, news) = live.take(at_ms);
         for r in rows {
             self.rec.store.record(Record::Coverage(r));
         }
-        if self.recording_open {
-            self.rec.recorder.message(Topic::Coverage, ns, &news);
-        }
+        self.publish(Topic::Coverage, ns, &news);
         self.coverage_news.send_modify(|f| f.push(news));
     }
 
     /// One row of the event log: into the database, and into the recording (when one is
-    /// open) as a `foxglove.Log` line at the same time, so the file's log is the run's.
+    /// open) and to the live server as a `foxglove.Log` line at the same time, so the file's
+    /// log is the run's.
     /// One of the station's own events (an alarm's phase, a notice) at `now`, in the run.
     fn station_event(&mut self, now: Micros, kind: &str, phase: &str, severity: &str, reason: &str) {
         let row = EventRow {
@@ -346,7 +381,7 @@ impl Books {
     }
 
     fn event(&mut self, row: EventRow, now: Micros) {
-        if self.recording_open {
+        if self.publishing(Topic::Log) {
             let line = FoxgloveLog::event(
                 self.rec.timeline.ns_at(now),
                 &row.source,
@@ -355,7 +390,7 @@ impl Books {
                 &row.severity,
                 &row.reason,
             );
-            self.rec.recorder.message(Topic::Log, self.rec.timeline.ns_at(now), &line);
+            self.publish(Topic::Log, self.rec.timeline.ns_at(now), &line);
         }
         self.events.send_modify(|log| log.push(row.clone()));
         self.rec.store.record(Record::Event(row));
@@ -365,8 +400,8 @@ impl Books {
     /// `/observations` when it is the run in progress's.
     pub(super) fn observation(&mut self, o: crate::store::ObservationRow, now: Micros) {
         let Some(json) = crate::views::ObservationJson::of(&o) else { return };
-        if self.recording_open && self.run == Some(o.run_id) {
-            self.rec.recorder.message(Topic::Observation, self.rec.timeline.ns_at(now), &json);
+        if self.run == Some(o.run_id) {
+            self.publish(Topic::Observation, self.rec.timeline.ns_at(now), &json);
         }
         let mut reason = format!("{} at {:.1} m", json.code.words(), o.chainage_m);
         if !o.note.is_empty() {
@@ -400,23 +435,23 @@ impl Books {
             },
             now,
         );
-        if self.recording_open {
+        if self.publishing(Topic::RobotEvent) {
             let r = RobotEventRecord {
                 robot_time_s: e.robot_time.as_secs_f64(),
                 severity: severity.into(),
                 kind: e.kind.name().into(),
                 text: e.kind.to_string(),
             };
-            self.rec.recorder.message(Topic::RobotEvent, self.rec.timeline.ns_at(now), &r);
+            self.publish(Topic::RobotEvent, self.rec.timeline.ns_at(now), &r);
         }
     }
 
     pub(super) fn alarm(&mut self, a: &Alarm, clock: Clock) {
         let now = clock.now();
         self.station_event(now, a.kind.name(), a.phase.name(), a.severity.name(), &a.reason);
-        if self.recording_open {
+        if self.publishing(Topic::Alarm) {
             let json = crate::views::AlarmJson::from(a);
-            self.rec.recorder.message(Topic::Alarm, self.rec.timeline.ns_at(now), &json);
+            self.publish(Topic::Alarm, self.rec.timeline.ns_at(now), &json);
         }
     }
 
@@ -435,8 +470,8 @@ impl Books {
             detail: command_args(cmd).to_string(),
             result: result.to_string(),
         }));
-        if self.recording_open {
-            self.rec.recorder.message(
+        if self.publishing(Topic::Command) {
+            self.publish(
                 Topic::Command,
                 self.ns(clock),
                 &CommandRecord {

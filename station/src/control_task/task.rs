@@ -152,9 +152,9 @@ impl ControlTask {
     }
 
     fn winch_reading(&mut self, r: WinchReading) -> Input {
-        if self.books.recording_open {
+        if self.books.publishing(Topic::Winch) {
             let ns = self.books.ns(self.clock);
-            self.books.rec.recorder.message(Topic::Winch, ns, &crate::recorder::WinchRecord::from(&r));
+            self.books.publish(Topic::Winch, ns, &crate::recorder::WinchRecord::from(&r));
         }
         Input::Winch(r)
     }
@@ -267,10 +267,10 @@ impl ControlTask {
             self.feed_coverage(&t);
         }
         let now_s = self.clock.now().as_secs_f64();
-        if self.books.recording_open && now_s - self.books.last_control_s >= 1.0 {
+        if self.books.publishing(Topic::Control) && now_s - self.books.last_control_s >= 1.0 {
             self.books.last_control_s = now_s;
             let ns = self.books.ns(self.clock);
-            self.books.rec.recorder.message(Topic::Control, ns, &ControlJson::from(&self.core.snapshot()));
+            self.books.publish(Topic::Control, ns, &ControlJson::from(&self.core.snapshot()));
         }
         self.publish();
         if let Some((started, late)) = self.tick_started.take() {

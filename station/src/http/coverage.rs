@@ -27,6 +27,8 @@ struct RunMap {
     planned: Vec<(f64, f64)>,
     pipeline: PipelineId,
     profile: Profile,
+    /// The run goes on (running or paused).
+    underway: bool,
 }
 
 async fn run_map(st: &AppState, id: RunId) -> Result<RunMap, ApiError> {
@@ -57,7 +59,8 @@ async fn run_map(st: &AppState, id: RunId) -> Result<RunMap, ApiError> {
     } else {
         crate::store::CoverageRow::restore(&mut map, &rows);
     }
-    Ok(RunMap { map, planned: planned(&steps), pipeline: pipeline_id, profile })
+    let underway = matches!(run.state, crate::ids::RunState::Running | crate::ids::RunState::Paused);
+    Ok(RunMap { map, planned: planned(&steps), pipeline: pipeline_id, profile, underway })
 }
 
 /// A run's cleaning coverage, by metre: over what its mission plans to clean and what the
@@ -71,7 +74,7 @@ async fn get_coverage(
 ) -> Result<Reply<CoverageJson>, Fails<{ VIEWER | INPUT | NOT_FOUND | STORE }>> {
     who.require(Role::Viewer)?;
     let m = run_map(&st, id).await?;
-    Ok(Reply(coverage(&m.map, &m.planned)))
+    Ok(Reply(coverage(&m.map, &m.planned, m.underway)))
 }
 
 /// The mission a re-clean made.
@@ -95,7 +98,7 @@ async fn reclean(
 ) -> Result<Created<Reclean>, Fails<{ OPERATOR | INPUT | NOT_FOUND | CONFLICT | STORE }>> {
     let m = run_map(&st, id).await?;
     let gaps: Vec<(f64, f64)> =
-        coverage(&m.map, &m.planned).gaps.iter().map(|g| (g.from_m, g.to_m)).collect();
+        coverage(&m.map, &m.planned, false).gaps.iter().map(|g| (g.from_m, g.to_m)).collect();
     let r: Reply<Reclean> =
         audited::<_, ApiError>(&st, &who, "create_mission", format!("re-clean of run {id}"), async {
             if gaps.is_empty() {

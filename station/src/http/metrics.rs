@@ -23,6 +23,8 @@ use std::sync::{Arc, Mutex};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
+mod live;
+
 /// Route template, method, status code.
 type RequestKey = (String, String, u16);
 
@@ -148,6 +150,7 @@ impl Collector for Scrape {
         frame_metrics(&mut e, &link)?;
         control_metrics(&mut e, st)?;
         winch_and_mqtt_metrics(&mut e, st)?;
+        live::live_metrics(&mut e, st)?;
         records_metrics(&mut e, st)?;
         http_metrics(&mut e, st)
     }

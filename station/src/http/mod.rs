@@ -72,6 +72,8 @@ pub struct AppState {
     pub mqtt: Option<Arc<crate::mqtt::MqttStats>>,
     /// Where this station's HTTP listens (its report printer opens the report page there).
     pub http_addr: std::net::SocketAddr,
+    /// The Foxglove live server's counters (none without `--foxglove`).
+    pub live: Option<Arc<crate::live::LiveStats>>,
 }
 
 /// What a dry run plans with: the robot's parameters and the station's control configuration.

@@ -177,8 +177,10 @@ pub struct TelemetrySample {
 /// counts what it cannot take. No channel in between drops anything unseen.
 #[derive(Clone)]
 pub struct Tap {
-    /// The recorder.
-    pub recorder: Recorder,
+    /// The recorder (none: no run is recorded).
+    pub recorder: Option<Recorder>,
+    /// The Foxglove live server (none without `--foxglove`).
+    pub live: Option<crate::live::Live>,
     /// The station clock's times as the recording's (UNIX ns).
     pub timeline: Timeline,
 }

@@ -113,10 +113,21 @@ impl Link {
     fn tap<M: serde::Serialize>(&self, uplink: bool, env: &Envelope<M>) {
         let tap = self.tap.borrow();
         let Some(tap) = tap.as_ref() else { return };
+        // (Encoded only for a recording, or a live client subscribed to the raw frames.)
+        let live = tap.live.as_ref().filter(|l| l.wants(Topic::RawFrames));
+        if tap.recorder.is_none() && live.is_none() {
+            return;
+        }
         let mut buf = [0u8; MAX_FRAME_LEN + 1];
         buf[0] = u8::from(uplink);
         if let Ok(n) = encode_frame(env, &mut buf[1..]) {
-            tap.recorder.raw(Topic::RawFrames, tap.timeline.ns_at(self.clock.now()), buf[..=n].to_vec());
+            let ns = tap.timeline.ns_at(self.clock.now());
+            if let Some(l) = live {
+                l.bytes(Topic::RawFrames, ns, buf[..=n].to_vec());
+            }
+            if let Some(r) = &tap.recorder {
+                r.raw(Topic::RawFrames, ns, buf[..=n].to_vec());
+            }
         }
     }
 
@@ -308,7 +319,13 @@ impl Link {
         match msg {
             Uplink::Telemetry(t) => {
                 if let Some(tap) = self.tap.borrow().as_ref() {
-                    tap.recorder.telemetry(tap.timeline.ns_at(now), &t);
+                    let ns = tap.timeline.ns_at(now);
+                    if let Some(r) = &tap.recorder {
+                        r.telemetry(ns, &t);
+                    }
+                    if let Some(l) = &tap.live {
+                        l.telemetry(ns, &t);
+                    }
                 }
                 let count = self.telemetry.borrow().map_or(0, |s| s.count) + 1;
                 self.telemetry.send_replace(Some(TelemetrySample { telemetry: t, received: now, count }));

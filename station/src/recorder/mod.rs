@@ -71,7 +71,7 @@ impl Topic {
         Topic::Coverage,
     ];
 
-    fn index(self) -> usize {
+    pub(crate) fn index(self) -> usize {
         self as usize
     }
 
@@ -110,7 +110,7 @@ impl Topic {
 
     /// The name of its schema: Foxglove's own for the log (its Log panel finds the channel
     /// by it), the topic for the others.
-    fn schema_name(self) -> &'static str {
+    pub(crate) fn schema_name(self) -> &'static str {
         match self {
             Topic::Log => "foxglove.Log",
             other => other.name(),

@@ -291,8 +291,8 @@ impl Store {
     /// A run's coverage map, by metre, for each map that fed it.
     pub async fn coverage_rows(&self, run_id: RunId) -> Result<Vec<CoverageRow>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT run_id, segment, bin, cells, sweeps, jet_sweeps, strong_sweeps, wall_sum_bar, speed_sum_m_s, \
-             rpm_sum, farthest_m, at_ms FROM run_coverage WHERE station_id = $2 AND run_id = $1 ORDER BY segment, bin",
+            "SELECT run_id, segment, bin, cells, sweeps, jet_sweeps, strong_sweeps, wall_sum_bar, travel_m, \
+             travel_s, rpm_sum, farthest_m, at_ms FROM run_coverage WHERE station_id = $2 AND run_id = $1 ORDER BY segment, bin",
         )
         .bind(run_id)
         .bind(self.station_id())

@@ -179,8 +179,10 @@ pub struct CoverageRow {
     pub strong_sweeps: i64,
     /// Sum of the pressure at the wall over the jet's sweeps, bar.
     pub wall_sum_bar: f64,
-    /// Sum of the robot's speed over the jet's sweeps, m/s.
-    pub speed_sum_m_s: f64,
+    /// The robot's travel between its jet sweeps there, m, and the time it took, s.
+    pub travel_m: f64,
+    /// (See `travel_m`.)
+    pub travel_s: f64,
     /// Sum of the arm's speed over the jet's sweeps, rpm.
     pub rpm_sum: f64,
     /// The farthest the robot had gone in this map, m.
@@ -201,7 +203,8 @@ impl CoverageRow {
             jet_sweeps: i64::from(p.stat.jet_sweeps),
             strong_sweeps: i64::from(p.stat.strong_sweeps),
             wall_sum_bar: f64::from(p.stat.wall_sum_bar),
-            speed_sum_m_s: f64::from(p.stat.speed_sum_m_s),
+            travel_m: f64::from(p.stat.travel_m),
+            travel_s: f64::from(p.stat.travel_s),
             rpm_sum: f64::from(p.stat.rpm_sum),
             farthest_m,
             at_ms,
@@ -237,7 +240,8 @@ impl CoverageRow {
                 jet_sweeps: n(self.jet_sweeps),
                 strong_sweeps: n(self.strong_sweeps),
                 wall_sum_bar: self.wall_sum_bar as f32,
-                speed_sum_m_s: self.speed_sum_m_s as f32,
+                travel_m: self.travel_m as f32,
+                travel_s: self.travel_s as f32,
                 rpm_sum: self.rpm_sum as f32,
             },
         }

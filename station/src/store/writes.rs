@@ -243,11 +243,11 @@ pub(crate) async fn upsert_coverage(
 ) -> Result<(), sqlx::Error> {
     sqlx::query(
         "INSERT INTO run_coverage (station_id, run_id, segment, bin, cells, sweeps, jet_sweeps, strong_sweeps, \
-         wall_sum_bar, speed_sum_m_s, rpm_sum, farthest_m, at_ms) \
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13) \
+         wall_sum_bar, travel_m, travel_s, rpm_sum, farthest_m, at_ms) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14) \
          ON CONFLICT (station_id, run_id, segment, bin) DO UPDATE SET cells = excluded.cells, \
          sweeps = excluded.sweeps, jet_sweeps = excluded.jet_sweeps, strong_sweeps = excluded.strong_sweeps, \
-         wall_sum_bar = excluded.wall_sum_bar, speed_sum_m_s = excluded.speed_sum_m_s, \
+         wall_sum_bar = excluded.wall_sum_bar, travel_m = excluded.travel_m, travel_s = excluded.travel_s, \
          rpm_sum = excluded.rpm_sum, farthest_m = excluded.farthest_m, at_ms = excluded.at_ms",
     )
     .bind(station)
@@ -259,7 +259,8 @@ pub(crate) async fn upsert_coverage(
     .bind(c.jet_sweeps)
     .bind(c.strong_sweeps)
     .bind(c.wall_sum_bar)
-    .bind(c.speed_sum_m_s)
+    .bind(c.travel_m)
+    .bind(c.travel_s)
     .bind(c.rpm_sum)
     .bind(c.farthest_m)
     .bind(c.at_ms)

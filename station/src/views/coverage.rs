@@ -51,8 +51,9 @@ pub struct CoverageGap {
     pub to_m: f64,
     /// Share of its wall cleaned, 0–1.
     pub cleaned_fraction: f64,
-    /// What left it: `not_reached`, `not_swept`, `jet_off`, `pressure_too_low`, `too_fast` or
-    /// `ended` (the clean stopped within it).
+    /// What left it: `not_reached`, `not_swept`, `jet_off`, `pressure_too_low`, `too_fast`,
+    /// `ended` (the clean stopped within it), `interrupted` (broken off over it, and went on) or
+    /// `underway` (the robot is there, in a run in progress).
     pub cause: &'static str,
     /// The same in words, with the figures and what would clean it.
     pub why: String,
@@ -155,8 +156,9 @@ pub fn bin_of(map: &CoverageMap, planned: &[(f64, f64)], k: usize) -> Option<Bin
     }
 }
 
-/// The coverage of `map` against the `planned` stretches (the mission's clean steps).
-pub fn coverage(map: &CoverageMap, planned: &[(f64, f64)]) -> CoverageJson {
+/// The coverage of `map` against the `planned` stretches (the mission's clean steps);
+/// `underway`: its run goes on (the stretch at the robot is being cleaned, not left).
+pub fn coverage(map: &CoverageMap, planned: &[(f64, f64)], underway: bool) -> CoverageJson {
     let n = map.bins();
     let mut bins = Vec::new();
     // Planned bins, with their planned parts, in order: the gaps are runs of them.
@@ -193,7 +195,11 @@ pub fn coverage(map: &CoverageMap, planned: &[(f64, f64)]) -> CoverageJson {
         let (from, to) = (parts[0].0, parts[parts.len() - 1].1);
         let len: f64 = parts.iter().map(|(x, y)| y - x).sum();
         let span = *map.span_at((from + to) / 2.0);
-        let cause = map.cause(runs[i].0, runs[j].0 + 1);
+        let mut cause = map.cause(runs[i].0, runs[j].0 + 1);
+        let robot_m = map.farthest_m().unwrap_or(0.0);
+        if underway && (from..=to + BIN_M).contains(&robot_m) {
+            cause = domain::coverage::Cause::Underway { at_m: robot_m };
+        }
         gaps.push(CoverageGap {
             from_m: at(from, 1e-3),
             to_m: at(to, 1e-3),
@@ -241,7 +247,7 @@ mod tests {
             t += 0.02;
             x += v / 60.0 * 0.02;
         }
-        let c = coverage(&map, &[(0.0, 30.0)]);
+        let c = coverage(&map, &[(0.0, 30.0)], false);
         assert_eq!(c.planned_m, 30.0);
         assert!((c.cleaned_m - 18.0).abs() < 0.3, "{}", c.cleaned_m);
         assert_eq!(c.gaps.len(), 2, "{:?}", c.gaps);
