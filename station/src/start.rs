@@ -223,6 +223,13 @@ async fn live_server(config: &Config, t: &Tasks) -> anyhow::Result<Option<live::
     t.vital.spawn(&t.tracker, "foxglove", &t.shutdown, &t.shutdown, serve);
     // (Read by the tests and by a user: where to point the Foxglove app.)
     println!("Foxglove live at ws://{bound} (Foxglove app: Open connection, Foxglove WebSocket)");
+    if !bound.ip().is_loopback() {
+        tracing::warn!(
+            "--foxglove {bound}: the live server takes no token, and every channel (the tether's frames, the \
+             operators' observations) can be read by anyone who reaches this address; on an untrusted network \
+             bind loopback and forward the port (ssh -L)"
+        );
+    }
     Ok(Some(live))
 }
 

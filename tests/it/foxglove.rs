@@ -136,6 +136,38 @@ async fn a_foxglove_client_that_stops_reading_is_dropped_and_counted_and_the_con
             ids = v["channels"].as_array().unwrap().iter().map(|c| c["id"].clone()).collect();
         }
     }
+    // A read-only server: what it does not do is refused in words, and one subscription id
+    // names one channel.
+    use tokio_tungstenite::tungstenite::Message;
+    let mut refused = Vec::new();
+    for m in [
+        json!({"op": "getParameters", "parameterNames": []}),
+        json!({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": ids[0]}, {"id": 7, "channelId": ids[1]}]}),
+        json!({"op": "unsubscribe", "subscriptionIds": [7]}),
+    ] {
+        ws.send(Message::Text(m.to_string().into())).await.unwrap();
+    }
+    while refused.len() < 2 {
+        let m = tokio::time::timeout(Duration::from_secs(10), ws.next())
+            .await
+            .expect("a status")
+            .unwrap()
+            .unwrap();
+        if let Message::Text(t) = m {
+            let v: Value = serde_json::from_str(&t).unwrap();
+            if v["op"] == "status" {
+                refused.push(v["message"].as_str().unwrap().to_owned());
+            }
+        }
+    }
+    assert!(
+        refused[0].contains("\"getParameters\" is not supported: this server is read-only"),
+        "{refused:?}"
+    );
+    assert!(refused[1].contains("subscription id 7 is in use for another channel"), "{refused:?}");
+    // A client that does not ask for the protocol is refused at the upgrade.
+    let plain = tokio_tungstenite::connect_async(live.as_str()).await;
+    assert!(plain.is_err(), "a WebSocket without the subprotocol is refused");
     let subs: Vec<Value> = ids.iter().enumerate().map(|(i, id)| json!({"id": i, "channelId": id})).collect();
     ws.send(tokio_tungstenite::tungstenite::Message::Text(
         json!({"op": "subscribe", "subscriptions": subs}).to_string().into(),

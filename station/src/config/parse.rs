@@ -17,7 +17,10 @@ pub(super) fn parse_live_addr(s: &str) -> Result<SocketAddr, String> {
     if let Ok(port) = s.parse::<u16>() {
         return Ok(SocketAddr::from(([127, 0, 0, 1], port)));
     }
-    s.parse().map_err(|_| format!("{s:?} is neither a port nor HOST:PORT (e.g. 8765 or 127.0.0.1:8765)"))
+    use std::net::ToSocketAddrs;
+    let bad =
+        || format!("{s:?} is neither a port nor HOST:PORT (e.g. 8765, 127.0.0.1:8765 or localhost:8765)");
+    s.to_socket_addrs().map_err(|_| bad())?.next().ok_or_else(bad)
 }
 
 pub(super) fn parse_telemetry_hz(s: &str) -> Result<f64, String> {

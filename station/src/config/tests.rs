@@ -90,6 +90,8 @@ fn every_value_in_the_file_is_what_the_station_runs_with() {
     assert_eq!(c.mqtt_ca_file, Some(PathBuf::from("/etc/station/scada-ca.pem")));
     assert_eq!(c.mqtt_prefix, "utility");
     assert_eq!(c.live.foxglove, Some("127.0.0.1:8766".parse().unwrap()), "a port alone is on loopback");
+    assert_eq!(super::parse::parse_live_addr("localhost:8767").map(|a| a.port()), Ok(8767));
+    assert!(super::parse::parse_live_addr("nonsense").unwrap_err().contains("neither a port nor HOST:PORT"));
     let head = c.jet.head().unwrap();
     assert_eq!((head.nozzles, head.arm_radius_m, head.footprint_m, head.s0_m), (3, 0.45, 0.05, 0.12));
     assert_eq!((head.sediment.p_req_bar, head.sediment.k_req), (25.0, 2));

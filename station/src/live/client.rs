@@ -26,8 +26,15 @@ pub fn router(live: Live, station_id: &str, session: String, shutdown: Cancellat
     axum::Router::new().route("/", axum::routing::get(upgrade)).with_state(served)
 }
 
-async fn upgrade(State(s): State<Served>, ws: WebSocketUpgrade) -> impl IntoResponse {
-    ws.protocols([SUBPROTOCOL]).on_upgrade(move |socket| client(socket, s))
+async fn upgrade(State(s): State<Served>, ws: WebSocketUpgrade) -> axum::response::Response {
+    let ws = ws.protocols([SUBPROTOCOL]);
+    if ws.selected_protocol().is_none() {
+        let why = format!(
+            "this is the Foxglove WebSocket protocol: a client asks for the subprotocol {SUBPROTOCOL}"
+        );
+        return (axum::http::StatusCode::BAD_REQUEST, why).into_response();
+    }
+    ws.on_upgrade(move |socket| client(socket, s)).into_response()
 }
 
 /// What a client may send.
@@ -106,10 +113,14 @@ async fn client(mut socket: WebSocket, s: Served) {
                     Ok(()) => true,
                     Err(why) => socket.send(status(1, &why)).await.is_ok(),
                 },
-                Some(Ok(Message::Binary(_))) => socket
-                    .send(status(1, "this server is read-only: client publishing is not supported"))
-                    .await
-                    .is_ok(),
+                Some(Ok(Message::Binary(b))) => {
+                    let why = match b.first() {
+                        Some(1) => "client publishing is not supported: this server is read-only",
+                        Some(2) => "service calls are not supported: this server is read-only",
+                        _ => "not a message of the protocol's: this server is read-only",
+                    };
+                    socket.send(status(1, why)).await.is_ok()
+                }
                 Some(Ok(_)) => true,
             },
         };
@@ -124,17 +135,33 @@ async fn client(mut socket: WebSocket, s: Served) {
 
 /// A client's subscribe or unsubscribe, applied; anything else refused in words.
 fn op(clients: &Clients, id: u64, text: &str) -> Result<(), String> {
-    let op: ClientOp = serde_json::from_str(text)
-        .map_err(|e| format!("not supported (a read-only server takes subscribe and unsubscribe): {e}"))?;
+    let v: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| format!("not JSON ({e}): the protocol's messages are"))?;
+    let name = v.get("op").and_then(|o| o.as_str()).unwrap_or_default().to_owned();
+    if name != "subscribe" && name != "unsubscribe" {
+        return Err(format!(
+            "{name:?} is not supported: this server is read-only (subscribe and unsubscribe only)"
+        ));
+    }
+    let op: ClientOp = serde_json::from_value(v).map_err(|e| format!("{name}: {e}"))?;
     let mut slots = clients.slots.lock().expect("live clients");
     let Some(slot) = slots.iter_mut().find(|x| x.id == id) else { return Ok(()) };
     let mut unknown = Vec::new();
     match op {
         ClientOp::Subscribe { subscriptions } => {
             for sub in subscriptions {
-                match topic_of(sub.channel_id) {
-                    Some(t) => slot.subs[t.index()] = Some(sub.id),
-                    None => unknown.push(sub.channel_id),
+                let Some(t) = topic_of(sub.channel_id) else {
+                    unknown.push(format!("no such channel: {}", sub.channel_id));
+                    continue;
+                };
+                // (One id, one channel: a message's id says which channel it is.)
+                let taken = slot.subs.iter().enumerate().any(|(i, s)| *s == Some(sub.id) && i != t.index());
+                if taken {
+                    unknown.push(format!("subscription id {} is in use for another channel", sub.id));
+                } else if slot.subs[t.index()].is_some() {
+                    unknown.push(format!("channel {} is subscribed already", sub.channel_id));
+                } else {
+                    slot.subs[t.index()] = Some(sub.id);
                 }
             }
         }
@@ -147,5 +174,5 @@ fn op(clients: &Clients, id: u64, text: &str) -> Result<(), String> {
         }
     }
     clients.recount(&slots);
-    if unknown.is_empty() { Ok(()) } else { Err(format!("no such channel: {unknown:?}")) }
+    if unknown.is_empty() { Ok(()) } else { Err(format!("{}; the rest is done", unknown.join("; "))) }
 }
