@@ -413,6 +413,7 @@ impl Station {
             mqtt,
             http_addr,
             live: live.map(|l| l.stats),
+            ws: Default::default(),
         };
         let router = serve_http(&config, listener, state, conn_stats, &t);
         t.tracker.close();

@@ -9,6 +9,7 @@
 
 mod alarm_log;
 mod coverage;
+mod publish;
 mod records;
 mod task;
 
@@ -42,6 +43,8 @@ pub const PERIOD: Duration = Duration::from_millis(100);
 pub struct ControlHandle {
     /// The core's latest snapshot.
     pub snapshot: watch::Receiver<Snapshot>,
+    /// How many snapshots have been published (a key for what is made of one).
+    pub snapshot_seq: std::sync::Arc<AtomicU64>,
     /// Operator commands.
     ops: mpsc::Sender<Request>,
     /// Recent alarm events (newest last, bounded), with how many there have been.
@@ -235,6 +238,7 @@ pub fn start(
         run = Some(id);
     }
     let (snap_tx, snapshot) = watch::channel(core.snapshot());
+    let snapshot_seq = std::sync::Arc::new(AtomicU64::new(0));
     let (alarms_tx, alarms) = watch::channel(AlarmLog::default());
     let (events_tx, events) = watch::channel(EventLog::default());
     let (coverage_tx, coverage) = watch::channel(CoverageFeed::default());
@@ -263,7 +267,13 @@ pub fn start(
         clock,
         setpoint,
         reset,
-        published: task::Published { snapshot: snap_tx, run: run_tx, started: started_tx, alarms: alarms_tx },
+        published: task::Published {
+            snapshot: snap_tx,
+            seq: snapshot_seq.clone(),
+            run: run_tx,
+            started: started_tx,
+            alarms: alarms_tx,
+        },
         stats: stats.clone(),
         in_flight: FuturesUnordered::new(),
         was_up: false,
@@ -279,6 +289,7 @@ pub fn start(
     (
         ControlHandle {
             snapshot,
+            snapshot_seq,
             ops,
             alarms,
             events,

@@ -69,6 +69,8 @@ pub(super) struct Books {
     pub(super) pending_mission: Option<MissionId>,
     /// The station is shutting down: a paused run is recorded as `stopped`.
     pub(super) stopping: bool,
+    /// The run's state as last said in the event log.
+    pub(super) said_state: Option<(RunId, State)>,
     /// Recordings being finished on blocking threads (awaited at shutdown, so none is cut).
     pub(super) closing: Vec<tokio::task::JoinHandle<()>>,
     /// The link, told where to hand its frames and samples while a file is open.
@@ -109,6 +111,7 @@ impl Books {
             store_fault: (false, 0),
             pending_mission: None,
             stopping: false,
+            said_state: None,
             closing: Vec::new(),
             link,
             recorder_lost_seen: 0,
@@ -216,42 +219,6 @@ impl Books {
         });
     }
 
-    /// Where the link hands its frames and samples: the recorder while a file is open, the
-    /// live server always (with `--foxglove`).
-    pub(super) fn set_tap(&self) {
-        let recorder = self.recording_open.then(|| self.rec.recorder.clone());
-        let live = self.rec.live.clone();
-        let tap = (recorder.is_some() || live.is_some()).then(|| crate::link::Tap {
-            recorder,
-            live,
-            timeline: self.rec.timeline,
-        });
-        self.link.set_tap(tap);
-    }
-
-    /// One message of a channel of the recording, at `ns`: to the open file and to the live
-    /// server's clients that subscribe to it, encoded once for both (not at all for neither).
-    pub(super) fn publish<T: serde::Serialize>(&self, topic: Topic, ns: u64, value: &T) {
-        let live = self.rec.live.as_ref().filter(|l| l.wants(topic));
-        if !self.recording_open && live.is_none() {
-            return;
-        }
-        let data = serde_json::to_vec(value).expect("JSON");
-        match (live, self.recording_open) {
-            (Some(l), true) => {
-                l.bytes(topic, ns, data.clone());
-                self.rec.recorder.raw(topic, ns, data);
-            }
-            (Some(l), false) => l.bytes(topic, ns, data),
-            (None, _) => self.rec.recorder.raw(topic, ns, data),
-        }
-    }
-
-    /// Whether a message of `topic` goes anywhere now (see [`Books::publish`]).
-    pub(super) fn publishing(&self, topic: Topic) -> bool {
-        self.recording_open || self.rec.live.as_ref().is_some_and(|l| l.wants(topic))
-    }
-
     /// Finish the open recording (its summary and footer written) on a blocking thread.
     pub(super) fn close_recording(&mut self, clock: Clock) -> Option<tokio::task::JoinHandle<()>> {
         if !std::mem::take(&mut self.recording_open) {
@@ -301,7 +268,8 @@ impl Books {
     pub(super) fn checkpoint(&mut self, cp: &Checkpoint, clock: Clock) {
         let at_ms = self.at_ms(clock);
         let running = cp.state == State::Running;
-        if self.run.is_none() && running {
+        let fresh = self.run.is_none() && running;
+        if fresh {
             let id = self.rec.next_run;
             self.rec.next_run = RunId(id.0 + 1);
             if let Some(data_dir) = self.rec.dir.parent().map(std::path::Path::to_owned) {
@@ -323,6 +291,7 @@ impl Books {
         if running && !self.recording_open {
             self.open_recording(run, clock);
         }
+        self.run_event(run, cp, fresh, clock);
         let ended = matches!(cp.state, State::Completed | State::Aborted);
         let state = match cp.state {
             State::Running => RunState::Running,
@@ -350,24 +319,18 @@ impl Books {
         }
     }
 
-    /// The coverage map's changes since they were last handed on: into the store, the
-    /// recording's `/coverage` and the WebSocket's feed (a message each time, changes or none).
-    pub(super) fn coverage_changes(&mut self, clock: Clock) {
-        let (at_ms, ns) = (self.at_ms(clock), self.ns(clock));
-        let Some(live) = self.coverage.as_mut() else { return };
-        let (rows, news) = live.take(at_ms);
-        for r in rows {
-            self.rec.store.record(Record::Coverage(r));
-        }
-        self.publish(Topic::Coverage, ns, &news);
-        self.coverage_news.send_modify(|f| f.push(news));
-    }
-
     /// One row of the event log: into the database, and into the recording (when one is
     /// open) and to the live server as a `foxglove.Log` line at the same time, so the file's
     /// log is the run's.
     /// One of the station's own events (an alarm's phase, a notice) at `now`, in the run.
-    fn station_event(&mut self, now: Micros, kind: &str, phase: &str, severity: &str, reason: &str) {
+    pub(super) fn station_event(
+        &mut self,
+        now: Micros,
+        kind: &str,
+        phase: &str,
+        severity: &str,
+        reason: &str,
+    ) {
         let row = EventRow {
             run_id: self.run,
             at_ms: self.rec.timeline.ms_at(now),

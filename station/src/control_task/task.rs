@@ -8,6 +8,8 @@ use std::sync::Arc;
 /// Where the loop's outputs are published.
 pub(super) struct Published {
     pub(super) snapshot: watch::Sender<Snapshot>,
+    /// Counts the snapshots published.
+    pub(super) seq: Arc<std::sync::atomic::AtomicU64>,
     pub(super) run: watch::Sender<Option<RunId>>,
     pub(super) started: watch::Sender<Option<RunId>>,
     pub(super) alarms: watch::Sender<AlarmLog>,
@@ -121,6 +123,7 @@ impl ControlTask {
     fn publish(&self) {
         let (p, books) = (&self.published, &self.books);
         p.snapshot.send_replace(self.core.snapshot());
+        p.seq.fetch_add(1, std::sync::atomic::Ordering::Release);
         p.run.send_if_modified(|r| std::mem::replace(r, books.run) != books.run);
         p.started.send_if_modified(|r| std::mem::replace(r, books.last_started) != books.last_started);
     }

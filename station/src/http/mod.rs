@@ -28,7 +28,7 @@ mod robot;
 mod runs;
 pub mod serve;
 pub mod status;
-mod ws;
+pub mod ws;
 
 pub use error::{ApiError, ErrorBody};
 pub use metrics::HttpMetrics;
@@ -72,6 +72,8 @@ pub struct AppState {
     pub mqtt: Option<Arc<crate::mqtt::MqttStats>>,
     /// Where this station's HTTP listens (its report printer opens the report page there).
     pub http_addr: std::net::SocketAddr,
+    /// What the WebSocket's clients share.
+    pub ws: Arc<ws::WsShared>,
     /// The Foxglove live server's counters (none without `--foxglove`).
     pub live: Option<Arc<crate::live::LiveStats>>,
 }

@@ -5,18 +5,67 @@
 //!
 //! Every client has its own task reading the station's `watch` channels: a client that does
 //! not read only delays itself. When it falls behind, it is told how many ticks it missed;
-//! nobody else, and never the control loop, waits for it.
+//! nobody else, and never the control loop, waits for it. A sample's JSON and a control
+//! state's are made once, by the first client that sends them, and shared by the others
+//! ([`WsShared`]): each client adds only its own few bytes.
 
 use super::answer::{Fails, INPUT, Upgrade, VIEWER};
 use super::auth::Role;
 use super::{ApiError, AppState};
-use crate::views::{AlarmJson, ControlMessage, EventJson, LeaseJson, StationState, WsMessage};
+use crate::views::{
+    AlarmJson, ControlJson, ControlMessage, EventJson, LeaseJson, TelemetryJson, WinchJson, WsMessage, at,
+};
 use axum::extract::State;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::http::HeaderMap;
 use serde::Deserialize;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use utoipa_axum::{router::OpenApiRouter, routes};
+
+/// What every WebSocket client shares: the latest sample's JSON and the latest control
+/// state's message, each under the key it was made for (the sample's count, the control
+/// task's publication).
+#[derive(Default)]
+pub struct WsShared {
+    telemetry: Mutex<Option<(u64, Arc<str>)>>,
+    control: Mutex<Option<(u64, Arc<str>)>>,
+}
+
+impl WsShared {
+    /// The text under `key` in `slot`, made by `make` if it is not there yet.
+    fn get(slot: &Mutex<Option<(u64, Arc<str>)>>, key: u64, make: impl FnOnce() -> String) -> Arc<str> {
+        let mut held = slot.lock().expect("the WebSocket's shared messages");
+        match &*held {
+            Some((k, text)) if *k == key => text.clone(),
+            _ => {
+                let text: Arc<str> = make().into();
+                *held = Some((key, text.clone()));
+                text
+            }
+        }
+    }
+}
+
+/// A message to send: made for this client, or text shared with the others.
+enum Out {
+    Msg(Box<WsMessage>),
+    Text(String),
+    Shared(Arc<str>),
+}
+
+impl From<WsMessage> for Out {
+    fn from(m: WsMessage) -> Out {
+        Out::Msg(Box::new(m))
+    }
+}
+
+/// `{"type": "telemetry", …}` around a sample's JSON, as `WsMessage::Telemetry` serialises.
+fn telemetry_message(skipped: u64, received_at_ms: i64, telemetry: &str) -> String {
+    format!(
+        r#"{{"type":"telemetry","skipped":{skipped},"received_at_ms":{received_at_ms},"telemetry":{telemetry}}}"#
+    )
+}
 
 /// How a WebSocket client authenticates and how fast it wants telemetry.
 #[derive(Deserialize, utoipa::IntoParams)]
@@ -172,7 +221,7 @@ async fn stream(
                 feed.alarms_seen = log.total;
                 drop(log);
                 if !new.is_empty() {
-                    out.push(Some(WsMessage::Alarms { alarms: new }));
+                    out.push(Some(WsMessage::Alarms { alarms: new }.into()));
                 }
             }
             Ok(()) = events.changed() => {
@@ -181,17 +230,17 @@ async fn stream(
                 feed.events_seen = log.total;
                 drop(log);
                 if !new.is_empty() {
-                    out.push(Some(WsMessage::Events { events: new }));
+                    out.push(Some(WsMessage::Events { events: new }.into()));
                 }
             }
             Ok(()) = coverage.changed() => {
                 let feed = coverage.borrow_and_update();
-                out.extend(feed.since(coverage_seen).cloned().map(|n| Some(WsMessage::Coverage(n))));
+                out.extend(feed.since(coverage_seen).cloned().map(|n| Some(WsMessage::Coverage(n).into())));
                 coverage_seen = feed.total;
             }
             incoming = socket.recv() => match incoming {
                 None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return,
-                Some(Ok(Message::Text(t))) => out.push(answer(st, who, held, &t).await),
+                Some(Ok(Message::Text(t))) => out.push(answer(st, who, held, &t).await.map(Out::from)),
                 Some(Ok(_)) => continue,
             },
         };
@@ -226,22 +275,22 @@ impl Feed {
         st: &AppState,
         telemetry: &mut tokio::sync::watch::Receiver<Option<crate::link::TelemetrySample>>,
         snapshot: &mut tokio::sync::watch::Receiver<crate::control::Snapshot>,
-        out: &mut Vec<Option<WsMessage>>,
+        out: &mut Vec<Option<Out>>,
     ) {
         let now = tokio::time::Instant::now();
         let late = now.duration_since(self.last_tick);
         self.last_tick = now;
         if late > self.period * 3 {
             let missed = (late.as_secs_f64() / self.period.as_secs_f64()) as u64 - 1;
-            out.push(Some(WsMessage::Missed { ticks: missed }));
+            out.push(Some(WsMessage::Missed { ticks: missed }.into()));
         }
         let l = st.lease.get();
         if self.lease.as_ref() != Some(&l) {
-            out.push(Some(WsMessage::Lease { lease: l.as_ref().map(LeaseJson::from) }));
+            out.push(Some(WsMessage::Lease { lease: l.as_ref().map(LeaseJson::from) }.into()));
             self.lease = Some(l);
         }
         if let Some(events) = self.backlog.take().filter(|e| !e.is_empty()) {
-            out.push(Some(WsMessage::Events { events }));
+            out.push(Some(WsMessage::Events { events }.into()));
         }
         let sample = *telemetry.borrow_and_update();
         let fresh = sample.filter(|s| s.count > self.last_count);
@@ -253,27 +302,45 @@ impl Feed {
         if fresh.is_none() && !changed && !link_due {
             return;
         }
-        // The one document, cut into the messages due.
-        let snap = snapshot.borrow_and_update().clone();
-        let clock_now = st.clock.now();
-        let state = StationState::of(clock_now, &st.link.status.borrow().clone(), sample.as_ref(), &snap);
-        if let (Some(s), Some(telemetry)) = (fresh, state.telemetry) {
+        // The messages due: the sample's and the control state's JSON shared with every
+        // client; the link's, of this instant, this client's own.
+        if let Some(s) = fresh {
             let skipped = s.count - self.last_count - 1;
             self.last_count = s.count;
-            let received_at_ms = st.timeline.ms_at(s.received);
-            out.push(Some(WsMessage::Telemetry { skipped, received_at_ms, telemetry }));
+            let json = WsShared::get(&st.ws.telemetry, s.count, || {
+                serde_json::to_string(&TelemetryJson::from(&s.telemetry)).expect("JSON")
+            });
+            out.push(Some(Out::Text(telemetry_message(skipped, st.timeline.ms_at(s.received), &json))));
         }
         if changed {
-            out.push(Some(WsMessage::Control(ControlMessage { control: state.control, winch: state.winch })));
+            // (Seen, and the guard dropped at once: a reader holding it would hold up the
+            // control task's next publication.)
+            snapshot.mark_unchanged();
+            let key = st.control.snapshot_seq.load(std::sync::atomic::Ordering::Acquire);
+            let json = WsShared::get(&st.ws.control, key, || {
+                let snap = snapshot.borrow().clone();
+                let m = ControlMessage {
+                    control: ControlJson::from(&snap),
+                    winch: WinchJson::from_snapshot(&snap),
+                };
+                serde_json::to_string(&WsMessage::Control(m)).expect("JSON")
+            });
+            out.push(Some(Out::Shared(json)));
         }
         if link_due {
             self.last_link = Some(now);
-            out.push(Some(WsMessage::Link {
-                station_time_s: state.station_time_s,
-                at_ms: st.timeline.ms_at(clock_now),
-                telemetry_age_ms: state.telemetry_age_ms,
-                link: state.link,
-            }));
+            let clock_now = st.clock.now();
+            let status = st.link.status.borrow().clone();
+            out.push(Some(
+                WsMessage::Link {
+                    station_time_s: at(clock_now.as_secs_f64(), 1e-3),
+                    at_ms: st.timeline.ms_at(clock_now),
+                    telemetry_age_ms: sample
+                        .map(|s| at(clock_now.saturating_sub(s.received).as_secs_f64() * 1e3, 0.1)),
+                    link: (&status).into(),
+                }
+                .into(),
+            ));
         }
     }
 }
@@ -322,8 +389,12 @@ async fn answer(st: &AppState, who: &super::auth::Caller, held: &mut bool, text:
 const LINK_EVERY: Duration = Duration::from_millis(500);
 
 /// Send one message; a send blocked by a client that does not read ends at shutdown.
-async fn send(socket: &mut WebSocket, st: &AppState, m: WsMessage) -> Result<(), ()> {
-    let text = serde_json::to_string(&m).expect("a WebSocket message serialises");
+async fn send(socket: &mut WebSocket, st: &AppState, m: Out) -> Result<(), ()> {
+    let text = match m {
+        Out::Msg(m) => serde_json::to_string(&*m).expect("a WebSocket message serialises"),
+        Out::Text(t) => t,
+        Out::Shared(t) => t.to_string(),
+    };
     tokio::select! {
         r = socket.send(Message::Text(text.into())) => r.map_err(|_| ()),
         _ = st.shutdown.cancelled() => Err(()),
@@ -333,4 +404,36 @@ async fn send(socket: &mut WebSocket, st: &AppState, m: WsMessage) -> Result<(),
 /// `GET /ws`.
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new().routes(routes!(upgrade))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shared_telemetry_message_is_what_the_message_type_serialises() {
+        let t =
+            protocol::Telemetry { odometry_m: 12.5, speed_m_s: -0.05, arm_rpm: 20.0, ..Default::default() };
+        let typed = WsMessage::Telemetry {
+            skipped: 3,
+            received_at_ms: 1_797_000_000_123,
+            telemetry: TelemetryJson::from(&t),
+        };
+        let shared = serde_json::to_string(&TelemetryJson::from(&t)).unwrap();
+        assert_eq!(telemetry_message(3, 1_797_000_000_123, &shared), serde_json::to_string(&typed).unwrap());
+    }
+
+    #[test]
+    fn a_shared_text_is_made_once_per_key() {
+        let s = WsShared::default();
+        let mut made = 0;
+        for key in [1, 1, 1, 2, 2] {
+            WsShared::get(&s.telemetry, key, || {
+                made += 1;
+                format!("{key}")
+            });
+        }
+        assert_eq!(made, 2);
+        assert_eq!(&*WsShared::get(&s.telemetry, 2, || unreachable!()), "2");
+    }
 }
