@@ -207,12 +207,15 @@ export function drawStrip() {
 // changes).
 /** @type {number | null} */
 let coverageAsked = null;
+/** When the coverage was last read (performance.now()). */
+let coverageReadAt = 0;
 export async function loadCoverage() {
   const id = st.run?.id;
   if (!id) {
     st.coverage = null;
     return;
   }
+  coverageReadAt = performance.now();
   const c = await api(`/runs/${id}/coverage`).catch(() => null);
   if (c) st.coverage = { run_id: id, ...c };
   drawStrip();
@@ -237,6 +240,8 @@ export function onCoverage(m) {
   c.planned_m = m.planned_m;
   c.cleaned_m = m.cleaned_m;
   drawStrip();
+  // The gaps and their causes with it, at most every 2 s while metres change.
+  if (m.bins.length && performance.now() - coverageReadAt > 2000) loadCoverage().catch(() => {});
 }
 
 const stripPipeline = () => st.pipelines.find((p) => p.id === (st.runMission?.pipeline_id ?? Number($("pipeline").value))) ?? st.pipelines[0];

@@ -76,8 +76,13 @@ async fn the_strip_shows_coverage_by_metre_and_the_report_its_gaps_and_makes_the
         let v = b
             .js("return [...document.querySelectorAll('#strip [data-kind]')].map((r) => r.dataset.kind + ' ' + r.textContent)", json!(null))
             .await;
+        // 0–8 m cleaned whole, and the partly cleaned stretch from 8 m under way.
         let s = v.to_string();
-        if s.contains("cleaned") && s.contains("partly cleaned, 80 %") { Ok(v) } else { Err(v) }
+        if s.contains("cleaned 0–8 m: cleaned") && s.contains("partly 8–") && s.contains("partly cleaned, 80 %") {
+            Ok(v)
+        } else {
+            Err(v)
+        }
     })
     .await;
     eprintln!("the strip's coverage: {kinds}");
