@@ -317,13 +317,8 @@ impl Recorder {
         let _ = self.tx.send(Job::Open { path, schemas, on_rotate: Some(on_rotate) });
     }
 
-    /// Queue one message (JSON for every topic but raw frames). Never blocks.
-    pub fn message<T: Serialize>(&self, topic: Topic, log_time_ns: u64, value: &T) {
-        let data = serde_json::to_vec(value).expect("JSON");
-        self.raw(topic, log_time_ns, data);
-    }
-
-    /// Queue pre-encoded bytes. Never blocks.
+    /// Queue one message, encoded (JSON for every topic but raw frames; the control task's
+    /// `Books::publish` encodes it once for the recording and the live server). Never blocks.
     pub fn raw(&self, topic: Topic, log_time_ns: u64, data: Vec<u8>) {
         self.queue_job(topic, Job::Message { topic, log_time_ns, data });
     }

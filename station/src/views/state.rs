@@ -1,5 +1,7 @@
 //! The station's state at one instant, assembled in one place ([`StationState::of`]) for
-//! `/status`, the WebSocket and MQTT; and the other documents `/status` adds to it.
+//! `/status` and MQTT (the WebSocket sends the same parts: its sample and control messages
+//! are made once for every client in `http/ws.rs`); and the other documents `/status` adds
+//! to it.
 
 use super::{ControlJson, LinkJson, TelemetryJson, WinchJson, at};
 use crate::control::Snapshot;
